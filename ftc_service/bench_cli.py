@@ -1,0 +1,33 @@
+"""``ftc bench allocation|plant|loop``: benchmark figures as one JSON document on stdout.
+
+Each benchmark lives beside the code it measures and registers its own sub-parser
+(``register(bench_subparsers)``), returning a handler that prints the JSON document.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+
+BENCH_MODULES = (
+    "mixers.bench",                    # ftc bench allocation
+    "sitl.bench",                      # ftc bench plant
+    "ftc_service.harness.bench_loop",  # ftc bench loop
+)
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "bench", help="benchmark figures as JSON (allocation, plant, loop)",
+        description="Run a benchmark and print its figures as one JSON document on stdout; "
+        "progress goes to stderr.",
+    )
+    sub = parser.add_subparsers(dest="bench", metavar="BENCH", required=True)
+    for name in BENCH_MODULES:
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError as err:
+            if err.name == name:
+                continue
+            raise
+        module.register(sub)

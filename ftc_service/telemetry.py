@@ -1,0 +1,42 @@
+"""Typed telemetry values the control core consumes (decoded from MAVLink or the plant).
+
+These are the only inputs of :mod:`ftc_service.core`; the MAVLink codec builds them
+from messages and the in-process simulator builds them from the plant's sensors.
+Times are vehicle time in seconds.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True, slots=True)
+class AttitudeSample:
+    """Euler angles (rad, ZYX, NED/FRD) and body rates (rad/s): MAVLink ATTITUDE."""
+
+    t_s: float
+    roll_rad: float
+    pitch_rad: float
+    yaw_rad: float
+    p_rad_s: float
+    q_rad_s: float
+    r_rad_s: float
+
+
+@dataclass(frozen=True, slots=True)
+class PositionSample:
+    """Local position and velocity, NED (m, m/s): MAVLink LOCAL_POSITION_NED."""
+
+    t_s: float
+    pos_ned_m: np.ndarray
+    vel_ned_m_s: np.ndarray
+
+
+@dataclass(frozen=True, slots=True)
+class EscSample:
+    """Measured rotor speeds of motors 1..8 (rpm): MAVLink ESC_STATUS (two messages)."""
+
+    t_s: float
+    rpm: np.ndarray

@@ -1,0 +1,78 @@
+"""Control effectiveness matrix B of equations (15)-(16).
+
+The allocation variable is each rotor's isolated thrust ``T_i = Kf S omega_i^2`` in
+newtons (proportional to the paper's ``u_i = omega_i^2``, so the minimum-energy
+solution is the same). Rows of B map the eight rotor thrusts to the wrench
+``v = [u_f, tau_phi, tau_theta, tau_psi]`` (N, N m, N m, N m) of equation (4):
+
+    t_i = sigma_i                     (total thrust)
+    r_i = d_ri sigma_i L              (roll)
+    p_i = d_pi sigma_i L              (pitch)
+    y_i = d_yi Kt / (Kf S)            (yaw; drag torque is not reduced by the pair)
+
+with ``sigma_i`` the coaxial efficiency of motor i's pair, which depends on whether
+the other rotor of that pair still spins. A failed motor's column is zero.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+
+import numpy as np
+
+from mixers.airframe import N_MOTORS, Airframe
+
+
+def moment_signs(airframe: Airframe) -> np.ndarray:
+    """Signs d_r, d_p, d_y of equation (6), shape (3, 8), rows roll, pitch, yaw.
+
+    Roll is positive from a rotor on the left (y < 0 in FRD), pitch from a rotor in
+    front (x > 0); yaw is the rotor's spin.
+    """
+    signs = np.zeros((3, N_MOTORS))
+    for m in airframe.motors:
+        a = math.radians(m.arm_angle_deg)
+        signs[0, m.number - 1] = -np.sign(round(math.sin(a), 12))
+        signs[1, m.number - 1] = np.sign(round(math.cos(a), 12))
+        signs[2, m.number - 1] = m.spin
+    return signs
+
+
+def coaxial_efficiency(airframe: Airframe, failed: Iterable[int] = ()) -> np.ndarray:
+    """sigma_i for each motor, shape (8,): the pair's efficiency given which rotors spin.
+
+    A motor in ``failed`` gets 0; a healthy motor whose partner failed gets
+    ``efficiency_single``; a healthy motor with a healthy partner ``efficiency_both``.
+    """
+    failed_set = frozenset(failed)
+    partner = {m.number: n.number for m in airframe.motors for n in airframe.motors
+               if m.pair == n.pair and m.number != n.number}
+    sigma = np.zeros(N_MOTORS)
+    for k in range(1, N_MOTORS + 1):
+        if k in failed_set:
+            continue
+        both = partner[k] not in failed_set
+        sigma[k - 1] = airframe.coaxial.efficiency_both if both else airframe.coaxial.efficiency_single
+    return sigma
+
+
+def effectiveness_matrix(airframe: Airframe, failed: Iterable[int] = ()) -> np.ndarray:
+    """B of equation (15) for the given failed motors, shape (4, 8), per newton of thrust."""
+    failed_set = frozenset(failed)
+    sigma = coaxial_efficiency(airframe, failed_set)
+    signs = moment_signs(airframe)
+    L = airframe.moment_arm_m
+    B = np.empty((4, N_MOTORS))
+    B[0] = sigma
+    B[1] = signs[0] * sigma * L
+    B[2] = signs[1] * sigma * L
+    B[3] = signs[2] * airframe.torque_per_thrust_m
+    for k in failed_set:
+        B[:, k - 1] = 0.0
+    return B
+
+
+def hover_wrench(airframe: Airframe) -> np.ndarray:
+    """v = [m g, 0, 0, 0] of equation (17)."""
+    return np.array([airframe.weight_n, 0.0, 0.0, 0.0])

@@ -1,0 +1,52 @@
+"""Sets of failed motors: parsing, validation and canonical naming."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from itertools import combinations
+
+from mixers.airframe import N_MOTORS
+from mixers.errors import FaultSetError
+
+FaultSet = frozenset[int]
+
+
+def validate_fault_set(motors: Iterable[int]) -> FaultSet:
+    """Return the motors as a frozenset after checking each is 1..8 and none repeats."""
+    items = list(motors)
+    for m in items:
+        if isinstance(m, bool) or not isinstance(m, int) or not 1 <= m <= N_MOTORS:
+            raise FaultSetError(f"motor {m!r} is not a motor number 1-{N_MOTORS}")
+    if len(set(items)) != len(items):
+        raise FaultSetError(f"motor list {items} repeats a motor")
+    return frozenset(items)
+
+
+def parse_fault_set(text: str) -> FaultSet:
+    """Parse ``"1,3,5"`` (also ``"1&3&5"``, ``"none"`` or ``""`` for no failure)."""
+    cleaned = text.strip().lower()
+    if cleaned in ("", "none", "nominal", "0", "-"):
+        return frozenset()
+    parts = [p.strip() for p in cleaned.replace("&", ",").split(",")]
+    motors = []
+    for p in parts:
+        if not p.isdigit():
+            raise FaultSetError(
+                f"cannot read motor list {text!r}: {p!r} is not a motor number 1-{N_MOTORS} "
+                "(write the failed motors separated by commas, e.g. 1,3,5)"
+            )
+        motors.append(int(p))
+    return validate_fault_set(motors)
+
+
+def fault_set_key(failed: Iterable[int]) -> str:
+    """Canonical text form: sorted numbers joined by commas; ``""`` for no failure."""
+    return ",".join(str(m) for m in sorted(failed))
+
+
+def all_fault_sets(max_failed: int = 4) -> list[FaultSet]:
+    """Every set of 0..max_failed failed motors, by size then lexicographically."""
+    if not 0 <= max_failed <= N_MOTORS - 1:
+        raise FaultSetError(f"max_failed must be 0-{N_MOTORS - 1}, got {max_failed}")
+    return [frozenset(c) for k in range(max_failed + 1)
+            for c in combinations(range(1, N_MOTORS + 1), k)]
