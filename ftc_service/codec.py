@@ -1,0 +1,208 @@
+"""MAVLink messages <-> the service's typed values (MAVLink 2, common dialect).
+
+Decoding turns the vehicle's ATTITUDE, LOCAL_POSITION_NED and ESC_STATUS into the
+frozen samples of :mod:`ftc_service.telemetry`, stamped with vehicle time from the
+messages' own ``time_boot_ms`` / ``time_usec``. Encoding builds the service's packets
+(HEARTBEAT as an onboard controller, SET_ACTUATOR_CONTROL_TARGET, STATUSTEXT,
+NAMED_VALUE_FLOAT, COMMAND_ACK) through one pymavlink ``MAVLink`` object, so sequence
+numbers run on.
+
+ESC_STATUS (291) is not in the common dialect that pymavlink ships (it lost it with
+ESC_INFO); pymavlink then hands it out as ``MAVLink_unknown``. :func:`decode_esc_status`
+decodes it from the raw packet with its CRC checked (CRC_EXTRA 10, the value of the
+upstream definition), and also accepts a decoded message where a dialect has it.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from ftc_service.telemetry import AttitudeSample, EscSample, PositionSample
+
+MSG_ID_ESC_STATUS = 291
+ESC_STATUS_CRC_EXTRA = 10
+# wire order (sorted by type size): time_usec, rpm[4], voltage[4], current[4], index
+_ESC_STATUS = struct.Struct("<Q4i4f4fB")
+
+SEVERITY = {
+    "emergency": mavlink.MAV_SEVERITY_EMERGENCY,
+    "alert": mavlink.MAV_SEVERITY_ALERT,
+    "critical": mavlink.MAV_SEVERITY_CRITICAL,
+    "error": mavlink.MAV_SEVERITY_ERROR,
+    "warning": mavlink.MAV_SEVERITY_WARNING,
+    "notice": mavlink.MAV_SEVERITY_NOTICE,
+    "info": mavlink.MAV_SEVERITY_INFO,
+}
+STATUSTEXT_MAX_CHARS = 50
+NAMED_VALUE_MAX_CHARS = 10
+
+
+@dataclass(frozen=True, slots=True)
+class EscStatus:
+    """One ESC_STATUS message: rpm of four motors starting at 0-based ``index``."""
+
+    t_s: float
+    index: int
+    rpm: tuple[int, int, int, int]
+    src_system: int
+    src_component: int
+
+
+def attitude_sample(msg: mavlink.MAVLink_attitude_message) -> AttitudeSample:
+    """ATTITUDE -> :class:`AttitudeSample` at ``time_boot_ms`` (s)."""
+    return AttitudeSample(msg.time_boot_ms / 1000.0, msg.roll, msg.pitch, msg.yaw,
+                          msg.rollspeed, msg.pitchspeed, msg.yawspeed)
+
+
+def position_sample(msg: mavlink.MAVLink_local_position_ned_message) -> PositionSample:
+    """LOCAL_POSITION_NED -> :class:`PositionSample` (NED m, m/s) at ``time_boot_ms``."""
+    return PositionSample(msg.time_boot_ms / 1000.0,
+                          np.array((msg.x, msg.y, msg.z)),
+                          np.array((msg.vx, msg.vy, msg.vz)))
+
+
+def message_time_s(msg: mavlink.MAVLink_message) -> float | None:
+    """Vehicle time carried by a message (s), or None where it carries none."""
+    t_ms = getattr(msg, "time_boot_ms", None)
+    if t_ms is not None:
+        return t_ms / 1000.0
+    t_us = getattr(msg, "time_usec", None)
+    if t_us is not None:
+        return t_us / 1e6
+    return None
+
+
+def _header_ids(buf: bytes | bytearray) -> tuple[int, int, int]:
+    """(msg id, source system, source component) from a raw MAVLink 1 or 2 packet."""
+    if buf[0] == mavlink.PROTOCOL_MARKER_V2:
+        return buf[7] | (buf[8] << 8) | (buf[9] << 16), buf[5], buf[6]
+    return buf[5], buf[3], buf[4]
+
+
+def decode_esc_status(msg: mavlink.MAVLink_message) -> EscStatus | None:
+    """ESC_STATUS (291), decoded or raw, -> :class:`EscStatus`; None if it is not one.
+
+    A raw packet whose CRC does not match ESC_STATUS is refused with None as well: the
+    caller counts it as malformed.
+    """
+    if hasattr(msg, "rpm") and hasattr(msg, "index"):  # a dialect that knows ESC_STATUS
+        return EscStatus(msg.time_usec / 1e6, int(msg.index), tuple(msg.rpm[:4]),
+                         msg.get_srcSystem(), msg.get_srcComponent())
+    buf = bytes(msg.get_msgbuf())
+    if len(buf) < 12 or buf[0] != mavlink.PROTOCOL_MARKER_V2:
+        return None
+    msg_id, src_system, src_component = _header_ids(buf)
+    if msg_id != MSG_ID_ESC_STATUS:
+        return None
+    length = buf[1]
+    signed = 13 if buf[2] & mavlink.MAVLINK_IFLAG_SIGNED else 0
+    if len(buf) != 10 + length + 2 + signed:
+        return None
+    crc = mavlink.x25crc(buf[1:10 + length] + bytes((ESC_STATUS_CRC_EXTRA,))).crc
+    if crc != (buf[10 + length] | (buf[11 + length] << 8)):
+        return None
+    payload = buf[10:10 + length].ljust(_ESC_STATUS.size, b"\0")[:_ESC_STATUS.size]
+    fields = _ESC_STATUS.unpack(payload)
+    return EscStatus(fields[0] / 1e6, fields[13], fields[1:5], src_system, src_component)
+
+
+def is_esc_status(msg: mavlink.MAVLink_message) -> bool:
+    """True for an ESC_STATUS, whether the dialect decoded it or handed it out raw."""
+    if msg.get_type() == "ESC_STATUS":
+        return True
+    buf = msg.get_msgbuf()
+    return (isinstance(msg, mavlink.MAVLink_unknown) and len(buf) >= 10
+            and _header_ids(buf)[0] == MSG_ID_ESC_STATUS)
+
+
+def encode_esc_status(mav: mavlink.MAVLink, t_s: float, index: int,
+                      rpm: Sequence[float]) -> bytes:
+    """Pack an ESC_STATUS for tests and tools (the SITL has its own encoder)."""
+    payload = _ESC_STATUS.pack(int(round(t_s * 1e6)), *(int(round(x)) for x in rpm[:4]),
+                               0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, index)
+    payload = payload.rstrip(b"\0") or b"\0"  # MAVLink 2 payload truncation
+    header = struct.pack("<BBBBBBBHB", mavlink.PROTOCOL_MARKER_V2, len(payload), 0, 0,
+                         mav.seq, mav.srcSystem, mav.srcComponent,
+                         MSG_ID_ESC_STATUS & 0xFFFF, MSG_ID_ESC_STATUS >> 16)
+    mav.seq = (mav.seq + 1) % 256
+    crc = mavlink.x25crc(header[1:] + payload + bytes((ESC_STATUS_CRC_EXTRA,))).crc
+    return header + payload + struct.pack("<H", crc)
+
+
+class EscAssembler:
+    """Join the two ESC_STATUS messages of one instant (index 0: motors 1-4, index 4:
+    motors 5-8) into one :class:`EscSample` of all eight motors."""
+
+    def __init__(self) -> None:
+        self._rpm = np.zeros(8)
+        self._t_s: list[float | None] = [None, None]
+
+    def add(self, status: EscStatus) -> EscSample | None:
+        """Take one half; return the full sample once both halves of one time are in."""
+        if status.index not in (0, 4):
+            return None
+        half = status.index // 4
+        self._rpm[status.index:status.index + 4] = status.rpm
+        self._t_s[half] = status.t_s
+        other = self._t_s[1 - half]
+        if other is not None and abs(other - status.t_s) < 1e-6:
+            self._t_s = [None, None]
+            return EscSample(status.t_s, self._rpm.copy())
+        return None
+
+
+class Encoder:
+    """Packs the service's own messages (one sequence counter for all of them).
+
+    Parameters
+    ----------
+    system_id, component_id:
+        The service's MAVLink identity (1 and MAV_COMP_ID_ONBOARD_COMPUTER = 191).
+    target_system, target_component:
+        The vehicle the motor commands are addressed to.
+    """
+
+    def __init__(self, system_id: int = 1, component_id: int = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER,
+                 target_system: int = 1, target_component: int = 1) -> None:
+        self.mav = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
+        self.target_system = target_system
+        self.target_component = target_component
+
+    def _pack(self, msg: mavlink.MAVLink_message) -> bytes:
+        buf = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256
+        return buf
+
+    def heartbeat(self, system_status: int = mavlink.MAV_STATE_ACTIVE) -> bytes:
+        """HEARTBEAT of an onboard controller (MAV_TYPE_ONBOARD_CONTROLLER = 18)."""
+        return self._pack(mavlink.MAVLink_heartbeat_message(
+            mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+            system_status, 3))
+
+    def actuator_controls(self, t_s: float, controls: Sequence[float]) -> bytes:
+        """SET_ACTUATOR_CONTROL_TARGET, group 0, controls[0..7] = normalised thrust of
+        motors 1..8 in [0, 1], stamped with vehicle time ``t_s``."""
+        return self._pack(mavlink.MAVLink_set_actuator_control_target_message(
+            int(t_s * 1e6 + 0.5), 0, self.target_system, self.target_component,
+            controls.tolist() if isinstance(controls, np.ndarray) else list(controls)))
+
+    def statustext(self, text: str, severity: str = "info") -> bytes:
+        """STATUSTEXT; ``text`` is cut to the 50 characters one message holds."""
+        return self._pack(mavlink.MAVLink_statustext_message(
+            SEVERITY[severity], text[:STATUSTEXT_MAX_CHARS].encode("ascii", "replace")))
+
+    def named_value_float(self, t_s: float, name: str, value: float) -> bytes:
+        """NAMED_VALUE_FLOAT (``name`` at most 10 characters) at vehicle time ``t_s``."""
+        return self._pack(mavlink.MAVLink_named_value_float_message(
+            int(t_s * 1000.0 + 0.5), name[:NAMED_VALUE_MAX_CHARS].encode("ascii"), float(value)))
+
+    def command_ack(self, command: int, result: int, target_system: int = 0,
+                    target_component: int = 0) -> bytes:
+        """COMMAND_ACK for a command addressed to the service itself."""
+        return self._pack(mavlink.MAVLink_command_ack_message(
+            command, result, 0, 0, target_system, target_component))

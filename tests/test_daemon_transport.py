@@ -1,0 +1,91 @@
+"""Transport seam: UDP over loopback and memory, parsing, malformed input counted."""
+
+from __future__ import annotations
+
+import asyncio
+import socket
+
+import pytest
+from pymavlink.dialects.v20 import common as mavlink
+
+from ftc_service.errors import ConfigError, TransportClosed
+from ftc_service.transport import UdpTransport, memory_pair, parse_endpoint
+
+pytestmark = pytest.mark.timeout(30)
+
+
+def packet(t_ms: int = 1000) -> bytes:
+    v = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    return v.attitude_encode(t_ms, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0).pack(v)
+
+
+@pytest.mark.parametrize("text", ["udp:1.2.3.4:5", "udpout:127.0.0.1", "udpin:127.0.0.1:x",
+                                  "udpout:127.0.0.1:0", "udpin::14550", "tcp:a:1"])
+def test_bad_endpoints_are_refused_with_the_expected_form(text):
+    with pytest.raises(ConfigError, match="udpin|port|host"):
+        parse_endpoint(text)
+
+
+def test_endpoint_parses():
+    ep = parse_endpoint("udpout:127.0.0.1:14560")
+    assert (ep.mode, ep.host, ep.port) == ("udpout", "127.0.0.1", 14560)
+    assert str(ep) == "udpout:127.0.0.1:14560"
+
+
+def test_memory_pair_delivers_parsed_messages_and_counts_garbage():
+    async def main():
+        a, b = memory_pair()
+        await a.send(packet(1) + packet(2))  # two packets in one datagram
+        b.feed(b"\x00garbage\xff" * 3)
+        b.feed(packet(3)[:-4])  # cut short
+        bad_crc = bytearray(packet(4))
+        bad_crc[-1] ^= 0xFF
+        b.feed(bytes(bad_crc))
+        await a.send(packet(5))
+        got = [(await b.recv()).time_boot_ms for _ in range(3)]
+        assert got == [1, 2, 5]
+        assert b.stats.received == 3
+        assert b.stats.malformed >= 3
+        b.close()
+        with pytest.raises(TransportClosed):
+            await b.recv()
+    asyncio.run(main())
+
+
+def test_udp_out_and_in_over_loopback():
+    async def main():
+        server = await UdpTransport.open("udpin:127.0.0.1:0")
+        host, port = server.local_address
+        client = await UdpTransport.open(f"udpout:{host}:{port}")
+        await server.send(packet(9))  # nobody heard yet: dropped and counted
+        assert server.stats.unsent == 1
+        await client.send(packet(10))
+        msg = await asyncio.wait_for(server.recv(), 5)
+        assert msg.time_boot_ms == 10 and msg.get_srcSystem() == 1
+        assert bytes(msg.get_msgbuf()) == packet(10)
+        await server.send(packet(11))  # back to the peer heard from
+        assert (await asyncio.wait_for(client.recv(), 5)).time_boot_ms == 11
+        # garbage from a third socket is counted; the link keeps serving
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as raw:
+            raw.sendto(b"\xfd\x09garbage-not-mavlink", client.local_address)
+            raw.sendto(b"hello", client.local_address)
+        await server.send(packet(12))
+        assert (await asyncio.wait_for(client.recv(), 5)).time_boot_ms == 12
+        assert client.stats.malformed == 2
+        pending = asyncio.ensure_future(client.recv())
+        await asyncio.sleep(0)
+        client.close()
+        with pytest.raises(TransportClosed):
+            await asyncio.wait_for(pending, 5)
+        server.close()
+    asyncio.run(main())
+
+
+def test_udp_open_reports_a_port_in_use():
+    async def main():
+        first = await UdpTransport.open("udpin:127.0.0.1:0")
+        port = first.local_address[1]
+        with pytest.raises(ConfigError, match="cannot open"):
+            await UdpTransport.open(f"udpin:127.0.0.1:{port}")
+        first.close()
+    asyncio.run(main())
