@@ -158,6 +158,27 @@ class _Inbox:
             waiter.set_result(None)
 
 
+class _LinkBase:
+    """What both transports share: stats, the parsing inbox, ``recv`` and async ``send``."""
+
+    def __init__(self) -> None:
+        self.stats = LinkStats()
+        self._inbox = _Inbox(self.stats)
+
+    @property
+    def last_rx_ns(self) -> int:
+        return self._inbox.last_rx_ns
+
+    async def recv(self) -> mavlink.MAVLink_message:
+        return await self._inbox.recv()
+
+    async def send(self, data: bytes) -> None:
+        self.send_nowait(data)
+
+    def send_nowait(self, data: bytes) -> None:
+        raise NotImplementedError
+
+
 class _UdpProtocol(asyncio.DatagramProtocol):
     def __init__(self, owner: "UdpTransport") -> None:
         self._owner = owner
@@ -169,7 +190,7 @@ class _UdpProtocol(asyncio.DatagramProtocol):
         self._owner.stats.unsent += 1
 
 
-class UdpTransport:
+class UdpTransport(_LinkBase):
     """A MAVLink link over a UDP socket on the running asyncio loop.
 
     Create it with :meth:`open`. In ``udpout`` mode every send goes to the configured
@@ -177,9 +198,8 @@ class UdpTransport:
     """
 
     def __init__(self, endpoint: Endpoint, peer_timeout_s: float = 10.0) -> None:
+        super().__init__()
         self.endpoint = endpoint
-        self.stats = LinkStats()
-        self._inbox = _Inbox(self.stats)
         self._peer_timeout_s = peer_timeout_s
         self._peers: dict[Address, float] = {}
         self._transport: asyncio.DatagramTransport | None = None
@@ -206,10 +226,6 @@ class UdpTransport:
         return self
 
     @property
-    def last_rx_ns(self) -> int:
-        return self._inbox.last_rx_ns
-
-    @property
     def local_address(self) -> Address:
         """The bound (host, port) of this link's socket."""
         assert self._transport is not None
@@ -219,12 +235,6 @@ class UdpTransport:
         if self._remote is None:
             self._peers[addr] = time.monotonic()
         self._inbox.feed(data)
-
-    async def recv(self) -> mavlink.MAVLink_message:
-        return await self._inbox.recv()
-
-    async def send(self, data: bytes) -> None:
-        self.send_nowait(data)
 
     def send_nowait(self, data: bytes) -> None:
         """Send without awaiting (UDP never blocks); the daemon's hot path uses this."""
@@ -253,7 +263,7 @@ class UdpTransport:
             self._transport.close()
 
 
-class MemoryTransport:
+class MemoryTransport(_LinkBase):
     """One end of an in-memory link (see :func:`memory_pair`).
 
     ``send`` delivers the bytes to the other end, which parses them exactly as a UDP
@@ -261,23 +271,12 @@ class MemoryTransport:
     """
 
     def __init__(self) -> None:
-        self.stats = LinkStats()
-        self._inbox = _Inbox(self.stats)
+        super().__init__()
         self.peer: MemoryTransport | None = None
         self.sent_packets: list[bytes] = []
 
-    @property
-    def last_rx_ns(self) -> int:
-        return self._inbox.last_rx_ns
-
     def feed(self, data: bytes) -> None:
         self._inbox.feed(data)
-
-    async def recv(self) -> mavlink.MAVLink_message:
-        return await self._inbox.recv()
-
-    async def send(self, data: bytes) -> None:
-        self.send_nowait(data)
 
     def send_nowait(self, data: bytes) -> None:
         self.sent_packets.append(bytes(data))
