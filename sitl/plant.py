@@ -1,0 +1,459 @@
+"""The simulated vehicle: physics, motors, faults, ground contact, crash detection, sensors.
+
+:class:`Plant` is the in-process API (``ftc simulate`` drives it directly; the MAVLink
+endpoint of ``ftc sitl`` wraps it). Commands go in with :meth:`Plant.set_command`,
+time moves with :meth:`Plant.advance`, and the only way out for a controller is
+:meth:`Plant.sense` (noisy sensors). :attr:`Plant.truth` is for logs and tests.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Annotated, Any, Literal
+
+import numpy as np
+from numpy.typing import ArrayLike
+from pydantic import BaseModel, ConfigDict, Field
+
+from mixers.airframe import Airframe, load_airframe
+from mixers.effectiveness import moment_signs
+from sitl import physics as ph
+from sitl.errors import PlantError
+
+FAULT_KINDS = ("ok", "off", "stuck", "partial", "prop_loss")
+RAD_S_TO_RPM = 60.0 / (2.0 * math.pi)
+NonNeg = Annotated[float, Field(ge=0)]
+Positive = Annotated[float, Field(gt=0)]
+
+
+class PlantConfig(BaseModel):
+    """Plant settings; every default is documented in docs/sitl.md.
+
+    Noise levels are one standard deviation of white Gaussian noise added to each sample.
+    The gyro level is chosen so that a fault-free hover gives rate residuals with a
+    maximum near 0.12 rad/s, as the paper reports (section IV.B.1).
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    integration_step_s: Annotated[float, Field(gt=0, le=0.01)] = 0.001
+    noise: bool = True
+    gyro_noise_rad_s: NonNeg = 0.028
+    attitude_noise_rad: NonNeg = 0.002
+    position_noise_m: NonNeg = 0.003
+    velocity_noise_m_s: NonNeg = 0.01
+    accel_noise_m_s2: NonNeg = 0.05
+    baro_noise_m: NonNeg = 0.05
+    rpm_noise_rpm: NonNeg = 10.0
+    current_noise_a: NonNeg = 0.05
+    wind_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    gusts: bool = False
+    gust_std_m_s: NonNeg = 0.5
+    gust_time_constant_s: Positive = 2.0
+    gust_update_s: Positive = 0.01
+    crash_speed_m_s: Positive = 2.0
+    crash_tilt_deg: Annotated[float, Field(gt=0, le=180)] = 60.0
+    coaxial_stop_fraction: Annotated[float, Field(ge=0, lt=1)] = 0.1
+    reaction_torque: bool = True
+    gyro_sign: Literal[1, -1] = 1
+    off_mode: Literal["brake", "freewheel"] = "brake"
+    battery_voltage_v: Positive = 15.2
+    motor_torque_constant_nm_a: Positive = 0.02
+
+
+@dataclass(frozen=True, slots=True)
+class SensorFrame:
+    """What the vehicle's sensors report at ``t_s`` (noise included; SI units, NED/FRD)."""
+
+    t_s: float
+    roll_rad: float
+    pitch_rad: float
+    yaw_rad: float
+    p_rad_s: float
+    q_rad_s: float
+    r_rad_s: float
+    pos_ned_m: np.ndarray
+    vel_ned_m_s: np.ndarray
+    accel_body_m_s2: np.ndarray
+    gyro_rad_s: np.ndarray
+    rpm: np.ndarray
+    current_a: np.ndarray
+    voltage_v: float
+    pressure_alt_m: float
+
+
+@dataclass(frozen=True, slots=True)
+class TrueState:
+    """The true state of the plant (for logs and tests, never for telemetry)."""
+
+    t_s: float
+    pos_ned_m: np.ndarray
+    vel_ned_m_s: np.ndarray
+    euler_rad: np.ndarray
+    rates_rad_s: np.ndarray
+    quat_wxyz: np.ndarray
+    omega_rad_s: np.ndarray
+    thrust_n: np.ndarray
+    on_ground: bool
+
+
+def _wrap_pi(a: float) -> float:
+    return float((a + math.pi) % (2.0 * math.pi) - math.pi)
+
+
+class Plant:
+    """A coaxial octorotor resting on the ground at t = 0.
+
+    Parameters
+    ----------
+    airframe
+        An :class:`~mixers.airframe.Airframe`, or a shipped name / path.
+    config
+        Plant settings (:class:`PlantConfig`); defaults if ``None``.
+    seed
+        Seed of the sensor-noise and gust generators (independent streams).
+    """
+
+    def __init__(self, airframe: Airframe | str, config: PlantConfig | None = None, seed: int = 1) -> None:
+        self.airframe = airframe if isinstance(airframe, Airframe) else load_airframe(airframe)
+        self.config = config or PlantConfig()
+        self.seed = int(seed)
+        af, cfg = self.airframe, self.config
+        noise_seq, gust_seq = np.random.SeedSequence(self.seed).spawn(2)
+        self._noise_rng = np.random.default_rng(noise_seq)
+        self._gust_rng = np.random.default_rng(gust_seq)
+
+        prm = np.zeros(ph.N_PARAMS)
+        prm[ph.P_MASS] = af.body.mass_kg
+        prm[ph.P_G] = af.body.gravity_m_s2
+        prm[ph.P_IXX:ph.P_IZZ + 1] = af.body.inertia_kg_m2
+        prm[ph.P_JR] = af.rotor.inertia_kg_m2
+        prm[ph.P_KFS] = af.thrust_coefficient
+        prm[ph.P_KT] = af.rotor.kt_nm_s2
+        prm[ph.P_TAU] = af.rotor.time_constant_s
+        prm[ph.P_WMAX] = af.max_speed_rad_s
+        prm[ph.P_EFF_BOTH] = af.coaxial.efficiency_both
+        prm[ph.P_EFF_SINGLE] = af.coaxial.efficiency_single
+        prm[ph.P_W_STOP] = cfg.coaxial_stop_fraction * af.hover_speed_rad_s
+        prm[ph.P_DLX:ph.P_DLZ + 1] = af.body.drag_linear_n_s_m
+        prm[ph.P_DAX:ph.P_DAZ + 1] = af.body.drag_angular_nm_s_rad
+        prm[ph.P_REACTION] = 1.0 if cfg.reaction_torque else 0.0
+        prm[ph.P_GYRO_SIGN] = float(cfg.gyro_sign)
+        self._prm = prm
+
+        signs = moment_signs(af)
+        partner = {m.number: n.number for m in af.motors for n in af.motors
+                   if m.pair == n.pair and m.number != n.number}
+        geo = np.zeros((4, ph.N_MOTORS))
+        geo[0] = signs[0] * af.moment_arm_m
+        geo[1] = signs[1] * af.moment_arm_m
+        geo[2] = signs[2]
+        geo[3] = [partner[k] - 1 for k in range(1, ph.N_MOTORS + 1)]
+        self._geo = geo.ravel()
+
+        self._x = np.zeros(ph.N_STATE)
+        self._x[6] = 1.0
+        self._mot = np.zeros(3 * ph.N_MOTORS)
+        self._mot[8:16] = 1.0
+        self._work = np.zeros((5, ph.N_STATE))
+        self._buf = np.zeros(ph.N_STATE)
+        self._controls = np.zeros(ph.N_MOTORS)
+        self._faults: dict[int, tuple[str, float]] = {}
+        self._schedule: list[tuple[int, int, int, str, float | None, str]] = []
+        self._schedule_seq = 0
+        self._listeners: list[Callable[[dict[str, Any]], None]] = []
+        self._t_ns = 0
+        self._grounded = True
+        self._crashed = False
+        self._crash_reason: str | None = None
+        self._wind = np.array(cfg.wind_ned_m_s, dtype=float)
+        self._gust = np.zeros(3)
+        self._gust_step_ns = max(1, round(cfg.gust_update_s * 1e9))
+        self._next_gust_ns = self._gust_step_ns
+        self._frame: SensorFrame | None = None
+        self._speed_per_sqrt_c = math.sqrt(af.max_thrust_n / af.thrust_coefficient)
+
+    # ----- commands and time ---------------------------------------------------
+    @property
+    def t_s(self) -> float:
+        """Simulated time (s); kept internally in integer nanoseconds, so it does not drift."""
+        return self._t_ns * 1e-9
+
+    @property
+    def _t(self) -> float:
+        return self._t_ns * 1e-9
+
+    @property
+    def crashed(self) -> bool:
+        return self._crashed
+
+    @property
+    def crash_reason(self) -> str | None:
+        """``"impact"`` (ground hit faster than ``crash_speed_m_s``) or ``"tilt"``."""
+        return self._crash_reason
+
+    @property
+    def on_ground(self) -> bool:
+        return self._grounded
+
+    @property
+    def command(self) -> np.ndarray:
+        """The normalised thrust command being held (8,)."""
+        return self._controls.copy()
+
+    @property
+    def faults(self) -> dict[int, tuple[str, float]]:
+        """Active faults, motor -> (kind, effectiveness)."""
+        return dict(self._faults)
+
+    def add_listener(self, fn: Callable[[dict[str, Any]], None]) -> None:
+        """Call ``fn(record)`` for every truth event (fault, clear, take-off, touchdown, crash)."""
+        self._listeners.append(fn)
+
+    def _emit(self, record: dict[str, Any]) -> None:
+        for fn in self._listeners:
+            fn(record)
+
+    def set_command(self, controls: ArrayLike) -> None:
+        """Hold the normalised thrusts ``controls`` (8,) in [0, 1] (clipped; NaN -> 0)."""
+        c = np.asarray(controls, dtype=float).reshape(-1)
+        if c.shape != (ph.N_MOTORS,):
+            raise PlantError(f"a command needs {ph.N_MOTORS} values, got {c.size}")
+        c = np.clip(np.nan_to_num(c, nan=0.0), 0.0, 1.0)
+        self._controls[:] = c
+        self._update_motor_targets()
+
+    def _update_motor_targets(self) -> None:
+        w_cmd = np.sqrt(self._controls) * self._speed_per_sqrt_c
+        for motor, (kind, _) in self._faults.items():
+            if kind == "off":
+                w_cmd[motor - 1] = 0.0
+        self._mot[0:8] = w_cmd
+
+    def advance(self, dt_s: float) -> None:
+        """Integrate ``dt_s`` seconds, applying scheduled faults at their exact times."""
+        if not dt_s > 0.0:
+            raise PlantError(f"advance needs a positive step, got {dt_s!r}")
+        t_end = self._t_ns + max(1, round(dt_s * 1e9))
+        while True:
+            self._apply_due_faults()
+            seg_end = t_end
+            if self._schedule and self._schedule[0][0] < seg_end:
+                seg_end = self._schedule[0][0]
+            if self.config.gusts and self._next_gust_ns < seg_end:
+                seg_end = self._next_gust_ns
+            if seg_end > self._t_ns:
+                self._integrate((seg_end - self._t_ns) * 1e-9)
+                self._t_ns = seg_end
+            if self.config.gusts and self._t_ns >= self._next_gust_ns:
+                self._update_gust()
+            if self._t_ns >= t_end:
+                break
+        self._apply_due_faults()
+        self._frame = None
+
+    def _integrate(self, dt: float) -> None:
+        if self._crashed:
+            return
+        h = self.config.integration_step_s
+        n = int(math.floor(dt / h + 1e-9))
+        rest = dt - n * h
+        wind = self._wind + self._gust
+        steps = [(h, n)]
+        if rest > 1e-12:
+            steps.append((rest, 1))
+        for step, count in steps:
+            while count > 0 and not self._crashed:
+                was_grounded = self._grounded
+                event, done, grounded = ph.integrate(
+                    self._x, self._mot, self._geo, self._prm, wind, step, count, self._grounded, self._work)
+                self._grounded = bool(grounded)
+                if was_grounded and not self._grounded:
+                    self._emit({"t_s": round(self._t, 6), "kind": "takeoff"})
+                count -= done
+                if event == ph.EV_TOUCHDOWN:
+                    self._touchdown()
+        if not self._crashed and not self._grounded and self._tilt_deg() > self.config.crash_tilt_deg:
+            self._crash("tilt", tilt_deg=round(self._tilt_deg(), 2))
+
+    def _tilt_deg(self) -> float:
+        qw, qx, qy, qz = self._x[6:10]
+        r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
+        return math.degrees(math.acos(max(-1.0, min(1.0, r22))))
+
+    def _touchdown(self) -> None:
+        speed = float(self._x[5])
+        tilt = self._tilt_deg()
+        if speed > self.config.crash_speed_m_s:
+            self._crash("impact", speed_m_s=round(speed, 3), tilt_deg=round(tilt, 2))
+        elif tilt > self.config.crash_tilt_deg:
+            self._crash("tilt", speed_m_s=round(speed, 3), tilt_deg=round(tilt, 2))
+        else:
+            self._settle_on_ground()
+            self._emit({"t_s": round(self._t, 6), "kind": "touchdown", "speed_m_s": round(speed, 3)})
+
+    def _settle_on_ground(self) -> None:
+        yaw = ph.quat_to_euler(self._x[6:10])[2]
+        self._x[2] = 0.0
+        self._x[3:6] = 0.0
+        self._x[6:10] = ph.euler_to_quat(0.0, 0.0, yaw)
+        self._x[10:13] = 0.0
+        self._grounded = True
+
+    def _crash(self, reason: str, **extra: float) -> None:
+        self._crashed = True
+        self._crash_reason = reason
+        if self._x[2] >= 0.0:
+            self._x[2] = 0.0
+        self._x[3:6] = 0.0
+        self._x[10:13] = 0.0
+        self._emit({"t_s": round(self._t, 6), "kind": "crash", "reason": reason, **extra})
+
+    def _update_gust(self) -> None:
+        cfg = self.config
+        a = math.exp(-cfg.gust_update_s / cfg.gust_time_constant_s)
+        self._gust = a * self._gust + math.sqrt(1.0 - a * a) * cfg.gust_std_m_s * self._gust_rng.standard_normal(3)
+        self._next_gust_ns += self._gust_step_ns
+
+    # ----- faults ----------------------------------------------------------------
+    @staticmethod
+    def _check_fault(motor: int, kind: str, effectiveness: float | None) -> float:
+        if isinstance(motor, bool) or not isinstance(motor, (int, np.integer)) or not 1 <= motor <= ph.N_MOTORS:
+            raise PlantError(f"motor {motor!r} is not a motor number 1-{ph.N_MOTORS}")
+        if kind not in FAULT_KINDS:
+            raise PlantError(f"unknown fault kind {kind!r}; use one of {', '.join(FAULT_KINDS)}")
+        if kind == "partial":
+            if effectiveness is None or not 0.0 <= float(effectiveness) <= 1.0:
+                raise PlantError("a partial fault needs an effectiveness in [0, 1]")
+            return float(effectiveness)
+        return {"ok": 1.0, "off": 0.0, "stuck": 1.0, "prop_loss": 0.0}[kind]
+
+    def inject_fault(self, motor: int, kind: str, effectiveness: float | None = None,
+                     source: str = "scenario", requested_t_s: float | None = None) -> None:
+        """Apply a fault to ``motor`` (1-8) now; ``kind="ok"`` clears it.
+
+        ``off``: the motor stops (speed decays with the motor lag, or freewheels with
+        ``off_mode="freewheel"``). ``stuck``: speed frozen at its current value.
+        ``partial``: thrust and drag torque scaled by ``effectiveness`` at the same
+        speed (a damaged propeller). ``prop_loss``: the motor spins as commanded but
+        gives no thrust and no drag torque.
+        """
+        eff = self._check_fault(motor, kind, effectiveness)
+        i = motor - 1
+        if kind == "ok":
+            self._faults.pop(motor, None)
+        else:
+            self._faults[motor] = (kind, eff)
+        gain = {"ok": 1.0, "off": 1.0, "stuck": 1.0, "partial": eff, "prop_loss": 0.0}[kind]
+        mode = ph.MODE_LAG
+        if kind == "stuck":
+            mode = ph.MODE_STUCK
+        elif kind == "off" and self.config.off_mode == "freewheel":
+            mode = ph.MODE_FREEWHEEL
+        self._mot[8 + i] = gain
+        self._mot[16 + i] = mode
+        self._update_motor_targets()
+        self._frame = None
+        record: dict[str, Any] = {"t_s": round(self._t, 6),
+                                  "kind": "fault_cleared" if kind == "ok" else "fault_injected",
+                                  "motor": int(motor), "type": kind, "source": source}
+        if kind == "partial":
+            record["effectiveness"] = eff
+        if requested_t_s is not None:
+            record["requested_t_s"] = round(float(requested_t_s), 6)
+        self._emit(record)
+
+    def schedule_fault(self, t_s: float, motor: int, kind: str, effectiveness: float | None = None,
+                       source: str = "scenario") -> None:
+        """Apply a fault at simulated time ``t_s`` (now if ``t_s`` is already past)."""
+        self._check_fault(motor, kind, effectiveness)
+        self._schedule_seq += 1
+        self._schedule.append((round(float(t_s) * 1e9), self._schedule_seq, int(motor), kind, effectiveness, source))
+        self._schedule.sort()
+        self._apply_due_faults()
+
+    def schedule_scenario(self, scenario: Any) -> None:
+        """Schedule every ``[[faults]]`` entry of a :class:`sitl.scenario.Scenario`."""
+        for f in scenario.faults:
+            self.schedule_fault(f.t_s, f.motor, f.type, f.effectiveness, source="scenario")
+
+    def _apply_due_faults(self) -> None:
+        while self._schedule and self._schedule[0][0] <= self._t_ns:
+            t_req_ns, _, motor, kind, eff, source = self._schedule.pop(0)
+            self.inject_fault(motor, kind, eff, source=source, requested_t_s=t_req_ns * 1e-9)
+
+    # ----- state in and out --------------------------------------------------------
+    def place(self, pos_ned_m: ArrayLike, euler_rad: ArrayLike = (0.0, 0.0, 0.0),
+              vel_ned_m_s: ArrayLike = (0.0, 0.0, 0.0), rates_rad_s: ArrayLike = (0.0, 0.0, 0.0),
+              omega_rad_s: ArrayLike | None = None) -> None:
+        """Put the vehicle in a given state (tests, special scenarios); z >= 0 is on the ground."""
+        self._x[0:3] = np.asarray(pos_ned_m, dtype=float)
+        self._x[3:6] = np.asarray(vel_ned_m_s, dtype=float)
+        self._x[6:10] = ph.euler_to_quat(*np.asarray(euler_rad, dtype=float))
+        self._x[10:13] = np.asarray(rates_rad_s, dtype=float)
+        if omega_rad_s is not None:
+            self._x[13:21] = np.clip(np.asarray(omega_rad_s, dtype=float), 0.0, self._prm[ph.P_WMAX])
+        self._grounded = bool(self._x[2] >= 0.0)
+        if self._grounded:
+            self._settle_on_ground()
+        self._frame = None
+
+    def state_vector(self) -> np.ndarray:
+        """A copy of the raw 21-element state (see :mod:`sitl.physics`)."""
+        return self._x.copy()
+
+    def derivative(self) -> np.ndarray:
+        """dx/dt at the current state and command (21,)."""
+        out = np.zeros(ph.N_STATE)
+        ph.derivative(self._x, self._mot, self._geo, self._prm, self._wind + self._gust, self._grounded, out)
+        return out
+
+    def rotor_thrusts(self) -> np.ndarray:
+        """Thrust each rotor produces now (N), coaxial efficiency and faults included."""
+        out = np.zeros(ph.N_MOTORS)
+        ph.rotor_thrusts(self._x, self._mot, self._geo, self._prm, out)
+        return out
+
+    @property
+    def truth(self) -> TrueState:
+        x = self._x
+        return TrueState(
+            t_s=self._t, pos_ned_m=x[0:3].copy(), vel_ned_m_s=x[3:6].copy(),
+            euler_rad=np.array(ph.quat_to_euler(x[6:10])), rates_rad_s=x[10:13].copy(),
+            quat_wxyz=x[6:10].copy(), omega_rad_s=x[13:21].copy(), thrust_n=self.rotor_thrusts(),
+            on_ground=self._grounded)
+
+    def sense(self) -> SensorFrame:
+        """The sensor readings at :attr:`t_s`: one noise draw per time instant."""
+        if self._frame is not None:
+            return self._frame
+        cfg = self.config
+        x = self._x
+        n = self._noise_rng.standard_normal(32) if cfg.noise else np.zeros(32)
+        roll, pitch, yaw = ph.quat_to_euler(x[6:10])
+        rates = x[10:13] + cfg.gyro_noise_rad_s * n[0:3]
+        d = self._buf
+        ph.derivative(x, self._mot, self._geo, self._prm, self._wind + self._gust, self._grounded, d)
+        specific_force = ph.rotation_matrix(x[6:10]).T @ (d[3:6] - np.array([0.0, 0.0, self._prm[ph.P_G]]))
+        omega = x[13:21]
+        gain = self._mot[8:16]
+        motor_torque = gain * self._prm[ph.P_KT] * omega**2 + self._prm[ph.P_JR] * d[13:21]
+        motor_torque[self._mot[16:24] == ph.MODE_FREEWHEEL] = 0.0
+        current = np.maximum(motor_torque, 0.0) / cfg.motor_torque_constant_nm_a
+        att = cfg.attitude_noise_rad * n[3:6]
+        self._frame = SensorFrame(
+            t_s=self._t,
+            roll_rad=_wrap_pi(roll + att[0]), pitch_rad=float(pitch + att[1]), yaw_rad=_wrap_pi(yaw + att[2]),
+            p_rad_s=float(rates[0]), q_rad_s=float(rates[1]), r_rad_s=float(rates[2]),
+            pos_ned_m=x[0:3] + cfg.position_noise_m * n[6:9],
+            vel_ned_m_s=x[3:6] + cfg.velocity_noise_m_s * n[9:12],
+            accel_body_m_s2=specific_force + cfg.accel_noise_m_s2 * n[12:15],
+            gyro_rad_s=rates,
+            rpm=np.maximum(omega * RAD_S_TO_RPM + cfg.rpm_noise_rpm * n[15:23], 0.0),
+            current_a=np.maximum(current + cfg.current_noise_a * n[23:31], 0.0),
+            voltage_v=cfg.battery_voltage_v,
+            pressure_alt_m=float(-x[2] + cfg.baro_noise_m * n[31]),
+        )
+        return self._frame

@@ -1,0 +1,162 @@
+"""Scenario files (TOML, DESIGN.md section 3): a flight plan, faults at given times, plant settings.
+
+Shipped scenarios live in ``sitl/scenarios/*.toml``; :func:`load_scenario` accepts
+either one of their names (``"paper-iros2015"``) or a path. Unknown keys are an error.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from importlib import resources
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from sitl.errors import ScenarioError
+from sitl.plant import PlantConfig
+
+FaultType = Literal["off", "stuck", "partial", "prop_loss", "ok"]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class FlightPlan(_Strict):
+    """Take off at ``takeoff_s``, hold ``altitude_m`` above the ground, land at ``land_s``."""
+
+    takeoff_s: Annotated[float, Field(ge=0)]
+    altitude_m: Annotated[float, Field(gt=0)]
+    land_s: Annotated[float, Field(gt=0)]
+
+    @model_validator(mode="after")
+    def _order(self) -> "FlightPlan":
+        if self.land_s <= self.takeoff_s:
+            raise ValueError(f"land_s ({self.land_s}) must come after takeoff_s ({self.takeoff_s})")
+        return self
+
+
+class ScenarioFault(_Strict):
+    """One fault applied at simulated time ``t_s`` to ``motor`` (1-8)."""
+
+    t_s: Annotated[float, Field(ge=0)]
+    motor: Annotated[int, Field(ge=1, le=8)]
+    type: FaultType
+    effectiveness: Annotated[float, Field(ge=0, le=1)] | None = None
+
+    @model_validator(mode="after")
+    def _effectiveness(self) -> "ScenarioFault":
+        if self.type == "partial" and self.effectiveness is None:
+            raise ValueError("a partial fault needs effectiveness (remaining thrust fraction 0-1)")
+        if self.type != "partial" and self.effectiveness is not None:
+            raise ValueError(f"effectiveness applies to partial faults only, not {self.type!r}")
+        return self
+
+
+class SitlSettings(_Strict):
+    """The optional ``[sitl]`` table.
+
+    ``esc_telemetry_hz`` is the ESC_STATUS rate (0: no rpm telemetry); ``noise`` and
+    ``gusts`` switch sensor noise and wind gusts; ``wind_ned_m_s`` is a steady wind;
+    ``control_period_s`` is the lockstep / simulate control period. ``[sitl.plant]``
+    may set any :class:`sitl.plant.PlantConfig` field (noise levels, integration step...).
+    """
+
+    esc_telemetry_hz: Annotated[float, Field(ge=0)] = 100.0
+    noise: bool = True
+    gusts: bool = False
+    wind_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    control_period_s: Annotated[float, Field(gt=0, le=0.1)] = 0.005
+    plant: dict[str, Any] = Field(default_factory=dict)
+
+
+class Scenario(_Strict):
+    """A whole run: name, duration, seed, airframe, flight plan, faults and plant settings."""
+
+    name: str = Field(min_length=1)
+    duration_s: Annotated[float, Field(gt=0)]
+    seed: Annotated[int, Field(ge=0)] = 1
+    airframe: str = "coax_octo_paper"
+    flight: FlightPlan
+    faults: tuple[ScenarioFault, ...] = ()
+    sitl: SitlSettings = SitlSettings()
+
+    @model_validator(mode="after")
+    def _within_duration(self) -> "Scenario":
+        if self.flight.land_s > self.duration_s:
+            raise ValueError(f"flight.land_s ({self.flight.land_s}) is after duration_s ({self.duration_s})")
+        for f in self.faults:
+            if f.t_s > self.duration_s:
+                raise ValueError(f"fault on motor {f.motor} at t_s={f.t_s} is after duration_s ({self.duration_s})")
+        object.__setattr__(self, "faults", tuple(sorted(self.faults, key=lambda f: f.t_s)))
+        return self
+
+    def plant_config(self) -> PlantConfig:
+        """The :class:`PlantConfig` this scenario asks for ([sitl] and [sitl.plant])."""
+        data = dict(self.sitl.plant)
+        data.update(noise=self.sitl.noise, gusts=self.sitl.gusts, wind_ned_m_s=self.sitl.wind_ned_m_s)
+        try:
+            return PlantConfig(**data)
+        except ValidationError as err:
+            raise ScenarioError(_format("scenario " + self.name + " [sitl.plant]", err)) from None
+
+    def load_airframe(self):
+        """The scenario's airframe (:class:`mixers.airframe.Airframe`)."""
+        from mixers.airframe import load_airframe
+
+        return load_airframe(self.airframe)
+
+
+def shipped_scenarios() -> list[str]:
+    """Names of the scenarios shipped with the package."""
+    folder = resources.files("sitl") / "scenarios"
+    return sorted(p.name[: -len(".toml")] for p in folder.iterdir() if p.name.endswith(".toml"))
+
+
+def _format(source: str, err: ValidationError) -> str:
+    lines = [f"invalid {source}:"]
+    for e in err.errors():
+        loc = ".".join(str(x) for x in e["loc"]) or "(top level)"
+        msg = "unknown key" if e["type"] == "extra_forbidden" else e["msg"]
+        lines.append(f"  {loc}: {msg}")
+    return "\n".join(lines)
+
+
+def parse_scenario(data: dict, source: str = "<data>") -> Scenario:
+    """Validate a decoded TOML document; raise :class:`ScenarioError` naming the field."""
+    try:
+        scenario = Scenario.model_validate(data)
+    except ValidationError as err:
+        raise ScenarioError(_format(f"scenario {source}", err)) from None
+    scenario.plant_config()  # [sitl.plant] keys are checked now, not at run time
+    return scenario
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """Load a shipped scenario by name, or any scenario TOML file by path.
+
+    Raises
+    ------
+    ScenarioError
+        If the name is unknown, the file is missing or not TOML, or a key is invalid.
+    """
+    text = str(name_or_path)
+    path = Path(name_or_path)
+    if path.suffix == ".toml" or path.exists() or "/" in text:
+        if not path.is_file():
+            raise ScenarioError(f"scenario file {text!r} not found")
+        raw = path.read_bytes()
+    else:
+        names = shipped_scenarios()
+        if text not in names:
+            raise ScenarioError(
+                f"unknown scenario {text!r}; shipped scenarios: {', '.join(names)} "
+                "(or give a path to a .toml file)"
+            )
+        raw = (resources.files("sitl") / "scenarios" / f"{text}.toml").read_bytes()
+    try:
+        data = tomllib.loads(raw.decode("utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
+        raise ScenarioError(f"scenario {text!r} is not valid TOML: {err}") from None
+    return parse_scenario(data, text)
