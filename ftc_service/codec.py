@@ -77,7 +77,7 @@ def message_time_s(msg: mavlink.MAVLink_message) -> float | None:
     return None
 
 
-def _header_ids(buf: bytes | bytearray) -> tuple[int, int, int]:
+def header_ids(buf: bytes | bytearray) -> tuple[int, int, int]:
     """(msg id, source system, source component) from a raw MAVLink 1 or 2 packet."""
     if buf[0] == mavlink.PROTOCOL_MARKER_V2:
         return buf[7] | (buf[8] << 8) | (buf[9] << 16), buf[5], buf[6]
@@ -96,7 +96,7 @@ def decode_esc_status(msg: mavlink.MAVLink_message) -> EscStatus | None:
     buf = bytes(msg.get_msgbuf())
     if len(buf) < 12 or buf[0] != mavlink.PROTOCOL_MARKER_V2:
         return None
-    msg_id, src_system, src_component = _header_ids(buf)
+    msg_id, src_system, src_component = header_ids(buf)
     if msg_id != MSG_ID_ESC_STATUS:
         return None
     length = buf[1]
@@ -117,7 +117,7 @@ def is_esc_status(msg: mavlink.MAVLink_message) -> bool:
         return True
     buf = msg.get_msgbuf()
     return (isinstance(msg, mavlink.MAVLink_unknown) and len(buf) >= 10
-            and _header_ids(buf)[0] == MSG_ID_ESC_STATUS)
+            and header_ids(buf)[0] == MSG_ID_ESC_STATUS)
 
 
 def encode_esc_status(mav: mavlink.MAVLink, t_s: float, index: int,

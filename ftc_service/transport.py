@@ -92,6 +92,9 @@ class Transport(Protocol):
     async def send(self, data: bytes) -> None:
         """Send one encoded MAVLink packet (or several concatenated)."""
 
+    def send_nowait(self, data: bytes) -> None:
+        """The same without awaiting (a datagram send never blocks)."""
+
     def close(self) -> None:
         """Stop receiving and release the socket; pending ``recv`` calls raise."""
 
@@ -109,8 +112,12 @@ class _Inbox:
         self._closed = False
 
     def feed(self, data: bytes) -> None:
-        """Parse one datagram; good messages are queued, everything else is counted."""
-        self.last_rx_ns = time.perf_counter_ns()
+        """Parse one datagram; good messages are queued, everything else is counted.
+
+        Each message gets ``_ftc_rx_ns``, the ``time.perf_counter_ns()`` of its arrival
+        (the daemon measures its loop latency from it).
+        """
+        self.last_rx_ns = now_ns = time.perf_counter_ns()
         parser = self._parser
         try:
             msgs = parser.parse_buffer(data)
@@ -130,6 +137,7 @@ class _Inbox:
             if isinstance(m, bad):
                 self.stats.malformed += 1
             else:
+                m._ftc_rx_ns = now_ns
                 self._queue.append(m)
                 queued += 1
         if queued:

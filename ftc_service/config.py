@@ -1,0 +1,147 @@
+"""Configuration of the daemon ``ftc run``: pydantic-settings from a TOML file and ``FTC_``
+environment variables.
+
+Precedence, highest first: command-line flags, environment variables, the TOML file
+(``--config``), the defaults below. Nested tables use ``__`` in environment names:
+``FTC_CORE__USE_ESC=false`` sets ``[core] use_esc = false``; ``FTC_FLIGHT__LAND_S=60``
+sets ``[flight] land_s = 60``. Unknown keys in the file are an error. Nothing is built at
+import time: call :func:`load_settings`.
+
+Example file::
+
+    connect = "udpout:127.0.0.1:14560"
+    gcs = "udpout:127.0.0.1:14550"
+    log_dir = "ftc-logs"
+    telemetry_timeout_s = 0.5
+    [flight]
+    takeoff_s = 15.0
+    altitude_m = 1.0
+    land_s = 68.0
+    [core]
+    use_esc = true
+"""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict
+from pydantic_settings import TomlConfigSettingsSource
+
+from ftc_service.core import CoreConfig, FlightPlan
+from ftc_service.errors import ConfigError
+from ftc_service.transport import parse_endpoint
+
+
+class FlightSettings(BaseModel):
+    """The flight plan, in vehicle time (the ``[flight]`` table of a scenario)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    takeoff_s: float = Field(15.0, ge=0.0, description="vehicle time of the take-off (s)")
+    altitude_m: float = Field(1.0, gt=0.0, description="hover altitude above the start point (m)")
+    land_s: float = Field(68.0, gt=0.0, description="vehicle time the landing starts (s)")
+
+    @model_validator(mode="after")
+    def _land_after_takeoff(self) -> "FlightSettings":
+        if self.land_s <= self.takeoff_s:
+            raise ValueError(f"land_s ({self.land_s}) must come after takeoff_s ({self.takeoff_s})")
+        return self
+
+    def plan(self) -> FlightPlan:
+        """The control core's :class:`FlightPlan`."""
+        return FlightPlan(takeoff_s=self.takeoff_s, altitude_m=self.altitude_m, land_s=self.land_s)
+
+
+class DaemonSettings(BaseSettings):
+    """Every setting of ``ftc run`` (see docs/daemon.md for the table)."""
+
+    model_config = SettingsConfigDict(env_prefix="FTC_", env_nested_delimiter="__",
+                                      extra="forbid", validate_default=True)
+
+    connect: str = Field("udpout:127.0.0.1:14560",
+                         description="vehicle link: udpout:HOST:PORT or udpin:HOST:PORT")
+    gcs: str | None = Field(None, description="ground-station link (off when unset)")
+    log_dir: Path = Field(Path("ftc-logs"), description="directory of events.jsonl and flight.tlog")
+    airframe: str = Field("coax_octo_paper", description="shipped airframe name or TOML file")
+    mixer_table: Path | None = Field(None, description="mixer table JSON; default: the shipped one")
+    system_id: int = Field(1, ge=1, le=255, description="the service's MAVLink system id")
+    component_id: int = Field(191, ge=1, le=255,
+                              description="the service's component (MAV_COMP_ID_ONBOARD_COMPUTER)")
+    vehicle_system_id: int = Field(1, ge=1, le=255, description="system id of the vehicle")
+    vehicle_component_id: int = Field(1, ge=0, le=255, description="component id of the vehicle")
+    telemetry_timeout_s: float = Field(0.5, gt=0.0,
+                                       description="wall time without ATTITUDE before telemetry is lost")
+    heartbeat_period_s: float = Field(1.0, gt=0.0, description="HEARTBEAT period (wall s)")
+    residual_report_hz: float = Field(5.0, ge=0.0,
+                                      description="NAMED_VALUE_FLOAT residual rate, vehicle time (0: off)")
+    stop_at_s: float | None = Field(None, gt=0.0,
+                                    description="stop by itself once vehicle time reaches this (s)")
+    flight: FlightSettings = Field(default_factory=FlightSettings)
+    core: CoreConfig = Field(default_factory=CoreConfig)
+
+    @field_validator("connect", "gcs")
+    @classmethod
+    def _endpoint(cls, value: str | None) -> str | None:
+        if value is not None:
+            try:
+                parse_endpoint(value)
+            except ConfigError as err:
+                raise ValueError(str(err)) from None
+        return value
+
+    @classmethod
+    def settings_customise_sources(
+        cls, settings_cls: type[BaseSettings], init_settings: PydanticBaseSettingsSource,
+        env_settings: PydanticBaseSettingsSource, dotenv_settings: PydanticBaseSettingsSource,
+        file_secret_settings: PydanticBaseSettingsSource,
+    ) -> tuple[PydanticBaseSettingsSource, ...]:
+        sources: list[PydanticBaseSettingsSource] = [init_settings, env_settings]
+        if settings_cls.model_config.get("toml_file"):
+            sources.append(TomlConfigSettingsSource(settings_cls))
+        return tuple(sources)
+
+
+def describe_validation_error(err: ValidationError, origin: str) -> str:
+    """One line per problem, each naming the field (``core.use_esc: ...``)."""
+    lines = [f"invalid configuration ({origin}):"]
+    for e in err.errors():
+        where = ".".join(str(p) for p in e["loc"]) or "(top level)"
+        lines.append(f"  {where}: {e['msg']}" + (f" (got {e['input']!r})"
+                                                  if e.get("type") != "missing" and not isinstance(e.get("input"), dict) else ""))
+    return "\n".join(lines)
+
+
+def load_settings(config_file: Path | None = None, **overrides: Any) -> DaemonSettings:
+    """Build the settings from the file, the environment and ``overrides`` (flags).
+
+    ``overrides`` whose value is None are ignored (a flag that was not given).
+
+    Raises
+    ------
+    ConfigError
+        The file is missing or not TOML, or a value is invalid; the message names the
+        field and the problem.
+    """
+    cls: type[DaemonSettings] = DaemonSettings
+    origin = "environment and flags"
+    if config_file is not None:
+        config_file = Path(config_file)
+        if not config_file.is_file():
+            raise ConfigError(f"config file {config_file} does not exist")
+        try:
+            tomllib.loads(config_file.read_text(encoding="utf-8"))
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
+            raise ConfigError(f"config file {config_file} is not valid TOML: {err}") from None
+        cls = type("DaemonSettingsFromFile", (DaemonSettings,), {
+            "model_config": SettingsConfigDict(**{**DaemonSettings.model_config,
+                                                  "toml_file": config_file}),
+            "__module__": __name__})
+        origin = f"{config_file}, environment and flags"
+    try:
+        return cls(**{k: v for k, v in overrides.items() if v is not None})
+    except ValidationError as err:
+        raise ConfigError(describe_validation_error(err, origin)) from None

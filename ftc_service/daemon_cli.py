@@ -1,0 +1,84 @@
+"""``ftc run``: the fault-tolerant control daemon (see docs/daemon.md)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "run", help="the daemon: fault-tolerant control over MAVLink",
+        description="Fly the vehicle over MAVLink through motor failures: telemetry in, "
+        "SET_ACTUATOR_CONTROL_TARGET out, reports to the GCS. Settings come from flags, "
+        "FTC_* environment variables and --config FILE (TOML), in that order of precedence.")
+    parser.add_argument("--connect", metavar="ENDPOINT", default=None,
+                        help="vehicle link, udpout:HOST:PORT or udpin:HOST:PORT "
+                        "(default udpout:127.0.0.1:14560)")
+    parser.add_argument("--gcs", metavar="ENDPOINT", default=None,
+                        help="ground-station link, e.g. udpout:127.0.0.1:14550 (default: none)")
+    parser.add_argument("--config", metavar="FILE", type=Path, default=None,
+                        help="TOML settings file (keys as in docs/daemon.md)")
+    parser.add_argument("--log-dir", metavar="DIR", type=Path, default=None,
+                        help="where events.jsonl and flight.tlog go (default ftc-logs)")
+    parser.add_argument("--stop-at", metavar="SIM_TIME_S", type=float, default=None,
+                        dest="stop_at_s", help="stop by itself at this vehicle time (default: never)")
+    parser.set_defaults(func=handler)
+
+
+def build_core(settings):  # -> FlightCore
+    """The control core the settings describe (airframe, mixer table, gains, plan)."""
+    from mixers.airframe import load_airframe
+    from mixers.table import default_table, load_table
+
+    from ftc_service.core import FlightCore
+
+    airframe = load_airframe(settings.airframe)
+    table = (load_table(settings.mixer_table, airframe=airframe)
+             if settings.mixer_table is not None else default_table(airframe))
+    return FlightCore(airframe, table, settings.core, settings.flight.plan())
+
+
+async def serve(settings) -> int:
+    """Open the links, run the daemon until a signal or ``stop_at_s``; the exit code."""
+    import asyncio
+    import signal
+
+    from ftc_service.daemon import Daemon, DaemonOptions
+    from ftc_service.transport import UdpTransport
+
+    core = build_core(settings)
+    vehicle = await UdpTransport.open(settings.connect)
+    gcs = await UdpTransport.open(settings.gcs) if settings.gcs else None
+    daemon = Daemon(core, vehicle, DaemonOptions.from_settings(settings), gcs=gcs,
+                    log_dir=settings.log_dir)
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, daemon.request_stop, signal.Signals(sig).name)
+    print(f"ftc run: vehicle {settings.connect}" + (f", gcs {settings.gcs}" if gcs else "")
+          + f", logs in {settings.log_dir}", file=sys.stderr, flush=True)
+    return await daemon.run()
+
+
+def handler(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from ftc_service.errors import ConfigError
+
+    try:
+        from ftc_service.config import load_settings
+
+        settings = load_settings(args.config, connect=args.connect, gcs=args.gcs,
+                                 log_dir=args.log_dir, stop_at_s=args.stop_at_s)
+        return asyncio.run(serve(settings))
+    except ConfigError as err:
+        print(f"ftc run: {err}", file=sys.stderr)
+        return 2
+    except Exception as err:
+        from mixers.errors import MixersError
+
+        if isinstance(err, MixersError):  # a bad airframe or table file
+            print(f"ftc run: {err}", file=sys.stderr)
+            return 2
+        raise
