@@ -1,0 +1,245 @@
+"""Constrained allocation solves: minimum energy, exact hover points, prioritised fallback.
+
+All problems here share one shape: eight rotor thrusts ``T`` (N) with box bounds
+``lo <= T <= hi`` (a failed motor has ``lo = hi = 0`` and is left out of the problem),
+and a wrench ``B T`` compared with a requested ``v``. Three entry points:
+
+- :func:`hover_point` solves min 1/2 T'T s.t. B T = v, bounds (equation 18) offline with
+  qpsolvers and clarabel, then *polishes* the result on its active set so that the
+  stored numbers are exact to rounding (1.5 F is stored as 1.5 F, not 1.4999999 F);
+- :class:`QPSolver` solves the same problem online, for one fault set, with one of
+  :data:`SOLVERS`;
+- :meth:`QPSolver.prioritised` is the fallback for requests outside the attainable set:
+  thrust first, then roll and pitch, then yaw (each stage keeps the previous ones).
+
+Solver names: ``"daqp"`` and ``"quadprog"`` call the solver package directly (no
+per-call conversion); ``"clarabel"`` and ``"qpsolvers:<name>"`` go through
+:func:`qpsolvers.solve_qp`.
+"""
+
+from __future__ import annotations
+
+import warnings
+from ctypes import c_int
+
+import numpy as np
+
+from mixers.errors import AllocationError
+
+SOLVERS = ("daqp", "quadprog", "clarabel", "qpsolvers:daqp", "qpsolvers:quadprog")
+#: The default online solver: the fastest accurate one in ``ftc bench allocation``.
+DEFAULT_SOLVER = "daqp"
+
+_DAQP_EQ = 5  # daqp "sense" flag of an equality constraint
+
+
+def _qpsolvers_solve(H, f, A, b, lo, hi, name, G=None, h=None):
+    import qpsolvers
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # clarabel's dense -> sparse conversion notice
+        return qpsolvers.solve_qp(H, f, G=G, h=h, A=A, b=b, lb=lo, ub=hi, solver=name)
+
+
+def polish(B: np.ndarray, v: np.ndarray, lo: np.ndarray, hi: np.ndarray, u: np.ndarray,
+           tol: float) -> np.ndarray | None:
+    """Exact minimum-energy point on the active set of an approximate solution ``u``.
+
+    Motors within ``tol`` of a bound are fixed at it; the others take the minimum-norm
+    solution of the remaining equations. The result is accepted if it meets the
+    equality and the bounds within ``tol`` and its energy is no higher than that of
+    ``u`` (so it is the optimum to the accuracy of ``u``); otherwise ``None``.
+    """
+    at_lo = np.abs(u - lo) <= tol
+    at_hi = (np.abs(u - hi) <= tol) & ~at_lo
+    free = ~(at_lo | at_hi)
+    x = np.where(at_lo, lo, np.where(at_hi, hi, 0.0))
+    rhs = v - B @ x
+    if free.any():
+        Bf = B[:, free]
+        x[free] = np.linalg.pinv(Bf) @ rhs
+    if np.abs(B @ x - v).max() > tol or (x < lo - tol).any() or (x > hi + tol).any():
+        return None
+    if x @ x > u @ u + tol * max(1.0, float(np.abs(u).sum())):
+        return None
+    return np.clip(x, lo, hi)
+
+
+def hover_point(B: np.ndarray, v: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                tol: float) -> np.ndarray | None:
+    """min 1/2 T'T s.t. B T = v, lo <= T <= hi, via qpsolvers + clarabel, polished.
+
+    Parameters
+    ----------
+    B : (m, 8) effectiveness rows (any subset of thrust, roll, pitch, yaw).
+    v : (m,) requested wrench.
+    lo, hi : (8,) bounds (N); equal bounds fix a motor (failed: 0, 0).
+    tol : absolute tolerance (N) for active bounds and the equality.
+
+    Returns
+    -------
+    The solution (8,) in N, or ``None`` if the problem is infeasible.
+    """
+    fixed = hi - lo <= tol
+    free = ~fixed
+    x = lo.copy()
+    if free.any():
+        sol = _qpsolvers_solve(np.eye(int(free.sum())), np.zeros(int(free.sum())), B[:, free],
+                               v - B[:, fixed] @ lo[fixed], lo[free], hi[free], "clarabel")
+        if sol is None:
+            return None
+        x[free] = sol
+    elif np.abs(B @ x - v).max() > tol:
+        return None
+    if np.abs(B @ x - v).max() > 1e3 * tol:  # clarabel returned an inaccurate point
+        return None
+    polished = polish(B, v, lo, hi, x, tol)
+    return polished if polished is not None else np.clip(x, lo, hi)
+
+
+def linear_range(c: np.ndarray, B: np.ndarray, v: np.ndarray, lo: np.ndarray,
+                 hi: np.ndarray) -> tuple[float, float] | None:
+    """[min c'T, max c'T] over lo <= T <= hi, B T = v (two LPs); ``None`` if infeasible."""
+    from scipy.optimize import linprog
+
+    bounds = list(zip(lo, hi))
+    out = []
+    for sign in (1.0, -1.0):
+        res = linprog(sign * c, A_eq=B, b_eq=v, bounds=bounds, method="highs")
+        if res.status != 0:
+            return None
+        out.append(sign * res.fun)
+    return out[0], out[1]
+
+
+class QPSolver:
+    """Online constrained allocation for one fault set.
+
+    Parameters
+    ----------
+    B : (4, 8) effectiveness matrix (failed columns zero).
+    lo, hi : (8,) thrust bounds (N); motors with ``hi <= lo`` are fixed at ``lo``.
+    scale : (4,) wrench units per newton of rotor thrust (thrust 1, roll/pitch L, yaw
+        Kt/(Kf S)); the prioritised fallback measures wrench errors in ``v / scale``.
+    solver : one of :data:`SOLVERS`.
+    """
+
+    def __init__(self, B: np.ndarray, lo: np.ndarray, hi: np.ndarray, scale: np.ndarray,
+                 solver: str = DEFAULT_SOLVER) -> None:
+        if solver not in SOLVERS:
+            raise AllocationError(f"unknown QP solver {solver!r}; choose one of {', '.join(SOLVERS)}")
+        self.solver = solver
+        self._n_motors = B.shape[1]
+        self._idx = np.flatnonzero(hi - lo > 0)
+        self._fixed_thrust = B @ np.where(hi - lo > 0, 0.0, lo)
+        self._lo = np.ascontiguousarray(lo[self._idx], dtype=float)
+        self._hi = np.ascontiguousarray(hi[self._idx], dtype=float)
+        self._B = np.ascontiguousarray(B[:, self._idx], dtype=float)
+        self._Bs = self._B / scale[:, None]
+        self._scale = scale
+        self._u_fixed = np.where(hi - lo > 0, 0.0, lo)
+        n = self._idx.size
+        self._n = n
+        self._H = np.eye(n)
+        self._f = np.zeros(n)
+        # daqp: simple bounds first, then the equality rows
+        self._sense4 = np.zeros(n + 4, dtype=c_int)
+        self._sense4[n:] = _DAQP_EQ
+        self._bu = np.empty(n + 4)
+        self._bl = np.empty(n + 4)
+        self._bu[:n] = self._hi
+        self._bl[:n] = self._lo
+        self._bu[n:] = self._bl[n:] = 0.0
+        self._all_healthy = n == self._n_motors
+        self._has_fixed_thrust = bool(np.any(self._fixed_thrust != 0.0))
+        if solver == "daqp" and n > 0:
+            import daqp
+
+            self._daqp = daqp.Model()  # workspace reused by every call
+            self._daqp.setup(self._H, self._f, self._B, self._bu, self._bl, self._sense4)
+        # quadprog: C' x >= b with the equalities first
+        self._qp_C = np.hstack([self._B.T, np.eye(n), -np.eye(n)])
+        self._qp_b = np.concatenate([np.zeros(4), self._lo, -self._hi])
+        # prioritised fallback: stage Hessians (a little energy keeps them definite)
+        self._band = 1e-9 * max(1.0, float(np.max(self._hi, initial=1.0)))
+        self._thrust_range = (float(self._Bs[0] @ self._lo), float(self._Bs[0] @ self._hi))
+        self._H_rp = self._Bs[1:3].T @ self._Bs[1:3] + 1e-9 * np.eye(n)
+        self._H_y = np.outer(self._Bs[3], self._Bs[3]) + 1e-9 * np.eye(n)
+
+    # ----- minimum energy, exact wrench -------------------------------------------
+    def min_energy(self, v: np.ndarray) -> np.ndarray | None:
+        """min 1/2 T'T s.t. B T = v, bounds; the (8,) thrusts, or ``None`` if infeasible."""
+        if self._n == 0:
+            return None
+        w = v - self._fixed_thrust if self._has_fixed_thrust else v
+        if self.solver == "daqp":
+            bu, bl = self._bu, self._bl
+            bu[self._n:] = w
+            bl[self._n:] = w
+            self._daqp.update(bupper=bu, blower=bl)
+            x, _, flag, _ = self._daqp.solve()
+            if flag <= 0:
+                return None
+        else:
+            x = self._solve_eq(np.asarray(w, dtype=float))
+            if x is None or np.abs(self._B @ x - w).max() > 1e-6 * max(1.0, float(np.abs(w).max())):
+                return None
+        if self._all_healthy:
+            return x
+        u = self._u_fixed.copy()
+        u[self._idx] = x
+        return u
+
+    def _solve_eq(self, w: np.ndarray) -> np.ndarray | None:
+        if self.solver == "quadprog":
+            import quadprog
+
+            self._qp_b[:4] = w
+            try:
+                return quadprog.solve_qp(self._H, self._f, self._qp_C, self._qp_b, 4)[0]
+            except ValueError:  # "constraints are inconsistent, no solution"
+                return None
+        name = self.solver.split(":", 1)[-1]
+        return _qpsolvers_solve(self._H, self._f, self._B, w, self._lo, self._hi, name)
+
+    # ----- prioritised fallback ----------------------------------------------------
+    def prioritised(self, v: np.ndarray) -> np.ndarray:
+        """Best-effort thrusts (8,) for any request: thrust > roll/pitch > yaw > energy.
+
+        Stage 1 matches the thrust as closely as the bounds allow (closed form); stage 2
+        minimises the roll/pitch error keeping that thrust; stage 3 minimises the yaw
+        error keeping both; stage 4 takes the minimum-energy thrusts that keep all
+        three. Errors are measured in ``v / scale`` (newtons of rotor thrust). Each
+        stage holds the earlier results within a band of 1e-9 of the largest bound, so
+        every stage is feasible. Where ``v`` is attainable the result meets it (to the
+        band) with minimum energy.
+        """
+        u = self._u_fixed.copy()
+        if self._n == 0:
+            return u
+        w = (np.asarray(v, dtype=float) - self._fixed_thrust) / self._scale
+        Bs = self._Bs
+        t_star = min(max(w[0], self._thrust_range[0]), self._thrust_range[1])
+        x = self._stage(self._H_rp, -Bs[1:3].T @ w[1:3], Bs[:1], np.array([t_star]))
+        keep = np.array([t_star, *(Bs[1:3] @ x)])
+        x = self._stage(self._H_y, -Bs[3] * w[3], Bs[:3], keep)
+        keep = np.append(keep, Bs[3] @ x)
+        x = self._stage(self._H, self._f, Bs, keep)
+        u[self._idx] = np.clip(x, self._lo, self._hi)
+        return u
+
+    def _stage(self, H: np.ndarray, f: np.ndarray, A: np.ndarray, a: np.ndarray) -> np.ndarray:
+        """min 1/2 x'Hx + f'x s.t. |A x - a| <= band, bounds (daqp)."""
+        import daqp
+
+        n = self._n
+        bu = np.concatenate([self._hi, a + self._band])
+        bl = np.concatenate([self._lo, a - self._band])
+        sense = np.zeros(n + A.shape[0], dtype=c_int)
+        for widen in (0.0, 1e3, 1e6):  # the band may be tighter than daqp's tolerance
+            bu[n:] = a + self._band * (1.0 + widen)
+            bl[n:] = a - self._band * (1.0 + widen)
+            x, _, flag, _ = daqp.solve(H, f, A, bu, bl, sense)
+            if flag > 0:
+                return x
+        raise AllocationError(f"prioritised allocation failed (daqp exit flag {flag})")

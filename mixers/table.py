@@ -1,0 +1,422 @@
+"""The offline mixer table: one entry per set of failed motors (section III.B).
+
+For every fault set the builder solves the paper's hover problem (18),
+
+    min 1/2 T'T  s.t.  B T = [m g, 0, 0, 0],  lo <= T <= hi,
+
+measures the control authority around hover (:mod:`mixers.controllability`), gives the
+set a status, and for sets that can be flown stores a runtime law, the local affine
+map from wrench to rotor thrusts around a hover point:
+
+    T(v) = u0 + M (v - v0)
+
+- ``controllable``: the hover wrench is interior to the 4-DOF attainable set (ACAI > 0).
+  ``u0`` is the hover solution, M (8x4) is the minimum-norm inverse of B on the motors
+  that are not at a bound at u0 (the QP's local solution).
+- ``yaw_sacrificed``: no 4-DOF authority, but [m g, 0, 0] is interior to the attainable
+  set of thrust, roll and pitch. ``u0`` meets those three with the yaw torque closest
+  to zero (then minimum energy); M (8x3) maps thrust, roll and pitch; the extra
+  ``yaw_direction_n`` (T per N m of yaw, in the null space of those three rows) lets the
+  runtime allocator get as close to the requested yaw as the bounds allow.
+- ``equilibrium_only``: hover is feasible but neither of the above; no law.
+- ``uncontrollable``: none of the above; no law.
+
+The table is stored as JSON with sorted keys and 12 significant digits, so building
+it twice gives identical bytes; its metadata names the airframe and its content hash,
+and :func:`load_table` refuses a table built for another airframe.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import re
+from collections import Counter
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+from functools import lru_cache
+from importlib import metadata as importlib_metadata
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from mixers.airframe import N_MOTORS, Airframe
+from mixers.controllability import acai
+from mixers.errors import MixersError, TableError
+from mixers.faultset import all_fault_sets, fault_set_key, validate_fault_set
+from mixers.problem import AllocationProblem
+from mixers.qp import hover_point, linear_range
+
+log = logging.getLogger(__name__)
+
+STATUSES = ("controllable", "yaw_sacrificed", "equilibrium_only", "uncontrollable")
+FORMAT = "octo-ftc mixer table"
+FORMAT_VERSION = 1
+#: Thrust tolerance (active bounds, equality) relative to the nominal hover thrust.
+THRUST_TOL = 1e-9
+#: ACAI threshold for "interior", relative to the nominal hover thrust.
+ACAI_TOL = 1e-6
+_SIG_DIGITS = 12
+
+
+@dataclass(frozen=True)
+class MixerLaw:
+    """Local affine allocation T(v) = u0_n + M (v - v0) around a hover point.
+
+    Attributes
+    ----------
+    u0_n : (8,) rotor thrusts at the hover point (N).
+    v0 : (4,) wrench B u0_n [N, N m, N m, N m]; its yaw may be non-zero for
+        ``yaw_sacrificed`` sets whose zero-yaw hover is infeasible.
+    M : (8, 4) for ``controllable`` sets, (8, 3) for ``yaw_sacrificed`` sets (columns
+        thrust, roll, pitch): rotor thrust per unit of wrench (N/N, N/(N m)).
+    yaw_direction_n : (8,) or None: for ``yaw_sacrificed`` sets, the thrust change per
+        N m of yaw that leaves thrust, roll and pitch unchanged (zero if none exists).
+    """
+
+    u0_n: np.ndarray
+    v0: np.ndarray
+    M: np.ndarray
+    yaw_direction_n: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class TableEntry:
+    """One fault set of the table.
+
+    Attributes
+    ----------
+    failed : sorted failed motors (1-based).
+    status : one of :data:`STATUSES`.
+    hover_thrust_n : (8,) minimum-energy solution of B T = [m g, 0, 0, 0] within the
+        bounds, whatever the status; ``None`` where that problem has no solution.
+    hover_thrust_ratio : the same divided by the nominal hover thrust, or ``None``.
+    acai : available control authority index of the hover wrench (4-DOF), in newtons
+        of rotor thrust (wrench scaled by [1, L, L, Kt/(Kf S)]); > 0 means full authority.
+    acai_3dof : the same for thrust, roll and pitch only.
+    law : the runtime law for ``controllable`` and ``yaw_sacrificed`` sets, else ``None``.
+    """
+
+    failed: tuple[int, ...]
+    status: str
+    hover_thrust_n: np.ndarray | None
+    hover_thrust_ratio: np.ndarray | None
+    acai: float
+    acai_3dof: float
+    law: MixerLaw | None
+
+    @property
+    def key(self) -> str:
+        """Canonical text form of the fault set, e.g. ``"2,6"`` (``""`` for none)."""
+        return fault_set_key(self.failed)
+
+    def summary(self) -> dict:
+        """The JSON object of ``ftc mixers show --json`` (DESIGN.md section 3)."""
+        ratio = None if self.hover_thrust_ratio is None else [float(x) for x in self.hover_thrust_ratio]
+        return {"failed": list(self.failed), "status": self.status,
+                "hover_thrust_ratio": ratio, "acai": float(self.acai)}
+
+
+def _readonly(a: np.ndarray) -> np.ndarray:
+    a = np.array(a, dtype=float)
+    a.setflags(write=False)
+    return a
+
+
+def _mixing_matrix(B: np.ndarray, cols: np.ndarray) -> np.ndarray | None:
+    """min-norm inverse of B restricted to the motors ``cols``, as an (8, m) matrix."""
+    Bc = B[:, cols]
+    if np.linalg.matrix_rank(Bc) < B.shape[0]:
+        return None
+    M = np.zeros((N_MOTORS, B.shape[0]))
+    M[cols] = np.linalg.pinv(Bc)
+    return M
+
+
+def _free_motors(p: AllocationProblem, u: np.ndarray, tol: float) -> np.ndarray:
+    return p.healthy & (u > p.lo + tol) & (u < p.hi - tol)
+
+
+def _controllable_law(p: AllocationProblem, u0: np.ndarray, tol: float) -> MixerLaw:
+    M = _mixing_matrix(p.B, _free_motors(p, u0, tol))
+    if M is None:  # degenerate active set at hover: use every healthy motor
+        M = _mixing_matrix(p.B, p.healthy)
+    return MixerLaw(_readonly(u0), _readonly(p.B @ u0), _readonly(M))
+
+
+def _yaw_sacrificed_law(p: AllocationProblem, tol: float) -> MixerLaw:
+    B3, hover3 = p.B[:3], p.hover[:3]
+    yaw_range = linear_range(p.B[3], B3, hover3, p.lo, p.hi)
+    if yaw_range is None:
+        raise TableError(f"fault set {list(p.failed)}: no hover of thrust, roll and pitch")
+    y_lo, y_hi = yaw_range
+    y_star = min(max(0.0, y_lo), y_hi)
+    u0 = None
+    span = max(y_hi - y_lo, 0.0)
+    for inward in (0.0, 1e-9, 1e-6):  # an extreme yaw may need a hair of slack for the solver
+        y = min(max(y_star, y_lo + inward * span), y_hi - inward * span)
+        u0 = hover_point(p.B, np.array([*hover3, y]), p.lo, p.hi, tol)
+        if u0 is not None:
+            break
+    if u0 is None:
+        raise TableError(f"fault set {list(p.failed)}: hover point with yaw {y_star} not found")
+    free = _free_motors(p, u0, tol)
+    M4 = _mixing_matrix(p.B, free)
+    if M4 is not None:
+        M3, yaw_dir = M4[:, :3], M4[:, 3]
+    else:
+        M3 = _mixing_matrix(B3, free)
+        if M3 is None:
+            M3 = _mixing_matrix(B3, p.healthy)
+        M4h = _mixing_matrix(p.B, p.healthy)
+        yaw_dir = M4h[:, 3] if M4h is not None else np.zeros(N_MOTORS)
+    return MixerLaw(_readonly(u0), _readonly(p.B @ u0), _readonly(M3), _readonly(yaw_dir))
+
+
+def build_entry(airframe: Airframe, failed: Iterable[int]) -> TableEntry:
+    """Solve, analyse and classify one fault set (see the module docstring)."""
+    p = AllocationProblem.of(airframe, failed)
+    F = airframe.hover_thrust_n
+    tol = THRUST_TOL * F
+    hover = hover_point(p.B, p.hover, p.lo, p.hi, tol)
+    Bs = p.B / p.scale[:, None]
+    Gs = p.hover / p.scale
+    a4 = acai(Bs, p.lo, p.hi, Gs)
+    a3 = acai(Bs[:3], p.lo, p.hi, Gs[:3])
+    law = None
+    if a4 > ACAI_TOL * F and hover is not None:
+        status = "controllable"
+        law = _controllable_law(p, hover, tol)
+    elif a3 > ACAI_TOL * F:
+        status = "yaw_sacrificed"
+        law = _yaw_sacrificed_law(p, tol)
+    elif hover is not None:
+        status = "equilibrium_only"
+    else:
+        status = "uncontrollable"
+    return TableEntry(
+        failed=p.failed, status=status,
+        hover_thrust_n=None if hover is None else _readonly(hover),
+        hover_thrust_ratio=None if hover is None else _readonly(hover / F),
+        acai=float(a4), acai_3dof=float(a3), law=law,
+    )
+
+
+def _package_version() -> str:
+    try:
+        return importlib_metadata.version("octo-ftc")
+    except importlib_metadata.PackageNotFoundError:
+        return "unknown"
+
+
+class MixerTable:
+    """The table of one airframe: entries by fault set, plus its metadata.
+
+    Build with :func:`build_table`, read with :func:`load_table` / :func:`default_table`.
+    """
+
+    def __init__(self, airframe_name: str, airframe_hash: str, entries: Iterable[TableEntry],
+                 metadata: dict) -> None:
+        self.airframe_name = airframe_name
+        self.airframe_hash = airframe_hash
+        self.metadata = metadata
+        self._entries = {frozenset(e.failed): e for e in entries}
+
+    def entry(self, failed: Iterable[int]) -> TableEntry:
+        """The entry of a fault set (any iterable of 1-based motor numbers).
+
+        Raises
+        ------
+        FaultSetError if a motor number is invalid; TableError if the set is not in
+        the table (it was built with a smaller ``max_failed``).
+        """
+        fs = validate_fault_set(failed)
+        try:
+            return self._entries[fs]
+        except KeyError:
+            raise TableError(
+                f"fault set {sorted(fs)} is not in the table of {self.airframe_name!r} "
+                f"(built for up to {self.metadata.get('max_failed')} failed motors; "
+                "rebuild with `ftc mixers build --max-failed 7`)"
+            ) from None
+
+    def __contains__(self, failed: Iterable[int]) -> bool:
+        return frozenset(failed) in self._entries
+
+    def __iter__(self) -> Iterator[TableEntry]:
+        return iter(sorted(self._entries.values(), key=lambda e: (len(e.failed), e.failed)))
+
+    def __len__(self) -> int:
+        return len(self._entries)
+
+    def counts(self) -> dict[str, int]:
+        """Number of entries per status (every status present, possibly 0)."""
+        c = Counter(e.status for e in self._entries.values())
+        return {s: c.get(s, 0) for s in STATUSES}
+
+    def check_airframe(self, airframe: Airframe) -> None:
+        """Raise :class:`TableError` unless this table was built for ``airframe``."""
+        if airframe.content_hash != self.airframe_hash:
+            raise TableError(
+                f"mixer table was built for airframe {self.airframe_name!r} "
+                f"(hash {self.airframe_hash[:12]}), not for {airframe.name!r} "
+                f"(hash {airframe.content_hash[:12]}); rebuild it with "
+                f"`ftc mixers build --airframe {airframe.name}`"
+            )
+
+    # ----- serialisation ------------------------------------------------------
+    def to_json(self) -> str:
+        """Deterministic JSON text (sorted keys, 12 significant digits, no timestamp)."""
+        doc = {"metadata": self.metadata, "entries": [_entry_to_dict(e) for e in self]}
+        text = json.dumps(doc, sort_keys=True, indent=1, allow_nan=False)
+        return _NUMBER_LIST.sub(lambda m: "[" + " ".join(m.group(1).split()) + "]", text) + "\n"
+
+    def save(self, path: str | Path) -> None:
+        """Write :meth:`to_json` to ``path``."""
+        Path(path).write_text(self.to_json(), encoding="utf-8")
+
+
+_NUMBER_LIST = re.compile(r"\[((?:\s*(?:-?[0-9][0-9.eE+-]*|null),?)+\s*)\]")
+
+
+def _num(x: float, scale: float = 1.0) -> float:
+    x = float(x)
+    if abs(x) < 1e-11 * scale:
+        return 0.0
+    return float(f"{x:.{_SIG_DIGITS}g}")
+
+
+def _vec(a: np.ndarray | None) -> list | None:
+    if a is None:
+        return None
+    scale = max(1.0, float(np.abs(a).max(initial=0.0)))
+    return [_num(x, scale) for x in np.ravel(a)]
+
+
+def _mat(a: np.ndarray) -> list:
+    scale = max(1.0, float(np.abs(a).max(initial=0.0)))
+    return [[_num(x, scale) for x in row] for row in a]
+
+
+def _entry_to_dict(e: TableEntry) -> dict:
+    law = None
+    if e.law is not None:
+        law = {"u0_n": _vec(e.law.u0_n), "v0": _vec(e.law.v0), "M": _mat(e.law.M),
+               "yaw_direction_n": _vec(e.law.yaw_direction_n)}
+    return {"failed": list(e.failed), "status": e.status, "acai": _num(e.acai),
+            "acai_3dof": _num(e.acai_3dof), "hover_thrust_n": _vec(e.hover_thrust_n),
+            "hover_thrust_ratio": _vec(e.hover_thrust_ratio), "law": law}
+
+
+def _entry_from_dict(d: dict) -> TableEntry:
+    def arr(x, shape=None):
+        if x is None:
+            return None
+        a = _readonly(x)
+        if shape is not None and a.shape != shape:
+            raise TableError(f"table entry {d.get('failed')}: array of shape {a.shape}, expected {shape}")
+        return a
+
+    failed = tuple(sorted(validate_fault_set(d["failed"])))
+    status = d["status"]
+    if status not in STATUSES:
+        raise TableError(f"table entry {list(failed)}: unknown status {status!r}")
+    law = None
+    if d["law"] is not None:
+        ld = d["law"]
+        ncols = 4 if status == "controllable" else 3
+        law = MixerLaw(arr(ld["u0_n"], (N_MOTORS,)), arr(ld["v0"], (4,)),
+                       arr(ld["M"], (N_MOTORS, ncols)), arr(ld.get("yaw_direction_n"), None))
+    elif status in ("controllable", "yaw_sacrificed"):
+        raise TableError(f"table entry {list(failed)}: status {status} but no law")
+    return TableEntry(failed, status, arr(d["hover_thrust_n"], (N_MOTORS,)),
+                      arr(d["hover_thrust_ratio"], (N_MOTORS,)), float(d["acai"]),
+                      float(d["acai_3dof"]), law)
+
+
+def build_table(airframe: Airframe, max_failed: int = 4) -> MixerTable:
+    """Build the table of every fault set of 0..``max_failed`` motors (163 sets for 4)."""
+    entries = [build_entry(airframe, fs) for fs in all_fault_sets(max_failed)]
+    meta = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "airframe": {"name": airframe.name, "content_hash": airframe.content_hash},
+        "bounds": {"min_thrust_n": _num(airframe.min_thrust_n),
+                   "max_thrust_n": _num(airframe.max_thrust_n),
+                   "hover_thrust_n": _num(airframe.hover_thrust_n),
+                   "failed_thrust_n": 0.0},
+        "max_failed": max_failed,
+        "solver": {"hover": "qpsolvers + clarabel, polished on the active set",
+                   "yaw_range": "scipy linprog (highs)",
+                   "acai": "zonotope facets (Du et al., JGCD 2015)"},
+        "tolerances": {"thrust_rel": THRUST_TOL, "acai_rel": ACAI_TOL},
+        "units": {"thrust": "N, isolated rotor thrust T_i = Kf S omega_i^2",
+                  "wrench": "[thrust N, roll N m, pitch N m, yaw N m]",
+                  "acai": "N: wrench scaled by [1, L, L, Kt/(Kf S)]",
+                  "hover_thrust_ratio": "T_i / bounds.hover_thrust_n"},
+        "package_version": _package_version(),
+    }
+    return MixerTable(airframe.name, airframe.content_hash, entries, meta)
+
+
+def parse_table(text: str, source: str = "<text>", airframe: Airframe | None = None) -> MixerTable:
+    """Read a table from its JSON text; see :func:`load_table`."""
+    try:
+        doc = json.loads(text)
+        meta = doc["metadata"]
+        if meta.get("format") != FORMAT or meta.get("format_version") != FORMAT_VERSION:
+            raise TableError(f"{source} is not an octo-ftc mixer table (format "
+                             f"{meta.get('format')!r} version {meta.get('format_version')!r})")
+        entries = [_entry_from_dict(d) for d in doc["entries"]]
+        table = MixerTable(meta["airframe"]["name"], meta["airframe"]["content_hash"], entries, meta)
+    except TableError:
+        raise
+    except (ValueError, KeyError, TypeError, MixersError) as err:
+        raise TableError(f"cannot read mixer table {source}: {type(err).__name__}: {err}") from None
+    if airframe is not None:
+        table.check_airframe(airframe)
+    return table
+
+
+def load_table(path: str | Path, airframe: Airframe | None = None) -> MixerTable:
+    """Load a table written by :meth:`MixerTable.save` / ``ftc mixers build``.
+
+    Raises
+    ------
+    TableError
+        If the file is missing or malformed, or ``airframe`` is given and the table
+        was built for another airframe (content hash mismatch).
+    """
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except OSError as err:
+        raise TableError(f"cannot read mixer table {path}: {err.strerror}") from None
+    return parse_table(text, str(path), airframe)
+
+
+def shipped_table_text(name: str) -> str | None:
+    """Text of the table shipped as ``mixers/data/<name>.json``, or ``None``."""
+    res = resources.files("mixers") / "data" / f"{name}.json"
+    return res.read_text(encoding="utf-8") if res.is_file() else None
+
+
+@lru_cache(maxsize=8)
+def _default_table(airframe: Airframe) -> MixerTable:
+    text = shipped_table_text(airframe.name)
+    if text is not None:
+        table = parse_table(text, f"mixers/data/{airframe.name}.json")
+        if table.airframe_hash == airframe.content_hash:
+            return table
+        log.warning("shipped mixer table of %r was built for other airframe parameters; "
+                    "building the table in memory", airframe.name)
+    return build_table(airframe)
+
+
+def default_table(airframe: Airframe) -> MixerTable:
+    """The shipped table of ``airframe`` (hash checked), or one built in memory.
+
+    A table is built (about a second) when none is shipped for this airframe name or
+    the shipped one was built for different parameters. Results are cached.
+    """
+    return _default_table(airframe)
