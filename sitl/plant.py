@@ -20,10 +20,10 @@ from pydantic import BaseModel, ConfigDict, Field
 from mixers.airframe import Airframe, load_airframe
 from mixers.effectiveness import moment_signs
 from sitl import physics as ph
+from sitl import sensors as sn
 from sitl.errors import PlantError
 
 FAULT_KINDS = ("ok", "off", "stuck", "partial", "prop_loss")
-RAD_S_TO_RPM = 60.0 / (2.0 * math.pi)
 NonNeg = Annotated[float, Field(ge=0)]
 Positive = Annotated[float, Field(gt=0)]
 
@@ -99,10 +99,6 @@ class TrueState:
     on_ground: bool
 
 
-def _wrap_pi(a: float) -> float:
-    return float((a + math.pi) % (2.0 * math.pi) - math.pi)
-
-
 class Plant:
     """A coaxial octorotor resting on the ground at t = 0.
 
@@ -173,6 +169,14 @@ class Plant:
         self._gust_step_ns = max(1, round(cfg.gust_update_s * 1e9))
         self._next_gust_ns = self._gust_step_ns
         self._frame: SensorFrame | None = None
+        self._noise = np.zeros(sn.N_NOISE)
+        self._readings = np.zeros(sn.N_READINGS)
+        levels = np.zeros(sn.N_LEVELS)
+        levels[[sn.S_GYRO, sn.S_ATT, sn.S_POS, sn.S_VEL, sn.S_ACC, sn.S_BARO, sn.S_RPM, sn.S_CUR]] = [
+            cfg.gyro_noise_rad_s, cfg.attitude_noise_rad, cfg.position_noise_m, cfg.velocity_noise_m_s,
+            cfg.accel_noise_m_s2, cfg.baro_noise_m, cfg.rpm_noise_rpm, cfg.current_noise_a]
+        levels[sn.S_KQ] = cfg.motor_torque_constant_nm_a
+        self._levels = levels
         self._speed_per_sqrt_c = math.sqrt(af.max_thrust_n / af.thrust_coefficient)
 
     # ----- commands and time ---------------------------------------------------
@@ -221,8 +225,8 @@ class Plant:
         c = np.asarray(controls, dtype=float).reshape(-1)
         if c.shape != (ph.N_MOTORS,):
             raise PlantError(f"a command needs {ph.N_MOTORS} values, got {c.size}")
-        c = np.clip(np.nan_to_num(c, nan=0.0), 0.0, 1.0)
-        self._controls[:] = c
+        np.clip(c, 0.0, 1.0, out=self._controls)
+        self._controls[np.isnan(self._controls)] = 0.0
         self._update_motor_targets()
 
     def _update_motor_targets(self) -> None:
@@ -429,31 +433,15 @@ class Plant:
         """The sensor readings at :attr:`t_s`: one noise draw per time instant."""
         if self._frame is not None:
             return self._frame
-        cfg = self.config
-        x = self._x
-        n = self._noise_rng.standard_normal(32) if cfg.noise else np.zeros(32)
-        roll, pitch, yaw = ph.quat_to_euler(x[6:10])
-        rates = x[10:13] + cfg.gyro_noise_rad_s * n[0:3]
-        d = self._buf
-        ph.derivative(x, self._mot, self._geo, self._prm, self._wind + self._gust, self._grounded, d)
-        specific_force = ph.rotation_matrix(x[6:10]).T @ (d[3:6] - np.array([0.0, 0.0, self._prm[ph.P_G]]))
-        omega = x[13:21]
-        gain = self._mot[8:16]
-        motor_torque = gain * self._prm[ph.P_KT] * omega**2 + self._prm[ph.P_JR] * d[13:21]
-        motor_torque[self._mot[16:24] == ph.MODE_FREEWHEEL] = 0.0
-        current = np.maximum(motor_torque, 0.0) / cfg.motor_torque_constant_nm_a
-        att = cfg.attitude_noise_rad * n[3:6]
+        if self.config.noise:
+            self._noise_rng.standard_normal(out=self._noise)
+        out = self._readings
+        sn.sensor_readings(self._x, self._mot, self._geo, self._prm, self._wind + self._gust, self._grounded,
+                           self._noise, self._levels, self._buf, out)
         self._frame = SensorFrame(
-            t_s=self._t,
-            roll_rad=_wrap_pi(roll + att[0]), pitch_rad=float(pitch + att[1]), yaw_rad=_wrap_pi(yaw + att[2]),
-            p_rad_s=float(rates[0]), q_rad_s=float(rates[1]), r_rad_s=float(rates[2]),
-            pos_ned_m=x[0:3] + cfg.position_noise_m * n[6:9],
-            vel_ned_m_s=x[3:6] + cfg.velocity_noise_m_s * n[9:12],
-            accel_body_m_s2=specific_force + cfg.accel_noise_m_s2 * n[12:15],
-            gyro_rad_s=rates,
-            rpm=np.maximum(omega * RAD_S_TO_RPM + cfg.rpm_noise_rpm * n[15:23], 0.0),
-            current_a=np.maximum(current + cfg.current_noise_a * n[23:31], 0.0),
-            voltage_v=cfg.battery_voltage_v,
-            pressure_alt_m=float(-x[2] + cfg.baro_noise_m * n[31]),
-        )
+            t_s=self._t, roll_rad=float(out[0]), pitch_rad=float(out[1]), yaw_rad=float(out[2]),
+            p_rad_s=float(out[3]), q_rad_s=float(out[4]), r_rad_s=float(out[5]),
+            pos_ned_m=out[6:9].copy(), vel_ned_m_s=out[9:12].copy(), accel_body_m_s2=out[12:15].copy(),
+            gyro_rad_s=out[3:6].copy(), rpm=out[15:23].copy(), current_a=out[23:31].copy(),
+            voltage_v=self.config.battery_voltage_v, pressure_alt_m=float(out[31]))
         return self._frame

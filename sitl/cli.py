@@ -1,0 +1,136 @@
+"""``ftc sitl``: the simulated vehicle as a MAVLink endpoint on UDP.
+
+Also runnable alone: ``python -m sitl.cli [options]`` (the benchmark and tests do that).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+from collections.abc import Sequence
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--listen", default="udpin:127.0.0.1:14560",
+                        help="address to bind, udpin:HOST:PORT (port 0: any free port; the bound "
+                        "address is printed on stderr) [%(default)s]")
+    mode = parser.add_mutually_exclusive_group()
+    mode.add_argument("--lockstep", dest="lockstep", action="store_true",
+                      help="advance one control period per motor command received")
+    mode.add_argument("--realtime", dest="lockstep", action="store_false",
+                      help="follow the wall clock (the default)")
+    parser.set_defaults(lockstep=False)
+    parser.add_argument("--scenario", help="scenario TOML (name or path): airframe, seed, faults at "
+                        "exact simulated times, [sitl] settings")
+    parser.add_argument("--airframe", help="airframe name or TOML path (default: the scenario's, "
+                        "else coax_octo_paper)")
+    parser.add_argument("--log-dir", help="write truth.jsonl and state.csv (100 Hz) here")
+    parser.add_argument("--seed", type=int, help="noise seed (default: the scenario's, else 1)")
+    parser.add_argument("--esc-telemetry-hz", type=float,
+                        help="ESC_STATUS rate, 0 = no rpm telemetry (default: the scenario's, else 100)")
+    parser.add_argument("--attitude-hz", type=float,
+                        help="ATTITUDE rate (default: every control period)")
+    parser.add_argument("--position-hz", type=float, default=50.0, help="LOCAL_POSITION_NED rate [%(default)s]")
+    parser.add_argument("--imu-hz", type=float, default=50.0, help="HIGHRES_IMU rate [%(default)s]")
+    parser.add_argument("--control-period", type=float,
+                        help="simulated seconds per lockstep command (default: the scenario's, else 0.005)")
+    parser.add_argument("--command-timeout", type=float, default=0.5,
+                        help="realtime ESC failsafe: stop the motors after this long without a "
+                        "motor command (s) [%(default)s]")
+    parser.add_argument("--peer-timeout", type=float, default=5.0,
+                        help="stop sending to a peer silent this long (wall s) [%(default)s]")
+    parser.add_argument("--no-noise", action="store_true", help="turn sensor noise off")
+    parser.add_argument("--no-inject", action="store_true",
+                        help="refuse MAV_CMD_INJECT_FAILURE (DENIED); parameter SITL_INJECT_EN")
+    parser.add_argument("--stop-at", type=float, metavar="SIM_S",
+                        help="exit once simulated time reaches SIM_S (default: run until SIGINT/SIGTERM)")
+    parser.add_argument("--json", action="store_true", help="print the exit summary as JSON on stdout")
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "sitl", help="simulated coaxial octorotor speaking MAVLink over UDP",
+        description="Run the SITL plant as a MAVLink vehicle (system 1, component 1). "
+        "Exit code 1 if the vehicle crashed, 2 on bad input.")
+    add_arguments(parser)
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    import socket
+
+    from mixers.errors import MixersError
+    from sitl.endpoint import VehicleEndpoint, parse_address
+    from sitl.errors import SitlError
+    from sitl.plant import Plant, PlantConfig
+    from sitl.scenario import load_scenario
+    from sitl.truth import RunLogs
+
+    try:
+        scenario = load_scenario(args.scenario) if args.scenario else None
+        host, port = parse_address(args.listen)
+        config = scenario.plant_config() if scenario else PlantConfig()
+        if args.no_noise:
+            config = config.model_copy(update={"noise": False})
+        airframe = args.airframe or (scenario.airframe if scenario else "coax_octo_paper")
+        seed = args.seed if args.seed is not None else (scenario.seed if scenario else 1)
+        plant = Plant(airframe, config, seed=seed)
+    except (SitlError, MixersError, ValueError) as err:
+        print(f"ftc sitl: {err}", file=sys.stderr)
+        return 2
+    if scenario:
+        plant.schedule_scenario(scenario)
+    esc_hz = args.esc_telemetry_hz if args.esc_telemetry_hz is not None else (
+        scenario.sitl.esc_telemetry_hz if scenario else 100.0)
+    period = args.control_period or (scenario.sitl.control_period_s if scenario else 0.005)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        sock.bind((host, port))
+    except OSError as err:
+        print(f"ftc sitl: cannot listen on {host}:{port}: {err}", file=sys.stderr)
+        return 2
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+    logs = RunLogs(args.log_dir).attach(plant) if args.log_dir else None
+    endpoint = VehicleEndpoint(
+        plant, sock, lockstep=args.lockstep, control_period_s=period, attitude_hz=args.attitude_hz,
+        position_hz=args.position_hz, imu_hz=args.imu_hz, esc_hz=esc_hz,
+        command_timeout_s=args.command_timeout, peer_timeout_s=args.peer_timeout,
+        inject_enabled=not args.no_inject, logs=logs, stop_at_s=args.stop_at)
+    stop = {"flag": False}
+
+    def _stop(signum, frame):  # noqa: ARG001
+        stop["flag"] = True
+
+    old = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    bound = sock.getsockname()
+    print(f"ftc sitl: listening on udpin:{bound[0]}:{bound[1]} "
+          f"({'lockstep' if args.lockstep else 'realtime'}, seed {seed})", file=sys.stderr, flush=True)
+    try:
+        endpoint.serve(lambda: stop["flag"])
+    finally:
+        for s, handler in old.items():
+            signal.signal(s, handler)
+        summary = endpoint.summary()
+        if logs is not None:
+            logs.write({"kind": "sitl_stopped", **summary})
+            logs.close()
+        sock.close()
+    print("ftc sitl: stopped " + json.dumps(summary), file=sys.stderr, flush=True)
+    if args.json:
+        print(json.dumps(summary))
+    if plant.crashed:
+        print(f"ftc sitl: the vehicle crashed ({plant.crash_reason})", file=sys.stderr)
+        return 1
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m sitl.cli", description="octo-ftc SITL vehicle")
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

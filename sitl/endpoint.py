@@ -1,0 +1,537 @@
+"""The MAVLink vehicle endpoint of ``ftc sitl``: the plant behind a UDP socket.
+
+System 1, component 1, HEARTBEAT type MAV_TYPE_OCTOROTOR, MAVLink 2 (common dialect).
+Every peer heard from gets the streams (ATTITUDE, LOCAL_POSITION_NED, HIGHRES_IMU,
+ESC_STATUS), the 1 Hz heartbeat and answers to its requests; a peer silent for more than
+``peer_timeout_s`` of wall time is dropped. Motor commands are SET_ACTUATOR_CONTROL_TARGET
+(group 0) and HIL_ACTUATOR_CONTROLS. In lockstep each motor command advances the plant
+by one control period and then the messages that fell due are sent; in realtime the
+plant follows the wall clock and an ESC failsafe stops the motors when commands stop.
+
+Fault injection is MAV_CMD_INJECT_FAILURE (420), param1 = 101 (motor), param2 = type
+(0 ok, 1 off, 2 stuck, 4 = FAILURE_TYPE_WRONG used for a propeller loss, 5 slow =
+partial with param4 = remaining effectiveness), param3 = motor 1-8. octo-ftc
+extension: param5 > 0 asks for the fault at simulated time param5 + param6 (param6
+carries what float32 loses of the time); a time already past applies at once. Bad
+datagrams and messages for other systems are counted and dropped.
+"""
+
+from __future__ import annotations
+
+import math
+import socket
+import struct
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mav
+
+from sitl.esc_status import MSG_ID_ESC_STATUS, MAVLinkEscStatus
+from sitl.params import Param, ParamTable
+from sitl.plant import Plant
+from sitl.truth import RunLogs
+
+SYSTEM_ID = 1
+COMPONENT_ID = 1
+FAILURE_TYPE_PROP_LOSS = mav.FAILURE_TYPE_WRONG  # 4: spins, rpm healthy, no thrust
+FAILURE_TYPES = {
+    mav.FAILURE_TYPE_OK: "ok",
+    mav.FAILURE_TYPE_OFF: "off",
+    mav.FAILURE_TYPE_STUCK: "stuck",
+    FAILURE_TYPE_PROP_LOSS: "prop_loss",
+    mav.FAILURE_TYPE_SLOW: "partial",
+}
+STREAM_IDS = (mav.MAVLINK_MSG_ID_ATTITUDE, mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+              mav.MAVLINK_MSG_ID_HIGHRES_IMU, MSG_ID_ESC_STATUS)
+HIGHRES_FIELDS = 0b1_1010_0011_1111  # acc xyz, gyro xyz, abs_pressure, pressure_alt, temperature
+_RTT_WINDOW = 4096
+# fast path for motor commands: msg id -> (CRC_EXTRA, payload struct, index of controls[0])
+_FAST = {
+    mav.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET: (
+        mav.MAVLink_set_actuator_control_target_message.crc_extra, struct.Struct("<Q8fBBB"), 1),
+    mav.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS: (
+        mav.MAVLink_hil_actuator_controls_message.crc_extra, struct.Struct("<QQ16fB"), 2),
+}
+
+
+def parse_address(text: str) -> tuple[str, int]:
+    """``udpin:HOST:PORT`` / ``udpout:HOST:PORT`` / ``udp:HOST:PORT`` / ``HOST:PORT`` -> (host, port)."""
+    parts = text.split(":")
+    if parts[0] in ("udpin", "udpout", "udp"):
+        parts = parts[1:]
+    if len(parts) != 2 or not parts[1].isdigit() or not 0 <= int(parts[1]) <= 65535:
+        raise ValueError(f"cannot read address {text!r}; write it as udpin:127.0.0.1:14560")
+    return parts[0] or "127.0.0.1", int(parts[1])
+
+
+@dataclass
+class _Stream:
+    msg_id: int
+    interval_ns: int      # 0: off
+    default_ns: int
+    next_due_ns: int = 0
+
+
+def _hz_to_ns(hz: float) -> int:
+    return 0 if hz <= 0 else max(1, round(1e9 / hz))
+
+
+class VehicleEndpoint:
+    """Serve one :class:`Plant` over a bound UDP socket.
+
+    Parameters
+    ----------
+    plant
+        The plant (already holding any scheduled scenario faults).
+    sock
+        A bound UDP socket.
+    lockstep
+        One control period per motor command (True) or follow the wall clock (False).
+    control_period_s
+        Simulated time per lockstep command and the realtime physics step (s).
+    attitude_hz, position_hz, imu_hz, esc_hz
+        Stream rates in simulated time; ``attitude_hz=None`` means every control period,
+        0 turns a stream off.
+    """
+
+    def __init__(self, plant: Plant, sock: socket.socket, *, lockstep: bool = True,
+                 control_period_s: float = 0.005, attitude_hz: float | None = None,
+                 position_hz: float = 50.0, imu_hz: float = 50.0, esc_hz: float = 100.0,
+                 command_timeout_s: float = 0.5, peer_timeout_s: float = 5.0,
+                 inject_enabled: bool = True, logs: RunLogs | None = None,
+                 stop_at_s: float | None = None, log: Callable[[str], None] | None = None) -> None:
+        self.plant = plant
+        self.sock = sock
+        self.lockstep = lockstep
+        self.period_ns = max(1, round(control_period_s * 1e9))
+        self.command_timeout_s = command_timeout_s
+        self.peer_timeout_s = peer_timeout_s
+        self.inject_enabled = inject_enabled
+        self.logs = logs
+        self.stop_at_s = stop_at_s
+        self._log = log or (lambda text: print(text, file=sys.stderr, flush=True))
+        self._rx = mav.MAVLink(None, srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
+        self._rx.robust_parsing = True
+        self._tx = mav.MAVLink(None, srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
+        att_ns = self.period_ns if attitude_hz is None else _hz_to_ns(attitude_hz)
+        self.streams = {sid: _Stream(sid, ns, ns) for sid, ns in zip(
+            STREAM_IDS, (att_ns, _hz_to_ns(position_hz), _hz_to_ns(imu_hz), _hz_to_ns(esc_hz)))}
+        self.peers: dict[tuple[str, int], float] = {}
+        self.counters = {"datagrams": 0, "bad_datagrams": 0, "not_for_us": 0, "unsupported_commands": 0,
+                         "motor_commands": 0, "faults_accepted": 0, "peers_dropped": 0}
+        self._rtt_ns = np.zeros(_RTT_WINDOW, dtype=np.int64)
+        self._rtt_count = 0
+        self._last_inject_key: tuple | None = None
+        self._last_command_wall: float | None = None
+        self._failsafe = False
+        self._next_heartbeat = 0.0
+        self._next_housekeeping = 0.0
+        self._crash_reported = False
+        self._wall0 = time.monotonic()
+        self._sim0_ns = round(plant.t_s * 1e9)
+        self.params = self._make_params()
+        self.stopped = False
+
+    # ----- parameters ------------------------------------------------------------
+    def _stream_param(self, sid: int) -> tuple[Callable[[], float], Callable[[float], None]]:
+        def get() -> float:
+            ns = self.streams[sid].interval_ns
+            return 0.0 if ns == 0 else 1e9 / ns
+
+        def set_(hz: float) -> None:
+            self._set_interval(sid, _hz_to_ns(hz))
+        return get, set_
+
+    def _make_params(self) -> ParamTable:
+        c = self.counters
+        a, lp, imu, esc = (self._stream_param(s) for s in STREAM_IDS)
+        def counter(key):  # noqa: E306
+            return lambda: float(c[key])
+        return ParamTable([
+            Param("SITL_INJECT_EN", lambda: float(self.inject_enabled),
+                  lambda v: setattr(self, "inject_enabled", v != 0.0), "1: accept MAV_CMD_INJECT_FAILURE"),
+            Param("SITL_CTRL_DT", lambda: self.period_ns * 1e-9,
+                  lambda v: setattr(self, "period_ns", max(1, round(v * 1e9))) if v > 0 else None,
+                  "control period: simulated time per lockstep command (s)"),
+            Param("SITL_CMD_TMO", lambda: self.command_timeout_s,
+                  lambda v: setattr(self, "command_timeout_s", v), "realtime ESC failsafe timeout (s)"),
+            Param("SITL_PEER_TMO", lambda: self.peer_timeout_s,
+                  lambda v: setattr(self, "peer_timeout_s", v), "drop a peer silent this long (s, wall)"),
+            Param("SITL_ATT_HZ", *a, "ATTITUDE rate (Hz, 0 off)"),
+            Param("SITL_LPOS_HZ", *lp, "LOCAL_POSITION_NED rate (Hz, 0 off)"),
+            Param("SITL_IMU_HZ", *imu, "HIGHRES_IMU rate (Hz, 0 off)"),
+            Param("SITL_ESC_HZ", *esc, "ESC_STATUS rate (Hz, 0 off)"),
+            Param("SITL_LOCKSTEP", lambda: float(self.lockstep), None, "1: lockstep, 0: realtime"),
+            Param("SITL_SEED", lambda: float(self.plant.seed), None, "noise seed"),
+            Param("SITL_NOISE", lambda: float(self.plant.config.noise), None, "1: sensor noise on"),
+            Param("SITL_TIME_S", lambda: self.plant.t_s, None, "simulated time (s)"),
+            Param("STAT_BAD_PKT", counter("bad_datagrams"), None, "malformed datagrams dropped"),
+            Param("STAT_NOT_US", counter("not_for_us"), None, "messages for other systems dropped"),
+            Param("STAT_UNSUP_CMD", counter("unsupported_commands"), None, "commands answered UNSUPPORTED"),
+            Param("STAT_MOTOR_CMD", counter("motor_commands"), None, "motor commands received"),
+            Param("STAT_RT_MED_US", lambda: self.roundtrip_stats_us()[0], None,
+                  "median SITL time per lockstep command, receive to last send (us)"),
+            Param("STAT_RT_P99_US", lambda: self.roundtrip_stats_us()[1], None,
+                  "99th percentile of the same (us)"),
+        ])
+
+    def roundtrip_stats_us(self) -> tuple[float, float]:
+        """Median and p99 of the SITL-side time per lockstep command (us), last 4096."""
+        n = min(self._rtt_count, _RTT_WINDOW)
+        if n == 0:
+            return 0.0, 0.0
+        window = self._rtt_ns[:n] / 1e3
+        return float(np.median(window)), float(np.percentile(window, 99))
+
+    def _set_interval(self, sid: int, ns: int) -> None:
+        stream = self.streams[sid]
+        stream.interval_ns = ns
+        stream.next_due_ns = round(self.plant.t_s * 1e9)
+
+    # ----- sending -----------------------------------------------------------------
+    def _send(self, msg: mav.MAVLink_message, to: tuple[str, int] | None = None) -> None:
+        buf = msg.pack(self._tx)
+        targets = (to,) if to is not None else tuple(self.peers)
+        for addr in targets:
+            try:
+                self.sock.sendto(buf, addr)
+            except OSError:
+                pass  # a peer that went away; it expires on its own
+
+    def _encode(self, sid: int) -> list[mav.MAVLink_message]:
+        s = self.plant.sense()
+        t_ms = round(s.t_s * 1e3) & 0xFFFFFFFF
+        t_us = round(s.t_s * 1e6)
+        tx = self._tx
+        if sid == mav.MAVLINK_MSG_ID_ATTITUDE:
+            return [tx.attitude_encode(t_ms, s.roll_rad, s.pitch_rad, s.yaw_rad, s.p_rad_s, s.q_rad_s, s.r_rad_s)]
+        if sid == mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            p, v = s.pos_ned_m, s.vel_ned_m_s
+            return [tx.local_position_ned_encode(t_ms, p[0], p[1], p[2], v[0], v[1], v[2])]
+        if sid == mav.MAVLINK_MSG_ID_HIGHRES_IMU:
+            a, g = s.accel_body_m_s2, s.gyro_rad_s
+            pressure_hpa = 1013.25 * (1.0 - 2.25577e-5 * s.pressure_alt_m) ** 5.25588
+            return [tx.highres_imu_encode(t_us, a[0], a[1], a[2], g[0], g[1], g[2], 0.0, 0.0, 0.0,
+                                          pressure_hpa, 0.0, s.pressure_alt_m, 25.0, HIGHRES_FIELDS)]
+        rpm = [int(round(r)) for r in s.rpm]
+        cur = s.current_a.tolist()
+        volt = [s.voltage_v] * 4
+        return [MAVLinkEscStatus(0, t_us, rpm[0:4], volt, cur[0:4]),
+                MAVLinkEscStatus(4, t_us, rpm[4:8], volt, cur[4:8])]
+
+    def publish_due(self) -> None:
+        """Send every stream message that fell due at the plant's current time."""
+        if not self.peers:
+            return
+        t_ns = round(self.plant.t_s * 1e9)
+        for stream in self.streams.values():
+            if stream.interval_ns and t_ns >= stream.next_due_ns:
+                for msg in self._encode(stream.msg_id):
+                    self._send(msg)
+                stream.next_due_ns += stream.interval_ns
+                if stream.next_due_ns <= t_ns:
+                    stream.next_due_ns = t_ns + stream.interval_ns
+
+    def publish_all(self, to: tuple[str, int]) -> None:
+        """The current sensor frame, every stream that is on, to one peer."""
+        for stream in self.streams.values():
+            if stream.interval_ns:
+                for msg in self._encode(stream.msg_id):
+                    self._send(msg, to)
+
+    def _heartbeat(self, to: tuple[str, int] | None = None) -> None:
+        if self.plant.crashed:
+            status = mav.MAV_STATE_EMERGENCY
+        elif self.plant.on_ground:
+            status = mav.MAV_STATE_STANDBY
+        else:
+            status = mav.MAV_STATE_ACTIVE
+        self._send(self._tx.heartbeat_encode(mav.MAV_TYPE_OCTOROTOR, mav.MAV_AUTOPILOT_GENERIC,
+                                             mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 0, status), to)
+
+    def statustext(self, text: str, severity: int = mav.MAV_SEVERITY_INFO,
+                   to: tuple[str, int] | None = None) -> None:
+        self._send(self._tx.statustext_encode(severity, text[:50].encode()), to)
+
+    def _param_value(self, index: int, to: tuple[str, int]) -> None:
+        p = self.params.at(index)
+        if p is not None:
+            self._send(self._tx.param_value_encode(p.name.encode(), float(p.get()), mav.MAV_PARAM_TYPE_REAL32,
+                                                   len(self.params), index), to)
+
+    # ----- receiving -----------------------------------------------------------------
+    def handle_datagram(self, data: bytes, addr: tuple[str, int]) -> None:
+        """Decode one datagram and act on each message in it."""
+        t0 = time.perf_counter_ns()
+        self.counters["datagrams"] += 1
+        if addr in self.peers and self._fast_motor_command(data, addr):
+            i = self._rtt_count % _RTT_WINDOW
+            self._rtt_ns[i] = time.perf_counter_ns() - t0
+            self._rtt_count += 1
+            return
+        rx = self._rx
+        rx.buf = bytearray()
+        rx.buf_index = 0
+        rx.expected_length = mav.HEADER_LEN_V1 + 2
+        try:
+            msgs = rx.parse_buffer(data) or []
+        except Exception:  # pymavlink raises on some malformed input even when robust
+            msgs = []
+        good = [m for m in msgs if m.get_type() != "BAD_DATA"]
+        if len(good) != len(msgs) or not good:
+            self.counters["bad_datagrams"] += 1
+        if not good:
+            return
+        now = time.monotonic()
+        is_new = addr not in self.peers
+        self.peers[addr] = now
+        if is_new:
+            self._heartbeat(addr)
+            self.publish_all(addr)
+        stepped = False
+        for m in good:
+            stepped |= self._dispatch(m, addr, now)
+        if stepped:
+            i = self._rtt_count % _RTT_WINDOW
+            self._rtt_ns[i] = time.perf_counter_ns() - t0
+            self._rtt_count += 1
+
+    def _fast_motor_command(self, data: bytes, addr: tuple[str, int]) -> bool:
+        """Decode a lone, unsigned MAVLink 2 motor command without the generic parser.
+
+        Returns False (nothing done) for anything else, which then takes the normal path.
+        The CRC is checked as pymavlink would; the payload's trailing zeros, which
+        MAVLink 2 truncates, are restored.
+        """
+        n = len(data)
+        if n < 12 or data[0] != mav.PROTOCOL_MARKER_V2 or data[2] != 0 or n != data[1] + 12:
+            return False
+        msg_id = data[7] | (data[8] << 8) | (data[9] << 16)
+        fast = _FAST.get(msg_id)
+        if fast is None:
+            return False
+        crc_extra, layout, first = fast
+        crc = mav.x25crc(data[1:n - 2])
+        crc.accumulate(bytes((crc_extra,)))
+        if crc.crc != (data[n - 2] | (data[n - 1] << 8)):
+            return False
+        fields = layout.unpack(data[10:n - 2].ljust(layout.size, b"\0")[:layout.size])
+        if msg_id == mav.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET:
+            group, target_system, target_component = fields[9], fields[10], fields[11]
+            if target_system not in (0, SYSTEM_ID) or target_component not in (0, COMPONENT_ID):
+                self.counters["not_for_us"] += 1
+                return True
+            if group != 0:
+                return True
+        now = time.monotonic()
+        self.peers[addr] = now
+        self._motor_command(fields[first:first + 8], now)
+        return True
+
+    def _for_us(self, m: mav.MAVLink_message) -> bool:
+        ok = m.target_system in (0, SYSTEM_ID) and m.target_component in (0, COMPONENT_ID)
+        if not ok:
+            self.counters["not_for_us"] += 1
+        return ok
+
+    def _dispatch(self, m: mav.MAVLink_message, addr: tuple[str, int], now: float) -> bool:
+        mid = m.get_msgId()
+        if mid == mav.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET:
+            if not self._for_us(m):
+                return False
+            if m.group_mlx != 0:
+                return False
+            return self._motor_command(m.controls[:8], now)
+        if mid == mav.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS:
+            return self._motor_command(m.controls[:8], now)
+        if mid == mav.MAVLINK_MSG_ID_COMMAND_LONG:
+            if self._for_us(m):
+                self._command_long(m, addr)
+        elif mid == mav.MAVLINK_MSG_ID_COMMAND_INT:
+            if self._for_us(m):
+                self.counters["unsupported_commands"] += 1
+                self._ack(m, mav.MAV_RESULT_UNSUPPORTED, addr)
+        elif mid == mav.MAVLINK_MSG_ID_PARAM_REQUEST_LIST:
+            if self._for_us(m):
+                for i in range(len(self.params)):
+                    self._param_value(i, addr)
+        elif mid == mav.MAVLINK_MSG_ID_PARAM_REQUEST_READ:
+            if self._for_us(m):
+                index = m.param_index if m.param_index >= 0 else self.params.index(m.param_id)
+                if index is not None:
+                    self._param_value(index, addr)
+        elif mid == mav.MAVLINK_MSG_ID_PARAM_SET:
+            if self._for_us(m):
+                self._param_set(m, addr)
+        elif mid != mav.MAVLINK_MSG_ID_HEARTBEAT and getattr(m, "target_system", 0) not in (0, SYSTEM_ID):
+            self.counters["not_for_us"] += 1
+        return False
+
+    def _motor_command(self, controls, now: float) -> bool:
+        self.counters["motor_commands"] += 1
+        self.plant.set_command(controls)
+        self._last_command_wall = now
+        if self._failsafe:
+            self._failsafe = False
+            self._record({"kind": "esc_failsafe_cleared"})
+        if not self.lockstep:
+            return False
+        self._step()
+        return True
+
+    def _step(self) -> None:
+        self.plant.advance(self.period_ns * 1e-9)
+        if self.logs is not None:
+            self.logs.sample(self.plant)
+        self.publish_due()
+        if self.plant.crashed and not self._crash_reported:
+            self._crash_reported = True
+            self.statustext(f"SITL: crashed ({self.plant.crash_reason}) at t={self.plant.t_s:.3f}s",
+                            mav.MAV_SEVERITY_CRITICAL)
+
+    def _ack(self, m, result: int, addr: tuple[str, int]) -> None:
+        self._send(self._tx.command_ack_encode(m.command, result, 0, 0, m.get_srcSystem(), m.get_srcComponent()), addr)
+
+    def _command_long(self, m, addr: tuple[str, int]) -> None:
+        if m.command == mav.MAV_CMD_INJECT_FAILURE:
+            self._ack(m, self._inject(m, addr), addr)
+        elif m.command == mav.MAV_CMD_SET_MESSAGE_INTERVAL:
+            sid, interval_us = int(m.param1), m.param2
+            if sid not in self.streams:
+                self._ack(m, mav.MAV_RESULT_DENIED, addr)
+                return
+            if interval_us < 0:
+                ns = 0
+            elif interval_us == 0:
+                ns = self.streams[sid].default_ns
+            else:
+                ns = max(1, round(interval_us * 1e3))
+            self._set_interval(sid, ns)
+            self._ack(m, mav.MAV_RESULT_ACCEPTED, addr)
+        elif m.command == mav.MAV_CMD_REQUEST_MESSAGE:
+            sid = int(m.param1)
+            if sid in self.streams:
+                self._ack(m, mav.MAV_RESULT_ACCEPTED, addr)
+                for msg in self._encode(sid):
+                    self._send(msg, addr)
+            elif sid == mav.MAVLINK_MSG_ID_HEARTBEAT:
+                self._ack(m, mav.MAV_RESULT_ACCEPTED, addr)
+                self._heartbeat(addr)
+            else:
+                self._ack(m, mav.MAV_RESULT_DENIED, addr)
+        else:
+            self.counters["unsupported_commands"] += 1
+            self._ack(m, mav.MAV_RESULT_UNSUPPORTED, addr)
+
+    def _inject(self, m, addr: tuple[str, int]) -> int:
+        if int(m.param1) != mav.FAILURE_UNIT_SYSTEM_MOTOR or m.param2 != int(m.param2) \
+                or int(m.param2) not in FAILURE_TYPES:
+            self.counters["unsupported_commands"] += 1
+            return mav.MAV_RESULT_UNSUPPORTED
+        if not self.inject_enabled:
+            self.statustext("SITL: fault injection disabled (SITL_INJECT_EN=0)", mav.MAV_SEVERITY_WARNING, addr)
+            return mav.MAV_RESULT_DENIED
+        kind = FAILURE_TYPES[int(m.param2)]
+        motor = int(m.param3)
+        if m.param3 != motor or not 1 <= motor <= 8:
+            self.statustext(f"SITL: no motor {m.param3:g} (use 1-8)", mav.MAV_SEVERITY_WARNING, addr)
+            return mav.MAV_RESULT_DENIED
+        eff = None
+        if kind == "partial":
+            eff = float(m.param4)
+            if not 0.0 <= eff <= 1.0:
+                self.statustext(f"SITL: effectiveness {eff:g} not in [0, 1]", mav.MAV_SEVERITY_WARNING, addr)
+                return mav.MAV_RESULT_DENIED
+        at_s = float(m.param5) + float(m.param6) if m.param5 > 0 else 0.0
+        key = (m.get_srcSystem(), m.get_srcComponent(), kind, motor, eff, at_s)
+        if m.confirmation > 0 and key == self._last_inject_key:
+            return mav.MAV_RESULT_ACCEPTED  # a retransmission of a command already applied
+        self._last_inject_key = key
+        self.counters["faults_accepted"] += 1
+        if at_s > 0.0 and round(at_s * 1e9) > round(self.plant.t_s * 1e9):
+            self.plant.schedule_fault(at_s, motor, kind, eff, source="mavlink")
+        else:
+            self.plant.inject_fault(motor, kind, eff, source="mavlink", requested_t_s=at_s or None)
+        return mav.MAV_RESULT_ACCEPTED
+
+    def _param_set(self, m, addr: tuple[str, int]) -> None:
+        name = m.param_id
+        index = self.params.index(name)
+        if index is None:
+            self.statustext(f"SITL: unknown parameter {name}", mav.MAV_SEVERITY_WARNING, addr)
+            return
+        if not math.isfinite(m.param_value) or not self.params.set(name, m.param_value):
+            self.statustext(f"SITL: parameter {name} is read-only", mav.MAV_SEVERITY_WARNING, addr)
+        self._param_value(index, addr)
+
+    def _record(self, record: dict) -> None:
+        if self.logs is not None:
+            self.logs.write({"t_s": round(self.plant.t_s, 6), **record})
+
+    # ----- the loop ------------------------------------------------------------------
+    def _housekeeping(self, now: float) -> None:
+        if now >= self._next_heartbeat:
+            self._next_heartbeat = now + 1.0
+            if self.peers:
+                self._heartbeat()
+        for addr, heard in list(self.peers.items()):
+            if now - heard > self.peer_timeout_s:
+                del self.peers[addr]
+                self.counters["peers_dropped"] += 1
+        if (not self.lockstep and not self._failsafe and self._last_command_wall is not None
+                and now - self._last_command_wall > self.command_timeout_s):
+            self._failsafe = True
+            self.plant.set_command(np.zeros(8))
+            self._record({"kind": "esc_failsafe", "timeout_s": self.command_timeout_s})
+
+    def _realtime_steps(self, now: float) -> float:
+        """Advance the plant to the wall clock; return seconds until the next step is due."""
+        target_ns = self._sim0_ns + round((now - self._wall0) * 1e9)
+        sim_ns = round(self.plant.t_s * 1e9)
+        steps = 0
+        while sim_ns + self.period_ns <= target_ns and steps < 200:
+            self._step()
+            sim_ns = round(self.plant.t_s * 1e9)
+            steps += 1
+        if steps == 200:  # far behind (machine stalled): resynchronise instead of racing
+            self._wall0 = now
+            self._sim0_ns = sim_ns
+        return max(0.0, (sim_ns + self.period_ns - target_ns) * 1e-9)
+
+    def _done(self) -> bool:
+        return self.stop_at_s is not None and self.plant.t_s >= self.stop_at_s - 1e-9
+
+    def serve(self, should_stop: Callable[[], bool] = lambda: False) -> None:
+        """Run until ``should_stop()`` is true (checked at least every 0.1 s) or ``stop_at_s``."""
+        self._wall0 = time.monotonic()
+        self._sim0_ns = round(self.plant.t_s * 1e9)
+        timeout, current = 0.1, None
+        while not should_stop() and not self._done():
+            if not self.lockstep:
+                timeout = min(0.1, self._realtime_steps(time.monotonic()))
+            if timeout != current:
+                current = timeout
+                self.sock.settimeout(timeout if timeout > 0 else 0.0)
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except (BlockingIOError, socket.timeout):
+                data = None
+            except OSError:
+                data = None
+            if data is not None:
+                self.handle_datagram(data, addr)
+            now = time.monotonic()
+            if now >= self._next_housekeeping:
+                self._next_housekeeping = now + 0.05
+                self._housekeeping(now)
+        self.stopped = True
+
+    def summary(self) -> dict:
+        """Counters, time and crash state, for the exit report."""
+        med, p99 = self.roundtrip_stats_us()
+        return {"t_s": round(self.plant.t_s, 6), **self.counters, "crashed": self.plant.crashed,
+                "crash_reason": self.plant.crash_reason, "lockstep_step_median_us": round(med, 1),
+                "lockstep_step_p99_us": round(p99, 1)}

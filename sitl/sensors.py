@@ -1,0 +1,80 @@
+"""Sensor model: what the vehicle's estimator, IMU, barometer and ESCs report.
+
+One compiled kernel turns the true state and a vector of standard normal draws into
+every reading (attitude and rates from the estimator, NED position and velocity,
+the IMU's specific force, barometric altitude, rpm and motor current), so that a
+frame costs a few microseconds. White Gaussian noise, one standard deviation per
+quantity (see :class:`sitl.plant.PlantConfig`).
+"""
+
+from __future__ import annotations
+
+import math
+
+from numba import njit
+
+from sitl.physics import derivative
+
+N_NOISE = 32
+N_READINGS = 37
+# noise level vector layout
+S_GYRO, S_ATT, S_POS, S_VEL, S_ACC, S_BARO, S_RPM, S_CUR, S_KQ = range(9)
+N_LEVELS = 9
+RAD_S_TO_RPM = 60.0 / (2.0 * math.pi)
+
+# readings layout: 0:3 roll pitch yaw, 3:6 p q r, 6:9 pos, 9:12 vel, 12:15 specific force,
+# 15:23 rpm, 23:31 current, 31 pressure altitude, 32:36 unused, 36 spare
+
+
+@njit(cache=True)
+def _wrap(a):  # pragma: no cover - compiled
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@njit(cache=True)
+def sensor_readings(x, mot, geo, prm, wind, grounded, noise, levels, d, out):  # pragma: no cover
+    """Fill ``out`` (37,) with the readings of state ``x``; ``d`` is a (21,) scratch array."""
+    qw = x[6]
+    qx = x[7]
+    qy = x[8]
+    qz = x[9]
+    roll = math.atan2(2.0 * (qw * qx + qy * qz), 1.0 - 2.0 * (qx * qx + qy * qy))
+    s = 2.0 * (qw * qy - qz * qx)
+    s = min(1.0, max(-1.0, s))
+    pitch = math.asin(s)
+    yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+    out[0] = _wrap(roll + levels[1] * noise[3])
+    out[1] = pitch + levels[1] * noise[4]
+    out[2] = _wrap(yaw + levels[1] * noise[5])
+    for k in range(3):
+        out[3 + k] = x[10 + k] + levels[0] * noise[k]
+        out[6 + k] = x[k] + levels[2] * noise[6 + k]
+        out[9 + k] = x[3 + k] + levels[3] * noise[9 + k]
+    derivative(x, mot, geo, prm, wind, grounded, d)
+    ax = d[3]
+    ay = d[4]
+    az = d[5] - prm[1]
+    # specific force in the body frame: R^T (a - g)
+    r00 = 1.0 - 2.0 * (qy * qy + qz * qz)
+    r01 = 2.0 * (qx * qy - qw * qz)
+    r02 = 2.0 * (qx * qz + qw * qy)
+    r10 = 2.0 * (qx * qy + qw * qz)
+    r11 = 1.0 - 2.0 * (qx * qx + qz * qz)
+    r12 = 2.0 * (qy * qz - qw * qx)
+    r20 = 2.0 * (qx * qz - qw * qy)
+    r21 = 2.0 * (qy * qz + qw * qx)
+    r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
+    out[12] = r00 * ax + r10 * ay + r20 * az + levels[4] * noise[12]
+    out[13] = r01 * ax + r11 * ay + r21 * az + levels[4] * noise[13]
+    out[14] = r02 * ax + r12 * ay + r22 * az + levels[4] * noise[14]
+    kt = prm[7]
+    jr = prm[5]
+    for i in range(8):
+        w = x[13 + i]
+        out[15 + i] = max(0.0, w * 60.0 / (2.0 * math.pi) + levels[6] * noise[15 + i])
+        if mot[16 + i] == 2.0:
+            torque = 0.0  # freewheeling: the motor is not driven
+        else:
+            torque = mot[8 + i] * kt * w * w + jr * d[13 + i]
+        out[23 + i] = max(0.0, max(torque, 0.0) / levels[8] + levels[7] * noise[23 + i])
+    out[31] = -x[2] + levels[5] * noise[31]
