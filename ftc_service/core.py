@@ -1,0 +1,234 @@
+"""The control core: one facade over observer, isolation, supervisor, controller, allocator.
+
+The daemon (over MAVLink) and ``ftc simulate`` (in process) drive it the same way,
+once per control period::
+
+    core = FlightCore(airframe, table, CoreConfig(), FlightPlan(takeoff_s=15, altitude_m=1, land_s=68))
+    core.on_attitude(AttitudeSample(...)); core.on_position(...); core.on_esc(...)
+    out = core.step(t_s)        # right after the ATTITUDE sample of that period
+    out.controls                # np.ndarray(8): normalised thrusts in [0, 1], motor 1..8
+
+The core is pure and deterministic: it never reads a clock; ``t_s`` and the sample
+times are vehicle time. Per step it (1) advances the actuator model over the last
+interval with the command it sent, (2) updates the observer and the yaw reference,
+(3) lets the supervisor judge the observer sample and any new ESC sample, (4)
+applies a reconfiguration (mixer, observer model, controller mode) at once, and (5)
+computes the wrench and allocates it with the mixer now in force, so no command of
+the old mixer is sent after a switch.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Annotated, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from mixers.airframe import N_MOTORS, Airframe
+from mixers.allocators import Allocator, make_allocator
+from mixers.table import MixerTable, default_table
+from ftc_service.controller import ControllerConfig, FlightController, FlightPlan
+from ftc_service.events import Event
+from ftc_service.isolation import EscConfig, EscMonitor, IsolationConfig, ObserverIsolator, YawReference
+from ftc_service.model import ActuatorModel, RotationalModel
+from ftc_service.observer import ObserverConfig, SuperTwistingObserver
+from ftc_service.supervisor import Reconfiguration, Supervisor
+from ftc_service.telemetry import AttitudeSample, EscSample, PositionSample
+
+__all__ = ["CoreConfig", "CoreOutput", "FlightCore", "FlightPlan", "MODES"]
+
+MODES = ("ground", "takeoff", "hover", "landing", "landed", "yaw_sacrificed", "emergency")
+
+
+class CoreConfig(BaseModel):
+    """Every tunable of the core, with documented defaults (docs/core.md)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    control_period_s: Annotated[float, Field(gt=0, le=0.1)] = Field(
+        0.005, description="nominal control period (s); the first step and the yaw window use it")
+    allocator: Literal["table", "qp"] = Field("table", description="runtime allocator of mixers.allocators")
+    use_esc: bool = Field(True, description="use ESC rpm telemetry as a second isolation channel")
+    observer: ObserverConfig = ObserverConfig()
+    isolation: IsolationConfig = IsolationConfig()
+    esc: EscConfig = EscConfig()
+    controller: ControllerConfig = ControllerConfig()
+
+
+@dataclass(slots=True)
+class CoreOutput:
+    """What one :meth:`FlightCore.step` produced."""
+
+    t_s: float
+    controls: np.ndarray                 # (8,) normalised thrust commands in [0, 1]
+    events: list[Event]                  # events of this step, in order
+    mode: str                            # one of MODES
+    residuals: np.ndarray                # (6,) r1..r6 of (13); zeros while the observer is off
+    failed: tuple[int, ...] = ()         # known failed motors after this step
+    control_mode: str = "full"           # "full" | "yaw_sacrificed" | "emergency"
+    wrench: np.ndarray = field(default_factory=lambda: np.zeros(4))  # requested v (N, N m)
+
+
+class FlightCore:
+    """The facade of the module docstring.
+
+    Parameters
+    ----------
+    airframe
+        The vehicle (``mixers.airframe.load_airframe``).
+    table
+        Its offline mixer table (``mixers.table.default_table(airframe)`` if ``None``).
+    config
+        :class:`CoreConfig`; defaults if ``None``.
+    plan
+        :class:`FlightPlan` (take-off, altitude, landing); defaults if ``None``.
+    """
+
+    def __init__(self, airframe: Airframe, table: MixerTable | None = None,
+                 config: CoreConfig | None = None, plan: FlightPlan | None = None) -> None:
+        self.airframe = airframe
+        self.table = table if table is not None else default_table(airframe)
+        self.config = cfg = config or CoreConfig()
+        self.plan = plan or FlightPlan()
+        self.model = RotationalModel(airframe)
+        self.actuators = ActuatorModel(airframe, reaction_torque=cfg.observer.rotor_reaction_torque)
+        self.observer = SuperTwistingObserver(self.model, cfg.observer.lam, cfg.observer.alpha)
+        iso = cfg.isolation
+        self.yaw_reference = YawReference(cfg.control_period_s, iso.yaw_reference_time_constant_s,
+                                          iso.yaw_filter_time_constant_s, iso.yaw_window_s)
+        esc = EscMonitor(airframe, cfg.esc) if cfg.use_esc else None
+        self.supervisor = Supervisor(airframe, self.table, ObserverIsolator(airframe, iso), esc)
+        self.controller = FlightController(airframe, cfg.controller, self.plan)
+        self.allocator: Allocator = make_allocator(cfg.allocator, airframe, (), table=self.table)
+        self.control_mode = "full"
+        self.mode = "ground"
+        self._att: AttitudeSample | None = None
+        self._pos: PositionSample | None = None
+        self._esc: EscSample | None = None
+        self._esc_t_done = -np.inf
+        self._t_prev: float | None = None
+        self._prev_rates = (0.0, 0.0, 0.0)
+        self._controls = np.zeros(N_MOTORS)
+        self._residuals = np.zeros(6)
+        self._observer_on = False
+        self._snapshot: tuple[float, float, float] | None = None
+
+    # ----- inputs ------------------------------------------------------------------
+    def on_attitude(self, sample: AttitudeSample) -> None:
+        self._att = sample
+
+    def on_position(self, sample: PositionSample) -> None:
+        self._pos = sample
+
+    def on_esc(self, sample: EscSample) -> None:
+        self._esc = sample
+
+    @property
+    def failed(self) -> tuple[int, ...]:
+        """Known failed motors (1-based, sorted)."""
+        return self.supervisor.failed
+
+    # ----- one control period ---------------------------------------------------------
+    def step(self, t_s: float) -> CoreOutput:
+        """Run one control period at vehicle time ``t_s``; see the module docstring."""
+        events: list[Event] = []
+        att = self._att
+        if att is None:
+            return CoreOutput(t_s, np.zeros(N_MOTORS), events, self.mode, self._residuals.copy(), self.failed,
+                              self.control_mode)
+        cfg = self.config
+        dt = cfg.control_period_s if self._t_prev is None else t_s - self._t_prev
+        if dt <= 0.0:
+            dt = cfg.control_period_s
+        self._t_prev = t_s
+        wrench = self.actuators.advance(dt, self._controls)
+        ctrl = self.controller
+        pos = self._pos
+        pos_m = pos.pos_ned_m if pos is not None else None
+        vel = pos.vel_ned_m_s if pos is not None else None
+        ctrl.update_phase(t_s, pos_m, vel, att.yaw_rad)
+        sup = self.supervisor
+        recon: Reconfiguration | None = None
+        restart = False
+        armed = (ctrl.motors_on and pos_m is not None
+                 and ctrl.altitude_of(pos_m) > cfg.isolation.armed_altitude_m)
+        if armed and self._observer_on:
+            tx, ty, tz = float(wrench[1]), float(wrench[2]), float(wrench[3])
+            omega_r = self.actuators.omega_r
+            res = self.observer.update(dt, att.roll_rad, att.pitch_rad, att.yaw_rad,
+                                       att.p_rad_s, att.q_rad_s, att.r_rad_s, tx, ty, tz, omega_r)
+            p0, q0, r0 = self._prev_rates
+            r_dot = self.model.body_accel(p0, q0, r0, tx, ty, tz, omega_r)[2]
+            yaw_res = self.yaw_reference.update(dt, att.r_rad_s, r_dot)
+            recon, restart = sup.observer_step(t_s, dt, res, yaw_res, self.actuators.omega_rad_s, events)
+            self._residuals[:] = res
+        elif armed:
+            restart = True
+            self._observer_on = True
+        elif self._observer_on:
+            sup.disarm()
+            self._observer_on = False
+            self._residuals[:] = 0.0
+        esc = self._esc
+        if esc is not None and esc.t_s > self._esc_t_done:
+            self._esc_t_done = esc.t_s
+            if ctrl.motors_on:
+                r2 = sup.esc_step(t_s, esc.rpm, self.actuators.omega_rad_s, events)
+                recon = r2 or recon
+        if self._snapshot is None and any(e.kind == "fault_detected" for e in events):
+            self._snapshot = ctrl.snapshot()
+        if recon is not None:
+            self._reconfigure(t_s, recon)
+            restart = True
+        elif any(e.kind in ("detection_cleared", "isolation_rejected") for e in events):
+            self._snapshot = None
+        if restart:
+            self.observer.reset(att.roll_rad, att.pitch_rad, att.yaw_rad, att.p_rad_s, att.q_rad_s, att.r_rad_s)
+            self.yaw_reference.reset(att.r_rad_s)
+        self._prev_rates = (att.p_rad_s, att.q_rad_s, att.r_rad_s)
+
+        if ctrl.motors_on:
+            v = ctrl.compute(dt, att.roll_rad, att.pitch_rad, att.yaw_rad, att.p_rad_s, att.q_rad_s,
+                             att.r_rad_s, pos_m, vel, self.control_mode, self.actuators.omega_r)
+            v_arr = np.array(v)
+            controls = self.allocator.allocate(v_arr)
+        else:
+            v_arr = np.zeros(4)
+            controls = np.zeros(N_MOTORS)
+        self._controls = controls
+        self._update_mode(t_s, events)
+        return CoreOutput(t_s, controls, events, self.mode, self._residuals.copy(), self.failed,
+                          self.control_mode, v_arr)
+
+    def _reconfigure(self, t_s: float, recon: Reconfiguration) -> None:
+        """Switch mixer, observer model and control mode to ``recon`` (bumpless)."""
+        kind = self.config.allocator if recon.control_mode != "emergency" else "best_effort"
+        self.allocator = make_allocator(kind, self.airframe, recon.failed, table=self.table)
+        self.actuators.set_failed(recon.failed)
+        if self._snapshot is not None:
+            self.controller.restore(self._snapshot)
+            self._snapshot = None
+        was_emergency = self.control_mode == "emergency"
+        self.control_mode = recon.control_mode
+        ctrl = self.controller
+        if recon.control_mode == "emergency" and not was_emergency and ctrl.motors_on and self._pos is not None:
+            ctrl.start_landing(t_s, ctrl.altitude_of(self._pos.pos_ned_m),
+                               self.config.controller.emergency_descent_rate_m_s)
+
+    def _update_mode(self, t_s: float, events: list[Event]) -> None:
+        phase = self.controller.phase
+        if phase in ("ground", "landed"):
+            mode = phase
+        elif self.control_mode == "emergency":
+            mode = "emergency"
+        elif phase == "hover" and self.control_mode == "yaw_sacrificed":
+            mode = "yaw_sacrificed"
+        else:
+            mode = phase
+        if mode != self.mode:
+            events.append(Event(t_s, "mode_changed", failed=self.failed,
+                                extra={"mode": mode, "previous": self.mode, "control_mode": self.control_mode}))
+            if mode == "landed":
+                events.append(Event(t_s, "landed", failed=self.failed))
+            self.mode = mode

@@ -1,0 +1,284 @@
+"""Fault detection and isolation: thresholds, the residual-sign table, the ESC rpm channel.
+
+The sign table is derived, not copied: a loss of thrust on motor i removes the
+column ``B[:, i]`` of equations (15)-(16) from the torque, so the measured angular
+acceleration falls short of the model's by ``B[1:4, i] T_i / I`` and, with the
+residual convention ``r = x - x_hat`` of (13), every residual takes the sign of
+``-B[1:4, i]`` (:func:`residual_signatures`). The paper's Table I lists the signs of
+B itself: it is this table times -1 (checked in the tests).
+
+Isolation (:class:`ObserverIsolator`) runs in two stages, because the two rotors of a
+coaxial pair sit on the same arm and differ only in yaw (DESIGN.md section 5):
+
+1. detection: a residual beyond its threshold for ``persistence_samples`` samples;
+2. the arm: the signs of the roll and pitch rate residuals (r4, r5, low-pass
+   filtered) select the pair whose signature they match, once the residual vector
+   lies close to that arm's diagonal;
+3. the rotor: if both rotors of the arm still run, the yaw residual decides, as soon
+   as it is clear of its noise. The yaw residual used here is the innovation of a slow
+   yaw-rate predictor (:class:`YawReference`), not the super-twisting r6: one rotor's
+   yaw deficit (about 0.6 rad/s^2 at hover) is below the observer's yaw gain
+   alpha = 1.7 of (21), so the observer absorbs it within a few samples.
+
+:class:`EscMonitor` is the second channel: a motor whose measured speed stays far
+below the speed its command should give (through the motor lag) is failed. A lost
+propeller keeps its speed, so only the observer sees it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Annotated, Any
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from mixers.airframe import N_MOTORS, Airframe
+from mixers.effectiveness import effectiveness_matrix
+
+RPM_TO_RAD_S = 2.0 * math.pi / 60.0
+
+Pos = Annotated[float, Field(gt=0)]
+NonNeg = Annotated[float, Field(ge=0)]
+
+
+def residual_signatures(airframe: Airframe) -> np.ndarray:
+    """Sign of each residual r1..r6 (rows) for a thrust loss on motor 1..8 (columns), (6, 8).
+
+    Rows r1..r3 (angles) and r4..r6 (angle rates) carry the sign of ``-B[1:4]`` of the
+    fault-free effectiveness matrix: the paper's Table I with the opposite sign.
+    """
+    s = -np.sign(effectiveness_matrix(airframe)[1:4])
+    return np.vstack([s, s])
+
+
+def arms(airframe: Airframe) -> dict[int, tuple[int, ...]]:
+    """Coaxial pair number -> its two motors (1-based), from the airframe."""
+    out: dict[int, list[int]] = {}
+    for m in airframe.motors:
+        out.setdefault(m.pair, []).append(m.number)
+    return {k: tuple(sorted(v)) for k, v in sorted(out.items())}
+
+
+class IsolationConfig(BaseModel):
+    """Thresholds and timing of the observer channel (all times in s, vehicle time)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    rate_threshold_rad_s: tuple[Pos, Pos, Pos] = Field(
+        (0.2, 0.2, 0.8), description="|r4|, |r5|, |r6| detection thresholds (paper: 0.2 on roll and pitch rates)")
+    angle_threshold_rad: tuple[Pos, Pos, Pos] = Field(
+        (0.05, 0.05, 0.3), description="|r1|, |r2|, |r3| detection thresholds")
+    persistence_samples: Annotated[int, Field(ge=1)] = Field(
+        2, description="consecutive samples beyond a threshold before a detection")
+    filter_time_constant_s: Pos = Field(0.01, description="low-pass of r4, r5 for the arm decision")
+    arm_min_rad_s: Pos = Field(0.1, description="filtered |r4| or |r5| needed to name the arm")
+    arm_ratio_min: Annotated[float, Field(gt=0, le=1)] = Field(
+        0.4, description="min(|r4|,|r5|)/max(...) needed: the residual lies near the arm's diagonal")
+    isolation_timeout_s: Pos = Field(0.5, description="a detection with no arm after this is cleared")
+    yaw_reference_time_constant_s: Pos = Field(
+        0.5, description="time constant of the slow yaw-rate predictor whose innovation is the yaw residual")
+    yaw_filter_time_constant_s: Pos = Field(0.015, description="low-pass of that innovation")
+    yaw_window_s: Pos = Field(0.2, description="the yaw residual is the change of the filtered innovation over this window")
+    yaw_threshold_rad_s: Pos = Field(0.05, description="|yaw residual| that picks the rotor within a pair")
+    yaw_timeout_s: Pos = Field(0.3, description="after the arm is named, pick by the yaw sign anyway after this")
+    thrust_ratio_min: Annotated[float, Field(ge=0, lt=1)] = Field(
+        0.25, description="a rotor commanded below this fraction of its partner's thrust cannot be the fault")
+    holdoff_s: NonNeg = Field(0.5, description="no observer detection for this long after a reconfiguration")
+    armed_altitude_m: NonNeg = Field(0.3, description="the observer channel runs only above this height")
+
+
+class EscConfig(BaseModel):
+    """The ESC rpm channel."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    rel_tolerance: Annotated[float, Field(gt=0, lt=1)] = Field(
+        0.15, description="failed if measured speed < (1 - rel_tolerance) x modelled speed ...")
+    abs_tolerance_rad_s: NonNeg = Field(20.0, description="... and below it by at least this much (rad/s)")
+    samples: Annotated[int, Field(ge=1)] = Field(2, description="consecutive ESC samples needed")
+    min_speed_fraction: NonNeg = Field(0.3, description="no check while the modelled speed is below this x hover speed")
+
+
+@dataclass(slots=True)
+class Verdict:
+    """What the observer channel concluded at one sample."""
+
+    kind: str                      # "detected" | "isolated" | "cleared" | "rejected"
+    motor: int | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+class YawReference:
+    """Slow yaw-rate predictor; its innovation, high-passed over a window, is the yaw residual.
+
+    ``r_hat`` follows the model's yaw acceleration and is pulled towards the measured
+    yaw rate with time constant ``tc_s``; a sudden yaw-torque deficit then shows up
+    in the innovation ``r - r_hat`` as a ramp, low-passed (``filter_s``) and differenced
+    over ``window_s`` so that a slow bias (unmodelled drag while yaw spins) cancels.
+    """
+
+    def __init__(self, period_s: float, tc_s: float, filter_s: float, window_s: float) -> None:
+        self._tc_s = tc_s
+        self._filter_s = filter_s
+        self._n = max(1, round(window_s / period_s))
+        self.reset(0.0)
+
+    def reset(self, r_rad_s: float) -> None:
+        self._r_hat = r_rad_s
+        self._ema = 0.0
+        self._buf = [0.0] * self._n
+        self._i = 0
+        self.value = 0.0
+
+    def update(self, dt_s: float, r_rad_s: float, r_dot_model: float) -> float:
+        """Propagate with the model's yaw acceleration (rad/s^2) and take the sample r (rad/s)."""
+        pred = self._r_hat + dt_s * r_dot_model
+        innov = r_rad_s - pred
+        self._r_hat = pred + innov * min(1.0, dt_s / self._tc_s)
+        self._ema += (innov - self._ema) * min(1.0, dt_s / self._filter_s)
+        old = self._buf[self._i]
+        self._buf[self._i] = self._ema
+        self._i = (self._i + 1) % self._n
+        self.value = self._ema - old
+        return self.value
+
+
+class ObserverIsolator:
+    """Detection, arm and rotor decision from the observer's residuals (module docstring)."""
+
+    def __init__(self, airframe: Airframe, config: IsolationConfig | None = None) -> None:
+        self.config = cfg = config or IsolationConfig()
+        self.signatures = residual_signatures(airframe)
+        self.arms = arms(airframe)
+        sig = self.signatures
+        # (pair, roll-rate sign, pitch-rate sign, motors) of each arm
+        self._arm_signs = [(pair, float(sig[3, ms[0] - 1]), float(sig[4, ms[0] - 1]), ms)
+                           for pair, ms in self.arms.items()]
+        self._thr = (*cfg.angle_threshold_rad, *cfg.rate_threshold_rad_s)
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to monitoring (after an isolation, a clear, or a reconfiguration)."""
+        self.state = "monitor"
+        self._count = 0
+        self._f4 = 0.0
+        self._f5 = 0.0
+        self._t_detect = 0.0
+        self._t_arm = 0.0
+        self._pair: int | None = None
+        self._candidates: tuple[int, ...] = ()
+
+    def update(self, t_s: float, dt_s: float, r: Sequence[float], yaw_residual: float,
+               healthy: Sequence[bool], omega_rad_s: np.ndarray) -> Verdict | None:
+        """One sample: residuals r1..r6, the yaw residual (rad/s), healthy motors, modelled speeds (rad/s)."""
+        cfg = self.config
+        a = min(1.0, dt_s / cfg.filter_time_constant_s)
+        self._f4 += (r[3] - self._f4) * a
+        self._f5 += (r[4] - self._f5) * a
+        if self.state == "monitor":
+            thr = self._thr
+            if (abs(r[3]) > thr[3] or abs(r[4]) > thr[4] or abs(r[5]) > thr[5] or abs(r[0]) > thr[0]
+                    or abs(r[1]) > thr[1] or abs(r[2]) > thr[2]):
+                self._count += 1
+            else:
+                self._count = 0
+            if self._count >= cfg.persistence_samples:
+                self.state = "detected"
+                self._t_detect = t_s
+                return Verdict("detected", extra={"residuals": [round(float(v), 4) for v in r]})
+            return None
+        if self.state == "detected":
+            verdict = self._decide_arm(t_s, healthy, omega_rad_s)
+            if verdict is not None:
+                return verdict
+            if self.state == "detected":
+                if t_s - self._t_detect > cfg.isolation_timeout_s:
+                    self.reset()
+                    return Verdict("cleared", extra={"reason": "no arm matches the residual signs"})
+                return None
+        if self.state == "arm":
+            return self._decide_rotor(t_s, yaw_residual)
+        return None
+
+    def _decide_arm(self, t_s: float, healthy: Sequence[bool], omega_rad_s: np.ndarray) -> Verdict | None:
+        cfg = self.config
+        f4, f5 = self._f4, self._f5
+        big, small = (abs(f4), abs(f5)) if abs(f4) >= abs(f5) else (abs(f5), abs(f4))
+        if big < cfg.arm_min_rad_s or small < cfg.arm_ratio_min * big:
+            return None
+        for pair, s4, s5, motors in self._arm_signs:
+            if s4 * f4 > 0.0 and s5 * f5 > 0.0:
+                break
+        else:  # pragma: no cover - some arm always matches two non-zero signs
+            return None
+        extra = {"arm": pair, "r4_filtered": round(f4, 4), "r5_filtered": round(f5, 4)}
+        cands = tuple(m for m in motors if healthy[m - 1])
+        if not cands:
+            self.reset()
+            return Verdict("rejected", extra={**extra, "reason": f"both motors of arm {pair} already failed"})
+        if len(cands) == 2:
+            # thrust goes with the square of the speed
+            ta, tb = float(omega_rad_s[cands[0] - 1]) ** 2, float(omega_rad_s[cands[1] - 1]) ** 2
+            if ta < cfg.thrust_ratio_min * tb:
+                cands = (cands[1],)
+            elif tb < cfg.thrust_ratio_min * ta:
+                cands = (cands[0],)
+        if len(cands) == 1:
+            self.reset()
+            return Verdict("isolated", cands[0], extra={**extra, "by": "arm"})
+        self.state = "arm"
+        self._t_arm = t_s
+        self._pair = pair
+        self._candidates = cands
+        self._arm_extra = extra
+        return None
+
+    def _decide_rotor(self, t_s: float, yaw_residual: float) -> Verdict | None:
+        cfg = self.config
+        forced = t_s - self._t_arm > cfg.yaw_timeout_s
+        if abs(yaw_residual) < cfg.yaw_threshold_rad_s and not forced:
+            return None
+        a, b = self._candidates
+        sa = self.signatures[5, a - 1]
+        motor = a if sa * yaw_residual > 0.0 else b
+        extra = {**self._arm_extra, "by": "yaw", "yaw_residual": round(yaw_residual, 4)}
+        if forced:
+            extra["forced"] = True
+        self.reset()
+        return Verdict("isolated", motor, extra=extra)
+
+
+class EscMonitor:
+    """Measured rotor speed against the modelled (commanded, lagged) speed, per motor."""
+
+    def __init__(self, airframe: Airframe, config: EscConfig | None = None) -> None:
+        self.config = config or EscConfig()
+        self._min_speed = self.config.min_speed_fraction * airframe.hover_speed_rad_s
+        self.reset()
+
+    def reset(self) -> None:
+        self._count = [0] * N_MOTORS
+        self.t_last = -math.inf
+
+    def update(self, rpm: Sequence[float], expected_rad_s: Sequence[float],
+               healthy: Sequence[bool]) -> list[int]:
+        """Motors (1-based) found failed by this ESC sample."""
+        cfg = self.config
+        out: list[int] = []
+        keep = 1.0 - cfg.rel_tolerance
+        for i in range(N_MOTORS):
+            exp = expected_rad_s[i]
+            if not healthy[i] or exp < self._min_speed:
+                self._count[i] = 0
+                continue
+            w = rpm[i] * RPM_TO_RAD_S
+            if w < keep * exp and exp - w > cfg.abs_tolerance_rad_s:
+                self._count[i] += 1
+                if self._count[i] >= cfg.samples:
+                    out.append(i + 1)
+            else:
+                self._count[i] = 0
+        return out

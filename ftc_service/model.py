@@ -1,0 +1,169 @@
+"""The observer's model: f of equation (2) and the actuators that produce its input.
+
+:class:`RotationalModel` is the rotational part of equation (2) with the constants
+c1..c8 of (3), written for the Euler-angle state of the observer
+(x1 = [phi theta psi], x2 = their time derivatives, section III.A.1).
+
+:class:`ActuatorModel` turns the commands the core sent into the torque the model is
+fed with: each commanded speed goes through the first-order motor lag of the airframe
+(``rotor.time_constant_s``), and the rotor thrusts through B of equations (15)-(16)
+for the mixer in use, so a failed motor contributes nothing. It also gives the
+residual rotor speed Omega_r of (5) and the rotor reaction torque Jr domega/dt on the
+yaw axis. The same modelled speeds are what the ESC channel compares measured rpm with.
+
+Both are plain-float code: they run once per control period.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+
+import numpy as np
+
+from mixers.airframe import N_MOTORS, Airframe
+from mixers.effectiveness import effectiveness_matrix, moment_signs
+
+
+def euler_rates(phi: float, theta: float, p: float, q: float, r: float) -> tuple[float, float, float]:
+    """Euler-angle rates (rad/s) from body rates p, q, r (rad/s), ZYX angles (a_phi.. of (3))."""
+    sp, cp = math.sin(phi), math.cos(phi)
+    ct = math.cos(theta)
+    tt = math.sin(theta) / ct
+    return (p + (q * sp + r * cp) * tt, q * cp - r * sp, (q * sp + r * cp) / ct)
+
+
+def body_rates(phi: float, theta: float, dphi: float, dtheta: float, dpsi: float) -> tuple[float, float, float]:
+    """Body rates p, q, r (rad/s) from Euler-angle rates (rad/s): the inverse of :func:`euler_rates`."""
+    sp, cp = math.sin(phi), math.cos(phi)
+    st, ct = math.sin(theta), math.cos(theta)
+    return (dphi - st * dpsi, cp * dtheta + sp * ct * dpsi, -sp * dtheta + cp * ct * dpsi)
+
+
+class RotationalModel:
+    """Rotational dynamics of equation (2), constants c1..c8 of (3) from the airframe.
+
+    Body rates obey (with Omega_r of (5))::
+
+        p' = c1 q r - c2 q Omega_r + c3 tau_phi
+        q' = c4 p r + c5 p Omega_r + c6 tau_theta
+        r' = c7 p q                + c8 tau_psi
+
+    and :meth:`euler_accel` maps them to the second derivatives of the Euler angles
+    exactly (eta'' = W' w + W w'), which the paper approximates by p', q', r' near hover.
+    """
+
+    def __init__(self, airframe: Airframe) -> None:
+        ixx, iyy, izz = airframe.body.inertia_kg_m2
+        jr = airframe.rotor.inertia_kg_m2
+        self.c1 = (iyy - izz) / ixx
+        self.c2 = jr / ixx
+        self.c3 = 1.0 / ixx
+        self.c4 = (izz - ixx) / iyy
+        self.c5 = jr / iyy
+        self.c6 = 1.0 / iyy
+        self.c7 = (ixx - iyy) / izz
+        self.c8 = 1.0 / izz
+
+    def body_accel(self, p: float, q: float, r: float, tau_x: float, tau_y: float, tau_z: float,
+                   omega_r: float) -> tuple[float, float, float]:
+        """p', q', r' (rad/s^2) of equation (2) for body torques tau (N m)."""
+        return (self.c1 * q * r - self.c2 * q * omega_r + self.c3 * tau_x,
+                self.c4 * p * r + self.c5 * p * omega_r + self.c6 * tau_y,
+                self.c7 * p * q + self.c8 * tau_z)
+
+    def euler_accel(self, phi: float, theta: float, dphi: float, dtheta: float, dpsi: float,
+                    tau_x: float, tau_y: float, tau_z: float, omega_r: float) -> tuple[float, float, float]:
+        """Second derivatives of roll, pitch, yaw (rad/s^2) at angles (rad) and angle rates (rad/s)."""
+        sp, cp = math.sin(phi), math.cos(phi)
+        st, ct = math.sin(theta), math.cos(theta)
+        p = dphi - st * dpsi
+        q = cp * dtheta + sp * ct * dpsi
+        r = -sp * dtheta + cp * ct * dpsi
+        pd = self.c1 * q * r - self.c2 * q * omega_r + self.c3 * tau_x
+        qd = self.c4 * p * r + self.c5 * p * omega_r + self.c6 * tau_y
+        rd = self.c7 * p * q + self.c8 * tau_z
+        tt = st / ct
+        # d/dt of the rows of W(phi, theta): eta' = W w
+        u = q * sp + r * cp                  # so that psi' = u / ct
+        ud = qd * sp + rd * cp + dphi * (q * cp - r * sp)
+        ddphi = pd + ud * tt + u * dtheta / (ct * ct)
+        ddtheta = qd * cp - rd * sp - dphi * (q * sp + r * cp)
+        ddpsi = ud / ct + u * st * dtheta / (ct * ct)
+        return ddphi, ddtheta, ddpsi
+
+
+class ActuatorModel:
+    """Commanded rotor speeds through the motor lag, and the wrench they produce.
+
+    Parameters
+    ----------
+    airframe
+        The vehicle.
+    failed
+        Motors known to have failed (1-based); their columns of B are zero.
+    reaction_torque
+        Include the rotor reaction torque ``Jr domega_i/dt`` (signed by spin) on yaw,
+        as a plant that models the motors accelerating their rotors feels it.
+
+    Notes
+    -----
+    :meth:`advance` integrates the lag exactly over one interval for a held command,
+    ``omega(t+dt) = omega_c + (omega(t) - omega_c) exp(-dt/T)``, and reports the mean
+    thrust over the interval from the two end points.
+    """
+
+    def __init__(self, airframe: Airframe, failed: Iterable[int] = (), reaction_torque: bool = True) -> None:
+        self.airframe = airframe
+        self._tau_s = airframe.rotor.time_constant_s
+        self._kfs = airframe.thrust_coefficient
+        self._speed_per_sqrt_c = math.sqrt(airframe.max_thrust_n / airframe.thrust_coefficient)
+        self._spin = moment_signs(airframe)[2].copy()
+        self._jr = airframe.rotor.inertia_kg_m2 if reaction_torque else 0.0
+        self._decay_dt = -1.0
+        self._decay = 0.0
+        self.omega_rad_s = np.zeros(N_MOTORS)
+        self.wrench = np.zeros(4)
+        self.omega_r = 0.0
+        self.failed: tuple[int, ...] = ()
+        self.set_failed(failed)
+
+    def set_failed(self, failed: Iterable[int]) -> None:
+        """Use B of the mixer for ``failed`` from now on (called at each mixer switch)."""
+        self.failed = tuple(sorted(set(failed)))
+        self._B = effectiveness_matrix(self.airframe, self.failed)
+        healthy = np.ones(N_MOTORS)
+        for k in self.failed:
+            healthy[k - 1] = 0.0
+        self._spin_healthy = self._spin * healthy
+        self._thrust_rows = self._B * (0.5 * self._kfs)
+
+    def reset(self, omega_rad_s: np.ndarray | None = None) -> None:
+        """Set the modelled speeds (rad/s), zero if ``None``."""
+        self.omega_rad_s = np.zeros(N_MOTORS) if omega_rad_s is None else np.array(omega_rad_s, dtype=float)
+        self.wrench = np.zeros(4)
+        self.omega_r = 0.0
+
+    def commanded_speed(self, controls: np.ndarray) -> np.ndarray:
+        """Commanded speed (rad/s) of normalised thrust commands c in [0, 1]."""
+        return np.sqrt(np.clip(controls, 0.0, 1.0)) * self._speed_per_sqrt_c
+
+    def advance(self, dt_s: float, controls: np.ndarray) -> np.ndarray:
+        """Advance the speeds by ``dt_s`` under the held ``controls``; return the mean wrench.
+
+        The wrench is ``[thrust N, roll N m, pitch N m, yaw N m]`` averaged over the interval
+        (also kept in :attr:`wrench`); :attr:`omega_r` is Omega_r of (5) at its end.
+        """
+        if dt_s != self._decay_dt:
+            self._decay_dt = dt_s
+            self._decay = math.exp(-dt_s / self._tau_s) if dt_s > 0 else 1.0
+        w0 = self.omega_rad_s
+        wc = self.commanded_speed(controls)
+        w1 = wc + (w0 - wc) * self._decay
+        wrench = self._thrust_rows @ (w0 * w0 + w1 * w1)
+        if self._jr and dt_s > 0:
+            wrench[3] += self._jr / dt_s * float(self._spin_healthy @ (w1 - w0))
+        self.omega_rad_s = w1
+        self.omega_r = float(self._spin_healthy @ w1)
+        self.wrench = wrench
+        return wrench
