@@ -179,6 +179,12 @@ def _format_validation_error(source: str, err: ValidationError) -> str:
         msg = e["msg"]
         if e["type"] == "extra_forbidden":
             msg = "unknown key"
+        elif e["type"] == "value_error":
+            msg = msg.removeprefix("Value error, ")
+            # model-level checks name their field themselves: "motors: ..."
+            head, sep, rest = msg.partition(": ")
+            if not e["loc"] and sep and head.isidentifier():
+                loc, msg = head, rest
         lines.append(f"  {loc}: {msg}")
     return "\n".join(lines)
 

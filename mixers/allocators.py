@@ -152,14 +152,26 @@ class TableAllocator(Allocator):
             self._yaw_dir = yd[nz] / t
             self._yaw_full = yd / t
 
-    def allocate(self, wrench: np.ndarray) -> np.ndarray:
+        # the hot path, chosen once: no branch on the set's kind per call
         if self._yaw:
-            return self._allocate_yaw_sacrificed(wrench)
-        c = self._c + self._M @ wrench
-        if self._scalar_bounds:
-            if c.min() >= 0.0 and c.max() <= self._hi_max:
-                return c
-        elif ((c >= self._lo_n) & (c <= self._hi_n)).all():
+            self.allocate = self._allocate_yaw_sacrificed  # type: ignore[method-assign]
+        elif self._scalar_bounds:
+            self.allocate = self._allocate_zero_min  # type: ignore[method-assign]
+
+    def allocate(self, wrench: np.ndarray) -> np.ndarray:
+        c = self._M @ wrench
+        c += self._c
+        if ((c >= self._lo_n) & (c <= self._hi_n)).all():
+            return c
+        return self._exact(wrench)
+
+    def _allocate_zero_min(self, wrench: np.ndarray) -> np.ndarray:
+        # rotors' lower bound is 0 (failed rows are exactly 0): check with two builtin
+        # reductions over a list, cheaper than numpy's for eight numbers
+        c = self._M @ wrench
+        c += self._c
+        values = c.tolist()
+        if min(values) >= 0.0 and max(values) <= self._hi_max:
             return c
         return self._exact(wrench)
 

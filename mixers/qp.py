@@ -33,12 +33,18 @@ DEFAULT_SOLVER = "daqp"
 _DAQP_EQ = 5  # daqp "sense" flag of an equality constraint
 
 
-def _qpsolvers_solve(H, f, A, b, lo, hi, name, G=None, h=None):
+#: Interior-point tolerances tighter than clarabel's defaults (1e-8), so that its
+#: answers agree with the active-set solvers to 1e-9 N.
+_CLARABEL_SETTINGS = {"tol_gap_abs": 1e-12, "tol_gap_rel": 1e-12, "tol_feas": 1e-12}
+
+
+def _qpsolvers_solve(H, f, A, b, lo, hi, name):
     import qpsolvers
 
+    extra = _CLARABEL_SETTINGS if name == "clarabel" else {}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # clarabel's dense -> sparse conversion notice
-        return qpsolvers.solve_qp(H, f, G=G, h=h, A=A, b=b, lb=lo, ub=hi, solver=name)
+        return qpsolvers.solve_qp(H, f, A=A, b=b, lb=lo, ub=hi, solver=name, **extra)
 
 
 def polish(B: np.ndarray, v: np.ndarray, lo: np.ndarray, hi: np.ndarray, u: np.ndarray,
@@ -160,11 +166,12 @@ class QPSolver:
         # quadprog: C' x >= b with the equalities first
         self._qp_C = np.hstack([self._B.T, np.eye(n), -np.eye(n)])
         self._qp_b = np.concatenate([np.zeros(4), self._lo, -self._hi])
-        # prioritised fallback: stage Hessians (a little energy keeps them definite)
+        # prioritised fallback: least-squares stage Hessians (singular: daqp regularises
+        # them itself with proximal-point iterations, which keep the optimum exact)
         self._band = 1e-9 * max(1.0, float(np.max(self._hi, initial=1.0)))
         self._thrust_range = (float(self._Bs[0] @ self._lo), float(self._Bs[0] @ self._hi))
-        self._H_rp = self._Bs[1:3].T @ self._Bs[1:3] + 1e-9 * np.eye(n)
-        self._H_y = np.outer(self._Bs[3], self._Bs[3]) + 1e-9 * np.eye(n)
+        self._H_rp = self._Bs[1:3].T @ self._Bs[1:3]
+        self._H_y = np.outer(self._Bs[3], self._Bs[3])
 
     # ----- minimum energy, exact wrench -------------------------------------------
     def min_energy(self, v: np.ndarray) -> np.ndarray | None:
@@ -219,16 +226,22 @@ class QPSolver:
             return u
         w = (np.asarray(v, dtype=float) - self._fixed_thrust) / self._scale
         Bs = self._Bs
-        t_star = min(max(w[0], self._thrust_range[0]), self._thrust_range[1])
-        x = self._stage(self._H_rp, -Bs[1:3].T @ w[1:3], Bs[:1], np.array([t_star]))
-        keep = np.array([t_star, *(Bs[1:3] @ x)])
-        x = self._stage(self._H_y, -Bs[3] * w[3], Bs[:3], keep)
-        keep = np.append(keep, Bs[3] @ x)
-        x = self._stage(self._H, self._f, Bs, keep)
-        u[self._idx] = np.clip(x, self._lo, self._hi)
+        t_lo, t_hi = self._thrust_range
+        if w[0] <= t_lo + self._band or w[0] >= t_hi - self._band:
+            # the thrust row is positive: the extreme thrusts have one allocation each
+            u[self._idx] = self._lo if w[0] <= t_lo + self._band else self._hi
+            return u
+        t_star = w[0]
+        # each stage's answer is clipped into the bounds before the next stage holds what
+        # it achieved, so the next stage always has that point inside its band
+        x = self._stage(self._H_rp, -Bs[1:3].T @ w[1:3], Bs[:1], np.array([t_star]), True)
+        x = self._stage(self._H_y, -Bs[3] * w[3], Bs[:3], Bs[:3] @ x, True)
+        x = self._stage(self._H, self._f, Bs, Bs @ x, False)
+        u[self._idx] = x
         return u
 
-    def _stage(self, H: np.ndarray, f: np.ndarray, A: np.ndarray, a: np.ndarray) -> np.ndarray:
+    def _stage(self, H: np.ndarray, f: np.ndarray, A: np.ndarray, a: np.ndarray,
+               singular: bool) -> np.ndarray:
         """min 1/2 x'Hx + f'x s.t. |A x - a| <= band, bounds (daqp)."""
         import daqp
 
@@ -239,7 +252,10 @@ class QPSolver:
         for widen in (0.0, 1e3, 1e6):  # the band may be tighter than daqp's tolerance
             bu[n:] = a + self._band * (1.0 + widen)
             bl[n:] = a - self._band * (1.0 + widen)
-            x, _, flag, _ = daqp.solve(H, f, A, bu, bl, sense)
+            if singular:
+                x, _, flag, _ = daqp.solve(H, f, A, bu, bl, sense, eps_prox=-1.0)
+            else:
+                x, _, flag, _ = daqp.solve(H, f, A, bu, bl, sense)
             if flag > 0:
-                return x
+                return np.clip(x, self._lo, self._hi)
         raise AllocationError(f"prioritised allocation failed (daqp exit flag {flag})")

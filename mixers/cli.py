@@ -1,0 +1,169 @@
+"""``ftc mixers build|show|list``: write and inspect the offline mixer table.
+
+Exit codes: 0 success, 2 bad usage or input (unknown airframe, invalid motor list,
+unreadable table or a table built for another airframe).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+_STATUSES = ("controllable", "yaw_sacrificed", "equilibrium_only", "uncontrollable")
+_DEFAULT_AIRFRAME = "coax_octo_paper"
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "mixers", help="offline mixer table: build, show one fault set, list all",
+        description="The offline mixer table of the paper (section III.B): for every set of "
+        "failed motors, the minimum-energy hover thrusts, the control authority and the "
+        "runtime law.",
+    )
+    sub = parser.add_subparsers(dest="mixers_command", metavar="ACTION", required=True)
+
+    def common(p: argparse.ArgumentParser, table: bool = True) -> None:
+        p.add_argument("--airframe", default=_DEFAULT_AIRFRAME, metavar="NAME|FILE",
+                       help=f"shipped airframe name or path to a TOML file (default {_DEFAULT_AIRFRAME})")
+        if table:
+            p.add_argument("--table", metavar="FILE", default=None,
+                           help="table file written by `ftc mixers build` (default: the shipped "
+                           "table of the airframe, or one built in memory)")
+        p.add_argument("--json", action="store_true", help="print one JSON document on stdout")
+
+    b = sub.add_parser("build", help="build the table and write it as JSON",
+                       description="Solve every fault set and write the table as JSON "
+                       "(deterministic bytes).")
+    common(b, table=False)
+    b.add_argument("--out", metavar="FILE", default=None,
+                   help="output file (default ./<airframe name>.json; '-' for stdout)")
+    b.add_argument("--max-failed", type=int, default=4, metavar="N",
+                   help="largest number of failed motors, 0-7 (default 4: 163 sets; 7: 255)")
+    b.set_defaults(func=_cmd_build)
+
+    s = sub.add_parser("show", help="one fault set: status, hover thrusts, authority",
+                       description="Show one fault set; for sets the paper covers (directly or "
+                       "by symmetry) the paper's entry is printed beside ours.")
+    s.add_argument("motors", metavar="MOTORS",
+                   help="failed motors, comma separated, e.g. 1,3,5 ('none' for no failure)")
+    common(s)
+    s.set_defaults(func=_cmd_show)
+
+    lst = sub.add_parser("list", help="all fault sets, one a line, with counts per status",
+                         description="List the fault sets of the table, one a line, and the "
+                         "number of sets of each status at the end.")
+    lst.add_argument("--status", choices=_STATUSES, default=None,
+                     help="list only the sets of this status")
+    common(lst)
+    lst.set_defaults(func=_cmd_list)
+
+
+def _fail(msg: str) -> int:
+    print(f"ftc mixers: {msg}", file=sys.stderr)
+    return 2
+
+
+def _airframe_and_table(args: argparse.Namespace):
+    from mixers.airframe import load_airframe
+    from mixers.table import default_table, load_table
+
+    af = load_airframe(args.airframe)
+    table = load_table(args.table, af) if args.table else default_table(af)
+    return af, table
+
+
+def _fmt_ratios(r) -> str:
+    return " ".join(f"{x:5.2f}" for x in r) if r is not None else "none (hover infeasible)"
+
+
+def _cmd_build(args: argparse.Namespace) -> int:
+    import time
+
+    from mixers.airframe import load_airframe
+    from mixers.errors import MixersError
+    from mixers.table import build_table
+
+    try:
+        af = load_airframe(args.airframe)
+        if not 0 <= args.max_failed <= 7:
+            return _fail(f"--max-failed must be 0-7, got {args.max_failed}")
+        t0 = time.perf_counter()
+        table = build_table(af, args.max_failed)
+        elapsed = time.perf_counter() - t0
+    except MixersError as err:
+        return _fail(str(err))
+    out = args.out or f"{af.name}.json"
+    if out == "-":
+        sys.stdout.write(table.to_json())
+        return 0
+    try:
+        table.save(out)
+    except OSError as err:
+        return _fail(f"cannot write {out}: {err.strerror}")
+    counts = table.counts()
+    if args.json:
+        print(json.dumps({"out": out, "airframe": af.name, "fault_sets": len(table),
+                          "counts": counts, "build_time_s": round(elapsed, 3)}))
+    else:
+        parts = ", ".join(f"{k} {v}" for k, v in counts.items())
+        print(f"wrote {out}: {len(table)} fault sets of {af.name} ({parts}) in {elapsed:.2f} s")
+    return 0
+
+
+def _cmd_show(args: argparse.Namespace) -> int:
+    from mixers.allocators import entry_for
+    from mixers.errors import MixersError
+    from mixers.faultset import parse_fault_set
+    from mixers.paper import paper_ratios
+
+    try:
+        failed = parse_fault_set(args.motors)
+        af, table = _airframe_and_table(args)
+        in_table = failed in table
+        entry = entry_for(af, failed, table)
+    except MixersError as err:
+        return _fail(str(err))
+    if args.json:
+        print(json.dumps(entry.summary()))
+        return 0
+    name = ",".join(map(str, entry.failed)) or "none"
+    lines = [f"failed motors: {name}   (airframe {af.name}"
+             + ("" if in_table else "; not in the table, computed now") + ")",
+             f"status: {entry.status}",
+             f"authority (ACAI, N of rotor thrust): {entry.acai:.4g} (4-DOF), "
+             f"{entry.acai_3dof:.4g} (thrust, roll, pitch)",
+             "hover thrust / F (F = %.4g N):" % af.hover_thrust_n,
+             "  motor  " + " ".join(f"{k:5d}" for k in range(1, 9)),
+             "  ours   " + _fmt_ratios(entry.hover_thrust_ratio)]
+    ratios, how = paper_ratios(af, failed)
+    if how is None:
+        lines.append("  paper  no entry")
+    elif ratios is None:
+        lines.append(f"  paper  no solution   [{how}]")
+    else:
+        lines.append("  paper  " + _fmt_ratios(ratios) + f"   [{how}]")
+    if entry.law is not None and entry.status == "yaw_sacrificed":
+        lines.append("  law    " + _fmt_ratios(entry.law.u0_n / af.hover_thrust_n)
+                     + f"   [thrust, roll, pitch held; yaw torque {entry.law.v0[3]:.3g} N m]")
+    print("\n".join(lines))
+    return 0
+
+
+def _cmd_list(args: argparse.Namespace) -> int:
+    from mixers.errors import MixersError
+
+    try:
+        _, table = _airframe_and_table(args)
+    except MixersError as err:
+        return _fail(str(err))
+    entries = [e for e in table if args.status is None or e.status == args.status]
+    if args.json:
+        print(json.dumps([e.summary() for e in entries]))
+        return 0
+    for e in entries:
+        name = ",".join(map(str, e.failed)) or "none"
+        print(f"{name:<9} {e.status:<17} acai {e.acai:8.3f}   hover/F {_fmt_ratios(e.hover_thrust_ratio)}")
+    counts = table.counts()
+    print(f"{len(table)} fault sets: " + ", ".join(f"{k} {v}" for k, v in counts.items()))
+    return 0
