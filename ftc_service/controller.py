@@ -73,8 +73,11 @@ class ControllerConfig(BaseModel):
     max_tilt_deg: Annotated[float, Field(gt=0, lt=80)] = 20.0
     max_vertical_accel_m_s2: Pos = 4.0
     climb_rate_m_s: Pos = 0.5
+    climb_blend_s: Pos = Field(0.5, description="time constant of the approach to the plan altitude")
     descent_rate_m_s: Pos = 0.4
     emergency_descent_rate_m_s: Pos = 0.6
+    max_spin_rate_rad_s: Pos = Field(
+        6.0, description="in yaw_sacrificed control, a yaw rate beyond this starts a landing at the emergency rate")
     hover_tolerance_m: Pos = Field(0.1, description="take-off ends within this of the plan altitude")
     touchdown_altitude_m: Pos = Field(0.08, description="below this height (and slow) the vehicle is down")
     touchdown_speed_m_s: Pos = 0.2
@@ -157,18 +160,22 @@ class FlightController:
                 self.phase = "takeoff"
                 self._t_phase = t_s
                 self.integral = [0.0, 0.0, 0.0]
+                self.altitude_ref_m = 0.0
             return
         if self.phase == "landed" or pos_ned_m is None:
             return
         alt = self.altitude_of(pos_ned_m)
         if self.phase == "takeoff":
-            ref = cfg.climb_rate_m_s * (t_s - self._t_phase)
-            if ref >= plan.altitude_m:
-                self.altitude_ref_m, self.altitude_rate_ref_m_s = plan.altitude_m, 0.0
-                if abs(alt - plan.altitude_m) < cfg.hover_tolerance_m:
-                    self.phase = "hover"
-            else:
-                self.altitude_ref_m, self.altitude_rate_ref_m_s = ref, cfg.climb_rate_m_s
+            # climb at climb_rate_m_s, then approach the plan altitude exponentially
+            # (time constant climb_blend_s) instead of stopping the reference dead
+            dt = max(0.0, t_s - self._t_phase)
+            self._t_phase = t_s
+            rate = min(cfg.climb_rate_m_s, (plan.altitude_m - self.altitude_ref_m) / cfg.climb_blend_s)
+            self.altitude_ref_m = min(plan.altitude_m, self.altitude_ref_m + rate * dt)
+            self.altitude_rate_ref_m_s = rate
+            if (plan.altitude_m - self.altitude_ref_m < 0.2 * cfg.hover_tolerance_m
+                    and abs(alt - plan.altitude_m) < cfg.hover_tolerance_m):
+                self.phase = "hover"
             if t_s >= plan.land_s:
                 self.start_landing(t_s, min(alt, self.altitude_ref_m), cfg.descent_rate_m_s)
             return
@@ -222,7 +229,8 @@ class FlightController:
             lim = cfg.integral_limit_m_s2
             integ[0] = max(-lim[0], min(lim[0], integ[0] + ki[0] * ex * dt_s))
             integ[1] = max(-lim[1], min(lim[1], integ[1] + ki[1] * ey * dt_s))
-            integ[2] = max(-lim[2], min(lim[2], integ[2] + ki[2] * ez * dt_s))
+            if self.phase != "takeoff":  # a climbing reference would wind it up (overshoot)
+                integ[2] = max(-lim[2], min(lim[2], integ[2] + ki[2] * ez * dt_s))
         ax = kp[0] * ex + kd[0] * evx + integ[0]
         ay = kp[1] * ey + kd[1] * evy + integ[1]
         az = kp[2] * ez + kd[2] * evz + integ[2]

@@ -148,6 +148,13 @@ class FlightCore:
         pos_m = pos.pos_ned_m if pos is not None else None
         vel = pos.vel_ned_m_s if pos is not None else None
         ctrl.update_phase(t_s, pos_m, vel, att.yaw_rad)
+        if (self.control_mode == "yaw_sacrificed" and ctrl.phase in ("takeoff", "hover") and pos_m is not None
+                and abs(att.r_rad_s) > cfg.controller.max_spin_rate_rad_s):
+            # the remaining rotors cannot stop the spin-up: land while the vehicle is controllable
+            ctrl.start_landing(t_s, ctrl.altitude_of(pos_m), cfg.controller.emergency_descent_rate_m_s)
+            events.append(Event(t_s, "spin_limit", failed=self.failed,
+                                extra={"r_rad_s": round(att.r_rad_s, 3),
+                                       "limit_rad_s": cfg.controller.max_spin_rate_rad_s}))
         sup = self.supervisor
         recon: Reconfiguration | None = None
         restart = False

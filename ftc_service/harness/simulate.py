@@ -1,0 +1,189 @@
+"""``ftc simulate``: the SITL plant and the control core in one process, no MAVLink.
+
+The plant (``sitl.plant``) and :class:`ftc_service.core.FlightCore` run in lockstep at
+the scenario's control period. The core sees what the daemon would see from the
+SITL's MAVLink streams: ATTITUDE every period, LOCAL_POSITION_NED at 50 Hz, ESC_STATUS
+at the scenario's ``esc_telemetry_hz`` (0: none). Faults are applied by the plant at
+their exact simulated times. A run is deterministic for a given scenario and seed.
+
+Files written to ``--out``: ``truth.jsonl`` and ``state.csv`` (the plant's truth logs),
+``events.jsonl`` (the core's events) and ``summary.json`` (:mod:`ftc_service.summary`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+import tomllib
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, TextIO
+
+POSITION_HZ = 50.0
+
+
+def load_core_config(path: str | Path | None):
+    """A :class:`~ftc_service.core.CoreConfig` from a TOML file of its fields (defaults if ``None``)."""
+    from ftc_service.core import CoreConfig
+
+    if path is None:
+        return CoreConfig()
+    with Path(path).open("rb") as fh:
+        return CoreConfig.model_validate(tomllib.load(fh))
+
+
+def run_simulation(scenario: Any, out_dir: str | Path, *, seed: int | None = None, core_config: Any = None,
+                   esc_telemetry_hz: float | None = None, airframe: Any = None, table: Any = None,
+                   progress: Callable[[float, float, str, tuple[int, ...]], None] | None = None
+                   ) -> dict[str, Any]:
+    """Fly ``scenario`` (a ``sitl.scenario.Scenario``, a shipped name or a path); return the summary.
+
+    Parameters
+    ----------
+    scenario
+        The scenario, or its name / path for :func:`sitl.scenario.load_scenario`.
+    out_dir
+        Directory for truth.jsonl, state.csv, events.jsonl and summary.json.
+    seed
+        Noise seed (default: the scenario's).
+    core_config
+        :class:`~ftc_service.core.CoreConfig` (default: its defaults).
+    esc_telemetry_hz
+        Override the scenario's ESC rpm telemetry rate (0: none).
+    airframe, table
+        Reuse a loaded airframe / mixer table (they must be the scenario's airframe's).
+    progress
+        Called about every 5 % of the run with (t_s, duration_s, mode, failed).
+    """
+    import numpy as np
+
+    from mixers.table import default_table
+    from sitl.plant import Plant
+    from sitl.scenario import Scenario, load_scenario
+    from sitl.truth import RunLogs
+    from ftc_service.core import FlightCore, FlightPlan
+    from ftc_service.events import EventLog
+    from ftc_service.summary import summarize
+    from ftc_service.telemetry import AttitudeSample, EscSample, PositionSample
+
+    sc: Scenario = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+    seed = sc.seed if seed is None else int(seed)
+    af = airframe if airframe is not None else sc.load_airframe()
+    table = table if table is not None else default_table(af)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    events_path = out / "events.jsonl"
+    events_path.unlink(missing_ok=True)
+
+    plant = Plant(af, sc.plant_config(), seed=seed)
+    plant.schedule_scenario(sc)
+    logs = RunLogs(out).attach(plant)
+    truth: list[dict[str, Any]] = []
+    plant.add_listener(truth.append)
+    core = FlightCore(af, table, core_config, FlightPlan(**sc.flight.model_dump()))
+    period = sc.sitl.control_period_s
+    hz = sc.sitl.esc_telemetry_hz if esc_telemetry_hz is None else float(esc_telemetry_hz)
+    n_steps = round(sc.duration_s / period)
+    pos_every = max(1, round(1.0 / (POSITION_HZ * period)))
+    esc_every = max(1, round(1.0 / (hz * period))) if hz > 0 else 0
+    report_every = max(1, n_steps // 20)
+    events = []
+    log = EventLog(events_path)
+    t0 = time.perf_counter()
+    try:
+        for k in range(n_steps):
+            s = plant.sense()
+            t = s.t_s
+            core.on_attitude(AttitudeSample(t, s.roll_rad, s.pitch_rad, s.yaw_rad, s.p_rad_s, s.q_rad_s, s.r_rad_s))
+            if k % pos_every == 0:
+                core.on_position(PositionSample(t, s.pos_ned_m, s.vel_ned_m_s))
+            if esc_every and k % esc_every == 0:
+                core.on_esc(EscSample(t, s.rpm))
+            o = core.step(t)
+            if o.events:
+                for e in o.events:
+                    log.write(e)
+                events.extend(o.events)
+            plant.set_command(o.controls)
+            plant.advance(period)
+            logs.sample(plant)
+            if progress is not None and k % report_every == 0:
+                progress(t, sc.duration_s, o.mode, o.failed)
+            if plant.crashed:
+                break
+    finally:
+        log.close()
+        logs.close()
+    wall = time.perf_counter() - t0
+    summary = summarize(sc, truth, events, out / "state.csv", wall, seed=seed, sim_time_s=plant.t_s)
+    summary["esc_telemetry_hz"] = hz
+    summary["final_mode"] = core.mode
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    del np
+    return summary
+
+
+def _progress_printer(stream: TextIO) -> Callable[[float, float, str, tuple[int, ...]], None]:
+    tty = stream.isatty()
+
+    def show(t: float, duration: float, mode: str, failed: tuple[int, ...]) -> None:
+        line = f"simulate: t={t:7.2f}/{duration:.1f} s  mode={mode:<14} failed={list(failed)}"
+        stream.write(("\r" + line) if tty else line + "\n")
+        stream.flush()
+
+    return show
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "simulate", help="fast in-process closed loop: SITL plant + control core, no MAVLink",
+        description="Fly a scenario with the plant and the control core in one process (deterministic per "
+        "seed). Writes summary.json, events.jsonl, truth.jsonl and state.csv to --out. Exit code 1 if the "
+        "vehicle crashed or an isolation was wrong, 2 on bad input.")
+    parser.add_argument("--scenario", required=True, metavar="FILE|NAME",
+                        help="scenario TOML file, or the name of a shipped scenario (e.g. paper-iros2015)")
+    parser.add_argument("--out", metavar="DIR", help="output directory [runs/<scenario name>]")
+    parser.add_argument("--seed", type=int, help="noise seed (default: the scenario's)")
+    parser.add_argument("--esc-telemetry-hz", type=float, metavar="N",
+                        help="override the scenario's ESC rpm telemetry rate; 0 = observer alone")
+    parser.add_argument("--core-config", metavar="FILE", help="TOML file of CoreConfig fields (docs/core.md)")
+    parser.add_argument("--json", action="store_true", help="print summary.json on stdout instead of the table")
+    parser.set_defaults(func=_handler)
+
+
+def _handler(args: argparse.Namespace) -> int:
+    from pydantic import ValidationError
+
+    from mixers.errors import MixersError
+    from sitl.errors import ScenarioError
+    from sitl.scenario import load_scenario
+    from ftc_service.summary import format_table
+
+    try:
+        sc = load_scenario(args.scenario)
+        cfg = load_core_config(args.core_config)
+        if args.esc_telemetry_hz is not None and args.esc_telemetry_hz < 0:
+            raise ValueError("--esc-telemetry-hz must be >= 0")
+        if args.seed is not None and args.seed < 0:
+            raise ValueError("--seed must be >= 0")
+    except (ScenarioError, MixersError, OSError, ValueError, tomllib.TOMLDecodeError) as err:
+        if isinstance(err, ValidationError):
+            msg = f"invalid core config {args.core_config}: {err}"
+        else:
+            msg = str(err)
+        print(f"ftc simulate: {msg}", file=sys.stderr)
+        return 2
+    out = Path(args.out) if args.out else Path("runs") / sc.name
+    show = _progress_printer(sys.stderr)
+    summary = run_simulation(sc, out, seed=args.seed, core_config=cfg, esc_telemetry_hz=args.esc_telemetry_hz,
+                             progress=show)
+    if sys.stderr.isatty():
+        sys.stderr.write("\n")
+    print(f"ftc simulate: wrote {out}/summary.json, events.jsonl, truth.jsonl, state.csv", file=sys.stderr)
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        print(format_table(summary))
+    return 1 if summary["crashed"] or summary["wrong_isolations"] else 0
