@@ -26,6 +26,7 @@ from ftc_service.telemetry import AttitudeSample, EscSample, PositionSample
 
 MSG_ID_ESC_STATUS = 291
 ESC_STATUS_CRC_EXTRA = 10
+_UNKNOWN_ESC_STATUS = f"UNKNOWN_{MSG_ID_ESC_STATUS}"  # pymavlink's type name for it
 # wire order (sorted by type size): time_usec, rpm[4], voltage[4], current[4], index
 _ESC_STATUS = struct.Struct("<Q4i4f4fB")
 
@@ -113,11 +114,7 @@ def decode_esc_status(msg: mavlink.MAVLink_message) -> EscStatus | None:
 
 def is_esc_status(msg: mavlink.MAVLink_message) -> bool:
     """True for an ESC_STATUS, whether the dialect decoded it or handed it out raw."""
-    if msg.get_type() == "ESC_STATUS":
-        return True
-    buf = msg.get_msgbuf()
-    return (isinstance(msg, mavlink.MAVLink_unknown) and len(buf) >= 10
-            and header_ids(buf)[0] == MSG_ID_ESC_STATUS)
+    return msg.get_type() in ("ESC_STATUS", _UNKNOWN_ESC_STATUS)
 
 
 def encode_esc_status(mav: mavlink.MAVLink, t_s: float, index: int,

@@ -27,33 +27,13 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import Field, ValidationError, field_validator
 from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict
 from pydantic_settings import TomlConfigSettingsSource
 
 from ftc_service.core import CoreConfig, FlightPlan
 from ftc_service.errors import ConfigError
 from ftc_service.transport import parse_endpoint
-
-
-class FlightSettings(BaseModel):
-    """The flight plan, in vehicle time (the ``[flight]`` table of a scenario)."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    takeoff_s: float = Field(15.0, ge=0.0, description="vehicle time of the take-off (s)")
-    altitude_m: float = Field(1.0, gt=0.0, description="hover altitude above the start point (m)")
-    land_s: float = Field(68.0, gt=0.0, description="vehicle time the landing starts (s)")
-
-    @model_validator(mode="after")
-    def _land_after_takeoff(self) -> "FlightSettings":
-        if self.land_s <= self.takeoff_s:
-            raise ValueError(f"land_s ({self.land_s}) must come after takeoff_s ({self.takeoff_s})")
-        return self
-
-    def plan(self) -> FlightPlan:
-        """The control core's :class:`FlightPlan`."""
-        return FlightPlan(takeoff_s=self.takeoff_s, altitude_m=self.altitude_m, land_s=self.land_s)
 
 
 class DaemonSettings(BaseSettings):
@@ -80,7 +60,7 @@ class DaemonSettings(BaseSettings):
                                       description="NAMED_VALUE_FLOAT residual rate, vehicle time (0: off)")
     stop_at_s: float | None = Field(None, gt=0.0,
                                     description="stop by itself once vehicle time reaches this (s)")
-    flight: FlightSettings = Field(default_factory=FlightSettings)
+    flight: FlightPlan = Field(default_factory=FlightPlan)
     core: CoreConfig = Field(default_factory=CoreConfig)
 
     @field_validator("connect", "gcs")

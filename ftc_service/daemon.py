@@ -185,6 +185,7 @@ class Daemon:
         self._residual_period = 1.0 / opts.residual_report_hz if opts.residual_report_hz > 0 else None
         self._stop = asyncio.Event()
         self._vehicle_seen = False
+        self._announced_failed: tuple[int, ...] = ()
         self._handlers: dict[str, Callable[[Any], None]] = {
             "ATTITUDE": self._on_attitude,
             "LOCAL_POSITION_NED": self._on_position,
@@ -320,6 +321,11 @@ class Daemon:
         """Write an event to events.jsonl and announce it by STATUSTEXT."""
         if self.events is not None:
             self.events.write(event)
+        if event.kind == "mixer_switched" and event.motor is None:
+            new = set(event.failed) - set(self._announced_failed)
+            if len(new) == 1:  # name the motor in the text, as DESIGN section 3 shows
+                event = Event(event.t_s, event.kind, new.pop(), event.failed, event.source, event.extra)
+            self._announced_failed = tuple(event.failed)
         text, severity = status_text(event, self.mode)
         self.send_both(self.encoder.statustext(text, severity))
         self.stats.statustexts += 1

@@ -37,7 +37,7 @@ def build_core(settings):  # -> FlightCore
     airframe = load_airframe(settings.airframe)
     table = (load_table(settings.mixer_table, airframe=airframe)
              if settings.mixer_table is not None else default_table(airframe))
-    return FlightCore(airframe, table, settings.core, settings.flight.plan())
+    return FlightCore(airframe, table, settings.core, settings.flight)
 
 
 async def serve(settings) -> int:

@@ -1,0 +1,103 @@
+"""Daemon settings: defaults, TOML file, FTC_ environment, flags; exit 2 naming the field."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from ftc_service.cli import main
+from ftc_service.config import DaemonSettings, load_settings
+from ftc_service.errors import ConfigError
+
+
+@pytest.fixture(autouse=True)
+def clean_env(monkeypatch):
+    import os
+
+    for key in list(os.environ):
+        if key.startswith("FTC_"):
+            monkeypatch.delenv(key)
+
+
+def write(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "ftc.toml"
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def test_defaults():
+    s = load_settings()
+    assert isinstance(s, DaemonSettings)
+    assert s.connect == "udpout:127.0.0.1:14560" and s.gcs is None
+    assert s.log_dir == Path("ftc-logs") and s.airframe == "coax_octo_paper"
+    assert (s.system_id, s.component_id) == (1, 191)
+    assert s.telemetry_timeout_s == 0.5 and s.residual_report_hz == 5.0 and s.stop_at_s is None
+    assert (s.flight.takeoff_s, s.flight.altitude_m, s.flight.land_s) == (15.0, 1.0, 68.0)
+    assert s.core.control_period_s == 0.005 and s.core.use_esc is True
+
+
+def test_file_then_environment_then_flags(tmp_path, monkeypatch):
+    path = write(tmp_path, """
+connect = "udpout:127.0.0.1:15000"
+gcs = "udpin:127.0.0.1:14550"
+telemetry_timeout_s = 1.5
+[flight]
+takeoff_s = 2.0
+land_s = 20.0
+[core]
+use_esc = false
+control_period_s = 0.002
+[core.isolation]
+holdoff_s = 0.7
+""")
+    s = load_settings(path)
+    assert s.connect == "udpout:127.0.0.1:15000" and s.gcs == "udpin:127.0.0.1:14550"
+    assert s.telemetry_timeout_s == 1.5
+    assert (s.flight.takeoff_s, s.flight.altitude_m, s.flight.land_s) == (2.0, 1.0, 20.0)
+    assert s.core.use_esc is False and s.core.control_period_s == 0.002
+    assert s.core.isolation.holdoff_s == 0.7
+    monkeypatch.setenv("FTC_TELEMETRY_TIMEOUT_S", "0.25")
+    monkeypatch.setenv("FTC_CORE__USE_ESC", "true")
+    monkeypatch.setenv("FTC_FLIGHT__LAND_S", "30")
+    s = load_settings(path)
+    assert s.telemetry_timeout_s == 0.25 and s.core.use_esc is True and s.flight.land_s == 30.0
+    assert s.core.control_period_s == 0.002 and s.flight.takeoff_s == 2.0  # merged, not replaced
+    s = load_settings(path, connect="udpout:127.0.0.1:16000", log_dir=Path("x"), gcs=None)
+    assert s.connect == "udpout:127.0.0.1:16000" and s.log_dir == Path("x")
+    assert s.gcs == "udpin:127.0.0.1:14550"  # a flag not given leaves the value
+
+
+@pytest.mark.parametrize("text, field", [
+    ("telemetry_timeout_s = -1", "telemetry_timeout_s"),
+    ("connect = \"tcp:1.2.3.4:5\"", "connect"),
+    ("[core]\ncontrol_period_s = 0", "core.control_period_s"),
+    ("[core]\nallocator = \"magic\"", "core.allocator"),
+    ("[flight]\ntakeoff_s = 30.0\nland_s = 20.0", "flight"),
+    ("colour = \"red\"", "colour"),
+    ("[core.observer]\nlambda = 3", "core.observer.lambda"),
+])
+def test_invalid_values_name_the_field(tmp_path, text, field):
+    with pytest.raises(ConfigError) as err:
+        load_settings(write(tmp_path, text))
+    assert f"  {field}" in str(err.value)
+
+
+def test_environment_errors_name_the_field(monkeypatch):
+    monkeypatch.setenv("FTC_CORE__USE_ESC", "perhaps")
+    with pytest.raises(ConfigError, match="core.use_esc"):
+        load_settings()
+
+
+def test_ftc_run_exits_2_with_the_field_named(tmp_path, capsys):
+    assert main(["run", "--config", str(write(tmp_path, "[core]\nuse_esc = 3"))]) == 2
+    err = capsys.readouterr().err
+    assert "core.use_esc" in err and "invalid configuration" in err
+    assert main(["run", "--config", str(tmp_path / "missing.toml")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    assert main(["run", "--config", str(write(tmp_path, "this is = = not toml"))]) == 2
+    assert "not valid TOML" in capsys.readouterr().err
+    assert main(["run", "--connect", "udpout:127.0.0.1"]) == 2
+    assert "connect" in capsys.readouterr().err
+    assert main(["run", "--config", str(write(tmp_path, "airframe = \"no_such_frame\""))]) == 2
+    assert "no_such_frame" in capsys.readouterr().err
