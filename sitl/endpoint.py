@@ -117,7 +117,8 @@ class VehicleEndpoint:
         self._rx.robust_parsing = True
         self._tx = mav.MAVLink(None, srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
         att_ns = self.period_ns if attitude_hz is None else _hz_to_ns(attitude_hz)
-        self.streams = {sid: _Stream(sid, ns, ns) for sid, ns in zip(
+        # t = 0 goes to each new peer with its first frame; the streams start one interval later
+        self.streams = {sid: _Stream(sid, ns, ns, ns) for sid, ns in zip(
             STREAM_IDS, (att_ns, _hz_to_ns(position_hz), _hz_to_ns(imu_hz), _hz_to_ns(esc_hz)))}
         self.peers: dict[tuple[str, int], float] = {}
         self.counters = {"datagrams": 0, "bad_datagrams": 0, "not_for_us": 0, "unsupported_commands": 0,
@@ -189,7 +190,8 @@ class VehicleEndpoint:
     def _set_interval(self, sid: int, ns: int) -> None:
         stream = self.streams[sid]
         stream.interval_ns = ns
-        stream.next_due_ns = round(self.plant.t_s * 1e9)
+        t_ns = round(self.plant.t_s * 1e9)
+        stream.next_due_ns = (t_ns // ns + 1) * ns if ns else 0
 
     # ----- sending -----------------------------------------------------------------
     def _send(self, msg: mav.MAVLink_message, to: tuple[str, int] | None = None) -> None:
@@ -232,8 +234,8 @@ class VehicleEndpoint:
                 for msg in self._encode(stream.msg_id):
                     self._send(msg)
                 stream.next_due_ns += stream.interval_ns
-                if stream.next_due_ns <= t_ns:
-                    stream.next_due_ns = t_ns + stream.interval_ns
+                if stream.next_due_ns <= t_ns:  # fell behind (no peers for a while): back on the grid
+                    stream.next_due_ns = (t_ns // stream.interval_ns + 1) * stream.interval_ns
 
     def publish_all(self, to: tuple[str, int]) -> None:
         """The current sensor frame, every stream that is on, to one peer."""

@@ -1,0 +1,175 @@
+"""``ftc bench plant``: cost of the plant's derivative (three ways), of a plant step, and
+of a lockstep round trip over loopback. One JSON document on stdout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "plant", help="plant speed (derivative: python / numpy / numba; steps; lockstep round trip)",
+        description="Measure the SITL plant: the derivative written in plain Python floats, "
+        "vectorised numpy and numba; the plant flying the paper scenario's duration at the "
+        "default step; and a lockstep round trip (motor command in, sensor messages out) "
+        "against `ftc sitl --lockstep` in a separate process over loopback.")
+    parser.add_argument("--duration", type=float, default=75.0, help="simulated seconds to fly [%(default)s]")
+    parser.add_argument("--step", type=float, help="integration step (s) (default: PlantConfig's)")
+    parser.add_argument("--roundtrips", type=int, default=3000, help="lockstep commands to time [%(default)s]")
+    parser.add_argument("--no-roundtrip", action="store_true", help="skip the round-trip measurement")
+    parser.set_defaults(func=run)
+
+
+def _per_call_us(fn, calls: int, batch: int = 50) -> dict:
+    import numpy as np
+
+    samples = []
+    for _ in range(max(1, calls // batch)):
+        t0 = time.perf_counter_ns()
+        for _ in range(batch):
+            fn()
+        samples.append((time.perf_counter_ns() - t0) / batch / 1e3)
+    return {"median_us": round(float(np.median(samples)), 3), "p99_us": round(float(np.percentile(samples, 99)), 3)}
+
+
+def bench_derivative(plant, calls: int = 20000) -> dict:
+    """Time one derivative evaluation in each of the three formulations."""
+    import numpy as np
+
+    from sitl import physics as ph
+
+    x = plant.state_vector()
+    args = (x, plant._mot, plant._geo, plant._prm, np.zeros(3), False)
+    out = np.zeros(ph.N_STATE)
+    lists = [list(map(float, a)) if isinstance(a, np.ndarray) else a for a in args]
+    out_list = [0.0] * ph.N_STATE
+    py = ph.derivative.py_func
+    result = {
+        "python_floats": _per_call_us(lambda: py(*lists, out_list), calls // 10),
+        "numpy_vectorised": _per_call_us(lambda: ph.derivative_numpy(*args), calls // 10),
+        "numba_called_from_python": _per_call_us(lambda: ph.derivative(*args, out), calls),
+    }
+    # inside the compiled RK4 loop there is no call overhead: 4 evaluations per substep
+    xs = x.copy()
+    n = 20000
+    t0 = time.perf_counter_ns()
+    ph.integrate(xs, plant._mot, plant._geo, plant._prm, np.zeros(3), 1e-4, n, False, plant._work)
+    result["numba_inside_rk4_loop"] = {"median_us": round((time.perf_counter_ns() - t0) / n / 4 / 1e3, 3)}
+    return result
+
+
+def bench_plant(duration_s: float, step_s: float | None) -> dict:
+    """Fly ``duration_s`` with a constant command (take-off and climb), sensing every period."""
+    import numpy as np
+
+    from sitl.plant import Plant, PlantConfig
+
+    config = PlantConfig() if step_s is None else PlantConfig(integration_step_s=step_s)
+    plant = Plant("coax_octo_paper", config, seed=1)
+    af = plant.airframe
+    command = np.full(8, 1.02 * af.hover_thrust_n / af.max_thrust_n)
+    period = 0.005
+    plant.set_command(command)
+    plant.advance(period)
+    plant.sense()
+    periods = round(duration_s / period)
+    t0 = time.perf_counter()
+    for _ in range(periods):
+        plant.set_command(command)
+        plant.advance(period)
+        plant.sense()
+    wall = time.perf_counter() - t0
+    substeps = periods * round(period / config.integration_step_s)
+    return {"integration_step_s": config.integration_step_s, "control_period_s": period,
+            "sim_time_s": duration_s, "wall_time_s": round(wall, 4),
+            "realtime_factor": round(duration_s / wall, 1),
+            "us_per_control_period": round(wall / periods * 1e6, 2),
+            "us_per_rk4_substep_amortised": round(wall / substeps * 1e6, 3),
+            "crashed": plant.crashed}
+
+
+def bench_roundtrip(commands: int) -> dict:
+    """Median and p99 of command-in / ATTITUDE-out against `ftc sitl --lockstep`."""
+    import socket
+
+    import numpy as np
+    from pymavlink.dialects.v20 import common as mav
+
+    proc = subprocess.Popen([sys.executable, "-m", "sitl.cli", "--lockstep", "--listen", "udpin:127.0.0.1:0"],
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        line = proc.stderr.readline()
+        if "listening on udpin:" not in line:
+            raise RuntimeError(f"ftc sitl did not start: {line.strip()}")
+        port = int(line.split("listening on udpin:")[1].split()[0].rsplit(":", 1)[1])
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.connect(("127.0.0.1", port))
+        sock.settimeout(5.0)
+        link = mav.MAVLink(None, srcSystem=255, srcComponent=190)
+        sock.send(link.heartbeat_encode(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0).pack(link))
+        time.sleep(0.2)
+        sock.setblocking(False)
+        try:
+            while True:
+                sock.recv(65535)
+        except BlockingIOError:
+            pass
+        sock.settimeout(5.0)
+        command = link.set_actuator_control_target_encode(0, 0, 1, 1, [0.45] * 8).pack(link)
+        rtt = np.zeros(commands)
+        for k in range(commands):
+            t0 = time.perf_counter_ns()
+            sock.send(command)
+            while True:  # ATTITUDE (id 30) goes out first, every control period
+                data = sock.recv(65535)
+                if data[0] == mav.PROTOCOL_MARKER_V2 and data[7] == 30 and data[8] == 0 and data[9] == 0:
+                    break
+            rtt[k] = (time.perf_counter_ns() - t0) / 1e3
+        time.sleep(0.05)
+        sitl_side = {}
+        for name in ("STAT_RT_MED_US", "STAT_RT_P99_US"):
+            sock.send(link.param_request_read_encode(1, 1, name.encode(), -1).pack(link))
+            deadline = time.monotonic() + 2.0
+            while time.monotonic() < deadline and name not in sitl_side:
+                try:
+                    data = sock.recv(65535)
+                except (TimeoutError, BlockingIOError):
+                    continue
+                link.buf, link.buf_index = bytearray(), 0
+                for m in link.parse_buffer(data) or []:
+                    if m.get_type() == "PARAM_VALUE" and m.param_id == name:
+                        sitl_side[name] = round(m.param_value, 1)
+        return {"commands": commands, "median_us": round(float(np.median(rtt)), 1),
+                "p99_us": round(float(np.percentile(rtt, 99)), 1),
+                "sitl_side_median_us": sitl_side.get("STAT_RT_MED_US"),
+                "sitl_side_p99_us": sitl_side.get("STAT_RT_P99_US"),
+                "note": "client sends SET_ACTUATOR_CONTROL_TARGET, waits for the new ATTITUDE; "
+                        "sitl_side = receive to last send inside ftc sitl"}
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+
+
+def run(args: argparse.Namespace) -> int:
+    from sitl.plant import Plant
+
+    print("ftc bench plant: derivative...", file=sys.stderr)
+    plant = Plant("coax_octo_paper", seed=1)
+    plant.place([0.0, 0.0, -1.0], rates_rad_s=(0.1, -0.2, 0.05), omega_rad_s=[plant.airframe.hover_speed_rad_s] * 8)
+    plant.set_command([0.4] * 8)
+    result = {"derivative": bench_derivative(plant)}
+    print("ftc bench plant: plant steps...", file=sys.stderr)
+    result["plant"] = bench_plant(args.duration, args.step)
+    if not args.no_roundtrip:
+        print("ftc bench plant: lockstep round trip...", file=sys.stderr)
+        result["lockstep_roundtrip"] = bench_roundtrip(args.roundtrips)
+    print(json.dumps(result, indent=2))
+    return 0

@@ -1,0 +1,159 @@
+"""``ftc inject``: send MAV_CMD_INJECT_FAILURE to a vehicle and wait for its COMMAND_ACK.
+
+With ``--at T`` the command waits, watching the vehicle's time in its telemetry
+(ATTITUDE.time_boot_ms, HIGHRES_IMU / ESC_STATUS time_usec), until the vehicle is
+``--lead`` seconds before T, then sends the command with param5 + param6 = T: the
+octo-ftc SITL applies it at exactly simulated time T (at once if T is already past;
+its truth log records when it really applied). Other vehicles ignore param5.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import struct
+import sys
+import time
+
+TYPES = {"ok": 0, "off": 1, "stuck": 2, "prop_loss": 4, "partial": 5}
+RESULTS = {0: "accepted", 1: "temporarily rejected", 2: "denied", 3: "unsupported", 4: "failed",
+           5: "in progress", 6: "cancelled"}
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "inject", help="inject a motor failure into a vehicle (MAV_CMD_INJECT_FAILURE)",
+        description="Send MAV_CMD_INJECT_FAILURE (420) for one motor and wait for the ACK. "
+        "Exit code 0 when accepted, 1 when denied, unsupported or unanswered, 2 on bad usage.")
+    parser.add_argument("--motor", type=int, required=True, help="motor number 1-8")
+    parser.add_argument("--type", default="off", choices=list(TYPES),
+                        help="failure type: off (1), stuck (2), partial (5 = FAILURE_TYPE_SLOW, "
+                        "with --effectiveness), prop_loss (4 = FAILURE_TYPE_WRONG), ok (0, clears) [%(default)s]")
+    parser.add_argument("--effectiveness", type=float, help="remaining thrust fraction 0-1 (partial only)")
+    parser.add_argument("--connect", default="udpout:127.0.0.1:14560", help="vehicle address [%(default)s]")
+    parser.add_argument("--at", type=float, metavar="SIM_TIME_S",
+                        help="apply at this vehicle time (s): wait for it in the telemetry")
+    parser.add_argument("--lead", type=float, default=0.5,
+                        help="with --at, send this many vehicle seconds early [%(default)s]")
+    parser.add_argument("--timeout", type=float, default=3.0,
+                        help="wall seconds without any answer before giving up [%(default)s]")
+    parser.add_argument("--retries", type=int, default=3, help="resends while no ACK comes [%(default)s]")
+    parser.add_argument("--target-system", type=int, default=1, help="[%(default)s]")
+    parser.add_argument("--target-component", type=int, default=1, help="[%(default)s]")
+    parser.add_argument("--json", action="store_true", help="print the outcome as JSON on stdout")
+    parser.set_defaults(func=run)
+
+
+def _fail(args, text: str, code: int, **extra) -> int:
+    print(f"ftc inject: {text}", file=sys.stderr)
+    if args.json:
+        print(json.dumps({"motor": args.motor, "type": args.type, "result": extra.pop("result", "error"),
+                          "message": text, **extra}))
+    return code
+
+
+def _vehicle_time(msg) -> float | None:
+    if hasattr(msg, "time_boot_ms") and msg.get_type() in ("ATTITUDE", "LOCAL_POSITION_NED"):
+        return msg.time_boot_ms / 1e3
+    if msg.get_type() == "HIGHRES_IMU":
+        return msg.time_usec / 1e6
+    return None
+
+
+def run(args: argparse.Namespace) -> int:
+    import socket
+
+    from sitl.endpoint import parse_address
+
+    if not 1 <= args.motor <= 8:
+        return _fail(args, f"no motor {args.motor}: use a motor number 1-8", 2)
+    if args.type == "partial":
+        if args.effectiveness is None or not 0.0 <= args.effectiveness <= 1.0:
+            return _fail(args, "--type partial needs --effectiveness between 0 and 1", 2)
+    elif args.effectiveness is not None:
+        return _fail(args, "--effectiveness applies to --type partial only", 2)
+    if args.at is not None and not (math.isfinite(args.at) and args.at >= 0):
+        return _fail(args, "--at needs a vehicle time >= 0 (s)", 2)
+    try:
+        host, port = parse_address(args.connect)
+    except ValueError as err:
+        return _fail(args, str(err), 2)
+
+    from pymavlink.dialects.v20 import common as mav
+
+    link = mav.MAVLink(None, srcSystem=255, srcComponent=mav.MAV_COMP_ID_MISSIONPLANNER)
+    link.robust_parsing = True
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.connect((host, port))
+    sock.settimeout(0.1)
+
+    def send(msg) -> None:
+        try:
+            sock.send(msg.pack(link))
+        except OSError:
+            pass  # nobody listening yet: counts as no answer
+
+    def heartbeat() -> None:
+        send(link.heartbeat_encode(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, mav.MAV_STATE_ACTIVE))
+
+    def receive():
+        try:
+            data = sock.recv(65535)
+        except (socket.timeout, ConnectionRefusedError, OSError):
+            return []
+        link.buf, link.buf_index = bytearray(), 0
+        return [m for m in (link.parse_buffer(data) or []) if m.get_type() != "BAD_DATA"]
+
+    heartbeat()
+    last_heard = last_beat = time.monotonic()
+    vehicle_t = None
+    texts: list[str] = []
+    if args.at is not None:
+        while vehicle_t is None or vehicle_t < args.at - args.lead:
+            now = time.monotonic()
+            if now - last_beat >= 1.0:
+                heartbeat()
+                last_beat = now
+            msgs = receive()
+            if msgs:
+                last_heard = now
+            elif now - last_heard > args.timeout:
+                return _fail(args, f"no telemetry from {host}:{port} for {args.timeout:g} s "
+                             "(is `ftc sitl` running there?)", 1, result="no answer", vehicle_t_s=vehicle_t)
+            for m in msgs:
+                t = _vehicle_time(m)
+                if t is not None:
+                    vehicle_t = t
+    at = float(args.at) if args.at is not None else 0.0
+    at32 = float(struct.unpack("<f", struct.pack("<f", at))[0])
+    effectiveness = float(args.effectiveness) if args.effectiveness is not None else 0.0
+    for attempt in range(args.retries + 1):
+        send(link.command_long_encode(args.target_system, args.target_component, mav.MAV_CMD_INJECT_FAILURE,
+                                      attempt, mav.FAILURE_UNIT_SYSTEM_MOTOR, TYPES[args.type], args.motor,
+                                      effectiveness, at32, at - at32, 0.0))
+        deadline = time.monotonic() + args.timeout / (args.retries + 1)
+        while time.monotonic() < deadline:
+            for m in receive():
+                t = _vehicle_time(m)
+                if t is not None:
+                    vehicle_t = t
+                if m.get_type() == "STATUSTEXT":
+                    texts.append(m.text)
+                if m.get_type() == "COMMAND_ACK" and m.command == mav.MAV_CMD_INJECT_FAILURE:
+                    result = RESULTS.get(m.result, str(m.result))
+                    outcome = {"motor": args.motor, "type": args.type, "result": result,
+                               "at_s": args.at, "vehicle_t_s": vehicle_t}
+                    if m.result == mav.MAV_RESULT_ACCEPTED:
+                        when = f"at t={args.at:g} s" if args.at is not None else "now"
+                        print(f"ftc inject: motor {args.motor} {args.type} accepted ({when})", file=sys.stderr)
+                        if args.json:
+                            print(json.dumps(outcome))
+                        return 0
+                    reason = f": {texts[-1]}" if texts else ""
+                    hint = " (injection disabled? check SITL_INJECT_EN)" if m.result == mav.MAV_RESULT_DENIED \
+                        and not texts else ""
+                    return _fail(args, f"the vehicle answered {result.upper()}{reason}{hint}", 1,
+                                 result=result, vehicle_t_s=vehicle_t)
+    return _fail(args, f"no COMMAND_ACK from {host}:{port} after {args.retries + 1} tries "
+                 f"({args.timeout:g} s); is the vehicle there?", 1, result="no answer", vehicle_t_s=vehicle_t)
