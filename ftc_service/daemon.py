@@ -180,6 +180,7 @@ class Daemon:
         self.gcs = GcsLink(gcs, self) if gcs is not None else None
         self._esc = codec.EscAssembler()
         self._last_attitude_wall: float | None = None
+        self._first_attitude_wall: float | None = None
         self._last_attitude_t: float | None = None
         self._next_residual_t = 0.0
         self._residual_period = 1.0 / opts.residual_report_hz if opts.residual_report_hz > 0 else None
@@ -276,7 +277,9 @@ class Daemon:
     def _on_attitude(self, msg: mavlink.MAVLink_attitude_message) -> None:
         sample = codec.attitude_sample(msg)
         t_s = self.vehicle_clock.update(sample.t_s)
-        self._last_attitude_wall = self.clock.monotonic()
+        self._last_attitude_wall = now_wall = self.clock.monotonic()
+        if self._first_attitude_wall is None:
+            self._first_attitude_wall = now_wall
         if self.telemetry_lost:
             self._telemetry_restored(t_s)
         last = self._last_attitude_t
@@ -413,6 +416,9 @@ class Daemon:
             "vehicle_received": self.vehicle.stats.received,
             "vehicle_malformed": self.vehicle.stats.malformed,
             "vehicle_foreign": self.stats.foreign,
+            "vehicle_time_s": self.vehicle_clock.now_s,
+            "flight_wall_s": (round(self._last_attitude_wall - self._first_attitude_wall, 4)
+                              if self._first_attitude_wall is not None else None),
         }
         if self.gcs is not None:
             out.update(self.gcs.summary())

@@ -1,0 +1,217 @@
+"""``ftc demo``: the product end to end, as separate processes on loopback.
+
+``ftc sitl --lockstep`` plays the vehicle (the scenario's plant settings, *without*
+its faults), ``ftc run`` flies it, and each fault of the scenario is injected by
+MAV_CMD_INJECT_FAILURE from a third process, ``ftc inject --at T`` (one after the
+other), which the SITL applies at exactly simulated time T. When the SITL reaches
+the scenario's duration every process is stopped, ``summary.json`` is written from
+``truth.jsonl`` and ``events.jsonl`` (:func:`ftc_service.summary.summarize`) and a
+short table printed. Exit code 0 only if the vehicle survived and every fault was
+isolated correctly.
+
+Files in ``--out``: ``truth.jsonl`` and ``state.csv`` (SITL), ``events.jsonl`` and
+``flight.tlog`` (daemon), ``summary.json``, the generated ``scenario-sitl.toml`` and
+``daemon.toml``, and each process's ``*.out`` / ``*.err``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+DEFAULT_SCENARIO = "paper-iros2015"
+
+
+@dataclass
+class DemoRun:
+    """What one lockstep run produced."""
+
+    out_dir: Path
+    summary: dict[str, Any]
+    exit_codes: dict[str, int]
+    injections: list[dict[str, Any]] = field(default_factory=list)
+    flight_wall_s: float = 0.0
+    daemon_stats: dict[str, Any] = field(default_factory=dict)
+    sitl_stats: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        s = self.summary
+        return (bool(s.get("survived")) and s.get("wrong_isolations") == 0
+                and all(f.get("correct") for f in s.get("faults", []))
+                and self.exit_codes.get("ftc-run") == 0
+                and all(i.get("rc") == 0 for i in self.injections))
+
+
+def _inject_argv(fault: Any, port: int) -> list[str]:
+    from ftc_service.harness.rig import ftc_argv
+
+    argv = ["inject", "--motor", str(fault.motor), "--type", fault.type,
+            "--connect", f"udpout:127.0.0.1:{port}", "--at", repr(fault.t_s), "--json"]
+    if fault.effectiveness is not None:
+        argv += ["--effectiveness", repr(fault.effectiveness)]
+    return ftc_argv(*argv)
+
+
+def _last_json_line(text: str) -> dict[str, Any]:
+    for line in reversed(text.strip().splitlines()):
+        line = line.strip()
+        if line.startswith("{"):
+            try:
+                return json.loads(line)
+            except json.JSONDecodeError:
+                continue
+    return {}
+
+
+def fly_lockstep(scenario: Any, out_dir: Path, *, seed: int | None = None,
+                 core: dict[str, Any] | None = None, gcs: str | None = None,
+                 timeout_s: float = 300.0, log=None) -> DemoRun:
+    """Fly ``scenario`` (name, path or ``Scenario``) with SITL, daemon and injectors as processes.
+
+    Parameters
+    ----------
+    scenario
+        The scenario; its faults are injected over MAVLink, not by the SITL.
+    out_dir
+        The run directory (created; earlier run files in it are replaced).
+    seed
+        Noise seed (default: the scenario's).
+    core
+        Extra ``[core]`` settings for the daemon (``CoreConfig`` fields).
+    gcs
+        A GCS endpoint for the daemon (``--gcs``), or None.
+    timeout_s
+        Wall-time bound of the whole flight; past it every process is stopped.
+    log
+        Progress callback ``log(str)`` (stderr by default).
+    """
+    from sitl.scenario import Scenario, load_scenario
+
+    from ftc_service.events import read_events
+    from ftc_service.harness.rig import ftc_argv, spawn, stop_all, wait_for_listen_port, write_toml
+    from ftc_service.summary import summarize
+
+    log = log or (lambda line: print(f"ftc demo: {line}", file=sys.stderr, flush=True))
+    sc: Scenario = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+    seed = sc.seed if seed is None else int(seed)
+    out = Path(out_dir).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    for name in ("truth.jsonl", "state.csv", "events.jsonl", "flight.tlog", "summary.json"):
+        (out / name).unlink(missing_ok=True)
+
+    plant_only = sc.model_dump(mode="json", exclude={"faults"})
+    write_toml(out / "scenario-sitl.toml", plant_only)
+    write_toml(out / "daemon.toml", {
+        "connect": "udpout:127.0.0.1:1",  # replaced by --connect below
+        "log_dir": str(out), "airframe": sc.airframe, "stop_at_s": sc.duration_s,
+        "flight": sc.flight.model_dump(mode="json"),
+        "core": {"control_period_s": sc.sitl.control_period_s, **(core or {})},
+    })
+
+    procs = []
+    injections: list[dict[str, Any]] = []
+    t_start = time.monotonic()
+    sitl = spawn("ftc-sitl", ftc_argv(
+        "sitl", "--lockstep", "--listen", "udpin:127.0.0.1:0", "--scenario", str(out / "scenario-sitl.toml"),
+        "--log-dir", str(out), "--seed", str(seed), "--stop-at", repr(sc.duration_s), "--json"), out)
+    procs.append(sitl)
+    try:
+        port = wait_for_listen_port(sitl)
+        log(f"SITL (lockstep, seed {seed}) on udpin:127.0.0.1:{port}")
+        run_argv = ["run", "--config", str(out / "daemon.toml"), "--connect", f"udpout:127.0.0.1:{port}"]
+        if gcs:
+            run_argv += ["--gcs", gcs]
+        daemon = spawn("ftc-run", ftc_argv(*run_argv), out)
+        procs.append(daemon)
+
+        def inject_all() -> None:
+            for k, fault in enumerate(sc.faults):
+                proc = spawn(f"ftc-inject-{k + 1}", _inject_argv(fault, port), out)
+                procs.append(proc)
+                rc = proc.wait(timeout_s)
+                if rc is None:
+                    rc = proc.stop()
+                injections.append({"motor": fault.motor, "type": fault.type, "at_s": fault.t_s,
+                                   "rc": rc, **_last_json_line(proc.stdout())})
+
+        injector = threading.Thread(target=inject_all, name="injector", daemon=True)
+        injector.start()
+        deadline = t_start + timeout_s
+        while time.monotonic() < deadline and sitl.poll() is None and daemon.poll() is None:
+            time.sleep(0.02)
+        if sitl.poll() is None and daemon.poll() not in (None, 0):
+            log(f"ftc run failed with code {daemon.poll()} (see {out}/ftc-run.err); stopping")
+        elif sitl.poll() is None:
+            log(f"the flight did not end within {timeout_s} s of wall time; stopping")
+        sitl.wait(10.0)  # both stop by themselves at the scenario's end (--stop-at)
+        daemon.wait(10.0)
+    finally:
+        codes = stop_all(procs)
+    injector.join(timeout=10.0)
+    wall = time.monotonic() - t_start
+    truth = read_events(out / "truth.jsonl") if (out / "truth.jsonl").exists() else []
+    events = read_events(out / "events.jsonl") if (out / "events.jsonl").exists() else []
+    stopped = next((e for e in reversed(events) if e.get("kind") == "stopped"), {})
+    # wall time of the flight: the daemon's first to last control period
+    flight_wall_s = stopped.get("flight_wall_s") or wall
+    summary = summarize(sc, truth, [e for e in events if e.get("kind") != "stopped"],
+                        out / "state.csv", flight_wall_s, seed=seed)
+    summary["mode"] = "lockstep, separate processes"
+    summary["total_wall_s"] = round(wall, 3)
+    summary["injections"] = injections
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    log(f"done in {wall:.1f} s wall; exit codes {codes}")
+    return DemoRun(out, summary, codes, injections, flight_wall_s, stopped,
+                   _last_json_line(sitl.stdout()))
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "demo", help="SITL + daemon as processes, faults by MAVLink, summary",
+        description="Fly a scenario end to end: ftc sitl --lockstep and ftc run as separate processes on "
+        "free loopback ports, each fault injected by ftc inject --at T from a third process. Writes "
+        "summary.json (and every log) to --out and prints a short table. Exit code 0 only if the "
+        "vehicle survived with every isolation correct; 1 otherwise; 2 on bad input.")
+    parser.add_argument("--out", metavar="DIR", type=Path, default=Path("ftc-demo"),
+                        help="run directory [%(default)s]")
+    parser.add_argument("--scenario", metavar="FILE|NAME", default=DEFAULT_SCENARIO,
+                        help="scenario TOML file or shipped name [%(default)s]")
+    parser.add_argument("--seed", type=int, default=None, help="noise seed (default: the scenario's)")
+    parser.add_argument("--timeout", type=float, default=300.0, metavar="S",
+                        help="wall-time bound of the flight [%(default)s]")
+    parser.add_argument("--json", action="store_true", help="print summary.json on stdout instead of the table")
+    parser.set_defaults(func=handler)
+
+
+def handler(args: argparse.Namespace) -> int:
+    from sitl.errors import ScenarioError
+    from sitl.scenario import load_scenario
+
+    from ftc_service.summary import format_table
+
+    try:
+        sc = load_scenario(args.scenario)
+        if args.seed is not None and args.seed < 0:
+            raise ValueError("--seed must be >= 0")
+    except (ScenarioError, ValueError, OSError) as err:
+        print(f"ftc demo: {err}", file=sys.stderr)
+        return 2
+    run = fly_lockstep(sc, args.out, seed=args.seed, timeout_s=args.timeout)
+    if args.json:
+        print(json.dumps(run.summary, indent=2))
+    else:
+        print(format_table(run.summary))
+        bad = [i for i in run.injections if i.get("rc") != 0]
+        if bad:
+            print(f"injections that failed: {bad}")
+        if run.exit_codes.get("ftc-run") != 0:
+            print(f"ftc run exit code {run.exit_codes.get('ftc-run')} (see {run.out_dir}/ftc-run.err)")
+    print(f"ftc demo: wrote {run.out_dir}/summary.json", file=sys.stderr)
+    return 0 if run.ok else 1

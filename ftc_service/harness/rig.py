@@ -1,0 +1,113 @@
+"""Process wiring shared by ``ftc demo``, ``ftc bench loop`` and the end-to-end tests.
+
+Starts ``ftc sitl``, ``ftc run`` and ``ftc inject`` as separate processes of the same
+interpreter on loopback, each with its stdout/stderr in a file of the run directory,
+and stops them cleanly (SIGTERM, then SIGKILL after a bound). The SITL binds port 0
+and reports the port the OS gave it, so no port is guessed.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import tomli_w
+
+_LISTENING = re.compile(r"listening on udpin:([0-9.]+):(\d+)")
+
+
+class RigError(RuntimeError):
+    """A process of the rig did not start or stop as it should (the message says which)."""
+
+
+def ftc_argv(*args: str) -> list[str]:
+    """The command line of ``ftc ARGS`` with this interpreter."""
+    return [sys.executable, "-m", "ftc_service.cli", *args]
+
+
+@dataclass
+class Proc:
+    """One process of the rig, its output files and exit code."""
+
+    name: str
+    argv: list[str]
+    popen: subprocess.Popen
+    stdout_path: Path
+    stderr_path: Path
+    started_s: float = field(default_factory=time.monotonic)
+
+    def poll(self) -> int | None:
+        return self.popen.poll()
+
+    def wait(self, timeout_s: float) -> int | None:
+        """Wait up to ``timeout_s``; the exit code, or None if still running."""
+        try:
+            return self.popen.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            return None
+
+    def stop(self, timeout_s: float = 10.0) -> int:
+        """SIGTERM, wait up to ``timeout_s``, then SIGKILL; the exit code."""
+        if self.popen.poll() is None:
+            self.popen.send_signal(signal.SIGTERM)
+            if self.wait(timeout_s) is None:
+                self.popen.kill()
+                self.popen.wait(timeout=timeout_s)
+        return self.popen.returncode
+
+    def stderr(self) -> str:
+        return self.stderr_path.read_text(encoding="utf-8", errors="replace")
+
+    def stdout(self) -> str:
+        return self.stdout_path.read_text(encoding="utf-8", errors="replace")
+
+
+def spawn(name: str, argv: list[str], run_dir: Path, env: dict[str, str] | None = None) -> Proc:
+    """Start ``argv`` with its output in ``run_dir/NAME.out`` and ``NAME.err``."""
+    out, err = run_dir / f"{name}.out", run_dir / f"{name}.err"
+    with out.open("wb") as fo, err.open("wb") as fe:
+        popen = subprocess.Popen(argv, stdout=fo, stderr=fe, stdin=subprocess.DEVNULL,
+                                 env={**os.environ, **(env or {})}, cwd=run_dir)
+    return Proc(name, argv, popen, out, err)
+
+
+def wait_for_listen_port(proc: Proc, timeout_s: float = 30.0) -> int:
+    """The UDP port a ``ftc sitl --listen udpin:HOST:0`` reported on stderr."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        match = _LISTENING.search(proc.stderr())
+        if match:
+            return int(match.group(2))
+        if proc.poll() is not None:
+            raise RigError(f"{proc.name} exited with code {proc.popen.returncode} before listening:\n"
+                           f"{proc.stderr()[-2000:]}")
+        time.sleep(0.02)
+    proc.stop()
+    raise RigError(f"{proc.name} did not report its port within {timeout_s} s")
+
+
+def write_toml(path: Path, data: dict[str, Any]) -> Path:
+    """Write ``data`` (None values left out) as a TOML file."""
+    def clean(obj: Any) -> Any:
+        if isinstance(obj, dict):
+            return {k: clean(v) for k, v in obj.items() if v is not None}
+        if isinstance(obj, (list, tuple)):
+            return [clean(v) for v in obj]
+        if isinstance(obj, Path):
+            return str(obj)
+        return obj
+
+    path.write_text(tomli_w.dumps(clean(data)), encoding="utf-8")
+    return path
+
+
+def stop_all(procs: list[Proc], timeout_s: float = 10.0) -> dict[str, int]:
+    """Stop every process still running; their exit codes by name."""
+    return {p.name: p.stop(timeout_s) for p in procs}
