@@ -19,6 +19,7 @@ the old mixer is sent after a switch.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Annotated, Literal
 
@@ -30,7 +31,8 @@ from mixers.allocators import Allocator, make_allocator
 from mixers.table import MixerTable, default_table
 from ftc_service.controller import ControllerConfig, FlightController, FlightPlan
 from ftc_service.events import Event
-from ftc_service.isolation import EscConfig, EscMonitor, IsolationConfig, ObserverIsolator, YawReference
+from ftc_service.isolation import (RPM_TO_RAD_S, EscConfig, EscMonitor, IsolationConfig, ObserverIsolator,
+                                   YawReference)
 from ftc_service.model import ActuatorModel, RotationalModel
 from ftc_service.observer import ObserverConfig, SuperTwistingObserver
 from ftc_service.supervisor import Reconfiguration, Supervisor
@@ -113,6 +115,9 @@ class FlightCore:
         self._residuals = np.zeros(6)
         self._observer_on = False
         self._snapshot: tuple[float, float, float] | None = None
+        self._t_reconf = 0.0
+        self._boost_until = 0.0
+        self._uncertain: dict[int, float] = {}   # motor -> until when its efficiency is unknown
 
     # ----- inputs ------------------------------------------------------------------
     def on_attitude(self, sample: AttitudeSample) -> None:
@@ -160,6 +165,11 @@ class FlightCore:
         restart = False
         armed = (ctrl.motors_on and pos_m is not None
                  and ctrl.altitude_of(pos_m) > cfg.isolation.armed_altitude_m)
+        if self._boost_until > t_s:
+            self._boost_alpha(t_s)
+        elif self._boost_until > 0.0:
+            self.observer.scale_alpha(1.0)
+            self._boost_until = 0.0
         if armed and self._observer_on:
             tx, ty, tz = float(wrench[1]), float(wrench[2]), float(wrench[3])
             omega_r = self.actuators.omega_r
@@ -180,6 +190,7 @@ class FlightCore:
         esc = self._esc
         if esc is not None and esc.t_s > self._esc_t_done:
             self._esc_t_done = esc.t_s
+            self.actuators.observe_speeds(np.asarray(esc.rpm, dtype=float) * RPM_TO_RAD_S)
             if ctrl.motors_on:
                 r2 = sup.esc_step(t_s, esc.rpm, self.actuators.omega_rad_s, events)
                 recon = r2 or recon
@@ -208,11 +219,38 @@ class FlightCore:
         return CoreOutput(t_s, controls, events, self.mode, self._residuals.copy(), self.failed,
                           self.control_mode, v_arr)
 
+    def _boost_alpha(self, t_s: float) -> None:
+        """Observer gains after a reconfiguration: a decaying boost plus the known uncertainty."""
+        ocfg = self.config.observer
+        factor = 1.0 + ocfg.switch_alpha_boost * math.exp(-(t_s - self._t_reconf) / ocfg.switch_boost_time_constant_s)
+        ex = ey = 0.0
+        for m, until in list(self._uncertain.items()):
+            if t_s > until:
+                del self._uncertain[m]
+                continue
+            ux, uy = self.actuators.efficiency_uncertainty(m)
+            ex, ey = max(ex, 1.25 * ux), max(ey, 1.25 * uy)
+        self.observer.scale_alpha(factor, (ex, ey))
+
     def _reconfigure(self, t_s: float, recon: Reconfiguration) -> None:
         """Switch mixer, observer model and control mode to ``recon`` (bumpless)."""
         kind = self.config.allocator if recon.control_mode != "emergency" else "best_effort"
         self.allocator = make_allocator(kind, self.airframe, recon.failed, table=self.table)
-        self.actuators.set_failed(recon.failed)
+        act = self.actuators
+        new = [m for m in recon.failed if m not in act.failed]
+        if self._esc_t_done == -np.inf:
+            # no rpm: a cut rotor may coast, and while it spins its partner keeps the
+            # both-spinning efficiency; that much thrust is unknown until it must have stopped
+            for m in new:
+                p = act.partner_of(m)
+                if p not in recon.failed:
+                    self._uncertain[p] = t_s + 1.2 * act.coast_time_s(m)
+        for m in recon.failed:
+            self._uncertain.pop(m, None)
+        act.set_failed(recon.failed)
+        self._t_reconf = t_s
+        self._boost_until = max([t_s + 5.0 * self.config.observer.switch_boost_time_constant_s,
+                                 *self._uncertain.values()])
         if self._snapshot is not None:
             self.controller.restore(self._snapshot)
             self._snapshot = None

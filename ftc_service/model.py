@@ -101,42 +101,91 @@ class ActuatorModel:
     airframe
         The vehicle.
     failed
-        Motors known to have failed (1-based); their columns of B are zero.
+        Motors known to have failed (1-based): they are commanded nothing.
     reaction_torque
         Include the rotor reaction torque ``Jr domega_i/dt`` (signed by spin) on yaw,
         as a plant that models the motors accelerating their rotors feels it.
+    stop_fraction
+        A rotor slower than this fraction of the hover speed counts as stopped for the
+        coaxial efficiency of its partner (equation (8): alpha_ij while both spin).
 
     Notes
     -----
     :meth:`advance` integrates the lag exactly over one interval for a held command,
     ``omega(t+dt) = omega_c + (omega(t) - omega_c) exp(-dt/T)``, and reports the mean
-    thrust over the interval from the two end points.
+    thrust over the interval from the two end points. A failed rotor gives no yaw
+    torque; its thrust is its measured speed's (:meth:`observe_speeds`, from ESC rpm;
+    a rotor that lost power may coast for seconds) or zero without rpm telemetry. Each
+    rotor's efficiency is ``efficiency_both`` while its partner spins, else
+    ``efficiency_single``.
     """
 
-    def __init__(self, airframe: Airframe, failed: Iterable[int] = (), reaction_torque: bool = True) -> None:
+    def __init__(self, airframe: Airframe, failed: Iterable[int] = (), reaction_torque: bool = True,
+                 stop_fraction: float = 0.1) -> None:
         self.airframe = airframe
         self._tau_s = airframe.rotor.time_constant_s
         self._kfs = airframe.thrust_coefficient
         self._speed_per_sqrt_c = math.sqrt(airframe.max_thrust_n / airframe.thrust_coefficient)
         self._spin = moment_signs(airframe)[2].copy()
         self._jr = airframe.rotor.inertia_kg_m2 if reaction_torque else 0.0
+        self._w_stop = stop_fraction * airframe.hover_speed_rad_s
+        self._eff = (airframe.coaxial.efficiency_both, airframe.coaxial.efficiency_single)
+        partner = {m.number: n.number for m in airframe.motors for n in airframe.motors
+                   if m.pair == n.pair and m.number != n.number}
+        self._partner = np.array([partner[k] - 1 for k in range(1, N_MOTORS + 1)])
+        # B per unit efficiency: thrust, roll, pitch rows scale with sigma_i, yaw does not
+        self._geometry = effectiveness_matrix(airframe, ())
+        self._geometry[:3] /= airframe.coaxial.efficiency_both
         self._decay_dt = -1.0
         self._decay = 0.0
         self.omega_rad_s = np.zeros(N_MOTORS)
+        self.measured_rad_s: np.ndarray | None = None
         self.wrench = np.zeros(4)
         self.omega_r = 0.0
         self.failed: tuple[int, ...] = ()
         self.set_failed(failed)
 
     def set_failed(self, failed: Iterable[int]) -> None:
-        """Use B of the mixer for ``failed`` from now on (called at each mixer switch)."""
+        """Use the mixer for ``failed`` from now on (called at each mixer switch)."""
         self.failed = tuple(sorted(set(failed)))
-        self._B = effectiveness_matrix(self.airframe, self.failed)
         healthy = np.ones(N_MOTORS)
         for k in self.failed:
             healthy[k - 1] = 0.0
+        self._healthy = healthy
         self._spin_healthy = self._spin * healthy
-        self._thrust_rows = self._B * (0.5 * self._kfs)
+        self._yaw_row = self._geometry[3] * healthy * (0.5 * self._kfs)
+        B = effectiveness_matrix(self.airframe, self.failed)
+        self._thrust_rows = B * (0.5 * self._kfs)
+        # constant efficiencies and nothing coasting: B of the table is exact
+        self._simple = self._eff[0] == self._eff[1]
+
+    def partner_of(self, motor: int) -> int:
+        """The other rotor of ``motor``'s coaxial pair (1-based)."""
+        return int(self._partner[motor - 1]) + 1
+
+    def coast_time_s(self, motor: int) -> float:
+        """Longest time a rotor cut at its modelled speed may coast above the stop speed (s).
+
+        An unpowered rotor slows under its own drag, ``Jr omega' = -Kt omega^2``, so it
+        takes ``Jr (1/w_stop - 1/w0) / Kt`` to reach ``w_stop``.
+        """
+        w0 = max(float(self.omega_rad_s[motor - 1]), self._w_stop)
+        return self.airframe.rotor.inertia_kg_m2 * (1.0 / self._w_stop - 1.0 / w0) / self.airframe.rotor.kt_nm_s2
+
+    def efficiency_uncertainty(self, motor: int) -> tuple[float, float]:
+        """Roll and pitch acceleration (rad/s^2) by which ``motor``'s thrust is uncertain
+        while it is unknown whether its partner still spins (efficiency both vs single)."""
+        both, single = self._eff
+        if both == single:
+            return 0.0, 0.0
+        t = self._kfs * float(self.omega_rad_s[motor - 1]) ** 2 * abs(single - both)
+        L = self.airframe.moment_arm_m
+        ixx, iyy, _ = self.airframe.body.inertia_kg_m2
+        return t * L / ixx, t * L / iyy
+
+    def observe_speeds(self, omega_rad_s: np.ndarray) -> None:
+        """Measured rotor speeds (rad/s) from ESC telemetry; used for the failed rotors."""
+        self.measured_rad_s = np.asarray(omega_rad_s, dtype=float)
 
     def reset(self, omega_rad_s: np.ndarray | None = None) -> None:
         """Set the modelled speeds (rad/s), zero if ``None``."""
@@ -160,7 +209,24 @@ class ActuatorModel:
         w0 = self.omega_rad_s
         wc = self.commanded_speed(controls)
         w1 = wc + (w0 - wc) * self._decay
-        wrench = self._thrust_rows @ (w0 * w0 + w1 * w1)
+        sq = w0 * w0 + w1 * w1
+        coasting = self.failed and self.measured_rad_s is not None
+        if self._simple and not coasting:
+            wrench = self._thrust_rows @ sq
+        else:
+            healthy = self._healthy
+            speed = w1 * healthy
+            if coasting:
+                wm = self.measured_rad_s * (1.0 - healthy)
+                speed = speed + wm
+                sq = sq * healthy + 2.0 * wm * wm
+            else:
+                sq = sq * healthy
+            both = speed[self._partner] > self._w_stop
+            sigma = np.where(both, self._eff[0], self._eff[1])
+            wrench = np.empty(4)
+            wrench[:3] = (self._geometry[:3] * (0.5 * self._kfs)) @ (sigma * sq)
+            wrench[3] = float(self._yaw_row @ sq)
         if self._jr and dt_s > 0:
             wrench[3] += self._jr / dt_s * float(self._spin_healthy @ (w1 - w0))
         self.omega_rad_s = w1

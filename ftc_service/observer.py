@@ -53,6 +53,10 @@ class ObserverConfig(BaseModel):
     alpha: tuple[Gain, Gain, Gain] = Field((1.0, 1.0, 1.7), description="alpha of (10) for roll, pitch, yaw (21)")
     rotor_reaction_torque: bool = Field(
         True, description="the model's yaw torque includes Jr domega/dt of the modelled rotor speeds")
+    switch_alpha_boost: Annotated[float, Field(ge=0)] = Field(
+        2.0, description="right after a reconfiguration alpha is (1 + this) times larger ...")
+    switch_boost_time_constant_s: Gain = Field(
+        1.5, description="... and decays back with this time constant (s): the new model is least sure then")
 
 
 class SuperTwistingObserver:
@@ -70,8 +74,10 @@ class SuperTwistingObserver:
     def __init__(self, model: RotationalModel, lam: Sequence[float] = (1.0, 1.0, 1.4),
                  alpha: Sequence[float] = (1.0, 1.0, 1.7)) -> None:
         self.model = model
-        self.l1, self.l2, self.l3 = (float(v) for v in lam)
-        self.a1, self.a2, self.a3 = (float(v) for v in alpha)
+        self.lam = tuple(float(v) for v in lam)
+        self.l1, self.l2, self.l3 = self.lam
+        self.alpha = tuple(float(v) for v in alpha)
+        self.a1, self.a2, self.a3 = self.alpha
         self.initialised = False
         self.residuals = [0.0] * 6
         self._x1 = [0.0, 0.0, 0.0]      # estimates phi, theta, psi
@@ -88,6 +94,20 @@ class SuperTwistingObserver:
         self._meas = (roll_rad, pitch_rad)
         self.residuals = [0.0] * 6
         self.initialised = True
+
+    def scale_alpha(self, factor: float, extra: tuple[float, float] = (0.0, 0.0)) -> None:
+        """Use ``factor`` times the configured alpha, plus ``extra`` on roll and pitch (rad/s^2).
+
+        A larger alpha absorbs a larger model error (11)-(12). Lambda follows with the
+        square root of the ratio: scaling alpha by k and lambda by sqrt(k) is a pure time
+        scaling of the error dynamics, so the observer converges the same way, faster.
+        """
+        a, lam = self.alpha, self.lam
+        a1, a2, a3 = a[0] * factor + extra[0], a[1] * factor + extra[1], a[2] * factor
+        self.a1, self.a2, self.a3 = a1, a2, a3
+        self.l1 = lam[0] * math.sqrt(a1 / a[0])
+        self.l2 = lam[1] * math.sqrt(a2 / a[1])
+        self.l3 = lam[2] * math.sqrt(a3 / a[2])
 
     @property
     def estimate(self) -> tuple[float, ...]:
