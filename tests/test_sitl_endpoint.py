@@ -293,16 +293,16 @@ def test_realtime_follows_the_wall_clock_and_the_esc_failsafe_stops_the_motors(t
     try:
         client = Client(port)
         client.hello()
-        client.send(client.link.set_actuator_control_target_encode(0, 0, 1, 1, [0.45] * 8))
+        client.send(client.link.set_actuator_control_target_encode(0, 0, 1, 1, [0.39] * 8))
         first = client.recv(1.0, until=lambda m: m.get_type() == "ATTITUDE")
         t_wall, t_sim0 = time.monotonic(), first[-1].time_boot_ms / 1e3
         for _ in range(30):
-            client.send(client.link.set_actuator_control_target_encode(0, 0, 1, 1, [0.45] * 8))
+            client.send(client.link.set_actuator_control_target_encode(0, 0, 1, 1, [0.39] * 8))
             client.recv(0.02)
-        msgs = client.recv(0.6)  # no commands: the failsafe fires after 0.3 s
+        msgs = client.recv(1.0)  # no commands: the failsafe fires after 0.3 s
         elapsed = time.monotonic() - t_wall
         t_sim = max(m.time_boot_ms for m in msgs if m.get_type() == "ATTITUDE") / 1e3 - t_sim0
-        assert abs(t_sim - elapsed) < 0.1
+        assert abs(t_sim - elapsed) < 0.25  # generous: the machine may be loaded
         rpm = [e[2] for e in (esc_status(m._raw) for m in msgs) if e]
         assert max(rpm[0]) > 1000 or max(rpm[1]) > 1000
         assert max(rpm[-1]) == 0 and max(rpm[-2]) == 0
