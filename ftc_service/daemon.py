@@ -99,14 +99,17 @@ class DaemonStats:
     statustexts: int = 0
     latency_ns: array = field(default_factory=lambda: array("q"))
 
-    def latency_us(self) -> dict[str, float | None]:
-        """Median, p99 and max of telemetry arrival -> command sent (us)."""
+    def latency_us(self, period_s: float) -> dict[str, float | int | None]:
+        """Median, p99 and max of telemetry arrival -> command sent (us), and the number
+        of periods whose command left more than one control period after its ATTITUDE."""
         if not self.latency_ns:
-            return {"latency_median_us": None, "latency_p99_us": None, "latency_max_us": None}
+            return {"latency_median_us": None, "latency_p99_us": None, "latency_max_us": None,
+                    "late_periods": 0}
         lat = np.frombuffer(self.latency_ns, dtype=np.int64) / 1000.0
         return {"latency_median_us": round(float(np.median(lat)), 1),
                 "latency_p99_us": round(float(np.percentile(lat, 99)), 1),
-                "latency_max_us": round(float(lat.max()), 1)}
+                "latency_max_us": round(float(lat.max()), 1),
+                "late_periods": int(np.count_nonzero(lat > period_s * 1e6))}
 
 
 def status_text(event: Event, mode: str | None = None) -> tuple[str, str]:
@@ -422,5 +425,5 @@ class Daemon:
         }
         if self.gcs is not None:
             out.update(self.gcs.summary())
-        out.update(self.stats.latency_us())
+        out.update(self.stats.latency_us(self.options.control_period_s))
         return out

@@ -1,0 +1,146 @@
+"""``ftc bench loop``: the daemon's control loop against the SITL, as separate processes.
+
+Two measurements, one JSON document on stdout (progress on stderr):
+
+``lockstep``
+    The ``ftc demo`` run of a scenario (the paper's by default; faults injected by
+    ``ftc inject``): wall time of the flight from the daemon's first to its last control
+    period, the real-time factor, the mean round trip per period (both processes), the
+    daemon's time from ATTITUDE arrival to its command leaving (median, p99, max) and
+    the SITL's time per lockstep command.
+``realtime``
+    ``ftc sitl --realtime`` at a 500 Hz control rate (``--rate-hz``) and the daemon with
+    ``control_period_s`` = 1/rate, hovering for ``--realtime-s`` seconds: arrival ->
+    command latency (median, p99, max), periods whose command left later than one
+    period after its ATTITUDE arrived (``late_periods``), and ATTITUDE stamps missing
+    from the stream (``missed_periods``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "loop", help="daemon + SITL over loopback: lockstep wall time, realtime latency",
+        description="Run the daemon against the SITL as separate processes over loopback: the lockstep "
+        "flight of a scenario (wall time, round trip) and a realtime hover at 500 Hz (latency from "
+        "telemetry arrival to the motor command leaving, late and missed periods).")
+    parser.add_argument("--scenario", default="paper-iros2015", metavar="FILE|NAME",
+                        help="scenario of the lockstep run [%(default)s]")
+    parser.add_argument("--rate-hz", type=float, default=500.0, help="realtime control rate [%(default)s]")
+    parser.add_argument("--realtime-s", type=float, default=60.0,
+                        help="realtime hover duration (wall s) [%(default)s]")
+    parser.add_argument("--skip-lockstep", action="store_true", help="only the realtime run")
+    parser.add_argument("--skip-realtime", action="store_true", help="only the lockstep run")
+    parser.add_argument("--out", type=Path, default=None, metavar="DIR",
+                        help="keep the run directories here (default: a temporary directory)")
+    parser.set_defaults(func=handler)
+
+
+def _log(line: str) -> None:
+    print(f"bench loop: {line}", file=sys.stderr, flush=True)
+
+
+def bench_lockstep(scenario: str, out_dir: Path) -> dict[str, Any]:
+    """Fly the scenario in lockstep through ``ftc demo``'s rig; the figures."""
+    from ftc_service.harness.demo import fly_lockstep
+
+    run = fly_lockstep(scenario, out_dir, log=_log)
+    s, d = run.summary, run.daemon_stats
+    periods = d.get("periods") or 0
+    wall = d.get("flight_wall_s")
+    return {
+        "scenario": s["scenario"], "sim_time_s": s["sim_time_s"],
+        "flight_wall_s": wall, "realtime_factor": s["realtime_factor"],
+        "total_wall_s_with_process_start": s.get("total_wall_s"),
+        "periods": periods,
+        "round_trip_mean_us": round(wall / periods * 1e6, 1) if wall and periods else None,
+        "daemon_latency_median_us": d.get("latency_median_us"),
+        "daemon_latency_p99_us": d.get("latency_p99_us"),
+        "daemon_latency_max_us": d.get("latency_max_us"),
+        "sitl_step_median_us": run.sitl_stats.get("lockstep_step_median_us"),
+        "sitl_step_p99_us": run.sitl_stats.get("lockstep_step_p99_us"),
+        "survived": s["survived"],
+        "isolations_correct": sum(bool(f.get("correct")) for f in s["faults"]),
+        "faults": len(s["faults"]), "ok": run.ok,
+    }
+
+
+def bench_realtime(out_dir: Path, rate_hz: float, duration_s: float) -> dict[str, Any]:
+    """Hover in realtime for ``duration_s`` at ``rate_hz``; latency and missed periods."""
+    from ftc_service.events import read_events
+    from ftc_service.harness.rig import ftc_argv, spawn, stop_all, wait_for_listen_port, write_toml
+
+    period = 1.0 / rate_hz
+    out_dir.mkdir(parents=True, exist_ok=True)
+    for name in ("events.jsonl", "flight.tlog", "truth.jsonl", "state.csv"):
+        (out_dir / name).unlink(missing_ok=True)
+    takeoff_s, total_s = 1.0, duration_s + 2.0
+    write_toml(out_dir / "scenario-realtime.toml", {
+        "name": "bench-realtime", "duration_s": total_s, "seed": 1,
+        "flight": {"takeoff_s": takeoff_s, "altitude_m": 1.0, "land_s": total_s - 0.5},
+        "sitl": {"control_period_s": period}})
+    write_toml(out_dir / "daemon.toml", {
+        "log_dir": str(out_dir), "stop_at_s": total_s, "residual_report_hz": 5.0,
+        "flight": {"takeoff_s": takeoff_s, "altitude_m": 1.0, "land_s": total_s - 0.5},
+        "core": {"control_period_s": period}})
+    sitl = spawn("ftc-sitl", ftc_argv(
+        "sitl", "--realtime", "--listen", "udpin:127.0.0.1:0", "--scenario",
+        str(out_dir / "scenario-realtime.toml"), "--log-dir", str(out_dir), "--json"), out_dir)
+    procs = [sitl]
+    try:
+        port = wait_for_listen_port(sitl)
+        daemon = spawn("ftc-run", ftc_argv("run", "--config", str(out_dir / "daemon.toml"),
+                                           "--connect", f"udpout:127.0.0.1:{port}"), out_dir)
+        procs.append(daemon)
+        _log(f"realtime at {rate_hz:g} Hz for {total_s:g} s of vehicle time")
+        daemon.wait(total_s + 60.0)
+    finally:
+        codes = stop_all(procs)
+    events = read_events(out_dir / "events.jsonl") if (out_dir / "events.jsonl").exists() else []
+    d = next((e for e in reversed(events) if e.get("kind") == "stopped"), {})
+    truth = read_events(out_dir / "truth.jsonl") if (out_dir / "truth.jsonl").exists() else []
+    return {
+        "rate_hz": rate_hz, "vehicle_time_s": d.get("vehicle_time_s"), "periods": d.get("periods"),
+        "latency_median_us": d.get("latency_median_us"), "latency_p99_us": d.get("latency_p99_us"),
+        "latency_max_us": d.get("latency_max_us"), "late_periods": d.get("late_periods"),
+        "missed_periods": d.get("missed_periods"), "telemetry_losses": d.get("telemetry_losses"),
+        "crashed": any(r.get("kind") == "crash" for r in truth),
+        "esc_failsafes": sum(r.get("kind") == "esc_failsafe" for r in truth),
+        "false_alarms": sum(e.get("kind") == "fault_isolated" for e in events),
+        "exit_codes": codes,
+    }
+
+
+def handler(args: argparse.Namespace) -> int:
+    if args.rate_hz <= 0 or args.realtime_s <= 0:
+        print("ftc bench loop: --rate-hz and --realtime-s must be > 0", file=sys.stderr)
+        return 2
+    tmp = None
+    base = args.out
+    if base is None:
+        tmp = tempfile.TemporaryDirectory(prefix="ftc-bench-loop-")
+        base = Path(tmp.name)
+    result: dict[str, Any] = {}
+    t0 = time.monotonic()
+    try:
+        if not args.skip_lockstep:
+            result["lockstep"] = bench_lockstep(args.scenario, base / "lockstep")
+            _log(f"lockstep: {result['lockstep']['flight_wall_s']} s wall")
+        if not args.skip_realtime:
+            result["realtime"] = bench_realtime(base / "realtime", args.rate_hz, args.realtime_s)
+            _log(f"realtime: p99 {result['realtime']['latency_p99_us']} us")
+    finally:
+        if tmp is not None:
+            tmp.cleanup()
+    result["bench_wall_s"] = round(time.monotonic() - t0, 2)
+    print(json.dumps(result, indent=2))
+    return 0
