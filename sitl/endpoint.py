@@ -120,6 +120,8 @@ class VehicleEndpoint:
         # t = 0 goes to each new peer with its first frame; the streams start one interval later
         self.streams = {sid: _Stream(sid, ns, ns, ns) for sid, ns in zip(
             STREAM_IDS, (att_ns, _hz_to_ns(position_hz), _hz_to_ns(imu_hz), _hz_to_ns(esc_hz)))}
+        # ATTITUDE goes last in each frame: a controller stepping on it has the frame's other samples
+        self.streams[mav.MAVLINK_MSG_ID_ATTITUDE] = self.streams.pop(mav.MAVLINK_MSG_ID_ATTITUDE)
         self.peers: dict[tuple[str, int], float] = {}
         self.counters = {"datagrams": 0, "bad_datagrams": 0, "not_for_us": 0, "unsupported_commands": 0,
                          "motor_commands": 0, "faults_accepted": 0, "peers_dropped": 0}
