@@ -2,8 +2,11 @@
 
 ``ftc sitl --lockstep`` plays the vehicle (the scenario's plant settings, *without*
 its faults), ``ftc run`` flies it, and each fault of the scenario is injected by
-MAV_CMD_INJECT_FAILURE from a third process, ``ftc inject --at T`` (one after the
-other), which the SITL applies at exactly simulated time T. When the SITL reaches
+MAV_CMD_INJECT_FAILURE from its own process, ``ftc inject --at T``, which the SITL
+applies at exactly simulated time T. The injectors run before the daemon starts (the
+lockstep SITL is frozen at t = 0 until commanded): each sends its command at once with
+param5 = T and exits on the ACK, so no process start-up races the fast lockstep
+clock and no idle injector loads the SITL with telemetry. When the SITL reaches
 the scenario's duration every process is stopped, ``summary.json`` is written from
 ``truth.jsonl`` and ``events.jsonl`` (:func:`ftc_service.summary.summarize`) and a
 short table printed. Exit code 0 only if the vehicle survived and every fault was
@@ -19,7 +22,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -53,7 +55,8 @@ def _inject_argv(fault: Any, port: int) -> list[str]:
     from ftc_service.harness.rig import ftc_argv
 
     argv = ["inject", "--motor", str(fault.motor), "--type", fault.type,
-            "--connect", f"udpout:127.0.0.1:{port}", "--at", repr(fault.t_s), "--json"]
+            "--connect", f"udpout:127.0.0.1:{port}", "--at", repr(fault.t_s),
+            "--lead", repr(fault.t_s + 1.0), "--json"]
     if fault.effectiveness is not None:
         argv += ["--effectiveness", repr(fault.effectiveness)]
     return ftc_argv(*argv)
@@ -118,43 +121,45 @@ def fly_lockstep(scenario: Any, out_dir: Path, *, seed: int | None = None,
     procs = []
     injections: list[dict[str, Any]] = []
     t_start = time.monotonic()
+    deadline = t_start + timeout_s
     sitl = spawn("ftc-sitl", ftc_argv(
         "sitl", "--lockstep", "--listen", "udpin:127.0.0.1:0", "--scenario", str(out / "scenario-sitl.toml"),
-        "--log-dir", str(out), "--seed", str(seed), "--stop-at", repr(sc.duration_s), "--json"), out)
+        "--log-dir", str(out), "--seed", str(seed), "--stop-at", repr(sc.duration_s),
+        "--peer-timeout", "1.0", "--json"), out)
     procs.append(sitl)
     try:
         port = wait_for_listen_port(sitl)
         log(f"SITL (lockstep, seed {seed}) on udpin:127.0.0.1:{port}")
+        # the injectors first, all at once: each hears the vehicle (frozen at t = 0 until
+        # the daemon commands it), sends MAV_CMD_INJECT_FAILURE with param5 = T at once
+        # (--lead covers the whole wait) and exits on the ACK; the SITL applies it at T.
+        injectors = [(fault, spawn(f"ftc-inject-{k + 1}", _inject_argv(fault, port), out))
+                     for k, fault in enumerate(sc.faults)]
+        procs.extend(p for _, p in injectors)
+        for fault, proc in injectors:
+            rc = proc.wait(max(1.0, deadline - time.monotonic()))
+            if rc is None:
+                rc = proc.stop()
+            injections.append({"motor": fault.motor, "type": fault.type, "at_s": fault.t_s,
+                               "rc": rc, **_last_json_line(proc.stdout())})
+        if any(i["rc"] != 0 for i in injections):
+            log(f"an injection failed: {injections}")
+        log(f"{len(injections)} faults injected by MAVLink; starting the daemon")
         run_argv = ["run", "--config", str(out / "daemon.toml"), "--connect", f"udpout:127.0.0.1:{port}"]
         if gcs:
             run_argv += ["--gcs", gcs]
         daemon = spawn("ftc-run", ftc_argv(*run_argv), out)
         procs.append(daemon)
-
-        def inject_all() -> None:
-            for k, fault in enumerate(sc.faults):
-                proc = spawn(f"ftc-inject-{k + 1}", _inject_argv(fault, port), out)
-                procs.append(proc)
-                rc = proc.wait(timeout_s)
-                if rc is None:
-                    rc = proc.stop()
-                injections.append({"motor": fault.motor, "type": fault.type, "at_s": fault.t_s,
-                                   "rc": rc, **_last_json_line(proc.stdout())})
-
-        injector = threading.Thread(target=inject_all, name="injector", daemon=True)
-        injector.start()
-        deadline = t_start + timeout_s
         while time.monotonic() < deadline and sitl.poll() is None and daemon.poll() is None:
             time.sleep(0.02)
-        if sitl.poll() is None and daemon.poll() not in (None, 0):
+        if daemon.poll() not in (None, 0):
             log(f"ftc run failed with code {daemon.poll()} (see {out}/ftc-run.err); stopping")
-        elif sitl.poll() is None:
+        elif time.monotonic() >= deadline:
             log(f"the flight did not end within {timeout_s} s of wall time; stopping")
         sitl.wait(10.0)  # both stop by themselves at the scenario's end (--stop-at)
         daemon.wait(10.0)
     finally:
         codes = stop_all(procs)
-    injector.join(timeout=10.0)
     wall = time.monotonic() - t_start
     truth = read_events(out / "truth.jsonl") if (out / "truth.jsonl").exists() else []
     events = read_events(out / "events.jsonl") if (out / "events.jsonl").exists() else []
