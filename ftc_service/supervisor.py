@@ -1,4 +1,4 @@
-"""The supervisor: the state machine that carries the vehicle through successive faults.
+r"""The supervisor: the state machine that carries the vehicle through successive faults.
 
 States (DESIGN.md section 1, issue 4)::
 

@@ -1,0 +1,158 @@
+"""The core flying the SITL plant in process (issue 4's tests and targets).
+
+Durations are short where the physics allows it, so the whole module runs in well
+under a minute; the full figures come from ``ftc simulate`` (docs/core.md).
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from mixers.airframe import load_airframe
+from mixers.table import default_table
+from sitl.plant import Plant
+from sitl.scenario import load_scenario, parse_scenario
+from ftc_service.core import FlightCore, FlightPlan
+from ftc_service.harness.simulate import run_simulation
+from ftc_service.summary import read_state_csv
+from ftc_service.telemetry import AttitudeSample, EscSample, PositionSample
+
+AF = load_airframe("coax_octo_paper")
+TABLE = default_table(AF)
+
+
+def scenario(faults, *, esc_hz=100.0, duration=11.0, land=7.0, gusts=False, seed=1, name="test"):
+    return parse_scenario({
+        "name": name, "duration_s": duration, "seed": seed, "airframe": "coax_octo_paper",
+        "flight": {"takeoff_s": 0.5, "altitude_m": 1.0, "land_s": land},
+        "faults": [dict(t_s=t, motor=m, type=k, **({"effectiveness": e} if e is not None else {}))
+                   for t, m, k, e in faults],
+        "sitl": {"esc_telemetry_hz": esc_hz, "noise": True, "gusts": gusts},
+    })
+
+
+def fly(sc, tmp_path, **kw):
+    return run_simulation(sc, tmp_path, airframe=AF, table=TABLE, **kw)
+
+
+@pytest.mark.parametrize("channel", ["observer", "esc"])
+@pytest.mark.parametrize("motor", range(1, 9))
+def test_each_single_motor_failure_is_isolated(motor, channel, tmp_path):
+    sc = scenario([(4.0 + 0.013 * motor, motor, "off", None)], esc_hz=0.0 if channel == "observer" else 100.0,
+                  seed=motor)
+    s = fly(sc, tmp_path)
+    (f,) = s["faults"]
+    assert f["correct"] and f["isolated_motor"] == motor and f["channel"] == channel
+    assert f["latency_s"] <= (0.15 if channel == "observer" else 0.03)
+    assert s["false_alarms"] == 0 and s["wrong_isolations"] == 0
+    assert s["survived"] and s["landed"] and s["final_failed"] == [motor]
+
+
+@pytest.mark.parametrize("name, channel, latency", [("paper-iros2015", "esc", 0.03),
+                                                    ("paper-no-esc", "observer", 0.15)])
+def test_the_paper_sequence(name, channel, latency, tmp_path):
+    s = fly(load_scenario(name), tmp_path)
+    assert [f["motor"] for f in s["faults"]] == [6, 2, 4, 8]
+    assert all(f["correct"] and f["channel"] == channel for f in s["faults"])
+    assert max(f["latency_s"] for f in s["faults"]) <= latency
+    assert s["false_alarms"] == 0 and s["wrong_isolations"] == 0
+    assert s["max_altitude_error_m"] <= 0.2 and s["max_tilt_deg"] <= 10.0
+    assert s["survived"] and s["landed"] and s["final_failed"] == [2, 4, 6, 8]
+    events = [json.loads(line) for line in (tmp_path / "events.jsonl").read_text().splitlines()]
+    switches = [e for e in events if e["kind"] == "mixer_switched"]
+    assert [e["failed"] for e in switches] == [[6], [2, 6], [2, 4, 6], [2, 4, 6, 8]]
+    assert all(e["status"] == "controllable" for e in switches)
+
+
+def test_propeller_loss_is_invisible_to_rpm_and_caught_by_the_observer(tmp_path):
+    s = fly(load_scenario("prop-loss"), tmp_path)
+    (f,) = s["faults"]
+    assert f["type"] == "prop_loss" and f["correct"] and f["channel"] == "observer"
+    assert f["latency_s"] <= 0.15 and s["survived"] and s["false_alarms"] == 0
+
+
+def test_half_thrust_partial_loss_is_detected_and_isolated(tmp_path):
+    s = fly(load_scenario("partial-loss"), tmp_path)
+    (f,) = s["faults"]
+    assert f["type"] == "partial" and f["detected_s"] is not None and f["correct"]
+    assert f["latency_s"] <= 0.3 and s["survived"] and s["false_alarms"] == 0
+
+
+def test_yaw_sacrificed_set_holds_altitude_and_position_while_yaw_turns(tmp_path):
+    s = fly(load_scenario("yaw-sacrificed"), tmp_path)
+    assert [f["motor"] for f in s["faults"]] == [1, 4] and all(f["correct"] for f in s["faults"])
+    assert "yaw_sacrificed" in s["modes"] and s["final_failed"] == [1, 4]
+    assert s["max_altitude_error_m"] <= 0.2 and s["survived"] and s["landed"]
+    events = [json.loads(line) for line in (tmp_path / "events.jsonl").read_text().splitlines()]
+    assert any(e["kind"] == "degraded_mode" and e["failed"] == [1, 4] for e in events)
+    st = read_state_csv(tmp_path / "state.csv")
+    t = st["t_s"]
+    m = (t > 21.0) & (t < 34.0)                       # after the second fault, before landing
+    assert np.hypot(st["x_m"][m], st["y_m"][m]).max() < 0.15
+    assert np.abs(st["z_m"][m] + 1.0).max() < 0.2
+    yaw = np.unwrap(st["yaw_rad"][m])
+    assert abs(yaw[-1] - yaw[0]) > np.radians(10.0)   # yaw is given up: it drifts
+
+
+def test_no_false_alarm_in_fault_free_flight_with_noise_and_gusts(tmp_path):
+    sc = scenario([], duration=130.0, land=125.0, gusts=True, seed=7, name="gusty")
+    s = fly(sc, tmp_path)
+    assert s["false_alarms"] == 0 and s["wrong_isolations"] == 0 and s["faults"] == []
+    assert s["survived"] and s["landed"] and s["final_failed"] == []
+    events = [json.loads(line) for line in (tmp_path / "events.jsonl").read_text().splitlines()]
+    assert {e["kind"] for e in events} == {"mode_changed", "landed"}
+
+
+def test_a_run_is_deterministic_per_seed(tmp_path):
+    sc = scenario([(4.0, 3, "off", None)], esc_hz=0.0, duration=6.0, land=5.5)
+    a = fly(sc, tmp_path / "a")
+    b = fly(sc, tmp_path / "b")
+    assert (tmp_path / "a" / "events.jsonl").read_bytes() == (tmp_path / "b" / "events.jsonl").read_bytes()
+    assert (tmp_path / "a" / "state.csv").read_bytes() == (tmp_path / "b" / "state.csv").read_bytes()
+    assert {k: v for k, v in a.items() if k not in ("wall_time_s", "realtime_factor")} == \
+           {k: v for k, v in b.items() if k not in ("wall_time_s", "realtime_factor")}
+    c = fly(sc, tmp_path / "c", seed=2)
+    assert (tmp_path / "c" / "state.csv").read_bytes() != (tmp_path / "a" / "state.csv").read_bytes()
+
+
+def test_mixer_switch_is_bumpless():
+    """At the switch the integrators return to their value at the detection, and the command
+    of that very step already comes from the new mixer (the failed motor gets nothing)."""
+    sc = scenario([(4.0, 6, "off", None)], esc_hz=0.0, duration=5.0, land=4.9)
+    plant = Plant(AF, sc.plant_config(), seed=1)
+    plant.schedule_scenario(sc)
+    core = FlightCore(AF, TABLE, plan=FlightPlan(**sc.flight.model_dump()))
+    at_detect = at_switch = None
+    for k in range(round(5.0 / 0.005)):
+        s = plant.sense()
+        core.on_attitude(AttitudeSample(s.t_s, s.roll_rad, s.pitch_rad, s.yaw_rad, s.p_rad_s, s.q_rad_s, s.r_rad_s))
+        if k % 4 == 0:
+            core.on_position(PositionSample(s.t_s, s.pos_ned_m, s.vel_ned_m_s))
+        before = core.controller.snapshot()
+        out = core.step(s.t_s)
+        kinds = [e.kind for e in out.events]
+        if "fault_detected" in kinds:
+            at_detect = before
+        if "mixer_switched" in kinds:
+            at_switch = (core.controller.snapshot(), out.controls.copy())
+        plant.set_command(out.controls)
+        plant.advance(0.005)
+    assert at_detect is not None and at_switch is not None
+    snap, controls = at_switch
+    # restored to the detection's value, then one integration step of this period
+    # (ki <= 1.5 1/s^3, position error < 0.2 m, dt = 5 ms)
+    assert np.allclose(snap, at_detect, atol=1.5 * 0.2 * 0.005)
+    assert controls[5] == 0.0 and controls.sum() > 0
+
+
+def test_esc_samples_arriving_between_steps_are_used_once():
+    core = FlightCore(AF, TABLE, plan=FlightPlan(takeoff_s=0.0, altitude_m=1.0, land_s=10.0))
+    core.on_attitude(AttitudeSample(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+    core.on_position(PositionSample(0.0, np.zeros(3), np.zeros(3)))
+    core.on_esc(EscSample(0.0, np.zeros(8)))
+    out = core.step(0.0)
+    assert out.mode == "takeoff" and out.failed == ()        # motors still spinning up: no verdict
+    assert out.controls.shape == (8,) and ((0 <= out.controls) & (out.controls <= 1)).all()
