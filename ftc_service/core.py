@@ -194,13 +194,14 @@ class FlightCore:
             if ctrl.motors_on:
                 r2 = sup.esc_step(t_s, esc.rpm, self.actuators.omega_rad_s, events)
                 recon = r2 or recon
-        if self._snapshot is None and any(e.kind == "fault_detected" for e in events):
-            self._snapshot = ctrl.snapshot()
+        if events:
+            if self._snapshot is None and any(e.kind == "fault_detected" for e in events):
+                self._snapshot = ctrl.snapshot()
+            if recon is None and any(e.kind in ("detection_cleared", "isolation_rejected") for e in events):
+                self._snapshot = None
         if recon is not None:
             self._reconfigure(t_s, recon)
             restart = True
-        elif any(e.kind in ("detection_cleared", "isolation_rejected") for e in events):
-            self._snapshot = None
         if restart:
             self.observer.reset(att.roll_rad, att.pitch_rad, att.yaw_rad, att.p_rad_s, att.q_rad_s, att.r_rad_s)
             self.yaw_reference.reset(att.r_rad_s)

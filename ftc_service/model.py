@@ -140,6 +140,7 @@ class ActuatorModel:
         self._decay = 0.0
         self.omega_rad_s = np.zeros(N_MOTORS)
         self.measured_rad_s: np.ndarray | None = None
+        self._coasting = False
         self.wrench = np.zeros(4)
         self.omega_r = 0.0
         self.failed: tuple[int, ...] = ()
@@ -158,6 +159,8 @@ class ActuatorModel:
         self._thrust_rows = B * (0.5 * self._kfs)
         # constant efficiencies and nothing coasting: B of the table is exact
         self._simple = self._eff[0] == self._eff[1]
+        self._coasting = self.measured_rad_s is not None and any(
+            self.measured_rad_s[k - 1] > self._w_stop for k in self.failed)
 
     def partner_of(self, motor: int) -> int:
         """The other rotor of ``motor``'s coaxial pair (1-based)."""
@@ -186,6 +189,7 @@ class ActuatorModel:
     def observe_speeds(self, omega_rad_s: np.ndarray) -> None:
         """Measured rotor speeds (rad/s) from ESC telemetry; used for the failed rotors."""
         self.measured_rad_s = np.asarray(omega_rad_s, dtype=float)
+        self._coasting = any(self.measured_rad_s[k - 1] > self._w_stop for k in self.failed)
 
     def reset(self, omega_rad_s: np.ndarray | None = None) -> None:
         """Set the modelled speeds (rad/s), zero if ``None``."""
@@ -195,7 +199,8 @@ class ActuatorModel:
 
     def commanded_speed(self, controls: np.ndarray) -> np.ndarray:
         """Commanded speed (rad/s) of normalised thrust commands c in [0, 1]."""
-        return np.sqrt(np.clip(controls, 0.0, 1.0)) * self._speed_per_sqrt_c
+        # allocators return [0, 1]; only negatives would break the square root
+        return np.sqrt(np.maximum(controls, 0.0)) * self._speed_per_sqrt_c
 
     def advance(self, dt_s: float, controls: np.ndarray) -> np.ndarray:
         """Advance the speeds by ``dt_s`` under the held ``controls``; return the mean wrench.
@@ -210,7 +215,7 @@ class ActuatorModel:
         wc = self.commanded_speed(controls)
         w1 = wc + (w0 - wc) * self._decay
         sq = w0 * w0 + w1 * w1
-        coasting = self.failed and self.measured_rad_s is not None
+        coasting = self._coasting
         if self._simple and not coasting:
             wrench = self._thrust_rows @ sq
         else:
