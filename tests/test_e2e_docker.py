@@ -1,0 +1,129 @@
+"""The Docker rig without Docker (no engine runs here): docker-compose.yml and the
+Dockerfile are checked against the CLI, then the compose commands run as plain processes.
+
+Each service's command must parse with ``ftc``'s own parser, the addresses must agree
+(the daemon and the injector talk to the ``sitl`` service's listen port), and the
+commands, with only the addresses and the log volume mapped to this host, must fly the
+paper's flight to the same four correct isolations.
+"""
+
+from __future__ import annotations
+
+import re
+import shlex
+from pathlib import Path
+
+import pytest
+import yaml
+
+from ftc_service.cli import build_parser
+from ftc_service.events import read_events
+from ftc_service.harness.rig import ftc_argv, spawn, stop_all, wait_for_listen_port
+
+ROOT = Path(__file__).resolve().parents[1]
+pytestmark = [pytest.mark.e2e, pytest.mark.timeout(240)]
+
+
+def compose() -> dict:
+    return yaml.safe_load((ROOT / "docker-compose.yml").read_text(encoding="utf-8"))
+
+
+def service_commands(name: str) -> list[list[str]]:
+    """The ``ftc`` argument lists a service runs (one, or several joined by && under sh -c)."""
+    svc = compose()["services"][name]
+    if svc.get("entrypoint") == ["sh", "-c"]:
+        return [shlex.split(part)[1:] for part in svc["command"][0].split("&&")
+                if shlex.split(part)[0] == "ftc"]
+    return [list(svc["command"])]
+
+
+def option(argv: list[str], flag: str) -> str:
+    return argv[argv.index(flag) + 1]
+
+
+def test_compose_commands_parse_and_agree_on_addresses():
+    doc = compose()
+    assert set(doc["services"]) == {"sitl", "injector", "ftc"}
+    parser = build_parser()
+    (sitl,) = service_commands("sitl")
+    (run,) = service_commands("ftc")
+    injects = service_commands("injector")
+    for argv in [sitl, run, *injects]:
+        args = parser.parse_args(argv)  # SystemExit (a failure) on any unknown or bad flag
+        assert callable(args.func)
+    assert sitl[0] == "sitl" and run[0] == "run" and {a[0] for a in injects} == {"inject"}
+    listen = re.fullmatch(r"udpin:0\.0\.0\.0:(\d+)", option(sitl, "--listen"))
+    assert listen, "the SITL must listen on all interfaces of its container"
+    port = listen.group(1)
+    assert option(run, "--connect") == f"udpout:sitl:{port}"
+    assert all(option(a, "--connect") == f"udpout:sitl:{port}" for a in injects)
+    assert f"{port}:{port}/udp" in doc["services"]["sitl"]["ports"]
+    assert option(run, "--stop-at") == option(sitl, "--stop-at")
+    # the injector finishes before the daemon flies: each command leaves at once (lead >= at)
+    assert all(float(option(a, "--lead")) >= float(option(a, "--at")) for a in injects)
+    assert doc["services"]["ftc"]["depends_on"]["injector"]["condition"] == "service_completed_successfully"
+    assert [int(option(a, "--motor")) for a in injects] == [6, 2, 4, 8]
+    from sitl.scenario import load_scenario
+
+    paper = load_scenario("paper-iros2015")
+    assert [float(option(a, "--at")) for a in injects] == [f.t_s for f in paper.faults]
+    env = doc["services"]["ftc"]["environment"]
+    assert float(env["FTC_FLIGHT__TAKEOFF_S"]) == paper.flight.takeoff_s
+    assert float(env["FTC_FLIGHT__LAND_S"]) == paper.flight.land_s
+
+
+def test_dockerfile_installs_the_project_with_ftc_as_entrypoint():
+    text = (ROOT / "Dockerfile").read_text(encoding="utf-8")
+    assert re.search(r"^FROM python:3\.11-slim\s*$", text, re.M)
+    assert re.search(r"^RUN pip install \.", text, re.M)
+    assert 'ENTRYPOINT ["ftc"]' in text
+    cmd = re.search(r"^CMD (\[.*\])\s*$", text, re.M)
+    assert build_parser().parse_args(yaml.safe_load(cmd.group(1))).command == "demo"
+    ignored = (ROOT / ".dockerignore").read_text(encoding="utf-8").split()
+    assert ".git" in ignored and "tests" in ignored
+    copied = " ".join(line for line in text.splitlines() if line.startswith("COPY "))
+    for needed in ("pyproject.toml", "README.md", "mixers", "sitl", "ftc_service"):
+        assert needed not in ignored and needed in copied.split()
+
+
+def test_compose_commands_fly_the_paper_flight_as_plain_processes(tmp_path):
+    """The exact commands, with 0.0.0.0 -> 127.0.0.1, sitl -> 127.0.0.1, a free port, /logs -> tmp."""
+    (sitl,) = service_commands("sitl")
+    (run,) = service_commands("ftc")
+    injects = service_commands("injector")
+    port = option(sitl, "--listen").rsplit(":", 1)[1]
+
+    def local(argv: list[str], new_port: str | None = None) -> list[str]:
+        out = []
+        for a in argv:
+            a = a.replace("udpin:0.0.0.0:", "udpin:127.0.0.1:").replace("/logs", str(tmp_path))
+            if new_port is not None:
+                a = a.replace(f"udpout:sitl:{port}", f"udpout:127.0.0.1:{new_port}")
+            out.append(a)
+        return out
+
+    sitl_local = local(sitl)
+    sitl_local[sitl_local.index("--listen") + 1] = "udpin:127.0.0.1:0"  # a free port, not 14560
+    env = {k: str(v) for k, v in compose()["services"]["ftc"]["environment"].items()}
+    procs = [spawn("sitl", ftc_argv(*sitl_local), tmp_path)]
+    try:
+        bound = str(wait_for_listen_port(procs[0]))
+        for k, argv in enumerate(injects):
+            proc = spawn(f"inject-{k}", ftc_argv(*local(argv, bound)), tmp_path)
+            procs.append(proc)
+            assert proc.wait(60.0) == 0, proc.stderr()
+        gcs_free = [a if not a.startswith("udpout:host.docker.internal") else "udpout:127.0.0.1:9"
+                    for a in local(run, bound)]  # the discard port: nobody listens
+        daemon = spawn("ftc", ftc_argv(*gcs_free), tmp_path, env=env)
+        procs.append(daemon)
+        assert daemon.wait(120.0) == 0, daemon.stderr()
+        assert procs[0].wait(20.0) == 0, procs[0].stderr()
+    finally:
+        stop_all(procs)
+    events = read_events(tmp_path / "ftc" / "events.jsonl")
+    iso = [(e["motor"], e["source"]) for e in events if e["kind"] == "fault_isolated"]
+    assert [m for m, _ in iso] == [6, 2, 4, 8]
+    truth = read_events(tmp_path / "sitl" / "truth.jsonl")
+    assert not any(r["kind"] == "crash" for r in truth)
+    assert [r["motor"] for r in truth if r["kind"] == "fault_injected"] == [6, 2, 4, 8]
+    assert any(e["kind"] == "landed" for e in events)
