@@ -134,6 +134,22 @@ class FlightCore:
         """Known failed motors (1-based, sorted)."""
         return self.supervisor.failed
 
+    def resume(self, t_s: float) -> None:
+        """Telemetry stopped and came back; call after the new ATTITUDE sample, before ``step``.
+
+        The next step integrates one nominal period instead of the gap, the observer
+        restarts from the latest measurements and its detections hold off for
+        ``isolation.holdoff_s``, so the gap is not taken for a fault. The known failed
+        set, the mixer and the flight phase stay as they were.
+        """
+        self._t_prev = None
+        att = self._att
+        if att is not None:
+            self.observer.reset(att.roll_rad, att.pitch_rad, att.yaw_rad, att.p_rad_s, att.q_rad_s, att.r_rad_s)
+            self.yaw_reference.reset(att.r_rad_s)
+            self._prev_rates = (att.p_rad_s, att.q_rad_s, att.r_rad_s)
+        self.supervisor.hold_off(t_s)
+
     # ----- one control period ---------------------------------------------------------
     def step(self, t_s: float) -> CoreOutput:
         """Run one control period at vehicle time ``t_s``; see the module docstring."""

@@ -155,6 +155,13 @@ class Supervisor:
         self._detected_t = None
         return Reconfiguration(failed, status, mode)
 
+    def hold_off(self, t_s: float) -> None:
+        """Hold observer detections off for ``holdoff_s`` from ``t_s`` (as after a switch),
+        forgetting a pending detection; used when telemetry returns after a gap."""
+        self.disarm()
+        self.state = "reconfigured"
+        self._holdoff_until = t_s + self.config.holdoff_s
+
     def disarm(self) -> None:
         """Forget a pending detection (the observer channel stops, e.g. near the ground)."""
         self.isolator.reset()
