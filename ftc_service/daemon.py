@@ -59,6 +59,7 @@ class Core(Protocol):
     def on_position(self, sample: PositionSample) -> None: ...
     def on_esc(self, sample: EscSample) -> None: ...
     def step(self, t_s: float) -> Any: ...
+    def resume(self, t_s: float) -> None: ...
 
 
 @dataclass(frozen=True, slots=True)
@@ -283,7 +284,8 @@ class Daemon:
         self._last_attitude_wall = now_wall = self.clock.monotonic()
         if self._first_attitude_wall is None:
             self._first_attitude_wall = now_wall
-        if self.telemetry_lost:
+        resumed = self.telemetry_lost
+        if resumed:
             self._telemetry_restored(t_s)
         last = self._last_attitude_t
         period = self.options.control_period_s
@@ -292,6 +294,8 @@ class Daemon:
         self._last_attitude_t = t_s
         core = self.core
         core.on_attitude(sample)
+        if resumed:
+            core.resume(t_s)
         out = core.step(t_s)
         packet = self.encoder.actuator_controls(t_s, out.controls)
         self.vehicle.send_nowait(packet)

@@ -187,6 +187,33 @@ def test_telemetry_loss_is_reported_no_commands_are_sent_and_control_resumes(tmp
     assert events[-1]["kind"] == "stopped" and events[-1]["telemetry_losses"] == 1
 
 
+def test_a_gap_in_hover_is_not_taken_for_a_fault_and_faults_after_it_are_isolated(tmp_path):
+    """Observer alone: telemetry stops for 0.3 s while hovering (the vehicle flies on
+    with the last command), comes back; later motor 3 fails and is still isolated."""
+    async def main():
+        core = FlightCore(AIRFRAME, TABLE, CoreConfig(use_esc=False), PLAN)
+        daemon, task, vehicle, clock = await start(tmp_path, core=core)
+        await vehicle.fly(1000)  # 5 s: hovering since about 3.3 s
+        await clock.advance(1.0)
+        assert daemon.telemetry_lost
+        vehicle.plant.advance(0.3)
+        vehicle.plant.schedule_fault(6.5, 3, "off")
+        await vehicle.fly(300)  # to 6.8 s
+        daemon.request_stop("test")
+        await asyncio.wait_for(task, 5)
+
+    asyncio.run(main())
+    events = [e for e in read_events(tmp_path / "events.jsonl") if e["kind"] != "stopped"]
+    kinds = [e["kind"] for e in events]
+    lost, back = kinds.index("telemetry_lost"), kinds.index("telemetry_restored")
+    assert "fault_detected" not in kinds[:lost] + kinds[back:back + 1]
+    iso = [e for e in events if e["kind"] == "fault_isolated"]
+    assert [(e["motor"], e["source"]) for e in iso] == [(3, "observer")]
+    assert 6.5 < iso[0]["t_s"] < 6.5 + 0.15
+    first_detection = next(e for e in events if e["kind"] == "fault_detected")
+    assert first_detection["t_s"] > 6.5
+
+
 @pytest.mark.parametrize("airborne", [False, True])
 def test_stop_closes_logs_and_leaves_motors_off_only_on_the_ground(tmp_path, airborne):
     os.environ["MAVLINK20"] = "1"
