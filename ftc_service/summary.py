@@ -12,8 +12,10 @@ processes), so both judge a run by the same rules:
   the fault was never isolated).
 * ``false_alarms`` counts ``fault_detected`` events while no fault was pending.
 * ``max_altitude_error_m`` is the largest distance of the true height from the plan
-  altitude in hover: from the first switch to mode ``hover`` (or ``yaw_sacrificed``)
-  to the first switch to ``landing``, ``emergency`` or ``landed``.
+  altitude while the plan holds it: from the moment the true height first comes within
+  5 % of the plan altitude after take-off to the plan's ``land_s`` (or the end). The
+  window comes from the plan and the truth only, never from the service's own reports,
+  so a service that never says "hover" is still judged.
 * ``max_tilt_deg`` is the largest true tilt ``acos(cos roll cos pitch)`` from take-off
   (the plan's ``takeoff_s``) to the first touchdown after it (or the end).
 """
@@ -27,8 +29,6 @@ from typing import Any
 
 import numpy as np
 
-HOVER_MODES = ("hover", "yaw_sacrificed")
-END_OF_HOVER_MODES = ("landing", "emergency", "landed")
 
 
 def _as_dict(obj: Any) -> dict[str, Any]:
@@ -94,18 +94,15 @@ def match_faults(truth: Iterable[Mapping[str, Any]], events: Iterable[Mapping[st
     return faults, false_alarms, wrong
 
 
-def _hover_window(events: list[dict[str, Any]]) -> tuple[float | None, float | None]:
-    start = end = None
-    for e in sorted(events, key=lambda e: float(e["t_s"])):
-        if e.get("kind") != "mode_changed":
-            continue
-        mode = e.get("mode")
-        if start is None and mode in HOVER_MODES:
-            start = float(e["t_s"])
-        elif start is not None and mode in END_OF_HOVER_MODES:
-            end = float(e["t_s"])
-            break
-    return start, end
+def _hold_window(t: np.ndarray, height_m: np.ndarray, flight: Mapping[str, Any]) -> tuple[float | None, float]:
+    """(start, end) of the altitude-hold phase of the plan, from the true height."""
+    target = float(flight.get("altitude_m", 0.0))
+    takeoff = float(flight.get("takeoff_s", 0.0))
+    end = float(flight.get("land_s", math.inf) or math.inf)
+    reached = np.nonzero((t >= takeoff) & (t <= end) & (height_m >= 0.95 * target))[0]
+    if target <= 0.0 or len(reached) == 0:
+        return None, end
+    return float(t[reached[0]]), end
 
 
 def summarize(scenario: Any, truth: Iterable[Any], events: Iterable[Any], state_csv: str | Path,
@@ -138,11 +135,12 @@ def summarize(scenario: Any, truth: Iterable[Any], events: Iterable[Any], state_
     t = st.get("t_s", np.zeros(0))
     z0 = float(st["z_m"][0]) if len(t) else 0.0
     alt_err = None
-    h0, h1 = _hover_window(events_l)
-    if h0 is not None and len(t):
-        m = (t >= h0) & (t <= (h1 if h1 is not None else math.inf))
+    if len(t):
+        height = z0 - st["z_m"]
+        h0, h1 = _hold_window(t, height, flight)
+        m = (t >= (h0 if h0 is not None else math.inf)) & (t <= h1)
         if m.any():
-            alt_err = float(np.max(np.abs((z0 - st["z_m"][m]) - float(flight.get("altitude_m", 0.0)))))
+            alt_err = float(np.max(np.abs(height[m] - float(flight.get("altitude_m", 0.0)))))
     tilt = None
     t_takeoff = float(flight.get("takeoff_s", 0.0))
     t_down = next((float(r["t_s"]) for r in truth_l if r.get("kind") in ("touchdown", "crash")

@@ -123,19 +123,21 @@ def test_match_faults_rules():
                                      "realtime_factor": 1.0})
 
 
-def test_summary_extremes_use_the_hover_window_and_take_off_to_touchdown(tmp_path):
+def test_summary_extremes_use_the_plan_s_hold_window_and_take_off_to_touchdown(tmp_path):
     csv = tmp_path / "state.csv"
     rows = ["t_s,z_m,roll_rad,pitch_rad"]
     for k in range(0, 1001):
         t = k * 0.01
-        z = -1.3 if 2.0 <= t < 2.5 else (-1.1 if 3.0 <= t < 8.5 else 0.0)   # 0.3 m overshoot before hover
+        # climbing (not yet within 5 % of 1 m) until 3.0 s; 0.1 m high while holding; 1.4 m after land_s
+        z = -0.9 if 2.0 <= t < 3.0 else (-1.1 if 3.0 <= t < 8.0 else (-1.4 if 8.0 <= t < 8.5 else 0.0))
         roll = 0.5 if t < 1.0 else (0.1 if 5.0 <= t < 5.1 else 0.0)          # tilt before take-off ignored
         rows.append(f"{t:.2f},{z},{roll},0.0")
     csv.write_text("\n".join(rows) + "\n")
     events = [{"t_s": 3.0, "kind": "mode_changed", "mode": "hover"},
               {"t_s": 8.0, "kind": "mode_changed", "mode": "landing"}]
     truth = [{"t_s": 9.0, "kind": "touchdown"}]
-    s = summarize({"name": "w", "seed": 4, "flight": {"takeoff_s": 1.5, "altitude_m": 1.0}}, truth, events, csv,
+    s = summarize({"name": "w", "seed": 4, "flight": {"takeoff_s": 1.5, "altitude_m": 1.0, "land_s": 7.99}},
+                  truth, events, csv,
                   2.0)
     assert s["max_altitude_error_m"] == pytest.approx(0.1)
     assert s["max_tilt_deg"] == pytest.approx(5.73, abs=0.01)
