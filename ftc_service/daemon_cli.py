@@ -43,6 +43,7 @@ def build_core(settings):  # -> FlightCore
 async def serve(settings) -> int:
     """Open the links, run the daemon until a signal or ``stop_at_s``; the exit code."""
     import asyncio
+    import gc
     import signal
 
     from ftc_service.daemon import Daemon, DaemonOptions
@@ -58,6 +59,10 @@ async def serve(settings) -> int:
         loop.add_signal_handler(sig, daemon.request_stop, signal.Signals(sig).name)
     print(f"ftc run: vehicle {settings.connect}" + (f", gcs {settings.gcs}" if gcs else "")
           + f", logs in {settings.log_dir}", file=sys.stderr, flush=True)
+    # everything built so far lives for the whole run: keep it out of the collector's
+    # scans, so a full collection cannot stall a control period for milliseconds
+    gc.collect()
+    gc.freeze()
     return await daemon.run()
 
 
