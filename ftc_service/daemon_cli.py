@@ -47,13 +47,20 @@ async def serve(settings) -> int:
     import signal
 
     from ftc_service.daemon import Daemon, DaemonOptions
+    from ftc_service.errors import ConfigError
     from ftc_service.transport import UdpTransport
 
     core = build_core(settings)
     vehicle = await UdpTransport.open(settings.connect)
     gcs = await UdpTransport.open(settings.gcs) if settings.gcs else None
-    daemon = Daemon(core, vehicle, DaemonOptions.from_settings(settings), gcs=gcs,
-                    log_dir=settings.log_dir)
+    try:
+        daemon = Daemon(core, vehicle, DaemonOptions.from_settings(settings), gcs=gcs,
+                        log_dir=settings.log_dir)
+    except OSError as err:
+        vehicle.close()
+        if gcs is not None:
+            gcs.close()
+        raise ConfigError(f"cannot write the logs in {settings.log_dir}: {err.strerror or err}") from None
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, daemon.request_stop, signal.Signals(sig).name)

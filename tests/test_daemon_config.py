@@ -101,3 +101,7 @@ def test_ftc_run_exits_2_with_the_field_named(tmp_path, capsys):
     assert "connect" in capsys.readouterr().err
     assert main(["run", "--config", str(write(tmp_path, "airframe = \"no_such_frame\""))]) == 2
     assert "no_such_frame" in capsys.readouterr().err
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    assert main(["run", "--connect", "udpout:127.0.0.1:9", "--log-dir", str(blocker / "logs")]) == 2
+    assert "cannot write the logs" in capsys.readouterr().err
