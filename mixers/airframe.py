@@ -16,7 +16,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator,
+                      model_validator)
 
 from mixers.errors import AirframeError
 
@@ -51,6 +52,14 @@ class Rotor(_Strict):
     time_constant_s: PositiveFloat = 0.03
     max_thrust_ratio: Annotated[float, Field(gt=1.0)] = 2.5
     min_thrust_ratio: NonNegFloat = 0.0
+
+    @field_validator("min_thrust_ratio")
+    @classmethod
+    def _min_below_max(cls, value: float, info: ValidationInfo) -> float:
+        top = info.data.get("max_thrust_ratio")
+        if top is not None and value >= top:
+            raise ValueError(f"must be below max_thrust_ratio ({top:g}), got {value:g}")
+        return value
 
 
 class Coaxial(_Strict):

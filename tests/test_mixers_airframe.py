@@ -54,6 +54,21 @@ def test_airframe_by_path_equals_by_name(tmp_path):
     (lambda t: t.replace("spin = -1", "spin = 2", 1), "motors.0.spin", "spin must be +1 or -1"),
     (lambda t: t.replace("spin = -1", "spin = 0", 1), "motors.0.spin", "spin must be +1 or -1"),
     (lambda t: "wheels = 4\n" + t, "wheels", "unknown key"),
+    (lambda t: t.replace("number = 8\npair = 4", "number = 8\npair = 3"), "motors", "pair 3 has 3 motors"),
+    (lambda t: t.replace("spin = 1\nupper = true", "spin = -1\nupper = true", 1), "motors",
+     "pair 1 needs rotors of opposite spin"),
+    (lambda t: t.replace("spin = 1\nupper = true", "spin = 1\nupper = false", 1), "motors",
+     "pair 1 needs one upper and one lower"),
+    (lambda t: t.replace("arm_angle_deg = 135.0\nspin = 1", "arm_angle_deg = 130.0\nspin = 1"), "motors",
+     "pair 1 rotors must share one arm_angle_deg"),
+    (lambda t: t.replace("number = 3", "number = 9"), "motors.2.number", "less than or equal to 8"),
+    (lambda t: t.replace("min_thrust_ratio = 0.0", "min_thrust_ratio = 3.0"), "rotor.min_thrust_ratio",
+     "must be below max_thrust_ratio (2.5)"),
+    (lambda t: t.replace("max_thrust_ratio = 2.5", "max_thrust_ratio = 0.9"), "rotor.max_thrust_ratio",
+     "greater than 1"),
+    (lambda t: t.replace("kf_n_s2 = 3.0e-5", 'kf_n_s2 = "fast"'), "rotor.kf_n_s2", "valid number"),
+    (lambda t: t.replace("efficiency_both = 1.0", "efficiency_both = 1.2"), "coaxial.efficiency_both",
+     "less than or equal to 1"),
 ])
 def test_bad_airframe_file_names_the_field(tmp_path, edit, field, problem):
     with pytest.raises(AirframeError) as exc:

@@ -137,6 +137,64 @@ def test_infeasible_requests_give_up_yaw_first(kind, failed):
     assert w[3] == pytest.approx(y_hi, abs=1e-6)
 
 
+@PROPS
+@given(data=st.data(), failed=st.sampled_from(WITH_LAW), spread=st.sampled_from([0.05, 0.3, 1.0]),
+       side=st.sampled_from([-1.0, 1.0]), excess=st.floats(1e-3, 2.0))
+def test_unattainable_yaw_is_given_up_first(data, failed, spread, side, excess):
+    """Thrust, roll, pitch attainable, yaw beyond the set's reach: the first three are met
+    exactly and yaw stops at the end of its range (LP), on the side of the request."""
+    p = AllocationProblem.of(AF, failed)
+    v3 = attainable_wrench(data, failed, spread)[:3]
+    y_lo, y_hi = linear_range(p.B[3], p.B[:3], v3, p.lo, p.hi)
+    edge = y_hi if side > 0 else y_lo
+    v = np.array([*v3, edge + side * excess * p.scale[3] * F])
+    for kind in ("table", "qp", "best_effort"):
+        c = alloc(kind, failed).allocate(v)
+        assert_commands(c, failed)
+        w = p.B @ (c * T_MAX)
+        np.testing.assert_allclose(w[:3] / p.scale[:3], v3 / p.scale[:3], atol=1e-6, err_msg=kind)
+        assert w[3] / p.scale[3] == pytest.approx(edge / p.scale[3], abs=1e-6), kind
+
+
+def _lexicographic_optimum(p: AllocationProblem, v: np.ndarray) -> tuple[float, float, float]:
+    """Independent reference (scipy LP + clarabel QP) of the documented order: the best
+    thrust error, then the best roll/pitch error keeping it, then the best yaw error
+    keeping both (errors in newtons of rotor thrust, v / scale)."""
+    import qpsolvers
+
+    h = p.healthy
+    Bs = (p.B / p.scale[:, None])[:, h]
+    w = v / p.scale
+    lo, hi = p.lo[h], p.hi[h]
+    t = min(max(w[0], Bs[0] @ lo), Bs[0] @ hi)
+    reg = 1e-10 * np.eye(h.sum())
+    x = qpsolvers.solve_qp(Bs[1:3].T @ Bs[1:3] + reg, -Bs[1:3].T @ w[1:3], A=Bs[:1], b=np.array([t]),
+                           lb=lo, ub=hi, solver="clarabel")
+    rp = np.linalg.norm(Bs[1:3] @ x - w[1:3])
+    a = Bs[:3] @ x
+    y_lo, y_hi = linear_range(Bs[3], Bs[:3], a, lo, hi)
+    return abs(t - w[0]), rp, abs(min(max(w[3], y_lo), y_hi) - w[3])
+
+
+@pytest.mark.filterwarnings("ignore:Converted matrix")
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(failed=st.sampled_from(WITH_LAW), dv=st.lists(st.floats(-1, 1), min_size=4, max_size=4),
+       size=st.sampled_from([0.5, 2.0, 6.0]))
+def test_any_request_degrades_yaw_then_roll_pitch_then_thrust(failed, dv, size):
+    """For any request (feasible or not) near and far from hover, ``table`` and ``qp``
+    reach the lexicographic optimum of the documented order."""
+    p = AllocationProblem.of(AF, failed)
+    v = p.hover + size * np.array(dv) * p.scale * F
+    t_err, rp_err, y_err = _lexicographic_optimum(p, v)
+    for kind in ("table", "qp"):
+        c = alloc(kind, failed).allocate(v)
+        assert_commands(c, failed)
+        e = (p.B @ (c * T_MAX) - v) / p.scale
+        assert abs(e[0]) == pytest.approx(t_err, abs=1e-6), kind
+        assert np.linalg.norm(e[1:3]) == pytest.approx(rp_err, abs=1e-5), kind
+        assert abs(e[3]) == pytest.approx(y_err, abs=1e-5), kind
+
+
 @pytest.mark.filterwarnings("ignore:Converted matrix")
 @pytest.mark.parametrize("kind", ["table", "qp", "best_effort"])
 @pytest.mark.parametrize("failed", [(), (6,), (2, 4, 6, 8)])

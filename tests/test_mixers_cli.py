@@ -126,3 +126,17 @@ def test_airframe_shipped_names_are_accepted(capsys):
     af = load_airframe("coax_octo_interference")
     code, out, _ = run(capsys, "mixers", "show", "none", "--airframe", af.name, "--json")
     assert code == 0 and json.loads(out)["hover_thrust_ratio"] == [1.0] * 8
+
+
+def test_bad_airframe_file_exits_2_naming_the_field(tmp_path, capsys):
+    from importlib import resources
+
+    src = (resources.files("mixers") / "airframes" / "coax_octo_paper.toml").read_text()
+    bad = tmp_path / "bad.toml"
+    bad.write_text(src.replace("mass_kg = 1.6", "mass_kg = -1.6"))
+    for argv in (["mixers", "show", "6", "--airframe", str(bad)], ["mixers", "list", "--airframe", str(bad)],
+                 ["mixers", "build", "--airframe", str(bad), "--out", str(tmp_path / "t.json")]):
+        code, out, err = run(capsys, *argv)
+        assert code == 2 and out == "", argv
+        assert "body.mass_kg: Input should be greater than 0" in err, err
+    assert not (tmp_path / "t.json").exists()
