@@ -10,7 +10,8 @@ plant follows the wall clock and an ESC failsafe stops the motors when commands 
 
 Fault injection is MAV_CMD_INJECT_FAILURE (420), param1 = 101 (motor), param2 = type
 (0 ok, 1 off, 2 stuck, 4 = FAILURE_TYPE_WRONG used for a propeller loss, 5 slow =
-partial with param4 = remaining effectiveness), param3 = motor 1-8. octo-ftc
+partial with param4 = remaining effectiveness), param3 = motor 1-8 (0: all eight, as
+MAVLink defines instance 0). octo-ftc
 extension: param5 > 0 asks for the fault at simulated time param5 + param6 (param6
 carries what float32 loses of the time); a time already past applies at once. Bad
 datagrams and messages for other systems are counted and dropped.
@@ -75,6 +76,11 @@ class _Stream:
     next_due_ns: int = 0
 
 
+def _whole(x: float) -> int | None:
+    """A float command parameter as an integer; None if it is NaN, infinite or fractional."""
+    return int(x) if math.isfinite(x) and x == int(x) else None
+
+
 def _hz_to_ns(hz: float) -> int:
     return 0 if hz <= 0 else max(1, round(1e9 / hz))
 
@@ -116,6 +122,7 @@ class VehicleEndpoint:
         self._rx = mav.MAVLink(None, srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
         self._rx.robust_parsing = True
         self._tx = mav.MAVLink(None, srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
+        self._attitude_per_period = attitude_hz is None
         att_ns = self.period_ns if attitude_hz is None else _hz_to_ns(attitude_hz)
         # t = 0 goes to each new peer with its first frame; the streams start one interval later
         self.streams = {sid: _Stream(sid, ns, ns, ns) for sid, ns in zip(
@@ -124,7 +131,8 @@ class VehicleEndpoint:
         self.streams[mav.MAVLINK_MSG_ID_ATTITUDE] = self.streams.pop(mav.MAVLINK_MSG_ID_ATTITUDE)
         self.peers: dict[tuple[str, int], float] = {}
         self.counters = {"datagrams": 0, "bad_datagrams": 0, "not_for_us": 0, "unsupported_commands": 0,
-                         "motor_commands": 0, "faults_accepted": 0, "peers_dropped": 0}
+                         "motor_commands": 0, "faults_accepted": 0, "peers_dropped": 0,
+                         "handler_errors": 0}
         self._rtt_ns = np.zeros(_RTT_WINDOW, dtype=np.int64)
         self._rtt_count = 0
         self._last_inject_key: tuple | None = None
@@ -156,8 +164,7 @@ class VehicleEndpoint:
         return ParamTable([
             Param("SITL_INJECT_EN", lambda: float(self.inject_enabled),
                   lambda v: setattr(self, "inject_enabled", v != 0.0), "1: accept MAV_CMD_INJECT_FAILURE"),
-            Param("SITL_CTRL_DT", lambda: self.period_ns * 1e-9,
-                  lambda v: setattr(self, "period_ns", max(1, round(v * 1e9))) if v > 0 else None,
+            Param("SITL_CTRL_DT", lambda: self.period_ns * 1e-9, self.set_control_period,
                   "control period: simulated time per lockstep command (s)"),
             Param("SITL_CMD_TMO", lambda: self.command_timeout_s,
                   lambda v: setattr(self, "command_timeout_s", v), "realtime ESC failsafe timeout (s)"),
@@ -180,6 +187,22 @@ class VehicleEndpoint:
             Param("STAT_RT_P99_US", lambda: self.roundtrip_stats_us()[1], None,
                   "99th percentile of the same (us)"),
         ])
+
+    def set_control_period(self, period_s: float) -> None:
+        """Change the simulated time per lockstep command / realtime step (s), in (0, 1].
+
+        An ATTITUDE stream that runs at the control period (the default) follows it, so a
+        lockstep controller still gets one ATTITUDE per command.
+        """
+        if not 0.0 < period_s <= 1.0:
+            raise ValueError(f"SITL_CTRL_DT must be in (0, 1] s, not {period_s:g}")
+        old_ns, new_ns = self.period_ns, max(1, round(period_s * 1e9))
+        self.period_ns = new_ns
+        att = self.streams[mav.MAVLINK_MSG_ID_ATTITUDE]
+        if att.default_ns == old_ns and self._attitude_per_period:
+            att.default_ns = new_ns
+        if att.interval_ns == old_ns and self._attitude_per_period:
+            self._set_interval(att.msg_id, new_ns)
 
     def roundtrip_stats_us(self) -> tuple[float, float]:
         """Median and p99 of the SITL-side time per lockstep command (us), last 4096."""
@@ -297,7 +320,12 @@ class VehicleEndpoint:
             self.publish_all(addr)
         stepped = False
         for m in good:
-            stepped |= self._dispatch(m, addr, now)
+            try:
+                stepped |= self._dispatch(m, addr, now)
+            except Exception as err:  # noqa: BLE001 - network input is never fatal
+                self.counters["handler_errors"] += 1
+                self._log(f"ftc sitl: dropped {m.get_type()} from {addr[0]}:{addr[1]}: "
+                          f"{type(err).__name__}: {err}")
         if stepped:
             i = self._rtt_count % _RTT_WINDOW
             self._rtt_ns[i] = time.perf_counter_ns() - t0
@@ -403,20 +431,22 @@ class VehicleEndpoint:
         if m.command == mav.MAV_CMD_INJECT_FAILURE:
             self._ack(m, self._inject(m, addr), addr)
         elif m.command == mav.MAV_CMD_SET_MESSAGE_INTERVAL:
-            sid, interval_us = int(m.param1), m.param2
-            if sid not in self.streams:
+            sid, interval_us = _whole(m.param1), m.param2
+            if sid not in self.streams or math.isnan(interval_us):
                 self._ack(m, mav.MAV_RESULT_DENIED, addr)
                 return
             if interval_us < 0:
                 ns = 0
             elif interval_us == 0:
                 ns = self.streams[sid].default_ns
+            elif math.isinf(interval_us):
+                ns = 0
             else:
                 ns = max(1, round(interval_us * 1e3))
             self._set_interval(sid, ns)
             self._ack(m, mav.MAV_RESULT_ACCEPTED, addr)
         elif m.command == mav.MAV_CMD_REQUEST_MESSAGE:
-            sid = int(m.param1)
+            sid = _whole(m.param1)
             if sid in self.streams:
                 self._ack(m, mav.MAV_RESULT_ACCEPTED, addr)
                 for msg in self._encode(sid):
@@ -431,17 +461,17 @@ class VehicleEndpoint:
             self._ack(m, mav.MAV_RESULT_UNSUPPORTED, addr)
 
     def _inject(self, m, addr: tuple[str, int]) -> int:
-        if int(m.param1) != mav.FAILURE_UNIT_SYSTEM_MOTOR or m.param2 != int(m.param2) \
-                or int(m.param2) not in FAILURE_TYPES:
+        if _whole(m.param1) != mav.FAILURE_UNIT_SYSTEM_MOTOR or _whole(m.param2) not in FAILURE_TYPES:
             self.counters["unsupported_commands"] += 1
             return mav.MAV_RESULT_UNSUPPORTED
         if not self.inject_enabled:
             self.statustext("SITL: fault injection disabled (SITL_INJECT_EN=0)", mav.MAV_SEVERITY_WARNING, addr)
             return mav.MAV_RESULT_DENIED
         kind = FAILURE_TYPES[int(m.param2)]
-        motor = int(m.param3)
-        if m.param3 != motor or not 1 <= motor <= 8:
-            self.statustext(f"SITL: no motor {m.param3:g} (use 1-8)", mav.MAV_SEVERITY_WARNING, addr)
+        motor = _whole(m.param3)
+        if motor is None or not 0 <= motor <= 8:
+            self.statustext(f"SITL: no motor {m.param3:g} (use 1-8, or 0 for all)",
+                            mav.MAV_SEVERITY_WARNING, addr)
             return mav.MAV_RESULT_DENIED
         eff = None
         if kind == "partial":
@@ -450,15 +480,20 @@ class VehicleEndpoint:
                 self.statustext(f"SITL: effectiveness {eff:g} not in [0, 1]", mav.MAV_SEVERITY_WARNING, addr)
                 return mav.MAV_RESULT_DENIED
         at_s = float(m.param5) + float(m.param6) if m.param5 > 0 else 0.0
+        if not math.isfinite(at_s):
+            self.statustext(f"SITL: no time {at_s:g} to apply the fault at", mav.MAV_SEVERITY_WARNING, addr)
+            return mav.MAV_RESULT_DENIED
         key = (m.get_srcSystem(), m.get_srcComponent(), kind, motor, eff, at_s)
         if m.confirmation > 0 and key == self._last_inject_key:
             return mav.MAV_RESULT_ACCEPTED  # a retransmission of a command already applied
         self._last_inject_key = key
         self.counters["faults_accepted"] += 1
-        if at_s > 0.0 and round(at_s * 1e9) > round(self.plant.t_s * 1e9):
-            self.plant.schedule_fault(at_s, motor, kind, eff, source="mavlink")
-        else:
-            self.plant.inject_fault(motor, kind, eff, source="mavlink", requested_t_s=at_s or None)
+        later = at_s > 0.0 and round(at_s * 1e9) > round(self.plant.t_s * 1e9)
+        for each in (range(1, 9) if motor == 0 else (motor,)):  # instance 0: all (MAVLink)
+            if later:
+                self.plant.schedule_fault(at_s, each, kind, eff, source="mavlink")
+            else:
+                self.plant.inject_fault(each, kind, eff, source="mavlink", requested_t_s=at_s or None)
         return mav.MAV_RESULT_ACCEPTED
 
     def _param_set(self, m, addr: tuple[str, int]) -> None:
@@ -467,8 +502,17 @@ class VehicleEndpoint:
         if index is None:
             self.statustext(f"SITL: unknown parameter {name}", mav.MAV_SEVERITY_WARNING, addr)
             return
-        if not math.isfinite(m.param_value) or not self.params.set(name, m.param_value):
-            self.statustext(f"SITL: parameter {name} is read-only", mav.MAV_SEVERITY_WARNING, addr)
+        if not math.isfinite(m.param_value):
+            self.statustext(f"SITL: {name} needs a finite value", mav.MAV_SEVERITY_WARNING, addr)
+            self._param_value(index, addr)
+            return
+        try:
+            ok = self.params.set(name, m.param_value)
+        except ValueError as err:
+            self.statustext(f"SITL: {err}", mav.MAV_SEVERITY_WARNING, addr)
+        else:
+            if not ok:
+                self.statustext(f"SITL: parameter {name} is read-only", mav.MAV_SEVERITY_WARNING, addr)
         self._param_value(index, addr)
 
     def _record(self, record: dict) -> None:

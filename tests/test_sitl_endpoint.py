@@ -255,6 +255,53 @@ def test_sigterm_stops_cleanly_with_the_counters_logged(sitl):
     assert float(lines[-1].split(",")[0]) > 1.0
 
 
+def test_sigint_stops_cleanly_and_heartbeats_come_at_1_hz(tmp_path):
+    """Started with --esc-telemetry-hz 0: streams but no rpm; HEARTBEAT once a wall second."""
+    proc, port = start_sitl("--lockstep", "--esc-telemetry-hz", "0", log_dir=tmp_path)
+    try:
+        client = Client(port)
+        client.hello()
+        msgs = client.step(50)
+        assert count(msgs, "ATTITUDE") == 50 and count(msgs, "HIGHRES_IMU") == 12
+        assert not any(esc_status(m._raw) for m in msgs)
+        assert client.param("SITL_ESC_HZ") == 0.0
+        t0 = time.monotonic()
+        beats = [m for m in client.recv(2.5) if m.get_type() == "HEARTBEAT"]
+        assert time.monotonic() - t0 >= 2.4
+        assert 2 <= len(beats) <= 3 and all(b.type == mav.MAV_TYPE_OCTOROTOR for b in beats)
+        assert client.param("SITL_TIME_S") == pytest.approx(0.25)  # lockstep: frozen meanwhile
+    finally:
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=10)
+    assert proc.returncode == 0, err
+    assert "ftc sitl: stopped" in err and "Traceback" not in err
+    last = read_truth(tmp_path / "truth.jsonl")[-1]
+    assert last["kind"] == "sitl_stopped" and last["motor_commands"] == 50 and not last["crashed"]
+
+
+def test_a_crash_is_reported_and_the_run_exits_1(tmp_path):
+    """Full thrust for 0.6 s, then motors off: the vehicle falls back far faster than 2 m/s."""
+    proc, port = start_sitl("--lockstep", "--no-noise", log_dir=tmp_path)
+    try:
+        client = Client(port)
+        client.hello()
+        client.step(120, (1.0,) * 8, settle=0)
+        texts, beats = [], []
+        for _ in range(1000):
+            msgs = client.step(1, (0.0,) * 8, settle=0)
+            texts += [m.text for m in msgs if m.get_type() == "STATUSTEXT"]
+            if texts:
+                break
+        assert texts and texts[0].startswith("SITL: crashed (impact)")
+        beats = [m for m in client.recv(1.5) if m.get_type() == "HEARTBEAT"]
+        assert beats and beats[-1].system_status == mav.MAV_STATE_EMERGENCY
+    finally:
+        code, err = stop_sitl(proc)
+    assert code == 1 and "the vehicle crashed (impact)" in err
+    crash = [r for r in read_truth(tmp_path / "truth.jsonl") if r["kind"] == "crash"]
+    assert len(crash) == 1 and crash[0]["reason"] == "impact" and crash[0]["speed_m_s"] > 2.0
+
+
 def _commands(n: int) -> np.ndarray:
     """A fixed, varied command sequence: take off, climb and yaw back and forth."""
     k = np.arange(n)[:, None]
