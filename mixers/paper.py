@@ -87,11 +87,6 @@ _SOURCE = {**{k: "equation (20)" for k in EQUATION_20}, **{k: "Table II" for k i
            frozenset(): "equation (19)"}
 
 
-def paper_source(failed: Iterable[int]) -> str | None:
-    """Where the paper gives this exact set ("Table II", ...), or ``None``."""
-    return _SOURCE.get(frozenset(failed))
-
-
 def paper_ratios(airframe: Airframe, failed: Iterable[int]) -> tuple[np.ndarray | None, str | None]:
     """The paper's hover ratios for a fault set, directly or by symmetry.
 

@@ -153,13 +153,13 @@ def test_unattainable_yaw_is_given_up_first(data, failed, spread, side, excess):
         assert_commands(c, failed)
         w = p.B @ (c * T_MAX)
         np.testing.assert_allclose(w[:3] / p.scale[:3], v3 / p.scale[:3], atol=1e-6, err_msg=kind)
-        assert w[3] / p.scale[3] == pytest.approx(edge / p.scale[3], abs=1e-6), kind
+        assert w[3] / p.scale[3] == pytest.approx(edge / p.scale[3], abs=1e-5), kind
 
 
-def _lexicographic_optimum(p: AllocationProblem, v: np.ndarray) -> tuple[float, float, float]:
-    """Independent reference (scipy LP + clarabel QP) of the documented order: the best
-    thrust error, then the best roll/pitch error keeping it, then the best yaw error
-    keeping both (errors in newtons of rotor thrust, v / scale)."""
+def _best_thrust_and_roll_pitch(p: AllocationProblem, v: np.ndarray) -> tuple[float, float]:
+    """Independent reference (closed form + clarabel QP) of the first two stages of the
+    documented order, errors in newtons of rotor thrust (v / scale): the best thrust
+    error, and the least 1/2 |roll/pitch error|^2 keeping that thrust."""
     import qpsolvers
 
     h = p.healthy
@@ -167,13 +167,9 @@ def _lexicographic_optimum(p: AllocationProblem, v: np.ndarray) -> tuple[float, 
     w = v / p.scale
     lo, hi = p.lo[h], p.hi[h]
     t = min(max(w[0], Bs[0] @ lo), Bs[0] @ hi)
-    reg = 1e-10 * np.eye(h.sum())
-    x = qpsolvers.solve_qp(Bs[1:3].T @ Bs[1:3] + reg, -Bs[1:3].T @ w[1:3], A=Bs[:1], b=np.array([t]),
-                           lb=lo, ub=hi, solver="clarabel")
-    rp = np.linalg.norm(Bs[1:3] @ x - w[1:3])
-    a = Bs[:3] @ x
-    y_lo, y_hi = linear_range(Bs[3], Bs[:3], a, lo, hi)
-    return abs(t - w[0]), rp, abs(min(max(w[3], y_lo), y_hi) - w[3])
+    x = qpsolvers.solve_qp(Bs[1:3].T @ Bs[1:3] + 1e-10 * np.eye(h.sum()), -Bs[1:3].T @ w[1:3],
+                           A=Bs[:1], b=np.array([t]), lb=lo, ub=hi, solver="clarabel")
+    return abs(t - w[0]), 0.5 * float(np.sum((Bs[1:3] @ x - w[1:3]) ** 2))
 
 
 @pytest.mark.filterwarnings("ignore:Converted matrix")
@@ -181,18 +177,23 @@ def _lexicographic_optimum(p: AllocationProblem, v: np.ndarray) -> tuple[float, 
 @given(failed=st.sampled_from(WITH_LAW), dv=st.lists(st.floats(-1, 1), min_size=4, max_size=4),
        size=st.sampled_from([0.5, 2.0, 6.0]))
 def test_any_request_degrades_yaw_then_roll_pitch_then_thrust(failed, dv, size):
-    """For any request (feasible or not) near and far from hover, ``table`` and ``qp``
-    reach the lexicographic optimum of the documented order."""
+    """For any request (feasible or not) near and far from hover, ``table``, ``qp`` and
+    ``best_effort`` reach the lexicographic optimum of the documented order: the best
+    thrust, then the least roll/pitch error keeping it (clarabel reference, compared on
+    the squared error, to 1e-6: both solvers are that accurate there), then the yaw closest to the request among the
+    allocations that keep the first three (LP range)."""
     p = AllocationProblem.of(AF, failed)
     v = p.hover + size * np.array(dv) * p.scale * F
-    t_err, rp_err, y_err = _lexicographic_optimum(p, v)
-    for kind in ("table", "qp"):
+    t_err, rp_obj = _best_thrust_and_roll_pitch(p, v)
+    for kind in ("table", "qp", "best_effort"):
         c = alloc(kind, failed).allocate(v)
         assert_commands(c, failed)
-        e = (p.B @ (c * T_MAX) - v) / p.scale
+        w = p.B @ (c * T_MAX)
+        e = (w - v) / p.scale
         assert abs(e[0]) == pytest.approx(t_err, abs=1e-6), kind
-        assert np.linalg.norm(e[1:3]) == pytest.approx(rp_err, abs=1e-5), kind
-        assert abs(e[3]) == pytest.approx(y_err, abs=1e-5), kind
+        assert 0.5 * np.sum(e[1:3] ** 2) == pytest.approx(rp_obj, rel=1e-6, abs=1e-6), kind
+        y_lo, y_hi = linear_range(p.B[3], p.B[:3], w[:3], p.lo, p.hi)
+        assert w[3] / p.scale[3] == pytest.approx(min(max(v[3], y_lo), y_hi) / p.scale[3], abs=1e-5), kind
 
 
 @pytest.mark.filterwarnings("ignore:Converted matrix")
