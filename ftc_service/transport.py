@@ -23,9 +23,17 @@ from __future__ import annotations
 
 import asyncio
 import collections
+import socket
+import struct
+import sys
 import time
 from dataclasses import dataclass
 from typing import Protocol
+
+try:
+    import fcntl
+except ImportError:  # not on Windows: arrival is then the time a datagram is read
+    fcntl = None  # type: ignore[assignment]
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -111,13 +119,13 @@ class _Inbox:
         self._waiter: asyncio.Future[None] | None = None
         self._closed = False
 
-    def feed(self, data: bytes) -> None:
+    def feed(self, data: bytes, rx_ns: int | None = None) -> None:
         """Parse one datagram; good messages are queued, everything else is counted.
 
         Each message gets ``_ftc_rx_ns``, the ``time.perf_counter_ns()`` of its arrival
-        (the daemon measures its loop latency from it).
+        (``rx_ns``, default now; the daemon measures its loop latency from it).
         """
-        self.last_rx_ns = now_ns = time.perf_counter_ns()
+        self.last_rx_ns = now_ns = time.perf_counter_ns() if rx_ns is None else rx_ns
         parser = self._parser
         try:
             msgs = parser.parse_buffer(data)
@@ -187,12 +195,40 @@ class _LinkBase:
         raise NotImplementedError
 
 
+# Linux: the kernel's arrival time of the datagram last read from a socket (struct timespec)
+SIOCGSTAMPNS = 0x8907 if sys.platform.startswith("linux") else None
+_TIMESPEC = struct.Struct("@qq")
+_NO_STAMP = bytes(_TIMESPEC.size)
+
+
+def kernel_arrival_ns(sock: socket.socket | None) -> int | None:
+    """How long ago (ns) the datagram just read from ``sock`` reached the host, or None.
+
+    Read right after the datagram (SIOCGSTAMPNS); None where the OS gives no stamp or
+    the wall clock stepped meanwhile.
+    """
+    if SIOCGSTAMPNS is None or fcntl is None or sock is None:
+        return None
+    try:
+        sec, nsec = _TIMESPEC.unpack(fcntl.ioctl(sock.fileno(), SIOCGSTAMPNS, _NO_STAMP))
+    except OSError:
+        return None
+    waited_ns = time.time_ns() - (sec * 1_000_000_000 + nsec)
+    return waited_ns if 0 <= waited_ns < 1_000_000_000 else None
+
+
 class _UdpProtocol(asyncio.DatagramProtocol):
     def __init__(self, owner: "UdpTransport") -> None:
         self._owner = owner
+        self.sock: socket.socket | None = None
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        self.sock = transport.get_extra_info("socket")
 
     def datagram_received(self, data: bytes, addr: Address) -> None:
-        self._owner._on_datagram(data, addr)
+        rx_ns = time.perf_counter_ns()
+        waited_ns = kernel_arrival_ns(self.sock)
+        self._owner._on_datagram(data, addr, rx_ns - waited_ns if waited_ns is not None else rx_ns)
 
     def error_received(self, exc: Exception) -> None:  # e.g. ICMP port unreachable
         self._owner.stats.unsent += 1
@@ -203,6 +239,10 @@ class UdpTransport(_LinkBase):
 
     Create it with :meth:`open`. In ``udpout`` mode every send goes to the configured
     address; in ``udpin`` mode to each peer heard from recently.
+
+    On Linux each datagram's arrival (``msg._ftc_rx_ns``) is the kernel's receive time
+    (SIOCGSTAMPNS), so it also counts the time a datagram waited in the socket while
+    this process was not running; elsewhere it is the time the datagram was read.
     """
 
     def __init__(self, endpoint: Endpoint, peer_timeout_s: float = 10.0) -> None:
@@ -239,10 +279,10 @@ class UdpTransport(_LinkBase):
         assert self._transport is not None
         return self._transport.get_extra_info("sockname")[:2]
 
-    def _on_datagram(self, data: bytes, addr: Address) -> None:
+    def _on_datagram(self, data: bytes, addr: Address, rx_ns: int) -> None:
         if self._remote is None:
             self._peers[addr] = time.monotonic()
-        self._inbox.feed(data)
+        self._inbox.feed(data, rx_ns)
 
     def send_nowait(self, data: bytes) -> None:
         """Send without awaiting (UDP never blocks); the daemon's hot path uses this."""

@@ -89,3 +89,30 @@ def test_udp_open_reports_a_port_in_use():
             await UdpTransport.open(f"udpin:127.0.0.1:{port}")
         first.close()
     asyncio.run(main())
+
+
+def test_udp_arrival_time_counts_the_wait_in_the_socket():
+    """A datagram that waits in the socket while the loop is busy keeps its arrival time
+    (the kernel's stamp), so the daemon's latency includes that wait."""
+    import sys
+    import time
+
+    async def main():
+        server = await UdpTransport.open("udpin:127.0.0.1:0")
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as raw:
+            raw.sendto(packet(1), server.local_address)  # warm-up: stamping is on from here
+            await asyncio.wait_for(server.recv(), 5)
+            raw.sendto(packet(2), server.local_address)
+            sent_ns = time.perf_counter_ns()
+            time.sleep(0.05)  # the loop is busy: the datagram waits in the socket
+            msg = await asyncio.wait_for(server.recv(), 5)
+        read_ns = time.perf_counter_ns()
+        server.close()
+        return msg._ftc_rx_ns - sent_ns, read_ns - msg._ftc_rx_ns
+
+    after_send_ns, age_ns = asyncio.run(main())
+    if sys.platform.startswith("linux"):
+        assert -1_000_000 < after_send_ns < 5_000_000  # stamped on arrival, not when read
+        assert age_ns >= 50_000_000
+    else:
+        assert after_send_ns >= 50_000_000
