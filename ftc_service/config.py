@@ -60,6 +60,9 @@ class DaemonSettings(BaseSettings):
                                       description="NAMED_VALUE_FLOAT residual rate, vehicle time (0: off)")
     stop_at_s: float | None = Field(None, gt=0.0,
                                     description="stop by itself once vehicle time reaches this (s)")
+    rt_priority: int = Field(0, ge=0, le=99,
+                             description="SCHED_FIFO priority of the daemon (Linux, needs CAP_SYS_NICE); "
+                             "0: normal scheduling")
     flight: FlightPlan = Field(default_factory=FlightPlan)
     core: CoreConfig = Field(default_factory=CoreConfig)
 

@@ -27,6 +27,7 @@ counters and loop latency, logs closed.
 from __future__ import annotations
 
 import asyncio
+import os
 import sys
 import time
 from array import array
@@ -137,6 +138,18 @@ def status_text(event: Event, mode: str | None = None) -> tuple[str, str]:
     if kind == "isolation_rejected":
         return f"FTC: isolation of motor {m} rejected", "warning"
     return f"FTC: {kind.replace('_', ' ')}", "info"
+
+
+def scheduler_name() -> str:
+    """The calling thread's scheduling policy: ``"fifo:PRIORITY"``, ``"other"``, ..."""
+    try:
+        policy = os.sched_getscheduler(0)
+    except (AttributeError, OSError):
+        return "unknown"
+    if policy in (getattr(os, "SCHED_FIFO", None), getattr(os, "SCHED_RR", None)):
+        name = "fifo" if policy == os.SCHED_FIFO else "rr"
+        return f"{name}:{os.sched_getparam(0).sched_priority}"
+    return {getattr(os, "SCHED_OTHER", 0): "other"}.get(policy, str(policy))
 
 
 class Daemon:
@@ -429,5 +442,6 @@ class Daemon:
         }
         if self.gcs is not None:
             out.update(self.gcs.summary())
+        out["scheduler"] = scheduler_name()
         out.update(self.stats.latency_us(self.options.control_period_s))
         return out

@@ -66,11 +66,34 @@ async def serve(settings) -> int:
         loop.add_signal_handler(sig, daemon.request_stop, signal.Signals(sig).name)
     print(f"ftc run: vehicle {settings.connect}" + (f", gcs {settings.gcs}" if gcs else "")
           + f", logs in {settings.log_dir}", file=sys.stderr, flush=True)
+    if settings.rt_priority:
+        take_rt_priority(settings.rt_priority)
     # everything built so far lives for the whole run: keep it out of the collector's
     # scans, so a full collection cannot stall a control period for milliseconds
     gc.collect()
     gc.freeze()
     return await daemon.run()
+
+
+def take_rt_priority(priority: int) -> bool:
+    """Run this thread under SCHED_FIFO at ``priority``; False (and a warning) if refused.
+
+    Under the normal scheduler each motor command wakes the vehicle process, which may
+    then preempt the daemon on its CPU; on a busy machine the next telemetry waits
+    milliseconds for it. A real-time priority keeps the control loop from being preempted
+    by ordinary processes (docs/daemon.md, "Real-time scheduling").
+    """
+    import os
+
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (AttributeError, OSError) as err:
+        reason = getattr(err, "strerror", None) or str(err)
+        print(f"ftc run: warning: cannot take SCHED_FIFO priority {priority} ({reason}); running "
+              "with normal scheduling (needs root or CAP_SYS_NICE, docker: --cap-add SYS_NICE)",
+              file=sys.stderr, flush=True)
+        return False
+    return True
 
 
 def handler(args: argparse.Namespace) -> int:

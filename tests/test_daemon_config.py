@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
@@ -105,3 +106,37 @@ def test_ftc_run_exits_2_with_the_field_named(tmp_path, capsys):
     blocker.write_text("")
     assert main(["run", "--connect", "udpout:127.0.0.1:9", "--log-dir", str(blocker / "logs")]) == 2
     assert "cannot write the logs" in capsys.readouterr().err
+
+
+def test_rt_priority_setting_and_refusal_is_a_warning_not_a_failure(monkeypatch, capsys):
+    import os
+
+    from ftc_service.daemon import scheduler_name
+    from ftc_service.daemon_cli import take_rt_priority
+
+    assert load_settings().rt_priority == 0
+    monkeypatch.setenv("FTC_RT_PRIORITY", "10")
+    assert load_settings().rt_priority == 10
+    monkeypatch.setenv("FTC_RT_PRIORITY", "100")
+    with pytest.raises(ConfigError, match="rt_priority"):
+        load_settings()
+
+    def refuse(*args):
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "sched_setscheduler", refuse)
+    assert take_rt_priority(10) is False
+    err = capsys.readouterr().err
+    assert "cannot take SCHED_FIFO priority 10 (Operation not permitted)" in err and "CAP_SYS_NICE" in err
+    assert scheduler_name() == "other"  # this test process: the normal scheduler
+
+
+@pytest.mark.skipif(not hasattr(os, "geteuid") or os.geteuid() != 0, reason="taking SCHED_FIFO needs root here")
+def test_rt_priority_is_taken_when_permitted():
+    import subprocess
+    import sys
+
+    code = ("from ftc_service.daemon_cli import take_rt_priority; from ftc_service.daemon import "
+            "scheduler_name; print(take_rt_priority(5), scheduler_name())")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.stdout.split() == ["True", "fifo:5"], out.stderr

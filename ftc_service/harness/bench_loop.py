@@ -10,10 +10,12 @@ Two measurements, one JSON document on stdout (progress on stderr):
     the SITL's time per lockstep command.
 ``realtime``
     ``ftc sitl --realtime`` at a 500 Hz control rate (``--rate-hz``) and the daemon with
-    ``control_period_s`` = 1/rate, hovering for ``--realtime-s`` seconds: arrival ->
-    command latency (median, p99, max), periods whose command left later than one
-    period after its ATTITUDE arrived (``late_periods``), and ATTITUDE stamps missing
-    from the stream (``missed_periods``).
+    ``control_period_s`` = 1/rate, hovering for ``--realtime-s`` seconds, once per
+    ``--rt-priority`` value (the daemon's ``rt_priority`` setting; 0 = normal
+    scheduling), one after the other so the two scheduling modes are compared on the
+    same machine: arrival -> command latency (median, p99, max), periods whose command
+    left later than one period after its ATTITUDE arrived (``late_periods``), and
+    ATTITUDE stamps missing from the stream (``missed_periods``).
 """
 
 from __future__ import annotations
@@ -38,6 +40,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--rate-hz", type=float, default=500.0, help="realtime control rate [%(default)s]")
     parser.add_argument("--realtime-s", type=float, default=60.0,
                         help="realtime hover duration (wall s) [%(default)s]")
+    parser.add_argument("--rt-priority", default="0,10", metavar="LIST",
+                        help="the daemon's SCHED_FIFO priority in the realtime runs, one run per "
+                        "comma-separated value (0: normal scheduling) [%(default)s]")
     parser.add_argument("--skip-lockstep", action="store_true", help="only the realtime run")
     parser.add_argument("--skip-realtime", action="store_true", help="only the lockstep run")
     parser.add_argument("--out", type=Path, default=None, metavar="DIR",
@@ -74,8 +79,13 @@ def bench_lockstep(scenario: str, out_dir: Path) -> dict[str, Any]:
     }
 
 
-def bench_realtime(out_dir: Path, rate_hz: float, duration_s: float) -> dict[str, Any]:
-    """Hover in realtime for ``duration_s`` at ``rate_hz``; latency and missed periods."""
+def bench_realtime(out_dir: Path, rate_hz: float, duration_s: float,
+                   rt_priority: int = 0) -> dict[str, Any]:
+    """Hover in realtime for ``duration_s`` at ``rate_hz``; latency and missed periods.
+
+    ``rt_priority`` is the daemon's SCHED_FIFO priority (0: normal scheduling); the
+    result's ``scheduler`` is what the daemon actually ran with.
+    """
     from ftc_service.events import read_events
     from ftc_service.harness.rig import ftc_argv, spawn, stop_all, wait_for_listen_port, write_toml
 
@@ -90,6 +100,7 @@ def bench_realtime(out_dir: Path, rate_hz: float, duration_s: float) -> dict[str
         "sitl": {"control_period_s": period}})
     write_toml(out_dir / "daemon.toml", {
         "log_dir": str(out_dir), "stop_at_s": total_s, "residual_report_hz": 5.0,
+        "rt_priority": rt_priority,
         "flight": {"takeoff_s": takeoff_s, "altitude_m": 1.0, "land_s": total_s - 0.5},
         "core": {"control_period_s": period}})
     sitl = spawn("ftc-sitl", ftc_argv(
@@ -101,7 +112,7 @@ def bench_realtime(out_dir: Path, rate_hz: float, duration_s: float) -> dict[str
         daemon = spawn("ftc-run", ftc_argv("run", "--config", str(out_dir / "daemon.toml"),
                                            "--connect", f"udpout:127.0.0.1:{port}"), out_dir)
         procs.append(daemon)
-        _log(f"realtime at {rate_hz:g} Hz for {total_s:g} s of vehicle time")
+        _log(f"realtime at {rate_hz:g} Hz for {total_s:g} s of vehicle time, rt_priority {rt_priority}")
         daemon.wait(total_s + 60.0)
     finally:
         codes = stop_all(procs)
@@ -109,7 +120,8 @@ def bench_realtime(out_dir: Path, rate_hz: float, duration_s: float) -> dict[str
     d = next((e for e in reversed(events) if e.get("kind") == "stopped"), {})
     truth = read_events(out_dir / "truth.jsonl") if (out_dir / "truth.jsonl").exists() else []
     return {
-        "rate_hz": rate_hz, "vehicle_time_s": d.get("vehicle_time_s"), "periods": d.get("periods"),
+        "rate_hz": rate_hz, "rt_priority": rt_priority, "scheduler": d.get("scheduler"),
+        "vehicle_time_s": d.get("vehicle_time_s"), "periods": d.get("periods"),
         "latency_median_us": d.get("latency_median_us"), "latency_p99_us": d.get("latency_p99_us"),
         "latency_max_us": d.get("latency_max_us"), "late_periods": d.get("late_periods"),
         "missed_periods": d.get("missed_periods"), "telemetry_losses": d.get("telemetry_losses"),
@@ -124,6 +136,14 @@ def handler(args: argparse.Namespace) -> int:
     if args.rate_hz <= 0 or args.realtime_s <= 0:
         print("ftc bench loop: --rate-hz and --realtime-s must be > 0", file=sys.stderr)
         return 2
+    try:
+        priorities = [int(x) for x in args.rt_priority.split(",")]
+        if not priorities or not all(0 <= p <= 99 for p in priorities):
+            raise ValueError
+    except ValueError:
+        print(f"ftc bench loop: --rt-priority {args.rt_priority!r}: expected integers in 0..99, "
+              "comma-separated", file=sys.stderr)
+        return 2
     tmp = None
     base = args.out
     if base is None:
@@ -136,8 +156,11 @@ def handler(args: argparse.Namespace) -> int:
             result["lockstep"] = bench_lockstep(args.scenario, base / "lockstep")
             _log(f"lockstep: {result['lockstep']['flight_wall_s']} s wall")
         if not args.skip_realtime:
-            result["realtime"] = bench_realtime(base / "realtime", args.rate_hz, args.realtime_s)
-            _log(f"realtime: p99 {result['realtime']['latency_p99_us']} us")
+            runs = result["realtime"] = []
+            for prio in priorities:
+                runs.append(bench_realtime(base / f"realtime-rt{prio}", args.rate_hz, args.realtime_s, prio))
+                _log(f"realtime, rt_priority {prio} ({runs[-1]['scheduler']}): p99 "
+                     f"{runs[-1]['latency_p99_us']} us, {runs[-1]['late_periods']} late periods")
     finally:
         if tmp is not None:
             tmp.cleanup()
