@@ -244,6 +244,8 @@ class FlightCore:
         for m, until in list(self._uncertain.items()):
             if t_s > until:
                 del self._uncertain[m]
+                self.actuators.assume_efficiency(m, None)
+                self.supervisor.isolator.uncertain = frozenset(self._uncertain)
                 continue
             ux, uy = self.actuators.efficiency_uncertainty(m)
             ex, ey = max(ex, 1.25 * ux), max(ey, 1.25 * uy)
@@ -255,15 +257,22 @@ class FlightCore:
         self.allocator = make_allocator(kind, self.airframe, recon.failed, table=self.table)
         act = self.actuators
         new = [m for m in recon.failed if m not in act.failed]
-        if self._esc_t_done == -np.inf:
+        coax = self.airframe.coaxial
+        if self._esc_t_done == -np.inf and coax.efficiency_both != coax.efficiency_single:
             # no rpm: a cut rotor may coast, and while it spins its partner keeps the
-            # both-spinning efficiency; that much thrust is unknown until it must have stopped
+            # both-spinning efficiency; that much thrust is unknown until it must have stopped.
+            # Model the middle of the interval (half the error whether the rotor brakes or
+            # coasts), widen alpha by the uncertainty and ask the isolator for more evidence
+            # before it names that partner.
             for m in new:
                 p = act.partner_of(m)
                 if p not in recon.failed:
                     self._uncertain[p] = t_s + 1.2 * act.coast_time_s(m)
+                    act.assume_efficiency(p, 0.5 * (coax.efficiency_both + coax.efficiency_single))
         for m in recon.failed:
-            self._uncertain.pop(m, None)
+            if self._uncertain.pop(m, None) is not None:
+                act.assume_efficiency(m, None)
+        self.supervisor.isolator.uncertain = frozenset(self._uncertain)
         act.set_failed(recon.failed)
         self._t_reconf = t_s
         self._boost_until = max([t_s + 5.0 * self.config.observer.switch_boost_time_constant_s,

@@ -77,6 +77,8 @@ class IsolationConfig(BaseModel):
     arm_min_rad_s: Pos = Field(0.1, description="filtered |r4| or |r5| needed to name the arm")
     arm_ratio_min: Annotated[float, Field(gt=0, le=1)] = Field(
         0.4, description="min(|r4|,|r5|)/max(...) needed: the residual lies near the arm's diagonal")
+    uncertain_arm_min_rad_s: Pos = Field(
+        0.3, description="filtered |r4| or |r5| needed to name an arm whose only healthy rotor has an uncertain thrust")
     isolation_timeout_s: Pos = Field(0.5, description="a detection with no arm after this is cleared")
     yaw_reference_time_constant_s: Pos = Field(
         0.5, description="time constant of the slow yaw-rate predictor whose innovation is the yaw residual")
@@ -147,7 +149,12 @@ class YawReference:
 
 
 class ObserverIsolator:
-    """Detection, arm and rotor decision from the observer's residuals (module docstring)."""
+    """Detection, arm and rotor decision from the observer's residuals (module docstring).
+
+    :attr:`uncertain` holds motors (1-based) whose thrust the model only knows within a
+    bound (set by the core); an arm whose only healthy rotor is one of them is named once
+    the filtered r4 or r5 passes ``uncertain_arm_min_rad_s`` instead of ``arm_min_rad_s``.
+    """
 
     def __init__(self, airframe: Airframe, config: IsolationConfig | None = None) -> None:
         self.config = cfg = config or IsolationConfig()
@@ -158,6 +165,7 @@ class ObserverIsolator:
         self._arm_signs = [(pair, float(sig[3, ms[0] - 1]), float(sig[4, ms[0] - 1]), ms)
                            for pair, ms in self.arms.items()]
         self._thr = (*cfg.angle_threshold_rad, *cfg.rate_threshold_rad_s)
+        self.uncertain: frozenset[int] = frozenset()
         self.reset()
 
     def reset(self) -> None:
@@ -227,6 +235,8 @@ class ObserverIsolator:
             elif tb < cfg.thrust_ratio_min * ta:
                 cands = (cands[0],)
         if len(cands) == 1:
+            if cands[0] in self.uncertain and big < cfg.uncertain_arm_min_rad_s:
+                return None
             self.reset()
             return Verdict("isolated", cands[0], extra={**extra, "by": "arm"})
         self.state = "arm"

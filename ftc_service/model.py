@@ -143,6 +143,7 @@ class ActuatorModel:
         self._coasting = False
         self.wrench = np.zeros(4)
         self.omega_r = 0.0
+        self._sigma_fixed = np.full(N_MOTORS, np.nan)
         self.failed: tuple[int, ...] = ()
         self.set_failed(failed)
 
@@ -158,7 +159,8 @@ class ActuatorModel:
         B = effectiveness_matrix(self.airframe, self.failed)
         self._thrust_rows = B * (0.5 * self._kfs)
         # constant efficiencies and nothing coasting: B of the table is exact
-        self._simple = self._eff[0] == self._eff[1]
+        self._any_fixed = bool(np.isfinite(self._sigma_fixed).any())
+        self._simple = self._eff[0] == self._eff[1] and not self._any_fixed
         self._coasting = self.measured_rad_s is not None and any(
             self.measured_rad_s[k - 1] > self._w_stop for k in self.failed)
 
@@ -174,6 +176,12 @@ class ActuatorModel:
         """
         w0 = max(float(self.omega_rad_s[motor - 1]), self._w_stop)
         return self.airframe.rotor.inertia_kg_m2 * (1.0 / self._w_stop - 1.0 / w0) / self.airframe.rotor.kt_nm_s2
+
+    def assume_efficiency(self, motor: int, sigma: float | None) -> None:
+        """Use coaxial efficiency ``sigma`` for ``motor`` whatever its partner does (``None``: the rule)."""
+        self._sigma_fixed[motor - 1] = np.nan if sigma is None else float(sigma)
+        self._any_fixed = bool(np.isfinite(self._sigma_fixed).any())
+        self._simple = self._eff[0] == self._eff[1] and not self._any_fixed
 
     def efficiency_uncertainty(self, motor: int) -> tuple[float, float]:
         """Roll and pitch acceleration (rad/s^2) by which ``motor``'s thrust is uncertain
@@ -229,6 +237,8 @@ class ActuatorModel:
                 sq = sq * healthy
             both = speed[self._partner] > self._w_stop
             sigma = np.where(both, self._eff[0], self._eff[1])
+            if self._any_fixed:
+                sigma = np.where(np.isnan(self._sigma_fixed), sigma, self._sigma_fixed)
             wrench = np.empty(4)
             wrench[:3] = (self._geometry[:3] * (0.5 * self._kfs)) @ (sigma * sq)
             wrench[3] = float(self._yaw_row @ sq)

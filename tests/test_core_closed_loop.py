@@ -97,13 +97,74 @@ def test_yaw_sacrificed_set_holds_altitude_and_position_while_yaw_turns(tmp_path
     assert abs(yaw[-1] - yaw[0]) > np.radians(10.0)   # yaw is given up: it drifts
 
 
-def test_no_false_alarm_in_fault_free_flight_with_noise_and_gusts(tmp_path):
-    sc = scenario([], duration=130.0, land=125.0, gusts=True, seed=7, name="gusty")
+def test_no_false_alarm_in_ten_minutes_of_fault_free_flight_with_noise_and_gusts(tmp_path):
+    sc = load_scenario("fault-free-10min")
+    assert sc.duration_s >= 600.0 and sc.sitl.gusts and sc.sitl.noise
     s = fly(sc, tmp_path)
     assert s["false_alarms"] == 0 and s["wrong_isolations"] == 0 and s["faults"] == []
     assert s["survived"] and s["landed"] and s["final_failed"] == []
     events = [json.loads(line) for line in (tmp_path / "events.jsonl").read_text().splitlines()]
     assert {e["kind"] for e in events} == {"mode_changed", "landed"}
+
+
+@pytest.mark.parametrize("seed", [1, 4])
+def test_interference_airframe_with_coasting_rotors_and_no_rpm_isolates_no_partner(seed, tmp_path):
+    """coax_octo_interference, cut rotors freewheel, no rpm: for ~2 s after each cut the partner's
+    efficiency is unknown. Seeds 1 and 4 once named the partner falsely (4 crashed)."""
+    data = load_scenario("paper-no-esc").model_dump()
+    data["airframe"] = "coax_octo_interference"
+    data["sitl"]["plant"] = {"off_mode": "freewheel"}
+    sc = parse_scenario(data)
+    af = sc.load_airframe()
+    s = run_simulation(sc, tmp_path, seed=seed, airframe=af, table=default_table(af))
+    assert [f["isolated_motor"] for f in s["faults"]] == [6, 2, 4, 8]
+    assert s["wrong_isolations"] == 0 and s["false_alarms"] == 0
+    assert max(f["latency_s"] for f in s["faults"]) <= 0.15
+    assert s["survived"] and s["landed"] and s["final_failed"] == [2, 4, 6, 8]
+
+
+def test_losing_a_whole_arm_starts_a_controlled_emergency_descent(tmp_path):
+    """{1, 2} has a hover equilibrium but no authority (equilibrium_only): emergency mode, land."""
+    sc = scenario([(4.0, 1, "off", None), (7.0, 2, "off", None)], duration=14.0, land=12.0)
+    s = fly(sc, tmp_path)
+    assert [f["isolated_motor"] for f in s["faults"]] == [1, 2] and s["wrong_isolations"] == 0
+    assert s["modes"] == ["takeoff", "hover", "emergency", "landed"]
+    assert s["survived"] and s["landed"] and s["final_failed"] == [1, 2]
+    events = [json.loads(line) for line in (tmp_path / "events.jsonl").read_text().splitlines()]
+    (em,) = [e for e in events if e["kind"] == "emergency_mode"]
+    assert em["t_s"] == pytest.approx(7.0, abs=0.05) and em["status"] == "equilibrium_only"
+    truth = [json.loads(line) for line in (tmp_path / "truth.jsonl").read_text().splitlines()]
+    touchdown = next(r for r in truth if r["kind"] == "touchdown" and r["t_s"] > 7.0)
+    assert touchdown["t_s"] < 9.0 and touchdown["speed_m_s"] < 2.0      # down within 2 s, below crash speed
+
+
+@pytest.mark.parametrize("resume", [True, False])
+def test_resume_after_a_telemetry_gap_keeps_the_observer_quiet(resume):
+    """A 0.3 s telemetry gap in hover (the plant flies on with the held command): with
+    resume() the next step restarts the observer and holds it off; without, the gap's
+    model error is taken for a fault."""
+    sc = scenario([], esc_hz=0.0, duration=10.0, land=9.5)
+    plant = Plant(AF, sc.plant_config(), seed=1)
+    core = FlightCore(AF, TABLE, plan=FlightPlan(**sc.flight.model_dump()))
+    kinds = []
+    for k in range(round(8.0 / 0.005)):
+        s = plant.sense()
+        if not 5.0 <= s.t_s < 5.3:
+            core.on_attitude(AttitudeSample(s.t_s, s.roll_rad, s.pitch_rad, s.yaw_rad, s.p_rad_s, s.q_rad_s,
+                                            s.r_rad_s))
+            if k % 4 == 0:
+                core.on_position(PositionSample(s.t_s, s.pos_ned_m, s.vel_ned_m_s))
+            if resume and abs(s.t_s - 5.3) < 1e-6:
+                core.resume(s.t_s)
+            out = core.step(s.t_s)
+            kinds += [e.kind for e in out.events if e.t_s >= 5.0]
+            plant.set_command(out.controls)
+        plant.advance(0.005)
+    assert core.mode == "hover" and not plant.crashed
+    if resume:
+        assert kinds == [] and core.failed == ()
+    else:
+        assert "fault_detected" in kinds
 
 
 def test_a_run_is_deterministic_per_seed(tmp_path):

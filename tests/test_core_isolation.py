@@ -186,3 +186,22 @@ def test_status_of_sets_beyond_the_table_is_uncontrollable():
     assert sup.status_of(()) == "controllable"
     assert sup.status_of((1, 2)) == "equilibrium_only"
     assert sup.status_of((1, 2, 3, 4, 5)) == "uncontrollable"
+
+
+def test_an_arm_whose_only_rotor_has_an_uncertain_thrust_needs_a_larger_residual():
+    """Motor 6 failed, motor 5's thrust uncertain (6 may coast): a residual on arm 3 that the
+    uncertainty could explain (filtered r4, r5 below uncertain_arm_min_rad_s) names nobody."""
+    healthy = [m != 6 for m in range(1, 9)]
+    sig = residual_signatures(AF)[:, 4]
+    small = [0.0, 0.0, 0.0, 0.25 * sig[3], 0.25 * sig[4], 0.0]      # beyond 0.2: detected
+    iso = ObserverIsolator(AF, IsolationConfig(isolation_timeout_s=0.3))
+    iso.uncertain = frozenset({5})
+    verdicts = feed(iso, lambda t: small if t > 0.1 else [0.0] * 6, lambda t: 0.0, healthy=healthy)
+    assert [v.kind for _, v in verdicts] == ["detected", "cleared"]
+    iso.uncertain = frozenset()                                       # the same residual, thrust known
+    verdicts = feed(iso, lambda t: small if t > 0.1 else [0.0] * 6, lambda t: 0.0, healthy=healthy)
+    assert verdicts[-1][1].kind == "isolated" and verdicts[-1][1].motor == 5
+    iso.uncertain = frozenset({5})                                    # a real loss keeps growing
+    r, _ = fault_residuals(5)
+    t_iso, v = feed(iso, r, lambda t: 0.0, healthy=healthy)[-1]
+    assert v.kind == "isolated" and v.motor == 5 and t_iso < 0.2

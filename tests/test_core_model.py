@@ -119,3 +119,20 @@ def test_coasting_rotor_thrust_and_partner_efficiency_come_from_measured_speed()
     w = act.advance(0.005, c)
     single = AF_INT.coaxial.efficiency_single
     assert w[0] == pytest.approx(6 * t * both + t * single, rel=1e-9)
+
+
+def test_an_assumed_efficiency_overrides_the_partner_rule_until_cleared():
+    """While it is unknown whether cut motor 6 still coasts, motor 5 can be modelled at a fixed efficiency."""
+    act = ActuatorModel(AF_INT, failed=(6,), reaction_torque=False)
+    c = np.full(8, 0.4)
+    c[5] = 0.0
+    act.reset(act.commanded_speed(c))
+    t = 0.4 * AF_INT.max_thrust_n
+    both, single = AF_INT.coaxial.efficiency_both, AF_INT.coaxial.efficiency_single
+    mid = 0.5 * (both + single)
+    act.assume_efficiency(5, mid)
+    w = act.advance(0.005, c)
+    assert w[0] == pytest.approx(6 * t * both + t * mid, rel=1e-9)
+    act.assume_efficiency(5, None)
+    w = act.advance(0.005, c)
+    assert w[0] == pytest.approx(6 * t * both + t * single, rel=1e-9)
