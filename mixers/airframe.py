@@ -216,7 +216,7 @@ def load_airframe(name_or_path: str | Path = "coax_octo_paper") -> Airframe:
     """
     text_source = str(name_or_path)
     path = Path(name_or_path)
-    if path.suffix == ".toml" or path.exists() or "/" in text_source:
+    if path.suffix == ".toml" or path.is_file() or "/" in text_source:
         if not path.is_file():
             raise AirframeError(f"airframe file {text_source!r} not found")
         raw = path.read_bytes()

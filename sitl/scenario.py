@@ -143,7 +143,7 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     """
     text = str(name_or_path)
     path = Path(name_or_path)
-    if path.suffix == ".toml" or path.exists() or "/" in text:
+    if path.suffix == ".toml" or path.is_file() or "/" in text:
         if not path.is_file():
             raise ScenarioError(f"scenario file {text!r} not found")
         raw = path.read_bytes()

@@ -121,3 +121,9 @@ def test_parse_fault_set():
             parse_fault_set(bad)
     assert fault_set_key({5, 1, 3}) == "1,3,5"
     assert len(all_fault_sets(4)) == 163 and len(all_fault_sets(7)) == 255
+
+
+def test_a_folder_named_like_a_shipped_airframe_does_not_hide_it(tmp_path, monkeypatch):
+    (tmp_path / "coax_octo_paper").mkdir()
+    monkeypatch.chdir(tmp_path)
+    assert load_airframe("coax_octo_paper").name == "coax_octo_paper"

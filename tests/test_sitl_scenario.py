@@ -59,3 +59,10 @@ def test_unknown_names_and_missing_files_are_clear():
         load_scenario("no-such-flight")
     with pytest.raises(ScenarioError, match="not found"):
         load_scenario("/nonexistent/x.toml")
+
+
+def test_a_folder_named_like_a_shipped_scenario_does_not_hide_it(tmp_path, monkeypatch):
+    # an earlier `ftc simulate --out paper-iros2015` leaves such a folder in the working directory
+    (tmp_path / "paper-iros2015").mkdir()
+    monkeypatch.chdir(tmp_path)
+    assert load_scenario("paper-iros2015").name == "paper-iros2015"

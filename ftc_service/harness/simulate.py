@@ -57,7 +57,6 @@ def run_simulation(scenario: Any, out_dir: str | Path, *, seed: int | None = Non
     progress
         Called about every 5 % of the run with (t_s, duration_s, mode, failed).
     """
-    import numpy as np
 
     from mixers.table import default_table
     from sitl.plant import Plant
@@ -121,7 +120,6 @@ def run_simulation(scenario: Any, out_dir: str | Path, *, seed: int | None = Non
     summary["esc_telemetry_hz"] = hz
     summary["final_mode"] = core.mode
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
-    del np
     return summary
 
 
