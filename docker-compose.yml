@@ -5,7 +5,8 @@
 # injector: the paper's four failures by MAV_CMD_INJECT_FAILURE, each sent at once with the
 #   application time T (param5), which the SITL applies at exactly simulated time T;
 # ftc: the daemon, started once the injector is done; its GCS link goes to port 14550 of the
-#   host (QGroundControl / MAVProxy there see the vehicle and the daemon's STATUSTEXT).
+#   host (QGroundControl / MAVProxy there see the vehicle and the daemon's STATUSTEXT); it
+#   runs under SCHED_FIFO (FTC_RT_PRIORITY, granted by cap_add SYS_NICE; docs/daemon.md).
 name: octo-ftc
 
 services:
@@ -42,6 +43,9 @@ services:
       FTC_FLIGHT__TAKEOFF_S: "15.0"
       FTC_FLIGHT__ALTITUDE_M: "1.0"
       FTC_FLIGHT__LAND_S: "68.0"
+      FTC_RT_PRIORITY: "10"
+    cap_add:
+      - SYS_NICE
     extra_hosts:
       - "host.docker.internal:host-gateway"
     volumes:

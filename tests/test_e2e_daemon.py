@@ -139,7 +139,8 @@ def test_gcs_client_sees_reports_and_injects_a_failure_through_the_daemon(tmp_pa
         gcs.close()
     assert seen["service_heartbeat"] and seen["vehicle_heartbeat"]
     assert seen["ack"] == ((1, 1), mavlink.MAV_RESULT_ACCEPTED)
-    assert seen["text"] == "FTC: motor 3 failed, mixer {3} active"
+    assert seen["text"] == "FTC: motor 3 failed, mixer {3} active", (
+        seen, injected_at, [(e["t_s"], e["kind"], e.get("motor")) for e in read_events(tmp_path / "events.jsonl")])
     truth = read_events(tmp_path / "truth.jsonl")
     fault = next(r for r in truth if r["kind"] == "fault_injected")
     assert (fault["motor"], fault["type"], fault["source"]) == (3, "off", "mavlink")
@@ -152,8 +153,10 @@ def test_gcs_client_sees_reports_and_injects_a_failure_through_the_daemon(tmp_pa
     assert stopped["gcs_to_vehicle"] >= 1 and stopped["gcs_malformed"] == 4  # b"" parses to nothing
 
 
-def test_garbage_is_counted_and_sigterm_leaves_complete_logs(tmp_path):
-    """The daemon against a scripted vehicle socket: lockstep by hand, junk in between."""
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_garbage_is_counted_and_a_stop_signal_leaves_complete_logs(tmp_path, sig):
+    """The daemon against a scripted vehicle socket: lockstep by hand, junk in between;
+    SIGTERM and SIGINT (Ctrl-C) both stop it cleanly."""
     vehicle = _free_udp_socket()
     vehicle.settimeout(5.0)
     v = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
@@ -177,20 +180,65 @@ def test_garbage_is_counted_and_sigterm_leaves_complete_logs(tmp_path):
                 msgs = parser.parse_buffer(vehicle.recvfrom(65535)[0]) or []
                 if any(m.get_type() == "SET_ACTUATOR_CONTROL_TARGET" for m in msgs):
                     break
-        daemon.popen.send_signal(signal.SIGTERM)
+        daemon.popen.send_signal(sig)
         assert daemon.wait(20.0) == 0
     finally:
         stop_all([daemon])
         vehicle.close()
+    name = signal.Signals(sig).name
     events = read_events(tmp_path / "events.jsonl")
     stopped = events[-1]
-    assert stopped["kind"] == "stopped" and stopped["reason"] == "SIGTERM"
+    assert stopped["kind"] == "stopped" and stopped["reason"] == name
     assert (stopped["periods"], stopped["vehicle_malformed"], stopped["vehicle_foreign"]) == (periods, junk, foreign)
     msgs = tlog_messages(tmp_path / "flight.tlog")
     att = [m for m in msgs if m.get_type() == "ATTITUDE"]
     assert len(att) == periods + foreign  # everything seen is logged, foreign packets too
     commands = [m for m in msgs if m.get_type() == "SET_ACTUATOR_CONTROL_TARGET"]
     assert len(commands) == periods + 1 and list(commands[-1].controls) == [0.0] * 8  # on the ground: motors off
-    assert msgs[-1].get_type() == "STATUSTEXT" and msgs[-1].text == "FTC: stopping (SIGTERM)"
-    assert "ftc run: stopped (SIGTERM)" in daemon.stderr()
+    assert msgs[-1].get_type() == "STATUSTEXT" and msgs[-1].text == f"FTC: stopping ({name})"
+    assert f"ftc run: stopped ({name})" in daemon.stderr()
+    assert "Traceback" not in daemon.stderr()
     json.dumps(stopped)  # the counters are plain JSON
+
+
+def test_sigkill_leaves_readable_logs_written_as_they_went(tmp_path):
+    """No clean shutdown at all: what the daemon logged is already on disk, whole."""
+    vehicle = _free_udp_socket()
+    vehicle.settimeout(5.0)
+    v = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    parser = mavlink.MAVLink(None)
+    env = {"FTC_FLIGHT__TAKEOFF_S": "0.1"}  # a mode change (an event) at 0.1 s
+    daemon = spawn("ftc-run", ftc_argv("run", "--connect", f"udpout:127.0.0.1:{vehicle.getsockname()[1]}",
+                                       "--log-dir", str(tmp_path)), tmp_path, env=env)
+    periods = 40
+    try:
+        _, addr = vehicle.recvfrom(65535)  # the first HEARTBEAT
+        for k in range(periods):
+            vehicle.sendto(v.local_position_ned_encode(5 * k, 0, 0, 0, 0, 0, 0).pack(v)
+                           + v.attitude_encode(5 * k, 0, 0, 0, 0, 0, 0).pack(v), addr)
+            while not any(m.get_type() == "SET_ACTUATOR_CONTROL_TARGET"
+                          for m in parser.parse_buffer(vehicle.recvfrom(65535)[0]) or []):
+                pass
+        # while it still runs, another process already reads every period in the files
+        deadline = time.monotonic() + 20.0
+        while time.monotonic() < deadline:
+            msgs = tlog_messages(tmp_path / "flight.tlog")
+            if sum(m.get_type() == "SET_ACTUATOR_CONTROL_TARGET" for m in msgs) == periods:
+                break
+            time.sleep(0.05)
+        daemon.popen.kill()
+        assert daemon.wait(20.0) == -signal.SIGKILL
+    finally:
+        stop_all([daemon])
+        vehicle.close()
+    msgs = tlog_messages(tmp_path / "flight.tlog")
+    assert sum(m.get_type() == "ATTITUDE" for m in msgs) == periods
+    assert sum(m.get_type() == "SET_ACTUATOR_CONTROL_TARGET" for m in msgs) == periods
+    assert "FTC: mode takeoff" in [m.text for m in msgs if m.get_type() == "STATUSTEXT"]
+    size = (tmp_path / "flight.tlog").stat().st_size
+    assert size == sum(8 + len(m.get_msgbuf()) for m in msgs)  # no torn record at the end
+    lines = (tmp_path / "events.jsonl").read_text(encoding="utf-8").splitlines()
+    events = [json.loads(line) for line in lines]  # every line whole
+    assert (events[0]["kind"], events[0]["mode"], events[0]["t_s"]) == ("mode_changed", "takeoff", 0.1)
+    assert "stopped" not in [e["kind"] for e in events]
+    assert "stopped" not in daemon.stderr()  # nothing was written at a shutdown

@@ -9,6 +9,7 @@ paper's flight to the same four correct isolations.
 
 from __future__ import annotations
 
+import os
 import re
 import shlex
 from pathlib import Path
@@ -17,6 +18,7 @@ import pytest
 import yaml
 
 from ftc_service.cli import build_parser
+from ftc_service.config import load_settings
 from ftc_service.events import read_events
 from ftc_service.harness.rig import ftc_argv, spawn, stop_all, wait_for_listen_port
 
@@ -41,7 +43,7 @@ def option(argv: list[str], flag: str) -> str:
     return argv[argv.index(flag) + 1]
 
 
-def test_compose_commands_parse_and_agree_on_addresses():
+def test_compose_commands_parse_and_agree_on_addresses(monkeypatch):
     doc = compose()
     assert set(doc["services"]) == {"sitl", "injector", "ftc"}
     parser = build_parser()
@@ -70,6 +72,13 @@ def test_compose_commands_parse_and_agree_on_addresses():
     env = doc["services"]["ftc"]["environment"]
     assert float(env["FTC_FLIGHT__TAKEOFF_S"]) == paper.flight.takeoff_s
     assert float(env["FTC_FLIGHT__LAND_S"]) == paper.flight.land_s
+    # every FTC_ variable is a valid setting, and a real-time priority comes with the capability
+    for key in [k for k in os.environ if k.startswith("FTC_")]:
+        monkeypatch.delenv(key)
+    for key, value in env.items():
+        monkeypatch.setenv(key, str(value))
+    if load_settings().rt_priority:
+        assert "SYS_NICE" in doc["services"]["ftc"].get("cap_add", [])
 
 
 def test_dockerfile_installs_the_project_with_ftc_as_entrypoint():
