@@ -177,6 +177,15 @@ def fly_lockstep(scenario: Any, out_dir: Path, *, seed: int | None = None,
                    _last_json_line(sitl.stdout()))
 
 
+def verdict(run: DemoRun) -> str:
+    """The last line of the table: what the exit code says, in words."""
+    faults = run.summary.get("faults", [])
+    correct = sum(bool(f.get("correct")) for f in faults)
+    state = "survived" if run.summary.get("survived") else "did not survive"
+    return (f"{'OK' if run.ok else 'FAILED'}: vehicle {state}, {correct} of {len(faults)} "
+            f"isolations correct (exit code {0 if run.ok else 1})")
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         "demo", help="SITL + daemon as processes, faults by MAVLink, summary",
@@ -201,14 +210,31 @@ def handler(args: argparse.Namespace) -> int:
 
     from ftc_service.summary import format_table
 
+    from ftc_service.harness.rig import RigError
+
     try:
         sc = load_scenario(args.scenario)
         if args.seed is not None and args.seed < 0:
             raise ValueError("--seed must be >= 0")
+        if not args.timeout > 0:
+            raise ValueError(f"--timeout must be > 0 s (got {args.timeout})")
     except (ScenarioError, ValueError, OSError) as err:
         print(f"ftc demo: {err}", file=sys.stderr)
         return 2
-    run = fly_lockstep(sc, args.out, seed=args.seed, timeout_s=args.timeout)
+    try:
+        args.out.mkdir(parents=True, exist_ok=True)
+        probe = args.out / ".ftc-demo-write-test"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as err:
+        print(f"ftc demo: cannot write the run directory {args.out}: {err.strerror or err}; "
+              "give a writable --out DIR", file=sys.stderr)
+        return 2
+    try:
+        run = fly_lockstep(sc, args.out, seed=args.seed, timeout_s=args.timeout)
+    except RigError as err:
+        print(f"ftc demo: {err}", file=sys.stderr)
+        return 1
     if args.json:
         print(json.dumps(run.summary, indent=2))
     else:
@@ -218,5 +244,6 @@ def handler(args: argparse.Namespace) -> int:
             print(f"injections that failed: {bad}")
         if run.exit_codes.get("ftc-run") != 0:
             print(f"ftc run exit code {run.exit_codes.get('ftc-run')} (see {run.out_dir}/ftc-run.err)")
+        print(verdict(run))
     print(f"ftc demo: wrote {run.out_dir}/summary.json", file=sys.stderr)
     return 0 if run.ok else 1

@@ -1,0 +1,41 @@
+"""``ftc demo``'s bad input: exit code 2 and one line naming the problem, no traceback,
+before any process starts."""
+
+from __future__ import annotations
+
+import pytest
+
+from ftc_service.cli import main
+
+
+@pytest.mark.parametrize("argv, expected", [
+    (["--scenario", "no-such-scenario"], "unknown scenario 'no-such-scenario'"),
+    (["--seed", "-1"], "--seed must be >= 0"),
+    (["--timeout", "0"], "--timeout must be > 0 s"),
+    (["--timeout", "-5"], "--timeout must be > 0 s"),
+])
+def test_bad_options_exit_2(tmp_path, capsys, argv, expected):
+    assert main(["demo", "--out", str(tmp_path / "run"), *argv]) == 2
+    out, err = capsys.readouterr()
+    assert expected in err and "Traceback" not in err and out == ""
+    assert not (tmp_path / "run").exists()  # nothing started, nothing written
+
+
+def test_unwritable_out_dir_exits_2(tmp_path, capsys):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    assert main(["demo", "--out", str(blocker / "run")]) == 2
+    out, err = capsys.readouterr()
+    assert "cannot write the run directory" in err and "--out" in err and out == ""
+
+
+def test_verdict_line_says_what_the_exit_code_says(tmp_path):
+    from ftc_service.harness.demo import DemoRun, verdict
+
+    faults = [{"correct": True}, {"correct": True}, {"correct": False}, {"correct": True}]
+    codes = {"ftc-run": 0}
+    bad = DemoRun(tmp_path, {"survived": True, "wrong_isolations": 1, "faults": faults}, codes)
+    assert not bad.ok
+    assert verdict(bad) == "FAILED: vehicle survived, 3 of 4 isolations correct (exit code 1)"
+    good = DemoRun(tmp_path, {"survived": True, "wrong_isolations": 0, "faults": faults[:2]}, codes)
+    assert good.ok and verdict(good) == "OK: vehicle survived, 2 of 2 isolations correct (exit code 0)"
