@@ -184,13 +184,14 @@ def format_table(summary: Mapping[str, Any]) -> str:
              f"{'CRASHED (' + str(s.get('crash_reason')) + ')' if s['crashed'] else 'survived'}"
              f"{', landed' if s.get('landed') else ''}",
              f"{'motor':>5} {'type':>9} {'injected':>9} {'detected':>9} {'isolated':>9} {'as':>3} "
-             f"{'latency':>8} {'channel':>8}"]
+             f"{'latency':>8} {'channel':>8} {'correct':>8}"]
     for f in s["faults"]:
         def num(v: Any) -> str:
             return "-" if v is None else f"{v:.3f}"
         lines.append(f"{f['motor']:>5} {str(f['type']):>9} {num(f['injected_s']):>9} {num(f['detected_s']):>9} "
                      f"{num(f['isolated_s']):>9} {str(f['isolated_motor'] or '-'):>3} {num(f['latency_s']):>8} "
-                     f"{str(f['channel'] or '-'):>8}{'' if f['correct'] else '  WRONG' if f['isolated_s'] else '  MISSED'}")
+                     f"{str(f['channel'] or '-'):>8} "
+                     f"{'yes' if f['correct'] else 'WRONG' if f['isolated_s'] is not None else 'MISSED':>8}")
     alt = s["max_altitude_error_m"]
     tilt = s["max_tilt_deg"]
     lines.append(f"false alarms {s['false_alarms']}  wrong isolations {s['wrong_isolations']}  "

@@ -117,10 +117,12 @@ def test_match_faults_rules():
     assert f6["correct"] and f6["latency_s"] == 0.05 and f6["detected_s"] == 1.04 and f6["channel"] == "observer"
     assert not f2["correct"] and f2["isolated_motor"] == 1 and f2["channel"] == "esc"
     assert f4["isolated_s"] is None and f4["latency_s"] is None and not f4["correct"]
-    assert "MISSED" in format_table({"scenario": "x", "seed": 1, "crashed": False, "faults": faults,
-                                     "false_alarms": 1, "wrong_isolations": 2, "max_altitude_error_m": None,
-                                     "max_tilt_deg": None, "sim_time_s": 1.0, "wall_time_s": 1.0,
-                                     "realtime_factor": 1.0})
+    table = format_table({"scenario": "x", "seed": 1, "crashed": False, "faults": faults,
+                          "false_alarms": 1, "wrong_isolations": 2, "max_altitude_error_m": None,
+                          "max_tilt_deg": None, "sim_time_s": 1.0, "wall_time_s": 1.0,
+                          "realtime_factor": 1.0}).splitlines()
+    assert table[1].split()[-1] == "correct"
+    assert [row.split()[-1] for row in table[2:5]] == ["yes", "WRONG", "MISSED"]
 
 
 def test_summary_extremes_use_the_plan_s_hold_window_and_take_off_to_touchdown(tmp_path):
