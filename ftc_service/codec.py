@@ -117,20 +117,6 @@ def is_esc_status(msg: mavlink.MAVLink_message) -> bool:
     return msg.get_type() in ("ESC_STATUS", _UNKNOWN_ESC_STATUS)
 
 
-def encode_esc_status(mav: mavlink.MAVLink, t_s: float, index: int,
-                      rpm: Sequence[float]) -> bytes:
-    """Pack an ESC_STATUS for tests and tools (the SITL has its own encoder)."""
-    payload = _ESC_STATUS.pack(int(round(t_s * 1e6)), *(int(round(x)) for x in rpm[:4]),
-                               0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, index)
-    payload = payload.rstrip(b"\0") or b"\0"  # MAVLink 2 payload truncation
-    header = struct.pack("<BBBBBBBHB", mavlink.PROTOCOL_MARKER_V2, len(payload), 0, 0,
-                         mav.seq, mav.srcSystem, mav.srcComponent,
-                         MSG_ID_ESC_STATUS & 0xFFFF, MSG_ID_ESC_STATUS >> 16)
-    mav.seq = (mav.seq + 1) % 256
-    crc = mavlink.x25crc(header[1:] + payload + bytes((ESC_STATUS_CRC_EXTRA,))).crc
-    return header + payload + struct.pack("<H", crc)
-
-
 class EscAssembler:
     """Join the two ESC_STATUS messages of one instant (index 0: motors 1-4, index 4:
     motors 5-8) into one :class:`EscSample` of all eight motors."""

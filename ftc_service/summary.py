@@ -13,7 +13,7 @@ processes), so both judge a run by the same rules:
 * ``false_alarms`` counts ``fault_detected`` events while no fault was pending.
 * ``max_altitude_error_m`` is the largest distance of the true height from the plan
   altitude while the plan holds it: from the moment the true height first comes within
-  5 % of the plan altitude after take-off to the plan's ``land_s`` (or the end). The
+  2 cm of the plan altitude after take-off to the plan's ``land_s`` (or the end). The
   window comes from the plan and the truth only, never from the service's own reports,
   so a service that never says "hover" is still judged.
 * ``max_tilt_deg`` is the largest true tilt ``acos(cos roll cos pitch)`` from take-off
@@ -94,12 +94,15 @@ def match_faults(truth: Iterable[Mapping[str, Any]], events: Iterable[Mapping[st
     return faults, false_alarms, wrong
 
 
+HOLD_TOLERANCE_M = 0.02  # the hold phase starts when the climb first comes this close
+
+
 def _hold_window(t: np.ndarray, height_m: np.ndarray, flight: Mapping[str, Any]) -> tuple[float | None, float]:
     """(start, end) of the altitude-hold phase of the plan, from the true height."""
     target = float(flight.get("altitude_m", 0.0))
     takeoff = float(flight.get("takeoff_s", 0.0))
     end = float(flight.get("land_s", math.inf) or math.inf)
-    reached = np.nonzero((t >= takeoff) & (t <= end) & (height_m >= 0.95 * target))[0]
+    reached = np.nonzero((t >= takeoff) & (t <= end) & (height_m >= target - HOLD_TOLERANCE_M))[0]
     if target <= 0.0 or len(reached) == 0:
         return None, end
     return float(t[reached[0]]), end

@@ -45,3 +45,11 @@ class MAVLinkEscStatus(mav.MAVLink_message):
     def pack(self, mavlink: mav.MAVLink, force_mavlink1: bool = False) -> bytes:
         payload = self.unpacker.pack(self.time_usec, *self.rpm, *self.voltage, *self.current, self.index)
         return self._pack(mavlink, self.crc_extra, payload, force_mavlink1=force_mavlink1)
+
+
+def pack_esc_status(mav: mav.MAVLink, t_s: float, index: int, rpm: Sequence[float],
+                    voltage: Sequence[float] = (0.0,) * 4,
+                    current: Sequence[float] = (0.0,) * 4) -> bytes:
+    """One packed ESC_STATUS packet from ``mav``'s ids and sequence (for tools and tests)."""
+    return MAVLinkEscStatus(index, int(round(t_s * 1e6)), [int(round(x)) for x in rpm[:4]],
+                            voltage, current).pack(mav)

@@ -130,7 +130,7 @@ def test_summary_extremes_use_the_plan_s_hold_window_and_take_off_to_touchdown(t
     rows = ["t_s,z_m,roll_rad,pitch_rad"]
     for k in range(0, 1001):
         t = k * 0.01
-        # climbing (not yet within 5 % of 1 m) until 3.0 s; 0.1 m high while holding; 1.4 m after land_s
+        # climbing (not yet within 2 cm of 1 m) until 3.0 s; 0.1 m high while holding; 1.4 m after land_s
         z = -0.9 if 2.0 <= t < 3.0 else (-1.1 if 3.0 <= t < 8.0 else (-1.4 if 8.0 <= t < 8.5 else 0.0))
         roll = 0.5 if t < 1.0 else (0.1 if 5.0 <= t < 5.1 else 0.0)          # tilt before take-off ignored
         rows.append(f"{t:.2f},{z},{roll},0.0")

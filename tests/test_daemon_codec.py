@@ -10,6 +10,7 @@ from hypothesis import given, strategies as st
 from pymavlink.dialects.v20 import common as mavlink
 
 from ftc_service import codec
+from sitl.esc_status import pack_esc_status
 from ftc_service.tlog import TlogWriter
 
 
@@ -42,7 +43,7 @@ def test_attitude_and_position_decode_with_vehicle_time():
        rpm=st.lists(st.integers(0, 20000), min_size=4, max_size=4))
 def test_esc_status_round_trip_through_pymavlink_parser(t_us, index, rpm):
     v = vehicle()
-    packet = codec.encode_esc_status(v, t_us / 1e6, index, rpm)
+    packet = pack_esc_status(v, t_us / 1e6, index, rpm)
     (msg,) = parse(packet)
     assert codec.is_esc_status(msg)
     status = codec.decode_esc_status(msg)
@@ -53,7 +54,7 @@ def test_esc_status_round_trip_through_pymavlink_parser(t_us, index, rpm):
 
 
 def test_esc_status_with_bad_crc_is_refused():
-    packet = bytearray(codec.encode_esc_status(vehicle(), 1.0, 0, [100, 200, 300, 400]))
+    packet = bytearray(pack_esc_status(vehicle(), 1.0, 0, [100, 200, 300, 400]))
     packet[12] ^= 0xFF
     (msg,) = parse(bytes(packet))  # pymavlink cannot check the CRC of an unknown id
     assert codec.decode_esc_status(msg) is None

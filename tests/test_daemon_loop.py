@@ -16,6 +16,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from ftc_service import codec
+from sitl.esc_status import pack_esc_status
 from ftc_service.clock import ManualClock
 from ftc_service.core import CoreConfig, FlightCore, FlightPlan
 from ftc_service.daemon import Daemon, DaemonOptions, status_text
@@ -58,8 +59,8 @@ class ScriptedVehicle:
         inputs = []
         if k % 2 == 0:  # ESC_STATUS at 100 Hz
             rpm = [int(round(r)) for r in s.rpm]
-            out += [codec.encode_esc_status(v, t_ms / 1e3, 0, rpm[:4]),
-                    codec.encode_esc_status(v, t_ms / 1e3, 4, rpm[4:])]
+            out += [pack_esc_status(v, t_ms / 1e3, 0, rpm[:4]),
+                    pack_esc_status(v, t_ms / 1e3, 4, rpm[4:])]
             inputs.append(EscSample(t_ms / 1e3, np.array(rpm, dtype=float)))
         if k % 4 == 0:  # LOCAL_POSITION_NED at 50 Hz
             p, vel = s.pos_ned_m, s.vel_ned_m_s
@@ -259,7 +260,7 @@ def test_foreign_and_malformed_packets_are_counted_and_dropped(tmp_path):
         vehicle.link.send_nowait(other.attitude_encode(25, 0.5, 0, 0, 0, 0, 0).pack(other))
         daemon.vehicle.feed(b"\xfe\x05garbage")
         daemon.vehicle.feed(os.urandom(64).replace(b"\xfd", b"").replace(b"\xfe", b""))
-        bad = bytearray(codec.encode_esc_status(vehicle.mav, 0.02, 0, [1, 2, 3, 4]))
+        bad = bytearray(pack_esc_status(vehicle.mav, 0.02, 0, [1, 2, 3, 4]))
         bad[-1] ^= 0x55
         daemon.vehicle.feed(bytes(bad))
         for _ in range(3):
