@@ -10,9 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import math
-import tomllib
 from functools import cached_property
-from importlib import resources
 from pathlib import Path
 from typing import Annotated, Literal
 
@@ -20,6 +18,7 @@ from pydantic import (BaseModel, ConfigDict, Field, ValidationError, ValidationI
                       model_validator)
 
 from mixers.errors import AirframeError
+from mixers.resources import read_named_toml, shipped_names
 
 N_MOTORS = 8
 
@@ -177,8 +176,7 @@ class Airframe(_Strict):
 
 def shipped_airframes() -> list[str]:
     """Names of the airframes shipped with the package."""
-    folder = resources.files("mixers") / "airframes"
-    return sorted(p.name[: -len(".toml")] for p in folder.iterdir() if p.name.endswith(".toml"))
+    return shipped_names("mixers", "airframes")
 
 
 def _format_validation_error(source: str, err: ValidationError) -> str:
@@ -214,24 +212,5 @@ def load_airframe(name_or_path: str | Path = "coax_octo_paper") -> Airframe:
     AirframeError
         If the name is unknown, the file is missing or not TOML, or a field is invalid.
     """
-    text_source = str(name_or_path)
-    path = Path(name_or_path)
-    if path.suffix == ".toml" or path.is_file() or "/" in text_source:
-        if not path.is_file():
-            raise AirframeError(f"airframe file {text_source!r} not found")
-        raw = path.read_bytes()
-        source = text_source
-    else:
-        names = shipped_airframes()
-        if text_source not in names:
-            raise AirframeError(
-                f"unknown airframe {text_source!r}; shipped airframes: {', '.join(names)} "
-                "(or give a path to a .toml file)"
-            )
-        raw = (resources.files("mixers") / "airframes" / f"{text_source}.toml").read_bytes()
-        source = text_source
-    try:
-        data = tomllib.loads(raw.decode("utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
-        raise AirframeError(f"airframe {source!r} is not valid TOML: {err}") from None
-    return parse_airframe(data, source)
+    data = read_named_toml(name_or_path, "mixers", "airframes", "airframe", AirframeError)
+    return parse_airframe(data, str(name_or_path))

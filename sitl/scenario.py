@@ -6,13 +6,12 @@ either one of their names (``"paper-iros2015"``) or a path. Unknown keys are an 
 
 from __future__ import annotations
 
-import tomllib
-from importlib import resources
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from mixers.resources import read_named_toml, shipped_names
 from sitl.errors import ScenarioError
 from sitl.plant import PlantConfig
 
@@ -110,8 +109,7 @@ class Scenario(_Strict):
 
 def shipped_scenarios() -> list[str]:
     """Names of the scenarios shipped with the package."""
-    folder = resources.files("sitl") / "scenarios"
-    return sorted(p.name[: -len(".toml")] for p in folder.iterdir() if p.name.endswith(".toml"))
+    return shipped_names("sitl", "scenarios")
 
 
 def _format(source: str, err: ValidationError) -> str:
@@ -141,22 +139,5 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     ScenarioError
         If the name is unknown, the file is missing or not TOML, or a key is invalid.
     """
-    text = str(name_or_path)
-    path = Path(name_or_path)
-    if path.suffix == ".toml" or path.is_file() or "/" in text:
-        if not path.is_file():
-            raise ScenarioError(f"scenario file {text!r} not found")
-        raw = path.read_bytes()
-    else:
-        names = shipped_scenarios()
-        if text not in names:
-            raise ScenarioError(
-                f"unknown scenario {text!r}; shipped scenarios: {', '.join(names)} "
-                "(or give a path to a .toml file)"
-            )
-        raw = (resources.files("sitl") / "scenarios" / f"{text}.toml").read_bytes()
-    try:
-        data = tomllib.loads(raw.decode("utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
-        raise ScenarioError(f"scenario {text!r} is not valid TOML: {err}") from None
-    return parse_scenario(data, text)
+    data = read_named_toml(name_or_path, "sitl", "scenarios", "scenario", ScenarioError)
+    return parse_scenario(data, str(name_or_path))
