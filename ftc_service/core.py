@@ -28,6 +28,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from mixers.airframe import N_MOTORS, Airframe
 from mixers.allocators import Allocator, make_allocator
+from mixers.effectiveness import effectiveness_matrix, hover_wrench
 from mixers.table import MixerTable, default_table
 from ftc_service.controller import ControllerConfig, FlightController, FlightPlan
 from ftc_service.events import Event
@@ -118,6 +119,10 @@ class FlightCore:
         self._t_reconf = 0.0
         self._boost_until = 0.0
         self._uncertain: dict[int, float] = {}   # motor -> until when its efficiency is unknown
+        self._stuck: dict[int, list[float]] = {}  # stuck motor -> [sum of its rpm speeds, count]
+        self._stuck_cols = np.zeros((4, 0))       # B columns of the stuck rotors (per N of isolated thrust)
+        self._stuck_idx = np.zeros(0, dtype=int)
+        self._partner_gain: dict[int, float] = {}  # healthy partner of a stuck rotor -> command scale
 
     # ----- inputs ------------------------------------------------------------------
     def on_attitude(self, sample: AttitudeSample) -> None:
@@ -206,7 +211,12 @@ class FlightCore:
         esc = self._esc
         if esc is not None and esc.t_s > self._esc_t_done:
             self._esc_t_done = esc.t_s
-            self.actuators.observe_speeds(np.asarray(esc.rpm, dtype=float) * RPM_TO_RAD_S)
+            w_meas = np.asarray(esc.rpm, dtype=float) * RPM_TO_RAD_S
+            self.actuators.observe_speeds(w_meas)
+            for m, acc in self._stuck.items():
+                acc[0] += float(w_meas[m - 1])
+                acc[1] += 1.0
+                self.actuators.set_stuck_speed(m, acc[0] / acc[1])
             if ctrl.motors_on:
                 r2 = sup.esc_step(t_s, esc.rpm, self.actuators.omega_rad_s, events)
                 recon = r2 or recon
@@ -216,7 +226,7 @@ class FlightCore:
             if recon is None and any(e.kind in ("detection_cleared", "isolation_rejected") for e in events):
                 self._snapshot = None
         if recon is not None:
-            self._reconfigure(t_s, recon)
+            self._reconfigure(t_s, recon, events)
             restart = True
         if restart:
             self.observer.reset(att.roll_rad, att.pitch_rad, att.yaw_rad, att.p_rad_s, att.q_rad_s, att.r_rad_s)
@@ -227,7 +237,7 @@ class FlightCore:
             v = ctrl.compute(dt, att.roll_rad, att.pitch_rad, att.yaw_rad, att.p_rad_s, att.q_rad_s,
                              att.r_rad_s, pos_m, vel, self.control_mode, self.actuators.omega_r)
             v_arr = np.array(v)
-            controls = self.allocator.allocate(v_arr)
+            controls = self.allocator.allocate(v_arr) if not self._stuck else self._allocate_around_stuck(v_arr)
         else:
             v_arr = np.zeros(4)
             controls = np.zeros(N_MOTORS)
@@ -251,11 +261,64 @@ class FlightCore:
             ex, ey = max(ex, 1.25 * ux), max(ey, 1.25 * uy)
         self.observer.scale_alpha(factor, (ex, ey))
 
-    def _reconfigure(self, t_s: float, recon: Reconfiguration) -> None:
+    def _stuck_thrusts(self) -> np.ndarray:
+        """Isolated thrusts (N) of the stuck rotors, from their measured speeds."""
+        kfs = self.airframe.thrust_coefficient
+        return np.array([kfs * self.actuators.stuck[i + 1] ** 2 for i in self._stuck_idx])
+
+    def _allocate_around_stuck(self, v: np.ndarray) -> np.ndarray:
+        """Allocate ``v - B_k T_k`` over the working rotors; the stuck rotors' thrust is a known constant.
+
+        A stuck rotor is commanded the thrust it gives (so a rotor that comes free keeps
+        it); the healthy partner of a spinning stuck rotor keeps the both-spinning
+        efficiency, which the allocator (that takes the stuck rotor as failed) does not
+        know, hence its command scale ``efficiency_single / efficiency_both``.
+        """
+        t_stuck = self._stuck_thrusts()
+        controls = np.array(self.allocator.allocate(v - self._stuck_cols @ t_stuck), dtype=float)
+        for p, gain in self._partner_gain.items():
+            controls[p - 1] = min(1.0, controls[p - 1] * gain)
+        controls[self._stuck_idx] = np.clip(t_stuck / self.airframe.max_thrust_n, 0.0, 1.0)
+        return controls
+
+    def _set_stuck(self, stuck: dict[int, float]) -> None:
+        af = self.airframe
+        for m, w in stuck.items():
+            self._stuck.setdefault(m, [w, 1.0])
+        self._stuck_idx = np.array(sorted(m - 1 for m in self._stuck), dtype=int)
+        dead = [m for m in self.supervisor.failed if m not in self._stuck]
+        self._stuck_cols = effectiveness_matrix(af, dead)[:, self._stuck_idx]
+        coax = af.coaxial
+        w_stop = 0.1 * af.hover_speed_rad_s
+        self._partner_gain = {}
+        if coax.efficiency_both != coax.efficiency_single:
+            for m in self._stuck:
+                p = self.actuators.partner_of(m)
+                if p not in self.supervisor.failed and self._stuck[m][0] / self._stuck[m][1] > w_stop:
+                    self._partner_gain[p] = coax.efficiency_single / coax.efficiency_both
+
+    def _hover_feasible_around_stuck(self) -> bool:
+        """Can the working rotors hold the hover wrench with the stuck rotors' thrust added?"""
+        v = hover_wrench(self.airframe) - self._stuck_cols @ self._stuck_thrusts()
+        c = self.allocator.allocate(v)
+        err = self.allocator.wrench_of(c)[:3] - v[:3]
+        return bool(abs(err[0]) < 1e-3 * self.airframe.weight_n and np.abs(err[1:]).max() < 1e-4)
+
+    def _reconfigure(self, t_s: float, recon: Reconfiguration, events: list[Event]) -> None:
         """Switch mixer, observer model and control mode to ``recon`` (bumpless)."""
         kind = self.config.allocator if recon.control_mode != "emergency" else "best_effort"
         self.allocator = make_allocator(kind, self.airframe, recon.failed, table=self.table)
         act = self.actuators
+        if recon.stuck:
+            act.set_failed(recon.failed, recon.stuck)
+            self._set_stuck(recon.stuck)
+            if recon.control_mode != "emergency" and not self._hover_feasible_around_stuck():
+                # the others cannot balance the stuck thrust at hover: descend as well as possible
+                recon = Reconfiguration(recon.failed, recon.status, "emergency", recon.stuck)
+                self.allocator = make_allocator("best_effort", self.airframe, recon.failed, table=self.table)
+                events.append(Event(t_s, "emergency_mode", failed=recon.failed,
+                                    extra={"status": recon.status, "reason": "stuck rotor thrust cannot be balanced",
+                                           "stuck": sorted(recon.stuck)}))
         new = [m for m in recon.failed if m not in act.failed]
         coax = self.airframe.coaxial
         if self._esc_t_done == -np.inf and coax.efficiency_both != coax.efficiency_single:
@@ -273,7 +336,7 @@ class FlightCore:
             if self._uncertain.pop(m, None) is not None:
                 act.assume_efficiency(m, None)
         self.supervisor.isolator.uncertain = frozenset(self._uncertain)
-        act.set_failed(recon.failed)
+        act.set_failed(recon.failed, {m: act.stuck.get(m, w) for m, w in recon.stuck.items()})
         self._t_reconf = t_s
         self._boost_until = max([t_s + 5.0 * self.config.observer.switch_boost_time_constant_s,
                                  *self._uncertain.values()])

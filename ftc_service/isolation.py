@@ -21,7 +21,10 @@ coaxial pair sit on the same arm and differ only in yaw (DESIGN.md section 5):
    alpha = 1.7 of (21), so the observer absorbs it within a few samples.
 
 :class:`EscMonitor` is the second channel: a motor whose measured speed stays far
-below the speed its command should give (through the motor lag) is failed. A lost
+below the speed its command should give (through the motor lag) is failed (``off``).
+A motor whose measured speed stays put while it departs from the modelled speed, in
+either direction, is ``stuck``: its rotor keeps turning at a speed the commands no
+longer move (the core then flies with its thrust as a known constant). A lost
 propeller keeps its speed, so only the observer sees it.
 """
 
@@ -102,6 +105,13 @@ class EscConfig(BaseModel):
     abs_tolerance_rad_s: NonNeg = Field(20.0, description="... and below it by at least this much (rad/s)")
     samples: Annotated[int, Field(ge=1)] = Field(2, description="consecutive ESC samples needed")
     min_speed_fraction: NonNeg = Field(0.3, description="no check while the modelled speed is below this x hover speed")
+    stuck_rel_tolerance: Annotated[float, Field(gt=0, lt=1)] = Field(
+        0.03, description="stuck if the measured speed departs from the modelled one by more than this fraction ...")
+    stuck_abs_tolerance_rad_s: NonNeg = Field(8.0, description="... and by at least this much (rad/s), either way ...")
+    stuck_samples: Annotated[int, Field(ge=2)] = Field(
+        3, description="... for this many consecutive ESC samples on the same side ...")
+    stuck_flat_rad_s: Pos = Field(
+        6.0, description="... while those measured speeds stay within this band (rad/s; rpm noise is ~1 rad/s)")
 
 
 @dataclass(slots=True)
@@ -262,7 +272,18 @@ class ObserverIsolator:
 
 
 class EscMonitor:
-    """Measured rotor speed against the modelled (commanded, lagged) speed, per motor."""
+    """Measured rotor speed against the modelled (commanded, lagged) speed, per motor.
+
+    Two verdicts (:meth:`update_kinds`): ``off`` when the measured speed stays far below
+    the modelled one (``rel_tolerance``, ``abs_tolerance_rad_s``, ``samples``); ``stuck``
+    when it departs from it by ``stuck_rel_tolerance`` / ``stuck_abs_tolerance_rad_s``
+    on the same side for ``stuck_samples`` samples while the measured speeds of those
+    samples stay within ``stuck_flat_rad_s`` (the rotor ignores its command). A low
+    deviation whose recent samples are flat waits for the stuck verdict instead of
+    being called ``off``; an unpowered rotor slows down (a brake in ~10 ms, a freewheel
+    ~11 rad/s per 10 ms at hover), so it is never flat. A rotor held below
+    ``min_speed_fraction`` x hover speed is as good as stopped and is called ``off``.
+    """
 
     def __init__(self, airframe: Airframe, config: EscConfig | None = None) -> None:
         self.config = config or EscConfig()
@@ -271,24 +292,51 @@ class EscMonitor:
 
     def reset(self) -> None:
         self._count = [0] * N_MOTORS
+        self._far = [0] * N_MOTORS            # signed count of consecutive far samples
+        self._hist: list[list[float]] = [[] for _ in range(N_MOTORS)]
+        self.stuck_speed_rad_s: dict[int, float] = {}
         self.t_last = -math.inf
 
     def update(self, rpm: Sequence[float], expected_rad_s: Sequence[float],
                healthy: Sequence[bool]) -> list[int]:
-        """Motors (1-based) found failed by this ESC sample."""
+        """Motors (1-based) found failed (off or stuck) by this ESC sample."""
+        return [m for m, _ in self.update_kinds(rpm, expected_rad_s, healthy)]
+
+    def update_kinds(self, rpm: Sequence[float], expected_rad_s: Sequence[float],
+                     healthy: Sequence[bool]) -> list[tuple[int, str]]:
+        """``(motor, "off" | "stuck")`` found by this ESC sample; a stuck motor's speed (mean
+        of the flat samples, rad/s) is left in :attr:`stuck_speed_rad_s`."""
         cfg = self.config
-        out: list[int] = []
+        out: list[tuple[int, str]] = []
         keep = 1.0 - cfg.rel_tolerance
+        n_flat = cfg.stuck_samples
         for i in range(N_MOTORS):
+            w = rpm[i] * RPM_TO_RAD_S
+            hist = self._hist[i]
+            hist.append(w)
+            if len(hist) > n_flat:
+                del hist[0]
             exp = expected_rad_s[i]
             if not healthy[i] or exp < self._min_speed:
                 self._count[i] = 0
+                self._far[i] = 0
                 continue
-            w = rpm[i] * RPM_TO_RAD_S
+            dev = w - exp
+            if abs(dev) > max(cfg.stuck_rel_tolerance * exp, cfg.stuck_abs_tolerance_rad_s):
+                side = 1 if dev > 0 else -1
+                self._far[i] = self._far[i] + side if self._far[i] * side > 0 else side
+            else:
+                self._far[i] = 0
+            # a rotor below the minimum speed is as good as stopped: that is "off"
+            flat = max(hist) - min(hist) <= cfg.stuck_flat_rad_s and min(hist) >= self._min_speed
+            if abs(self._far[i]) >= n_flat and len(hist) == n_flat and flat:
+                self.stuck_speed_rad_s[i + 1] = sum(hist) / len(hist)
+                out.append((i + 1, "stuck"))
+                continue
             if w < keep * exp and exp - w > cfg.abs_tolerance_rad_s:
                 self._count[i] += 1
-                if self._count[i] >= cfg.samples:
-                    out.append(i + 1)
+                if self._count[i] >= cfg.samples and not flat:
+                    out.append((i + 1, "off"))
             else:
                 self._count[i] = 0
         return out

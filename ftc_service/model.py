@@ -115,9 +115,11 @@ class ActuatorModel:
     ``omega(t+dt) = omega_c + (omega(t) - omega_c) exp(-dt/T)``, and reports the mean
     thrust over the interval from the two end points. A failed rotor gives no yaw
     torque; its thrust is its measured speed's (:meth:`observe_speeds`, from ESC rpm;
-    a rotor that lost power may coast for seconds) or zero without rpm telemetry. Each
-    rotor's efficiency is ``efficiency_both`` while its partner spins, else
-    ``efficiency_single``.
+    a rotor that lost power may coast for seconds) or zero without rpm telemetry. A
+    *stuck* failed rotor (``set_failed(..., stuck=...)``) is modelled as turning at its
+    stuck speed whatever it is commanded: thrust, drag torque and Omega_r as a healthy
+    rotor at that constant speed, no reaction torque. Each rotor's efficiency is
+    ``efficiency_both`` while its partner spins, else ``efficiency_single``.
     """
 
     def __init__(self, airframe: Airframe, failed: Iterable[int] = (), reaction_torque: bool = True,
@@ -145,24 +147,41 @@ class ActuatorModel:
         self.omega_r = 0.0
         self._sigma_fixed = np.full(N_MOTORS, np.nan)
         self.failed: tuple[int, ...] = ()
+        self.stuck: dict[int, float] = {}
+        self._stuck_idx = np.zeros(0, dtype=int)
+        self._stuck_w = np.zeros(0)
         self.set_failed(failed)
 
-    def set_failed(self, failed: Iterable[int]) -> None:
-        """Use the mixer for ``failed`` from now on (called at each mixer switch)."""
+    def set_failed(self, failed: Iterable[int], stuck: dict[int, float] | None = None) -> None:
+        """Use the mixer for ``failed`` from now on (called at each mixer switch).
+
+        ``stuck`` maps those failed motors whose rotor is stuck to its speed (rad/s).
+        """
         self.failed = tuple(sorted(set(failed)))
+        self.stuck = {int(m): float(w) for m, w in (stuck or {}).items() if m in self.failed}
+        self._stuck_idx = np.array(sorted(m - 1 for m in self.stuck), dtype=int)
+        self._stuck_w = np.array([self.stuck[i + 1] for i in self._stuck_idx])
+        self.omega_rad_s[self._stuck_idx] = self._stuck_w
+        dead = [k for k in self.failed if k not in self.stuck]
         healthy = np.ones(N_MOTORS)
-        for k in self.failed:
+        for k in dead:
             healthy[k - 1] = 0.0
+        # "healthy" below means "turning as the model says": stuck rotors included
         self._healthy = healthy
         self._spin_healthy = self._spin * healthy
         self._yaw_row = self._geometry[3] * healthy * (0.5 * self._kfs)
-        B = effectiveness_matrix(self.airframe, self.failed)
+        B = effectiveness_matrix(self.airframe, dead)
         self._thrust_rows = B * (0.5 * self._kfs)
         # constant efficiencies and nothing coasting: B of the table is exact
         self._any_fixed = bool(np.isfinite(self._sigma_fixed).any())
         self._simple = self._eff[0] == self._eff[1] and not self._any_fixed
         self._coasting = self.measured_rad_s is not None and any(
-            self.measured_rad_s[k - 1] > self._w_stop for k in self.failed)
+            self.measured_rad_s[k - 1] > self._w_stop for k in dead)
+
+    def set_stuck_speed(self, motor: int, omega_rad_s: float) -> None:
+        """A better estimate (rad/s) of a stuck motor's speed (e.g. a running mean of its rpm)."""
+        self.stuck[motor] = float(omega_rad_s)
+        self._stuck_w = np.array([self.stuck[i + 1] for i in self._stuck_idx])
 
     def partner_of(self, motor: int) -> int:
         """The other rotor of ``motor``'s coaxial pair (1-based)."""
@@ -197,7 +216,7 @@ class ActuatorModel:
     def observe_speeds(self, omega_rad_s: np.ndarray) -> None:
         """Measured rotor speeds (rad/s) from ESC telemetry; used for the failed rotors."""
         self.measured_rad_s = np.asarray(omega_rad_s, dtype=float)
-        self._coasting = any(self.measured_rad_s[k - 1] > self._w_stop for k in self.failed)
+        self._coasting = any(self.measured_rad_s[k - 1] > self._w_stop for k in self.failed if k not in self.stuck)
 
     def reset(self, omega_rad_s: np.ndarray | None = None) -> None:
         """Set the modelled speeds (rad/s), zero if ``None``."""
@@ -222,6 +241,10 @@ class ActuatorModel:
         w0 = self.omega_rad_s
         wc = self.commanded_speed(controls)
         w1 = wc + (w0 - wc) * self._decay
+        if self._stuck_idx.size:
+            w0 = w0.copy()
+            w0[self._stuck_idx] = self._stuck_w
+            w1[self._stuck_idx] = self._stuck_w
         sq = w0 * w0 + w1 * w1
         coasting = self._coasting
         if self._simple and not coasting:

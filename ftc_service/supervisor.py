@@ -21,7 +21,7 @@ The supervisor only decides; :class:`ftc_service.core.FlightCore` applies a
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from mixers.airframe import N_MOTORS, Airframe
 from mixers.errors import MixersError
@@ -39,6 +39,7 @@ class Reconfiguration:
     failed: tuple[int, ...]
     status: str           # table status, "uncontrollable" if the table has no entry
     control_mode: str     # "full" | "yaw_sacrificed" | "emergency"
+    stuck: dict[int, float] = field(default_factory=dict)   # failed motors stuck at a speed (rad/s)
 
 
 class Supervisor:
@@ -62,6 +63,7 @@ class Supervisor:
         self.esc = esc
         self.config: IsolationConfig = isolation.config
         self.failed: tuple[int, ...] = ()
+        self.stuck: dict[int, float] = {}     # failed motors whose rotor is stuck -> its speed (rad/s)
         self.healthy = [True] * N_MOTORS
         self.state = "monitor"
         self._holdoff_until = -1.0
@@ -119,15 +121,17 @@ class Supervisor:
         """Feed one ESC sample (rpm of motors 1..8 and the modelled speeds in rad/s)."""
         if self.esc is None:
             return None
-        motors = self.esc.update(rpm, expected_rad_s, self.healthy)
-        if not motors:
+        found = self.esc.update_kinds(rpm, expected_rad_s, self.healthy)
+        if not found:
             return None
-        for m in motors:
-            events.append(Event(t_s, "fault_detected", motor=m, failed=self.failed, source="esc"))
-        return self._isolate(t_s, motors, "esc", events, {})
+        stuck = {m: self.esc.stuck_speed_rad_s[m] for m, kind in found if kind == "stuck"}
+        for m, kind in found:
+            extra = {"fault": "stuck", "speed_rad_s": round(stuck[m], 2)} if kind == "stuck" else {}
+            events.append(Event(t_s, "fault_detected", motor=m, failed=self.failed, source="esc", extra=extra))
+        return self._isolate(t_s, [m for m, _ in found], "esc", events, {}, stuck)
 
     def _isolate(self, t_s: float, motors: list[int], source: str, events: list[Event],
-                 extra: dict) -> Reconfiguration | None:
+                 extra: dict, stuck: dict[int, float] | None = None) -> Reconfiguration | None:
         new = [m for m in motors if self.healthy[m - 1]]
         for m in motors:
             if not self.healthy[m - 1]:
@@ -136,9 +140,12 @@ class Supervisor:
         if not new:
             return None
         failed = tuple(sorted(set(self.failed) | set(new)))
+        stuck = stuck or {}
         for m in new:
-            events.append(Event(t_s, "fault_isolated", motor=m, failed=failed, source=source, extra=extra))
+            ex = {**extra, "fault": "stuck", "speed_rad_s": round(stuck[m], 2)} if m in stuck else extra
+            events.append(Event(t_s, "fault_isolated", motor=m, failed=failed, source=source, extra=ex))
         self.failed = failed
+        self.stuck.update({m: w for m, w in stuck.items() if m in new})
         for m in new:
             self.healthy[m - 1] = False
         status = self.status_of(failed)
@@ -153,7 +160,7 @@ class Supervisor:
         self.state = "reconfigured"
         self._holdoff_until = t_s + self.config.holdoff_s
         self._detected_t = None
-        return Reconfiguration(failed, status, mode)
+        return Reconfiguration(failed, status, mode, dict(self.stuck))
 
     def hold_off(self, t_s: float) -> None:
         """Hold observer detections off for ``holdoff_s`` from ``t_s`` (as after a switch),
