@@ -58,6 +58,24 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run)
 
 
+def _check_numbers(args: argparse.Namespace) -> None:
+    """Refuse NaN, infinite or out-of-range numeric options (ValueError naming the flag)."""
+    import math
+
+    rates = {"--esc-telemetry-hz": args.esc_telemetry_hz, "--attitude-hz": args.attitude_hz,
+             "--position-hz": args.position_hz, "--imu-hz": args.imu_hz}
+    for flag, hz in rates.items():
+        if hz is not None and not (math.isfinite(hz) and hz >= 0):
+            raise ValueError(f"{flag} needs a rate >= 0 (Hz), not {hz:g}")
+    if args.control_period is not None and not 0 < args.control_period <= 1:
+        raise ValueError(f"--control-period must be in (0, 1] s, not {args.control_period:g}")
+    for flag, s in {"--command-timeout": args.command_timeout, "--peer-timeout": args.peer_timeout}.items():
+        if not (math.isfinite(s) and s > 0):
+            raise ValueError(f"{flag} needs a time > 0 (s), not {s:g}")
+    if args.stop_at is not None and not (math.isfinite(args.stop_at) and args.stop_at >= 0):
+        raise ValueError(f"--stop-at needs a simulated time >= 0 (s), not {args.stop_at:g}")
+
+
 def run(args: argparse.Namespace) -> int:
     import socket
 
@@ -69,6 +87,7 @@ def run(args: argparse.Namespace) -> int:
     from sitl.truth import RunLogs
 
     try:
+        _check_numbers(args)
         scenario = load_scenario(args.scenario) if args.scenario else None
         host, port = parse_address(args.listen)
         config = scenario.plant_config() if scenario else PlantConfig()
@@ -84,15 +103,25 @@ def run(args: argparse.Namespace) -> int:
         plant.schedule_scenario(scenario)
     esc_hz = args.esc_telemetry_hz if args.esc_telemetry_hz is not None else (
         scenario.sitl.esc_telemetry_hz if scenario else 100.0)
-    period = args.control_period or (scenario.sitl.control_period_s if scenario else 0.005)
+    period = args.control_period if args.control_period is not None else (
+        scenario.sitl.control_period_s if scenario else 0.005)
+    try:
+        logs = RunLogs(args.log_dir) if args.log_dir else None
+    except OSError as err:
+        print(f"ftc sitl: cannot write logs to {args.log_dir}: {err}", file=sys.stderr)
+        return 2
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
         sock.bind((host, port))
     except OSError as err:
+        sock.close()
+        if logs is not None:
+            logs.close()
         print(f"ftc sitl: cannot listen on {host}:{port}: {err}", file=sys.stderr)
         return 2
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
-    logs = RunLogs(args.log_dir).attach(plant) if args.log_dir else None
+    if logs is not None:
+        logs.attach(plant)
     endpoint = VehicleEndpoint(
         plant, sock, lockstep=args.lockstep, control_period_s=period, attitude_hz=args.attitude_hz,
         position_hz=args.position_hz, imu_hz=args.imu_hz, esc_hz=esc_hz,

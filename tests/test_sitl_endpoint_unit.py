@@ -336,3 +336,25 @@ def test_control_period_is_the_realtime_step():
         assert r.plant.t_s == pytest.approx(0.010) and wait == pytest.approx(0.0019, abs=1e-9)
     finally:
         r.close()
+
+
+@pytest.mark.parametrize("bad", [
+    ["--imu-hz", "nan"], ["--attitude-hz", "inf"], ["--esc-telemetry-hz", "-1"], ["--position-hz", "nan"],
+    ["--control-period", "-1"], ["--control-period", "0"], ["--control-period", "nan"],
+    ["--command-timeout", "nan"], ["--peer-timeout", "0"], ["--stop-at", "nan"],
+])
+def test_sitl_cli_refuses_bad_numbers_with_exit_2(bad, capsys):
+    from sitl.cli import main
+
+    assert main(["--listen", "udpin:127.0.0.1:0", "--lockstep", *bad]) == 2
+    err = capsys.readouterr().err
+    assert bad[0] in err and "Traceback" not in err
+
+
+def test_sitl_cli_unwritable_log_dir_is_bad_input(tmp_path, capsys):
+    from sitl.cli import main
+
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    assert main(["--listen", "udpin:127.0.0.1:0", "--log-dir", str(blocker / "logs")]) == 2
+    assert "cannot write logs" in capsys.readouterr().err
