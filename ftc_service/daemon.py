@@ -17,7 +17,9 @@ Around the loop:
 - ATTITUDE silent for ``telemetry_timeout_s`` of wall time: ``telemetry_lost`` is
   reported and no commands are sent (flying blind is worse than the vehicle's own
   failsafe); the loop resumes with ``telemetry_restored`` when telemetry returns;
-- packets from other systems and malformed datagrams are counted and dropped.
+- packets from other systems, malformed datagrams and telemetry with a NaN or infinite
+  value (it would poison the observer and the controller for good) are counted and
+  dropped.
 
 :meth:`Daemon.request_stop` (SIGINT/SIGTERM in ``ftc run``) ends it cleanly: motors off
 if the vehicle is on the ground, a last STATUSTEXT, a ``stopped`` event with the link
@@ -27,6 +29,7 @@ counters and loop latency, logs closed.
 from __future__ import annotations
 
 import asyncio
+import math
 import os
 import sys
 import time
@@ -277,7 +280,16 @@ class Daemon:
             self._log(f"vehicle {msg.get_srcSystem()}/{msg.get_srcComponent()} found "
                       f"(MAV_TYPE {msg.type})")
 
+    def _finite(self, *values: float) -> bool:
+        """True if all are finite; otherwise the message is counted as malformed."""
+        if all(map(math.isfinite, values)):
+            return True
+        self.vehicle.stats.malformed += 1
+        return False
+
     def _on_position(self, msg: mavlink.MAVLink_local_position_ned_message) -> None:
+        if not self._finite(msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz):
+            return
         sample = codec.position_sample(msg)
         self.vehicle_clock.update(sample.t_s)
         self.core.on_position(sample)
@@ -292,6 +304,8 @@ class Daemon:
             self.core.on_esc(sample)
 
     def _on_attitude(self, msg: mavlink.MAVLink_attitude_message) -> None:
+        if not self._finite(msg.roll, msg.pitch, msg.yaw, msg.rollspeed, msg.pitchspeed, msg.yawspeed):
+            return
         sample = codec.attitude_sample(msg)
         t_s = self.vehicle_clock.update(sample.t_s)
         self._last_attitude_wall = now_wall = self.clock.monotonic()

@@ -329,3 +329,27 @@ def test_status_texts_fit_one_statustext():
     assert texts[3] == "FTC: motor 8 failed, mixer {2,4,6,8} active"
     assert texts[4] == "FTC: mode yaw_sacrificed" and texts[-1] == "FTC: landed"
     assert all(t.startswith("FTC: ") and len(t) <= 50 for t in texts)
+
+
+def test_non_finite_telemetry_is_counted_and_dropped_not_flown_on(tmp_path):
+    # one NaN ATTITUDE or LOCAL_POSITION_NED in flight used to poison the observer and
+    # the controller for good: every later command was NaN
+    async def main():
+        daemon, task, vehicle, _ = await start(tmp_path)
+        await vehicle.fly(300)  # airborne: take-off at 0.5 s
+        v, t_ms = vehicle.mav, round(vehicle.plant.sense().t_s * 1e3)
+        vehicle.link.send_nowait(v.local_position_ned_encode(t_ms, float("nan"), 0, -1, 0, 0, 0).pack(v))
+        vehicle.link.send_nowait(v.attitude_encode(t_ms, 0, float("inf"), 0, 0, 0, 0).pack(v))
+        for _ in range(3):
+            await asyncio.sleep(0)
+        assert not any(m.get_type() == "SET_ACTUATOR_CONTROL_TARGET" for m in drain(vehicle.link))
+        commands = await vehicle.fly(100)
+        daemon.request_stop("test")
+        await asyncio.wait_for(task, 5)
+        return daemon, commands
+
+    daemon, commands = asyncio.run(main())
+    assert all(np.isfinite(c).all() for c in commands)
+    assert np.isfinite(daemon.core.observer.estimate).all()
+    s = daemon.summary()
+    assert s["vehicle_malformed"] == 2 and s["periods"] == 400
