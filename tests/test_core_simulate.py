@@ -71,6 +71,20 @@ def test_bad_input_exits_2(argv, tmp_path, capsys):
     assert "ftc simulate:" in capsys.readouterr().err
 
 
+def test_an_unknown_airframe_or_an_unwritable_out_exits_2_with_a_message(tmp_path, capsys):
+    # both used to end in a traceback (an uncaught AirframeError / FileExistsError)
+    text = short_scenario(tmp_path).read_text().replace("seed = 3\n", 'seed = 3\nairframe = "no_such_frame"\n')
+    (tmp_path / "bad_airframe.toml").write_text(text)
+    assert cli.main(["simulate", "--scenario", str(tmp_path / "bad_airframe.toml"),
+                     "--out", str(tmp_path / "o")]) == 2
+    assert "unknown airframe 'no_such_frame'" in capsys.readouterr().err
+    a_file = tmp_path / "a_file"
+    a_file.write_text("")
+    assert cli.main(["simulate", "--scenario", str(short_scenario(tmp_path)), "--out", str(a_file)]) == 2
+    err = capsys.readouterr().err
+    assert "ftc simulate: cannot write the output directory" in err and "--out" in err
+
+
 def test_unknown_keys_are_errors(tmp_path, capsys):
     bad_cfg = tmp_path / "core.toml"
     bad_cfg.write_text("[observer]\ngain = 3\n")

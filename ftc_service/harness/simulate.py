@@ -161,6 +161,7 @@ def _handler(args: argparse.Namespace) -> int:
 
     try:
         sc = load_scenario(args.scenario)
+        airframe = sc.load_airframe()
         cfg = load_core_config(args.core_config)
         if args.esc_telemetry_hz is not None and args.esc_telemetry_hz < 0:
             raise ValueError("--esc-telemetry-hz must be >= 0")
@@ -174,9 +175,15 @@ def _handler(args: argparse.Namespace) -> int:
         print(f"ftc simulate: {msg}", file=sys.stderr)
         return 2
     out = Path(args.out) if args.out else Path("runs") / sc.name
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        print(f"ftc simulate: cannot write the output directory {out}: {err.strerror or err}; "
+              "give a writable --out DIR", file=sys.stderr)
+        return 2
     show = _progress_printer(sys.stderr)
     summary = run_simulation(sc, out, seed=args.seed, core_config=cfg, esc_telemetry_hz=args.esc_telemetry_hz,
-                             progress=show)
+                             airframe=airframe, progress=show)
     if sys.stderr.isatty():
         sys.stderr.write("\n")
     print(f"ftc simulate: wrote {out}/summary.json, events.jsonl, truth.jsonl, state.csv", file=sys.stderr)
