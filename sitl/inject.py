@@ -75,18 +75,39 @@ def run(args: argparse.Namespace) -> int:
         return _fail(args, "--effectiveness applies to --type partial only", 2)
     if args.at is not None and not (math.isfinite(args.at) and args.at >= 0):
         return _fail(args, "--at needs a vehicle time >= 0 (s)", 2)
+    if not (math.isfinite(args.timeout) and args.timeout > 0):
+        return _fail(args, "--timeout needs a time > 0 (wall s)", 2)
+    if not (math.isfinite(args.lead) and args.lead >= 0):
+        return _fail(args, "--lead needs a time >= 0 (vehicle s)", 2)
+    if args.retries < 0:
+        return _fail(args, "--retries needs a count >= 0", 2)
     try:
         host, port = parse_address(args.connect)
     except ValueError as err:
         return _fail(args, str(err), 2)
 
+    try:
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    except OSError as err:
+        return _fail(args, f"cannot open a UDP socket: {err}", 1)
+    try:
+        sock.connect((host, port))
+    except OSError as err:
+        sock.close()
+        return _fail(args, f"cannot reach {host}:{port}: {err}", 2)
+    with sock:
+        sock.settimeout(0.1)
+        return _exchange(args, sock, host, port)
+
+
+def _exchange(args: argparse.Namespace, sock, host: str, port: int) -> int:
+    """Send the command (after waiting for ``--at``) on the connected ``sock``; the exit code."""
+    import socket
+
     from pymavlink.dialects.v20 import common as mav
 
     link = mav.MAVLink(None, srcSystem=255, srcComponent=mav.MAV_COMP_ID_MISSIONPLANNER)
     link.robust_parsing = True
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    sock.connect((host, port))
-    sock.settimeout(0.1)
 
     def send(msg) -> None:
         try:

@@ -358,3 +358,26 @@ def test_sitl_cli_unwritable_log_dir_is_bad_input(tmp_path, capsys):
     blocker.write_text("")
     assert main(["--listen", "udpin:127.0.0.1:0", "--log-dir", str(blocker / "logs")]) == 2
     assert "cannot write logs" in capsys.readouterr().err
+
+
+@pytest.mark.timeout(20)
+@pytest.mark.parametrize("bad", [
+    ["--at", "1", "--timeout", "nan"], ["--timeout", "0"], ["--timeout", "-1"], ["--at", "1", "--lead", "nan"],
+    ["--retries", "-1"],
+])
+def test_ftc_inject_refuses_bad_numbers_with_exit_2(bad, capsys):
+    import argparse
+
+    from sitl import inject
+
+    parser = argparse.ArgumentParser()
+    inject.register(parser.add_subparsers())
+    silent = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # bound, never answers
+    silent.bind(("127.0.0.1", 0))
+    try:
+        args = parser.parse_args(["inject", "--motor", "2", "--connect",
+                                  f"udpout:127.0.0.1:{silent.getsockname()[1]}", *bad])
+        assert args.func(args) == 2
+    finally:
+        silent.close()
+    assert bad[-2] in capsys.readouterr().err
