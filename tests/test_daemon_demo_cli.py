@@ -21,6 +21,17 @@ def test_bad_options_exit_2(tmp_path, capsys, argv, expected):
     assert not (tmp_path / "run").exists()  # nothing started, nothing written
 
 
+def test_an_unknown_airframe_in_the_scenario_exits_2_before_any_process_starts(tmp_path, capsys):
+    # it used to start the SITL, which refused the airframe: exit 1, "the rig did not start"
+    scenario = tmp_path / "bad.toml"
+    scenario.write_text('name = "bad"\nduration_s = 2.0\nseed = 1\nairframe = "no_such_frame"\n'
+                        "[flight]\ntakeoff_s = 0.5\naltitude_m = 1.0\nland_s = 1.5\n")
+    assert main(["demo", "--out", str(tmp_path / "run"), "--scenario", str(scenario)]) == 2
+    out, err = capsys.readouterr()
+    assert "unknown airframe 'no_such_frame'" in err and "Traceback" not in err and out == ""
+    assert not (tmp_path / "run").exists()
+
+
 def test_unwritable_out_dir_exits_2(tmp_path, capsys):
     blocker = tmp_path / "a-file"
     blocker.write_text("")

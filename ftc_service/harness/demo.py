@@ -205,6 +205,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def handler(args: argparse.Namespace) -> int:
+    from mixers.errors import MixersError
     from sitl.errors import ScenarioError
     from sitl.scenario import load_scenario
 
@@ -214,11 +215,12 @@ def handler(args: argparse.Namespace) -> int:
 
     try:
         sc = load_scenario(args.scenario)
+        sc.load_airframe()  # a bad airframe is bad input, found before any process starts
         if args.seed is not None and args.seed < 0:
             raise ValueError("--seed must be >= 0")
         if not args.timeout > 0:
             raise ValueError(f"--timeout must be > 0 s (got {args.timeout})")
-    except (ScenarioError, ValueError, OSError) as err:
+    except (ScenarioError, MixersError, ValueError, OSError) as err:
         print(f"ftc demo: {err}", file=sys.stderr)
         return 2
     try:
