@@ -50,3 +50,27 @@ def test_verdict_line_says_what_the_exit_code_says(tmp_path):
     assert verdict(bad) == "FAILED: vehicle survived, 3 of 4 isolations correct (exit code 1)"
     good = DemoRun(tmp_path, {"survived": True, "wrong_isolations": 0, "faults": faults[:2]}, codes)
     assert good.ok and verdict(good) == "OK: vehicle survived, 2 of 2 isolations correct (exit code 0)"
+
+
+@pytest.mark.e2e
+@pytest.mark.timeout(60)
+def test_a_failed_spawn_stops_the_processes_already_started(tmp_path, monkeypatch):
+    # the injectors were added to the list of processes to stop only after all of them
+    # had started: a failure starting the second left the SITL's injector 1 running
+    from ftc_service.harness import demo, rig
+
+    started = []
+    real_spawn = rig.spawn
+
+    def spawn(name, argv, run_dir, env=None):
+        if name == "ftc-inject-2":
+            raise OSError(24, "Too many open files")
+        proc = real_spawn(name, argv, run_dir, env)
+        started.append(proc)
+        return proc
+
+    monkeypatch.setattr(rig, "spawn", spawn)
+    with pytest.raises(OSError):
+        demo.fly_lockstep("paper-iros2015", tmp_path / "run", timeout_s=30.0, log=lambda line: None)
+    assert [p.name for p in started] == ["ftc-sitl", "ftc-inject-1"]
+    assert all(p.poll() is not None for p in started)

@@ -133,9 +133,11 @@ def fly_lockstep(scenario: Any, out_dir: Path, *, seed: int | None = None,
         # the injectors first, all at once: each hears the vehicle (frozen at t = 0 until
         # the daemon commands it), sends MAV_CMD_INJECT_FAILURE with param5 = T at once
         # (--lead covers the whole wait) and exits on the ACK; the SITL applies it at T.
-        injectors = [(fault, spawn(f"ftc-inject-{k + 1}", _inject_argv(fault, port), out))
-                     for k, fault in enumerate(sc.faults)]
-        procs.extend(p for _, p in injectors)
+        injectors = []
+        for k, fault in enumerate(sc.faults):
+            proc = spawn(f"ftc-inject-{k + 1}", _inject_argv(fault, port), out)
+            procs.append(proc)  # at once: a later failure must stop it too
+            injectors.append((fault, proc))
         for fault, proc in injectors:
             rc = proc.wait(max(1.0, deadline - time.monotonic()))
             if rc is None:
@@ -234,7 +236,7 @@ def handler(args: argparse.Namespace) -> int:
         return 2
     try:
         run = fly_lockstep(sc, args.out, seed=args.seed, timeout_s=args.timeout)
-    except RigError as err:
+    except (RigError, OSError) as err:  # OSError: a process or a log file could not be opened
         print(f"ftc demo: {err}", file=sys.stderr)
         return 1
     if args.json:
