@@ -314,8 +314,10 @@ def _entry_from_dict(d: dict) -> TableEntry:
         if x is None:
             return None
         a = _readonly(x)
-        if shape is not None and a.shape != shape:
+        if a.shape != shape:
             raise TableError(f"table entry {d.get('failed')}: array of shape {a.shape}, expected {shape}")
+        if not np.isfinite(a).all():
+            raise TableError(f"table entry {d.get('failed')}: array with NaN or infinite values")
         return a
 
     failed = tuple(sorted(validate_fault_set(d["failed"])))
@@ -327,7 +329,7 @@ def _entry_from_dict(d: dict) -> TableEntry:
         ld = d["law"]
         ncols = 4 if status == "controllable" else 3
         law = MixerLaw(arr(ld["u0_n"], (N_MOTORS,)), arr(ld["v0"], (4,)),
-                       arr(ld["M"], (N_MOTORS, ncols)), arr(ld.get("yaw_direction_n"), None))
+                       arr(ld["M"], (N_MOTORS, ncols)), arr(ld.get("yaw_direction_n"), (N_MOTORS,)))
     elif status in ("controllable", "yaw_sacrificed"):
         raise TableError(f"table entry {list(failed)}: status {status} but no law")
     return TableEntry(failed, status, arr(d["hover_thrust_n"], (N_MOTORS,)),
@@ -372,7 +374,7 @@ def parse_table(text: str, source: str = "<text>", airframe: Airframe | None = N
         table = MixerTable(meta["airframe"]["name"], meta["airframe"]["content_hash"], entries, meta)
     except TableError:
         raise
-    except (ValueError, KeyError, TypeError, MixersError) as err:
+    except (ValueError, KeyError, TypeError, AttributeError, MixersError) as err:
         raise TableError(f"cannot read mixer table {source}: {type(err).__name__}: {err}") from None
     if airframe is not None:
         table.check_airframe(airframe)
@@ -392,6 +394,8 @@ def load_table(path: str | Path, airframe: Airframe | None = None) -> MixerTable
         text = Path(path).read_text(encoding="utf-8")
     except OSError as err:
         raise TableError(f"cannot read mixer table {path}: {err.strerror}") from None
+    except UnicodeDecodeError as err:
+        raise TableError(f"cannot read mixer table {path}: not UTF-8 text ({err.reason})") from None
     return parse_table(text, str(path), airframe)
 
 

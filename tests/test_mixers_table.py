@@ -291,6 +291,8 @@ def test_load_round_trip_and_airframe_check(tmp_path, table):
     ("not json", "cannot read mixer table"),
     ('{"metadata": {"format": "other"}, "entries": []}', "not an octo-ftc mixer table"),
     ('{"entries": []}', "cannot read mixer table"),
+    ('{"metadata": "x", "entries": []}', "cannot read mixer table"),
+    ('[1, 2]', "cannot read mixer table"),
 ])
 def test_bad_table_files(tmp_path, text, match):
     path = tmp_path / "bad.json"
@@ -308,8 +310,24 @@ def test_corrupt_entries_are_refused(table):
     doc["entries"][1]["law"]["M"] = [[0.0]]
     with pytest.raises(TableError, match="shape"):
         parse_table(json.dumps(doc))
+    doc = json.loads(table.to_json())
+    doc["entries"][1]["law"]["u0_n"][0] = float("nan")
+    with pytest.raises(TableError, match="NaN"):
+        parse_table(json.dumps(doc))
+    doc = json.loads(table.to_json())
+    yawless = next(d for d in doc["entries"] if d["status"] == "yaw_sacrificed")
+    yawless["law"]["yaw_direction_n"] = [1.0]
+    with pytest.raises(TableError, match="shape"):
+        parse_table(json.dumps(doc))
     with pytest.raises(TableError, match="missing.json"):
         load_table("missing.json")
+
+
+def test_a_binary_table_file_is_a_table_error(tmp_path):
+    path = tmp_path / "bad.json"
+    path.write_bytes(b"\xff\xfe\x00garbage")
+    with pytest.raises(TableError, match="not UTF-8"):
+        load_table(path)
 
 
 def test_entry_lookup(table):
