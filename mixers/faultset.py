@@ -30,7 +30,7 @@ def parse_fault_set(text: str) -> FaultSet:
     parts = [p.strip() for p in cleaned.replace("&", ",").split(",")]
     motors = []
     for p in parts:
-        if not p.isdigit():
+        if not (p.isascii() and p.isdigit()):
             raise FaultSetError(
                 f"cannot read motor list {text!r}: {p!r} is not a motor number 1-{N_MOTORS} "
                 "(write the failed motors separated by commas, e.g. 1,3,5)"

@@ -116,7 +116,7 @@ def test_parse_fault_set():
     assert parse_fault_set("1,3,5") == {1, 3, 5}
     assert parse_fault_set(" 6 & 2 ") == {2, 6}
     assert parse_fault_set("none") == frozenset() == parse_fault_set("")
-    for bad in ("1,9", "0,1", "1,1", "a", "1;2", "-1"):
+    for bad in ("1,9", "0,1", "1,1", "a", "1;2", "-1", "1,\u00b2", "\u0663"):  # superscript 2, Arabic 3
         with pytest.raises(FaultSetError):
             parse_fault_set(bad)
     assert fault_set_key({5, 1, 3}) == "1,3,5"
