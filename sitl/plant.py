@@ -36,7 +36,7 @@ class PlantConfig(BaseModel):
     maximum near 0.12 rad/s, as the paper reports (section IV.B.1).
     """
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
     integration_step_s: Annotated[float, Field(gt=0, le=0.01)] = 0.001
     noise: bool = True

@@ -19,7 +19,7 @@ FaultType = Literal["off", "stuck", "partial", "prop_loss", "ok"]
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 class FlightPlan(_Strict):

@@ -69,6 +69,10 @@ def test_airframe_by_path_equals_by_name(tmp_path):
     (lambda t: t.replace("kf_n_s2 = 3.0e-5", 'kf_n_s2 = "fast"'), "rotor.kf_n_s2", "valid number"),
     (lambda t: t.replace("efficiency_both = 1.0", "efficiency_both = 1.2"), "coaxial.efficiency_both",
      "less than or equal to 1"),
+    (lambda t: t.replace("mass_kg = 1.6", "mass_kg = inf"), "body.mass_kg", "finite number"),
+    (lambda t: t.replace("kf_n_s2 = 3.0e-5", "kf_n_s2 = inf"), "rotor.kf_n_s2", "finite number"),
+    (lambda t: t.replace("max_thrust_ratio = 2.5", "max_thrust_ratio = inf"), "rotor.max_thrust_ratio",
+     "finite number"),
 ])
 def test_bad_airframe_file_names_the_field(tmp_path, edit, field, problem):
     with pytest.raises(AirframeError) as exc:

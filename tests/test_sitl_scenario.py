@@ -48,6 +48,9 @@ def test_load_by_path_and_sitl_plant_overrides(tmp_path):
     ({"faults": [{"t_s": 2, "motor": 1, "type": "melted"}]}, "faults.0.type"),
     ({"flight": {"takeoff_s": 5.0, "altitude_m": 1.0, "land_s": 4.0}}, "must come after"),
     ({"sitl": {"plant": {"gyro_noise": 1}}}, "gyro_noise: unknown key"),
+    ({"duration_s": float("inf")}, "duration_s: .*finite number"),
+    ({"sitl": {"wind_ned_m_s": [float("nan"), 0.0, 0.0]}}, "wind_ned_m_s.0: .*finite number"),
+    ({"sitl": {"plant": {"gust_std_m_s": float("inf")}}}, "gust_std_m_s: .*finite number"),
 ])
 def test_bad_scenarios_name_the_field(change, message):
     with pytest.raises(ScenarioError, match=message):
