@@ -19,7 +19,8 @@ Around the loop:
   failsafe); the loop resumes with ``telemetry_restored`` when telemetry returns;
 - packets from other systems, malformed datagrams and telemetry with a NaN or infinite
   value (it would poison the observer and the controller for good) are counted and
-  dropped.
+  dropped; so is an ATTITUDE not newer than the last one (a repeat or a late one),
+  unless its stamp says the vehicle restarted.
 
 :meth:`Daemon.request_stop` (SIGINT/SIGTERM in ``ftc run``) ends it cleanly: motors off
 if the vehicle is on the ground, a last STATUSTEXT, a ``stopped`` event with the link
@@ -100,6 +101,7 @@ class DaemonStats:
     periods: int = 0
     missed_periods: int = 0
     foreign: int = 0
+    stale: int = 0
     telemetry_losses: int = 0
     statustexts: int = 0
     latency_ns: array = field(default_factory=lambda: array("q"))
@@ -307,14 +309,22 @@ class Daemon:
         if not self._finite(msg.roll, msg.pitch, msg.yaw, msg.rollspeed, msg.pitchspeed, msg.yawspeed):
             return
         sample = codec.attitude_sample(msg)
-        t_s = self.vehicle_clock.update(sample.t_s)
+        clock = self.vehicle_clock
+        restarts = clock.restarts
+        t_s = clock.update(sample.t_s)
+        last = self._last_attitude_t
+        if last is not None and sample.t_s <= last and clock.restarts == restarts:
+            # a repeat or a late one: stepping it would fly a made-up period (in lockstep
+            # the extra command would advance the vehicle once more)
+            self.stats.stale += 1
+            return
         self._last_attitude_wall = now_wall = self.clock.monotonic()
         if self._first_attitude_wall is None:
             self._first_attitude_wall = now_wall
         resumed = self.telemetry_lost
         if resumed:
             self._telemetry_restored(t_s)
-        last = self._last_attitude_t
+            last = None
         period = self.options.control_period_s
         if last is not None and t_s - last > 1.5 * period:
             self.stats.missed_periods += int(round((t_s - last) / period)) - 1
@@ -450,6 +460,7 @@ class Daemon:
             "vehicle_received": self.vehicle.stats.received,
             "vehicle_malformed": self.vehicle.stats.malformed,
             "vehicle_foreign": self.stats.foreign,
+            "vehicle_stale": self.stats.stale,
             "vehicle_time_s": self.vehicle_clock.now_s,
             "flight_wall_s": (round(self._last_attitude_wall - self._first_attitude_wall, 4)
                               if self._first_attitude_wall is not None else None),

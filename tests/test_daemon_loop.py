@@ -353,3 +353,30 @@ def test_non_finite_telemetry_is_counted_and_dropped_not_flown_on(tmp_path):
     assert np.isfinite(daemon.core.observer.estimate).all()
     s = daemon.summary()
     assert s["vehicle_malformed"] == 2 and s["periods"] == 400
+
+
+def test_a_repeated_or_late_attitude_is_counted_and_not_stepped_again(tmp_path):
+    # a duplicated ATTITUDE (a second route, a relay) used to step the core once more
+    # with a made-up full period, and a late one to fly on a stale attitude; in lockstep
+    # the extra command would advance the SITL one period too
+    async def main():
+        daemon, task, vehicle, _ = await start(tmp_path)
+        await vehicle.fly(300)
+        v = vehicle.mav
+        t_ms = round(vehicle.plant.sense().t_s * 1e3) - 5  # the period just flown
+        s = vehicle.plant.sense()
+        for stamp in (t_ms, t_ms - 20):
+            vehicle.link.send_nowait(v.attitude_encode(stamp, s.roll_rad, s.pitch_rad, s.yaw_rad,
+                                                       0, 0, 0).pack(v))
+        for _ in range(3):
+            await asyncio.sleep(0)
+        sent = drain(vehicle.link)
+        await vehicle.fly(10)
+        daemon.request_stop("test")
+        await asyncio.wait_for(task, 5)
+        return daemon, sent
+
+    daemon, sent = asyncio.run(main())
+    assert not any(m.get_type() == "SET_ACTUATOR_CONTROL_TARGET" for m in sent)
+    s = daemon.summary()
+    assert s["periods"] == 310 and s["vehicle_stale"] == 2 and s["missed_periods"] == 0
