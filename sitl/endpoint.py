@@ -294,10 +294,10 @@ class VehicleEndpoint:
         """Decode one datagram and act on each message in it."""
         t0 = time.perf_counter_ns()
         self.counters["datagrams"] += 1
-        if addr in self.peers and self._fast_motor_command(data, addr):
-            i = self._rtt_count % _RTT_WINDOW
-            self._rtt_ns[i] = time.perf_counter_ns() - t0
-            self._rtt_count += 1
+        fast = self._fast_motor_command(data, addr) if addr in self.peers else None
+        if fast is not None:
+            if fast:
+                self._record_rtt(t0)
             return
         rx = self._rx
         rx.buf = bytearray()
@@ -327,41 +327,44 @@ class VehicleEndpoint:
                 self._log(f"ftc sitl: dropped {m.get_type()} from {addr[0]}:{addr[1]}: "
                           f"{type(err).__name__}: {err}")
         if stepped:
-            i = self._rtt_count % _RTT_WINDOW
-            self._rtt_ns[i] = time.perf_counter_ns() - t0
-            self._rtt_count += 1
+            self._record_rtt(t0)
 
-    def _fast_motor_command(self, data: bytes, addr: tuple[str, int]) -> bool:
+    def _record_rtt(self, t0_ns: int) -> None:
+        """One lockstep step's SITL-side time, receive (``t0_ns``) to last send."""
+        self._rtt_ns[self._rtt_count % _RTT_WINDOW] = time.perf_counter_ns() - t0_ns
+        self._rtt_count += 1
+
+    def _fast_motor_command(self, data: bytes, addr: tuple[str, int]) -> bool | None:
         """Decode a lone, unsigned MAVLink 2 motor command without the generic parser.
 
-        Returns False (nothing done) for anything else, which then takes the normal path.
+        Returns whether the plant stepped, or None (nothing done) for anything else,
+        which then takes the normal path.
         The CRC is checked as pymavlink would; the payload's trailing zeros, which
         MAVLink 2 truncates, are restored.
         """
         n = len(data)
         if n < 12 or data[0] != mav.PROTOCOL_MARKER_V2 or data[2] != 0 or n != data[1] + 12:
-            return False
+            return None
         msg_id = data[7] | (data[8] << 8) | (data[9] << 16)
         fast = _FAST.get(msg_id)
         if fast is None:
-            return False
+            return None
         crc_extra, layout, first = fast
         crc = mav.x25crc(data[1:n - 2])
         crc.accumulate(bytes((crc_extra,)))
         if crc.crc != (data[n - 2] | (data[n - 1] << 8)):
-            return False
+            return None
         fields = layout.unpack(data[10:n - 2].ljust(layout.size, b"\0")[:layout.size])
         if msg_id == mav.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET:
             group, target_system, target_component = fields[9], fields[10], fields[11]
             if target_system not in (0, SYSTEM_ID) or target_component not in (0, COMPONENT_ID):
                 self.counters["not_for_us"] += 1
-                return True
+                return False
             if group != 0:
-                return True
+                return False
         now = time.monotonic()
         self.peers[addr] = now
-        self._motor_command(fields[first:first + 8], now)
-        return True
+        return self._motor_command(fields[first:first + 8], now)
 
     def _for_us(self, m: mav.MAVLink_message) -> bool:
         ok = m.target_system in (0, SYSTEM_ID) and m.target_component in (0, COMPONENT_ID)

@@ -381,3 +381,25 @@ def test_ftc_inject_refuses_bad_numbers_with_exit_2(bad, capsys):
     finally:
         silent.close()
     assert bad[-2] in capsys.readouterr().err
+
+
+def test_step_time_statistic_counts_only_commands_that_stepped():
+    r = Rig(lockstep=False)
+    try:
+        r.hello()
+        for _ in range(5):
+            r.step()  # realtime: applied (fast path), no step
+        assert r.plant.command == pytest.approx([HOVER] * 8)
+        assert r.ep.roundtrip_stats_us() == (0.0, 0.0)
+    finally:
+        r.close()
+    r = Rig()
+    try:
+        r.hello()
+        r.send(r.link.set_actuator_control_target_encode(0, 0, 7, 1, [HOVER] * 8))  # another vehicle's
+        r.send(r.link.set_actuator_control_target_encode(0, 2, 1, 1, [HOVER] * 8))  # group 2
+        assert r.ep.roundtrip_stats_us() == (0.0, 0.0) and r.plant.t_s == 0.0
+        r.step()
+        assert r.ep.roundtrip_stats_us()[0] > 0.0 and r.plant.t_s == pytest.approx(0.005)
+    finally:
+        r.close()
