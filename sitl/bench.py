@@ -125,7 +125,7 @@ def bench_roundtrip(commands: int) -> dict:
         for k in range(commands):
             t0 = time.perf_counter_ns()
             sock.send(command)
-            while True:  # ATTITUDE (id 30) goes out first, every control period
+            while True:  # ATTITUDE (id 30) goes out last in each frame, every control period
                 data = sock.recv(65535)
                 if data[0] == mav.PROTOCOL_MARKER_V2 and data[7] == 30 and data[8] == 0 and data[9] == 0:
                     break

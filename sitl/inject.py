@@ -1,7 +1,7 @@
 """``ftc inject``: send MAV_CMD_INJECT_FAILURE to a vehicle and wait for its COMMAND_ACK.
 
 With ``--at T`` the command waits, watching the vehicle's time in its telemetry
-(ATTITUDE.time_boot_ms, HIGHRES_IMU / ESC_STATUS time_usec), until the vehicle is
+(ATTITUDE / LOCAL_POSITION_NED time_boot_ms, HIGHRES_IMU time_usec), until the vehicle is
 ``--lead`` seconds before T, then sends the command with param5 + param6 = T: the
 octo-ftc SITL applies it at exactly simulated time T (at once if T is already past;
 its truth log records when it really applied). Other vehicles ignore param5.
@@ -54,7 +54,7 @@ def _fail(args, text: str, code: int, **extra) -> int:
 
 
 def _vehicle_time(msg) -> float | None:
-    if hasattr(msg, "time_boot_ms") and msg.get_type() in ("ATTITUDE", "LOCAL_POSITION_NED"):
+    if msg.get_type() in ("ATTITUDE", "LOCAL_POSITION_NED"):
         return msg.time_boot_ms / 1e3
     if msg.get_type() == "HIGHRES_IMU":
         return msg.time_usec / 1e6
