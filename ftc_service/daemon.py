@@ -441,15 +441,22 @@ class Daemon:
         except Exception as err:  # a closed socket must not keep the logs open
             self._log(f"could not send the last messages: {err!r}")
         stats = self.summary()
-        if self.events is not None:
-            self.events.write(Event(self._vehicle_time(), "stopped", failed=tuple(self.core.failed),
-                                    extra={"reason": reason, **stats}))
-            self.events.close()
-        if self.tlog is not None:
-            self.tlog.close()
-        self.vehicle.close()
-        if self.gcs is not None:
-            self.gcs.close()
+        try:
+            if self.events is not None:
+                self.events.write(Event(self._vehicle_time(), "stopped", failed=tuple(self.core.failed),
+                                        extra={"reason": reason, **stats}))
+        except OSError as err:  # e.g. disk full: the flight log and the links still close
+            self.exit_code = 1
+            self._log(f"could not write the stopped event: {err}")
+        finally:
+            for close in (self.events and self.events.close, self.tlog and self.tlog.close,
+                          self.vehicle.close, self.gcs and self.gcs.close):
+                if close:
+                    try:
+                        close()
+                    except OSError as err:
+                        self.exit_code = 1
+                        self._log(f"could not close a log or link: {err}")
         self._log(f"stopped ({reason}): {stats}")
 
     def summary(self) -> dict[str, Any]:

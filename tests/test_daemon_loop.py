@@ -380,3 +380,24 @@ def test_a_repeated_or_late_attitude_is_counted_and_not_stepped_again(tmp_path):
     assert not any(m.get_type() == "SET_ACTUATOR_CONTROL_TARGET" for m in sent)
     s = daemon.summary()
     assert s["periods"] == 310 and s["vehicle_stale"] == 2 and s["missed_periods"] == 0
+
+
+def test_an_event_log_that_cannot_be_written_still_closes_the_flight_log_and_the_link(tmp_path):
+    # disk full: the failed write used to escape from run() (a traceback in ftc run)
+    # before flight.tlog was flushed and closed, losing the last packets
+    async def main():
+        daemon, task, vehicle, _ = await start(tmp_path)
+        await vehicle.fly(20)
+
+        def full(event):
+            raise OSError(28, "No space left on device")
+
+        daemon.events.write = full
+        daemon.request_stop("test")
+        return daemon, await asyncio.wait_for(task, 5)
+
+    daemon, code = asyncio.run(main())
+    assert code == 1
+    assert daemon.tlog._fd is None and daemon.vehicle._inbox._closed
+    size = (tmp_path / "flight.tlog").stat().st_size
+    assert daemon.tlog.packets and size > 0 and not daemon.tlog._buf
