@@ -12,7 +12,9 @@ Around the loop:
   wall time, the first one at start so a lockstep SITL sends its first frame;
 - each core event goes to ``events.jsonl`` (flushed per line) and as STATUSTEXT to the
   vehicle and the GCS; residuals as NAMED_VALUE_FLOAT at ``residual_report_hz``;
-- every packet seen or sent goes to ``flight.tlog``, written once per period;
+- every packet seen or sent goes to ``flight.tlog``, written once per period; a log
+  that cannot be written (disk full) is counted (``log_write_errors``) and the loop
+  flies on, ending with exit code 1;
 - the GCS link (:mod:`ftc_service.gcs`) relays between ground station and vehicle;
 - ATTITUDE silent for ``telemetry_timeout_s`` of wall time: ``telemetry_lost`` is
   reported and no commands are sent (flying blind is worse than the vehicle's own
@@ -102,6 +104,7 @@ class DaemonStats:
     missed_periods: int = 0
     foreign: int = 0
     stale: int = 0
+    log_write_errors: int = 0
     telemetry_losses: int = 0
     statustexts: int = 0
     latency_ns: array = field(default_factory=lambda: array("q"))
@@ -350,7 +353,7 @@ class Daemon:
             self._next_residual_t = t_s + self._residual_period
             self._send_residuals(t_s, out.residuals)
         if self.tlog is not None:
-            self.tlog.flush()
+            self.flush_tlog()
         stop_at = self.options.stop_at_s
         if stop_at is not None and t_s >= stop_at - 1e-9:
             self.request_stop(f"vehicle time reached {stop_at} s")
@@ -367,7 +370,10 @@ class Daemon:
     def report(self, event: Event) -> None:
         """Write an event to events.jsonl and announce it by STATUSTEXT."""
         if self.events is not None:
-            self.events.write(event)
+            try:
+                self.events.write(event)
+            except OSError as err:
+                self._log_write_failed(err)
         if event.kind == "mixer_switched" and event.motor is None:
             new = set(event.failed) - set(self._announced_failed)
             if len(new) == 1:  # name the motor in the text, as DESIGN section 3 shows
@@ -376,6 +382,21 @@ class Daemon:
         text, severity = status_text(event, self.mode)
         self.send_both(self.encoder.statustext(text, severity))
         self.stats.statustexts += 1
+
+    def flush_tlog(self) -> None:
+        """Write the queued flight-log packets; a failed write is counted, never fatal."""
+        try:
+            self.tlog.flush()
+        except OSError as err:
+            self.tlog.discard()  # those packets are lost; do not retry them forever
+            self._log_write_failed(err)
+
+    def _log_write_failed(self, err: OSError) -> None:
+        # flying on matters more than the logs: count it, say it once, end with exit code 1
+        if not self.stats.log_write_errors:
+            self._log(f"cannot write the logs ({err}); flying on without them")
+        self.stats.log_write_errors += 1
+        self.exit_code = 1
 
     def _send_residuals(self, t_s: float, residuals: np.ndarray) -> None:
         encode = self.encoder.named_value_float
@@ -393,7 +414,7 @@ class Daemon:
         while True:
             self.send_both(self.encoder.heartbeat(self._system_status()))
             if self.tlog is not None:
-                self.tlog.flush()
+                self.flush_tlog()
             await self.clock.sleep(self.options.heartbeat_period_s)
 
     # ------------------------------------------------------ telemetry watchdog
@@ -418,7 +439,7 @@ class Daemon:
         self.report(Event(t_s, "telemetry_lost", failed=tuple(self.core.failed),
                           extra={"timeout_s": self.options.telemetry_timeout_s}))
         if self.tlog is not None:
-            self.tlog.flush()
+            self.flush_tlog()
 
     def _telemetry_restored(self, t_s: float) -> None:
         self.telemetry_lost = False
@@ -468,6 +489,7 @@ class Daemon:
             "vehicle_malformed": self.vehicle.stats.malformed,
             "vehicle_foreign": self.stats.foreign,
             "vehicle_stale": self.stats.stale,
+            "log_write_errors": self.stats.log_write_errors,
             "vehicle_time_s": self.vehicle_clock.now_s,
             "flight_wall_s": (round(self._last_attitude_wall - self._first_attitude_wall, 4)
                               if self._first_attitude_wall is not None else None),

@@ -65,7 +65,7 @@ class GcsLink:
             daemon.vehicle.send_nowait(buf)
             self.to_vehicle += 1
         if daemon.tlog is not None:
-            daemon.tlog.flush()
+            daemon.flush_tlog()
 
     def _answer(self, msg: mavlink.MAVLink_message) -> None:
         if msg.get_type() in ("COMMAND_LONG", "COMMAND_INT"):

@@ -48,12 +48,18 @@ class TlogWriter:
             view.release()
             self._buf.clear()
 
+    def discard(self) -> None:
+        """Drop the queued packets (after a failed :meth:`flush`, so they are not retried)."""
+        self._buf.clear()
+
     def close(self) -> None:
-        """Flush and close; later calls do nothing."""
+        """Flush and close (the file is closed even if the flush fails); later calls do nothing."""
         if self._fd is not None:
-            self.flush()
-            os.close(self._fd)
-            self._fd = None
+            try:
+                self.flush()
+            finally:
+                os.close(self._fd)
+                self._fd = None
 
     def __enter__(self) -> "TlogWriter":
         return self

@@ -401,3 +401,28 @@ def test_an_event_log_that_cannot_be_written_still_closes_the_flight_log_and_the
     assert daemon.tlog._fd is None and daemon.vehicle._inbox._closed
     size = (tmp_path / "flight.tlog").stat().st_size
     assert daemon.tlog.packets and size > 0 and not daemon.tlog._buf
+
+
+def test_a_full_disk_in_flight_does_not_stop_the_control_loop(tmp_path):
+    # a failed write of events.jsonl or flight.tlog used to kill the vehicle task: the
+    # daemon stopped commanding an airborne vehicle because a log could not be written
+    async def main():
+        daemon, task, vehicle, _ = await start(tmp_path)
+        await vehicle.fly(300)  # airborne
+
+        def full(*args):
+            raise OSError(28, "No space left on device")
+
+        daemon.tlog.flush = full
+        daemon.events.write = full
+        vehicle.plant.schedule_fault(vehicle.plant.t_s + 0.1, 6, "off")  # events to write
+        commands = await vehicle.fly(200)
+        daemon.request_stop("test")
+        return daemon, commands, await asyncio.wait_for(task, 5)
+
+    daemon, commands, code = asyncio.run(main())
+    assert len(commands) == 200 and daemon.stats.periods == 500
+    assert daemon.core.failed == (6,)
+    assert code == 1  # the logs are incomplete: the job failed
+    assert daemon.summary()["log_write_errors"] > 200
+    assert daemon.tlog._fd is None  # closed although its last flush failed
