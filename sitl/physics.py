@@ -26,10 +26,13 @@ fault, 0 after a propeller loss):
     roll  = sum d_ri L T_i,  pitch = sum d_pi L T_i           (6)
     yaw   = sum spin_i (g_i Kt w_i^2 + Jr dw_i/dt)            (6) + rotor reaction torque
     dw_i/dt = (w_cmd_i - w_i) / tau                          first-order motor lag
-    I dw/dt = tau - w x I w  - Jr Omega_r (q, -p, 0) - D_a w  (2), Omega_r of (5)
+    I dw/dt = tau - w x I w  + s Jr Omega_r (q, -p, 0) - D_a w  (2), Omega_r of (5), s = -gyro_sign
 
-The gyroscopic term takes the paper's sign convention of equation (2)
-(p' gets -Jr q Omega_r / Ixx, q' gets +Jr p Omega_r / Iyy); ``gyro_sign`` = -1 flips it.
+The gyroscopic term is -w x h_r with the rotors' angular momentum h_r = -Jr Omega_r z_body
+(a spin +1 rotor turns counter-clockwise seen from above, so its momentum points up, -z in
+FRD; the same convention as the reaction torque on yaw): p' gets +Jr q Omega_r / Ixx and
+q' gets -Jr p Omega_r / Iyy, which conserves angular momentum (test). That is
+``gyro_sign = -1``, the default; ``gyro_sign = +1`` is the sign printed in equation (2).
 Translational drag acts on the air-relative velocity in the body frame.
 """
 

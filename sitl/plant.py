@@ -57,7 +57,7 @@ class PlantConfig(BaseModel):
     crash_tilt_deg: Annotated[float, Field(gt=0, le=180)] = 60.0
     coaxial_stop_fraction: Annotated[float, Field(ge=0, lt=1)] = 0.1
     reaction_torque: bool = True
-    gyro_sign: Literal[1, -1] = 1
+    gyro_sign: Literal[1, -1] = -1
     off_mode: Literal["brake", "freewheel"] = "brake"
     battery_voltage_v: Positive = 15.2
     motor_torque_constant_nm_a: Positive = 0.02

@@ -129,26 +129,64 @@ def test_yaw_spin_up_matches_yaw_torque_over_izz():
     assert np.abs(s.rates_rad_s[:2]).max() < 1e-12
 
 
-def test_gyroscopic_coupling_has_the_sign_of_equation_2():
-    """p' = c1 q r - c2 q Omega_r, q' = c4 p r + c5 p Omega_r, Omega_r of equation (5)."""
+def _rotation_wxyz(q):
+    w, x, y, z = q
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+
+
+def test_gyroscopic_coupling_conserves_angular_momentum():
+    """Torque-free body with unbalanced rotors: R (I w + h_r) is constant in the world frame.
+
+    A rotor with spin +1 turns counter-clockwise seen from above (its drag torque is a
+    positive yaw moment on the body, eq. 6), so its angular momentum points up, -z in
+    FRD: h_r = -Jr Omega_r z_body with Omega_r of eq. (5). That is the sign of the
+    plant's default (gyro_sign = -1: p' gets +Jr q Omega_r / Ixx), the opposite of the
+    sign printed in eq. (2), which does not conserve the momentum.
+    """
+    af = _airframe(drag_angular_nm_s_rad=(0.0, 0.0, 0.0), drag_linear_n_s_m=(0.0, 0.0, 0.0))
+    af = af.model_copy(update={"rotor": af.rotor.model_copy(update={"kt_nm_s2": 1e-15})})
+    spin = np.array([m.spin for m in af.motors])
+    w = af.hover_speed_rad_s
+    omega = np.where(spin > 0, 1.2 * w, 0.8 * w)   # roll and pitch moments still cancel
+    omega_r = float(spin @ omega)
+    inertia = np.diag(af.body.inertia_kg_m2)
+    jr = af.rotor.inertia_kg_m2
+
+    def momentum_drift(config):
+        plant = Plant(af, config)
+        plant.set_command(_cmd(af, omega))
+        plant.place([0, 0, -1000], rates_rad_s=(0.3, -0.2, 0.1), omega_rad_s=omega)
+        def h_world():
+            s = plant.truth
+            return _rotation_wxyz(s.quat_wxyz) @ (inertia @ s.rates_rad_s + np.array([0, 0, -jr * omega_r]))
+        h0 = h_world()
+        for _ in range(200):
+            plant.advance(0.005)
+        return float(np.linalg.norm(h_world() - h0) / np.linalg.norm(h0))
+
+    assert momentum_drift(QUIET) < 1e-6   # RK4 error only
+    assert momentum_drift(PlantConfig(noise=False, gyro_sign=1)) > 1e-3
+
+
+def test_gyroscopic_term_against_equation_2_with_either_sign():
+    """p' = c1 q r -/+ c2 q Omega_r, q' = c4 p r +/- c5 p Omega_r, Omega_r of equation (5)."""
     af = _airframe(drag_angular_nm_s_rad=(0.0, 0.0, 0.0))
     spin = np.array([m.spin for m in af.motors])
     w = af.hover_speed_rad_s
     omega = np.where(spin > 0, 1.2 * w, 0.8 * w)
     omega_r = omega[1] + omega[2] + omega[5] + omega[6] - omega[0] - omega[3] - omega[4] - omega[7]
     assert omega_r > 0
-    plant = Plant(af, QUIET)
-    plant.set_command(_cmd(af, omega))
     ixx, iyy, _ = af.body.inertia_kg_m2
     jr = af.rotor.inertia_kg_m2
-    plant.place([0, 0, -10], rates_rad_s=(0.0, 0.5, 0.0), omega_rad_s=omega)
-    assert plant.derivative()[10] == pytest.approx(-jr / ixx * 0.5 * omega_r, rel=1e-12)
-    plant.place([0, 0, -10], rates_rad_s=(0.5, 0.0, 0.0), omega_rad_s=omega)
-    assert plant.derivative()[11] == pytest.approx(jr / iyy * 0.5 * omega_r, rel=1e-12)
-    flipped = Plant(af, PlantConfig(noise=False, gyro_sign=-1))
-    flipped.set_command(_cmd(af, omega))
-    flipped.place([0, 0, -10], rates_rad_s=(0.5, 0.0, 0.0), omega_rad_s=omega)
-    assert flipped.derivative()[11] == pytest.approx(-jr / iyy * 0.5 * omega_r, rel=1e-12)
+    for gyro_sign in (-1, 1):   # -1: the default (momentum-conserving); +1: eq. (2) as printed
+        plant = Plant(af, PlantConfig(noise=False, gyro_sign=gyro_sign))
+        plant.set_command(_cmd(af, omega))
+        plant.place([0, 0, -10], rates_rad_s=(0.0, 0.5, 0.0), omega_rad_s=omega)
+        assert plant.derivative()[10] == pytest.approx(-gyro_sign * jr / ixx * 0.5 * omega_r, rel=1e-12)
+        plant.place([0, 0, -10], rates_rad_s=(0.5, 0.0, 0.0), omega_rad_s=omega)
+        assert plant.derivative()[11] == pytest.approx(gyro_sign * jr / iyy * 0.5 * omega_r, rel=1e-12)
 
 
 def test_rotation_through_ninety_degrees_pitch_has_no_gimbal_lock():
