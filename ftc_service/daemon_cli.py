@@ -52,7 +52,11 @@ async def serve(settings) -> int:
 
     core = build_core(settings)
     vehicle = await UdpTransport.open(settings.connect)
-    gcs = await UdpTransport.open(settings.gcs) if settings.gcs else None
+    try:
+        gcs = await UdpTransport.open(settings.gcs) if settings.gcs else None
+    except ConfigError:
+        vehicle.close()
+        raise
     try:
         daemon = Daemon(core, vehicle, DaemonOptions.from_settings(settings), gcs=gcs,
                         log_dir=settings.log_dir)

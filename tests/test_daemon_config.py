@@ -140,3 +140,27 @@ def test_rt_priority_is_taken_when_permitted():
             "scheduler_name; print(take_rt_priority(5), scheduler_name())")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.stdout.split() == ["True", "fifo:5"], out.stderr
+
+
+def test_a_gcs_port_that_cannot_be_opened_exits_2_and_closes_the_vehicle_link(tmp_path, monkeypatch, capsys):
+    # the vehicle link, opened first, was left open when the GCS link failed to open
+    import socket
+
+    from ftc_service.transport import UdpTransport
+
+    opened = []
+    real_open = UdpTransport.open.__func__
+
+    async def recording_open(cls, endpoint, peer_timeout_s=10.0):
+        link = await real_open(cls, endpoint, peer_timeout_s)
+        opened.append(link)
+        return link
+
+    monkeypatch.setattr(UdpTransport, "open", classmethod(recording_open))
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as busy:
+        busy.bind(("127.0.0.1", 0))
+        port = busy.getsockname()[1]
+        assert main(["run", "--connect", "udpout:127.0.0.1:9", "--gcs", f"udpin:127.0.0.1:{port}",
+                     "--log-dir", str(tmp_path / "logs")]) == 2
+    assert "cannot open udpin:127.0.0.1" in capsys.readouterr().err
+    assert len(opened) == 1 and opened[0]._inbox._closed
