@@ -262,7 +262,7 @@ class FlightController:
             alpha_z = -cfg.yaw_damping_degraded * r
         h = self.jr * omega_r
         ixx, iyy, izz = self.ixx, self.iyy, self.izz
-        tau_x = ixx * alpha_x - (iyy - izz) * q * r + h * q
-        tau_y = iyy * alpha_y - (izz - ixx) * p * r - h * p
+        tau_x = ixx * alpha_x - (iyy - izz) * q * r - h * q
+        tau_y = iyy * alpha_y - (izz - ixx) * p * r + h * p
         tau_z = izz * alpha_z - (ixx - iyy) * p * q
         return thrust, tau_x, tau_y, tau_z

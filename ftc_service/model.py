@@ -45,9 +45,15 @@ class RotationalModel:
 
     Body rates obey (with Omega_r of (5))::
 
-        p' = c1 q r - c2 q Omega_r + c3 tau_phi
-        q' = c4 p r + c5 p Omega_r + c6 tau_theta
+        p' = c1 q r + c2 q Omega_r + c3 tau_phi
+        q' = c4 p r - c5 p Omega_r + c6 tau_theta
         r' = c7 p q                + c8 tau_psi
+
+    The Jr terms have the opposite sign to (2) as printed: with Omega_r of (5) and the yaw
+    signs of (6) (a rotor whose drag torque yaws the body positively turns
+    counter-clockwise seen from above, its angular momentum pointing up, -z in FRD), this
+    is the sign that conserves angular momentum, the one the plant integrates
+    (docs/sitl.md); a test compares this model with the plant's derivative.
 
     and :meth:`euler_accel` maps them to the second derivatives of the Euler angles
     exactly (eta'' = W' w + W w'), which the paper approximates by p', q', r' near hover.
@@ -68,8 +74,8 @@ class RotationalModel:
     def body_accel(self, p: float, q: float, r: float, tau_x: float, tau_y: float, tau_z: float,
                    omega_r: float) -> tuple[float, float, float]:
         """p', q', r' (rad/s^2) of equation (2) for body torques tau (N m)."""
-        return (self.c1 * q * r - self.c2 * q * omega_r + self.c3 * tau_x,
-                self.c4 * p * r + self.c5 * p * omega_r + self.c6 * tau_y,
+        return (self.c1 * q * r + self.c2 * q * omega_r + self.c3 * tau_x,
+                self.c4 * p * r - self.c5 * p * omega_r + self.c6 * tau_y,
                 self.c7 * p * q + self.c8 * tau_z)
 
     def euler_accel(self, phi: float, theta: float, dphi: float, dtheta: float, dpsi: float,
@@ -80,8 +86,8 @@ class RotationalModel:
         p = dphi - st * dpsi
         q = cp * dtheta + sp * ct * dpsi
         r = -sp * dtheta + cp * ct * dpsi
-        pd = self.c1 * q * r - self.c2 * q * omega_r + self.c3 * tau_x
-        qd = self.c4 * p * r + self.c5 * p * omega_r + self.c6 * tau_y
+        pd = self.c1 * q * r + self.c2 * q * omega_r + self.c3 * tau_x
+        qd = self.c4 * p * r - self.c5 * p * omega_r + self.c6 * tau_y
         rd = self.c7 * p * q + self.c8 * tau_z
         tt = st / ct
         # d/dt of the rows of W(phi, theta): eta' = W w

@@ -72,9 +72,25 @@ def test_body_accel_is_equation_2_with_the_paper_constants():
     jr = AF.rotor.inertia_kg_m2
     p, q, r, om = 0.3, -0.2, 1.1, 250.0
     got = m.body_accel(p, q, r, 0.01, -0.02, 0.003, om)
-    assert got[0] == pytest.approx((iyy - izz) / ixx * q * r - jr / ixx * q * om + 0.01 / ixx)
-    assert got[1] == pytest.approx((izz - ixx) / iyy * p * r + jr / iyy * p * om - 0.02 / iyy)
+    # the Jr terms with the momentum-conserving sign (opposite to eq. (2) as printed)
+    assert got[0] == pytest.approx((iyy - izz) / ixx * q * r + jr / ixx * q * om + 0.01 / ixx)
+    assert got[1] == pytest.approx((izz - ixx) / iyy * p * r - jr / iyy * p * om - 0.02 / iyy)
     assert got[2] == pytest.approx((ixx - iyy) / izz * p * q + 0.003 / izz)
+
+
+def test_body_accel_matches_the_plant_s_rigid_body():
+    """A second, independent implementation: the SITL's derivative (drag off, rotors steady)."""
+    from sitl.plant import Plant, PlantConfig
+
+    af = AF.model_copy(update={"body": AF.body.model_copy(update={"drag_angular_nm_s_rad": (0.0, 0.0, 0.0)})})
+    spin = np.array([mo.spin for mo in af.motors])
+    omega = np.where(spin > 0, 1.15, 0.9) * af.hover_speed_rad_s * np.linspace(0.95, 1.05, 8)
+    plant = Plant(af, PlantConfig(noise=False))
+    plant.set_command(af.thrust_coefficient * omega**2 / af.max_thrust_n)
+    plant.place([0.0, 0.0, -10.0], rates_rad_s=(0.4, -0.3, 0.7), omega_rad_s=omega)
+    tau = effectiveness_matrix(af) @ (af.thrust_coefficient * omega**2)
+    got = RotationalModel(af).body_accel(0.4, -0.3, 0.7, tau[1], tau[2], tau[3], float(spin @ omega))
+    assert np.allclose(got, plant.derivative()[10:13], rtol=1e-9, atol=1e-12)
 
 
 def test_actuator_model_holds_the_hover_wrench_and_follows_the_motor_lag_exactly():
