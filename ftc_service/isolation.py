@@ -31,6 +31,7 @@ propeller keeps its speed, so only the observer sees it.
 from __future__ import annotations
 
 import math
+import statistics
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Annotated, Any
@@ -109,7 +110,7 @@ class EscConfig(BaseModel):
         0.03, description="stuck if the measured speed departs from the modelled one by more than this fraction ...")
     stuck_abs_tolerance_rad_s: NonNeg = Field(8.0, description="... and by at least this much (rad/s), either way ...")
     stuck_samples: Annotated[int, Field(ge=2)] = Field(
-        3, description="... for this many consecutive ESC samples on the same side ...")
+        8, description="... for this many consecutive ESC samples on the same side ...")
     stuck_flat_rad_s: Pos = Field(
         6.0, description="... while those measured speeds stay within this band (rad/s; rpm noise is ~1 rad/s)")
 
@@ -278,7 +279,10 @@ class EscMonitor:
     the modelled one (``rel_tolerance``, ``abs_tolerance_rad_s``, ``samples``); ``stuck``
     when it departs from it by ``stuck_rel_tolerance`` / ``stuck_abs_tolerance_rad_s``
     on the same side for ``stuck_samples`` samples while the measured speeds of those
-    samples stay within ``stuck_flat_rad_s`` (the rotor ignores its command). A low
+    samples stay within ``stuck_flat_rad_s`` (the rotor ignores its command). The stuck
+    test uses each motor's deviation minus the median deviation of the healthy motors:
+    a shift common to all rotors is a timing mismatch between the modelled and the measured
+    speeds (a late command, a stalled loop in real time), not a rotor ignoring its command. A low
     deviation whose recent samples are flat waits for the stuck verdict instead of
     being called ``off``; an unpowered rotor slows down (a brake in ~10 ms, a freewheel
     ~11 rad/s per 10 ms at hover), so it is never flat. A rotor held below
@@ -310,6 +314,9 @@ class EscMonitor:
         out: list[tuple[int, str]] = []
         keep = 1.0 - cfg.rel_tolerance
         n_flat = cfg.stuck_samples
+        checked = [rpm[i] * RPM_TO_RAD_S - expected_rad_s[i] for i in range(N_MOTORS)
+                   if healthy[i] and expected_rad_s[i] >= self._min_speed]
+        common = statistics.median(checked) if len(checked) >= 3 else 0.0
         for i in range(N_MOTORS):
             w = rpm[i] * RPM_TO_RAD_S
             hist = self._hist[i]
@@ -321,7 +328,7 @@ class EscMonitor:
                 self._count[i] = 0
                 self._far[i] = 0
                 continue
-            dev = w - exp
+            dev = w - exp - common
             if abs(dev) > max(cfg.stuck_rel_tolerance * exp, cfg.stuck_abs_tolerance_rad_s):
                 side = 1 if dev > 0 else -1
                 self._far[i] = self._far[i] + side if self._far[i] * side > 0 else side

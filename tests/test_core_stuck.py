@@ -40,6 +40,27 @@ def test_a_flat_speed_away_from_the_model_is_stuck_in_either_direction():
         assert esc.stuck_speed_rad_s[3] == pytest.approx(measured[2])
 
 
+def test_all_rotors_lagging_their_model_together_is_not_stuck():
+    """A shift common to every rotor (commands applied late, a stalled loop in real time: seen
+    in an end-to-end run at the end of the climb) is a timing mismatch, not eight stuck rotors.
+    The model's speeds fall towards hover while the measured ones still hold, each rotor a
+    little differently; one really stuck rotor among them is still found."""
+    esc = EscMonitor(AF)
+    measured = np.full(8, 1.08 * W_HOVER) + np.linspace(-2.0, 2.0, 8)   # flat: the last command held
+    found = []
+    for k in range(30):
+        expected = np.full(8, W_HOVER * (1.08 - 0.004 * min(k, 10)))      # the model moves on
+        found += esc.update_kinds(rpm_of(measured), expected, HEALTHY)
+    assert found == []
+    esc = EscMonitor(AF)
+    for k in range(30):
+        expected = np.full(8, W_HOVER * (1.08 - 0.004 * min(k, 10)))
+        tracking = expected + np.linspace(-2.0, 2.0, 8)
+        tracking[4] = 1.08 * W_HOVER                                    # motor 5 ignores its command
+        found += esc.update_kinds(rpm_of(tracking), expected, HEALTHY)
+    assert found and set(found) == {(5, "stuck")}   # (the core marks it failed at the first one)
+
+
 def test_a_rotor_slowing_down_is_off_and_a_healthy_noisy_one_is_nothing():
     esc = EscMonitor(AF)
     expected = np.full(8, W_HOVER)
@@ -124,7 +145,7 @@ def test_stuck_rotor_whose_command_rises_is_stuck_not_off_and_the_set_descends(t
     model but flat, so "stuck"; {3, 4} has no law, so a controlled descent with 3's thrust known."""
     s = run_simulation(sc([(4.0, 3, "stuck"), (6.0, 4, "off")]), tmp_path, airframe=AF, table=TABLE)
     assert [(f["motor"], f["isolated_motor"], f["correct"]) for f in s["faults"]] == [(3, 3, True), (4, 4, True)]
-    assert s["faults"][0]["isolated_s"] < 6.1
+    assert s["faults"][0]["isolated_s"] < 6.15   # 8 ESC samples at 100 Hz after the command moves
     ev = events_of(tmp_path)
     assert [e.get("fault") for e in ev if e["kind"] == "fault_isolated"] == [None, "stuck"]
     assert any(e["kind"] == "emergency_mode" for e in ev)
