@@ -18,7 +18,7 @@ from pydantic import (BaseModel, ConfigDict, Field, ValidationError, ValidationI
                       model_validator)
 
 from mixers.errors import AirframeError
-from mixers.resources import read_named_toml, shipped_names
+from mixers.resources import format_validation_error, read_named_toml, shipped_names
 
 N_MOTORS = 8
 
@@ -179,29 +179,12 @@ def shipped_airframes() -> list[str]:
     return shipped_names("mixers", "airframes")
 
 
-def _format_validation_error(source: str, err: ValidationError) -> str:
-    lines = [f"invalid airframe {source}:"]
-    for e in err.errors():
-        loc = ".".join(str(x) for x in e["loc"]) or "(top level)"
-        msg = e["msg"]
-        if e["type"] == "extra_forbidden":
-            msg = "unknown key"
-        elif e["type"] == "value_error":
-            msg = msg.removeprefix("Value error, ")
-            # model-level checks name their field themselves: "motors: ..."
-            head, sep, rest = msg.partition(": ")
-            if not e["loc"] and sep and head.isidentifier():
-                loc, msg = head, rest
-        lines.append(f"  {loc}: {msg}")
-    return "\n".join(lines)
-
-
 def parse_airframe(data: dict, source: str = "<data>") -> Airframe:
     """Validate a decoded TOML document; raise :class:`AirframeError` naming the field."""
     try:
         return Airframe.model_validate(data)
     except ValidationError as err:
-        raise AirframeError(_format_validation_error(source, err)) from None
+        raise AirframeError(format_validation_error(f"airframe {source}", err)) from None
 
 
 def load_airframe(name_or_path: str | Path = "coax_octo_paper") -> Airframe:

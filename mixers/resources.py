@@ -11,6 +11,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from pydantic import ValidationError
+
 
 def shipped_names(package: str, folder: str) -> list[str]:
     """Names (file stems) of the ``*.toml`` files shipped in ``package/folder``."""
@@ -48,3 +50,24 @@ def read_named_toml(name_or_path: str | Path, package: str, folder: str, kind: s
         return tomllib.loads(raw.decode("utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
         raise error(f"{kind} {text!r} is not valid TOML: {err}") from None
+
+
+def format_validation_error(what: str, err: ValidationError) -> str:
+    """A pydantic error as lines ``field.path: problem`` under ``invalid <what>:``.
+
+    Unknown keys read "unknown key"; a model-level check that names its own field
+    ("motors: motor number(s) [8] missing") is reported under that field.
+    """
+    lines = [f"invalid {what}:"]
+    for e in err.errors():
+        loc = ".".join(str(x) for x in e["loc"]) or "(top level)"
+        msg = e["msg"]
+        if e["type"] == "extra_forbidden":
+            msg = "unknown key"
+        elif e["type"] == "value_error":
+            msg = msg.removeprefix("Value error, ")
+            head, sep, rest = msg.partition(": ")
+            if not e["loc"] and sep and head.isidentifier():
+                loc, msg = head, rest
+        lines.append(f"  {loc}: {msg}")
+    return "\n".join(lines)

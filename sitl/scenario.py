@@ -11,7 +11,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from mixers.resources import read_named_toml, shipped_names
+from mixers.resources import format_validation_error, read_named_toml, shipped_names
 from sitl.errors import ScenarioError
 from sitl.plant import PlantConfig
 
@@ -98,7 +98,7 @@ class Scenario(_Strict):
         try:
             return PlantConfig(**data)
         except ValidationError as err:
-            raise ScenarioError(_format("scenario " + self.name + " [sitl.plant]", err)) from None
+            raise ScenarioError(format_validation_error(f"scenario {self.name} [sitl.plant]", err)) from None
 
     def load_airframe(self):
         """The scenario's airframe (:class:`mixers.airframe.Airframe`)."""
@@ -112,21 +112,12 @@ def shipped_scenarios() -> list[str]:
     return shipped_names("sitl", "scenarios")
 
 
-def _format(source: str, err: ValidationError) -> str:
-    lines = [f"invalid {source}:"]
-    for e in err.errors():
-        loc = ".".join(str(x) for x in e["loc"]) or "(top level)"
-        msg = "unknown key" if e["type"] == "extra_forbidden" else e["msg"]
-        lines.append(f"  {loc}: {msg}")
-    return "\n".join(lines)
-
-
 def parse_scenario(data: dict, source: str = "<data>") -> Scenario:
     """Validate a decoded TOML document; raise :class:`ScenarioError` naming the field."""
     try:
         scenario = Scenario.model_validate(data)
     except ValidationError as err:
-        raise ScenarioError(_format(f"scenario {source}", err)) from None
+        raise ScenarioError(format_validation_error(f"scenario {source}", err)) from None
     scenario.plant_config()  # [sitl.plant] keys are checked now, not at run time
     return scenario
 
