@@ -62,6 +62,14 @@ MODE_LAG, MODE_STUCK, MODE_FREEWHEEL = 0.0, 1.0, 2.0
 EV_NONE, EV_TOUCHDOWN = 0, 1
 
 
+@njit(cache=True, inline="always")
+def rotation_entries(qw, qx, qy, qz):  # pragma: no cover - compiled
+    """Body->world rotation matrix of a unit quaternion, row by row (9 floats)."""
+    return (1.0 - 2.0 * (qy * qy + qz * qz), 2.0 * (qx * qy - qw * qz), 2.0 * (qx * qz + qw * qy),
+            2.0 * (qx * qy + qw * qz), 1.0 - 2.0 * (qx * qx + qz * qz), 2.0 * (qy * qz - qw * qx),
+            2.0 * (qx * qz - qw * qy), 2.0 * (qy * qz + qw * qx), 1.0 - 2.0 * (qx * qx + qy * qy))
+
+
 @njit(cache=True)
 def derivative(x, mot, geo, prm, wind, grounded, out):  # pragma: no cover - compiled
     """Write dx/dt into ``out`` (21,). ``grounded`` freezes the body (only motors move)."""
@@ -113,15 +121,7 @@ def derivative(x, mot, geo, prm, wind, grounded, out):  # pragma: no cover - com
     qx = x[7]
     qy = x[8]
     qz = x[9]
-    r00 = 1.0 - 2.0 * (qy * qy + qz * qz)
-    r01 = 2.0 * (qx * qy - qw * qz)
-    r02 = 2.0 * (qx * qz + qw * qy)
-    r10 = 2.0 * (qx * qy + qw * qz)
-    r11 = 1.0 - 2.0 * (qx * qx + qz * qz)
-    r12 = 2.0 * (qy * qz - qw * qx)
-    r20 = 2.0 * (qx * qz - qw * qy)
-    r21 = 2.0 * (qy * qz + qw * qx)
-    r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = rotation_entries(qw, qx, qy, qz)
     vx = x[3] - wind[0]
     vy = x[4] - wind[1]
     vz = x[5] - wind[2]
@@ -294,9 +294,4 @@ def euler_to_quat(roll: float, pitch: float, yaw: float) -> np.ndarray:
 
 def rotation_matrix(q) -> np.ndarray:
     """Body->world rotation matrix of the quaternion (w, x, y, z)."""
-    w, x, y, z = q
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
+    return np.array(rotation_entries.py_func(*(float(v) for v in q))).reshape(3, 3)

@@ -13,7 +13,7 @@ import math
 
 from numba import njit
 
-from sitl.physics import derivative
+from sitl.physics import derivative, rotation_entries
 
 N_NOISE = 32
 N_READINGS = 37
@@ -55,15 +55,7 @@ def sensor_readings(x, mot, geo, prm, wind, grounded, noise, levels, d, out):  #
     ay = d[4]
     az = d[5] - prm[1]
     # specific force in the body frame: R^T (a - g)
-    r00 = 1.0 - 2.0 * (qy * qy + qz * qz)
-    r01 = 2.0 * (qx * qy - qw * qz)
-    r02 = 2.0 * (qx * qz + qw * qy)
-    r10 = 2.0 * (qx * qy + qw * qz)
-    r11 = 1.0 - 2.0 * (qx * qx + qz * qz)
-    r12 = 2.0 * (qy * qz - qw * qx)
-    r20 = 2.0 * (qx * qz - qw * qy)
-    r21 = 2.0 * (qy * qz + qw * qx)
-    r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = rotation_entries(qw, qx, qy, qz)
     out[12] = r00 * ax + r10 * ay + r20 * az + levels[4] * noise[12]
     out[13] = r01 * ax + r11 * ay + r21 * az + levels[4] * noise[13]
     out[14] = r02 * ax + r12 * ay + r22 * az + levels[4] * noise[14]
