@@ -62,10 +62,12 @@ def assert_commands(c, failed):
 def test_table_and_qp_meet_attainable_wrenches(data, failed, spread):
     v = attainable_wrench(data, failed, spread)
     p = AllocationProblem.of(AF, failed)
-    for kind in ("table", "qp", "best_effort"):
+    # best_effort's prioritised stages hold each result within a band that daqp may have
+    # to widen 1000-fold (mixers/qp.py: 1e3 x 1e-9 x the largest bound, ~5e-6 N)
+    for kind, tol in (("table", 1e-6), ("qp", 1e-6), ("best_effort", 1e-5)):
         c = alloc(kind, failed).allocate(v)
         assert_commands(c, failed)
-        assert scaled_error(p, c, v).max() < 1e-6, (kind, v)
+        assert scaled_error(p, c, v).max() < tol, (kind, v)
 
 
 def _hover_strictly_inside(failed) -> bool:
