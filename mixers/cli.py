@@ -38,8 +38,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     common(b, table=False)
     b.add_argument("--out", metavar="FILE", default=None,
                    help="output file (default ./<airframe name>.json; '-' for stdout)")
-    b.add_argument("--max-failed", type=int, default=4, metavar="N",
-                   help="largest number of failed motors, 0-7 (default 4: 163 sets; 7: 255)")
+    b.add_argument("--max-failed", type=int, default=7, metavar="N",
+                   help="largest number of failed motors, 0-7 (default 7: all 255 sets, as shipped; 4: 163)")
     b.set_defaults(func=_cmd_build)
 
     s = sub.add_parser("show", help="one fault set: status, hover thrusts, authority",

@@ -58,6 +58,8 @@ THRUST_TOL = 1e-9
 #: ACAI threshold for "interior", relative to the nominal hover thrust.
 ACAI_TOL = 1e-6
 _SIG_DIGITS = 12
+#: Every fault set the supervisor can reach with one motor left: 0..7 failed motors, 255 sets.
+FULL_MAX_FAILED = N_MOTORS - 1
 
 
 @dataclass(frozen=True)
@@ -337,8 +339,9 @@ def _entry_from_dict(d: dict) -> TableEntry:
                       float(d["acai_3dof"]), law)
 
 
-def build_table(airframe: Airframe, max_failed: int = 4) -> MixerTable:
-    """Build the table of every fault set of 0..``max_failed`` motors (163 sets for 4)."""
+def build_table(airframe: Airframe, max_failed: int = FULL_MAX_FAILED) -> MixerTable:
+    """Build the table of every fault set of 0..``max_failed`` motors (255 sets for the
+    default 7, the shipped tables; 163 for 4)."""
     entries = [build_entry(airframe, fs) for fs in all_fault_sets(max_failed)]
     meta = {
         "format": FORMAT,
@@ -420,7 +423,7 @@ def _default_table(airframe: Airframe) -> MixerTable:
 def default_table(airframe: Airframe) -> MixerTable:
     """The shipped table of ``airframe`` (hash checked), or one built in memory.
 
-    A table is built (about a second) when none is shipped for this airframe name or
+    A table is built (about a second, and with scipy and clarabel) when none is shipped for this airframe name or
     the shipped one was built for different parameters. Results are cached.
     """
     return _default_table(airframe)

@@ -55,14 +55,14 @@ def test_invalid_motor_lists_exit_2(capsys, motors):
 def test_list_json_and_status_filter(capsys):
     code, out, _ = run(capsys, "mixers", "list", "--json")
     docs = json.loads(out)
-    assert code == 0 and len(docs) == 163
+    assert code == 0 and len(docs) == 255
     assert all(set(d) == {"failed", "status", "hover_thrust_ratio", "acai"} for d in docs)
     code, out, _ = run(capsys, "mixers", "list", "--status", "controllable")
     lines = out.strip().splitlines()
     assert len(lines) == 35 + 1
     assert all(" controllable " in line for line in lines[:-1])
-    assert lines[-1] == ("163 fault sets: controllable 35, yaw_sacrificed 46, "
-                         "equilibrium_only 14, uncontrollable 68")
+    assert lines[-1] == ("255 fault sets: controllable 35, yaw_sacrificed 46, "
+                         "equilibrium_only 14, uncontrollable 160")
     with pytest.raises(SystemExit) as exc:
         main(["mixers", "list", "--status", "flying"])
     assert exc.value.code == 2
@@ -73,7 +73,7 @@ def test_build_writes_the_shipped_bytes(tmp_path, capsys):
     code, out, _ = run(capsys, "mixers", "build", "--out", str(out_file), "--json")
     assert code == 0
     doc = json.loads(out)
-    assert doc["fault_sets"] == 163 and doc["counts"]["controllable"] == 35
+    assert doc["fault_sets"] == 255 and doc["counts"]["controllable"] == 35
     assert out_file.read_text() == shipped_table_text("coax_octo_paper")
     # the built file is then usable with --table, and refused for another airframe
     code, out, _ = run(capsys, "mixers", "show", "6", "--table", str(out_file), "--json")
@@ -100,8 +100,12 @@ def test_build_from_an_airframe_file_and_errors(tmp_path, capsys):
     assert code == 2 and "cannot read mixer table" in err
 
 
-def test_show_beyond_the_table_is_computed(capsys):
+def test_show_beyond_the_table_is_computed(capsys, tmp_path):
     code, out, _ = run(capsys, "mixers", "show", "1,2,3,4,5")
+    assert code == 0 and "computed now" not in out and "uncontrollable" in out
+    small = tmp_path / "small.json"
+    assert run(capsys, "mixers", "build", "--max-failed", "2", "--out", str(small))[0] == 0
+    code, out, _ = run(capsys, "mixers", "show", "1,2,3,4,5", "--table", str(small))
     assert code == 0 and "not in the table, computed now" in out and "uncontrollable" in out
 
 
@@ -117,7 +121,7 @@ def test_bench_allocation_prints_json(capsys):
     for name in ("table", "qp[daqp]", "qp[quadprog]", "qp[clarabel]"):
         assert doc["allocators"][name]["4"]["max_wrench_error_n"] < 1e-6
     assert set(doc["qp_table_ratio"]) == {"0", "1", "2", "3", "4", "all"}
-    assert doc["table_build_s"] > 0 and doc["table_fault_sets"] == 163
+    assert doc["table_build_s"] > 0 and doc["table_fault_sets"] == 255
     code, _, _ = run(capsys, "bench", "allocation", "--calls", "1")
     assert code == 2
 

@@ -102,7 +102,7 @@ def _by_status(table, status, size=None):
 
 def test_status_counts_of_the_paper_airframe(table):
     faulty = [e for e in table if e.failed]
-    assert len(faulty) == 162 and len(table) == 163
+    assert len(faulty) == 254 and len(table) == 255
     ctrl = {frozenset(e.failed) for e in faulty if e.status == "controllable"}
     assert len(ctrl) == 34
     assert [len(_by_status(table, "controllable", k)) for k in (1, 2, 3, 4)] == [8, 16, 8, 2]
@@ -114,9 +114,9 @@ def test_status_counts_of_the_paper_airframe(table):
                  if e.status in ("controllable", "yaw_sacrificed")}
     assert len(three_dof) == 80
     assert table.entry(()).status == "controllable"
-    assert sum(table.counts().values()) == 163
+    assert sum(table.counts().values()) == 255
     assert table.counts() == {"controllable": 35, "yaw_sacrificed": 46,
-                              "equilibrium_only": 14, "uncontrollable": 68}
+                              "equilibrium_only": 14, "uncontrollable": 160}
 
 
 def test_three_dof_sets_are_those_with_a_rotor_on_every_arm(table):
@@ -269,7 +269,7 @@ def test_table_metadata(table):
     assert meta["airframe"] == {"name": "coax_octo_paper", "content_hash": PAPER.content_hash}
     assert meta["bounds"]["max_thrust_n"] == pytest.approx(PAPER.max_thrust_n)
     assert meta["bounds"]["min_thrust_n"] == 0.0
-    assert meta["max_failed"] == 4 and "clarabel" in meta["solver"]["hover"]
+    assert meta["max_failed"] == 7 and "clarabel" in meta["solver"]["hover"]
     assert set(meta["tolerances"]) == {"thrust_rel", "acai_rel"}
     assert meta["package_version"] == "0.1.0"
 
@@ -334,11 +334,12 @@ def test_entry_lookup(table):
     assert table.entry([6, 2]) is table.entry((2, 6))
     with pytest.raises(FaultSetError):
         table.entry([9])
+    assert len(table) == 255 and table.entry([1, 2, 3, 4, 5]).status == "uncontrollable"
+    assert table.entry([1, 2, 3, 4, 5, 6, 7]).status == "uncontrollable"
+    assert set(table.counts()) == set(STATUSES)
+    small = build_table(PAPER, max_failed=1)
     with pytest.raises(TableError, match="max-failed 7"):
-        table.entry([1, 2, 3, 4, 5])
-    big = build_table(PAPER, max_failed=7)
-    assert len(big) == 255 and big.entry([1, 2, 3, 4, 5]).status == "uncontrollable"
-    assert set(big.counts()) == set(STATUSES)
+        small.entry([1, 2])
 
 
 def test_default_table_is_the_shipped_one_and_checks_the_hash(tmp_path):
@@ -360,5 +361,9 @@ def test_build_entry_for_five_failures_is_uncontrollable():
         assert build_entry(PAPER, fs).status == "uncontrollable"
 
 
-def test_every_fault_set_is_in_the_table(table):
-    assert {frozenset(e.failed) for e in table} == set(all_fault_sets(4))
+@pytest.mark.parametrize("airframe", [PAPER, INTERFERENCE], ids=lambda a: a.name)
+def test_the_shipped_table_holds_every_fault_set(airframe):
+    # every set the supervisor can switch to, so the daemon never solves one in flight
+    shipped = parse_table(shipped_table_text(airframe.name), airframe=airframe)
+    assert len(shipped) == 255 and shipped.metadata["max_failed"] == 7
+    assert {frozenset(e.failed) for e in shipped} == set(all_fault_sets(7))
