@@ -27,7 +27,8 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from mixers.airframe import N_MOTORS, Airframe
-from mixers.allocators import Allocator, make_allocator
+from mixers.allocators import Allocator
+from mixers.bank import LawBank, law_bank
 from mixers.effectiveness import effectiveness_matrix, hover_wrench
 from mixers.table import MixerTable, default_table
 from ftc_service.controller import ControllerConfig, FlightController, FlightPlan
@@ -86,13 +87,20 @@ class FlightCore:
         :class:`CoreConfig`; defaults if ``None``.
     plan
         :class:`FlightPlan` (take-off, altitude, landing); defaults if ``None``.
+    laws
+        The prebuilt allocators of every fault set (:class:`mixers.bank.LawBank`);
+        default: :func:`mixers.bank.law_bank` of ``table`` and ``config.allocator``,
+        built once per process. Every switch takes its allocator from here, so a
+        reconfiguration builds, solves and imports nothing.
     """
 
     def __init__(self, airframe: Airframe, table: MixerTable | None = None,
-                 config: CoreConfig | None = None, plan: FlightPlan | None = None) -> None:
+                 config: CoreConfig | None = None, plan: FlightPlan | None = None,
+                 laws: LawBank | None = None) -> None:
         self.airframe = airframe
         self.table = table if table is not None else default_table(airframe)
         self.config = cfg = config or CoreConfig()
+        self.laws = laws if laws is not None else law_bank(airframe, self.table, cfg.allocator)
         self.plan = plan or FlightPlan()
         self.model = RotationalModel(airframe)
         self.actuators = ActuatorModel(airframe, reaction_torque=cfg.observer.rotor_reaction_torque)
@@ -103,7 +111,7 @@ class FlightCore:
         esc = EscMonitor(airframe, cfg.esc) if cfg.use_esc else None
         self.supervisor = Supervisor(airframe, self.table, ObserverIsolator(airframe, iso), esc)
         self.controller = FlightController(airframe, cfg.controller, self.plan)
-        self.allocator: Allocator = make_allocator(cfg.allocator, airframe, (), table=self.table)
+        self.allocator: Allocator = self.laws.primary(())
         self.control_mode = "full"
         self.mode = "ground"
         self._att: AttitudeSample | None = None
@@ -138,6 +146,15 @@ class FlightCore:
     def failed(self) -> tuple[int, ...]:
         """Known failed motors (1-based, sorted)."""
         return self.supervisor.failed
+
+    def fallback_controls(self) -> np.ndarray:
+        """Best-effort hover commands (8,) for the current failed set, prebuilt at start.
+
+        The safe output when a step cannot be computed: thrust first, then roll and
+        pitch, then yaw, for the hover wrench (``LawBank.hover_commands``). A lookup,
+        no solve; read-only. Stuck rotors are treated as failed (commanded 0).
+        """
+        return self.laws.hover_commands(self.failed)
 
     def resume(self, t_s: float) -> None:
         """Telemetry stopped and came back; call after the new ATTITUDE sample, before ``step``.
@@ -306,8 +323,7 @@ class FlightCore:
 
     def _reconfigure(self, t_s: float, recon: Reconfiguration, events: list[Event]) -> None:
         """Switch mixer, observer model and control mode to ``recon`` (bumpless)."""
-        kind = self.config.allocator if recon.control_mode != "emergency" else "best_effort"
-        self.allocator = make_allocator(kind, self.airframe, recon.failed, table=self.table)
+        self.allocator = self.laws.allocator(recon.failed, emergency=recon.control_mode == "emergency")
         act = self.actuators
         if recon.stuck:
             act.set_failed(recon.failed, recon.stuck)
@@ -315,7 +331,7 @@ class FlightCore:
             if recon.control_mode != "emergency" and not self._hover_feasible_around_stuck():
                 # the others cannot balance the stuck thrust at hover: descend as well as possible
                 recon = Reconfiguration(recon.failed, recon.status, "emergency", recon.stuck)
-                self.allocator = make_allocator("best_effort", self.airframe, recon.failed, table=self.table)
+                self.allocator = self.laws.best_effort(recon.failed)
                 events.append(Event(t_s, "emergency_mode", failed=recon.failed,
                                     extra={"status": recon.status, "reason": "stuck rotor thrust cannot be balanced",
                                            "stuck": sorted(recon.stuck)}))

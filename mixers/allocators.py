@@ -60,12 +60,13 @@ class Allocator(ABC):
 
     kind: str
 
-    def __init__(self, airframe: Airframe, entry: TableEntry) -> None:
+    def __init__(self, airframe: Airframe, entry: TableEntry,
+                 problem: AllocationProblem | None = None) -> None:
         self.airframe = airframe
         self.entry = entry
         self.failed = entry.failed
         self.status = entry.status
-        self.problem = AllocationProblem.of(airframe, entry.failed)
+        self.problem = problem if problem is not None else AllocationProblem.of(airframe, entry.failed)
         self._t_max = airframe.max_thrust_n
 
     @abstractmethod
@@ -92,11 +93,12 @@ class QPAllocator(Allocator):
 
     kind = "qp"
 
-    def __init__(self, airframe: Airframe, entry: TableEntry, solver: str | None = None) -> None:
-        super().__init__(airframe, entry)
+    def __init__(self, airframe: Airframe, entry: TableEntry, solver: str | None = None, *,
+                 problem: AllocationProblem | None = None, qp: QPSolver | None = None) -> None:
+        super().__init__(airframe, entry, problem)
         p = self.problem
         self.solver = solver or DEFAULT_SOLVER
-        self._qp = QPSolver(p.B, p.lo, p.hi, p.scale, self.solver)
+        self._qp = qp if qp is not None else QPSolver(p.B, p.lo, p.hi, p.scale, self.solver)
 
     def allocate(self, wrench: np.ndarray) -> np.ndarray:
         u = self._qp.min_energy(wrench)
@@ -110,10 +112,11 @@ class BestEffortAllocator(Allocator):
 
     kind = "best_effort"
 
-    def __init__(self, airframe: Airframe, entry: TableEntry) -> None:
-        super().__init__(airframe, entry)
+    def __init__(self, airframe: Airframe, entry: TableEntry, *,
+                 problem: AllocationProblem | None = None, qp: QPSolver | None = None) -> None:
+        super().__init__(airframe, entry, problem)
         p = self.problem
-        self._qp = QPSolver(p.B, p.lo, p.hi, p.scale, "daqp")
+        self._qp = qp if qp is not None else QPSolver(p.B, p.lo, p.hi, p.scale, "daqp", prioritised_only=True)
 
     def allocate(self, wrench: np.ndarray) -> np.ndarray:
         return self._normalise(self._qp.prioritised(wrench))
@@ -124,16 +127,17 @@ class TableAllocator(Allocator):
 
     kind = "table"
 
-    def __init__(self, airframe: Airframe, entry: TableEntry, solver: str | None = None) -> None:
+    def __init__(self, airframe: Airframe, entry: TableEntry, solver: str | None = None, *,
+                 problem: AllocationProblem | None = None, qp: QPSolver | None = None) -> None:
         if entry.law is None:
             raise AllocationError(
                 f"no mixer law for failed motors {list(entry.failed)} (status {entry.status}): "
                 "hover is not controllable; use the 'best_effort' allocator to descend"
             )
-        super().__init__(airframe, entry)
+        super().__init__(airframe, entry, problem)
         p = self.problem
         law = entry.law
-        self._qp = QPSolver(p.B, p.lo, p.hi, p.scale, solver or DEFAULT_SOLVER)
+        self._qp = qp if qp is not None else QPSolver(p.B, p.lo, p.hi, p.scale, solver or DEFAULT_SOLVER)
         t = self._t_max
         ncols = law.M.shape[1]
         # c = (u0 - M v0 + M v) / T_max, folded into one offset and one matrix

@@ -20,8 +20,8 @@ per-call conversion); ``"clarabel"`` and ``"qpsolvers:<name>"`` go through
 from __future__ import annotations
 
 import warnings
-from ctypes import c_int
 
+import daqp
 import numpy as np
 
 from mixers.errors import AllocationError
@@ -128,10 +128,13 @@ class QPSolver:
     scale : (4,) wrench units per newton of rotor thrust (thrust 1, roll/pitch L, yaw
         Kt/(Kf S)); the prioritised fallback measures wrench errors in ``v / scale``.
     solver : one of :data:`SOLVERS`.
+    prioritised_only : skip the daqp workspace of :meth:`min_energy` (about 0.1 ms to set
+        up), for a solver that only serves :meth:`prioritised`; ``min_energy`` then
+        raises AllocationError.
     """
 
     def __init__(self, B: np.ndarray, lo: np.ndarray, hi: np.ndarray, scale: np.ndarray,
-                 solver: str = DEFAULT_SOLVER) -> None:
+                 solver: str = DEFAULT_SOLVER, prioritised_only: bool = False) -> None:
         if solver not in SOLVERS:
             raise AllocationError(f"unknown QP solver {solver!r}; choose one of {', '.join(SOLVERS)}")
         self.solver = solver
@@ -149,7 +152,7 @@ class QPSolver:
         self._H = np.eye(n)
         self._f = np.zeros(n)
         # daqp: simple bounds first, then the equality rows
-        self._sense4 = np.zeros(n + 4, dtype=c_int)
+        self._sense4 = np.zeros(n + 4, dtype=np.intc)
         self._sense4[n:] = _DAQP_EQ
         self._bu = np.empty(n + 4)
         self._bl = np.empty(n + 4)
@@ -158,9 +161,8 @@ class QPSolver:
         self._bu[n:] = self._bl[n:] = 0.0
         self._all_healthy = n == self._n_motors
         self._has_fixed_thrust = bool(np.any(self._fixed_thrust != 0.0))
-        if solver == "daqp" and n > 0:
-            import daqp
-
+        self._prioritised_only = prioritised_only
+        if solver == "daqp" and n > 0 and not prioritised_only:
             self._daqp = daqp.Model()  # workspace reused by every call
             self._daqp.setup(self._H, self._f, self._B, self._bu, self._bl, self._sense4)
         # quadprog: C' x >= b with the equalities first
@@ -178,6 +180,8 @@ class QPSolver:
         """min 1/2 T'T s.t. B T = v, bounds; the (8,) thrusts, or ``None`` if infeasible."""
         if self._n == 0:
             return None
+        if self._prioritised_only:
+            raise AllocationError("this QPSolver was built for the prioritised fallback only")
         w = v - self._fixed_thrust if self._has_fixed_thrust else v
         if self.solver == "daqp":
             bu, bl = self._bu, self._bl
@@ -243,12 +247,10 @@ class QPSolver:
     def _stage(self, H: np.ndarray, f: np.ndarray, A: np.ndarray, a: np.ndarray,
                singular: bool) -> np.ndarray:
         """min 1/2 x'Hx + f'x s.t. |A x - a| <= band, bounds (daqp)."""
-        import daqp
-
         n = self._n
         bu = np.concatenate([self._hi, a + self._band])
         bl = np.concatenate([self._lo, a - self._band])
-        sense = np.zeros(n + A.shape[0], dtype=c_int)
+        sense = np.zeros(n + A.shape[0], dtype=np.intc)
         for widen in (0.0, 1e3, 1e6):  # the band may be tighter than daqp's tolerance
             bu[n:] = a + self._band * (1.0 + widen)
             bl[n:] = a - self._band * (1.0 + widen)
