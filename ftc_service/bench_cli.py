@@ -1,4 +1,4 @@
-"""``ftc bench allocation|plant|loop|reconfigure``: benchmark figures as one JSON document on stdout.
+"""``ftc bench allocation|plant|loop|reconfigure|restart``: benchmark figures as one JSON document on stdout.
 
 Each benchmark lives beside the code it measures and registers its own sub-parser
 (``register(bench_subparsers)``), returning a handler that prints the JSON document.
@@ -14,6 +14,7 @@ BENCH_MODULES = (
     "sitl.bench",                      # ftc bench plant
     "ftc_service.harness.bench_loop",  # ftc bench loop
     "ftc_service.bench_reconfigure",   # ftc bench reconfigure
+    "ftc_service.harness.bench_restart",  # ftc bench restart
 )
 
 

@@ -6,6 +6,10 @@ exposes ``register(subparsers)``, which adds its parser and sets ``func`` to a
 handler ``func(args) -> int`` (the exit code). Handlers import their heavy modules
 lazily so that ``ftc --help`` stays fast.
 
+Dispatch is lazy too: when the first argument names a command, only that command's
+module is imported, so ``ftc run`` (whose start-up is part of a restart in flight)
+never imports the SITL, the harness or the benchmarks.
+
 Exit codes: 0 success, 1 the job ran and failed, 2 bad usage or input.
 """
 
@@ -16,32 +20,37 @@ import importlib
 import sys
 from collections.abc import Sequence
 
-# command modules, in the order they appear in ``ftc --help``
-COMMAND_MODULES = (
-    "mixers.cli",                     # ftc mixers build|show|list
-    "sitl.cli",                       # ftc sitl
-    "sitl.inject",                    # ftc inject
-    "ftc_service.daemon_cli",         # ftc run
-    "ftc_service.harness.simulate",   # ftc simulate
-    "ftc_service.harness.demo",       # ftc demo
-    "ftc_service.bench_cli",          # ftc bench allocation|plant|loop
-)
+# command name -> the module that registers it, in the order of ``ftc --help``
+COMMANDS = {
+    "mixers": "mixers.cli",                       # ftc mixers build|show|list
+    "sitl": "sitl.cli",                           # ftc sitl
+    "inject": "sitl.inject",                      # ftc inject
+    "run": "ftc_service.daemon_cli",              # ftc run
+    "simulate": "ftc_service.harness.simulate",   # ftc simulate
+    "demo": "ftc_service.harness.demo",           # ftc demo
+    "bench": "ftc_service.bench_cli",             # ftc bench allocation|plant|loop|reconfigure|restart
+}
+COMMAND_MODULES = tuple(COMMANDS.values())
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
+    """The ``ftc`` parser; with ``argv`` whose first item is a command, only that command's."""
+    first = argv[0] if argv else None
+    modules = [COMMANDS[first]] if first in COMMANDS else COMMAND_MODULES
     parser = argparse.ArgumentParser(
         prog="ftc",
         description="octo-ftc: fault-tolerant control for coaxial octorotors "
         "(Saied et al., IROS 2015).",
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for name in COMMAND_MODULES:
+    for name in modules:
         importlib.import_module(name).register(sub)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser(argv)
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)

@@ -19,6 +19,11 @@ Around the loop:
 - ATTITUDE silent for ``telemetry_timeout_s`` of wall time: ``telemetry_lost`` is
   reported and no commands are sent (flying blind is worse than the vehicle's own
   failsafe); the loop resumes with ``telemetry_restored`` when telemetry returns;
+- under systemd (``Type=notify``, :mod:`ftc_service.sdnotify`): ``READY=1`` when the
+  run starts (core built, links open), ``WATCHDOG=1`` from the control period (rate
+  limited to a quarter of ``WatchdogSec``; while no control period runs, because the
+  vehicle is silent, from a task of the same event loop, so a blocked loop stops both),
+  ``STOPPING=1`` at shutdown;
 - packets from other systems, malformed datagrams and telemetry with a NaN or infinite
   value (it would poison the observer and the controller for good) are counted and
   dropped; so is an ATTITUDE not newer than the last one (a repeat or a late one),
@@ -49,6 +54,7 @@ from ftc_service.clock import SystemClock, VehicleClock, WallClock
 from ftc_service.errors import TransportClosed
 from ftc_service.events import Event, EventLog
 from ftc_service.gcs import GcsLink
+from ftc_service.sdnotify import SdNotifier
 from ftc_service.telemetry import AttitudeSample, EscSample, PositionSample
 from ftc_service.tlog import TlogWriter
 from ftc_service.transport import Transport
@@ -179,11 +185,14 @@ class Daemon:
         Where ``events.jsonl`` and ``flight.tlog`` go; None writes no files.
     log:
         Where progress lines go (stderr by default).
+    notifier:
+        The systemd notify sender (``SdNotifier.from_env()`` in ``ftc run``); none by default.
     """
 
     def __init__(self, core: Core, vehicle: Transport, options: DaemonOptions | None = None, *,
                  gcs: Transport | None = None, clock: WallClock | None = None,
-                 log_dir: Path | None = None, log: Callable[[str], None] | None = None) -> None:
+                 log_dir: Path | None = None, log: Callable[[str], None] | None = None,
+                 notifier: SdNotifier | None = None) -> None:
         self.core = core
         self.vehicle = vehicle
         self.options = opts = options or DaemonOptions()
@@ -192,6 +201,7 @@ class Daemon:
                                      opts.vehicle_system_id, opts.vehicle_component_id)
         self.vehicle_clock = VehicleClock()
         self.stats = DaemonStats()
+        self.notifier = notifier or SdNotifier(None)
         self.exit_code = 0
         self.stop_reason: str | None = None
         self.mode: str | None = None
@@ -229,8 +239,11 @@ class Daemon:
                  asyncio.create_task(self._watchdog_loop(), name="watchdog")]
         if self.gcs is not None:
             tasks.append(asyncio.create_task(self.gcs.run(), name="gcs"))
+        if self.notifier.watchdog_enabled:
+            tasks.append(asyncio.create_task(self._idle_ping_loop(), name="sd-watchdog"))
         for task in tasks:
             task.add_done_callback(self._task_done)
+        self.notifier.ready("commanding the vehicle on each ATTITUDE")
         try:
             await self._stop.wait()
         finally:
@@ -339,6 +352,7 @@ class Daemon:
         out = core.step(t_s)
         packet = self.encoder.actuator_controls(t_s, out.controls)
         self.vehicle.send_nowait(packet)
+        self.notifier.watchdog(now_wall)
         rx_ns = getattr(msg, "_ftc_rx_ns", 0)
         if rx_ns:
             self.stats.latency_ns.append(time.perf_counter_ns() - rx_ns)
@@ -417,6 +431,18 @@ class Daemon:
                 self.flush_tlog()
             await self.clock.sleep(self.options.heartbeat_period_s)
 
+    async def _idle_ping_loop(self) -> None:
+        """systemd watchdog pings while no control period runs (vehicle silent or not yet
+        heard): the control period pings otherwise. A task of the same event loop, so a
+        loop that blocks stops these pings too."""
+        interval = self.notifier.watchdog_s / 4.0
+        while True:
+            await self.clock.sleep(interval)
+            now = self.clock.monotonic()
+            last = self._last_attitude_wall
+            if last is None or now - last > interval:
+                self.notifier.watchdog(now)
+
     # ------------------------------------------------------ telemetry watchdog
     async def _watchdog_loop(self) -> None:
         timeout = self.options.telemetry_timeout_s
@@ -452,6 +478,7 @@ class Daemon:
     # --------------------------------------------------------------- shutdown
     def _shutdown(self) -> None:
         reason = self.stop_reason or "stopped"
+        self.notifier.stopping(reason)
         try:
             if self.mode in GROUND_MODES and not self.telemetry_lost:
                 packet = self.encoder.actuator_controls(self._vehicle_time(), np.zeros(8))
@@ -478,6 +505,7 @@ class Daemon:
                     except OSError as err:
                         self.exit_code = 1
                         self._log(f"could not close a log or link: {err}")
+        self.notifier.close()
         self._log(f"stopped ({reason}): {stats}")
 
     def summary(self) -> dict[str, Any]:

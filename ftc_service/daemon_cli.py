@@ -48,6 +48,7 @@ async def serve(settings) -> int:
 
     from ftc_service.daemon import Daemon, DaemonOptions
     from ftc_service.errors import ConfigError
+    from ftc_service.sdnotify import SdNotifier
     from ftc_service.transport import UdpTransport
 
     core = build_core(settings)
@@ -59,7 +60,7 @@ async def serve(settings) -> int:
         raise
     try:
         daemon = Daemon(core, vehicle, DaemonOptions.from_settings(settings), gcs=gcs,
-                        log_dir=settings.log_dir)
+                        log_dir=settings.log_dir, notifier=SdNotifier.from_env())
     except OSError as err:
         vehicle.close()
         if gcs is not None:

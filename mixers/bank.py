@@ -12,9 +12,10 @@ every allocator the supervisor can switch to:
   balanced), together with its best-effort hover commands.
 
 Each set's primary and best-effort allocators share one :class:`mixers.qp.QPSolver`
-(the same daqp workspace). After building, every allocator is called once at hover and
-once with a saturating request, so each code path (numpy's kernels, daqp's first solve)
-has run before the first control period.
+(the same daqp workspace). After building, every allocator is called once at hover
+(which gives the best-effort hover commands) and every primary one also with a
+saturating request (its first exact solve), so each code path (numpy's kernels, daqp's
+first solve) has run before the first control period.
 
 The table must hold every set of 0-7 failed motors (the shipped tables do); a set it
 lacks is solved here, at start, with a warning. All eight motors failed is not a table
@@ -121,7 +122,7 @@ class LawBank:
             commands = alloc.allocate(hover)
             commands.setflags(write=False)
             self._hover_commands[fs] = commands
-            alloc.allocate(hard)
+        self._best_effort[frozenset()].allocate(hard)  # one saturated solve: the same code for all
         for alloc in self._primary.values():
             alloc.allocate(hover)
             alloc.allocate(hard)
