@@ -74,9 +74,10 @@ async def serve(settings) -> int:
     if settings.rt_priority:
         take_rt_priority(settings.rt_priority)
     # everything built so far lives for the whole run: keep it out of the collector's
-    # scans, so a full collection cannot stall a control period for milliseconds
-    gc.collect()
+    # scans, so a full collection cannot stall a control period for milliseconds. No
+    # collection first: it took 25-30 ms of the restart budget for a few hundred objects
     gc.freeze()
+    gc.enable()
     return await daemon.run()
 
 
@@ -103,9 +104,13 @@ def take_rt_priority(priority: int) -> bool:
 
 def handler(args: argparse.Namespace) -> int:
     import asyncio
+    import gc
 
     from ftc_service.errors import ConfigError
 
+    # start-up allocates a heap that lives for the whole run: collecting it while it is
+    # built (a few full collections during the imports) only delays the first command
+    gc.disable()
     try:
         from ftc_service.config import load_settings
 

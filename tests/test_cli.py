@@ -18,7 +18,14 @@ def test_every_contract_command_is_registered():
     commands = _choices(cli.build_parser())
     assert set(commands) == {"mixers", "sitl", "inject", "run", "simulate", "demo", "bench"}
     assert set(_choices(commands["mixers"])) == {"build", "show", "list"}
-    assert set(_choices(commands["bench"])) == {"allocation", "plant", "loop"}
+    assert set(_choices(commands["bench"])) == {"allocation", "plant", "loop", "reconfigure", "restart"}
+
+
+def test_a_command_registers_only_its_own_module():
+    # ftc run must not import the SITL or the harness (start-up time of a restart in flight)
+    only_run = cli.build_parser(["run", "--help"])
+    assert set(_choices(only_run)) == {"run"}
+    assert set(_choices(cli.build_parser(["--help"]))) == set(cli.COMMANDS)
 
 
 @pytest.mark.parametrize("argv", [[], ["fly"], ["bench"], ["mixers", "show"]])

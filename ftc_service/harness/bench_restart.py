@@ -12,6 +12,10 @@ motors. This measures that gap as a user sees it:
 3. ``--runs`` times: exec ``ftc run`` (this interpreter), wait for its first command,
    ``kill -9`` it, and start the next one at once.
 
+The daemons run with Python's bytecode cache on (``PYTHONDONTWRITEBYTECODE`` removed
+from their environment), as an installed package has it, after one unmeasured start
+that fills the cache.
+
 With ``--baseline DIR`` every run is paired with one of the daemon found on
 ``PYTHONPATH=DIR`` (another checkout, e.g. ``git archive OLD | tar -x -C DIR``),
 alternating, so both are measured side by side under the same load.
@@ -141,20 +145,26 @@ def _one_run(relay: Relay, argv: list[str], env: dict[str, str], run_dir: Path,
             seen = relay.command_seen.wait(timeout_s)
         finally:
             proc.kill()  # kill -9, as a crash would
-            proc.wait(timeout=10.0)
+            _, status, usage = os.wait4(proc.pid, 0)
+            proc.returncode = os.waitstatus_to_exitcode(status)
     return {"first_command_s": round(relay.first_command_s - t0, 4) if seen else None,
             "first_packet_s": (round(relay.first_packet_s - t0, 4)
-                               if relay.first_packet_s is not None else None)}
+                               if relay.first_packet_s is not None else None),
+            # CPU the daemon used until it was killed, just after its first command: its
+            # start-up work, whatever else the shared machine was doing meanwhile
+            "cpu_s": round(usage.ru_utime + usage.ru_stime, 4)}
 
 
 def _summary(runs: list[dict[str, Any]]) -> dict[str, Any]:
     cmd = [r["first_command_s"] for r in runs if r["first_command_s"] is not None]
     pkt = [r["first_packet_s"] for r in runs if r["first_packet_s"] is not None]
+    cpu = [r["cpu_s"] for r in runs if r["first_command_s"] is not None]
     return {
         "exec_to_first_command_median_s": round(statistics.median(cmd), 4) if cmd else None,
         "exec_to_first_command_min_s": min(cmd, default=None),
         "exec_to_first_command_max_s": max(cmd, default=None),
         "exec_to_first_packet_median_s": round(statistics.median(pkt), 4) if pkt else None,
+        "cpu_to_first_command_median_s": round(statistics.median(cpu), 4) if cpu else None,
         "no_command": len(runs) - len(cmd),
         "runs": runs,
     }
@@ -180,8 +190,11 @@ def bench_restart(out_dir: Path, runs: int = 10, rate_hz: float = 500.0,
         relay.start()
         argv = ftc_argv("run", "--connect", f"udpout:127.0.0.1:{relay.port}",
                         "--config", str(out_dir / "daemon.toml"), "--log-dir", "logs")
-        env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+        env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONDONTWRITEBYTECODE")}
         base_env = {**env, "PYTHONPATH": str(baseline)} if baseline is not None else None
+        for variant in (env, base_env):  # fill the bytecode caches
+            if variant is not None:
+                _one_run(relay, argv, variant, out_dir / "warm-up", timeout_s)
         for i in range(runs):
             print(f"ftc bench restart: run {i + 1} of {runs}", file=sys.stderr, flush=True)
             current.append(_one_run(relay, argv, env, out_dir / f"run-{i:02d}", timeout_s))
@@ -197,6 +210,9 @@ def bench_restart(out_dir: Path, runs: int = 10, rate_hz: float = 500.0,
         a = doc["current"]["exec_to_first_command_median_s"]
         b = doc["baseline"]["exec_to_first_command_median_s"]
         doc["median_ratio_current_to_baseline"] = round(a / b, 3) if a and b else None
+        a = doc["current"]["cpu_to_first_command_median_s"]
+        b = doc["baseline"]["cpu_to_first_command_median_s"]
+        doc["cpu_ratio_current_to_baseline"] = round(a / b, 3) if a and b else None
     return doc
 
 
