@@ -30,6 +30,27 @@ def moment_signs(airframe: Airframe) -> np.ndarray:
     Roll is positive from a rotor on the left (y < 0 in FRD), pitch from a rotor in
     front (x > 0); yaw is the rotor's spin.
     """
+    return _static(airframe)[0].copy()
+
+
+def _static(airframe: Airframe) -> tuple[np.ndarray, dict[int, int]]:
+    """(moment signs, motor -> its coaxial partner) of an airframe, computed once per
+    airframe object (the mixer bank asks for 256 fault sets; hashing a frozen pydantic
+    model costs more than the answer, so the cache is by identity)."""
+    hit = _STATIC.get(id(airframe))
+    if hit is None or hit[0] is not airframe:
+        partners = {m.number: n.number for m in airframe.motors for n in airframe.motors
+                    if m.pair == n.pair and m.number != n.number}
+        signs = _moment_signs(airframe)
+        signs.setflags(write=False)
+        hit = _STATIC[id(airframe)] = (airframe, signs, partners)
+    return hit[1], hit[2]
+
+
+_STATIC: dict[int, tuple[Airframe, np.ndarray, dict[int, int]]] = {}
+
+
+def _moment_signs(airframe: Airframe) -> np.ndarray:
     signs = np.zeros((3, N_MOTORS))
     for m in airframe.motors:
         a = math.radians(m.arm_angle_deg)
@@ -46,8 +67,7 @@ def coaxial_efficiency(airframe: Airframe, failed: Iterable[int] = ()) -> np.nda
     ``efficiency_single``; a healthy motor with a healthy partner ``efficiency_both``.
     """
     failed_set = frozenset(failed)
-    partner = {m.number: n.number for m in airframe.motors for n in airframe.motors
-               if m.pair == n.pair and m.number != n.number}
+    partner = _static(airframe)[1]
     sigma = np.zeros(N_MOTORS)
     for k in range(1, N_MOTORS + 1):
         if k in failed_set:
@@ -61,7 +81,7 @@ def effectiveness_matrix(airframe: Airframe, failed: Iterable[int] = ()) -> np.n
     """B of equation (15) for the given failed motors, shape (4, 8), per newton of thrust."""
     failed_set = frozenset(failed)
     sigma = coaxial_efficiency(airframe, failed_set)
-    signs = moment_signs(airframe)
+    signs = _static(airframe)[0]
     L = airframe.moment_arm_m
     B = np.empty((4, N_MOTORS))
     B[0] = sigma

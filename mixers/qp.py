@@ -151,23 +151,20 @@ class QPSolver:
         self._n = n
         self._H = np.eye(n)
         self._f = np.zeros(n)
-        # daqp: simple bounds first, then the equality rows
-        self._sense4 = np.zeros(n + 4, dtype=np.intc)
-        self._sense4[n:] = _DAQP_EQ
-        self._bu = np.empty(n + 4)
-        self._bl = np.empty(n + 4)
-        self._bu[:n] = self._hi
-        self._bl[:n] = self._lo
-        self._bu[n:] = self._bl[n:] = 0.0
         self._all_healthy = n == self._n_motors
         self._has_fixed_thrust = bool(np.any(self._fixed_thrust != 0.0))
         self._prioritised_only = prioritised_only
         if solver == "daqp" and n > 0 and not prioritised_only:
+            # daqp: simple bounds first, then the equality rows
+            self._sense4 = np.zeros(n + 4, dtype=np.intc)
+            self._sense4[n:] = _DAQP_EQ
+            self._bu = np.concatenate([self._hi, np.zeros(4)])
+            self._bl = np.concatenate([self._lo, np.zeros(4)])
             self._daqp = daqp.Model()  # workspace reused by every call
             self._daqp.setup(self._H, self._f, self._B, self._bu, self._bl, self._sense4)
-        # quadprog: C' x >= b with the equalities first
-        self._qp_C = np.hstack([self._B.T, np.eye(n), -np.eye(n)])
-        self._qp_b = np.concatenate([np.zeros(4), self._lo, -self._hi])
+        if solver == "quadprog":  # C' x >= b with the equalities first
+            self._qp_C = np.hstack([self._B.T, np.eye(n), -np.eye(n)])
+            self._qp_b = np.concatenate([np.zeros(4), self._lo, -self._hi])
         # prioritised fallback: least-squares stage Hessians (singular: daqp regularises
         # them itself with proximal-point iterations, which keep the optimum exact)
         self._band = 1e-9 * max(1.0, float(np.max(self._hi, initial=1.0)))
