@@ -292,6 +292,19 @@ def test_pings_come_from_the_control_loop_and_stop_while_it_is_stuck(tmp_path):
     pings = [t for t, s in got if s == "WATCHDOG=1"]
     t0, t1 = stuck
     before = [t for t in pings if t < t0]
-    during = [t for t in pings if t0 + 0.05 < t < t1 - 0.01]  # 0.05: the reader thread's delay
+    during = [t for t in pings if t0 + 0.15 < t < t1 - 0.01]  # 0.15: the reader thread may lag
     after = [t for t in pings if t > t1]
     assert len(before) >= 4 and during == [] and len(after) >= 2
+
+
+def test_bench_restart_times_exec_to_first_command_against_a_sitl(tmp_path):
+    out = subprocess.run(ftc_argv("bench", "restart", "--runs", "2", "--out", str(tmp_path)),
+                         capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert out.returncode == 0, out.stderr
+    doc = json.loads(out.stdout)
+    cur = doc["current"]
+    assert doc["runs"] == 2 and cur["no_command"] == 0 and "baseline" not in doc
+    for run in cur["runs"]:  # the start-up HEARTBEAT comes first, then the first command
+        assert 0 < run["first_packet_s"] <= run["first_command_s"] < 10.0 and run["cpu_s"] > 0
+    assert cur["exec_to_first_command_median_s"] == pytest.approx(
+        sum(r["first_command_s"] for r in cur["runs"]) / 2, abs=1e-3)

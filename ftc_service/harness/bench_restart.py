@@ -67,6 +67,7 @@ class Relay:
         self.back.connect(("127.0.0.1", sitl_port))
         self.port = self.front.getsockname()[1]
         self._daemon: tuple[str, int] | None = None
+        self._retired: set[tuple[str, int]] = set()  # killed daemons: their queued datagrams
         self._lock = threading.Lock()
         self.first_packet_s: float | None = None
         self.first_command_s: float | None = None
@@ -80,6 +81,8 @@ class Relay:
     def arm(self) -> None:
         """Forget the last daemon: the next datagrams are a new daemon's first."""
         with self._lock:
+            if self._daemon is not None:
+                self._retired.add(self._daemon)
             self._daemon = None
             self.first_packet_s = self.first_command_s = None
             self.command_seen.clear()
@@ -107,6 +110,8 @@ class Relay:
                 t = time.perf_counter()
                 if sock is self.front:
                     with self._lock:
+                        if addr in self._retired:
+                            continue
                         if self._daemon is None:
                             self._daemon = addr
                             self.first_packet_s = t
