@@ -90,7 +90,7 @@ class FlightCore:
     laws
         The prebuilt allocators of every fault set (:class:`mixers.bank.LawBank`);
         default: :func:`mixers.bank.law_bank` of ``table`` and ``config.allocator``,
-        built once per process. Every switch takes its allocator from here, so a
+        built once per process (ValueError if given for another table or kind). Every switch takes its allocator from here, so a
         reconfiguration builds, solves and imports nothing.
     """
 
@@ -101,6 +101,10 @@ class FlightCore:
         self.table = table if table is not None else default_table(airframe)
         self.config = cfg = config or CoreConfig()
         self.laws = laws if laws is not None else law_bank(airframe, self.table, cfg.allocator)
+        if self.laws.table is not self.table or self.laws.kind != cfg.allocator:
+            raise ValueError(f"the prebuilt laws are of another table or allocator ({self.laws.kind!r}, "
+                             f"config {cfg.allocator!r}): build them with mixers.bank.law_bank(airframe, table, "
+                             "config.allocator)")
         self.plan = plan or FlightPlan()
         self.model = RotationalModel(airframe)
         self.actuators = ActuatorModel(airframe, reaction_torque=cfg.observer.rotor_reaction_torque)

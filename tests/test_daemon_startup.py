@@ -71,6 +71,8 @@ def test_the_core_s_fallback_is_the_prebuilt_best_effort_hover():
     core = FlightCore(AF, TABLE)
     np.testing.assert_array_equal(core.fallback_controls(), core.laws.hover_commands(()))
     assert core.laws is FlightCore(AF, TABLE).laws  # built once per process
+    with pytest.raises(ValueError, match="another table or allocator"):
+        FlightCore(AF, TABLE, CoreConfig(allocator="qp"), laws=core.laws)
 
 
 def _bench_reconfigure() -> dict:
