@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import tomllib
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from pydantic import Field, ValidationError, field_validator
 from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict
@@ -40,7 +40,7 @@ class DaemonSettings(BaseSettings):
     """Every setting of ``ftc run`` (see docs/daemon.md for the table)."""
 
     model_config = SettingsConfigDict(env_prefix="FTC_", env_nested_delimiter="__",
-                                      extra="forbid", validate_default=True)
+                                      extra="forbid", validate_default=True, allow_inf_nan=False)
 
     connect: str = Field("udpout:127.0.0.1:14560",
                          description="vehicle link: udpout:HOST:PORT or udpin:HOST:PORT")
@@ -53,16 +53,27 @@ class DaemonSettings(BaseSettings):
                               description="the service's component (MAV_COMP_ID_ONBOARD_COMPUTER)")
     vehicle_system_id: int = Field(1, ge=1, le=255, description="system id of the vehicle")
     vehicle_component_id: int = Field(1, ge=0, le=255, description="component id of the vehicle")
-    telemetry_timeout_s: float = Field(0.5, gt=0.0,
+    telemetry_timeout_s: float = Field(0.5, ge=0.01, le=60.0,
                                        description="wall time without ATTITUDE before telemetry is lost")
-    heartbeat_period_s: float = Field(1.0, gt=0.0, description="HEARTBEAT period (wall s)")
-    residual_report_hz: float = Field(5.0, ge=0.0,
+    heartbeat_period_s: float = Field(1.0, ge=0.01, le=60.0, description="HEARTBEAT period (wall s)")
+    residual_report_hz: float = Field(5.0, ge=0.0, le=1000.0,
                                       description="NAMED_VALUE_FLOAT residual rate, vehicle time (0: off)")
     stop_at_s: float | None = Field(None, gt=0.0,
                                     description="stop by itself once vehicle time reaches this (s)")
     rt_priority: int = Field(0, ge=0, le=99,
                              description="SCHED_FIFO priority of the daemon (Linux, needs CAP_SYS_NICE); "
                              "0: normal scheduling")
+    # --- trust in the links (docs/daemon.md, "What the daemon checks")
+    clock_jump_tolerance_s: float = Field(
+        0.1, ge=0.001, le=10.0,
+        description="an ATTITUDE stamp further ahead of the predicted vehicle time is quarantined (s)")
+    clock_reboot_samples: int = Field(
+        10, ge=2, le=10000,
+        description="consecutive agreeing samples before a new vehicle time base is adopted")
+    gcs_profile: Literal["lan", "radio"] = Field(
+        "lan", description="relay rates towards the GCS: lan relays everything, radio fits 57600 baud")
+    gcs_allow_inject: bool = Field(
+        False, description="forward MAV_CMD_INJECT_FAILURE from the GCS to the vehicle")
     flight: FlightPlan = Field(default_factory=FlightPlan)
     core: CoreConfig = Field(default_factory=CoreConfig)
 

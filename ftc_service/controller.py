@@ -43,7 +43,7 @@ NonNeg = Annotated[float, Field(ge=0)]
 class FlightPlan(BaseModel):
     """Take off at ``takeoff_s``, hold ``altitude_m`` above the take-off point, land at ``land_s``."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
     takeoff_s: NonNeg = 15.0
     altitude_m: Pos = 1.0

@@ -41,6 +41,10 @@ from ftc_service.telemetry import AttitudeSample, EscSample, PositionSample
 
 __all__ = ["CoreConfig", "CoreOutput", "FlightCore", "FlightPlan", "MODES"]
 
+#: An ESC sample is judged only within these bounds of the step's time (s).
+ESC_MAX_AGE_S = 0.25
+ESC_STAMP_SLACK_S = 1e-3
+
 MODES = ("ground", "takeoff", "hover", "landing", "landed", "yaw_sacrificed", "emergency")
 
 
@@ -49,8 +53,8 @@ class CoreConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    control_period_s: Annotated[float, Field(gt=0, le=0.1)] = Field(
-        0.005, description="nominal control period (s); the first step and the yaw window use it")
+    control_period_s: Annotated[float, Field(ge=1e-4, le=0.1)] = Field(
+        0.005, description="nominal control period (s), 0.1 ms to 100 ms; the first step and the yaw window use it")
     allocator: Literal["table", "qp"] = Field("table", description="runtime allocator of mixers.allocators")
     use_esc: bool = Field(True, description="use ESC rpm telemetry as a second isolation channel")
     observer: ObserverConfig = ObserverConfig()
@@ -209,7 +213,11 @@ class FlightCore:
             self._observer_on = False
             self._residuals[:] = 0.0
         esc = self._esc
-        if esc is not None and esc.t_s > self._esc_t_done:
+        # evidence only from an rpm sample of this period: one stamped after t_s (beyond
+        # time_boot_ms's 1 ms resolution) waits, an old one is not compared with the
+        # model's speeds now; so future-stamped samples cannot make the real ones look old
+        if (esc is not None and esc.t_s > self._esc_t_done
+                and t_s - ESC_MAX_AGE_S <= esc.t_s <= t_s + ESC_STAMP_SLACK_S):
             self._esc_t_done = esc.t_s
             w_meas = np.asarray(esc.rpm, dtype=float) * RPM_TO_RAD_S
             self.actuators.observe_speeds(w_meas)

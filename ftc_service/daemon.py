@@ -45,15 +45,19 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from ftc_service import codec
-from ftc_service.clock import SystemClock, VehicleClock, WallClock
+from ftc_service.clock import ClockVerdict, SystemClock, VehicleClock, WallClock
 from ftc_service.errors import TransportClosed
 from ftc_service.events import Event, EventLog
 from ftc_service.gcs import GcsLink
-from ftc_service.telemetry import AttitudeSample, EscSample, PositionSample
+from ftc_service.inputs import InputGate
+from ftc_service.safety import SafeCommand
+from ftc_service.telemetry import AttitudeSample, EscSample, PositionSample  # noqa: F401
 from ftc_service.tlog import TlogWriter
 from ftc_service.transport import Transport
 
 GROUND_MODES = frozenset({"ground", "landed"})
+#: Consecutive vehicle HEARTBEATs with the other lockstep flag before the clock follows it.
+LOCKSTEP_VOTES = 3
 RESIDUAL_NAMES = tuple(f"FTC_R{i}" for i in range(1, 7))
 
 
@@ -66,6 +70,8 @@ class Core(Protocol):
     def on_position(self, sample: PositionSample) -> None: ...
     def on_esc(self, sample: EscSample) -> None: ...
     def step(self, t_s: float) -> Any: ...
+    airframe: Any
+    table: Any
     def resume(self, t_s: float) -> None: ...
 
 
@@ -82,6 +88,10 @@ class DaemonOptions:
     heartbeat_period_s: float = 1.0
     residual_report_hz: float = 5.0
     stop_at_s: float | None = None
+    clock_jump_tolerance_s: float = 0.1
+    clock_reboot_samples: int = 10
+    gcs_profile: str = "lan"
+    gcs_allow_inject: bool = False
 
     @classmethod
     def from_settings(cls, settings: Any) -> "DaemonOptions":
@@ -93,7 +103,10 @@ class DaemonOptions:
                    telemetry_timeout_s=settings.telemetry_timeout_s,
                    heartbeat_period_s=settings.heartbeat_period_s,
                    residual_report_hz=settings.residual_report_hz,
-                   stop_at_s=settings.stop_at_s)
+                   stop_at_s=settings.stop_at_s,
+                   clock_jump_tolerance_s=settings.clock_jump_tolerance_s,
+                   clock_reboot_samples=settings.clock_reboot_samples,
+                   gcs_profile=settings.gcs_profile, gcs_allow_inject=settings.gcs_allow_inject)
 
 
 @dataclass
@@ -107,6 +120,8 @@ class DaemonStats:
     log_write_errors: int = 0
     telemetry_losses: int = 0
     statustexts: int = 0
+    core_errors: int = 0
+    vehicle_reboots: int = 0
     latency_ns: array = field(default_factory=lambda: array("q"))
 
     def latency_us(self, period_s: float) -> dict[str, float | int | None]:
@@ -143,6 +158,10 @@ def status_text(event: Event, mode: str | None = None) -> tuple[str, str]:
         return "FTC: telemetry lost, not commanding", "critical"
     if kind == "telemetry_restored":
         return "FTC: telemetry restored, control resumed", "notice"
+    if kind == "core_error":
+        return "FTC: control error, safe command", "critical"
+    if kind == "vehicle_reboot":
+        return "FTC: vehicle time base changed (reboot)", "warning"
     if kind == "isolation_rejected":
         return f"FTC: isolation of motor {m} rejected", "warning"
     return f"FTC: {kind.replace('_', ' ')}", "info"
@@ -190,7 +209,13 @@ class Daemon:
         self.clock = clock or SystemClock()
         self.encoder = codec.Encoder(opts.system_id, opts.component_id,
                                      opts.vehicle_system_id, opts.vehicle_component_id)
-        self.vehicle_clock = VehicleClock()
+        self.vehicle_clock = VehicleClock(opts.control_period_s, opts.clock_jump_tolerance_s,
+                                          opts.clock_reboot_samples)
+        self.inputs = InputGate(core.airframe, self.vehicle_clock)
+        self.safe = SafeCommand(core.airframe, core.table)
+        self._lockstep_votes = 0
+        # the transports' receive stamps are host time: use them with the host's clock only
+        self._rx_stamps = isinstance(self.clock, SystemClock)
         self.stats = DaemonStats()
         self.exit_code = 0
         self.stop_reason: str | None = None
@@ -280,10 +305,30 @@ class Daemon:
             handler(msg)
 
     def _on_heartbeat(self, msg: mavlink.MAVLink_heartbeat_message) -> None:
-        if not self._vehicle_seen and msg.get_srcComponent() == self.options.vehicle_component_id:
+        if msg.get_srcComponent() != self.options.vehicle_component_id:
+            return
+        lockstep = bool(msg.custom_mode & 1)  # the SITL's lockstep flag (custom_mode bit 0)
+        clock = self.vehicle_clock
+        if not self._vehicle_seen:
             self._vehicle_seen = True
+            clock.lockstep = lockstep
             self._log(f"vehicle {msg.get_srcSystem()}/{msg.get_srcComponent()} found "
-                      f"(MAV_TYPE {msg.type})")
+                      f"(MAV_TYPE {msg.type}, {'lockstep' if lockstep else 'realtime'})")
+        elif lockstep != clock.lockstep:
+            # one forged HEARTBEAT must not change how the clock is predicted
+            self._lockstep_votes += 1
+            if self._lockstep_votes >= LOCKSTEP_VOTES:
+                clock.lockstep = lockstep
+                self._lockstep_votes = 0
+        else:
+            self._lockstep_votes = 0
+
+    def _wall_s(self, msg: mavlink.MAVLink_message) -> float:
+        """Arrival time of a message on the wall clock the vehicle clock is predicted with:
+        the transport's receive stamp when it has one (a backlog keeps its arrival
+        times), else the daemon's wall clock."""
+        rx_ns = getattr(msg, "_ftc_rx_ns", 0)
+        return rx_ns * 1e-9 if rx_ns and self._rx_stamps else self.clock.monotonic()
 
     def _finite(self, *values: float) -> bool:
         """True if all are finite; otherwise the message is counted as malformed."""
@@ -295,49 +340,51 @@ class Daemon:
     def _on_position(self, msg: mavlink.MAVLink_local_position_ned_message) -> None:
         if not self._finite(msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz):
             return
-        sample = codec.position_sample(msg)
-        self.vehicle_clock.update(sample.t_s)
-        self.core.on_position(sample)
+        sample = self.inputs.position(codec.position_sample(msg), self._wall_s(msg))
+        if sample is not None:
+            self.core.on_position(sample)
 
     def _on_esc_status(self, msg: mavlink.MAVLink_message) -> None:
         status = codec.decode_esc_status(msg)
         if status is None:
             self.vehicle.stats.malformed += 1
             return
+        if not self.inputs.esc_half(status.t_s, status.index, status.rpm, self._wall_s(msg)):
+            return
         sample = self._esc.add(status)
-        if sample is not None:
+        if sample is not None and self.inputs.esc(sample):
             self.core.on_esc(sample)
 
     def _on_attitude(self, msg: mavlink.MAVLink_attitude_message) -> None:
         if not self._finite(msg.roll, msg.pitch, msg.yaw, msg.rollspeed, msg.pitchspeed, msg.yawspeed):
             return
-        sample = codec.attitude_sample(msg)
-        clock = self.vehicle_clock
-        restarts = clock.restarts
-        t_s = clock.update(sample.t_s)
-        last = self._last_attitude_t
-        if last is not None and sample.t_s <= last and clock.restarts == restarts:
-            # a repeat or a late one: stepping it would fly a made-up period (in lockstep
-            # the extra command would advance the vehicle once more)
+        verdict, sample = self.inputs.attitude(codec.attitude_sample(msg), self._wall_s(msg))
+        if verdict is None or verdict is ClockVerdict.QUARANTINED:
+            return
+        if verdict is ClockVerdict.STALE:
+            # a repeat, a replay or a late one: stepping it would fly a made-up period (in
+            # lockstep the extra command would advance the vehicle once more)
             self.stats.stale += 1
             return
+        t_s = sample.t_s
+        last = self._last_attitude_t
         self._last_attitude_wall = now_wall = self.clock.monotonic()
         if self._first_attitude_wall is None:
             self._first_attitude_wall = now_wall
-        resumed = self.telemetry_lost
-        if resumed:
+        resumed = self.telemetry_lost or verdict is ClockVerdict.REBOOT
+        if verdict is ClockVerdict.REBOOT:
+            self._vehicle_rebooted(t_s, last)
+            last = None
+        if self.telemetry_lost:
             self._telemetry_restored(t_s)
             last = None
         period = self.options.control_period_s
         if last is not None and t_s - last > 1.5 * period:
             self.stats.missed_periods += int(round((t_s - last) / period)) - 1
         self._last_attitude_t = t_s
-        core = self.core
-        core.on_attitude(sample)
-        if resumed:
-            core.resume(t_s)
-        out = core.step(t_s)
-        packet = self.encoder.actuator_controls(t_s, out.controls)
+        out = self._step_core(sample, t_s, resumed)
+        controls = out.controls if out is not None else self._safe_controls(t_s)
+        packet = self.encoder.actuator_controls(t_s, controls)
         self.vehicle.send_nowait(packet)
         rx_ns = getattr(msg, "_ftc_rx_ns", 0)
         if rx_ns:
@@ -345,18 +392,69 @@ class Daemon:
         self.stats.periods += 1
         if self.tlog is not None:
             self.tlog.add(self.clock.time_usec(), packet)
-        self.mode = out.mode
-        if out.events:
-            for event in out.events:
-                self.report(event)
-        if self._residual_period is not None and t_s >= self._next_residual_t:
-            self._next_residual_t = t_s + self._residual_period
-            self._send_residuals(t_s, out.residuals)
+        if out is not None:
+            self.mode = out.mode
+            if out.events:
+                for event in out.events:
+                    self.report(event)
+            if self._residual_period is not None and t_s >= self._next_residual_t:
+                self._next_residual_t = t_s + self._residual_period
+                self._send_residuals(t_s, out.residuals)
         if self.tlog is not None:
             self.flush_tlog()
         stop_at = self.options.stop_at_s
         if stop_at is not None and t_s >= stop_at - 1e-9:
             self.request_stop(f"vehicle time reached {stop_at} s")
+
+    def _step_core(self, sample: AttitudeSample, t_s: float, resumed: bool) -> Any:
+        """One period of the core; None if it raised (reported as ``core_error``)."""
+        core = self.core
+        try:
+            core.on_attitude(sample)
+            if resumed:
+                core.resume(t_s)
+            out = core.step(t_s)
+            controls = np.asarray(out.controls, dtype=float)
+            if controls.shape != (8,) or not np.isfinite(controls).all():
+                raise FloatingPointError(f"core command not finite: {controls.tolist()}")
+            if controls.min() < 0.0 or controls.max() > 1.0:
+                controls = np.clip(controls, 0.0, 1.0)
+                out.controls = controls
+        except Exception as err:  # nothing received may end the loop: report, fly safe
+            self._core_error(t_s, err)
+            return None
+        self.safe.good(controls)
+        return out
+
+    def _safe_controls(self, t_s: float) -> np.ndarray:
+        """The command of a failed period: motors off on the ground, else the last good
+        command for a few periods, then the best-effort hover law of the failed set."""
+        if self.mode in GROUND_MODES or self.mode is None:
+            return np.zeros(8)
+        try:
+            failed = tuple(self.core.failed)
+        except Exception:
+            failed = ()
+        return self.safe.command(failed)
+
+    def _core_error(self, t_s: float, err: Exception) -> None:
+        self.stats.core_errors += 1
+        text = f"{type(err).__name__}: {err}"[:300]
+        if not (self.stats.core_errors <= 10 or self.stats.core_errors % 200 == 0):
+            return  # an error every period: report the first ones and then every 200th
+        self._log(f"error in the control period at vehicle time {t_s:.3f} s ({text}); flying safe")
+        try:
+            failed = tuple(self.core.failed)
+        except Exception:
+            failed = ()
+        self.report(Event(t_s, "core_error", failed=failed,
+                          extra={"error": text, "count": self.stats.core_errors}))
+
+    def _vehicle_rebooted(self, t_s: float, last: float | None) -> None:
+        self.stats.vehicle_reboots += 1
+        self._log(f"vehicle time base changed ({last} -> {t_s:.3f} s): vehicle reboot")
+        self.report(Event(t_s, "vehicle_reboot", failed=tuple(self.core.failed),
+                          extra={"previous_t_s": None if last is None else round(last, 6)}))
 
     # --------------------------------------------------------------- reports
     def send_both(self, packet: bytes) -> None:
@@ -489,6 +587,10 @@ class Daemon:
             "vehicle_malformed": self.vehicle.stats.malformed,
             "vehicle_foreign": self.stats.foreign,
             "vehicle_stale": self.stats.stale,
+            "input_drops": dict(self.inputs.drops),
+            "core_errors": self.stats.core_errors,
+            "vehicle_reboots": self.stats.vehicle_reboots,
+            "vehicle_lockstep": self.vehicle_clock.lockstep,
             "log_write_errors": self.stats.log_write_errors,
             "vehicle_time_s": self.vehicle_clock.now_s,
             "flight_wall_s": (round(self._last_attitude_wall - self._first_attitude_wall, 4)

@@ -1,14 +1,27 @@
 """The GCS link: the companion computer as a relay between ground station and vehicle.
 
-Towards the ground station go every packet of the vehicle (unchanged bytes, so the GCS
-sees the vehicle's own ids and sequence numbers) and the service's own reports
-(HEARTBEAT, STATUSTEXT, NAMED_VALUE_FLOAT). From the ground station, every packet is
-relayed to the vehicle unchanged (a COMMAND_LONG MAV_CMD_INJECT_FAILURE from MAVProxy
-reaches the SITL, and its COMMAND_ACK comes back on the way above), except:
+The ground station must not be able to change the control stream, so this relay keeps
+two directions apart:
 
-- commands addressed to the service itself (``target_component`` = the service's
-  component): answered here with COMMAND_ACK ``MAV_RESULT_UNSUPPORTED``, since the
-  service takes no commands yet;
+Towards the ground station go the vehicle's packets (unchanged bytes, so the GCS sees
+the vehicle's own ids and sequence numbers) and the service's own reports (HEARTBEAT,
+STATUSTEXT, NAMED_VALUE_FLOAT), each message kind limited to the relay's rate
+(:data:`PROFILES`: ``lan`` relays everything, ``radio`` fits a 57600-baud telemetry
+radio). HEARTBEAT, STATUSTEXT, COMMAND_ACK and PARAM_VALUE always pass.
+
+From the ground station:
+
+- SET_MESSAGE_INTERVAL (MAV_CMD_SET_MESSAGE_INTERVAL in COMMAND_LONG / COMMAND_INT)
+  and REQUEST_DATA_STREAM set the relay's rates towards the GCS, never the vehicle's
+  streams (the control loop lives on them); the command is answered with COMMAND_ACK
+  ACCEPTED from the component it was addressed to;
+- commands are forwarded to the vehicle only from :data:`FORWARDED_COMMANDS`
+  (MAV_CMD_INJECT_FAILURE only with ``gcs_allow_inject``); any other command is answered
+  with COMMAND_ACK DENIED, and commands addressed to the service itself with
+  ``MAV_RESULT_UNSUPPORTED`` (it takes none yet);
+- other messages are forwarded only from :data:`FORWARDED_MESSAGES` (read-only ones:
+  no motor commands, no PARAM_SET of the stream rates); the rest is counted
+  (``gcs_refused``) and dropped;
 - packets that claim the vehicle's or the service's system id: a GCS never has those,
   so they are echoes of a misrouted link, counted as foreign and dropped (relaying them
   would loop).
@@ -20,11 +33,112 @@ from typing import TYPE_CHECKING, Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from ftc_service.codec import header_ids
+from ftc_service.codec import MSG_ID_ESC_STATUS, header_ids
 from ftc_service.transport import Transport
 
 if TYPE_CHECKING:
     from ftc_service.daemon import Daemon
+
+__all__ = ["ALWAYS_RELAYED", "DATA_STREAMS", "FORWARDED_COMMANDS", "FORWARDED_MESSAGES", "GcsLink",
+           "PROFILES", "RateLimiter"]
+
+M = mavlink
+#: Message ids relayed to the GCS whatever the rates (reports and answers).
+ALWAYS_RELAYED = frozenset({M.MAVLINK_MSG_ID_HEARTBEAT, M.MAVLINK_MSG_ID_STATUSTEXT,
+                            M.MAVLINK_MSG_ID_COMMAND_ACK, M.MAVLINK_MSG_ID_PARAM_VALUE})
+#: Relay rates per profile: message id -> (messages per second per sender, burst).
+#: ``None`` is the rate of every message id not listed; ``lan`` has no limits.
+PROFILES: dict[str, dict[int | None, tuple[float, int]] | None] = {
+    "lan": None,
+    "radio": {
+        M.MAVLINK_MSG_ID_ATTITUDE: (10.0, 1),
+        M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: (5.0, 1),
+        M.MAVLINK_MSG_ID_HIGHRES_IMU: (2.0, 1),
+        MSG_ID_ESC_STATUS: (4.0, 2),                      # 2 Hz of both halves (motors 1-4, 5-8)
+        M.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: (6.0, 6),     # the six residuals once a second
+        None: (2.0, 2),
+    },
+}
+#: REQUEST_DATA_STREAM stream ids -> the relayed message ids they stand for.
+DATA_STREAMS: dict[int, tuple[int, ...]] = {
+    M.MAV_DATA_STREAM_RAW_SENSORS: (M.MAVLINK_MSG_ID_HIGHRES_IMU,),
+    M.MAV_DATA_STREAM_EXTENDED_STATUS: (MSG_ID_ESC_STATUS,),
+    M.MAV_DATA_STREAM_POSITION: (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED,),
+    M.MAV_DATA_STREAM_EXTRA1: (M.MAVLINK_MSG_ID_ATTITUDE,),
+}
+DATA_STREAMS[M.MAV_DATA_STREAM_ALL] = tuple(i for ids in DATA_STREAMS.values() for i in ids)
+#: Commands a ground station may send to the vehicle through the relay.
+FORWARDED_COMMANDS = frozenset({M.MAV_CMD_INJECT_FAILURE, M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
+                                M.MAV_CMD_REQUEST_PROTOCOL_VERSION})
+#: Other messages a ground station may send to the vehicle (read-only requests).
+FORWARDED_MESSAGES = frozenset({M.MAVLINK_MSG_ID_HEARTBEAT, M.MAVLINK_MSG_ID_PING,
+                                M.MAVLINK_MSG_ID_PARAM_REQUEST_READ, M.MAVLINK_MSG_ID_PARAM_REQUEST_LIST})
+_COMMANDS = frozenset({M.MAVLINK_MSG_ID_COMMAND_LONG, M.MAVLINK_MSG_ID_COMMAND_INT})
+
+
+class RateLimiter:
+    """Per message id and sender token buckets for what is relayed to the GCS.
+
+    Parameters
+    ----------
+    profile:
+        The profile's table (:data:`PROFILES`), or None for no profile limits.
+    """
+
+    def __init__(self, profile: dict[int | None, tuple[float, int]] | None) -> None:
+        self.profile = profile
+        self.requested: dict[int, float] = {}  # message id -> Hz the GCS asked for (0: off)
+        self._buckets: dict[tuple[int, int, int], list[float]] = {}
+
+    @property
+    def active(self) -> bool:
+        """False when everything passes (``lan`` and no rate requested)."""
+        return self.profile is not None or bool(self.requested)
+
+    def set_rate(self, msg_id: int, hz: float | None) -> None:
+        """The GCS's rate for one message id (Hz; 0 stops it, None back to the profile)."""
+        if hz is None:
+            self.requested.pop(msg_id, None)
+        else:
+            self.requested[msg_id] = max(0.0, hz)
+        self._buckets = {k: v for k, v in self._buckets.items() if k[0] != msg_id}
+
+    def rate(self, msg_id: int) -> tuple[float, int] | None:
+        """(messages/s, burst) relayed of one message id per sender; None: unlimited."""
+        cap = None
+        if self.profile is not None:
+            cap = self.profile.get(msg_id, self.profile[None])
+        want = self.requested.get(msg_id)
+        if want is None:
+            return cap
+        burst = cap[1] if cap is not None else 1
+        if cap is not None and want > cap[0]:
+            return cap  # a radio cannot carry more than its profile
+        return want, burst
+
+    def admit(self, packet: bytes | bytearray, now_s: float) -> bool:
+        """True if ``packet`` may be relayed at wall time ``now_s``."""
+        msg_id, system, component = header_ids(packet)
+        if msg_id in ALWAYS_RELAYED:
+            return True
+        rate = self.rate(msg_id)
+        if rate is None:
+            return True
+        hz, burst = rate
+        if hz <= 0.0:
+            return False
+        key = (msg_id, system, component)
+        bucket = self._buckets.get(key)
+        if bucket is None:
+            self._buckets[key] = [burst - 1.0, now_s]
+            return True
+        tokens = min(float(burst), bucket[0] + (now_s - bucket[1]) * hz)
+        bucket[1] = now_s
+        if tokens >= 1.0:
+            bucket[0] = tokens - 1.0
+            return True
+        bucket[0] = tokens
+        return False
 
 
 class GcsLink:
@@ -33,15 +147,31 @@ class GcsLink:
     def __init__(self, transport: Transport, daemon: "Daemon") -> None:
         self.transport = transport
         self.daemon = daemon
+        opts = daemon.options
+        self.limiter = RateLimiter(PROFILES[getattr(opts, "gcs_profile", "lan")])
+        self.allow_inject = bool(getattr(opts, "gcs_allow_inject", False))
+        # answers in the name of the vehicle (to commands addressed to it), own sequence
+        self._as_vehicle = mavlink.MAVLink(None, srcSystem=opts.vehicle_system_id,
+                                           srcComponent=opts.vehicle_component_id)
         self.to_gcs = 0
+        self.to_gcs_bytes = 0
+        self.rate_limited = 0
         self.to_vehicle = 0
         self.answered = 0
         self.foreign = 0
+        self.refused = 0
+        self.rate_requests = 0
 
     def forward_to_gcs(self, packet: bytes | bytearray) -> None:
-        """Send one packet (the vehicle's or the service's own) to the ground station."""
+        """Send one packet (the vehicle's or the service's own) to the ground station,
+        within the relay's rate for its message id."""
+        limiter = self.limiter
+        if limiter.active and not limiter.admit(packet, self.daemon.clock.monotonic()):
+            self.rate_limited += 1
+            return
         self.transport.send_nowait(packet)
         self.to_gcs += 1
+        self.to_gcs_bytes += len(packet)
 
     async def run(self) -> None:
         """Relay what the ground station sends until the link closes."""
@@ -50,32 +180,86 @@ class GcsLink:
             self.on_gcs_message(await recv())
 
     def on_gcs_message(self, msg: mavlink.MAVLink_message) -> None:
-        """Log one packet from the GCS and relay it or answer it."""
+        """Log one packet from the GCS and relay it, answer it or refuse it."""
         daemon = self.daemon
         buf = msg.get_msgbuf()
         if daemon.tlog is not None:
             daemon.tlog.add(daemon.clock.time_usec(), buf)
         opts = daemon.options
-        if header_ids(buf)[1] in (opts.vehicle_system_id, opts.system_id):
+        msg_id, system, _ = header_ids(buf)
+        if system in (opts.vehicle_system_id, opts.system_id):
             self.foreign += 1
-        elif (getattr(msg, "target_system", None) == opts.system_id
-              and getattr(msg, "target_component", None) == opts.component_id):
-            self._answer(msg)
+        elif msg_id in _COMMANDS:
+            self._on_command(msg, buf)
+        elif msg_id == M.MAVLINK_MSG_ID_REQUEST_DATA_STREAM:
+            self._on_request_data_stream(msg)
+        elif msg_id in FORWARDED_MESSAGES:
+            self._to_vehicle(buf)
         else:
-            daemon.vehicle.send_nowait(buf)
-            self.to_vehicle += 1
+            self.refused += 1
         if daemon.tlog is not None:
             daemon.flush_tlog()
 
-    def _answer(self, msg: mavlink.MAVLink_message) -> None:
-        if msg.get_type() in ("COMMAND_LONG", "COMMAND_INT"):
-            packet = self.daemon.encoder.command_ack(
-                msg.command, mavlink.MAV_RESULT_UNSUPPORTED, msg.get_srcSystem(),
-                msg.get_srcComponent())
-            self.forward_to_gcs(packet)
-            if self.daemon.tlog is not None:
-                self.daemon.tlog.add(self.daemon.clock.time_usec(), packet)
-            self.answered += 1
+    def _to_vehicle(self, buf: bytes | bytearray) -> None:
+        self.daemon.vehicle.send_nowait(buf)
+        self.to_vehicle += 1
+
+    def _on_command(self, msg: mavlink.MAVLink_message, buf: bytes | bytearray) -> None:
+        opts = self.daemon.options
+        command = msg.command
+        to_service = msg.target_system == opts.system_id and msg.target_component == opts.component_id
+        if command == M.MAV_CMD_SET_MESSAGE_INTERVAL:
+            self._set_message_interval(msg)
+        elif to_service:
+            self._ack(msg, M.MAV_RESULT_UNSUPPORTED)
+        elif command in FORWARDED_COMMANDS and (command != M.MAV_CMD_INJECT_FAILURE or self.allow_inject):
+            self._to_vehicle(buf)
+        else:
+            self.refused += 1
+            self._ack(msg, M.MAV_RESULT_DENIED)
+
+    def _set_message_interval(self, msg: mavlink.MAVLink_message) -> None:
+        """param1 = message id, param2 = interval (us; -1 off, 0 the profile's rate)."""
+        self.rate_requests += 1
+        try:
+            msg_id, interval_us = int(msg.param1), float(msg.param2)
+        except (ValueError, OverflowError):  # NaN / inf
+            self._ack(msg, M.MAV_RESULT_DENIED)
+            return
+        if not 0 <= msg_id <= 0xFFFFFF or interval_us != interval_us:
+            self._ack(msg, M.MAV_RESULT_DENIED)
+            return
+        if interval_us < 0:
+            self.limiter.set_rate(msg_id, 0.0)
+        elif interval_us == 0:
+            self.limiter.set_rate(msg_id, None)
+        else:
+            self.limiter.set_rate(msg_id, 1e6 / interval_us)
+        self._ack(msg, M.MAV_RESULT_ACCEPTED)
+
+    def _on_request_data_stream(self, msg: mavlink.MAVLink_request_data_stream_message) -> None:
+        """The relay's rate of a stream (MAVLink expects no answer to this message)."""
+        self.rate_requests += 1
+        hz = float(msg.req_message_rate) if msg.start_stop else 0.0
+        for msg_id in DATA_STREAMS.get(msg.req_stream_id, ()):
+            self.limiter.set_rate(msg_id, hz)
+
+    def _ack(self, msg: mavlink.MAVLink_message, result: int) -> None:
+        daemon, opts = self.daemon, self.daemon.options
+        to_service = msg.target_system == opts.system_id and msg.target_component == opts.component_id
+        if to_service:
+            packet = daemon.encoder.command_ack(msg.command, result, msg.get_srcSystem(), msg.get_srcComponent())
+        else:  # the relay answers for the vehicle it stands in front of
+            mav = self._as_vehicle
+            packet = mav.command_ack_encode(msg.command, result, 0, 0, msg.get_srcSystem(),
+                                            msg.get_srcComponent()).pack(mav)
+            mav.seq = (mav.seq + 1) % 256
+        self.transport.send_nowait(packet)
+        self.to_gcs += 1
+        self.to_gcs_bytes += len(packet)
+        if daemon.tlog is not None:
+            daemon.tlog.add(daemon.clock.time_usec(), packet)
+        self.answered += 1
 
     def close(self) -> None:
         self.transport.close()
@@ -85,4 +269,6 @@ class GcsLink:
         stats = self.transport.stats
         return {"gcs_received": stats.received, "gcs_malformed": stats.malformed,
                 "gcs_foreign": self.foreign, "gcs_to_vehicle": self.to_vehicle,
-                "gcs_answered": self.answered, "to_gcs": self.to_gcs}
+                "gcs_answered": self.answered, "gcs_refused": self.refused,
+                "gcs_rate_requests": self.rate_requests, "to_gcs": self.to_gcs,
+                "to_gcs_bytes": self.to_gcs_bytes, "gcs_rate_limited": self.rate_limited}

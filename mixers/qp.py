@@ -31,6 +31,9 @@ SOLVERS = ("daqp", "quadprog", "clarabel", "qpsolvers:daqp", "qpsolvers:quadprog
 DEFAULT_SOLVER = "daqp"
 
 _DAQP_EQ = 5  # daqp "sense" flag of an equality constraint
+#: The prioritised fallback shrinks a moment request beyond this many times the largest
+#: moment the bounds allow (per group: roll/pitch, yaw) to that size, keeping its direction.
+REQUEST_BOUND = 10.0
 
 
 #: Interior-point tolerances tighter than clarabel's defaults (1e-8), so that its
@@ -172,6 +175,10 @@ class QPSolver:
         self._thrust_range = (float(self._Bs[0] @ self._lo), float(self._Bs[0] @ self._hi))
         self._H_rp = self._Bs[1:3].T @ self._Bs[1:3]
         self._H_y = np.outer(self._Bs[3], self._Bs[3])
+        # largest |row . x| over the bounds, per wrench row (in v / scale)
+        span = np.maximum(np.abs(self._lo), np.abs(self._hi))
+        self._reach = np.maximum(np.abs(self._Bs) @ span, 1e-9)
+        self.stage_failures = 0  # stages that kept the previous stage's answer
 
     # ----- minimum energy, exact wrench -------------------------------------------
     def min_energy(self, v: np.ndarray) -> np.ndarray | None:
@@ -179,6 +186,8 @@ class QPSolver:
         if self._n == 0:
             return None
         w = v - self._fixed_thrust if self._has_fixed_thrust else v
+        if not np.isfinite(w).all():  # no exact answer; the prioritised fallback takes it
+            return None
         if self.solver == "daqp":
             bu, bl = self._bu, self._bl
             bu[self._n:] = w
@@ -224,7 +233,7 @@ class QPSolver:
         u = self._u_fixed.copy()
         if self._n == 0:
             return u
-        w = (np.asarray(v, dtype=float) - self._fixed_thrust) / self._scale
+        w = self._bounded_request((np.asarray(v, dtype=float) - self._fixed_thrust) / self._scale)
         Bs = self._Bs
         t_lo, t_hi = self._thrust_range
         if w[0] <= t_lo + self._band or w[0] >= t_hi - self._band:
@@ -234,15 +243,38 @@ class QPSolver:
         t_star = w[0]
         # each stage's answer is clipped into the bounds before the next stage holds what
         # it achieved, so the next stage always has that point inside its band
-        x = self._stage(self._H_rp, -Bs[1:3].T @ w[1:3], Bs[:1], np.array([t_star]), True)
-        x = self._stage(self._H_y, -Bs[3] * w[3], Bs[:3], Bs[:3] @ x, True)
-        x = self._stage(self._H, self._f, Bs, Bs @ x, False)
+        # the point of the bounds with exactly that thrust (the thrust row is positive):
+        # what a stage keeps if its solver fails, so every stage has a feasible answer
+        x = self._lo + (t_star - t_lo) / (t_hi - t_lo) * (self._hi - self._lo)
+        x = self._stage(self._H_rp, -Bs[1:3].T @ w[1:3], Bs[:1], np.array([t_star]), True, x)
+        x = self._stage(self._H_y, -Bs[3] * w[3], Bs[:3], Bs[:3] @ x, True, x)
+        x = self._stage(self._H, self._f, Bs, Bs @ x, False, x)
         u[self._idx] = x
         return u
 
+    def _bounded_request(self, w: np.ndarray) -> np.ndarray:
+        """The request (in ``v / scale``) with NaN taken as 0 and each moment group
+        shrunk radially to :data:`REQUEST_BOUND` x the largest moment the bounds can
+        give. Far outside the attainable set the best-effort answer depends only on
+        the direction of the request; an absurd magnitude (1e18 N m from a body rate
+        no gyro reports) made the stages' linear terms so large that daqp failed."""
+        if not np.isfinite(w).all():
+            w = np.nan_to_num(w, nan=0.0, posinf=1e300, neginf=-1e300)
+        reach = self._reach
+        for rows in ((1, 2), (3,)):
+            sub = w[list(rows)]
+            big = float(np.abs(sub).max())
+            limit = REQUEST_BOUND * reach[rows[0]]
+            if big > limit:
+                w = w.copy()
+                sub = sub / big  # first to unit size, so the norm cannot overflow
+                w[list(rows)] = sub * (limit / max(float(np.linalg.norm(sub)), 1.0))
+        return w
+
     def _stage(self, H: np.ndarray, f: np.ndarray, A: np.ndarray, a: np.ndarray,
-               singular: bool) -> np.ndarray:
-        """min 1/2 x'Hx + f'x s.t. |A x - a| <= band, bounds (daqp)."""
+               singular: bool, x_prev: np.ndarray) -> np.ndarray:
+        """min 1/2 x'Hx + f'x s.t. |A x - a| <= band, bounds (daqp); ``x_prev`` (which
+        meets the constraints) if daqp finds no solution even with a widened band."""
         import daqp
 
         n = self._n
@@ -258,4 +290,5 @@ class QPSolver:
                 x, _, flag, _ = daqp.solve(H, f, A, bu, bl, sense)
             if flag > 0:
                 return np.clip(x, self._lo, self._hi)
-        raise AllocationError(f"prioritised allocation failed (daqp exit flag {flag})")
+        self.stage_failures += 1
+        return x_prev

@@ -277,7 +277,7 @@ class VehicleEndpoint:
         else:
             status = mav.MAV_STATE_ACTIVE
         self._send(self._tx.heartbeat_encode(mav.MAV_TYPE_OCTOROTOR, mav.MAV_AUTOPILOT_GENERIC,
-                                             mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 0, status), to)
+                                             mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, int(self.lockstep), status), to)
 
     def statustext(self, text: str, severity: int = mav.MAV_SEVERITY_INFO,
                    to: tuple[str, int] | None = None) -> None:

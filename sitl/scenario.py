@@ -88,6 +88,11 @@ class Scenario(_Strict):
         for f in self.faults:
             if f.t_s > self.duration_s:
                 raise ValueError(f"fault on motor {f.motor} at t_s={f.t_s} is after duration_s ({self.duration_s})")
+        seen: set[tuple[float, int]] = set()
+        for f in self.faults:
+            if (f.t_s, f.motor) in seen:  # which of the two would win is order, not intent
+                raise ValueError(f"two faults on motor {f.motor} at the same time t_s={f.t_s}")
+            seen.add((f.t_s, f.motor))
         object.__setattr__(self, "faults", tuple(sorted(self.faults, key=lambda f: f.t_s)))
         return self
 

@@ -36,6 +36,8 @@ def test_defaults():
     assert s.telemetry_timeout_s == 0.5 and s.residual_report_hz == 5.0 and s.stop_at_s is None
     assert (s.flight.takeoff_s, s.flight.altitude_m, s.flight.land_s) == (15.0, 1.0, 68.0)
     assert s.core.control_period_s == 0.005 and s.core.use_esc is True
+    assert (s.clock_jump_tolerance_s, s.clock_reboot_samples) == (0.1, 10)
+    assert (s.gcs_profile, s.gcs_allow_inject) == ("lan", False)
 
 
 def test_file_then_environment_then_flags(tmp_path, monkeypatch):
@@ -77,6 +79,14 @@ holdoff_s = 0.7
     ("[flight]\ntakeoff_s = 30.0\nland_s = 20.0", "flight"),
     ("colour = \"red\"", "colour"),
     ("[core.observer]\nlambda = 3", "core.observer.lambda"),
+    # a control period of 1e-12 s was a MemoryError, a timeout of 1e-9 s a spinning daemon
+    ("[core]\ncontrol_period_s = 1e-12", "core.control_period_s"),
+    ("telemetry_timeout_s = 1e-9", "telemetry_timeout_s"),
+    ("heartbeat_period_s = 1e-9", "heartbeat_period_s"),
+    ("[flight]\nland_s = inf", "flight.land_s"),
+    ("clock_jump_tolerance_s = nan", "clock_jump_tolerance_s"),
+    ("clock_reboot_samples = 1", "clock_reboot_samples"),
+    ("gcs_profile = \"modem\"", "gcs_profile"),
 ])
 def test_invalid_values_name_the_field(tmp_path, text, field):
     with pytest.raises(ConfigError) as err:
@@ -98,6 +108,11 @@ def test_ftc_run_exits_2_with_the_field_named(tmp_path, capsys):
     assert "does not exist" in capsys.readouterr().err
     assert main(["run", "--config", str(write(tmp_path, "this is = = not toml"))]) == 2
     assert "not valid TOML" in capsys.readouterr().err
+    for text, field in (("[core]\ncontrol_period_s = 1e-12", "core.control_period_s"),
+                        ("telemetry_timeout_s = 1e-9", "telemetry_timeout_s"),
+                        ("[flight]\nland_s = inf", "flight.land_s")):
+        assert main(["run", "--config", str(write(tmp_path, text))]) == 2
+        assert f"  {field}" in capsys.readouterr().err
     assert main(["run", "--connect", "udpout:127.0.0.1"]) == 2
     assert "connect" in capsys.readouterr().err
     assert main(["run", "--config", str(write(tmp_path, "airframe = \"no_such_frame\""))]) == 2

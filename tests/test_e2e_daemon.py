@@ -96,7 +96,7 @@ def test_gcs_client_sees_reports_and_injects_a_failure_through_the_daemon(tmp_pa
     injected_at = None
     try:
         port = wait_for_listen_port(sitl)
-        env = {"FTC_FLIGHT__TAKEOFF_S": "1.5", "FTC_FLIGHT__LAND_S": "40"}
+        env = {"FTC_FLIGHT__TAKEOFF_S": "1.5", "FTC_FLIGHT__LAND_S": "40", "FTC_GCS_ALLOW_INJECT": "true"}
         daemon = spawn("ftc-run", ftc_argv("run", "--connect", f"udpout:127.0.0.1:{port}", "--gcs",
                                            f"udpout:127.0.0.1:{gcs.getsockname()[1]}",
                                            "--log-dir", str(tmp_path)), tmp_path, env=env)

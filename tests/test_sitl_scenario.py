@@ -51,6 +51,8 @@ def test_load_by_path_and_sitl_plant_overrides(tmp_path):
     ({"duration_s": float("inf")}, "duration_s: .*finite number"),
     ({"sitl": {"wind_ned_m_s": [float("nan"), 0.0, 0.0]}}, "wind_ned_m_s.0: .*finite number"),
     ({"sitl": {"plant": {"gust_std_m_s": float("inf")}}}, "gust_std_m_s: .*finite number"),
+    ({"faults": [{"t_s": 2, "motor": 3, "type": "off"}, {"t_s": 2, "motor": 3, "type": "ok"}]},
+     "two faults on motor 3 at the same time"),
 ])
 def test_bad_scenarios_name_the_field(change, message):
     with pytest.raises(ScenarioError, match=message):
