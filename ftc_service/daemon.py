@@ -21,8 +21,13 @@ Around the loop:
   failsafe); the loop resumes with ``telemetry_restored`` when telemetry returns;
 - packets from other systems, malformed datagrams and telemetry with a NaN or infinite
   value (it would poison the observer and the controller for good) are counted and
-  dropped; so is an ATTITUDE not newer than the last one (a repeat or a late one),
-  unless its stamp says the vehicle restarted.
+  dropped; so is an ATTITUDE not newer than the last one (a repeat, a replay, a late one);
+- every sample passes :class:`ftc_service.inputs.InputGate` first: the guarded control
+  clock (only ATTITUDE moves it; a jump ahead is quarantined, a new time base adopted only
+  after ``clock_reboot_samples`` agreeing samples: event ``vehicle_reboot``) and the
+  physical ranges; drops are counted per reason (``input_drops``);
+- an exception inside a control period is event ``core_error`` and a safe command
+  (:class:`ftc_service.safety.SafeCommand`); nothing received ends the loop.
 
 :meth:`Daemon.request_stop` (SIGINT/SIGTERM in ``ftc run``) ends it cleanly: motors off
 if the vehicle is on the ground, a last STATUSTEXT, a ``stopped`` event with the link
