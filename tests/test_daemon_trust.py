@@ -493,3 +493,27 @@ def test_arbitrary_field_values_never_escape_and_commands_stay_in_bounds(tmp_pat
         assert np.isfinite(c).all() and c.min() >= 0.0 and c.max() <= 1.0
     s = daemon.summary()
     assert s["core_errors"] == 0
+
+
+def test_missed_periods_and_gap_s_stay_true_after_spoofed_input(tmp_path):
+    # a spoofed stamp 100 s ahead used to be the clock: missed_periods counted 20000
+    # periods and the next telemetry_restored reported a gap of -100 s
+    async def main():
+        daemon, task, vehicle, clock = await start(tmp_path)  # no HEARTBEAT: either prediction
+        await vehicle.fly(500)
+        v, t_ms = vehicle.mav, stamp_ms(vehicle.plant.sense().t_s)
+        vehicle.link.send_nowait(v.attitude_encode(t_ms + 100_000, 0, 0, 0, 0, 0, 0).pack(v))
+        await settle()
+        await clock.advance(1.0)  # telemetry lost for 1 s of wall time ...
+        assert daemon.telemetry_lost
+        vehicle.plant.advance(0.3)  # ... while the vehicle flew 0.3 s on
+        await vehicle.fly(100)
+        daemon.request_stop("test")
+        await asyncio.wait_for(task, 5)
+        return daemon
+
+    daemon = asyncio.run(main())
+    back = next(e for e in read_events(tmp_path / "events.jsonl") if e["kind"] == "telemetry_restored")
+    assert back["gap_s"] == pytest.approx(0.305, abs=1e-6)
+    s = daemon.summary()
+    assert s["missed_periods"] == 0 and s["input_drops"]["quarantined"] == 1 and s["periods"] == 600
