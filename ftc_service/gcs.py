@@ -40,25 +40,30 @@ if TYPE_CHECKING:
     from ftc_service.daemon import Daemon
 
 __all__ = ["ALWAYS_RELAYED", "DATA_STREAMS", "FORWARDED_COMMANDS", "FORWARDED_MESSAGES", "GcsLink",
-           "PROFILES", "RateLimiter"]
+           "INSTANCES", "PROFILES", "RateLimiter"]
 
 M = mavlink
 #: Message ids relayed to the GCS whatever the rates (reports and answers).
 ALWAYS_RELAYED = frozenset({M.MAVLINK_MSG_ID_HEARTBEAT, M.MAVLINK_MSG_ID_STATUSTEXT,
                             M.MAVLINK_MSG_ID_COMMAND_ACK, M.MAVLINK_MSG_ID_PARAM_VALUE})
-#: Relay rates per profile: message id -> (messages per second per sender, burst).
-#: ``None`` is the rate of every message id not listed; ``lan`` has no limits.
-PROFILES: dict[str, dict[int | None, tuple[float, int]] | None] = {
+#: Relay rates per profile: message id -> Hz per sender. ``None`` is the rate of every
+#: message id not listed; ``lan`` has no limits.
+PROFILES: dict[str, dict[int | None, float] | None] = {
     "lan": None,
     "radio": {
-        M.MAVLINK_MSG_ID_ATTITUDE: (10.0, 1),
-        M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: (5.0, 1),
-        M.MAVLINK_MSG_ID_HIGHRES_IMU: (2.0, 1),
-        MSG_ID_ESC_STATUS: (4.0, 2),                      # 2 Hz of both halves (motors 1-4, 5-8)
-        M.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: (6.0, 6),     # the six residuals once a second
-        None: (2.0, 2),
+        M.MAVLINK_MSG_ID_ATTITUDE: 10.0,
+        M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 5.0,
+        M.MAVLINK_MSG_ID_HIGHRES_IMU: 2.0,
+        MSG_ID_ESC_STATUS: 2.0,
+        M.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: 1.0,
+        None: 2.0,
     },
 }
+#: Messages a sender sends several instances of per instant, and where in the payload the
+#: instance is (MAVLink 2 drops trailing zero bytes, so a short payload means 0 there):
+#: ESC_STATUS's ``index`` (motors 1-4, 5-8), NAMED_VALUE_FLOAT's ``name`` (FTC_R1..R6).
+#: A rate of N Hz relays N of each instance.
+INSTANCES = {MSG_ID_ESC_STATUS: (56, 57), M.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: (8, 18)}
 #: REQUEST_DATA_STREAM stream ids -> the relayed message ids they stand for.
 DATA_STREAMS: dict[int, tuple[int, ...]] = {
     M.MAV_DATA_STREAM_RAW_SENSORS: (M.MAVLINK_MSG_ID_HIGHRES_IMU,),
@@ -77,7 +82,8 @@ _COMMANDS = frozenset({M.MAVLINK_MSG_ID_COMMAND_LONG, M.MAVLINK_MSG_ID_COMMAND_I
 
 
 class RateLimiter:
-    """Per message id and sender token buckets for what is relayed to the GCS.
+    """Per message id, sender and instance token buckets (burst 1) for what is relayed
+    to the GCS.
 
     Parameters
     ----------
@@ -85,10 +91,10 @@ class RateLimiter:
         The profile's table (:data:`PROFILES`), or None for no profile limits.
     """
 
-    def __init__(self, profile: dict[int | None, tuple[float, int]] | None) -> None:
+    def __init__(self, profile: dict[int | None, float] | None) -> None:
         self.profile = profile
         self.requested: dict[int, float] = {}  # message id -> Hz the GCS asked for (0: off)
-        self._buckets: dict[tuple[int, int, int], list[float]] = {}
+        self._buckets: dict[tuple[int, int, int, bytes], list[float]] = {}  # [tokens, time]
 
     @property
     def active(self) -> bool:
@@ -103,36 +109,34 @@ class RateLimiter:
             self.requested[msg_id] = max(0.0, hz)
         self._buckets = {k: v for k, v in self._buckets.items() if k[0] != msg_id}
 
-    def rate(self, msg_id: int) -> tuple[float, int] | None:
-        """(messages/s, burst) relayed of one message id per sender; None: unlimited."""
-        cap = None
+    def rate(self, msg_id: int) -> float | None:
+        """Hz relayed of one message id per sender and instance; None: unlimited."""
+        hz = None
         if self.profile is not None:
-            cap = self.profile.get(msg_id, self.profile[None])
+            hz = self.profile.get(msg_id, self.profile[None])
         want = self.requested.get(msg_id)
-        if want is None:
-            return cap
-        burst = cap[1] if cap is not None else 1
-        if cap is not None and want > cap[0]:
-            return cap  # a radio cannot carry more than its profile
-        return want, burst
+        if want is not None and (hz is None or want < hz):
+            hz = want  # a radio cannot carry more than its profile
+        return hz
 
     def admit(self, packet: bytes | bytearray, now_s: float) -> bool:
         """True if ``packet`` may be relayed at wall time ``now_s``."""
         msg_id, system, component = header_ids(packet)
         if msg_id in ALWAYS_RELAYED:
             return True
-        rate = self.rate(msg_id)
-        if rate is None:
+        hz = self.rate(msg_id)
+        if hz is None:
             return True
-        hz, burst = rate
         if hz <= 0.0:
             return False
-        key = (msg_id, system, component)
+        where = INSTANCES.get(msg_id)
+        instance = bytes(packet[10 + where[0]:min(10 + where[1], 10 + packet[1])]).rstrip(b"\0") if where else b""
+        key = (msg_id, system, component, instance)
         bucket = self._buckets.get(key)
         if bucket is None:
-            self._buckets[key] = [burst - 1.0, now_s]
+            self._buckets[key] = [0.0, now_s]
             return True
-        tokens = min(float(burst), bucket[0] + (now_s - bucket[1]) * hz)
+        tokens = min(1.0, bucket[0] + (now_s - bucket[1]) * hz)
         bucket[1] = now_s
         if tokens >= 1.0:
             bucket[0] = tokens - 1.0

@@ -517,3 +517,32 @@ def test_missed_periods_and_gap_s_stay_true_after_spoofed_input(tmp_path):
     assert back["gap_s"] == pytest.approx(0.305, abs=1e-6)
     s = daemon.summary()
     assert s["missed_periods"] == 0 and s["input_drops"]["quarantined"] == 1 and s["periods"] == 600
+
+
+def test_relay_rates_count_each_instance_and_requests_never_exceed_the_radio():
+    from ftc_service.gcs import PROFILES, RateLimiter
+
+    v = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    esc = [pack_esc_status(v, 1.0, 0, [1, 2, 3, 4]), pack_esc_status(v, 1.0, 4, [5, 6, 7, 8])]
+    att = v.attitude_encode(1, 0, 0, 0, 0, 0, 0).pack(v)
+    hb = v.heartbeat_encode(14, 0, 0, 0, 4).pack(v)
+
+    def relayed(limiter, packets, seconds=2.0, hz=200):
+        n = 0
+        for k in range(int(seconds * hz)):
+            n += sum(limiter.admit(p, k / hz) for p in packets)
+        return n
+
+    radio = RateLimiter(PROFILES["radio"])
+    assert relayed(radio, esc) == 2 * 2 * 2         # 2 Hz of each half over 2 s
+    nvf = [v.named_value_float_encode(1, f"FTC_R{i}".encode(), 0.5).pack(v) for i in range(1, 7)]
+    assert relayed(radio, nvf) == 6 * 2             # each residual once a second
+    assert relayed(RateLimiter(PROFILES["radio"]), [att]) == 20 and relayed(radio, [hb]) == 400
+    radio.set_rate(30, 100.0)                      # more than a radio carries: the profile's 10 Hz
+    assert relayed(radio, [att]) <= 20
+    lan = RateLimiter(PROFILES["lan"])
+    assert not lan.active and relayed(lan, [att]) == 400
+    lan.set_rate(30, 0.0)
+    assert lan.active and relayed(lan, [att]) == 0
+    lan.set_rate(30, None)
+    assert relayed(lan, [att]) == 400

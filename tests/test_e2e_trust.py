@@ -12,6 +12,7 @@ run stops by itself at ``STOP_S`` of vehicle time (a few seconds of wall time).
 from __future__ import annotations
 
 import csv
+import os
 import socket
 import struct
 import threading
@@ -30,6 +31,17 @@ TAKEOFF_S, ATTACK_S, STOP_S = 2.5, 6.0, 8.5  # take-off once the daemon has star
 HOVER_FROM_S = 5.5
 
 
+def realtime_priority(pid: int) -> None:
+    """SCHED_FIFO 10 for a process or thread of the rig where permitted (as the daemon's
+    ``rt_priority``): on this shared machine, under the normal scheduler other
+    processes delayed the relay, the vehicle or the daemon by 100-180 ms, and a
+    command that late is, for the observer and the rpm channel, a disturbance."""
+    try:
+        os.sched_setscheduler(pid, os.SCHED_FIFO, os.sched_param(10))
+    except (AttributeError, PermissionError, OSError):
+        pass  # normal scheduling
+
+
 class Forwarder(threading.Thread):
     """daemon <-> SITL UDP relay on one socket, which also injects packets to the daemon."""
 
@@ -46,6 +58,7 @@ class Forwarder(threading.Thread):
         self.stopped = threading.Event()
 
     def run(self) -> None:
+        realtime_priority(threading.get_native_id())
         while not self.stopped.is_set():
             try:
                 data, addr = self.sock.recvfrom(65535)
@@ -128,6 +141,7 @@ def fly_attacked(tmp_path: Path, attack, env: dict[str, str] | None = None, gcs:
     sitl = spawn("ftc-sitl", ftc_argv("sitl", "--realtime", "--listen", "udpin:127.0.0.1:0",
                                       "--log-dir", str(tmp_path), "--stop-at", str(STOP_S + 0.2)), tmp_path)
     procs = [sitl]
+    realtime_priority(sitl.popen.pid)
     fwd = None
     try:
         fwd = Forwarder(wait_for_listen_port(sitl))
@@ -136,7 +150,9 @@ def fly_attacked(tmp_path: Path, attack, env: dict[str, str] | None = None, gcs:
                 "--stop-at", str(STOP_S)]
         if gcs is not None:
             argv += ["--gcs", f"udpout:127.0.0.1:{gcs.getsockname()[1]}"]
-        env = {"FTC_FLIGHT__TAKEOFF_S": str(TAKEOFF_S), "FTC_FLIGHT__LAND_S": "60", **(env or {})}
+        # SCHED_FIFO where permitted, as for the vehicle and the relay (realtime_priority)
+        env = {"FTC_FLIGHT__TAKEOFF_S": str(TAKEOFF_S), "FTC_FLIGHT__LAND_S": "60",
+               "FTC_RT_PRIORITY": "10", **(env or {})}
         daemon = spawn("ftc-run", ftc_argv(*argv), tmp_path, env=env)
         procs.append(daemon)
         fwd.wait_vehicle_time(ATTACK_S)
