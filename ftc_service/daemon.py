@@ -307,7 +307,10 @@ class Daemon:
             self.gcs.forward_to_gcs(buf)
         handler = self._handlers.get(msg.get_type())
         if handler is not None:
-            handler(msg)
+            try:
+                handler(msg)
+            except Exception as err:  # nothing received may end the loop
+                self._core_error(self._vehicle_time(), err)
 
     def _on_heartbeat(self, msg: mavlink.MAVLink_heartbeat_message) -> None:
         if msg.get_srcComponent() != self.options.vehicle_component_id:

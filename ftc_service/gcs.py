@@ -191,16 +191,19 @@ class GcsLink:
             daemon.tlog.add(daemon.clock.time_usec(), buf)
         opts = daemon.options
         msg_id, system, _ = header_ids(buf)
-        if system in (opts.vehicle_system_id, opts.system_id):
-            self.foreign += 1
-        elif msg_id in _COMMANDS:
-            self._on_command(msg, buf)
-        elif msg_id == M.MAVLINK_MSG_ID_REQUEST_DATA_STREAM:
-            self._on_request_data_stream(msg)
-        elif msg_id in FORWARDED_MESSAGES:
-            self._to_vehicle(buf)
-        else:
-            self.refused += 1
+        try:
+            if system in (opts.vehicle_system_id, opts.system_id):
+                self.foreign += 1
+            elif msg_id in _COMMANDS:
+                self._on_command(msg, buf)
+            elif msg_id == M.MAVLINK_MSG_ID_REQUEST_DATA_STREAM:
+                self._on_request_data_stream(msg)
+            elif msg_id in FORWARDED_MESSAGES:
+                self._to_vehicle(buf)
+            else:
+                self.refused += 1
+        except Exception:  # nothing the GCS sends may end the relay: count it as malformed
+            self.transport.stats.malformed += 1
         if daemon.tlog is not None:
             daemon.flush_tlog()
 

@@ -546,3 +546,32 @@ def test_relay_rates_count_each_instance_and_requests_never_exceed_the_radio():
     assert lan.active and relayed(lan, [att]) == 0
     lan.set_rate(30, None)
     assert relayed(lan, [att]) == 400
+
+
+def test_an_exception_in_an_input_handler_is_reported_and_the_loop_flies_on(tmp_path):
+    async def attack(vehicle, t_s):
+        def broken(*args):
+            raise ValueError("bad position")
+
+        gate = vehicle.daemon.inputs
+        real, gate.position = gate.position, broken
+        commands = await vehicle.fly(8)  # two positions in these periods
+        gate.position = real
+        return commands
+
+    async def main():
+        daemon, task, vehicle, _ = await start(tmp_path)
+        vehicle.daemon = daemon
+        vehicle.link.send_nowait(heartbeat(vehicle))
+        await vehicle.fly(500)
+        during = await attack(vehicle, 0)
+        await vehicle.fly(100)
+        assert not task.done()
+        daemon.request_stop("test")
+        return daemon, vehicle, during, await asyncio.wait_for(task, 5)
+
+    daemon, vehicle, during, code = asyncio.run(main())
+    assert code == 0 and len(during) == 8
+    errors = [e for e in read_events(tmp_path / "events.jsonl") if e["kind"] == "core_error"]
+    assert [e["error"] for e in errors] == ["ValueError: bad position"] * 2
+    assert altitude_error(vehicle) < 0.2
