@@ -315,7 +315,9 @@ class Daemon:
     def _on_heartbeat(self, msg: mavlink.MAVLink_heartbeat_message) -> None:
         if msg.get_srcComponent() != self.options.vehicle_component_id:
             return
-        lockstep = bool(msg.custom_mode & 1)  # the SITL's lockstep flag (custom_mode bit 0)
+        # the SITL's lockstep flag (custom_mode bit 0); other autopilots (ArduPilot, PX4) put
+        # their flight mode in custom_mode, and a real vehicle is never in lockstep
+        lockstep = msg.autopilot == mavlink.MAV_AUTOPILOT_GENERIC and bool(msg.custom_mode & 1)
         clock = self.vehicle_clock
         if not self._vehicle_seen:
             self._vehicle_seen = True

@@ -575,3 +575,23 @@ def test_an_exception_in_an_input_handler_is_reported_and_the_loop_flies_on(tmp_
     errors = [e for e in read_events(tmp_path / "events.jsonl") if e["kind"] == "core_error"]
     assert [e["error"] for e in errors] == ["ValueError: bad position"] * 2
     assert altitude_error(vehicle) < 0.2
+
+
+@pytest.mark.parametrize("autopilot, custom_mode, lockstep", [
+    (mavlink.MAV_AUTOPILOT_GENERIC, 1, True), (mavlink.MAV_AUTOPILOT_GENERIC, 0, False),
+    (mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, 1, False)])  # ArduPilot's mode 1 (ACRO) is no lockstep
+def test_the_lockstep_flag_is_read_from_the_sitl_heartbeat_only(tmp_path, autopilot, custom_mode, lockstep):
+    async def main():
+        daemon, task, vehicle, _ = await start(tmp_path)
+        v = vehicle.mav
+        vehicle.link.send_nowait(v.heartbeat_encode(mavlink.MAV_TYPE_OCTOROTOR, autopilot, 0, custom_mode, 3).pack(v))
+        await vehicle.fly(5)
+        for _ in range(2):  # one or two forged HEARTBEATs do not change it
+            vehicle.link.send_nowait(v.heartbeat_encode(mavlink.MAV_TYPE_OCTOROTOR, autopilot, 0,
+                                                        custom_mode ^ 1, 3).pack(v))
+        await vehicle.fly(5)
+        daemon.request_stop("test")
+        await asyncio.wait_for(task, 5)
+        return daemon
+
+    assert asyncio.run(main()).summary()["vehicle_lockstep"] is lockstep
