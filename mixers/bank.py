@@ -118,8 +118,12 @@ class LawBank:
         """Run every allocator's code paths once: at hover, and saturated (exact solve)."""
         hover = hover_wrench(self.airframe)
         hard = hover * 3.0 + np.array([0.0, 0.5, -0.5, 0.2])
+        t_max = self.airframe.max_thrust_n
         for fs, alloc in self._best_effort.items():
             commands = alloc.allocate(hover)
+            stored = self._entries[fs].hover_thrust_n
+            if stored is not None:  # attainable: best effort is the stored minimum-energy hover
+                commands = np.clip(stored / t_max, 0.0, 1.0)
             commands.setflags(write=False)
             self._hover_commands[fs] = commands
         self._best_effort[frozenset()].allocate(hard)  # one saturated solve: the same code for all
@@ -153,7 +157,9 @@ class LawBank:
 
     def hover_commands(self, failed: Iterable[int]) -> np.ndarray:
         """Best-effort normalised commands (8,) of the hover wrench for ``failed``, computed
-        at start (read-only): thrust first, then roll and pitch, then yaw."""
+        at start (read-only): thrust first, then roll and pitch, then yaw. Where hover is
+        attainable that is the table's minimum-energy hover (``hover_thrust_n``, stored
+        exactly); elsewhere the prioritised solve's answer."""
         return self._hover_commands[validate_fault_set(failed)]
 
 

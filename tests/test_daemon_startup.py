@@ -310,3 +310,12 @@ def test_bench_restart_times_exec_to_first_command_against_a_sitl(tmp_path):
         assert 0 < run["first_packet_s"] <= run["first_command_s"] < 10.0 and run["cpu_s"] > 0
     assert cur["exec_to_first_command_median_s"] == pytest.approx(
         sum(r["first_command_s"] for r in cur["runs"]) / 2, abs=1e-3)
+
+
+def test_the_daemon_s_safe_command_takes_the_prebuilt_hover_law():
+    from ftc_service.safety import SafeCommand
+
+    solved = SafeCommand(AF, TABLE)                 # solves every set itself
+    prebuilt = SafeCommand(AF, TABLE, laws=LawBank(AF, TABLE))
+    for failed in solved._hover:
+        np.testing.assert_array_equal(prebuilt.hover(failed), solved.hover(failed))
