@@ -7,28 +7,24 @@ messages' own ``time_boot_ms`` / ``time_usec``. Encoding builds the service's pa
 NAMED_VALUE_FLOAT, COMMAND_ACK) through one pymavlink ``MAVLink`` object, so sequence
 numbers run on.
 
-ESC_STATUS (291) is not in the common dialect that pymavlink ships (it lost it with
-ESC_INFO); pymavlink then hands it out as ``MAVLink_unknown``. :func:`decode_esc_status`
-decodes it from the raw packet with its CRC checked (CRC_EXTRA 10, the value of the
-upstream definition), and also accepts a decoded message where a dialect has it.
+ESC_STATUS (291), which pymavlink's common dialect lacks, is defined and decoded in the
+shared link layer (:mod:`ftc_link.dialect`); its names are re-exported here.
 """
 
 from __future__ import annotations
 
-import struct
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from ftc_link.dialect import (ESC_STATUS_CRC_EXTRA, MSG_ID_ESC_STATUS, EscStatus, decode_esc_status,
+                              header_ids, is_esc_status)
 from ftc_service.telemetry import AttitudeSample, EscSample, PositionSample
 
-MSG_ID_ESC_STATUS = 291
-ESC_STATUS_CRC_EXTRA = 10
-_UNKNOWN_ESC_STATUS = f"UNKNOWN_{MSG_ID_ESC_STATUS}"  # pymavlink's type name for it
-# wire order (sorted by type size): time_usec, rpm[4], voltage[4], current[4], index
-_ESC_STATUS = struct.Struct("<Q4i4f4fB")
+__all__ = ["MSG_ID_ESC_STATUS", "ESC_STATUS_CRC_EXTRA", "EscStatus", "decode_esc_status", "header_ids",
+           "is_esc_status", "attitude_sample", "position_sample", "message_time_s", "EscAssembler",
+           "Encoder", "SEVERITY"]
 
 SEVERITY = {
     "emergency": mavlink.MAV_SEVERITY_EMERGENCY,
@@ -41,17 +37,6 @@ SEVERITY = {
 }
 STATUSTEXT_MAX_CHARS = 50
 NAMED_VALUE_MAX_CHARS = 10
-
-
-@dataclass(frozen=True, slots=True)
-class EscStatus:
-    """One ESC_STATUS message: rpm of four motors starting at 0-based ``index``."""
-
-    t_s: float
-    index: int
-    rpm: tuple[int, int, int, int]
-    src_system: int
-    src_component: int
 
 
 def attitude_sample(msg: mavlink.MAVLink_attitude_message) -> AttitudeSample:
@@ -76,45 +61,6 @@ def message_time_s(msg: mavlink.MAVLink_message) -> float | None:
     if t_us is not None:
         return t_us / 1e6
     return None
-
-
-def header_ids(buf: bytes | bytearray) -> tuple[int, int, int]:
-    """(msg id, source system, source component) from a raw MAVLink 1 or 2 packet."""
-    if buf[0] == mavlink.PROTOCOL_MARKER_V2:
-        return buf[7] | (buf[8] << 8) | (buf[9] << 16), buf[5], buf[6]
-    return buf[5], buf[3], buf[4]
-
-
-def decode_esc_status(msg: mavlink.MAVLink_message) -> EscStatus | None:
-    """ESC_STATUS (291), decoded or raw, -> :class:`EscStatus`; None if it is not one.
-
-    A raw packet whose CRC does not match ESC_STATUS is refused with None as well: the
-    caller counts it as malformed.
-    """
-    if hasattr(msg, "rpm") and hasattr(msg, "index"):  # a dialect that knows ESC_STATUS
-        return EscStatus(msg.time_usec / 1e6, int(msg.index), tuple(msg.rpm[:4]),
-                         msg.get_srcSystem(), msg.get_srcComponent())
-    buf = bytes(msg.get_msgbuf())
-    if len(buf) < 12 or buf[0] != mavlink.PROTOCOL_MARKER_V2:
-        return None
-    msg_id, src_system, src_component = header_ids(buf)
-    if msg_id != MSG_ID_ESC_STATUS:
-        return None
-    length = buf[1]
-    signed = 13 if buf[2] & mavlink.MAVLINK_IFLAG_SIGNED else 0
-    if len(buf) != 10 + length + 2 + signed:
-        return None
-    crc = mavlink.x25crc(buf[1:10 + length] + bytes((ESC_STATUS_CRC_EXTRA,))).crc
-    if crc != (buf[10 + length] | (buf[11 + length] << 8)):
-        return None
-    payload = buf[10:10 + length].ljust(_ESC_STATUS.size, b"\0")[:_ESC_STATUS.size]
-    fields = _ESC_STATUS.unpack(payload)
-    return EscStatus(fields[0] / 1e6, fields[13], fields[1:5], src_system, src_component)
-
-
-def is_esc_status(msg: mavlink.MAVLink_message) -> bool:
-    """True for an ESC_STATUS, whether the dialect decoded it or handed it out raw."""
-    return msg.get_type() in ("ESC_STATUS", _UNKNOWN_ESC_STATUS)
 
 
 class EscAssembler:

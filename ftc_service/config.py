@@ -11,6 +11,7 @@ Example file::
 
     connect = "udpout:127.0.0.1:14560"
     gcs = "udpout:127.0.0.1:14550"
+    signing_key_file = "vehicle.key"
     log_dir = "ftc-logs"
     telemetry_timeout_s = 0.5
     [flight]
@@ -33,7 +34,8 @@ from pydantic_settings import TomlConfigSettingsSource
 
 from ftc_service.core import CoreConfig, FlightPlan
 from ftc_service.errors import ConfigError
-from ftc_service.transport import parse_endpoint
+from ftc_link.endpoint import parse_endpoint
+from ftc_link.errors import LinkConfigError
 
 
 class DaemonSettings(BaseSettings):
@@ -72,9 +74,17 @@ class DaemonSettings(BaseSettings):
         if value is not None:
             try:
                 parse_endpoint(value)
-            except ConfigError as err:
+            except LinkConfigError as err:
                 raise ValueError(str(err)) from None
         return value
+
+    # --- link signing (MAVLink 2), per link; see docs/daemon.md "Signing" ---
+    signing_key_file: Path | None = Field(
+        None, description="vehicle link signing key file (passphrase on its first line); "
+        "unset: the vehicle link is unsigned")
+    gcs_signing_key_file: Path | None = Field(
+        None, description="GCS link signing key file; unset: the GCS link is unsigned "
+        "(MAVSDK-Python cannot sign)")
 
     @classmethod
     def settings_customise_sources(

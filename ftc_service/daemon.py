@@ -489,6 +489,11 @@ class Daemon:
             "vehicle_malformed": self.vehicle.stats.malformed,
             "vehicle_foreign": self.stats.foreign,
             "vehicle_stale": self.stats.stale,
+            "vehicle_signed": getattr(self.vehicle, "signed", False),
+            "vehicle_unsigned": self.vehicle.stats.unsigned,
+            "vehicle_bad_signature": self.vehicle.stats.bad_signature,
+            "vehicle_replayed": self.vehicle.stats.replayed,
+            "vehicle_kernel_dropped": self.vehicle.stats.kernel_dropped,
             "log_write_errors": self.stats.log_write_errors,
             "vehicle_time_s": self.vehicle_clock.now_s,
             "flight_wall_s": (round(self._last_attitude_wall - self._first_attitude_wall, 4)

@@ -14,10 +14,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "SET_ACTUATOR_CONTROL_TARGET out, reports to the GCS. Settings come from flags, "
         "FTC_* environment variables and --config FILE (TOML), in that order of precedence.")
     parser.add_argument("--connect", metavar="ENDPOINT", default=None,
-                        help="vehicle link, udpout:HOST:PORT or udpin:HOST:PORT "
+                        help="vehicle link, udpout:HOST:PORT, udpin:HOST:PORT or serial:DEVICE:BAUD "
                         "(default udpout:127.0.0.1:14560)")
     parser.add_argument("--gcs", metavar="ENDPOINT", default=None,
                         help="ground-station link, e.g. udpout:127.0.0.1:14550 (default: none)")
+    parser.add_argument("--signing-key-file", metavar="FILE", type=Path, default=None,
+                        help="sign the vehicle link (MAVLink 2) with the passphrase on this file's "
+                        "first line; unsigned, badly signed and replayed packets are dropped "
+                        "(setting signing_key_file, FTC_SIGNING_KEY_FILE)")
+    parser.add_argument("--gcs-signing-key-file", metavar="FILE", type=Path, default=None,
+                        help="the same for the GCS link (default: unsigned)")
     parser.add_argument("--config", metavar="FILE", type=Path, default=None,
                         help="TOML settings file (keys as in docs/daemon.md)")
     parser.add_argument("--log-dir", metavar="DIR", type=Path, default=None,
@@ -40,6 +46,53 @@ def build_core(settings):  # -> FlightCore
     return FlightCore(airframe, table, settings.core, settings.flight)
 
 
+def link_keys(settings) -> tuple[bytes | None, bytes | None]:
+    """The signing secrets of the vehicle and GCS links (None: unsigned).
+
+    Raises
+    ------
+    ConfigError
+        A key file that cannot be read or holds no one-word ASCII passphrase.
+    """
+    from ftc_link.errors import LinkConfigError
+    from ftc_link.signing import load_key_file
+
+    from ftc_service.errors import ConfigError
+
+    try:
+        return tuple(load_key_file(f) if f is not None else None  # type: ignore[return-value]
+                     for f in (settings.signing_key_file, settings.gcs_signing_key_file))
+    except LinkConfigError as err:
+        raise ConfigError(str(err)) from None
+
+
+async def open_links(settings):
+    """The vehicle and GCS transports the settings describe, opened and keyed.
+
+    Raises
+    ------
+    ConfigError
+        An endpoint that cannot be opened (a host that does not resolve, a port in use,
+        a missing serial device) or a bad key file; nothing stays open.
+    """
+    from ftc_link.errors import LinkConfigError
+    from ftc_link.transport import open_transport
+
+    from ftc_service.errors import ConfigError
+
+    vehicle_key, gcs_key = link_keys(settings)
+    try:
+        vehicle = await open_transport(settings.connect, signing_key=vehicle_key)
+    except LinkConfigError as err:
+        raise ConfigError(str(err)) from None
+    try:
+        gcs = await open_transport(settings.gcs, signing_key=gcs_key) if settings.gcs else None
+    except LinkConfigError as err:
+        vehicle.close()
+        raise ConfigError(str(err)) from None
+    return vehicle, gcs
+
+
 async def serve(settings) -> int:
     """Open the links, run the daemon until a signal or ``stop_at_s``; the exit code."""
     import asyncio
@@ -48,15 +101,9 @@ async def serve(settings) -> int:
 
     from ftc_service.daemon import Daemon, DaemonOptions
     from ftc_service.errors import ConfigError
-    from ftc_service.transport import UdpTransport
 
     core = build_core(settings)
-    vehicle = await UdpTransport.open(settings.connect)
-    try:
-        gcs = await UdpTransport.open(settings.gcs) if settings.gcs else None
-    except ConfigError:
-        vehicle.close()
-        raise
+    vehicle, gcs = await open_links(settings)
     try:
         daemon = Daemon(core, vehicle, DaemonOptions.from_settings(settings), gcs=gcs,
                         log_dir=settings.log_dir)
@@ -68,7 +115,8 @@ async def serve(settings) -> int:
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, daemon.request_stop, signal.Signals(sig).name)
-    print(f"ftc run: vehicle {settings.connect}" + (f", gcs {settings.gcs}" if gcs else "")
+    print(f"ftc run: vehicle {settings.connect}" + (" (signed)" if vehicle.signed else "")
+          + (f", gcs {settings.gcs}" + (" (signed)" if gcs.signed else "") if gcs else "")
           + f", logs in {settings.log_dir}", file=sys.stderr, flush=True)
     if settings.rt_priority:
         take_rt_priority(settings.rt_priority)
@@ -109,7 +157,9 @@ def handler(args: argparse.Namespace) -> int:
         from ftc_service.config import load_settings
 
         settings = load_settings(args.config, connect=args.connect, gcs=args.gcs,
-                                 log_dir=args.log_dir, stop_at_s=args.stop_at_s)
+                                 log_dir=args.log_dir, stop_at_s=args.stop_at_s,
+                                 signing_key_file=args.signing_key_file,
+                                 gcs_signing_key_file=args.gcs_signing_key_file)
         return asyncio.run(serve(settings))
     except ConfigError as err:
         print(f"ftc run: {err}", file=sys.stderr)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from ftc_link.errors import LinkClosed
+
 
 class FtcServiceError(Exception):
     """Base class of the service's errors."""
@@ -11,5 +13,5 @@ class ConfigError(FtcServiceError):
     """Invalid daemon configuration or command-line value (exit code 2)."""
 
 
-class TransportClosed(FtcServiceError):
-    """Raised by ``recv`` on a link that has been closed."""
+# ``recv`` on a closed link raises the link layer's LinkClosed; the old name stays
+TransportClosed = LinkClosed

@@ -85,4 +85,6 @@ class GcsLink:
         stats = self.transport.stats
         return {"gcs_received": stats.received, "gcs_malformed": stats.malformed,
                 "gcs_foreign": self.foreign, "gcs_to_vehicle": self.to_vehicle,
-                "gcs_answered": self.answered, "to_gcs": self.to_gcs}
+                "gcs_answered": self.answered, "to_gcs": self.to_gcs,
+                "gcs_unsigned": stats.unsigned, "gcs_bad_signature": stats.bad_signature,
+                "gcs_replayed": stats.replayed}

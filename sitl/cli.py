@@ -14,8 +14,10 @@ from collections.abc import Sequence
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--listen", default="udpin:127.0.0.1:14560",
-                        help="address to bind, udpin:HOST:PORT (port 0: any free port; the bound "
-                        "address is printed on stderr) [%(default)s]")
+                        help="udpin:HOST:PORT: address to bind (port 0: any free port; the bound "
+                        "address is printed on stderr); or udpout:HOST:PORT: send first to that "
+                        "address and take datagrams from it only (as PX4 SITL sends to 14540), for "
+                        "a controller listening with udpin [%(default)s]")
     mode = parser.add_mutually_exclusive_group()
     mode.add_argument("--lockstep", dest="lockstep", action="store_true",
                       help="advance one control period per motor command received")
@@ -44,6 +46,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-noise", action="store_true", help="turn sensor noise off")
     parser.add_argument("--no-inject", action="store_true",
                         help="refuse MAV_CMD_INJECT_FAILURE (DENIED); parameter SITL_INJECT_EN")
+    parser.add_argument("--allow-inject-all", action="store_true",
+                        help="accept MAV_CMD_INJECT_FAILURE instance 0 (all eight motors at once); "
+                        "DENIED without this flag")
+    parser.add_argument("--signing-key-file", metavar="FILE",
+                        help="sign the link (MAVLink 2) with the passphrase on this file's first line: "
+                        "everything sent is signed; unsigned (except HEARTBEAT, display only), badly "
+                        "signed and replayed packets are dropped and counted")
     parser.add_argument("--stop-at", type=float, metavar="SIM_S",
                         help="exit once simulated time reaches SIM_S (default: run until SIGINT/SIGTERM)")
     parser.add_argument("--json", action="store_true", help="print the exit summary as JSON on stdout")
@@ -77,10 +86,12 @@ def _check_numbers(args: argparse.Namespace) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import socket
-
+    from ftc_link.endpoint import Mode, parse_endpoint
+    from ftc_link.errors import LinkConfigError
+    from ftc_link.signing import load_key_file
+    from ftc_link.udp import open_udp_socket
     from mixers.errors import MixersError
-    from sitl.endpoint import VehicleEndpoint, parse_address
+    from sitl.endpoint import VehicleEndpoint
     from sitl.errors import SitlError
     from sitl.plant import Plant, PlantConfig
     from sitl.scenario import load_scenario
@@ -89,14 +100,17 @@ def run(args: argparse.Namespace) -> int:
     try:
         _check_numbers(args)
         scenario = load_scenario(args.scenario) if args.scenario else None
-        host, port = parse_address(args.listen)
+        listen = parse_endpoint(args.listen)
+        if listen.mode is Mode.SERIAL:
+            raise ValueError(f"--listen {args.listen}: the SITL listens on udpin: or sends to udpout:")
+        key = load_key_file(args.signing_key_file) if args.signing_key_file else None
         config = scenario.plant_config() if scenario else PlantConfig()
         if args.no_noise:
             config = config.model_copy(update={"noise": False})
         airframe = args.airframe or (scenario.airframe if scenario else "coax_octo_paper")
         seed = args.seed if args.seed is not None else (scenario.seed if scenario else 1)
         plant = Plant(airframe, config, seed=seed)
-    except (SitlError, MixersError, ValueError) as err:
+    except (SitlError, MixersError, ValueError, LinkConfigError) as err:
         print(f"ftc sitl: {err}", file=sys.stderr)
         return 2
     if scenario:
@@ -110,23 +124,21 @@ def run(args: argparse.Namespace) -> int:
     except OSError as err:
         print(f"ftc sitl: cannot write logs to {args.log_dir}: {err}", file=sys.stderr)
         return 2
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
-        sock.bind((host, port))
-    except OSError as err:
-        sock.close()
+        sock, remote = open_udp_socket(listen)
+    except LinkConfigError as err:
         if logs is not None:
             logs.close()
-        print(f"ftc sitl: cannot listen on {host}:{port}: {err}", file=sys.stderr)
+        print(f"ftc sitl: {err}", file=sys.stderr)
         return 2
-    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
     if logs is not None:
         logs.attach(plant)
     endpoint = VehicleEndpoint(
         plant, sock, lockstep=args.lockstep, control_period_s=period, attitude_hz=args.attitude_hz,
         position_hz=args.position_hz, imu_hz=args.imu_hz, esc_hz=esc_hz,
         command_timeout_s=args.command_timeout, peer_timeout_s=args.peer_timeout,
-        inject_enabled=not args.no_inject, logs=logs, stop_at_s=args.stop_at)
+        inject_enabled=not args.no_inject, logs=logs, stop_at_s=args.stop_at, signing_key=key,
+        allow_inject_all=args.allow_inject_all, remote=remote)
     stop = {"flag": False}
 
     def _stop(signum, frame):  # noqa: ARG001
@@ -134,8 +146,10 @@ def run(args: argparse.Namespace) -> int:
 
     old = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
     bound = sock.getsockname()
-    print(f"ftc sitl: listening on udpin:{bound[0]}:{bound[1]} "
-          f"({'lockstep' if args.lockstep else 'realtime'}, seed {seed})", file=sys.stderr, flush=True)
+    to = f", sending to {listen}" if remote is not None else ""
+    print(f"ftc sitl: listening on udpin:{bound[0]}:{bound[1]}{to} "
+          f"({'lockstep' if args.lockstep else 'realtime'}, seed {seed}"
+          f"{', signed' if key else ''})", file=sys.stderr, flush=True)
     try:
         endpoint.serve(lambda: stop["flag"])
     finally:

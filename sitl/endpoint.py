@@ -1,20 +1,38 @@
 """The MAVLink vehicle endpoint of ``ftc sitl``: the plant behind a UDP socket.
 
-System 1, component 1, HEARTBEAT type MAV_TYPE_OCTOROTOR, MAVLink 2 (common dialect).
-Every peer heard from gets the streams (ATTITUDE, LOCAL_POSITION_NED, HIGHRES_IMU,
-ESC_STATUS), the 1 Hz heartbeat and answers to its requests; a peer silent for more than
-``peer_timeout_s`` of wall time is dropped. Motor commands are SET_ACTUATOR_CONTROL_TARGET
-(group 0) and HIL_ACTUATOR_CONTROLS. In lockstep each motor command advances the plant
-by one control period and then the messages that fell due are sent; in realtime the
-plant follows the wall clock and an ESC failsafe stops the motors when commands stop.
+System 1, component 1, HEARTBEAT type MAV_TYPE_OCTOROTOR, MAVLink 2 (common dialect);
+HEARTBEAT ``custom_mode`` bit 0 is set in lockstep, clear in realtime. Every peer heard
+from (with at least one accepted message) gets the streams (ATTITUDE,
+LOCAL_POSITION_NED, HIGHRES_IMU, ESC_STATUS), the 1 Hz heartbeat and answers to its
+requests; a peer silent for more than ``peer_timeout_s`` of wall time is dropped. With
+a fixed peer (``--listen udpout:HOST:PORT``) the vehicle sends first, to that address,
+and its connected socket takes datagrams from it only.
+
+Receiving goes through the shared link layer (:class:`ftc_link.framing.FrameParser`):
+malformed input, unknown message ids and, with a signing key, unsigned / badly signed /
+replayed packets are counted and dropped there; with a key everything sent is signed.
+
+Motor commands are SET_ACTUATOR_CONTROL_TARGET (group 0) and HIL_ACTUATOR_CONTROLS,
+accepted from one controller (system, component) at a time: the first that commands
+the vehicle, until it has been silent for ``peer_timeout_s``; others are refused and
+counted (``motor_commands_refused``). While a controller is attached, PARAM_SET and
+SET_MESSAGE_INTERVAL that would stop ATTITUDE, LOCAL_POSITION_NED or ESC_STATUS, or slow
+ATTITUDE below the control rate, are refused (``stream_changes_refused``). In lockstep
+each motor command advances the plant by one control period and then the messages that
+fell due are sent; in realtime the plant follows the wall clock and an ESC failsafe
+stops the motors when commands stop. Under a flood the realtime loop reads at most
+``max_datagrams_per_period`` datagrams per control period (the controller's are always
+read) and drops the rest unparsed (``flood_dropped``); ``max_lag_ms`` is how late the
+physics ran behind its wall-clock schedule at worst.
 
 Fault injection is MAV_CMD_INJECT_FAILURE (420), param1 = 101 (motor), param2 = type
 (0 ok, 1 off, 2 stuck, 4 = FAILURE_TYPE_WRONG used for a propeller loss, 5 slow =
 partial with param4 = remaining effectiveness), param3 = motor 1-8 (0: all eight, as
-MAVLink defines instance 0). octo-ftc
+MAVLink defines instance 0; only with ``allow_inject_all``). octo-ftc
 extension: param5 > 0 asks for the fault at simulated time param5 + param6 (param6
-carries what float32 loses of the time); a time already past applies at once. Bad
-datagrams and messages for other systems are counted and dropped.
+carries what float32 loses of the time); a time already past applies at once; a
+non-finite param5 or param6 is DENIED. Bad datagrams and messages for other systems are
+counted and dropped.
 """
 
 from __future__ import annotations
@@ -30,7 +48,10 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
-from sitl.esc_status import MSG_ID_ESC_STATUS, MAVLinkEscStatus
+from ftc_link.dialect import MSG_ID_ESC_STATUS, MAVLinkEscStatus
+from ftc_link.framing import FrameParser, LinkStats, is_display_only
+from ftc_link.signing import Signer, Verdict, Verifier
+from ftc_link.udp import recv_datagram
 from sitl.params import Param, ParamTable
 from sitl.plant import Plant
 from sitl.truth import RunLogs
@@ -58,14 +79,11 @@ _FAST = {
 }
 
 
-def parse_address(text: str) -> tuple[str, int]:
-    """``udpin:HOST:PORT`` / ``udpout:HOST:PORT`` / ``udp:HOST:PORT`` / ``HOST:PORT`` -> (host, port)."""
-    parts = text.split(":")
-    if parts[0] in ("udpin", "udpout", "udp"):
-        parts = parts[1:]
-    if len(parts) != 2 or not parts[1].isdigit() or not 0 <= int(parts[1]) <= 65535:
-        raise ValueError(f"cannot read address {text!r}; write it as udpin:127.0.0.1:14560")
-    return parts[0] or "127.0.0.1", int(parts[1])
+LOCKSTEP_FLAG = 1  # HEARTBEAT custom_mode bit 0: the vehicle runs in lockstep
+_SIGNED_LEN = 13
+# streams a controller needs: turning one off while a controller is attached is refused
+NEEDED_STREAMS = (mav.MAVLINK_MSG_ID_ATTITUDE, mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, MSG_ID_ESC_STATUS)
+Controller = tuple[int, int]  # (system, component)
 
 
 @dataclass
@@ -108,9 +126,27 @@ class VehicleEndpoint:
                  position_hz: float = 50.0, imu_hz: float = 50.0, esc_hz: float = 100.0,
                  command_timeout_s: float = 0.5, peer_timeout_s: float = 5.0,
                  inject_enabled: bool = True, logs: RunLogs | None = None,
-                 stop_at_s: float | None = None, log: Callable[[str], None] | None = None) -> None:
+                 stop_at_s: float | None = None, log: Callable[[str], None] | None = None,
+                 signing_key: bytes | None = None, allow_inject_all: bool = False,
+                 remote: tuple[str, int] | None = None, clock: Callable[[], float] = time.monotonic,
+                 max_datagrams_per_period: int = 64) -> None:
         self.plant = plant
         self.sock = sock
+        self.remote = remote
+        self.allow_inject_all = allow_inject_all
+        self.max_datagrams_per_period = max_datagrams_per_period
+        self._clock = clock
+        self.link_stats = LinkStats()
+        self._verifier = Verifier(signing_key) if signing_key is not None else None
+        self._signer = Signer(signing_key) if signing_key is not None else None
+        self._parser = FrameParser(self.link_stats, self._verifier)
+        self.controller: Controller | None = None
+        self._controller_heard = 0.0
+        self._controller_addr: tuple[str, int] | None = None
+        self._heard: set[tuple[str, int]] = set()
+        self._budget_period = -1
+        self._budget_used = 0
+        self.max_lag_ns = 0
         self.lockstep = lockstep
         self.period_ns = max(1, round(control_period_s * 1e9))
         self.command_timeout_s = command_timeout_s
@@ -119,8 +155,6 @@ class VehicleEndpoint:
         self.logs = logs
         self.stop_at_s = stop_at_s
         self._log = log or (lambda text: print(text, file=sys.stderr, flush=True))
-        self._rx = mav.MAVLink(None, srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
-        self._rx.robust_parsing = True
         self._tx = mav.MAVLink(None, srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
         self._attitude_per_period = attitude_hz is None
         att_ns = self.period_ns if attitude_hz is None else _hz_to_ns(attitude_hz)
@@ -131,8 +165,9 @@ class VehicleEndpoint:
         self.streams[mav.MAVLINK_MSG_ID_ATTITUDE] = self.streams.pop(mav.MAVLINK_MSG_ID_ATTITUDE)
         self.peers: dict[tuple[str, int], float] = {}
         self.counters = {"datagrams": 0, "bad_datagrams": 0, "not_for_us": 0, "unsupported_commands": 0,
-                         "motor_commands": 0, "faults_accepted": 0, "peers_dropped": 0,
-                         "handler_errors": 0}
+                         "motor_commands": 0, "motor_commands_refused": 0, "stream_changes_refused": 0,
+                         "faults_accepted": 0, "peers_dropped": 0, "handler_errors": 0,
+                         "flood_dropped": 0}
         self._rtt_ns = np.zeros(_RTT_WINDOW, dtype=np.int64)
         self._rtt_count = 0
         self._last_inject_key: tuple | None = None
@@ -141,10 +176,12 @@ class VehicleEndpoint:
         self._next_heartbeat = 0.0
         self._next_housekeeping = 0.0
         self._crash_reported = False
-        self._wall0 = time.monotonic()
+        self._wall0 = clock()
         self._sim0_ns = round(plant.t_s * 1e9)
         self.params = self._make_params()
         self.stopped = False
+        if remote is not None:  # udpout: the vehicle sends first, to its one peer
+            self.peers[remote] = clock()
 
     # ----- parameters ------------------------------------------------------------
     def _stream_param(self, sid: int) -> tuple[Callable[[], float], Callable[[float], None]]:
@@ -153,8 +190,26 @@ class VehicleEndpoint:
             return 0.0 if ns == 0 else 1e9 / ns
 
         def set_(hz: float) -> None:
-            self._set_interval(sid, _hz_to_ns(hz))
+            ns = _hz_to_ns(hz)
+            reason = self._starves(sid, ns)
+            if reason:
+                self.counters["stream_changes_refused"] += 1
+                raise ValueError(reason)
+            self._set_interval(sid, ns)
         return get, set_
+
+    def _starves(self, sid: int, ns: int) -> str | None:
+        """Why a new interval ``ns`` for stream ``sid`` would stop or starve the attached
+        controller's telemetry, or None if it would not (or no controller is attached)."""
+        if self.controller is None or sid not in NEEDED_STREAMS or not self.streams[sid].interval_ns:
+            return None
+        name = {mav.MAVLINK_MSG_ID_ATTITUDE: "ATTITUDE", mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+                "LOCAL_POSITION_NED", MSG_ID_ESC_STATUS: "ESC_STATUS"}[sid]
+        if ns == 0:
+            return f"refused: {name} feeds controller {self.controller[0]}/{self.controller[1]}"
+        if sid == mav.MAVLINK_MSG_ID_ATTITUDE and ns > self.period_ns:
+            return f"refused: ATTITUDE below the control rate starves the controller"
+        return None
 
     def _make_params(self) -> ParamTable:
         c = self.counters
@@ -182,6 +237,8 @@ class VehicleEndpoint:
             Param("STAT_NOT_US", counter("not_for_us"), None, "messages for other systems dropped"),
             Param("STAT_UNSUP_CMD", counter("unsupported_commands"), None, "commands answered UNSUPPORTED"),
             Param("STAT_MOTOR_CMD", counter("motor_commands"), None, "motor commands received"),
+            Param("STAT_MOTOR_REF", counter("motor_commands_refused"), None,
+                  "motor commands refused (not from the controller)"),
             Param("STAT_RT_MED_US", lambda: self.roundtrip_stats_us()[0], None,
                   "median SITL time per lockstep command, receive to last send (us)"),
             Param("STAT_RT_P99_US", lambda: self.roundtrip_stats_us()[1], None,
@@ -221,12 +278,18 @@ class VehicleEndpoint:
     # ----- sending -----------------------------------------------------------------
     def _send(self, msg: mav.MAVLink_message, to: tuple[str, int] | None = None) -> None:
         buf = msg.pack(self._tx)
+        if self._signer is not None:
+            buf = self._signer.sign_packet(buf)
         targets = (to,) if to is not None else tuple(self.peers)
         for addr in targets:
             try:
-                self.sock.sendto(buf, addr)
+                if addr == self.remote:
+                    self.sock.send(buf)  # the connected socket of a fixed peer
+                else:
+                    self.sock.sendto(buf, addr)
+                self.link_stats.sent += 1
             except OSError:
-                pass  # a peer that went away; it expires on its own
+                self.link_stats.unsent += 1  # a peer that went away; it expires on its own
 
     def _encode(self, sid: int) -> list[mav.MAVLink_message]:
         s = self.plant.sense()
@@ -276,8 +339,9 @@ class VehicleEndpoint:
             status = mav.MAV_STATE_STANDBY
         else:
             status = mav.MAV_STATE_ACTIVE
+        custom_mode = LOCKSTEP_FLAG if self.lockstep else 0
         self._send(self._tx.heartbeat_encode(mav.MAV_TYPE_OCTOROTOR, mav.MAV_AUTOPILOT_GENERIC,
-                                             mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 0, status), to)
+                                             mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom_mode, status), to)
 
     def statustext(self, text: str, severity: int = mav.MAV_SEVERITY_INFO,
                    to: tuple[str, int] | None = None) -> None:
@@ -291,36 +355,33 @@ class VehicleEndpoint:
 
     # ----- receiving -----------------------------------------------------------------
     def handle_datagram(self, data: bytes, addr: tuple[str, int]) -> None:
-        """Decode one datagram and act on each message in it."""
+        """Decode one datagram and act on each accepted message in it."""
         t0 = time.perf_counter_ns()
         self.counters["datagrams"] += 1
-        fast = self._fast_motor_command(data, addr) if addr in self.peers else None
+        fast = self._fast_motor_command(data, addr) if addr in self._heard else None
         if fast is not None:
             if fast:
                 self._record_rtt(t0)
             return
-        rx = self._rx
-        rx.buf = bytearray()
-        rx.buf_index = 0
-        rx.expected_length = mav.HEADER_LEN_V1 + 2
-        try:
-            msgs = rx.parse_buffer(data) or []
-        except Exception:  # pymavlink raises on some malformed input even when robust
-            msgs = []
-        good = [m for m in msgs if m.get_type() != "BAD_DATA"]
-        if len(good) != len(msgs) or not good:
+        malformed = self.link_stats.malformed
+        msgs = self._parser.parse(data, t0)
+        if self.link_stats.malformed != malformed:
             self.counters["bad_datagrams"] += 1
-        if not good:
+        acted = [m for m in msgs if not is_display_only(m)]  # unsigned HEARTBEAT on a signed link
+        if not acted:
             return
-        now = time.monotonic()
-        is_new = addr not in self.peers
+        now = self._clock()
+        is_new = addr not in self._heard or addr not in self.peers
+        self._heard.add(addr)
         self.peers[addr] = now
         if is_new:
             self._heartbeat(addr)
             self.publish_all(addr)
         stepped = False
-        for m in good:
+        for m in acted:
             try:
+                if (m.get_srcSystem(), m.get_srcComponent()) == self.controller:
+                    self._controller_heard = now
                 stepped |= self._dispatch(m, addr, now)
             except Exception as err:  # noqa: BLE001 - network input is never fatal
                 self.counters["handler_errors"] += 1
@@ -335,26 +396,43 @@ class VehicleEndpoint:
         self._rtt_count += 1
 
     def _fast_motor_command(self, data: bytes, addr: tuple[str, int]) -> bool | None:
-        """Decode a lone, unsigned MAVLink 2 motor command without the generic parser.
+        """Decode a lone MAVLink 2 motor command without the generic parser.
 
         Returns whether the plant stepped, or None (nothing done) for anything else,
-        which then takes the normal path.
-        The CRC is checked as pymavlink would; the payload's trailing zeros, which
-        MAVLink 2 truncates, are restored.
+        which then takes the normal path. The CRC is checked as pymavlink would; the
+        payload's trailing zeros, which MAVLink 2 truncates, are restored. With a key,
+        the signature is verified here (the verdict counted as the parser would).
         """
         n = len(data)
-        if n < 12 or data[0] != mav.PROTOCOL_MARKER_V2 or data[2] != 0 or n != data[1] + 12:
+        if n < 12 or data[0] != mav.PROTOCOL_MARKER_V2:
+            return None
+        flags = data[2]
+        if flags == 0:
+            if n != data[1] + 12 or self._verifier is not None:
+                return None  # unsigned on a signed link: the parser counts it
+        elif flags != mav.MAVLINK_IFLAG_SIGNED or self._verifier is None or n != data[1] + 12 + _SIGNED_LEN:
             return None
         msg_id = data[7] | (data[8] << 8) | (data[9] << 16)
         fast = _FAST.get(msg_id)
         if fast is None:
             return None
         crc_extra, layout, first = fast
-        crc = mav.x25crc(data[1:n - 2])
+        end = data[1] + 10
+        crc = mav.x25crc(data[1:end])
         crc.accumulate(bytes((crc_extra,)))
-        if crc.crc != (data[n - 2] | (data[n - 1] << 8)):
+        if crc.crc != (data[end] | (data[end + 1] << 8)):
             return None
-        fields = layout.unpack(data[10:n - 2].ljust(layout.size, b"\0")[:layout.size])
+        if self._verifier is not None:
+            verdict = self._verifier.check(data)
+            if verdict is not Verdict.OK:
+                stats = self.link_stats
+                if verdict is Verdict.BAD_SIGNATURE:
+                    stats.bad_signature += 1
+                else:
+                    stats.replayed += 1
+                return False
+        self.link_stats.received += 1
+        fields = layout.unpack(data[10:end].ljust(layout.size, b"\0")[:layout.size])
         if msg_id == mav.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET:
             group, target_system, target_component = fields[9], fields[10], fields[11]
             if target_system not in (0, SYSTEM_ID) or target_component not in (0, COMPONENT_ID):
@@ -362,9 +440,9 @@ class VehicleEndpoint:
                 return False
             if group != 0:
                 return False
-        now = time.monotonic()
+        now = self._clock()
         self.peers[addr] = now
-        return self._motor_command(fields[first:first + 8], now)
+        return self._motor_command(fields[first:first + 8], now, (data[5], data[6]), addr)
 
     def _for_us(self, m: mav.MAVLink_message) -> bool:
         ok = m.target_system in (0, SYSTEM_ID) and m.target_component in (0, COMPONENT_ID)
@@ -374,14 +452,15 @@ class VehicleEndpoint:
 
     def _dispatch(self, m: mav.MAVLink_message, addr: tuple[str, int], now: float) -> bool:
         mid = m.get_msgId()
+        src = (m.get_srcSystem(), m.get_srcComponent())
         if mid == mav.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET:
             if not self._for_us(m):
                 return False
             if m.group_mlx != 0:
                 return False
-            return self._motor_command(m.controls[:8], now)
+            return self._motor_command(m.controls[:8], now, src, addr)
         if mid == mav.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS:
-            return self._motor_command(m.controls[:8], now)
+            return self._motor_command(m.controls[:8], now, src, addr)
         if mid == mav.MAVLINK_MSG_ID_COMMAND_LONG:
             if self._for_us(m):
                 self._command_long(m, addr)
@@ -405,7 +484,31 @@ class VehicleEndpoint:
             self.counters["not_for_us"] += 1
         return False
 
-    def _motor_command(self, controls, now: float) -> bool:
+    def _take_command(self, src: Controller, now: float, addr: tuple[str, int]) -> bool:
+        """Whether ``src`` may command the motors: it is the controller, or there is none
+        (then it becomes the controller), or the controller has been silent too long."""
+        ctrl = self.controller
+        if ctrl == src:
+            self._controller_heard = now
+            self._controller_addr = addr
+            return True
+        if ctrl is not None and now - self._controller_heard <= self.peer_timeout_s:
+            self.counters["motor_commands_refused"] += 1
+            return False
+        if ctrl is not None:
+            self._record({"kind": "controller_released", "system": ctrl[0], "component": ctrl[1],
+                          "silent_s": round(now - self._controller_heard, 3)})
+        self.controller = src
+        self._controller_heard = now
+        self._controller_addr = addr
+        self._record({"kind": "controller", "system": src[0], "component": src[1]})
+        self._log(f"ftc sitl: controller {src[0]}/{src[1]} at {addr[0]}:{addr[1]}")
+        return True
+
+    def _motor_command(self, controls, now: float, src: Controller = (0, 0),
+                       addr: tuple[str, int] = ("", 0)) -> bool:
+        if not self._take_command(src, now, addr):
+            return False
         self.counters["motor_commands"] += 1
         self.plant.set_command(controls)
         self._last_command_wall = now
@@ -446,6 +549,12 @@ class VehicleEndpoint:
                 ns = 0
             else:
                 ns = max(1, round(interval_us * 1e3))
+            reason = self._starves(sid, ns)
+            if reason:
+                self.counters["stream_changes_refused"] += 1
+                self.statustext(f"SITL: {reason}", mav.MAV_SEVERITY_WARNING, addr)
+                self._ack(m, mav.MAV_RESULT_DENIED, addr)
+                return
             self._set_interval(sid, ns)
             self._ack(m, mav.MAV_RESULT_ACCEPTED, addr)
         elif m.command == mav.MAV_CMD_REQUEST_MESSAGE:
@@ -476,6 +585,10 @@ class VehicleEndpoint:
             self.statustext(f"SITL: no motor {m.param3:g} (use 1-8, or 0 for all)",
                             mav.MAV_SEVERITY_WARNING, addr)
             return mav.MAV_RESULT_DENIED
+        if motor == 0 and not self.allow_inject_all:
+            self.statustext("SITL: instance 0 (all motors) needs --allow-inject-all",
+                            mav.MAV_SEVERITY_WARNING, addr)
+            return mav.MAV_RESULT_DENIED
         eff = None
         if kind == "partial":
             eff = float(m.param4)
@@ -483,7 +596,7 @@ class VehicleEndpoint:
                 self.statustext(f"SITL: effectiveness {eff:g} not in [0, 1]", mav.MAV_SEVERITY_WARNING, addr)
                 return mav.MAV_RESULT_DENIED
         at_s = float(m.param5) + float(m.param6) if m.param5 > 0 else 0.0
-        if not math.isfinite(at_s):
+        if not (math.isfinite(m.param5) and math.isfinite(m.param6) and math.isfinite(at_s)):
             self.statustext(f"SITL: no time {at_s:g} to apply the fault at", mav.MAV_SEVERITY_WARNING, addr)
             return mav.MAV_RESULT_DENIED
         key = (m.get_srcSystem(), m.get_srcComponent(), kind, motor, eff, at_s)
@@ -529,9 +642,15 @@ class VehicleEndpoint:
             if self.peers:
                 self._heartbeat()
         for addr, heard in list(self.peers.items()):
-            if now - heard > self.peer_timeout_s:
+            if now - heard > self.peer_timeout_s and addr != self.remote:
                 del self.peers[addr]
+                self._heard.discard(addr)
                 self.counters["peers_dropped"] += 1
+        ctrl = self.controller
+        if ctrl is not None and now - self._controller_heard > self.peer_timeout_s:
+            self.controller = None
+            self._record({"kind": "controller_released", "system": ctrl[0], "component": ctrl[1],
+                          "silent_s": round(now - self._controller_heard, 3)})
         if (not self.lockstep and not self._failsafe and self._last_command_wall is not None
                 and now - self._last_command_wall > self.command_timeout_s):
             self._failsafe = True
@@ -544,6 +663,9 @@ class VehicleEndpoint:
         sim_ns = round(self.plant.t_s * 1e9)
         steps = 0
         while sim_ns + self.period_ns <= target_ns and steps < 200:
+            lag_ns = target_ns - (sim_ns + self.period_ns)  # how late this step runs
+            if lag_ns > self.max_lag_ns and steps < 199:
+                self.max_lag_ns = lag_ns
             self._step()
             sim_ns = round(self.plant.t_s * 1e9)
             steps += 1
@@ -555,26 +677,42 @@ class VehicleEndpoint:
     def _done(self) -> bool:
         return self.stop_at_s is not None and self.plant.t_s >= self.stop_at_s - 1e-9
 
+    def _over_budget(self, addr: tuple[str, int]) -> bool:
+        """True if this datagram is over the realtime receive budget of the current control
+        period (then it is dropped unparsed); the controller's datagrams never are."""
+        if self.lockstep or addr == self._controller_addr:
+            return False
+        period = round(self.plant.t_s * 1e9) // self.period_ns
+        if period != self._budget_period:
+            self._budget_period = period
+            self._budget_used = 0
+        self._budget_used += 1
+        if self._budget_used <= self.max_datagrams_per_period:
+            return False
+        self.counters["flood_dropped"] += 1
+        return True
+
     def serve(self, should_stop: Callable[[], bool] = lambda: False) -> None:
         """Run until ``should_stop()`` is true (checked at least every 0.1 s) or ``stop_at_s``."""
-        self._wall0 = time.monotonic()
+        self._wall0 = self._clock()
         self._sim0_ns = round(self.plant.t_s * 1e9)
+        if self.remote is not None:
+            self._heartbeat(self.remote)  # udpout: announce ourselves to the one peer
+            self._next_heartbeat = self._wall0 + 1.0
         timeout, current = 0.1, None
+        stats = self.link_stats
         while not should_stop() and not self._done():
             if not self.lockstep:
-                timeout = min(0.1, self._realtime_steps(time.monotonic()))
+                timeout = min(0.1, self._realtime_steps(self._clock()))
             if timeout != current:
                 current = timeout
                 self.sock.settimeout(timeout if timeout > 0 else 0.0)
-            try:
-                data, addr = self.sock.recvfrom(65535)
-            except (BlockingIOError, socket.timeout):
-                data = None
-            except OSError:
-                data = None
-            if data is not None:
-                self.handle_datagram(data, addr)
-            now = time.monotonic()
+            got = recv_datagram(self.sock, stats)
+            if got is not None:
+                data, addr, _rx_ns = got
+                if not self._over_budget(addr):
+                    self.handle_datagram(data, addr)
+            now = self._clock()
             if now >= self._next_housekeeping:
                 self._next_housekeeping = now + 0.05
                 self._housekeeping(now)
@@ -583,6 +721,11 @@ class VehicleEndpoint:
     def summary(self) -> dict:
         """Counters, time and crash state, for the exit report."""
         med, p99 = self.roundtrip_stats_us()
+        link = self.link_stats
         return {"t_s": round(self.plant.t_s, 6), **self.counters, "crashed": self.plant.crashed,
                 "crash_reason": self.plant.crash_reason, "lockstep_step_median_us": round(med, 1),
-                "lockstep_step_p99_us": round(p99, 1)}
+                "lockstep_step_p99_us": round(p99, 1), "signed": self._signer is not None,
+                "received": link.received, "malformed": link.malformed, "unsigned": link.unsigned,
+                "bad_signature": link.bad_signature, "replayed": link.replayed,
+                "kernel_dropped": link.kernel_dropped, "max_lag_ms": round(self.max_lag_ns / 1e6, 3),
+                "controller": list(self.controller) if self.controller else None}

@@ -39,8 +39,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--timeout", type=float, default=3.0,
                         help="wall seconds without any answer before giving up [%(default)s]")
     parser.add_argument("--retries", type=int, default=3, help="resends while no ACK comes [%(default)s]")
-    parser.add_argument("--target-system", type=int, default=1, help="[%(default)s]")
-    parser.add_argument("--target-component", type=int, default=1, help="[%(default)s]")
+    parser.add_argument("--target-system", type=int, default=1, help="0-255 [%(default)s]")
+    parser.add_argument("--target-component", type=int, default=1, help="0-255 [%(default)s]")
+    parser.add_argument("--signing-key-file", metavar="FILE",
+                        help="sign the link (MAVLink 2) with the passphrase on this file's first line; "
+                        "answers must then be signed with the same key")
     parser.add_argument("--json", action="store_true", help="print the outcome as JSON on stdout")
     parser.set_defaults(func=run)
 
@@ -62,9 +65,11 @@ def _vehicle_time(msg) -> float | None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import socket
+    import asyncio
 
-    from sitl.endpoint import parse_address
+    from ftc_link.endpoint import parse_endpoint
+    from ftc_link.errors import LinkConfigError
+    from ftc_link.signing import load_key_file
 
     if not 1 <= args.motor <= 8:
         return _fail(args, f"no motor {args.motor}: use a motor number 1-8", 2)
@@ -81,50 +86,57 @@ def run(args: argparse.Namespace) -> int:
         return _fail(args, "--lead needs a time >= 0 (vehicle s)", 2)
     if args.retries < 0:
         return _fail(args, "--retries needs a count >= 0", 2)
+    for flag, value in (("--target-system", args.target_system), ("--target-component", args.target_component)):
+        if not 0 <= value <= 255:
+            return _fail(args, f"{flag} {value}: a MAVLink id is 0-255", 2)
     try:
-        host, port = parse_address(args.connect)
-    except ValueError as err:
+        endpoint = parse_endpoint(args.connect)
+        key = load_key_file(args.signing_key_file) if args.signing_key_file else None
+    except LinkConfigError as err:
         return _fail(args, str(err), 2)
+    return asyncio.run(_session(args, endpoint, key))
+
+
+async def _session(args: argparse.Namespace, endpoint, key: bytes | None) -> int:
+    """Open the link (signed with ``key`` if given), exchange, close; the exit code."""
+    from ftc_link.errors import LinkConfigError
+    from ftc_link.transport import open_transport
 
     try:
-        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    except OSError as err:
-        return _fail(args, f"cannot open a UDP socket: {err}", 1)
+        link = await open_transport(endpoint, signing_key=key)
+    except LinkConfigError as err:
+        return _fail(args, str(err), 2)
     try:
-        sock.connect((host, port))
-    except OSError as err:
-        sock.close()
-        return _fail(args, f"cannot reach {host}:{port}: {err}", 2)
-    with sock:
-        sock.settimeout(0.1)
-        return _exchange(args, sock, host, port)
+        return await _exchange(args, link, str(endpoint))
+    finally:
+        link.close()
 
 
-def _exchange(args: argparse.Namespace, sock, host: str, port: int) -> int:
-    """Send the command (after waiting for ``--at``) on the connected ``sock``; the exit code."""
-    import socket
+async def _exchange(args: argparse.Namespace, link, where: str) -> int:
+    """Send the command (after waiting for ``--at``) on ``link``; the exit code."""
+    import asyncio
 
     from pymavlink.dialects.v20 import common as mav
 
-    link = mav.MAVLink(None, srcSystem=255, srcComponent=mav.MAV_COMP_ID_MISSIONPLANNER)
-    link.robust_parsing = True
+    from ftc_link.framing import is_display_only
+
+    packer = mav.MAVLink(None, srcSystem=255, srcComponent=mav.MAV_COMP_ID_MISSIONPLANNER)
 
     def send(msg) -> None:
-        try:
-            sock.send(msg.pack(link))
-        except OSError:
-            pass  # nobody listening yet: counts as no answer
+        link.send_nowait(msg.pack(packer))  # signed by the link when it has a key
 
     def heartbeat() -> None:
-        send(link.heartbeat_encode(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, mav.MAV_STATE_ACTIVE))
+        send(packer.heartbeat_encode(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, mav.MAV_STATE_ACTIVE))
 
-    def receive():
+    async def receive(timeout_s: float = 0.1):
         try:
-            data = sock.recv(65535)
-        except (socket.timeout, ConnectionRefusedError, OSError):
+            first = await asyncio.wait_for(link.recv(), timeout_s)
+        except asyncio.TimeoutError:
             return []
-        link.buf, link.buf_index = bytearray(), 0
-        return [m for m in (link.parse_buffer(data) or []) if m.get_type() != "BAD_DATA"]
+        out = [first]
+        while (m := link.recv_nowait()) is not None:
+            out.append(m)
+        return [m for m in out if not is_display_only(m)]
 
     heartbeat()
     last_heard = last_beat = time.monotonic()
@@ -136,11 +148,11 @@ def _exchange(args: argparse.Namespace, sock, host: str, port: int) -> int:
             if now - last_beat >= 1.0:
                 heartbeat()
                 last_beat = now
-            msgs = receive()
+            msgs = await receive()
             if msgs:
                 last_heard = now
             elif now - last_heard > args.timeout:
-                return _fail(args, f"no telemetry from {host}:{port} for {args.timeout:g} s "
+                return _fail(args, f"no telemetry from {where} for {args.timeout:g} s "
                              "(is `ftc sitl` running there?)", 1, result="no answer", vehicle_t_s=vehicle_t)
             for m in msgs:
                 t = _vehicle_time(m)
@@ -150,12 +162,12 @@ def _exchange(args: argparse.Namespace, sock, host: str, port: int) -> int:
     at32 = float(struct.unpack("<f", struct.pack("<f", at))[0])
     effectiveness = float(args.effectiveness) if args.effectiveness is not None else 0.0
     for attempt in range(args.retries + 1):
-        send(link.command_long_encode(args.target_system, args.target_component, mav.MAV_CMD_INJECT_FAILURE,
-                                      attempt, mav.FAILURE_UNIT_SYSTEM_MOTOR, TYPES[args.type], args.motor,
-                                      effectiveness, at32, at - at32, 0.0))
+        send(packer.command_long_encode(args.target_system, args.target_component, mav.MAV_CMD_INJECT_FAILURE,
+                                        attempt, mav.FAILURE_UNIT_SYSTEM_MOTOR, TYPES[args.type], args.motor,
+                                        effectiveness, at32, at - at32, 0.0))
         deadline = time.monotonic() + args.timeout / (args.retries + 1)
         while time.monotonic() < deadline:
-            for m in receive():
+            for m in await receive(max(0.001, min(0.1, deadline - time.monotonic()))):
                 t = _vehicle_time(m)
                 if t is not None:
                     vehicle_t = t
@@ -176,5 +188,7 @@ def _exchange(args: argparse.Namespace, sock, host: str, port: int) -> int:
                         and not texts else ""
                     return _fail(args, f"the vehicle answered {result.upper()}{reason}{hint}", 1,
                                  result=result, vehicle_t_s=vehicle_t)
-    return _fail(args, f"no COMMAND_ACK from {host}:{port} after {args.retries + 1} tries "
-                 f"({args.timeout:g} s); is the vehicle there?", 1, result="no answer", vehicle_t_s=vehicle_t)
+    signed = " (signed: does the vehicle have the same key?)" if getattr(link, "signed", False) else ""
+    return _fail(args, f"no COMMAND_ACK from {where} after {args.retries + 1} tries "
+                 f"({args.timeout:g} s); is the vehicle there?{signed}", 1, result="no answer",
+                 vehicle_t_s=vehicle_t)

@@ -151,8 +151,8 @@ def test_a_gcs_port_that_cannot_be_opened_exits_2_and_closes_the_vehicle_link(tm
     opened = []
     real_open = UdpTransport.open.__func__
 
-    async def recording_open(cls, endpoint, peer_timeout_s=10.0):
-        link = await real_open(cls, endpoint, peer_timeout_s)
+    async def recording_open(cls, endpoint, peer_timeout_s=10.0, signing_key=None):
+        link = await real_open(cls, endpoint, peer_timeout_s, signing_key)
         opened.append(link)
         return link
 

@@ -8,7 +8,8 @@ import socket
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from ftc_service.errors import ConfigError, TransportClosed
+from ftc_link.errors import LinkConfigError as ConfigError
+from ftc_service.errors import TransportClosed
 from ftc_service.transport import UdpTransport, memory_pair, parse_endpoint
 
 pytestmark = pytest.mark.timeout(30)
@@ -65,13 +66,20 @@ def test_udp_out_and_in_over_loopback():
         assert bytes(msg.get_msgbuf()) == packet(10)
         await server.send(packet(11))  # back to the peer heard from
         assert (await asyncio.wait_for(client.recv(), 5)).time_boot_ms == 11
-        # garbage from a third socket is counted; the link keeps serving
+        # a udpout socket is connected: a third socket's datagrams never reach it; the
+        # udpin side counts garbage and keeps serving
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as raw:
             raw.sendto(b"\xfd\x09garbage-not-mavlink", client.local_address)
-            raw.sendto(b"hello", client.local_address)
+            raw.sendto(packet(99), client.local_address)
+            raw.sendto(b"hello", server.local_address)
+            raw.sendto(b"\xfd\x09garbage-not-mavlink", server.local_address)
         await server.send(packet(12))
         assert (await asyncio.wait_for(client.recv(), 5)).time_boot_ms == 12
-        assert client.stats.malformed == 2
+        assert client.stats.malformed == 0 and client.stats.received == 2
+        await client.send(packet(13))
+        assert (await asyncio.wait_for(server.recv(), 5)).time_boot_ms == 13
+        assert server.stats.malformed == 2
+        assert len(server._peers) == 1  # garbage never makes its sender a peer
         pending = asyncio.ensure_future(client.recv())
         await asyncio.sleep(0)
         client.close()

@@ -170,10 +170,14 @@ def test_set_message_interval_changes_and_stops_a_stream(sitl):
     msgs = client.step(200)
     assert sum(1 for m in msgs if esc_status(m._raw)) == 100
     assert client.param("SITL_ESC_HZ") == pytest.approx(50.0)
-    assert client.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, 32, -1) == mav.MAV_RESULT_ACCEPTED
-    assert count(client.step(40), "LOCAL_POSITION_NED") == 0
-    assert client.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, 32, 0) == mav.MAV_RESULT_ACCEPTED  # default
+    # a controller is attached (this client's steps): its streams cannot be stopped or starved
+    assert client.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, 32, -1) == mav.MAV_RESULT_DENIED
+    assert client.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, 30, 100000) == mav.MAV_RESULT_DENIED
     assert count(client.step(40), "LOCAL_POSITION_NED") == 10
+    assert client.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, 105, -1) == mav.MAV_RESULT_ACCEPTED
+    assert count(client.step(40), "HIGHRES_IMU") == 0
+    assert client.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, 105, 0) == mav.MAV_RESULT_ACCEPTED  # default
+    assert count(client.step(40), "HIGHRES_IMU") == 10
     assert client.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, 291, 0) == mav.MAV_RESULT_ACCEPTED
     assert client.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, 33, 1000) == mav.MAV_RESULT_DENIED
 

@@ -215,8 +215,9 @@ def test_other_actuator_groups_and_other_targets_do_not_step(rig):
 
 
 # ----- commands -----------------------------------------------------------------------------
-def test_motor_instance_zero_means_all_motors(rig):
-    """MAVLink: param3 "instance affected by failure (0 to signal all)"."""
+def test_motor_instance_zero_means_all_motors():
+    """MAVLink: param3 "instance affected by failure (0 to signal all)", with allow_inject_all."""
+    rig = Rig(allow_inject_all=True)
     rig.hello()
     assert rig.command(mav.MAV_CMD_INJECT_FAILURE, 101, 1, 0) == mav.MAV_RESULT_ACCEPTED
     assert rig.plant.faults == {m: ("off", 0.0) for m in range(1, 9)}
@@ -232,6 +233,14 @@ def test_motor_instance_zero_means_all_motors(rig):
     assert rig.plant.t_s == pytest.approx(at)
     assert rig.plant.faults == {m: ("partial", 0.5) for m in range(1, 9)}
     assert rig.ep.counters["faults_accepted"] == 3
+    rig.close()
+
+
+def test_motor_instance_zero_is_denied_without_allow_inject_all(rig):
+    rig.hello()
+    assert rig.command(mav.MAV_CMD_INJECT_FAILURE, 101, 1, 0) == mav.MAV_RESULT_DENIED
+    assert rig.plant.faults == {} and rig.ep.counters["faults_accepted"] == 0
+    assert rig.command(mav.MAV_CMD_INJECT_FAILURE, 101, 1, 3) == mav.MAV_RESULT_ACCEPTED
 
 
 @pytest.mark.parametrize("command, params, result", [
@@ -244,6 +253,9 @@ def test_motor_instance_zero_means_all_motors(rig):
     (mav.MAV_CMD_INJECT_FAILURE, (101, 1, 2.5), mav.MAV_RESULT_DENIED),
     (mav.MAV_CMD_INJECT_FAILURE, (101, 5, 3, math.nan), mav.MAV_RESULT_DENIED),
     (mav.MAV_CMD_INJECT_FAILURE, (101, 1, 3, 0, math.inf), mav.MAV_RESULT_DENIED),
+    (mav.MAV_CMD_INJECT_FAILURE, (101, 1, 3, 0, math.nan), mav.MAV_RESULT_DENIED),
+    (mav.MAV_CMD_INJECT_FAILURE, (101, 1, 3, 0, -math.inf), mav.MAV_RESULT_DENIED),
+    (mav.MAV_CMD_INJECT_FAILURE, (101, 1, 3, 0, 1.0, math.nan), mav.MAV_RESULT_DENIED),
     (mav.MAV_CMD_SET_MESSAGE_INTERVAL, (math.nan, 1000), mav.MAV_RESULT_DENIED),
     (mav.MAV_CMD_SET_MESSAGE_INTERVAL, (30, math.nan), mav.MAV_RESULT_DENIED),
     (mav.MAV_CMD_SET_MESSAGE_INTERVAL, (math.inf, 1000), mav.MAV_RESULT_DENIED),

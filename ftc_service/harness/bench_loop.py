@@ -8,6 +8,10 @@ Two measurements, one JSON document on stdout (progress on stderr):
     period, the real-time factor, the mean round trip per period (both processes), the
     daemon's time from ATTITUDE arrival to its command leaving (median, p99, max) and
     the SITL's time per lockstep command.
+``signing``
+    The same lockstep run unsigned and signed (MAVLink 2 signing on the vehicle link),
+    alternating, ``--repeat`` times each, in one bench run so both see the same machine:
+    the flight wall times, their medians and the ratio signed / unsigned.
 ``realtime``
     ``ftc sitl --realtime`` at a 500 Hz control rate (``--rate-hz``) and the daemon with
     ``control_period_s`` = 1/rate, hovering for ``--realtime-s`` seconds, once per
@@ -43,6 +47,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--rt-priority", default="0,10", metavar="LIST",
                         help="the daemon's SCHED_FIFO priority in the realtime runs, one run per "
                         "comma-separated value (0: normal scheduling) [%(default)s]")
+    parser.add_argument("--repeat", type=int, default=3,
+                        help="lockstep runs per signing mode (signed and unsigned alternate) [%(default)s]")
     parser.add_argument("--skip-lockstep", action="store_true", help="only the realtime run")
     parser.add_argument("--skip-realtime", action="store_true", help="only the lockstep run")
     parser.add_argument("--out", type=Path, default=None, metavar="DIR",
@@ -54,11 +60,11 @@ def _log(line: str) -> None:
     print(f"bench loop: {line}", file=sys.stderr, flush=True)
 
 
-def bench_lockstep(scenario: str, out_dir: Path) -> dict[str, Any]:
+def bench_lockstep(scenario: str, out_dir: Path, signing: bool = True) -> dict[str, Any]:
     """Fly the scenario in lockstep through ``ftc demo``'s rig; the figures."""
     from ftc_service.harness.demo import fly_lockstep
 
-    run = fly_lockstep(scenario, out_dir, log=_log)
+    run = fly_lockstep(scenario, out_dir, log=_log, signing=signing)
     s, d = run.summary, run.daemon_stats
     periods = d.get("periods") or 0
     wall = d.get("flight_wall_s")
@@ -73,10 +79,35 @@ def bench_lockstep(scenario: str, out_dir: Path) -> dict[str, Any]:
         "daemon_latency_max_us": d.get("latency_max_us"),
         "sitl_step_median_us": run.sitl_stats.get("lockstep_step_median_us"),
         "sitl_step_p99_us": run.sitl_stats.get("lockstep_step_p99_us"),
-        "survived": s["survived"],
+        "survived": s["survived"], "signed": signing,
         "isolations_correct": sum(bool(f.get("correct")) for f in s["faults"]),
         "faults": len(s["faults"]), "ok": run.ok,
     }
+
+
+def bench_signing(scenario: str, base: Path, repeat: int) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Lockstep runs unsigned and signed, alternating (the order flips each round);
+    (the signing comparison, the first signed run's figures)."""
+    import statistics
+
+    walls: dict[bool, list[float]] = {False: [], True: []}
+    ok = True
+    first_signed: dict[str, Any] = {}
+    for k in range(repeat):
+        for signing in ((False, True) if k % 2 == 0 else (True, False)):
+            r = bench_lockstep(scenario, base / f"lockstep-{'signed' if signing else 'unsigned'}-{k + 1}", signing)
+            ok &= bool(r["ok"])
+            walls[signing].append(r["flight_wall_s"])
+            if signing and not first_signed:
+                first_signed = r
+            _log(f"lockstep {'signed' if signing else 'unsigned'} run {k + 1}: {r['flight_wall_s']} s wall")
+    med = {m: statistics.median(w) for m, w in walls.items()}
+    return {
+        "repeat": repeat, "unsigned_wall_s": walls[False], "signed_wall_s": walls[True],
+        "unsigned_median_s": round(med[False], 3), "signed_median_s": round(med[True], 3),
+        "ratio_signed_over_unsigned": round(med[True] / med[False], 4),
+        "all_runs_ok": ok,
+    }, first_signed
 
 
 def bench_realtime(out_dir: Path, rate_hz: float, duration_s: float,
@@ -136,6 +167,9 @@ def handler(args: argparse.Namespace) -> int:
     if args.rate_hz <= 0 or args.realtime_s <= 0:
         print("ftc bench loop: --rate-hz and --realtime-s must be > 0", file=sys.stderr)
         return 2
+    if args.repeat < 1:
+        print("ftc bench loop: --repeat must be >= 1", file=sys.stderr)
+        return 2
     try:
         priorities = [int(x) for x in args.rt_priority.split(",")]
         if not priorities or not all(0 <= p <= 99 for p in priorities):
@@ -153,8 +187,9 @@ def handler(args: argparse.Namespace) -> int:
     t0 = time.monotonic()
     try:
         if not args.skip_lockstep:
-            result["lockstep"] = bench_lockstep(args.scenario, base / "lockstep")
-            _log(f"lockstep: {result['lockstep']['flight_wall_s']} s wall")
+            result["signing"], result["lockstep"] = bench_signing(args.scenario, base, args.repeat)
+            _log(f"lockstep: signed / unsigned median wall time "
+                 f"{result['signing']['ratio_signed_over_unsigned']}")
         if not args.skip_realtime:
             runs = result["realtime"] = []
             for prio in priorities:

@@ -12,9 +12,12 @@ the scenario's duration every process is stopped, ``summary.json`` is written fr
 short table printed. Exit code 0 only if the vehicle survived and every fault was
 isolated correctly.
 
+The vehicle link is signed (MAVLink 2) unless ``--no-signing``: a new random passphrase
+goes to ``signing.key`` in ``--out`` and all three kinds of process use it.
+
 Files in ``--out``: ``truth.jsonl`` and ``state.csv`` (SITL), ``events.jsonl`` and
-``flight.tlog`` (daemon), ``summary.json``, the generated ``scenario-sitl.toml`` and
-``daemon.toml``, and each process's ``*.out`` / ``*.err``.
+``flight.tlog`` (daemon), ``summary.json``, ``signing.key``, the generated
+``scenario-sitl.toml`` and ``daemon.toml``, and each process's ``*.out`` / ``*.err``.
 """
 
 from __future__ import annotations
@@ -51,12 +54,14 @@ class DemoRun:
                 and all(i.get("rc") == 0 for i in self.injections))
 
 
-def _inject_argv(fault: Any, port: int) -> list[str]:
+def _inject_argv(fault: Any, port: int, key_file: Path | None = None) -> list[str]:
     from ftc_service.harness.rig import ftc_argv
 
     argv = ["inject", "--motor", str(fault.motor), "--type", fault.type,
             "--connect", f"udpout:127.0.0.1:{port}", "--at", repr(fault.t_s),
             "--lead", repr(fault.t_s + 1.0), "--json"]
+    if key_file is not None:
+        argv += ["--signing-key-file", str(key_file)]
     if fault.effectiveness is not None:
         argv += ["--effectiveness", repr(fault.effectiveness)]
     return ftc_argv(*argv)
@@ -75,7 +80,7 @@ def _last_json_line(text: str) -> dict[str, Any]:
 
 def fly_lockstep(scenario: Any, out_dir: Path, *, seed: int | None = None,
                  core: dict[str, Any] | None = None, gcs: str | None = None,
-                 timeout_s: float = 300.0, log=None) -> DemoRun:
+                 timeout_s: float = 300.0, log=None, signing: bool = True) -> DemoRun:
     """Fly ``scenario`` (name, path or ``Scenario``) with SITL, daemon and injectors as processes.
 
     Parameters
@@ -92,6 +97,9 @@ def fly_lockstep(scenario: Any, out_dir: Path, *, seed: int | None = None,
         A GCS endpoint for the daemon (``--gcs``), or None.
     timeout_s
         Wall-time bound of the whole flight; past it every process is stopped.
+    signing
+        Sign the vehicle link (SITL, daemon, injectors) with a new random passphrase
+        written to ``signing.key`` in ``out_dir`` (True, the default), or run unsigned.
     log
         Progress callback ``log(str)`` (stderr by default).
     """
@@ -109,6 +117,12 @@ def fly_lockstep(scenario: Any, out_dir: Path, *, seed: int | None = None,
     for name in ("truth.jsonl", "state.csv", "events.jsonl", "flight.tlog", "summary.json"):
         (out / name).unlink(missing_ok=True)
 
+    key_file = out / "signing.key" if signing else None
+    if key_file is not None:
+        from ftc_link.signing import write_key_file
+
+        write_key_file(key_file)  # a new random passphrase per run
+    signed_argv = ["--signing-key-file", str(key_file)] if key_file is not None else []
     plant_only = sc.model_dump(mode="json", exclude={"faults"})
     write_toml(out / "scenario-sitl.toml", plant_only)
     write_toml(out / "daemon.toml", {
@@ -125,17 +139,17 @@ def fly_lockstep(scenario: Any, out_dir: Path, *, seed: int | None = None,
     sitl = spawn("ftc-sitl", ftc_argv(
         "sitl", "--lockstep", "--listen", "udpin:127.0.0.1:0", "--scenario", str(out / "scenario-sitl.toml"),
         "--log-dir", str(out), "--seed", str(seed), "--stop-at", repr(sc.duration_s),
-        "--peer-timeout", "1.0", "--json"), out)
+        "--peer-timeout", "1.0", "--json", *signed_argv), out)
     procs.append(sitl)
     try:
         port = wait_for_listen_port(sitl)
-        log(f"SITL (lockstep, seed {seed}) on udpin:127.0.0.1:{port}")
+        log(f"SITL (lockstep, seed {seed}{', signed' if key_file else ''}) on udpin:127.0.0.1:{port}")
         # the injectors first, all at once: each hears the vehicle (frozen at t = 0 until
         # the daemon commands it), sends MAV_CMD_INJECT_FAILURE with param5 = T at once
         # (--lead covers the whole wait) and exits on the ACK; the SITL applies it at T.
         injectors = []
         for k, fault in enumerate(sc.faults):
-            proc = spawn(f"ftc-inject-{k + 1}", _inject_argv(fault, port), out)
+            proc = spawn(f"ftc-inject-{k + 1}", _inject_argv(fault, port, key_file), out)
             procs.append(proc)  # at once: a later failure must stop it too
             injectors.append((fault, proc))
         for fault, proc in injectors:
@@ -147,7 +161,8 @@ def fly_lockstep(scenario: Any, out_dir: Path, *, seed: int | None = None,
         if any(i["rc"] != 0 for i in injections):
             log(f"an injection failed: {injections}")
         log(f"{len(injections)} faults injected by MAVLink; starting the daemon")
-        run_argv = ["run", "--config", str(out / "daemon.toml"), "--connect", f"udpout:127.0.0.1:{port}"]
+        run_argv = ["run", "--config", str(out / "daemon.toml"), "--connect", f"udpout:127.0.0.1:{port}",
+                    *signed_argv]
         if gcs:
             run_argv += ["--gcs", gcs]
         daemon = spawn("ftc-run", ftc_argv(*run_argv), out)
@@ -170,7 +185,7 @@ def fly_lockstep(scenario: Any, out_dir: Path, *, seed: int | None = None,
     flight_wall_s = stopped.get("flight_wall_s") or wall
     summary = summarize(sc, truth, [e for e in events if e.get("kind") != "stopped"],
                         out / "state.csv", flight_wall_s, seed=seed)
-    summary["mode"] = "lockstep, separate processes"
+    summary["mode"] = "lockstep, separate processes" + (", signed" if key_file else ", unsigned")
     summary["total_wall_s"] = round(wall, 3)
     summary["injections"] = injections
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
@@ -202,6 +217,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--seed", type=int, default=None, help="noise seed (default: the scenario's)")
     parser.add_argument("--timeout", type=float, default=300.0, metavar="S",
                         help="wall-time bound of the flight [%(default)s]")
+    parser.add_argument("--no-signing", action="store_true",
+                        help="run the vehicle link unsigned (default: signed with a new random "
+                        "passphrase written to --out/signing.key)")
     parser.add_argument("--json", action="store_true", help="print summary.json on stdout instead of the table")
     parser.set_defaults(func=handler)
 
@@ -235,7 +253,8 @@ def handler(args: argparse.Namespace) -> int:
               "give a writable --out DIR", file=sys.stderr)
         return 2
     try:
-        run = fly_lockstep(sc, args.out, seed=args.seed, timeout_s=args.timeout)
+        run = fly_lockstep(sc, args.out, seed=args.seed, timeout_s=args.timeout,
+                           signing=not args.no_signing)
     except (RigError, OSError) as err:  # OSError: a process or a log file could not be opened
         print(f"ftc demo: {err}", file=sys.stderr)
         return 1

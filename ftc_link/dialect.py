@@ -1,0 +1,122 @@
+"""Message definitions pymavlink's common dialect lacks: ESC_STATUS (291).
+
+ESC_STATUS is upstream MAVLink common (``index`` uint8, ``time_usec`` uint64, ``rpm``
+int32[4], ``voltage`` float[4], ``current`` float[4]); its CRC_EXTRA is 10 (checked in
+the tests from the field list). pymavlink's common dialect lost it with ESC_INFO and
+hands it out as ``MAVLink_unknown`` (type ``UNKNOWN_291``). Here: a message class for
+packing (not registered in the dialect's map, so nothing else changes) and a decoder
+that checks the CRC of the raw packet.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from pymavlink.dialects.v20 import common as mav
+
+__all__ = ["MSG_ID_ESC_STATUS", "ESC_STATUS_CRC_EXTRA", "EXTRA_CRC", "MAVLinkEscStatus", "EscStatus",
+           "pack_esc_status", "decode_esc_status", "is_esc_status", "header_ids", "crc_ok"]
+
+MSG_ID_ESC_STATUS = 291
+ESC_STATUS_CRC_EXTRA = 10
+EXTRA_CRC = {MSG_ID_ESC_STATUS: ESC_STATUS_CRC_EXTRA}  # ids this module adds -> CRC_EXTRA
+_UNKNOWN_ESC_STATUS = f"UNKNOWN_{MSG_ID_ESC_STATUS}"  # pymavlink's type name for it
+# wire order (sorted by type size): time_usec, rpm[4], voltage[4], current[4], index
+_ESC_STATUS = struct.Struct("<Q4i4f4fB")
+
+
+class MAVLinkEscStatus(mav.MAVLink_message):
+    """ESC information for four motors from ``index`` (0: motors 1-4, 4: motors 5-8)."""
+
+    id = MSG_ID_ESC_STATUS
+    msgname = "ESC_STATUS"
+    fieldnames = ["index", "time_usec", "rpm", "voltage", "current"]
+    ordered_fieldnames = ["time_usec", "rpm", "voltage", "current", "index"]
+    fieldtypes = ["uint8_t", "uint64_t", "int32_t", "float", "float"]
+    crc_extra = ESC_STATUS_CRC_EXTRA
+    unpacker = _ESC_STATUS
+    instance_field = "index"
+    instance_offset = 56
+
+    def __init__(self, index: int, time_usec: int, rpm: Sequence[int], voltage: Sequence[float],
+                 current: Sequence[float]) -> None:
+        mav.MAVLink_message.__init__(self, MSG_ID_ESC_STATUS, "ESC_STATUS")
+        self._fieldnames = self.fieldnames
+        self._instance_field = self.instance_field
+        self._instance_offset = self.instance_offset
+        self.index = index
+        self.time_usec = time_usec
+        self.rpm = list(rpm)
+        self.voltage = list(voltage)
+        self.current = list(current)
+
+    def pack(self, mavlink: mav.MAVLink, force_mavlink1: bool = False) -> bytes:
+        payload = self.unpacker.pack(self.time_usec, *self.rpm, *self.voltage, *self.current, self.index)
+        return self._pack(mavlink, self.crc_extra, payload, force_mavlink1=force_mavlink1)
+
+
+@dataclass(frozen=True, slots=True)
+class EscStatus:
+    """One decoded ESC_STATUS: rpm of four motors starting at 0-based ``index``."""
+
+    t_s: float
+    index: int
+    rpm: tuple[int, int, int, int]
+    src_system: int
+    src_component: int
+
+
+def pack_esc_status(mav_: mav.MAVLink, t_s: float, index: int, rpm: Sequence[float],
+                    voltage: Sequence[float] = (0.0,) * 4,
+                    current: Sequence[float] = (0.0,) * 4) -> bytes:
+    """One packed ESC_STATUS packet from ``mav_``'s ids and sequence (for tools and tests)."""
+    return MAVLinkEscStatus(index, int(round(t_s * 1e6)), [int(round(x)) for x in rpm[:4]],
+                            voltage, current).pack(mav_)
+
+
+def header_ids(buf: bytes | bytearray) -> tuple[int, int, int]:
+    """(msg id, source system, source component) from a raw MAVLink 1 or 2 packet."""
+    if buf[0] == mav.PROTOCOL_MARKER_V2:
+        return buf[7] | (buf[8] << 8) | (buf[9] << 16), buf[5], buf[6]
+    return buf[5], buf[3], buf[4]
+
+
+def crc_ok(buf: bytes | bytearray, crc_extra: int) -> bool:
+    """True if the raw MAVLink 2 packet ``buf`` (signed or not) has a whole frame and its
+    CRC matches ``crc_extra``."""
+    if len(buf) < 12 or buf[0] != mav.PROTOCOL_MARKER_V2:
+        return False
+    length = buf[1]
+    signed = 13 if buf[2] & mav.MAVLINK_IFLAG_SIGNED else 0
+    if len(buf) != 10 + length + 2 + signed:
+        return False
+    crc = mav.x25crc(bytes(buf[1:10 + length]) + bytes((crc_extra,))).crc
+    return crc == (buf[10 + length] | (buf[11 + length] << 8))
+
+
+def decode_esc_status(msg: mav.MAVLink_message) -> EscStatus | None:
+    """ESC_STATUS (291), decoded or raw, -> :class:`EscStatus`; None if it is not one.
+
+    A raw packet whose CRC does not match ESC_STATUS is refused with None as well: the
+    caller counts it as malformed.
+    """
+    if hasattr(msg, "rpm") and hasattr(msg, "index"):  # a dialect that knows ESC_STATUS
+        return EscStatus(msg.time_usec / 1e6, int(msg.index), tuple(msg.rpm[:4]),
+                         msg.get_srcSystem(), msg.get_srcComponent())
+    buf = bytes(msg.get_msgbuf())
+    if len(buf) < 12 or buf[0] != mav.PROTOCOL_MARKER_V2:
+        return None
+    msg_id, src_system, src_component = header_ids(buf)
+    if msg_id != MSG_ID_ESC_STATUS or not crc_ok(buf, ESC_STATUS_CRC_EXTRA):
+        return None
+    length = buf[1]
+    payload = buf[10:10 + length].ljust(_ESC_STATUS.size, b"\0")[:_ESC_STATUS.size]
+    fields = _ESC_STATUS.unpack(payload)
+    return EscStatus(fields[0] / 1e6, fields[13], fields[1:5], src_system, src_component)
+
+
+def is_esc_status(msg: mav.MAVLink_message) -> bool:
+    """True for an ESC_STATUS, whether the dialect decoded it or handed it out raw."""
+    return msg.get_type() in ("ESC_STATUS", _UNKNOWN_ESC_STATUS)

@@ -1,0 +1,358 @@
+"""The transport seam: an object with async ``recv``/``send`` and ``close``.
+
+The daemon and ``ftc inject`` talk to their peers through this seam only, so they run
+unchanged over UDP (:class:`UdpTransport`), a serial line (:class:`SerialTransport`)
+and memory in tests (:func:`memory_pair`). Every implementation parses what it receives
+with one :class:`~ftc_link.framing.FrameParser` (MAVLink 2, common dialect, signatures
+verified when the link has a key) and hands out decoded messages; the raw bytes of each
+stay available through ``msg.get_msgbuf()``. With a key, every packet sent is signed
+here (``send``), so no caller signs by itself.
+
+Bad input is counted in ``stats`` (:class:`~ftc_link.framing.LinkStats`), never raised.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import socket
+import time
+from typing import Protocol
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from ftc_link.endpoint import Endpoint, Mode, parse_endpoint
+from ftc_link.errors import LinkClosed, LinkConfigError
+from ftc_link.framing import FrameParser, LinkStats
+from ftc_link.signing import Signer, Verifier
+from ftc_link.udp import Address, open_udp_socket, recv_datagram
+
+__all__ = ["Transport", "LinkStats", "UdpTransport", "SerialTransport", "MemoryTransport",
+           "memory_pair", "open_transport"]
+
+_BATCH = 64  # datagrams read per wake-up before the loop runs other work
+
+
+class Transport(Protocol):
+    """What the daemon needs from a link."""
+
+    stats: LinkStats
+    last_rx_ns: int  # time.perf_counter_ns() when the newest datagram arrived
+
+    async def recv(self) -> mavlink.MAVLink_message:
+        """The next accepted message; raises :class:`LinkClosed` once closed."""
+
+    async def send(self, data: bytes) -> None:
+        """Send one encoded MAVLink packet (or several concatenated)."""
+
+    def send_nowait(self, data: bytes) -> None:
+        """The same without awaiting (a datagram send never blocks)."""
+
+    def close(self) -> None:
+        """Stop receiving and release the socket; pending ``recv`` calls raise."""
+
+
+class _Inbox:
+    """Parse received bytes into messages and queue them for ``recv``."""
+
+    def __init__(self, stats: LinkStats, verifier: Verifier | None, stream: bool = False) -> None:
+        self.stats = stats
+        self.last_rx_ns = 0
+        self.parser = FrameParser(stats, verifier, stream=stream)
+        self._queue: collections.deque[mavlink.MAVLink_message] = collections.deque()
+        self._waiter: asyncio.Future[None] | None = None
+        self._closed = False
+
+    def feed(self, data: bytes, rx_ns: int | None = None) -> int:
+        """Parse bytes; accepted messages are queued; returns how many."""
+        self.last_rx_ns = now_ns = time.perf_counter_ns() if rx_ns is None else rx_ns
+        msgs = self.parser.parse(data, now_ns)
+        if msgs:
+            self._queue.extend(msgs)
+            waiter = self._waiter
+            if waiter is not None and not waiter.done():
+                waiter.set_result(None)
+        return len(msgs)
+
+    async def recv(self) -> mavlink.MAVLink_message:
+        queue = self._queue
+        while not queue:
+            if self._closed:
+                raise LinkClosed("the link is closed")
+            self._waiter = asyncio.get_running_loop().create_future()
+            try:
+                await self._waiter
+            finally:
+                self._waiter = None
+        return queue.popleft()
+
+    def close(self) -> None:
+        self._closed = True
+        self._queue.clear()
+        waiter = self._waiter
+        if waiter is not None and not waiter.done():
+            waiter.set_result(None)
+
+
+class _LinkBase:
+    """What every transport shares: stats, the inbox, signing, ``recv`` and async ``send``."""
+
+    def __init__(self, signing_key: bytes | None = None, *, stream: bool = False) -> None:
+        self.stats = LinkStats()
+        self.signer = Signer(signing_key) if signing_key is not None else None
+        self._inbox = _Inbox(self.stats, Verifier(signing_key) if signing_key is not None else None, stream)
+
+    @property
+    def signed(self) -> bool:
+        return self.signer is not None
+
+    @property
+    def last_rx_ns(self) -> int:
+        return self._inbox.last_rx_ns
+
+    async def recv(self) -> mavlink.MAVLink_message:
+        return await self._inbox.recv()
+
+    def recv_nowait(self) -> mavlink.MAVLink_message | None:
+        """The next queued message, or None (for pollers and tests)."""
+        queue = self._inbox._queue
+        return queue.popleft() if queue else None
+
+    async def send(self, data: bytes) -> None:
+        self.send_nowait(data)
+
+    def _outgoing(self, data: bytes) -> bytes:
+        signer = self.signer
+        return signer.sign(data) if signer is not None else data
+
+    def send_nowait(self, data: bytes) -> None:
+        raise NotImplementedError
+
+
+class UdpTransport(_LinkBase):
+    """A MAVLink link over a UDP socket on the running asyncio loop.
+
+    Create it with :meth:`open`. ``udpout``: the socket is connected to the configured
+    address and takes datagrams from it only. ``udpin``: sends go to each peer that sent
+    an accepted message within ``peer_timeout_s``.
+
+    The socket is read with ``recvmsg`` from ``loop.add_reader`` (asyncio's datagram
+    endpoint gives no ancillary data), so each message's arrival (``msg._ftc_rx_ns``)
+    is the kernel's receive stamp and ``stats.kernel_dropped`` the kernel's drop count
+    on Linux.
+    """
+
+    def __init__(self, endpoint: Endpoint, peer_timeout_s: float = 10.0,
+                 signing_key: bytes | None = None) -> None:
+        super().__init__(signing_key)
+        self.endpoint = endpoint
+        self._peer_timeout_s = peer_timeout_s
+        self._peers: dict[Address, float] = {}
+        self._sock: socket.socket | None = None
+        self._remote: Address | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+
+    @classmethod
+    async def open(cls, endpoint: Endpoint | str, peer_timeout_s: float = 10.0,
+                   signing_key: bytes | None = None) -> "UdpTransport":
+        """Bind (``udpin``) or connect (``udpout``) the socket and start receiving.
+
+        Raises
+        ------
+        LinkConfigError
+            A bad endpoint string, a host that does not resolve, an address in use.
+        """
+        if isinstance(endpoint, str):
+            endpoint = parse_endpoint(endpoint)
+        self = cls(endpoint, peer_timeout_s, signing_key)
+        self._sock, self._remote = open_udp_socket(endpoint)
+        self._loop = asyncio.get_running_loop()
+        self._loop.add_reader(self._sock.fileno(), self._readable)
+        return self
+
+    @property
+    def local_address(self) -> Address:
+        """The bound (host, port) of this link's socket."""
+        assert self._sock is not None
+        return self._sock.getsockname()[:2]
+
+    def _readable(self) -> None:
+        sock, stats, inbox = self._sock, self.stats, self._inbox
+        if sock is None:
+            return
+        for _ in range(_BATCH):
+            got = recv_datagram(sock, stats)
+            if got is None:
+                return
+            data, addr, rx_ns = got
+            if inbox.feed(data, rx_ns) and self._remote is None:
+                self._peers[addr] = time.monotonic()
+
+    def send_nowait(self, data: bytes) -> None:
+        """Send without awaiting (UDP never blocks); the daemon's hot path uses this."""
+        sock = self._sock
+        if sock is None:
+            self.stats.unsent += 1
+            return
+        data = self._outgoing(data)
+        if self._remote is not None:
+            try:
+                sock.send(data)
+                self.stats.sent += 1
+            except OSError:
+                self.stats.unsent += 1
+            return
+        if not self._peers:
+            self.stats.unsent += 1
+            return
+        now = time.monotonic()
+        for addr, seen in list(self._peers.items()):
+            if now - seen > self._peer_timeout_s:
+                del self._peers[addr]
+                continue
+            try:
+                sock.sendto(data, addr)
+                self.stats.sent += 1
+            except OSError:
+                self.stats.unsent += 1
+
+    def close(self) -> None:
+        self._inbox.close()
+        sock, self._sock = self._sock, None
+        if sock is not None:
+            if self._loop is not None and not self._loop.is_closed():
+                self._loop.remove_reader(sock.fileno())
+            sock.close()
+
+
+class SerialTransport(_LinkBase):
+    """A MAVLink link over a serial line (pyserial): ``serial:DEVICE:BAUD``.
+
+    The line is a byte stream: a frame split across reads is joined, not dropped.
+    Writes never block (``write_timeout=0``); what the line cannot take is ``unsent``.
+    """
+
+    def __init__(self, port, signing_key: bytes | None = None) -> None:
+        super().__init__(signing_key, stream=True)
+        self._port = port
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._fd: int | None = None
+
+    @classmethod
+    async def open(cls, endpoint: Endpoint | str, signing_key: bytes | None = None) -> "SerialTransport":
+        """Open the device and start reading.
+
+        Raises
+        ------
+        LinkConfigError
+            Not a serial endpoint, or the device cannot be opened.
+        """
+        import serial  # pyserial: only a serial link needs it
+
+        if isinstance(endpoint, str):
+            endpoint = parse_endpoint(endpoint)
+        if endpoint.mode is not Mode.SERIAL:
+            raise LinkConfigError(f"endpoint {endpoint} is not a serial endpoint")
+        try:
+            port = serial.serial_for_url(endpoint.device, baudrate=endpoint.baud, timeout=0,
+                                         write_timeout=0)
+        except (serial.SerialException, ValueError, OSError) as err:
+            raise LinkConfigError(f"cannot open {endpoint}: {err}") from None
+        self = cls(port, signing_key)
+        self._loop = asyncio.get_running_loop()
+        try:
+            self._fd = port.fileno()
+        except Exception:  # a URL handler without a file descriptor (loop://): poll
+            self._fd = None
+        if self._fd is not None:
+            self._loop.add_reader(self._fd, self._readable)
+        else:
+            self._loop.call_soon(self._poll)
+        return self
+
+    def _readable(self) -> None:
+        port = self._port
+        if port is None:
+            return
+        try:
+            data = port.read(port.in_waiting or 1)
+        except Exception:  # the device went away: nothing more to read
+            data = b""
+        if data:
+            self._inbox.feed(data)
+
+    def _poll(self) -> None:
+        if self._port is None:
+            return
+        self._readable()
+        assert self._loop is not None
+        self._loop.call_later(0.001, self._poll)
+
+    def send_nowait(self, data: bytes) -> None:
+        port = self._port
+        if port is None:
+            self.stats.unsent += 1
+            return
+        try:
+            port.write(self._outgoing(data))
+            self.stats.sent += 1
+        except Exception:  # serial.SerialTimeoutException (line full), a device that went away
+            self.stats.unsent += 1
+
+    def close(self) -> None:
+        self._inbox.close()
+        port, self._port = self._port, None
+        if port is not None:
+            if self._fd is not None and self._loop is not None and not self._loop.is_closed():
+                self._loop.remove_reader(self._fd)
+            port.close()
+
+
+class MemoryTransport(_LinkBase):
+    """One end of an in-memory link (see :func:`memory_pair`).
+
+    ``send`` delivers the bytes (signed if this end has a key) to the other end, which
+    parses them exactly as a UDP datagram; :meth:`feed` delivers raw bytes to this end
+    as if a datagram arrived.
+    """
+
+    def __init__(self, signing_key: bytes | None = None) -> None:
+        super().__init__(signing_key)
+        self.peer: MemoryTransport | None = None
+        self.sent_packets: list[bytes] = []
+
+    def feed(self, data: bytes) -> None:
+        self._inbox.feed(data)
+
+    def send_nowait(self, data: bytes) -> None:
+        data = self._outgoing(bytes(data))
+        self.sent_packets.append(data)
+        self.stats.sent += 1
+        if self.peer is not None and not self.peer._inbox._closed:
+            self.peer.feed(data)
+
+    def close(self) -> None:
+        self._inbox.close()
+
+
+def memory_pair(signing_key: bytes | None = None) -> tuple[MemoryTransport, MemoryTransport]:
+    """Two connected in-memory link ends: what one sends, the other receives."""
+    a, b = MemoryTransport(signing_key), MemoryTransport(signing_key)
+    a.peer, b.peer = b, a
+    return a, b
+
+
+async def open_transport(endpoint: Endpoint | str, *, signing_key: bytes | None = None,
+                         peer_timeout_s: float = 10.0) -> UdpTransport | SerialTransport:
+    """The transport an endpoint string names (UDP or serial), opened.
+
+    Raises
+    ------
+    LinkConfigError
+        The endpoint is invalid or cannot be opened (the message says why).
+    """
+    if isinstance(endpoint, str):
+        endpoint = parse_endpoint(endpoint)
+    if endpoint.mode is Mode.SERIAL:
+        return await SerialTransport.open(endpoint, signing_key)
+    return await UdpTransport.open(endpoint, peer_timeout_s, signing_key)
