@@ -1,0 +1,176 @@
+"""The SITL endpoint on a memory port with a manual clock: one controller at a time,
+stream starvation refused, unknown ids malformed, the lockstep flag, signing."""
+
+from __future__ import annotations
+
+import pytest
+from pymavlink.dialects.v20 import common as mav
+
+from ftc_link.framing import FrameParser, LinkStats
+from ftc_link.signing import Signer, Verifier, passphrase_key
+from sitl.endpoint import LOCKSTEP_FLAG, VehicleEndpoint
+from sitl.plant import Plant, PlantConfig
+
+pytestmark = pytest.mark.timeout(30)
+HOVER = 0.4
+KEY = passphrase_key("sitlword")
+A = ("10.0.0.1", 5000)  # the daemon's address
+B = ("10.0.0.2", 6000)  # a third process
+
+
+class MemoryPort:
+    """Stands in for the SITL's socket: records what it sends, per address."""
+
+    def __init__(self) -> None:
+        self.sent: list[tuple[tuple[str, int], bytes]] = []
+
+    def sendto(self, data: bytes, addr) -> None:
+        self.sent.append((addr, bytes(data)))
+
+    def send(self, data: bytes) -> None:
+        self.sent.append((("remote", 0), bytes(data)))
+
+    def to(self, addr, key: bytes | None = None) -> list:
+        parser = FrameParser(LinkStats(), Verifier(KEY) if key else None)
+        return [m for a, d in self.sent if a == addr for m in parser.parse(d)]
+
+
+class Clock:
+    def __init__(self) -> None:
+        self.t = 100.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def make(lockstep: bool = True, **kw):
+    port, clock = MemoryPort(), Clock()
+    plant = Plant("coax_octo_paper", PlantConfig(noise=False), seed=1)
+    ep = VehicleEndpoint(plant, port, lockstep=lockstep, clock=clock, peer_timeout_s=1.0,
+                         log=lambda line: None, **kw)
+    return ep, port, clock
+
+
+def sender(system: int, component: int = 1) -> mav.MAVLink:
+    return mav.MAVLink(None, srcSystem=system, srcComponent=component)
+
+
+def command(link: mav.MAVLink, controls=(HOVER,) * 8, hil: bool = False) -> bytes:
+    if hil:
+        return link.hil_actuator_controls_encode(0, [*controls, *[0.0] * 8], 0, 0).pack(link)
+    return link.set_actuator_control_target_encode(0, 0, 1, 1, list(controls)).pack(link)
+
+
+def test_motor_commands_come_from_one_controller_until_it_falls_silent():
+    ep, port, clock = make()
+    daemon, intruder = sender(1, 191), sender(42, 7)
+    ep.handle_datagram(command(daemon), A)
+    assert ep.controller == (1, 191) and ep.plant.t_s == pytest.approx(0.005)
+    for hil in (False, True):  # zeros from anyone else, either message, any system id
+        for _ in range(20):
+            ep.handle_datagram(command(intruder, (0.0,) * 8, hil), B)
+    ep.handle_datagram(command(sender(1, 1), (0.0,) * 8), B)  # the vehicle's own ids
+    assert ep.counters["motor_commands_refused"] == 41 and ep.plant.t_s == pytest.approx(0.005)
+    assert list(ep.plant.command) == pytest.approx([HOVER] * 8)
+    ep.handle_datagram(command(daemon), A)
+    assert ep.plant.t_s == pytest.approx(0.010)
+    clock.t += 1.5  # the controller is silent for longer than peer_timeout_s
+    ep.handle_datagram(command(intruder, (0.3,) * 8), B)
+    assert ep.controller == (42, 7) and list(ep.plant.command) == pytest.approx([0.3] * 8)
+    ep.handle_datagram(command(daemon), A)  # now the daemon is the one refused
+    assert ep.counters["motor_commands_refused"] == 42
+
+
+def test_controller_is_released_by_housekeeping_after_the_peer_timeout():
+    ep, port, clock = make(lockstep=False)
+    ep.handle_datagram(command(sender(1, 191)), A)
+    assert ep.controller == (1, 191)
+    clock.t += 0.5
+    ep._housekeeping(clock.t)
+    assert ep.controller == (1, 191)
+    clock.t += 0.6
+    ep._housekeeping(clock.t)
+    assert ep.controller is None
+
+
+def param_set(link: mav.MAVLink, name: str, value: float) -> bytes:
+    return link.param_set_encode(1, 1, name.encode(), value, mav.MAV_PARAM_TYPE_REAL32).pack(link)
+
+
+def interval(link: mav.MAVLink, msg_id: int, us: float) -> bytes:
+    return link.command_long_encode(1, 1, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0, msg_id, us, 0, 0, 0, 0, 0).pack(link)
+
+
+def acks(port: MemoryPort, addr) -> list[int]:
+    return [m.result for m in port.to(addr) if m.get_type() == "COMMAND_ACK"]
+
+
+@pytest.mark.parametrize("name, value", [("SITL_ATT_HZ", 0.0), ("SITL_ATT_HZ", 100.0),
+                                         ("SITL_LPOS_HZ", 0.0), ("SITL_ESC_HZ", 0.0)])
+def test_param_set_that_starves_an_attached_controller_is_refused(name, value):
+    ep, port, clock = make()
+    gcs = sender(255, 190)
+    before = ep.params.get(name)
+    ep.handle_datagram(command(sender(1, 191)), A)
+    ep.handle_datagram(param_set(gcs, name, value), B)
+    assert ep.params.get(name) == before and ep.counters["stream_changes_refused"] == 1
+    assert any("refused" in m.text for m in port.to(B) if m.get_type() == "STATUSTEXT")
+
+
+def test_stream_changes_without_a_controller_and_harmless_ones_are_accepted():
+    ep, port, clock = make()
+    gcs = sender(255, 190)
+    ep.handle_datagram(param_set(gcs, "SITL_LPOS_HZ", 0.0), B)  # no controller yet
+    assert ep.params.get("SITL_LPOS_HZ") == 0.0
+    ep.handle_datagram(param_set(gcs, "SITL_LPOS_HZ", 50.0), B)
+    ep.handle_datagram(command(sender(1, 191)), A)
+    ep.handle_datagram(param_set(gcs, "SITL_IMU_HZ", 0.0), B)  # not a stream the controller needs
+    ep.handle_datagram(param_set(gcs, "SITL_ATT_HZ", 400.0), B)  # faster is fine
+    assert ep.params.get("SITL_IMU_HZ") == 0.0 and ep.params.get("SITL_ATT_HZ") == pytest.approx(400.0)
+    ep.handle_datagram(interval(gcs, 30, 100000), B)  # MAVProxy: long SET_MESSAGE_INTERVAL 30 100000
+    ep.handle_datagram(interval(gcs, 32, -1), B)
+    ep.handle_datagram(interval(gcs, 291, 0), B)  # 0: the default rate
+    assert acks(port, B) == [mav.MAV_RESULT_DENIED, mav.MAV_RESULT_DENIED, mav.MAV_RESULT_ACCEPTED]
+    assert ep.counters["stream_changes_refused"] == 2
+
+
+def test_unknown_message_ids_are_malformed_and_never_make_a_peer():
+    ep, port, clock = make()
+    link = sender(1, 191)
+    frame = bytearray(command(link))
+    frame[7:10] = (0x99, 0x99, 0x00)  # msg id 39321: not in the dialect
+    for _ in range(3):
+        ep.handle_datagram(bytes(frame), B)
+    assert ep.counters["bad_datagrams"] == 3 and ep.link_stats.malformed == 3
+    assert ep.link_stats.received == 0 and B not in ep.peers and port.sent == []
+
+
+@pytest.mark.parametrize("lockstep, flag", [(True, LOCKSTEP_FLAG), (False, 0)])
+def test_heartbeat_custom_mode_bit_0_says_lockstep(lockstep, flag):
+    ep, port, clock = make(lockstep=lockstep)
+    ep.handle_datagram(sender(255, 190).heartbeat_encode(6, 8, 0, 0, 0).pack(sender(255, 190)), B)
+    beats = [m for m in port.to(B) if m.get_type() == "HEARTBEAT"]
+    assert beats and all(m.custom_mode & 1 == flag for m in beats)
+
+
+def test_a_signed_sitl_obeys_only_signed_commands_and_counts_the_rest():
+    ep, port, clock = make(signing_key=KEY)
+    daemon = sender(1, 191)
+    signer = Signer(KEY)
+    ep.handle_datagram(daemon.heartbeat_encode(18, 8, 0, 0, 0).pack(daemon), A)  # unsigned: display only
+    assert A not in ep.peers and port.sent == []
+    ep.handle_datagram(command(sender(42, 7), (0.0,) * 8), B)  # unsigned command
+    ep.handle_datagram(Signer(passphrase_key("guess")).sign(command(sender(42, 7))), B)
+    assert ep.plant.t_s == 0.0 and ep.link_stats.unsigned == 1 and ep.link_stats.bad_signature == 1
+    good = signer.sign(command(daemon))
+    ep.handle_datagram(good, A)  # generic path (new peer)
+    ep.handle_datagram(signer.sign(command(daemon)), A)  # fast path (known peer)
+    assert ep.plant.t_s == pytest.approx(0.010) and ep.controller == (1, 191)
+    ep.handle_datagram(good, A)  # replayed
+    assert ep.link_stats.replayed == 1 and ep.plant.t_s == pytest.approx(0.010)
+    unsigned = command(daemon)
+    ep.handle_datagram(unsigned, A)  # the controller's own ids, unsigned: refused
+    assert ep.link_stats.unsigned == 2 and ep.plant.t_s == pytest.approx(0.010)
+    sent = [d for a, d in port.sent if a == A]
+    assert sent and all(d[2] & mav.MAVLINK_IFLAG_SIGNED for d in sent)
+    assert port.to(A, key=KEY)  # and they verify with the key
