@@ -1,5 +1,7 @@
 """``ftc bench plant``: cost of the plant's derivative (three ways), of a plant step, and
-of a lockstep round trip over loopback. One JSON document on stdout.
+of a lockstep round trip over loopback. ``ftc bench flood``: how far a realtime SITL's
+physics falls behind its wall-clock schedule while a third process floods its port.
+One JSON document on stdout.
 """
 
 from __future__ import annotations
@@ -23,6 +25,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--roundtrips", type=int, default=3000, help="lockstep commands to time [%(default)s]")
     parser.add_argument("--no-roundtrip", action="store_true", help="skip the round-trip measurement")
     parser.set_defaults(func=run)
+    flood = subparsers.add_parser(
+        "flood", help="realtime SITL under a datagram flood: physics lag behind the wall clock",
+        description="Run `ftc sitl --realtime` with a controller commanding it at the control rate, "
+        "once quiet and once while a third sender floods its port (garbage, foreign heartbeats, "
+        "parameter requests, refused motor commands); report the SITL's max_lag_ms (how late the "
+        "physics ran behind its schedule at worst), flood_dropped and kernel_dropped.")
+    flood.add_argument("--rate", type=float, default=4000.0, help="flood datagrams per second [%(default)s]")
+    flood.add_argument("--seconds", type=float, default=5.0, help="length of each run (wall s) [%(default)s]")
+    flood.set_defaults(func=run_flood)
 
 
 def _per_call_us(fn, calls: int, batch: int = 50) -> dict:
@@ -156,6 +167,131 @@ def bench_roundtrip(commands: int) -> dict:
             proc.wait(5)
         except subprocess.TimeoutExpired:
             proc.kill()
+
+
+def _start_sitl(*extra: str):
+    proc = subprocess.Popen([sys.executable, "-m", "sitl.cli", "--listen", "udpin:127.0.0.1:0", *extra],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    line = proc.stderr.readline()
+    if "listening on udpin:" not in line:
+        proc.kill()
+        raise RuntimeError(f"ftc sitl did not start: {line.strip()}")
+    return proc, int(line.split("listening on udpin:")[1].split()[0].rsplit(":", 1)[1])
+
+
+def _flood_packets(count: int) -> list[bytes]:
+    """A mix of what a flood may carry: garbage, foreign heartbeats, parameter requests
+    (each answered), motor commands from another system (refused)."""
+    import random
+
+    from pymavlink.dialects.v20 import common as mav
+
+    rng = random.Random(7)
+    other = mav.MAVLink(None, srcSystem=77, srcComponent=1)
+    kinds = [
+        lambda: bytes(rng.randrange(256) for _ in range(40)).replace(b"\xfd", b"\0").replace(b"\xfe", b"\0"),
+        lambda: other.heartbeat_encode(6, 8, 0, 0, 0).pack(other),
+        lambda: other.param_request_read_encode(1, 1, b"SITL_TIME_S", -1).pack(other),
+        lambda: other.set_actuator_control_target_encode(0, 0, 1, 1, [0.0] * 8).pack(other),
+    ]
+    return [kinds[k % len(kinds)]() for k in range(count)]
+
+
+def bench_flood_run(rate: float, seconds: float, period_s: float = 0.005) -> dict:
+    """One realtime SITL run with a controller at 1/period_s and a flood of ``rate`` datagrams/s."""
+    import json as json_
+    import socket
+    import threading
+
+    from pymavlink.dialects.v20 import common as mav
+
+    proc, port = _start_sitl("--realtime", "--json", "--stop-at", repr(seconds + 1.0),
+                             "--control-period", repr(period_s))
+    stop = threading.Event()
+    sent = {"flood": 0, "commands": 0}
+
+    def controller() -> None:
+        link = mav.MAVLink(None, srcSystem=1, srcComponent=191)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+            sock.connect(("127.0.0.1", port))
+            next_t = time.monotonic()
+            while not stop.is_set():
+                try:
+                    sock.send(link.set_actuator_control_target_encode(0, 0, 1, 1, [0.3] * 8).pack(link))
+                    sent["commands"] += 1
+                except OSError:  # the SITL has stopped
+                    pass
+                next_t += period_s
+                time.sleep(max(0.0, next_t - time.monotonic()))
+
+    def flooder() -> None:
+        packets = _flood_packets(400)
+        tick = 0.005
+        per_tick = rate * tick
+        owed = 0.0
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+            sock.connect(("127.0.0.1", port))
+            next_t = time.monotonic()
+            k = 0
+            while not stop.is_set():
+                owed += per_tick
+                while owed >= 1.0:
+                    try:
+                        sock.send(packets[k % len(packets)])
+                    except OSError:
+                        pass
+                    k += 1
+                    owed -= 1.0
+                sent["flood"] = k
+                next_t += tick
+                time.sleep(max(0.0, next_t - time.monotonic()))
+
+    threads = [threading.Thread(target=controller, daemon=True)]
+    if rate > 0:
+        threads.append(threading.Thread(target=flooder, daemon=True))
+    try:
+        for t in threads:
+            t.start()
+        time.sleep(0.5)  # the controller attaches first
+        t0 = time.monotonic()
+        try:
+            out, _ = proc.communicate(timeout=seconds + 30.0)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            out, _ = proc.communicate()
+        wall = time.monotonic() - t0 + 0.5
+    finally:
+        stop.set()
+        for t in threads:
+            t.join(5.0)
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    summary = json_.loads(out.strip().splitlines()[-1])
+    return {"flood_rate_per_s": rate, "flood_sent": sent["flood"],
+            "flood_rate_achieved_per_s": round(sent["flood"] / wall, 1),
+            "commands_sent": sent["commands"], "max_lag_ms": summary["max_lag_ms"],
+            "late_steps": summary["late_steps"], "steps": round(summary["t_s"] / period_s),
+            "control_period_ms": period_s * 1e3,
+            "datagrams_seen": summary["datagrams"], "flood_dropped": summary["flood_dropped"],
+            "kernel_dropped": summary["kernel_dropped"], "malformed": summary["malformed"],
+            "motor_commands": summary["motor_commands"],
+            "motor_commands_refused": summary["motor_commands_refused"], "sim_t_s": summary["t_s"]}
+
+
+def run_flood(args: argparse.Namespace) -> int:
+    if not (args.rate >= 0 and 0 < args.seconds <= 600):
+        print("ftc bench flood: --rate must be >= 0 and --seconds in (0, 600]", file=sys.stderr)
+        return 2
+    print("ftc bench flood: quiet run...", file=sys.stderr)
+    result = {"quiet": bench_flood_run(0.0, args.seconds)}
+    print(f"ftc bench flood: flood of {args.rate:g} datagrams/s...", file=sys.stderr)
+    result["flood"] = bench_flood_run(args.rate, args.seconds)
+    result["note"] = ("max_lag_ms: worst lateness of a realtime physics step behind its wall-clock "
+                      "schedule, inside the SITL; late_steps: steps later than one control period; the "
+                      "quiet run is the same machine without the flood")
+    print(json.dumps(result, indent=2))
+    return 0
 
 
 def run(args: argparse.Namespace) -> int:

@@ -147,6 +147,7 @@ class VehicleEndpoint:
         self._budget_period = -1
         self._budget_used = 0
         self.max_lag_ns = 0
+        self._realtime_started = False
         self.lockstep = lockstep
         self.period_ns = max(1, round(control_period_s * 1e9))
         self.command_timeout_s = command_timeout_s
@@ -167,7 +168,7 @@ class VehicleEndpoint:
         self.counters = {"datagrams": 0, "bad_datagrams": 0, "not_for_us": 0, "unsupported_commands": 0,
                          "motor_commands": 0, "motor_commands_refused": 0, "stream_changes_refused": 0,
                          "faults_accepted": 0, "peers_dropped": 0, "handler_errors": 0,
-                         "flood_dropped": 0}
+                         "flood_dropped": 0, "late_steps": 0}
         self._rtt_ns = np.zeros(_RTT_WINDOW, dtype=np.int64)
         self._rtt_count = 0
         self._last_inject_key: tuple | None = None
@@ -664,11 +665,21 @@ class VehicleEndpoint:
         steps = 0
         while sim_ns + self.period_ns <= target_ns and steps < 200:
             lag_ns = target_ns - (sim_ns + self.period_ns)  # how late this step runs
-            if lag_ns > self.max_lag_ns and steps < 199:
-                self.max_lag_ns = lag_ns
+            if self._realtime_started:
+                if lag_ns > self.max_lag_ns:
+                    self.max_lag_ns = lag_ns
+                if lag_ns > self.period_ns:
+                    self.counters["late_steps"] += 1
             self._step()
             sim_ns = round(self.plant.t_s * 1e9)
             steps += 1
+            if not self._realtime_started:
+                # the first step loads the plant's compiled kernels (up to a second): the
+                # wall-clock schedule starts after it, instead of racing to catch up
+                self._realtime_started = True
+                now = self._clock()
+                self._wall0 = now - (sim_ns - self._sim0_ns) * 1e-9
+                return self.period_ns * 1e-9
         if steps == 200:  # far behind (machine stalled): resynchronise instead of racing
             self._wall0 = now
             self._sim0_ns = sim_ns

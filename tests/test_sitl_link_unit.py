@@ -174,3 +174,29 @@ def test_a_signed_sitl_obeys_only_signed_commands_and_counts_the_rest():
     sent = [d for a, d in port.sent if a == A]
     assert sent and all(d[2] & mav.MAVLINK_IFLAG_SIGNED for d in sent)
     assert port.to(A, key=KEY)  # and they verify with the key
+
+
+def test_realtime_receive_budget_drops_the_excess_but_never_the_controller():
+    ep, port, clock = make(lockstep=False, max_datagrams_per_period=5)
+    ep.handle_datagram(command(sender(1, 191)), A)  # the controller attaches
+    assert ep.controller == (1, 191)
+    over = [ep._over_budget(B) for _ in range(8)]
+    assert over == [False] * 5 + [True] * 3 and ep.counters["flood_dropped"] == 3
+    assert not any(ep._over_budget(A) for _ in range(50))  # the controller is always read
+    ep.plant.advance(0.005)  # the next control period: a new budget
+    assert not ep._over_budget(B)
+
+
+def test_max_lag_measures_how_late_the_physics_runs_behind_the_wall_clock():
+    ep, port, clock = make(lockstep=False)
+    t0 = clock.t
+    clock.t = t0 + 0.0051
+    ep._realtime_steps(clock.t)  # the first step: the schedule starts after it (plant warm)
+    clock.t = t0 + 0.0102
+    ep._realtime_steps(clock.t)
+    assert ep.plant.t_s == pytest.approx(0.010)
+    assert ep.max_lag_ns < 1_000_000 and ep.counters["late_steps"] == 0
+    clock.t += 0.030  # a 30 ms stall of the loop: the next step runs 25 ms late
+    ep._realtime_steps(clock.t)
+    assert ep.max_lag_ns == pytest.approx(25_100_000, abs=200_000) and ep.counters["late_steps"] >= 1
+    assert ep.summary()["max_lag_ms"] == pytest.approx(25.1, abs=0.2)
