@@ -147,9 +147,9 @@ def run(args: argparse.Namespace) -> int:
     old = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
     bound = sock.getsockname()
     to = f", sending to {listen}" if remote is not None else ""
-    print(f"ftc sitl: listening on udpin:{bound[0]}:{bound[1]}{to} "
+    print(f"ftc sitl: listening on udpin:{bound[0]}:{bound[1]} "
           f"({'lockstep' if args.lockstep else 'realtime'}, seed {seed}"
-          f"{', signed' if key else ''})", file=sys.stderr, flush=True)
+          f"{', signed' if key else ''}{to})", file=sys.stderr, flush=True)
     try:
         endpoint.serve(lambda: stop["flag"])
     finally:

@@ -424,3 +424,41 @@ def test_bad_scenario_is_refused_with_exit_code_2(tmp_path):
                           text=True, timeout=30, cwd=REPO)
     assert done.returncode == 2 and "unknown key" in done.stderr
     assert load_scenario("paper-iros2015").name == "paper-iros2015"
+
+
+def test_listen_udpout_sends_first_and_takes_datagrams_from_its_peer_only(tmp_path):
+    """--listen udpout:HOST:PORT (PX4 SITL style): the vehicle announces itself to a
+    controller listening there; another sender's datagrams never reach it."""
+    ctrl = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    ctrl.bind(("127.0.0.1", 0))
+    ctrl.settimeout(5.0)
+    cmd = [sys.executable, "-m", "sitl.cli", "--lockstep", "--listen",
+           f"udpout:127.0.0.1:{ctrl.getsockname()[1]}", "--log-dir", str(tmp_path)]
+    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, cwd=REPO)
+    try:
+        line = proc.stderr.readline()
+        assert "listening on udpin:" in line and "sending to udpout:" in line, line
+        sitl_port = int(line.split("listening on udpin:")[1].split()[0].rsplit(":", 1)[1])
+        rx = mav.MAVLink(None)
+        data, addr = ctrl.recvfrom(65535)  # the vehicle spoke first
+        beat = rx.parse_buffer(data)[0]
+        assert beat.get_type() == "HEARTBEAT" and beat.custom_mode & 1 == 1  # lockstep
+        link = mav.MAVLink(None, srcSystem=1, srcComponent=191)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as stranger:
+            stranger.sendto(link.set_actuator_control_target_encode(0, 0, 1, 1, [0.4] * 8).pack(link),
+                            ("127.0.0.1", sitl_port))
+        time.sleep(0.2)
+        ctrl.sendto(link.set_actuator_control_target_encode(0, 0, 1, 1, [0.4] * 8).pack(link), addr)
+        times = []
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline and 5 not in times:
+            for m in rx.parse_buffer(ctrl.recvfrom(65535)[0]) or []:
+                if m.get_type() == "ATTITUDE":
+                    times.append(m.time_boot_ms)
+        assert times[-1] == 5  # one step: the controller's command only, not the stranger's
+        code, err = stop_sitl(proc)
+        assert code == 0 and '"motor_commands": 1' in err
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        ctrl.close()

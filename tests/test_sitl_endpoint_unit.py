@@ -375,7 +375,7 @@ def test_sitl_cli_unwritable_log_dir_is_bad_input(tmp_path, capsys):
 @pytest.mark.timeout(20)
 @pytest.mark.parametrize("bad", [
     ["--at", "1", "--timeout", "nan"], ["--timeout", "0"], ["--timeout", "-1"], ["--at", "1", "--lead", "nan"],
-    ["--retries", "-1"],
+    ["--retries", "-1"], ["--target-system", "999"], ["--target-component", "-1"],
 ])
 def test_ftc_inject_refuses_bad_numbers_with_exit_2(bad, capsys):
     import argparse
@@ -415,3 +415,38 @@ def test_step_time_statistic_counts_only_commands_that_stepped():
         assert r.ep.roundtrip_stats_us()[0] > 0.0 and r.plant.t_s == pytest.approx(0.005)
     finally:
         r.close()
+
+
+@pytest.mark.timeout(20)
+@pytest.mark.parametrize("argv, match", [
+    (["--connect", "udpout:no-such-host.invalid:14560"], "does not resolve"),
+    (["--connect", "udpout:127.0.0.1"], "not of the form"),
+    (["--connect", "udpout:127.0.0.1:14560", "--signing-key-file", "/nonexistent/key"], "cannot read"),
+])
+def test_ftc_inject_bad_links_are_exit_2_with_a_message(argv, match, capsys):
+    from ftc_service.cli import main
+
+    assert main(["inject", "--motor", "2", *argv]) == 2
+    err = capsys.readouterr().err
+    assert match in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize("argv, match", [
+    (["--listen", "udpout:no-such-host.invalid:14560"], "does not resolve"),
+    (["--listen", "serial:/dev/ttyS0:57600"], "udpin: or sends to udpout:"),
+    (["--listen", "udpin:127.0.0.1:0", "--signing-key-file", "/nonexistent/key"], "cannot read"),
+])
+def test_sitl_cli_bad_links_are_exit_2(argv, match, capsys):
+    from sitl.cli import main
+
+    assert main([*argv, "--lockstep"]) == 2
+    err = capsys.readouterr().err
+    assert match in err and "Traceback" not in err
+
+
+def test_ftc_run_with_an_unresolvable_vehicle_host_is_exit_2(tmp_path, capsys):
+    from ftc_service.cli import main
+
+    assert main(["run", "--connect", "udpout:no-such-host.invalid:14560", "--log-dir", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "does not resolve" in err and "Traceback" not in err
