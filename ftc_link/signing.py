@@ -35,7 +35,6 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import common as mav
 
-from ftc_link.dialect import EXTRA_CRC
 from ftc_link.errors import LinkConfigError
 
 __all__ = ["EPOCH_2015_S", "SIGNATURE_LEN", "NEW_STREAM_WINDOW", "Verdict", "passphrase_key",
@@ -46,7 +45,7 @@ EPOCH_2015_S = 1_420_070_400  # 2015-01-01 00:00:00 UTC
 SIGNATURE_LEN = 13  # link id, timestamp (6), signature (6)
 NEW_STREAM_WINDOW = 6_000_000  # a new stream may start at most 60 s (in 10 us) behind us
 _SIGNED = mav.MAVLINK_IFLAG_SIGNED
-_TS = struct.Struct("<BQ")  # link id + timestamp, of which 7 bytes are sent
+_CRC_TS = struct.Struct("<HBQ")  # CRC, link id, timestamp (of which 6 bytes are sent)
 
 
 class Verdict(enum.Enum):
@@ -110,11 +109,19 @@ def signing_timestamp(wall_s: float) -> int:
     return max(0, int((wall_s - EPOCH_2015_S) * 100_000))
 
 
-def _crc_extra(msg_id: int) -> int | None:
-    cls = mav.mavlink_map.get(msg_id)
-    if cls is not None:
-        return cls.crc_extra
-    return EXTRA_CRC.get(msg_id)
+def _flag_crc_delta(payload_len: int) -> int:
+    """How setting the SIGNED incompat flag changes the CRC of a packet with this payload
+    length. The X.25 CRC is affine over GF(2): for two inputs of one length that differ in
+    one bit, the CRCs differ by a constant that depends on the length only (not on the
+    message id, its CRC_EXTRA or the payload), so signing needs no dialect lookup."""
+    n = 10 + payload_len  # len .. msgid (9 bytes), payload, CRC_EXTRA
+    zeros = bytes(n)
+    flagged = bytearray(zeros)
+    flagged[1] = _SIGNED  # incompat_flags is the second byte under the CRC
+    return mav.x25crc(bytes(flagged)).crc ^ mav.x25crc(zeros).crc
+
+
+_CRC_DELTA = tuple(_flag_crc_delta(n) for n in range(256))
 
 
 class Signer:
@@ -137,7 +144,7 @@ class Signer:
         self.link_id = link_id & 0xFF
         self._clock = clock
         self.last_timestamp = 0
-        self.unsignable = 0  # packets passed on unsigned (MAVLink 1, unknown id, cut short)
+        self.unsignable = 0  # bytes passed on unsigned (MAVLink 1, a packet cut short)
 
     def next_timestamp(self) -> int:
         """max(now, last used + 1): never twice the same, never backwards."""
@@ -153,19 +160,16 @@ class Signer:
     def sign_packet(self, packet: bytes | bytearray) -> bytes:
         """One MAVLink 2 packet (signed or not) -> the same packet signed with our key."""
         length = packet[1]
-        body = bytearray(packet[:10 + length])
-        crc_extra = _crc_extra(body[7] | (body[8] << 8) | (body[9] << 16))
-        if crc_extra is None:
-            self.unsignable += 1
-            return bytes(packet)
-        body[2] |= _SIGNED
-        crc = mav.x25crc(bytes(body[1:]) + bytes((crc_extra,))).crc
-        body += struct.pack("<H", crc)
-        body += _TS.pack(self.link_id, self.next_timestamp())[:7]
+        end = 10 + length
+        crc = packet[end] | (packet[end + 1] << 8)
+        flags = packet[2]
+        if not flags & _SIGNED:
+            crc ^= _CRC_DELTA[length]
+        body = b"".join((packet[:2], bytes((flags | _SIGNED,)), packet[3:end],
+                         _CRC_TS.pack(crc, self.link_id, self.next_timestamp())[:9]))
         h = self._base.copy()
         h.update(body)
-        body += h.digest()[:6]
-        return bytes(body)
+        return body + h.digest()[:6]
 
     def sign(self, data: bytes | bytearray) -> bytes:
         """Sign every MAVLink 2 packet of ``data`` (one or several concatenated)."""
