@@ -69,6 +69,13 @@ def test_paper_flight_over_mavlink_agrees_with_simulate(tmp_path, scenario):
     texts = [m.text for m in msgs if m.get_type() == "STATUSTEXT"]
     assert "FTC: motor 8 failed, mixer {2,4,6,8} active" in texts
     assert stopped["missed_periods"] == 0 and stopped["vehicle_malformed"] == 0
+    # the vehicle link was signed (ftc demo's default) by SITL, daemon and injectors alike
+    assert (tmp_path / "demo" / "signing.key").is_file() and s["mode"].endswith(", signed")
+    assert stopped["vehicle_signed"] and stopped["vehicle_unsigned"] == 0
+    assert stopped["vehicle_bad_signature"] == stopped["vehicle_replayed"] == 0
+    assert run.sitl_stats["signed"] and run.sitl_stats["unsigned"] == run.sitl_stats["bad_signature"] == 0
+    assert all(m.get_msgbuf()[2] & mavlink.MAVLINK_IFLAG_SIGNED for m in msgs
+               if m.get_type() in ("ATTITUDE", "SET_ACTUATOR_CONTROL_TARGET"))
 
 
 def no_marker(data: bytes) -> bytes:

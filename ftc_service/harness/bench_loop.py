@@ -11,7 +11,9 @@ Two measurements, one JSON document on stdout (progress on stderr):
 ``signing``
     The same lockstep run unsigned and signed (MAVLink 2 signing on the vehicle link),
     alternating, ``--repeat`` times each, in one bench run so both see the same machine:
-    the flight wall times, their medians and the ratio signed / unsigned.
+    the flight wall times, their medians and the ratio signed / unsigned, and the median
+    of the per-round ratios (each round's two runs are back to back, so they share the
+    machine's load more closely than runs far apart).
 ``realtime``
     ``ftc sitl --realtime`` at a 500 Hz control rate (``--rate-hz``) and the daemon with
     ``control_period_s`` = 1/rate, hovering for ``--realtime-s`` seconds, once per
@@ -93,7 +95,7 @@ def bench_signing(scenario: str, base: Path, repeat: int) -> tuple[dict[str, Any
     walls: dict[bool, list[float]] = {False: [], True: []}
     ok = True
     first_signed: dict[str, Any] = {}
-    for k in range(repeat):
+    for k in range(repeat):  # one round = one run of each, back to back (similar machine load)
         for signing in ((False, True) if k % 2 == 0 else (True, False)):
             r = bench_lockstep(scenario, base / f"lockstep-{'signed' if signing else 'unsigned'}-{k + 1}", signing)
             ok &= bool(r["ok"])
@@ -106,6 +108,8 @@ def bench_signing(scenario: str, base: Path, repeat: int) -> tuple[dict[str, Any
         "repeat": repeat, "unsigned_wall_s": walls[False], "signed_wall_s": walls[True],
         "unsigned_median_s": round(med[False], 3), "signed_median_s": round(med[True], 3),
         "ratio_signed_over_unsigned": round(med[True] / med[False], 4),
+        "round_ratio_median": round(statistics.median(
+            sg / us for sg, us in zip(walls[True], walls[False])), 4),
         "all_runs_ok": ok,
     }, first_signed
 
