@@ -11,7 +11,9 @@ reaches the SITL, and its COMMAND_ACK comes back on the way above), except:
   service takes no commands yet;
 - packets that claim the vehicle's or the service's system id: a GCS never has those,
   so they are echoes of a misrouted link, counted as foreign and dropped (relaying them
-  would loop).
+  would loop);
+- on a signed GCS link, an unsigned HEARTBEAT (passed on by the link for display only):
+  logged, not relayed.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from typing import TYPE_CHECKING, Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from ftc_link.framing import is_display_only
 from ftc_service.codec import header_ids
 from ftc_service.transport import Transport
 
@@ -58,6 +61,8 @@ class GcsLink:
         opts = daemon.options
         if header_ids(buf)[1] in (opts.vehicle_system_id, opts.system_id):
             self.foreign += 1
+        elif is_display_only(msg):
+            pass  # an unsigned HEARTBEAT on a signed GCS link: logged, never relayed
         elif (getattr(msg, "target_system", None) == opts.system_id
               and getattr(msg, "target_component", None) == opts.component_id):
             self._answer(msg)

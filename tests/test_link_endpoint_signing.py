@@ -266,3 +266,27 @@ def test_udp_kernel_drops_are_counted(tmp_path):
 
     received, dropped = asyncio.run(main())
     assert dropped > 0 and received + dropped == 500  # every datagram accounted for
+
+
+def test_a_signed_gcs_link_relays_signed_commands_only_and_never_an_unsigned_heartbeat(tmp_path):
+    from ftc_service.gcs import GcsLink
+    from ftc_link.transport import memory_pair
+
+    vehicle_ours, vehicle_theirs = memory_pair()
+    gcs_ours, gcs_theirs = memory_pair(KEY)
+
+    class Stub:  # what GcsLink needs of the daemon
+        tlog = None
+        vehicle = vehicle_ours
+        options = type("O", (), {"vehicle_system_id": 1, "system_id": 1, "component_id": 191})()
+
+    link = GcsLink(gcs_ours, Stub())
+    ground = mav.MAVLink(None, srcSystem=255, srcComponent=190)
+    gcs_ours.feed(ground.heartbeat_encode(6, 8, 0, 0, 0).pack(ground))  # unsigned: display only
+    gcs_ours.feed(ground.command_long_encode(1, 1, 420, 0, 101, 1, 3, 0, 0, 0, 0).pack(ground))  # unsigned
+    gcs_ours.feed(Signer(KEY).sign(ground.command_long_encode(1, 1, 420, 0, 101, 1, 4, 0, 0, 0, 0).pack(ground)))
+    while (m := gcs_ours.recv_nowait()) is not None:
+        link.on_gcs_message(m)
+    relayed = [vehicle_theirs.recv_nowait() for _ in range(2)]
+    assert relayed[0].get_type() == "COMMAND_LONG" and relayed[0].param3 == 4 and relayed[1] is None
+    assert gcs_ours.stats.unsigned == 1 and link.to_vehicle == 1
