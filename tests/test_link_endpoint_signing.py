@@ -290,3 +290,23 @@ def test_a_signed_gcs_link_relays_signed_commands_only_and_never_an_unsigned_hea
     relayed = [vehicle_theirs.recv_nowait() for _ in range(2)]
     assert relayed[0].get_type() == "COMMAND_LONG" and relayed[0].param3 == 4 and relayed[1] is None
     assert gcs_ours.stats.unsigned == 1 and link.to_vehicle == 1
+
+
+def test_daemon_signing_settings_from_flags_env_and_bad_key_files(tmp_path, monkeypatch, capsys):
+    from ftc_service.cli import main
+    from ftc_service.config import load_settings
+    from ftc_service.daemon_cli import link_keys
+
+    write_key_file(tmp_path / "v.key", "vehicleword")
+    monkeypatch.setenv("FTC_SIGNING_KEY_FILE", str(tmp_path / "v.key"))
+    settings = load_settings()
+    assert link_keys(settings) == (passphrase_key("vehicleword"), None)
+    settings = load_settings(gcs_signing_key_file=tmp_path / "v.key")
+    assert link_keys(settings)[1] == passphrase_key("vehicleword")
+    monkeypatch.delenv("FTC_SIGNING_KEY_FILE")
+    (tmp_path / "bad.key").write_text("two words\n")
+    for flag in ("--signing-key-file", "--gcs-signing-key-file"):
+        assert main(["run", "--connect", "udpout:127.0.0.1:9", "--gcs", "udpin:127.0.0.1:0", flag,
+                     str(tmp_path / "bad.key"), "--log-dir", str(tmp_path / "logs")]) == 2
+        err = capsys.readouterr().err
+        assert "one word" in err and "Traceback" not in err
