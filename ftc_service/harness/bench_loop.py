@@ -13,7 +13,9 @@ Two measurements, one JSON document on stdout (progress on stderr):
     alternating, ``--repeat`` times each, in one bench run so both see the same machine:
     the flight wall times, their medians and the ratio signed / unsigned, and the median
     of the per-round ratios (each round's two runs are back to back, so they share the
-    machine's load more closely than runs far apart).
+    machine's load more closely than runs far apart); the CPU seconds of all the rig's
+    processes per run (start-up included) and their ratio; the per-period processing
+    time (daemon's arrival-to-command median + SITL's step median) in each mode.
 ``realtime``
     ``ftc sitl --realtime`` at a 500 Hz control rate (``--rate-hz``) and the daemon with
     ``control_period_s`` = 1/rate, hovering for ``--realtime-s`` seconds, once per
@@ -64,9 +66,14 @@ def _log(line: str) -> None:
 
 def bench_lockstep(scenario: str, out_dir: Path, signing: bool = True) -> dict[str, Any]:
     """Fly the scenario in lockstep through ``ftc demo``'s rig; the figures."""
+    import resource
+
     from ftc_service.harness.demo import fly_lockstep
 
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     run = fly_lockstep(scenario, out_dir, log=_log, signing=signing)
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)  # the rig's processes, all reaped
+    cpu_s = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     s, d = run.summary, run.daemon_stats
     periods = d.get("periods") or 0
     wall = d.get("flight_wall_s")
@@ -81,6 +88,7 @@ def bench_lockstep(scenario: str, out_dir: Path, signing: bool = True) -> dict[s
         "daemon_latency_max_us": d.get("latency_max_us"),
         "sitl_step_median_us": run.sitl_stats.get("lockstep_step_median_us"),
         "sitl_step_p99_us": run.sitl_stats.get("lockstep_step_p99_us"),
+        "processes_cpu_s": round(cpu_s, 3),
         "survived": s["survived"], "signed": signing,
         "isolations_correct": sum(bool(f.get("correct")) for f in s["faults"]),
         "faults": len(s["faults"]), "ok": run.ok,
@@ -93,6 +101,8 @@ def bench_signing(scenario: str, base: Path, repeat: int) -> tuple[dict[str, Any
     import statistics
 
     walls: dict[bool, list[float]] = {False: [], True: []}
+    cpus: dict[bool, list[float]] = {False: [], True: []}
+    steps: dict[bool, list[float]] = {False: [], True: []}
     ok = True
     first_signed: dict[str, Any] = {}
     for k in range(repeat):  # one round = one run of each, back to back (similar machine load)
@@ -100,6 +110,8 @@ def bench_signing(scenario: str, base: Path, repeat: int) -> tuple[dict[str, Any
             r = bench_lockstep(scenario, base / f"lockstep-{'signed' if signing else 'unsigned'}-{k + 1}", signing)
             ok &= bool(r["ok"])
             walls[signing].append(r["flight_wall_s"])
+            cpus[signing].append(r["processes_cpu_s"])
+            steps[signing].append((r["daemon_latency_median_us"] or 0.0) + (r["sitl_step_median_us"] or 0.0))
             if signing and not first_signed:
                 first_signed = r
             _log(f"lockstep {'signed' if signing else 'unsigned'} run {k + 1}: {r['flight_wall_s']} s wall")
@@ -110,6 +122,10 @@ def bench_signing(scenario: str, base: Path, repeat: int) -> tuple[dict[str, Any
         "ratio_signed_over_unsigned": round(med[True] / med[False], 4),
         "round_ratio_median": round(statistics.median(
             sg / us for sg, us in zip(walls[True], walls[False])), 4),
+        "unsigned_cpu_s": cpus[False], "signed_cpu_s": cpus[True],
+        "cpu_ratio_median": round(statistics.median(cpus[True]) / statistics.median(cpus[False]), 4),
+        "per_period_us_unsigned": round(statistics.median(steps[False]), 1),
+        "per_period_us_signed": round(statistics.median(steps[True]), 1),
         "all_runs_ok": ok,
     }, first_signed
 
