@@ -111,7 +111,9 @@ class VehicleEndpoint:
     plant
         The plant (already holding any scheduled scenario faults).
     sock
-        A bound UDP socket.
+        A bound UDP socket (:func:`ftc_link.udp.open_udp_socket`); for the logic alone,
+        anything with ``sendto(data, addr)`` and ``send(data)`` (tests use a memory port;
+        only :meth:`serve` reads from it).
     lockstep
         One control period per motor command (True) or follow the wall clock (False).
     control_period_s
@@ -119,6 +121,17 @@ class VehicleEndpoint:
     attitude_hz, position_hz, imu_hz, esc_hz
         Stream rates in simulated time; ``attitude_hz=None`` means every control period,
         0 turns a stream off.
+    signing_key
+        32-byte MAVLink 2 signing secret (:mod:`ftc_link.signing`): everything sent is
+        signed, unsigned / badly signed / replayed input dropped and counted. None: unsigned.
+    allow_inject_all
+        Accept MAV_CMD_INJECT_FAILURE instance 0 (all motors); DENIED otherwise.
+    remote
+        The fixed peer of a ``udpout`` listen address (``sock`` is connected to it), or None.
+    clock
+        Wall clock (s, monotonic); tests give a manual one.
+    max_datagrams_per_period
+        Realtime receive budget per control period (the controller's datagrams excepted).
     """
 
     def __init__(self, plant: Plant, sock: socket.socket, *, lockstep: bool = True,

@@ -141,3 +141,20 @@ def test_signed_link_drops_unsigned_commands_injection_and_replays(tmp_path):
     stopped = events[-1]
     assert stopped["vehicle_signed"] and stopped["vehicle_unsigned"] == 0 and stopped["vehicle_bad_signature"] == 0
     assert altitude_error_m(tmp_path / "state.csv", ATTACK_S - 1.0, END_S - 0.2) <= 0.2
+
+
+def test_a_flood_of_4000_datagrams_per_second_is_accounted_and_the_controller_keeps_control():
+    """ftc bench flood's run, short: a realtime SITL commanded every 5 ms by a controller
+    while a third socket floods it. Every flood datagram is parsed and counted or dropped
+    and counted; no controller command is lost to the flood. (The lag figure itself is
+    reported by ``ftc bench flood``; on a shared machine it is not asserted.)"""
+    from sitl.bench import bench_flood_run
+
+    r = bench_flood_run(4000.0, 2.0)
+    assert r["flood_rate_achieved_per_s"] > 3000
+    assert r["motor_commands_refused"] > 0 and r["malformed"] > 0  # the flood arrived and was refused
+    # the controller's commands are never budgeted away: about one per physics step
+    assert r["motor_commands"] >= 0.9 * r["steps"]
+    # 4,000/s is 20 datagrams per 5 ms period, under the budget of 64: none dropped unparsed
+    # once the plant runs (the first step loads the compiled kernels while datagrams queue)
+    assert r["flood_dropped"] < 0.1 * r["flood_sent"]
