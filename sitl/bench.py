@@ -205,7 +205,7 @@ def bench_flood_run(rate: float, seconds: float, period_s: float = 0.005) -> dic
 
     from pymavlink.dialects.v20 import common as mav
 
-    proc, port = _start_sitl("--realtime", "--json", "--stop-at", repr(seconds + 1.0),
+    proc, port = _start_sitl("--realtime", "--json", "--stop-at", repr(seconds + 1.5),
                              "--control-period", repr(period_s))
     stop = threading.Event()
     sent = {"flood": 0, "commands": 0}
@@ -247,19 +247,19 @@ def bench_flood_run(rate: float, seconds: float, period_s: float = 0.005) -> dic
                 time.sleep(max(0.0, next_t - time.monotonic()))
 
     threads = [threading.Thread(target=controller, daemon=True)]
-    if rate > 0:
-        threads.append(threading.Thread(target=flooder, daemon=True))
     try:
-        for t in threads:
-            t.start()
-        time.sleep(0.5)  # the controller attaches first
+        threads[0].start()
+        time.sleep(1.0)  # the controller attaches and the plant is warm before the flood
+        if rate > 0:
+            threads.append(threading.Thread(target=flooder, daemon=True))
+            threads[-1].start()
         t0 = time.monotonic()
         try:
             out, _ = proc.communicate(timeout=seconds + 30.0)
         except subprocess.TimeoutExpired:
             proc.kill()
             out, _ = proc.communicate()
-        wall = time.monotonic() - t0 + 0.5
+        wall = time.monotonic() - t0
     finally:
         stop.set()
         for t in threads:

@@ -155,6 +155,6 @@ def test_a_flood_of_4000_datagrams_per_second_is_accounted_and_the_controller_ke
     assert r["motor_commands_refused"] > 0 and r["malformed"] > 0  # the flood arrived and was refused
     # the controller's commands are never budgeted away: about one per physics step
     assert r["motor_commands"] >= 0.9 * r["steps"]
-    # 4,000/s is 20 datagrams per 5 ms period, under the budget of 64: none dropped unparsed
-    # once the plant runs (the first step loads the compiled kernels while datagrams queue)
+    # 4,000/s is 20 datagrams per 5 ms period, under the budget of 64: (almost) none is
+    # dropped unparsed; a stall of the SITL's process lets a few periods' worth pile up
     assert r["flood_dropped"] < 0.1 * r["flood_sent"]
