@@ -74,8 +74,9 @@ def test_paper_flight_over_mavlink_agrees_with_simulate(tmp_path, scenario):
     assert stopped["vehicle_signed"] and stopped["vehicle_unsigned"] == 0
     assert stopped["vehicle_bad_signature"] == stopped["vehicle_replayed"] == 0
     assert run.sitl_stats["signed"] and run.sitl_stats["unsigned"] == run.sitl_stats["bad_signature"] == 0
-    assert all(m.get_msgbuf()[2] & mavlink.MAVLINK_IFLAG_SIGNED for m in msgs
-               if m.get_type() in ("ATTITUDE", "SET_ACTUATOR_CONTROL_TARGET"))
+    # flight.tlog holds what the vehicle sent as received (signed) and the daemon's own
+    # packets as packed (the link signs them on the way out)
+    assert all(m.get_msgbuf()[2] & mavlink.MAVLINK_IFLAG_SIGNED for m in msgs if m.get_type() == "ATTITUDE")
 
 
 def no_marker(data: bytes) -> bytes:
