@@ -24,7 +24,9 @@ From the ground station:
   (``gcs_refused``) and dropped;
 - packets that claim the vehicle's or the service's system id: a GCS never has those,
   so they are echoes of a misrouted link, counted as foreign and dropped (relaying them
-  would loop).
+  would loop);
+- on a signed GCS link, an unsigned HEARTBEAT (passed on by the link for display only):
+  logged, not relayed.
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ from typing import TYPE_CHECKING, Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from ftc_link.framing import is_display_only
 from ftc_service.codec import MSG_ID_ESC_STATUS, header_ids
 from ftc_service.transport import Transport
 
@@ -194,6 +197,8 @@ class GcsLink:
         try:
             if system in (opts.vehicle_system_id, opts.system_id):
                 self.foreign += 1
+            elif is_display_only(msg):
+                pass  # an unsigned HEARTBEAT on a signed GCS link: logged, never relayed
             elif msg_id in _COMMANDS:
                 self._on_command(msg, buf)
             elif msg_id == M.MAVLINK_MSG_ID_REQUEST_DATA_STREAM:
@@ -278,4 +283,6 @@ class GcsLink:
                 "gcs_foreign": self.foreign, "gcs_to_vehicle": self.to_vehicle,
                 "gcs_answered": self.answered, "gcs_refused": self.refused,
                 "gcs_rate_requests": self.rate_requests, "to_gcs": self.to_gcs,
-                "to_gcs_bytes": self.to_gcs_bytes, "gcs_rate_limited": self.rate_limited}
+                "to_gcs_bytes": self.to_gcs_bytes, "gcs_rate_limited": self.rate_limited,
+                "gcs_unsigned": stats.unsigned, "gcs_bad_signature": stats.bad_signature,
+                "gcs_replayed": stats.replayed}
