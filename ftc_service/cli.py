@@ -28,7 +28,7 @@ COMMANDS = {
     "run": "ftc_service.daemon_cli",              # ftc run
     "simulate": "ftc_service.harness.simulate",   # ftc simulate
     "demo": "ftc_service.harness.demo",           # ftc demo
-    "bench": "ftc_service.bench_cli",             # ftc bench allocation|plant|loop|reconfigure|restart
+    "bench": "ftc_service.bench_cli",             # ftc bench allocation|plant|flood|loop|reconfigure|restart
 }
 COMMAND_MODULES = tuple(COMMANDS.values())
 

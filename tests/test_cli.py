@@ -18,7 +18,7 @@ def test_every_contract_command_is_registered():
     commands = _choices(cli.build_parser())
     assert set(commands) == {"mixers", "sitl", "inject", "run", "simulate", "demo", "bench"}
     assert set(_choices(commands["mixers"])) == {"build", "show", "list"}
-    assert set(_choices(commands["bench"])) == {"allocation", "plant", "loop", "reconfigure", "restart"}
+    assert set(_choices(commands["bench"])) == {"allocation", "plant", "loop", "flood", "reconfigure", "restart"}
 
 
 def test_a_command_registers_only_its_own_module():
