@@ -12,10 +12,12 @@ every allocator the supervisor can switch to:
   balanced), together with its best-effort hover commands.
 
 Each set's primary and best-effort allocators share one :class:`mixers.qp.QPSolver`
-(the same daqp workspace). After building, every allocator is called once at hover
-(which gives the best-effort hover commands) and every primary one also with a
-saturating request (its first exact solve), so each code path (numpy's kernels, daqp's
-first solve) has run before the first control period.
+(the same daqp workspace). After building, every primary allocator is called at hover
+and with a saturating request (its first exact solve), the best-effort hover commands
+are taken from the table where hover is attainable (the minimum-energy hover, which is
+what best effort gives there) and solved elsewhere, and the prioritised stages run once,
+so each code path (numpy's kernels, daqp's first solve) has run before the first control
+period.
 
 The table must hold every set of 0-7 failed motors (the shipped tables do); a set it
 lacks is solved here, at start, with a warning. All eight motors failed is not a table
@@ -120,13 +122,16 @@ class LawBank:
         hard = hover * 3.0 + np.array([0.0, 0.5, -0.5, 0.2])
         t_max = self.airframe.max_thrust_n
         for fs, alloc in self._best_effort.items():
-            commands = alloc.allocate(hover)
             stored = self._entries[fs].hover_thrust_n
             if stored is not None:  # attainable: best effort is the stored minimum-energy hover
                 commands = np.clip(stored / t_max, 0.0, 1.0)
+            else:
+                commands = alloc.allocate(hover)
             commands.setflags(write=False)
             self._hover_commands[fs] = commands
-        self._best_effort[frozenset()].allocate(hard)  # one saturated solve: the same code for all
+        nominal = self._best_effort[frozenset()]
+        nominal.allocate(hover)  # the three daqp stages once (the first call costs ~4x a later one)
+        nominal.allocate(hard)   # and the saturated branch
         for alloc in self._primary.values():
             alloc.allocate(hover)
             alloc.allocate(hard)
