@@ -63,6 +63,10 @@ class DaemonSettings(BaseSettings):
     rt_priority: int = Field(0, ge=0, le=99,
                              description="SCHED_FIFO priority of the daemon (Linux, needs CAP_SYS_NICE); "
                              "0: normal scheduling")
+    # restart (HOSTA): the flight-state journal state.json in log_dir
+    resume_window_s: float = Field(5.0, ge=0.0,
+                                   description="a restarted daemon resumes from a journal written at most "
+                                   "this long ago (wall s) if the vehicle flies; 0: always a fresh start")
     flight: FlightPlan = Field(default_factory=FlightPlan)
     core: CoreConfig = Field(default_factory=CoreConfig)
 

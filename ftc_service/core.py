@@ -41,6 +41,9 @@ from ftc_service.telemetry import AttitudeSample, EscSample, PositionSample
 
 __all__ = ["CoreConfig", "CoreOutput", "FlightCore", "FlightPlan", "MODES"]
 
+# an ESC sample at most this old (vehicle s) gives the motor-lag model its speeds on a re-baseline
+REBASELINE_ESC_AGE_S = 0.05
+
 MODES = ("ground", "takeoff", "hover", "landing", "landed", "yaw_sacrificed", "emergency")
 
 
@@ -139,13 +142,19 @@ class FlightCore:
         """Known failed motors (1-based, sorted)."""
         return self.supervisor.failed
 
-    def resume(self, t_s: float) -> None:
-        """Telemetry stopped and came back; call after the new ATTITUDE sample, before ``step``.
+    def rebaseline(self, t_s: float) -> None:
+        """The last samples and the commands sent meanwhile do not belong together in time.
 
-        The next step integrates one nominal period instead of the gap, the observer
-        restarts from the latest measurements and its detections hold off for
-        ``isolation.holdoff_s``, so the gap is not taken for a fault. The known failed
-        set, the mixer and the flight phase stay as they were.
+        Call after the new ATTITUDE sample, before ``step``, when the loop had a gap: its
+        own stall (the backlog was dropped), a telemetry gap, a burst of queued messages.
+        The vehicle held the last command through the gap, so the jump between the old
+        state and the new samples is no evidence of a fault. The detectors start afresh
+        instead of judging it: the next step integrates one nominal period, the observer
+        and the yaw reference restart from the latest measurements, the isolation and
+        ESC evidence windows (persistence counts, filtered residuals, stuck histories)
+        are cleared, a pending detection is forgotten, and the motor-lag model restarts
+        from the measured rotor speeds (a fresh ESC sample) or else from the steady speed
+        of the command in force. Failed set, mixer, hold-off and flight phase are kept.
         """
         self._t_prev = None
         att = self._att
@@ -153,7 +162,102 @@ class FlightCore:
             self.observer.reset(att.roll_rad, att.pitch_rad, att.yaw_rad, att.p_rad_s, att.q_rad_s, att.r_rad_s)
             self.yaw_reference.reset(att.r_rad_s)
             self._prev_rates = (att.p_rad_s, att.q_rad_s, att.r_rad_s)
+        self.supervisor.disarm()
+        if self.supervisor.esc is not None:
+            self.supervisor.esc.reset()
+        act = self.actuators
+        esc = self._esc
+        if esc is not None and abs(t_s - esc.t_s) <= REBASELINE_ESC_AGE_S:
+            omega = np.asarray(esc.rpm, dtype=float) * RPM_TO_RAD_S
+        else:
+            omega = act.commanded_speed(self._controls)
+        act.omega_rad_s = np.array(omega, dtype=float)
+        for m, w in act.stuck.items():
+            act.omega_rad_s[m - 1] = w
+
+    def resume(self, t_s: float) -> None:
+        """Telemetry stopped and came back; call after the new ATTITUDE sample, before ``step``.
+
+        :meth:`rebaseline`, and observer detections hold off for ``isolation.holdoff_s``
+        (the vehicle's own failsafe may have acted during a long gap). The known failed
+        set, the mixer and the flight phase stay as they were.
+        """
+        self.rebaseline(t_s)
         self.supervisor.hold_off(t_s)
+
+    # ----- flight state (the daemon's journal) --------------------------------------
+    @property
+    def position(self) -> PositionSample | None:
+        """The latest position sample given, or None."""
+        return self._pos
+
+    def flight_key(self) -> tuple:
+        """What the journal must record when it changes (cheap: once per step)."""
+        ctrl = self.controller
+        return (self.supervisor.failed, self.control_mode, ctrl.phase, ctrl.origin_ned_m,
+                tuple(sorted(self.supervisor.stuck)))
+
+    def flight_state(self) -> dict:
+        """The flight state a restarted daemon needs to fly on (plain JSON values).
+
+        Failed set and stuck rotor speeds (rad/s), control mode, mode, flight phase, the
+        take-off point (home, NED m), heading and altitude references and the phase
+        timing of the controller, its integrators, and the flight plan.
+        """
+        ctrl = self.controller
+        return {
+            "airframe": self.airframe.name,
+            "failed": list(self.supervisor.failed),
+            "stuck_rad_s": {str(m): float(w) for m, w in sorted(self.actuators.stuck.items())},
+            "control_mode": self.control_mode, "mode": self.mode, "phase": ctrl.phase,
+            "origin_ned_m": list(ctrl.origin_ned_m) if ctrl.origin_ned_m is not None else None,
+            "yaw_ref_rad": ctrl.yaw_ref_rad, "altitude_ref_m": ctrl.altitude_ref_m,
+            "phase_t_s": ctrl._t_phase, "phase_altitude_m": ctrl._alt_phase_start,
+            "descent_rate_m_s": ctrl._descent_rate, "integral": list(ctrl.integral),
+            "plan": self.plan.model_dump(),
+        }
+
+    def restore_flight(self, state: dict, t_s: float) -> None:
+        """Fly on from a journal's :meth:`flight_state` (a restarted daemon, vehicle airborne).
+
+        Call after the first ATTITUDE and position samples, before ``step``: the failed
+        set's mixer and control mode, the stuck rotors' thrust, the flight phase with its
+        take-off point and references come back (no new take-off); then
+        :meth:`resume` (the detectors start from the measurements and hold off).
+        """
+        failed = tuple(int(m) for m in state["failed"])
+        stuck = {int(m): float(w) for m, w in state["stuck_rad_s"].items()}
+        sup = self.supervisor
+        sup.failed = failed
+        sup.stuck = dict(stuck)
+        sup.healthy = [m not in failed for m in range(1, N_MOTORS + 1)]
+        if failed:
+            status = sup.status_of(failed)
+            mode = state["control_mode"]
+            self._reconfigure(t_s, Reconfiguration(failed, status, mode, stuck), [])
+            self._uncertain.clear()
+            self.supervisor.isolator.uncertain = frozenset()
+            for m in range(1, N_MOTORS + 1):
+                self.actuators.assume_efficiency(m, None)
+        ctrl = self.controller
+        ctrl.phase = state["phase"]
+        origin = state["origin_ned_m"]
+        ctrl.origin_ned_m = tuple(float(x) for x in origin) if origin is not None else None
+        ctrl.yaw_ref_rad = float(state["yaw_ref_rad"])
+        ctrl.altitude_ref_m = float(state["altitude_ref_m"])
+        ctrl._t_phase = float(state["phase_t_s"])
+        ctrl._alt_phase_start = float(state["phase_altitude_m"])
+        ctrl._descent_rate = float(state["descent_rate_m_s"])
+        ctrl.integral = [float(x) for x in state["integral"]]
+        if ctrl.phase == "takeoff" and self._pos is not None:
+            # the climb goes on from where the vehicle is, not from the last refresh
+            ctrl.altitude_ref_m = min(self.plan.altitude_m, max(0.0, ctrl.altitude_of(self._pos.pos_ned_m)))
+            ctrl._t_phase = t_s
+        self.mode = state["mode"]
+        # the command the vehicle holds is unknown: the hover split of the mixer in force
+        self._controls = np.clip(np.asarray(self.allocator.allocate(hover_wrench(self.airframe)), dtype=float), 0, 1)
+        self._observer_on = False
+        self.resume(t_s)
 
     # ----- one control period ---------------------------------------------------------
     def step(self, t_s: float) -> CoreOutput:

@@ -45,16 +45,28 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from ftc_service import codec
+from ftc_service.backlog import TELEMETRY_KINDS, Backlog
 from ftc_service.clock import SystemClock, VehicleClock, WallClock
 from ftc_service.errors import TransportClosed
 from ftc_service.events import Event, EventLog
 from ftc_service.gcs import GcsLink
+from ftc_service.journal import JOURNAL_NAME, JournalRead, JournalWriter, read_journal
 from ftc_service.telemetry import AttitudeSample, EscSample, PositionSample
 from ftc_service.tlog import TlogWriter
 from ftc_service.transport import Transport
 
 GROUND_MODES = frozenset({"ground", "landed"})
 RESIDUAL_NAMES = tuple(f"FTC_R{i}" for i in range(1, 7))
+# a telemetry message that waited longer than max(this, 4 control periods) to be read
+# means the loop stalled (the kernel's receive stamp tells how long it waited)
+STALL_MIN_S = 0.02
+# a catch-up ends at an ATTITUDE at most one period old, or this long after the last
+# held message (nothing more queued: in lockstep the vehicle waits for the command)
+CATCHUP_QUIET_S = 0.002
+# ATTITUDE stamps further apart than max(this, 4 periods): a telemetry gap, re-baseline
+REALIGN_GAP_S = 0.05
+# a restart waits at most this long (vehicle s) for a position to tell whether it flies
+RESUME_POSITION_WAIT_S = 0.25
 
 
 class Core(Protocol):
@@ -67,6 +79,7 @@ class Core(Protocol):
     def on_esc(self, sample: EscSample) -> None: ...
     def step(self, t_s: float) -> Any: ...
     def resume(self, t_s: float) -> None: ...
+    def rebaseline(self, t_s: float) -> None: ...
 
 
 @dataclass(frozen=True, slots=True)
@@ -82,6 +95,7 @@ class DaemonOptions:
     heartbeat_period_s: float = 1.0
     residual_report_hz: float = 5.0
     stop_at_s: float | None = None
+    resume_window_s: float = 5.0
 
     @classmethod
     def from_settings(cls, settings: Any) -> "DaemonOptions":
@@ -93,7 +107,8 @@ class DaemonOptions:
                    telemetry_timeout_s=settings.telemetry_timeout_s,
                    heartbeat_period_s=settings.heartbeat_period_s,
                    residual_report_hz=settings.residual_report_hz,
-                   stop_at_s=settings.stop_at_s)
+                   stop_at_s=settings.stop_at_s,
+                   resume_window_s=settings.resume_window_s)
 
 
 @dataclass
@@ -107,6 +122,10 @@ class DaemonStats:
     log_write_errors: int = 0
     telemetry_losses: int = 0
     statustexts: int = 0
+    loop_overruns: int = 0
+    longest_stall_s: float = 0.0
+    backlog_dropped: int = 0
+    realigned: int = 0
     latency_ns: array = field(default_factory=lambda: array("q"))
 
     def latency_us(self, period_s: float) -> dict[str, float | int | None]:
@@ -141,6 +160,10 @@ def status_text(event: Event, mode: str | None = None) -> tuple[str, str]:
         return f"FTC: {kind.replace('_', ' ')}, failed {failed}", "critical"
     if kind == "telemetry_lost":
         return "FTC: telemetry lost, not commanding", "critical"
+    if kind == "loop_overrun":
+        return f"FTC: loop stalled {event.extra.get('stall_s', 0.0):.3f} s", "warning"
+    if kind == "resumed":
+        return f"FTC: resumed, failed {failed}", "critical" if event.failed else "notice"
     if kind == "telemetry_restored":
         return "FTC: telemetry restored, control resumed", "notice"
     if kind == "isolation_rejected":
@@ -212,6 +235,21 @@ class Daemon:
         self._stop = asyncio.Event()
         self._vehicle_seen = False
         self._announced_failed: tuple[int, ...] = ()
+        period_ns = round(opts.control_period_s * 1e9)
+        self._period_ns = period_ns
+        self._stall_ns = max(round(STALL_MIN_S * 1e9), 4 * period_ns)
+        self._backlog = Backlog()
+        self._last_active_ns = 0
+        self._realign = False
+        self._lost_cause = "vehicle_silent"
+        self._lost_gap_s = 0.0
+        self._journal: JournalWriter | None = None
+        self._journal_key: tuple | None = None
+        self._journal_next = 0.0
+        self._start: JournalRead | None = None   # the start-up decision still to take
+        self._start_t: float | None = None
+        if log_dir is not None:
+            self._open_journal(Path(log_dir) / JOURNAL_NAME)
         self._handlers: dict[str, Callable[[Any], None]] = {
             "ATTITUDE": self._on_attitude,
             "LOCAL_POSITION_NED": self._on_position,
@@ -275,9 +313,87 @@ class Daemon:
             return
         if self.gcs is not None:
             self.gcs.forward_to_gcs(buf)
-        handler = self._handlers.get(msg.get_type())
-        if handler is not None:
+        kind = msg.get_type()
+        handler = self._handlers.get(kind)
+        if handler is None:
+            return
+        now_ns = time.perf_counter_ns()
+        held = kind in TELEMETRY_KINDS and self._catching_up(kind, msg, now_ns)
+        self._last_active_ns = now_ns
+        if not held:
             handler(msg)
+
+    # ------------------------------------------------- stalls of the loop itself
+    def _catching_up(self, kind: str, msg: mavlink.MAVLink_message, now_ns: int) -> bool:
+        """True if ``msg`` is held back: the loop stalled and is reading what queued meanwhile.
+
+        The kernel's receive stamp (``msg._ftc_rx_ns``) tells how long a message waited;
+        longer than the stall threshold means the loop did not run. Telemetry is then
+        held (newest of each kind) until an ATTITUDE at most one period old arrives or
+        nothing more comes for ``CATCHUP_QUIET_S``; then the loop acts on the newest.
+        """
+        rx_ns = getattr(msg, "_ftc_rx_ns", 0) or now_ns
+        age_ns = now_ns - rx_ns
+        backlog = self._backlog
+        if not backlog.active:
+            if age_ns <= self._stall_ns:
+                return False
+            if rx_ns < backlog.released_ns:  # still old, left over from the stall just handled
+                backlog.start(now_ns, 0.0, report=False)
+            else:
+                since_ns = now_ns - self._last_active_ns if self._last_active_ns else age_ns
+                backlog.start(now_ns, min(since_ns, age_ns + self._period_ns) / 1e9)
+            asyncio.get_running_loop().call_later(CATCHUP_QUIET_S, self._catchup_quiet)
+        if kind == "ATTITUDE" and age_ns <= self._period_ns:
+            self._end_catch_up(now_ns, fresh=True)
+            return False
+        backlog.hold(kind, msg, now_ns)
+        return True
+
+    def _catchup_quiet(self) -> None:
+        backlog = self._backlog
+        if not backlog.active or self._stop.is_set():
+            return
+        now_ns = time.perf_counter_ns()
+        wait_ns = backlog.last_hold_ns + round(CATCHUP_QUIET_S * 1e9) - now_ns
+        if wait_ns > 0:
+            asyncio.get_running_loop().call_later(wait_ns / 1e9, self._catchup_quiet)
+            return
+        try:
+            self._end_catch_up(now_ns, fresh=False)
+        except Exception as err:  # as if the vehicle task had failed
+            self.exit_code = 1
+            self._log(f"internal error in the vehicle task: {err!r}")
+            self.request_stop(f"error: {err!r}")
+
+    def _end_catch_up(self, now_ns: int, fresh: bool) -> None:
+        """Report the stall, hand the newest held samples on, and re-baseline the core
+        if the vehicle flew on meanwhile (more than one of its periods went unanswered)."""
+        backlog = self._backlog
+        report = backlog.report
+        stall_s = backlog.stall_s
+        held = backlog.take(now_ns)
+        periods = backlog.attitudes + (1 if fresh else 0)
+        dropped = backlog.dropped + (1 if fresh and backlog.attitudes else 0)
+        self.stats.backlog_dropped += dropped
+        if periods >= 2:
+            self._realign = True
+        if report:
+            att = [m for k, m in held if k == "ATTITUDE"]
+            t_s = att[-1].time_boot_ms / 1e3 if att else self._vehicle_time()
+            self.stats.loop_overruns += 1
+            self.stats.longest_stall_s = max(self.stats.longest_stall_s, stall_s)
+            self._log(f"loop stalled for {stall_s:.3f} s (wall); {periods} vehicle periods queued, "
+                      "acting on the newest")
+            self.report(Event(t_s, "loop_overrun", failed=tuple(self.core.failed),
+                              extra={"stall_s": round(stall_s, 4), "cause": "daemon_paused",
+                                     "periods_queued": periods, "backlog_dropped": dropped}))
+            if stall_s > self.options.telemetry_timeout_s and not self.telemetry_lost:
+                self._telemetry_lost("daemon_paused", stall_s, t_s)
+        for kind, m in held:
+            if kind == "ATTITUDE" and fresh:
+                continue  # the fresh one that ended the catch-up is newer
+            self._handlers[kind](m)
 
     def _on_heartbeat(self, msg: mavlink.MAVLink_heartbeat_message) -> None:
         if not self._vehicle_seen and msg.get_srcComponent() == self.options.vehicle_component_id:
@@ -321,12 +437,13 @@ class Daemon:
             # the extra command would advance the vehicle once more)
             self.stats.stale += 1
             return
+        prev_wall = self._last_attitude_wall
         self._last_attitude_wall = now_wall = self.clock.monotonic()
         if self._first_attitude_wall is None:
             self._first_attitude_wall = now_wall
         resumed = self.telemetry_lost
         if resumed:
-            self._telemetry_restored(t_s)
+            self._telemetry_restored(t_s, now_wall - prev_wall if prev_wall is not None else None)
             last = None
         period = self.options.control_period_s
         if last is not None and t_s - last > 1.5 * period:
@@ -334,8 +451,9 @@ class Daemon:
         self._last_attitude_t = t_s
         core = self.core
         core.on_attitude(sample)
-        if resumed:
-            core.resume(t_s)
+        if self._start is not None and not self._decide_start(t_s):
+            return  # a restart: no command before it knows whether the vehicle flies
+        self._align(t_s, last, resumed)
         out = core.step(t_s)
         packet = self.encoder.actuator_controls(t_s, out.controls)
         self.vehicle.send_nowait(packet)
@@ -354,9 +472,98 @@ class Daemon:
             self._send_residuals(t_s, out.residuals)
         if self.tlog is not None:
             self.flush_tlog()
+        if self._journal is not None:
+            self._journal_offer(t_s, now_wall)
         stop_at = self.options.stop_at_s
         if stop_at is not None and t_s >= stop_at - 1e-9:
             self.request_stop(f"vehicle time reached {stop_at} s")
+
+    def _align(self, t_s: float, last: float | None, resumed: bool) -> None:
+        """Before the step: after a gap the core's detectors re-baseline instead of judging it."""
+        core = self.core
+        if resumed:
+            core.resume(t_s)
+            self._realign = False
+        elif self._realign or (last is not None and t_s - last > self._realign_gap_s):
+            core.rebaseline(t_s)
+            self._realign = False
+            self.stats.realigned += 1
+
+    @property
+    def _realign_gap_s(self) -> float:
+        return max(REALIGN_GAP_S, 4 * self.options.control_period_s)
+
+    # ------------------------------------------------ the journal and a restart
+    def _open_journal(self, path: Path) -> None:
+        """Read the journal a killed daemon left (the start-up decision waits for telemetry)
+        and start the writer thread; nothing is written before that decision."""
+        window = self.options.resume_window_s
+        airframe = getattr(getattr(self.core, "airframe", None), "name", None)
+        if airframe is None:
+            return  # a core without flight state (tests): no journal
+        if window > 0:
+            self._start = read_journal(path, airframe, window, self.clock.time_usec() / 1e6)
+        else:
+            self._start = JournalRead(None, "resume_window_s is 0")
+        self._journal = JournalWriter(path)
+
+    def _decide_start(self, t_s: float) -> bool:
+        """Resume from the journal or start fresh; False while waiting for a position."""
+        read = self._start
+        assert read is not None
+        core = self.core
+        state = read.state
+        reason = read.reason
+        if state is not None:
+            pos = core.position
+            if pos is None:
+                if self._start_t is None:
+                    self._start_t = t_s
+                if t_s - self._start_t < RESUME_POSITION_WAIT_S:
+                    return False
+                reason = "no position telemetry to tell whether the vehicle flies"
+            else:
+                reason = self._resume_refusal(state, t_s, pos.pos_ned_m)
+        self._start = None
+        if reason is None:
+            core.restore_flight(state, t_s)
+            self._announced_failed = tuple(core.failed)
+            self.mode = state["mode"]
+            self._log(f"resumed from the journal ({read.age_s:.2f} s old): failed {list(core.failed)}, "
+                      f"phase {state['phase']}")
+            self.report(Event(t_s, "resumed", failed=tuple(core.failed),
+                              extra={"phase": state["phase"], "mode": state["mode"],
+                                     "control_mode": state["control_mode"],
+                                     "journal_age_s": round(read.age_s or 0.0, 3),
+                                     "journal_vehicle_time_s": state["vehicle_time_s"]}))
+        else:
+            self._log(f"fresh start: {reason}")
+            self.report(Event(t_s, "fresh_start", failed=tuple(core.failed), extra={"reason": reason}))
+        return True
+
+    def _resume_refusal(self, state: dict, t_s: float, pos_ned_m) -> str | None:
+        """Why the journal cannot be resumed with the vehicle at ``pos_ned_m``, or None."""
+        core = self.core
+        if t_s + 1.0 < state["vehicle_time_s"]:
+            return f"vehicle time {t_s:.2f} s is before the journal's {state['vehicle_time_s']:.2f} s (vehicle restarted)"
+        if state["phase"] not in ("takeoff", "hover", "landing") or state["origin_ned_m"] is None:
+            return f"journal phase {state['phase']}: the vehicle was not flying"
+        if state["plan"] != core.plan.model_dump():
+            return "the flight plan differs from the journal's"
+        height = state["origin_ned_m"][2] - float(pos_ned_m[2])
+        if height < core.controller.config.touchdown_altitude_m:
+            return f"telemetry shows the vehicle on the ground ({height:.2f} m above the take-off point)"
+        return None
+
+    def _journal_offer(self, t_s: float, now_wall: float) -> None:
+        """Hand the writer thread a snapshot on a change of flight state, and at 1 Hz."""
+        core = self.core
+        key = core.flight_key()
+        if key != self._journal_key or now_wall >= self._journal_next:
+            self._journal_key = key
+            self._journal_next = now_wall + 1.0
+            self._journal.offer({**core.flight_state(), "vehicle_time_s": t_s,
+                                 "wall_time_s": self.clock.time_usec() / 1e6})
 
     # --------------------------------------------------------------- reports
     def send_both(self, packet: bytes) -> None:
@@ -419,35 +626,53 @@ class Daemon:
 
     # ------------------------------------------------------ telemetry watchdog
     async def _watchdog_loop(self) -> None:
+        """Telemetry loss in wall time. A tick that comes late by more than a tick means
+        the daemon itself did not run: the vehicle loop first reads what queued meanwhile
+        (its stall is a ``loop_overrun``), and the next tick judges the vehicle."""
         timeout = self.options.telemetry_timeout_s
         tick = min(timeout / 5.0, 0.1)
+        late_limit = max(tick, self._stall_ns / 1e9)
+        clock = self.clock
+        due = clock.monotonic() + tick
         while True:
-            await self.clock.sleep(tick)
+            await clock.sleep(max(0.0, due - clock.monotonic()))
+            now = clock.monotonic()
+            late = now - due
+            due = now + tick
+            if late > late_limit:
+                continue
             last = self._last_attitude_wall
-            if (last is not None and not self.telemetry_lost
-                    and self.clock.monotonic() - last > timeout):
-                self._telemetry_lost()
+            if last is not None and not self.telemetry_lost and now - last > timeout:
+                self._telemetry_lost("vehicle_silent", now - last)
 
     def _vehicle_time(self) -> float:
         return self.vehicle_clock.now_s or 0.0
 
-    def _telemetry_lost(self) -> None:
+    def _telemetry_lost(self, cause: str, gap_s: float, t_s: float | None = None) -> None:
+        """No control for longer than ``telemetry_timeout_s`` of wall time: ``cause`` is
+        ``vehicle_silent`` (no ATTITUDE came) or ``daemon_paused`` (the daemon did not run)."""
         self.telemetry_lost = True
+        self._lost_cause = cause
+        self._lost_gap_s = gap_s
         self.stats.telemetry_losses += 1
-        t_s = self._vehicle_time()
-        self._log(f"telemetry lost at vehicle time {t_s:.3f} s; waiting for it to return")
+        t_s = self._vehicle_time() if t_s is None else t_s
+        self._log(f"telemetry lost at vehicle time {t_s:.3f} s ({cause}, {gap_s:.3f} s); "
+                  "waiting for it to return")
         self.report(Event(t_s, "telemetry_lost", failed=tuple(self.core.failed),
-                          extra={"timeout_s": self.options.telemetry_timeout_s}))
+                          extra={"timeout_s": self.options.telemetry_timeout_s, "cause": cause,
+                                 "silent_s": round(gap_s, 4)}))
         if self.tlog is not None:
             self.flush_tlog()
 
-    def _telemetry_restored(self, t_s: float) -> None:
+    def _telemetry_restored(self, t_s: float, wall_gap_s: float | None) -> None:
         self.telemetry_lost = False
         gap = t_s - (self._last_attitude_t if self._last_attitude_t is not None else t_s)
         self._last_attitude_t = None  # the gap is not a run of missed periods
         self._log(f"telemetry restored at vehicle time {t_s:.3f} s")
         self.report(Event(t_s, "telemetry_restored", failed=tuple(self.core.failed),
-                          extra={"gap_s": round(gap, 6)}))
+                          extra={"gap_s": round(max(wall_gap_s if wall_gap_s is not None else gap,
+                                                    self._lost_gap_s), 4),
+                                 "vehicle_gap_s": round(gap, 6), "cause": self._lost_cause}))
 
     # --------------------------------------------------------------- shutdown
     def _shutdown(self) -> None:
@@ -470,7 +695,8 @@ class Daemon:
             self.exit_code = 1
             self._log(f"could not write the stopped event: {err}")
         finally:
-            for close in (self.events and self.events.close, self.tlog and self.tlog.close,
+            for close in (self._journal and self._journal.close,
+                          self.events and self.events.close, self.tlog and self.tlog.close,
                           self.vehicle.close, self.gcs and self.gcs.close):
                 if close:
                     try:
@@ -490,6 +716,12 @@ class Daemon:
             "vehicle_foreign": self.stats.foreign,
             "vehicle_stale": self.stats.stale,
             "log_write_errors": self.stats.log_write_errors,
+            "loop_overruns": self.stats.loop_overruns,
+            "longest_stall_s": round(self.stats.longest_stall_s, 4),
+            "backlog_dropped": self.stats.backlog_dropped,
+            "realigned": self.stats.realigned,
+            "journal_writes": self._journal.writes if self._journal is not None else 0,
+            "journal_errors": self._journal.errors if self._journal is not None else 0,
             "vehicle_time_s": self.vehicle_clock.now_s,
             "flight_wall_s": (round(self._last_attitude_wall - self._first_attitude_wall, 4)
                               if self._first_attitude_wall is not None else None),

@@ -138,33 +138,61 @@ def test_losing_a_whole_arm_starts_a_controlled_emergency_descent(tmp_path):
     assert touchdown["t_s"] < 9.0 and touchdown["speed_m_s"] < 2.0      # down within 2 s, below crash speed
 
 
+def fly_through_a_gap(esc: bool, at_return=None, until_s: float = 8.0):
+    """Hover; no samples from 5.0 to 5.3 s (the plant flies on with the held command).
+    ``at_return(core, t_s)`` runs after the first new ATTITUDE, before the step.
+    Returns the core, the plant and the kinds of the events from 5 s on."""
+    from ftc_service.core import CoreConfig
+
+    sc = scenario([], esc_hz=100.0 if esc else 0.0, duration=10.0, land=9.5)
+    plant = Plant(AF, sc.plant_config(), seed=1)
+    core = FlightCore(AF, TABLE, CoreConfig(use_esc=esc), plan=FlightPlan(**sc.flight.model_dump()))
+    kinds = []
+    for k in range(round(until_s / 0.005)):
+        s = plant.sense()
+        if not 5.0 <= s.t_s < 5.3 - 1e-9:
+            core.on_attitude(AttitudeSample(s.t_s, s.roll_rad, s.pitch_rad, s.yaw_rad, s.p_rad_s, s.q_rad_s,
+                                            s.r_rad_s))
+            if k % 4 == 0:
+                core.on_position(PositionSample(s.t_s, s.pos_ned_m, s.vel_ned_m_s))
+            if esc and k % 2 == 0:
+                core.on_esc(EscSample(s.t_s, np.round(s.rpm)))
+            if at_return is not None and abs(s.t_s - 5.3) < 1e-6:
+                at_return(core, s.t_s)
+            out = core.step(s.t_s)
+            kinds += [e.kind for e in out.events if e.t_s >= 5.0]
+            plant.set_command(out.controls)
+        plant.advance(0.005)
+    return core, plant, kinds
+
+
 @pytest.mark.parametrize("resume", [True, False])
 def test_resume_after_a_telemetry_gap_keeps_the_observer_quiet(resume):
     """A 0.3 s telemetry gap in hover (the plant flies on with the held command): with
     resume() the next step restarts the observer and holds it off; without, the gap's
     model error is taken for a fault."""
-    sc = scenario([], esc_hz=0.0, duration=10.0, land=9.5)
-    plant = Plant(AF, sc.plant_config(), seed=1)
-    core = FlightCore(AF, TABLE, plan=FlightPlan(**sc.flight.model_dump()))
-    kinds = []
-    for k in range(round(8.0 / 0.005)):
-        s = plant.sense()
-        if not 5.0 <= s.t_s < 5.3:
-            core.on_attitude(AttitudeSample(s.t_s, s.roll_rad, s.pitch_rad, s.yaw_rad, s.p_rad_s, s.q_rad_s,
-                                            s.r_rad_s))
-            if k % 4 == 0:
-                core.on_position(PositionSample(s.t_s, s.pos_ned_m, s.vel_ned_m_s))
-            if resume and abs(s.t_s - 5.3) < 1e-6:
-                core.resume(s.t_s)
-            out = core.step(s.t_s)
-            kinds += [e.kind for e in out.events if e.t_s >= 5.0]
-            plant.set_command(out.controls)
-        plant.advance(0.005)
+    core, plant, kinds = fly_through_a_gap(False, FlightCore.resume if resume else None)
     assert core.mode == "hover" and not plant.crashed
     if resume:
         assert kinds == [] and core.failed == ()
     else:
         assert "fault_detected" in kinds
+
+
+@pytest.mark.parametrize("esc", [True, False])
+@pytest.mark.parametrize("rebaseline", [True, False])
+def test_rebaseline_after_a_gap_takes_the_jump_for_no_fault(rebaseline, esc):
+    """The loop stood still for 0.3 s in hover (the daemon dropped the backlog), with and
+    without rpm. With rebaseline() at the first new sample the detectors start from the
+    measurements (observer, evidence windows, the ESC channel's motor-lag model) and do not
+    hold off; without, the jump is taken for a fault."""
+    core, plant, kinds = fly_through_a_gap(esc, FlightCore.rebaseline if rebaseline else None, until_s=6.0)
+    assert core.mode == "hover" and not plant.crashed
+    if rebaseline:
+        assert kinds == [] and core.failed == ()
+        assert not core.supervisor.holding_off  # a fault right after is caught as usual
+    else:
+        assert "fault_isolated" in kinds
 
 
 def test_a_run_is_deterministic_per_seed(tmp_path):

@@ -182,7 +182,10 @@ def test_telemetry_loss_is_reported_no_commands_are_sent_and_control_resumes(tmp
     lost = [e for e in events if e["kind"] == "telemetry_lost"]
     back = [e for e in events if e["kind"] == "telemetry_restored"]
     assert len(lost) == 1 and lost[0]["t_s"] == pytest.approx(0.245)
-    assert len(back) == 1 and back[0]["t_s"] == pytest.approx(0.75) and back[0]["gap_s"] == pytest.approx(0.505)
+    assert lost[0]["cause"] == "vehicle_silent" and lost[0]["silent_s"] == pytest.approx(0.6)
+    # gap_s: wall time without ATTITUDE (0.4 + 0.3 + 1.0 s); vehicle_gap_s: between the stamps
+    assert len(back) == 1 and back[0]["t_s"] == pytest.approx(0.75) and back[0]["gap_s"] == pytest.approx(1.7)
+    assert back[0]["vehicle_gap_s"] == pytest.approx(0.505) and back[0]["cause"] == "vehicle_silent"
     assert "FTC: telemetry restored, control resumed" in vehicle.texts()
     assert daemon.stats.periods == 60 and daemon.stats.missed_periods == 0
     assert events[-1]["kind"] == "stopped" and events[-1]["telemetry_losses"] == 1
