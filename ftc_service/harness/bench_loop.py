@@ -91,7 +91,7 @@ def bench_realtime(out_dir: Path, rate_hz: float, duration_s: float,
 
     period = 1.0 / rate_hz
     out_dir.mkdir(parents=True, exist_ok=True)
-    for name in ("events.jsonl", "flight.tlog", "truth.jsonl", "state.csv"):
+    for name in ("events.jsonl", "flight.tlog", "truth.jsonl", "state.csv", "state.json"):
         (out_dir / name).unlink(missing_ok=True)
     takeoff_s, total_s = 1.0, duration_s + 2.0
     write_toml(out_dir / "scenario-realtime.toml", {

@@ -106,7 +106,7 @@ def fly_lockstep(scenario: Any, out_dir: Path, *, seed: int | None = None,
     seed = sc.seed if seed is None else int(seed)
     out = Path(out_dir).resolve()
     out.mkdir(parents=True, exist_ok=True)
-    for name in ("truth.jsonl", "state.csv", "events.jsonl", "flight.tlog", "summary.json"):
+    for name in ("truth.jsonl", "state.csv", "events.jsonl", "flight.tlog", "summary.json", "state.json"):
         (out / name).unlink(missing_ok=True)
 
     plant_only = sc.model_dump(mode="json", exclude={"faults"})
