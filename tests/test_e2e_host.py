@@ -138,3 +138,69 @@ def test_kill_9_and_an_immediate_restart_resumes_the_failed_set(tmp_path, esc_hz
     window = (state["t_s"] > resumed["t_s"] - 1.5)
     altitude = -state["z_m"][window]
     assert np.abs(altitude - ALTITUDE_M).max() < 0.3, np.abs(altitude - ALTITUDE_M).max()
+
+
+def command_gaps_s(tlog: Path) -> list[tuple[float, float]]:
+    """(wall gap s, vehicle time) of every pause longer than 0.1 s between two motor commands."""
+    os.environ["MAVLINK20"] = "1"
+    from pymavlink import mavutil
+
+    log = mavutil.mavlink_connection(str(tlog))
+    gaps, prev = [], None
+    while (m := log.recv_match(type="SET_ACTUATOR_CONTROL_TARGET")) is not None:
+        if prev is not None and m._timestamp - prev > 0.1:
+            gaps.append((round(m._timestamp - prev, 3), round(m.time_usec / 1e6, 3)))
+        prev = m._timestamp
+    return gaps
+
+
+def restart_trials(run_dir: Path, tries: int, esc_hz: float = 100.0, every_s: float = 1.5,
+                   delay_s: float = 0.0) -> dict:
+    """Hover with motor 6 failed, then ``tries`` times: kill -9 of the daemon and the same
+    command again at once (or ``delay_s`` later). The figures from the SITL's truth and the
+    flight log."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    sitl, argv = start_rig(run_dir, esc_hz=esc_hz, faults=[(5.0, 6, "off")])
+    procs = [sitl]
+    try:
+        daemon = spawn("ftc-run-0", argv, run_dir)
+        procs.append(daemon)
+        wait_for(run_dir / "events.jsonl", lambda e: e["kind"] == "fault_isolated", 60.0, procs)
+        for k in range(1, tries + 1):
+            time.sleep(every_s)
+            daemon.popen.kill()
+            time.sleep(delay_s)
+            daemon = spawn(f"ftc-run-{k}", argv, run_dir)
+            procs.append(daemon)
+        time.sleep(every_s + 1.0)
+    finally:
+        stop_all(procs)
+    events = read_events(run_dir / "events.jsonl")
+    truth, state = truth_of(run_dir)
+    crash = next((r for r in truth if r["kind"] == "crash"), None)
+    resumed = [e for e in events if e["kind"] == "resumed"]
+    gaps = command_gaps_s(run_dir / "flight.tlog")
+    after = state["t_s"] > 5.0
+    return {
+        "tries": tries, "esc_telemetry_hz": esc_hz, "crashed": crash is not None,
+        "survived_tries": tries if crash is None else sum(e["t_s"] < crash["t_s"] for e in resumed),
+        "resumed": len(resumed), "resumed_failed": sorted({tuple(e["failed"]) for e in resumed}),
+        "fresh_starts_after_first": [e["reason"] for e in events if e["kind"] == "fresh_start"][1:],
+        "isolations": [(e["motor"], e["t_s"]) for e in events if e["kind"] == "fault_isolated"],
+        "esc_failsafes": sum(r["kind"] == "esc_failsafe" for r in truth),
+        "max_altitude_error_m": round(float(np.abs(-state["z_m"][after] - ALTITUDE_M).max()), 3),
+        "command_gap_median_s": float(np.median([g for g, _ in gaps])) if gaps else None,
+        "command_gap_max_s": max((g for g, _ in gaps), default=None),
+    }
+
+
+if __name__ == "__main__":  # python tests/test_e2e_host.py [TRIES [ESC_HZ [DELAY_S]]]: kill -9 + restart survival
+    import json
+    import sys
+    import tempfile
+
+    n = int(sys.argv[1]) if len(sys.argv) > 1 else 10
+    hz = float(sys.argv[2]) if len(sys.argv) > 2 else 100.0
+    delay = float(sys.argv[3]) if len(sys.argv) > 3 else 0.0
+    with tempfile.TemporaryDirectory(prefix="ftc-restarts-") as tmp:
+        print(json.dumps(restart_trials(Path(tmp), n, hz, delay_s=delay), indent=1))
