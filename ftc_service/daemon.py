@@ -241,6 +241,8 @@ class Daemon:
         self._backlog = Backlog()
         self._last_active_ns = 0
         self._realign = False
+        self._sent_ns = 0       # perf_counter_ns when the last command left
+        self._prev_rx_ns = 0    # arrival of the last ATTITUDE stepped
         self._lost_cause = "vehicle_silent"
         self._lost_gap_s = 0.0
         self._journal: JournalWriter | None = None
@@ -453,13 +455,14 @@ class Daemon:
         core.on_attitude(sample)
         if self._start is not None and not self._decide_start(t_s):
             return  # a restart: no command before it knows whether the vehicle flies
-        self._align(t_s, last, resumed)
+        rx_ns = getattr(msg, "_ftc_rx_ns", 0)
+        self._align(t_s, last, resumed, rx_ns)
         out = core.step(t_s)
         packet = self.encoder.actuator_controls(t_s, out.controls)
         self.vehicle.send_nowait(packet)
-        rx_ns = getattr(msg, "_ftc_rx_ns", 0)
         if rx_ns:
-            self.stats.latency_ns.append(time.perf_counter_ns() - rx_ns)
+            self._sent_ns = sent_ns = time.perf_counter_ns()
+            self.stats.latency_ns.append(sent_ns - rx_ns)
         self.stats.periods += 1
         if self.tlog is not None:
             self.tlog.add(self.clock.time_usec(), packet)
@@ -478,15 +481,26 @@ class Daemon:
         if stop_at is not None and t_s >= stop_at - 1e-9:
             self.request_stop(f"vehicle time reached {stop_at} s")
 
-    def _align(self, t_s: float, last: float | None, resumed: bool) -> None:
-        """Before the step: after a gap the core's detectors re-baseline instead of judging it."""
+    def _align(self, t_s: float, last: float | None, resumed: bool, rx_ns: int) -> None:
+        """Before the step: after a gap the core's detectors re-baseline instead of judging it.
+
+        Gaps: a stall of the loop whose backlog was dropped (``_realign``), ATTITUDE stamps
+        further apart than the realign gap, and a burst from the vehicle: an ATTITUDE that
+        arrived before the command for the previous one was sent, while arrivals came
+        faster than half the vehicle's own rate (the vehicle stalled, then sent the periods
+        it flew on the old command at once; a lockstep vehicle never does). The step
+        after a burst re-baselines too: the burst's commands reached it all at once.
+        """
+        prev_rx_ns, self._prev_rx_ns = self._prev_rx_ns, rx_ns
+        burst = (rx_ns != 0 and rx_ns < self._sent_ns and last is not None and prev_rx_ns
+                 and rx_ns - prev_rx_ns < 0.5e9 * (t_s - last))
         core = self.core
         if resumed:
             core.resume(t_s)
             self._realign = False
-        elif self._realign or (last is not None and t_s - last > self._realign_gap_s):
+        elif burst or self._realign or (last is not None and t_s - last > self._realign_gap_s):
             core.rebaseline(t_s)
-            self._realign = False
+            self._realign = bool(burst)
             self.stats.realigned += 1
 
     @property

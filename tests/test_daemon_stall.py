@@ -116,3 +116,39 @@ def test_one_late_frame_in_lockstep_is_a_stall_but_not_a_gap(tmp_path):
              EscSample: twin.on_esc}[type(sample)](sample)
         got.append(twin.step(inputs[-1].t_s).controls.astype(np.float32).astype(float))
     np.testing.assert_array_equal(np.array(commands), np.array(got[400:]))
+
+
+@pytest.mark.parametrize("use_esc", [True, False])
+def test_a_burst_from_a_stalled_vehicle_isolates_nothing_and_a_fault_after_it_is_isolated(tmp_path, use_esc):
+    """The vehicle stalled 85 ms, then sent the frames it flew on the old command all at
+    once (seen with a flooded SITL: a healthy motor was isolated by rpm). The daemon is on
+    time (no stall of its own): it answers each frame, the core re-baselines through the
+    burst and once after it."""
+    async def main():
+        core = FlightCore(AIRFRAME, TABLE, CoreConfig(use_esc=use_esc), PLAN)
+        daemon, task, vehicle, _ = await start(tmp_path, core=core)
+        await vehicle.fly(800)
+        frames = []
+        for _ in range(17):
+            frames.append(vehicle.frame())
+            vehicle.plant.advance(PERIOD_S)
+            vehicle.k += 1
+        for frame in frames:
+            vehicle.link.send_nowait(frame)
+        await asyncio.sleep(0.01)
+        sent = [m for m in drain(vehicle.link) if m.get_type() == "SET_ACTUATOR_CONTROL_TARGET"]
+        vehicle.plant.set_command(np.array(sent[-1].controls))
+        t_fault = vehicle.plant.t_s + 0.05
+        vehicle.plant.schedule_fault(t_fault, 3, "off")
+        await vehicle.fly(200)
+        daemon.request_stop("test")
+        await asyncio.wait_for(task, 5)
+        return daemon, vehicle, sent, t_fault
+
+    daemon, vehicle, sent, t_fault = asyncio.run(main())
+    assert len(sent) == 17 and not vehicle.plant.crashed
+    events = read_events(tmp_path / "events.jsonl")
+    assert not [e for e in events if e["kind"] in ("fault_detected", "fault_isolated") and e["t_s"] < t_fault]
+    iso = [e for e in events if e["kind"] == "fault_isolated"]
+    assert [e["motor"] for e in iso] == [3] and iso[0]["t_s"] - t_fault < 0.15
+    assert daemon.stats.realigned >= 16
