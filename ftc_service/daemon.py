@@ -16,9 +16,17 @@ Around the loop:
   that cannot be written (disk full) is counted (``log_write_errors``) and the loop
   flies on, ending with exit code 1;
 - the GCS link (:mod:`ftc_service.gcs`) relays between ground station and vehicle;
-- ATTITUDE silent for ``telemetry_timeout_s`` of wall time: ``telemetry_lost`` is
-  reported and no commands are sent (flying blind is worse than the vehicle's own
+- ATTITUDE silent for ``telemetry_timeout_s`` of wall time (the vehicle's silence, or the
+  daemon's own pause: ``cause``): ``telemetry_lost`` is reported and no commands are sent (flying blind is worse than the vehicle's own
   failsafe); the loop resumes with ``telemetry_restored`` when telemetry returns;
+- a stall of the loop itself (a telemetry datagram read later than the stall threshold
+  after it arrived): the backlog is held, only the newest of each kind kept, the loop
+  acts on the newest, the core re-baselines if the vehicle flew on meanwhile, and the
+  stall is reported as ``loop_overrun`` (wall-clock ``stall_s``); a burst from a stalled
+  vehicle and a gap in the ATTITUDE stamps re-baseline the core too;
+- the flight state goes to ``state.json`` (:mod:`ftc_service.journal`, on a thread of its
+  own); a restarted daemon resumes from it if it is recent and the vehicle flies
+  (``resumed``), else starts fresh and says why (``fresh_start``);
 - packets from other systems, malformed datagrams and telemetry with a NaN or infinite
   value (it would poison the observer and the controller for good) are counted and
   dropped; so is an ATTITUDE not newer than the last one (a repeat or a late one),
