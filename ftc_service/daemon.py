@@ -73,6 +73,9 @@ STALL_MIN_S = 0.02
 CATCHUP_QUIET_S = 0.002
 # ATTITUDE stamps further apart than max(this, 4 periods): a telemetry gap, re-baseline
 REALIGN_GAP_S = 0.05
+# an ATTITUDE that arrived this much before the previous command left is part of a burst
+# (less could be the error of its arrival stamp, read from two clocks)
+BURST_MARGIN_NS = 200_000
 # a restart waits at most this long (vehicle s) for a position to tell whether it flies
 RESUME_POSITION_WAIT_S = 0.25
 
@@ -251,6 +254,7 @@ class Daemon:
         self._realign = False
         self._sent_ns = 0       # perf_counter_ns when the last command left
         self._prev_rx_ns = 0    # arrival of the last ATTITUDE stepped
+        self._early = 0         # consecutive ATTITUDEs that arrived before the last command left
         self._lost_cause = "vehicle_silent"
         self._lost_gap_s = 0.0
         self._journal: JournalWriter | None = None
@@ -467,10 +471,10 @@ class Daemon:
         self._align(t_s, last, resumed, rx_ns)
         out = core.step(t_s)
         packet = self.encoder.actuator_controls(t_s, out.controls)
+        self._sent_ns = time.perf_counter_ns()  # before the send: no answer to it can arrive earlier
         self.vehicle.send_nowait(packet)
         if rx_ns:
-            self._sent_ns = sent_ns = time.perf_counter_ns()
-            self.stats.latency_ns.append(sent_ns - rx_ns)
+            self.stats.latency_ns.append(time.perf_counter_ns() - rx_ns)
         self.stats.periods += 1
         if self.tlog is not None:
             self.tlog.add(self.clock.time_usec(), packet)
@@ -493,15 +497,20 @@ class Daemon:
         """Before the step: after a gap the core's detectors re-baseline instead of judging it.
 
         Gaps: a stall of the loop whose backlog was dropped (``_realign``), ATTITUDE stamps
-        further apart than the realign gap, and a burst from the vehicle: an ATTITUDE that
-        arrived before the command for the previous one was sent, while arrivals came
-        faster than half the vehicle's own rate (the vehicle stalled, then sent the periods
-        it flew on the old command at once; a lockstep vehicle never does). The step
-        after a burst re-baselines too: the burst's commands reached it all at once.
+        further apart than the realign gap, and a burst from the vehicle: the second of
+        consecutive ATTITUDEs that each arrived before the command for the previous one
+        was sent (by more than ``BURST_MARGIN_S``: the arrival stamp's own error), while
+        arrivals came faster than half the vehicle's own rate (the vehicle stalled, then
+        sent the periods it flew on the old command at once; a lockstep vehicle waits for
+        each command). The first frames of a burst are as good as an ordinary late
+        period: the vehicle held the command the core assumes. The step after a burst
+        re-baselines too: the burst's commands reached the vehicle all at once.
         """
         prev_rx_ns, self._prev_rx_ns = self._prev_rx_ns, rx_ns
-        burst = (rx_ns != 0 and rx_ns < self._sent_ns and last is not None and prev_rx_ns
-                 and rx_ns - prev_rx_ns < 0.5e9 * (t_s - last))
+        early = (rx_ns != 0 and rx_ns < self._sent_ns - BURST_MARGIN_NS and last is not None
+                 and prev_rx_ns != 0 and rx_ns - prev_rx_ns < 0.5e9 * (t_s - last))
+        self._early = self._early + 1 if early else 0
+        burst = self._early >= 2
         core = self.core
         if resumed:
             core.resume(t_s)
