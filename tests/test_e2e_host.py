@@ -127,14 +127,16 @@ def test_kill_9_and_an_immediate_restart_resumes_the_failed_set(tmp_path, esc_hz
         assert second.wait(20.0) == 0, second.stderr()[-3000:]
     finally:
         stop_all(procs)
+    truth, state = truth_of(tmp_path)
+    # the restart must command before the SITL's 0.5 s ESC failsafe cuts the motors
+    gaps = command_gaps_s(tmp_path / "flight.tlog")
+    assert not [r for r in truth if r["kind"] == "crash"], (gaps, truth)
     assert resumed["kind"] == "resumed" and resumed["failed"] == [6], resumed
     events = read_events(tmp_path / "events.jsonl")
     iso = [(e["motor"], e["t_s"]) for e in events if e["kind"] == "fault_isolated"]
     assert [m for m, _ in iso] == [6] and iso[0][1] < resumed["t_s"]  # isolated once, before the kill
     after = [e for e in events if e["t_s"] >= resumed["t_s"]]
     assert not [e for e in after if e["kind"] == "mode_changed" and e["mode"] == "takeoff"]
-    truth, state = truth_of(tmp_path)
-    assert not [r for r in truth if r["kind"] == "crash"], truth
     window = (state["t_s"] > resumed["t_s"] - 1.5)
     altitude = -state["z_m"][window]
     assert np.abs(altitude - ALTITUDE_M).max() < 0.3, np.abs(altitude - ALTITUDE_M).max()
