@@ -152,3 +152,30 @@ def test_a_burst_from_a_stalled_vehicle_isolates_nothing_and_a_fault_after_it_is
     iso = [e for e in events if e["kind"] == "fault_isolated"]
     assert [e["motor"] for e in iso] == [3] and iso[0]["t_s"] - t_fault < 0.15
     assert daemon.stats.realigned >= 8  # from the burst's second or third frame on (timing)
+
+
+def test_a_pause_longer_than_the_timeout_is_the_daemon_s_not_the_vehicle_s(tmp_path):
+    """The whole daemon stood still for 0.6 s (> telemetry_timeout_s 0.5) while the vehicle
+    kept sending. Its watchdog may wake first, late, with the last ATTITUDE 0.6 s old: that
+    is its own pause, not the vehicle's silence. The loss is reported once, as
+    daemon_paused, with its true length."""
+    async def main():
+        daemon, task, vehicle, clock = await start(tmp_path)
+        await vehicle.fly(800)
+        clock._now_s += 0.6           # wall time moved on while nothing ran ...
+        await clock.advance(0.0)      # ... and the watchdog, overdue, runs first
+        assert not daemon.telemetry_lost
+        await stall(vehicle, 0.6)     # then the loop reads what the vehicle sent meanwhile
+        await vehicle.fly(100)
+        daemon.request_stop("test")
+        await asyncio.wait_for(task, 5)
+        return vehicle
+
+    vehicle = asyncio.run(main())
+    events = read_events(tmp_path / "events.jsonl")
+    lost = [e for e in events if e["kind"] == "telemetry_lost"]
+    assert [e["cause"] for e in lost] == ["daemon_paused"] and lost[0]["silent_s"] >= 0.6
+    (back,) = [e for e in events if e["kind"] == "telemetry_restored"]
+    assert back["gap_s"] >= 0.6 and back["cause"] == "daemon_paused"
+    assert not [e for e in events if e["kind"] in ("fault_detected", "fault_isolated")]
+    assert not vehicle.plant.crashed
