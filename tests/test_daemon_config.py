@@ -36,6 +36,7 @@ def test_defaults():
     assert s.telemetry_timeout_s == 0.5 and s.residual_report_hz == 5.0 and s.stop_at_s is None
     assert (s.flight.takeoff_s, s.flight.altitude_m, s.flight.land_s) == (15.0, 1.0, 68.0)
     assert s.core.control_period_s == 0.005 and s.core.use_esc is True
+    assert s.resume_window_s == 5.0
 
 
 def test_file_then_environment_then_flags(tmp_path, monkeypatch):
@@ -71,6 +72,7 @@ holdoff_s = 0.7
 
 @pytest.mark.parametrize("text, field", [
     ("telemetry_timeout_s = -1", "telemetry_timeout_s"),
+    ("resume_window_s = -1", "resume_window_s"),
     ("connect = \"tcp:1.2.3.4:5\"", "connect"),
     ("[core]\ncontrol_period_s = 0", "core.control_period_s"),
     ("[core]\nallocator = \"magic\"", "core.allocator"),
