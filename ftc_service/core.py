@@ -36,7 +36,7 @@ from ftc_service.isolation import (RPM_TO_RAD_S, EscConfig, EscMonitor, Isolatio
                                    YawReference)
 from ftc_service.model import ActuatorModel, RotationalModel
 from ftc_service.observer import ObserverConfig, SuperTwistingObserver
-from ftc_service.supervisor import Reconfiguration, Supervisor
+from ftc_service.supervisor import CONTROL_MODES, Reconfiguration, Supervisor
 from ftc_service.telemetry import AttitudeSample, EscSample, PositionSample
 
 __all__ = ["CoreConfig", "CoreOutput", "FlightCore", "FlightPlan", "MODES"]
@@ -225,18 +225,23 @@ class FlightCore:
         take-off point and references come back (no new take-off); then
         :meth:`resume` (the detectors start from the measurements and hold off).
         """
-        failed = tuple(int(m) for m in state["failed"])
+        failed = tuple(sorted(int(m) for m in state["failed"]))
         stuck = {int(m): float(w) for m, w in state["stuck_rad_s"].items()}
         sup = self.supervisor
         sup.failed = failed
         sup.stuck = dict(stuck)
         sup.healthy = [m not in failed for m in range(1, N_MOTORS + 1)]
         if failed:
+            # the mode follows the table, as at the isolation; an emergency stays one
             status = sup.status_of(failed)
-            mode = state["control_mode"]
-            self._reconfigure(t_s, Reconfiguration(failed, status, mode, stuck), [])
+            mode = "emergency" if state["control_mode"] == "emergency" else CONTROL_MODES.get(status, "emergency")
+            try:
+                self._reconfigure(t_s, Reconfiguration(failed, status, mode, stuck), [])
+            except Exception:
+                sup.failed, sup.stuck, sup.healthy = (), {}, [True] * N_MOTORS  # as fresh as before
+                raise
             self._uncertain.clear()
-            self.supervisor.isolator.uncertain = frozenset()
+            sup.isolator.uncertain = frozenset()
             for m in range(1, N_MOTORS + 1):
                 self.actuators.assume_efficiency(m, None)
         ctrl = self.controller

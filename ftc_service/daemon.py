@@ -557,7 +557,11 @@ class Daemon:
                 reason = self._resume_refusal(state, t_s, pos.pos_ned_m)
         self._start = None
         if reason is None:
-            core.restore_flight(state, t_s)
+            try:
+                core.restore_flight(state, t_s)
+            except Exception as err:  # a journal that passed the checks but cannot be flown
+                reason = f"journal could not be applied ({err!r})"
+        if reason is None:
             self._announced_failed = tuple(core.failed)
             self.mode = state["mode"]
             self._log(f"resumed from the journal ({read.age_s:.2f} s old): failed {list(core.failed)}, "

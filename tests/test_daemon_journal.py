@@ -87,7 +87,7 @@ def test_a_stale_corrupt_or_foreign_journal_is_refused_with_a_reason(tmp_path, c
     assert read.state is None and read.reason.startswith(reason), read.reason
 
 
-async def restart(tmp_path, fly_first: int, journal_age_s: float = 0.0, options=None):
+async def restart(tmp_path, fly_first: int, journal_age_s: float = 0.0, options=None, before_second=None):
     """One daemon flies ``fly_first`` periods and is dropped without a shutdown (as by kill -9);
     a second one starts on the same log directory, ``journal_age_s`` later, against the
     same vehicle."""
@@ -106,6 +106,8 @@ async def restart(tmp_path, fly_first: int, journal_age_s: float = 0.0, options=
     task.cancel()  # no clean shutdown: nothing more is written
     await asyncio.gather(task, return_exceptions=True)
     await clock.advance(journal_age_s)
+    if before_second is not None:
+        before_second()
     ours, theirs = memory_pair()
     second = Daemon(FlightCore(AIRFRAME, TABLE, CoreConfig(), PLAN), ours, options or DaemonOptions(),
                     clock=clock, log_dir=tmp_path, log=lambda line: None)
@@ -142,3 +144,27 @@ def test_a_restart_that_cannot_resume_starts_fresh_and_says_why(tmp_path, fly_fi
     starts = [e for e in events if e["kind"] in ("resumed", "fresh_start")]
     assert [e["kind"] for e in starts] == ["fresh_start", "fresh_start"]  # the first daemon's: no journal
     assert starts[0]["reason"] == "no journal" and starts[1]["reason"].startswith(reason)
+
+
+def test_a_journal_that_cannot_be_flown_is_a_fresh_start_not_a_crash(tmp_path, monkeypatch):
+    calls = []
+    original = FlightCore._reconfigure
+
+    def broken(self, *args):  # the restore's mixer switch fails; later ones work
+        calls.append(args)
+        if len(calls) == 1:
+            raise RuntimeError("no law")
+        return original(self, *args)
+
+    async def main():
+        # the first daemon isolates motor 6 normally; the second cannot build its mixer
+        return await restart(tmp_path, 900, options=None, before_second=lambda: monkeypatch.setattr(
+            FlightCore, "_reconfigure", broken))
+
+    second, vehicle = asyncio.run(main())
+    events = read_events(tmp_path / "events.jsonl")
+    starts = [e for e in events if e["kind"] in ("resumed", "fresh_start")]
+    assert [e["kind"] for e in starts] == ["fresh_start", "fresh_start"]
+    assert starts[1]["reason"] == "journal could not be applied (RuntimeError('no law'))"
+    assert calls and second.exit_code == 0
+    assert second.core.failed == (6,) and second.core.supervisor.healthy[5] is False  # found again, by rpm
