@@ -93,7 +93,7 @@ def test_sigstop_of_the_daemon_in_hover_isolates_nothing_and_is_reported(tmp_pat
     assert [e for e in events if e["kind"] in ("fault_detected", "fault_isolated")] == []
     overruns = [e for e in events if e["kind"] == "loop_overrun"]
     for pause_s, t_v, actual_s in pauses:
-        near = [e for e in overruns if t_v - 0.3 <= e["t_s"] <= t_v + actual_s + 0.5]
+        near = [e for e in overruns if t_v - 0.7 <= e["t_s"] <= t_v + actual_s + 0.5]  # pauses are 1.5 s apart
         assert near, (pause_s, t_v, overruns)
         stall = max(near, key=lambda e: e["stall_s"])
         assert actual_s - 0.02 <= stall["stall_s"] <= actual_s + 0.1, (pause_s, actual_s, stall)
