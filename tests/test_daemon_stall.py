@@ -179,3 +179,28 @@ def test_a_pause_longer_than_the_timeout_is_the_daemon_s_not_the_vehicle_s(tmp_p
     assert back["gap_s"] >= 0.6 and back["cause"] == "daemon_paused"
     assert not [e for e in events if e["kind"] in ("fault_detected", "fault_isolated")]
     assert not vehicle.plant.crashed
+
+
+@pytest.mark.parametrize("use_esc", [True, False])
+def test_a_telemetry_gap_shorter_than_the_timeout_re_baselines_the_core(tmp_path, use_esc):
+    """0.3 s of the vehicle's frames lost on the link (the plant flies on with the last
+    command), under the telemetry timeout: the next ATTITUDE is 0.3 s after the last one.
+    The jump re-baselines the core instead of isolating a healthy motor."""
+    async def main():
+        core = FlightCore(AIRFRAME, TABLE, CoreConfig(use_esc=use_esc), PLAN)
+        daemon, task, vehicle, _ = await start(tmp_path, core=core)
+        await vehicle.fly(800)
+        for _ in range(60):
+            vehicle.frame()  # never delivered
+            vehicle.plant.advance(PERIOD_S)
+            vehicle.k += 1
+        await vehicle.fly(200)
+        daemon.request_stop("test")
+        await asyncio.wait_for(task, 5)
+        return daemon, vehicle
+
+    daemon, vehicle = asyncio.run(main())
+    events = read_events(tmp_path / "events.jsonl")
+    assert not [e for e in events if e["kind"] in ("fault_detected", "fault_isolated", "telemetry_lost")]
+    assert daemon.stats.realigned >= 1 and daemon.stats.missed_periods == 60
+    assert not vehicle.plant.crashed
