@@ -26,12 +26,15 @@ pytestmark = pytest.mark.timeout(120)
 
 async def stall(vehicle: ScriptedVehicle, stall_s: float) -> list:
     """The vehicle flies ``stall_s`` on its last command while the daemon does not run; then
-    the daemon reads the backlog. Returns the commands it sent for the backlog."""
+    the daemon reads the backlog. Returns the commands it sent for the backlog; the wall
+    time the daemon stood still is left in ``vehicle.paused_s``."""
+    t0 = time.monotonic()
     for _ in range(round(stall_s / PERIOD_S)):
         vehicle.link.send_nowait(vehicle.frame())
         vehicle.plant.advance(PERIOD_S)
         vehicle.k += 1
     time.sleep(stall_s)  # the daemon's process stands still (its loop cannot run)
+    vehicle.paused_s = time.monotonic() - t0
     for _ in range(5):
         await asyncio.sleep(0)
     await asyncio.sleep(0.01)  # longer than the catch-up's quiet time
@@ -65,7 +68,7 @@ def test_a_stall_in_hover_isolates_nothing_and_a_fault_right_after_it_is_isolate
     # (a stall of this shared machine may add a one-frame overrun: the test flies lockstep)
     (overrun,) = [e for e in events if e["kind"] == "loop_overrun" and e["periods_queued"] > 1]
     assert overrun["cause"] == "daemon_paused"
-    assert stall_s <= overrun["stall_s"] < stall_s + 0.1
+    assert vehicle.paused_s - 0.01 <= overrun["stall_s"] < vehicle.paused_s + 0.05
     assert overrun["periods_queued"] == round(stall_s / PERIOD_S)
     assert overrun["t_s"] == pytest.approx(t_stall + stall_s - PERIOD_S)  # the newest queued frame
     iso = [e for e in events if e["kind"] == "fault_isolated"]
