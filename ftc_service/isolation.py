@@ -282,7 +282,9 @@ class EscMonitor:
     samples stay within ``stuck_flat_rad_s`` (the rotor ignores its command). The stuck
     test uses each motor's deviation minus the median deviation of the healthy motors:
     a shift common to all rotors is a timing mismatch between the modelled and the measured
-    speeds (a late command, a stalled loop in real time), not a rotor ignoring its command. A low
+    speeds (a late command, a stalled loop in real time), not a rotor ignoring its command;
+    the ``off`` test takes the same median off (all rotors slowed together by the vehicle's
+    own failsafe during a stall of the loop are no motor failure). A low
     deviation whose recent samples are flat waits for the stuck verdict instead of
     being called ``off``; an unpowered rotor slows down (a brake in ~10 ms, a freewheel
     ~11 rad/s per 10 ms at hover), so it is never flat. A rotor held below
@@ -340,7 +342,8 @@ class EscMonitor:
                 self.stuck_speed_rad_s[i + 1] = sum(hist) / len(hist)
                 out.append((i + 1, "stuck"))
                 continue
-            if w < keep * exp and exp - w > cfg.abs_tolerance_rad_s:
+            w_own = w - common  # the rotor's own deficit: a dip common to all is timing
+            if w_own < keep * exp and exp - w_own > cfg.abs_tolerance_rad_s:
                 self._count[i] += 1
                 if self._count[i] >= cfg.samples and not flat:
                     out.append((i + 1, "off"))

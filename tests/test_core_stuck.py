@@ -156,3 +156,24 @@ def test_stuck_after_an_off_fault_keeps_flying_on_the_known_thrust(tmp_path):
     s = run_simulation(sc([(3.0, 1, "off"), (5.0, 5, "stuck")]), tmp_path, airframe=AF, table=TABLE)
     assert [f["isolated_motor"] for f in s["faults"]] == [1, 5] and s["wrong_isolations"] == 0
     assert s["survived"] and s["landed"] and s["max_altitude_error_m"] <= 0.2
+
+
+def test_all_rotors_slowing_together_is_not_off_and_one_among_them_is():
+    """The vehicle's own failsafe cut every motor during a stall of the loop, just before the
+    commands came back: all eight rotors slow down together, below the model. That common
+    dip is no motor failure; one rotor slowing while the others follow the model still is."""
+    expected = np.full(8, W_HOVER)
+    spread = np.linspace(-2.0, 2.0, 8)
+    esc = EscMonitor(AF)
+    found = []
+    for k in range(1, 5):
+        braking = W_HOVER * np.exp(-0.01 * k / AF.rotor.time_constant_s) + spread
+        found += esc.update_kinds(rpm_of(braking), expected, HEALTHY)
+    assert found == []
+    esc = EscMonitor(AF)
+    one_off = expected + spread
+    out = []
+    for k in range(1, 4):
+        one_off[5] = W_HOVER * np.exp(-0.01 * k / AF.rotor.time_constant_s)
+        out.append(esc.update_kinds(rpm_of(one_off), expected, HEALTHY))
+    assert out[0] == [] and out[1] == [(6, "off")]
