@@ -283,8 +283,9 @@ class EscMonitor:
     test uses each motor's deviation minus the median deviation of the healthy motors:
     a shift common to all rotors is a timing mismatch between the modelled and the measured
     speeds (a late command, a stalled loop in real time), not a rotor ignoring its command;
-    the ``off`` test takes the same median off (all rotors slowed together by the vehicle's
-    own failsafe during a stall of the loop are no motor failure). A low
+    the ``off`` test takes a negative median off (all rotors slowed together by the vehicle's
+    own failsafe during a stall of the loop are no motor failure; a common excess is not
+    taken off, it would make the test more eager). A low
     deviation whose recent samples are flat waits for the stuck verdict instead of
     being called ``off``; an unpowered rotor slows down (a brake in ~10 ms, a freewheel
     ~11 rad/s per 10 ms at hover), so it is never flat. A rotor held below
@@ -342,7 +343,7 @@ class EscMonitor:
                 self.stuck_speed_rad_s[i + 1] = sum(hist) / len(hist)
                 out.append((i + 1, "stuck"))
                 continue
-            w_own = w - common  # the rotor's own deficit: a dip common to all is timing
+            w_own = w - min(common, 0.0)  # the rotor's own deficit: a dip common to all is timing
             if w_own < keep * exp and exp - w_own > cfg.abs_tolerance_rad_s:
                 self._count[i] += 1
                 if self._count[i] >= cfg.samples and not flat:
