@@ -29,8 +29,13 @@ Around the loop:
   (``resumed``), else starts fresh and says why (``fresh_start``);
 - packets from other systems, malformed datagrams and telemetry with a NaN or infinite
   value (it would poison the observer and the controller for good) are counted and
-  dropped; so is an ATTITUDE not newer than the last one (a repeat or a late one),
-  unless its stamp says the vehicle restarted.
+  dropped; so is an ATTITUDE not newer than the last one (a repeat, a replay, a late one);
+- every sample passes :class:`ftc_service.inputs.InputGate` first: the guarded control
+  clock (only ATTITUDE moves it; a jump ahead is quarantined, a new time base adopted only
+  after ``clock_reboot_samples`` agreeing samples: event ``vehicle_reboot``) and the
+  physical ranges; drops are counted per reason (``input_drops``);
+- an exception inside a control period is event ``core_error`` and a safe command
+  (:class:`ftc_service.safety.SafeCommand`); nothing received ends the loop.
 
 :meth:`Daemon.request_stop` (SIGINT/SIGTERM in ``ftc run``) ends it cleanly: motors off
 if the vehicle is on the ground, a last STATUSTEXT, a ``stopped`` event with the link
@@ -54,16 +59,20 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from ftc_service import codec
 from ftc_service.backlog import TELEMETRY_KINDS, Backlog
-from ftc_service.clock import SystemClock, VehicleClock, WallClock
+from ftc_service.clock import ClockVerdict, SystemClock, VehicleClock, WallClock
 from ftc_service.errors import TransportClosed
 from ftc_service.events import Event, EventLog
 from ftc_service.gcs import GcsLink
+from ftc_service.inputs import InputGate
 from ftc_service.journal import JOURNAL_NAME, JournalRead, JournalWriter, read_journal
-from ftc_service.telemetry import AttitudeSample, EscSample, PositionSample
+from ftc_service.safety import SafeCommand
+from ftc_service.telemetry import AttitudeSample, EscSample, PositionSample  # noqa: F401
 from ftc_service.tlog import TlogWriter
 from ftc_service.transport import Transport
 
 GROUND_MODES = frozenset({"ground", "landed"})
+#: Consecutive vehicle HEARTBEATs with the other lockstep flag before the clock follows it.
+LOCKSTEP_VOTES = 3
 RESIDUAL_NAMES = tuple(f"FTC_R{i}" for i in range(1, 7))
 # a telemetry message that waited longer than max(this, 4 control periods) to be read
 # means the loop stalled (the kernel's receive stamp tells how long it waited)
@@ -89,6 +98,8 @@ class Core(Protocol):
     def on_position(self, sample: PositionSample) -> None: ...
     def on_esc(self, sample: EscSample) -> None: ...
     def step(self, t_s: float) -> Any: ...
+    airframe: Any
+    table: Any
     def resume(self, t_s: float) -> None: ...
     def rebaseline(self, t_s: float) -> None: ...
 
@@ -106,6 +117,10 @@ class DaemonOptions:
     heartbeat_period_s: float = 1.0
     residual_report_hz: float = 5.0
     stop_at_s: float | None = None
+    clock_jump_tolerance_s: float = 0.1
+    clock_reboot_samples: int = 10
+    gcs_profile: str = "lan"
+    gcs_allow_inject: bool = False
     resume_window_s: float = 5.0
 
     @classmethod
@@ -119,6 +134,9 @@ class DaemonOptions:
                    heartbeat_period_s=settings.heartbeat_period_s,
                    residual_report_hz=settings.residual_report_hz,
                    stop_at_s=settings.stop_at_s,
+                   clock_jump_tolerance_s=settings.clock_jump_tolerance_s,
+                   clock_reboot_samples=settings.clock_reboot_samples,
+                   gcs_profile=settings.gcs_profile, gcs_allow_inject=settings.gcs_allow_inject,
                    resume_window_s=settings.resume_window_s)
 
 
@@ -133,6 +151,8 @@ class DaemonStats:
     log_write_errors: int = 0
     telemetry_losses: int = 0
     statustexts: int = 0
+    core_errors: int = 0
+    vehicle_reboots: int = 0
     loop_overruns: int = 0
     longest_stall_s: float = 0.0
     backlog_dropped: int = 0
@@ -177,6 +197,10 @@ def status_text(event: Event, mode: str | None = None) -> tuple[str, str]:
         return f"FTC: resumed, failed {failed}", "critical" if event.failed else "notice"
     if kind == "telemetry_restored":
         return "FTC: telemetry restored, control resumed", "notice"
+    if kind == "core_error":
+        return "FTC: control error, safe command", "critical"
+    if kind == "vehicle_reboot":
+        return "FTC: vehicle time base changed (reboot)", "warning"
     if kind == "isolation_rejected":
         return f"FTC: isolation of motor {m} rejected", "warning"
     return f"FTC: {kind.replace('_', ' ')}", "info"
@@ -224,7 +248,13 @@ class Daemon:
         self.clock = clock or SystemClock()
         self.encoder = codec.Encoder(opts.system_id, opts.component_id,
                                      opts.vehicle_system_id, opts.vehicle_component_id)
-        self.vehicle_clock = VehicleClock()
+        self.vehicle_clock = VehicleClock(opts.control_period_s, opts.clock_jump_tolerance_s,
+                                          opts.clock_reboot_samples)
+        self.inputs = InputGate(core.airframe, self.vehicle_clock)
+        self.safe = SafeCommand(core.airframe, core.table)
+        self._lockstep_votes = 0
+        # the transports' receive stamps are host time: use them with the host's clock only
+        self._rx_stamps = isinstance(self.clock, SystemClock)
         self.stats = DaemonStats()
         self.exit_code = 0
         self.stop_reason: str | None = None
@@ -332,10 +362,13 @@ class Daemon:
         if handler is None:
             return
         now_ns = time.perf_counter_ns()
-        held = kind in TELEMETRY_KINDS and self._catching_up(kind, msg, now_ns)
-        self._last_active_ns = now_ns
-        if not held:
-            handler(msg)
+        try:
+            held = kind in TELEMETRY_KINDS and self._catching_up(kind, msg, now_ns)
+            self._last_active_ns = now_ns
+            if not held:
+                handler(msg)
+        except Exception as err:  # nothing received may end the loop
+            self._core_error(self._vehicle_time(), err)
 
     # ------------------------------------------------- stalls of the loop itself
     def _catching_up(self, kind: str, msg: mavlink.MAVLink_message, now_ns: int) -> bool:
@@ -375,10 +408,8 @@ class Daemon:
             return
         try:
             self._end_catch_up(now_ns, fresh=False)
-        except Exception as err:  # as if the vehicle task had failed
-            self.exit_code = 1
-            self._log(f"internal error in the vehicle task: {err!r}")
-            self.request_stop(f"error: {err!r}")
+        except Exception as err:  # nothing received may end the loop (as in on_vehicle_message)
+            self._core_error(self._vehicle_time(), err)
 
     def _end_catch_up(self, now_ns: int, fresh: bool) -> None:
         """Report the stall, hand the newest held samples on, and re-baseline the core
@@ -410,10 +441,32 @@ class Daemon:
             self._handlers[kind](m)
 
     def _on_heartbeat(self, msg: mavlink.MAVLink_heartbeat_message) -> None:
-        if not self._vehicle_seen and msg.get_srcComponent() == self.options.vehicle_component_id:
+        if msg.get_srcComponent() != self.options.vehicle_component_id:
+            return
+        # the SITL's lockstep flag (custom_mode bit 0); other autopilots (ArduPilot, PX4) put
+        # their flight mode in custom_mode, and a real vehicle is never in lockstep
+        lockstep = msg.autopilot == mavlink.MAV_AUTOPILOT_GENERIC and bool(msg.custom_mode & 1)
+        clock = self.vehicle_clock
+        if not self._vehicle_seen:
             self._vehicle_seen = True
+            clock.lockstep = lockstep
             self._log(f"vehicle {msg.get_srcSystem()}/{msg.get_srcComponent()} found "
-                      f"(MAV_TYPE {msg.type})")
+                      f"(MAV_TYPE {msg.type}, {'lockstep' if lockstep else 'realtime'})")
+        elif lockstep != clock.lockstep:
+            # one forged HEARTBEAT must not change how the clock is predicted
+            self._lockstep_votes += 1
+            if self._lockstep_votes >= LOCKSTEP_VOTES:
+                clock.lockstep = lockstep
+                self._lockstep_votes = 0
+        else:
+            self._lockstep_votes = 0
+
+    def _wall_s(self, msg: mavlink.MAVLink_message) -> float:
+        """Arrival time of a message on the wall clock the vehicle clock is predicted with:
+        the transport's receive stamp when it has one (a backlog keeps its arrival
+        times), else the daemon's wall clock."""
+        rx_ns = getattr(msg, "_ftc_rx_ns", 0)
+        return rx_ns * 1e-9 if rx_ns and self._rx_stamps else self.clock.monotonic()
 
     def _finite(self, *values: float) -> bool:
         """True if all are finite; otherwise the message is counted as malformed."""
@@ -425,52 +478,57 @@ class Daemon:
     def _on_position(self, msg: mavlink.MAVLink_local_position_ned_message) -> None:
         if not self._finite(msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz):
             return
-        sample = codec.position_sample(msg)
-        self.vehicle_clock.update(sample.t_s)
-        self.core.on_position(sample)
+        sample = self.inputs.position(codec.position_sample(msg), self._wall_s(msg))
+        if sample is not None:
+            self.core.on_position(sample)
 
     def _on_esc_status(self, msg: mavlink.MAVLink_message) -> None:
         status = codec.decode_esc_status(msg)
         if status is None:
             self.vehicle.stats.malformed += 1
             return
+        if not self.inputs.esc_half(status.t_s, status.index, status.rpm, self._wall_s(msg)):
+            return
         sample = self._esc.add(status)
-        if sample is not None:
+        if sample is not None and self.inputs.esc(sample):
             self.core.on_esc(sample)
 
     def _on_attitude(self, msg: mavlink.MAVLink_attitude_message) -> None:
         if not self._finite(msg.roll, msg.pitch, msg.yaw, msg.rollspeed, msg.pitchspeed, msg.yawspeed):
             return
-        sample = codec.attitude_sample(msg)
-        clock = self.vehicle_clock
-        restarts = clock.restarts
-        t_s = clock.update(sample.t_s)
-        last = self._last_attitude_t
-        if last is not None and sample.t_s <= last and clock.restarts == restarts:
-            # a repeat or a late one: stepping it would fly a made-up period (in lockstep
-            # the extra command would advance the vehicle once more)
+        verdict, sample = self.inputs.attitude(codec.attitude_sample(msg), self._wall_s(msg))
+        if verdict is None or verdict is ClockVerdict.QUARANTINED:
+            return
+        if verdict is ClockVerdict.STALE:
+            # a repeat, a replay or a late one: stepping it would fly a made-up period (in
+            # lockstep the extra command would advance the vehicle once more)
             self.stats.stale += 1
             return
+        t_s = sample.t_s
+        last = self._last_attitude_t
         prev_wall = self._last_attitude_wall
         self._last_attitude_wall = now_wall = self.clock.monotonic()
         if self._first_attitude_wall is None:
             self._first_attitude_wall = now_wall
-        resumed = self.telemetry_lost
-        if resumed:
+        resumed = self.telemetry_lost or verdict is ClockVerdict.REBOOT
+        if verdict is ClockVerdict.REBOOT:
+            self._vehicle_rebooted(t_s, last)
+            last = None
+        if self.telemetry_lost:
             self._telemetry_restored(t_s, now_wall - prev_wall if prev_wall is not None else None)
             last = None
         period = self.options.control_period_s
         if last is not None and t_s - last > 1.5 * period:
             self.stats.missed_periods += int(round((t_s - last) / period)) - 1
         self._last_attitude_t = t_s
-        core = self.core
-        core.on_attitude(sample)
-        if self._start is not None and not self._decide_start(t_s):
-            return  # a restart: no command before it knows whether the vehicle flies
+        if self._start is not None:
+            self.core.on_attitude(sample)
+            if not self._decide_start(t_s):
+                return  # a restart: no command before it knows whether the vehicle flies
         rx_ns = getattr(msg, "_ftc_rx_ns", 0)
-        self._align(t_s, last, resumed, rx_ns)
-        out = core.step(t_s)
-        packet = self.encoder.actuator_controls(t_s, out.controls)
+        out = self._step_core(sample, t_s, resumed, last, rx_ns)
+        controls = out.controls if out is not None else self._safe_controls(t_s)
+        packet = self.encoder.actuator_controls(t_s, controls)
         self._sent_ns = time.perf_counter_ns()  # before the send: no answer to it can arrive earlier
         self.vehicle.send_nowait(packet)
         if rx_ns:
@@ -478,13 +536,14 @@ class Daemon:
         self.stats.periods += 1
         if self.tlog is not None:
             self.tlog.add(self.clock.time_usec(), packet)
-        self.mode = out.mode
-        if out.events:
-            for event in out.events:
-                self.report(event)
-        if self._residual_period is not None and t_s >= self._next_residual_t:
-            self._next_residual_t = t_s + self._residual_period
-            self._send_residuals(t_s, out.residuals)
+        if out is not None:
+            self.mode = out.mode
+            if out.events:
+                for event in out.events:
+                    self.report(event)
+            if self._residual_period is not None and t_s >= self._next_residual_t:
+                self._next_residual_t = t_s + self._residual_period
+                self._send_residuals(t_s, out.residuals)
         if self.tlog is not None:
             self.flush_tlog()
         if self._journal is not None:
@@ -492,6 +551,56 @@ class Daemon:
         stop_at = self.options.stop_at_s
         if stop_at is not None and t_s >= stop_at - 1e-9:
             self.request_stop(f"vehicle time reached {stop_at} s")
+
+    def _step_core(self, sample: AttitudeSample, t_s: float, resumed: bool, last: float | None,
+                   rx_ns: int) -> Any:
+        """One period of the core; None if it raised (reported as ``core_error``)."""
+        core = self.core
+        try:
+            core.on_attitude(sample)
+            self._align(t_s, last, resumed, rx_ns)
+            out = core.step(t_s)
+            controls = np.asarray(out.controls, dtype=float)
+            if controls.shape != (8,) or not np.isfinite(controls).all():
+                raise FloatingPointError(f"core command not finite: {controls.tolist()}")
+            if controls.min() < 0.0 or controls.max() > 1.0:
+                controls = np.clip(controls, 0.0, 1.0)
+                out.controls = controls
+        except Exception as err:  # nothing received may end the loop: report, fly safe
+            self._core_error(t_s, err)
+            return None
+        self.safe.good(controls)
+        return out
+
+    def _safe_controls(self, t_s: float) -> np.ndarray:
+        """The command of a failed period: motors off on the ground, else the last good
+        command for a few periods, then the best-effort hover law of the failed set."""
+        if self.mode in GROUND_MODES or self.mode is None:
+            return np.zeros(8)
+        try:
+            failed = tuple(self.core.failed)
+        except Exception:
+            failed = ()
+        return self.safe.command(failed)
+
+    def _core_error(self, t_s: float, err: Exception) -> None:
+        self.stats.core_errors += 1
+        text = f"{type(err).__name__}: {err}"[:300]
+        if not (self.stats.core_errors <= 10 or self.stats.core_errors % 200 == 0):
+            return  # an error every period: report the first ones and then every 200th
+        self._log(f"error in the control period at vehicle time {t_s:.3f} s ({text}); flying safe")
+        try:
+            failed = tuple(self.core.failed)
+        except Exception:
+            failed = ()
+        self.report(Event(t_s, "core_error", failed=failed,
+                          extra={"error": text, "count": self.stats.core_errors}))
+
+    def _vehicle_rebooted(self, t_s: float, last: float | None) -> None:
+        self.stats.vehicle_reboots += 1
+        self._log(f"vehicle time base changed ({last} -> {t_s:.3f} s): vehicle reboot")
+        self.report(Event(t_s, "vehicle_reboot", failed=tuple(self.core.failed),
+                          extra={"previous_t_s": None if last is None else round(last, 6)}))
 
     def _align(self, t_s: float, last: float | None, resumed: bool, rx_ns: int) -> None:
         """Before the step: after a gap the core's detectors re-baseline instead of judging it.
@@ -750,6 +859,15 @@ class Daemon:
             "vehicle_malformed": self.vehicle.stats.malformed,
             "vehicle_foreign": self.stats.foreign,
             "vehicle_stale": self.stats.stale,
+            "input_drops": dict(self.inputs.drops),
+            "core_errors": self.stats.core_errors,
+            "vehicle_reboots": self.stats.vehicle_reboots,
+            "vehicle_lockstep": self.vehicle_clock.lockstep,
+            "vehicle_signed": getattr(self.vehicle, "signed", False),
+            "vehicle_unsigned": self.vehicle.stats.unsigned,
+            "vehicle_bad_signature": self.vehicle.stats.bad_signature,
+            "vehicle_replayed": self.vehicle.stats.replayed,
+            "vehicle_kernel_dropped": self.vehicle.stats.kernel_dropped,
             "log_write_errors": self.stats.log_write_errors,
             "loop_overruns": self.stats.loop_overruns,
             "longest_stall_s": round(self.stats.longest_stall_s, 4),

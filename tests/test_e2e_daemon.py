@@ -69,6 +69,14 @@ def test_paper_flight_over_mavlink_agrees_with_simulate(tmp_path, scenario):
     texts = [m.text for m in msgs if m.get_type() == "STATUSTEXT"]
     assert "FTC: motor 8 failed, mixer {2,4,6,8} active" in texts
     assert stopped["missed_periods"] == 0 and stopped["vehicle_malformed"] == 0
+    # the vehicle link was signed (ftc demo's default) by SITL, daemon and injectors alike
+    assert (tmp_path / "demo" / "signing.key").is_file() and s["mode"].endswith(", signed")
+    assert stopped["vehicle_signed"] and stopped["vehicle_unsigned"] == 0
+    assert stopped["vehicle_bad_signature"] == stopped["vehicle_replayed"] == 0
+    assert run.sitl_stats["signed"] and run.sitl_stats["unsigned"] == run.sitl_stats["bad_signature"] == 0
+    # flight.tlog holds what the vehicle sent as received (signed) and the daemon's own
+    # packets as packed (the link signs them on the way out)
+    assert all(m.get_msgbuf()[2] & mavlink.MAVLINK_IFLAG_SIGNED for m in msgs if m.get_type() == "ATTITUDE")
 
 
 def no_marker(data: bytes) -> bytes:
@@ -96,7 +104,7 @@ def test_gcs_client_sees_reports_and_injects_a_failure_through_the_daemon(tmp_pa
     injected_at = None
     try:
         port = wait_for_listen_port(sitl)
-        env = {"FTC_FLIGHT__TAKEOFF_S": "1.5", "FTC_FLIGHT__LAND_S": "40"}
+        env = {"FTC_FLIGHT__TAKEOFF_S": "1.5", "FTC_FLIGHT__LAND_S": "40", "FTC_GCS_ALLOW_INJECT": "true"}
         daemon = spawn("ftc-run", ftc_argv("run", "--connect", f"udpout:127.0.0.1:{port}", "--gcs",
                                            f"udpout:127.0.0.1:{gcs.getsockname()[1]}",
                                            "--log-dir", str(tmp_path)), tmp_path, env=env)

@@ -215,8 +215,9 @@ def test_other_actuator_groups_and_other_targets_do_not_step(rig):
 
 
 # ----- commands -----------------------------------------------------------------------------
-def test_motor_instance_zero_means_all_motors(rig):
-    """MAVLink: param3 "instance affected by failure (0 to signal all)"."""
+def test_motor_instance_zero_means_all_motors():
+    """MAVLink: param3 "instance affected by failure (0 to signal all)", with allow_inject_all."""
+    rig = Rig(allow_inject_all=True)
     rig.hello()
     assert rig.command(mav.MAV_CMD_INJECT_FAILURE, 101, 1, 0) == mav.MAV_RESULT_ACCEPTED
     assert rig.plant.faults == {m: ("off", 0.0) for m in range(1, 9)}
@@ -232,6 +233,14 @@ def test_motor_instance_zero_means_all_motors(rig):
     assert rig.plant.t_s == pytest.approx(at)
     assert rig.plant.faults == {m: ("partial", 0.5) for m in range(1, 9)}
     assert rig.ep.counters["faults_accepted"] == 3
+    rig.close()
+
+
+def test_motor_instance_zero_is_denied_without_allow_inject_all(rig):
+    rig.hello()
+    assert rig.command(mav.MAV_CMD_INJECT_FAILURE, 101, 1, 0) == mav.MAV_RESULT_DENIED
+    assert rig.plant.faults == {} and rig.ep.counters["faults_accepted"] == 0
+    assert rig.command(mav.MAV_CMD_INJECT_FAILURE, 101, 1, 3) == mav.MAV_RESULT_ACCEPTED
 
 
 @pytest.mark.parametrize("command, params, result", [
@@ -244,6 +253,9 @@ def test_motor_instance_zero_means_all_motors(rig):
     (mav.MAV_CMD_INJECT_FAILURE, (101, 1, 2.5), mav.MAV_RESULT_DENIED),
     (mav.MAV_CMD_INJECT_FAILURE, (101, 5, 3, math.nan), mav.MAV_RESULT_DENIED),
     (mav.MAV_CMD_INJECT_FAILURE, (101, 1, 3, 0, math.inf), mav.MAV_RESULT_DENIED),
+    (mav.MAV_CMD_INJECT_FAILURE, (101, 1, 3, 0, math.nan), mav.MAV_RESULT_DENIED),
+    (mav.MAV_CMD_INJECT_FAILURE, (101, 1, 3, 0, -math.inf), mav.MAV_RESULT_DENIED),
+    (mav.MAV_CMD_INJECT_FAILURE, (101, 1, 3, 0, 1.0, math.nan), mav.MAV_RESULT_DENIED),
     (mav.MAV_CMD_SET_MESSAGE_INTERVAL, (math.nan, 1000), mav.MAV_RESULT_DENIED),
     (mav.MAV_CMD_SET_MESSAGE_INTERVAL, (30, math.nan), mav.MAV_RESULT_DENIED),
     (mav.MAV_CMD_SET_MESSAGE_INTERVAL, (math.inf, 1000), mav.MAV_RESULT_DENIED),
@@ -332,6 +344,7 @@ def test_control_period_is_the_realtime_step():
         r.set_param("SITL_CTRL_DT", 0.002)
         assert r.ep.period_ns == 2_000_000
         r.ep._wall0, r.ep._sim0_ns = 100.0, 0
+        r.ep._realtime_started = True  # past the first (kernel-loading) step
         wait = r.ep._realtime_steps(100.0101)  # 10.1 ms of wall time: five 2 ms steps
         assert r.plant.t_s == pytest.approx(0.010) and wait == pytest.approx(0.0019, abs=1e-9)
     finally:
@@ -363,7 +376,7 @@ def test_sitl_cli_unwritable_log_dir_is_bad_input(tmp_path, capsys):
 @pytest.mark.timeout(20)
 @pytest.mark.parametrize("bad", [
     ["--at", "1", "--timeout", "nan"], ["--timeout", "0"], ["--timeout", "-1"], ["--at", "1", "--lead", "nan"],
-    ["--retries", "-1"],
+    ["--retries", "-1"], ["--target-system", "999"], ["--target-component", "-1"],
 ])
 def test_ftc_inject_refuses_bad_numbers_with_exit_2(bad, capsys):
     import argparse
@@ -403,3 +416,38 @@ def test_step_time_statistic_counts_only_commands_that_stepped():
         assert r.ep.roundtrip_stats_us()[0] > 0.0 and r.plant.t_s == pytest.approx(0.005)
     finally:
         r.close()
+
+
+@pytest.mark.timeout(20)
+@pytest.mark.parametrize("argv, match", [
+    (["--connect", "udpout:no-such-host.invalid:14560"], "does not resolve"),
+    (["--connect", "udpout:127.0.0.1"], "not of the form"),
+    (["--connect", "udpout:127.0.0.1:14560", "--signing-key-file", "/nonexistent/key"], "cannot read"),
+])
+def test_ftc_inject_bad_links_are_exit_2_with_a_message(argv, match, capsys):
+    from ftc_service.cli import main
+
+    assert main(["inject", "--motor", "2", *argv]) == 2
+    err = capsys.readouterr().err
+    assert match in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize("argv, match", [
+    (["--listen", "udpout:no-such-host.invalid:14560"], "does not resolve"),
+    (["--listen", "serial:/dev/ttyS0:57600"], "udpin: or sends to udpout:"),
+    (["--listen", "udpin:127.0.0.1:0", "--signing-key-file", "/nonexistent/key"], "cannot read"),
+])
+def test_sitl_cli_bad_links_are_exit_2(argv, match, capsys):
+    from sitl.cli import main
+
+    assert main([*argv, "--lockstep"]) == 2
+    err = capsys.readouterr().err
+    assert match in err and "Traceback" not in err
+
+
+def test_ftc_run_with_an_unresolvable_vehicle_host_is_exit_2(tmp_path, capsys):
+    from ftc_service.cli import main
+
+    assert main(["run", "--connect", "udpout:no-such-host.invalid:14560", "--log-dir", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "does not resolve" in err and "Traceback" not in err
