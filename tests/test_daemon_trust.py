@@ -514,7 +514,8 @@ def test_missed_periods_and_gap_s_stay_true_after_spoofed_input(tmp_path):
 
     daemon = asyncio.run(main())
     back = next(e for e in read_events(tmp_path / "events.jsonl") if e["kind"] == "telemetry_restored")
-    assert back["gap_s"] == pytest.approx(0.305, abs=1e-6)
+    # vehicle_gap_s: between the accepted stamps; gap_s: wall time without ATTITUDE
+    assert back["vehicle_gap_s"] == pytest.approx(0.305, abs=1e-6) and back["gap_s"] == pytest.approx(1.0)
     s = daemon.summary()
     assert s["missed_periods"] == 0 and s["input_drops"]["quarantined"] == 1 and s["periods"] == 600
 
