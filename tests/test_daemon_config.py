@@ -38,6 +38,7 @@ def test_defaults():
     assert s.core.control_period_s == 0.005 and s.core.use_esc is True
     assert (s.clock_jump_tolerance_s, s.clock_reboot_samples) == (0.1, 10)
     assert (s.gcs_profile, s.gcs_allow_inject) == ("lan", False)
+    assert s.resume_window_s == 5.0
 
 
 def test_file_then_environment_then_flags(tmp_path, monkeypatch):
@@ -73,6 +74,7 @@ holdoff_s = 0.7
 
 @pytest.mark.parametrize("text, field", [
     ("telemetry_timeout_s = -1", "telemetry_timeout_s"),
+    ("resume_window_s = -1", "resume_window_s"),
     ("connect = \"tcp:1.2.3.4:5\"", "connect"),
     ("[core]\ncontrol_period_s = 0", "core.control_period_s"),
     ("[core]\nallocator = \"magic\"", "core.allocator"),
