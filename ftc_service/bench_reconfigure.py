@@ -3,9 +3,11 @@
 One :class:`~ftc_service.core.FlightCore` per fault set of 1-8 failed motors (the 254 of
 the table's 255 with a failure, and all eight), each flown in process at 1 m with
 consistent telemetry: ``warmup`` healthy periods (ESC samples, at the modelled rotor
-speeds, from the time the rotors have spun up: the last ``_ESC_LEAD`` of them), then ESC samples with the set's
-motors at 0 rpm until the ESC channel isolates them all at once (the switch), then
-``after`` periods in the new mode (full, yaw_sacrificed or emergency: best effort and a
+speeds, from the time the rotors have spun up: the last ``_ESC_LEAD`` of them), then ESC
+samples with the set's motors at 0 rpm (up to three at once; of a larger set one after the
+other, each once the previous one is isolated, since the ESC channel takes a slow-down
+common to most rotors for timing) until the ESC channel has isolated the whole set (the
+switch into it), then ``after`` periods in the new mode (full, yaw_sacrificed or emergency: best effort and a
 landing). Every step is timed by the thread's CPU time (``time.thread_time_ns``: this
 VM's wall clock stalls on its own) with the wall time (``perf_counter_ns``) beside.
 
@@ -48,6 +50,15 @@ class SwitchFlights:
     build_s: float = 0.0
 
 
+def _stages(failed: tuple[int, ...]) -> list[tuple[int, ...]]:
+    """The order the motors of a set fail in: all at once for up to three (fewer than
+    half the rotors), else one after the other (the ESC channel takes a slow-down common
+    to most rotors for timing, not for failures)."""
+    if len(failed) <= 3:
+        return [failed]
+    return [(m,) for m in failed]
+
+
 def _stats_us(ns: list[int]) -> dict[str, float]:
     a = np.asarray(ns, dtype=float) / 1000.0
     return {"median_us": round(float(np.median(a)), 1), "p99_us": round(float(np.percentile(a, 99)), 1),
@@ -81,12 +92,18 @@ def fly_switches(airframe_name: str = "coax_octo_paper", warmup: int = 100, afte
     before = set(sys.modules)
     cpu, wall = time.thread_time_ns, time.perf_counter_ns
     for failed, core in zip(sets, cores):
-        dead = [m - 1 for m in failed]
+        stages = _stages(failed)
+        dead: list[int] = []      # motors (0-based) at 0 rpm so far
         switched = False
-        for k in range(warmup + 2 * core.config.esc.samples + 8 + after):
+        k = 0
+        limit = warmup + len(stages) * (4 * core.config.esc.samples + 8) + after
+        done_at = None
+        while k < limit and (done_at is None or k < done_at + after):
             t_s = k * period_s
+            if k >= warmup and stages and {m + 1 for m in dead} <= set(core.failed):
+                dead += [m - 1 for m in stages.pop(0)]  # the next stage, once the last is isolated
             rpm = core.actuators.omega_rad_s * to_rpm
-            if k >= warmup:
+            if dead:
                 rpm = rpm.copy()
                 rpm[dead] = 0.0
             c0, w0 = cpu(), wall()
@@ -102,9 +119,11 @@ def fly_switches(airframe_name: str = "coax_octo_paper", warmup: int = 100, afte
             out.wall_ns.append(dw)
             if not switched and step.failed == failed:
                 switched = True
+                done_at = k
                 out.switch_cpu_ns.append(dc)
                 out.switch_wall_ns.append(dw)
                 out.control_modes.append(step.control_mode)
+            k += 1
         if not switched:
             out.unswitched.append(failed)
     out.imported = sorted(set(sys.modules) - before)
