@@ -20,8 +20,8 @@ per-call conversion); ``"clarabel"`` and ``"qpsolvers:<name>"`` go through
 from __future__ import annotations
 
 import warnings
-from ctypes import c_int
 
+import daqp
 import numpy as np
 
 from mixers.errors import AllocationError
@@ -131,10 +131,13 @@ class QPSolver:
     scale : (4,) wrench units per newton of rotor thrust (thrust 1, roll/pitch L, yaw
         Kt/(Kf S)); the prioritised fallback measures wrench errors in ``v / scale``.
     solver : one of :data:`SOLVERS`.
+    prioritised_only : skip the daqp workspace of :meth:`min_energy` (about 0.1 ms to set
+        up), for a solver that only serves :meth:`prioritised`; ``min_energy`` then
+        raises AllocationError.
     """
 
     def __init__(self, B: np.ndarray, lo: np.ndarray, hi: np.ndarray, scale: np.ndarray,
-                 solver: str = DEFAULT_SOLVER) -> None:
+                 solver: str = DEFAULT_SOLVER, prioritised_only: bool = False) -> None:
         if solver not in SOLVERS:
             raise AllocationError(f"unknown QP solver {solver!r}; choose one of {', '.join(SOLVERS)}")
         self.solver = solver
@@ -151,24 +154,20 @@ class QPSolver:
         self._n = n
         self._H = np.eye(n)
         self._f = np.zeros(n)
-        # daqp: simple bounds first, then the equality rows
-        self._sense4 = np.zeros(n + 4, dtype=c_int)
-        self._sense4[n:] = _DAQP_EQ
-        self._bu = np.empty(n + 4)
-        self._bl = np.empty(n + 4)
-        self._bu[:n] = self._hi
-        self._bl[:n] = self._lo
-        self._bu[n:] = self._bl[n:] = 0.0
         self._all_healthy = n == self._n_motors
         self._has_fixed_thrust = bool(np.any(self._fixed_thrust != 0.0))
-        if solver == "daqp" and n > 0:
-            import daqp
-
+        self._prioritised_only = prioritised_only
+        if solver == "daqp" and n > 0 and not prioritised_only:
+            # daqp: simple bounds first, then the equality rows
+            self._sense4 = np.zeros(n + 4, dtype=np.intc)
+            self._sense4[n:] = _DAQP_EQ
+            self._bu = np.concatenate([self._hi, np.zeros(4)])
+            self._bl = np.concatenate([self._lo, np.zeros(4)])
             self._daqp = daqp.Model()  # workspace reused by every call
             self._daqp.setup(self._H, self._f, self._B, self._bu, self._bl, self._sense4)
-        # quadprog: C' x >= b with the equalities first
-        self._qp_C = np.hstack([self._B.T, np.eye(n), -np.eye(n)])
-        self._qp_b = np.concatenate([np.zeros(4), self._lo, -self._hi])
+        if solver == "quadprog":  # C' x >= b with the equalities first
+            self._qp_C = np.hstack([self._B.T, np.eye(n), -np.eye(n)])
+            self._qp_b = np.concatenate([np.zeros(4), self._lo, -self._hi])
         # prioritised fallback: least-squares stage Hessians (singular: daqp regularises
         # them itself with proximal-point iterations, which keep the optimum exact)
         self._band = 1e-9 * max(1.0, float(np.max(self._hi, initial=1.0)))
@@ -185,6 +184,8 @@ class QPSolver:
         """min 1/2 T'T s.t. B T = v, bounds; the (8,) thrusts, or ``None`` if infeasible."""
         if self._n == 0:
             return None
+        if self._prioritised_only:
+            raise AllocationError("this QPSolver was built for the prioritised fallback only")
         w = v - self._fixed_thrust if self._has_fixed_thrust else v
         if not np.isfinite(w).all():  # no exact answer; the prioritised fallback takes it
             return None
@@ -275,12 +276,10 @@ class QPSolver:
                singular: bool, x_prev: np.ndarray) -> np.ndarray:
         """min 1/2 x'Hx + f'x s.t. |A x - a| <= band, bounds (daqp); ``x_prev`` (which
         meets the constraints) if daqp finds no solution even with a widened band."""
-        import daqp
-
         n = self._n
         bu = np.concatenate([self._hi, a + self._band])
         bl = np.concatenate([self._lo, a - self._band])
-        sense = np.zeros(n + A.shape[0], dtype=c_int)
+        sense = np.zeros(n + A.shape[0], dtype=np.intc)
         for widen in (0.0, 1e3, 1e6):  # the band may be tighter than daqp's tolerance
             bu[n:] = a + self._band * (1.0 + widen)
             bl[n:] = a - self._band * (1.0 + widen)
