@@ -153,9 +153,13 @@ def take_rt_priority(priority: int) -> bool:
 def handler(args: argparse.Namespace) -> int:
     import asyncio
     import gc
+    import os
 
     from ftc_service.errors import ConfigError
 
+    # pydantic looks for plugins in every installed distribution's entry points the first
+    # time a model validates (20-30 ms of the restart budget); the daemon uses none
+    os.environ.setdefault("PYDANTIC_DISABLE_PLUGINS", "__all__")
     # start-up allocates a heap that lives for the whole run: collecting it while it is
     # built (a few full collections during the imports) only delays the first command
     gc.disable()
