@@ -23,7 +23,11 @@ Two measurements, one JSON document on stdout (progress on stderr):
     scheduling), one after the other so the two scheduling modes are compared on the
     same machine: arrival -> command latency (median, p99, max), periods whose command
     left later than one period after its ATTITUDE arrived (``late_periods``), and
-    ATTITUDE stamps missing from the stream (``missed_periods``).
+    ATTITUDE stamps missing from the stream (``missed_periods``), false isolations, the
+    daemon's own stalls (``loop_overruns``, ``longest_stall_s``) and the true altitude
+    error over the hover from the SITL's ``state.csv``. ``--load N`` runs N busy processes
+    (one per core: ``--load 2`` here) beside the rig for the whole realtime run, the
+    competing load of a busy companion computer.
 """
 
 from __future__ import annotations
@@ -53,6 +57,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "comma-separated value (0: normal scheduling) [%(default)s]")
     parser.add_argument("--repeat", type=int, default=3,
                         help="lockstep runs per signing mode (signed and unsigned alternate) [%(default)s]")
+    parser.add_argument("--load", type=int, default=0, metavar="N",
+                        help="busy processes competing for the CPU during the realtime runs [0]")
     parser.add_argument("--skip-lockstep", action="store_true", help="only the realtime run")
     parser.add_argument("--skip-realtime", action="store_true", help="only the lockstep run")
     parser.add_argument("--out", type=Path, default=None, metavar="DIR",
@@ -130,6 +136,33 @@ def bench_signing(scenario: str, base: Path, repeat: int) -> tuple[dict[str, Any
     }, first_signed
 
 
+def busy_processes(n: int) -> list:
+    """Start ``n`` processes that spin on a CPU each until killed (the competing load)."""
+    import subprocess
+
+    return [subprocess.Popen([sys.executable, "-c", "while True: pass"],
+                             stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL)
+            for _ in range(n)]
+
+
+def hover_altitude_error_m(state_csv: Path, altitude_m: float, after_s: float,
+                           before_s: float) -> float | None:
+    """Largest |true height - plan altitude| in [after_s, before_s] of vehicle time, from
+    the SITL's state.csv (columns ``t_s`` and ``z_m``, NED: height is -z)."""
+    import csv
+
+    if not state_csv.exists():
+        return None
+    worst = None
+    with state_csv.open(newline="") as f:
+        for row in csv.DictReader(f):
+            t = float(row["t_s"])
+            if after_s <= t <= before_s:
+                err = abs(-float(row["z_m"]) - altitude_m)
+                worst = err if worst is None else max(worst, err)
+    return None if worst is None else round(worst, 4)
+
+
 def bench_realtime(out_dir: Path, rate_hz: float, duration_s: float,
                    rt_priority: int = 0) -> dict[str, Any]:
     """Hover in realtime for ``duration_s`` at ``rate_hz``; latency and missed periods.
@@ -179,6 +212,11 @@ def bench_realtime(out_dir: Path, rate_hz: float, duration_s: float,
         "crashed": any(r.get("kind") == "crash" for r in truth),
         "esc_failsafes": sum(r.get("kind") == "esc_failsafe" for r in truth),
         "false_alarms": sum(e.get("kind") == "fault_isolated" for e in events),
+        "loop_overruns": len(stalls := [e.get("stall_s") or 0.0 for e in events
+                                        if e.get("kind") == "loop_overrun"]),
+        "longest_stall_s": max(stalls, default=None),
+        "max_altitude_error_m": hover_altitude_error_m(out_dir / "state.csv", 1.0, takeoff_s + 5.0,
+                                                       total_s - 1.0),
         "exit_codes": codes,
     }
 
@@ -186,6 +224,9 @@ def bench_realtime(out_dir: Path, rate_hz: float, duration_s: float,
 def handler(args: argparse.Namespace) -> int:
     if args.rate_hz <= 0 or args.realtime_s <= 0:
         print("ftc bench loop: --rate-hz and --realtime-s must be > 0", file=sys.stderr)
+        return 2
+    if args.load < 0:
+        print("ftc bench loop: --load must be >= 0", file=sys.stderr)
         return 2
     if args.repeat < 1:
         print("ftc bench loop: --repeat must be >= 1", file=sys.stderr)
@@ -212,10 +253,18 @@ def handler(args: argparse.Namespace) -> int:
                  f"{result['signing']['ratio_signed_over_unsigned']}")
         if not args.skip_realtime:
             runs = result["realtime"] = []
-            for prio in priorities:
-                runs.append(bench_realtime(base / f"realtime-rt{prio}", args.rate_hz, args.realtime_s, prio))
-                _log(f"realtime, rt_priority {prio} ({runs[-1]['scheduler']}): p99 "
-                     f"{runs[-1]['latency_p99_us']} us, {runs[-1]['late_periods']} late periods")
+            result["load_processes"] = args.load
+            load = busy_processes(args.load)
+            try:
+                for prio in priorities:
+                    runs.append(bench_realtime(base / f"realtime-rt{prio}", args.rate_hz, args.realtime_s, prio))
+                    _log(f"realtime, rt_priority {prio} ({runs[-1]['scheduler']}): p99 "
+                         f"{runs[-1]['latency_p99_us']} us, {runs[-1]['late_periods']} late periods, "
+                         f"{runs[-1]['false_alarms']} false isolations")
+            finally:
+                for proc in load:
+                    proc.kill()
+                    proc.wait()
     finally:
         if tmp is not None:
             tmp.cleanup()
