@@ -196,6 +196,8 @@ class Daemon:
         self.stop_reason: str | None = None
         self.mode: str | None = None
         self.telemetry_lost = False
+        # why the real-time priority asked for was not granted (None: granted or not asked)
+        self.scheduler_note: str | None = None
         self._log = log or (lambda line: print(f"ftc run: {line}", file=sys.stderr, flush=True))
         self.events: EventLog | None = None
         self.tlog: TlogWriter | None = None
@@ -497,5 +499,7 @@ class Daemon:
         if self.gcs is not None:
             out.update(self.gcs.summary())
         out["scheduler"] = scheduler_name()
+        if self.scheduler_note:
+            out["scheduler_note"] = self.scheduler_note
         out.update(self.stats.latency_us(self.options.control_period_s))
         return out

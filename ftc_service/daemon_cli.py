@@ -71,7 +71,7 @@ async def serve(settings) -> int:
     print(f"ftc run: vehicle {settings.connect}" + (f", gcs {settings.gcs}" if gcs else "")
           + f", logs in {settings.log_dir}", file=sys.stderr, flush=True)
     if settings.rt_priority:
-        take_rt_priority(settings.rt_priority)
+        daemon.scheduler_note = request_rt_priority(settings.rt_priority)
     # everything built so far lives for the whole run: keep it out of the collector's
     # scans, so a full collection cannot stall a control period for milliseconds
     gc.collect()
@@ -80,12 +80,18 @@ async def serve(settings) -> int:
 
 
 def take_rt_priority(priority: int) -> bool:
-    """Run this thread under SCHED_FIFO at ``priority``; False (and a warning) if refused.
+    """Run this thread under SCHED_FIFO at ``priority``; False (and a warning) if refused."""
+    return request_rt_priority(priority) is None
+
+
+def request_rt_priority(priority: int) -> str | None:
+    """Take SCHED_FIFO at ``priority`` for this thread; None if granted, else why not.
 
     Under the normal scheduler each motor command wakes the vehicle process, which may
     then preempt the daemon on its CPU; on a busy machine the next telemetry waits
     milliseconds for it. A real-time priority keeps the control loop from being preempted
-    by ordinary processes (docs/daemon.md, "Real-time scheduling").
+    by ordinary processes (docs/daemon.md, "Real-time scheduling"). A refusal is not
+    fatal: the returned note goes to stderr now and into the ``stopped`` event.
     """
     import os
 
@@ -93,11 +99,36 @@ def take_rt_priority(priority: int) -> bool:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
     except (AttributeError, OSError) as err:
         reason = getattr(err, "strerror", None) or str(err)
-        print(f"ftc run: warning: cannot take SCHED_FIFO priority {priority} ({reason}); running "
-              "with normal scheduling (needs root or CAP_SYS_NICE, docker: --cap-add SYS_NICE)",
-              file=sys.stderr, flush=True)
-        return False
-    return True
+        note = (f"cannot take SCHED_FIFO priority {priority} ({reason}); running WITHOUT "
+                f"real-time priority, normal scheduling: {_rt_refusal_hint()}")
+        print(f"ftc run: warning: {note}", file=sys.stderr, flush=True)
+        return note
+    return None
+
+
+def _rt_refusal_hint() -> str:
+    """The likely cause of a refused SCHED_FIFO: no real-time budget in this cgroup
+    (cgroup v1 with RT group scheduling, e.g. a container without --cpu-rt-runtime),
+    else a missing capability."""
+    from pathlib import Path
+
+    try:
+        lines = Path("/proc/self/cgroup").read_text(encoding="ascii").splitlines()
+        paths = [line.split(":", 2)[2] for line in lines if "cpu" in line.split(":")[1].split(",")]
+    except (OSError, IndexError):
+        paths = []
+    roots = [Path("/sys/fs/cgroup/cpu"), Path("/sys/fs/cgroup/cpu,cpuacct")]
+    for root in roots:
+        for candidate in [root / p.lstrip("/") for p in paths] + [root]:
+            try:
+                budget = int((candidate / "cpu.rt_runtime_us").read_text(encoding="ascii"))
+            except (OSError, ValueError):
+                continue
+            if budget == 0:
+                return ("this cgroup has no real-time budget (cpu.rt_runtime_us = 0; docker: "
+                        "--cpu-rt-runtime, compose: cpu_rt_runtime, and dockerd --cpu-rt-runtime)")
+            break
+    return "needs root or CAP_SYS_NICE (docker: --cap-add SYS_NICE)"
 
 
 def handler(args: argparse.Namespace) -> int:

@@ -128,6 +128,11 @@ def test_rt_priority_setting_and_refusal_is_a_warning_not_a_failure(monkeypatch,
     assert take_rt_priority(10) is False
     err = capsys.readouterr().err
     assert "cannot take SCHED_FIFO priority 10 (Operation not permitted)" in err and "CAP_SYS_NICE" in err
+    from ftc_service.daemon_cli import request_rt_priority
+
+    note = request_rt_priority(10)  # what goes into the stopped event as scheduler_note
+    assert note.startswith("cannot take SCHED_FIFO priority 10 (Operation not permitted)")
+    assert "WITHOUT real-time priority" in note and note in capsys.readouterr().err
     assert scheduler_name() == "other"  # this test process: the normal scheduler
 
 

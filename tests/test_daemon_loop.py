@@ -426,3 +426,19 @@ def test_a_full_disk_in_flight_does_not_stop_the_control_loop(tmp_path):
     assert code == 1  # the logs are incomplete: the job failed
     assert daemon.summary()["log_write_errors"] > 200
     assert daemon.tlog._fd is None  # closed although its last flush failed
+
+
+def test_the_stopped_event_says_when_the_real_time_priority_asked_for_was_refused(tmp_path):
+    async def main(note):
+        daemon, task, vehicle, _ = await start(tmp_path / str(bool(note)))
+        daemon.scheduler_note = note  # what ftc run sets when SCHED_FIFO is refused
+        await vehicle.fly(5)
+        daemon.request_stop("SIGTERM")
+        assert await asyncio.wait_for(task, 5) == 0
+
+    asyncio.run(main("cannot take SCHED_FIFO priority 10 (Operation not permitted)"))
+    asyncio.run(main(None))
+    refused = read_events(tmp_path / "True" / "events.jsonl")[-1]
+    assert refused["kind"] == "stopped" and refused["scheduler"] == "other"
+    assert refused["scheduler_note"].startswith("cannot take SCHED_FIFO priority 10")
+    assert "scheduler_note" not in read_events(tmp_path / "False" / "events.jsonl")[-1]
