@@ -1,27 +1,48 @@
-# octo-ftc: the daemon, the SITL and the tools in one image; the entrypoint is `ftc`.
+# octo-ftc: the daemon, the SITL and the tools in one image; the command is `ftc ...`,
+# run as the unprivileged user `ftc` (docs/daemon.md, "Docker").
 #   docker build -t octo-ftc .
 #   docker run --rm -v "$PWD/ftc-demo:/work/ftc-demo" octo-ftc            # ftc demo
 #   docker run --rm octo-ftc run --connect udpout:VEHICLE_HOST:14560      # the daemon
-# docker-compose.yml runs SITL, injector and daemon as separate containers (docs/daemon.md).
-FROM python:3.11-slim
+# docker-compose.yml runs SITL, injector and daemon as separate containers.
+# Without access to Docker Hub, build on a base of your own with python3 (>= 3.11), pip,
+# util-linux (setpriv) and passwd (useradd): docker build --build-arg BASE_IMAGE=... .
+# (tests/docker/check.sh makes one with debootstrap). PIP_INDEX_URL, PIP_EXTRA_INDEX_URL
+# and PIP_TRUSTED_HOST may be passed the same way for a machine with its own index.
+ARG BASE_IMAGE=python:3.11-slim
+FROM ${BASE_IMAGE}
 
+ARG PIP_INDEX_URL
+ARG PIP_EXTRA_INDEX_URL
+ARG PIP_TRUSTED_HOST
 ENV PYTHONDONTWRITEBYTECODE=1 \
     PYTHONUNBUFFERED=1 \
     PIP_NO_CACHE_DIR=1 \
-    PIP_DISABLE_PIP_VERSION_CHECK=1
+    PIP_DISABLE_PIP_VERSION_CHECK=1 \
+    NUMBA_CACHE_DIR=/var/cache/octo-ftc/numba \
+    OCTO_FTC_USER=ftc \
+    OCTO_FTC_OUTPUT_DIRS="/work /logs"
 
-WORKDIR /src
-COPY pyproject.toml README.md ./
-COPY mixers ./mixers
-COPY sitl ./sitl
-COPY ftc_service ./ftc_service
-RUN pip install . \
- # compile numba's kernels into the image's cache and check the install: a short simulate
- && ftc simulate --scenario paper-iros2015 --out /tmp/warm-up --json > /dev/null \
- && rm -rf /tmp/warm-up
+# the whole build context as .dockerignore filters it: every package of the project
+COPY . /src
+RUN set -eu \
+ && groupadd --system --gid 1000 ftc \
+ && useradd --system --uid 1000 --gid ftc --home-dir /home/ftc --create-home \
+        --shell /usr/sbin/nologin ftc \
+ && python3 -m pip install /src \
+ && install -m 0755 /src/docker/entrypoint.sh /usr/local/bin/octo-ftc-entrypoint \
+ && install -m 0755 /src/docker/healthcheck.py /usr/local/bin/octo-ftc-healthcheck \
+ && install -d -o ftc -g ftc "$NUMBA_CACHE_DIR" /work /logs \
+ # compile numba's kernels into the image's cache as the user that runs them (numba only
+ # uses a cache directory it can write) and check the install: a short simulate
+ && cd /tmp && setpriv --reuid=ftc --regid=ftc --init-groups \
+        ftc simulate --scenario paper-iros2015 --out /tmp/warm-up --json > /dev/null \
+ && rm -rf /tmp/warm-up /src
 
 WORKDIR /work
 # UDP ports: 14560 the SITL's vehicle link, 14550 the usual ground-station port
 EXPOSE 14560/udp 14550/udp
-ENTRYPOINT ["ftc"]
+# The daemon (ftc run) is healthy while it writes its flight log (at least at every
+# HEARTBEAT, 1 s); any other command is healthy while it runs (docker/healthcheck.py).
+HEALTHCHECK --interval=5s --timeout=3s --start-period=30s --retries=3 CMD ["octo-ftc-healthcheck"]
+ENTRYPOINT ["octo-ftc-entrypoint", "ftc"]
 CMD ["demo", "--out", "/work/ftc-demo"]

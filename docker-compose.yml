@@ -1,30 +1,44 @@
 # Test rig: the SITL, an injector and the daemon as separate containers (docs/daemon.md).
-#   docker compose up --build     # flies the paper's scenario; logs in ./ftc-logs
+# Valid for Compose v2 (`docker compose`) and docker-compose 1.29; the project name is
+# given with -p. The injector exits as soon as its four commands are ACKed, so wait for
+# the daemon's container, not for the first one to exit:
+#   docker compose -p octo-ftc build
+#   docker compose -p octo-ftc up -d && docker wait "$(docker compose -p octo-ftc ps -q daemon)"
+#   docker compose -p octo-ftc logs daemon; docker compose -p octo-ftc down
+# (`docker-compose` for 1.29); logs in ./ftc-logs/sitl and ./ftc-logs/daemon.
 # sitl: the vehicle with the paper scenario's plant settings (its defaults), lockstep (swap
 #   --lockstep for --realtime to fly at wall-clock speed);
 # injector: the paper's four failures by MAV_CMD_INJECT_FAILURE, each sent at once with the
 #   application time T (param5), which the SITL applies at exactly simulated time T;
-# ftc: the daemon, started once the injector is done; its GCS link goes to port 14550 of the
-#   host (QGroundControl / MAVProxy there see the vehicle and the daemon's STATUSTEXT); it
-#   runs under SCHED_FIFO (FTC_RT_PRIORITY, granted by cap_add SYS_NICE; docs/daemon.md).
-name: octo-ftc
+# daemon: started once the injector is done; its GCS link goes to port 14550 of the host
+#   (QGroundControl / MAVProxy there see the vehicle and the daemon's STATUSTEXT); it asks
+#   for SCHED_FIFO 10 (FTC_RT_PRIORITY with cap_add SYS_NICE). On a kernel with RT group
+#   scheduling (cgroup v1, cpu.rt_runtime_us present) a container also needs a real-time
+#   budget: start dockerd with --cpu-rt-runtime=500000 and set OCTO_FTC_CPU_RT_RUNTIME=400ms
+#   (0ms, the default, gives none). Without it the daemon flies with normal scheduling and
+#   says so (stderr, and scheduler / scheduler_note in its `stopped` event).
+# Variables (shell or ./.env): OCTO_FTC_IMAGE (octo-ftc:latest), OCTO_FTC_SITL_PORT (14560,
+#   the host port of the SITL), OCTO_FTC_GCS_PORT (14550), OCTO_FTC_CPU_RT_RUNTIME (0ms).
+# MAVLink signing (once `--signing-key-file` exists): mount the key read-only into each
+#   service, e.g. `- ./ftc-keys:/keys:ro`, and add `--signing-key-file /keys/rig.key` to the
+#   sitl, injector and daemon commands.
 
 services:
   sitl:
     build: .
-    image: octo-ftc:latest
+    image: ${OCTO_FTC_IMAGE:-octo-ftc:latest}
     command: ["sitl", "--listen", "udpin:0.0.0.0:14560", "--lockstep", "--seed", "1",
               "--log-dir", "/logs/sitl", "--stop-at", "75"]
     ports:
-      - "14560:14560/udp"
+      - "${OCTO_FTC_SITL_PORT:-14560}:14560/udp"
     volumes:
       - ./ftc-logs:/logs
 
   injector:
-    image: octo-ftc:latest
+    image: ${OCTO_FTC_IMAGE:-octo-ftc:latest}
     depends_on:
       - sitl
-    entrypoint: ["sh", "-c"]
+    entrypoint: ["octo-ftc-entrypoint", "sh", "-c"]
     command:
       - >-
         ftc inject --motor 6 --at 33.73 --lead 75 --timeout 60 --connect udpout:sitl:14560 &&
@@ -32,20 +46,29 @@ services:
         ftc inject --motor 4 --at 49.2 --lead 75 --timeout 60 --connect udpout:sitl:14560 &&
         ftc inject --motor 8 --at 57.6 --lead 75 --timeout 60 --connect udpout:sitl:14560
 
-  ftc:
-    image: octo-ftc:latest
+  daemon:
+    image: ${OCTO_FTC_IMAGE:-octo-ftc:latest}
     depends_on:
       injector:
         condition: service_completed_successfully
-    command: ["run", "--connect", "udpout:sitl:14560", "--gcs", "udpout:host.docker.internal:14550",
-              "--log-dir", "/logs/ftc", "--stop-at", "75"]
+    command: ["run", "--connect", "udpout:sitl:14560",
+              "--gcs", "udpout:host.docker.internal:${OCTO_FTC_GCS_PORT:-14550}",
+              "--log-dir", "/logs/daemon", "--stop-at", "75"]
     environment:
       FTC_FLIGHT__TAKEOFF_S: "15.0"
       FTC_FLIGHT__ALTITUDE_M: "1.0"
       FTC_FLIGHT__LAND_S: "68.0"
       FTC_RT_PRIORITY: "10"
+      FTC_GCS_ALLOW_INJECT: "true"
     cap_add:
       - SYS_NICE
+    cpu_rt_runtime: ${OCTO_FTC_CPU_RT_RUNTIME:-0ms}
+    healthcheck:
+      test: ["CMD", "octo-ftc-healthcheck"]
+      interval: 2s
+      timeout: 3s
+      retries: 3
+      start_period: 30s
     extra_hosts:
       - "host.docker.internal:host-gateway"
     volumes:
