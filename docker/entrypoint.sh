@@ -9,10 +9,18 @@
 # changed (such a directory, files of an earlier run as root); then it drops to the user
 # with setpriv (util-linux), keeping CAP_SYS_NICE when the container was given it
 # (cap_add: SYS_NICE), so the daemon can still take its SCHED_FIFO priority.
-# Started as another user (docker run --user UID:GID) it runs the command as that user.
+# Started as another user (docker run --user UID:GID) it runs the command as that user;
+# numba only uses a cache directory it can write, so such a user gets a copy of the
+# kernels compiled at build time (in TMPDIR) instead of compiling them again.
 set -eu
 user="${OCTO_FTC_USER:-ftc}"
 if [ "$(id -u)" != 0 ]; then
+    cache="${NUMBA_CACHE_DIR:-}"
+    if [ -n "$cache" ] && [ -d "$cache" ] && ! [ -w "$cache" ]; then
+        copy="${TMPDIR:-/tmp}/octo-ftc-numba-$(id -u)"
+        [ -d "$copy" ] || cp -R "$cache" "$copy"
+        export NUMBA_CACHE_DIR="$copy"
+    fi
     exec "$@"
 fi
 for dir in ${OCTO_FTC_OUTPUT_DIRS:-/work /logs}; do

@@ -9,8 +9,9 @@
 #     missing ones are installed with apt-get when run as root (Debian: docker.io,
 #     docker-compose, debootstrap).
 #  2. engine: the one DOCKER_HOST (or /var/run/docker.sock) answers, else a private dockerd
-#     (--storage-driver vfs, its own --data-root, --exec-root, --pidfile and unix socket in a
-#     temporary directory), stopped on exit by its pid file. On a kernel with RT group
+#     (--storage-driver overlay2, or vfs where that fails; its own --data-root, --exec-root,
+#     --pidfile and unix socket in a temporary directory), stopped on exit by its pid file
+#     (OCTO_FTC_CHECK_STORAGE_DRIVER=vfs forces vfs). On a kernel with RT group
 #     scheduling it gets --cpu-rt-runtime=500000, so a container may be given a real-time
 #     budget (the daemon's SCHED_FIFO needs one there).
 #  3. base image: python:3.11-slim if it can be pulled; else debootstrap --variant=minbase
@@ -142,28 +143,34 @@ start_engine() {
     fi
     export DOCKER_HOST="unix://$WORK/docker.sock"
     DOCKER0_BEFORE=$(ip link show docker0 >/dev/null 2>&1 && echo 1 || echo 0)
-    local attempt
-    for attempt in with-rt without-rt; do
-        PRIVATE_DOCKERD=1
-        dockerd --storage-driver vfs --data-root "$WORK/data" --exec-root "$WORK/exec" \
-            --pidfile "$WORK/dockerd.pid" --host "$DOCKER_HOST" "${rt[@]}" \
-            >"$WORK/dockerd.log" 2>&1 &
-        local pid=$!
-        for _ in $(seq 60); do
-            if timeout 5 docker info >/dev/null 2>&1; then
-                DOCKER_READY=1
-                RT_BUDGET=$([ ${#rt[@]} -gt 0 ] && echo 1 || echo 0)
-                say "private dockerd $pid on $DOCKER_HOST (vfs${rt:+, ${rt[*]}})"
-                return
-            fi
-            kill -0 "$pid" 2>/dev/null || break
-            sleep 1
+    # overlay2 where the kernel has overlayfs (containers start and go in well under a
+    # second), else vfs (a full copy of the image per container); each with the real-time
+    # budget first, then without it
+    local drivers="${OCTO_FTC_CHECK_STORAGE_DRIVER:-}" driver budget
+    [ -n "$drivers" ] || drivers="$(grep -qw overlay /proc/filesystems && echo "overlay2 vfs" || echo vfs)"
+    for driver in $drivers; do
+        for budget in "${rt[@]}" ""; do
+            PRIVATE_DOCKERD=1
+            rm -rf "$WORK/data" "$WORK/exec"
+            dockerd --storage-driver "$driver" --data-root "$WORK/data" --exec-root "$WORK/exec" \
+                --pidfile "$WORK/dockerd.pid" --host "$DOCKER_HOST" ${budget:+"$budget"} \
+                >"$WORK/dockerd.log" 2>&1 &
+            local pid=$!
+            for _ in $(seq 60); do
+                if timeout 5 docker info >/dev/null 2>&1; then
+                    DOCKER_READY=1
+                    RT_BUDGET=$([ -n "$budget" ] && echo 1 || echo 0)
+                    STORAGE_DRIVER="$driver"
+                    say "private dockerd $pid on $DOCKER_HOST ($driver${budget:+, $budget})"
+                    return
+                fi
+                kill -0 "$pid" 2>/dev/null || break
+                sleep 1
+            done
+            kill -TERM "$pid" 2>/dev/null; wait "$pid" 2>/dev/null
+            PRIVATE_DOCKERD=0
+            say "dockerd did not start with $driver ${budget:-} ($(tail -n 1 "$WORK/dockerd.log"))"
         done
-        kill -TERM "$pid" 2>/dev/null; wait "$pid" 2>/dev/null
-        PRIVATE_DOCKERD=0
-        [ ${#rt[@]} -gt 0 ] || break
-        say "dockerd did not start with ${rt[*]} ($(tail -n 1 "$WORK/dockerd.log")); retrying without"
-        rt=()
     done
     skip "cannot start a private dockerd: $(tail -n 3 "$WORK/dockerd.log" | tr '\n' ' ')"
 }
@@ -330,6 +337,11 @@ run_demos() {
     timeout 120 docker run --rm "$IMAGE" --help >/dev/null 2>&1 || fail "docker run $IMAGE --help failed"
     say "demo in the container: exit 0, $(grep -o 'OK: .*' "$WORK/demo-c1.log" | head -n 1)"
     say "a container's own cost (docker run --rm $IMAGE --help): $(since "$t") s"
+    t="$(now)"
+    timeout 300 docker run --rm --user 4321:4321 "$IMAGE" simulate --scenario paper-iros2015 \
+        --out /tmp/sim --json >"$WORK/user.log" 2>&1 \
+        || { tail -n 20 "$WORK/user.log"; fail "ftc simulate as an arbitrary --user failed"; }
+    say "ftc simulate as --user 4321:4321 (the numba cache copied): exit 0 in $(since "$t") s"
     say "demo wall time, container: flight ${c_flight[*]} s, docker run ${c_total[*]} s"
     if [ -n "$host_ftc" ]; then
         say "demo wall time, host:      flight ${h_flight[*]} s, process ${h_total[*]} s"
@@ -450,4 +462,4 @@ base_image
 build_image
 run_demos
 run_rig
-say "PASSED in $((SECONDS - T0)) s: image $IMAGE_MB MB, build ${BUILD_COLD_S} s cold / ${BUILD_CACHED_S} s cached"
+say "PASSED in $((SECONDS - T0)) s (storage driver ${STORAGE_DRIVER:-of the running engine}): image $IMAGE_MB MB, build ${BUILD_COLD_S} s cold / ${BUILD_CACHED_S} s cached"
