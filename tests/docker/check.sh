@@ -438,8 +438,9 @@ if not stopped:
     scheduler, note = "?", None
 else:
     scheduler, note = stopped[-1].get("scheduler"), stopped[-1].get("scheduler_note")
-print(f"docker check        isolations: {len(isolated)} of {len(injected)} correct "
-      f"({', '.join(f'{m} at {t:.3f} s' for m, t in isolated)}); no crash" if not problems else "")
+if not problems:
+    print(f"docker check        isolations: {len(isolated)} of {len(injected)} correct "
+          f"({', '.join(f'{m} at {t:.3f} s' for m, t in isolated)}); no crash")
 print(f"docker check        daemon scheduler: {scheduler}" + (f" ({note})" if note else ""))
 if scheduler != "fifo:10":
     if os.environ["EXPECT_FIFO"] == "1":
