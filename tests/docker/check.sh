@@ -93,7 +93,7 @@ one_check_at_a_time() {
     # two runs on one machine would fight over docker0, the cgroups and the cache
     local lock=/run/lock/octo-ftc-docker-check.lock
     mkdir -p /run/lock 2>/dev/null
-    if exec 9>"$lock" 2>/dev/null; then
+    if { exec 9>"$lock"; } 2>/dev/null; then
         flock -w 1200 9 || skip "another container check still holds $lock after 20 min"
     fi
 }
@@ -108,7 +108,7 @@ install_tools() {
     command -v debootstrap >/dev/null || missing+=(debootstrap)
     if [ ${#missing[@]} -gt 0 ]; then
         local pkgs
-        pkgs="$(printf '%s\n' "${missing[@]}" | sort -u | tr '\n' ' ')"
+        pkgs="$(printf '%s\n' "${missing[@]}" | sort -u | tr '\n' ' ' | sed 's/ $//')"
         [ "$(id -u)" = 0 ] || skip "missing $pkgs and not root (apt-get install $pkgs)"
         command -v apt-get >/dev/null || skip "missing $pkgs and no apt-get here"
         say "installing $pkgs with apt-get"
