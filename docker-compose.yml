@@ -19,9 +19,10 @@
 #   says so (stderr, and scheduler / scheduler_note in its `stopped` event).
 # Variables (shell or ./.env): OCTO_FTC_IMAGE (octo-ftc:latest), OCTO_FTC_SITL_PORT (14560,
 #   the host port of the SITL), OCTO_FTC_GCS_PORT (14550), OCTO_FTC_CPU_RT_RUNTIME (0ms).
-# MAVLink signing (once `--signing-key-file` exists): mount the key read-only into each
-#   service, e.g. `- ./ftc-keys:/keys:ro`, and add `--signing-key-file /keys/rig.key` to the
-#   sitl, injector and daemon commands.
+# MAVLink signing (not wired here yet): a key file as docs/link.md describes (ftc demo
+#   writes one, signing.key, in its run directory) in ./ftc-keys, readable by uid 1000;
+#   mount it read-only into each service (`- ./ftc-keys:/keys:ro`) and add
+#   `--signing-key-file /keys/rig.key` to the sitl, injector and daemon commands.
 
 services:
   sitl:
