@@ -19,6 +19,11 @@ Around the loop:
 - ATTITUDE silent for ``telemetry_timeout_s`` of wall time (the vehicle's silence, or the
   daemon's own pause: ``cause``): ``telemetry_lost`` is reported and no commands are sent (flying blind is worse than the vehicle's own
   failsafe); the loop resumes with ``telemetry_restored`` when telemetry returns;
+- under systemd (``Type=notify``, :mod:`ftc_service.sdnotify`): ``READY=1`` when the
+  run starts (core built, links open), ``WATCHDOG=1`` from the control period (rate
+  limited to a quarter of ``WatchdogSec``; while no control period runs, because the
+  vehicle is silent, from a task of the same event loop, so a blocked loop stops both),
+  ``STOPPING=1`` at shutdown;
 - a stall of the loop itself (a telemetry datagram read later than the stall threshold
   after it arrived): the backlog is held, only the newest of each kind kept, the loop
   acts on the newest, the core re-baselines if the vehicle flew on meanwhile, and the
@@ -66,6 +71,7 @@ from ftc_service.gcs import GcsLink
 from ftc_service.inputs import InputGate
 from ftc_service.journal import JOURNAL_NAME, JournalRead, JournalWriter, read_journal
 from ftc_service.safety import SafeCommand
+from ftc_service.sdnotify import SdNotifier
 from ftc_service.telemetry import AttitudeSample, EscSample, PositionSample  # noqa: F401
 from ftc_service.tlog import TlogWriter
 from ftc_service.transport import Transport
@@ -237,11 +243,14 @@ class Daemon:
         Where ``events.jsonl`` and ``flight.tlog`` go; None writes no files.
     log:
         Where progress lines go (stderr by default).
+    notifier:
+        The systemd notify sender (``SdNotifier.from_env()`` in ``ftc run``); none by default.
     """
 
     def __init__(self, core: Core, vehicle: Transport, options: DaemonOptions | None = None, *,
                  gcs: Transport | None = None, clock: WallClock | None = None,
-                 log_dir: Path | None = None, log: Callable[[str], None] | None = None) -> None:
+                 log_dir: Path | None = None, log: Callable[[str], None] | None = None,
+                 notifier: SdNotifier | None = None) -> None:
         self.core = core
         self.vehicle = vehicle
         self.options = opts = options or DaemonOptions()
@@ -251,11 +260,13 @@ class Daemon:
         self.vehicle_clock = VehicleClock(opts.control_period_s, opts.clock_jump_tolerance_s,
                                           opts.clock_reboot_samples)
         self.inputs = InputGate(core.airframe, self.vehicle_clock)
-        self.safe = SafeCommand(core.airframe, core.table)
+        # the core's prebuilt laws hold the hover commands already (start-up time)
+        self.safe = SafeCommand(core.airframe, core.table, laws=getattr(core, "laws", None))
         self._lockstep_votes = 0
         # the transports' receive stamps are host time: use them with the host's clock only
         self._rx_stamps = isinstance(self.clock, SystemClock)
         self.stats = DaemonStats()
+        self.notifier = notifier or SdNotifier(None)
         self.exit_code = 0
         self.stop_reason: str | None = None
         self.mode: str | None = None
@@ -313,8 +324,11 @@ class Daemon:
                  asyncio.create_task(self._watchdog_loop(), name="watchdog")]
         if self.gcs is not None:
             tasks.append(asyncio.create_task(self.gcs.run(), name="gcs"))
+        if self.notifier.watchdog_enabled:
+            tasks.append(asyncio.create_task(self._idle_ping_loop(), name="sd-watchdog"))
         for task in tasks:
             task.add_done_callback(self._task_done)
+        self.notifier.ready("commanding the vehicle on each ATTITUDE")
         try:
             await self._stop.wait()
         finally:
@@ -526,6 +540,7 @@ class Daemon:
         if self._start is not None:
             self.core.on_attitude(sample)
             if not self._decide_start(t_s):
+                self.notifier.watchdog(now_wall)  # alive: waiting to know whether the vehicle flies
                 return  # a restart: no command before it knows whether the vehicle flies
         rx_ns = getattr(msg, "_ftc_rx_ns", 0)
         out = self._step_core(sample, t_s, resumed, last, rx_ns)
@@ -533,6 +548,7 @@ class Daemon:
         packet = self.encoder.actuator_controls(t_s, controls)
         self._sent_ns = time.perf_counter_ns()  # before the send: no answer to it can arrive earlier
         self.vehicle.send_nowait(packet)
+        self.notifier.watchdog(now_wall)
         if rx_ns:
             self.stats.latency_ns.append(time.perf_counter_ns() - rx_ns)
         self.stats.periods += 1
@@ -770,6 +786,18 @@ class Daemon:
                 self.flush_tlog()
             await self.clock.sleep(self.options.heartbeat_period_s)
 
+    async def _idle_ping_loop(self) -> None:
+        """systemd watchdog pings while no control period runs (vehicle silent or not yet
+        heard): the control period pings otherwise. A task of the same event loop, so a
+        loop that blocks stops these pings too."""
+        interval = self.notifier.watchdog_s / 4.0
+        while True:
+            await self.clock.sleep(interval)
+            now = self.clock.monotonic()
+            last = self._last_attitude_wall
+            if last is None or now - last > interval:
+                self.notifier.watchdog(now)
+
     # ------------------------------------------------------ telemetry watchdog
     async def _watchdog_loop(self) -> None:
         """Telemetry loss in wall time. A tick that comes late by more than a tick means
@@ -823,6 +851,7 @@ class Daemon:
     # --------------------------------------------------------------- shutdown
     def _shutdown(self) -> None:
         reason = self.stop_reason or "stopped"
+        self.notifier.stopping(reason)
         try:
             if self.mode in GROUND_MODES and not self.telemetry_lost:
                 packet = self.encoder.actuator_controls(self._vehicle_time(), np.zeros(8))
@@ -850,6 +879,7 @@ class Daemon:
                     except OSError as err:
                         self.exit_code = 1
                         self._log(f"could not close a log or link: {err}")
+        self.notifier.close()
         self._log(f"stopped ({reason}): {stats}")
 
     def summary(self) -> dict[str, Any]:

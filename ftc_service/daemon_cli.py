@@ -101,12 +101,13 @@ async def serve(settings) -> int:
 
     from ftc_service.daemon import Daemon, DaemonOptions
     from ftc_service.errors import ConfigError
+    from ftc_service.sdnotify import SdNotifier
 
     core = build_core(settings)
     vehicle, gcs = await open_links(settings)
     try:
         daemon = Daemon(core, vehicle, DaemonOptions.from_settings(settings), gcs=gcs,
-                        log_dir=settings.log_dir)
+                        log_dir=settings.log_dir, notifier=SdNotifier.from_env())
     except OSError as err:
         vehicle.close()
         if gcs is not None:
@@ -121,9 +122,10 @@ async def serve(settings) -> int:
     if settings.rt_priority:
         daemon.scheduler_note = request_rt_priority(settings.rt_priority)
     # everything built so far lives for the whole run: keep it out of the collector's
-    # scans, so a full collection cannot stall a control period for milliseconds
-    gc.collect()
+    # scans, so a full collection cannot stall a control period for milliseconds. No
+    # collection first: it took 25-30 ms of the restart budget for a few hundred objects
     gc.freeze()
+    gc.enable()
     return await daemon.run()
 
 
@@ -181,9 +183,13 @@ def _rt_refusal_hint() -> str:
 
 def handler(args: argparse.Namespace) -> int:
     import asyncio
+    import gc
 
     from ftc_service.errors import ConfigError
 
+    # start-up allocates a heap that lives for the whole run: collecting it while it is
+    # built (a few full collections during the imports) only delays the first command
+    gc.disable()
     try:
         from ftc_service.config import load_settings
 
