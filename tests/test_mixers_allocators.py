@@ -238,7 +238,8 @@ def test_best_effort_works_for_any_set_and_any_request(failed, v):
     assert_commands(c, failed)
     p = AllocationProblem.of(AF, failed)
     thrust = p.B[0] @ (c * T_MAX)
-    assert thrust == pytest.approx(min(max(v[0], 0.0), p.B[0] @ p.hi), abs=1e-6)
+    # the prioritised stages' band (up to ~5e-6 N, as in the exactness test above)
+    assert thrust == pytest.approx(min(max(v[0], 0.0), p.B[0] @ p.hi), abs=1e-5)
 
 
 # ----- the paper's law --------------------------------------------------------------
