@@ -19,16 +19,27 @@
 #   says so (stderr, and scheduler / scheduler_note in its `stopped` event).
 # Variables (shell or ./.env): OCTO_FTC_IMAGE (octo-ftc:latest), OCTO_FTC_SITL_PORT (14560,
 #   the host port of the SITL), OCTO_FTC_GCS_PORT (14550), OCTO_FTC_CPU_RT_RUNTIME (0ms).
-# MAVLink signing (not wired here yet): a key file as docs/link.md describes (ftc demo
-#   writes one, signing.key, in its run directory) in ./ftc-keys, readable by uid 1000;
-#   mount it read-only into each service (`- ./ftc-keys:/keys:ro`) and add
-#   `--signing-key-file /keys/rig.key` to the sitl, injector and daemon commands.
+# MAVLink signing: the vehicle link is signed. The keys service writes a random passphrase
+#   to ./ftc-logs/signing.key once (`ftc keygen --if-missing`, kept across runs; delete it
+#   for a new key) and the sitl, the injector and the daemon sign with it
+#   (--signing-key-file, docs/link.md); a ground station on the daemon's GCS link stays
+#   unsigned (MAVProxy: `signing key WORD` with the word in that file, on a signed link).
 
 services:
-  sitl:
+  keys:
     build: .
     image: ${OCTO_FTC_IMAGE:-octo-ftc:latest}
+    command: ["keygen", "/logs/signing.key", "--if-missing"]
+    volumes:
+      - ./ftc-logs:/logs
+
+  sitl:
+    image: ${OCTO_FTC_IMAGE:-octo-ftc:latest}
+    depends_on:
+      keys:
+        condition: service_completed_successfully
     command: ["sitl", "--listen", "udpin:0.0.0.0:14560", "--lockstep", "--seed", "1",
+              "--signing-key-file", "/logs/signing.key",
               "--log-dir", "/logs/sitl", "--stop-at", "75"]
     ports:
       - "${OCTO_FTC_SITL_PORT:-14560}:14560/udp"
@@ -42,17 +53,21 @@ services:
     entrypoint: ["octo-ftc-entrypoint", "sh", "-c"]
     command:
       - >-
-        ftc inject --motor 6 --at 33.73 --lead 75 --timeout 60 --connect udpout:sitl:14560 &&
-        ftc inject --motor 2 --at 41.05 --lead 75 --timeout 60 --connect udpout:sitl:14560 &&
-        ftc inject --motor 4 --at 49.2 --lead 75 --timeout 60 --connect udpout:sitl:14560 &&
+        ftc inject --motor 6 --at 33.73 --lead 75 --timeout 60 --connect udpout:sitl:14560
+        --signing-key-file /logs/signing.key &&
+        ftc inject --motor 2 --at 41.05 --lead 75 --timeout 60 --connect udpout:sitl:14560
+        --signing-key-file /logs/signing.key &&
+        ftc inject --motor 4 --at 49.2 --lead 75 --timeout 60 --connect udpout:sitl:14560
+        --signing-key-file /logs/signing.key &&
         ftc inject --motor 8 --at 57.6 --lead 75 --timeout 60 --connect udpout:sitl:14560
+        --signing-key-file /logs/signing.key
 
   daemon:
     image: ${OCTO_FTC_IMAGE:-octo-ftc:latest}
     depends_on:
       injector:
         condition: service_completed_successfully
-    command: ["run", "--connect", "udpout:sitl:14560",
+    command: ["run", "--connect", "udpout:sitl:14560", "--signing-key-file", "/logs/signing.key",
               "--gcs", "udpout:host.docker.internal:${OCTO_FTC_GCS_PORT:-14550}",
               "--log-dir", "/logs/daemon", "--stop-at", "75"]
     environment:

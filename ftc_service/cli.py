@@ -29,6 +29,7 @@ COMMANDS = {
     "simulate": "ftc_service.harness.simulate",   # ftc simulate
     "demo": "ftc_service.harness.demo",           # ftc demo
     "bench": "ftc_service.bench_cli",             # ftc bench allocation|plant|flood|loop|reconfigure|restart
+    "keygen": "ftc_link.keygen_cli",              # ftc keygen FILE
 }
 COMMAND_MODULES = tuple(COMMANDS.values())
 

@@ -16,7 +16,8 @@ def _choices(parser: argparse.ArgumentParser) -> dict[str, argparse.ArgumentPars
 
 def test_every_contract_command_is_registered():
     commands = _choices(cli.build_parser())
-    assert set(commands) == {"mixers", "sitl", "inject", "run", "simulate", "demo", "bench"}
+    assert set(commands) == {"mixers", "sitl", "inject", "run", "simulate", "demo", "bench",
+                             "keygen"}
     assert set(_choices(commands["mixers"])) == {"build", "show", "list"}
     assert set(_choices(commands["bench"])) == {"allocation", "plant", "loop", "flood", "reconfigure", "restart"}
 
@@ -34,3 +35,21 @@ def test_bad_usage_exits_2(argv, capsys):
         cli.main(argv)
     assert exc.value.code == 2
     assert "usage: ftc" in capsys.readouterr().err
+
+
+def test_keygen_writes_a_key_keeps_it_on_request_and_refuses_bad_files(tmp_path, capsys):
+    from ftc_link.signing import load_key_file
+
+    key = tmp_path / "keys" / "rig.key"
+    assert cli.main(["keygen", str(key)]) == 0
+    assert oct(key.stat().st_mode & 0o777) == "0o600" and len(load_key_file(key)) == 32
+    first = key.read_text()
+    assert cli.main(["keygen", str(key)]) == 2  # never overwritten by accident
+    assert cli.main(["keygen", str(key), "--if-missing"]) == 0 and key.read_text() == first
+    assert cli.main(["keygen", str(key), "--force"]) == 0 and key.read_text() != first
+    (tmp_path / "bad.key").write_text("two words\n")
+    assert cli.main(["keygen", str(tmp_path / "bad.key"), "--if-missing"]) == 2
+    assert cli.main(["keygen", str(tmp_path / "file"), "--force"]) == 0
+    assert cli.main(["keygen", str(tmp_path / "file" / "under-a-file.key")]) == 2
+    err = capsys.readouterr().err
+    assert "one word" in err and "cannot write" in err and "Traceback" not in err

@@ -48,13 +48,14 @@ def option(argv: list[str], flag: str) -> str:
 
 def test_compose_commands_parse_and_agree_on_addresses(monkeypatch):
     doc = compose()
-    assert set(doc["services"]) == {"sitl", "injector", "daemon"}
+    assert set(doc["services"]) == {"keys", "sitl", "injector", "daemon"}
     assert "name" not in doc  # docker-compose 1.29 refuses a top-level name: (-p in the docs)
     parser = build_parser()
+    (keys,) = service_commands("keys")
     (sitl,) = service_commands("sitl")
     (run,) = service_commands("daemon")
     injects = service_commands("injector")
-    for argv in [sitl, run, *injects]:
+    for argv in [keys, sitl, run, *injects]:
         args = parser.parse_args(argv)  # SystemExit (a failure) on any unknown or bad flag
         assert callable(args.func)
     assert sitl[0] == "sitl" and run[0] == "run" and {a[0] for a in injects} == {"inject"}
@@ -68,6 +69,10 @@ def test_compose_commands_parse_and_agree_on_addresses(monkeypatch):
     # the injector finishes before the daemon flies: each command leaves at once (lead >= at)
     assert all(float(option(a, "--lead")) >= float(option(a, "--at")) for a in injects)
     assert doc["services"]["daemon"]["depends_on"]["injector"]["condition"] == "service_completed_successfully"
+    # the vehicle link is signed: one key, written before the SITL starts, used by all three
+    assert keys[0] == "keygen" and "--if-missing" in keys
+    assert doc["services"]["sitl"]["depends_on"]["keys"]["condition"] == "service_completed_successfully"
+    assert {option(a, "--signing-key-file") for a in [sitl, run, *injects]} == {keys[1]}
     # the injector's shell runs through the entrypoint too, so it drops root like the others
     assert doc["services"]["injector"]["entrypoint"][0] == "octo-ftc-entrypoint"
     assert [int(option(a, "--motor")) for a in injects] == [6, 2, 4, 8]
@@ -144,6 +149,7 @@ def test_healthcheck_follows_the_daemon_s_flight_log(tmp_path):
 
 def test_compose_commands_fly_the_paper_flight_as_plain_processes(tmp_path):
     """The exact commands, with 0.0.0.0 -> 127.0.0.1, sitl -> 127.0.0.1, a free port, /logs -> tmp."""
+    (keys,) = service_commands("keys")
     (sitl,) = service_commands("sitl")
     (run,) = service_commands("daemon")
     injects = service_commands("injector")
@@ -161,6 +167,8 @@ def test_compose_commands_fly_the_paper_flight_as_plain_processes(tmp_path):
     sitl_local = local(sitl)
     sitl_local[sitl_local.index("--listen") + 1] = "udpin:127.0.0.1:0"  # a free port, not 14560
     env = {k: str(v) for k, v in compose()["services"]["daemon"]["environment"].items()}
+    keygen = spawn("keys", ftc_argv(*local(keys)), tmp_path)
+    assert keygen.wait(60.0) == 0, keygen.stderr()
     procs = [spawn("sitl", ftc_argv(*sitl_local), tmp_path)]
     try:
         bound = str(wait_for_listen_port(procs[0]))
@@ -183,3 +191,5 @@ def test_compose_commands_fly_the_paper_flight_as_plain_processes(tmp_path):
     assert not any(r["kind"] == "crash" for r in truth)
     assert [r["motor"] for r in truth if r["kind"] == "fault_injected"] == [6, 2, 4, 8]
     assert any(e["kind"] == "landed" for e in events)
+    stopped = [e for e in events if e["kind"] == "stopped"][-1]
+    assert stopped["vehicle_signed"] and stopped["vehicle_unsigned"] == 0

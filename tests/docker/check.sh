@@ -438,9 +438,13 @@ if not stopped:
     scheduler, note = "?", None
 else:
     scheduler, note = stopped[-1].get("scheduler"), stopped[-1].get("scheduler_note")
+    if not stopped[-1].get("vehicle_signed") or stopped[-1].get("vehicle_unsigned"):
+        problems.append("the vehicle link was not signed (keys service, --signing-key-file): "
+                        f"signed {stopped[-1].get('vehicle_signed')}, "
+                        f"unsigned packets {stopped[-1].get('vehicle_unsigned')}")
 if not problems:
     print(f"docker check        isolations: {len(isolated)} of {len(injected)} correct "
-          f"({', '.join(f'{m} at {t:.3f} s' for m, t in isolated)}); no crash")
+          f"({', '.join(f'{m} at {t:.3f} s' for m, t in isolated)}); no crash; vehicle link signed")
 print(f"docker check        daemon scheduler: {scheduler}" + (f" ({note})" if note else ""))
 if scheduler != "fifo:10":
     if os.environ["EXPECT_FIFO"] == "1":
