@@ -84,6 +84,11 @@ _SIGNED_LEN = 13
 # streams a controller needs: turning one off while a controller is attached is refused
 NEEDED_STREAMS = (mav.MAVLINK_MSG_ID_ATTITUDE, mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, MSG_ID_ESC_STATUS)
 Controller = tuple[int, int]  # (system, component)
+#: Parameters that change how the attached controller is served (its period, its ESC
+#: failsafe and silence timeouts, fault injection): while a controller is attached only
+#: it may set them (a stranger's SITL_CTRL_DT = 1e-9 stalled the realtime physics and
+#: crashed the vehicle; SITL_PEER_TMO = 0 would hand the motors to the next commander).
+CONTROLLER_PARAMS = frozenset({"SITL_CTRL_DT", "SITL_CMD_TMO", "SITL_PEER_TMO", "SITL_INJECT_EN"})
 
 
 @dataclass
@@ -180,7 +185,8 @@ class VehicleEndpoint:
         self.peers: dict[tuple[str, int], float] = {}
         self.counters = {"datagrams": 0, "bad_datagrams": 0, "not_for_us": 0, "unsupported_commands": 0,
                          "motor_commands": 0, "motor_commands_refused": 0, "stream_changes_refused": 0,
-                         "faults_accepted": 0, "peers_dropped": 0, "handler_errors": 0,
+                         "param_sets_refused": 0, "faults_accepted": 0, "peers_dropped": 0,
+                         "handler_errors": 0,
                          "flood_dropped": 0, "late_steps": 0}
         self._rtt_ns = np.zeros(_RTT_WINDOW, dtype=np.int64)
         self._rtt_count = 0
@@ -636,6 +642,13 @@ class VehicleEndpoint:
             self.statustext(f"SITL: {name} needs a finite value", mav.MAV_SEVERITY_WARNING, addr)
             self._param_value(index, addr)
             return
+        ctrl = self.controller
+        if name in CONTROLLER_PARAMS and ctrl is not None and (m.get_srcSystem(), m.get_srcComponent()) != ctrl:
+            self.counters["param_sets_refused"] += 1
+            self.statustext(f"SITL: refused: {name} is set by controller {ctrl[0]}/{ctrl[1]} only",
+                            mav.MAV_SEVERITY_WARNING, addr)
+            self._param_value(index, addr)
+            return
         try:
             ok = self.params.set(name, m.param_value)
         except ValueError as err:
@@ -749,7 +762,8 @@ class VehicleEndpoint:
         return {"t_s": round(self.plant.t_s, 6), **self.counters, "crashed": self.plant.crashed,
                 "crash_reason": self.plant.crash_reason, "lockstep_step_median_us": round(med, 1),
                 "lockstep_step_p99_us": round(p99, 1), "signed": self._signer is not None,
-                "received": link.received, "malformed": link.malformed, "unsigned": link.unsigned,
+                "received": link.received, "sent": link.sent, "malformed": link.malformed,
+                "unsigned": link.unsigned,
                 "bad_signature": link.bad_signature, "replayed": link.replayed,
                 "kernel_dropped": link.kernel_dropped, "max_lag_ms": round(self.max_lag_ns / 1e6, 3),
                 "controller": list(self.controller) if self.controller else None}

@@ -117,6 +117,28 @@ def test_param_set_that_starves_an_attached_controller_is_refused(name, value):
     assert any("refused" in m.text for m in port.to(B) if m.get_type() == "STATUSTEXT")
 
 
+@pytest.mark.parametrize("name, value", [("SITL_CTRL_DT", 1e-9), ("SITL_CMD_TMO", 1e-6),
+                                         ("SITL_PEER_TMO", 0.001), ("SITL_INJECT_EN", 1.0)])
+def test_parameters_of_the_controllers_service_are_the_controllers_to_set(name, value):
+    """Found by ``ftc bench fuzz``: a stranger's SITL_CTRL_DT = 1e-9 stalled the realtime
+    physics and crashed the hover; SITL_PEER_TMO / SITL_CMD_TMO / SITL_INJECT_EN would hand
+    the motors to the next commander, stop them, or undo --no-inject."""
+    ep, port, clock = make(inject_enabled=False)
+    daemon = sender(1, 191)
+    before = ep.params.get(name)
+    ep.handle_datagram(param_set(sender(42, 1), name, value), B)  # no controller yet: accepted
+    assert ep.params.get(name) == pytest.approx(value)
+    ep.params.set(name, before)
+    ep.handle_datagram(command(daemon), A)
+    for stranger in (sender(42, 1), sender(255, 190), sender(1, 1)):
+        ep.handle_datagram(param_set(stranger, name, value), B)
+    assert ep.params.get(name) == before and ep.counters["param_sets_refused"] == 3
+    assert any("refused" in m.text for m in port.to(B) if m.get_type() == "STATUSTEXT")
+    assert [m.param_value for m in port.to(B) if m.get_type() == "PARAM_VALUE"][-1] == pytest.approx(before)
+    ep.handle_datagram(param_set(daemon, name, value), A)  # the controller itself may
+    assert ep.params.get(name) == pytest.approx(value)
+
+
 def test_stream_changes_without_a_controller_and_harmless_ones_are_accepted():
     ep, port, clock = make()
     gcs = sender(255, 190)
