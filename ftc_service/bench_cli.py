@@ -1,4 +1,4 @@
-"""``ftc bench allocation|plant|loop``: benchmark figures as one JSON document on stdout.
+"""``ftc bench allocation|plant|flood|loop|fuzz``: benchmark figures as one JSON document on stdout.
 
 Each benchmark lives beside the code it measures and registers its own sub-parser
 (``register(bench_subparsers)``), returning a handler that prints the JSON document.
@@ -13,12 +13,13 @@ BENCH_MODULES = (
     "mixers.bench",                    # ftc bench allocation
     "sitl.bench",                      # ftc bench plant
     "ftc_service.harness.bench_loop",  # ftc bench loop
+    "ftc_service.harness.bench_fuzz",  # ftc bench fuzz
 )
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
-        "bench", help="benchmark figures as JSON (allocation, plant, loop)",
+        "bench", help="benchmark figures as JSON (allocation, plant, flood, loop, fuzz)",
         description="Run a benchmark and print its figures as one JSON document on stdout; "
         "progress goes to stderr.",
     )

@@ -594,6 +594,7 @@ class Daemon:
             "periods": self.stats.periods, "missed_periods": self.stats.missed_periods,
             "telemetry_losses": self.stats.telemetry_losses,
             "vehicle_received": self.vehicle.stats.received,
+            "vehicle_sent": self.vehicle.stats.sent,
             "vehicle_malformed": self.vehicle.stats.malformed,
             "vehicle_foreign": self.stats.foreign,
             "vehicle_stale": self.stats.stale,

@@ -285,4 +285,4 @@ class GcsLink:
                 "gcs_rate_requests": self.rate_requests, "to_gcs": self.to_gcs,
                 "to_gcs_bytes": self.to_gcs_bytes, "gcs_rate_limited": self.rate_limited,
                 "gcs_unsigned": stats.unsigned, "gcs_bad_signature": stats.bad_signature,
-                "gcs_replayed": stats.replayed}
+                "gcs_replayed": stats.replayed, "gcs_kernel_dropped": stats.kernel_dropped}

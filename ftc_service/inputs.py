@@ -34,7 +34,8 @@ from ftc_service.isolation import RPM_TO_RAD_S
 from ftc_service.telemetry import AttitudeSample, EscSample, PositionSample
 
 __all__ = ["ANGLE_SLACK_RAD", "DropReason", "GYRO_RANGE_RAD_S", "InputGate", "MAX_POSITION_M",
-           "MAX_SPEED_M_S", "POSITION_JUMP_MARGIN_M", "RPM_MARGIN", "SAMPLE_MAX_AGE_S"]
+           "MAX_SPEED_M_S", "POSITION_JUMP_MARGIN_M", "RPM_MARGIN", "SAMPLE_MAX_AGE_S",
+           "attitude_value_drop", "rpm_out_of_range"]
 
 #: Largest full-scale range of common MEMS gyros (MPU-6000, ICM-42688: +-2000 deg/s).
 GYRO_RANGE_RAD_S = math.radians(2000.0)
@@ -63,6 +64,22 @@ class DropReason(str, enum.Enum):
     POSITION_TIME = "position_time"    # stamp does not belong to the control clock, or not newer
     RPM_RANGE = "rpm_range"            # rpm < 0 or above RPM_MARGIN x top speed
     ESC_TIME = "esc_time"              # stamp does not belong to the control clock, or not newer
+
+
+def attitude_value_drop(s: AttitudeSample) -> DropReason | None:
+    """Why an ATTITUDE's values are impossible (angle or gyro range), or None. Depends on
+    the values only (not on the clock), so an offline replay predicts it too."""
+    if not (abs(s.roll_rad) <= math.pi + ANGLE_SLACK_RAD and abs(s.yaw_rad) <= math.pi + ANGLE_SLACK_RAD
+            and abs(s.pitch_rad) <= 0.5 * math.pi + ANGLE_SLACK_RAD):
+        return DropReason.ANGLE_RANGE
+    if max(abs(s.p_rad_s), abs(s.q_rad_s), abs(s.r_rad_s)) > GYRO_RANGE_RAD_S:
+        return DropReason.GYRO_RANGE
+    return None
+
+
+def rpm_out_of_range(rpm: tuple[int, ...], max_rpm: float) -> bool:
+    """True if an ESC_STATUS half reports an rpm below 0 or above ``max_rpm``."""
+    return any(r < 0 or r > max_rpm for r in rpm)
 
 
 class InputGate:
@@ -95,12 +112,9 @@ class InputGate:
         clock's time base (``time_boot_ms`` unwrapped).
         """
         s = sample
-        if not (abs(s.roll_rad) <= math.pi + ANGLE_SLACK_RAD and abs(s.yaw_rad) <= math.pi + ANGLE_SLACK_RAD
-                and abs(s.pitch_rad) <= 0.5 * math.pi + ANGLE_SLACK_RAD):
-            self._drop(DropReason.ANGLE_RANGE)
-            return None, s
-        if max(abs(s.p_rad_s), abs(s.q_rad_s), abs(s.r_rad_s)) > GYRO_RANGE_RAD_S:
-            self._drop(DropReason.GYRO_RANGE)
+        reason = attitude_value_drop(s)
+        if reason is not None:
+            self._drop(reason)
             return None, s
         verdict, t_s = self.clock.offer(s.t_s, wall_s)
         if verdict is ClockVerdict.QUARANTINED:
@@ -139,7 +153,7 @@ class InputGate:
     # --------------------------------------------------------------------- ESC
     def esc_half(self, t_s: float, index: int, rpm: tuple[int, ...], wall_s: float) -> bool:
         """True if one ESC_STATUS half (four rpm at 0-based ``index``) may be joined."""
-        if any(r < 0 or r > self.max_rpm for r in rpm):
+        if rpm_out_of_range(rpm, self.max_rpm):
             self._drop(DropReason.RPM_RANGE)
             return False
         half = 0 if index < 4 else 1

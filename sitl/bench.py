@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import socket
 import subprocess
 import sys
 import time
@@ -197,10 +198,37 @@ def _flood_packets(count: int) -> list[bytes]:
     return [kinds[k % len(kinds)]() for k in range(count)]
 
 
+def send_at_rate(addr: tuple[str, int], packets: list[bytes], rate: float, stop, sent: dict,
+                 key: str = "sent", repeat: bool = False, tick_s: float = 0.005) -> None:
+    """Send ``packets`` to ``addr`` at ``rate`` datagrams/s from one socket of its own, in
+    bursts every ``tick_s`` (a sleeping sender keeps the rate on a loaded machine), until
+    ``stop`` (a ``threading.Event``) is set or, without ``repeat``, every packet is sent
+    once. ``sent[key]`` counts the datagrams handed to the OS so far (send errors, e.g. an
+    ICMP error from a closed port, are ignored: the datagram is counted as sent)."""
+    per_tick = rate * tick_s
+    owed = 0.0
+    n = len(packets)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.connect(addr)
+        next_t = time.monotonic()
+        k = 0
+        while not stop.is_set() and (repeat or k < n):
+            owed += per_tick
+            while owed >= 1.0 and (repeat or k < n):
+                try:
+                    sock.send(packets[k % n])
+                except OSError:
+                    pass
+                k += 1
+                owed -= 1.0
+            sent[key] = k
+            next_t += tick_s
+            time.sleep(max(0.0, next_t - time.monotonic()))
+
+
 def bench_flood_run(rate: float, seconds: float, period_s: float = 0.005) -> dict:
     """One realtime SITL run with a controller at 1/period_s and a flood of ``rate`` datagrams/s."""
     import json as json_
-    import socket
     import threading
 
     from pymavlink.dialects.v20 import common as mav
@@ -224,34 +252,14 @@ def bench_flood_run(rate: float, seconds: float, period_s: float = 0.005) -> dic
                 next_t += period_s
                 time.sleep(max(0.0, next_t - time.monotonic()))
 
-    def flooder() -> None:
-        packets = _flood_packets(400)
-        tick = 0.005
-        per_tick = rate * tick
-        owed = 0.0
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-            sock.connect(("127.0.0.1", port))
-            next_t = time.monotonic()
-            k = 0
-            while not stop.is_set():
-                owed += per_tick
-                while owed >= 1.0:
-                    try:
-                        sock.send(packets[k % len(packets)])
-                    except OSError:
-                        pass
-                    k += 1
-                    owed -= 1.0
-                sent["flood"] = k
-                next_t += tick
-                time.sleep(max(0.0, next_t - time.monotonic()))
-
     threads = [threading.Thread(target=controller, daemon=True)]
     try:
         threads[0].start()
         time.sleep(1.0)  # the controller attaches and the plant is warm before the flood
         if rate > 0:
-            threads.append(threading.Thread(target=flooder, daemon=True))
+            threads.append(threading.Thread(target=send_at_rate, daemon=True,
+                                            args=(("127.0.0.1", port), _flood_packets(400), rate, stop, sent,
+                                                  "flood", True)))
             threads[-1].start()
         t0 = time.monotonic()
         try:
