@@ -229,6 +229,10 @@ class VehicleEndpoint:
             return f"refused: {name} feeds controller {self.controller[0]}/{self.controller[1]}"
         if sid == mav.MAVLINK_MSG_ID_ATTITUDE and ns > self.period_ns:
             return f"refused: ATTITUDE below the control rate starves the controller"
+        # found by ftc bench fuzz: LOCAL_POSITION_NED at 1 mHz from a stranger is as good
+        # as off for the controller (the hover drifted and crashed)
+        if sid != mav.MAVLINK_MSG_ID_ATTITUDE and ns > self.streams[sid].default_ns:
+            return f"refused: {name} below its {1e9 / self.streams[sid].default_ns:g} Hz starves the controller"
         return None
 
     def _make_params(self) -> ParamTable:

@@ -106,7 +106,8 @@ def acks(port: MemoryPort, addr) -> list[int]:
 
 
 @pytest.mark.parametrize("name, value", [("SITL_ATT_HZ", 0.0), ("SITL_ATT_HZ", 100.0),
-                                         ("SITL_LPOS_HZ", 0.0), ("SITL_ESC_HZ", 0.0)])
+                                         ("SITL_LPOS_HZ", 0.0), ("SITL_ESC_HZ", 0.0),
+                                         ("SITL_LPOS_HZ", 1e-3), ("SITL_ESC_HZ", 1.0)])
 def test_param_set_that_starves_an_attached_controller_is_refused(name, value):
     ep, port, clock = make()
     gcs = sender(255, 190)
