@@ -23,8 +23,9 @@ altitude error (state.csv) at most 0.2 m from 1 s before the fuzz to its end, an
 predicted counter equal to the replay's after the genuine traffic is subtracted (what
 the peer process sent, or the genuine ground station's heartbeats); with datagrams
 dropped before parsing (``kernel_dropped``, SO_RXQ_OVFL, and the SITL's
-``flood_dropped``) the counters may fall short of the replay by at most what those
-datagrams can carry, and the comparison says so.
+``flood_dropped``) or telemetry parsed but never handled (the daemon's
+``backlog_dropped`` after a stall) the counters may fall short of the replay by at most
+what those can carry, and the comparison says so.
 """
 
 from __future__ import annotations
@@ -105,8 +106,9 @@ def altitude_error_m(state_csv: Path, t_from: float, t_to: float) -> float | Non
 def compare_counters(expected: dict[str, int], observed: dict[str, int], dropped: int,
                      max_per_datagram: int) -> dict[str, Any]:
     """Counter by counter: expected (replay), observed (live, genuine traffic subtracted),
-    equal. ``ok``: all equal, or, with ``dropped`` datagrams never parsed, each observed
-    at most the expected and the total shortfall within what those datagrams carry."""
+    equal. ``ok``: all equal; or, with ``dropped`` > 0 (datagrams never parsed, or
+    messages parsed but never handled), each observed at most the expected and the total
+    shortfall within what that many datagrams moved in the replay."""
     rows = {k: {"expected": expected[k], "observed": observed[k], "equal": expected[k] == observed[k]}
             for k in expected}
     short = [expected[k] - observed[k] for k in expected]
@@ -114,7 +116,7 @@ def compare_counters(expected: dict[str, int], observed: dict[str, int], dropped
         ok = all(d == 0 for d in short)
     else:
         ok = all(d >= 0 for d in short) and sum(short) <= dropped * max_per_datagram
-    return {"ok": ok, "dropped_before_parsing": dropped, "counters": rows}
+    return {"ok": ok, "dropped_unhandled": dropped, "counters": rows}
 
 
 class _GenuineGcs(threading.Thread):
@@ -312,7 +314,10 @@ def _compare(kind, replays, stopped, sitl_summary, gcs_sent, targets) -> dict[st
         out["sitl"] = compare_counters(r.counters, observed, dropped, r.max_per_datagram)
         return out
     observed = _observed_daemon(stopped, sitl_summary, gcs_sent, targets)
-    drops = {"vehicle": stopped["vehicle_kernel_dropped"], "gcs": stopped.get("gcs_kernel_dropped", 0)}
+    # after a stall of its loop the daemon handles only the newest queued telemetry of each
+    # kind (backlog_dropped): those messages were parsed, never handled
+    drops = {"vehicle": stopped["vehicle_kernel_dropped"] + stopped.get("backlog_dropped", 0),
+             "gcs": stopped.get("gcs_kernel_dropped", 0)}
     for t in targets:
         r = replays[t]
         out[t] = compare_counters(r.counters, observed[t], drops[t], r.max_per_datagram)
