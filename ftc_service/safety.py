@@ -16,6 +16,7 @@ import itertools
 import numpy as np
 
 from mixers.airframe import N_MOTORS, Airframe
+from mixers.bank import LawBank
 from mixers.problem import AllocationProblem
 from mixers.qp import QPSolver
 from mixers.errors import TableError
@@ -38,11 +39,23 @@ class SafeCommand:
         Its mixer table; where it stores a set's minimum-energy hover thrusts those are
         used, the other sets are solved here (prioritised allocation). About 0.13 s for
         the 256 fault sets of an octorotor.
+    laws:
+        The core's prebuilt allocators (:class:`mixers.bank.LawBank`, ``FlightCore.laws``):
+        their hover commands, computed the same way at start, are taken instead, so the
+        daemon's start-up does not solve them twice.
     """
 
-    def __init__(self, airframe: Airframe, table: MixerTable | None = None) -> None:
+    def __init__(self, airframe: Airframe, table: MixerTable | None = None,
+                 laws: LawBank | None = None) -> None:
         t_max = airframe.max_thrust_n
         self._hover: dict[tuple[int, ...], np.ndarray] = {}
+        self.last_good: np.ndarray = np.zeros(N_MOTORS)
+        self.failed_periods = 0
+        if laws is not None:
+            for n in range(N_MOTORS + 1):
+                for failed in itertools.combinations(range(1, N_MOTORS + 1), n):
+                    self._hover[failed] = laws.hover_commands(failed)
+            return
         for n in range(N_MOTORS + 1):
             for failed in itertools.combinations(range(1, N_MOTORS + 1), n):
                 entry = None
@@ -57,8 +70,6 @@ class SafeCommand:
                     p = AllocationProblem.of(airframe, failed)
                     u = QPSolver(p.B, p.lo, p.hi, p.scale, "daqp").prioritised(p.hover)
                 self._hover[failed] = np.clip(u / t_max, 0.0, 1.0)
-        self.last_good: np.ndarray = np.zeros(N_MOTORS)
-        self.failed_periods = 0
 
     def good(self, controls: np.ndarray) -> None:
         """A period succeeded with ``controls``: remember them, end a failed run."""
