@@ -159,6 +159,7 @@ class VehicleEndpoint:
         self._signer = Signer(signing_key) if signing_key is not None else None
         self._parser = FrameParser(self.link_stats, self._verifier)
         self.controller: Controller | None = None
+        self._param_src: Controller | None = None  # who sent the PARAM_SET being applied
         self._controller_heard = 0.0
         self._controller_addr: tuple[str, int] | None = None
         self._heard: set[tuple[str, int]] = set()
@@ -211,16 +212,17 @@ class VehicleEndpoint:
 
         def set_(hz: float) -> None:
             ns = _hz_to_ns(hz)
-            reason = self._starves(sid, ns)
+            reason = self._starves(sid, ns, self._param_src)
             if reason:
                 self.counters["stream_changes_refused"] += 1
                 raise ValueError(reason)
             self._set_interval(sid, ns)
         return get, set_
 
-    def _starves(self, sid: int, ns: int) -> str | None:
-        """Why a new interval ``ns`` for stream ``sid`` would stop or starve the attached
-        controller's telemetry, or None if it would not (or no controller is attached)."""
+    def _starves(self, sid: int, ns: int, src: Controller | None = None) -> str | None:
+        """Why a new interval ``ns`` for stream ``sid``, asked for by ``src``, would stop or
+        starve the attached controller's telemetry, or None if it would not (or no
+        controller is attached). The controller may slow its own position and ESC streams."""
         if self.controller is None or sid not in NEEDED_STREAMS or not self.streams[sid].interval_ns:
             return None
         name = {mav.MAVLINK_MSG_ID_ATTITUDE: "ATTITUDE", mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
@@ -231,7 +233,7 @@ class VehicleEndpoint:
             return f"refused: ATTITUDE below the control rate starves the controller"
         # found by ftc bench fuzz: LOCAL_POSITION_NED at 1 mHz from a stranger is as good
         # as off for the controller (the hover drifted and crashed)
-        if sid != mav.MAVLINK_MSG_ID_ATTITUDE and ns > self.streams[sid].default_ns:
+        if sid != mav.MAVLINK_MSG_ID_ATTITUDE and src != self.controller and ns > self.streams[sid].default_ns:
             return f"refused: {name} below its {1e9 / self.streams[sid].default_ns:g} Hz starves the controller"
         return None
 
@@ -573,7 +575,7 @@ class VehicleEndpoint:
                 ns = 0
             else:
                 ns = max(1, round(interval_us * 1e3))
-            reason = self._starves(sid, ns)
+            reason = self._starves(sid, ns, (m.get_srcSystem(), m.get_srcComponent()))
             if reason:
                 self.counters["stream_changes_refused"] += 1
                 self.statustext(f"SITL: {reason}", mav.MAV_SEVERITY_WARNING, addr)
@@ -646,13 +648,14 @@ class VehicleEndpoint:
             self.statustext(f"SITL: {name} needs a finite value", mav.MAV_SEVERITY_WARNING, addr)
             self._param_value(index, addr)
             return
-        ctrl = self.controller
-        if name in CONTROLLER_PARAMS and ctrl is not None and (m.get_srcSystem(), m.get_srcComponent()) != ctrl:
+        ctrl, src = self.controller, (m.get_srcSystem(), m.get_srcComponent())
+        if name in CONTROLLER_PARAMS and ctrl is not None and src != ctrl:
             self.counters["param_sets_refused"] += 1
             self.statustext(f"SITL: refused: {name} is set by controller {ctrl[0]}/{ctrl[1]} only",
                             mav.MAV_SEVERITY_WARNING, addr)
             self._param_value(index, addr)
             return
+        self._param_src = src  # the stream setters ask _starves on behalf of this sender
         try:
             ok = self.params.set(name, m.param_value)
         except ValueError as err:
@@ -660,6 +663,8 @@ class VehicleEndpoint:
         else:
             if not ok:
                 self.statustext(f"SITL: parameter {name} is read-only", mav.MAV_SEVERITY_WARNING, addr)
+        finally:
+            self._param_src = None
         self._param_value(index, addr)
 
     def _record(self, record: dict) -> None:

@@ -118,6 +118,18 @@ def test_param_set_that_starves_an_attached_controller_is_refused(name, value):
     assert any("refused" in m.text for m in port.to(B) if m.get_type() == "STATUSTEXT")
 
 
+def test_the_controller_may_slow_its_own_position_and_esc_streams():
+    ep, port, clock = make()
+    daemon = sender(1, 191)
+    ep.handle_datagram(command(daemon), A)
+    ep.handle_datagram(param_set(daemon, "SITL_LPOS_HZ", 10.0), A)
+    ep.handle_datagram(interval(daemon, 291, 20000), A)  # ESC_STATUS at 50 Hz
+    assert ep.params.get("SITL_LPOS_HZ") == pytest.approx(10.0) and ep.params.get("SITL_ESC_HZ") == pytest.approx(50.0)
+    assert ep.counters["stream_changes_refused"] == 0
+    ep.handle_datagram(param_set(sender(255, 190), "SITL_LPOS_HZ", 1.0), B)  # a stranger may not
+    assert ep.params.get("SITL_LPOS_HZ") == pytest.approx(10.0) and ep.counters["stream_changes_refused"] == 1
+
+
 @pytest.mark.parametrize("name, value", [("SITL_CTRL_DT", 1e-9), ("SITL_CMD_TMO", 1e-6),
                                          ("SITL_PEER_TMO", 0.001), ("SITL_INJECT_EN", 1.0)])
 def test_parameters_of_the_controllers_service_are_the_controllers_to_set(name, value):
