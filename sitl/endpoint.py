@@ -84,6 +84,11 @@ _SIGNED_LEN = 13
 # streams a controller needs: turning one off while a controller is attached is refused
 NEEDED_STREAMS = (mav.MAVLINK_MSG_ID_ATTITUDE, mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, MSG_ID_ESC_STATUS)
 Controller = tuple[int, int]  # (system, component)
+#: Parameters that change how the attached controller is served (its period, its ESC
+#: failsafe and silence timeouts, fault injection): while a controller is attached only
+#: it may set them (a stranger's SITL_CTRL_DT = 1e-9 stalled the realtime physics and
+#: crashed the vehicle; SITL_PEER_TMO = 0 would hand the motors to the next commander).
+CONTROLLER_PARAMS = frozenset({"SITL_CTRL_DT", "SITL_CMD_TMO", "SITL_PEER_TMO", "SITL_INJECT_EN"})
 
 
 @dataclass
@@ -154,6 +159,7 @@ class VehicleEndpoint:
         self._signer = Signer(signing_key) if signing_key is not None else None
         self._parser = FrameParser(self.link_stats, self._verifier)
         self.controller: Controller | None = None
+        self._param_src: Controller | None = None  # who sent the PARAM_SET being applied
         self._controller_heard = 0.0
         self._controller_addr: tuple[str, int] | None = None
         self._heard: set[tuple[str, int]] = set()
@@ -180,7 +186,8 @@ class VehicleEndpoint:
         self.peers: dict[tuple[str, int], float] = {}
         self.counters = {"datagrams": 0, "bad_datagrams": 0, "not_for_us": 0, "unsupported_commands": 0,
                          "motor_commands": 0, "motor_commands_refused": 0, "stream_changes_refused": 0,
-                         "faults_accepted": 0, "peers_dropped": 0, "handler_errors": 0,
+                         "param_sets_refused": 0, "faults_accepted": 0, "peers_dropped": 0,
+                         "handler_errors": 0,
                          "flood_dropped": 0, "late_steps": 0}
         self._rtt_ns = np.zeros(_RTT_WINDOW, dtype=np.int64)
         self._rtt_count = 0
@@ -205,16 +212,17 @@ class VehicleEndpoint:
 
         def set_(hz: float) -> None:
             ns = _hz_to_ns(hz)
-            reason = self._starves(sid, ns)
+            reason = self._starves(sid, ns, self._param_src)
             if reason:
                 self.counters["stream_changes_refused"] += 1
                 raise ValueError(reason)
             self._set_interval(sid, ns)
         return get, set_
 
-    def _starves(self, sid: int, ns: int) -> str | None:
-        """Why a new interval ``ns`` for stream ``sid`` would stop or starve the attached
-        controller's telemetry, or None if it would not (or no controller is attached)."""
+    def _starves(self, sid: int, ns: int, src: Controller | None = None) -> str | None:
+        """Why a new interval ``ns`` for stream ``sid``, asked for by ``src``, would stop or
+        starve the attached controller's telemetry, or None if it would not (or no
+        controller is attached). The controller may slow its own position and ESC streams."""
         if self.controller is None or sid not in NEEDED_STREAMS or not self.streams[sid].interval_ns:
             return None
         name = {mav.MAVLINK_MSG_ID_ATTITUDE: "ATTITUDE", mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
@@ -223,6 +231,10 @@ class VehicleEndpoint:
             return f"refused: {name} feeds controller {self.controller[0]}/{self.controller[1]}"
         if sid == mav.MAVLINK_MSG_ID_ATTITUDE and ns > self.period_ns:
             return f"refused: ATTITUDE below the control rate starves the controller"
+        # found by ftc bench fuzz: LOCAL_POSITION_NED at 1 mHz from a stranger is as good
+        # as off for the controller (the hover drifted and crashed)
+        if sid != mav.MAVLINK_MSG_ID_ATTITUDE and src != self.controller and ns > self.streams[sid].default_ns:
+            return f"refused: {name} below its {1e9 / self.streams[sid].default_ns:g} Hz starves the controller"
         return None
 
     def _make_params(self) -> ParamTable:
@@ -563,7 +575,7 @@ class VehicleEndpoint:
                 ns = 0
             else:
                 ns = max(1, round(interval_us * 1e3))
-            reason = self._starves(sid, ns)
+            reason = self._starves(sid, ns, (m.get_srcSystem(), m.get_srcComponent()))
             if reason:
                 self.counters["stream_changes_refused"] += 1
                 self.statustext(f"SITL: {reason}", mav.MAV_SEVERITY_WARNING, addr)
@@ -636,6 +648,14 @@ class VehicleEndpoint:
             self.statustext(f"SITL: {name} needs a finite value", mav.MAV_SEVERITY_WARNING, addr)
             self._param_value(index, addr)
             return
+        ctrl, src = self.controller, (m.get_srcSystem(), m.get_srcComponent())
+        if name in CONTROLLER_PARAMS and ctrl is not None and src != ctrl:
+            self.counters["param_sets_refused"] += 1
+            self.statustext(f"SITL: refused: {name} is set by controller {ctrl[0]}/{ctrl[1]} only",
+                            mav.MAV_SEVERITY_WARNING, addr)
+            self._param_value(index, addr)
+            return
+        self._param_src = src  # the stream setters ask _starves on behalf of this sender
         try:
             ok = self.params.set(name, m.param_value)
         except ValueError as err:
@@ -643,6 +663,8 @@ class VehicleEndpoint:
         else:
             if not ok:
                 self.statustext(f"SITL: parameter {name} is read-only", mav.MAV_SEVERITY_WARNING, addr)
+        finally:
+            self._param_src = None
         self._param_value(index, addr)
 
     def _record(self, record: dict) -> None:
@@ -749,7 +771,8 @@ class VehicleEndpoint:
         return {"t_s": round(self.plant.t_s, 6), **self.counters, "crashed": self.plant.crashed,
                 "crash_reason": self.plant.crash_reason, "lockstep_step_median_us": round(med, 1),
                 "lockstep_step_p99_us": round(p99, 1), "signed": self._signer is not None,
-                "received": link.received, "malformed": link.malformed, "unsigned": link.unsigned,
+                "received": link.received, "sent": link.sent, "malformed": link.malformed,
+                "unsigned": link.unsigned,
                 "bad_signature": link.bad_signature, "replayed": link.replayed,
                 "kernel_dropped": link.kernel_dropped, "max_lag_ms": round(self.max_lag_ns / 1e6, 3),
                 "controller": list(self.controller) if self.controller else None}

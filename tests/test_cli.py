@@ -19,7 +19,7 @@ def test_every_contract_command_is_registered():
     assert set(commands) == {"mixers", "sitl", "inject", "run", "simulate", "demo", "bench",
                              "keygen"}
     assert set(_choices(commands["mixers"])) == {"build", "show", "list"}
-    assert set(_choices(commands["bench"])) == {"allocation", "plant", "loop", "flood", "reconfigure", "restart"}
+    assert set(_choices(commands["bench"])) == {"allocation", "plant", "loop", "flood", "fuzz", "reconfigure", "restart"}
 
 
 def test_a_command_registers_only_its_own_module():
