@@ -61,6 +61,8 @@ services:
         --signing-key-file /logs/signing.key &&
         ftc inject --motor 8 --at 57.6 --lead 75 --timeout 60 --connect udpout:sitl:14560
         --signing-key-file /logs/signing.key
+    volumes:
+      - ./ftc-logs:/logs
 
   daemon:
     image: ${OCTO_FTC_IMAGE:-octo-ftc:latest}

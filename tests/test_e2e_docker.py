@@ -73,6 +73,10 @@ def test_compose_commands_parse_and_agree_on_addresses(monkeypatch):
     assert keys[0] == "keygen" and "--if-missing" in keys
     assert doc["services"]["sitl"]["depends_on"]["keys"]["condition"] == "service_completed_successfully"
     assert {option(a, "--signing-key-file") for a in [sitl, run, *injects]} == {keys[1]}
+    # a service that names a file under /logs has the log volume there (the injector once had none)
+    for name, svc in doc["services"].items():
+        if any(a.startswith("/logs") for argv in service_commands(name) for a in argv):
+            assert "./ftc-logs:/logs" in svc.get("volumes", []), name
     # the injector's shell runs through the entrypoint too, so it drops root like the others
     assert doc["services"]["injector"]["entrypoint"][0] == "octo-ftc-entrypoint"
     assert [int(option(a, "--motor")) for a in injects] == [6, 2, 4, 8]

@@ -377,7 +377,9 @@ run_rig() {
     t="$(now)"
     RIG_UP=1
     (cd "$WORK/rig" && timeout 300 "${COMPOSE[@]}" -p "$PROJECT" up -d --no-build) >"$WORK/rig/up.log" 2>&1 \
-        || { tail -n 20 "$WORK/rig/up.log"; fail "compose up failed"; }
+        || { tail -n 20 "$WORK/rig/up.log"
+             (cd "$WORK/rig" && "${COMPOSE[@]}" -p "$PROJECT" logs --no-color 2>&1 | tail -n 40)
+             fail "compose up failed"; }
     cid="$(cd "$WORK/rig" && "${COMPOSE[@]}" -p "$PROJECT" ps -q daemon)"
     [ -n "$cid" ] || fail "compose started no daemon container"
     # wait for the daemon's container (the injector exits early by design), noting its health
