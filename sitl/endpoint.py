@@ -81,6 +81,10 @@ _FAST = {
 
 LOCKSTEP_FLAG = 1  # HEARTBEAT custom_mode bit 0: the vehicle runs in lockstep
 _SIGNED_LEN = 13
+#: The controller's ids from a new address take over only after its own address has been
+#: silent this long (wall s): a restarted controller (a new UDP port) needs longer than this
+#: to start, a stranger forging the ids while the controller commands is refused.
+ADDRESS_HANDOFF_S = 0.1
 # streams a controller needs: turning one off while a controller is attached is refused
 NEEDED_STREAMS = (mav.MAVLINK_MSG_ID_ATTITUDE, mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, MSG_ID_ESC_STATUS)
 Controller = tuple[int, int]  # (system, component)
@@ -406,7 +410,7 @@ class VehicleEndpoint:
         stepped = False
         for m in acted:
             try:
-                if (m.get_srcSystem(), m.get_srcComponent()) == self.controller:
+                if (m.get_srcSystem(), m.get_srcComponent()) == self.controller and addr == self._controller_addr:
                     self._controller_heard = now
                 stepped |= self._dispatch(m, addr, now)
             except Exception as err:  # noqa: BLE001 - network input is never fatal
@@ -515,6 +519,16 @@ class VehicleEndpoint:
         (then it becomes the controller), or the controller has been silent too long."""
         ctrl = self.controller
         if ctrl == src:
+            if addr != self._controller_addr:
+                # the controller's ids from another address: a stranger forging them while
+                # the controller flies, or the controller restarted on a new port (which
+                # takes longer than ADDRESS_HANDOFF_S to start, while the old one is silent)
+                if now - self._controller_heard <= ADDRESS_HANDOFF_S:
+                    self.counters["motor_commands_refused"] += 1
+                    return False
+                self._record({"kind": "controller_moved", "system": src[0], "component": src[1],
+                              "silent_s": round(now - self._controller_heard, 3)})
+                self._log(f"ftc sitl: controller {src[0]}/{src[1]} now at {addr[0]}:{addr[1]}")
             self._controller_heard = now
             self._controller_addr = addr
             return True

@@ -81,6 +81,25 @@ def test_motor_commands_come_from_one_controller_until_it_falls_silent():
     assert ep.counters["motor_commands_refused"] == 42
 
 
+def test_the_controller_s_ids_from_another_address_are_refused_while_it_commands():
+    # found flying live: zeros with the daemon's own ids (1/191) from a third process's port
+    # took the motors and crashed a realtime hover; a restarted daemon (new port) still takes over
+    ep, port, clock = make()
+    daemon, forger = sender(1, 191), sender(1, 191)
+    ep.handle_datagram(command(daemon), A)
+    for _ in range(20):
+        clock.t += 0.002
+        ep.handle_datagram(command(forger, (0.0,) * 8), B)
+        ep.handle_datagram(command(daemon), A)
+    assert ep.counters["motor_commands_refused"] == 20
+    assert list(ep.plant.command) == pytest.approx([HOVER] * 8)
+    clock.t += 0.3  # the daemon was killed; its restart commands from a new port
+    ep.handle_datagram(command(forger, (0.4,) * 8), B)
+    assert ep.controller == (1, 191) and list(ep.plant.command) == pytest.approx([0.4] * 8)
+    ep.handle_datagram(command(daemon, (0.0,) * 8), A)  # now the old port is the stranger
+    assert ep.counters["motor_commands_refused"] == 21
+
+
 def test_controller_is_released_by_housekeeping_after_the_peer_timeout():
     ep, port, clock = make(lockstep=False)
     ep.handle_datagram(command(sender(1, 191)), A)
