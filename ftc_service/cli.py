@@ -28,6 +28,8 @@ COMMANDS = {
     "run": "ftc_service.daemon_cli",              # ftc run
     "simulate": "ftc_service.harness.simulate",   # ftc simulate
     "demo": "ftc_service.harness.demo",           # ftc demo
+    "campaign": "ftc_service.harness.campaign",   # ftc campaign SPEC --out DIR
+    "report": "ftc_service.report",               # ftc report DIR
     "bench": "ftc_service.bench_cli",             # ftc bench allocation|plant|flood|loop|reconfigure|restart
     "keygen": "ftc_link.keygen_cli",              # ftc keygen FILE
 }

@@ -108,7 +108,8 @@ def _hold_window(t: np.ndarray, height_m: np.ndarray, flight: Mapping[str, Any])
     return float(t[reached[0]]), end
 
 
-def summarize(scenario: Any, truth: Iterable[Any], events: Iterable[Any], state_csv: str | Path,
+def summarize(scenario: Any, truth: Iterable[Any], events: Iterable[Any],
+              state_csv: str | Path | Mapping[str, np.ndarray],
               wall_time_s: float, *, seed: int | None = None, sim_time_s: float | None = None) -> dict[str, Any]:
     """The ``summary.json`` document of a run.
 
@@ -122,7 +123,7 @@ def summarize(scenario: Any, truth: Iterable[Any], events: Iterable[Any], state_
     events
         The service's events (``Event`` objects or the dicts of ``events.jsonl``).
     state_csv
-        Path of the run's ``state.csv`` (true state, 100 Hz).
+        Path of the run's ``state.csv`` (true state, 100 Hz), or its columns (a mapping).
     wall_time_s
         Wall-clock duration of the run (s).
     seed, sim_time_s
@@ -134,7 +135,8 @@ def summarize(scenario: Any, truth: Iterable[Any], events: Iterable[Any], state_
     flight = sc.get("flight", {})
     faults, false_alarms, wrong = match_faults(truth_l, events_l)
     crash = next((r for r in truth_l if r.get("kind") == "crash"), None)
-    st = read_state_csv(state_csv)
+    # the columns themselves (a mapping name -> array, e.g. sitl.truth.StateColumns) or the file
+    st = state_csv if isinstance(state_csv, Mapping) else read_state_csv(state_csv)
     t = st.get("t_s", np.zeros(0))
     z0 = float(st["z_m"][0]) if len(t) else 0.0
     alt_err = None

@@ -429,6 +429,18 @@ class Plant:
             quat_wxyz=x[6:10].copy(), omega_rad_s=x[13:21].copy(), thrust_n=self.rotor_thrusts(),
             on_ground=self._grounded)
 
+    def state_row(self) -> list[float]:
+        """The values of :attr:`truth` as one flat list in ``sitl.truth.STATE_COLUMNS`` order.
+
+        t, position, velocity, Euler angles, rates, rotor speeds, rotor thrusts: the same
+        numbers as :attr:`truth` without building its arrays (a state.csv row per call).
+        """
+        x = self._x
+        thrust = np.empty(ph.N_MOTORS)
+        ph.rotor_thrusts(x, self._mot, self._geo, self._prm, thrust)
+        xs = x.tolist()
+        return [self._t, *xs[0:6], *ph.quat_to_euler(x[6:10]), *xs[10:21], *thrust.tolist()]
+
     def sense(self) -> SensorFrame:
         """The sensor readings at :attr:`t_s`: one noise draw per time instant."""
         if self._frame is not None:

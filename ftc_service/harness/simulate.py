@@ -7,7 +7,11 @@ at the scenario's ``esc_telemetry_hz`` (0: none). Faults are applied by the plan
 their exact simulated times. A run is deterministic for a given scenario and seed.
 
 Files written to ``--out``: ``truth.jsonl`` and ``state.csv`` (the plant's truth logs),
-``events.jsonl`` (the core's events) and ``summary.json`` (:mod:`ftc_service.summary`).
+``events.jsonl`` (the core's events), ``series.csv`` / ``series.json`` (the core's
+residuals, thresholds, modes, commands and modelled rotor speeds, :mod:`ftc_service.series`)
+and ``summary.json`` (:mod:`ftc_service.summary`). A campaign flight may write none of
+them (``write_files=False``): the summary is then computed from the rows kept in memory,
+to the same bits.
 """
 
 from __future__ import annotations
@@ -36,8 +40,8 @@ def load_core_config(path: str | Path | None):
 
 def run_simulation(scenario: Any, out_dir: str | Path, *, seed: int | None = None, core_config: Any = None,
                    esc_telemetry_hz: float | None = None, airframe: Any = None, table: Any = None,
-                   progress: Callable[[float, float, str, tuple[int, ...]], None] | None = None
-                   ) -> dict[str, Any]:
+                   progress: Callable[[float, float, str, tuple[int, ...]], None] | None = None,
+                   write_files: bool = True) -> dict[str, Any]:
     """Fly ``scenario`` (a ``sitl.scenario.Scenario``, a shipped name or a path); return the summary.
 
     Parameters
@@ -56,14 +60,17 @@ def run_simulation(scenario: Any, out_dir: str | Path, *, seed: int | None = Non
         Reuse a loaded airframe / mixer table (they must be the scenario's airframe's).
     progress
         Called about every 5 % of the run with (t_s, duration_s, mode, failed).
+    write_files
+        False: write nothing to ``out_dir`` (a campaign's flight); the summary is the same.
     """
 
     from mixers.table import default_table
     from sitl.plant import Plant
     from sitl.scenario import Scenario, load_scenario
-    from sitl.truth import RunLogs
+    from sitl.truth import RunLogs, StateCsvWriter
     from ftc_service.core import FlightCore, FlightPlan
     from ftc_service.events import EventLog
+    from ftc_service.series import SeriesRecorder
     from ftc_service.summary import summarize
     from ftc_service.telemetry import AttitudeSample, EscSample, PositionSample
 
@@ -72,16 +79,23 @@ def run_simulation(scenario: Any, out_dir: str | Path, *, seed: int | None = Non
     af = airframe if airframe is not None else sc.load_airframe()
     table = table if table is not None else default_table(af)
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    events_path = out / "events.jsonl"
-    events_path.unlink(missing_ok=True)
-
     plant = Plant(af, sc.plant_config(), seed=seed)
     plant.schedule_scenario(sc)
-    logs = RunLogs(out).attach(plant)
     truth: list[dict[str, Any]] = []
     plant.add_listener(truth.append)
     core = FlightCore(af, table, core_config, FlightPlan(**sc.flight.model_dump()))
+    logs: RunLogs | StateCsvWriter
+    if write_files:
+        out.mkdir(parents=True, exist_ok=True)
+        events_path: Path | None = out / "events.jsonl"
+        events_path.unlink(missing_ok=True)
+        logs = RunLogs(out, keep_state=True).attach(plant)
+        state = logs.state
+        series: SeriesRecorder | None = SeriesRecorder.for_core(out, core)
+    else:
+        events_path, series = None, None
+        logs = state = StateCsvWriter(None)
+        state.sample(plant)
     period = sc.sitl.control_period_s
     hz = sc.sitl.esc_telemetry_hz if esc_telemetry_hz is None else float(esc_telemetry_hz)
     n_steps = round(sc.duration_s / period)
@@ -89,7 +103,7 @@ def run_simulation(scenario: Any, out_dir: str | Path, *, seed: int | None = Non
     esc_every = max(1, round(1.0 / (hz * period))) if hz > 0 else 0
     report_every = max(1, n_steps // 20)
     events = []
-    log = EventLog(events_path)
+    log = EventLog(events_path) if events_path is not None else None
     t0 = time.perf_counter()
     try:
         for k in range(n_steps):
@@ -102,9 +116,12 @@ def run_simulation(scenario: Any, out_dir: str | Path, *, seed: int | None = Non
                 core.on_esc(EscSample(t, s.rpm))
             o = core.step(t)
             if o.events:
-                for e in o.events:
-                    log.write(e)
+                if log is not None:
+                    for e in o.events:
+                        log.write(e)
                 events.extend(o.events)
+            if series is not None:
+                series.record(o, core.actuators.omega_rad_s)
             plant.set_command(o.controls)
             plant.advance(period)
             logs.sample(plant)
@@ -113,13 +130,17 @@ def run_simulation(scenario: Any, out_dir: str | Path, *, seed: int | None = Non
             if plant.crashed:
                 break
     finally:
-        log.close()
+        if log is not None:
+            log.close()
+        if series is not None:
+            series.close()
         logs.close()
     wall = time.perf_counter() - t0
-    summary = summarize(sc, truth, events, out / "state.csv", wall, seed=seed, sim_time_s=plant.t_s)
+    summary = summarize(sc, truth, events, state.columns, wall, seed=seed, sim_time_s=plant.t_s)
     summary["esc_telemetry_hz"] = hz
-    summary["final_mode"] = core.mode
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    summary["final_mode"] = getattr(core.mode, "value", core.mode)
+    if write_files:
+        (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
     return summary
 
 
@@ -186,7 +207,8 @@ def _handler(args: argparse.Namespace) -> int:
                              airframe=airframe, progress=show)
     if sys.stderr.isatty():
         sys.stderr.write("\n")
-    print(f"ftc simulate: wrote {out}/summary.json, events.jsonl, truth.jsonl, state.csv", file=sys.stderr)
+    print(f"ftc simulate: wrote {out}/summary.json, events.jsonl, truth.jsonl, state.csv, series.csv",
+          file=sys.stderr)
     if args.json:
         print(json.dumps(summary, indent=2))
     else:

@@ -1,0 +1,151 @@
+"""``series.csv``: the control core's time series, for the flight report's figures.
+
+``ftc simulate`` and the daemon (``ftc run --log-dir``) record, at a fixed rate of
+vehicle time (default 100 Hz), what the core computed in each control period:
+
+=================  ==========================================================
+column             meaning
+=================  ==========================================================
+``t_s``            vehicle time (s), the same clock as events.jsonl / truth.jsonl
+``mode``           the core's mode after the step (``hover``, ``landing``, ...)
+``control_mode``   ``full`` | ``yaw_sacrificed`` | ``emergency``
+``failed``         known failed motors, space separated (empty: none)
+``r1`` .. ``r6``   the observer residuals (13): r1..r3 angles (rad), r4..r6 rates (rad/s)
+``u1`` .. ``u8``   the normalised thrust commands sent, motor 1..8, in [0, 1]
+``omega1_rad_s``   the core's modelled rotor speeds (motor lag model), motor 1..8
+``v_thrust_n``     the requested wrench: thrust (N), roll, pitch, yaw torques (N m)
+=================  ==========================================================
+
+Beside it, ``series.json`` holds the rate, the column names and the detection
+thresholds (``angle_threshold_rad``, ``rate_threshold_rad_s``) the residuals are
+judged against. Rows are formatted and appended a chunk at a time (buffered appends
+only: nothing else touches the file system inside a control period); a killed run
+keeps every row but the last chunk.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+
+__all__ = ["SERIES_COLUMNS", "SERIES_FILE", "SERIES_META_FILE", "SeriesRecorder", "read_series"]
+
+SERIES_FILE = "series.csv"
+SERIES_META_FILE = "series.json"
+
+SERIES_COLUMNS = (
+    ["t_s", "mode", "control_mode", "failed"]
+    + [f"r{i}" for i in range(1, 7)]
+    + [f"u{i}" for i in range(1, 9)]
+    + [f"omega{i}_rad_s" for i in range(1, 9)]
+    + ["v_thrust_n", "v_roll_nm", "v_pitch_nm", "v_yaw_nm"]
+)
+_N_TEXT = 4
+_ROW_FORMAT = "%.4f,%s,%s,%s," + ",".join(["%.6g"] * (len(SERIES_COLUMNS) - _N_TEXT)) + "\n"
+
+
+def _name(value: Any) -> str:
+    """An enum's value or a plain string."""
+    return str(getattr(value, "value", value))
+
+
+class SeriesRecorder:
+    """Append the core's outputs to ``series.csv`` at ``rate_hz`` of vehicle time.
+
+    Parameters
+    ----------
+    log_dir
+        Directory for ``series.csv`` and ``series.json``.
+    rate_hz
+        Rows per second of vehicle time (a row is the first step at or after each tick).
+    thresholds
+        ``{"angle_threshold_rad": [3], "rate_threshold_rad_s": [3]}`` for series.json.
+    chunk_rows
+        Rows formatted and written at once.
+    """
+
+    def __init__(self, log_dir: str | Path, rate_hz: float = 100.0, *,
+                 thresholds: dict[str, Any] | None = None, chunk_rows: int = 50) -> None:
+        d = Path(log_dir)
+        d.mkdir(parents=True, exist_ok=True)
+        self.path = d / SERIES_FILE
+        meta = {"rate_hz": rate_hz, "columns": SERIES_COLUMNS, **(thresholds or {})}
+        (d / SERIES_META_FILE).write_text(json.dumps(meta, indent=2) + "\n", encoding="utf-8")
+        self._fh: IO[str] | None = self.path.open("w", encoding="utf-8", newline="")
+        self._fh.write(",".join(SERIES_COLUMNS) + "\n")
+        self._period_s = 1.0 / rate_hz
+        self._next_t = -np.inf
+        self._chunk_rows = max(1, int(chunk_rows))
+        self._rows: list[tuple[Any, ...]] = []
+
+    @classmethod
+    def for_core(cls, log_dir: str | Path, core: Any, rate_hz: float = 100.0) -> "SeriesRecorder":
+        """A recorder whose series.json carries ``core``'s detection thresholds."""
+        iso = getattr(getattr(core, "config", None), "isolation", None)
+        thresholds = {}
+        if iso is not None:
+            thresholds = {"angle_threshold_rad": list(iso.angle_threshold_rad),
+                          "rate_threshold_rad_s": list(iso.rate_threshold_rad_s)}
+        return cls(log_dir, rate_hz, thresholds=thresholds)
+
+    def record(self, out: Any, omega_rad_s: Any = None) -> None:
+        """Take one core output (``CoreOutput``) if its time has reached the next tick.
+
+        ``omega_rad_s`` is the core's modelled rotor speeds (8,), zeros if not given.
+        """
+        if self._fh is None:
+            return
+        t = float(out.t_s)
+        if t < self._next_t:
+            return
+        self._next_t = t + self._period_s - 1e-9
+        w = [0.0] * 8 if omega_rad_s is None else np.asarray(omega_rad_s, dtype=float).tolist()
+        wrench = getattr(out, "wrench", None)
+        v = [0.0] * 4 if wrench is None else np.asarray(wrench, dtype=float).tolist()
+        self._rows.append((t, _name(out.mode), _name(getattr(out, "control_mode", "")),
+                           " ".join(str(int(m)) for m in out.failed),
+                           *np.asarray(out.residuals, dtype=float).tolist(),
+                           *np.asarray(out.controls, dtype=float).tolist(), *w, *v))
+        if len(self._rows) >= self._chunk_rows:
+            self.flush()
+
+    def flush(self) -> None:
+        """Format and append the pending rows."""
+        if self._fh is not None and self._rows:
+            self._fh.write("".join([_ROW_FORMAT % r for r in self._rows]))
+        self._rows = []
+
+    def close(self) -> None:
+        if self._fh is not None:
+            self.flush()
+            self._fh.close()
+            self._fh = None
+
+
+def read_series(log_dir: str | Path) -> tuple[dict[str, Any], dict[str, Any]] | None:
+    """``(columns, meta)`` of a directory's series.csv / series.json, or None if absent.
+
+    Numeric columns are float arrays; ``mode``, ``control_mode`` and ``failed`` are
+    lists of strings. A truncated last line (a killed run) is skipped.
+    """
+    d = Path(log_dir)
+    path = d / SERIES_FILE
+    if not path.is_file():
+        return None
+    meta_path = d / SERIES_META_FILE
+    meta = json.loads(meta_path.read_text(encoding="utf-8")) if meta_path.is_file() else {}
+    with path.open(encoding="utf-8") as fh:
+        names = fh.readline().strip().split(",")
+        rows = [line.rstrip("\n").split(",") for line in fh if line.endswith("\n")]
+    rows = [r for r in rows if len(r) == len(names)]
+    cols: dict[str, Any] = {}
+    for i, n in enumerate(names):
+        vals = [r[i] for r in rows]
+        if n in ("mode", "control_mode", "failed"):
+            cols[n] = vals
+        else:
+            cols[n] = np.array([float(v) for v in vals], dtype=float)
+    return cols, meta
