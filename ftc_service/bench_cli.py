@@ -1,4 +1,4 @@
-"""``ftc bench allocation|plant|flood|loop|fuzz|reconfigure|restart``: benchmark figures as one JSON document on stdout.
+"""``ftc bench allocation|plant|flood|loop|fuzz|reconfigure|restart|campaign``: benchmark figures as one JSON document on stdout.
 
 Each benchmark lives beside the code it measures and registers its own sub-parser
 (``register(bench_subparsers)``), returning a handler that prints the JSON document.
@@ -16,12 +16,13 @@ BENCH_MODULES = (
     "ftc_service.harness.bench_fuzz",  # ftc bench fuzz
     "ftc_service.bench_reconfigure",   # ftc bench reconfigure
     "ftc_service.harness.bench_restart",  # ftc bench restart
+    "ftc_service.harness.bench_campaign",  # ftc bench campaign
 )
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
-        "bench", help="benchmark figures as JSON (allocation, plant, flood, loop, fuzz, reconfigure, restart)",
+        "bench", help="benchmark figures as JSON (allocation, plant, flood, loop, fuzz, reconfigure, restart, campaign)",
         description="Run a benchmark and print its figures as one JSON document on stdout; "
         "progress goes to stderr.",
     )

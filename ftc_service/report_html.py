@@ -72,8 +72,8 @@ class Section:
         if self.png is not None:
             data = base64.b64encode(self.png.read_bytes()).decode("ascii")
             parts.append(f"<div class=\"fig\"><img alt=\"{html.escape(self.png.name)}\" "
-                         f"data-file=\"{html.escape(self.png.name)}\" onload=\"{_ONLOAD}\" "
-                         f"onerror=\"{_ONERROR}\" src=\"data:image/png;base64,{data}\"></div>")
+                         f"data-file=\"{html.escape(self.png.name)}\" onload=\"{html.escape(_ONLOAD)}\" "
+                         f"onerror=\"{html.escape(_ONERROR)}\" src=\"data:image/png;base64,{data}\"></div>")
         if self.numbers_html:
             parts.append(f"<div class=\"numbers\">{self.numbers_html}</div>")
         parts.append("</section>")

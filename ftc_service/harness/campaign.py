@@ -65,6 +65,26 @@ def _worker_init() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
+def _warm_up(airframes: set[str]) -> None:
+    """Before the pool forks: airframes, mixer tables, prebuilt laws and the plant's compiled
+    kernels loaded once in the parent, so no worker pays for them again."""
+    from mixers.airframe import load_airframe
+    from mixers.bank import law_bank
+    from mixers.table import default_table
+    from sitl.plant import Plant
+
+    for name in sorted(airframes):
+        if name not in _WORKER_CACHE:
+            af = load_airframe(name)
+            _WORKER_CACHE[name] = (af, default_table(af))
+        af, table = _WORKER_CACHE[name]
+        law_bank(af, table, "table")
+        plant = Plant(af)
+        plant.sense()
+        plant.state_row()
+        plant.advance(0.005)
+
+
 def _scenario_of(flight: Flight, base: dict[str, Any]) -> Any:
     from sitl.scenario import Scenario
 
@@ -116,16 +136,20 @@ def _detector_kwargs(detector: str) -> dict[str, Any]:
 
 # ----------------------------------------------------------------- executors
 def _pool_results(tasks: list[Task], workers: int) -> Iterator[dict[str, Any]]:
+    """Results as flights finish on a pool of forked worker processes (killed at once if interrupted)."""
     import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor, as_completed
 
-    ex = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("fork"), initializer=_worker_init)
+    pool = mp.get_context("fork").Pool(workers, initializer=_worker_init)
+    finished = False
     try:
-        futures = [ex.submit(fly, t) for t in tasks]
-        for fut in as_completed(futures):
-            yield fut.result()
+        yield from pool.imap_unordered(fly, tasks, chunksize=1)
+        finished = True
     finally:
-        ex.shutdown(wait=False, cancel_futures=True)
+        if finished:
+            pool.close()
+        else:
+            pool.terminate()  # Ctrl-C or an error: the flights in progress are dropped, not waited for
+        pool.join()
 
 
 def _dask_results(tasks: list[Task], address: str, workers: int) -> Iterator[dict[str, Any]]:
@@ -217,6 +241,8 @@ def run_campaign(spec: CampaignSpec, out: str | Path, *, workers: int | None = N
     log(f"{len(all_flights)} flights, {len(done)} already done, {len(todo)} to fly on {executor} "
         f"({workers} worker{'s' if workers > 1 else ''})")
     t0 = time.perf_counter()
+    if dask is None and todo:
+        _warm_up({f.airframe for f in todo})
     bar = _progress_bar(len(todo)) if progress else None
     stream = _pool_results(tasks, workers) if dask is None else _dask_results(tasks, dask, workers)
     errors = 0

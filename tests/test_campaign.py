@@ -1,0 +1,158 @@
+"""``ftc campaign``: spec validation, grid expansion, aggregates, executors, resume."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from ftc_service import cli
+from ftc_service.campaign_results import read_results
+from ftc_service.campaign_spec import CampaignError, expand, load_spec, parse_spec
+from ftc_service.campaign_stats import aggregate, group_stats, wilson_interval
+from ftc_service.harness.campaign import WALL_CLOCK_FIELDS, plan_campaign, run_campaign
+
+SHORT_SCENARIO = """name = "short"
+duration_s = 12.0
+seed = 1
+[flight]
+takeoff_s = 1.0
+altitude_m = 1.0
+land_s = 9.0
+[sitl]
+esc_telemetry_hz = 100
+"""
+
+
+def spec_file(tmp_path, extra=""):
+    (tmp_path / "short.toml").write_text(SHORT_SCENARIO)
+    path = tmp_path / "spec.toml"
+    path.write_text(f'''name = "dozen"
+base_scenario = "{tmp_path / 'short.toml'}"
+detectors = ["octo"]
+seeds = [1, 2]
+esc_telemetry_hz = [0, 100]
+{extra}
+[faults]
+sets = [[6], [2, 6]]
+orders = "all"
+first_s = 4.0
+gap_s = [2.0]
+type = "off"
+''')
+    return path
+
+
+def stripped(path):
+    return [{k: v for k, v in r.items() if k not in WALL_CLOCK_FIELDS} for r in read_results(path)[0]]
+
+
+# ----------------------------------------------------------------- the spec
+def test_spec_rejects_unknown_keys_and_bad_values_with_the_field_named():
+    with pytest.raises(CampaignError) as err:
+        parse_spec({"name": "x", "detector": ["octo"], "faults": {"sizes": [1], "gaps": [1.0]}})
+    msg = str(err.value)
+    assert "detector: unknown key" in msg and "faults.gaps: unknown key" in msg
+    with pytest.raises(CampaignError, match="detectors"):
+        parse_spec({"name": "x", "detectors": ["octo", "betaflight"]})
+    with pytest.raises(CampaignError, match="effectiveness"):
+        parse_spec({"name": "x", "faults": {"type": "partial"}})
+    with pytest.raises(CampaignError, match="seeds: give at least one"):
+        parse_spec({"name": "x", "seeds": []})
+    with pytest.raises(CampaignError, match="repeats"):
+        parse_spec({"name": "x", "esc_telemetry_hz": [100, 100]})
+    with pytest.raises(CampaignError, match="distinct motors"):
+        parse_spec({"name": "x", "faults": {"sets": [[1, 1]]}})
+    with pytest.raises(CampaignError, match="faults.sets.0.0: Input should be less than or equal to 8"):
+        parse_spec({"name": "x", "faults": {"sets": [[9]]}})
+
+
+def test_the_comparison_spec_is_every_single_and_double_that_stays_controllable():
+    spec = load_spec("compare")
+    flights, base = plan_campaign(spec)
+    assert base["faults"] == [] and base["name"] == "paper-iros2015"
+    seqs = {f.sequence for f in flights}
+    # 8 singles and the 16 controllable + 8 yaw_sacrificed doubles (docs/mixers.md) in both orders
+    assert sum(len(s) == 1 for s in seqs) == 8 and sum(len(s) == 2 for s in seqs) == 48
+    assert len(flights) == 56 * 3 * 2 * 5 == 1680
+    assert {f.status for f in flights} == {"controllable", "yaw_sacrificed"}
+    assert {f.gap_s for f in flights if len(f.sequence) == 1} == {None}
+    assert flights == sorted(flights, key=lambda f: f.sort_key) and len({f.id for f in flights}) == 1680
+    one = parse_spec({"name": "x", "faults": {"sizes": [2], "statuses": ["yaw_sacrificed"], "orders": "one"}})
+    ones = expand(one, "coax_octo_paper")
+    assert len(ones) == 8 and all(f.status == "yaw_sacrificed" and f.sequence == tuple(sorted(f.sequence))
+                                  for f in ones)
+    assert (1, 4) in {f.sequence for f in ones}  # the paper's critical case, zero-yaw hover 
+
+
+def test_a_failure_planned_after_the_landing_is_an_error(tmp_path):
+    spec = parse_spec({"name": "x", "faults": {"sets": [[1, 3]], "first_s": 60.0, "gap_s": [10.0]}})
+    with pytest.raises(CampaignError, match="lower first_s or gap_s"):
+        plan_campaign(spec)
+
+
+# ----------------------------------------------------------------- the aggregates
+def test_wilson_interval_known_answers():
+    lo, hi = wilson_interval(5, 10)
+    assert lo == pytest.approx(0.2366, abs=1e-4) and hi == pytest.approx(0.7634, abs=1e-4)
+    lo, hi = wilson_interval(0, 10)
+    assert lo == 0.0 and hi == pytest.approx(0.2775, abs=1e-4)
+    assert wilson_interval(0, 0) is None
+
+
+def test_latency_percentiles_are_over_isolated_faults_and_missed_ones_are_counted_apart():
+    def fault(lat, correct=True):
+        return {"latency_s": lat, "correct": correct and lat is not None}
+    lines = [{"survived": True, "faults": [fault(0.1), fault(None)], "false_alarms": 1, "wrong_isolations": 0},
+             {"survived": False, "faults": [fault(0.3), fault(0.2, correct=False)], "false_alarms": 0,
+              "wrong_isolations": 1}]
+    g = group_stats(lines)
+    assert (g["flights"], g["survived"], g["faults"], g["isolated"], g["missed"]) == (2, 1, 4, 3, 1)
+    assert g["correct_isolation_rate"] == 0.5 and g["false_alarms"] == 1 and g["wrong_isolations"] == 1
+    assert g["latency_s"] == {"p50": 0.2, "p95": pytest.approx(0.29), "max": 0.3}
+    assert group_stats([{"survived": True, "faults": [fault(None)]}])["latency_s"]["p50"] is None
+
+
+# ----------------------------------------------------------------- flying it
+@pytest.mark.e2e
+def test_pool_and_dask_give_identical_results_and_resume_flies_only_what_is_missing(tmp_path, capsys):
+    spec = load_spec(spec_file(tmp_path))
+    pool = run_campaign(spec, tmp_path / "pool", workers=2, report=False, progress=False)
+    assert pool["flights"] == 12 and pool["errors"] == 0 and pool["executor"] == "pool"
+    dask = run_campaign(spec, tmp_path / "dask", workers=2, dask="local", report=False, progress=False)
+    assert dask["executor"] == "dask-local"
+    ref = stripped(tmp_path / "pool" / "results.jsonl")
+    assert len(ref) == 12 and ref == stripped(tmp_path / "dask" / "results.jsonl")
+    assert ref[0]["detector"] == "octo" and ref[0]["sequence"] == [6] and ref[0]["faults"][0]["correct"]
+    assert {k: v for k, v in pool.items() if k not in ("wall_time_s", "executor", "flights_per_min")} == \
+        {k: v for k, v in dask.items() if k not in ("wall_time_s", "executor", "flights_per_min")}
+    assert pool["by_detector"]["octo"] == aggregate(ref)["by_detector"]["octo"]
+
+    # an interrupted run: 4 flights missing, the last line cut in the middle
+    path = tmp_path / "pool" / "results.jsonl"
+    text = path.read_text().splitlines(keepends=True)
+    path.write_text("".join(text[:8]) + text[8][:40])
+    assert read_results(path)[1] == 1
+    rc = cli.main(["campaign", str(spec_file(tmp_path)), "--out", str(tmp_path / "pool"), "--workers", "2",
+                   "--resume", "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert rc == 0 and out["flights_run"] == 4 and out["flights"] == 12
+    assert stripped(path) == ref
+    # the campaign wrote its report
+    for name in ("report.html", "survival.png", "isolation.png", "latency.png", "outcomes.png"):
+        assert (tmp_path / "pool" / name).is_file()
+
+
+def test_an_existing_campaign_is_not_overwritten_and_resume_refuses_another_spec(tmp_path, capsys):
+    out = tmp_path / "c"
+    out.mkdir()
+    (out / "results.jsonl").write_text('{"id": "x"}\n')
+    path = spec_file(tmp_path)
+    assert cli.main(["campaign", str(path), "--out", str(out)]) == 2
+    assert "--resume" in capsys.readouterr().err
+    (out / "campaign.json").write_text(json.dumps({"spec": {"name": "other"}}))
+    assert cli.main(["campaign", str(path), "--out", str(out), "--resume"]) == 2
+    assert "another campaign" in capsys.readouterr().err
+    assert cli.main(["campaign", str(path), "--out", str(out), "--dask", "nowhere"]) == 2
+    assert cli.main(["campaign", "no-such-spec", "--out", str(out)]) == 2
+    assert "shipped campaign specs: compare, small" in capsys.readouterr().err
