@@ -72,6 +72,7 @@ from ftc_service.inputs import InputGate
 from ftc_service.journal import JOURNAL_NAME, JournalRead, JournalWriter, read_journal
 from ftc_service.safety import SafeCommand
 from ftc_service.sdnotify import SdNotifier
+from ftc_service.series import SeriesRecorder
 from ftc_service.telemetry import AttitudeSample, EscSample, PositionSample  # noqa: F401
 from ftc_service.tlog import TlogWriter
 from ftc_service.transport import Transport
@@ -279,6 +280,8 @@ class Daemon:
         if log_dir is not None:
             self.events = EventLog(Path(log_dir) / "events.jsonl")
             self.tlog = TlogWriter(Path(log_dir) / "flight.tlog")
+        # the report's time series (residuals, modes, commands): ftc_service.series
+        self.series = SeriesRecorder.for_core(log_dir, core) if log_dir is not None else None
         self.gcs = GcsLink(gcs, self) if gcs is not None else None
         self._esc = codec.EscAssembler()
         self._last_attitude_wall: float | None = None
@@ -556,6 +559,8 @@ class Daemon:
             self.tlog.add(self.clock.time_usec(), packet)
         if out is not None:
             self.mode = out.mode
+            if self.series is not None:
+                self.series.record(out, getattr(getattr(self.core, "actuators", None), "omega_rad_s", None))
             if out.events:
                 for event in out.events:
                     self.report(event)
@@ -872,6 +877,7 @@ class Daemon:
         finally:
             for close in (self._journal and self._journal.close,
                           self.events and self.events.close, self.tlog and self.tlog.close,
+                          self.series and self.series.close,
                           self.vehicle.close, self.gcs and self.gcs.close):
                 if close:
                     try:

@@ -18,9 +18,9 @@ column             meaning
 
 Beside it, ``series.json`` holds the rate, the column names and the detection
 thresholds (``angle_threshold_rad``, ``rate_threshold_rad_s``) the residuals are
-judged against. Rows are formatted and appended a chunk at a time (buffered appends
-only: nothing else touches the file system inside a control period); a killed run
-keeps every row but the last chunk.
+judged against. Each row is one buffered append (the operating system sees a write
+per 8 KB of text), the only file access inside a control period; a killed run keeps
+every row but the last few dozen.
 """
 
 from __future__ import annotations
@@ -63,23 +63,22 @@ class SeriesRecorder:
         Rows per second of vehicle time (a row is the first step at or after each tick).
     thresholds
         ``{"angle_threshold_rad": [3], "rate_threshold_rad_s": [3]}`` for series.json.
-    chunk_rows
-        Rows formatted and written at once.
     """
 
     def __init__(self, log_dir: str | Path, rate_hz: float = 100.0, *,
-                 thresholds: dict[str, Any] | None = None, chunk_rows: int = 50) -> None:
+                 thresholds: dict[str, Any] | None = None) -> None:
         d = Path(log_dir)
         d.mkdir(parents=True, exist_ok=True)
         self.path = d / SERIES_FILE
         meta = {"rate_hz": rate_hz, "columns": SERIES_COLUMNS, **(thresholds or {})}
         (d / SERIES_META_FILE).write_text(json.dumps(meta, indent=2) + "\n", encoding="utf-8")
-        self._fh: IO[str] | None = self.path.open("w", encoding="utf-8", newline="")
-        self._fh.write(",".join(SERIES_COLUMNS) + "\n")
+        # appended: a restarted daemon logging into the same directory goes on in the same file
+        self._fh: IO[str] | None = self.path.open("a", encoding="utf-8", newline="")
+        if self._fh.tell() == 0:
+            self._fh.write(",".join(SERIES_COLUMNS) + "\n")
         self._period_s = 1.0 / rate_hz
         self._next_t = -np.inf
-        self._chunk_rows = max(1, int(chunk_rows))
-        self._rows: list[tuple[Any, ...]] = []
+        self.error: str | None = None
 
     @classmethod
     def for_core(cls, log_dir: str | Path, core: Any, rate_hz: float = 100.0) -> "SeriesRecorder":
@@ -94,7 +93,9 @@ class SeriesRecorder:
     def record(self, out: Any, omega_rad_s: Any = None) -> None:
         """Take one core output (``CoreOutput``) if its time has reached the next tick.
 
-        ``omega_rad_s`` is the core's modelled rotor speeds (8,), zeros if not given.
+        ``omega_rad_s`` is the core's modelled rotor speeds (8,), zeros if not given. A
+        write that fails (disk full) stops the recording (:attr:`error` says why); the
+        caller's loop goes on.
         """
         if self._fh is None:
             return
@@ -105,24 +106,23 @@ class SeriesRecorder:
         w = [0.0] * 8 if omega_rad_s is None else np.asarray(omega_rad_s, dtype=float).tolist()
         wrench = getattr(out, "wrench", None)
         v = [0.0] * 4 if wrench is None else np.asarray(wrench, dtype=float).tolist()
-        self._rows.append((t, _name(out.mode), _name(getattr(out, "control_mode", "")),
-                           " ".join(str(int(m)) for m in out.failed),
-                           *np.asarray(out.residuals, dtype=float).tolist(),
-                           *np.asarray(out.controls, dtype=float).tolist(), *w, *v))
-        if len(self._rows) >= self._chunk_rows:
-            self.flush()
-
-    def flush(self) -> None:
-        """Format and append the pending rows."""
-        if self._fh is not None and self._rows:
-            self._fh.write("".join([_ROW_FORMAT % r for r in self._rows]))
-        self._rows = []
+        row = (t, _name(out.mode), _name(getattr(out, "control_mode", "")),
+               " ".join(str(int(m)) for m in out.failed),
+               *np.asarray(out.residuals, dtype=float).tolist(), *np.asarray(out.controls, dtype=float).tolist(),
+               *w, *v)
+        try:
+            self._fh.write(_ROW_FORMAT % row)  # a buffered append: the OS sees one write per 8 KB
+        except OSError as err:
+            self.error = f"{self.path}: {err}"
+            self.close()
 
     def close(self) -> None:
         if self._fh is not None:
-            self.flush()
-            self._fh.close()
-            self._fh = None
+            fh, self._fh = self._fh, None
+            try:
+                fh.close()
+            except OSError as err:
+                self.error = f"{self.path}: {err}"
 
 
 def read_series(log_dir: str | Path) -> tuple[dict[str, Any], dict[str, Any]] | None:

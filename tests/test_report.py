@@ -108,3 +108,28 @@ def test_campaign_report(tmp_path, capsys):
 def test_report_of_a_directory_without_a_flight_or_campaign_is_a_clear_error(tmp_path, capsys):
     assert cli.main(["report", str(tmp_path)]) == 2
     assert "neither a flight" in capsys.readouterr().err
+
+
+def test_the_daemon_records_the_series_and_its_log_dir_makes_a_report(tmp_path):
+    import asyncio
+
+    from test_daemon_loop import start
+
+    async def main():
+        daemon, task, vehicle, _ = await start(tmp_path)
+        vehicle.plant.schedule_fault(3.0, 6, "off")
+        await vehicle.fly(800)  # 4 s of 5 ms periods
+        daemon.request_stop("test")
+        assert await asyncio.wait_for(task, 5) == 0
+
+    asyncio.run(main())
+    cols, meta = read_series(tmp_path)
+    assert 395 <= len(cols["t_s"]) <= 401  # 100 Hz of vehicle time
+    assert abs(float(cols["t_s"][1] - cols["t_s"][0]) - 0.01) < 1e-6
+    assert cols["failed"][0] == "" and cols["failed"][-1] == "6" and "takeoff" in cols["mode"]
+    assert meta["angle_threshold_rad"] == [0.05, 0.05, 0.3]
+    after = cols["t_s"] > 3.2
+    assert (cols["u6"][after] == 0.0).all() and (cols["u1"][after] > 0.0).all()
+    assert cli.main(["report", str(tmp_path)]) == 0  # events + series, no plant truth: still every figure
+    for name in FLIGHT_FIGURES:
+        assert png_size(tmp_path / name) == FIGURE_PX

@@ -70,7 +70,7 @@ def run_simulation(scenario: Any, out_dir: str | Path, *, seed: int | None = Non
     from sitl.truth import RunLogs, StateCsvWriter
     from ftc_service.core import FlightCore, FlightPlan
     from ftc_service.events import EventLog
-    from ftc_service.series import SeriesRecorder
+    from ftc_service.series import SERIES_FILE, SeriesRecorder
     from ftc_service.summary import summarize
     from ftc_service.telemetry import AttitudeSample, EscSample, PositionSample
 
@@ -89,6 +89,7 @@ def run_simulation(scenario: Any, out_dir: str | Path, *, seed: int | None = Non
         out.mkdir(parents=True, exist_ok=True)
         events_path: Path | None = out / "events.jsonl"
         events_path.unlink(missing_ok=True)
+        (out / SERIES_FILE).unlink(missing_ok=True)
         logs = RunLogs(out, keep_state=True).attach(plant)
         state = logs.state
         series: SeriesRecorder | None = SeriesRecorder.for_core(out, core)
