@@ -45,6 +45,7 @@ EPOCH_2015_S = 1_420_070_400  # 2015-01-01 00:00:00 UTC
 SIGNATURE_LEN = 13  # link id, timestamp (6), signature (6)
 NEW_STREAM_WINDOW = 6_000_000  # a new stream may start at most 60 s (in 10 us) behind us
 _SIGNED = mav.MAVLINK_IFLAG_SIGNED
+_MARKER_V2 = mav.PROTOCOL_MARKER_V2
 _CRC_TS = struct.Struct("<HBQ")  # CRC, link id, timestamp (of which 6 bytes are sent)
 
 
@@ -165,11 +166,18 @@ class Signer:
         flags = packet[2]
         if not flags & _SIGNED:
             crc ^= _CRC_DELTA[length]
-        body = b"".join((packet[:2], bytes((flags | _SIGNED,)), packet[3:end],
-                         _CRC_TS.pack(crc, self.link_id, self.next_timestamp())[:9]))
+        # next_timestamp() inlined: this runs for every packet of every control period
+        ts = int((self._clock() - EPOCH_2015_S) * 100_000)
+        if ts <= self.last_timestamp:
+            ts = self.last_timestamp + 1
+        self.last_timestamp = ts
+        body = bytearray(packet[:end])
+        body[2] = flags | _SIGNED
+        body += _CRC_TS.pack(crc, self.link_id, ts)[:9]
         h = self._base.copy()
         h.update(body)
-        return body + h.digest()[:6]
+        body += h.digest()[:6]
+        return bytes(body)
 
     def sign(self, data: bytes | bytearray) -> bytes:
         """Sign every MAVLink 2 packet of ``data`` (one or several concatenated)."""
@@ -214,24 +222,26 @@ class Verifier:
 
     def check(self, packet: bytes | bytearray) -> Verdict:
         """The verdict on one whole MAVLink packet (its raw bytes)."""
-        if packet[0] != mav.PROTOCOL_MARKER_V2 or not packet[2] & _SIGNED:
+        if packet[0] != _MARKER_V2 or not packet[2] & _SIGNED:
             return Verdict.UNSIGNED
-        if len(packet) < 12 + SIGNATURE_LEN:
+        n = len(packet)
+        if n < 12 + SIGNATURE_LEN:
             return Verdict.BAD_SIGNATURE
         h = self._base.copy()
-        h.update(packet[:-6])
-        if not hmac.compare_digest(h.digest()[:6], bytes(packet[-6:])):
+        h.update(packet[:n - 6])
+        if not hmac.compare_digest(h.digest()[:6], packet[n - 6:]):
             return Verdict.BAD_SIGNATURE
-        ts = int.from_bytes(packet[-12:-6], "little")
-        stream = (packet[5], packet[6], packet[-13])
-        last = self.streams.get(stream)
+        ts = int.from_bytes(packet[n - 12:n - 6], "little")
+        stream = (packet[5], packet[6], packet[n - 13])
+        streams = self.streams
+        last = streams.get(stream)
         if last is None:
             now = max(signing_timestamp(self._clock()), self._newest)
             if ts + NEW_STREAM_WINDOW < now:
                 return Verdict.REPLAYED
         elif ts <= last:
             return Verdict.REPLAYED
-        self.streams[stream] = ts
+        streams[stream] = ts
         if ts > self._newest:
             self._newest = ts
         return Verdict.OK
