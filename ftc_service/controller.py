@@ -20,10 +20,19 @@ Cascade, all in SI units:
   may turn while the tilt loop keeps the thrust axis where the position loop wants it.
 * torques: ``tau = I alpha + w x I w + gyroscopic term`` (equation (2) inverted).
 
-Phases of the flight plan: ``ground`` (motors off) -> ``takeoff`` (climb at
-``climb_rate_m_s`` to the plan altitude, holding the take-off position) -> ``hover``
--> ``landing`` (descent at ``descent_rate_m_s``; ``emergency_descent_rate_m_s`` in an
-emergency) -> ``landed`` (motors off).
+The position loop tracks a reference (position, velocity and acceleration, the last
+fed forward) that the guidance commands shape (:mod:`ftc_service.guidance`):
+``takeoff``, ``goto`` (a straight leg at a speed, then a hold), ``velocity``, ``hold``,
+``land``. The scripted :class:`FlightPlan` issues the same commands: climb, waypoints,
+landing. Positions are in the plan frame: north and east of the take-off point,
+altitude above it.
+
+Phases: ``ground`` (motors off) -> ``takeoff`` (climb at ``climb_rate_m_s`` near the
+ground, up to ``climb_fast_rate_m_s`` higher up, over the take-off position) ->
+``hover`` (airborne under position control: holding, on a leg or following a
+velocity) -> ``landing`` (descent at ``descent_rate_m_s`` near the ground, faster high
+up; a constant ``emergency_descent_rate_m_s`` in an emergency) -> ``landed`` (motors
+off).
 """
 
 from __future__ import annotations
@@ -34,24 +43,57 @@ from typing import Annotated
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from mixers.airframe import Airframe
+from ftc_service.errors import GuidanceError
+from ftc_service.guidance import GuidanceMode, Reference, StraightLeg, Vec3, leg_speed, slew
 from ftc_service.observer import wrap_pi
+
+__all__ = ["ControllerConfig", "FlightController", "FlightPlan", "GuidanceMode", "Waypoint", "euler_to_rotation"]
 
 Pos = Annotated[float, Field(gt=0)]
 NonNeg = Annotated[float, Field(ge=0)]
 
 
+#: Bounds of what a plan or a command may ask for (plan frame).
+MAX_ALTITUDE_M = 50.0
+MAX_SPEED_M_S = 5.0
+MAX_RANGE_M = 1000.0
+#: ``land_s`` of a plan without waypoints that does not give one (the paper's experiment).
+DEFAULT_LAND_S = 68.0
+
+
+class Waypoint(BaseModel):
+    """One point of a flight plan: north/east of the take-off point, altitude above it (m)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    north_m: Annotated[float, Field(ge=-MAX_RANGE_M, le=MAX_RANGE_M)] = 0.0
+    east_m: Annotated[float, Field(ge=-MAX_RANGE_M, le=MAX_RANGE_M)] = 0.0
+    alt_m: Annotated[float, Field(gt=0, le=MAX_ALTITUDE_M)]
+    speed_m_s: Annotated[float, Field(gt=0, le=MAX_SPEED_M_S)] = 3.0
+    hold_s: NonNeg = 0.0
+
+
 class FlightPlan(BaseModel):
-    """Take off at ``takeoff_s``, hold ``altitude_m`` above the take-off point, land at ``land_s``."""
+    """The scripted flight: take off at ``takeoff_s`` to ``altitude_m``, fly ``waypoints``, land.
+
+    Altitudes are above the take-off point. ``land_s`` (optional) starts the landing
+    at that time wherever the vehicle is; without it the vehicle lands after the last
+    waypoint (after its ``hold_s``). A plan without waypoints needs a landing time:
+    its ``land_s`` defaults to 68 s (the paper's experiment).
+    """
 
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
     takeoff_s: NonNeg = 15.0
-    altitude_m: Pos = 1.0
-    land_s: Pos = 68.0
+    altitude_m: Annotated[float, Field(gt=0, le=MAX_ALTITUDE_M)] = 1.0
+    land_s: Pos | None = None
+    waypoints: tuple[Waypoint, ...] = ()
 
     @model_validator(mode="after")
     def _order(self) -> "FlightPlan":
-        if self.land_s <= self.takeoff_s:
+        if self.land_s is None and not self.waypoints:
+            object.__setattr__(self, "land_s", DEFAULT_LAND_S)
+        if self.land_s is not None and self.land_s <= self.takeoff_s:
             raise ValueError(f"land_s ({self.land_s}) must come after takeoff_s ({self.takeoff_s})")
         return self
 
@@ -61,28 +103,43 @@ class ControllerConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    attitude_kp: tuple[Pos, Pos, Pos] = Field((100.0, 100.0, 16.0), description="rad/s^2 per rad")
-    attitude_kd: tuple[Pos, Pos, Pos] = Field((18.0, 18.0, 8.0), description="rad/s^2 per rad/s")
+    attitude_kp: tuple[Pos, Pos, Pos] = Field(default=(100.0, 100.0, 16.0), description="rad/s^2 per rad")
+    attitude_kd: tuple[Pos, Pos, Pos] = Field(default=(18.0, 18.0, 8.0), description="rad/s^2 per rad/s")
     yaw_damping_degraded: NonNeg = Field(
-        4.0, description="yaw-rate damping request (rad/s^2 per rad/s) in yaw_sacrificed and emergency control")
-    position_kp: tuple[NonNeg, NonNeg, NonNeg] = Field((2.0, 2.0, 6.0), description="m/s^2 per m")
-    position_kd: tuple[NonNeg, NonNeg, NonNeg] = Field((2.6, 2.6, 4.5), description="m/s^2 per m/s")
-    position_ki: tuple[NonNeg, NonNeg, NonNeg] = Field((0.3, 0.3, 1.5), description="m/s^2 per m s")
+        default=4.0, description="yaw-rate damping request (rad/s^2 per rad/s) in yaw_sacrificed and emergency control")
+    position_kp: tuple[NonNeg, NonNeg, NonNeg] = Field(default=(2.0, 2.0, 6.0), description="m/s^2 per m")
+    position_kd: tuple[NonNeg, NonNeg, NonNeg] = Field(default=(2.6, 2.6, 4.5), description="m/s^2 per m/s")
+    position_ki: tuple[NonNeg, NonNeg, NonNeg] = Field(default=(0.3, 0.3, 1.5), description="m/s^2 per m s")
     integral_limit_m_s2: tuple[NonNeg, NonNeg, NonNeg] = Field(
-        (1.0, 1.0, 2.5), description="bound of each integrator's acceleration")
+        default=(1.0, 1.0, 2.5), description="bound of each integrator's acceleration")
     max_tilt_deg: Annotated[float, Field(gt=0, lt=80)] = 20.0
     max_vertical_accel_m_s2: Pos = 4.0
     climb_rate_m_s: Pos = 0.5
-    climb_blend_s: Pos = Field(0.5, description="time constant of the approach to the plan altitude")
+    climb_blend_s: Pos = Field(default=0.5, description="time constant of the approach to the plan altitude")
     descent_rate_m_s: Pos = 0.4
     emergency_descent_rate_m_s: Pos = 0.6
     max_spin_rate_rad_s: Pos = Field(
-        6.0, description="in yaw_sacrificed control, a yaw rate beyond this starts a landing at the emergency rate")
-    hover_tolerance_m: Pos = Field(0.1, description="take-off ends within this of the plan altitude")
-    touchdown_altitude_m: Pos = Field(0.08, description="below this height (and slow) the vehicle is down")
+        default=6.0,
+        description="in yaw_sacrificed control, a yaw rate beyond this starts a landing at the emergency rate")
+    hover_tolerance_m: Pos = Field(default=0.1, description="take-off ends within this of the plan altitude")
+    touchdown_altitude_m: Pos = Field(default=0.08, description="below this height (and slow) the vehicle is down")
     touchdown_speed_m_s: Pos = 0.2
-    touchdown_time_s: Pos = Field(0.5, description="... for this long: landed, motors off")
-    integrate_above_m: NonNeg = Field(0.1, description="integrators run only above this height")
+    touchdown_time_s: Pos = Field(default=0.5, description="... for this long: landed, motors off")
+    integrate_above_m: NonNeg = Field(default=0.1, description="integrators run only above this height")
+    fast_above_m: Pos = Field(
+        default=3.0,
+        description="climbs and normal landings run at climb_rate_m_s / descent_rate_m_s below this height, "
+        "faster above it (the rate grows by 0.5 m/s per m up to the fast rates)")
+    climb_fast_rate_m_s: Pos = Field(default=2.0, description="take-off climb rate high up (m/s)")
+    descent_fast_rate_m_s: Pos = Field(default=1.5, description="normal landing descent rate high up (m/s)")
+    max_speed_m_s: Annotated[float, Field(gt=0, le=MAX_SPEED_M_S)] = Field(
+        default=MAX_SPEED_M_S, description="fastest leg or velocity command accepted (m/s)")
+    max_climb_rate_m_s: Pos = Field(default=2.0, description="vertical part of a leg or velocity command, up (m/s)")
+    max_descent_rate_m_s: Pos = Field(default=1.5, description="vertical part of a leg or velocity command, down (m/s)")
+    guidance_accel_m_s2: Pos = Field(default=1.5, description="acceleration of the guidance references (legs, stops)")
+    waypoint_radius_m: Pos = Field(default=0.5, description="a target is reached within this distance ...")
+    reach_speed_m_s: Pos = Field(default=0.3, description="... and below this speed")
+    min_guided_altitude_m: Pos = Field(default=0.5, description="velocity commands do not take the reference lower")
 
 
 def euler_to_rotation(phi: float, theta: float, psi: float) -> tuple[float, ...]:
@@ -96,7 +153,7 @@ def euler_to_rotation(phi: float, theta: float, psi: float) -> tuple[float, ...]
 
 
 class FlightController:
-    """The cascade of the module docstring plus the flight-plan phases.
+    """The cascade of the module docstring, its guidance commands and the scripted plan.
 
     Parameters
     ----------
@@ -105,28 +162,55 @@ class FlightController:
     config
         Gains and limits.
     plan
-        Take-off time, altitude, landing time.
+        The scripted flight (:class:`FlightPlan`); default ``FlightPlan()``. Call
+        :meth:`set_plan` with ``None`` to fly on commands only.
+
+    Guidance commands (the scripted plan and a ground station use the same ones;
+    positions in the plan frame, :mod:`ftc_service.guidance`): :meth:`takeoff`,
+    :meth:`goto`, :meth:`velocity`, :meth:`hold`, :meth:`land`; :attr:`guidance` says
+    which one is in force and :attr:`target_reached` whether it is done. A command the
+    controller cannot follow raises :class:`~ftc_service.errors.GuidanceError` and
+    changes nothing.
     """
 
     def __init__(self, airframe: Airframe, config: ControllerConfig | None = None,
                  plan: FlightPlan | None = None) -> None:
         self.config = cfg = config or ControllerConfig()
-        self.plan = plan or FlightPlan()
+        self.plan: FlightPlan | None = plan or FlightPlan()
         self.mass_kg = airframe.body.mass_kg
         self.g = airframe.body.gravity_m_s2
         self.ixx, self.iyy, self.izz = airframe.body.inertia_kg_m2
         self.jr = airframe.rotor.inertia_kg_m2
         self._a_xy_max = self.g * math.tan(math.radians(cfg.max_tilt_deg))
         self.phase = "ground"
+        self.guidance = GuidanceMode.IDLE
         self.integral = [0.0, 0.0, 0.0]
         self.origin_ned_m: tuple[float, float, float] | None = None
         self.yaw_ref_rad = 0.0
+        # the reference, plan frame: horizontal (north, east) and altitude (up)
+        self.ref_ne_m = [0.0, 0.0]
+        self.ref_vel_ne_m_s = [0.0, 0.0]
+        self.ref_acc_ne_m_s2 = [0.0, 0.0]
         self.altitude_ref_m = 0.0
         self.altitude_rate_ref_m_s = 0.0
-        self._t_phase = 0.0
-        self._alt_phase_start = 0.0
+        self.altitude_acc_ref_m_s2 = 0.0
+        self.climb_target_m = self.plan.altitude_m if self.plan is not None else 0.0
+        self._t_phase = 0.0          # time of the last reference update
+        self._alt_phase_start = 0.0  # altitude where the landing began
         self._descent_rate = cfg.descent_rate_m_s
+        self._descent_fast = False   # a normal landing: faster high up
+        self.forced_descent = False  # a descent the core started (emergency): only land() is accepted
         self._down_since: float | None = None
+        self._takeoff_request: float | None = None
+        self._leg: StraightLeg | None = None
+        self._leg_t0 = 0.0
+        self._pending_leg: tuple[Vec3, float] | None = None   # (target, speed) after the stop
+        self._vel_target: Vec3 = (0.0, 0.0, 0.0)
+        self._pos_m: Vec3 | None = None   # the vehicle, plan frame
+        self._vel_m_s: Vec3 = (0.0, 0.0, 0.0)
+        self._plan_next = 0           # index of the next waypoint of the scripted plan
+        self._plan_done = False
+        self._reached_since: float | None = None
 
     # ----- integrators across a mixer switch ---------------------------------------
     def snapshot(self) -> tuple[float, float, float]:
@@ -136,72 +220,334 @@ class FlightController:
     def restore(self, snap: tuple[float, float, float]) -> None:
         self.integral = list(snap)
 
-    # ----- flight plan ---------------------------------------------------------------
+    # ----- frames ----------------------------------------------------------------------
     def altitude_of(self, pos_ned_m) -> float:
         """Height above the take-off point (m)."""
         z0 = self.origin_ned_m[2] if self.origin_ned_m is not None else 0.0
         return z0 - float(pos_ned_m[2])
 
-    def start_landing(self, t_s: float, altitude_m: float, rate_m_s: float) -> None:
-        """Begin a descent from ``altitude_m`` at ``rate_m_s`` (also the emergency descent)."""
-        self.phase = "landing"
-        self._t_phase = t_s
-        self._alt_phase_start = max(0.0, altitude_m)
-        self._descent_rate = rate_m_s
-        self._down_since = None
+    def plan_frame_of(self, pos_ned_m) -> Vec3:
+        """A local NED position (m) in the plan frame: (north, east) of the take-off point, altitude above it."""
+        o = self.origin_ned_m or (0.0, 0.0, 0.0)
+        return (float(pos_ned_m[0]) - o[0], float(pos_ned_m[1]) - o[1], o[2] - float(pos_ned_m[2]))
 
-    def update_phase(self, t_s: float, pos_ned_m, vel_ned_m_s, yaw_rad: float) -> None:
-        """Advance the flight-plan phase and the altitude reference at time ``t_s``."""
-        cfg, plan = self.config, self.plan
-        if self.phase == "ground":
-            if t_s >= plan.takeoff_s and pos_ned_m is not None and t_s < plan.land_s:
-                self.origin_ned_m = (float(pos_ned_m[0]), float(pos_ned_m[1]), float(pos_ned_m[2]))
-                self.yaw_ref_rad = yaw_rad
-                self.phase = "takeoff"
-                self._t_phase = t_s
-                self.integral = [0.0, 0.0, 0.0]
-                self.altitude_ref_m = 0.0
-            return
-        if self.phase == "landed" or pos_ned_m is None:
-            return
-        alt = self.altitude_of(pos_ned_m)
-        if self.phase == "takeoff":
-            # climb at climb_rate_m_s, then approach the plan altitude exponentially
-            # (time constant climb_blend_s) instead of stopping the reference dead
-            dt = max(0.0, t_s - self._t_phase)
-            self._t_phase = t_s
-            rate = min(cfg.climb_rate_m_s, (plan.altitude_m - self.altitude_ref_m) / cfg.climb_blend_s)
-            self.altitude_ref_m = min(plan.altitude_m, self.altitude_ref_m + rate * dt)
-            self.altitude_rate_ref_m_s = rate
-            if (plan.altitude_m - self.altitude_ref_m < 0.2 * cfg.hover_tolerance_m
-                    and abs(alt - plan.altitude_m) < cfg.hover_tolerance_m):
-                self.phase = "hover"
-            if t_s >= plan.land_s:
-                self.start_landing(t_s, min(alt, self.altitude_ref_m), cfg.descent_rate_m_s)
-            return
-        if self.phase == "hover":
-            self.altitude_ref_m, self.altitude_rate_ref_m_s = plan.altitude_m, 0.0
-            if t_s >= plan.land_s:
-                self.start_landing(t_s, self.altitude_ref_m, cfg.descent_rate_m_s)
+    @property
+    def reference(self) -> Reference:
+        """The reference the position loop tracks now (plan frame)."""
+        return Reference((self.ref_ne_m[0], self.ref_ne_m[1], self.altitude_ref_m),
+                         (self.ref_vel_ne_m_s[0], self.ref_vel_ne_m_s[1], self.altitude_rate_ref_m_s),
+                         (self.ref_acc_ne_m_s2[0], self.ref_acc_ne_m_s2[1], self.altitude_acc_ref_m_s2))
+
+    # ----- guidance commands ---------------------------------------------------------
+    def set_plan(self, plan: FlightPlan | None) -> None:
+        """Fly ``plan`` from now on, or (``None``) no scripted plan: commands only.
+
+        Without a plan the controller waits disarmed on the ground until :meth:`takeoff`.
+        Airborne, dropping the plan holds where the vehicle is going to stop.
+        """
+        self.plan = plan
+        self._plan_next = 0
+        self._plan_done = plan is None
+        if plan is None and self.phase in ("takeoff", "hover") and self.guidance is GuidanceMode.GOTO:
+            self._command_hold()
+
+    def takeoff(self, t_s: float, altitude_m: float) -> None:
+        """Take off from the ground and climb to ``altitude_m`` above the take-off point.
+
+        The take-off point (the plan frame's origin) is where the vehicle stands at the
+        first take-off; it starts at the next update with a position sample.
+        """
+        self._check_number("altitude_m", altitude_m, 0.0, MAX_ALTITUDE_M, low_open=True)
+        if self.phase not in ("ground", "landed"):
+            raise GuidanceError(f"take-off refused: the vehicle is airborne ({self.phase}); "
+                                "use goto to change altitude")
+        self._takeoff_request = float(t_s)
+        self.climb_target_m = float(altitude_m)
+        self.guidance = GuidanceMode.TAKEOFF
+
+    def goto(self, t_s: float, north_m: float, east_m: float, alt_m: float, speed_m_s: float = 3.0) -> None:
+        """Fly a straight leg to (``north_m``, ``east_m``, ``alt_m``) at ``speed_m_s``, then hold there.
+
+        The leg starts from the reference (after a stop at ``guidance_accel_m_s2`` if it
+        is moving); its vertical speed stays within ``max_climb_rate_m_s`` /
+        ``max_descent_rate_m_s``.
+        """
+        cfg = self.config
+        self._check_airborne("goto")
+        self._check_number("north_m", north_m, -MAX_RANGE_M, MAX_RANGE_M)
+        self._check_number("east_m", east_m, -MAX_RANGE_M, MAX_RANGE_M)
+        self._check_number("alt_m", alt_m, 0.0, MAX_ALTITUDE_M, low_open=True)
+        self._check_number("speed_m_s", speed_m_s, 0.0, cfg.max_speed_m_s, low_open=True)
+        self._leave_takeoff(t_s)
+        self.guidance = GuidanceMode.GOTO
+        self._leg = None
+        self._pending_leg = ((float(north_m), float(east_m), float(alt_m)), float(speed_m_s))
+        self._vel_target = (0.0, 0.0, 0.0)
+        self._reached_since = None
+
+    def velocity(self, t_s: float, vn_m_s: float, ve_m_s: float, vd_m_s: float) -> None:
+        """Follow the velocity (north, east, down; m/s), reached at ``guidance_accel_m_s2``.
+
+        The position reference integrates it (it never goes below ``min_guided_altitude_m``);
+        the setpoint stays until the next command.
+        """
+        cfg = self.config
+        self._check_airborne("velocity")
+        for name, v in (("vn_m_s", vn_m_s), ("ve_m_s", ve_m_s)):
+            self._check_number(name, v, -cfg.max_speed_m_s, cfg.max_speed_m_s)
+        self._check_number("vd_m_s", vd_m_s, -cfg.max_climb_rate_m_s, cfg.max_descent_rate_m_s)
+        if math.hypot(vn_m_s, ve_m_s) > cfg.max_speed_m_s:
+            raise GuidanceError(f"velocity refused: horizontal speed {math.hypot(vn_m_s, ve_m_s):.2f} m/s "
+                                f"is above max_speed_m_s ({cfg.max_speed_m_s})")
+        self._leave_takeoff(t_s)
+        self.guidance = GuidanceMode.VELOCITY
+        self._leg = self._pending_leg = None
+        self._vel_target = (float(vn_m_s), float(ve_m_s), -float(vd_m_s))
+        self._reached_since = None
+
+    def hold(self, t_s: float) -> None:
+        """Stop (at ``guidance_accel_m_s2``) and hold the point where the reference stops."""
+        self._check_airborne("hold")
+        self._leave_takeoff(t_s)
+        self._command_hold()
+
+    def land(self, t_s: float) -> None:
+        """Stop horizontally and land where the reference stops (motors off on the ground).
+
+        The descent runs at ``descent_rate_m_s`` near the ground, faster high up
+        (``descent_fast_rate_m_s``). On the ground a pending take-off is cancelled.
+        """
+        if self.phase in ("ground", "landed"):
+            self._takeoff_request = None
+            self.guidance = GuidanceMode.IDLE
             return
         if self.phase == "landing":
-            ref = self._alt_phase_start - self._descent_rate * (t_s - self._t_phase)
-            if ref > -0.3:
-                self.altitude_ref_m, self.altitude_rate_ref_m_s = ref, -self._descent_rate
-            else:
-                self.altitude_ref_m, self.altitude_rate_ref_m_s = -0.3, 0.0
-            slow = abs(float(vel_ned_m_s[2])) < cfg.touchdown_speed_m_s
-            if alt < cfg.touchdown_altitude_m and slow:
-                if self._down_since is None:
-                    self._down_since = t_s
-                elif t_s - self._down_since >= cfg.touchdown_time_s:
-                    self.phase = "landed"
-            else:
-                self._down_since = None
+            return
+        self._begin_descent(t_s, min(self.altitude_ref_m, self._pos_m[2]) if self._pos_m else self.altitude_ref_m,
+                            self.config.descent_rate_m_s, fast=True, forced=False)
+
+    def start_landing(self, t_s: float, altitude_m: float, rate_m_s: float) -> None:
+        """Begin a forced descent from ``altitude_m`` at ``rate_m_s`` (the core's emergency descent).
+
+        The vehicle stops horizontally and descends at a constant rate; until it is down
+        only :meth:`land` is accepted (it does not change the descent).
+        """
+        self._begin_descent(t_s, altitude_m, rate_m_s, fast=False, forced=True)
+
+    @property
+    def target_reached(self) -> bool:
+        """Is the command in force done?
+
+        On the ground: nothing pending. Take-off: never (it becomes a hold at the
+        altitude when the climb ends). Hold and goto: the reference has stopped at the
+        target and the vehicle is within ``waypoint_radius_m`` of it, slower than
+        ``reach_speed_m_s``. Velocity: the reference moves at the setpoint. Land: landed.
+        """
+        g = self.guidance
+        if g is GuidanceMode.IDLE:
+            return self._takeoff_request is None
+        if g is GuidanceMode.LAND:
+            return self.phase == "landed"
+        if g is GuidanceMode.TAKEOFF:
+            return False
+        if g is GuidanceMode.VELOCITY:
+            return self._vel_ref() == self._vel_target
+        if self._pending_leg is not None or self._pos_m is None:
+            return False
+        if g is GuidanceMode.GOTO and (self._leg is None or self._t_phase - self._leg_t0 < self._leg.duration_s):
+            return False
+        if self._vel_ref() != (0.0, 0.0, 0.0):
+            return False
+        cfg = self.config
+        err = math.dist(self._pos_m, (self.ref_ne_m[0], self.ref_ne_m[1], self.altitude_ref_m))
+        speed = math.sqrt(sum(v * v for v in self._vel_m_s))
+        return err < cfg.waypoint_radius_m and speed < cfg.reach_speed_m_s
+
+    # ----- the references, once per period ------------------------------------------------
+    def update_phase(self, t_s: float, pos_ned_m, vel_ned_m_s, yaw_rad: float) -> None:
+        """Advance the scripted plan, the guidance and the references to time ``t_s``."""
+        if self.phase in ("ground", "landed"):
+            self._maybe_take_off(t_s, pos_ned_m, yaw_rad)
+            return
+        if pos_ned_m is None:
+            return
+        self._pos_m = self.plan_frame_of(pos_ned_m)
+        self._vel_m_s = (float(vel_ned_m_s[0]), float(vel_ned_m_s[1]), -float(vel_ned_m_s[2]))
+        dt = max(0.0, t_s - self._t_phase)
+        self._t_phase = t_s
+        self._run_plan(t_s)
+        if self.phase == "takeoff":
+            self._climb(t_s, dt)
+        elif self.phase == "hover":
+            self._advance_guidance(t_s, dt)
+        elif self.phase == "landing":
+            self._descend(t_s, dt, vel_ned_m_s)
 
     @property
     def motors_on(self) -> bool:
         return self.phase in ("takeoff", "hover", "landing")
+
+    # ----- internals ---------------------------------------------------------------------
+    @staticmethod
+    def _check_number(name: str, value: float, low: float, high: float, low_open: bool = False) -> None:
+        if not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise GuidanceError(f"{name} must be a finite number, not {value!r}")
+        if value > high or value < low or (low_open and value == low):
+            raise GuidanceError(f"{name} = {value} is out of range ({low}{', exclusive' if low_open else ''} "
+                                f"to {high})")
+
+    def _check_airborne(self, what: str) -> None:
+        if self.phase not in ("takeoff", "hover"):
+            raise GuidanceError(f"{what} refused: the vehicle is {self.phase}"
+                                + (" (take off first)" if self.phase in ("ground", "landed") else ""))
+
+    def _vel_ref(self) -> Vec3:
+        return (self.ref_vel_ne_m_s[0], self.ref_vel_ne_m_s[1], self.altitude_rate_ref_m_s)
+
+    def _set_ref(self, ref: Reference) -> None:
+        self.ref_ne_m = [ref.pos_m[0], ref.pos_m[1]]
+        self.altitude_ref_m = ref.pos_m[2]
+        self.ref_vel_ne_m_s = [ref.vel_m_s[0], ref.vel_m_s[1]]
+        self.altitude_rate_ref_m_s = ref.vel_m_s[2]
+        self.ref_acc_ne_m_s2 = [ref.acc_m_s2[0], ref.acc_m_s2[1]]
+        self.altitude_acc_ref_m_s2 = ref.acc_m_s2[2]
+
+    def _command_hold(self) -> None:
+        self.guidance = GuidanceMode.HOLD
+        self._leg = self._pending_leg = None
+        self._vel_target = (0.0, 0.0, 0.0)
+        self._reached_since = None
+
+    def _leave_takeoff(self, t_s: float) -> None:
+        """A command during the climb ends the take-off phase where the reference is."""
+        if self.phase == "takeoff":
+            self.phase = "hover"
+            self.altitude_acc_ref_m_s2 = 0.0
+
+    def _maybe_take_off(self, t_s: float, pos_ned_m, yaw_rad: float) -> None:
+        plan = self.plan
+        scripted = (plan is not None and not self._plan_done and self.phase == "ground"
+                    and t_s >= plan.takeoff_s and (plan.land_s is None or t_s < plan.land_s))
+        if pos_ned_m is None or not (scripted or self._takeoff_request is not None):
+            return
+        if scripted and self._takeoff_request is None:
+            self.climb_target_m = plan.altitude_m  # type: ignore[union-attr]
+        if self.origin_ned_m is None:
+            self.origin_ned_m = (float(pos_ned_m[0]), float(pos_ned_m[1]), float(pos_ned_m[2]))
+        here = self.plan_frame_of(pos_ned_m)
+        self._set_ref(Reference((here[0], here[1], 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)))
+        self.yaw_ref_rad = yaw_rad
+        self.phase = "takeoff"
+        self.guidance = GuidanceMode.TAKEOFF
+        self._takeoff_request = None
+        self._t_phase = t_s
+        self.integral = [0.0, 0.0, 0.0]
+        self.forced_descent = False
+
+    def _rate_at(self, height_m: float, slow: float, fast: float) -> float:
+        """Climb or descent rate at ``height_m``: ``slow`` below ``fast_above_m``, growing 0.5 m/s per m to ``fast``."""
+        return min(fast, max(slow, slow + 0.5 * (height_m - self.config.fast_above_m)))
+
+    def _climb(self, t_s: float, dt: float) -> None:
+        # climb at the height's rate, then approach the target altitude exponentially
+        # (time constant climb_blend_s) instead of stopping the reference dead
+        cfg = self.config
+        target = self.climb_target_m
+        cap = self._rate_at(self.altitude_ref_m, cfg.climb_rate_m_s, cfg.climb_fast_rate_m_s)
+        rate = min(cap, (target - self.altitude_ref_m) / cfg.climb_blend_s)
+        self.altitude_ref_m = min(target, self.altitude_ref_m + rate * dt)
+        self.altitude_rate_ref_m_s = rate
+        alt = self._pos_m[2] if self._pos_m is not None else 0.0
+        if target - self.altitude_ref_m < 0.2 * cfg.hover_tolerance_m and abs(alt - target) < cfg.hover_tolerance_m:
+            self.phase = "hover"
+            self.altitude_ref_m, self.altitude_rate_ref_m_s = target, 0.0
+            self._command_hold()
+
+    def _advance_guidance(self, t_s: float, dt: float) -> None:
+        cfg = self.config
+        if self.guidance is GuidanceMode.GOTO and self._leg is not None:
+            self._set_ref(self._leg.sample(t_s - self._leg_t0))
+            return
+        vel, acc = slew(self._vel_ref(), self._vel_target, cfg.guidance_accel_m_s2, dt)
+        old = self._vel_ref()
+        pos = (self.ref_ne_m[0] + 0.5 * (old[0] + vel[0]) * dt, self.ref_ne_m[1] + 0.5 * (old[1] + vel[1]) * dt,
+               self.altitude_ref_m + 0.5 * (old[2] + vel[2]) * dt)
+        if pos[2] < cfg.min_guided_altitude_m and vel[2] <= 0.0:
+            pos = (pos[0], pos[1], max(pos[2], min(self.altitude_ref_m, cfg.min_guided_altitude_m)))
+            vel, acc = (vel[0], vel[1], 0.0), (acc[0], acc[1], 0.0)
+        self._set_ref(Reference(pos, vel, acc))
+        if self._pending_leg is not None and vel == (0.0, 0.0, 0.0):
+            target, speed = self._pending_leg
+            speed = leg_speed(pos, target, speed, cfg.max_climb_rate_m_s, cfg.max_descent_rate_m_s)
+            self._leg = StraightLeg(pos, target, speed, cfg.guidance_accel_m_s2)
+            self._leg_t0 = t_s
+            self._pending_leg = None
+
+    def _begin_descent(self, t_s: float, altitude_m: float, rate_m_s: float, *, fast: bool, forced: bool) -> None:
+        self.phase = "landing"
+        self.guidance = GuidanceMode.LAND
+        self._t_phase = t_s
+        self._alt_phase_start = max(0.0, altitude_m)
+        self.altitude_ref_m = self._alt_phase_start
+        self.altitude_acc_ref_m_s2 = 0.0
+        self._descent_rate = rate_m_s
+        self._descent_fast = fast
+        self.forced_descent = forced
+        self._leg = self._pending_leg = None
+        self._vel_target = (0.0, 0.0, 0.0)
+        self._down_since = None
+        self._plan_done = True
+
+    def _descend(self, t_s: float, dt: float, vel_ned_m_s) -> None:
+        cfg = self.config
+        # horizontally: stop at the guidance deceleration, hold the stop point
+        (vn, ve, _), (an, ae, _) = slew((self.ref_vel_ne_m_s[0], self.ref_vel_ne_m_s[1], 0.0), (0.0, 0.0, 0.0),
+                                        cfg.guidance_accel_m_s2, dt)
+        self.ref_ne_m = [self.ref_ne_m[0] + 0.5 * (self.ref_vel_ne_m_s[0] + vn) * dt,
+                         self.ref_ne_m[1] + 0.5 * (self.ref_vel_ne_m_s[1] + ve) * dt]
+        self.ref_vel_ne_m_s, self.ref_acc_ne_m_s2 = [vn, ve], [an, ae]
+        rate = self._descent_rate
+        if self._descent_fast:
+            rate = self._rate_at(self.altitude_ref_m, rate, max(rate, cfg.descent_fast_rate_m_s))
+        ref = self.altitude_ref_m - rate * dt
+        if ref > -0.3:
+            self.altitude_ref_m, self.altitude_rate_ref_m_s = ref, -rate
+        else:
+            self.altitude_ref_m, self.altitude_rate_ref_m_s = -0.3, 0.0
+        alt = self._pos_m[2] if self._pos_m is not None else 0.0
+        slow = abs(float(vel_ned_m_s[2])) < cfg.touchdown_speed_m_s
+        if alt < cfg.touchdown_altitude_m and slow:
+            if self._down_since is None:
+                self._down_since = t_s
+            elif t_s - self._down_since >= cfg.touchdown_time_s:
+                self.phase = "landed"
+                self.forced_descent = False
+        else:
+            self._down_since = None
+
+    def _run_plan(self, t_s: float) -> None:
+        """The scripted plan drives the guidance commands: climb, waypoints, landing."""
+        plan = self.plan
+        if plan is None or self._plan_done or self.phase not in ("takeoff", "hover"):
+            return
+        if plan.land_s is not None and t_s >= plan.land_s:
+            alt = self._pos_m[2] if self._pos_m is not None else self.altitude_ref_m
+            self._begin_descent(t_s, min(alt, self.altitude_ref_m), self.config.descent_rate_m_s,
+                                fast=True, forced=False)
+            return
+        if self.phase == "takeoff" or not self.target_reached:
+            self._reached_since = None
+            return
+        if self._reached_since is None:
+            self._reached_since = t_s
+        if self._plan_next > 0 and t_s - self._reached_since < plan.waypoints[self._plan_next - 1].hold_s:
+            return
+        if self._plan_next < len(plan.waypoints):
+            wp = plan.waypoints[self._plan_next]
+            self._plan_next += 1
+            self.goto(t_s, wp.north_m, wp.east_m, wp.alt_m, wp.speed_m_s)
+        elif plan.land_s is None:
+            self.land(t_s)
 
     # ----- the control law ---------------------------------------------------------
     def compute(self, dt_s: float, roll: float, pitch: float, yaw: float, p: float, q: float, r: float,
@@ -215,6 +561,7 @@ class FlightController:
         cfg = self.config
         kp, kd, ki = cfg.position_kp, cfg.position_kd, cfg.position_ki
         ox, oy, oz = self.origin_ned_m or (0.0, 0.0, 0.0)
+        rn, re_ = self.ref_ne_m
         if pos_ned_m is None:
             ex = ey = ez = evx = evy = evz = 0.0
             alt = 0.0
@@ -222,8 +569,9 @@ class FlightController:
             x, y, z = float(pos_ned_m[0]), float(pos_ned_m[1]), float(pos_ned_m[2])
             vx, vy, vz = float(vel_ned_m_s[0]), float(vel_ned_m_s[1]), float(vel_ned_m_s[2])
             alt = oz - z
-            ex, ey, ez = ox - x, oy - y, (oz - self.altitude_ref_m) - z
-            evx, evy, evz = -vx, -vy, -self.altitude_rate_ref_m_s - vz
+            ex, ey, ez = ox + rn - x, oy + re_ - y, (oz - self.altitude_ref_m) - z
+            evx, evy = self.ref_vel_ne_m_s[0] - vx, self.ref_vel_ne_m_s[1] - vy
+            evz = -self.altitude_rate_ref_m_s - vz
         integ = self.integral
         if alt > cfg.integrate_above_m:
             lim = cfg.integral_limit_m_s2
@@ -231,9 +579,10 @@ class FlightController:
             integ[1] = max(-lim[1], min(lim[1], integ[1] + ki[1] * ey * dt_s))
             if self.phase != "takeoff":  # a climbing reference would wind it up (overshoot)
                 integ[2] = max(-lim[2], min(lim[2], integ[2] + ki[2] * ez * dt_s))
-        ax = kp[0] * ex + kd[0] * evx + integ[0]
-        ay = kp[1] * ey + kd[1] * evy + integ[1]
-        az = kp[2] * ez + kd[2] * evz + integ[2]
+        ff = self.ref_acc_ne_m_s2   # the reference's acceleration, fed forward (legs at speed)
+        ax = kp[0] * ex + kd[0] * evx + integ[0] + ff[0]
+        ay = kp[1] * ey + kd[1] * evy + integ[1] + ff[1]
+        az = kp[2] * ez + kd[2] * evz + integ[2] - self.altitude_acc_ref_m_s2
         ah = math.hypot(ax, ay)
         if ah > self._a_xy_max:
             ax *= self._a_xy_max / ah

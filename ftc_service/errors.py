@@ -15,3 +15,7 @@ class ConfigError(FtcServiceError):
 
 # ``recv`` on a closed link raises the link layer's LinkClosed; the old name stays
 TransportClosed = LinkClosed
+
+
+class GuidanceError(FtcServiceError):
+    """A guidance command (take-off, goto, velocity, hold, land) the controller cannot follow now."""
