@@ -108,4 +108,4 @@ def resolve(endpoint: Endpoint) -> tuple[str, int]:
                               f"({reason})") from None
     if not infos:
         raise LinkConfigError(f"endpoint {endpoint}: host {endpoint.host!r} has no IPv4 address")
-    return infos[0][4][0], endpoint.port
+    return str(infos[0][4][0]), endpoint.port

@@ -16,7 +16,7 @@ from pathlib import Path
 __all__ = ["register", "handler"]
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
+def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
     parser = subparsers.add_parser(
         "keygen", help="write a new MAVLink 2 signing key file",
         description="Write a random passphrase to FILE (mode 0600) for --signing-key-file; "

@@ -37,15 +37,18 @@ class Transport(Protocol):
     """What the daemon needs from a link."""
 
     stats: LinkStats
-    last_rx_ns: int  # time.perf_counter_ns() when the newest datagram arrived
+
+    @property
+    def last_rx_ns(self) -> int:
+        """``time.perf_counter_ns()`` when the newest datagram arrived."""
 
     async def recv(self) -> mavlink.MAVLink_message:
         """The next accepted message; raises :class:`LinkClosed` once closed."""
 
-    async def send(self, data: bytes) -> None:
+    async def send(self, data: bytes | bytearray) -> None:
         """Send one encoded MAVLink packet (or several concatenated)."""
 
-    def send_nowait(self, data: bytes) -> None:
+    def send_nowait(self, data: bytes | bytearray) -> None:
         """The same without awaiting (a datagram send never blocks)."""
 
     def close(self) -> None:
@@ -118,14 +121,14 @@ class _LinkBase:
         queue = self._inbox._queue
         return queue.popleft() if queue else None
 
-    async def send(self, data: bytes) -> None:
+    async def send(self, data: bytes | bytearray) -> None:
         self.send_nowait(data)
 
-    def _outgoing(self, data: bytes) -> bytes:
+    def _outgoing(self, data: bytes | bytearray) -> bytes | bytearray:
         signer = self.signer
         return signer.sign(data) if signer is not None else data
 
-    def send_nowait(self, data: bytes) -> None:
+    def send_nowait(self, data: bytes | bytearray) -> None:
         raise NotImplementedError
 
 
@@ -188,7 +191,7 @@ class UdpTransport(_LinkBase):
             if inbox.feed(data, rx_ns) and self._remote is None:
                 self._peers[addr] = time.monotonic()
 
-    def send_nowait(self, data: bytes) -> None:
+    def send_nowait(self, data: bytes | bytearray) -> None:
         """Send without awaiting (UDP never blocks); the daemon's hot path uses this."""
         sock = self._sock
         if sock is None:
@@ -288,7 +291,7 @@ class SerialTransport(_LinkBase):
         assert self._loop is not None
         self._loop.call_later(0.001, self._poll)
 
-    def send_nowait(self, data: bytes) -> None:
+    def send_nowait(self, data: bytes | bytearray) -> None:
         port = self._port
         if port is None:
             self.stats.unsent += 1
@@ -324,8 +327,8 @@ class MemoryTransport(_LinkBase):
     def feed(self, data: bytes) -> None:
         self._inbox.feed(data)
 
-    def send_nowait(self, data: bytes) -> None:
-        data = self._outgoing(bytes(data))
+    def send_nowait(self, data: bytes | bytearray) -> None:
+        data = bytes(self._outgoing(data))  # kept: a bytes copy of what went out
         self.sent_packets.append(data)
         self.stats.sent += 1
         if self.peer is not None and not self.peer._inbox._closed:

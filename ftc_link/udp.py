@@ -82,7 +82,7 @@ def recv_datagram(sock: socket.socket, stats: LinkStats) -> tuple[bytes, Address
             data, ancdata, _flags, addr = sock.recvmsg(65535, _ANC_BYTES)
         else:
             data, addr = sock.recvfrom(65535)
-            ancdata = ()
+            ancdata = []
     except (BlockingIOError, socket.timeout, InterruptedError):
         return None
     except ConnectionRefusedError:  # a connected peer's port is closed (ICMP)

@@ -19,7 +19,7 @@ BENCH_MODULES = (
 )
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
+def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
     parser = subparsers.add_parser(
         "bench", help="benchmark figures as JSON (allocation, plant, flood, loop, fuzz, reconfigure, restart)",
         description="Run a benchmark and print its figures as one JSON document on stdout; "

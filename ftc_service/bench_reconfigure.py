@@ -151,7 +151,7 @@ def report(flights: SwitchFlights) -> dict[str, Any]:
     }
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
+def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
     p = subparsers.add_parser(
         "reconfigure", help="control step time while switching into each of the 255 fault sets",
         description="Fly one in-process core per fault set (1-8 failed motors) at 1 m and switch "

@@ -113,7 +113,7 @@ class Encoder:
             mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
             system_status, 3))
 
-    def actuator_controls(self, t_s: float, controls: Sequence[float]) -> bytes:
+    def actuator_controls(self, t_s: float, controls: Sequence[float] | np.ndarray) -> bytes:
         """SET_ACTUATOR_CONTROL_TARGET, group 0, controls[0..7] = normalised thrust of
         motors 1..8 in [0, 1], stamped with vehicle time ``t_s``."""
         return self._pack(mavlink.MAVLink_set_actuator_control_target_message(

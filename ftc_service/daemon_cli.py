@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
+def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
     parser = subparsers.add_parser(
         "run", help="the daemon: fault-tolerant control over MAVLink",
         description="Fly the vehicle over MAVLink through motor failures: telemetry in, "

@@ -60,7 +60,7 @@ class SdNotifier:
                 self.errors += 1
                 self._sock = None
         pings = self._sock is not None and watchdog_s is not None and watchdog_s > 0
-        self._ping_interval_s = watchdog_s / 4.0 if pings else math.inf
+        self._ping_interval_s = watchdog_s / 4.0 if pings and watchdog_s is not None else math.inf
         self._next_ping_s = -math.inf if pings else math.inf
 
     @classmethod
@@ -88,7 +88,7 @@ class SdNotifier:
 
     def notify(self, state: str) -> bool:
         """Send one state string (e.g. ``"READY=1\\nSTATUS=flying"``); False if not sent."""
-        if self._sock is None:
+        if self._sock is None or self._target is None:
             return False
         try:
             self._sock.sendto(state.encode(), self._target)

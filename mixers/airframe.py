@@ -12,7 +12,7 @@ import hashlib
 import math
 from functools import cached_property
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import (BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator,
                       model_validator)
@@ -82,7 +82,7 @@ class Motor(_Strict):
     def _spin_is_unit(cls, value: object) -> object:
         if value not in (-1, 1) or isinstance(value, bool):
             raise ValueError(f"spin must be +1 or -1, got {value!r}")
-        return int(value)  # type: ignore[call-overload]
+        return int(value)
 
 
 class Airframe(_Strict):
@@ -179,7 +179,7 @@ def shipped_airframes() -> list[str]:
     return shipped_names("mixers", "airframes")
 
 
-def parse_airframe(data: dict, source: str = "<data>") -> Airframe:
+def parse_airframe(data: dict[str, Any], source: str = "<data>") -> Airframe:
     """Validate a decoded TOML document; raise :class:`AirframeError` naming the field."""
     try:
         return Airframe.model_validate(data)

@@ -37,6 +37,7 @@ from collections.abc import Iterable
 
 import numpy as np
 
+from mixers.arrays import FloatArray
 from mixers.airframe import Airframe
 from mixers.errors import AllocationError
 from mixers.faultset import validate_fault_set
@@ -70,18 +71,18 @@ class Allocator(ABC):
         self._t_max = airframe.max_thrust_n
 
     @abstractmethod
-    def allocate(self, wrench: np.ndarray) -> np.ndarray:
+    def allocate(self, wrench: FloatArray) -> FloatArray:
         """Normalised commands (8,) in [0, 1] for the wrench [N, N m, N m, N m]."""
 
-    def thrusts(self, commands: np.ndarray) -> np.ndarray:
+    def thrusts(self, commands: FloatArray) -> FloatArray:
         """Rotor thrusts (N) of normalised commands."""
         return np.asarray(commands) * self._t_max
 
-    def wrench_of(self, commands: np.ndarray) -> np.ndarray:
+    def wrench_of(self, commands: FloatArray) -> FloatArray:
         """The wrench B T that ``commands`` produce (model of this fault set)."""
         return self.problem.B @ self.thrusts(commands)
 
-    def _normalise(self, u: np.ndarray) -> np.ndarray:
+    def _normalise(self, u: FloatArray) -> FloatArray:
         return np.clip(u / self._t_max, 0.0, 1.0)
 
     def __repr__(self) -> str:
@@ -100,7 +101,7 @@ class QPAllocator(Allocator):
         self.solver = solver or DEFAULT_SOLVER
         self._qp = qp if qp is not None else QPSolver(p.B, p.lo, p.hi, p.scale, self.solver)
 
-    def allocate(self, wrench: np.ndarray) -> np.ndarray:
+    def allocate(self, wrench: FloatArray) -> FloatArray:
         u = self._qp.min_energy(wrench)
         if u is None:
             u = self._qp.prioritised(wrench)
@@ -118,7 +119,7 @@ class BestEffortAllocator(Allocator):
         p = self.problem
         self._qp = qp if qp is not None else QPSolver(p.B, p.lo, p.hi, p.scale, "daqp", prioritised_only=True)
 
-    def allocate(self, wrench: np.ndarray) -> np.ndarray:
+    def allocate(self, wrench: FloatArray) -> FloatArray:
         return self._normalise(self._qp.prioritised(wrench))
 
 
@@ -162,14 +163,14 @@ class TableAllocator(Allocator):
         elif self._scalar_bounds:
             self.allocate = self._allocate_zero_min  # type: ignore[method-assign]
 
-    def allocate(self, wrench: np.ndarray) -> np.ndarray:
+    def allocate(self, wrench: FloatArray) -> FloatArray:
         c = self._M @ wrench
         c += self._c
         if ((c >= self._lo_n) & (c <= self._hi_n)).all():
             return c
         return self._exact(wrench)
 
-    def _allocate_zero_min(self, wrench: np.ndarray) -> np.ndarray:
+    def _allocate_zero_min(self, wrench: FloatArray) -> FloatArray:
         # rotors' lower bound is 0 (failed rows are exactly 0): check with two builtin
         # reductions over a list, cheaper than numpy's for eight numbers
         c = self._M @ wrench
@@ -179,14 +180,14 @@ class TableAllocator(Allocator):
             return c
         return self._exact(wrench)
 
-    def _exact(self, wrench: np.ndarray) -> np.ndarray:
+    def _exact(self, wrench: FloatArray) -> FloatArray:
         u = self._qp.min_energy(wrench)
         if u is None:
             u = self._qp.prioritised(wrench)
         return self._normalise(u)
 
-    def _allocate_yaw_sacrificed(self, wrench: np.ndarray) -> np.ndarray:
-        w = np.asarray(wrench, dtype=float)
+    def _allocate_yaw_sacrificed(self, wrench: FloatArray) -> FloatArray:
+        w: FloatArray = np.asarray(wrench, dtype=np.float64)
         c = self._c + self._M @ w[:3]
         if not ((c >= self._lo_n) & (c <= self._hi_n)).all():
             return self._exact(wrench)
@@ -194,7 +195,7 @@ class TableAllocator(Allocator):
             return c
         # move along the yaw direction as far towards the requested yaw as bounds allow;
         # if the bounds stop it short, the exact solve finds the closest attainable yaw
-        need = w[3] - self._yaw_row @ c
+        need = float(w[3] - self._yaw_row @ c)
         d = self._yaw_dir
         base = c[self._yaw_idx]
         up = (self._hi_n[self._yaw_idx] - base) / d
@@ -216,7 +217,7 @@ class PaperAllocator(Allocator):
         self._M = paper_law(airframe, entry.failed) / self._t_max
         self._hi_n = self.problem.hi / self._t_max
 
-    def allocate(self, wrench: np.ndarray) -> np.ndarray:
+    def allocate(self, wrench: FloatArray) -> FloatArray:
         return np.clip(self._M @ wrench, 0.0, self._hi_n)
 
 

@@ -33,6 +33,7 @@ from itertools import combinations
 
 import numpy as np
 
+from mixers.arrays import FloatArray
 from mixers.airframe import N_MOTORS, Airframe
 from mixers.allocators import (Allocator, BestEffortAllocator, QPAllocator, TableAllocator)
 from mixers.effectiveness import hover_wrench
@@ -83,7 +84,7 @@ class LawBank:
         self._entries: dict[FaultSet, TableEntry] = {}
         self._primary: dict[FaultSet, Allocator] = {}
         self._best_effort: dict[FaultSet, BestEffortAllocator] = {}
-        self._hover_commands: dict[FaultSet, np.ndarray] = {}
+        self._hover_commands: dict[FaultSet, FloatArray] = {}
         missing = []
         for k in range(N_MOTORS + 1):
             for combo in combinations(range(1, N_MOTORS + 1), k):
@@ -132,9 +133,9 @@ class LawBank:
         nominal = self._best_effort[frozenset()]
         nominal.allocate(hover)  # the three daqp stages once (the first call costs ~4x a later one)
         nominal.allocate(hard)   # and the saturated branch
-        for alloc in self._primary.values():
-            alloc.allocate(hover)
-            alloc.allocate(hard)
+        for primary in self._primary.values():
+            primary.allocate(hover)
+            primary.allocate(hard)
 
     def __len__(self) -> int:
         return len(self._entries)
@@ -160,7 +161,7 @@ class LawBank:
         """What a switch to ``failed`` uses: best effort in an emergency, else the primary."""
         return self.best_effort(failed) if emergency else self.primary(failed)
 
-    def hover_commands(self, failed: Iterable[int]) -> np.ndarray:
+    def hover_commands(self, failed: Iterable[int]) -> FloatArray:
         """Best-effort normalised commands (8,) of the hover wrench for ``failed``, computed
         at start (read-only): thrust first, then roll and pitch, then yaw. Where hover is
         attainable that is the table's minimum-energy hover (``hover_thrust_n``, stored

@@ -15,6 +15,7 @@ import json
 import platform
 import sys
 import time
+from typing import Any, TextIO
 
 ROUNDS = 10
 
@@ -22,7 +23,7 @@ ROUNDS = 10
 BENCH_SETS = ((), (6,), (2, 6), (2, 4, 6), (2, 4, 6, 8))
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
+def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
     p = subparsers.add_parser(
         "allocation", help="time per allocation call of each allocator and QP solver",
         description="Median and p99 time per allocate() call for the table, qp (each "
@@ -41,7 +42,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_cmd)
 
 
-def _stats(ns: list[int]) -> dict:
+def _stats(ns: list[int]) -> dict[str, float]:
     import numpy as np
 
     a = np.asarray(ns, dtype=float) / 1e3
@@ -50,14 +51,14 @@ def _stats(ns: list[int]) -> dict:
 
 
 def run(airframe_name: str = "coax_octo_paper", calls: int = 2000, seed: int = 1,
-        spread: float = 1.0, progress=None) -> dict:
+        spread: float = 1.0, progress: TextIO | None = None) -> dict[str, Any]:
     """Run the benchmark and return the JSON document as a dict."""
     import numpy as np
 
     from mixers.airframe import load_airframe
     from mixers.allocators import make_allocator
     from mixers.problem import AllocationProblem
-    from mixers.qp import DEFAULT_SOLVER, SOLVERS
+    from mixers.qp import DEFAULT_SOLVER, SOLVERS, QPSolver
     from mixers.table import build_table
 
     def say(msg: str) -> None:
@@ -77,7 +78,7 @@ def run(airframe_name: str = "coax_octo_paper", calls: int = 2000, seed: int = 1
 
     rng = np.random.default_rng(seed)
     names = ["table", *(f"qp[{s}]" for s in SOLVERS), "best_effort", "paper"]
-    results: dict[str, dict] = {n: {} for n in names}
+    results: dict[str, dict[str, dict[str, float]]] = {n: {} for n in names}
     saturated: dict[str, float] = {}
     all_ns: dict[str, list[int]] = {n: [] for n in names}
     for fs in BENCH_SETS:
@@ -93,7 +94,7 @@ def run(airframe_name: str = "coax_octo_paper", calls: int = 2000, seed: int = 1
             [0.05 * af.weight_n, 0.1 * af.hover_thrust_n, 0.1 * af.hover_thrust_n,
              0.1 * af.hover_thrust_n])
         say(f"fault set {list(fs) or 'none'}: {calls} calls x {len(allocs)} allocators ...")
-        ns = {n: [] for n in allocs}
+        ns: dict[str, list[int]] = {n: [] for n in allocs}
         err = dict.fromkeys(allocs, 0.0)
         clock = time.perf_counter_ns
         # ROUNDS rounds; in each, every allocator runs its block of the same wrenches
@@ -108,7 +109,8 @@ def run(airframe_name: str = "coax_octo_paper", calls: int = 2000, seed: int = 1
                     out.append(c)
                 achieved = (np.array(out) * af.max_thrust_n) @ p.B.T
                 err[n] = max(err[n], float(np.max(np.abs(achieved - block) / p.scale)))
-        attainable = [allocs["qp[quadprog]"]._qp.min_energy(w) is not None for w in wrenches]
+        exact = QPSolver(p.B, p.lo, p.hi, p.scale, "quadprog")
+        attainable = [exact.min_energy(w) is not None for w in wrenches]
         saturated[label] = round(1.0 - float(np.mean(attainable)), 4)
         for n in allocs:
             results[n][label] = {**_stats(ns[n]), "max_wrench_error_n": float(f"{err[n]:.3g}")}

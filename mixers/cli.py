@@ -9,12 +9,18 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Iterable
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # the commands import the solvers lazily, so that `ftc --help` is quick
+    from mixers.airframe import Airframe
+    from mixers.table import MixerTable
 
 _STATUSES = ("controllable", "yaw_sacrificed", "equilibrium_only", "uncontrollable")
 _DEFAULT_AIRFRAME = "coax_octo_paper"
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
+def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
     parser = subparsers.add_parser(
         "mixers", help="offline mixer table: build, show one fault set, list all",
         description="The offline mixer table of the paper (section III.B): for every set of "
@@ -64,7 +70,7 @@ def _fail(msg: str) -> int:
     return 2
 
 
-def _airframe_and_table(args: argparse.Namespace):
+def _airframe_and_table(args: argparse.Namespace) -> tuple[Airframe, MixerTable]:
     from mixers.airframe import load_airframe
     from mixers.table import default_table, load_table
 
@@ -73,7 +79,7 @@ def _airframe_and_table(args: argparse.Namespace):
     return af, table
 
 
-def _fmt_ratios(r) -> str:
+def _fmt_ratios(r: Iterable[float] | None) -> str:
     return " ".join(f"{x:5.2f}" for x in r) if r is not None else "none (hover infeasible)"
 
 

@@ -23,9 +23,11 @@ from itertools import combinations
 
 import numpy as np
 
+from mixers.arrays import FloatArray
 
-def distance_to_attainable(B: np.ndarray, lo: np.ndarray, hi: np.ndarray,
-                           point: np.ndarray) -> float:
+
+def distance_to_attainable(B: FloatArray, lo: FloatArray, hi: FloatArray,
+                           point: FloatArray) -> float:
     """Euclidean distance from ``point`` to ``{B T : lo <= T <= hi}`` (bounded least squares)."""
     from scipy.optimize import lsq_linear
 
@@ -38,7 +40,7 @@ def distance_to_attainable(B: np.ndarray, lo: np.ndarray, hi: np.ndarray,
     return float(np.linalg.norm(B[:, free] @ res.x - target))
 
 
-def acai(B: np.ndarray, lo: np.ndarray, hi: np.ndarray, point: np.ndarray,
+def acai(B: FloatArray, lo: FloatArray, hi: FloatArray, point: FloatArray,
          rank_tol: float = 1e-9) -> float:
     """Available control authority index of ``point`` for ``{B T : lo <= T <= hi}``.
 
@@ -80,7 +82,7 @@ def acai(B: np.ndarray, lo: np.ndarray, hi: np.ndarray, point: np.ndarray,
     return d
 
 
-def axis_reach(B: np.ndarray, lo: np.ndarray, hi: np.ndarray, point: np.ndarray) -> np.ndarray:
+def axis_reach(B: FloatArray, lo: FloatArray, hi: FloatArray, point: FloatArray) -> FloatArray:
     """How far ``point`` can move along each axis inside the attainable set (LPs).
 
     For each axis i and sign s, solves max t s.t. B T = point + s t e_i, lo <= T <= hi.
@@ -103,12 +105,12 @@ def axis_reach(B: np.ndarray, lo: np.ndarray, hi: np.ndarray, point: np.ndarray)
         for j, s in enumerate((1.0, -1.0)):
             A = np.hstack([B, -s * np.eye(m)[:, [i]]])
             res = linprog(c, A_eq=A, b_eq=point, bounds=bounds, method="highs")
-            if res.status == 0:
+            if res.status == 0 and res.fun is not None:
                 reach[i, j] = -res.fun
     return reach
 
 
-def cross_polytope_inradius(reach: np.ndarray) -> float:
+def cross_polytope_inradius(reach: FloatArray) -> float:
     """Inradius of the convex hull of ``point +- reach e_i`` (a lower bound on the ACAI).
 
     The hull's facet in each orthant passes through the m points at ``r_i e_i``; its

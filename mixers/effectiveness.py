@@ -21,10 +21,11 @@ from collections.abc import Iterable
 
 import numpy as np
 
+from mixers.arrays import FloatArray
 from mixers.airframe import N_MOTORS, Airframe
 
 
-def moment_signs(airframe: Airframe) -> np.ndarray:
+def moment_signs(airframe: Airframe) -> FloatArray:
     """Signs d_r, d_p, d_y of equation (6), shape (3, 8), rows roll, pitch, yaw.
 
     Roll is positive from a rotor on the left (y < 0 in FRD), pitch from a rotor in
@@ -33,7 +34,7 @@ def moment_signs(airframe: Airframe) -> np.ndarray:
     return _static(airframe)[0].copy()
 
 
-def _static(airframe: Airframe) -> tuple[np.ndarray, dict[int, int]]:
+def _static(airframe: Airframe) -> tuple[FloatArray, dict[int, int]]:
     """(moment signs, motor -> its coaxial partner) of an airframe, computed once per
     airframe object (the mixer bank asks for 256 fault sets; hashing a frozen pydantic
     model costs more than the answer, so the cache is by identity)."""
@@ -47,10 +48,10 @@ def _static(airframe: Airframe) -> tuple[np.ndarray, dict[int, int]]:
     return hit[1], hit[2]
 
 
-_STATIC: dict[int, tuple[Airframe, np.ndarray, dict[int, int]]] = {}
+_STATIC: dict[int, tuple[Airframe, FloatArray, dict[int, int]]] = {}
 
 
-def _moment_signs(airframe: Airframe) -> np.ndarray:
+def _moment_signs(airframe: Airframe) -> FloatArray:
     signs = np.zeros((3, N_MOTORS))
     for m in airframe.motors:
         a = math.radians(m.arm_angle_deg)
@@ -60,7 +61,7 @@ def _moment_signs(airframe: Airframe) -> np.ndarray:
     return signs
 
 
-def coaxial_efficiency(airframe: Airframe, failed: Iterable[int] = ()) -> np.ndarray:
+def coaxial_efficiency(airframe: Airframe, failed: Iterable[int] = ()) -> FloatArray:
     """sigma_i for each motor, shape (8,): the pair's efficiency given which rotors spin.
 
     A motor in ``failed`` gets 0; a healthy motor whose partner failed gets
@@ -77,7 +78,7 @@ def coaxial_efficiency(airframe: Airframe, failed: Iterable[int] = ()) -> np.nda
     return sigma
 
 
-def effectiveness_matrix(airframe: Airframe, failed: Iterable[int] = ()) -> np.ndarray:
+def effectiveness_matrix(airframe: Airframe, failed: Iterable[int] = ()) -> FloatArray:
     """B of equation (15) for the given failed motors, shape (4, 8), per newton of thrust."""
     failed_set = frozenset(failed)
     sigma = coaxial_efficiency(airframe, failed_set)
@@ -93,6 +94,6 @@ def effectiveness_matrix(airframe: Airframe, failed: Iterable[int] = ()) -> np.n
     return B
 
 
-def hover_wrench(airframe: Airframe) -> np.ndarray:
+def hover_wrench(airframe: Airframe) -> FloatArray:
     """v = [m g, 0, 0, 0] of equation (17)."""
     return np.array([airframe.weight_n, 0.0, 0.0, 0.0])

@@ -14,6 +14,7 @@ from collections.abc import Iterable
 
 import numpy as np
 
+from mixers.arrays import FloatArray
 from mixers.airframe import Airframe
 from mixers.errors import AllocationError
 from mixers.faultset import validate_fault_set
@@ -87,7 +88,7 @@ _SOURCE = {**{k: "equation (20)" for k in EQUATION_20}, **{k: "Table II" for k i
            frozenset(): "equation (19)"}
 
 
-def paper_ratios(airframe: Airframe, failed: Iterable[int]) -> tuple[np.ndarray | None, str | None]:
+def paper_ratios(airframe: Airframe, failed: Iterable[int]) -> tuple[FloatArray | None, str | None]:
     """The paper's hover ratios for a fault set, directly or by symmetry.
 
     Returns
@@ -112,7 +113,7 @@ def paper_ratios(airframe: Airframe, failed: Iterable[int]) -> tuple[np.ndarray 
     return np.array([r[sym.perm[j] - 1] for j in range(8)]), how
 
 
-def nominal_mixing(airframe: Airframe) -> np.ndarray:
+def nominal_mixing(airframe: Airframe) -> FloatArray:
     """Equation (19) as a matrix (8x4): T_i = (1/8)(u_f/s +- tau_phi/(s L) +- tau_theta/(s L) +- tau_psi Kf S/Kt).
 
     With s = sigma (the coaxial efficiency of a full pair) this is the pseudo-inverse
@@ -120,10 +121,10 @@ def nominal_mixing(airframe: Airframe) -> np.ndarray:
     """
     from mixers.effectiveness import effectiveness_matrix
 
-    return np.linalg.pinv(effectiveness_matrix(airframe))
+    return np.linalg.pinv(effectiveness_matrix(airframe)).astype(np.float64, copy=False)
 
 
-def paper_law(airframe: Airframe, failed: Iterable[int]) -> np.ndarray:
+def paper_law(airframe: Airframe, failed: Iterable[int]) -> FloatArray:
     """The paper's mixer for a fault set: diag(ratios) @ equation (19), shape (8, 4).
 
     Raises

@@ -13,12 +13,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mixers.arrays import BoolArray, FloatArray
 from mixers.airframe import N_MOTORS, Airframe
 from mixers.effectiveness import effectiveness_matrix, hover_wrench
 from mixers.faultset import validate_fault_set
 
 
-def wrench_scale(airframe: Airframe) -> np.ndarray:
+def wrench_scale(airframe: Airframe) -> FloatArray:
     """Wrench units per newton of rotor thrust: [1, L, L, Kt/(Kf S)], shape (4,).
 
     Dividing a wrench by this expresses every axis in newtons of (isolated) rotor
@@ -43,11 +44,11 @@ class AllocationProblem:
     """
 
     failed: tuple[int, ...]
-    B: np.ndarray
-    lo: np.ndarray
-    hi: np.ndarray
-    scale: np.ndarray
-    hover: np.ndarray
+    B: FloatArray
+    lo: FloatArray
+    hi: FloatArray
+    scale: FloatArray
+    hover: FloatArray
 
     @classmethod
     def of(cls, airframe: Airframe, failed: Iterable[int] = ()) -> "AllocationProblem":
@@ -59,6 +60,6 @@ class AllocationProblem:
                    wrench_scale(airframe), hover_wrench(airframe))
 
     @property
-    def healthy(self) -> np.ndarray:
+    def healthy(self) -> BoolArray:
         """Boolean mask (8,) of the motors that can still produce thrust."""
         return self.hi > self.lo

@@ -20,10 +20,12 @@ per-call conversion); ``"clarabel"`` and ``"qpsolvers:<name>"`` go through
 from __future__ import annotations
 
 import warnings
+from typing import cast
 
 import daqp
 import numpy as np
 
+from mixers.arrays import FloatArray
 from mixers.errors import AllocationError
 
 SOLVERS = ("daqp", "quadprog", "clarabel", "qpsolvers:daqp", "qpsolvers:quadprog")
@@ -38,20 +40,24 @@ REQUEST_BOUND = 10.0
 
 #: Interior-point tolerances tighter than clarabel's defaults (1e-8), so that its
 #: answers agree with the active-set solvers to 1e-9 N.
-_CLARABEL_SETTINGS = {"tol_gap_abs": 1e-12, "tol_gap_rel": 1e-12, "tol_feas": 1e-12}
+_CLARABEL_SETTINGS: dict[str, float] = {"tol_gap_abs": 1e-12, "tol_gap_rel": 1e-12, "tol_feas": 1e-12}
 
 
-def _qpsolvers_solve(H, f, A, b, lo, hi, name):
+def _qpsolvers_solve(H: FloatArray, f: FloatArray, A: FloatArray, b: FloatArray, lo: FloatArray,
+                     hi: FloatArray, name: str) -> FloatArray | None:
     import qpsolvers
 
-    extra = _CLARABEL_SETTINGS if name == "clarabel" else {}
+    extra: dict[str, float] = _CLARABEL_SETTINGS if name == "clarabel" else {}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # clarabel's dense -> sparse conversion notice
-        return qpsolvers.solve_qp(H, f, A=A, b=b, lb=lo, ub=hi, solver=name, **extra)
+        # solver settings travel as keyword arguments, which solve_qp's signature types
+        # as its own parameters
+        return qpsolvers.solve_qp(H, f, A=A, b=b, lb=lo, ub=hi, solver=name,
+                                  **extra)  # type: ignore[arg-type]
 
 
-def polish(B: np.ndarray, v: np.ndarray, lo: np.ndarray, hi: np.ndarray, u: np.ndarray,
-           tol: float) -> np.ndarray | None:
+def polish(B: FloatArray, v: FloatArray, lo: FloatArray, hi: FloatArray, u: FloatArray,
+           tol: float) -> FloatArray | None:
     """Exact minimum-energy point on the active set of an approximate solution ``u``.
 
     Motors within ``tol`` of a bound are fixed at it; the others take the minimum-norm
@@ -74,8 +80,8 @@ def polish(B: np.ndarray, v: np.ndarray, lo: np.ndarray, hi: np.ndarray, u: np.n
     return np.clip(x, lo, hi)
 
 
-def hover_point(B: np.ndarray, v: np.ndarray, lo: np.ndarray, hi: np.ndarray,
-                tol: float) -> np.ndarray | None:
+def hover_point(B: FloatArray, v: FloatArray, lo: FloatArray, hi: FloatArray,
+                tol: float) -> FloatArray | None:
     """min 1/2 T'T s.t. B T = v, lo <= T <= hi, via qpsolvers + clarabel, polished.
 
     Parameters
@@ -106,18 +112,18 @@ def hover_point(B: np.ndarray, v: np.ndarray, lo: np.ndarray, hi: np.ndarray,
     return polished if polished is not None else np.clip(x, lo, hi)
 
 
-def linear_range(c: np.ndarray, B: np.ndarray, v: np.ndarray, lo: np.ndarray,
-                 hi: np.ndarray) -> tuple[float, float] | None:
+def linear_range(c: FloatArray, B: FloatArray, v: FloatArray, lo: FloatArray,
+                 hi: FloatArray) -> tuple[float, float] | None:
     """[min c'T, max c'T] over lo <= T <= hi, B T = v (two LPs); ``None`` if infeasible."""
     from scipy.optimize import linprog
 
     bounds = list(zip(lo, hi))
-    out = []
+    out: list[float] = []
     for sign in (1.0, -1.0):
         res = linprog(sign * c, A_eq=B, b_eq=v, bounds=bounds, method="highs")
-        if res.status != 0:
+        if res.status != 0 or res.fun is None:
             return None
-        out.append(sign * res.fun)
+        out.append(sign * float(res.fun))
     return out[0], out[1]
 
 
@@ -136,7 +142,7 @@ class QPSolver:
         raises AllocationError.
     """
 
-    def __init__(self, B: np.ndarray, lo: np.ndarray, hi: np.ndarray, scale: np.ndarray,
+    def __init__(self, B: FloatArray, lo: FloatArray, hi: FloatArray, scale: FloatArray,
                  solver: str = DEFAULT_SOLVER, prioritised_only: bool = False) -> None:
         if solver not in SOLVERS:
             raise AllocationError(f"unknown QP solver {solver!r}; choose one of {', '.join(SOLVERS)}")
@@ -180,7 +186,7 @@ class QPSolver:
         self.stage_failures = 0  # stages that kept the previous stage's answer
 
     # ----- minimum energy, exact wrench -------------------------------------------
-    def min_energy(self, v: np.ndarray) -> np.ndarray | None:
+    def min_energy(self, v: FloatArray) -> FloatArray | None:
         """min 1/2 T'T s.t. B T = v, bounds; the (8,) thrusts, or ``None`` if infeasible."""
         if self._n == 0:
             return None
@@ -197,6 +203,7 @@ class QPSolver:
             x, _, flag, _ = self._daqp.solve()
             if flag <= 0:
                 return None
+            x = cast(FloatArray, x)  # daqp has no type information
         else:
             x = self._solve_eq(np.asarray(w, dtype=float))
             if x is None or np.abs(self._B @ x - w).max() > 1e-6 * max(1.0, float(np.abs(w).max())):
@@ -207,20 +214,21 @@ class QPSolver:
         u[self._idx] = x
         return u
 
-    def _solve_eq(self, w: np.ndarray) -> np.ndarray | None:
+    def _solve_eq(self, w: FloatArray) -> FloatArray | None:
         if self.solver == "quadprog":
             import quadprog
 
             self._qp_b[:4] = w
             try:
-                return quadprog.solve_qp(self._H, self._f, self._qp_C, self._qp_b, 4)[0]
+                # quadprog has no type information: its first result is the solution
+                return cast(FloatArray, quadprog.solve_qp(self._H, self._f, self._qp_C, self._qp_b, 4)[0])
             except ValueError:  # "constraints are inconsistent, no solution"
                 return None
         name = self.solver.split(":", 1)[-1]
         return _qpsolvers_solve(self._H, self._f, self._B, w, self._lo, self._hi, name)
 
     # ----- prioritised fallback ----------------------------------------------------
-    def prioritised(self, v: np.ndarray) -> np.ndarray:
+    def prioritised(self, v: FloatArray) -> FloatArray:
         """Best-effort thrusts (8,) for any request: thrust > roll/pitch > yaw > energy.
 
         Stage 1 matches the thrust as closely as the bounds allow (closed form); stage 2
@@ -253,7 +261,7 @@ class QPSolver:
         u[self._idx] = x
         return u
 
-    def _bounded_request(self, w: np.ndarray) -> np.ndarray:
+    def _bounded_request(self, w: FloatArray) -> FloatArray:
         """The request (in ``v / scale``) with NaN taken as 0 and each moment group
         shrunk radially to :data:`REQUEST_BOUND` x the largest moment the bounds can
         give. Far outside the attainable set the best-effort answer depends only on
@@ -272,8 +280,8 @@ class QPSolver:
                 w[list(rows)] = sub * (limit / max(float(np.linalg.norm(sub)), 1.0))
         return w
 
-    def _stage(self, H: np.ndarray, f: np.ndarray, A: np.ndarray, a: np.ndarray,
-               singular: bool, x_prev: np.ndarray) -> np.ndarray:
+    def _stage(self, H: FloatArray, f: FloatArray, A: FloatArray, a: FloatArray,
+               singular: bool, x_prev: FloatArray) -> FloatArray:
         """min 1/2 x'Hx + f'x s.t. |A x - a| <= band, bounds (daqp); ``x_prev`` (which
         meets the constraints) if daqp finds no solution even with a widened band."""
         n = self._n
@@ -288,6 +296,6 @@ class QPSolver:
             else:
                 x, _, flag, _ = daqp.solve(H, f, A, bu, bl, sense)
             if flag > 0:
-                return np.clip(x, self._lo, self._hi)
+                return np.clip(cast(FloatArray, x), self._lo, self._hi)
         self.stage_failures += 1
         return x_prev

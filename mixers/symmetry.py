@@ -18,6 +18,7 @@ from itertools import product
 
 import numpy as np
 
+from mixers.arrays import FloatArray
 from mixers.airframe import N_MOTORS, Airframe
 from mixers.effectiveness import effectiveness_matrix
 
@@ -27,20 +28,20 @@ class Symmetry:
     """Motor relabelling ``perm`` (motor j -> ``perm[j - 1]``, 1-based) and wrench map S (4x4)."""
 
     perm: tuple[int, ...]
-    S: np.ndarray
+    S: FloatArray
 
     def apply(self, failed: Iterable[int]) -> frozenset[int]:
         """The image pi(F) of a fault set."""
         return frozenset(self.perm[m - 1] for m in failed)
 
-    def permute(self, per_motor: np.ndarray) -> np.ndarray:
+    def permute(self, per_motor: FloatArray) -> FloatArray:
         """Move per-motor values: result[pi(j)] = values[j]."""
         out = np.empty_like(per_motor)
         out[np.array(self.perm) - 1] = per_motor
         return out
 
 
-def _square_maps() -> list[np.ndarray]:
+def _square_maps() -> list[FloatArray]:
     """The 8 signed permutations of (roll, pitch): the symmetries of a square."""
     maps = []
     for swap, s1, s2 in product((False, True), (1, -1), (1, -1)):

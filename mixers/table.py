@@ -38,10 +38,13 @@ from functools import lru_cache
 from importlib import metadata as importlib_metadata
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from mixers.airframe import N_MOTORS, Airframe
+from mixers.arrays import BoolArray, FloatArray
 from mixers.controllability import acai
 from mixers.errors import MixersError, TableError
 from mixers.faultset import all_fault_sets, fault_set_key, validate_fault_set
@@ -77,10 +80,10 @@ class MixerLaw:
         N m of yaw that leaves thrust, roll and pitch unchanged (zero if none exists).
     """
 
-    u0_n: np.ndarray
-    v0: np.ndarray
-    M: np.ndarray
-    yaw_direction_n: np.ndarray | None = None
+    u0_n: FloatArray
+    v0: FloatArray
+    M: FloatArray
+    yaw_direction_n: FloatArray | None = None
 
 
 @dataclass(frozen=True)
@@ -102,8 +105,8 @@ class TableEntry:
 
     failed: tuple[int, ...]
     status: str
-    hover_thrust_n: np.ndarray | None
-    hover_thrust_ratio: np.ndarray | None
+    hover_thrust_n: FloatArray | None
+    hover_thrust_ratio: FloatArray | None
     acai: float
     acai_3dof: float
     law: MixerLaw | None
@@ -113,20 +116,20 @@ class TableEntry:
         """Canonical text form of the fault set, e.g. ``"2,6"`` (``""`` for none)."""
         return fault_set_key(self.failed)
 
-    def summary(self) -> dict:
-        """The JSON object of ``ftc mixers show --json`` (DESIGN.md section 3)."""
+    def summary(self) -> dict[str, Any]:
+        """The JSON object of ``ftc mixers show --json`` (docs/mixers.md, ``ftc mixers show``)."""
         ratio = None if self.hover_thrust_ratio is None else [float(x) for x in self.hover_thrust_ratio]
         return {"failed": list(self.failed), "status": self.status,
                 "hover_thrust_ratio": ratio, "acai": float(self.acai)}
 
 
-def _readonly(a: np.ndarray) -> np.ndarray:
+def _readonly(a: npt.ArrayLike) -> FloatArray:
     a = np.array(a, dtype=float)
     a.setflags(write=False)
     return a
 
 
-def _mixing_matrix(B: np.ndarray, cols: np.ndarray) -> np.ndarray | None:
+def _mixing_matrix(B: FloatArray, cols: BoolArray) -> FloatArray | None:
     """min-norm inverse of B restricted to the motors ``cols``, as an (8, m) matrix."""
     Bc = B[:, cols]
     if np.linalg.matrix_rank(Bc) < B.shape[0]:
@@ -136,14 +139,16 @@ def _mixing_matrix(B: np.ndarray, cols: np.ndarray) -> np.ndarray | None:
     return M
 
 
-def _free_motors(p: AllocationProblem, u: np.ndarray, tol: float) -> np.ndarray:
+def _free_motors(p: AllocationProblem, u: FloatArray, tol: float) -> BoolArray:
     return p.healthy & (u > p.lo + tol) & (u < p.hi - tol)
 
 
-def _controllable_law(p: AllocationProblem, u0: np.ndarray, tol: float) -> MixerLaw:
+def _controllable_law(p: AllocationProblem, u0: FloatArray, tol: float) -> MixerLaw:
     M = _mixing_matrix(p.B, _free_motors(p, u0, tol))
     if M is None:  # degenerate active set at hover: use every healthy motor
         M = _mixing_matrix(p.B, p.healthy)
+    if M is None:
+        raise TableError(f"fault set {list(p.failed)}: the healthy motors do not span the wrench")
     return MixerLaw(_readonly(u0), _readonly(p.B @ u0), _readonly(M))
 
 
@@ -165,12 +170,16 @@ def _yaw_sacrificed_law(p: AllocationProblem, tol: float) -> MixerLaw:
         raise TableError(f"fault set {list(p.failed)}: hover point with yaw {y_star} not found")
     free = _free_motors(p, u0, tol)
     M4 = _mixing_matrix(p.B, free)
+    M3: FloatArray | None
     if M4 is not None:
         M3, yaw_dir = M4[:, :3], M4[:, 3]
     else:
         M3 = _mixing_matrix(B3, free)
         if M3 is None:
             M3 = _mixing_matrix(B3, p.healthy)
+        if M3 is None:
+            raise TableError(f"fault set {list(p.failed)}: the healthy motors do not span "
+                             "thrust, roll and pitch")
         M4h = _mixing_matrix(p.B, p.healthy)
         yaw_dir = M4h[:, 3] if M4h is not None else np.zeros(N_MOTORS)
     return MixerLaw(_readonly(u0), _readonly(p.B @ u0), _readonly(M3), _readonly(yaw_dir))
@@ -219,7 +228,7 @@ class MixerTable:
     """
 
     def __init__(self, airframe_name: str, airframe_hash: str, entries: Iterable[TableEntry],
-                 metadata: dict) -> None:
+                 metadata: dict[str, Any]) -> None:
         self.airframe_name = airframe_name
         self.airframe_hash = airframe_hash
         self.metadata = metadata
@@ -289,19 +298,19 @@ def _num(x: float, scale: float = 1.0) -> float:
     return float(f"{x:.{_SIG_DIGITS}g}")
 
 
-def _vec(a: np.ndarray | None) -> list | None:
+def _vec(a: FloatArray | None) -> list[float] | None:
     if a is None:
         return None
     scale = max(1.0, float(np.abs(a).max(initial=0.0)))
     return [_num(x, scale) for x in np.ravel(a)]
 
 
-def _mat(a: np.ndarray) -> list:
+def _mat(a: FloatArray) -> list[list[float]]:
     scale = max(1.0, float(np.abs(a).max(initial=0.0)))
     return [[_num(x, scale) for x in row] for row in a]
 
 
-def _entry_to_dict(e: TableEntry) -> dict:
+def _entry_to_dict(e: TableEntry) -> dict[str, Any]:
     law = None
     if e.law is not None:
         law = {"u0_n": _vec(e.law.u0_n), "v0": _vec(e.law.v0), "M": _mat(e.law.M),
@@ -311,16 +320,19 @@ def _entry_to_dict(e: TableEntry) -> dict:
             "hover_thrust_ratio": _vec(e.hover_thrust_ratio), "law": law}
 
 
-def _entry_from_dict(d: dict) -> TableEntry:
-    def arr(x, shape=None):
+def _entry_from_dict(d: dict[str, Any]) -> TableEntry:
+    def arr(x: npt.ArrayLike | None, shape: tuple[int, ...]) -> FloatArray:
         if x is None:
-            return None
+            raise TableError(f"table entry {d.get('failed')}: array missing, expected shape {shape}")
         a = _readonly(x)
         if a.shape != shape:
             raise TableError(f"table entry {d.get('failed')}: array of shape {a.shape}, expected {shape}")
         if not np.isfinite(a).all():
             raise TableError(f"table entry {d.get('failed')}: array with NaN or infinite values")
         return a
+
+    def optional_arr(x: npt.ArrayLike | None, shape: tuple[int, ...]) -> FloatArray | None:
+        return None if x is None else arr(x, shape)
 
     failed = tuple(sorted(validate_fault_set(d["failed"])))
     status = d["status"]
@@ -331,11 +343,11 @@ def _entry_from_dict(d: dict) -> TableEntry:
         ld = d["law"]
         ncols = 4 if status == "controllable" else 3
         law = MixerLaw(arr(ld["u0_n"], (N_MOTORS,)), arr(ld["v0"], (4,)),
-                       arr(ld["M"], (N_MOTORS, ncols)), arr(ld.get("yaw_direction_n"), (N_MOTORS,)))
+                       arr(ld["M"], (N_MOTORS, ncols)), optional_arr(ld.get("yaw_direction_n"), (N_MOTORS,)))
     elif status in ("controllable", "yaw_sacrificed"):
         raise TableError(f"table entry {list(failed)}: status {status} but no law")
-    return TableEntry(failed, status, arr(d["hover_thrust_n"], (N_MOTORS,)),
-                      arr(d["hover_thrust_ratio"], (N_MOTORS,)), float(d["acai"]),
+    return TableEntry(failed, status, optional_arr(d["hover_thrust_n"], (N_MOTORS,)),
+                      optional_arr(d["hover_thrust_ratio"], (N_MOTORS,)), float(d["acai"]),
                       float(d["acai_3dof"]), law)
 
 

@@ -12,9 +12,11 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Callable
+from typing import Any
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
+def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
     parser = subparsers.add_parser(
         "plant", help="plant speed (derivative: python / numpy / numba; steps; lockstep round trip)",
         description="Measure the SITL plant: the derivative written in plain Python floats, "
@@ -60,7 +62,7 @@ def bench_derivative(plant, calls: int = 20000) -> dict:
     out = np.zeros(ph.N_STATE)
     lists = [list(map(float, a)) if isinstance(a, np.ndarray) else a for a in args]
     out_list = [0.0] * ph.N_STATE
-    py = ph.derivative.py_func
+    py: Callable[..., None] = ph.derivative.py_func  # the undecorated Python function
     result = {
         "python_floats": _per_call_us(lambda: py(*lists, out_list), calls // 10),
         "numpy_vectorised": _per_call_us(lambda: ph.derivative_numpy(*args), calls // 10),
@@ -114,6 +116,7 @@ def bench_roundtrip(commands: int) -> dict:
 
     proc = subprocess.Popen([sys.executable, "-m", "sitl.cli", "--lockstep", "--listen", "udpin:127.0.0.1:0"],
                             stderr=subprocess.PIPE, text=True)
+    assert proc.stderr is not None  # stderr=PIPE
     try:
         line = proc.stderr.readline()
         if "listening on udpin:" not in line:
@@ -173,6 +176,7 @@ def bench_roundtrip(commands: int) -> dict:
 def _start_sitl(*extra: str):
     proc = subprocess.Popen([sys.executable, "-m", "sitl.cli", "--listen", "udpin:127.0.0.1:0", *extra],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert proc.stderr is not None  # stderr=PIPE
     line = proc.stderr.readline()
     if "listening on udpin:" not in line:
         proc.kill()
@@ -292,7 +296,7 @@ def run_flood(args: argparse.Namespace) -> int:
         print("ftc bench flood: --rate must be >= 0 and --seconds in (0, 600]", file=sys.stderr)
         return 2
     print("ftc bench flood: quiet run...", file=sys.stderr)
-    result = {"quiet": bench_flood_run(0.0, args.seconds)}
+    result: dict[str, Any] = {"quiet": bench_flood_run(0.0, args.seconds)}
     print(f"ftc bench flood: flood of {args.rate:g} datagrams/s...", file=sys.stderr)
     result["flood"] = bench_flood_run(args.rate, args.seconds)
     result["note"] = ("max_lag_ms: worst lateness of a realtime physics step behind its wall-clock "

@@ -58,7 +58,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print the exit summary as JSON on stdout")
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
+def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
     parser = subparsers.add_parser(
         "sitl", help="simulated coaxial octorotor speaking MAVLink over UDP",
         description="Run the SITL plant as a MAVLink vehicle (system 1, component 1). "

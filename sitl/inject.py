@@ -21,7 +21,7 @@ RESULTS = {0: "accepted", 1: "temporarily rejected", 2: "denied", 3: "unsupporte
            5: "in progress", 6: "cancelled"}
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
+def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
     parser = subparsers.add_parser(
         "inject", help="inject a motor failure into a vehicle (MAV_CMD_INJECT_FAILURE)",
         description="Send MAV_CMD_INJECT_FAILURE (420) for one motor and wait for the ACK. "

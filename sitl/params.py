@@ -47,7 +47,8 @@ class ParamTable:
     def set(self, name: str, value: float) -> bool:
         """Set a writable parameter; returns False if it is unknown or read-only."""
         i = self._index.get(name)
-        if i is None or self._params[i].set is None:
+        setter = None if i is None else self._params[i].set
+        if setter is None:
             return False
-        self._params[i].set(float(value))
+        setter(float(value))
         return True

@@ -305,7 +305,7 @@ def _compare(kind, replays, stopped, sitl_summary, gcs_sent, targets) -> dict[st
 
     if stopped is None or not sitl_summary:
         return {"error": "no stopped event or no SITL summary: nothing to compare"}
-    out = {}
+    out: dict[str, Any] = {}
     if kind == "sitl":
         observed = {k: sitl_summary[k] for k in SITL_PREDICTED}
         observed["received"] -= stopped["vehicle_sent"]  # the daemon's packets, all accepted
@@ -350,7 +350,7 @@ def run_fuzz(opts: FuzzOptions, out_dir: Path) -> dict[str, Any]:
             "seed": opts.seed, "runs": runs, "pass": all(r["verdict"]["pass"] for r in runs.values())}
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
+def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
     p = subparsers.add_parser(
         "fuzz", help="seeded random and mutated datagrams at the daemon's and the SITL's ports in a hover",
         description="Hover a realtime SITL at 1 m with the daemon and send seeded random and mutated "

@@ -41,7 +41,7 @@ from pathlib import Path
 from typing import Any
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
+def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
     parser = subparsers.add_parser(
         "loop", help="daemon + SITL over loopback: lockstep wall time, realtime latency",
         description="Run the daemon against the SITL as separate processes over loopback: the lockstep "
@@ -201,7 +201,7 @@ def bench_realtime(out_dir: Path, rate_hz: float, duration_s: float,
     finally:
         codes = stop_all(procs)
     events = read_events(out_dir / "events.jsonl") if (out_dir / "events.jsonl").exists() else []
-    d = next((e for e in reversed(events) if e.get("kind") == "stopped"), {})
+    d: dict[str, Any] = next((e for e in reversed(events) if e.get("kind") == "stopped"), {})
     truth = read_events(out_dir / "truth.jsonl") if (out_dir / "truth.jsonl").exists() else []
     return {
         "rate_hz": rate_hz, "rt_priority": rt_priority, "scheduler": d.get("scheduler"),

@@ -152,7 +152,8 @@ def _one_run(relay: Relay, argv: list[str], env: dict[str, str], run_dir: Path,
             proc.kill()  # kill -9, as a crash would
             _, status, usage = os.wait4(proc.pid, 0)
             proc.returncode = os.waitstatus_to_exitcode(status)
-    return {"first_command_s": round(relay.first_command_s - t0, 4) if seen else None,
+    first_command_s = relay.first_command_s if seen else None
+    return {"first_command_s": round(first_command_s - t0, 4) if first_command_s is not None else None,
             "first_packet_s": (round(relay.first_packet_s - t0, 4)
                                if relay.first_packet_s is not None else None),
             # CPU the daemon used until it was killed, just after its first command: its
@@ -221,7 +222,7 @@ def bench_restart(out_dir: Path, runs: int = 10, rate_hz: float = 500.0,
     return doc
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
+def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
     p = subparsers.add_parser(
         "restart", help="exec of ftc run to its first motor command against a realtime SITL",
         description="Start a realtime SITL, then exec `ftc run` --runs times (each killed with "

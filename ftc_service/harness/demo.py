@@ -181,7 +181,7 @@ def fly_lockstep(scenario: Any, out_dir: Path, *, seed: int | None = None,
     wall = time.monotonic() - t_start
     truth = read_events(out / "truth.jsonl") if (out / "truth.jsonl").exists() else []
     events = read_events(out / "events.jsonl") if (out / "events.jsonl").exists() else []
-    stopped = next((e for e in reversed(events) if e.get("kind") == "stopped"), {})
+    stopped: dict[str, Any] = next((e for e in reversed(events) if e.get("kind") == "stopped"), {})
     # wall time of the flight: the daemon's first to last control period
     flight_wall_s = stopped.get("flight_wall_s") or wall
     summary = summarize(sc, truth, [e for e in events if e.get("kind") != "stopped"],
@@ -204,7 +204,7 @@ def verdict(run: DemoRun) -> str:
             f"isolations correct (exit code {0 if run.ok else 1})")
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
+def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
     parser = subparsers.add_parser(
         "demo", help="SITL + daemon as processes, faults by MAVLink, summary",
         description="Fly a scenario end to end: ftc sitl --lockstep and ftc run as separate processes on "

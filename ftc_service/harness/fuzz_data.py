@@ -159,7 +159,7 @@ def fix_crc(packet: bytearray) -> bool:
     False if there is no whole frame or its message id is unknown."""
     span = _crc_span(packet)
     extra = _crc_extra(packet) if span is not None else None
-    if extra is None:
+    if span is None or extra is None:
         return False
     crc = mav.x25crc(bytes(packet[span[0]:span[1]]))
     crc.accumulate(bytes((extra,)))
@@ -298,6 +298,8 @@ def replay_daemon(vehicle: list[bytes], gcs: list[bytes], vehicle_key: bytes | N
     daemon = Daemon(build_core(settings), vlink, DaemonOptions.from_settings(settings), gcs=glink,
                     clock=ManualClock(), log=lambda line: None)
     daemon._stall_ns = 1 << 62  # offline nothing waits in a socket: never hold a backlog back
+    gcs_link = daemon.gcs
+    assert gcs_link is not None  # built with a GCS transport
 
     def feed_vehicle(data: bytes) -> None:
         vlink.feed(data)
@@ -314,10 +316,10 @@ def replay_daemon(vehicle: list[bytes], gcs: list[bytes], vehicle_key: bytes | N
     def feed_gcs(data: bytes) -> None:
         glink.feed(data)
         while (m := glink.recv_nowait()) is not None:
-            daemon.gcs.on_gcs_message(m)
+            gcs_link.on_gcs_message(m)
 
     def read_gcs() -> dict[str, int]:
-        summary = daemon.gcs.summary()
+        summary = gcs_link.summary()
         return {k: summary[k] for k in GCS_PREDICTED}
 
     return _run(vehicle, feed_vehicle, read_vehicle), _run(gcs, feed_gcs, read_gcs)

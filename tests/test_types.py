@@ -1,0 +1,39 @@
+"""Static types: mypy finds no error in the packages (pyproject.toml's ``[tool.mypy]``).
+
+The configuration names the packages to check, the strict flags for ``mixers`` and the
+core's detector and allocator interfaces, and the third-party libraries without type
+information; docs/architecture.md ("Types") explains it. mypy's cache lives in the
+repository's ``.mypy_cache``, so a second run takes seconds (a first one about ten).
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = {"mixers", "sitl", "ftc_service", "ftc_link"}
+#: the packages mypy must pass today (all of PACKAGES once the last errors are fixed)
+CHECKED = ("mixers", "ftc_link")
+
+pytestmark = pytest.mark.timeout(240)
+
+
+def test_the_configuration_names_every_package_and_the_strict_modules() -> None:
+    config = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["mypy"]
+    assert set(config["files"]) == PACKAGES
+    strict = [o for o in config["overrides"] if o.get("disallow_untyped_defs")]
+    assert any("mixers.*" in o["module"] for o in strict)
+    # a global `strict = true` would check every module strictly (mypy applies it globally
+    # even inside an override), not the ones named
+    assert "strict" not in config and all("strict" not in o for o in config["overrides"])
+
+
+def test_mypy_finds_no_error() -> None:
+    out = subprocess.run([sys.executable, "-m", "mypy", "--no-color-output", *CHECKED],
+                         cwd=ROOT, capture_output=True, text=True, timeout=220)
+    assert out.returncode == 0, f"mypy exited {out.returncode}:\n{out.stdout}{out.stderr}"
