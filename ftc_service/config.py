@@ -76,7 +76,7 @@ class DaemonSettings(BaseSettings):
         "lan", description="relay rates towards the GCS: lan relays everything, radio fits 57600 baud")
     gcs_allow_inject: bool = Field(
         False, description="forward MAV_CMD_INJECT_FAILURE from the GCS to the vehicle")
-    # restart (HOSTA): the flight-state journal state.json in log_dir
+    # restart: the flight-state journal state.json in log_dir (docs/daemon.md, "The flight-state journal")
     resume_window_s: float = Field(5.0, ge=0.0, le=3600.0,
                                    description="a restarted daemon resumes from a journal written at most "
                                    "this long ago (wall s) if the vehicle flies; 0: always a fresh start")

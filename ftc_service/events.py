@@ -1,4 +1,4 @@
-"""Events of the fault-tolerant controller (``events.jsonl``, DESIGN.md section 3)."""
+"""Events of the fault-tolerant controller (``events.jsonl``; docs/core.md, "Events")."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The ``ftc`` command: every subcommand of the public contract (DESIGN.md section 3) is there."""
+"""The ``ftc`` command: every subcommand of the public contract (README.md) is there."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The core flying the SITL plant in process (issue 4's tests and targets).
+"""The core flying the SITL plant in process (the targets of docs/core.md, "Measured").
 
 Durations are short where the physics allows it, so the whole module runs in well
 under a minute; the full figures come from ``ftc simulate`` (docs/core.md).

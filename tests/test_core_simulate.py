@@ -10,7 +10,7 @@ from ftc_service import cli
 from ftc_service.harness import simulate
 from ftc_service.summary import format_table, match_faults, summarize
 
-DESIGN_FIELDS = {"scenario", "seed", "survived", "crashed", "faults", "false_alarms", "wrong_isolations",
+CONTRACT_FIELDS = {"scenario", "seed", "survived", "crashed", "faults", "false_alarms", "wrong_isolations",
                  "max_altitude_error_m", "max_tilt_deg", "sim_time_s", "wall_time_s", "realtime_factor"}
 FAULT_FIELDS = {"motor", "type", "injected_s", "detected_s", "isolated_s", "isolated_motor", "correct",
                 "latency_s", "channel"}
@@ -42,7 +42,7 @@ def test_simulate_writes_the_files_and_prints_summary_json(tmp_path, capsys):
     printed = json.loads(capsys.readouterr().out)
     on_disk = json.loads((out / "summary.json").read_text())
     assert printed == on_disk
-    assert DESIGN_FIELDS <= set(printed) and printed["scenario"] == "short" and printed["seed"] == 3
+    assert CONTRACT_FIELDS <= set(printed) and printed["scenario"] == "short" and printed["seed"] == 3
     (f,) = printed["faults"]
     assert set(f) == FAULT_FIELDS and f["correct"] and f["channel"] == "esc"
     for name in ("events.jsonl", "truth.jsonl", "state.csv"):

@@ -1,4 +1,4 @@
-"""The offline table against the paper (Tables II-IV, eq. 20), DESIGN.md section 5,
+"""The offline table against the paper (Tables II-IV, eq. 20; docs/mixers.md, "The model behind the table"),
 an independent LP check of the authority index, and the airframe's symmetries."""
 
 from __future__ import annotations
@@ -94,7 +94,7 @@ def test_hover_solution_is_the_minimum_energy_one(table):
         np.testing.assert_allclose(u, e.hover_thrust_n, atol=1e-7, err_msg=str(e.failed))
 
 
-# ----- statuses: DESIGN.md section 5 -------------------------------------------------
+# ----- statuses: docs/mixers.md, "The model behind the table" ---------------------------
 def _by_status(table, status, size=None):
     return {frozenset(e.failed) for e in table
             if e.status == status and (size is None or len(e.failed) == size)}
