@@ -9,6 +9,8 @@ from __future__ import annotations
 import argparse
 import importlib
 
+__all__ = ["register"]
+
 BENCH_MODULES = (
     "mixers.bench",                    # ftc bench allocation
     "sitl.bench",                      # ftc bench plant

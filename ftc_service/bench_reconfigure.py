@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["SwitchFlights", "fly_switches", "register"]
+__all__ = ["SwitchFlights", "fly_switches", "register", "report"]
 
 _N_MOTORS = 8
 _ESC_LEAD = 10

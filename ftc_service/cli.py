@@ -20,6 +20,8 @@ import importlib
 import sys
 from collections.abc import Sequence
 
+__all__ = ["build_parser", "main"]
+
 # command name -> the module that registers it, in the order of ``ftc --help``
 COMMANDS = {
     "mixers": "mixers.cli",                       # ftc mixers build|show|list

@@ -37,6 +37,8 @@ from ftc_service.errors import ConfigError
 from ftc_link.endpoint import parse_endpoint
 from ftc_link.errors import LinkConfigError
 
+__all__ = ["DaemonSettings", "describe_validation_error", "load_settings"]
+
 
 class DaemonSettings(BaseSettings):
     """Every setting of ``ftc run`` (see docs/daemon.md for the table)."""

@@ -6,6 +6,11 @@ import argparse
 import sys
 from pathlib import Path
 
+__all__ = [
+    "build_core", "handler", "link_keys", "open_links", "register", "request_rt_priority",
+    "serve", "take_rt_priority",
+]
+
 
 def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
     parser = subparsers.add_parser(

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from ftc_link.errors import LinkClosed
 
+__all__ = ["ConfigError", "FtcServiceError", "TransportClosed"]
+
 
 class FtcServiceError(Exception):
     """Base class of the service's errors."""

@@ -7,6 +7,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
+__all__ = ["Event", "EventLog", "read_events"]
+
 
 @dataclass(frozen=True, slots=True)
 class Event:

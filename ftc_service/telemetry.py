@@ -11,6 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+__all__ = ["AttitudeSample", "EscSample", "PositionSample"]
+
 
 @dataclass(frozen=True, slots=True)
 class AttitudeSample:

@@ -20,6 +20,11 @@ from pydantic import (BaseModel, ConfigDict, Field, ValidationError, ValidationI
 from mixers.errors import AirframeError
 from mixers.resources import format_validation_error, read_named_toml, shipped_names
 
+__all__ = [
+    "Airframe", "Body", "Coaxial", "Motor", "Rotor", "load_airframe", "parse_airframe",
+    "shipped_airframes", "N_MOTORS",
+]
+
 N_MOTORS = 8
 
 PositiveFloat = Annotated[float, Field(gt=0)]

@@ -45,6 +45,11 @@ from mixers.problem import AllocationProblem
 from mixers.qp import DEFAULT_SOLVER, QPSolver
 from mixers.table import MixerTable, TableEntry, build_entry, default_table
 
+__all__ = [
+    "Allocator", "BestEffortAllocator", "PaperAllocator", "QPAllocator", "TableAllocator",
+    "entry_for", "make_allocator", "KINDS",
+]
+
 KINDS = ("table", "qp", "best_effort", "paper")
 
 

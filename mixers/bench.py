@@ -17,6 +17,8 @@ import sys
 import time
 from typing import Any, TextIO
 
+__all__ = ["register", "run"]
+
 ROUNDS = 10
 
 #: The paper's flight: motors 6, 2, 4, 8 fail in turn (section IV).

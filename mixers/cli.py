@@ -16,6 +16,8 @@ if TYPE_CHECKING:  # the commands import the solvers lazily, so that `ftc --help
     from mixers.airframe import Airframe
     from mixers.table import MixerTable
 
+__all__ = ["register"]
+
 _STATUSES = ("controllable", "yaw_sacrificed", "equilibrium_only", "uncontrollable")
 _DEFAULT_AIRFRAME = "coax_octo_paper"
 

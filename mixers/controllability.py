@@ -25,6 +25,8 @@ import numpy as np
 
 from mixers.arrays import FloatArray
 
+__all__ = ["acai", "axis_reach", "cross_polytope_inradius", "distance_to_attainable"]
+
 
 def distance_to_attainable(B: FloatArray, lo: FloatArray, hi: FloatArray,
                            point: FloatArray) -> float:

@@ -24,6 +24,8 @@ import numpy as np
 from mixers.arrays import FloatArray
 from mixers.airframe import N_MOTORS, Airframe
 
+__all__ = ["coaxial_efficiency", "effectiveness_matrix", "hover_wrench", "moment_signs"]
+
 
 def moment_signs(airframe: Airframe) -> FloatArray:
     """Signs d_r, d_p, d_y of equation (6), shape (3, 8), rows roll, pitch, yaw.

@@ -6,6 +6,8 @@ One small tree, so a caller can catch everything the package raises with
 
 from __future__ import annotations
 
+__all__ = ["AirframeError", "AllocationError", "FaultSetError", "MixersError", "TableError"]
+
 
 class MixersError(Exception):
     """Base class of every error raised by :mod:`mixers`."""

@@ -8,6 +8,8 @@ from itertools import combinations
 from mixers.airframe import N_MOTORS
 from mixers.errors import FaultSetError
 
+__all__ = ["all_fault_sets", "fault_set_key", "parse_fault_set", "validate_fault_set", "FaultSet"]
+
 FaultSet = frozenset[int]
 
 

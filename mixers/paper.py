@@ -20,6 +20,11 @@ from mixers.errors import AllocationError
 from mixers.faultset import validate_fault_set
 from mixers.symmetry import canonical_image
 
+__all__ = [
+    "nominal_mixing", "paper_law", "paper_ratios", "EQUATION_20", "PAPER_ENTRIES", "TABLE_II",
+    "TABLE_III", "TABLE_IV",
+]
+
 
 def _r(**ratios: float) -> tuple[float, ...]:
     """Ratios by motor, e.g. _r(m2=2, m4=2, m5=1, ...); unnamed motors get 0."""

@@ -18,6 +18,8 @@ from mixers.airframe import N_MOTORS, Airframe
 from mixers.effectiveness import effectiveness_matrix, hover_wrench
 from mixers.faultset import validate_fault_set
 
+__all__ = ["AllocationProblem", "wrench_scale"]
+
 
 def wrench_scale(airframe: Airframe) -> FloatArray:
     """Wrench units per newton of rotor thrust: [1, L, L, Kt/(Kf S)], shape (4,).

@@ -28,6 +28,8 @@ import numpy as np
 from mixers.arrays import FloatArray
 from mixers.errors import AllocationError
 
+__all__ = ["QPSolver", "hover_point", "linear_range", "polish", "DEFAULT_SOLVER", "SOLVERS"]
+
 SOLVERS = ("daqp", "quadprog", "clarabel", "qpsolvers:daqp", "qpsolvers:quadprog")
 #: The default online solver: the fastest accurate one in ``ftc bench allocation``.
 DEFAULT_SOLVER = "daqp"

@@ -13,6 +13,8 @@ from typing import Any
 
 from pydantic import ValidationError
 
+__all__ = ["format_validation_error", "read_named_toml", "shipped_names"]
+
 
 def shipped_names(package: str, folder: str) -> list[str]:
     """Names (file stems) of the ``*.toml`` files shipped in ``package/folder``."""

@@ -22,6 +22,8 @@ from mixers.arrays import FloatArray
 from mixers.airframe import N_MOTORS, Airframe
 from mixers.effectiveness import effectiveness_matrix
 
+__all__ = ["Symmetry", "airframe_symmetries", "canonical_image"]
+
 
 @dataclass(frozen=True)
 class Symmetry:

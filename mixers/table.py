@@ -51,6 +51,11 @@ from mixers.faultset import all_fault_sets, fault_set_key, validate_fault_set
 from mixers.problem import AllocationProblem
 from mixers.qp import hover_point, linear_range
 
+__all__ = [
+    "MixerLaw", "MixerTable", "TableEntry", "build_entry", "build_table", "default_table",
+    "load_table", "parse_table", "shipped_table_text", "STATUSES",
+]
+
 log = logging.getLogger(__name__)
 
 STATUSES = ("controllable", "yaw_sacrificed", "equilibrium_only", "uncontrollable")

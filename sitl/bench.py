@@ -15,6 +15,11 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+__all__ = [
+    "bench_derivative", "bench_flood_run", "bench_plant", "bench_roundtrip", "register", "run",
+    "run_flood", "send_at_rate",
+]
+
 
 def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
     parser = subparsers.add_parser(

@@ -11,6 +11,8 @@ import signal
 import sys
 from collections.abc import Sequence
 
+__all__ = ["add_arguments", "main", "register", "run"]
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--listen", default="udpin:127.0.0.1:14560",

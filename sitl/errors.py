@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+__all__ = ["EndpointError", "PlantError", "ScenarioError", "SitlError"]
+
 
 class SitlError(Exception):
     """Base class of every error raised by :mod:`sitl`."""

@@ -16,6 +16,8 @@ import struct
 import sys
 import time
 
+__all__ = ["register", "run"]
+
 TYPES = {"ok": 0, "off": 1, "stuck": 2, "prop_loss": 4, "partial": 5}
 RESULTS = {0: "accepted", 1: "temporarily rejected", 2: "denied", 3: "unsupported", 4: "failed",
            5: "in progress", 6: "cancelled"}

@@ -15,6 +15,8 @@ from numba import njit
 
 from sitl.physics import derivative, rotation_entries
 
+__all__ = ["sensor_readings"]
+
 N_NOISE = 32
 N_READINGS = 37
 # noise level vector layout

@@ -36,7 +36,8 @@ UNIT = ROOT / "deploy" / "octo-ftc.service"
 AF = load_airframe("coax_octo_paper")
 TABLE = default_table(AF)
 #: what the loop never needs: the offline solvers, the plant's JIT, the SITL, the harness
-HEAVY = ("scipy", "clarabel", "numba", "llvmlite", "qpsolvers", "quadprog", "sitl", "ftc_service.harness")
+HEAVY = ("scipy", "clarabel", "numba", "llvmlite", "qpsolvers", "quadprog", "matplotlib", "dask", "distributed",
+         "sitl", "ftc_service.harness")
 
 
 # ----- prebuilt laws ----------------------------------------------------------------

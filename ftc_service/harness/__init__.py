@@ -1,0 +1,7 @@
+"""What wires the SITL and the service together, for users and tests only: ``ftc simulate``
+(in process), ``ftc demo`` and the process rig, and the benchmarks ``ftc bench
+loop|fuzz|restart``. The one part of ``ftc_service`` that may import ``sitl``; the daemon
+never imports it (docs/architecture.md).
+"""
+
+__all__ = ["bench_fuzz", "bench_loop", "bench_restart", "demo", "fuzz_data", "rig", "simulate"]

@@ -42,7 +42,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-__all__ = ["FuzzOptions", "run_fuzz", "compare_counters", "register"]
+__all__ = ["FuzzOptions", "altitude_error_m", "compare_counters", "register", "run_cli", "run_fuzz", "run_rig"]
 
 TAKEOFF_S, FUZZ_AT_S = 2.5, 6.0
 MAX_ALTITUDE_ERROR_M = 0.2

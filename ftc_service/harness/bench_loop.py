@@ -40,6 +40,11 @@ import time
 from pathlib import Path
 from typing import Any
 
+__all__ = [
+    "bench_lockstep", "bench_realtime", "bench_signing", "busy_processes", "handler",
+    "hover_altitude_error_m", "register",
+]
+
 
 def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
     parser = subparsers.add_parser(

@@ -30,6 +30,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+__all__ = ["DemoRun", "fly_lockstep", "handler", "register", "verdict"]
+
 DEFAULT_SCENARIO = "paper-iros2015"
 
 

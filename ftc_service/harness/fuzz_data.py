@@ -41,7 +41,8 @@ from ftc_link.dialect import EXTRA_CRC, pack_esc_status
 from ftc_link.signing import Signer
 
 __all__ = ["Target", "CONTROLLER", "DAEMON_PREDICTED", "GCS_PREDICTED", "SITL_PREDICTED",
-           "FuzzSet", "make_datagrams", "replay_daemon", "replay_sitl", "Replay"]
+           "SIGNED_AGE_S", "FuzzSet", "Replay", "crc_valid", "fix_crc", "make_datagrams",
+           "replay_daemon", "replay_sitl"]
 
 CONTROLLER = (1, 191)  # the daemon's default system / component id
 VEHICLE = (1, 1)

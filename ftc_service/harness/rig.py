@@ -20,6 +20,10 @@ from typing import Any
 
 import tomli_w
 
+__all__ = [
+    "Proc", "RigError", "ftc_argv", "spawn", "stop_all", "wait_for_listen_port", "write_toml",
+]
+
 _LISTENING = re.compile(r"listening on udpin:([0-9.]+):(\d+)")
 
 

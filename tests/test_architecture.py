@@ -1,0 +1,264 @@
+"""The rules of docs/architecture.md, checked on the source (no import, a fraction of a second).
+
+- which package may import which (``mixers`` none of the others, ``ftc_link`` neither
+  ``sitl`` nor ``ftc_service``, ``sitl`` never ``ftc_service``, ``ftc_service`` never
+  ``sitl`` outside its harness), counting imports inside functions too;
+- the math modules import no asyncio, socket or pymavlink;
+- what ``ftc run`` imports at start-up (its module and everything imported at module
+  level from there) holds no JIT, plotting, cluster, solver set-up, SITL or harness;
+- every module declares its public names in ``__all__``, and each package lists its
+  public modules;
+- the repository's files cite nothing outside it (the steering team's design note).
+"""
+
+from __future__ import annotations
+
+import ast
+import subprocess
+from functools import cache
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = ("mixers", "sitl", "ftc_service", "ftc_link")
+
+#: package -> the project packages it must never import
+FORBIDDEN = {
+    "mixers": {"sitl", "ftc_service", "ftc_link"},
+    "ftc_link": {"sitl", "ftc_service", "mixers"},
+    "sitl": {"ftc_service"},
+    "ftc_service": {"sitl"},
+}
+#: the one part of ftc_service that wires in the SITL (tests, demo, simulate, benchmarks)
+HARNESS = "ftc_service.harness"
+#: pure math: time and state are arguments; no event loop, socket or wire format
+MATH_PREFIXES = ("mixers", "ftc_service.model", "ftc_service.observer", "ftc_service.isolation",
+                 "ftc_service.controller", "ftc_service.guidance", "ftc_service.supervisor",
+                 "ftc_service.core", "ftc_service.detection", "ftc_service.allocation")
+IO_MODULES = {"asyncio", "socket", "pymavlink"}
+#: what the daemon never needs at start-up (a restart in flight waits for it)
+HEAVY_AT_START = ("numba", "llvmlite", "matplotlib", "dask", "distributed", "scipy", "clarabel",
+                  "qpsolvers", "quadprog", "sitl", HARNESS)
+DAEMON_ROOT = "ftc_service.daemon_cli"
+#: modules other teams are rewriting today: they get their __all__ and lose their citations
+#: of the design note once those rewrites are merged (this set must end empty)
+PENDING = {"ftc_service.controller", "ftc_service.daemon", "ftc_service.harness.simulate",
+           "ftc_service.isolation", "ftc_service.model", "ftc_service.observer",
+           "ftc_service.summary", "ftc_service.supervisor", "ftc_service.tlog", "sitl.endpoint",
+           "sitl.physics", "sitl.plant", "sitl.scenario", "sitl.truth"}
+
+
+def _module_files() -> dict[str, Path]:
+    out = subprocess.run(["git", "ls-files", "--cached", "--others", "--exclude-standard", "*.py"],
+                         cwd=ROOT, capture_output=True, text=True, check=True).stdout.split()
+    modules = {}
+    for rel in out:
+        path = ROOT / rel
+        if rel.split("/")[0] not in PACKAGES or not path.exists():
+            continue
+        name = rel[:-3].replace("/", ".")
+        modules[name.removesuffix(".__init__")] = path
+    return modules
+
+
+MODULES = _module_files()
+
+
+@cache
+def _tree(module: str) -> ast.Module:
+    return ast.parse(MODULES[module].read_text(encoding="utf-8"), filename=str(MODULES[module]))
+
+
+def _is_type_checking(node: ast.If) -> bool:
+    return "TYPE_CHECKING" in ast.unparse(node.test)
+
+
+def _imports(module: str, *, top_level_only: bool) -> set[str]:
+    """Absolute names of the modules ``module`` imports (``from a.b import c`` gives ``a.b``
+    and, where ``a.b.c`` is a module of the project, that too); imports under ``if
+    TYPE_CHECKING`` never run and are left out."""
+    found: set[str] = set()
+    package = module if MODULES[module].name == "__init__.py" else module.rpartition(".")[0]
+
+    def visit(nodes: list[ast.stmt]) -> None:
+        for node in nodes:
+            if isinstance(node, ast.If) and _is_type_checking(node):
+                visit(node.orelse)
+                continue
+            if isinstance(node, ast.Import):
+                found.update(a.name for a in node.names)
+            elif isinstance(node, ast.ImportFrom):
+                base = node.module or ""
+                if node.level:
+                    parts = package.split(".")[: len(package.split(".")) - node.level + 1]
+                    base = ".".join([*parts, base] if base else parts)
+                found.add(base)
+                found.update(f"{base}.{a.name}" for a in node.names if f"{base}.{a.name}" in MODULES)
+            if top_level_only:
+                if isinstance(node, (ast.If, ast.Try, ast.With)):
+                    for field in ("body", "orelse", "finalbody", "handlers"):
+                        for child in getattr(node, field, []):
+                            visit(child.body if isinstance(child, ast.ExceptHandler) else [child])
+            else:
+                for child in ast.iter_child_nodes(node):
+                    if isinstance(child, ast.stmt):
+                        visit([child])
+                    elif isinstance(child, ast.ExceptHandler):
+                        visit(child.body)
+
+    visit(_tree(module).body)
+    return found
+
+
+def _top(name: str) -> str:
+    return name.split(".")[0]
+
+
+def _under(name: str, prefix: str) -> bool:
+    return name == prefix or name.startswith(prefix + ".")
+
+
+# ----- who imports whom ---------------------------------------------------------------
+@pytest.mark.parametrize("package", PACKAGES)
+def test_a_package_imports_only_what_its_layer_allows(package: str) -> None:
+    bad = []
+    for module in MODULES:
+        if _top(module) != package or (package == "ftc_service" and _under(module, HARNESS)):
+            continue
+        for name in sorted(_imports(module, top_level_only=False)):
+            if _top(name) in FORBIDDEN[package]:
+                bad.append(f"{module} imports {name}")
+    assert bad == [], "import rules of docs/architecture.md broken:\n" + "\n".join(bad)
+
+
+def test_the_math_modules_do_no_io() -> None:
+    bad = [f"{m} imports {name}" for m in MODULES if m.startswith(MATH_PREFIXES)
+           for name in sorted(_imports(m, top_level_only=False)) if _top(name) in IO_MODULES]
+    assert bad == [], "\n".join(bad)
+
+
+def _start_up_closure(root: str) -> dict[str, str]:
+    """Every module ``ftc run`` imports before it flies: all of the root's imports, then
+    the module-level imports of each project module reached; name -> who imported it."""
+    seen: dict[str, str] = {root: "(root)"}
+    todo = [(root, False)]
+    while todo:
+        module, top_only = todo.pop()
+        for name in _imports(module, top_level_only=top_only):
+            # importing a.b.c runs a/__init__ and a/b/__init__ too
+            parts = name.split(".")
+            for i in range(1, len(parts) + 1):
+                prefix = ".".join(parts[:i])
+                if prefix not in seen:
+                    seen[prefix] = module
+                    if prefix in MODULES:
+                        todo.append((prefix, True))
+    return seen
+
+
+def test_the_daemon_s_start_up_imports_nothing_heavy() -> None:
+    closure = _start_up_closure(DAEMON_ROOT)
+    assert "ftc_service.daemon" in closure and "ftc_service.core" in closure
+    bad = sorted(f"{name} (imported by {by})" for name, by in closure.items()
+                 if any(_under(name, h) for h in HEAVY_AT_START))
+    assert bad == [], "ftc run would import at start-up:\n" + "\n".join(bad)
+
+
+def test_the_checks_see_a_forbidden_import(tmp_path: Path) -> None:
+    """The walker finds imports inside functions, relative ones and package __init__s."""
+    MODULES["sitl._probe"] = probe = tmp_path / "probe.py"
+    probe.write_text("from __future__ import annotations\nfrom typing import TYPE_CHECKING\n"
+                     "if TYPE_CHECKING:\n    import matplotlib\n"
+                     "def f():\n    try:\n        from ftc_service.daemon import Daemon\n"
+                     "    except ImportError:\n        pass\n"
+                     "from .physics import derivative\n")
+    try:
+        assert _imports("sitl._probe", top_level_only=False) >= {"ftc_service.daemon", "sitl.physics"}
+        assert "ftc_service.daemon" not in _imports("sitl._probe", top_level_only=True)
+        assert "matplotlib" not in _imports("sitl._probe", top_level_only=False)
+    finally:
+        del MODULES["sitl._probe"]
+        _tree.cache_clear()
+
+
+# ----- __all__ --------------------------------------------------------------------------
+def _defined(tree: ast.Module) -> tuple[set[str], set[str]]:
+    """(every top-level name, the public functions and classes defined here)."""
+    names: set[str] = set()
+    public: set[str] = set()
+
+    def visit(nodes: list[ast.stmt]) -> None:
+        for node in nodes:
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+                names.add(node.name)
+                if not node.name.startswith("_"):
+                    public.add(node.name)
+            elif isinstance(node, (ast.Assign, ast.AnnAssign, ast.AugAssign)):
+                targets = node.targets if isinstance(node, ast.Assign) else [node.target]
+                names.update(n.id for t in targets for n in ast.walk(t) if isinstance(n, ast.Name))
+            elif isinstance(node, (ast.Import, ast.ImportFrom)):
+                names.update((a.asname or a.name).split(".")[0] for a in node.names)
+            elif isinstance(node, (ast.If, ast.Try)):
+                visit(node.body)
+                visit(node.orelse)
+                for h in getattr(node, "handlers", []):
+                    visit(h.body)
+
+    visit(tree.body)
+    return names, public
+
+
+def _all_of(tree: ast.Module) -> list[str] | None:
+    for node in tree.body:
+        targets = (node.targets if isinstance(node, ast.Assign)
+                   else [node.target] if isinstance(node, ast.AnnAssign) else [])
+        if any(isinstance(t, ast.Name) and t.id == "__all__" for t in targets):
+            assert node.value is not None
+            return [ast.literal_eval(e) for e in node.value.elts]  # type: ignore[attr-defined]
+    return None
+
+
+def _public_submodules(package: str) -> set[str]:
+    return {m.rpartition(".")[2] for m in MODULES
+            if m.rpartition(".")[0] == package and not m.rpartition(".")[2].startswith("_")}
+
+
+def test_every_module_lists_its_public_names_in_all() -> None:
+    problems = []
+    for module in sorted(MODULES):
+        tree = _tree(module)
+        declared = _all_of(tree)
+        if declared is None:
+            if module not in PENDING:
+                problems.append(f"{module}: no __all__")
+            continue
+        names, public = _defined(tree)
+        if MODULES[module].name == "__init__.py":
+            want = _public_submodules(module)
+            if set(declared) != want:
+                problems.append(f"{module}: __all__ lists the modules {sorted(declared)}, "
+                                f"the package has {sorted(want)}")
+            continue
+        if missing := sorted(public - set(declared)):
+            problems.append(f"{module}: public but not in __all__: {missing} (add them, or "
+                            "rename them with a leading underscore)")
+        if unknown := sorted(set(declared) - names):
+            problems.append(f"{module}: __all__ names what it does not define: {unknown}")
+        if len(set(declared)) != len(declared):
+            problems.append(f"{module}: __all__ repeats a name")
+    assert problems == [], "\n".join(problems)
+
+
+# ----- the repository stands alone ---------------------------------------------------
+def test_no_file_cites_the_design_note_or_paths_outside_the_repository() -> None:
+    # built from parts, so that this file does not match itself
+    patterns = ["DESIGN" + ".md", "DESIGN" + " section", "/work/" + "shared", "../" + "shared/"]
+    args = ["git", "grep", "-n", "-I", "--untracked"]
+    for p in patterns:
+        args += ["-e", p]
+    out = subprocess.run(args, cwd=ROOT, capture_output=True, text=True)
+    assert out.returncode in (0, 1), out.stderr
+    pending = {str(MODULES[m].relative_to(ROOT)) for m in PENDING}
+    lines = [line for line in out.stdout.splitlines() if line.split(":", 1)[0] not in pending]
+    assert lines == [], "cite a file of this repository (docs/*.md) instead:\n" + "\n".join(lines)
