@@ -1,4 +1,4 @@
-"""Events of the fault-tolerant controller (``events.jsonl``, DESIGN.md section 3)."""
+"""Events of the fault-tolerant controller (``events.jsonl``; docs/core.md, "Events")."""
 
 from __future__ import annotations
 
@@ -6,6 +6,8 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
+
+__all__ = ["Event", "EventLog", "read_events"]
 
 
 @dataclass(frozen=True, slots=True)

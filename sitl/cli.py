@@ -11,6 +11,8 @@ import signal
 import sys
 from collections.abc import Sequence
 
+__all__ = ["add_arguments", "main", "register", "run"]
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--listen", default="udpin:127.0.0.1:14560",
@@ -58,7 +60,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print the exit summary as JSON on stdout")
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
+def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
     parser = subparsers.add_parser(
         "sitl", help="simulated coaxial octorotor speaking MAVLink over UDP",
         description="Run the SITL plant as a MAVLink vehicle (system 1, component 1). "
