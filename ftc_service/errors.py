@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from ftc_link.errors import LinkClosed
 
-__all__ = ["ConfigError", "FtcServiceError", "TransportClosed"]
+__all__ = ["ConfigError", "FtcServiceError", "GuidanceError", "TransportClosed"]
 
 
 class FtcServiceError(Exception):
