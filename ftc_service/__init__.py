@@ -10,4 +10,6 @@ __all__ = [
     "core", "daemon", "daemon_cli", "errors", "events", "gcs", "harness", "inputs", "isolation",
     "journal", "model", "observer", "safety", "sdnotify", "summary", "supervisor", "telemetry",
     "tlog", "transport",
+    "campaign_results", "campaign_spec", "campaign_stats", "report", "report_campaign", "report_flight",
+    "report_html", "series",
 ]

@@ -90,7 +90,8 @@ class _Flight:
         self.dir = d
         self.state = read_state_csv(d / "state.csv") if (d / "state.csv").is_file() else None
         series = read_series(d)
-        self.series, self.meta = series if series is not None else (None, {})
+        self.series: dict[str, Any] | None = series[0] if series is not None else None
+        self.meta: dict[str, Any] = series[1] if series is not None else {}
         self.events = _jsonl(d / "events.jsonl")
         self.truth = _jsonl(d / "truth.jsonl")
         self.summary = json.loads((d / "summary.json").read_text(encoding="utf-8")) \

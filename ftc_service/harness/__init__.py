@@ -1,7 +1,8 @@
 """What wires the SITL and the service together, for users and tests only: ``ftc simulate``
-(in process), ``ftc demo`` and the process rig, and the benchmarks ``ftc bench
-loop|fuzz|restart``. The one part of ``ftc_service`` that may import ``sitl``; the daemon
+(in process), ``ftc demo`` and the process rig, ``ftc campaign`` and the benchmarks ``ftc bench
+loop|fuzz|restart|campaign``. The one part of ``ftc_service`` that may import ``sitl``; the daemon
 never imports it (docs/architecture.md).
 """
 
-__all__ = ["bench_fuzz", "bench_loop", "bench_restart", "demo", "fuzz_data", "rig", "simulate"]
+__all__ = ["bench_campaign", "bench_fuzz", "bench_loop", "bench_restart", "campaign", "demo", "fuzz_data", "rig",
+           "simulate"]

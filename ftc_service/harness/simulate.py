@@ -88,7 +88,7 @@ def run_simulation(scenario: Any, out_dir: str | Path, *, seed: int | None = Non
     if write_files:
         out.mkdir(parents=True, exist_ok=True)
         events_path: Path | None = out / "events.jsonl"
-        events_path.unlink(missing_ok=True)
+        (out / "events.jsonl").unlink(missing_ok=True)
         (out / SERIES_FILE).unlink(missing_ok=True)
         logs = RunLogs(out, keep_state=True).attach(plant)
         state = logs.state
