@@ -560,7 +560,7 @@ class Daemon:
         if out is not None:
             self.mode = out.mode
             if self.series is not None:
-                self.series.record(out, getattr(getattr(self.core, "actuators", None), "omega_rad_s", None))
+                self.series.record(out)
             if out.events:
                 for event in out.events:
                     self.report(event)

@@ -6,9 +6,8 @@ Inputs, each optional, from the flight's directory: ``state.csv`` and ``truth.js
 :mod:`ftc_service.series`), ``events.jsonl`` (the service's events) and
 ``summary.json``. Figures (PNG, :data:`FIGURE_PX` pixels each):
 
-* ``motors.png`` (Fig. 3): each rotor's true speed (state.csv) with the core's
-  command beside it: the modelled speed of the command through the motor lag and
-  the normalised command itself (right axis);
+* ``motors.png`` (Fig. 3): each rotor's true speed (state.csv) with the speed the
+  core's command asks for (``sqrt(u) * max_speed_rad_s`` from series.csv / .json);
 * ``residuals.png`` (Figs. 4-5): r1..r3 on the angles and r4..r6 on the rates with
   their detection thresholds, fault injections (red) and isolations (green);
 * ``altitude.png`` (Fig. 6): height above the take-off point and the mode changes;
@@ -185,23 +184,21 @@ def _motors(f: _Flight, path: Path) -> Path:
     if f.state is None and f.series is None:
         return _missing(path, "Motor speeds (Fig. 3)", "state.csv or series.csv")
     fig, axes = _figure(4, 2, sharex=True)
+    w_max = f.meta.get("max_speed_rad_s")
     for i in range(8):
         ax = axes[i // 2, i % 2]
         if f.state is not None:
             ax.plot(f.state["t_s"], f.state[f"omega{i + 1}_rad_s"], lw=0.8, label="speed (true)")
-        if f.series is not None:
-            ax.plot(f.series["t_s"], f.series[f"omega{i + 1}_rad_s"], lw=0.7, ls="--",
-                    label="command through motor lag")
-            ax2 = ax.twinx()
-            ax2.plot(f.series["t_s"], f.series[f"u{i + 1}"], lw=0.5, color="tab:gray", alpha=0.6)
-            ax2.set_ylim(0, 1.05)
-            ax2.tick_params(labelsize=6)
+        if f.series is not None and w_max:
+            ax.plot(f.series["t_s"], np.sqrt(np.clip(f.series[f"u{i + 1}"], 0.0, 1.0)) * w_max, lw=0.6,
+                    color="tab:orange", alpha=0.8, label="commanded speed")
         f.mark_faults(ax)
-        ax.set_title(f"motor {i + 1} (rad/s; grey: command 0-1)", fontsize=8)
+        ax.set_title(f"motor {i + 1} (rad/s)", fontsize=8)
         ax.tick_params(labelsize=7)
         ax.grid(alpha=0.3)
     axes[0, 0].legend(fontsize=6, loc="lower left")
-    fig.suptitle("Rotor speeds and commands", fontsize=11)
+    fig.suptitle("Rotor speeds and the speeds commanded (sqrt(command) x top speed; the rotor follows with "
+                 "its lag)", fontsize=10)
     fig.tight_layout()
     return _save(fig, path)
 

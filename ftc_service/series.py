@@ -12,13 +12,13 @@ column             meaning
 ``failed``         known failed motors, space separated (empty: none)
 ``r1`` .. ``r6``   the observer residuals (13): r1..r3 angles (rad), r4..r6 rates (rad/s)
 ``u1`` .. ``u8``   the normalised thrust commands sent, motor 1..8, in [0, 1]
-``omega1_rad_s``   the core's modelled rotor speeds (motor lag model), motor 1..8
-``v_thrust_n``     the requested wrench: thrust (N), roll, pitch, yaw torques (N m)
 =================  ==========================================================
 
-Beside it, ``series.json`` holds the rate, the column names and the detection
+Beside it, ``series.json`` holds the rate, the column names, the detection
 thresholds (``angle_threshold_rad``, ``rate_threshold_rad_s``) the residuals are
-judged against. Each row is one buffered append (the operating system sees a write
+judged against and the airframe's ``max_speed_rad_s`` (a command c asks for the
+steady rotor speed ``sqrt(c) * max_speed_rad_s``, thrust being proportional to the
+speed squared). Each row is one buffered append (the operating system sees a write
 per 8 KB of text), the only file access inside a control period; a killed run keeps
 every row but the last few dozen.
 """
@@ -40,8 +40,6 @@ SERIES_COLUMNS = (
     ["t_s", "mode", "control_mode", "failed"]
     + [f"r{i}" for i in range(1, 7)]
     + [f"u{i}" for i in range(1, 9)]
-    + [f"omega{i}_rad_s" for i in range(1, 9)]
-    + ["v_thrust_n", "v_roll_nm", "v_pitch_nm", "v_yaw_nm"]
 )
 _N_TEXT = 4
 _ROW_FORMAT = "%.4f,%s,%s,%s," + ",".join(["%.6g"] * (len(SERIES_COLUMNS) - _N_TEXT)) + "\n"
@@ -62,7 +60,8 @@ class SeriesRecorder:
     rate_hz
         Rows per second of vehicle time (a row is the first step at or after each tick).
     thresholds
-        ``{"angle_threshold_rad": [3], "rate_threshold_rad_s": [3]}`` for series.json.
+        Extra series.json entries: ``angle_threshold_rad`` [3], ``rate_threshold_rad_s`` [3],
+        ``max_speed_rad_s``.
     """
 
     def __init__(self, log_dir: str | Path, rate_hz: float = 100.0, *,
@@ -79,22 +78,26 @@ class SeriesRecorder:
         self._period_s = 1.0 / rate_hz
         self._next_t = -np.inf
         self.error: str | None = None
+        self._failed: tuple[int, ...] = ()
+        self._failed_text = ""
 
     @classmethod
     def for_core(cls, log_dir: str | Path, core: Any, rate_hz: float = 100.0) -> "SeriesRecorder":
-        """A recorder whose series.json carries ``core``'s detection thresholds."""
+        """A recorder whose series.json carries ``core``'s detection thresholds and top rotor speed."""
         iso = getattr(getattr(core, "config", None), "isolation", None)
-        thresholds = {}
+        meta: dict[str, Any] = {}
         if iso is not None:
-            thresholds = {"angle_threshold_rad": list(iso.angle_threshold_rad),
-                          "rate_threshold_rad_s": list(iso.rate_threshold_rad_s)}
-        return cls(log_dir, rate_hz, thresholds=thresholds)
+            meta = {"angle_threshold_rad": list(iso.angle_threshold_rad),
+                    "rate_threshold_rad_s": list(iso.rate_threshold_rad_s)}
+        airframe = getattr(core, "airframe", None)
+        if airframe is not None:
+            meta["max_speed_rad_s"] = float(airframe.max_speed_rad_s)
+        return cls(log_dir, rate_hz, thresholds=meta)
 
-    def record(self, out: Any, omega_rad_s: Any = None) -> None:
+    def record(self, out: Any) -> None:
         """Take one core output (``CoreOutput``) if its time has reached the next tick.
 
-        ``omega_rad_s`` is the core's modelled rotor speeds (8,), zeros if not given. A
-        write that fails (disk full) stops the recording (:attr:`error` says why); the
+        A write that fails (disk full) stops the recording (:attr:`error` says why); the
         caller's loop goes on.
         """
         if self._fh is None:
@@ -103,13 +106,11 @@ class SeriesRecorder:
         if t < self._next_t:
             return
         self._next_t = t + self._period_s - 1e-9
-        w = [0.0] * 8 if omega_rad_s is None else np.asarray(omega_rad_s, dtype=float).tolist()
-        wrench = getattr(out, "wrench", None)
-        v = [0.0] * 4 if wrench is None else np.asarray(wrench, dtype=float).tolist()
-        row = (t, _name(out.mode), _name(getattr(out, "control_mode", "")),
-               " ".join(str(int(m)) for m in out.failed),
-               *np.asarray(out.residuals, dtype=float).tolist(), *np.asarray(out.controls, dtype=float).tolist(),
-               *w, *v)
+        failed = tuple(out.failed)
+        if failed != self._failed:
+            self._failed, self._failed_text = failed, " ".join(str(int(m)) for m in failed)
+        row = (t, _name(out.mode), _name(getattr(out, "control_mode", "")), self._failed_text,
+               *np.asarray(out.residuals, dtype=float).tolist(), *np.asarray(out.controls, dtype=float).tolist())
         try:
             self._fh.write(_ROW_FORMAT % row)  # a buffered append: the OS sees one write per 8 KB
         except OSError as err:

@@ -122,7 +122,7 @@ def run_simulation(scenario: Any, out_dir: str | Path, *, seed: int | None = Non
                         log.write(e)
                 events.extend(o.events)
             if series is not None:
-                series.record(o, core.actuators.omega_rad_s)
+                series.record(o)
             plant.set_command(o.controls)
             plant.advance(period)
             logs.sample(plant)
