@@ -450,10 +450,11 @@ class Plant:
         out = self._readings
         sn.sensor_readings(self._x, self._mot, self._geo, self._prm, self._wind + self._gust, self._grounded,
                            self._noise, self._levels, self._buf, out)
+        # one copy of the readings per frame, its arrays views of that copy (nobody else holds it)
+        r = out.copy()
+        v = r.tolist()
         self._frame = SensorFrame(
-            t_s=self._t, roll_rad=float(out[0]), pitch_rad=float(out[1]), yaw_rad=float(out[2]),
-            p_rad_s=float(out[3]), q_rad_s=float(out[4]), r_rad_s=float(out[5]),
-            pos_ned_m=out[6:9].copy(), vel_ned_m_s=out[9:12].copy(), accel_body_m_s2=out[12:15].copy(),
-            gyro_rad_s=out[3:6].copy(), rpm=out[15:23].copy(), current_a=out[23:31].copy(),
-            voltage_v=self.config.battery_voltage_v, pressure_alt_m=float(out[31]))
+            t_s=self._t, roll_rad=v[0], pitch_rad=v[1], yaw_rad=v[2], p_rad_s=v[3], q_rad_s=v[4], r_rad_s=v[5],
+            pos_ned_m=r[6:9], vel_ned_m_s=r[9:12], accel_body_m_s2=r[12:15], gyro_rad_s=r[3:6], rpm=r[15:23],
+            current_a=r[23:31], voltage_v=self.config.battery_voltage_v, pressure_alt_m=v[31])
         return self._frame
