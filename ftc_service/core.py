@@ -1,4 +1,4 @@
-"""The control core: one facade over observer, isolation, supervisor, controller, allocator.
+"""The control core: it sequences the parts of one control period, and does nothing else.
 
 The daemon (over MAVLink) and ``ftc simulate`` (in process) drive it the same way,
 once per control period::
@@ -8,19 +8,26 @@ once per control period::
     out = core.step(t_s)        # right after the ATTITUDE sample of that period
     out.controls                # np.ndarray(8): normalised thrusts in [0, 1], motor 1..8
 
+The parts (:class:`ftc_service.parts.CoreParts`) are passed in; by default
+:func:`ftc_service.parts.build_parts` builds octo-ftc's own (detector ``octo``)::
+
+    core = FlightCore(airframe, table, config, plan, parts=build_parts("px4", airframe, table, config))
+
 The core is pure and deterministic: it never reads a clock; ``t_s`` and the sample
 times are vehicle time. Per step it (1) advances the actuator model over the last
-interval with the command it sent, (2) updates the observer and the yaw reference,
-(3) lets the supervisor judge the observer sample and any new ESC sample, (4)
-applies a reconfiguration (mixer, observer model, controller mode) at once, and (5)
-computes the wrench and allocates it with the mixer now in force, so no command of
-the old mixer is sent after a switch.
+interval with the command it sent, (2) advances the flight plan's phase, (3) hands the
+period's telemetry and the applied wrench to the detector
+(:class:`ftc_service.detection.Detector`), (4) turns its verdicts into events and lets
+the supervisor grow the failed set, (5) applies a reconfiguration (allocation, actuator
+model, detector, controller mode) at once, and (6) computes the wrench and allocates
+it with the allocation strategy now in force
+(:class:`ftc_service.allocation.AllocationStrategy`), so no command of the old mixer
+is sent after a switch.
 """
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Annotated, Literal
 
 import numpy as np
@@ -28,16 +35,17 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from mixers.airframe import N_MOTORS, Airframe
 from mixers.allocators import Allocator
-from mixers.bank import LawBank, law_bank
-from mixers.effectiveness import effectiveness_matrix, hover_wrench
+from mixers.bank import LawBank
 from mixers.table import MixerTable, default_table
+from ftc_service.allocation import AllocationStrategy, Reconfiguration
 from ftc_service.controller import ControllerConfig, FlightController, FlightPlan
+from ftc_service.detection import Detector, DetectorInput, Verdict, VerdictKind
 from ftc_service.events import Event
-from ftc_service.isolation import (RPM_TO_RAD_S, EscConfig, EscMonitor, IsolationConfig, ObserverIsolator,
-                                   YawReference)
-from ftc_service.model import ActuatorModel, RotationalModel
-from ftc_service.observer import ObserverConfig, SuperTwistingObserver
-from ftc_service.supervisor import CONTROL_MODES, Reconfiguration, Supervisor
+from ftc_service.isolation import RPM_TO_RAD_S, EscConfig, IsolationConfig
+from ftc_service.modes import ControlMode, FlightMode, FlightPhase, control_mode_of
+from ftc_service.observer import ObserverConfig
+from ftc_service.parts import CoreParts, build_parts
+from ftc_service.supervisor import Supervisor
 from ftc_service.telemetry import AttitudeSample, EscSample, PositionSample
 
 __all__ = ["CoreConfig", "CoreOutput", "FlightCore", "FlightPlan", "MODES"]
@@ -48,7 +56,10 @@ ESC_STAMP_SLACK_S = 1e-3
 # an ESC sample at most this old (vehicle s) gives the motor-lag model its speeds on a re-baseline
 REBASELINE_ESC_AGE_S = 0.05
 
-MODES = ("ground", "takeoff", "hover", "landing", "landed", "yaw_sacrificed", "emergency")
+#: The modes the core reports (:class:`ftc_service.modes.FlightMode`).
+MODES = tuple(m.value for m in FlightMode)
+_EVENT_OF = {VerdictKind.DETECTED: "fault_detected", VerdictKind.CLEARED: "detection_cleared",
+             VerdictKind.REJECTED: "isolation_rejected"}
 
 
 class CoreConfig(BaseModel):
@@ -73,15 +84,15 @@ class CoreOutput:
     t_s: float
     controls: np.ndarray                 # (8,) normalised thrust commands in [0, 1]
     events: list[Event]                  # events of this step, in order
-    mode: str                            # one of MODES
-    residuals: np.ndarray                # (6,) r1..r6 of (13); zeros while the observer is off
+    mode: FlightMode                     # one of MODES
+    residuals: np.ndarray                # (6,) the detector's residuals (octo: r1..r6 of (13)); zeros if none
     failed: tuple[int, ...] = ()         # known failed motors after this step
-    control_mode: str = "full"           # "full" | "yaw_sacrificed" | "emergency"
+    control_mode: ControlMode = ControlMode.FULL
     wrench: np.ndarray = field(default_factory=lambda: np.zeros(4))  # requested v (N, N m)
 
 
 class FlightCore:
-    """The facade of the module docstring.
+    """The sequencer of the module docstring.
 
     Parameters
     ----------
@@ -96,51 +107,42 @@ class FlightCore:
     laws
         The prebuilt allocators of every fault set (:class:`mixers.bank.LawBank`);
         default: :func:`mixers.bank.law_bank` of ``table`` and ``config.allocator``,
-        built once per process (ValueError if given for another table or kind). Every switch takes its allocator from here, so a
-        reconfiguration builds, solves and imports nothing.
+        built once per process (ValueError if given for another table or kind). Every
+        switch takes its allocator from here, so a reconfiguration builds, solves and
+        imports nothing. Used only when ``parts`` is ``None``.
+    parts
+        The actuator model, detector, allocation strategy and supervisor
+        (:func:`ftc_service.parts.build_parts`); default: the ``octo`` parts.
+    controller
+        The flight controller; default: one of ``config.controller`` and ``plan``.
     """
 
     def __init__(self, airframe: Airframe, table: MixerTable | None = None,
                  config: CoreConfig | None = None, plan: FlightPlan | None = None,
-                 laws: LawBank | None = None) -> None:
+                 laws: LawBank | None = None, *, parts: CoreParts | None = None,
+                 controller: FlightController | None = None) -> None:
         self.airframe = airframe
         self.table = table if table is not None else default_table(airframe)
         self.config = cfg = config or CoreConfig()
-        self.laws = laws if laws is not None else law_bank(airframe, self.table, cfg.allocator)
-        if self.laws.table is not self.table or self.laws.kind != cfg.allocator:
-            raise ValueError(f"the prebuilt laws are of another table or allocator ({self.laws.kind!r}, "
-                             f"config {cfg.allocator!r}): build them with mixers.bank.law_bank(airframe, table, "
-                             "config.allocator)")
-        self.plan = plan or FlightPlan()
-        self.model = RotationalModel(airframe)
-        self.actuators = ActuatorModel(airframe, reaction_torque=cfg.observer.rotor_reaction_torque)
-        self.observer = SuperTwistingObserver(self.model, cfg.observer.lam, cfg.observer.alpha)
-        iso = cfg.isolation
-        self.yaw_reference = YawReference(cfg.control_period_s, iso.yaw_reference_time_constant_s,
-                                          iso.yaw_filter_time_constant_s, iso.yaw_window_s)
-        esc = EscMonitor(airframe, cfg.esc) if cfg.use_esc else None
-        self.supervisor = Supervisor(airframe, self.table, ObserverIsolator(airframe, iso), esc)
-        self.controller = FlightController(airframe, cfg.controller, self.plan)
-        self.allocator: Allocator = self.laws.primary(())
-        self.control_mode = "full"
-        self.mode = "ground"
+        if parts is None:
+            parts = build_parts("octo", airframe, self.table, cfg, laws=laws)
+        self.parts = parts
+        self.laws = parts.laws
+        self.actuators = parts.actuators
+        self.detector: Detector = parts.detector
+        self.allocation: AllocationStrategy = parts.allocation
+        self.supervisor: Supervisor = parts.supervisor
+        self.plan = plan or (controller.plan if controller is not None else FlightPlan())
+        self.controller = controller or FlightController(airframe, cfg.controller, self.plan)
+        self.control_mode = ControlMode.FULL
+        self.mode = FlightMode.GROUND
         self._att: AttitudeSample | None = None
         self._pos: PositionSample | None = None
         self._esc: EscSample | None = None
         self._esc_t_done = -np.inf
         self._t_prev: float | None = None
-        self._prev_rates = (0.0, 0.0, 0.0)
         self._controls = np.zeros(N_MOTORS)
-        self._residuals = np.zeros(6)
-        self._observer_on = False
         self._snapshot: tuple[float, float, float] | None = None
-        self._t_reconf = 0.0
-        self._boost_until = 0.0
-        self._uncertain: dict[int, float] = {}   # motor -> until when its efficiency is unknown
-        self._stuck: dict[int, list[float]] = {}  # stuck motor -> [sum of its rpm speeds, count]
-        self._stuck_cols = np.zeros((4, 0))       # B columns of the stuck rotors (per N of isolated thrust)
-        self._stuck_idx = np.zeros(0, dtype=int)
-        self._partner_gain: dict[int, float] = {}  # healthy partner of a stuck rotor -> command scale
 
     # ----- inputs ------------------------------------------------------------------
     def on_attitude(self, sample: AttitudeSample) -> None:
@@ -157,6 +159,16 @@ class FlightCore:
         """Known failed motors (1-based, sorted)."""
         return self.supervisor.failed
 
+    @property
+    def allocator(self) -> Allocator | None:
+        """The prebuilt law the allocation strategy flies with now (``None`` if it has none)."""
+        return getattr(self.allocation, "law", None)
+
+    @property
+    def observer(self):  # -> SuperTwistingObserver | None
+        """The octo detector's observer (``None`` for a detector without one)."""
+        return getattr(self.detector, "observer", None)
+
     def fallback_controls(self) -> np.ndarray:
         """Best-effort hover commands (8,) for the current failed set, prebuilt at start.
 
@@ -164,7 +176,7 @@ class FlightCore:
         pitch, then yaw, for the hover wrench (``LawBank.hover_commands``). A lookup,
         no solve; read-only. Stuck rotors are treated as failed (commanded 0).
         """
-        return self.laws.hover_commands(self.failed)
+        return self.allocation.fallback(self.failed)
 
     def rebaseline(self, t_s: float) -> None:
         """The last samples and the commands sent meanwhile do not belong together in time.
@@ -172,23 +184,16 @@ class FlightCore:
         Call after the new ATTITUDE sample, before ``step``, when the loop had a gap: its
         own stall (the backlog was dropped), a telemetry gap, a burst of queued messages.
         The vehicle held the last command through the gap, so the jump between the old
-        state and the new samples is no evidence of a fault. The detectors start afresh
-        instead of judging it: the next step integrates one nominal period, the observer
-        and the yaw reference restart from the latest measurements, the isolation and
-        ESC evidence windows (persistence counts, filtered residuals, stuck histories)
-        are cleared, a pending detection is forgotten, and the motor-lag model restarts
-        from the measured rotor speeds (a fresh ESC sample) or else from the steady speed
-        of the command in force. Failed set, mixer, hold-off and flight phase are kept.
+        state and the new samples is no evidence of a fault. The detector starts afresh
+        instead of judging it (octo: the observer and the yaw reference restart from the
+        latest measurements, the isolation and ESC evidence windows are cleared, a
+        pending detection is forgotten), the next step integrates one nominal period,
+        and the motor-lag model restarts from the measured rotor speeds (a fresh ESC
+        sample) or else from the steady speed of the command in force. Failed set,
+        mixer, hold-off and flight phase are kept.
         """
         self._t_prev = None
-        att = self._att
-        if att is not None:
-            self.observer.reset(att.roll_rad, att.pitch_rad, att.yaw_rad, att.p_rad_s, att.q_rad_s, att.r_rad_s)
-            self.yaw_reference.reset(att.r_rad_s)
-            self._prev_rates = (att.p_rad_s, att.q_rad_s, att.r_rad_s)
-        self.supervisor.disarm()
-        if self.supervisor.esc is not None:
-            self.supervisor.esc.reset()
+        self.detector.rebaseline(self._att)
         act = self.actuators
         esc = self._esc
         if esc is not None and abs(t_s - esc.t_s) <= REBASELINE_ESC_AGE_S:
@@ -202,12 +207,12 @@ class FlightCore:
     def resume(self, t_s: float) -> None:
         """Telemetry stopped and came back; call after the new ATTITUDE sample, before ``step``.
 
-        :meth:`rebaseline`, and observer detections hold off for ``isolation.holdoff_s``
-        (the vehicle's own failsafe may have acted during a long gap). The known failed
-        set, the mixer and the flight phase stay as they were.
+        :meth:`rebaseline`, and the detector holds new detections off (octo: for
+        ``isolation.holdoff_s``; the vehicle's own failsafe may have acted during a long
+        gap). The known failed set, the mixer and the flight phase stay as they were.
         """
         self.rebaseline(t_s)
-        self.supervisor.hold_off(t_s)
+        self.detector.hold_off(t_s)
 
     # ----- flight state (the daemon's journal) --------------------------------------
     @property
@@ -233,7 +238,7 @@ class FlightCore:
             "airframe": self.airframe.name,
             "failed": list(self.supervisor.failed),
             "stuck_rad_s": {str(m): float(w) for m, w in sorted(self.actuators.stuck.items())},
-            "control_mode": self.control_mode, "mode": self.mode, "phase": ctrl.phase,
+            "control_mode": self.control_mode.value, "mode": self.mode.value, "phase": str(ctrl.phase),
             "origin_ned_m": list(ctrl.origin_ned_m) if ctrl.origin_ned_m is not None else None,
             "yaw_ref_rad": ctrl.yaw_ref_rad, "altitude_ref_m": ctrl.altitude_ref_m,
             "phase_t_s": ctrl._t_phase, "phase_altitude_m": ctrl._alt_phase_start,
@@ -247,45 +252,40 @@ class FlightCore:
         Call after the first ATTITUDE and position samples, before ``step``: the failed
         set's mixer and control mode, the stuck rotors' thrust, the flight phase with its
         take-off point and references come back (no new take-off); then
-        :meth:`resume` (the detectors start from the measurements and hold off).
+        :meth:`resume` (the detector starts from the measurements and holds off).
         """
         failed = tuple(sorted(int(m) for m in state["failed"]))
         stuck = {int(m): float(w) for m, w in state["stuck_rad_s"].items()}
         sup = self.supervisor
-        sup.failed = failed
-        sup.stuck = dict(stuck)
-        sup.healthy = [m not in failed for m in range(1, N_MOTORS + 1)]
         if failed:
+            sup.restore(failed, stuck)
             # the mode follows the table, as at the isolation; an emergency stays one
             status = sup.status_of(failed)
-            mode = "emergency" if state["control_mode"] == "emergency" else CONTROL_MODES.get(status, "emergency")
+            mode = (ControlMode.EMERGENCY if state["control_mode"] == ControlMode.EMERGENCY
+                    else control_mode_of(status))
             try:
                 self._reconfigure(t_s, Reconfiguration(failed, status, mode, stuck), [])
             except Exception:
-                sup.failed, sup.stuck, sup.healthy = (), {}, [True] * N_MOTORS  # as fresh as before
+                sup.restore((), {})  # as fresh as before
                 raise
-            self._uncertain.clear()
-            sup.isolator.uncertain = frozenset()
-            for m in range(1, N_MOTORS + 1):
-                self.actuators.assume_efficiency(m, None)
+        self.detector.restore(failed, stuck)
         ctrl = self.controller
         ctrl.phase = state["phase"]
         origin = state["origin_ned_m"]
-        ctrl.origin_ned_m = tuple(float(x) for x in origin) if origin is not None else None
+        ctrl.origin_ned_m = (float(origin[0]), float(origin[1]), float(origin[2])) if origin is not None else None
         ctrl.yaw_ref_rad = float(state["yaw_ref_rad"])
         ctrl.altitude_ref_m = float(state["altitude_ref_m"])
         ctrl._t_phase = float(state["phase_t_s"])
         ctrl._alt_phase_start = float(state["phase_altitude_m"])
         ctrl._descent_rate = float(state["descent_rate_m_s"])
         ctrl.integral = [float(x) for x in state["integral"]]
-        if ctrl.phase == "takeoff" and self._pos is not None:
+        if ctrl.phase == FlightPhase.TAKEOFF and self._pos is not None:
             # the climb goes on from where the vehicle is, not from the last refresh
             ctrl.altitude_ref_m = min(self.plan.altitude_m, max(0.0, ctrl.altitude_of(self._pos.pos_ned_m)))
             ctrl._t_phase = t_s
-        self.mode = state["mode"]
+        self.mode = FlightMode(state["mode"])
         # the command the vehicle holds is unknown: the hover split of the mixer in force
-        self._controls = np.clip(np.asarray(self.allocator.allocate(hover_wrench(self.airframe)), dtype=float), 0, 1)
-        self._observer_on = False
+        self._controls = self.allocation.hover_commands()
         self.resume(t_s)
 
     # ----- one control period ---------------------------------------------------------
@@ -294,69 +294,35 @@ class FlightCore:
         events: list[Event] = []
         att = self._att
         if att is None:
-            return CoreOutput(t_s, np.zeros(N_MOTORS), events, self.mode, self._residuals.copy(), self.failed,
-                              self.control_mode)
+            return CoreOutput(t_s, np.zeros(N_MOTORS), events, self.mode, self.detector.residuals.copy(),
+                              self.failed, self.control_mode)
         cfg = self.config
         dt = cfg.control_period_s if self._t_prev is None else t_s - self._t_prev
         if dt <= 0.0:
             dt = cfg.control_period_s
         self._t_prev = t_s
-        wrench = self.actuators.advance(dt, self._controls)
+        act = self.actuators
+        controls_held = self._controls
+        wrench = act.advance(dt, controls_held)
         ctrl = self.controller
         pos = self._pos
         pos_m = pos.pos_ned_m if pos is not None else None
         vel = pos.vel_ned_m_s if pos is not None else None
         ctrl.update_phase(t_s, pos_m, vel, att.yaw_rad)
-        if (self.control_mode == "yaw_sacrificed" and ctrl.phase in ("takeoff", "hover") and pos_m is not None
+        height = ctrl.altitude_of(pos_m) if pos_m is not None else None
+        if (self.control_mode == ControlMode.YAW_SACRIFICED and height is not None
+                and ctrl.phase in (FlightPhase.TAKEOFF, FlightPhase.HOVER)
                 and abs(att.r_rad_s) > cfg.controller.max_spin_rate_rad_s):
             # the remaining rotors cannot stop the spin-up: land while the vehicle is controllable
-            ctrl.start_landing(t_s, ctrl.altitude_of(pos_m), cfg.controller.emergency_descent_rate_m_s)
+            ctrl.start_landing(t_s, height, cfg.controller.emergency_descent_rate_m_s)
             events.append(Event(t_s, "spin_limit", failed=self.failed,
                                 extra={"r_rad_s": round(att.r_rad_s, 3),
                                        "limit_rad_s": cfg.controller.max_spin_rate_rad_s}))
-        sup = self.supervisor
-        recon: Reconfiguration | None = None
-        restart = False
-        armed = (ctrl.motors_on and pos_m is not None
-                 and ctrl.altitude_of(pos_m) > cfg.isolation.armed_altitude_m)
-        if self._boost_until > t_s:
-            self._boost_alpha(t_s)
-        elif self._boost_until > 0.0:
-            self.observer.scale_alpha(1.0)
-            self._boost_until = 0.0
-        if armed and self._observer_on:
-            tx, ty, tz = float(wrench[1]), float(wrench[2]), float(wrench[3])
-            omega_r = self.actuators.omega_r
-            res = self.observer.update(dt, att.roll_rad, att.pitch_rad, att.yaw_rad,
-                                       att.p_rad_s, att.q_rad_s, att.r_rad_s, tx, ty, tz, omega_r)
-            p0, q0, r0 = self._prev_rates
-            r_dot = self.model.body_accel(p0, q0, r0, tx, ty, tz, omega_r)[2]
-            yaw_res = self.yaw_reference.update(dt, att.r_rad_s, r_dot)
-            recon, restart = sup.observer_step(t_s, dt, res, yaw_res, self.actuators.omega_rad_s, events)
-            self._residuals[:] = res
-        elif armed:
-            restart = True
-            self._observer_on = True
-        elif self._observer_on:
-            sup.disarm()
-            self._observer_on = False
-            self._residuals[:] = 0.0
-        esc = self._esc
-        # evidence only from an rpm sample of this period: one stamped after t_s (beyond
-        # time_boot_ms's 1 ms resolution) waits, an old one is not compared with the
-        # model's speeds now; so future-stamped samples cannot make the real ones look old
-        if (esc is not None and esc.t_s > self._esc_t_done
-                and t_s - ESC_MAX_AGE_S <= esc.t_s <= t_s + ESC_STAMP_SLACK_S):
-            self._esc_t_done = esc.t_s
-            w_meas = np.asarray(esc.rpm, dtype=float) * RPM_TO_RAD_S
-            self.actuators.observe_speeds(w_meas)
-            for m, acc in self._stuck.items():
-                acc[0] += float(w_meas[m - 1])
-                acc[1] += 1.0
-                self.actuators.set_stuck_speed(m, acc[0] / acc[1])
-            if ctrl.motors_on:
-                r2 = sup.esc_step(t_s, esc.rpm, self.actuators.omega_rad_s, events)
-                recon = r2 or recon
+        esc = self._fresh_esc(t_s)
+        verdicts = self.detector.step(DetectorInput(
+            t_s, dt, att, esc, height, ctrl.motors_on, controls_held, wrench, act.omega_rad_s, act.omega_r,
+            self.supervisor.failed))
+        recon = self._judge(t_s, verdicts, events) if verdicts else None
         if events:
             if self._snapshot is None and any(e.kind == "fault_detected" for e in events):
                 self._snapshot = ctrl.snapshot()
@@ -364,141 +330,88 @@ class FlightCore:
                 self._snapshot = None
         if recon is not None:
             self._reconfigure(t_s, recon, events)
-            restart = True
-        if restart:
-            self.observer.reset(att.roll_rad, att.pitch_rad, att.yaw_rad, att.p_rad_s, att.q_rad_s, att.r_rad_s)
-            self.yaw_reference.reset(att.r_rad_s)
-        self._prev_rates = (att.p_rad_s, att.q_rad_s, att.r_rad_s)
 
         if ctrl.motors_on:
             v = ctrl.compute(dt, att.roll_rad, att.pitch_rad, att.yaw_rad, att.p_rad_s, att.q_rad_s,
-                             att.r_rad_s, pos_m, vel, self.control_mode, self.actuators.omega_r)
+                             att.r_rad_s, pos_m, vel, self.control_mode, act.omega_r)
             v_arr = np.array(v)
-            controls = self.allocator.allocate(v_arr) if not self._stuck else self._allocate_around_stuck(v_arr)
+            controls = self.allocation.allocate(v_arr, act.stuck)
         else:
             v_arr = np.zeros(4)
             controls = np.zeros(N_MOTORS)
         self._controls = controls
         self._update_mode(t_s, events)
-        return CoreOutput(t_s, controls, events, self.mode, self._residuals.copy(), self.failed,
+        return CoreOutput(t_s, controls, events, self.mode, self.detector.residuals.copy(), self.failed,
                           self.control_mode, v_arr)
 
-    def _boost_alpha(self, t_s: float) -> None:
-        """Observer gains after a reconfiguration: a decaying boost plus the known uncertainty."""
-        ocfg = self.config.observer
-        factor = 1.0 + ocfg.switch_alpha_boost * math.exp(-(t_s - self._t_reconf) / ocfg.switch_boost_time_constant_s)
-        ex = ey = 0.0
-        for m, until in list(self._uncertain.items()):
-            if t_s > until:
-                del self._uncertain[m]
-                self.actuators.assume_efficiency(m, None)
-                self.supervisor.isolator.uncertain = frozenset(self._uncertain)
-                continue
-            ux, uy = self.actuators.efficiency_uncertainty(m)
-            ex, ey = max(ex, 1.25 * ux), max(ey, 1.25 * uy)
-        self.observer.scale_alpha(factor, (ex, ey))
+    def _fresh_esc(self, t_s: float) -> EscSample | None:
+        """The ESC sample of this period, once, with the actuator model told its speeds.
 
-    def _stuck_thrusts(self) -> np.ndarray:
-        """Isolated thrusts (N) of the stuck rotors, from their measured speeds."""
-        kfs = self.airframe.thrust_coefficient
-        return np.array([kfs * self.actuators.stuck[i + 1] ** 2 for i in self._stuck_idx])
-
-    def _allocate_around_stuck(self, v: np.ndarray) -> np.ndarray:
-        """Allocate ``v - B_k T_k`` over the working rotors; the stuck rotors' thrust is a known constant.
-
-        A stuck rotor is commanded the thrust it gives (so a rotor that comes free keeps
-        it); the healthy partner of a spinning stuck rotor keeps the both-spinning
-        efficiency, which the allocator (that takes the stuck rotor as failed) does not
-        know, hence its command scale ``efficiency_single / efficiency_both``.
+        Evidence comes only from an rpm sample of this period: one stamped after t_s
+        (beyond time_boot_ms's 1 ms resolution) waits, an old one is not compared with
+        the model's speeds now; so future-stamped samples cannot make the real ones look old.
         """
-        t_stuck = self._stuck_thrusts()
-        controls = np.array(self.allocator.allocate(v - self._stuck_cols @ t_stuck), dtype=float)
-        for p, gain in self._partner_gain.items():
-            controls[p - 1] = min(1.0, controls[p - 1] * gain)
-        controls[self._stuck_idx] = np.clip(t_stuck / self.airframe.max_thrust_n, 0.0, 1.0)
-        return controls
+        esc = self._esc
+        if (esc is None or esc.t_s <= self._esc_t_done
+                or not t_s - ESC_MAX_AGE_S <= esc.t_s <= t_s + ESC_STAMP_SLACK_S):
+            return None
+        self._esc_t_done = esc.t_s
+        w_meas = np.asarray(esc.rpm, dtype=float) * RPM_TO_RAD_S
+        act = self.actuators
+        act.observe_speeds(w_meas)
+        for m, w in self.allocation.observe_rpm(w_meas).items():
+            act.set_stuck_speed(m, w)
+        return esc
 
-    def _set_stuck(self, stuck: dict[int, float]) -> None:
-        af = self.airframe
-        for m, w in stuck.items():
-            self._stuck.setdefault(m, [w, 1.0])
-        self._stuck_idx = np.array(sorted(m - 1 for m in self._stuck), dtype=int)
-        dead = [m for m in self.supervisor.failed if m not in self._stuck]
-        self._stuck_cols = effectiveness_matrix(af, dead)[:, self._stuck_idx]
-        coax = af.coaxial
-        w_stop = 0.1 * af.hover_speed_rad_s
-        self._partner_gain = {}
-        if coax.efficiency_both != coax.efficiency_single:
-            for m in self._stuck:
-                p = self.actuators.partner_of(m)
-                if p not in self.supervisor.failed and self._stuck[m][0] / self._stuck[m][1] > w_stop:
-                    self._partner_gain[p] = coax.efficiency_single / coax.efficiency_both
-
-    def _hover_feasible_around_stuck(self) -> bool:
-        """Can the working rotors hold the hover wrench with the stuck rotors' thrust added?"""
-        v = hover_wrench(self.airframe) - self._stuck_cols @ self._stuck_thrusts()
-        c = self.allocator.allocate(v)
-        err = self.allocator.wrench_of(c)[:3] - v[:3]
-        return bool(abs(err[0]) < 1e-3 * self.airframe.weight_n and np.abs(err[1:]).max() < 1e-4)
+    def _judge(self, t_s: float, verdicts: list[Verdict], events: list[Event]) -> Reconfiguration | None:
+        """The detector's verdicts as events, in order; isolations go to the supervisor."""
+        sup = self.supervisor
+        recon = None
+        for v in verdicts:
+            source = v.channel.value
+            if v.kind == VerdictKind.ISOLATED:
+                recon = sup.isolate(t_s, v.motors, source, events, v.extra, v.stuck) or recon
+            else:
+                motor = v.motors[0] if len(v.motors) == 1 else None
+                events.append(Event(t_s, _EVENT_OF[v.kind], motor=motor, failed=sup.failed, source=source,
+                                    extra=v.extra))
+        return recon
 
     def _reconfigure(self, t_s: float, recon: Reconfiguration, events: list[Event]) -> None:
-        """Switch mixer, observer model and control mode to ``recon`` (bumpless)."""
-        self.allocator = self.laws.allocator(recon.failed, emergency=recon.control_mode == "emergency")
+        """Switch allocation, actuator model, detector and control mode to ``recon`` (bumpless)."""
         act = self.actuators
         if recon.stuck:
-            act.set_failed(recon.failed, recon.stuck)
-            self._set_stuck(recon.stuck)
-            if recon.control_mode != "emergency" and not self._hover_feasible_around_stuck():
-                # the others cannot balance the stuck thrust at hover: descend as well as possible
-                recon = Reconfiguration(recon.failed, recon.status, "emergency", recon.stuck)
-                self.allocator = self.laws.best_effort(recon.failed)
-                events.append(Event(t_s, "emergency_mode", failed=recon.failed,
-                                    extra={"status": recon.status, "reason": "stuck rotor thrust cannot be balanced",
-                                           "stuck": sorted(recon.stuck)}))
-        new = [m for m in recon.failed if m not in act.failed]
-        coax = self.airframe.coaxial
-        if self._esc_t_done == -np.inf and coax.efficiency_both != coax.efficiency_single:
-            # no rpm: a cut rotor may coast, and while it spins its partner keeps the
-            # both-spinning efficiency; that much thrust is unknown until it must have stopped.
-            # Model the middle of the interval (half the error whether the rotor brakes or
-            # coasts), widen alpha by the uncertainty and ask the isolator for more evidence
-            # before it names that partner.
-            for m in new:
-                p = act.partner_of(m)
-                if p not in recon.failed:
-                    self._uncertain[p] = t_s + 1.2 * act.coast_time_s(m)
-                    act.assume_efficiency(p, 0.5 * (coax.efficiency_both + coax.efficiency_single))
-        for m in recon.failed:
-            if self._uncertain.pop(m, None) is not None:
-                act.assume_efficiency(m, None)
-        self.supervisor.isolator.uncertain = frozenset(self._uncertain)
+            act.set_failed(recon.failed, dict(recon.stuck))
+        mode = self.allocation.configure(t_s, recon, act.stuck, events)
+        if mode != recon.control_mode:
+            recon = replace(recon, control_mode=mode)
+        self.detector.reconfigured(t_s, recon.failed, recon.stuck)
         act.set_failed(recon.failed, {m: act.stuck.get(m, w) for m, w in recon.stuck.items()})
-        self._t_reconf = t_s
-        self._boost_until = max([t_s + 5.0 * self.config.observer.switch_boost_time_constant_s,
-                                 *self._uncertain.values()])
         if self._snapshot is not None:
             self.controller.restore(self._snapshot)
             self._snapshot = None
-        was_emergency = self.control_mode == "emergency"
+        was_emergency = self.control_mode == ControlMode.EMERGENCY
         self.control_mode = recon.control_mode
         ctrl = self.controller
-        if recon.control_mode == "emergency" and not was_emergency and ctrl.motors_on and self._pos is not None:
+        if (recon.control_mode == ControlMode.EMERGENCY and not was_emergency and ctrl.motors_on
+                and self._pos is not None):
             ctrl.start_landing(t_s, ctrl.altitude_of(self._pos.pos_ned_m),
                                self.config.controller.emergency_descent_rate_m_s)
 
     def _update_mode(self, t_s: float, events: list[Event]) -> None:
         phase = self.controller.phase
-        if phase in ("ground", "landed"):
-            mode = phase
-        elif self.control_mode == "emergency":
-            mode = "emergency"
-        elif phase == "hover" and self.control_mode == "yaw_sacrificed":
-            mode = "yaw_sacrificed"
+        if phase in (FlightPhase.GROUND, FlightPhase.LANDED):
+            mode = FlightMode(phase)
+        elif self.control_mode == ControlMode.EMERGENCY:
+            mode = FlightMode.EMERGENCY
+        elif phase == FlightPhase.HOVER and self.control_mode == ControlMode.YAW_SACRIFICED:
+            mode = FlightMode.YAW_SACRIFICED
         else:
-            mode = phase
+            mode = FlightMode(phase)
         if mode != self.mode:
             events.append(Event(t_s, "mode_changed", failed=self.failed,
-                                extra={"mode": mode, "previous": self.mode, "control_mode": self.control_mode}))
-            if mode == "landed":
+                                extra={"mode": mode.value, "previous": self.mode.value,
+                                       "control_mode": self.control_mode.value}))
+            if mode == FlightMode.LANDED:
                 events.append(Event(t_s, "landed", failed=self.failed))
             self.mode = mode

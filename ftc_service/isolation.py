@@ -309,7 +309,7 @@ class EscMonitor:
         """Motors (1-based) found failed (off or stuck) by this ESC sample."""
         return [m for m, _ in self.update_kinds(rpm, expected_rad_s, healthy)]
 
-    def update_kinds(self, rpm: Sequence[float], expected_rad_s: Sequence[float],
+    def update_kinds(self, rpm: Sequence[float] | np.ndarray, expected_rad_s: Sequence[float] | np.ndarray,
                      healthy: Sequence[bool]) -> list[tuple[int, str]]:
         """``(motor, "off" | "stuck")`` found by this ESC sample; a stuck motor's speed (mean
         of the flat samples, rad/s) is left in :attr:`stuck_speed_rad_s`."""

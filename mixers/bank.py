@@ -40,7 +40,7 @@ from mixers.errors import AllocationError
 from mixers.faultset import FaultSet, validate_fault_set
 from mixers.problem import AllocationProblem
 from mixers.qp import DEFAULT_SOLVER, QPSolver
-from mixers.table import MixerTable, TableEntry, build_entry
+from mixers.table import MixerTable, TableEntry, TableStatus, build_entry
 
 __all__ = ["LawBank", "PRIMARY_KINDS", "law_bank"]
 
@@ -54,7 +54,7 @@ _ALL_MOTORS = frozenset(range(1, N_MOTORS + 1))
 def _all_failed_entry(airframe: Airframe) -> TableEntry:
     """Every motor failed: nothing can be attained; the hover wrench is ``m g`` away."""
     w = -float(airframe.weight_n)
-    return TableEntry(tuple(range(1, N_MOTORS + 1)), "uncontrollable", None, None, w, w, None)
+    return TableEntry(tuple(range(1, N_MOTORS + 1)), TableStatus.UNCONTROLLABLE, None, None, w, w, None)
 
 
 class LawBank:

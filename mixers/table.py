@@ -34,6 +34,7 @@ import re
 from collections import Counter
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
+from enum import StrEnum
 from functools import lru_cache
 from importlib import metadata as importlib_metadata
 from importlib import resources
@@ -50,7 +51,22 @@ from mixers.qp import hover_point, linear_range
 
 log = logging.getLogger(__name__)
 
-STATUSES = ("controllable", "yaw_sacrificed", "equilibrium_only", "uncontrollable")
+
+
+class TableStatus(StrEnum):
+    """What a fault set still allows at hover (the table's classification).
+
+    String-valued, so table files, JSON outputs and comparisons with the plain
+    strings keep working.
+    """
+
+    CONTROLLABLE = "controllable"          # thrust, roll, pitch and yaw
+    YAW_SACRIFICED = "yaw_sacrificed"      # thrust, roll and pitch; yaw is let go
+    EQUILIBRIUM_ONLY = "equilibrium_only"  # hover is attainable, no margin to control it
+    UNCONTROLLABLE = "uncontrollable"      # hover is not attainable
+
+
+STATUSES = tuple(s.value for s in TableStatus)
 FORMAT = "octo-ftc mixer table"
 FORMAT_VERSION = 1
 #: Thrust tolerance (active bounds, equality) relative to the nominal hover thrust.
@@ -101,7 +117,7 @@ class TableEntry:
     """
 
     failed: tuple[int, ...]
-    status: str
+    status: TableStatus
     hover_thrust_n: np.ndarray | None
     hover_thrust_ratio: np.ndarray | None
     acai: float
@@ -188,15 +204,15 @@ def build_entry(airframe: Airframe, failed: Iterable[int]) -> TableEntry:
     a3 = acai(Bs[:3], p.lo, p.hi, Gs[:3])
     law = None
     if a4 > ACAI_TOL * F and hover is not None:
-        status = "controllable"
+        status = TableStatus.CONTROLLABLE
         law = _controllable_law(p, hover, tol)
     elif a3 > ACAI_TOL * F:
-        status = "yaw_sacrificed"
+        status = TableStatus.YAW_SACRIFICED
         law = _yaw_sacrificed_law(p, tol)
     elif hover is not None:
-        status = "equilibrium_only"
+        status = TableStatus.EQUILIBRIUM_ONLY
     else:
-        status = "uncontrollable"
+        status = TableStatus.UNCONTROLLABLE
     return TableEntry(
         failed=p.failed, status=status,
         hover_thrust_n=None if hover is None else _readonly(hover),
@@ -334,7 +350,7 @@ def _entry_from_dict(d: dict) -> TableEntry:
                        arr(ld["M"], (N_MOTORS, ncols)), arr(ld.get("yaw_direction_n"), (N_MOTORS,)))
     elif status in ("controllable", "yaw_sacrificed"):
         raise TableError(f"table entry {list(failed)}: status {status} but no law")
-    return TableEntry(failed, status, arr(d["hover_thrust_n"], (N_MOTORS,)),
+    return TableEntry(failed, TableStatus(status), arr(d["hover_thrust_n"], (N_MOTORS,)),
                       arr(d["hover_thrust_ratio"], (N_MOTORS,)), float(d["acai"]),
                       float(d["acai_3dof"]), law)
 

@@ -190,7 +190,7 @@ def test_rebaseline_after_a_gap_takes_the_jump_for_no_fault(rebaseline, esc):
     assert core.mode == "hover" and not plant.crashed
     if rebaseline:
         assert kinds == [] and core.failed == ()
-        assert not core.supervisor.holding_off  # a fault right after is caught as usual
+        assert not core.detector.holding_off  # a fault right after is caught as usual
     else:
         assert "fault_isolated" in kinds
 

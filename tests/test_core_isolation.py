@@ -1,4 +1,4 @@
-"""Isolation logic (observer and ESC channels) and the supervisor's state machine."""
+"""Isolation logic (observer and ESC channels), the octo detector's state machine and the supervisor."""
 
 from __future__ import annotations
 
@@ -9,7 +9,9 @@ from mixers.airframe import load_airframe
 from mixers.table import default_table
 from ftc_service.isolation import (RPM_TO_RAD_S, EscConfig, EscMonitor, IsolationConfig, ObserverIsolator,
                                    YawReference, residual_signatures)
-from ftc_service.supervisor import Supervisor
+from ftc_service.core import FlightCore
+from ftc_service.detection import DetectorInput
+from ftc_service.telemetry import AttitudeSample, EscSample
 
 AF = load_airframe("coax_octo_paper")
 TABLE = default_table(AF)
@@ -132,57 +134,74 @@ def test_esc_monitor_needs_consecutive_low_samples_above_the_minimum_speed():
     assert esc2.update(low, W, [m != 3 for m in range(1, 9)]) == []   # known failed motor ignored
 
 
-def supervisor(use_esc=True):
-    iso = ObserverIsolator(AF)
-    return Supervisor(AF, TABLE, iso, EscMonitor(AF) if use_esc else None)
+def supervisor():
+    """A core whose octo detector and supervisor the tests drive period by period."""
+    return FlightCore(AF, TABLE)
 
 
-def esc_fail(sup, t, motors):
+LEVEL = AttitudeSample(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+def period(core, t, rpm=None, events=None):
+    """One period of the detector (observer off: no height) and the supervisor; the reconfiguration."""
+    inp = DetectorInput(t, DT, LEVEL, EscSample(t, rpm) if rpm is not None else None, None, True,
+                        np.full(8, 0.5), np.zeros(4), W, 0.0, core.failed)
+    events = [] if events is None else events
+    recon = core._judge(t, core.detector.step(inp), events)
+    if recon is not None:
+        core._reconfigure(t, recon, events)
+    return recon
+
+
+def esc_fail(core, t, motors):
     rpm = W / RPM_TO_RAD_S
     for m in motors:
         rpm[m - 1] = 0.0
     events = []
     recon = None
     for k in range(2):
-        recon = sup.esc_step(t + k * 0.01, rpm, W, events) or recon
+        recon = period(core, t + k * 0.01, rpm, events) or recon
     return recon, events
 
 
 def test_supervisor_successive_faults_switch_mixers_and_report_modes():
-    sup = supervisor()
-    recon, events = esc_fail(sup, 10.0, [6])
+    core = supervisor()
+    recon, events = esc_fail(core, 10.0, [6])
     assert [e.kind for e in events] == ["fault_detected", "fault_isolated", "mixer_switched"]
     assert events[1].motor == 6 and events[1].source == "esc" and events[2].failed == (6,)
-    assert recon.failed == (6,) and recon.control_mode == "full" and sup.holding_off
-    recon, events = esc_fail(sup, 20.0, [1, 4])          # {1, 4, 6}: yaw given up
+    assert recon.failed == (6,) and recon.control_mode == "full" and core.detector.holding_off
+    recon, events = esc_fail(core, 20.0, [1, 4])          # {1, 4, 6}: yaw given up
     assert recon.failed == (1, 4, 6) and recon.status == "yaw_sacrificed"
-    assert "degraded_mode" in [e.kind for e in events]
-    recon, events = esc_fail(sup, 30.0, [5])             # {1, 4, 5, 6}: arm 3 lost
+    assert "degraded_mode" in [e.kind for e in events] and core.control_mode == "yaw_sacrificed"
+    recon, events = esc_fail(core, 30.0, [5])             # {1, 4, 5, 6}: arm 3 lost
     assert recon.control_mode == "emergency" and "emergency_mode" in [e.kind for e in events]
+    assert core.allocator is core.laws.best_effort((1, 4, 5, 6))
 
 
 def test_supervisor_refuses_an_isolation_of_a_known_failed_motor():
-    sup = supervisor()
-    esc_fail(sup, 1.0, [2])
+    core = supervisor()
+    esc_fail(core, 1.0, [2])
     events = []
-    assert sup._isolate(2.0, [2], "observer", events, {}) is None
-    assert [e.kind for e in events] == ["isolation_rejected"] and sup.failed == (2,)
+    assert core.supervisor.isolate(2.0, [2], "observer", events, {}) is None
+    assert [e.kind for e in events] == ["isolation_rejected"] and core.failed == (2,)
 
 
 def test_supervisor_holds_off_then_asks_for_an_observer_restart():
-    sup = supervisor()
-    esc_fail(sup, 1.0, [2])
-    events = []
+    core = supervisor()
+    esc_fail(core, 1.0, [2])
+    det = core.detector
+    verdicts = []
     zeros = [0.0] * 6
     big = [0.0, 0.0, 0.0, 5.0, 5.0, 0.0]
-    assert sup.observer_step(1.2, DT, big, 0.0, W, events) == (None, False)   # held off
-    assert events == []
-    assert sup.observer_step(1.01 + sup.config.holdoff_s + DT, DT, zeros, 0.0, W, events) == (None, True)
-    assert sup.state == "monitor"
+    healthy = [m != 2 for m in range(1, 9)]
+    assert det._observer_step(1.2, DT, big, 0.0, W, healthy, verdicts) is False   # held off
+    assert verdicts == []
+    assert det._observer_step(1.01 + det.config.holdoff_s + DT, DT, zeros, 0.0, W, healthy, verdicts) is True
+    assert det.state == "monitor"
 
 
 def test_status_of_sets_beyond_the_table_is_uncontrollable():
-    sup = supervisor()
+    sup = supervisor().supervisor
     assert sup.status_of(()) == "controllable"
     assert sup.status_of((1, 2)) == "equilibrium_only"
     assert sup.status_of((1, 2, 3, 4, 5)) == "uncontrollable"

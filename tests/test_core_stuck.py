@@ -99,7 +99,7 @@ def test_allocation_around_the_stuck_thrust_meets_the_whole_wrench():
     B = effectiveness_matrix(AF, ())
     t_stuck = AF.thrust_coefficient * w_stuck ** 2
     for v in (hover_wrench(AF), hover_wrench(AF) * 0.8 + np.array([0, 0.05, -0.03, 0.01])):
-        c = core._allocate_around_stuck(v)
+        c = core.allocation._allocate_around_stuck(v, core.actuators.stuck)
         assert c[2] * AF.max_thrust_n == pytest.approx(t_stuck)
         assert B @ (c * AF.max_thrust_n) == pytest.approx(v, abs=1e-6)   # stuck rotor included
 

@@ -1,0 +1,268 @@
+"""The ``octo`` detector: super-twisting observer, residual-sign isolation and the ESC rpm channel.
+
+Two channels behind one :class:`~ftc_service.detection.Detector`:
+
+- the observer channel: the super-twisting observer of (9)-(12)
+  (:class:`ftc_service.observer.SuperTwistingObserver`) fed with the torque the core's
+  actuator model says the commands produced, its residuals judged by
+  :class:`ftc_service.isolation.ObserverIsolator` (detection, arm from the roll and
+  pitch rate signs, rotor from the yaw residual of a slow yaw-rate predictor). It runs
+  only while the motors are on above ``isolation.armed_altitude_m``; after each
+  reconfiguration it holds off for ``isolation.holdoff_s`` and restarts from the
+  measurements (the paper's supervision unit, section IV.B.1), with its gains alpha
+  boosted and decaying back (``observer.switch_alpha_boost``,
+  ``switch_boost_time_constant_s``): the new model is least sure then;
+- the ESC channel (:class:`ftc_service.isolation.EscMonitor`): measured rpm against the
+  modelled speeds, ``off`` and ``stuck`` verdicts; the motors must be on.
+
+Observer channel states::
+
+    monitor --detection--> detected --isolation--> (core switches) --> holding_off --> monitor
+                              \\--clear / reject--> monitor
+
+Without rpm telemetry, a cut rotor of a coaxial pair with interference may coast, and
+while it spins its partner keeps the both-spinning efficiency: that partner's thrust
+is unknown until the cut rotor must have stopped. The detector models the middle of
+the interval on the shared actuator model, widens alpha by the uncertainty and asks
+the isolator for more evidence before it names that partner.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from enum import StrEnum
+
+import numpy as np
+
+from mixers.airframe import N_MOTORS, Airframe
+from ftc_service.detection import Channel, DetectorInput, Verdict, VerdictKind
+from ftc_service.isolation import (EscConfig, EscMonitor, IsolationConfig, ObserverIsolator, Verdict as IsoVerdict,
+                                   YawReference)
+from ftc_service.model import ActuatorModel, RotationalModel
+from ftc_service.observer import ObserverConfig, SuperTwistingObserver
+from ftc_service.telemetry import AttitudeSample
+
+__all__ = ["ObserverState", "OctoDetector"]
+
+
+class ObserverState(StrEnum):
+    """The observer channel's state."""
+
+    MONITOR = "monitor"
+    DETECTED = "detected"
+    HOLDING_OFF = "reconfigured"   # after a switch, until the hold-off ends
+
+
+class OctoDetector:
+    """octo-ftc's detector (module docstring).
+
+    Parameters
+    ----------
+    airframe
+        The vehicle.
+    actuators
+        The core's actuator model (shared: the detector sets the assumed efficiency of
+        a cut rotor's partner on it while that partner's thrust is uncertain).
+    observer, isolation, esc
+        The observer's gains, the observer channel's thresholds, the ESC channel's.
+    use_esc
+        Use the ESC rpm channel.
+    control_period_s
+        Nominal period (the yaw residual's window).
+    """
+
+    name = "octo"
+
+    def __init__(self, airframe: Airframe, actuators: ActuatorModel, observer: ObserverConfig | None = None,
+                 isolation: IsolationConfig | None = None, esc: EscConfig | None = None, use_esc: bool = True,
+                 control_period_s: float = 0.005) -> None:
+        self.airframe = airframe
+        self.actuators = actuators
+        self.observer_config = ocfg = observer or ObserverConfig()
+        self.config = iso = isolation or IsolationConfig()
+        self.model = RotationalModel(airframe)
+        self.observer = SuperTwistingObserver(self.model, ocfg.lam, ocfg.alpha)
+        self.yaw_reference = YawReference(control_period_s, iso.yaw_reference_time_constant_s,
+                                          iso.yaw_filter_time_constant_s, iso.yaw_window_s)
+        self.isolator = ObserverIsolator(airframe, iso)
+        self.esc = EscMonitor(airframe, esc) if use_esc else None
+        self.state = ObserverState.MONITOR
+        self.residuals = np.zeros(6)
+        self._holdoff_until = -1.0
+        self._detected_t: float | None = None
+        self._observer_on = False
+        self._att: AttitudeSample | None = None
+        self._prev_rates = (0.0, 0.0, 0.0)
+        self._rpm_seen = False
+        self._t_reconf = 0.0
+        self._boost_until = 0.0
+        self._uncertain: dict[int, float] = {}   # motor -> until when its efficiency is unknown
+
+    @property
+    def holding_off(self) -> bool:
+        """The observer channel waits out the hold-off after a switch (or a gap)."""
+        return self.state == ObserverState.HOLDING_OFF
+
+    # ----- one period --------------------------------------------------------------
+    def step(self, inp: DetectorInput) -> list[Verdict]:
+        att = self._att = inp.attitude
+        t_s, dt = inp.t_s, inp.dt_s
+        verdicts: list[Verdict] = []
+        healthy = [m not in inp.failed for m in range(1, N_MOTORS + 1)]
+        armed = inp.motors_on and inp.height_m is not None and inp.height_m > self.config.armed_altitude_m
+        restart = False
+        if self._boost_until > t_s:
+            self._boost_alpha(t_s)
+        elif self._boost_until > 0.0:
+            self.observer.scale_alpha(1.0)
+            self._boost_until = 0.0
+        if armed and self._observer_on:
+            w = inp.wrench
+            tx, ty, tz = float(w[1]), float(w[2]), float(w[3])
+            omega_r = inp.omega_r
+            res = self.observer.update(dt, att.roll_rad, att.pitch_rad, att.yaw_rad,
+                                       att.p_rad_s, att.q_rad_s, att.r_rad_s, tx, ty, tz, omega_r)
+            p0, q0, r0 = self._prev_rates
+            r_dot = self.model.body_accel(p0, q0, r0, tx, ty, tz, omega_r)[2]
+            yaw_res = self.yaw_reference.update(dt, att.r_rad_s, r_dot)
+            restart = self._observer_step(t_s, dt, res, yaw_res, inp.omega_model_rad_s, healthy, verdicts)
+            self.residuals[:] = res
+        elif armed:
+            restart = True
+            self._observer_on = True
+        elif self._observer_on:
+            self._disarm()
+            self._observer_on = False
+            self.residuals[:] = 0.0
+        if inp.esc is not None:
+            self._rpm_seen = True
+            if inp.motors_on and self.esc is not None:
+                self._esc_step(inp.esc.rpm, inp.omega_model_rad_s, healthy, verdicts)
+        if restart:
+            self._restart(att)
+        self._prev_rates = (att.p_rad_s, att.q_rad_s, att.r_rad_s)
+        return verdicts
+
+    def _observer_step(self, t_s: float, dt_s: float, res: list[float], yaw_res: float, omega_rad_s: np.ndarray,
+                       healthy: list[bool], verdicts: list[Verdict]) -> bool:
+        """Judge one observer sample; True asks for an observer restart."""
+        if self.state == ObserverState.HOLDING_OFF:
+            if t_s < self._holdoff_until:
+                return False
+            self.state = ObserverState.MONITOR
+            self.isolator.reset()
+            return True
+        v: IsoVerdict | None = self.isolator.update(t_s, dt_s, res, yaw_res, healthy, omega_rad_s)
+        if v is None:
+            return False
+        if v.kind == "detected":
+            self.state = ObserverState.DETECTED
+            self._detected_t = t_s
+            verdicts.append(Verdict(VerdictKind.DETECTED, Channel.OBSERVER, extra=v.extra))
+            return False
+        if v.kind in ("cleared", "rejected"):
+            self.state = ObserverState.MONITOR
+            kind = VerdictKind.CLEARED if v.kind == "cleared" else VerdictKind.REJECTED
+            verdicts.append(Verdict(kind, Channel.OBSERVER, extra=v.extra))
+            return True
+        assert v.kind == "isolated" and v.motor is not None
+        extra = dict(v.extra)
+        if self._detected_t is not None:
+            extra["detected_s"] = round(self._detected_t, 6)
+        verdicts.append(Verdict(VerdictKind.ISOLATED, Channel.OBSERVER, (v.motor,), extra=extra))
+        healthy[v.motor - 1] = False
+        return False
+
+    def _esc_step(self, rpm: np.ndarray, expected_rad_s: np.ndarray, healthy: list[bool],
+                  verdicts: list[Verdict]) -> None:
+        assert self.esc is not None
+        found = self.esc.update_kinds(rpm, expected_rad_s, healthy)
+        if not found:
+            return
+        stuck = {m: self.esc.stuck_speed_rad_s[m] for m, kind in found if kind == "stuck"}
+        for m, kind in found:
+            extra = {"fault": "stuck", "speed_rad_s": round(stuck[m], 2)} if kind == "stuck" else {}
+            verdicts.append(Verdict(VerdictKind.DETECTED, Channel.ESC, (m,), extra=extra))
+        verdicts.append(Verdict(VerdictKind.ISOLATED, Channel.ESC, tuple(m for m, _ in found), stuck=stuck))
+        for m, _ in found:
+            healthy[m - 1] = False
+
+    def _restart(self, att: AttitudeSample) -> None:
+        """The observer and the yaw reference start again from the measurements."""
+        self.observer.reset(att.roll_rad, att.pitch_rad, att.yaw_rad, att.p_rad_s, att.q_rad_s, att.r_rad_s)
+        self.yaw_reference.reset(att.r_rad_s)
+
+    def _disarm(self) -> None:
+        """Forget a pending detection (the observer channel stops, e.g. near the ground)."""
+        self.isolator.reset()
+        if self.state == ObserverState.DETECTED:
+            self.state = ObserverState.MONITOR
+        self._detected_t = None
+
+    def _boost_alpha(self, t_s: float) -> None:
+        """Observer gains after a reconfiguration: a decaying boost plus the known uncertainty."""
+        ocfg = self.observer_config
+        factor = 1.0 + ocfg.switch_alpha_boost * math.exp(-(t_s - self._t_reconf) / ocfg.switch_boost_time_constant_s)
+        ex = ey = 0.0
+        for m, until in list(self._uncertain.items()):
+            if t_s > until:
+                del self._uncertain[m]
+                self.actuators.assume_efficiency(m, None)
+                self.isolator.uncertain = frozenset(self._uncertain)
+                continue
+            ux, uy = self.actuators.efficiency_uncertainty(m)
+            ex, ey = max(ex, 1.25 * ux), max(ey, 1.25 * uy)
+        self.observer.scale_alpha(factor, (ex, ey))
+
+    # ----- told by the core ----------------------------------------------------------
+    def reconfigured(self, t_s: float, failed: tuple[int, ...], stuck: Mapping[int, float]) -> None:
+        """Hold off, restart, boost the gains; model a cut rotor's partner as uncertain (no rpm).
+
+        Called before the core gives the actuator model the new failed set, so
+        ``actuators.failed`` is still the set flown so far.
+        """
+        self.isolator.reset()
+        self.state = ObserverState.HOLDING_OFF
+        self._holdoff_until = t_s + self.config.holdoff_s
+        self._detected_t = None
+        act = self.actuators
+        new = [m for m in failed if m not in act.failed]
+        coax = self.airframe.coaxial
+        if not self._rpm_seen and coax.efficiency_both != coax.efficiency_single:
+            # the middle of the interval: half the error whether the cut rotor brakes or coasts
+            for m in new:
+                p = act.partner_of(m)
+                if p not in failed:
+                    self._uncertain[p] = t_s + 1.2 * act.coast_time_s(m)
+                    act.assume_efficiency(p, 0.5 * (coax.efficiency_both + coax.efficiency_single))
+        for m in failed:
+            if self._uncertain.pop(m, None) is not None:
+                act.assume_efficiency(m, None)
+        self.isolator.uncertain = frozenset(self._uncertain)
+        self._t_reconf = t_s
+        self._boost_until = max([t_s + 5.0 * self.observer_config.switch_boost_time_constant_s,
+                                 *self._uncertain.values()])
+        if self._att is not None:
+            self._restart(self._att)
+
+    def rebaseline(self, attitude: AttitudeSample | None) -> None:
+        if attitude is not None:
+            self._att = attitude
+            self._restart(attitude)
+            self._prev_rates = (attitude.p_rad_s, attitude.q_rad_s, attitude.r_rad_s)
+        self._disarm()
+        if self.esc is not None:
+            self.esc.reset()
+
+    def hold_off(self, t_s: float) -> None:
+        self._disarm()
+        self.state = ObserverState.HOLDING_OFF
+        self._holdoff_until = t_s + self.config.holdoff_s
+
+    def restore(self, failed: tuple[int, ...], stuck: Mapping[int, float]) -> None:
+        self._uncertain.clear()
+        self.isolator.uncertain = frozenset()
+        for m in range(1, N_MOTORS + 1):
+            self.actuators.assume_efficiency(m, None)
+        self._observer_on = False

@@ -1,0 +1,94 @@
+"""The parts of a :class:`ftc_service.core.FlightCore`, and the factory that builds them by detector name.
+
+A core sequences five parts: the actuator model (shared by the core and the detectors
+that need the modelled wrench), the detector (:class:`ftc_service.detection.Detector`),
+the allocation strategy (:class:`ftc_service.allocation.AllocationStrategy`), the
+supervisor (the known failed set) and the flight controller (built by the core from
+its configuration unless given). :func:`build_parts` builds the first four for one of
+:data:`ftc_service.detection.DETECTORS`; every one flies octo-ftc's own flight
+controller, only detection and allocation differ:
+
+=============  ==========================================  ===============================================
+name           detector                                    allocation
+=============  ==========================================  ===============================================
+``octo``       observer + sign table + ESC rpm             offline table laws, stuck rotors flown around
+``px4``        ESC current against command (PX4 FD)        pseudo-inverse, first failed motor removed
+``ardupilot``  "motor lost" on the mixer's outputs         ArduPilot's matrix mixer, thrust boost; never changes
+``none``       nothing                                     the nominal (fault-free) table law
+``oracle``     the true faults, told by the harness        offline table laws (as ``octo``)
+=============  ==========================================  ===============================================
+
+Everything a switch may need is built here, at start (prebuilt laws, pseudo-inverses).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from mixers.airframe import Airframe
+from mixers.bank import LawBank, law_bank
+from mixers.table import MixerTable
+from ftc_service.allocation import AllocationStrategy, TableAllocation
+from ftc_service.detection import DETECTORS, Detector
+from ftc_service.model import ActuatorModel
+from ftc_service.supervisor import Supervisor
+
+__all__ = ["CoreParts", "build_parts"]
+
+
+@dataclass(frozen=True, slots=True)
+class CoreParts:
+    """What :class:`ftc_service.core.FlightCore` is built of (its controller aside)."""
+
+    actuators: ActuatorModel
+    detector: Detector
+    allocation: AllocationStrategy
+    supervisor: Supervisor
+    laws: LawBank
+
+
+def _laws(airframe: Airframe, table: MixerTable, config: Any, laws: LawBank | None) -> LawBank:
+    laws = laws if laws is not None else law_bank(airframe, table, config.allocator)
+    if laws.table is not table or laws.kind != config.allocator:
+        raise ValueError(f"the prebuilt laws are of another table or allocator ({laws.kind!r}, "
+                         f"config {config.allocator!r}): build them with mixers.bank.law_bank(airframe, table, "
+                         "config.allocator)")
+    return laws
+
+
+def build_parts(detector: str, airframe: Airframe, table: MixerTable, config: Any,
+                laws: LawBank | None = None) -> CoreParts:
+    """The parts of a core flying with ``detector`` (one of :data:`~ftc_service.detection.DETECTORS`).
+
+    Parameters
+    ----------
+    detector
+        The detector's name.
+    airframe, table
+        The vehicle and its offline mixer table.
+    config
+        The core's :class:`~ftc_service.core.CoreConfig`.
+    laws
+        Prebuilt allocators (default :func:`mixers.bank.law_bank`, shared per process).
+
+    Raises
+    ------
+    ValueError
+        An unknown detector name, or ``laws`` of another table or allocator kind.
+    """
+    if detector not in DETECTORS:
+        raise ValueError(f"unknown detector {detector!r}; choose one of {', '.join(DETECTORS)}")
+    laws = _laws(airframe, table, config, laws)
+    act = ActuatorModel(airframe, reaction_torque=config.observer.rotor_reaction_torque)
+    allocation: AllocationStrategy
+    det: Detector
+    if detector == "octo":
+        from ftc_service.detection_octo import OctoDetector
+
+        det = OctoDetector(airframe, act, config.observer, config.isolation, config.esc, config.use_esc,
+                           config.control_period_s)
+        allocation = TableAllocation(airframe, laws, act.partner_of)
+    else:
+        raise ValueError(f"detector {detector!r}: not available yet")
+    return CoreParts(act, det, allocation, Supervisor(table, allocation), laws)
