@@ -59,13 +59,14 @@ class MAVLinkEscStatus(mav.MAVLink_message):
 
 @dataclass(frozen=True, slots=True)
 class EscStatus:
-    """One decoded ESC_STATUS: rpm of four motors starting at 0-based ``index``."""
+    """One decoded ESC_STATUS: rpm (and current, A) of four motors starting at 0-based ``index``."""
 
     t_s: float
     index: int
     rpm: tuple[int, int, int, int]
     src_system: int
     src_component: int
+    current_a: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
 
 
 def pack_esc_status(mav_: mav.MAVLink, t_s: float, index: int, rpm: Sequence[float],
@@ -104,7 +105,8 @@ def decode_esc_status(msg: mav.MAVLink_message) -> EscStatus | None:
     """
     if hasattr(msg, "rpm") and hasattr(msg, "index"):  # a dialect that knows ESC_STATUS
         return EscStatus(msg.time_usec / 1e6, int(msg.index), tuple(msg.rpm[:4]),
-                         msg.get_srcSystem(), msg.get_srcComponent())
+                         msg.get_srcSystem(), msg.get_srcComponent(),
+                         (float(msg.current[0]), float(msg.current[1]), float(msg.current[2]), float(msg.current[3])))
     buf = bytes(msg.get_msgbuf())
     if len(buf) < 12 or buf[0] != mav.PROTOCOL_MARKER_V2:
         return None
@@ -114,7 +116,7 @@ def decode_esc_status(msg: mav.MAVLink_message) -> EscStatus | None:
     length = buf[1]
     payload = buf[10:10 + length].ljust(_ESC_STATUS.size, b"\0")[:_ESC_STATUS.size]
     fields = _ESC_STATUS.unpack(payload)
-    return EscStatus(fields[0] / 1e6, fields[13], fields[1:5], src_system, src_component)
+    return EscStatus(fields[0] / 1e6, fields[13], fields[1:5], src_system, src_component, fields[9:13])
 
 
 def is_esc_status(msg: mav.MAVLink_message) -> bool:

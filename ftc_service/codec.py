@@ -69,6 +69,7 @@ class EscAssembler:
 
     def __init__(self) -> None:
         self._rpm = np.zeros(8)
+        self._current = np.zeros(8)
         self._t_s: list[float | None] = [None, None]
 
     def add(self, status: EscStatus) -> EscSample | None:
@@ -77,11 +78,12 @@ class EscAssembler:
             return None
         half = status.index // 4
         self._rpm[status.index:status.index + 4] = status.rpm
+        self._current[status.index:status.index + 4] = status.current_a
         self._t_s[half] = status.t_s
         other = self._t_s[1 - half]
         if other is not None and abs(other - status.t_s) < 1e-6:
             self._t_s = [None, None]
-            return EscSample(status.t_s, self._rpm.copy())
+            return EscSample(status.t_s, self._rpm.copy(), self._current.copy())
         return None
 
 

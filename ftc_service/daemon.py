@@ -503,7 +503,7 @@ class Daemon:
         if status is None:
             self.vehicle.stats.malformed += 1
             return
-        if not self.inputs.esc_half(status.t_s, status.index, status.rpm, self._wall_s(msg)):
+        if not self.inputs.esc_half(status.t_s, status.index, status.rpm, self._wall_s(msg), status.current_a):
             return
         sample = self._esc.add(status)
         if sample is not None and self.inputs.esc(sample):

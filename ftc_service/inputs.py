@@ -10,7 +10,8 @@ isolate a healthy motor. :class:`InputGate` stands between the decoded samples o
   range (:data:`GYRO_RANGE_RAD_S`), Euler angles out of their ranges, speeds beyond
   :data:`MAX_SPEED_M_S`, positions beyond :data:`MAX_POSITION_M` or that jump further
   than the vehicle can move since the last accepted one, rpm below 0 or above
-  :data:`RPM_MARGIN` x the rotor's top speed;
+  :data:`RPM_MARGIN` x the rotor's top speed, a motor current below 0, above
+  :data:`MAX_MOTOR_CURRENT_A` or not finite;
 - LOCAL_POSITION_NED and ESC_STATUS never move the clock: their stamps must belong to
   it (not ahead of its prediction by more than the tolerance, not older than
   :data:`SAMPLE_MAX_AGE_S`) and be newer than the last accepted sample of their kind,
@@ -35,7 +36,7 @@ from ftc_service.telemetry import AttitudeSample, EscSample, PositionSample
 
 __all__ = ["ANGLE_SLACK_RAD", "DropReason", "GYRO_RANGE_RAD_S", "InputGate", "MAX_POSITION_M",
            "MAX_SPEED_M_S", "POSITION_JUMP_MARGIN_M", "RPM_MARGIN", "SAMPLE_MAX_AGE_S",
-           "attitude_value_drop", "rpm_out_of_range"]
+           "MAX_MOTOR_CURRENT_A", "attitude_value_drop", "current_out_of_range", "rpm_out_of_range"]
 
 #: Largest full-scale range of common MEMS gyros (MPU-6000, ICM-42688: +-2000 deg/s).
 GYRO_RANGE_RAD_S = math.radians(2000.0)
@@ -49,6 +50,8 @@ MAX_POSITION_M = 10_000.0
 POSITION_JUMP_MARGIN_M = 0.5
 #: Measured rotor speed allowed above the rotor's top speed (overspeed, noise).
 RPM_MARGIN = 1.5
+#: No ESC of this class measures more (A per motor; the largest hobby ESCs are rated 200 A).
+MAX_MOTOR_CURRENT_A = 250.0
 #: A position or ESC sample older than this behind the control clock is not current (s).
 SAMPLE_MAX_AGE_S = 0.25
 
@@ -63,6 +66,7 @@ class DropReason(str, enum.Enum):
     POSITION_JUMP = "position_jump"    # moved further than MAX_SPEED_M_S allows since the last one
     POSITION_TIME = "position_time"    # stamp does not belong to the control clock, or not newer
     RPM_RANGE = "rpm_range"            # rpm < 0 or above RPM_MARGIN x top speed
+    CURRENT_RANGE = "current_range"    # motor current < 0, above MAX_MOTOR_CURRENT_A or not finite
     ESC_TIME = "esc_time"              # stamp does not belong to the control clock, or not newer
 
 
@@ -80,6 +84,11 @@ def attitude_value_drop(s: AttitudeSample) -> DropReason | None:
 def rpm_out_of_range(rpm: tuple[int, ...], max_rpm: float) -> bool:
     """True if an ESC_STATUS half reports an rpm below 0 or above ``max_rpm``."""
     return any(r < 0 or r > max_rpm for r in rpm)
+
+
+def current_out_of_range(current_a: tuple[float, ...]) -> bool:
+    """True if an ESC_STATUS half reports a current below 0, above the bound, or NaN/infinite."""
+    return not all(0.0 <= c <= MAX_MOTOR_CURRENT_A for c in current_a)
 
 
 class InputGate:
@@ -151,10 +160,14 @@ class InputGate:
         return sample
 
     # --------------------------------------------------------------------- ESC
-    def esc_half(self, t_s: float, index: int, rpm: tuple[int, ...], wall_s: float) -> bool:
-        """True if one ESC_STATUS half (four rpm at 0-based ``index``) may be joined."""
+    def esc_half(self, t_s: float, index: int, rpm: tuple[int, ...], wall_s: float,
+                 current_a: tuple[float, ...] = ()) -> bool:
+        """True if one ESC_STATUS half (four rpm and currents at 0-based ``index``) may be joined."""
         if rpm_out_of_range(rpm, self.max_rpm):
             self._drop(DropReason.RPM_RANGE)
+            return False
+        if current_out_of_range(current_a):
+            self._drop(DropReason.CURRENT_RANGE)
             return False
         half = 0 if index < 4 else 1
         if (not self.clock.belongs(t_s, wall_s, SAMPLE_MAX_AGE_S) or t_s <= self._esc_t_last

@@ -36,7 +36,9 @@ class PositionSample:
 
 @dataclass(frozen=True, slots=True)
 class EscSample:
-    """Measured rotor speeds of motors 1..8 (rpm): MAVLink ESC_STATUS (two messages)."""
+    """Measured rotor speeds (rpm) and motor currents (A) of motors 1..8: MAVLink ESC_STATUS
+    (two messages). ``current_a`` is ``None`` where the source reports no current."""
 
     t_s: float
     rpm: np.ndarray
+    current_a: np.ndarray | None = None
