@@ -82,6 +82,19 @@ class DaemonSettings(BaseSettings):
                                    "this long ago (wall s) if the vehicle flies; 0: always a fresh start")
     flight: FlightPlan = Field(default_factory=FlightPlan)
     core: CoreConfig = Field(default_factory=CoreConfig)
+    # --- which detection and allocation fly (CORE; docs/daemon.md, docs/core.md)
+    detector: str = Field("octo", description="octo (this project's), or the baselines px4, ardupilot, none; "
+                          "oracle only in ftc simulate")
+
+    @field_validator("detector")
+    @classmethod
+    def _detector(cls, value: str) -> str:
+        if value == "oracle":
+            raise ValueError("the oracle detector needs the simulation's truth and flies only in ftc simulate "
+                             "(--detector oracle); choose octo, px4, ardupilot or none")
+        if value not in ("octo", "px4", "ardupilot", "none"):
+            raise ValueError(f"unknown detector {value!r}; choose octo, px4, ardupilot or none")
+        return value
 
     @field_validator("connect", "gcs")
     @classmethod

@@ -38,8 +38,10 @@ from mixers.allocators import Allocator
 from mixers.bank import LawBank
 from mixers.table import MixerTable, default_table
 from ftc_service.allocation import AllocationStrategy, Reconfiguration
+from ftc_service.allocation_baselines import ArduPilotConfig
 from ftc_service.controller import ControllerConfig, FlightController, FlightPlan
 from ftc_service.detection import Detector, DetectorInput, Verdict, VerdictKind
+from ftc_service.detection_px4 import Px4Config
 from ftc_service.events import Event
 from ftc_service.isolation import RPM_TO_RAD_S, EscConfig, IsolationConfig
 from ftc_service.modes import ControlMode, FlightMode, FlightPhase, control_mode_of
@@ -75,6 +77,8 @@ class CoreConfig(BaseModel):
     isolation: IsolationConfig = IsolationConfig()
     esc: EscConfig = EscConfig()
     controller: ControllerConfig = ControllerConfig()
+    px4: Px4Config = Field(Px4Config(), description="the px4 baseline's failure detector parameters")
+    ardupilot: ArduPilotConfig = Field(ArduPilotConfig(), description="the ardupilot baseline's mixer and motor-loss check")
 
 
 @dataclass(slots=True)

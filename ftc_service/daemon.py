@@ -696,11 +696,13 @@ class Daemon:
             self.report(Event(t_s, "resumed", failed=tuple(core.failed),
                               extra={"phase": state["phase"], "mode": state["mode"],
                                      "control_mode": state["control_mode"],
+                                     "detector": getattr(core.detector, "name", None),
                                      "journal_age_s": round(read.age_s or 0.0, 3),
                                      "journal_vehicle_time_s": state["vehicle_time_s"]}))
         else:
             self._log(f"fresh start: {reason}")
-            self.report(Event(t_s, "fresh_start", failed=tuple(core.failed), extra={"reason": reason}))
+            self.report(Event(t_s, "fresh_start", failed=tuple(core.failed),
+                              extra={"reason": reason, "detector": getattr(core.detector, "name", None)}))
         return True
 
     def _resume_refusal(self, state: dict, t_s: float, pos_ned_m) -> str | None:
@@ -893,6 +895,7 @@ class Daemon:
             "vehicle_foreign": self.stats.foreign,
             "vehicle_stale": self.stats.stale,
             "input_drops": dict(self.inputs.drops),
+            "detector": getattr(getattr(self.core, "detector", None), "name", None),
             "core_errors": self.stats.core_errors,
             "vehicle_reboots": self.stats.vehicle_reboots,
             "vehicle_lockstep": self.vehicle_clock.lockstep,

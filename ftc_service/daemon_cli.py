@@ -39,11 +39,13 @@ def build_core(settings):  # -> FlightCore
     from mixers.table import default_table, load_table
 
     from ftc_service.core import FlightCore
+    from ftc_service.parts import build_parts
 
     airframe = load_airframe(settings.airframe)
     table = (load_table(settings.mixer_table, airframe=airframe)
              if settings.mixer_table is not None else default_table(airframe))
-    return FlightCore(airframe, table, settings.core, settings.flight)
+    return FlightCore(airframe, table, settings.core, settings.flight,
+                      parts=build_parts(settings.detector, airframe, table, settings.core))
 
 
 def link_keys(settings) -> tuple[bytes | None, bytes | None]:

@@ -89,6 +89,21 @@ def build_parts(detector: str, airframe: Airframe, table: MixerTable, config: An
         det = OctoDetector(airframe, act, config.observer, config.isolation, config.esc, config.use_esc,
                            config.control_period_s)
         allocation = TableAllocation(airframe, laws, act.partner_of)
+    elif detector == "px4":
+        from ftc_service.allocation_baselines import Px4Allocation
+        from ftc_service.detection_px4 import Px4Detector
+
+        det = Px4Detector(config.px4)
+        allocation = Px4Allocation(airframe, laws)
+    elif detector == "ardupilot":
+        from ftc_service.allocation_baselines import ArduPilotMixer
+        from ftc_service.detection_ardupilot import ArduPilotDetector
+
+        mixer = ArduPilotMixer(airframe, laws, config.ardupilot, config.control_period_s)
+        det, allocation = ArduPilotDetector(mixer), mixer
     else:
-        raise ValueError(f"detector {detector!r}: not available yet")
+        from ftc_service.detection_simple import NoDetector, OracleDetector
+
+        det = OracleDetector() if detector == "oracle" else NoDetector()
+        allocation = TableAllocation(airframe, laws, act.partner_of)
     return CoreParts(act, det, allocation, Supervisor(table, allocation), laws)

@@ -21,6 +21,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TextIO
 
+from ftc_service.detection import DETECTORS
+
 POSITION_HZ = 50.0
 
 
@@ -35,6 +37,7 @@ def load_core_config(path: str | Path | None):
 
 
 def run_simulation(scenario: Any, out_dir: str | Path, *, seed: int | None = None, core_config: Any = None,
+                   detector: str = "octo",
                    esc_telemetry_hz: float | None = None, airframe: Any = None, table: Any = None,
                    progress: Callable[[float, float, str, tuple[int, ...]], None] | None = None
                    ) -> dict[str, Any]:
@@ -50,6 +53,10 @@ def run_simulation(scenario: Any, out_dir: str | Path, *, seed: int | None = Non
         Noise seed (default: the scenario's).
     core_config
         :class:`~ftc_service.core.CoreConfig` (default: its defaults).
+    detector
+        Which detector and allocation fly (:data:`ftc_service.detection.DETECTORS`:
+        ``octo``, ``px4``, ``ardupilot``, ``none``, ``oracle``); the flight controller
+        is octo-ftc's for all. The oracle is told each fault the plant applies.
     esc_telemetry_hz
         Override the scenario's ESC rpm telemetry rate (0: none).
     airframe, table
@@ -62,7 +69,9 @@ def run_simulation(scenario: Any, out_dir: str | Path, *, seed: int | None = Non
     from sitl.plant import Plant
     from sitl.scenario import Scenario, load_scenario
     from sitl.truth import RunLogs
-    from ftc_service.core import FlightCore, FlightPlan
+    from ftc_service.core import CoreConfig, FlightCore, FlightPlan
+    from ftc_service.detection_simple import OracleDetector
+    from ftc_service.parts import build_parts
     from ftc_service.events import EventLog
     from ftc_service.summary import summarize
     from ftc_service.telemetry import AttitudeSample, EscSample, PositionSample
@@ -81,7 +90,13 @@ def run_simulation(scenario: Any, out_dir: str | Path, *, seed: int | None = Non
     logs = RunLogs(out).attach(plant)
     truth: list[dict[str, Any]] = []
     plant.add_listener(truth.append)
-    core = FlightCore(af, table, core_config, FlightPlan(**sc.flight.model_dump()))
+    cfg = core_config if core_config is not None else CoreConfig()
+    core = FlightCore(af, table, cfg, FlightPlan(**sc.flight.model_dump()),
+                      parts=build_parts(detector, af, table, cfg))
+    if isinstance(core.detector, OracleDetector):
+        oracle = core.detector
+        plant.add_listener(lambda rec: oracle.tell(rec["t_s"], rec["motor"], rec["type"])
+                           if rec.get("kind") == "fault_injected" else None)
     period = sc.sitl.control_period_s
     hz = sc.sitl.esc_telemetry_hz if esc_telemetry_hz is None else float(esc_telemetry_hz)
     n_steps = round(sc.duration_s / period)
@@ -99,7 +114,7 @@ def run_simulation(scenario: Any, out_dir: str | Path, *, seed: int | None = Non
             if k % pos_every == 0:
                 core.on_position(PositionSample(t, s.pos_ned_m, s.vel_ned_m_s))
             if esc_every and k % esc_every == 0:
-                core.on_esc(EscSample(t, s.rpm))
+                core.on_esc(EscSample(t, s.rpm, s.current_a))
             o = core.step(t)
             if o.events:
                 for e in o.events:
@@ -118,6 +133,7 @@ def run_simulation(scenario: Any, out_dir: str | Path, *, seed: int | None = Non
     wall = time.perf_counter() - t0
     summary = summarize(sc, truth, events, out / "state.csv", wall, seed=seed, sim_time_s=plant.t_s)
     summary["esc_telemetry_hz"] = hz
+    summary["detector"] = detector
     summary["final_mode"] = core.mode
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
     return summary
@@ -147,6 +163,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--esc-telemetry-hz", type=float, metavar="N",
                         help="override the scenario's ESC rpm telemetry rate; 0 = observer alone")
     parser.add_argument("--core-config", metavar="FILE", help="TOML file of CoreConfig fields (docs/core.md)")
+    parser.add_argument("--detector", default="octo", choices=DETECTORS,
+                        help="detection and allocation to fly with: octo (this project's), the autopilots' "
+                        "px4 and ardupilot, or the bounds none and oracle; the flight controller is octo-ftc's "
+                        "for all (default octo)")
     parser.add_argument("--json", action="store_true", help="print summary.json on stdout instead of the table")
     parser.set_defaults(func=_handler)
 
@@ -182,8 +202,8 @@ def _handler(args: argparse.Namespace) -> int:
               "give a writable --out DIR", file=sys.stderr)
         return 2
     show = _progress_printer(sys.stderr)
-    summary = run_simulation(sc, out, seed=args.seed, core_config=cfg, esc_telemetry_hz=args.esc_telemetry_hz,
-                             airframe=airframe, progress=show)
+    summary = run_simulation(sc, out, seed=args.seed, core_config=cfg, detector=args.detector,
+                             esc_telemetry_hz=args.esc_telemetry_hz, airframe=airframe, progress=show)
     if sys.stderr.isatty():
         sys.stderr.write("\n")
     print(f"ftc simulate: wrote {out}/summary.json, events.jsonl, truth.jsonl, state.csv", file=sys.stderr)

@@ -1,0 +1,206 @@
+"""The baselines on the detector and allocation interfaces: px4, ardupilot, none, oracle.
+
+Known answers for the parts (pseudo-inverse exactness, PX4's first-failure rule, ArduPilot's
+priorities and motor-lost check), then short closed-loop flights of each baseline.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from mixers.airframe import load_airframe
+from mixers.effectiveness import effectiveness_matrix, hover_wrench
+from mixers.table import default_table
+from sitl.scenario import parse_scenario
+from ftc_service import cli
+from ftc_service.allocation import AllocationStrategy, Reconfiguration, TableAllocation
+from ftc_service.allocation_baselines import ArduPilotMixer, Px4Allocation
+from ftc_service.config import load_settings
+from ftc_service.core import CoreConfig
+from ftc_service.daemon_cli import build_core
+from ftc_service.detection import DETECTORS, Detector, DetectorInput, VerdictKind
+from ftc_service.detection_ardupilot import ArduPilotDetector
+from ftc_service.detection_px4 import Px4Detector
+from ftc_service.errors import ConfigError
+from ftc_service.harness.simulate import run_simulation
+from ftc_service.modes import ControlMode, TableStatus
+from ftc_service.parts import build_parts
+from ftc_service.telemetry import AttitudeSample, EscSample
+
+AF = load_airframe("coax_octo_paper")
+TABLE = default_table(AF)
+B_CMD = effectiveness_matrix(AF, ()) * AF.max_thrust_n      # wrench per unit of command
+HOVER = hover_wrench(AF)
+LEVEL = AttitudeSample(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+def scenario(faults, *, esc_hz=100.0, duration=9.0, land=8.0, seed=1):
+    return parse_scenario({
+        "name": "baseline", "duration_s": duration, "seed": seed, "airframe": "coax_octo_paper",
+        "flight": {"takeoff_s": 0.5, "altitude_m": 1.0, "land_s": land},
+        "faults": [{"t_s": t, "motor": m, "type": k} for t, m, k in faults],
+        "sitl": {"esc_telemetry_hz": esc_hz, "noise": True},
+    })
+
+
+def fly(sc, tmp_path, detector):
+    s = run_simulation(sc, tmp_path, airframe=AF, table=TABLE, detector=detector)
+    events = [json.loads(line) for line in (tmp_path / "events.jsonl").read_text().splitlines()]
+    return s, events
+
+
+def kinds(events, kind):
+    return [e for e in events if e["kind"] == kind]
+
+
+# ----- the parts -----------------------------------------------------------------------
+@pytest.mark.parametrize("name", DETECTORS)
+def test_every_detector_builds_parts_that_meet_the_interfaces(name):
+    parts = build_parts(name, AF, TABLE, CoreConfig())
+    assert isinstance(parts.detector, Detector) and parts.detector.name == name
+    assert isinstance(parts.allocation, AllocationStrategy)
+    u = parts.allocation.allocate(HOVER, {})
+    assert B_CMD @ u == pytest.approx(HOVER, abs=1e-6)         # every law flies the hover exactly
+
+
+def test_px4_removes_the_first_failed_motor_only():
+    alloc = Px4Allocation(AF, build_parts("px4", AF, TABLE, CoreConfig()).laws)
+    v = HOVER + np.array([0.0, 0.02, -0.01, 0.003])
+    assert B_CMD @ alloc.allocate(v, {}) == pytest.approx(v, abs=1e-9)
+    assert alloc.plan((3,), TableStatus.CONTROLLABLE).switches
+    mode = alloc.configure(1.0, Reconfiguration((3,), TableStatus.CONTROLLABLE, ControlMode.FULL, {}), {}, [])
+    assert mode == ControlMode.FULL and alloc.handled == (3,)
+    u = alloc.allocate(v, {})
+    assert u[2] == 0.0 and B_CMD @ u == pytest.approx(v, abs=1e-9)   # pseudo-inverse without column 3
+    plan = alloc.plan((3, 6), TableStatus.CONTROLLABLE)
+    assert not plan.switches and "first" in plan.reason
+    alloc.configure(2.0, Reconfiguration((3, 6), TableStatus.CONTROLLABLE, ControlMode.FULL, {}, switched=False),
+                    {}, [])
+    assert alloc.handled == (3,) and alloc.allocate(v, {})[5] > 0.0    # the second is left untouched
+    fresh = Px4Allocation(AF, alloc.laws)
+    assert not fresh.plan((1, 2), TableStatus.EQUILIBRIUM_ONLY).switches  # two at once: not handled
+
+
+def test_px4_desaturation_keeps_roll_and_pitch_and_gives_up_yaw_first():
+    alloc = Px4Allocation(AF, build_parts("px4", AF, TABLE, CoreConfig()).laws)
+    v = HOVER + np.array([0.0, 0.05, 0.0, 0.5])                 # far more yaw than the motors have
+    u = alloc.allocate(v, {})
+    assert u.min() >= 0.0 and u.max() <= 1.0
+    w = B_CMD @ u
+    assert w[1] == pytest.approx(v[1], rel=1e-6) and w[2] == pytest.approx(0.0, abs=1e-9)
+    assert 0.0 < w[3] < v[3]
+
+
+def test_ardupilot_mixer_is_the_pseudo_inverse_until_it_saturates_then_yaw_goes_first():
+    mixer = ArduPilotMixer(AF, build_parts("ardupilot", AF, TABLE, CoreConfig()).laws)
+    v = HOVER + np.array([0.0, 0.02, -0.01, 0.002])
+    assert B_CMD @ mixer.allocate(v, {}) == pytest.approx(v, abs=1e-9)
+    big_yaw = HOVER + np.array([0.0, 0.05, 0.0, 0.5])
+    w = B_CMD @ mixer.allocate(big_yaw, {})
+    assert w[1] == pytest.approx(0.05, rel=1e-6) and w[3] < 0.5   # roll kept, yaw limited
+    assert mixer.plan((6,), TableStatus.CONTROLLABLE).switches is False
+
+
+def test_ardupilot_flags_the_motor_with_the_highest_output_and_boosts_after_a_second():
+    mixer = ArduPilotMixer(AF, build_parts("ardupilot", AF, TABLE, CoreConfig()).laws)
+    det = ArduPilotDetector(mixer)
+    verdicts = []
+    for k in range(400):
+        t = k * 0.005
+        mixer.outputs = np.full(8, 0.4)
+        mixer.outputs[4] = 1.3                                    # motor 5 asks for far more
+        inp = DetectorInput(t, 0.005, LEVEL, None, 1.0, True, np.clip(mixer.outputs, 0, 1), np.zeros(4),
+                            np.zeros(8), 0.0, ())
+        verdicts += [(t, v) for v in det.step(inp)]
+    detected = [(t, v) for t, v in verdicts if v.kind == VerdictKind.DETECTED]
+    isolated = [(t, v) for t, v in verdicts if v.kind == VerdictKind.ISOLATED]
+    assert [v.motors for _, v in detected] == [(5,)] and [v.motors for _, v in isolated] == [(5,)]
+    assert isolated[0][0] - detected[0][0] == pytest.approx(1.0, abs=0.006)
+    assert mixer.thrust_boost and not mixer.thrust_balanced
+
+
+def test_px4_detector_needs_current_above_command_for_the_hold_time():
+    det = Px4Detector()
+    cmd = np.full(8, 0.5)
+    found = []
+    for k in range(30):
+        t = 1.0 + k * 0.01
+        cur = np.full(8, 2.9)
+        if t >= 1.05:
+            cur[3] = 0.0                                         # motor 4 draws nothing from 1.05 s
+        inp = DetectorInput(t, 0.01, LEVEL, EscSample(t, np.full(8, 3000.0), cur), 1.0, True, cmd, np.zeros(4),
+                            np.zeros(8), 0.0, ())
+        found += [(round(t, 3), v) for v in det.step(inp) if v.kind == VerdictKind.ISOLATED]
+    assert [(t, v.motors) for t, v in found] == [(1.16, (4,))]   # held > FD_ACT_MOT_TOUT = 100 ms
+    det2 = Px4Detector()
+    for k in range(30):                                          # rpm only, no current: nothing, ever
+        t = 1.0 + k * 0.01
+        inp = DetectorInput(t, 0.01, LEVEL, EscSample(t, np.zeros(8)), 1.0, True, cmd, np.zeros(4),
+                            np.zeros(8), 0.0, ())
+        assert det2.step(inp) == []
+
+
+def test_table_allocation_plans_the_table_status_mode():
+    alloc = build_parts("octo", AF, TABLE, CoreConfig()).allocation
+    assert isinstance(alloc, TableAllocation)
+    assert alloc.plan((1, 4, 6), TableStatus.YAW_SACRIFICED).control_mode == ControlMode.YAW_SACRIFICED
+    assert alloc.plan((1, 2), TableStatus.EQUILIBRIUM_ONLY).control_mode == ControlMode.EMERGENCY
+
+
+# ----- flights -------------------------------------------------------------------------
+def test_px4_isolates_a_single_off_motor_by_current_removes_it_and_ignores_a_second(tmp_path):
+    s, events = fly(scenario([(3.0, 6, "off"), (5.5, 2, "off")]), tmp_path, "px4")
+    assert s["detector"] == "px4" and s["survived"]
+    first, second = s["faults"]
+    assert first["isolated_motor"] == 6 and first["channel"] == "esc" and 0.1 <= first["latency_s"] <= 0.13
+    assert second["isolated_motor"] == 2                      # reported ...
+    switched = kinds(events, "mixer_switched")
+    assert [e["failed"] for e in switched] == [[6]]           # ... but only the first is removed
+    assert [e["failed"] for e in kinds(events, "failure_unhandled")] == [[2, 6]]
+    assert s["wrong_isolations"] == 0 and s["false_alarms"] == 0
+
+
+def test_px4_detects_nothing_without_esc_telemetry(tmp_path):
+    s, events = fly(scenario([(3.0, 6, "off")], esc_hz=0.0, duration=5.0, land=4.5), tmp_path, "px4")
+    assert kinds(events, "fault_detected") == [] and s["faults"][0]["isolated_motor"] is None
+
+
+def test_ardupilot_never_switches_the_mixer_and_flags_the_lost_motor(tmp_path):
+    s, events = fly(scenario([(3.0, 6, "off")]), tmp_path, "ardupilot")
+    assert kinds(events, "mixer_switched") == [] and s["detector"] == "ardupilot"
+    assert [e["motor"] for e in kinds(events, "fault_detected")] == [6]
+    assert s["faults"][0]["isolated_motor"] == 6 and s["faults"][0]["channel"] == "mixer"
+    assert s["faults"][0]["latency_s"] >= 1.0                 # the motor-lost filter, then 1 s
+
+
+def test_oracle_isolates_at_the_injection_time_exactly(tmp_path):
+    s, _ = fly(scenario([(3.0, 6, "off"), (4.0025, 2, "off")]), tmp_path, "oracle")
+    on_grid, off_grid = s["faults"]
+    assert on_grid["isolated_s"] == on_grid["injected_s"] == 3.0 and on_grid["latency_s"] == 0.0
+    assert off_grid["isolated_motor"] == 2 and off_grid["isolated_s"] == 4.005   # the first period after
+    assert s["survived"] and s["wrong_isolations"] == 0
+
+
+def test_none_never_isolates(tmp_path):
+    s, events = fly(scenario([(3.0, 6, "off")], duration=6.0, land=5.5), tmp_path, "none")
+    assert kinds(events, "fault_isolated") == [] and kinds(events, "fault_detected") == []
+    assert s["final_failed"] == [] and s["detector"] == "none"
+
+
+def test_simulate_takes_the_detector_and_the_daemon_refuses_the_oracle(tmp_path, capsys, monkeypatch):
+    sc = tmp_path / "s.toml"
+    sc.write_text('name = "s"\nduration_s = 2.0\nseed = 1\n[flight]\ntakeoff_s = 0.5\naltitude_m = 1.0\n'
+                  'land_s = 1.5\n')
+    assert cli.main(["simulate", "--scenario", str(sc), "--out", str(tmp_path / "o"), "--json",
+                     "--detector", "ardupilot"]) == 0
+    assert json.loads(capsys.readouterr().out)["detector"] == "ardupilot"
+    with pytest.raises(SystemExit) as bad:
+        cli.main(["simulate", "--scenario", str(sc), "--detector", "magic"])
+    assert bad.value.code == 2
+    with pytest.raises(ConfigError, match="oracle.*only in ftc simulate"):
+        load_settings(detector="oracle")
+    monkeypatch.setenv("FTC_DETECTOR", "px4")
+    assert build_core(load_settings()).detector.name == "px4"
