@@ -6,8 +6,10 @@ detection and isolation, the supervisor, the flight controller, the asyncio daem
 """
 
 __all__ = [
-    "backlog", "bench_cli", "bench_reconfigure", "cli", "clock", "codec", "config", "controller",
-    "core", "daemon", "daemon_cli", "errors", "events", "gcs", "harness", "inputs", "isolation",
-    "journal", "model", "observer", "safety", "sdnotify", "summary", "supervisor", "telemetry",
-    "tlog", "transport",
+    "allocation", "allocation_baselines", "backlog", "bench_cli", "bench_reconfigure", "cli",
+    "clock", "codec", "config", "controller", "core", "daemon", "daemon_cli", "detection",
+    "detection_ardupilot", "detection_octo", "detection_px4", "detection_simple", "errors",
+    "events", "gcs", "guidance", "harness", "inputs", "isolation", "journal", "model", "modes",
+    "observer", "parts", "safety", "sdnotify", "summary", "supervisor", "telemetry", "tlog",
+    "transport",
 ]

@@ -284,7 +284,7 @@ class MixerTable:
 
     def counts(self) -> dict[str, int]:
         """Number of entries per status (every status present, possibly 0)."""
-        c = Counter(e.status for e in self._entries.values())
+        c = Counter(e.status.value for e in self._entries.values())
         return {s: c.get(s, 0) for s in STATUSES}
 
     def check_airframe(self, airframe: Airframe) -> None:
