@@ -38,13 +38,13 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from mixers.errors import MixersError
 from mixers.resources import format_validation_error, read_named_toml, shipped_names
+from ftc_service.detection import DETECTORS
 from ftc_service.errors import FtcServiceError
 
 __all__ = ["DETECTORS", "CampaignError", "CampaignSpec", "FaultGrid", "Flight", "expand", "load_spec",
            "parse_spec", "shipped_campaigns"]
 
-#: The detectors a campaign may compare (the core's ``detector=`` names).
-DETECTORS = ("octo", "px4", "ardupilot", "none", "oracle")
+# the core's detector names (ftc_service.detection.DETECTORS, checked in the tests)
 Detector = Literal["octo", "px4", "ardupilot", "none", "oracle"]
 Status = Literal["controllable", "yaw_sacrificed", "equilibrium_only", "uncontrollable"]
 FaultType = Literal["off", "stuck", "partial", "prop_loss"]

@@ -67,6 +67,14 @@ def test_spec_rejects_unknown_keys_and_bad_values_with_the_field_named():
         parse_spec({"name": "x", "faults": {"sets": [[9]]}})
 
 
+def test_the_spec_takes_exactly_the_core_s_detectors():
+    from typing import get_args
+
+    from ftc_service.campaign_spec import DETECTORS, Detector
+
+    assert get_args(Detector) == DETECTORS
+
+
 def test_the_comparison_spec_is_every_single_and_double_that_stays_controllable():
     spec = load_spec("compare")
     flights, base = plan_campaign(spec)

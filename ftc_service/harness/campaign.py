@@ -111,7 +111,7 @@ def fly(task: Task) -> dict[str, Any]:
             _WORKER_CACHE[flight.airframe] = (af, default_table(af))
         af, table = _WORKER_CACHE[flight.airframe]
         summary = run_simulation(sc, out_dir or ".", seed=flight.seed, airframe=af, table=table,
-                                 write_files=out_dir is not None, **_detector_kwargs(flight.detector))
+                                 detector=flight.detector, write_files=out_dir is not None)
     except Exception as err:  # one bad flight is a result, not the end of the campaign
         line["error"] = f"{type(err).__name__}: {err}"
         return line
@@ -119,19 +119,6 @@ def fly(task: Task) -> dict[str, Any]:
         if k not in line:
             line[k] = v
     return line
-
-
-def _detector_kwargs(detector: str) -> dict[str, Any]:
-    """``detector=`` for run_simulation (a core without detectors flies ``octo`` only)."""
-    import inspect
-
-    from ftc_service.harness.simulate import run_simulation
-
-    if "detector" in inspect.signature(run_simulation).parameters:
-        return {"detector": detector}
-    if detector != "octo":
-        raise CampaignError(f"this core has no detector {detector!r} (only octo)")
-    return {}
 
 
 # ----------------------------------------------------------------- executors
