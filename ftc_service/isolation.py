@@ -30,7 +30,9 @@ propeller keeps its speed, so only the observer sees it.
 
 from __future__ import annotations
 
+import functools
 import math
+import operator
 import statistics
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -314,6 +316,9 @@ class EscMonitor:
         """``(motor, "off" | "stuck")`` found by this ESC sample; a stuck motor's speed (mean
         of the flat samples, rad/s) is left in :attr:`stuck_speed_rad_s`."""
         cfg = self.config
+        # plain floats: the same IEEE values, at a fraction of numpy scalars' cost per operation
+        rpm = np.asarray(rpm, dtype=float).tolist()
+        expected_rad_s = np.asarray(expected_rad_s, dtype=float).tolist()
         out: list[tuple[int, str]] = []
         keep = 1.0 - cfg.rel_tolerance
         n_flat = cfg.stuck_samples
@@ -340,7 +345,8 @@ class EscMonitor:
             # a rotor below the minimum speed is as good as stopped: that is "off"
             flat = max(hist) - min(hist) <= cfg.stuck_flat_rad_s and min(hist) >= self._min_speed
             if abs(self._far[i]) >= n_flat and len(hist) == n_flat and flat:
-                self.stuck_speed_rad_s[i + 1] = sum(hist) / len(hist)
+                # a left fold, as sum() of numpy scalars was (sum() of floats compensates from 3.12)
+                self.stuck_speed_rad_s[i + 1] = functools.reduce(operator.add, hist) / len(hist)
                 out.append((i + 1, "stuck"))
                 continue
             w_own = w - min(common, 0.0)  # the rotor's own deficit: a dip common to all is timing
