@@ -9,7 +9,11 @@ included). Printed as one JSON document: flights per minute of each run, the rat
 ``pool_n_vs_1`` and ``dask_vs_pool`` (each pair measured in the same bench run, so on
 the same machine load), whether the three runs gave identical sorted results (wall
 clock fields aside), and the estimated duration of the whole campaign on the pool
-with ``--workers`` workers (its flights / the measured rate).
+with ``--workers`` workers (its flights / the measured rate). Each run also reports the
+CPU seconds its processes used (this process and the waited-for workers) and per
+flight; ``estimated_full_campaign_min_one_core_per_worker`` is the whole campaign at
+the 1-worker run's CPU seconds per flight, each worker with a core of its own: the
+figure for a quiet machine when this one is shared.
 """
 
 from __future__ import annotations
@@ -29,6 +33,15 @@ def _strip(lines: list[dict[str, Any]]) -> list[dict[str, Any]]:
     from ftc_service.harness.campaign import WALL_CLOCK_FIELDS
 
     return [{k: v for k, v in r.items() if k not in WALL_CLOCK_FIELDS} for r in lines]
+
+
+def _cpu_s() -> float:
+    """CPU seconds (user + system) of this process and of its waited-for descendants (the workers)."""
+    import resource
+
+    own = resource.getrusage(resource.RUSAGE_SELF)
+    kids = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
 
 
 def bench_campaign(spec_name: str = "compare", n_flights: int = 40, workers: int = 2,
@@ -51,12 +64,15 @@ def bench_campaign(spec_name: str = "compare", n_flights: int = 40, workers: int
             dask = "local" if name.startswith("dask") else None
             out = Path(tmp) / name
             print(f"ftc bench campaign: {name}: {n} flights, {w} worker(s)", file=sys.stderr, flush=True)
+            cpu0 = _cpu_s()
             t0 = time.perf_counter()
             run_campaign(spec, out, workers=w, dask=dask, report=False, flights=subset, progress=False,
                          log=lambda line: None)
             wall = time.perf_counter() - t0
+            cpu = _cpu_s() - cpu0
             runs[name] = {"workers": w, "executor": "dask-local" if dask else "pool", "wall_s": round(wall, 2),
-                          "flights_per_min": round(60.0 * n / wall, 2)}
+                          "flights_per_min": round(60.0 * n / wall, 2), "cpu_s": round(cpu, 2),
+                          "cpu_s_per_flight": round(cpu / n, 3)}
             results[name] = _strip(read_results(out / RESULTS_FILE)[0])
     doc: dict[str, Any] = {"spec": spec.name, "flights_total": len(flights), "flights_measured": n,
                            "workers": workers, "runs": runs}
@@ -68,6 +84,9 @@ def bench_campaign(spec_name: str = "compare", n_flights: int = 40, workers: int
     doc["identical_results"] = all(results[k] == results[names[0]] for k in names[1:])
     ref = runs.get("pool_n") or next(iter(runs.values()))
     doc["estimated_full_campaign_min"] = round(len(flights) / ref["flights_per_min"], 1)
+    # what the machine's other load does not inflate much: the CPU seconds a flight took
+    cpu_flight = runs.get("pool_1", ref)["cpu_s_per_flight"]
+    doc["estimated_full_campaign_min_one_core_per_worker"] = round(len(flights) * cpu_flight / workers / 60.0, 1)
     doc["note"] = ("wall time per run includes starting the pool or cluster; the machine's other load is not "
                    "controlled here: compare the ratios of one bench run")
     return doc

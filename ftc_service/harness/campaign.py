@@ -324,21 +324,30 @@ def _handler(args: argparse.Namespace) -> int:
 
 
 def _table(summary: dict[str, Any]) -> str:
-    """One line per detector: survival, correct isolation, latency."""
-    head = (f"{'detector':<10} {'flights':>7} {'survival':>9} {'95% CI':>15} {'isolation':>9} {'p50 s':>7} "
-            f"{'p95 s':>7} {'max s':>7} {'missed':>6} {'false':>5}")
+    """One line per detector, then per detector and rpm rate: survival, correct isolation, latency."""
+    head = (f"{'detector':<18} {'flights':>7} {'survival':>9} {'95% CI':>15} {'isolation':>9} {'95% CI':>15} "
+            f"{'p50 s':>7} {'p95 s':>7} {'max s':>7} {'missed':>6} {'false':>5}")
     rows = [head]
 
     def num(v: Any, fmt: str = "{:.3f}") -> str:
         return "-" if v is None else fmt.format(v)
 
-    for det, g in summary["by_detector"].items():
-        ci = g["survival_rate_ci95"]
+    def ci(v: Any) -> str:
+        return "-" if v is None else f"[{v[0]:.3f}, {v[1]:.3f}]"
+
+    def line(name: str, g: dict[str, Any]) -> str:
         lat = g["latency_s"]
-        rows.append(f"{det:<10} {g['flights']:>7} {num(g['survival_rate']):>9} "
-                    f"{('-' if ci is None else f'[{ci[0]:.3f}, {ci[1]:.3f}]'):>15} "
-                    f"{num(g['correct_isolation_rate']):>9} {num(lat['p50']):>7} {num(lat['p95']):>7} "
-                    f"{num(lat['max']):>7} {g['missed']:>6} {g['false_alarms']:>5}")
+        return (f"{name:<18} {g['flights']:>7} {num(g['survival_rate']):>9} {ci(g['survival_rate_ci95']):>15} "
+                f"{num(g['correct_isolation_rate']):>9} {ci(g['correct_isolation_rate_ci95']):>15} "
+                f"{num(lat['p50']):>7} {num(lat['p95']):>7} {num(lat['max']):>7} {g['missed']:>6} "
+                f"{g['false_alarms']:>5}")
+
+    for det, g in summary["by_detector"].items():
+        rows.append(line(det, g))
+    for det, groups in summary["by_detector_esc_telemetry_hz"].items():
+        for hz, g in groups.items():
+            rows.append(line(f"{det} rpm {hz} Hz", g))
+    n = summary["workers"]
     rows.append(f"{summary['flights']} flights in {summary['wall_time_s']:.1f} s on {summary['executor']} "
-                f"({summary['workers']} workers)")
+                f"({n} worker{'s' if n > 1 else ''})")
     return "\n".join(rows)
