@@ -9,6 +9,8 @@ from __future__ import annotations
 import argparse
 import importlib
 
+__all__ = ["register"]
+
 BENCH_MODULES = (
     "mixers.bench",                    # ftc bench allocation
     "sitl.bench",                      # ftc bench plant
@@ -19,7 +21,7 @@ BENCH_MODULES = (
 )
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
+def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
     parser = subparsers.add_parser(
         "bench", help="benchmark figures as JSON (allocation, plant, flood, loop, fuzz, reconfigure, restart)",
         description="Run a benchmark and print its figures as one JSON document on stdout; "

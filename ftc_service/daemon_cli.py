@@ -6,8 +6,13 @@ import argparse
 import sys
 from pathlib import Path
 
+__all__ = [
+    "build_core", "handler", "link_keys", "open_links", "register", "request_rt_priority",
+    "serve", "take_rt_priority",
+]
 
-def register(subparsers: argparse._SubParsersAction) -> None:
+
+def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
     parser = subparsers.add_parser(
         "run", help="the daemon: fault-tolerant control over MAVLink",
         description="Fly the vehicle over MAVLink through motor failures: telemetry in, "

@@ -12,13 +12,18 @@ import hashlib
 import math
 from functools import cached_property
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import (BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator,
                       model_validator)
 
 from mixers.errors import AirframeError
 from mixers.resources import format_validation_error, read_named_toml, shipped_names
+
+__all__ = [
+    "Airframe", "Body", "Coaxial", "Motor", "Rotor", "load_airframe", "parse_airframe",
+    "shipped_airframes", "N_MOTORS",
+]
 
 N_MOTORS = 8
 
@@ -82,7 +87,7 @@ class Motor(_Strict):
     def _spin_is_unit(cls, value: object) -> object:
         if value not in (-1, 1) or isinstance(value, bool):
             raise ValueError(f"spin must be +1 or -1, got {value!r}")
-        return int(value)  # type: ignore[call-overload]
+        return int(value)
 
 
 class Airframe(_Strict):
@@ -179,7 +184,7 @@ def shipped_airframes() -> list[str]:
     return shipped_names("mixers", "airframes")
 
 
-def parse_airframe(data: dict, source: str = "<data>") -> Airframe:
+def parse_airframe(data: dict[str, Any], source: str = "<data>") -> Airframe:
     """Validate a decoded TOML document; raise :class:`AirframeError` naming the field."""
     try:
         return Airframe.model_validate(data)
