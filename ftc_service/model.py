@@ -259,6 +259,7 @@ class ActuatorModel:
             healthy = self._healthy
             speed = w1 * healthy
             if coasting:
+                assert self.measured_rad_s is not None  # coasting is only known from measured speeds
                 wm = self.measured_rad_s * (1.0 - healthy)
                 speed = speed + wm
                 sq = sq * healthy + 2.0 * wm * wm
