@@ -119,7 +119,7 @@ def _flag_crc_delta(payload_len: int) -> int:
     zeros = bytes(n)
     flagged = bytearray(zeros)
     flagged[1] = _SIGNED  # incompat_flags is the second byte under the CRC
-    return mav.x25crc(bytes(flagged)).crc ^ mav.x25crc(zeros).crc
+    return int(mav.x25crc(bytes(flagged)).crc ^ mav.x25crc(zeros).crc)
 
 
 _CRC_DELTA = tuple(_flag_crc_delta(n) for n in range(256))

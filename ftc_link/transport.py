@@ -17,7 +17,7 @@ import asyncio
 import collections
 import socket
 import time
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -26,6 +26,9 @@ from ftc_link.errors import LinkClosed, LinkConfigError
 from ftc_link.framing import FrameParser, LinkStats
 from ftc_link.signing import Signer, Verifier
 from ftc_link.udp import Address, open_udp_socket, recv_datagram
+
+if TYPE_CHECKING:  # pyserial is imported only when a serial link opens
+    import serial
 
 __all__ = ["Transport", "LinkStats", "UdpTransport", "SerialTransport", "MemoryTransport",
            "memory_pair", "open_transport"]
@@ -177,7 +180,8 @@ class UdpTransport(_LinkBase):
     def local_address(self) -> Address:
         """The bound (host, port) of this link's socket."""
         assert self._sock is not None
-        return self._sock.getsockname()[:2]
+        host, port = self._sock.getsockname()[:2]  # AF_INET: (host, port)
+        return str(host), int(port)
 
     def _readable(self) -> None:
         sock, stats, inbox = self._sock, self.stats, self._inbox
@@ -235,9 +239,9 @@ class SerialTransport(_LinkBase):
     Writes never block (``write_timeout=0``); what the line cannot take is ``unsent``.
     """
 
-    def __init__(self, port, signing_key: bytes | None = None) -> None:
+    def __init__(self, port: serial.SerialBase, signing_key: bytes | None = None) -> None:
         super().__init__(signing_key, stream=True)
-        self._port = port
+        self._port: serial.SerialBase | None = port
         self._loop: asyncio.AbstractEventLoop | None = None
         self._fd: int | None = None
 
@@ -278,7 +282,8 @@ class SerialTransport(_LinkBase):
         if port is None:
             return
         try:
-            data = port.read(port.in_waiting or 1)
+            # every pyserial back end has in_waiting; the stubs' SerialBase lacks it
+            data = port.read(port.in_waiting or 1)  # type: ignore[attr-defined]
         except Exception:  # the device went away: nothing more to read
             data = b""
         if data:
