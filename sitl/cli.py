@@ -143,7 +143,7 @@ def run(args: argparse.Namespace) -> int:
         allow_inject_all=args.allow_inject_all, remote=remote)
     stop = {"flag": False}
 
-    def _stop(signum, frame):  # noqa: ARG001
+    def _stop(signum: int, frame: object) -> None:  # noqa: ARG001
         stop["flag"] = True
 
     old = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}

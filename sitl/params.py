@@ -7,7 +7,7 @@ sent as MAV_PARAM_TYPE_REAL32.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
 __all__ = ["Param", "ParamTable"]
@@ -34,7 +34,7 @@ class ParamTable:
     def __len__(self) -> int:
         return len(self._params)
 
-    def __iter__(self):
+    def __iter__(self) -> Iterator[Param]:
         return iter(self._params)
 
     def index(self, name: str) -> int | None:

@@ -329,7 +329,7 @@ def replay_daemon(vehicle: list[bytes], gcs: list[bytes], vehicle_key: bytes | N
 class _NullPort:
     """A socket stand-in for the SITL's sends (the replay only counts what it receives)."""
 
-    def sendto(self, data: bytes, addr) -> int:
+    def sendto(self, data: bytes, addr: tuple[str, int]) -> int:
         return len(data)
 
     def send(self, data: bytes) -> int:
