@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from ftc_link.errors import LinkClosed
 
-__all__ = ["ConfigError", "FtcServiceError", "TransportClosed"]
+__all__ = ["ConfigError", "FtcServiceError", "GuidanceError", "TransportClosed"]
 
 
 class FtcServiceError(Exception):
@@ -17,3 +17,7 @@ class ConfigError(FtcServiceError):
 
 # ``recv`` on a closed link raises the link layer's LinkClosed; the old name stays
 TransportClosed = LinkClosed
+
+
+class GuidanceError(FtcServiceError):
+    """A guidance command (take-off, goto, velocity, hold, land) the controller cannot follow now."""
