@@ -147,7 +147,7 @@ class TableAllocation:
         return self.laws.hover_commands(failed)
 
     def hover_commands(self) -> np.ndarray:
-        return np.clip(np.asarray(self.law.allocate(hover_wrench(self.airframe)), dtype=float), 0, 1)
+        return np.clip(np.asarray(self.law.allocate(hover_wrench(self.airframe)), dtype=np.float64), 0, 1)
 
     # ----- stuck rotors -----------------------------------------------------------
     def _stuck_thrusts(self, stuck_rad_s: Mapping[int, float]) -> np.ndarray:
