@@ -8,7 +8,7 @@ residual convention ``r = x - x_hat`` of (13), every residual takes the sign of
 B itself: it is this table times -1 (checked in the tests).
 
 Isolation (:class:`ObserverIsolator`) runs in two stages, because the two rotors of a
-coaxial pair sit on the same arm and differ only in yaw (DESIGN.md section 5):
+coaxial pair sit on the same arm and differ only in yaw (docs/core.md, "How it works"):
 
 1. detection: a residual beyond its threshold for ``persistence_samples`` samples;
 2. the arm: the signs of the roll and pitch rate residuals (r4, r5, low-pass
@@ -41,6 +41,11 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from mixers.airframe import N_MOTORS, Airframe
 from mixers.effectiveness import effectiveness_matrix
+
+__all__ = [
+    "EscConfig", "EscMonitor", "IsolationConfig", "ObserverIsolator", "Verdict", "YawReference",
+    "arms", "residual_signatures", "RPM_TO_RAD_S"
+]
 
 RPM_TO_RAD_S = 2.0 * math.pi / 60.0
 

@@ -24,6 +24,8 @@ import numpy as np
 from mixers.airframe import N_MOTORS, Airframe
 from mixers.effectiveness import effectiveness_matrix, moment_signs
 
+__all__ = ["ActuatorModel", "RotationalModel", "body_rates", "euler_rates"]
+
 
 def euler_rates(phi: float, theta: float, p: float, q: float, r: float) -> tuple[float, float, float]:
     """Euler-angle rates (rad/s) from body rates p, q, r (rad/s), ZYX angles (a_phi.. of (3))."""
@@ -258,8 +260,9 @@ class ActuatorModel:
         else:
             healthy = self._healthy
             speed = w1 * healthy
-            if coasting:
-                wm = self.measured_rad_s * (1.0 - healthy)
+            measured = self.measured_rad_s
+            if coasting and measured is not None:  # coasting is set from a measurement
+                wm = measured * (1.0 - healthy)
                 speed = speed + wm
                 sq = sq * healthy + 2.0 * wm * wm
             else:

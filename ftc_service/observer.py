@@ -27,6 +27,8 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from ftc_service.model import RotationalModel, euler_rates
 
+__all__ = ["ObserverConfig", "SuperTwistingObserver", "wrap_pi"]
+
 Gain = Annotated[float, Field(gt=0)]
 
 TWO_PI = 2.0 * math.pi

@@ -44,9 +44,8 @@ DAEMON_ROOT = "ftc_service.daemon_cli"
 #: modules other teams are rewriting today: they get their __all__ and lose their citations
 #: of the design note once those rewrites are merged (this set must end empty)
 PENDING = {"ftc_service.controller", "ftc_service.daemon", "ftc_service.harness.simulate",
-           "ftc_service.isolation", "ftc_service.model", "ftc_service.observer",
-           "ftc_service.summary", "ftc_service.supervisor", "ftc_service.tlog", "sitl.endpoint",
-           "sitl.physics", "sitl.plant", "sitl.scenario", "sitl.truth"}
+           "ftc_service.summary", "ftc_service.tlog", "sitl.endpoint", "sitl.physics",
+           "sitl.plant", "sitl.scenario", "sitl.truth"}
 
 
 def _module_files() -> dict[str, Path]:
