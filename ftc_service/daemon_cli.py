@@ -5,6 +5,12 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # imported when the command runs, so that `ftc --help` stays quick
+    from ftc_link.transport import SerialTransport, UdpTransport
+    from ftc_service.config import DaemonSettings
+    from ftc_service.core import FlightCore
 
 __all__ = [
     "build_core", "handler", "link_keys", "open_links", "register", "request_rt_priority",
@@ -38,7 +44,7 @@ def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") 
     parser.set_defaults(func=handler)
 
 
-def build_core(settings):  # -> FlightCore
+def build_core(settings: DaemonSettings) -> FlightCore:
     """The control core the settings describe (airframe, mixer table, gains, plan)."""
     from mixers.airframe import load_airframe
     from mixers.table import default_table, load_table
@@ -53,7 +59,7 @@ def build_core(settings):  # -> FlightCore
                       parts=build_parts(settings.detector, airframe, table, settings.core))
 
 
-def link_keys(settings) -> tuple[bytes | None, bytes | None]:
+def link_keys(settings: DaemonSettings) -> tuple[bytes | None, bytes | None]:
     """The signing secrets of the vehicle and GCS links (None: unsigned).
 
     Raises
@@ -73,7 +79,8 @@ def link_keys(settings) -> tuple[bytes | None, bytes | None]:
         raise ConfigError(str(err)) from None
 
 
-async def open_links(settings):
+async def open_links(
+        settings: DaemonSettings) -> tuple[UdpTransport | SerialTransport, UdpTransport | SerialTransport | None]:
     """The vehicle and GCS transports the settings describe, opened and keyed.
 
     Raises
@@ -100,7 +107,7 @@ async def open_links(settings):
     return vehicle, gcs
 
 
-async def serve(settings) -> int:
+async def serve(settings: DaemonSettings) -> int:
     """Open the links, run the daemon until a signal or ``stop_at_s``; the exit code."""
     import asyncio
     import gc
