@@ -16,7 +16,7 @@ Cascade, all in SI units:
   collective thrust is the projection of F on the current thrust axis.
 * yaw: in ``full`` control a PD law holds the take-off heading; in ``yaw_sacrificed``
   and ``emergency`` control yaw only gets a rate-damping request, which the allocator
-  meets as far as the remaining rotors allow (DESIGN.md section 5), and the vehicle
+  meets as far as the remaining rotors allow (docs/mixers.md, "Laws"), and the vehicle
   may turn while the tilt loop keeps the thrust axis where the position loop wants it.
 * torques: ``tau = I alpha + w x I w + gyroscopic term`` (equation (2) inverted).
 

@@ -49,6 +49,8 @@ counters and loop latency, logs closed.
 
 from __future__ import annotations
 
+__all__ = ["Core", "Daemon", "DaemonOptions", "DaemonStats", "scheduler_name", "status_text"]
+
 import asyncio
 import math
 import os
@@ -747,7 +749,7 @@ class Daemon:
                 self._log_write_failed(err)
         if event.kind == "mixer_switched" and event.motor is None:
             new = set(event.failed) - set(self._announced_failed)
-            if len(new) == 1:  # name the motor in the text, as DESIGN section 3 shows
+            if len(new) == 1:  # name the motor in the text, as docs/daemon.md ("Reports") shows
                 event = Event(event.t_s, event.kind, new.pop(), event.failed, event.source, event.extra)
             self._announced_failed = tuple(event.failed)
         text, severity = status_text(event, self.mode)

@@ -22,6 +22,8 @@ processes), so both judge a run by the same rules:
 
 from __future__ import annotations
 
+__all__ = ["format_table", "match_faults", "read_state_csv", "summarize"]
+
 import math
 from collections.abc import Iterable, Mapping
 from pathlib import Path

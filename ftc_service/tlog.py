@@ -10,6 +10,8 @@ reports), so a killed process loses at most the packets of the current period.
 
 from __future__ import annotations
 
+__all__ = ["TlogWriter"]
+
 import os
 import struct
 from pathlib import Path

@@ -37,6 +37,8 @@ counted and dropped.
 
 from __future__ import annotations
 
+__all__ = ["VehicleEndpoint", "LOCKSTEP_FLAG"]
+
 import math
 import socket
 import struct

@@ -38,6 +38,11 @@ Translational drag acts on the air-relative velocity in the body frame.
 
 from __future__ import annotations
 
+__all__ = [
+    "derivative", "derivative_numpy", "euler_to_quat", "integrate", "quat_to_euler",
+    "rotation_entries", "rotation_matrix", "rotor_thrusts", "total_thrust",
+]
+
 import math
 
 import numpy as np

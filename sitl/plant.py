@@ -8,6 +8,8 @@ time moves with :meth:`Plant.advance`, and the only way out for a controller is
 
 from __future__ import annotations
 
+__all__ = ["Plant", "PlantConfig", "SensorFrame", "TrueState"]
+
 import math
 from collections.abc import Callable
 from dataclasses import dataclass

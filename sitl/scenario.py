@@ -1,10 +1,15 @@
-"""Scenario files (TOML, DESIGN.md section 3): a flight plan, faults at given times, plant settings.
+"""Scenario files (TOML, docs/sitl.md): a flight plan, faults at given times, plant settings.
 
 Shipped scenarios live in ``sitl/scenarios/*.toml``; :func:`load_scenario` accepts
 either one of their names (``"paper-iros2015"``) or a path. Unknown keys are an error.
 """
 
 from __future__ import annotations
+
+__all__ = [
+    "FlightPlan", "Scenario", "ScenarioFault", "SitlSettings", "load_scenario",
+    "parse_scenario", "shipped_scenarios",
+]
 
 from pathlib import Path
 from typing import Annotated, Any, Literal

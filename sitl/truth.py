@@ -6,6 +6,8 @@ through :class:`RunLogs`, so the two kinds of run can be compared line for line.
 
 from __future__ import annotations
 
+__all__ = ["RunLogs", "StateCsvWriter", "TruthLog", "read_truth", "STATE_COLUMNS"]
+
 import json
 from pathlib import Path
 from typing import IO, Any

@@ -41,11 +41,6 @@ IO_MODULES = {"asyncio", "socket", "pymavlink"}
 HEAVY_AT_START = ("numba", "llvmlite", "matplotlib", "dask", "distributed", "scipy", "clarabel",
                   "qpsolvers", "quadprog", "sitl", HARNESS)
 DAEMON_ROOT = "ftc_service.daemon_cli"
-#: modules other teams are rewriting today: they get their __all__ and lose their citations
-#: of the design note once those rewrites are merged (this set must end empty)
-PENDING = {"ftc_service.controller", "ftc_service.daemon", "ftc_service.harness.simulate",
-           "ftc_service.summary", "ftc_service.tlog", "sitl.endpoint", "sitl.physics",
-           "sitl.plant", "sitl.scenario", "sitl.truth"}
 
 
 def _module_files() -> dict[str, Path]:
@@ -229,8 +224,7 @@ def test_every_module_lists_its_public_names_in_all() -> None:
         tree = _tree(module)
         declared = _all_of(tree)
         if declared is None:
-            if module not in PENDING:
-                problems.append(f"{module}: no __all__")
+            problems.append(f"{module}: no __all__")
             continue
         names, public = _defined(tree)
         if MODULES[module].name == "__init__.py":
@@ -262,6 +256,4 @@ def test_no_file_cites_the_design_note_or_paths_outside_the_repository() -> None
         args += ["-e", p]
     out = subprocess.run(args, cwd=ROOT, capture_output=True, text=True)
     assert out.returncode in (0, 1), out.stderr
-    pending = {str(MODULES[m].relative_to(ROOT)) for m in PENDING}
-    lines = [line for line in out.stdout.splitlines() if line.split(":", 1)[0] not in pending]
-    assert lines == [], "cite a file of this repository (docs/*.md) instead:\n" + "\n".join(lines)
+    assert out.stdout == "", "cite a file of this repository (docs/*.md) instead:\n" + out.stdout

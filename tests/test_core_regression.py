@@ -1,7 +1,7 @@
 """The core flies every shipped scenario to the isolations and latencies recorded before its split.
 
 ``tests/data/core_regression.json`` was written by the core as it was before the detector
-and allocation strategy became parts (issue 12, item 1), with::
+and allocation strategy became parts (docs/architecture.md), with::
 
     python tests/test_core_regression.py --write      # all shipped scenarios, seeds 1-3
 

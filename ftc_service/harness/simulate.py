@@ -12,6 +12,8 @@ Files written to ``--out``: ``truth.jsonl`` and ``state.csv`` (the plant's truth
 
 from __future__ import annotations
 
+__all__ = ["load_core_config", "register", "run_simulation"]
+
 import argparse
 import json
 import sys
