@@ -1,9 +1,14 @@
 """The core flies every shipped scenario to the isolations and latencies recorded before its split.
 
 ``tests/data/core_regression.json`` was written by the core as it was before the detector
-and allocation strategy became parts (issue 12, item 1), with::
+and allocation strategy became parts (docs/architecture.md), with::
 
     python tests/test_core_regression.py --write      # all shipped scenarios, seeds 1-3
+
+run on a checkout of that core (``PYTHONPATH=CHECKOUT``). It was re-recorded the same way
+on main's pre-split core once main's flight controller changed (the guidance API moved
+stuck-motor@1's isolation by one ESC sample, 12.10 -> 12.09 s); a change of behaviour
+elsewhere that moves a row is re-recorded like that, on the code before the change.
 
 For each flight it holds what a refactoring must not change: every fault's isolated motor,
 isolation time, latency, channel and verdict, whether the vehicle survived, the wrong

@@ -16,6 +16,8 @@ to the same bits.
 
 from __future__ import annotations
 
+__all__ = ["load_core_config", "register", "run_simulation"]
+
 import argparse
 import json
 import sys
