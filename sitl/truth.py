@@ -6,7 +6,7 @@ through :class:`RunLogs`, so the two kinds of run can be compared line for line.
 
 from __future__ import annotations
 
-__all__ = ["RunLogs", "StateCsvWriter", "TruthLog", "read_truth", "STATE_COLUMNS"]
+__all__ = ["RunLogs", "StateColumns", "StateCsvWriter", "TruthLog", "read_truth", "STATE_COLUMNS"]
 
 import json
 from collections.abc import Iterator, Mapping
