@@ -8,8 +8,9 @@ Figures (PNG; sizes in :data:`CAMPAIGN_FIGURE_PX`):
 * ``latency.png``: the distribution of isolation latency per detector (isolated faults
   only; the number missed is written under each box);
 * ``outcomes.png``: a matrix of outcomes over fault sequences (rows) and detectors
-  (columns): the fraction of that cell's flights (seeds x rpm rates) that survived,
-  with the count of flights whose every fault was isolated correctly.
+  (columns): the fraction of that cell's flights (its seeds, rpm rates, gaps, types and
+  airframes together) that survived, with the count of flights whose every fault was
+  isolated correctly.
 
 Every detector flies octo-ftc's own flight controller; only detection and allocation
 differ between them (the page says so).
