@@ -17,9 +17,10 @@ def _choices(parser: argparse.ArgumentParser) -> dict[str, argparse.ArgumentPars
 def test_every_contract_command_is_registered():
     commands = _choices(cli.build_parser())
     assert set(commands) == {"mixers", "sitl", "inject", "run", "simulate", "demo", "bench",
-                             "keygen"}
+                             "keygen", "campaign", "report"}
     assert set(_choices(commands["mixers"])) == {"build", "show", "list"}
-    assert set(_choices(commands["bench"])) == {"allocation", "plant", "loop", "flood", "fuzz", "reconfigure", "restart"}
+    assert set(_choices(commands["bench"])) == {"allocation", "plant", "loop", "flood", "fuzz", "reconfigure", "restart",
+                                                 "campaign"}
 
 
 def test_a_command_registers_only_its_own_module():
