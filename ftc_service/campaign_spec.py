@@ -187,9 +187,22 @@ def shipped_campaigns() -> list[str]:
 
 
 def load_spec(name_or_path: str | Path) -> CampaignSpec:
-    """A shipped spec by name (e.g. ``compare``), or any spec TOML file by path."""
+    """A shipped spec by name (e.g. ``compare``), or any spec TOML file by path.
+
+    A ``base_scenario`` that is a relative ``.toml`` path is taken relative to the spec
+    file's own directory (the shipped specs' base scenarios sit beside them).
+    """
+    from importlib import resources
+
     data = read_named_toml(name_or_path, "sitl", "campaigns", "campaign spec", CampaignError)
-    return parse_spec(data, str(name_or_path))
+    spec = parse_spec(data, str(name_or_path))
+    path = Path(name_or_path)
+    shipped = not (path.suffix == ".toml" or path.is_file() or "/" in str(name_or_path))
+    spec_dir = Path(str(resources.files("sitl") / "campaigns")) if shipped else path.parent
+    base = Path(spec.base_scenario)
+    if base.suffix == ".toml" and not base.is_absolute() and (spec_dir / base).is_file():
+        spec = spec.model_copy(update={"base_scenario": str((spec_dir / base).resolve())})
+    return spec
 
 
 def _sequences(grid: FaultGrid, status_of: Any) -> list[tuple[tuple[int, ...], str]]:

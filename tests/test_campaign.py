@@ -78,7 +78,7 @@ def test_the_spec_takes_exactly_the_core_s_detectors():
 def test_the_comparison_spec_is_every_single_and_double_that_stays_controllable():
     spec = load_spec("compare")
     flights, base = plan_campaign(spec)
-    assert base["faults"] == [] and base["name"] == "campaign-hover"
+    assert base["faults"] == [] and base["name"] == "campaign-hover" and base["flight"]["takeoff_s"] == 2.0
     seqs = {f.sequence for f in flights}
     # 8 singles and the 16 controllable + 8 yaw_sacrificed doubles (docs/mixers.md) in both orders
     assert sum(len(s) == 1 for s in seqs) == 8 and sum(len(s) == 2 for s in seqs) == 48
