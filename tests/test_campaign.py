@@ -13,12 +13,12 @@ from ftc_service.campaign_stats import aggregate, group_stats, wilson_interval
 from ftc_service.harness.campaign import WALL_CLOCK_FIELDS, plan_campaign, run_campaign
 
 SHORT_SCENARIO = """name = "short"
-duration_s = 12.0
+duration_s = 8.0
 seed = 1
 [flight]
-takeoff_s = 1.0
+takeoff_s = 0.5
 altitude_m = 1.0
-land_s = 9.0
+land_s = 6.5
 [sitl]
 esc_telemetry_hz = 100
 """
@@ -29,15 +29,15 @@ def spec_file(tmp_path, extra=""):
     path = tmp_path / "spec.toml"
     path.write_text(f'''name = "dozen"
 base_scenario = "{tmp_path / 'short.toml'}"
-detectors = ["octo"]
-seeds = [1, 2]
+detectors = ["octo", "oracle"]
+seeds = [1]
 esc_telemetry_hz = [0, 100]
 {extra}
 [faults]
 sets = [[6], [2, 6]]
 orders = "all"
-first_s = 4.0
-gap_s = [2.0]
+first_s = 3.0
+gap_s = [1.5]
 type = "off"
 ''')
     return path
@@ -135,6 +135,7 @@ def test_pool_and_dask_give_identical_results_and_resume_flies_only_what_is_miss
     assert {k: v for k, v in pool.items() if k not in ("wall_time_s", "executor", "flights_per_min")} == \
         {k: v for k, v in dask.items() if k not in ("wall_time_s", "executor", "flights_per_min")}
     assert pool["by_detector"]["octo"] == aggregate(ref)["by_detector"]["octo"]
+    assert pool["by_detector"]["oracle"]["latency_s"]["max"] == 0.0  # told at injection, isolated at once
 
     # an interrupted run: 4 flights missing, the last line cut in the middle
     path = tmp_path / "pool" / "results.jsonl"
