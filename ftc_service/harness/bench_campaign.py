@@ -13,7 +13,9 @@ with ``--workers`` workers (its flights / the measured rate). Each run also repo
 CPU seconds its processes used (this process and the waited-for workers) and per
 flight; ``estimated_full_campaign_min_one_core_per_worker`` is the whole campaign at
 the 1-worker run's CPU seconds per flight, each worker with a core of its own: the
-figure for a quiet machine when this one is shared.
+figure for a quiet machine when this one is shared. ``steady_flights_per_min`` counts
+from the moment every worker delivered its first flight to the last result (start-up
+excluded, as it is amortised over a whole campaign), with the ``_steady`` ratios.
 """
 
 from __future__ import annotations
@@ -33,6 +35,15 @@ def _strip(lines: list[dict[str, Any]]) -> list[dict[str, Any]]:
     from ftc_service.harness.campaign import WALL_CLOCK_FIELDS
 
     return [{k: v for k, v in r.items() if k not in WALL_CLOCK_FIELDS} for r in lines]
+
+
+def _steady(arrivals: list[float], workers: int) -> float | None:
+    """Flights per minute between the first and the last result once every worker delivered
+    one (start-up excluded: what a campaign of 1,700 flights sees)."""
+    if len(arrivals) <= workers + 1:
+        return None
+    span = arrivals[-1] - arrivals[workers - 1]
+    return round(60.0 * (len(arrivals) - workers) / span, 2) if span > 0 else None
 
 
 def _cpu_s() -> float:
@@ -64,15 +75,17 @@ def bench_campaign(spec_name: str = "compare", n_flights: int = 40, workers: int
             dask = "local" if name.startswith("dask") else None
             out = Path(tmp) / name
             print(f"ftc bench campaign: {name}: {n} flights, {w} worker(s)", file=sys.stderr, flush=True)
+            arrivals: list[float] = []
             cpu0 = _cpu_s()
             t0 = time.perf_counter()
             run_campaign(spec, out, workers=w, dask=dask, report=False, flights=subset, progress=False,
-                         log=lambda line: None)
+                         log=lambda line: None, on_result=lambda line: arrivals.append(time.perf_counter()))
             wall = time.perf_counter() - t0
             cpu = _cpu_s() - cpu0
             runs[name] = {"workers": w, "executor": "dask-local" if dask else "pool", "wall_s": round(wall, 2),
                           "flights_per_min": round(60.0 * n / wall, 2), "cpu_s": round(cpu, 2),
-                          "cpu_s_per_flight": round(cpu / n, 3)}
+                          "cpu_s_per_flight": round(cpu / n, 3),
+                          "steady_flights_per_min": _steady(arrivals, w)}
             results[name] = _strip(read_results(out / RESULTS_FILE)[0])
     doc: dict[str, Any] = {"spec": spec.name, "flights_total": len(flights), "flights_measured": n,
                            "workers": workers, "runs": runs}
@@ -80,6 +93,11 @@ def bench_campaign(spec_name: str = "compare", n_flights: int = 40, workers: int
         doc["pool_n_vs_1"] = round(runs["pool_n"]["flights_per_min"] / runs["pool_1"]["flights_per_min"], 3)
     if "pool_n" in runs and "dask_n" in runs:
         doc["dask_vs_pool"] = round(runs["dask_n"]["flights_per_min"] / runs["pool_n"]["flights_per_min"], 3)
+        a, b = runs["dask_n"]["steady_flights_per_min"], runs["pool_n"]["steady_flights_per_min"]
+        doc["dask_vs_pool_steady"] = round(a / b, 3) if a and b else None
+    if "pool_1" in runs and "pool_n" in runs:
+        a, b = runs["pool_n"]["steady_flights_per_min"], runs["pool_1"]["steady_flights_per_min"]
+        doc["pool_n_vs_1_steady"] = round(a / b, 3) if a and b else None
     names = list(results)
     doc["identical_results"] = all(results[k] == results[names[0]] for k in names[1:])
     ref = runs.get("pool_n") or next(iter(runs.values()))

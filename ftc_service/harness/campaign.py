@@ -155,6 +155,8 @@ def _dask_results(tasks: list[Task], address: str, workers: int) -> Iterator[dic
         except (OSError, TimeoutError) as err:
             raise CampaignError(f"cannot reach the Dask scheduler {address}: {err}") from None
     try:
+        # as the pool's parent does before it forks: tables, laws and kernels loaded once per worker
+        client.run(_warm_up, {t[0].airframe for t in tasks})
         futures = client.map(fly, tasks, pure=False)
         for fut in as_completed(futures):
             yield fut.result()
@@ -208,10 +210,12 @@ def _prepare_dir(out: Path, spec: CampaignSpec, resume: bool) -> list[dict[str, 
 
 def run_campaign(spec: CampaignSpec, out: str | Path, *, workers: int | None = None, dask: str | None = None,
                  resume: bool = False, report: bool = True, flights: list[Flight] | None = None,
-                 progress: bool = True, log: Callable[[str], None] | None = None) -> dict[str, Any]:
+                 progress: bool = True, log: Callable[[str], None] | None = None,
+                 on_result: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
     """Fly the campaign into ``out``; return its summary.json document (module docstring).
 
-    ``flights`` replaces the spec's full list (a subset, e.g. for ``ftc bench campaign``).
+    ``flights`` replaces the spec's full list (a subset, e.g. for ``ftc bench campaign``);
+    ``on_result`` is called with each flight's line as it arrives.
     """
     log = log or (lambda line: print(f"ftc campaign: {line}", file=sys.stderr, flush=True))
     out = Path(out)
@@ -240,6 +244,8 @@ def run_campaign(spec: CampaignSpec, out: str | Path, *, workers: int | None = N
                 fh.flush()
                 done[line["id"]] = line
                 errors += "error" in line
+                if on_result is not None:
+                    on_result(line)
                 if bar is not None:
                     bar.update(1)
     except KeyboardInterrupt:
