@@ -1,4 +1,5 @@
-"""Message definitions pymavlink's common dialect lacks: ESC_STATUS (291).
+"""Message definitions pymavlink's common dialect lacks: ESC_STATUS (291) and ArduPilot's
+ESC_TELEMETRY_1_TO_4 (11030) / ESC_TELEMETRY_5_TO_8 (11031).
 
 ESC_STATUS is upstream MAVLink common (``index`` uint8, ``time_usec`` uint64, ``rpm``
 int32[4], ``voltage`` float[4], ``current`` float[4]); its CRC_EXTRA is 10 (checked in
@@ -6,6 +7,12 @@ the tests from the field list). pymavlink's common dialect lost it with ESC_INFO
 hands it out as ``MAVLink_unknown`` (type ``UNKNOWN_291``). Here: a message class for
 packing (not registered in the dialect's map, so nothing else changes) and a decoder
 that checks the CRC of the raw packet.
+
+ESC_TELEMETRY_1_TO_4 / 5_TO_8 are what ArduPilot vehicles send (``ardupilotmega``
+dialect, which stock ``mavlogdump.py`` reads by default): temperature (degC), voltage
+(cV), current (cA), totalcurrent (mAh), rpm and count, four motors each. They carry no
+timestamp. The SITL packs them with pymavlink's own classes (:mod:`sitl.gcs_telemetry`);
+:func:`decode_esc_telemetry` decodes them from the common dialect's raw packets.
 """
 
 from __future__ import annotations
@@ -17,11 +24,18 @@ from dataclasses import dataclass
 from pymavlink.dialects.v20 import common as mav
 
 __all__ = ["MSG_ID_ESC_STATUS", "ESC_STATUS_CRC_EXTRA", "EXTRA_CRC", "MAVLinkEscStatus", "EscStatus",
-           "pack_esc_status", "decode_esc_status", "is_esc_status", "header_ids", "crc_ok"]
+           "pack_esc_status", "decode_esc_status", "is_esc_status", "header_ids", "crc_ok",
+           "MSG_ID_ESC_TELEMETRY_1_TO_4", "MSG_ID_ESC_TELEMETRY_5_TO_8", "EscTelemetry", "decode_esc_telemetry"]
 
 MSG_ID_ESC_STATUS = 291
 ESC_STATUS_CRC_EXTRA = 10
-EXTRA_CRC = {MSG_ID_ESC_STATUS: ESC_STATUS_CRC_EXTRA}  # ids this module adds -> CRC_EXTRA
+MSG_ID_ESC_TELEMETRY_1_TO_4 = 11030
+MSG_ID_ESC_TELEMETRY_5_TO_8 = 11031
+_ESC_TELEMETRY_CRC_EXTRA = {MSG_ID_ESC_TELEMETRY_1_TO_4: 144, MSG_ID_ESC_TELEMETRY_5_TO_8: 133}
+# ids this module adds -> CRC_EXTRA
+EXTRA_CRC = {MSG_ID_ESC_STATUS: ESC_STATUS_CRC_EXTRA, **_ESC_TELEMETRY_CRC_EXTRA}
+# wire order: voltage[4], current[4], totalcurrent[4], rpm[4], count[4] (uint16), temperature[4] (uint8)
+_ESC_TELEMETRY = struct.Struct("<4H4H4H4H4H4B")
 _UNKNOWN_ESC_STATUS = f"UNKNOWN_{MSG_ID_ESC_STATUS}"  # pymavlink's type name for it
 # wire order (sorted by type size): time_usec, rpm[4], voltage[4], current[4], index
 _ESC_STATUS = struct.Struct("<Q4i4f4fB")
@@ -120,3 +134,39 @@ def decode_esc_status(msg: mav.MAVLink_message) -> EscStatus | None:
 def is_esc_status(msg: mav.MAVLink_message) -> bool:
     """True for an ESC_STATUS, whether the dialect decoded it or handed it out raw."""
     return msg.get_type() in ("ESC_STATUS", _UNKNOWN_ESC_STATUS)
+
+
+@dataclass(frozen=True, slots=True)
+class EscTelemetry:
+    """One decoded ESC_TELEMETRY_*: rpm of four motors starting at 0-based ``index``
+    (0 for 1_TO_4, 4 for 5_TO_8), and their voltage (V), current (A), temperature (degC)."""
+
+    index: int
+    rpm: tuple[int, int, int, int]
+    voltage_v: tuple[float, float, float, float]
+    current_a: tuple[float, float, float, float]
+    temperature_c: tuple[int, int, int, int]
+    src_system: int
+    src_component: int
+
+
+def decode_esc_telemetry(msg: mav.MAVLink_message) -> EscTelemetry | None:
+    """ESC_TELEMETRY_1_TO_4 / 5_TO_8, decoded or raw -> :class:`EscTelemetry`; None if it is
+    not one (or a raw packet's CRC does not match)."""
+    if hasattr(msg, "rpm") and hasattr(msg, "totalcurrent"):
+        index = 0 if msg.get_msgId() == MSG_ID_ESC_TELEMETRY_1_TO_4 else 4
+        fields = (*msg.voltage, *msg.current, *msg.totalcurrent, *msg.rpm, *msg.count, *msg.temperature)
+        src = (msg.get_srcSystem(), msg.get_srcComponent())
+    else:
+        buf = bytes(msg.get_msgbuf())
+        if len(buf) < 12 or buf[0] != mav.PROTOCOL_MARKER_V2:
+            return None
+        msg_id, *src_ids = header_ids(buf)
+        crc_extra = _ESC_TELEMETRY_CRC_EXTRA.get(msg_id)
+        if crc_extra is None or not crc_ok(buf, crc_extra):
+            return None
+        index = 0 if msg_id == MSG_ID_ESC_TELEMETRY_1_TO_4 else 4
+        fields = _ESC_TELEMETRY.unpack(buf[10:10 + buf[1]].ljust(_ESC_TELEMETRY.size, b"\0")[:_ESC_TELEMETRY.size])
+        src = (src_ids[0], src_ids[1])
+    return EscTelemetry(index, tuple(fields[12:16]), tuple(v / 100 for v in fields[0:4]),
+                        tuple(c / 100 for c in fields[4:8]), tuple(fields[20:24]), src[0], src[1])

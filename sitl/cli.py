@@ -12,6 +12,9 @@ import sys
 from collections.abc import Sequence
 
 
+ESC_MESSAGES = ("status", "telemetry", "both")  # sitl.gcs_telemetry.ESC_MESSAGES (light start-up)
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--listen", default="udpin:127.0.0.1:14560",
                         help="udpin:HOST:PORT: address to bind (port 0: any free port; the bound "
@@ -55,6 +58,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "signed and replayed packets are dropped and counted")
     parser.add_argument("--stop-at", type=float, metavar="SIM_S",
                         help="exit once simulated time reaches SIM_S (default: run until SIGINT/SIGTERM)")
+    parser.add_argument("--origin", metavar="LAT,LON,ALT", default=None,
+                        help="GPS origin of the NED frame: latitude, longitude (deg), altitude AMSL (m) "
+                        "[47.397742,8.545594,488.0]")
+    parser.add_argument("--esc-message", choices=ESC_MESSAGES, default="both",
+                        help="ESC messages sent: ESC_STATUS, ArduPilot's ESC_TELEMETRY_1_TO_4/5_TO_8, "
+                        "or both [%(default)s]")
     parser.add_argument("--json", action="store_true", help="print the exit summary as JSON on stdout")
 
 
@@ -91,6 +100,7 @@ def run(args: argparse.Namespace) -> int:
     from ftc_link.signing import load_key_file
     from ftc_link.udp import open_udp_socket
     from mixers.errors import MixersError
+    from ftc_link.geo import DEFAULT_ORIGIN, parse_origin
     from sitl.endpoint import VehicleEndpoint
     from sitl.errors import SitlError
     from sitl.plant import Plant, PlantConfig
@@ -110,6 +120,7 @@ def run(args: argparse.Namespace) -> int:
         airframe = args.airframe or (scenario.airframe if scenario else "coax_octo_paper")
         seed = args.seed if args.seed is not None else (scenario.seed if scenario else 1)
         plant = Plant(airframe, config, seed=seed)
+        origin = parse_origin(args.origin) if args.origin else DEFAULT_ORIGIN
     except (SitlError, MixersError, ValueError, LinkConfigError) as err:
         print(f"ftc sitl: {err}", file=sys.stderr)
         return 2
@@ -138,7 +149,7 @@ def run(args: argparse.Namespace) -> int:
         position_hz=args.position_hz, imu_hz=args.imu_hz, esc_hz=esc_hz,
         command_timeout_s=args.command_timeout, peer_timeout_s=args.peer_timeout,
         inject_enabled=not args.no_inject, logs=logs, stop_at_s=args.stop_at, signing_key=key,
-        allow_inject_all=args.allow_inject_all, remote=remote)
+        allow_inject_all=args.allow_inject_all, remote=remote, origin=origin, esc_message=args.esc_message)
     stop = {"flag": False}
 
     def _stop(signum, frame):  # noqa: ARG001

@@ -50,8 +50,11 @@ from pymavlink.dialects.v20 import common as mav
 
 from ftc_link.dialect import MSG_ID_ESC_STATUS, MAVLinkEscStatus
 from ftc_link.framing import FrameParser, LinkStats, is_display_only
+from ftc_link.dialect import MSG_ID_ESC_TELEMETRY_1_TO_4
+from ftc_link.geo import DEFAULT_ORIGIN, GeoOrigin
 from ftc_link.signing import Signer, Verdict, Verifier
 from ftc_link.udp import recv_datagram
+from sitl.gcs_telemetry import ESC_MESSAGES, STREAMS as GROUND_STREAMS, GroundTelemetry
 from sitl.params import Param, ParamTable
 from sitl.plant import Plant
 from sitl.truth import RunLogs
@@ -66,6 +69,7 @@ FAILURE_TYPES = {
     FAILURE_TYPE_PROP_LOSS: "prop_loss",
     mav.FAILURE_TYPE_SLOW: "partial",
 }
+GROUND_IDS = frozenset({*GROUND_STREAMS, MSG_ID_ESC_TELEMETRY_1_TO_4})
 STREAM_IDS = (mav.MAVLINK_MSG_ID_ATTITUDE, mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
               mav.MAVLINK_MSG_ID_HIGHRES_IMU, MSG_ID_ESC_STATUS)
 HIGHRES_FIELDS = 0b1_1010_0011_1111  # acc xyz, gyro xyz, abs_pressure, pressure_alt, temperature
@@ -141,6 +145,11 @@ class VehicleEndpoint:
         Wall clock (s, monotonic); tests give a manual one.
     max_datagrams_per_period
         Realtime receive budget per control period (the controller's datagrams excepted).
+    origin
+        GPS origin of the NED frame (GLOBAL_POSITION_INT, GPS_RAW_INT, GPS_GLOBAL_ORIGIN).
+    esc_message
+        ESC messages of the ESC stream: ``"status"`` (ESC_STATUS), ``"telemetry"``
+        (ESC_TELEMETRY_1_TO_4 / 5_TO_8) or ``"both"``.
     """
 
     def __init__(self, plant: Plant, sock: socket.socket, *, lockstep: bool = True,
@@ -151,8 +160,12 @@ class VehicleEndpoint:
                  stop_at_s: float | None = None, log: Callable[[str], None] | None = None,
                  signing_key: bytes | None = None, allow_inject_all: bool = False,
                  remote: tuple[str, int] | None = None, clock: Callable[[], float] = time.monotonic,
-                 max_datagrams_per_period: int = 64) -> None:
+                 max_datagrams_per_period: int = 64, origin: GeoOrigin = DEFAULT_ORIGIN,
+                 esc_message: str = "both") -> None:
+        if esc_message not in ESC_MESSAGES:
+            raise ValueError(f"esc_message {esc_message!r}: one of {', '.join(ESC_MESSAGES)}")
         self.plant = plant
+        self.ground = GroundTelemetry(origin)
         self.sock = sock
         self.remote = remote
         self.allow_inject_all = allow_inject_all
@@ -185,6 +198,13 @@ class VehicleEndpoint:
         # t = 0 goes to each new peer with its first frame; the streams start one interval later
         self.streams = {sid: _Stream(sid, ns, ns, ns) for sid, ns in zip(
             STREAM_IDS, (att_ns, _hz_to_ns(position_hz), _hz_to_ns(imu_hz), _hz_to_ns(esc_hz)))}
+        # what ground stations expect (relayed by the daemon), and ArduPilot's ESC telemetry
+        ground = {**{sid: _hz_to_ns(hz) for sid, hz in GROUND_STREAMS.items()},
+                  MSG_ID_ESC_TELEMETRY_1_TO_4: _hz_to_ns(esc_hz) if esc_message != "status" else 0}
+        self.streams.update({sid: _Stream(sid, ns, ns, ns) for sid, ns in ground.items()})
+        if esc_message == "telemetry":
+            esc = self.streams[MSG_ID_ESC_STATUS]
+            esc.interval_ns = esc.default_ns = esc.next_due_ns = 0
         # ATTITUDE goes last in each frame: a controller stepping on it has the frame's other samples
         self.streams[mav.MAVLINK_MSG_ID_ATTITUDE] = self.streams.pop(mav.MAVLINK_MSG_ID_ATTITUDE)
         self.peers: dict[tuple[str, int], float] = {}
@@ -321,6 +341,8 @@ class VehicleEndpoint:
             except OSError:
                 self.link_stats.unsent += 1  # a peer that went away; it expires on its own
 
+    ground_ids = GROUND_IDS
+
     def _encode(self, sid: int) -> list[mav.MAVLink_message]:
         s = self.plant.sense()
         t_ms = round(s.t_s * 1e3) & 0xFFFFFFFF
@@ -331,6 +353,8 @@ class VehicleEndpoint:
         if sid == mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
             p, v = s.pos_ned_m, s.vel_ned_m_s
             return [tx.local_position_ned_encode(t_ms, p[0], p[1], p[2], v[0], v[1], v[2])]
+        if sid in self.ground_ids:
+            return self.ground.encode(sid, s)
         if sid == mav.MAVLINK_MSG_ID_HIGHRES_IMU:
             a, g = s.accel_body_m_s2, s.gyro_rad_s
             pressure_hpa = 1013.25 * (1.0 - 2.25577e-5 * s.pressure_alt_m) ** 5.25588

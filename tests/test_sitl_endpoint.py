@@ -179,7 +179,7 @@ def test_set_message_interval_changes_and_stops_a_stream(sitl):
     assert client.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, 105, 0) == mav.MAV_RESULT_ACCEPTED  # default
     assert count(client.step(40), "HIGHRES_IMU") == 10
     assert client.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, 291, 0) == mav.MAV_RESULT_ACCEPTED
-    assert client.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, 33, 1000) == mav.MAV_RESULT_DENIED
+    assert client.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, 147, 1000) == mav.MAV_RESULT_DENIED  # no such stream
 
 
 def test_commands_get_acks_and_the_parameter_protocol_works(sitl):

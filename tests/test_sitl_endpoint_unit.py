@@ -284,7 +284,9 @@ def test_command_int_and_request_message(rig):
     assert sorted(esc_index(m) for m in msgs if is_esc(m)) == [0, 4]
     msgs = rig.send(rig.link.command_long_encode(1, 1, mav.MAV_CMD_REQUEST_MESSAGE, 0, 0, 0, 0, 0, 0, 0, 0))
     assert "HEARTBEAT" in kinds(msgs) and "COMMAND_ACK" in kinds(msgs)
-    assert rig.command(mav.MAV_CMD_REQUEST_MESSAGE, 33) == mav.MAV_RESULT_DENIED
+    assert rig.command(mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_BATTERY_STATUS) == mav.MAV_RESULT_DENIED
+    msgs = rig.send(rig.link.command_long_encode(1, 1, mav.MAV_CMD_REQUEST_MESSAGE, 0, 33, 0, 0, 0, 0, 0, 0))
+    assert "GLOBAL_POSITION_INT" in kinds(msgs)
 
 
 # ----- the control period at run time -------------------------------------------------------------
