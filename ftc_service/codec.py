@@ -24,7 +24,7 @@ from ftc_service.telemetry import AttitudeSample, EscSample, PositionSample
 
 __all__ = ["MSG_ID_ESC_STATUS", "ESC_STATUS_CRC_EXTRA", "EscStatus", "decode_esc_status", "header_ids",
            "is_esc_status", "attitude_sample", "position_sample", "message_time_s", "EscAssembler",
-           "Encoder", "SEVERITY"]
+           "Encoder", "SEVERITY", "statustext_chunks"]
 
 SEVERITY = {
     "emergency": mavlink.MAV_SEVERITY_EMERGENCY,
@@ -61,6 +61,19 @@ def message_time_s(msg: mavlink.MAVLink_message) -> float | None:
     if t_us is not None:
         return t_us / 1e6
     return None
+
+
+def statustext_chunks(text: str, severity: int, text_id: int) -> list[mavlink.MAVLink_message]:
+    """STATUSTEXT messages of ``text``: one if it fits in 50 characters, else MAVLink 2
+    chunks with ``id = text_id`` (1..65535) and ``chunk_seq`` 0, 1, ...; a text of a whole
+    number of chunks ends with an empty one, so the receiver knows it is complete."""
+    data = text.encode("ascii", "replace")
+    if len(data) <= STATUSTEXT_MAX_CHARS:
+        return [mavlink.MAVLink_statustext_message(severity, data, 0, 0)]
+    parts = [data[i:i + STATUSTEXT_MAX_CHARS] for i in range(0, len(data), STATUSTEXT_MAX_CHARS)]
+    if len(parts[-1]) == STATUSTEXT_MAX_CHARS:
+        parts.append(b"")
+    return [mavlink.MAVLink_statustext_message(severity, p, text_id, k) for k, p in enumerate(parts[:256])]
 
 
 class EscAssembler:
@@ -101,6 +114,7 @@ class Encoder:
         self.mav = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
         self.target_system = target_system
         self.target_component = target_component
+        self._text_id = 0
 
     def _pack(self, msg: mavlink.MAVLink_message) -> bytes:
         buf = msg.pack(self.mav)
@@ -124,6 +138,12 @@ class Encoder:
         """STATUSTEXT; ``text`` is cut to the 50 characters one message holds."""
         return self._pack(mavlink.MAVLink_statustext_message(
             SEVERITY[severity], text[:STATUSTEXT_MAX_CHARS].encode("ascii", "replace")))
+
+    def statustexts(self, text: str, severity: str = "info") -> list[bytes]:
+        """STATUSTEXT of any length: MAVLink 2 chunks (:func:`statustext_chunks`) past 50
+        characters, numbered with this encoder's own text ids."""
+        self._text_id = self._text_id % 65535 + 1
+        return [self._pack(m) for m in statustext_chunks(text, SEVERITY[severity], self._text_id)]
 
     def named_value_float(self, t_s: float, name: str, value: float) -> bytes:
         """NAMED_VALUE_FLOAT (``name`` at most 10 characters) at vehicle time ``t_s``."""

@@ -34,6 +34,7 @@ from pydantic_settings import TomlConfigSettingsSource
 
 from ftc_service.core import CoreConfig, FlightPlan
 from ftc_service.errors import ConfigError
+from ftc_service.gcs_params import GcsFlightSettings
 from ftc_link.endpoint import parse_endpoint
 from ftc_link.errors import LinkConfigError
 
@@ -82,6 +83,14 @@ class DaemonSettings(BaseSettings):
                                    "this long ago (wall s) if the vehicle flies; 0: always a fresh start")
     flight: FlightPlan = Field(default_factory=FlightPlan)
     core: CoreConfig = Field(default_factory=CoreConfig)
+    # --- ground-station control (GCS, docs/daemon.md "Flying from a ground station")
+    control: Literal["plan", "gcs"] = Field(
+        "plan", description="plan: fly [flight] (scripted runs); gcs: wait disarmed on the ground for a "
+        "ground station's commands")
+    gcs_identity: Literal["autopilot", "companion"] = Field(
+        "autopilot", description="on the GCS link speak for the vehicle as its autopilot (1/1), or stay "
+        "the companion computer (1/191) and leave flight commands to the vehicle's autopilot")
+    gcs_flight: GcsFlightSettings = Field(default_factory=GcsFlightSettings)
 
     @field_validator("connect", "gcs")
     @classmethod

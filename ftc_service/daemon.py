@@ -67,7 +67,11 @@ from ftc_service.backlog import TELEMETRY_KINDS, Backlog
 from ftc_service.clock import ClockVerdict, SystemClock, VehicleClock, WallClock
 from ftc_service.errors import TransportClosed
 from ftc_service.events import Event, EventLog
+from ftc_link.dialect import decode_esc_telemetry
+from ftc_link.geo import GeoOrigin
 from ftc_service.gcs import GcsLink
+from ftc_service.gcs_params import GcsFlightSettings
+from ftc_service.gcs_pilot import VehicleState
 from ftc_service.inputs import InputGate
 from ftc_service.journal import JOURNAL_NAME, JournalRead, JournalWriter, read_journal
 from ftc_service.safety import SafeCommand
@@ -128,6 +132,9 @@ class DaemonOptions:
     gcs_profile: str = "lan"
     gcs_allow_inject: bool = False
     resume_window_s: float = 5.0
+    control: str = "plan"
+    gcs_identity: str = "autopilot"
+    gcs_flight: GcsFlightSettings = field(default_factory=GcsFlightSettings)
 
     @classmethod
     def from_settings(cls, settings: Any) -> "DaemonOptions":
@@ -143,7 +150,8 @@ class DaemonOptions:
                    clock_jump_tolerance_s=settings.clock_jump_tolerance_s,
                    clock_reboot_samples=settings.clock_reboot_samples,
                    gcs_profile=settings.gcs_profile, gcs_allow_inject=settings.gcs_allow_inject,
-                   resume_window_s=settings.resume_window_s)
+                   resume_window_s=settings.resume_window_s, control=settings.control,
+                   gcs_identity=settings.gcs_identity, gcs_flight=settings.gcs_flight)
 
 
 @dataclass
@@ -279,7 +287,12 @@ class Daemon:
         if log_dir is not None:
             self.events = EventLog(Path(log_dir) / "events.jsonl")
             self.tlog = TlogWriter(Path(log_dir) / "flight.tlog")
+        self.gcs_server: Any = None  # ftc_service.gcs_server.GcsServer on a GCS link
         self.gcs = GcsLink(gcs, self) if gcs is not None else None
+        if self.gcs is not None:
+            from ftc_service.gcs_setup import build_gcs_server, guidance_of
+            build_gcs_server(self, guidance_of(core, opts.control))
+        self._esc_status_seen = False
         self._esc = codec.EscAssembler()
         self._last_attitude_wall: float | None = None
         self._first_attitude_wall: float | None = None
@@ -313,6 +326,9 @@ class Daemon:
             "ESC_STATUS": self._on_esc_status,
             f"UNKNOWN_{codec.MSG_ID_ESC_STATUS}": self._on_esc_status,
             "HEARTBEAT": self._on_heartbeat,
+            "GPS_GLOBAL_ORIGIN": self._on_gps_origin,
+            "UNKNOWN_11030": self._on_esc_telemetry,
+            "UNKNOWN_11031": self._on_esc_telemetry,
         }
 
     # ---------------------------------------------------------------- the run
@@ -324,6 +340,7 @@ class Daemon:
                  asyncio.create_task(self._watchdog_loop(), name="watchdog")]
         if self.gcs is not None:
             tasks.append(asyncio.create_task(self.gcs.run(), name="gcs"))
+            tasks.append(asyncio.create_task(self._gcs_tick_loop(), name="gcs-telemetry"))
         if self.notifier.watchdog_enabled:
             tasks.append(asyncio.create_task(self._idle_ping_loop(), name="sd-watchdog"))
         for task in tasks:
@@ -372,7 +389,7 @@ class Daemon:
             self.stats.foreign += 1
             return
         if self.gcs is not None:
-            self.gcs.forward_to_gcs(buf)
+            self.gcs.relay_vehicle(buf)
         kind = msg.get_type()
         handler = self._handlers.get(kind)
         if handler is None:
@@ -503,6 +520,36 @@ class Daemon:
         if status is None:
             self.vehicle.stats.malformed += 1
             return
+        self._esc_status_seen = True
+        self._take_esc(status, msg)
+
+    def _on_esc_telemetry(self, msg: mavlink.MAVLink_message) -> None:
+        """ArduPilot's ESC_TELEMETRY_1_TO_4 / 5_TO_8: rpm for the ESC channel when the
+        vehicle sends no ESC_STATUS (which carries its own time stamp). It carries no time:
+        it is stamped with the vehicle time of the last ATTITUDE."""
+        if self._esc_status_seen:
+            return
+        tel = decode_esc_telemetry(msg)
+        if tel is None:
+            self.vehicle.stats.malformed += 1
+            return
+        t_s = self.vehicle_clock.now_s
+        if t_s is None:
+            return
+        self._take_esc(codec.EscStatus(t_s, tel.index, tel.rpm, tel.src_system, tel.src_component), msg)
+
+    def _on_gps_origin(self, msg: mavlink.MAVLink_gps_global_origin_message) -> None:
+        """The vehicle's GPS origin anchors the ground station's global targets."""
+        if self.gcs_server is None:
+            return
+        try:
+            origin = GeoOrigin(msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3)
+        except ValueError:
+            self.vehicle.stats.malformed += 1
+            return
+        self.gcs_server.pilot.origin = origin
+
+    def _take_esc(self, status: codec.EscStatus, msg: mavlink.MAVLink_message) -> None:
         if not self.inputs.esc_half(status.t_s, status.index, status.rpm, self._wall_s(msg)):
             return
         sample = self._esc.add(status)
@@ -556,6 +603,8 @@ class Daemon:
             self.tlog.add(self.clock.time_usec(), packet)
         if out is not None:
             self.mode = out.mode
+            if self.gcs_server is not None:
+                self._gcs_period(t_s, out.mode)
             if out.events:
                 for event in out.events:
                     self.report(event)
@@ -569,6 +618,24 @@ class Daemon:
         stop_at = self.options.stop_at_s
         if stop_at is not None and t_s >= stop_at - 1e-9:
             self.request_stop(f"vehicle time reached {stop_at} s")
+
+    def _gcs_period(self, t_s: float, core_mode: str) -> None:
+        """Hand the ground-station pilot this period's state (positions, flying, landed)."""
+        core = self.core
+        pos = getattr(core, "position", None)
+        ctrl = getattr(core, "controller", None)
+        p = pos.pos_ned_m if pos is not None else None
+        pilot = self.gcs_server.pilot
+        flying = bool(getattr(ctrl, "motors_on", False))
+        if self.options.control == "plan":
+            origin = getattr(ctrl, "origin_ned_m", None)
+            if origin is not None:
+                pilot.home_ned_m = tuple(origin)
+            pilot.state = VehicleState(t_s, None if p is None else (float(p[0]), float(p[1]), float(p[2])),
+                                       flying, getattr(ctrl, "phase", "") == "landed", core_mode)
+            return
+        pilot.update(VehicleState(t_s, None if p is None else (float(p[0]), float(p[1]), float(p[2])),
+                                  flying, getattr(ctrl, "phase", "") == "landed", core_mode))
 
     def _step_core(self, sample: AttitudeSample, t_s: float, resumed: bool, last: float | None,
                    rx_ns: int) -> Any:
@@ -729,9 +796,10 @@ class Daemon:
 
     # --------------------------------------------------------------- reports
     def send_both(self, packet: bytes) -> None:
-        """Send one of the service's own packets to the vehicle and the GCS, and log it."""
+        """Send one of the service's own packets to the vehicle (and log it); the GCS gets
+        its own copy from the GCS server, under the identity of that link."""
         self.vehicle.send_nowait(packet)
-        if self.gcs is not None:
+        if self.gcs is not None and self.gcs_server is None:
             self.gcs.forward_to_gcs(packet)
         if self.tlog is not None:
             self.tlog.add(self.clock.time_usec(), packet)
@@ -749,7 +817,10 @@ class Daemon:
                 event = Event(event.t_s, event.kind, new.pop(), event.failed, event.source, event.extra)
             self._announced_failed = tuple(event.failed)
         text, severity = status_text(event, self.mode)
-        self.send_both(self.encoder.statustext(text, severity))
+        for packet in self.encoder.statustexts(text, severity):
+            self.send_both(packet)
+        if self.gcs_server is not None:
+            self.gcs_server.statustext(text, severity)
         self.stats.statustexts += 1
 
     def flush_tlog(self) -> None:
@@ -769,8 +840,16 @@ class Daemon:
 
     def _send_residuals(self, t_s: float, residuals: np.ndarray) -> None:
         encode = self.encoder.named_value_float
+        server = self.gcs_server
         for name, value in zip(RESIDUAL_NAMES, residuals.tolist()):
             self.send_both(encode(t_s, name, value))
+            if server is not None:
+                server.send(mavlink.MAVLink_named_value_float_message(
+                    int(t_s * 1000.0 + 0.5), name.encode("ascii"), float(value)))
+
+    def system_status(self) -> int:
+        """MAV_STATE of HEARTBEAT: critical in an emergency or without telemetry."""
+        return self._system_status()
 
     def _system_status(self) -> int:
         if self.telemetry_lost or self.mode == "emergency":
@@ -785,6 +864,18 @@ class Daemon:
             if self.tlog is not None:
                 self.flush_tlog()
             await self.clock.sleep(self.options.heartbeat_period_s)
+
+    async def _gcs_tick_loop(self) -> None:
+        """The GCS server's periodic telemetry (HEARTBEAT, landed state, home, mission), 10 Hz wall."""
+        server = self.gcs_server
+        while True:
+            try:
+                server.tick(self.clock.monotonic())
+            except Exception as err:  # a report that cannot be built must not end the link
+                self._log(f"GCS telemetry error: {err!r}")
+            if self.tlog is not None:
+                self.flush_tlog()
+            await self.clock.sleep(0.1)
 
     async def _idle_ping_loop(self) -> None:
         """systemd watchdog pings while no control period runs (vehicle silent or not yet
@@ -859,6 +950,8 @@ class Daemon:
                 if self.tlog is not None:
                     self.tlog.add(self.clock.time_usec(), packet)
             self.send_both(self.encoder.statustext(f"FTC: stopping ({reason})"[:50], "notice"))
+            if self.gcs_server is not None:
+                self.gcs_server.statustext(f"FTC: stopping ({reason})", "notice")
         except Exception as err:  # a closed socket must not keep the logs open
             self._log(f"could not send the last messages: {err!r}")
         stats = self.summary()

@@ -36,6 +36,7 @@ from typing import TYPE_CHECKING, Any
 from pymavlink.dialects.v20 import common as mavlink
 
 from ftc_link.framing import is_display_only
+from ftc_link.dialect import MSG_ID_ESC_TELEMETRY_1_TO_4, MSG_ID_ESC_TELEMETRY_5_TO_8
 from ftc_service.codec import MSG_ID_ESC_STATUS, header_ids
 from ftc_service.transport import Transport
 
@@ -48,7 +49,14 @@ __all__ = ["ALWAYS_RELAYED", "DATA_STREAMS", "FORWARDED_COMMANDS", "FORWARDED_ME
 M = mavlink
 #: Message ids relayed to the GCS whatever the rates (reports and answers).
 ALWAYS_RELAYED = frozenset({M.MAVLINK_MSG_ID_HEARTBEAT, M.MAVLINK_MSG_ID_STATUSTEXT,
-                            M.MAVLINK_MSG_ID_COMMAND_ACK, M.MAVLINK_MSG_ID_PARAM_VALUE})
+                            M.MAVLINK_MSG_ID_COMMAND_ACK, M.MAVLINK_MSG_ID_PARAM_VALUE,
+                            # answers of the daemon's own protocols (ftc_service.gcs_server)
+                            M.MAVLINK_MSG_ID_MISSION_COUNT, M.MAVLINK_MSG_ID_MISSION_ITEM_INT,
+                            M.MAVLINK_MSG_ID_MISSION_ITEM, M.MAVLINK_MSG_ID_MISSION_REQUEST_INT,
+                            M.MAVLINK_MSG_ID_MISSION_REQUEST, M.MAVLINK_MSG_ID_MISSION_ACK,
+                            M.MAVLINK_MSG_ID_MISSION_ITEM_REACHED, M.MAVLINK_MSG_ID_PING,
+                            M.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+                            M.MAVLINK_MSG_ID_HOME_POSITION})
 #: Relay rates per profile: message id -> Hz per sender. ``None`` is the rate of every
 #: message id not listed; ``lan`` has no limits.
 PROFILES: dict[str, dict[int | None, float] | None] = {
@@ -59,6 +67,10 @@ PROFILES: dict[str, dict[int | None, float] | None] = {
         M.MAVLINK_MSG_ID_HIGHRES_IMU: 2.0,
         MSG_ID_ESC_STATUS: 2.0,
         M.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: 1.0,
+        M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 5.0,
+        M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 5.0,
+        MSG_ID_ESC_TELEMETRY_1_TO_4: 1.0,
+        MSG_ID_ESC_TELEMETRY_5_TO_8: 1.0,
         None: 2.0,
     },
 }
@@ -70,9 +82,12 @@ INSTANCES = {MSG_ID_ESC_STATUS: (56, 57), M.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: (8
 #: REQUEST_DATA_STREAM stream ids -> the relayed message ids they stand for.
 DATA_STREAMS: dict[int, tuple[int, ...]] = {
     M.MAV_DATA_STREAM_RAW_SENSORS: (M.MAVLINK_MSG_ID_HIGHRES_IMU,),
-    M.MAV_DATA_STREAM_EXTENDED_STATUS: (MSG_ID_ESC_STATUS,),
-    M.MAV_DATA_STREAM_POSITION: (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED,),
-    M.MAV_DATA_STREAM_EXTRA1: (M.MAVLINK_MSG_ID_ATTITUDE,),
+    M.MAV_DATA_STREAM_EXTENDED_STATUS: (MSG_ID_ESC_STATUS, M.MAVLINK_MSG_ID_SYS_STATUS,
+                                        M.MAVLINK_MSG_ID_GPS_RAW_INT, MSG_ID_ESC_TELEMETRY_1_TO_4,
+                                        MSG_ID_ESC_TELEMETRY_5_TO_8),
+    M.MAV_DATA_STREAM_POSITION: (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT),
+    M.MAV_DATA_STREAM_EXTRA1: (M.MAVLINK_MSG_ID_ATTITUDE, M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION),
+    M.MAV_DATA_STREAM_EXTRA2: (M.MAVLINK_MSG_ID_VFR_HUD,),
 }
 DATA_STREAMS[M.MAV_DATA_STREAM_ALL] = tuple(i for ids in DATA_STREAMS.values() for i in ids)
 #: Commands a ground station may send to the vehicle through the relay.
@@ -160,6 +175,10 @@ class GcsLink:
         # answers in the name of the vehicle (to commands addressed to it), own sequence
         self._as_vehicle = mavlink.MAVLink(None, srcSystem=opts.vehicle_system_id,
                                            srcComponent=opts.vehicle_component_id)
+        # as the vehicle's autopilot the daemon sends the heartbeat of (1, 1): the vehicle's
+        # own one is not relayed (two heartbeats of one component would disagree)
+        self.autopilot = getattr(opts, "gcs_identity", "companion") == "autopilot"
+        self.withheld = 0
         self.to_gcs = 0
         self.to_gcs_bytes = 0
         self.rate_limited = 0
@@ -168,6 +187,26 @@ class GcsLink:
         self.foreign = 0
         self.refused = 0
         self.rate_requests = 0
+
+    def relay_vehicle(self, packet: bytes | bytearray) -> None:
+        """Relay one packet of the vehicle; as the autopilot, not the vehicle's HEARTBEAT."""
+        if self.autopilot and packet[0] == M.PROTOCOL_MARKER_V2 and packet[7] == 0 and packet[8] == 0 \
+                and packet[9] == 0:
+            self.withheld += 1
+            return
+        self.forward_to_gcs(packet)
+
+    def send_own(self, packet: bytes) -> None:
+        """Send one packet of the daemon's own (the GCS server's) and log it."""
+        self.forward_to_gcs(packet)
+        daemon = self.daemon
+        if daemon.tlog is not None:
+            daemon.tlog.add(daemon.clock.time_usec(), packet)
+
+    def to_vehicle_raw(self, packet: bytes | bytearray) -> None:
+        """Forward a ground station's packet to the vehicle (the server's requests of the
+        vehicle's telemetry)."""
+        self._to_vehicle(packet)
 
     def forward_to_gcs(self, packet: bytes | bytearray) -> None:
         """Send one packet (the vehicle's or the service's own) to the ground station,
@@ -193,6 +232,7 @@ class GcsLink:
         if daemon.tlog is not None:
             daemon.tlog.add(daemon.clock.time_usec(), buf)
         opts = daemon.options
+        server = daemon.gcs_server
         msg_id, system, _ = header_ids(buf)
         try:
             if system in (opts.vehicle_system_id, opts.system_id):
@@ -203,6 +243,11 @@ class GcsLink:
                 self._on_command(msg, buf)
             elif msg_id == M.MAVLINK_MSG_ID_REQUEST_DATA_STREAM:
                 self._on_request_data_stream(msg)
+            elif server is not None and server.handle(msg, daemon.clock.monotonic()):
+                self.answered += 1
+            elif self.autopilot and msg_id in (M.MAVLINK_MSG_ID_PARAM_REQUEST_READ,
+                                               M.MAVLINK_MSG_ID_PARAM_REQUEST_LIST):
+                self.refused += 1  # the vehicle's own parameters are not the autopilot's
             elif msg_id in FORWARDED_MESSAGES:
                 self._to_vehicle(buf)
             else:
@@ -220,15 +265,21 @@ class GcsLink:
         opts = self.daemon.options
         command = msg.command
         to_service = msg.target_system == opts.system_id and msg.target_component == opts.component_id
+        server = self.daemon.gcs_server
+        forwarded = command == M.MAV_CMD_INJECT_FAILURE or (not self.autopilot and command in FORWARDED_COMMANDS)
         if command == M.MAV_CMD_SET_MESSAGE_INTERVAL:
             self._set_message_interval(msg)
+        elif forwarded and not to_service and (command != M.MAV_CMD_INJECT_FAILURE or self.allow_inject):
+            self._to_vehicle(buf)
+        elif (not forwarded or to_service) and server is not None and server.handle(msg, self.daemon.clock.monotonic()):
+            self.answered += 1
         elif to_service:
             self._ack(msg, M.MAV_RESULT_UNSUPPORTED)
-        elif command in FORWARDED_COMMANDS and (command != M.MAV_CMD_INJECT_FAILURE or self.allow_inject):
-            self._to_vehicle(buf)
         else:
             self.refused += 1
             self._ack(msg, M.MAV_RESULT_DENIED)
+            if server is not None and command == M.MAV_CMD_INJECT_FAILURE:
+                server.statustext("FTC: failure injection from the GCS is off (gcs_allow_inject)", "warning")
 
     def _set_message_interval(self, msg: mavlink.MAVLink_message) -> None:
         """param1 = message id, param2 = interval (us; -1 off, 0 the profile's rate)."""
@@ -259,6 +310,11 @@ class GcsLink:
     def _ack(self, msg: mavlink.MAVLink_message, result: int) -> None:
         daemon, opts = self.daemon, self.daemon.options
         to_service = msg.target_system == opts.system_id and msg.target_component == opts.component_id
+        server = daemon.gcs_server
+        if server is not None and server.for_me(msg):  # one sequence for everything of that identity
+            server.ack(msg, result)
+            self.answered += 1
+            return
         if to_service:
             packet = daemon.encoder.command_ack(msg.command, result, msg.get_srcSystem(), msg.get_srcComponent())
         else:  # the relay answers for the vehicle it stands in front of
@@ -283,6 +339,7 @@ class GcsLink:
                 "gcs_foreign": self.foreign, "gcs_to_vehicle": self.to_vehicle,
                 "gcs_answered": self.answered, "gcs_refused": self.refused,
                 "gcs_rate_requests": self.rate_requests, "to_gcs": self.to_gcs,
+                "gcs_vehicle_heartbeats_withheld": self.withheld,
                 "to_gcs_bytes": self.to_gcs_bytes, "gcs_rate_limited": self.rate_limited,
                 "gcs_unsigned": stats.unsigned, "gcs_bad_signature": stats.bad_signature,
                 "gcs_replayed": stats.replayed, "gcs_kernel_dropped": stats.kernel_dropped}

@@ -67,8 +67,6 @@ def set_checked(table: ParamTable, name: str, value: float) -> Param:
         raise ParamError(f"{name} is read-only")
     if not math.isfinite(value):
         raise ParamError(f"{name} needs a finite value")
-    if p.param_type == PARAM_TYPE_INT32 and value != int(value):
-        raise ParamError(f"{name} needs a whole number")
     p.set(float(value))
     return p
 
@@ -112,6 +110,8 @@ def config_param(name: str, doc: str, get_model: Callable[[], BaseModel],
         return float(value)
 
     def set_(value: float) -> None:
+        if integer and value != int(value):
+            raise ParamError(f"{base}: needs a whole number")
         put_model(validated_update(get_model(), field, int(value) if integer else value))
 
     return Param(name, get, set_, doc, PARAM_TYPE_INT32 if integer else PARAM_TYPE_REAL32)

@@ -111,6 +111,8 @@ class Pilot:
         self._item_phase = ""           # mission: "" (start the item), "fly", "wait", "land"
         self._item_until = 0.0
         self._mission_version = -1
+        #: False while a scripted plan flies (``control = "plan"``): every request is refused
+        self.enabled = True
 
     # ----------------------------------------------------------------- reports
     @property
@@ -179,6 +181,8 @@ class Pilot:
         Denied
             The vehicle's state forbids it; the message says why.
         """
+        if not self.enabled:
+            raise Denied('the vehicle flies its scripted plan (control = "plan")')
         if self.mode in (FlightMode.EMERGENCY, FlightMode.PARACHUTE) and not isinstance(req, Disarm):
             raise Denied(f"{self.mode.name.lower()}: the vehicle takes no commands")
         t = self.state.t_s

@@ -286,7 +286,7 @@ def test_gcs_link_relays_both_ways_and_answers_commands_for_the_service(tmp_path
     ground = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
 
     async def main():
-        daemon, task, vehicle, _ = await start(tmp_path, DaemonOptions(gcs_allow_inject=True), gcs=gcs_ours)
+        daemon, task, vehicle, _ = await start(tmp_path, DaemonOptions(gcs_allow_inject=True, gcs_identity="companion"), gcs=gcs_ours)
         hb = await asyncio.wait_for(gcs_theirs.recv(), 5)
         assert hb.get_type() == "HEARTBEAT" and hb.get_srcComponent() == 191
         inject = ground.command_long_encode(1, 1, mavlink.MAV_CMD_INJECT_FAILURE, 0,

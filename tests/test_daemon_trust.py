@@ -384,7 +384,7 @@ def test_gcs_cannot_change_the_vehicle_streams_and_commands_pass_an_allowlist(tm
         return buf
 
     async def main():
-        daemon, task, vehicle, clock = await start(tmp_path, DaemonOptions(gcs_profile="lan"), gcs=gcs_ours)
+        daemon, task, vehicle, clock = await start(tmp_path, DaemonOptions(gcs_profile="lan", gcs_identity="companion"), gcs=gcs_ours)
         vehicle.link.send_nowait(heartbeat(vehicle))
         # MAVProxy's "long SET_MESSAGE_INTERVAL 30 100000" and a MAVSDK-style data stream request
         for packet in (pack(ground.command_long_encode(1, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
