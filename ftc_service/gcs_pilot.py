@@ -67,7 +67,8 @@ class VehicleState:
     """What the pilot knows of the vehicle at one period.
 
     ``pos_ned_m``: local NED (m) or None before the first position; ``flying``: the
-    controller drives the motors (take-off to touchdown); ``landed``: a landing finished;
+    controller drives the motors (take-off to touchdown; its end is a landing: the
+    vehicle disarms); ``landed``: the controller's last landing finished;
     ``core_mode``: the core's mode (``"emergency"`` takes command away).
     """
 
@@ -111,6 +112,7 @@ class Pilot:
         self._item_phase = ""           # mission: "" (start the item), "fly", "wait", "land"
         self._item_until = 0.0
         self._mission_version = -1
+        self._was_flying = False
         #: False while a scripted plan flies (``control = "plan"``): every request is refused
         self.enabled = True
 
@@ -149,7 +151,11 @@ class Pilot:
         t = state.t_s
         if state.core_mode == "emergency" and self.mode not in (FlightMode.EMERGENCY, FlightMode.PARACHUTE):
             self._set_mode(FlightMode.EMERGENCY)
-        if self.armed and state.landed and self.mode is not FlightMode.TAKEOFF:
+        if self.home_ned_m is None and state.pos_ned_m is not None and not state.flying:
+            self.home_ned_m = state.pos_ned_m  # provisional, as PX4 sets it at the first fix: arming moves it
+        touchdown = self._was_flying and not state.flying
+        self._was_flying = state.flying
+        if self.armed and touchdown:
             store = self.mission
             if self.mode is FlightMode.MISSION and store.current < len(store.items):
                 self.outbox += store.reached(store.current)

@@ -12,6 +12,7 @@ MPC_XY_VEL_MAX    gcs_flight.max_speed_m_s                fastest speed a comman
 GF_MAX_HOR_DIST   gcs_flight.geofence_radius_m            geofence radius about home
 GF_MAX_VER_DIST   gcs_flight.geofence_altitude_m          geofence altitude above home
 RTL_RETURN_ALT    gcs_flight.rtl_altitude_m               RTL altitude
+SYS_FAILURE_EN    gcs_allow_inject (read-only)             failure injection forwarded
 FTC_TEL_TMO       telemetry_timeout_s                      telemetry loss timeout
 FTC_ISO_HOLDOFF   core.isolation.holdoff_s                 no detection after a switch
 FTC_ISO_TMO       core.isolation.isolation_timeout_s       detection without an arm: cleared
@@ -37,7 +38,7 @@ from pydantic import BaseModel
 from pymavlink.dialects.v20 import common as mavlink
 
 from ftc_link.params import Param, ParamTable
-from ftc_service.errors import ConfigError
+from ftc_service.errors import ConfigError, GuidanceError
 from ftc_service.gcs_commands import Denied
 from ftc_service.gcs_mission import MissionStore
 from ftc_service.gcs_modes import FlightMode
@@ -119,6 +120,9 @@ def daemon_params(daemon: "Daemon", flight: dict[str, GcsFlightSettings]) -> Par
             raise ParamError("telemetry_timeout_s: must be in [0.01, 60] s")
         daemon.options = dataclasses.replace(daemon.options, telemetry_timeout_s=value)
 
+    # MAVSDK's failure plugin reads PX4's SYS_FAILURE_EN before it injects: the relay's setting
+    params.append(Param("SYS_FAILURE_EN", lambda: float(daemon.options.gcs_allow_inject), None,
+                        "1: failure injection from the GCS is forwarded (gcs_allow_inject, read-only)"))
     params.append(Param("FTC_TEL_TMO", lambda: daemon.options.telemetry_timeout_s, set_timeout,
                         "wall time without ATTITUDE before telemetry is lost (s)"))
     iso, esc = _isolation_holders(daemon.core)
@@ -153,26 +157,47 @@ class _PlanFlies:
 
 
 class ControllerGuidance:
-    """The flight controller's guidance methods as the pilot uses them (north and east of
-    home, altitude above home)."""
+    """The flight controller's guidance methods as the pilot uses them.
+
+    The pilot counts from home (where the vehicle armed), the controller from its
+    take-off point (where it first took off): the same place unless the vehicle landed
+    somewhere else and took off again; targets are shifted by the difference. A refusal
+    of the controller (:class:`ftc_service.errors.GuidanceError`) becomes a DENIED with
+    its reason.
+    """
 
     def __init__(self, controller: Any) -> None:
         self.controller = controller
+        self.pilot: Pilot | None = None  # whose home the targets count from
+
+    def _shift(self) -> tuple[float, float, float]:
+        origin = self.controller.origin_ned_m
+        home = self.pilot.home_ned_m if self.pilot is not None else None
+        if origin is None or home is None:
+            return (0.0, 0.0, 0.0)
+        return (home[0] - origin[0], home[1] - origin[1], origin[2] - home[2])
+
+    def _call(self, name: str, *args: float) -> None:
+        try:
+            getattr(self.controller, name)(*args)
+        except GuidanceError as err:
+            raise Denied(str(err)) from None
 
     def takeoff(self, t_s: float, altitude_m: float) -> None:
-        self.controller.takeoff(t_s, altitude_m)
+        self._call("takeoff", t_s, altitude_m + self._shift()[2])
 
     def goto(self, t_s: float, north_m: float, east_m: float, alt_m: float, speed_m_s: float) -> None:
-        self.controller.goto(t_s, north_m, east_m, alt_m, speed_m_s)
+        d = self._shift()
+        self._call("goto", t_s, north_m + d[0], east_m + d[1], alt_m + d[2], speed_m_s)
 
     def velocity(self, t_s: float, vn_m_s: float, ve_m_s: float, vd_m_s: float) -> None:
-        self.controller.velocity(t_s, vn_m_s, ve_m_s, vd_m_s)
+        self._call("velocity", t_s, vn_m_s, ve_m_s, vd_m_s)
 
     def hold(self, t_s: float) -> None:
-        self.controller.hold(t_s)
+        self._call("hold", t_s)
 
     def land(self, t_s: float) -> None:
-        self.controller.land(t_s)
+        self._call("land", t_s)
 
     @property
     def target_reached(self) -> bool:
@@ -193,9 +218,11 @@ def guidance_of(core: Any, control: str) -> Any:
     if control != "gcs":
         return _PlanFlies()
     ctrl = getattr(core, "controller", None)
-    missing = [m for m in GUIDANCE_METHODS if not callable(getattr(ctrl, m, None))]
+    missing = [m for m in (*GUIDANCE_METHODS, "set_plan") if not callable(getattr(ctrl, m, None))]
     if missing:
         raise ConfigError(f'control = "gcs" needs the flight controller\'s guidance ({", ".join(missing)} missing)')
+    assert ctrl is not None
+    ctrl.set_plan(None)  # no scripted plan: it waits disarmed on the ground for commands
     return ControllerGuidance(ctrl)
 
 
@@ -207,6 +234,8 @@ def build_gcs_server(daemon: "Daemon", guidance: Any) -> GcsServer:
     store = MissionStore()
     pilot = Pilot(guidance, flight["s"], store)
     pilot.enabled = opts.control == "gcs"
+    if isinstance(guidance, ControllerGuidance):
+        guidance.pilot = pilot
     store._check = pilot.check_item
     autopilot = opts.gcs_identity == "autopilot"
     identity = ((opts.vehicle_system_id, opts.vehicle_component_id) if autopilot

@@ -30,8 +30,8 @@ Fault injection is MAV_CMD_INJECT_FAILURE (420), param1 = 101 (motor), param2 = 
 partial with param4 = remaining effectiveness), param3 = motor 1-8 (0: all eight, as
 MAVLink defines instance 0; only with ``allow_inject_all``). octo-ftc
 extension: param5 > 0 asks for the fault at simulated time param5 + param6 (param6
-carries what float32 loses of the time); a time already past applies at once; a
-non-finite param5 or param6 is DENIED. Bad datagrams and messages for other systems are
+carries what float32 loses of the time); a time already past applies at once; NaN
+param5 (unused, as MAVSDK sends it) is now; an infinite param5 or param6 is DENIED. Bad datagrams and messages for other systems are
 counted and dropped.
 """
 
@@ -659,8 +659,11 @@ class VehicleEndpoint:
             if not 0.0 <= eff <= 1.0:
                 self.statustext(f"SITL: effectiveness {eff:g} not in [0, 1]", mav.MAV_SEVERITY_WARNING, addr)
                 return mav.MAV_RESULT_DENIED
-        at_s = float(m.param5) + float(m.param6) if m.param5 > 0 else 0.0
-        if not (math.isfinite(m.param5) and math.isfinite(m.param6) and math.isfinite(at_s)):
+        p5, p6 = float(m.param5), float(m.param6)
+        if math.isnan(p5):  # unused (MAVSDK sends NaN): now
+            p5, p6 = 0.0, 0.0 if math.isnan(p6) else p6
+        at_s = p5 + p6 if p5 > 0 else 0.0
+        if not (math.isfinite(p5) and math.isfinite(p6) and math.isfinite(at_s)):
             self.statustext(f"SITL: no time {at_s:g} to apply the fault at", mav.MAV_SEVERITY_WARNING, addr)
             return mav.MAV_RESULT_DENIED
         key = (m.get_srcSystem(), m.get_srcComponent(), kind, motor, eff, at_s)

@@ -253,7 +253,6 @@ def test_motor_instance_zero_is_denied_without_allow_inject_all(rig):
     (mav.MAV_CMD_INJECT_FAILURE, (101, 1, 2.5), mav.MAV_RESULT_DENIED),
     (mav.MAV_CMD_INJECT_FAILURE, (101, 5, 3, math.nan), mav.MAV_RESULT_DENIED),
     (mav.MAV_CMD_INJECT_FAILURE, (101, 1, 3, 0, math.inf), mav.MAV_RESULT_DENIED),
-    (mav.MAV_CMD_INJECT_FAILURE, (101, 1, 3, 0, math.nan), mav.MAV_RESULT_DENIED),
     (mav.MAV_CMD_INJECT_FAILURE, (101, 1, 3, 0, -math.inf), mav.MAV_RESULT_DENIED),
     (mav.MAV_CMD_INJECT_FAILURE, (101, 1, 3, 0, 1.0, math.nan), mav.MAV_RESULT_DENIED),
     (mav.MAV_CMD_SET_MESSAGE_INTERVAL, (math.nan, 1000), mav.MAV_RESULT_DENIED),
@@ -453,3 +452,11 @@ def test_ftc_run_with_an_unresolvable_vehicle_host_is_exit_2(tmp_path, capsys):
     assert main(["run", "--connect", "udpout:no-such-host.invalid:14560", "--log-dir", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert "does not resolve" in err and "Traceback" not in err
+
+
+def test_inject_with_unused_time_parameters_as_mavsdk_sends_them_applies_now(rig):
+    # MAVSDK's failure.inject sends NaN in the unused param5..7: "no time given", i.e. now
+    rig.hello()
+    assert rig.command(mav.MAV_CMD_INJECT_FAILURE, 101, 1, 3, 0, math.nan, math.nan, math.nan) == \
+        mav.MAV_RESULT_ACCEPTED
+    assert 3 in rig.plant.faults
