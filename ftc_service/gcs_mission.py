@@ -97,8 +97,8 @@ def item_from_message(msg: mavlink.MAVLink_message) -> MissionItem:
             x, y, frame = round(msg.x * 1e7), round(msg.y * 1e7), _INT_FRAMES[frame]
         else:
             x, y = (round(msg.x), round(msg.y)) if math.isfinite(msg.x) and math.isfinite(msg.y) else (0, 0)
-    else:
-        x, y = int(msg.x), int(msg.y)
+    else:  # MISSION_ITEM_INT: the global frames come in either spelling (MAVLink deprecates the _INT ones)
+        x, y, frame = int(msg.x), int(msg.y), _INT_FRAMES.get(frame, frame)
     return MissionItem(msg.seq, frame, msg.command, msg.param1, msg.param2, msg.param3, msg.param4,
                        x, y, float(msg.z), msg.autocontinue)
 

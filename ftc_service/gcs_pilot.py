@@ -431,6 +431,8 @@ class Pilot:
         """The mission store's check: finite values where used, targets within the geofence."""
         if item.command in (M.MAV_CMD_NAV_RETURN_TO_LAUNCH,):
             return None
+        if item.frame not in (M.MAV_FRAME_GLOBAL_INT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
+            return M.MAV_MISSION_UNSUPPORTED_FRAME, f"frame {item.frame} (use a global frame)"
         if not math.isfinite(item.z):
             return M.MAV_MISSION_INVALID_PARAM7, f"altitude {item.z}"
         if item.command == M.MAV_CMD_NAV_LOITER_TIME and not (math.isfinite(item.param1) and item.param1 >= 0):

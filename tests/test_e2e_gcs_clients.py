@@ -134,3 +134,75 @@ def test_mavsdk_flies_take_off_go_to_failure_and_landing(tmp_path):
     assert at_fault[-1][3] < 0.1 and math.hypot(at_fault[-1][1] - 5.0, at_fault[-1][2]) < 1.0
     events = read_events(tmp_path / "events.jsonl")
     assert [e["motor"] for e in events if e["kind"] == "fault_isolated"] == [6]
+
+
+# ----------------------------------------------------------------------------- MAVProxy
+def _mission_file(path: Path, points: list[tuple[float, float]], alt_m: float) -> Path:
+    """A QGC WPL 110 file: take-off, the waypoints (north, east m of the origin), land."""
+    from ftc_link.geo import DEFAULT_ORIGIN
+
+    def ll(n: float, e: float) -> str:
+        lat, lon, _ = DEFAULT_ORIGIN.to_global(n, e, 0.0)
+        return f"{lat:.7f}\t{lon:.7f}"
+
+    rows = [f"0\t1\t3\t22\t0\t0\t0\t0\t{ll(0, 0)}\t{alt_m}\t1"]
+    rows += [f"{i}\t0\t3\t16\t0\t0\t0\t0\t{ll(n, e)}\t{alt_m}\t1" for i, (n, e) in enumerate(points, 1)]
+    rows.append(f"{len(points) + 1}\t0\t3\t21\t0\t0\t0\t0\t{ll(*points[-1])}\t0\t1")
+    path.write_text("QGC WPL 110\n" + "\n".join(rows) + "\n")
+    return path
+
+
+@pytest.mark.timeout(150)
+def test_mavproxy_shows_armed_and_mode_flies_a_mission_prints_the_texts_and_fetches_params_fast(tmp_path):
+    pexpect = pytest.importorskip("pexpect")
+    mavproxy = shutil.which("mavproxy.py", path=os.path.dirname(sys.executable)) or shutil.which("mavproxy.py")
+    if mavproxy is None:
+        pytest.skip("mavproxy.py not installed")
+    port = free_udp_port()
+    points = [(8.0, 0.0), (8.0, 8.0), (0.0, 8.0)]
+    mission = _mission_file(tmp_path / "mission.txt", points, 3.0)
+    procs = start_rig(tmp_path, port)
+    transcript = tmp_path / "mavproxy.log"
+    seen: dict[str, float] = {}
+    child = None
+    try:
+        child = pexpect.spawn(sys.executable, [mavproxy, "--master", f"udpin:127.0.0.1:{port}", "--no-state",
+                                               "--default-modules", "wp,param,mode,arm,cmdlong,misc"],
+                              encoding="utf-8", timeout=30, cwd=str(tmp_path))
+        child.logfile_read = transcript.open("w")
+        child.expect("Detected vehicle 1:1")
+        child.expect("LOITER>")  # PX4's name of the mode, in the prompt
+        t0 = time.monotonic()
+        child.sendline("param fetch")
+        child.expect(r"Received (\d+) parameters")
+        seen["param_fetch_s"] = time.monotonic() - t0
+        child.sendline(f"wp load {mission}")
+        child.expect("Sent all 5 waypoints")
+        child.expect("MISSION_ACK: TYPE_MISSION: ACCEPTED")
+        child.sendline("arm throttle")
+        child.expect("ARMED")
+        # MAVProxy 1.8's "mode MISSION" passes PX4's mode triple where a number goes (it fails
+        # for every PX4 vehicle); DO_SET_MODE with that triple is what it would send
+        child.sendline("long DO_SET_MODE 29 4 4")
+        child.expect("MISSION>")
+        child.expect("waypoint 2", timeout=40)  # flying the leg to the second waypoint
+        child.sendline("long INJECT_FAILURE 101 1 3 0 0 0 0")
+        child.expect(r"FTC: motor 3 failed, mixer \{3\} active", timeout=10)
+        child.expect("waypoint 4", timeout=40)  # the landing item
+        child.expect("DISARMED", timeout=60)  # landed, disarmed by itself
+        child.sendline("exit")
+    finally:
+        if child is not None:
+            child.close(force=True)
+        codes = stop_all(procs)
+    assert codes == {"ftc-sitl": 0, "ftc-run": 0}
+    assert seen["param_fetch_s"] < 2.0
+    truth = read_events(tmp_path / "truth.jsonl")
+    assert "crash" not in [r["kind"] for r in truth]
+    fault = next(r for r in truth if r["kind"] == "fault_injected")
+    track = truth_track(tmp_path)
+    # every waypoint was passed within 1 m, the failure came in flight, it landed at the last one
+    for n, e in points:
+        assert min(math.hypot(p[1] - n, p[2] - e) for p in track if p[3] > 2.0) < 1.0, (n, e)
+    assert next(p[3] for p in track if p[0] >= fault["t_s"]) > 2.0
+    assert track[-1][3] < 0.1 and math.hypot(track[-1][1] - 0.0, track[-1][2] - 8.0) < 1.0

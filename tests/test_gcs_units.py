@@ -142,6 +142,10 @@ def test_mission_upload_download_clear_and_a_refused_item_keeps_the_old_mission(
     out = upload(store, [_item(0), _item(1, alt=45.0)])
     assert out[-1].type == M.MAV_MISSION_DENIED and "beyond" in store.notes[-1]
     assert len(store.items) == 3
+    # MISSION_ITEM_INT in MAV_FRAME_GLOBAL_RELATIVE_ALT (as MAVProxy sends it) is the same frame
+    upload(store, [_item(0, n=5, frame=M.MAV_FRAME_GLOBAL_RELATIVE_ALT)])
+    assert store.items[0].frame == M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+    upload(store, [_item(0, M.MAV_CMD_NAV_TAKEOFF), _item(1, n=5), _item(2, M.MAV_CMD_NAV_LAND)])
     out = upload(store, [_item(0, M.MAV_CMD_DO_JUMP)])
     assert out[-1].type == M.MAV_MISSION_UNSUPPORTED and len(store.items) == 3
     # fence and rally: empty
