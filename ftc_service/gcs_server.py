@@ -10,7 +10,7 @@ controller. With ``"companion"`` it stays (1, 191) and answers only what is its 
 :class:`GcsServer` packs everything under that identity (one sequence counter) and hands
 the packets to ``send``:
 
-- HEARTBEAT (1 Hz, wall time): MAV_TYPE_OCTOROTOR, MAV_AUTOPILOT_PX4, the armed flag and
+- HEARTBEAT (1 Hz, wall time, and at once on a change of mode or armed flag): MAV_TYPE_OCTOROTOR, MAV_AUTOPILOT_PX4, the armed flag and
   the mode in PX4's encoding (:mod:`ftc_service.gcs_modes`); EXTENDED_SYS_STATE (landed
   state, 2 Hz), HOME_POSITION (once home is set, 0.5 Hz and on request),
   MISSION_CURRENT (1 Hz);
@@ -110,6 +110,7 @@ class GcsServer:
         self._forward = forward
         self.version = version
         self._text_id = 0
+        self._shown: tuple[FlightMode, bool] | None = None
         self._next = {"heartbeat": 0.0, "ext": 0.0, "home": 0.0, "mission": 0.0}
         self.counters = {"commands": 0, "accepted": 0, "denied": 0, "unsupported": 0, "param_sets_refused": 0,
                          "setpoints": 0, "setpoints_refused": 0, "pings": 0, "ftp_naks": 0}
@@ -128,6 +129,7 @@ class GcsServer:
 
     def heartbeat(self) -> None:
         s = self._status()
+        self._shown = (s.mode, s.armed)
         if self.autopilot:
             self.send(M.MAVLink_heartbeat_message(M.MAV_TYPE_OCTOROTOR, M.MAV_AUTOPILOT_PX4,
                                                   base_mode(s.mode, s.armed), encode_px4(s.mode),
@@ -139,8 +141,9 @@ class GcsServer:
     def tick(self, now_s: float) -> None:
         """Periodic messages (wall time ``now_s``) and the pilot's queued reports."""
         due = self._next
-        if now_s >= due["heartbeat"]:
-            due["heartbeat"] = now_s + 1.0
+        s = self._status()
+        if now_s >= due["heartbeat"] or (s.mode, s.armed) != self._shown:
+            due["heartbeat"] = now_s + 1.0  # and at once when the mode or the armed flag changes
             self.heartbeat()
         if self.autopilot:
             if now_s >= due["ext"]:

@@ -93,9 +93,11 @@ async def _mavsdk_flight(port: int, out: dict) -> None:
         await act.goto_location(target_lat, home.longitude_deg, home.absolute_altitude_m + 3.0, float("nan"))
         out["there"] = await _first(tel.subscribe_position(),
                                     lambda p: abs(p.latitude_deg - target_lat) * 111320.0 < 0.4, 30.0)
-        texts = tel.subscribe_status_text()
+        # subscribe first (an async generator subscribes when first iterated), then inject
+        text = asyncio.ensure_future(_first(tel.subscribe_status_text(), lambda s: "mixer {6}" in s.text, 15.0))
+        await asyncio.sleep(0.5)
         await fail.inject(FailureUnit.SYSTEM_MOTOR, FailureType.OFF, 6)
-        out["text"] = await _first(texts, lambda s: "mixer {6}" in s.text, 10.0)
+        out["text"] = await text
         await asyncio.sleep(2.0)  # flying on the remaining seven
         await act.land()
         out["landed"] = await _first(tel.subscribe_landed_state(), lambda s: s.name == "ON_GROUND", 40.0)
@@ -105,17 +107,26 @@ async def _mavsdk_flight(port: int, out: dict) -> None:
         sdk.destroy()
 
 
-@pytest.mark.timeout(150)
-def test_mavsdk_flies_take_off_go_to_failure_and_landing(tmp_path):
+@pytest.fixture(scope="module")
+def mavsdk_flight(tmp_path_factory):
+    """One MAVSDK flight (its results and the run directory), shared by the tests below."""
     pytest.importorskip("mavsdk")
+    run_dir = tmp_path_factory.mktemp("mavsdk")
     port = free_udp_port()
-    procs = start_rig(tmp_path, port)
+    procs = start_rig(run_dir, port)
     out: dict = {}
     try:
         asyncio.run(asyncio.wait_for(_mavsdk_flight(port, out), 120.0))
     finally:
-        codes = stop_all(procs)
-    assert codes == {"ftc-sitl": 0, "ftc-run": 0}, (codes, procs[1].stderr()[-2000:])
+        out["codes"] = stop_all(procs)
+        out["daemon_stderr"] = procs[1].stderr()[-2000:]
+    return run_dir, out
+
+
+@pytest.mark.timeout(150)
+def test_mavsdk_flies_take_off_go_to_failure_and_landing(mavsdk_flight):
+    tmp_path, out = mavsdk_flight
+    assert out["codes"] == {"ftc-sitl": 0, "ftc-run": 0}, out["daemon_stderr"]
     v = out["version"]
     assert (v.flight_sw_major, v.flight_sw_minor, v.flight_sw_patch) == (0, 1, 0)  # octo-ftc's own version
     assert abs(out["position"].latitude_deg - 47.397742) < 1e-5 and out["home"].absolute_altitude_m == \
@@ -134,6 +145,27 @@ def test_mavsdk_flies_take_off_go_to_failure_and_landing(tmp_path):
     assert at_fault[-1][3] < 0.1 and math.hypot(at_fault[-1][1] - 5.0, at_fault[-1][2]) < 1.0
     events = read_events(tmp_path / "events.jsonl")
     assert [e["motor"] for e in events if e["kind"] == "fault_isolated"] == [6]
+
+
+@pytest.mark.timeout(150)
+def test_stock_mavlogdump_prints_every_motors_rpm_from_flight_tlog(mavsdk_flight):
+    """ESC_TELEMETRY_1_TO_4 / 5_TO_8 (ArduPilot's, in the ardupilotmega dialect stock
+    mavlogdump.py reads by default) in the daemon's flight.tlog: every motor's rpm, and
+    motor 6 stopped after its failure."""
+    tmp_path, _ = mavsdk_flight
+    tool = shutil.which("mavlogdump.py", path=os.path.dirname(sys.executable)) or shutil.which("mavlogdump.py")
+    assert tool is not None
+    run = subprocess.run([sys.executable, tool, "--types", "ESC_TELEMETRY_1_TO_4,ESC_TELEMETRY_5_TO_8",
+                          str(tmp_path / "flight.tlog")], capture_output=True, text=True, timeout=60)
+    assert run.returncode == 0, run.stderr
+    rows = re.findall(r"(ESC_TELEMETRY_(?:1_TO_4|5_TO_8)) \{.*?rpm : \[(\d+), (\d+), (\d+), (\d+)\]", run.stdout)
+    low = [list(map(int, r[1:])) for r in rows if r[0] == "ESC_TELEMETRY_1_TO_4"]
+    high = [list(map(int, r[1:])) for r in rows if r[0] == "ESC_TELEMETRY_5_TO_8"]
+    assert len(low) > 100 and len(high) > 100
+    hover = [a + b for a, b in zip(low, high) if min(a + b) > 1500]
+    assert hover, "no sample with all eight motors spinning"
+    after = [b for b in high if b[0] > 1500 and b[2] > 1500 and b[1] < 100]  # motors 5, 7 on, 6 stopped
+    assert after, "motor 6 never shows stopped"
 
 
 # ----------------------------------------------------------------------------- MAVProxy
