@@ -536,7 +536,8 @@ class Daemon:
         t_s = self.vehicle_clock.now_s
         if t_s is None:
             return
-        self._take_esc(codec.EscStatus(t_s, tel.index, tel.rpm, tel.src_system, tel.src_component), msg)
+        self._take_esc(codec.EscStatus(t_s, tel.index, tel.rpm, tel.src_system, tel.src_component,
+                                       tel.current_a), msg)
 
     def _on_gps_origin(self, msg: mavlink.MAVLink_gps_global_origin_message) -> None:
         """The vehicle's GPS origin anchors the ground station's global targets."""
@@ -550,7 +551,7 @@ class Daemon:
         self.gcs_server.pilot.origin = origin
 
     def _take_esc(self, status: codec.EscStatus, msg: mavlink.MAVLink_message) -> None:
-        if not self.inputs.esc_half(status.t_s, status.index, status.rpm, self._wall_s(msg)):
+        if not self.inputs.esc_half(status.t_s, status.index, status.rpm, self._wall_s(msg), status.current_a):
             return
         sample = self._esc.add(status)
         if sample is not None and self.inputs.esc(sample):
@@ -763,11 +764,13 @@ class Daemon:
             self.report(Event(t_s, "resumed", failed=tuple(core.failed),
                               extra={"phase": state["phase"], "mode": state["mode"],
                                      "control_mode": state["control_mode"],
+                                     "detector": getattr(core.detector, "name", None),
                                      "journal_age_s": round(read.age_s or 0.0, 3),
                                      "journal_vehicle_time_s": state["vehicle_time_s"]}))
         else:
             self._log(f"fresh start: {reason}")
-            self.report(Event(t_s, "fresh_start", failed=tuple(core.failed), extra={"reason": reason}))
+            self.report(Event(t_s, "fresh_start", failed=tuple(core.failed),
+                              extra={"reason": reason, "detector": getattr(core.detector, "name", None)}))
         return True
 
     def _resume_refusal(self, state: dict, t_s: float, pos_ned_m) -> str | None:
@@ -986,6 +989,7 @@ class Daemon:
             "vehicle_foreign": self.stats.foreign,
             "vehicle_stale": self.stats.stale,
             "input_drops": dict(self.inputs.drops),
+            "detector": getattr(getattr(self.core, "detector", None), "name", None),
             "core_errors": self.stats.core_errors,
             "vehicle_reboots": self.stats.vehicle_reboots,
             "vehicle_lockstep": self.vehicle_clock.lockstep,

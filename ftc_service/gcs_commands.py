@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from ftc_service.gcs_modes import FlightMode, ModeError, mode_from_command
+from ftc_service.gcs_modes import GcsMode, ModeError, mode_from_command
 
 __all__ = ["Altitude", "Arm", "ChangeSpeed", "CommandError", "Denied", "Disarm", "GotoGlobal", "GotoLocal",
            "Land", "MissionStart", "Reposition", "Request", "RequestMessage", "ReturnToLaunch",
@@ -82,7 +82,7 @@ class ReturnToLaunch:
 
 @dataclass(frozen=True, slots=True)
 class SetMode:
-    mode: FlightMode
+    mode: GcsMode
 
 
 @dataclass(frozen=True, slots=True)

@@ -1,6 +1,6 @@
 """The ground-station flight modes and their encoding in HEARTBEAT, PX4's convention.
 
-octo-ftc's own modes (:class:`FlightMode`) are what the daemon flies under ground-station
+octo-ftc's own modes (:class:`GcsMode`) are what the daemon flies under ground-station
 control. Ground stations name a vehicle's mode from HEARTBEAT's ``custom_mode`` only
 for flight stacks they know; PX4's encoding is the one both MAVProxy and MAVSDK decode
 (``custom_mode = main_mode << 16 | sub_mode << 24``, ``autopilot = MAV_AUTOPILOT_PX4``),
@@ -30,11 +30,11 @@ import math
 
 from pymavlink.dialects.v20 import common as mavlink
 
-__all__ = ["FlightMode", "PX4_MAIN", "PX4_SUB_AUTO", "encode_px4", "decode_px4", "base_mode",
+__all__ = ["GcsMode", "PX4_MAIN", "PX4_SUB_AUTO", "encode_px4", "decode_px4", "base_mode", "shown_name",
            "mode_from_command", "ModeError", "SETTABLE_MODES", "MODE_NAMES"]
 
 
-class FlightMode(enum.Enum):
+class GcsMode(enum.Enum):
     """octo-ftc's ground-station modes."""
 
     STANDBY = "standby"        # on the ground, motors off
@@ -59,36 +59,36 @@ PX4_MAIN = {"MANUAL": 1, "ALTCTL": 2, "POSCTL": 3, "AUTO": 4, "ACRO": 5, "OFFBOA
 PX4_SUB_AUTO = {"READY": 1, "TAKEOFF": 2, "LOITER": 3, "MISSION": 4, "RTL": 5, "LAND": 6,
                 "RTGS": 7, "FOLLOW_TARGET": 8, "PRECLAND": 9}
 
-_ENCODING: dict[FlightMode, tuple[int, int]] = {
-    FlightMode.STANDBY: (PX4_MAIN["AUTO"], PX4_SUB_AUTO["LOITER"]),
-    FlightMode.TAKEOFF: (PX4_MAIN["AUTO"], PX4_SUB_AUTO["TAKEOFF"]),
-    FlightMode.HOLD: (PX4_MAIN["AUTO"], PX4_SUB_AUTO["LOITER"]),
-    FlightMode.GUIDED: (PX4_MAIN["OFFBOARD"], 0),
-    FlightMode.MISSION: (PX4_MAIN["AUTO"], PX4_SUB_AUTO["MISSION"]),
-    FlightMode.LAND: (PX4_MAIN["AUTO"], PX4_SUB_AUTO["LAND"]),
-    FlightMode.RTL: (PX4_MAIN["AUTO"], PX4_SUB_AUTO["RTL"]),
-    FlightMode.EMERGENCY: (PX4_MAIN["STABILIZED"], 0),
-    FlightMode.PARACHUTE: (PX4_MAIN["MANUAL"], 0),
+_ENCODING: dict[GcsMode, tuple[int, int]] = {
+    GcsMode.STANDBY: (PX4_MAIN["AUTO"], PX4_SUB_AUTO["LOITER"]),
+    GcsMode.TAKEOFF: (PX4_MAIN["AUTO"], PX4_SUB_AUTO["TAKEOFF"]),
+    GcsMode.HOLD: (PX4_MAIN["AUTO"], PX4_SUB_AUTO["LOITER"]),
+    GcsMode.GUIDED: (PX4_MAIN["OFFBOARD"], 0),
+    GcsMode.MISSION: (PX4_MAIN["AUTO"], PX4_SUB_AUTO["MISSION"]),
+    GcsMode.LAND: (PX4_MAIN["AUTO"], PX4_SUB_AUTO["LAND"]),
+    GcsMode.RTL: (PX4_MAIN["AUTO"], PX4_SUB_AUTO["RTL"]),
+    GcsMode.EMERGENCY: (PX4_MAIN["STABILIZED"], 0),
+    GcsMode.PARACHUTE: (PX4_MAIN["MANUAL"], 0),
 }
 #: Modes a ground station may ask for.
-SETTABLE_MODES = frozenset({FlightMode.TAKEOFF, FlightMode.HOLD, FlightMode.GUIDED, FlightMode.MISSION,
-                            FlightMode.LAND, FlightMode.RTL})
+SETTABLE_MODES = frozenset({GcsMode.TAKEOFF, GcsMode.HOLD, GcsMode.GUIDED, GcsMode.MISSION,
+                            GcsMode.LAND, GcsMode.RTL})
 #: Names a ground station may use for a mode (octo-ftc's, PX4's, ArduPilot's usual ones).
 MODE_NAMES = {
-    **{m.name: m for m in FlightMode},
-    "LOITER": FlightMode.HOLD, "POSHOLD": FlightMode.HOLD, "BRAKE": FlightMode.HOLD,
-    "OFFBOARD": FlightMode.GUIDED, "AUTO": FlightMode.MISSION, "RETURN": FlightMode.RTL,
+    **{m.name: m for m in GcsMode},
+    "LOITER": GcsMode.HOLD, "POSHOLD": GcsMode.HOLD, "BRAKE": GcsMode.HOLD,
+    "OFFBOARD": GcsMode.GUIDED, "AUTO": GcsMode.MISSION, "RETURN": GcsMode.RTL,
 }
-_SHOWN = {FlightMode.STANDBY: "HOLD"}
+_SHOWN = {GcsMode.STANDBY: "HOLD"}
 
 
-def encode_px4(mode: FlightMode) -> int:
+def encode_px4(mode: GcsMode) -> int:
     """HEARTBEAT ``custom_mode`` of ``mode`` in PX4's layout."""
     main, sub = _ENCODING[mode]
     return (main << 16) | (sub << 24)
 
 
-def base_mode(mode: FlightMode, armed: bool) -> int:
+def base_mode(mode: GcsMode, armed: bool) -> int:
     """HEARTBEAT ``base_mode``: custom mode enabled, the armed flag, and the flags PX4 sets
     for the mode's family (auto modes: AUTO, GUIDED, STABILIZE; offboard likewise)."""
     flags = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
@@ -105,7 +105,7 @@ def base_mode(mode: FlightMode, armed: bool) -> int:
     return flags
 
 
-def decode_px4(main: int, sub: int) -> FlightMode:
+def decode_px4(main: int, sub: int) -> GcsMode:
     """The octo-ftc mode a PX4 (main, sub) pair asks for.
 
     Raises
@@ -113,8 +113,8 @@ def decode_px4(main: int, sub: int) -> FlightMode:
     ModeError
         No octo-ftc mode has that code (MANUAL, POSCTL, ... are not flown here).
     """
-    for mode in (FlightMode.TAKEOFF, FlightMode.HOLD, FlightMode.GUIDED, FlightMode.MISSION,
-                 FlightMode.LAND, FlightMode.RTL):
+    for mode in (GcsMode.TAKEOFF, GcsMode.HOLD, GcsMode.GUIDED, GcsMode.MISSION,
+                 GcsMode.LAND, GcsMode.RTL):
         m_main, m_sub = _ENCODING[mode]
         if main == m_main and (sub == m_sub or (m_sub == 0 and sub == 0)):
             return mode
@@ -124,7 +124,7 @@ def decode_px4(main: int, sub: int) -> FlightMode:
     raise ModeError(f"mode {shown} not flown here")
 
 
-def mode_from_command(base: float, main: float, sub: float) -> FlightMode:
+def mode_from_command(base: float, main: float, sub: float) -> GcsMode:
     """The mode of MAV_CMD_DO_SET_MODE (param1 base mode, param2 custom main mode, param3
     custom sub mode, PX4's layout) or of SET_MODE's ``custom_mode``.
 
@@ -141,6 +141,6 @@ def mode_from_command(base: float, main: float, sub: float) -> FlightMode:
     return decode_px4(int(main), int(sub))
 
 
-def shown_name(mode: FlightMode) -> str:
+def shown_name(mode: GcsMode) -> str:
     """The name MAVSDK shows for ``mode`` (documentation and STATUSTEXT)."""
     return _SHOWN.get(mode, mode.name)

@@ -27,7 +27,7 @@ from ftc_service.gcs_commands import (Altitude, Arm, ChangeSpeed, Denied, Disarm
                                       MissionStart, Reposition, Request, ReturnToLaunch, SetMissionCurrent,
                                       SetMode, Takeoff, Velocity)
 from ftc_service.gcs_mission import MissionItem, MissionStore
-from ftc_service.gcs_modes import FlightMode
+from ftc_service.gcs_modes import GcsMode
 from ftc_service.gcs_params import GcsFlightSettings
 
 __all__ = ["Guidance", "Pilot", "VehicleState", "LandedState", "SETPOINT_TIMEOUT_S", "AUTO_DISARM_S"]
@@ -98,7 +98,7 @@ class Pilot:
         self.mission = mission
         self.origin: GeoOrigin | None = None
         self.armed = False
-        self.mode = FlightMode.STANDBY
+        self.mode = GcsMode.STANDBY
         self.home_ned_m: tuple[float, float, float] | None = None
         self.state = VehicleState(0.0, None, False, False)
         self.outbox: list[mavlink.MAVLink_message] = []
@@ -121,9 +121,9 @@ class Pilot:
     def landed_state(self) -> int:
         if not self.state.flying:
             return LandedState.ON_GROUND
-        if self.mode is FlightMode.TAKEOFF:
+        if self.mode is GcsMode.TAKEOFF:
             return LandedState.TAKEOFF
-        if self.mode is FlightMode.LAND or (self.mode is FlightMode.RTL and self._rtl_stage == 3):
+        if self.mode is GcsMode.LAND or (self.mode is GcsMode.RTL and self._rtl_stage == 3):
             return LandedState.LANDING
         return LandedState.IN_AIR
 
@@ -149,33 +149,33 @@ class Pilot:
         """Advance modes and the mission with this period's state."""
         self.state = state
         t = state.t_s
-        if state.core_mode == "emergency" and self.mode not in (FlightMode.EMERGENCY, FlightMode.PARACHUTE):
-            self._set_mode(FlightMode.EMERGENCY)
+        if state.core_mode == "emergency" and self.mode not in (GcsMode.EMERGENCY, GcsMode.PARACHUTE):
+            self._set_mode(GcsMode.EMERGENCY)
         if self.home_ned_m is None and state.pos_ned_m is not None and not state.flying:
             self.home_ned_m = state.pos_ned_m  # provisional, as PX4 sets it at the first fix: arming moves it
         touchdown = self._was_flying and not state.flying
         self._was_flying = state.flying
         if self.armed and touchdown:
             store = self.mission
-            if self.mode is FlightMode.MISSION and store.current < len(store.items):
+            if self.mode is GcsMode.MISSION and store.current < len(store.items):
                 self.outbox += store.reached(store.current)
             self.armed = False
-            self._set_mode(FlightMode.STANDBY)
+            self._set_mode(GcsMode.STANDBY)
             self.notes.append(("landed, disarmed", "info"))
             return
-        if self.armed and not state.flying and self.mode is FlightMode.STANDBY and t - self._armed_at > AUTO_DISARM_S:
+        if self.armed and not state.flying and self.mode is GcsMode.STANDBY and t - self._armed_at > AUTO_DISARM_S:
             self.armed = False
             self.notes.append((f"disarmed: no take-off within {AUTO_DISARM_S:g} s", "notice"))
             return
-        if self.mode is FlightMode.TAKEOFF and state.flying and self.guidance.target_reached:
+        if self.mode is GcsMode.TAKEOFF and state.flying and self.guidance.target_reached:
             self._hold_here(t)
-        elif self.mode is FlightMode.GUIDED and self._velocity and self._last_setpoint_s is not None \
+        elif self.mode is GcsMode.GUIDED and self._velocity and self._last_setpoint_s is not None \
                 and t - self._last_setpoint_s > SETPOINT_TIMEOUT_S:
             self.notes.append(("setpoints stopped: holding", "warning"))
             self._hold_here(t)
-        elif self.mode is FlightMode.RTL:
+        elif self.mode is GcsMode.RTL:
             self._rtl_step(t)
-        elif self.mode is FlightMode.MISSION:
+        elif self.mode is GcsMode.MISSION:
             self._mission_step(t)
 
     # ---------------------------------------------------------------- commands
@@ -189,7 +189,7 @@ class Pilot:
         """
         if not self.enabled:
             raise Denied('the vehicle flies its scripted plan (control = "plan")')
-        if self.mode in (FlightMode.EMERGENCY, FlightMode.PARACHUTE) and not isinstance(req, Disarm):
+        if self.mode in (GcsMode.EMERGENCY, GcsMode.PARACHUTE) and not isinstance(req, Disarm):
             raise Denied(f"{self.mode.name.lower()}: the vehicle takes no commands")
         t = self.state.t_s
         if isinstance(req, Arm):
@@ -201,11 +201,11 @@ class Pilot:
         elif isinstance(req, Land):
             self._need_air("land")
             self.guidance.land(t)
-            self._set_mode(FlightMode.LAND)
+            self._set_mode(GcsMode.LAND)
         elif isinstance(req, ReturnToLaunch):
             self._need_air("return")
             self._rtl_stage = 0
-            self._set_mode(FlightMode.RTL)
+            self._set_mode(GcsMode.RTL)
             self._rtl_step(t)
         elif isinstance(req, SetMode):
             return self.set_mode(t, req.mode)
@@ -223,7 +223,7 @@ class Pilot:
             out = self.mission.set_current(req.first)
             if not out:
                 raise Denied(f"no mission item {req.first}")
-            return out + self.set_mode(t, FlightMode.MISSION)
+            return out + self.set_mode(t, GcsMode.MISSION)
         elif isinstance(req, ChangeSpeed):
             if req.speed_m_s is not None:
                 self._check_speed(req.speed_m_s)
@@ -241,7 +241,7 @@ class Pilot:
         self._armed_at = t
         self.home_ned_m = self.state.pos_ned_m
         self._speed = None
-        self._set_mode(FlightMode.STANDBY)
+        self._set_mode(GcsMode.STANDBY)
         self.notes.append(("armed", "info"))
 
     def disarm(self, force: bool) -> None:
@@ -250,7 +250,7 @@ class Pilot:
         if not self.armed:
             return
         self.armed = False
-        self._set_mode(FlightMode.STANDBY)
+        self._set_mode(GcsMode.STANDBY)
         if self.state.flying:
             self.notes.append(("forced disarm in flight: motors off", "critical"))
 
@@ -263,35 +263,35 @@ class Pilot:
         self._check_alt(alt)
         self.guidance.takeoff(t, alt)
         self._target = (0.0, 0.0, alt)
-        self._set_mode(FlightMode.TAKEOFF)
+        self._set_mode(GcsMode.TAKEOFF)
 
-    def set_mode(self, t: float, mode: FlightMode) -> list[mavlink.MAVLink_message]:
+    def set_mode(self, t: float, mode: GcsMode) -> list[mavlink.MAVLink_message]:
         if mode is self.mode:
             return []
-        if mode is FlightMode.TAKEOFF:
+        if mode is GcsMode.TAKEOFF:
             self.takeoff(t, None)
-        elif mode is FlightMode.HOLD:
+        elif mode is GcsMode.HOLD:
             if self.state.flying:
                 self._hold_here(t)
             else:
-                self._set_mode(FlightMode.STANDBY)
-        elif mode is FlightMode.GUIDED:
+                self._set_mode(GcsMode.STANDBY)
+        elif mode is GcsMode.GUIDED:
             self._need_air("fly guided")
             self._hold_here(t)
-            self._set_mode(FlightMode.GUIDED)
-        elif mode is FlightMode.MISSION:
+            self._set_mode(GcsMode.GUIDED)
+        elif mode is GcsMode.MISSION:
             if not self.mission.items:
                 raise Denied("no mission loaded")
             if not self.armed:
                 raise Denied("not armed: arm first")
             self._item_phase = ""
             self._mission_version = self.mission.version
-            self._set_mode(FlightMode.MISSION)
+            self._set_mode(GcsMode.MISSION)
             self._mission_step(t)
             return [self.mission.current_message()]
-        elif mode is FlightMode.LAND:
+        elif mode is GcsMode.LAND:
             self.command(Land())
-        elif mode is FlightMode.RTL:
+        elif mode is GcsMode.RTL:
             self.command(ReturnToLaunch())
         else:
             raise Denied(f"mode {mode.name} cannot be set")
@@ -316,7 +316,7 @@ class Pilot:
         self._fly_to(t, target, speed)
         self._velocity = False
         self._last_setpoint_s = t
-        self._set_mode(FlightMode.GUIDED)
+        self._set_mode(GcsMode.GUIDED)
 
     def velocity(self, t: float, req: Velocity) -> None:
         self._need_air("fly a velocity")
@@ -327,14 +327,14 @@ class Pilot:
         self._velocity = True
         self._target = None
         self._last_setpoint_s = t
-        self._set_mode(FlightMode.GUIDED)
+        self._set_mode(GcsMode.GUIDED)
 
     def parachute(self) -> None:
         """The parachute was released: the vehicle takes no more commands."""
-        self._set_mode(FlightMode.PARACHUTE)
+        self._set_mode(GcsMode.PARACHUTE)
 
     # ------------------------------------------------------------- internals
-    def _set_mode(self, mode: FlightMode) -> None:
+    def _set_mode(self, mode: GcsMode) -> None:
         if mode is not self.mode:
             self.mode = mode
             self.notes.append((f"mode {mode.name}", "info"))
@@ -347,7 +347,7 @@ class Pilot:
         self.guidance.hold(t)
         self._velocity = False
         self._target = self.position_rel()
-        self._set_mode(FlightMode.HOLD)
+        self._set_mode(GcsMode.HOLD)
 
     def _global_of(self, north: float, east: float) -> tuple[float, float, float]:
         if self.origin is None:
@@ -463,7 +463,7 @@ class Pilot:
             if cmd == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
                 self._rtl_stage = 0
                 self.outbox += store.reached(item.seq)
-                self._set_mode(FlightMode.RTL)
+                self._set_mode(GcsMode.RTL)
                 self._rtl_step(t)
                 return
             n, e, alt = self._item_target(item)

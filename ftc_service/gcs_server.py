@@ -39,7 +39,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from ftc_link.params import ParamTable
 from ftc_service.codec import SEVERITY, statustext_chunks
 from ftc_service.gcs_commands import CommandError, Denied, RequestMessage, parse_command, parse_setpoint
-from ftc_service.gcs_modes import FlightMode, ModeError, base_mode, decode_px4, encode_px4
+from ftc_service.gcs_modes import GcsMode, ModeError, base_mode, decode_px4, encode_px4
 from ftc_service.gcs_params import ParamError, set_checked
 from ftc_service.gcs_pilot import Pilot
 
@@ -63,7 +63,7 @@ OWN_MESSAGES = frozenset({M.MAVLINK_MSG_ID_AUTOPILOT_VERSION, M.MAVLINK_MSG_ID_H
 class Status:
     """What HEARTBEAT says: the mode, the armed flag, MAV_STATE."""
 
-    mode: FlightMode
+    mode: GcsMode
     armed: bool
     system_status: int
 
@@ -110,7 +110,7 @@ class GcsServer:
         self._forward = forward
         self.version = version
         self._text_id = 0
-        self._shown: tuple[FlightMode, bool] | None = None
+        self._shown: tuple[GcsMode, bool] | None = None
         self._next = {"heartbeat": 0.0, "ext": 0.0, "home": 0.0, "mission": 0.0}
         self.counters = {"commands": 0, "accepted": 0, "denied": 0, "unsupported": 0, "param_sets_refused": 0,
                          "setpoints": 0, "setpoints_refused": 0, "pings": 0, "ftp_naks": 0}

@@ -23,9 +23,9 @@ FTC_ESC_REL_TOL   core.esc.rel_tolerance                   ESC channel relative 
 FTC_ESC_SAMPLES   core.esc.samples                         ESC samples needed
 ================  ======================================  ==========================
 
-The isolation and ESC parameters act on the running core's supervisor (its
-``config``, its isolator's and its ESC monitor's); if a core does not have them (another
-detector), those parameters are left out.
+The isolation and ESC parameters act on the running core's octo detector (its
+``config``, its isolator's and its ESC monitor's); with another detector (``detector =
+"px4"``, ...) those parameters are left out.
 """
 
 from __future__ import annotations
@@ -41,7 +41,7 @@ from ftc_link.params import Param, ParamTable
 from ftc_service.errors import ConfigError, GuidanceError
 from ftc_service.gcs_commands import Denied
 from ftc_service.gcs_mission import MissionStore
-from ftc_service.gcs_modes import FlightMode
+from ftc_service.gcs_modes import GcsMode
 from ftc_service.gcs_params import GcsFlightSettings, ParamError, config_param
 from ftc_service.gcs_pilot import Pilot
 from ftc_service.gcs_server import GcsServer, Status
@@ -53,13 +53,13 @@ __all__ = ["ControllerGuidance", "GUIDANCE_METHODS", "build_gcs_server", "daemon
            "plan_mode", "PLAN_MODES"]
 
 #: The core's modes -> the modes shown while a scripted plan flies (control = "plan").
-PLAN_MODES = {"ground": FlightMode.STANDBY, "takeoff": FlightMode.TAKEOFF, "hover": FlightMode.HOLD,
-              "landing": FlightMode.LAND, "landed": FlightMode.STANDBY, "yaw_sacrificed": FlightMode.HOLD,
-              "emergency": FlightMode.EMERGENCY}
+PLAN_MODES = {"ground": GcsMode.STANDBY, "takeoff": GcsMode.TAKEOFF, "hover": GcsMode.HOLD,
+              "landing": GcsMode.LAND, "landed": GcsMode.STANDBY, "yaw_sacrificed": GcsMode.HOLD,
+              "emergency": GcsMode.EMERGENCY}
 
 
-def plan_mode(core_mode: str | None) -> FlightMode:
-    return PLAN_MODES.get(core_mode or "ground", FlightMode.HOLD)
+def plan_mode(core_mode: str | None) -> GcsMode:
+    return PLAN_MODES.get(core_mode or "ground", GcsMode.HOLD)
 
 
 def _version() -> str:
@@ -85,10 +85,12 @@ class _Holder:
 
 
 def _isolation_holders(core: Any) -> tuple[_Holder | None, _Holder | None]:
-    sup = getattr(core, "supervisor", None)
-    iso = getattr(sup, "isolator", None)
-    esc = getattr(sup, "esc", None)
-    iso_owners = [(o, "config") for o in (sup, iso) if o is not None and hasattr(o, "config")
+    """Where the running core keeps its isolation and ESC settings: the octo detector
+    (``core.detector``: its ``config``, its isolator's, its ESC monitor's)."""
+    det = getattr(core, "detector", None)
+    iso = getattr(det, "isolator", None)
+    esc = getattr(det, "esc", None)
+    iso_owners = [(o, "config") for o in (det, iso) if o is not None and hasattr(o, "config")
                   and type(getattr(o, "config")).__name__ == "IsolationConfig"]
     esc_owner = [(esc, "config")] if esc is not None and type(getattr(esc, "config", None)).__name__ == "EscConfig" else []
     return (_Holder(iso_owners) if iso_owners else None, _Holder(esc_owner) if esc_owner else None)

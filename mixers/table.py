@@ -34,6 +34,7 @@ import re
 from collections import Counter
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
+from enum import StrEnum
 from functools import lru_cache
 from importlib import metadata as importlib_metadata
 from importlib import resources
@@ -53,12 +54,27 @@ from mixers.qp import hover_point, linear_range
 
 __all__ = [
     "MixerLaw", "MixerTable", "TableEntry", "build_entry", "build_table", "default_table",
-    "load_table", "parse_table", "shipped_table_text", "STATUSES",
+    "load_table", "parse_table", "shipped_table_text", "STATUSES", "TableStatus",
 ]
 
 log = logging.getLogger(__name__)
 
-STATUSES = ("controllable", "yaw_sacrificed", "equilibrium_only", "uncontrollable")
+
+
+class TableStatus(StrEnum):
+    """What a fault set still allows at hover (the table's classification).
+
+    String-valued, so table files, JSON outputs and comparisons with the plain
+    strings keep working.
+    """
+
+    CONTROLLABLE = "controllable"          # thrust, roll, pitch and yaw
+    YAW_SACRIFICED = "yaw_sacrificed"      # thrust, roll and pitch; yaw is let go
+    EQUILIBRIUM_ONLY = "equilibrium_only"  # hover is attainable, no margin to control it
+    UNCONTROLLABLE = "uncontrollable"      # hover is not attainable
+
+
+STATUSES = tuple(s.value for s in TableStatus)
 FORMAT = "octo-ftc mixer table"
 FORMAT_VERSION = 1
 #: Thrust tolerance (active bounds, equality) relative to the nominal hover thrust.
@@ -109,7 +125,7 @@ class TableEntry:
     """
 
     failed: tuple[int, ...]
-    status: str
+    status: TableStatus
     hover_thrust_n: FloatArray | None
     hover_thrust_ratio: FloatArray | None
     acai: float
@@ -202,15 +218,15 @@ def build_entry(airframe: Airframe, failed: Iterable[int]) -> TableEntry:
     a3 = acai(Bs[:3], p.lo, p.hi, Gs[:3])
     law = None
     if a4 > ACAI_TOL * F and hover is not None:
-        status = "controllable"
+        status = TableStatus.CONTROLLABLE
         law = _controllable_law(p, hover, tol)
     elif a3 > ACAI_TOL * F:
-        status = "yaw_sacrificed"
+        status = TableStatus.YAW_SACRIFICED
         law = _yaw_sacrificed_law(p, tol)
     elif hover is not None:
-        status = "equilibrium_only"
+        status = TableStatus.EQUILIBRIUM_ONLY
     else:
-        status = "uncontrollable"
+        status = TableStatus.UNCONTROLLABLE
     return TableEntry(
         failed=p.failed, status=status,
         hover_thrust_n=None if hover is None else _readonly(hover),
@@ -268,7 +284,7 @@ class MixerTable:
 
     def counts(self) -> dict[str, int]:
         """Number of entries per status (every status present, possibly 0)."""
-        c = Counter(e.status for e in self._entries.values())
+        c = Counter(e.status.value for e in self._entries.values())
         return {s: c.get(s, 0) for s in STATUSES}
 
     def check_airframe(self, airframe: Airframe) -> None:
@@ -351,7 +367,7 @@ def _entry_from_dict(d: dict[str, Any]) -> TableEntry:
                        arr(ld["M"], (N_MOTORS, ncols)), optional_arr(ld.get("yaw_direction_n"), (N_MOTORS,)))
     elif status in ("controllable", "yaw_sacrificed"):
         raise TableError(f"table entry {list(failed)}: status {status} but no law")
-    return TableEntry(failed, status, optional_arr(d["hover_thrust_n"], (N_MOTORS,)),
+    return TableEntry(failed, TableStatus(status), optional_arr(d["hover_thrust_n"], (N_MOTORS,)),
                       optional_arr(d["hover_thrust_ratio"], (N_MOTORS,)), float(d["acai"]),
                       float(d["acai_3dof"]), law)
 

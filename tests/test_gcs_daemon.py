@@ -18,7 +18,7 @@ from pymavlink.dialects.v20 import common as M
 from ftc_link.geo import DEFAULT_ORIGIN
 from ftc_service.codec import statustext_chunks
 from ftc_service.daemon import DaemonOptions
-from ftc_service.gcs_modes import FlightMode, encode_px4
+from ftc_service.gcs_modes import GcsMode, encode_px4
 from ftc_service.transport import memory_pair
 from test_daemon_loop import PERIOD_S, drain, start
 
@@ -99,7 +99,7 @@ def test_ground_station_commands_with_bad_arguments_are_denied_and_the_vehicle_f
         hb = [m for m in ground.take() if m.get_type() == "HEARTBEAT"]
         assert hb and all((m.get_srcSystem(), m.get_srcComponent()) == (1, 1) for m in hb)  # only ours
         assert hb[-1].autopilot == M.MAV_AUTOPILOT_PX4 and hb[-1].type == M.MAV_TYPE_OCTOROTOR
-        assert hb[-1].custom_mode == encode_px4(FlightMode.STANDBY) and not hb[-1].base_mode & 128
+        assert hb[-1].custom_mode == encode_px4(GcsMode.STANDBY) and not hb[-1].base_mode & 128
         # on the ground: no take-off unarmed, an unknown mode, a bad arm flag
         r, t = await command(ground, vehicle, clock, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, 2.0)
         assert r == M.MAV_RESULT_DENIED and any("not armed" in x for x in t)
@@ -112,9 +112,9 @@ def test_ground_station_commands_with_bad_arguments_are_denied_and_the_vehicle_f
         for _ in range(12):
             await fly(vehicle, clock, 100)
             alts.append(-float(vehicle.plant.truth.pos_ned_m[2]))
-        assert alts[-1] == pytest.approx(2.5, abs=0.15) and daemon.gcs_server.pilot.mode is FlightMode.HOLD
+        assert alts[-1] == pytest.approx(2.5, abs=0.15) and daemon.gcs_server.pilot.mode is GcsMode.HOLD
         hb = [m for m in ground.take() if m.get_type() == "HEARTBEAT"]
-        assert hb[-1].base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED and hb[-1].custom_mode == encode_px4(FlightMode.HOLD)
+        assert hb[-1].base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED and hb[-1].custom_mode == encode_px4(GcsMode.HOLD)
 
         far_lat = o.lat_deg + math.degrees(500.0 / 6378137.0)  # 500 m north: beyond the 100 m geofence
         bad = [
@@ -174,7 +174,7 @@ def test_ground_station_commands_with_bad_arguments_are_denied_and_the_vehicle_f
         back = {m.param_id: m.param_value for m in got if m.get_type() == "PARAM_VALUE"}
         assert back == {"MIS_TAKEOFF_ALT": 2.5, "FTC_ISO_HOLDOFF": 0.75}
         assert any("takeoff_altitude_m" in x for x in texts_of(got))
-        assert daemon.core.supervisor.config.holdoff_s == 0.75
+        assert daemon.core.detector.config.holdoff_s == 0.75 == daemon.core.detector.isolator.config.holdoff_s
         # PING, FTP (NAK, so a ground station falls back at once), AUTOPILOT_VERSION on request
         await ground.send(M.MAVLink_ping_message(123456, 7, 0, 0))
         await ground.send(M.MAVLink_file_transfer_protocol_message(0, 1, 1, [0] * 251))
@@ -189,7 +189,7 @@ def test_ground_station_commands_with_bad_arguments_are_denied_and_the_vehicle_f
         # land: the vehicle disarms by itself on the ground
         assert (await command(ground, vehicle, clock, M.MAV_CMD_NAV_LAND))[0] == M.MAV_RESULT_ACCEPTED
         await fly(vehicle, clock, 3000)
-        assert not daemon.gcs_server.pilot.armed and daemon.gcs_server.pilot.mode is FlightMode.STANDBY
+        assert not daemon.gcs_server.pilot.armed and daemon.gcs_server.pilot.mode is GcsMode.STANDBY
         ext = [m for m in ground.take() if m.get_type() == "EXTENDED_SYS_STATE"]
         assert ext[-1].landed_state == M.MAV_LANDED_STATE_ON_GROUND
         daemon.request_stop("test")

@@ -13,7 +13,7 @@ from ftc_link.geo import DEFAULT_ORIGIN, GeoOrigin, parse_origin
 from ftc_service.gcs_commands import (Altitude, Arm, Denied, Disarm, GotoLocal, Reposition, SetMode, Takeoff,
                                       Unsupported, Velocity, parse_command, parse_setpoint)
 from ftc_service.gcs_mission import MissionStore
-from ftc_service.gcs_modes import FlightMode, ModeError, base_mode, decode_px4, encode_px4, mode_from_command
+from ftc_service.gcs_modes import GcsMode, ModeError, base_mode, decode_px4, encode_px4, mode_from_command
 from ftc_link.params import ParamTable
 from ftc_service.gcs_params import GcsFlightSettings, ParamError, config_param, set_checked
 from ftc_service.gcs_pilot import AUTO_DISARM_S, LandedState, Pilot, VehicleState
@@ -34,9 +34,9 @@ def cint(cmd, frame, x, y, z, *p):
 
 # ----------------------------------------------------------------------------- modes
 @pytest.mark.parametrize("mode, shown", [
-    (FlightMode.STANDBY, "LOITER"), (FlightMode.TAKEOFF, "TAKEOFF"), (FlightMode.HOLD, "LOITER"),
-    (FlightMode.GUIDED, "OFFBOARD"), (FlightMode.MISSION, "MISSION"), (FlightMode.LAND, "LAND"),
-    (FlightMode.RTL, "RTL"), (FlightMode.EMERGENCY, "STABILIZED"), (FlightMode.PARACHUTE, "MANUAL")])
+    (GcsMode.STANDBY, "LOITER"), (GcsMode.TAKEOFF, "TAKEOFF"), (GcsMode.HOLD, "LOITER"),
+    (GcsMode.GUIDED, "OFFBOARD"), (GcsMode.MISSION, "MISSION"), (GcsMode.LAND, "LAND"),
+    (GcsMode.RTL, "RTL"), (GcsMode.EMERGENCY, "STABILIZED"), (GcsMode.PARACHUTE, "MANUAL")])
 def test_modes_are_named_by_pymavlink_as_px4_modes(mode, shown):
     custom = encode_px4(mode)
     assert mavutil.interpret_px4_mode(base_mode(mode, True), custom) == shown
@@ -45,8 +45,8 @@ def test_modes_are_named_by_pymavlink_as_px4_modes(mode, shown):
 
 
 def test_mavproxy_mode_codes_decode_to_the_settable_modes():
-    expect = {"LOITER": FlightMode.HOLD, "MISSION": FlightMode.MISSION, "RTL": FlightMode.RTL,
-              "LAND": FlightMode.LAND, "OFFBOARD": FlightMode.GUIDED, "TAKEOFF": FlightMode.TAKEOFF}
+    expect = {"LOITER": GcsMode.HOLD, "MISSION": GcsMode.MISSION, "RTL": GcsMode.RTL,
+              "LAND": GcsMode.LAND, "OFFBOARD": GcsMode.GUIDED, "TAKEOFF": GcsMode.TAKEOFF}
     for name, mode in expect.items():
         base, main, sub = mavutil.px4_map[name]
         assert mode_from_command(base, main, sub) is mode
@@ -209,9 +209,9 @@ def test_pilot_arms_takes_off_refuses_in_flight_disarm_and_lands():
     with pytest.raises(Denied, match="not armed"):
         pilot.command(Takeoff(None))
     pilot.command(Arm())
-    assert pilot.armed and pilot.mode is FlightMode.STANDBY
+    assert pilot.armed and pilot.mode is GcsMode.STANDBY
     pilot.command(Takeoff(None))
-    assert g.calls[-1] == ("takeoff", 2.5) and pilot.mode is FlightMode.TAKEOFF
+    assert g.calls[-1] == ("takeoff", 2.5) and pilot.mode is GcsMode.TAKEOFF
     for bad in (Takeoff(Altitude(80.0, True)),):
         pilot.state = VehicleState(1.0, (0.0, 0.0, 0.0), False, False)
         with pytest.raises(Denied):
@@ -222,13 +222,13 @@ def test_pilot_arms_takes_off_refuses_in_flight_disarm_and_lands():
         pilot.command(Disarm())
     g.target_reached = True
     pilot.update(VehicleState(5.0, (0.0, 0.0, -2.5), True, False))
-    assert pilot.mode is FlightMode.HOLD and pilot.landed_state == LandedState.IN_AIR
+    assert pilot.mode is GcsMode.HOLD and pilot.landed_state == LandedState.IN_AIR
     with pytest.raises(Denied, match="geofence"):
         pilot.command(GotoLocal(200.0, 0.0, -5.0))
-    pilot.command(SetMode(FlightMode.LAND))
+    pilot.command(SetMode(GcsMode.LAND))
     assert g.calls[-1][0] == "land" and pilot.landed_state == LandedState.LANDING
     pilot.update(VehicleState(20.0, (0.0, 0.0, 0.0), False, True))
-    assert not pilot.armed and pilot.mode is FlightMode.STANDBY
+    assert not pilot.armed and pilot.mode is GcsMode.STANDBY
 
 
 def test_pilot_auto_disarms_and_emergency_takes_command_away():
@@ -240,9 +240,9 @@ def test_pilot_auto_disarms_and_emergency_takes_command_away():
     pilot.command(Arm())
     pilot.command(Takeoff(Altitude(3.0, True)))
     pilot.update(VehicleState(20.0, (0.0, 0.0, -3.0), True, False, "emergency"))
-    assert pilot.mode is FlightMode.EMERGENCY
+    assert pilot.mode is GcsMode.EMERGENCY
     with pytest.raises(Denied, match="emergency"):
-        pilot.command(SetMode(FlightMode.HOLD))
+        pilot.command(SetMode(GcsMode.HOLD))
 
 
 def test_pilot_flies_a_mission_and_reports_items_reached():
@@ -252,9 +252,9 @@ def test_pilot_flies_a_mission_and_reports_items_reached():
                          _item(2, n=20, e=20, alt=10, p1=2.0), _item(3, M.MAV_CMD_NAV_LAND, n=20, e=20, alt=0)])
     assert out[-1].type == M.MAV_MISSION_ACCEPTED
     with pytest.raises(Denied, match="not armed"):
-        pilot.command(SetMode(FlightMode.MISSION))
+        pilot.command(SetMode(GcsMode.MISSION))
     pilot.command(Arm())
-    pilot.command(SetMode(FlightMode.MISSION))
+    pilot.command(SetMode(GcsMode.MISSION))
     assert g.calls[-1] == ("takeoff", 10.0)
     g.target_reached = True
     pilot.update(VehicleState(10.0, (0.0, 0.0, -10.0), True, False))
@@ -281,7 +281,7 @@ def test_pilot_rtl_climbs_flies_home_and_lands():
     pilot.command(Takeoff(Altitude(2.0, True)))
     g.target_reached = True
     pilot.update(VehicleState(5.0, (10.0, 0.0, -2.0), True, False))
-    pilot.command(SetMode(FlightMode.RTL))
+    pilot.command(SetMode(GcsMode.RTL))
     assert g.calls[-1] == ("goto", 10.0, 0.0, 5.0, 3.0)
     pilot.update(VehicleState(8.0, (10.0, 0.0, -5.0), True, False))
     assert g.calls[-1] == ("goto", 0.0, 0.0, 5.0, 3.0)
