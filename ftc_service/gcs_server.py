@@ -140,6 +140,7 @@ class GcsServer:
 
     def tick(self, now_s: float) -> None:
         """Periodic messages (wall time ``now_s``) and the pilot's queued reports."""
+        self.flush_notes()  # reports first: an item reached before the heartbeat that shows the landing
         due = self._next
         s = self._status()
         if now_s >= due["heartbeat"] or (s.mode, s.armed) != self._shown:

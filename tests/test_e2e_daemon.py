@@ -120,15 +120,17 @@ def test_gcs_client_sees_reports_and_injects_a_failure_through_the_daemon(tmp_pa
             for m in parser.parse_buffer(data) or []:
                 ids = (m.get_srcSystem(), m.get_srcComponent())
                 kind = m.get_type()
-                if kind == "HEARTBEAT" and ids == (1, 191):
-                    seen["service_heartbeat"] = m.type == mavlink.MAV_TYPE_ONBOARD_CONTROLLER
-                elif kind == "HEARTBEAT" and ids == (1, 1):
-                    seen["vehicle_heartbeat"] = m.type == mavlink.MAV_TYPE_OCTOROTOR
+                # the daemon speaks for the vehicle as its autopilot (1/1, PX4's conventions);
+                # the SITL's own heartbeat (MAV_AUTOPILOT_GENERIC) is not relayed
+                if kind == "HEARTBEAT" and ids == (1, 1) and m.autopilot == mavlink.MAV_AUTOPILOT_PX4:
+                    seen["service_heartbeat"] = m.type == mavlink.MAV_TYPE_OCTOROTOR
+                elif kind == "HEARTBEAT":
+                    seen["vehicle_heartbeat"] = True
                 elif kind == "ATTITUDE":
                     vehicle_t = m.time_boot_ms / 1e3
                 elif kind == "COMMAND_ACK" and m.command == mavlink.MAV_CMD_INJECT_FAILURE:
                     seen["ack"] = (ids, m.result)
-                elif kind == "STATUSTEXT" and ids == (1, 191) and "mixer {3}" in m.text:
+                elif kind == "STATUSTEXT" and ids == (1, 1) and "mixer {3}" in m.text:
                     seen["text"] = m.text
             if injected_at is None and vehicle_t >= 6.0:  # hovering: motor 3 off, from the GCS
                 injected_at = vehicle_t
@@ -145,7 +147,7 @@ def test_gcs_client_sees_reports_and_injects_a_failure_through_the_daemon(tmp_pa
     finally:
         stop_all(procs)
         gcs.close()
-    assert seen["service_heartbeat"] and seen["vehicle_heartbeat"]
+    assert seen["service_heartbeat"] and not seen["vehicle_heartbeat"]
     assert seen["ack"] == ((1, 1), mavlink.MAV_RESULT_ACCEPTED)
     assert seen["text"] == "FTC: motor 3 failed, mixer {3} active", (
         seen, injected_at, [(e["t_s"], e["kind"], e.get("motor")) for e in read_events(tmp_path / "events.jsonl")])
