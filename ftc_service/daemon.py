@@ -95,6 +95,9 @@ REALIGN_GAP_S = 0.05
 # an ATTITUDE that arrived this much before the previous command left is part of a burst
 # (less could be the error of its arrival stamp, read from two clocks)
 BURST_MARGIN_NS = 200_000
+#: PARAM_REQUEST_READ, PARAM_REQUEST_LIST, PARAM_SET: addressed to the daemon, answered by it
+PARAM_MESSAGE_IDS = frozenset({mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_READ, mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST,
+                               mavlink.MAVLINK_MSG_ID_PARAM_SET})
 # a restart waits at most this long (vehicle s) for a position to tell whether it flies
 RESUME_POSITION_WAIT_S = 0.25
 
@@ -292,6 +295,8 @@ class Daemon:
         if self.gcs is not None:
             from ftc_service.gcs_setup import build_gcs_server, guidance_of
             build_gcs_server(self, guidance_of(core, opts.control))
+        from ftc_service.gcs_setup import build_vehicle_params
+        self._vehicle_params = build_vehicle_params(self)  # the daemon's parameters as 1/191 there
         self._esc_status_seen = False
         self._esc = codec.EscAssembler()
         self._last_attitude_wall: float | None = None
@@ -385,7 +390,14 @@ class Daemon:
         tlog = self.tlog
         if tlog is not None:
             tlog.add(self.clock.time_usec(), buf)
-        if codec.header_ids(buf)[1] != self.options.vehicle_system_id:
+        msg_id, system, _ = codec.header_ids(buf)
+        if msg_id in PARAM_MESSAGE_IDS and self._for_service(msg):
+            try:  # the daemon's own parameters, asked for through the vehicle (any system)
+                self._vehicle_params.handle(msg)
+            except Exception:  # nothing received may end the loop
+                self.vehicle.stats.malformed += 1
+            return
+        if system != self.options.vehicle_system_id:
             self.stats.foreign += 1
             return
         if self.gcs is not None:
@@ -402,6 +414,11 @@ class Daemon:
                 handler(msg)
         except Exception as err:  # nothing received may end the loop
             self._core_error(self._vehicle_time(), err)
+
+    def _for_service(self, msg: mavlink.MAVLink_message) -> bool:
+        opts = self.options
+        return (getattr(msg, "target_system", -1) == opts.system_id
+                and getattr(msg, "target_component", -1) == opts.component_id)
 
     # ------------------------------------------------- stalls of the loop itself
     def _catching_up(self, kind: str, msg: mavlink.MAVLink_message, now_ns: int) -> bool:
@@ -906,6 +923,10 @@ class Daemon:
             await clock.sleep(max(0.0, due - clock.monotonic()))
             now = clock.monotonic()
             late = now - due
+            if timeout != self.options.telemetry_timeout_s:  # set in flight (parameter FTC_TEL_TMO)
+                timeout = self.options.telemetry_timeout_s
+                tick = min(timeout / 5.0, 0.1)
+                late_limit = max(tick, self._stall_ns / 1e9)
             due = now + tick
             if late > late_limit:
                 continue

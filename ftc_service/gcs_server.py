@@ -43,7 +43,7 @@ from ftc_service.gcs_modes import GcsMode, ModeError, base_mode, decode_px4, enc
 from ftc_service.gcs_params import ParamError, set_checked
 from ftc_service.gcs_pilot import Pilot
 
-__all__ = ["GcsServer", "Status", "command_name", "software_version", "FTP_NAK", "FTP_FILE_NOT_FOUND",
+__all__ = ["GcsServer", "ParamServer", "Status", "command_name", "software_version", "FTP_NAK", "FTP_FILE_NOT_FOUND",
            "OWN_MESSAGES", "CAPABILITIES"]
 
 M = mavlink
@@ -103,8 +103,8 @@ class GcsServer:
         self.identity = identity
         self.autopilot = autopilot
         self.pilot = pilot
-        self.params = params
         self.mav = M.MAVLink(None, srcSystem=identity[0], srcComponent=identity[1])
+        self.param_server = ParamServer(params, self.send, self.statustext)
         self._send = send
         self._status = status
         self._forward = forward
@@ -112,7 +112,7 @@ class GcsServer:
         self._text_id = 0
         self._shown: tuple[GcsMode, bool] | None = None
         self._next = {"heartbeat": 0.0, "ext": 0.0, "home": 0.0, "mission": 0.0}
-        self.counters = {"commands": 0, "accepted": 0, "denied": 0, "unsupported": 0, "param_sets_refused": 0,
+        self.counters = {"commands": 0, "accepted": 0, "denied": 0, "unsupported": 0,
                          "setpoints": 0, "setpoints_refused": 0, "pings": 0, "ftp_naks": 0}
 
     # ----------------------------------------------------------------- sending
@@ -228,6 +228,14 @@ class GcsServer:
             return self._set_mode(msg)
         return False
 
+    @property
+    def params(self) -> ParamTable:
+        return self.param_server.params
+
+    @params.setter
+    def params(self, table: ParamTable) -> None:
+        self.param_server.params = table
+
     def _ping(self, msg) -> bool:
         if msg.target_system == 0 and msg.target_component == 0:  # a request (not an answer)
             self.counters["pings"] += 1
@@ -327,30 +335,47 @@ class GcsServer:
         self.flush_notes()
         return True
 
-    def _param_value(self, index: int) -> None:
+    def _param(self, msg) -> bool:
+        return self.param_server.handle(msg)
+
+
+class ParamServer:
+    """The parameter protocol over a :class:`ftc_link.params.ParamTable`: PARAM_REQUEST_LIST,
+    PARAM_REQUEST_READ, PARAM_SET (validated by the table's setters; a refusal is a
+    STATUSTEXT with the reason, and the current value goes back)."""
+
+    def __init__(self, params: ParamTable, send: Callable[[mavlink.MAVLink_message], None],
+                 statustext: Callable[[str, str], None]) -> None:
+        self.params = params
+        self._send = send
+        self._statustext = statustext
+        self.refused = 0
+
+    def _value(self, index: int) -> None:
         p = self.params.at(index)
         if p is not None:
-            self.send(M.MAVLink_param_value_message(p.name.encode(), float(p.get()), p.param_type,
-                                                    len(self.params), index))
+            self._send(M.MAVLink_param_value_message(p.name.encode(), float(p.get()), p.param_type,
+                                                     len(self.params), index))
 
-    def _param(self, msg) -> bool:
+    def handle(self, msg: mavlink.MAVLink_message) -> bool:
+        """Answer one PARAM_* message; False for other kinds."""
         kind = msg.get_type()
         if kind == "PARAM_REQUEST_LIST":
             for i in range(len(self.params)):
-                self._param_value(i)
+                self._value(i)
         elif kind == "PARAM_REQUEST_READ":
             index = msg.param_index if msg.param_index >= 0 else self.params.index(msg.param_id)
             if index is not None:
-                self._param_value(index)
+                self._value(index)
         elif kind == "PARAM_SET":
             index = self.params.index(msg.param_id)
             try:
                 set_checked(self.params, msg.param_id, msg.param_value)
             except ParamError as err:
-                self.counters["param_sets_refused"] += 1
-                self.statustext(f"FTC: {err}", "warning")
+                self.refused += 1
+                self._statustext(f"FTC: {err}", "warning")
             if index is not None:
-                self._param_value(index)
+                self._value(index)
         else:
             return False
         return True

@@ -44,12 +44,12 @@ from ftc_service.gcs_mission import MissionStore
 from ftc_service.gcs_modes import GcsMode
 from ftc_service.gcs_params import GcsFlightSettings, ParamError, config_param
 from ftc_service.gcs_pilot import Pilot
-from ftc_service.gcs_server import GcsServer, Status
+from ftc_service.gcs_server import GcsServer, ParamServer, Status
 
 if TYPE_CHECKING:
     from ftc_service.daemon import Daemon
 
-__all__ = ["ControllerGuidance", "GUIDANCE_METHODS", "build_gcs_server", "daemon_params", "guidance_of",
+__all__ = ["ControllerGuidance", "GUIDANCE_METHODS", "build_gcs_server", "build_vehicle_params", "daemon_params", "guidance_of",
            "plan_mode", "PLAN_MODES"]
 
 #: The core's modes -> the modes shown while a scripted plan flies (control = "plan").
@@ -258,3 +258,24 @@ def build_gcs_server(daemon: "Daemon", guidance: Any) -> GcsServer:
     daemon.gcs_server = server
     server.params = daemon_params(daemon, flight)
     return server
+
+
+def build_vehicle_params(daemon: "Daemon") -> ParamServer:
+    """The daemon's parameters on the vehicle link, as 1/191 (the SITL's own stay 1/1
+    there): the GCS server's table if there is a GCS link, else a table of its own."""
+    server = daemon.gcs_server
+    table = server.params if server is not None else daemon_params(daemon, {"s": daemon.options.gcs_flight})
+    mav = mavlink.MAVLink(None, srcSystem=daemon.options.system_id, srcComponent=daemon.options.component_id)
+
+    def send(msg: mavlink.MAVLink_message) -> None:
+        buf = msg.pack(mav)
+        mav.seq = (mav.seq + 1) % 256
+        daemon.vehicle.send_nowait(buf)
+        if daemon.tlog is not None:
+            daemon.tlog.add(daemon.clock.time_usec(), buf)
+
+    def text(line: str, severity: str) -> None:
+        for packet in daemon.encoder.statustexts(line, severity):
+            daemon.vehicle.send_nowait(packet)
+
+    return ParamServer(table, send, text)

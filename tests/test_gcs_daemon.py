@@ -212,3 +212,74 @@ def test_long_statustexts_go_in_mavlink2_chunks():
     exact = statustext_chunks("x" * 50, 6, 1)
     assert len(exact) == 1 and exact[0].id == 0  # one whole message: no chunking
     assert [len(c.text) for c in statustext_chunks("y" * 100, 6, 2)] == [50, 50, 0]  # ends with an empty one
+
+
+def test_the_daemons_parameters_on_the_vehicle_link_as_1_191(tmp_path):
+    # a ground station routed through the vehicle's autopilot (system 255) asks the daemon
+    async def main():
+        daemon, task, vehicle, clock = await start(tmp_path, DaemonOptions())
+        routed = M.MAVLink(None, srcSystem=255, srcComponent=190)
+        vehicle.link.send_nowait(routed.param_request_list_encode(1, 191).pack(routed))
+        vehicle.link.send_nowait(routed.param_set_encode(1, 191, b"FTC_TEL_TMO", 0.0, 9).pack(routed))
+        vehicle.link.send_nowait(routed.param_set_encode(1, 191, b"FTC_TEL_TMO", 0.3, 9).pack(routed))
+        await fly(vehicle, clock, 10)
+        daemon.request_stop("test")
+        await asyncio.wait_for(task, 5)
+        return daemon, vehicle
+
+    daemon, vehicle = asyncio.run(main())
+    values = [m for m in vehicle.received if m.get_type() == "PARAM_VALUE"]
+    assert values and all((m.get_srcSystem(), m.get_srcComponent()) == (1, 191) for m in values)
+    assert {"MIS_TAKEOFF_ALT", "FTC_TEL_TMO", "FTC_ISO_HOLDOFF"} <= {m.param_id for m in values}
+    assert [m.param_value for m in values if m.param_id == "FTC_TEL_TMO"][-2:] == [pytest.approx(0.5),
+                                                                                 pytest.approx(0.3)]
+    assert daemon.options.telemetry_timeout_s == pytest.approx(0.3)
+    assert daemon.summary()["vehicle_foreign"] == 0
+
+
+def test_the_daemon_takes_rpm_from_esc_telemetry_when_the_vehicle_sends_no_esc_status(tmp_path):
+    from pymavlink.dialects.v20 import ardupilotmega as apm
+
+    from test_daemon_loop import ScriptedVehicle
+
+    class ArduPilotEscVehicle(ScriptedVehicle):
+        """The scripted vehicle, its rpm in ESC_TELEMETRY_1_TO_4 / 5_TO_8 instead of ESC_STATUS."""
+
+        def frame(self) -> bytes:
+            esc_due = self.k % 2 == 0
+            rpm = [max(0, round(float(r))) for r in self.plant.sense().rpm]
+            out = super().frame()
+            if esc_due:  # drop the two ESC_STATUS packets, put ESC_TELEMETRY first instead
+                parser = M.MAVLink(None)
+                parser.robust_parsing = True
+                kept = [m.get_msgbuf() for m in parser.parse_buffer(out) or [] if m.get_msgId() != -1
+                        and not m.get_type().startswith("UNKNOWN")]
+                z = [0] * 4
+                tel = [apm.MAVLink_esc_telemetry_1_to_4_message(z, z, z, z, rpm[:4], z).pack(self.mav),
+                       apm.MAVLink_esc_telemetry_5_to_8_message(z, z, z, z, rpm[4:], z).pack(self.mav)]
+                out = b"".join(tel + [bytes(b) for b in kept])
+            return out
+
+    async def main():
+        ours, theirs = memory_pair()
+        from ftc_service.clock import ManualClock
+        from ftc_service.daemon import Daemon
+        from test_daemon_loop import new_core
+
+        clock = ManualClock()
+        daemon = Daemon(new_core(), ours, DaemonOptions(), clock=clock, log_dir=tmp_path, log=lambda line: None)
+        task = asyncio.create_task(daemon.run())
+        await asyncio.sleep(0)
+        vehicle = ArduPilotEscVehicle(theirs)
+        await asyncio.wait_for(theirs.recv(), 5.0)
+        vehicle.plant.schedule_fault(3.0, 6, "off")
+        await vehicle.fly(800)
+        daemon.request_stop("test")
+        await asyncio.wait_for(task, 5)
+        return daemon
+
+    daemon = asyncio.run(main())
+    from ftc_service.events import read_events
+    iso = [e for e in read_events(tmp_path / "events.jsonl") if e["kind"] == "fault_isolated"]
+    assert [(e["motor"], e["source"]) for e in iso] == [(6, "esc")]  # the ESC channel saw the rpm
+    assert daemon.summary()["vehicle_malformed"] == 0

@@ -197,7 +197,7 @@ def fly_mission(out_dir: Path, profile: str = "radio", timeout_s: float = 240.0,
         codes = stop_all(procs)
     truth = [json.loads(line) for line in (out_dir / "truth.jsonl").read_text().splitlines() if line.strip()]
     events = [json.loads(line) for line in (out_dir / "events.jsonl").read_text().splitlines() if line.strip()]
-    stopped = next((e for e in reversed(events) if e["kind"] == "stopped"), {})
+    stopped: dict[str, Any] = next((e for e in reversed(events) if e["kind"] == "stopped"), {})
     track = _read_track(out_dir / "state.csv")
     last = track[-1]
     wall = stopped.get("flight_wall_s") or 0.0
