@@ -232,6 +232,8 @@ def parse_command(msg: mavlink.MAVLink_message) -> Request:
         if p1 != 1:
             raise Denied(f"param1 {p1:g}: 1 requests the capabilities")
         return RequestMessage(M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+    if cmd == M.MAV_CMD_GET_HOME_POSITION:  # the legacy request (MAVProxy, QGroundControl)
+        return RequestMessage(M.MAVLINK_MSG_ID_HOME_POSITION)
     if cmd == M.MAV_CMD_DO_SET_MISSION_CURRENT:
         return SetMissionCurrent(_whole("mission item", p1, 0, 65535))
     if cmd == M.MAV_CMD_MISSION_START:

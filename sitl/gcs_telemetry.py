@@ -82,7 +82,9 @@ class GroundTelemetry:
                                                           round(o.alt_m * 1e3), t_us)]
         if sid == mav.MAVLINK_MSG_ID_SYS_STATUS:
             b = self._battery(s)
-            return [mav.MAVLink_sys_status_message(SENSORS, SENSORS, SENSORS, 0, round(b.voltage_v * 1e3),
+            # the geofence is the daemon's (it refuses targets beyond it): healthy, never breached here
+            health = SENSORS | mav.MAV_SYS_STATUS_GEOFENCE
+            return [mav.MAVLink_sys_status_message(SENSORS, SENSORS, health, 0, round(b.voltage_v * 1e3),
                                                    min(32767, round(b.current_a * 100)), round(b.remaining * 100),
                                                    0, 0, 0, 0, 0, 0, 0, 0, 0)]
         if sid == mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:

@@ -10,8 +10,8 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as M
 
 from ftc_link.geo import DEFAULT_ORIGIN, GeoOrigin, parse_origin
-from ftc_service.gcs_commands import (Altitude, Arm, Denied, Disarm, GotoLocal, Reposition, SetMode, Takeoff,
-                                      Unsupported, Velocity, parse_command, parse_setpoint)
+from ftc_service.gcs_commands import (Altitude, Arm, Denied, Disarm, GotoLocal, Reposition, RequestMessage, SetMode,
+                                      Takeoff, Unsupported, Velocity, parse_command, parse_setpoint)
 from ftc_service.gcs_mission import MissionStore
 from ftc_service.gcs_modes import GcsMode, ModeError, base_mode, decode_px4, encode_px4, mode_from_command
 from ftc_link.params import ParamTable
@@ -62,6 +62,7 @@ def test_mavproxy_mode_codes_decode_to_the_settable_modes():
 # -------------------------------------------------------------------------- commands
 def test_command_arguments_are_checked_and_nan_honoured_where_mavlink_defines_it():
     assert parse_command(long(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)) == Arm(False)
+    assert parse_command(long(M.MAV_CMD_GET_HOME_POSITION)) == RequestMessage(M.MAVLINK_MSG_ID_HOME_POSITION)
     assert parse_command(long(M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196)) == Disarm(True)
     assert parse_command(long(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, NAN)) == Takeoff(None)
     assert parse_command(long(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 3)) == Takeoff(Altitude(3.0, True))
