@@ -136,7 +136,7 @@ class FlightCore:
         self.detector: Detector = parts.detector
         self.allocation: AllocationStrategy = parts.allocation
         self.supervisor: Supervisor = parts.supervisor
-        self.plan = plan or (controller.plan if controller is not None else FlightPlan())
+        self.plan: FlightPlan | None = plan or (controller.plan if controller is not None else FlightPlan())
         self.controller = controller or FlightController(airframe, cfg.controller, self.plan)
         self.control_mode = ControlMode.FULL
         self.mode = FlightMode.GROUND
@@ -247,7 +247,7 @@ class FlightCore:
             "yaw_ref_rad": ctrl.yaw_ref_rad, "altitude_ref_m": ctrl.altitude_ref_m,
             "phase_t_s": ctrl._t_phase, "phase_altitude_m": ctrl._alt_phase_start,
             "descent_rate_m_s": ctrl._descent_rate, "integral": list(ctrl.integral),
-            "plan": self.plan.model_dump(),
+            "plan": self.plan.model_dump(mode="json") if self.plan is not None else None,
         }
 
     def restore_flight(self, state: dict, t_s: float) -> None:
@@ -283,7 +283,7 @@ class FlightCore:
         ctrl._alt_phase_start = float(state["phase_altitude_m"])
         ctrl._descent_rate = float(state["descent_rate_m_s"])
         ctrl.integral = [float(x) for x in state["integral"]]
-        if ctrl.phase == FlightPhase.TAKEOFF and self._pos is not None:
+        if ctrl.phase == FlightPhase.TAKEOFF and self._pos is not None and self.plan is not None:
             # the climb goes on from where the vehicle is, not from the last refresh
             ctrl.altitude_ref_m = min(self.plan.altitude_m, max(0.0, ctrl.altitude_of(self._pos.pos_ned_m)))
             ctrl._t_phase = t_s

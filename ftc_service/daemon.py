@@ -49,6 +49,8 @@ counters and loop latency, logs closed.
 
 from __future__ import annotations
 
+__all__ = ["Core", "Daemon", "DaemonOptions", "DaemonStats", "scheduler_name", "status_text"]
+
 import asyncio
 import math
 import os
@@ -781,13 +783,14 @@ class Daemon:
             self.report(Event(t_s, "resumed", failed=tuple(core.failed),
                               extra={"phase": state["phase"], "mode": state["mode"],
                                      "control_mode": state["control_mode"],
-                                     "detector": getattr(core.detector, "name", None),
+                                     "detector": getattr(getattr(core, "detector", None), "name", None),
                                      "journal_age_s": round(read.age_s or 0.0, 3),
                                      "journal_vehicle_time_s": state["vehicle_time_s"]}))
         else:
             self._log(f"fresh start: {reason}")
+            detector = getattr(getattr(core, "detector", None), "name", None)
             self.report(Event(t_s, "fresh_start", failed=tuple(core.failed),
-                              extra={"reason": reason, "detector": getattr(core.detector, "name", None)}))
+                              extra={"reason": reason, "detector": detector}))
         return True
 
     def _resume_refusal(self, state: dict, t_s: float, pos_ned_m) -> str | None:
@@ -797,7 +800,7 @@ class Daemon:
             return f"vehicle time {t_s:.2f} s is before the journal's {state['vehicle_time_s']:.2f} s (vehicle restarted)"
         if state["phase"] not in ("takeoff", "hover", "landing") or state["origin_ned_m"] is None:
             return f"journal phase {state['phase']}: the vehicle was not flying"
-        if state["plan"] != core.plan.model_dump():
+        if state["plan"] != (core.plan.model_dump(mode="json") if core.plan is not None else None):
             return "the flight plan differs from the journal's"
         height = state["origin_ned_m"][2] - float(pos_ned_m[2])
         if height < core.controller.config.touchdown_altitude_m:
@@ -833,7 +836,7 @@ class Daemon:
                 self._log_write_failed(err)
         if event.kind == "mixer_switched" and event.motor is None:
             new = set(event.failed) - set(self._announced_failed)
-            if len(new) == 1:  # name the motor in the text, as DESIGN section 3 shows
+            if len(new) == 1:  # name the motor in the text, as docs/daemon.md ("Reports") shows
                 event = Event(event.t_s, event.kind, new.pop(), event.failed, event.source, event.extra)
             self._announced_failed = tuple(event.failed)
         text, severity = status_text(event, self.mode)
