@@ -612,6 +612,8 @@ class Daemon:
         rx_ns = getattr(msg, "_ftc_rx_ns", 0)
         out = self._step_core(sample, t_s, resumed, last, rx_ns)
         controls = out.controls if out is not None else self._safe_controls(t_s)
+        if self.gcs_server is not None and self.gcs_server.pilot.killed:
+            controls = np.zeros(8)  # a ground station's forced disarm in flight
         packet = self.encoder.actuator_controls(t_s, controls)
         self._sent_ns = time.perf_counter_ns()  # before the send: no answer to it can arrive earlier
         self.vehicle.send_nowait(packet)

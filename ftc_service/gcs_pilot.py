@@ -113,6 +113,8 @@ class Pilot:
         self._item_until = 0.0
         self._mission_version = -1
         self._was_flying = False
+        #: a forced disarm in flight: the daemon commands the motors off until it restarts
+        self.killed = False
         #: False while a scripted plan flies (``control = "plan"``): every request is refused
         self.enabled = True
 
@@ -146,7 +148,19 @@ class Pilot:
 
     # ------------------------------------------------------------- each period
     def update(self, state: VehicleState) -> None:
-        """Advance modes and the mission with this period's state."""
+        """Advance modes and the mission with this period's state. A step the controller
+        refuses (a mission item it cannot fly now) stops the mission with a STATUSTEXT and
+        holds: nothing here may fail the control period."""
+        try:
+            self._update(state)
+        except Denied as err:
+            self.notes.append((f"{self.mode.name.lower()} stopped: {err}", "warning"))
+            try:
+                self._hold_here(state.t_s)
+            except Denied:
+                pass
+
+    def _update(self, state: VehicleState) -> None:
         self.state = state
         t = state.t_s
         if state.core_mode == "emergency" and self.mode not in (GcsMode.EMERGENCY, GcsMode.PARACHUTE):
@@ -231,6 +245,8 @@ class Pilot:
         return []
 
     def arm(self, t: float) -> None:
+        if self.killed:
+            raise Denied("the motors were killed in flight (forced disarm): restart the daemon")
         if self.armed:
             return
         if self.state.pos_ned_m is None:
@@ -252,6 +268,7 @@ class Pilot:
         self.armed = False
         self._set_mode(GcsMode.STANDBY)
         if self.state.flying:
+            self.killed = True  # the daemon sends motors off from now on (PX4's forced disarm)
             self.notes.append(("forced disarm in flight: motors off", "critical"))
 
     def takeoff(self, t: float, altitude: Altitude | None) -> None:

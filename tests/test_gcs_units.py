@@ -288,3 +288,28 @@ def test_pilot_rtl_climbs_flies_home_and_lands():
     assert g.calls[-1] == ("goto", 0.0, 0.0, 5.0, 3.0)
     pilot.update(VehicleState(12.0, (0.0, 0.0, -5.0), True, False))
     assert g.calls[-1][0] == "land" and pilot.landed_state == LandedState.LANDING
+
+
+def test_a_forced_disarm_in_flight_kills_the_motors_and_a_refused_mission_step_holds():
+    pilot, g, store = make_pilot()
+    pilot.update(VehicleState(1.0, (0.0, 0.0, 0.0), False, False))
+    pilot.command(Arm())
+    pilot.command(Takeoff(Altitude(3.0, True)))
+    pilot.update(VehicleState(3.0, (0.0, 0.0, -3.0), True, False))
+    pilot.command(Disarm(force=True))
+    assert pilot.killed and not pilot.armed
+    with pytest.raises(Denied, match="killed"):
+        pilot.command(Arm())
+    # the controller refusing a mission step: a text and a hold, no exception
+    pilot2, g2, store2 = make_pilot()
+    pilot2.update(VehicleState(1.0, (0.0, 0.0, 0.0), False, False))
+    upload(store2, [_item(0, M.MAV_CMD_NAV_TAKEOFF, alt=5), _item(1, n=10, alt=5)])
+    pilot2.command(Arm())
+    pilot2.command(SetMode(GcsMode.MISSION))
+    g2.target_reached = True
+
+    def refuse(*args):
+        raise Denied("goto refused: the vehicle is landing")
+    g2.goto = refuse  # type: ignore[method-assign]
+    pilot2.update(VehicleState(9.0, (0.0, 0.0, -5.0), True, False))
+    assert pilot2.mode is GcsMode.HOLD and any("mission stopped" in t for t, _ in pilot2.notes)
