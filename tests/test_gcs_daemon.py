@@ -283,3 +283,57 @@ def test_the_daemon_takes_rpm_from_esc_telemetry_when_the_vehicle_sends_no_esc_s
     iso = [e for e in read_events(tmp_path / "events.jsonl") if e["kind"] == "fault_isolated"]
     assert [(e["motor"], e["source"]) for e in iso] == [(6, "esc")]  # the ESC channel saw the rpm
     assert daemon.summary()["vehicle_malformed"] == 0
+
+
+def test_velocity_and_position_setpoints_then_rtl_fly_the_real_controller(tmp_path):
+    gcs_ours, gcs_theirs = memory_pair()
+    ground = Ground(gcs_theirs)
+    seen: dict = {}
+
+    async def main():
+        daemon, task, vehicle, clock = await start(tmp_path, DaemonOptions(control="gcs"), gcs=gcs_ours)
+        o = DEFAULT_ORIGIN
+        vehicle.link.send_nowait(vehicle.mav.gps_global_origin_encode(
+            round(o.lat_deg * 1e7), round(o.lon_deg * 1e7), round(o.alt_m * 1e3)).pack(vehicle.mav))
+        await fly(vehicle, clock, 100)
+        assert (await command(ground, vehicle, clock, M.MAV_CMD_COMPONENT_ARM_DISARM, 1))[0] == M.MAV_RESULT_ACCEPTED
+        assert (await command(ground, vehicle, clock, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, 2.0))[0] == \
+            M.MAV_RESULT_ACCEPTED
+        await fly(vehicle, clock, 1100)
+        start_n = float(vehicle.plant.truth.pos_ned_m[0])
+        vel_mask = 0b0000_1111_1100_0111  # velocity only
+        for _ in range(10):  # 1 m/s north for 2 s, at 5 Hz
+            await ground.send(M.MAVLink_set_position_target_local_ned_message(
+                0, 1, 1, M.MAV_FRAME_LOCAL_NED, vel_mask, 0, 0, 0, 1.0, 0, 0, 0, 0, 0, 0, 0))
+            await fly(vehicle, clock, 40)
+        seen["mode_velocity"] = daemon.gcs_server.pilot.mode
+        await fly(vehicle, clock, 600)  # setpoints stopped: it holds after 1 s
+        seen["mode_after"] = daemon.gcs_server.pilot.mode
+        seen["moved_n"] = float(vehicle.plant.truth.pos_ned_m[0]) - start_n
+        lat, lon, _ = o.to_global(0.0, 3.0, 0.0)
+        pos_mask = 0b0000_1111_1111_1000  # position only
+        await ground.send(M.MAVLink_set_position_target_global_int_message(
+            0, 1, 1, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, pos_mask, round(lat * 1e7), round(lon * 1e7), 2.0,
+            0, 0, 0, 0, 0, 0, 0, 0))
+        await fly(vehicle, clock, 1000)
+        seen["east"] = vehicle.plant.truth.pos_ned_m.copy()
+        assert (await command(ground, vehicle, clock, M.MAV_CMD_NAV_RETURN_TO_LAUNCH))[0] == M.MAV_RESULT_ACCEPTED
+        seen["rtl_max_alt"] = 0.0
+        for _ in range(40):
+            await fly(vehicle, clock, 100)
+            seen["rtl_max_alt"] = max(seen["rtl_max_alt"], -float(vehicle.plant.truth.pos_ned_m[2]))
+            if not daemon.gcs_server.pilot.armed:
+                break
+        seen["end"] = vehicle.plant.truth.pos_ned_m.copy()
+        seen["armed"] = daemon.gcs_server.pilot.armed
+        daemon.request_stop("test")
+        await asyncio.wait_for(task, 5)
+        return vehicle
+
+    vehicle = asyncio.run(main())
+    assert seen["mode_velocity"] is GcsMode.GUIDED and seen["mode_after"] is GcsMode.HOLD
+    assert 1.2 < seen["moved_n"] < 3.5  # 1 m/s for 2 s (and the stop)
+    assert seen["east"][1] == pytest.approx(3.0, abs=0.3) and -seen["east"][2] == pytest.approx(2.0, abs=0.2)
+    assert seen["rtl_max_alt"] == pytest.approx(5.0, abs=0.3)  # RTL_RETURN_ALT
+    assert math.hypot(*seen["end"][:2]) < 0.5 and -seen["end"][2] < 0.1 and not seen["armed"]
+    assert not vehicle.plant.crashed
