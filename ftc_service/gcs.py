@@ -36,7 +36,7 @@ from typing import TYPE_CHECKING, Any
 from pymavlink.dialects.v20 import common as mavlink
 
 from ftc_link.framing import is_display_only
-from ftc_link.dialect import MSG_ID_ESC_TELEMETRY_1_TO_4, MSG_ID_ESC_TELEMETRY_5_TO_8
+from ftc_link.dialect import EXTRA_CRC, MSG_ID_ESC_TELEMETRY_1_TO_4, MSG_ID_ESC_TELEMETRY_5_TO_8
 from ftc_service.codec import MSG_ID_ESC_STATUS, header_ids
 from ftc_service.transport import Transport
 
@@ -189,12 +189,45 @@ class GcsLink:
         self.rate_requests = 0
 
     def relay_vehicle(self, packet: bytes | bytearray) -> None:
-        """Relay one packet of the vehicle; as the autopilot, not the vehicle's HEARTBEAT."""
-        if self.autopilot and packet[0] == M.PROTOCOL_MARKER_V2 and packet[7] == 0 and packet[8] == 0 \
-                and packet[9] == 0:
+        """Relay one packet of the vehicle. As the autopilot: not the vehicle's HEARTBEAT,
+        and each packet renumbered in the sequence of the identity the daemon speaks as
+        (1/1 is one component to the ground station: one sequence, so its link-quality
+        figure counts no loss that is not there)."""
+        if not self.autopilot or packet[0] != M.PROTOCOL_MARKER_V2:
+            self.forward_to_gcs(packet)
+            return
+        if packet[7] == 0 and packet[8] == 0 and packet[9] == 0:
             self.withheld += 1
             return
-        self.forward_to_gcs(packet)
+        limiter = self.limiter
+        if limiter.active and not limiter.admit(packet, self.daemon.clock.monotonic()):
+            self.rate_limited += 1
+            return
+        server = self.daemon.gcs_server
+        out = self._renumber(packet, server.mav) if server is not None else packet
+        self.transport.send_nowait(out)
+        self.to_gcs += 1
+        self.to_gcs_bytes += len(out)
+
+    @staticmethod
+    def _renumber(packet: bytes | bytearray, mav: mavlink.MAVLink) -> bytes | bytearray:
+        """``packet`` with the next sequence number of ``mav``, CRC recomputed, the vehicle
+        link's signature dropped (the GCS link signs with its own key, if it has one).
+        A message whose CRC_EXTRA is unknown goes unchanged."""
+        msg_id = packet[7] | (packet[8] << 8) | (packet[9] << 16)
+        cls = M.mavlink_map.get(msg_id)
+        crc_extra = cls.crc_extra if cls is not None else EXTRA_CRC.get(msg_id)
+        if crc_extra is None:
+            return packet
+        end = 10 + packet[1]
+        out = bytearray(packet[:end])
+        out[2] &= ~M.MAVLINK_IFLAG_SIGNED & 0xFF
+        out[4] = mav.seq
+        mav.seq = (mav.seq + 1) % 256
+        crc = M.x25crc(bytes(out[1:end]))
+        crc.accumulate(bytes((crc_extra,)))
+        out += bytes((crc.crc & 0xFF, crc.crc >> 8))
+        return out
 
     def send_own(self, packet: bytes) -> None:
         """Send one packet of the daemon's own (the GCS server's) and log it."""

@@ -198,6 +198,10 @@ def test_ground_station_commands_with_bad_arguments_are_denied_and_the_vehicle_f
 
     vehicle = asyncio.run(main())
     assert min(alts[12:-1]) > 2.2  # flying on through every refused command
+    # one component, one sequence: the relayed telemetry and the daemon's own packets as 1/1
+    bufs = [bytes(m.get_msgbuf()) for m in ground.seen]  # the header (pymavlink's unknown ids have no ids)
+    seqs = [b[4] for b in bufs if (b[5], b[6]) == (1, 1)]
+    assert len(seqs) > 1000 and all((b - a) % 256 == 1 for a, b in zip(seqs, seqs[1:]))
     assert not vehicle.plant.crashed
 
 
