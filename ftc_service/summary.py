@@ -16,8 +16,24 @@ processes), so both judge a run by the same rules:
   2 cm of the plan altitude after take-off to the plan's ``land_s`` (or the end). The
   window comes from the plan and the truth only, never from the service's own reports,
   so a service that never says "hover" is still judged.
-* ``max_tilt_deg`` is the largest true tilt ``acos(cos roll cos pitch)`` from take-off
-  (the plan's ``takeoff_s``) to the first touchdown after it (or the end).
+  A plan with waypoints changes altitude on its legs: there it is ``null`` and
+  ``max_path_error_m`` judges the flight.
+* ``max_path_error_m`` is the largest distance of the true position from the plan's
+  path: the polyline from the take-off point up to ``altitude_m``, through the
+  waypoints and straight down to the ground below the last one (a plan without
+  waypoints: up and down over the take-off point), from the take-off to the final
+  touchdown, or to ``land_s`` when the plan gives one (it lands wherever it is then).
+* ``max_tilt_deg`` is the largest true tilt ``acos(cos roll cos pitch)`` from the
+  take-off (the plan's ``takeoff_s``) to the final touchdown or crash (or the end): a
+  brief "touchdown" right after lift-off (wind, a bounce) does not close the window.
+* ``outcome``: ``crashed`` (a crash record), ``landed_parachute`` (the final
+  touchdown under an open canopy), ``landed`` (the final touchdown without one, or
+  the vehicle never left the ground), ``airborne`` (still flying at the end of the run).
+  ``touchdown_speed_m_s`` (vertical, what the plant judges) and ``touchdown_ned_m``
+  ([n, e, d], m) are those of the final touchdown or ground impact (``null`` for a
+  crash in the air or a vehicle still airborne); ``parachute_s`` is the first time
+  the service commanded a release (its ``parachute_release`` event, else the plant's
+  record of the request; ``null`` if never).
 """
 
 from __future__ import annotations
@@ -108,6 +124,47 @@ def _hold_window(t: np.ndarray, height_m: np.ndarray, flight: Mapping[str, Any])
     return float(t[reached[0]]), end
 
 
+def plan_path(flight: Mapping[str, Any]) -> np.ndarray:
+    """The plan's path (k, 3): north, east, altitude above the take-off point (module docstring)."""
+    alt = float(flight.get("altitude_m", 0.0))
+    pts = [(0.0, 0.0, 0.0), (0.0, 0.0, alt)]
+    for wp in flight.get("waypoints", ()) or ():
+        w = _as_dict(wp)
+        pts.append((float(w.get("north_m", 0.0)), float(w.get("east_m", 0.0)), float(w["alt_m"])))
+    pts.append((pts[-1][0], pts[-1][1], 0.0))
+    return np.array(pts, dtype=float)
+
+
+def distance_to_path(points: np.ndarray, path: np.ndarray) -> np.ndarray:
+    """Distance (m) of each row of ``points`` (n, 3) from the polyline ``path`` (k, 3)."""
+    best = np.full(len(points), np.inf)
+    for a, b in zip(path[:-1], path[1:]):
+        d = b - a
+        length2 = float(d @ d)
+        s = np.zeros(len(points)) if length2 == 0.0 else np.clip(((points - a) @ d) / length2, 0.0, 1.0)
+        best = np.minimum(best, np.linalg.norm(points - (a + s[:, None] * d), axis=1))
+    return best
+
+
+def _outcome(truth: list[dict[str, Any]], t_takeoff: float) -> dict[str, Any]:
+    """outcome, touchdown_speed_m_s, touchdown_ned_m (module docstring)."""
+    crash = next((r for r in truth if r.get("kind") == "crash"), None)
+    downs = [r for r in truth if r.get("kind") == "touchdown" and float(r["t_s"]) >= t_takeoff]
+    flew = any(r.get("kind") == "takeoff" for r in truth)
+    last_up = max((float(r["t_s"]) for r in truth if r.get("kind") == "takeoff"), default=-math.inf)
+    final = crash or (downs[-1] if downs and float(downs[-1]["t_s"]) >= last_up else None)
+    if crash is not None:
+        outcome = "crashed"
+    elif final is not None:
+        outcome = "landed_parachute" if final.get("parachute") else "landed"
+    else:
+        outcome = "airborne" if flew else "landed"
+    speed = final.get("speed_m_s") if final is not None else None
+    pos = final.get("pos_ned_m") if final is not None else None
+    return {"outcome": outcome, "touchdown_speed_m_s": _round(speed, 3),
+            "touchdown_ned_m": [round(float(v), 3) for v in pos] if pos is not None else None}
+
+
 def summarize(scenario: Any, truth: Iterable[Any], events: Iterable[Any], state_csv: str | Path,
               wall_time_s: float, *, seed: int | None = None, sim_time_s: float | None = None) -> dict[str, Any]:
     """The ``summary.json`` document of a run.
@@ -138,21 +195,31 @@ def summarize(scenario: Any, truth: Iterable[Any], events: Iterable[Any], state_
     t = st.get("t_s", np.zeros(0))
     z0 = float(st["z_m"][0]) if len(t) else 0.0
     alt_err = None
-    if len(t):
+    if len(t) and not flight.get("waypoints"):
         height = z0 - st["z_m"]
         h0, h1 = _hold_window(t, height, flight)
         m = (t >= (h0 if h0 is not None else math.inf)) & (t <= h1)
         if m.any():
             alt_err = float(np.max(np.abs(height[m] - float(flight.get("altitude_m", 0.0)))))
-    tilt = None
+    tilt = path_err = None
     t_takeoff = float(flight.get("takeoff_s", 0.0))
-    t_down = next((float(r["t_s"]) for r in truth_l if r.get("kind") in ("touchdown", "crash")
-                   and float(r["t_s"]) > t_takeoff), math.inf)
+    downs = [float(r["t_s"]) for r in truth_l if r.get("kind") in ("touchdown", "crash")
+             and float(r["t_s"]) > t_takeoff]
+    t_down = max(downs) if downs and crash is None else (float(crash["t_s"]) if crash else math.inf)
     if len(t):
         m = (t >= t_takeoff) & (t <= t_down)
         if m.any():
             c = np.clip(np.cos(st["roll_rad"][m]) * np.cos(st["pitch_rad"][m]), -1.0, 1.0)
             tilt = float(np.degrees(np.max(np.arccos(c))))
+        land_s = flight.get("land_s")
+        m &= t <= (float(land_s) if land_s is not None else math.inf)
+        if m.any():
+            xs, ys = st.get("x_m", np.zeros(len(t))), st.get("y_m", np.zeros(len(t)))
+            pts = np.stack([xs[m] - xs[0], ys[m] - ys[0], z0 - st["z_m"][m]], axis=1)
+            path_err = float(np.max(distance_to_path(pts, plan_path(flight))))
+    chute = next((float(e["t_s"]) for e in events_l if e.get("kind") == "parachute_release"), None)
+    if chute is None:
+        chute = next((float(r["t_s"]) for r in truth_l if r.get("kind") == "parachute_release"), None)
     sim_t = float(sim_time_s) if sim_time_s is not None else (float(t[-1]) if len(t) else 0.0)
     failed_final = next((list(e.get("failed", [])) for e in reversed(events_l)
                          if e.get("kind") == "mixer_switched"), [])
@@ -172,6 +239,9 @@ def summarize(scenario: Any, truth: Iterable[Any], events: Iterable[Any], state_
         "wrong_isolations": wrong,
         "max_altitude_error_m": _round(alt_err),
         "max_tilt_deg": _round(tilt, 3),
+        "max_path_error_m": _round(path_err),
+        **_outcome(truth_l, t_takeoff),
+        "parachute_s": _round(chute),
         "final_failed": failed_final,
         "modes": modes,
         "sim_time_s": _round(sim_t, 3),

@@ -34,6 +34,13 @@ FRD; the same convention as the reaction torque on yaw): p' gets +Jr q Omega_r /
 q' gets -Jr p Omega_r / Iyy, which conserves angular momentum (test). That is
 ``gyro_sign = -1``, the default; ``gyro_sign = +1`` is the sign printed in equation (2).
 Translational drag acts on the air-relative velocity in the body frame.
+
+A parachute, once open, adds the canopy's drag ``F = -k |v_a| v_a`` (world frame,
+``v_a`` the air-relative velocity, ``k = rho Cd A / 2`` in ``P_CHUTE_K``; 0 while it
+is stowed) acting at its attachment point ``r = (0, 0, -arm)`` (body frame,
+``P_CHUTE_ARM`` metres above the centre of mass), with ``v_a`` the air velocity of
+that point (``v + w x r``): the moment ``r x F`` hangs the vehicle upright under the
+canopy and damps its swinging.
 """
 
 from __future__ import annotations
@@ -51,7 +58,8 @@ P_MASS, P_G, P_IXX, P_IYY, P_IZZ, P_JR, P_KFS, P_KT, P_TAU, P_WMAX = range(10)
 P_EFF_BOTH, P_EFF_SINGLE, P_W_STOP = 10, 11, 12
 P_DLX, P_DLY, P_DLZ, P_DAX, P_DAY, P_DAZ = 13, 14, 15, 16, 17, 18
 P_REACTION, P_GYRO_SIGN = 19, 20
-N_PARAMS = 21
+P_CHUTE_K, P_CHUTE_ARM = 21, 22
+N_PARAMS = 23
 
 # motor runtime vector layout (flat, 3 x 8): commanded speed, fault gain, mode
 MODE_LAG, MODE_STUCK, MODE_FREEWHEEL = 0.0, 1.0, 2.0
@@ -132,6 +140,22 @@ def derivative(x, mot, geo, prm, wind, grounded, out):  # pragma: no cover - com
     fx = -prm[13] * bx
     fy = -prm[14] * by
     fz = -prm[15] * bz - thrust
+    kc = prm[21]
+    if kc > 0.0:
+        # the air velocity at the attachment point r = (0, 0, -arm): v + w x r
+        arm = prm[22]
+        ux = bx - arm * x[11]
+        uy = by + arm * x[10]
+        va = math.sqrt(ux * ux + uy * uy + bz * bz)
+        cx = -kc * va * ux
+        cy = -kc * va * uy
+        cz = -kc * va * bz
+        fx += cx
+        fy += cy
+        fz += cz
+        # moment of the canopy's pull at r = (0, 0, -arm): r x F = (arm F_y, -arm F_x, 0)
+        tx += prm[22] * cy
+        ty -= prm[22] * cx
     m = prm[0]
     out[0] = x[3]
     out[1] = x[4]
@@ -190,6 +214,11 @@ def derivative_numpy(x, mot, geo, prm, wind, grounded):
     ])
     v_body = R.T @ (x[3:6] - np.asarray(wind, dtype=float))
     force_body = -prm[P_DLX:P_DLZ + 1] * v_body + np.array([0.0, 0.0, -f.sum()])
+    r_chute = np.array([0.0, 0.0, -prm[P_CHUTE_ARM]])
+    v_chute = v_body + np.cross(x[10:13], r_chute)
+    canopy = -prm[P_CHUTE_K] * np.linalg.norm(v_chute) * v_chute
+    force_body = force_body + canopy
+    torque = torque + np.cross(r_chute, canopy)
     out[0:3] = x[3:6]
     out[3:6] = R @ force_body / prm[P_MASS] + np.array([0.0, 0.0, prm[P_G]])
     rates = x[10:13]

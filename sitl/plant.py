@@ -61,6 +61,14 @@ class PlantConfig(BaseModel):
     off_mode: Literal["brake", "freewheel"] = "brake"
     battery_voltage_v: Positive = 15.2
     motor_torque_constant_nm_a: Positive = 0.02
+    parachute: bool = False
+    parachute_drag_area_m2: Positive = 1.6
+    parachute_air_density_kg_m3: Positive = 1.225
+    parachute_delay_s: NonNeg = 0.5
+    parachute_inflation_s: NonNeg = 0.5
+    parachute_min_altitude_m: NonNeg = 10.0
+    parachute_landing_speed_m_s: Positive = 5.0
+    parachute_arm_m: NonNeg = 0.5
 
 
 @dataclass(frozen=True, slots=True)
@@ -137,7 +145,12 @@ class Plant:
         prm[ph.P_DAX:ph.P_DAZ + 1] = af.body.drag_angular_nm_s_rad
         prm[ph.P_REACTION] = 1.0 if cfg.reaction_torque else 0.0
         prm[ph.P_GYRO_SIGN] = float(cfg.gyro_sign)
+        prm[ph.P_CHUTE_ARM] = cfg.parachute_arm_m
         self._prm = prm
+        self._chute_k_full = 0.5 * cfg.parachute_air_density_kg_m3 * cfg.parachute_drag_area_m2
+        self._chute_released_ns: int | None = None   # release accepted (motors cut) at
+        self._chute_open_ns: int | None = None       # canopy starts to open at
+        self._chute_next_ns: int | None = None       # next step of the inflation ramp
 
         signs = moment_signs(af)
         partner = {m.number: n.number for m in af.motors for n in af.motors
@@ -234,6 +247,8 @@ class Plant:
         for motor, (kind, _) in self._faults.items():
             if kind == "off":
                 w_cmd[motor - 1] = 0.0
+        if self._chute_released_ns is not None:
+            w_cmd[:] = 0.0    # a released parachute: the vehicle has cut its motors
         self._mot[0:8] = w_cmd
 
     def advance(self, dt_s: float) -> None:
@@ -248,11 +263,15 @@ class Plant:
                 seg_end = self._schedule[0][0]
             if self.config.gusts and self._next_gust_ns < seg_end:
                 seg_end = self._next_gust_ns
+            if self._chute_next_ns is not None and self._chute_next_ns < seg_end:
+                seg_end = self._chute_next_ns
             if seg_end > self._t_ns:
                 self._integrate((seg_end - self._t_ns) * 1e-9)
                 self._t_ns = seg_end
             if self.config.gusts and self._t_ns >= self._next_gust_ns:
                 self._update_gust()
+            if self._chute_next_ns is not None and self._t_ns >= self._chute_next_ns:
+                self._inflate()
             if self._t_ns >= t_end:
                 break
         self._apply_due_faults()
@@ -279,7 +298,10 @@ class Plant:
                 count -= done
                 if event == ph.EV_TOUCHDOWN:
                     self._touchdown()
-        if not self._crashed and not self._grounded and self._tilt_deg() > self.config.crash_tilt_deg:
+        if (not self._crashed and not self._grounded and self._chute_released_ns is None
+                and self._tilt_deg() > self.config.crash_tilt_deg):
+            # (under a released parachute the vehicle falls without control by design:
+            # only its touchdown speed is judged)
             self._crash("tilt", tilt_deg=round(self._tilt_deg(), 2))
 
     def _tilt_deg(self) -> float:
@@ -290,13 +312,17 @@ class Plant:
     def _touchdown(self) -> None:
         speed = float(self._x[5])
         tilt = self._tilt_deg()
-        if speed > self.config.crash_speed_m_s:
-            self._crash("impact", speed_m_s=round(speed, 3), tilt_deg=round(tilt, 2))
-        elif tilt > self.config.crash_tilt_deg:
-            self._crash("tilt", speed_m_s=round(speed, 3), tilt_deg=round(tilt, 2))
+        chute = self.parachute_open
+        where = {"pos_ned_m": [round(float(v), 3) for v in self._x[0:3]]}
+        limit = self.config.parachute_landing_speed_m_s if chute else self.config.crash_speed_m_s
+        if speed > limit:
+            self._crash("impact", speed_m_s=round(speed, 3), tilt_deg=round(tilt, 2), parachute=chute, **where)
+        elif tilt > self.config.crash_tilt_deg and not chute:
+            self._crash("tilt", speed_m_s=round(speed, 3), tilt_deg=round(tilt, 2), parachute=chute, **where)
         else:
             self._settle_on_ground()
-            self._emit({"t_s": round(self._t, 6), "kind": "touchdown", "speed_m_s": round(speed, 3)})
+            self._emit({"t_s": round(self._t, 6), "kind": "touchdown", "speed_m_s": round(speed, 3),
+                        "parachute": chute, **where})
 
     def _settle_on_ground(self) -> None:
         yaw = ph.quat_to_euler(self._x[6:10])[2]
@@ -306,13 +332,67 @@ class Plant:
         self._x[10:13] = 0.0
         self._grounded = True
 
-    def _crash(self, reason: str, **extra: float) -> None:
+    # ----- parachute ---------------------------------------------------------------
+    @property
+    def parachute_open(self) -> bool:
+        """Has the canopy started to open (its drag acts)?"""
+        return self._chute_open_ns is not None and self._t_ns >= self._chute_open_ns
+
+    def release_parachute(self, source: str = "scenario") -> tuple[bool, str]:
+        """Release the parachute now (MAV_CMD_DO_PARACHUTE release); returns (accepted, reason).
+
+        As ArduPilot's parachute does: the motors stop at once, the canopy leaves
+        ``parachute_delay_s`` later (CHUTE_DELAY_MS) and opens over
+        ``parachute_inflation_s``; a release is refused without a parachute
+        (``parachute = false``), on the ground, below ``parachute_min_altitude_m``
+        above the ground (CHUTE_ALT_MIN) and after a first release. Every request is
+        a ``parachute_release`` truth record.
+        """
+        cfg = self.config
+        alt = -float(self._x[2])
+        reason = ""
+        if not cfg.parachute:
+            reason = "no parachute fitted"
+        elif self._chute_released_ns is not None:
+            reason = "already released"
+        elif self._grounded or self._crashed:
+            reason = "on the ground"
+        elif alt < cfg.parachute_min_altitude_m:
+            reason = f"below the minimum altitude ({alt:.1f} m < {cfg.parachute_min_altitude_m} m)"
+        accepted = not reason
+        self._emit({"t_s": round(self._t, 6), "kind": "parachute_release", "source": source, "accepted": accepted,
+                    "altitude_m": round(alt, 3), **({"reason": reason} if reason else {})})
+        if accepted:
+            self._chute_released_ns = self._t_ns
+            self._chute_open_ns = self._t_ns + round(cfg.parachute_delay_s * 1e9)
+            self._chute_next_ns = self._chute_open_ns
+            self._update_motor_targets()
+            self._frame = None
+        return accepted, reason or "released"
+
+    #: the canopy's drag area grows in this many steps over parachute_inflation_s
+    _INFLATION_STEPS = 10
+
+    def _inflate(self) -> None:
+        cfg = self.config
+        assert self._chute_open_ns is not None
+        if self._t_ns == self._chute_open_ns:
+            self._emit({"t_s": round(self._t, 6), "kind": "parachute_deployed",
+                        "altitude_m": round(-float(self._x[2]), 3)})
+        span = round(cfg.parachute_inflation_s * 1e9)
+        frac = 1.0 if span <= 0 else min(1.0, (self._t_ns - self._chute_open_ns) / span + 1.0 / self._INFLATION_STEPS)
+        self._prm[ph.P_CHUTE_K] = self._chute_k_full * frac
+        self._chute_next_ns = None if frac >= 1.0 else self._t_ns + max(1, span // self._INFLATION_STEPS)
+        self._frame = None
+
+    def _crash(self, reason: str, **extra: Any) -> None:
         self._crashed = True
         self._crash_reason = reason
         if self._x[2] >= 0.0:
             self._x[2] = 0.0
         self._x[3:6] = 0.0
         self._x[10:13] = 0.0
+        extra.setdefault("pos_ned_m", [round(float(v), 3) for v in self._x[0:3]])
         self._emit({"t_s": round(self._t, 6), "kind": "crash", "reason": reason, **extra})
 
     def _update_gust(self) -> None:

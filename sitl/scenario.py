@@ -22,16 +22,39 @@ class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
+#: Bounds of a flight plan (the service's guidance accepts the same).
+MAX_ALTITUDE_M = 50.0
+MAX_SPEED_M_S = 5.0
+MAX_RANGE_M = 1000.0
+
+
+class Waypoint(_Strict):
+    """``[[flight.waypoints]]``: a point north/east of the take-off point, ``alt_m`` above it (m)."""
+
+    north_m: Annotated[float, Field(ge=-MAX_RANGE_M, le=MAX_RANGE_M)] = 0.0
+    east_m: Annotated[float, Field(ge=-MAX_RANGE_M, le=MAX_RANGE_M)] = 0.0
+    alt_m: Annotated[float, Field(gt=0, le=MAX_ALTITUDE_M)]
+    speed_m_s: Annotated[float, Field(gt=0, le=MAX_SPEED_M_S)] = 3.0
+    hold_s: Annotated[float, Field(ge=0)] = 0.0
+
+
 class FlightPlan(_Strict):
-    """Take off at ``takeoff_s``, hold ``altitude_m`` above the ground, land at ``land_s``."""
+    """Take off at ``takeoff_s`` to ``altitude_m`` (above the take-off point), fly ``waypoints``, land.
+
+    ``land_s`` starts the landing at that time; it is optional with waypoints (the
+    vehicle then lands after the last one) and required without.
+    """
 
     takeoff_s: Annotated[float, Field(ge=0)]
-    altitude_m: Annotated[float, Field(gt=0)]
-    land_s: Annotated[float, Field(gt=0)]
+    altitude_m: Annotated[float, Field(gt=0, le=MAX_ALTITUDE_M)]
+    land_s: Annotated[float, Field(gt=0)] | None = None
+    waypoints: tuple[Waypoint, ...] = ()
 
     @model_validator(mode="after")
     def _order(self) -> "FlightPlan":
-        if self.land_s <= self.takeoff_s:
+        if self.land_s is None and not self.waypoints:
+            raise ValueError("land_s is required when the plan has no waypoints")
+        if self.land_s is not None and self.land_s <= self.takeoff_s:
             raise ValueError(f"land_s ({self.land_s}) must come after takeoff_s ({self.takeoff_s})")
         return self
 
@@ -58,8 +81,10 @@ class SitlSettings(_Strict):
 
     ``esc_telemetry_hz`` is the ESC_STATUS rate (0: no rpm telemetry); ``noise`` and
     ``gusts`` switch sensor noise and wind gusts; ``wind_ned_m_s`` is a steady wind;
-    ``control_period_s`` is the lockstep / simulate control period. ``[sitl.plant]``
-    may set any :class:`sitl.plant.PlantConfig` field (noise levels, integration step...).
+    ``control_period_s`` is the lockstep / simulate control period; ``parachute``
+    fits the vehicle with a parachute (its settings are the ``parachute_*`` fields of
+    :class:`sitl.plant.PlantConfig`). ``[sitl.plant]`` may set any
+    :class:`sitl.plant.PlantConfig` field (noise levels, integration step...).
     """
 
     esc_telemetry_hz: Annotated[float, Field(ge=0)] = 100.0
@@ -67,6 +92,7 @@ class SitlSettings(_Strict):
     gusts: bool = False
     wind_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
     control_period_s: Annotated[float, Field(gt=0, le=0.1)] = 0.005
+    parachute: bool = False
     plant: dict[str, Any] = Field(default_factory=dict)
 
 
@@ -83,7 +109,7 @@ class Scenario(_Strict):
 
     @model_validator(mode="after")
     def _within_duration(self) -> "Scenario":
-        if self.flight.land_s > self.duration_s:
+        if self.flight.land_s is not None and self.flight.land_s > self.duration_s:
             raise ValueError(f"flight.land_s ({self.flight.land_s}) is after duration_s ({self.duration_s})")
         for f in self.faults:
             if f.t_s > self.duration_s:
@@ -99,7 +125,8 @@ class Scenario(_Strict):
     def plant_config(self) -> PlantConfig:
         """The :class:`PlantConfig` this scenario asks for ([sitl] and [sitl.plant])."""
         data = dict(self.sitl.plant)
-        data.update(noise=self.sitl.noise, gusts=self.sitl.gusts, wind_ned_m_s=self.sitl.wind_ned_m_s)
+        data.update(noise=self.sitl.noise, gusts=self.sitl.gusts, wind_ned_m_s=self.sitl.wind_ned_m_s,
+                    parachute=self.sitl.parachute)
         try:
             return PlantConfig(**data)
         except ValidationError as err:

@@ -324,13 +324,17 @@ _finite = st.floats(-1.0, 1.0, allow_nan=False)
        cmd=st.lists(st.floats(0.0, 400.0), min_size=8, max_size=8),
        gain=st.lists(st.sampled_from([0.0, 0.5, 1.0]), min_size=8, max_size=8),
        mode=st.lists(st.sampled_from([0.0, 1.0, 2.0]), min_size=8, max_size=8),
-       wind=st.lists(_finite, min_size=3, max_size=3), grounded=st.booleans())
-def test_numba_python_and_numpy_derivatives_agree(pos, vel, euler, rates, omega, cmd, gain, mode, wind, grounded):
+       wind=st.lists(_finite, min_size=3, max_size=3), grounded=st.booleans(),
+       chute=st.sampled_from([0.0, 0.98]))
+def test_numba_python_and_numpy_derivatives_agree(pos, vel, euler, rates, omega, cmd, gain, mode, wind, grounded,
+                                                  chute):
     af = load_airframe("coax_octo_interference")
     plant = Plant(af, QUIET)
     x = np.concatenate([pos, vel, ph.euler_to_quat(*euler), rates, omega])
     mot = np.concatenate([cmd, gain, mode])
-    args = (x, mot, plant._geo, plant._prm, np.array(wind), grounded)
+    prm = plant._prm.copy()
+    prm[ph.P_CHUTE_K], prm[ph.P_CHUTE_ARM] = chute, 0.5     # an open canopy's drag and moment
+    args = (x, mot, plant._geo, prm, np.array(wind), grounded)
     out_nb = np.zeros(ph.N_STATE)
     ph.derivative(*args, out_nb)
     out_py = [0.0] * ph.N_STATE

@@ -1,0 +1,79 @@
+"""The SITL parachute: release rules, delay, terminal speed, righting moment, touchdown judgement."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from mixers.airframe import load_airframe
+from sitl.plant import Plant, PlantConfig
+
+AF = load_airframe("coax_octo_paper")
+CHUTE = PlantConfig(parachute=True, noise=False)
+
+
+def falling(config=CHUTE, alt=30.0, **place):
+    plant = Plant(AF, config)
+    records = []
+    plant.add_listener(records.append)
+    plant.place([0.0, 0.0, -alt], omega_rad_s=[AF.hover_speed_rad_s] * 8, **place)
+    plant.set_command(np.full(8, 1.0 / AF.rotor.max_thrust_ratio))   # hover thrust
+    return plant, records
+
+
+def run(plant, until_s):
+    while plant.t_s < until_s - 1e-9 and not plant.on_ground and not plant.crashed:
+        plant.advance(0.01)
+
+
+def test_release_cuts_the_motors_and_the_canopy_opens_after_the_delay():
+    plant, records = falling()
+    run(plant, 1.0)
+    assert plant.release_parachute("test") == (True, "released")
+    assert np.all(plant.command >= 0) and plant._mot[0:8].max() == 0.0    # motors commanded off, for good
+    plant.set_command(np.ones(8))
+    assert plant._mot[0:8].max() == 0.0
+    run(plant, 1.49)
+    assert not plant.parachute_open
+    run(plant, 1.51)
+    assert plant.parachute_open
+    deployed = [r for r in records if r["kind"] == "parachute_deployed"]
+    assert len(deployed) == 1 and deployed[0]["t_s"] == pytest.approx(1.5)     # CHUTE_DELAY_MS = 500
+    run(plant, 60.0)
+    down = [r for r in records if r["kind"] == "touchdown"]
+    assert not plant.crashed and down and down[-1]["parachute"] is True
+    # terminal speed: m g = (rho Cd A / 2) v^2 + body drag 0.15 v
+    k = 0.5 * CHUTE.parachute_air_density_kg_m3 * CHUTE.parachute_drag_area_m2
+    c = AF.body.drag_linear_n_s_m[2]
+    v_t = (-c + math.sqrt(c * c + 4 * k * AF.weight_n)) / (2 * k)
+    assert down[-1]["speed_m_s"] == pytest.approx(v_t, rel=0.01)
+    assert 2.0 < v_t < CHUTE.parachute_landing_speed_m_s      # too fast for the crash limit, fine under a canopy
+
+
+def test_release_is_refused_low_without_a_parachute_and_twice():
+    plant, records = falling(alt=8.0)
+    assert plant.release_parachute()[0] is False                # CHUTE_ALT_MIN = 10 m
+    plant, _ = falling(PlantConfig(noise=False))
+    ok, why = plant.release_parachute()
+    assert not ok and "no parachute" in why
+    plant, records = falling()
+    assert plant.release_parachute()[0] and not plant.release_parachute()[0]
+    assert [r["accepted"] for r in records if r["kind"] == "parachute_release"] == [True, False]
+
+
+def test_the_canopy_rights_a_tumbling_vehicle_and_no_tilt_crash_is_declared():
+    plant, records = falling(alt=40.0, euler_rad=(1.2, 0.3, 0.0), rates_rad_s=(4.0, -2.0, 1.0))
+    plant.release_parachute()
+    run(plant, 8.0)
+    assert not plant.crashed
+    roll, pitch, _ = plant.truth.euler_rad
+    assert math.degrees(math.acos(math.cos(roll) * math.cos(pitch))) < 15.0   # hangs under the canopy
+
+
+def test_without_release_the_same_fall_is_a_crash():
+    plant, _ = falling(alt=12.0)
+    plant.set_command(np.zeros(8))
+    run(plant, 10.0)
+    assert plant.crashed and plant.crash_reason == "impact"
