@@ -130,6 +130,12 @@ class Encoder:
         return self._pack(mavlink.MAVLink_named_value_float_message(
             int(t_s * 1000.0 + 0.5), name[:NAMED_VALUE_MAX_CHARS].encode("ascii"), float(value)))
 
+    def parachute_release(self, confirmation: int = 0) -> bytes:
+        """COMMAND_LONG MAV_CMD_DO_PARACHUTE (208), param1 = PARACHUTE_RELEASE (2), to the vehicle."""
+        return self._pack(mavlink.MAVLink_command_long_message(
+            self.target_system, self.target_component, mavlink.MAV_CMD_DO_PARACHUTE, confirmation,
+            float(mavlink.PARACHUTE_RELEASE), 0, 0, 0, 0, 0, 0))
+
     def command_ack(self, command: int, result: int, target_system: int = 0,
                     target_component: int = 0) -> bytes:
         """COMMAND_ACK for a command addressed to the service itself."""

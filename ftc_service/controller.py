@@ -32,7 +32,8 @@ ground, up to ``climb_fast_rate_m_s`` higher up, over the take-off position) ->
 ``hover`` (airborne under position control: holding, on a leg or following a
 velocity) -> ``landing`` (descent at ``descent_rate_m_s`` near the ground, faster high
 up; a constant ``emergency_descent_rate_m_s`` in an emergency) -> ``landed`` (motors
-off).
+off). ``parachute``: the motors were cut in the air for a parachute release
+(:meth:`FlightController.cut_motors`); ``landed`` once on the ground.
 """
 
 from __future__ import annotations
@@ -87,7 +88,7 @@ class FlightPlan(BaseModel):
     takeoff_s: NonNeg = 15.0
     altitude_m: Annotated[float, Field(gt=0, le=MAX_ALTITUDE_M)] = 1.0
     land_s: Pos | None = None
-    waypoints: tuple[Waypoint, ...] = ()
+    waypoints: list[Waypoint] = Field(default_factory=list)   # a list: the journal's JSON compares equal
 
     @model_validator(mode="after")
     def _order(self) -> "FlightPlan":
@@ -321,7 +322,7 @@ class FlightController:
             self._takeoff_request = None
             self.guidance = GuidanceMode.IDLE
             return
-        if self.phase == "landing":
+        if self.phase in ("landing", "parachute"):
             return
         self._begin_descent(t_s, min(self.altitude_ref_m, self._pos_m[2]) if self._pos_m else self.altitude_ref_m,
                             self.config.descent_rate_m_s, fast=True, forced=False)
@@ -333,6 +334,15 @@ class FlightController:
         only :meth:`land` is accepted (it does not change the descent).
         """
         self._begin_descent(t_s, altitude_m, rate_m_s, fast=False, forced=True)
+
+    def cut_motors(self, t_s: float) -> None:
+        """Motors off in the air for good: the parachute is released (phase ``parachute``).
+
+        The controller only waits for the touchdown (then ``landed``); every guidance
+        command but :meth:`land` (which changes nothing) is refused until then.
+        """
+        self._begin_descent(t_s, self.altitude_ref_m, self.config.emergency_descent_rate_m_s, fast=False, forced=True)
+        self.phase = "parachute"
 
     @property
     def target_reached(self) -> bool:
@@ -382,6 +392,8 @@ class FlightController:
             self._advance_guidance(t_s, dt)
         elif self.phase == "landing":
             self._descend(t_s, dt, vel_ned_m_s)
+        elif self.phase == "parachute":
+            self._touchdown_check(t_s, vel_ned_m_s)
 
     @property
     def motors_on(self) -> bool:
@@ -514,6 +526,11 @@ class FlightController:
             self.altitude_ref_m, self.altitude_rate_ref_m_s = ref, -rate
         else:
             self.altitude_ref_m, self.altitude_rate_ref_m_s = -0.3, 0.0
+        self._touchdown_check(t_s, vel_ned_m_s)
+
+    def _touchdown_check(self, t_s: float, vel_ned_m_s) -> None:
+        """Low and slow for ``touchdown_time_s``: landed (motors off)."""
+        cfg = self.config
         alt = self._pos_m[2] if self._pos_m is not None else 0.0
         slow = abs(float(vel_ned_m_s[2])) < cfg.touchdown_speed_m_s
         if alt < cfg.touchdown_altitude_m and slow:

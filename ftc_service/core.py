@@ -37,6 +37,7 @@ from ftc_service.isolation import (RPM_TO_RAD_S, EscConfig, EscMonitor, Isolatio
                                    YawReference)
 from ftc_service.model import ActuatorModel, RotationalModel
 from ftc_service.observer import ObserverConfig, SuperTwistingObserver
+from ftc_service.parachute import EmergencyResponse, ParachuteConfig, emergency_response
 from ftc_service.supervisor import CONTROL_MODES, Reconfiguration, Supervisor
 from ftc_service.telemetry import AttitudeSample, EscSample, PositionSample
 
@@ -48,7 +49,7 @@ ESC_STAMP_SLACK_S = 1e-3
 # an ESC sample at most this old (vehicle s) gives the motor-lag model its speeds on a re-baseline
 REBASELINE_ESC_AGE_S = 0.05
 
-MODES = ("ground", "takeoff", "hover", "landing", "landed", "yaw_sacrificed", "emergency")
+MODES = ("ground", "takeoff", "hover", "landing", "landed", "yaw_sacrificed", "emergency", "parachute")
 
 
 class CoreConfig(BaseModel):
@@ -64,6 +65,7 @@ class CoreConfig(BaseModel):
     isolation: IsolationConfig = IsolationConfig()
     esc: EscConfig = EscConfig()
     controller: ControllerConfig = ControllerConfig()
+    parachute: ParachuteConfig = ParachuteConfig()
 
 
 @dataclass(slots=True)
@@ -78,6 +80,7 @@ class CoreOutput:
     failed: tuple[int, ...] = ()         # known failed motors after this step
     control_mode: str = "full"           # "full" | "yaw_sacrificed" | "emergency"
     wrench: np.ndarray = field(default_factory=lambda: np.zeros(4))  # requested v (N, N m)
+    parachute_release: bool = False      # release the parachute now (motors are cut)
 
 
 class FlightCore:
@@ -141,6 +144,7 @@ class FlightCore:
         self._stuck_cols = np.zeros((4, 0))       # B columns of the stuck rotors (per N of isolated thrust)
         self._stuck_idx = np.zeros(0, dtype=int)
         self._partner_gain: dict[int, float] = {}  # healthy partner of a stuck rotor -> command scale
+        self._release = False                      # a parachute release was requested this step
 
     # ----- inputs ------------------------------------------------------------------
     def on_attitude(self, sample: AttitudeSample) -> None:
@@ -380,8 +384,9 @@ class FlightCore:
             controls = np.zeros(N_MOTORS)
         self._controls = controls
         self._update_mode(t_s, events)
+        release, self._release = self._release, False
         return CoreOutput(t_s, controls, events, self.mode, self._residuals.copy(), self.failed,
-                          self.control_mode, v_arr)
+                          self.control_mode, v_arr, release)
 
     def _boost_alpha(self, t_s: float) -> None:
         """Observer gains after a reconfiguration: a decaying boost plus the known uncertainty."""
@@ -482,13 +487,19 @@ class FlightCore:
         was_emergency = self.control_mode == "emergency"
         self.control_mode = recon.control_mode
         ctrl = self.controller
-        if recon.control_mode == "emergency" and not was_emergency and ctrl.motors_on and self._pos is not None:
-            ctrl.start_landing(t_s, ctrl.altitude_of(self._pos.pos_ned_m),
-                               self.config.controller.emergency_descent_rate_m_s)
+        if recon.control_mode == "emergency" and ctrl.motors_on and self._pos is not None:
+            alt = ctrl.altitude_of(self._pos.pos_ned_m)
+            if emergency_response(recon.status, False, alt, self.config.parachute) is EmergencyResponse.RELEASE:
+                ctrl.cut_motors(t_s)
+                self._release = True
+                events.append(Event(t_s, "parachute_release", failed=recon.failed,
+                                    extra={"status": recon.status, "altitude_m": round(alt, 2)}))
+            elif not was_emergency:
+                ctrl.start_landing(t_s, alt, self.config.controller.emergency_descent_rate_m_s)
 
     def _update_mode(self, t_s: float, events: list[Event]) -> None:
         phase = self.controller.phase
-        if phase in ("ground", "landed"):
+        if phase in ("ground", "landed", "parachute"):
             mode = phase
         elif self.control_mode == "emergency":
             mode = "emergency"

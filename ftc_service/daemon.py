@@ -555,6 +555,8 @@ class Daemon:
         if self.tlog is not None:
             self.tlog.add(self.clock.time_usec(), packet)
         if out is not None:
+            if out.parachute_release:   # the motors are cut already (controls above)
+                self._release_parachute()
             self.mode = out.mode
             if out.events:
                 for event in out.events:
@@ -569,6 +571,12 @@ class Daemon:
         stop_at = self.options.stop_at_s
         if stop_at is not None and t_s >= stop_at - 1e-9:
             self.request_stop(f"vehicle time reached {stop_at} s")
+
+    def _release_parachute(self) -> None:
+        """MAV_CMD_DO_PARACHUTE release to the vehicle, sent three times (a lost datagram must not lose it)."""
+        for k in range(3):
+            self.vehicle.send_nowait(self.encoder.parachute_release(confirmation=k))
+        self.send_both(self.encoder.statustext("FTC: parachute release commanded", "critical"))
 
     def _step_core(self, sample: AttitudeSample, t_s: float, resumed: bool, last: float | None,
                    rx_ns: int) -> Any:

@@ -44,6 +44,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--peer-timeout", type=float, default=5.0,
                         help="stop sending to a peer silent this long (wall s) [%(default)s]")
     parser.add_argument("--no-noise", action="store_true", help="turn sensor noise off")
+    parser.add_argument("--parachute", action="store_true",
+                        help="fit a parachute (as [sitl] parachute = true): MAV_CMD_DO_PARACHUTE release")
     parser.add_argument("--no-inject", action="store_true",
                         help="refuse MAV_CMD_INJECT_FAILURE (DENIED); parameter SITL_INJECT_EN")
     parser.add_argument("--allow-inject-all", action="store_true",
@@ -107,6 +109,8 @@ def run(args: argparse.Namespace) -> int:
         config = scenario.plant_config() if scenario else PlantConfig()
         if args.no_noise:
             config = config.model_copy(update={"noise": False})
+        if args.parachute:
+            config = config.model_copy(update={"parachute": True})
         airframe = args.airframe or (scenario.airframe if scenario else "coax_octo_paper")
         seed = args.seed if args.seed is not None else (scenario.seed if scenario else 1)
         plant = Plant(airframe, config, seed=seed)

@@ -33,6 +33,13 @@ extension: param5 > 0 asks for the fault at simulated time param5 + param6 (para
 carries what float32 loses of the time); a time already past applies at once; a
 non-finite param5 or param6 is DENIED. Bad datagrams and messages for other systems are
 counted and dropped.
+
+MAV_CMD_DO_PARACHUTE (208): param1 = 2 (PARACHUTE_RELEASE) from the controller (its ids
+and its address) releases the plant's parachute (:meth:`sitl.plant.Plant.release_parachute`:
+ACCEPTED, or DENIED with a STATUSTEXT saying why: none fitted, too low, on the ground,
+already released; a retransmission, confirmation > 0, of an accepted release is
+ACCEPTED); from anyone else DENIED; param1 = 0 / 1 (disable / enable) are ACCEPTED and
+change nothing.
 """
 
 from __future__ import annotations
@@ -597,6 +604,8 @@ class VehicleEndpoint:
                 return
             self._set_interval(sid, ns)
             self._ack(m, mav.MAV_RESULT_ACCEPTED, addr)
+        elif m.command == mav.MAV_CMD_DO_PARACHUTE:
+            self._ack(m, self._parachute(m, addr), addr)
         elif m.command == mav.MAV_CMD_REQUEST_MESSAGE:
             sid = _whole(m.param1)
             if sid in self.streams:
@@ -611,6 +620,23 @@ class VehicleEndpoint:
         else:
             self.counters["unsupported_commands"] += 1
             self._ack(m, mav.MAV_RESULT_UNSUPPORTED, addr)
+
+    def _parachute(self, m, addr: tuple[str, int]) -> int:
+        action = _whole(m.param1)
+        if action in (mav.PARACHUTE_DISABLE, mav.PARACHUTE_ENABLE):
+            return mav.MAV_RESULT_ACCEPTED
+        if action != mav.PARACHUTE_RELEASE:
+            return mav.MAV_RESULT_DENIED
+        if (m.get_srcSystem(), m.get_srcComponent()) != self.controller or addr != self._controller_addr:
+            self.statustext("SITL: parachute release refused: only the controller may release it",
+                            mav.MAV_SEVERITY_WARNING, addr)
+            return mav.MAV_RESULT_DENIED
+        if m.confirmation > 0 and self.plant.parachute_released:
+            return mav.MAV_RESULT_ACCEPTED   # a retransmission of the release
+        ok, why = self.plant.release_parachute(source="mavlink")
+        self.statustext(f"SITL: parachute {'released' if ok else 'not released: ' + why}",
+                        mav.MAV_SEVERITY_CRITICAL if ok else mav.MAV_SEVERITY_WARNING)
+        return mav.MAV_RESULT_ACCEPTED if ok else mav.MAV_RESULT_DENIED
 
     def _inject(self, m, addr: tuple[str, int]) -> int:
         if _whole(m.param1) != mav.FAILURE_UNIT_SYSTEM_MOTOR or _whole(m.param2) not in FAILURE_TYPES:

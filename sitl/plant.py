@@ -334,6 +334,11 @@ class Plant:
 
     # ----- parachute ---------------------------------------------------------------
     @property
+    def parachute_released(self) -> bool:
+        """Has a release been accepted (motors cut)?"""
+        return self._chute_released_ns is not None
+
+    @property
     def parachute_open(self) -> bool:
         """Has the canopy started to open (its drag acts)?"""
         return self._chute_open_ns is not None and self._t_ns >= self._chute_open_ns

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -77,3 +78,46 @@ def test_without_release_the_same_fall_is_a_crash():
     plant.set_command(np.zeros(8))
     run(plant, 10.0)
     assert plant.crashed and plant.crash_reason == "impact"
+
+
+# ----- the service's side: decision and closed loop -----------------------------------------
+
+from ftc_service.harness.simulate import run_simulation  # noqa: E402
+from ftc_service.parachute import EmergencyResponse, ParachuteConfig, emergency_response  # noqa: E402
+from sitl.scenario import parse_scenario  # noqa: E402
+
+
+def test_emergency_response_rules():
+    on = ParachuteConfig(enabled=True)
+    assert emergency_response("uncontrollable", False, 20.0, on) is EmergencyResponse.RELEASE
+    assert emergency_response("uncontrollable", False, 9.0, on) is EmergencyResponse.DESCEND      # too low
+    assert emergency_response("uncontrollable", False, 20.0, ParachuteConfig()) is EmergencyResponse.DESCEND
+    assert emergency_response("equilibrium_only", True, 20.0, on) is EmergencyResponse.SPIN
+    assert emergency_response("equilibrium_only", False, 20.0, on) is EmergencyResponse.RELEASE
+    assert emergency_response("yaw_sacrificed", False, 20.0, on) is EmergencyResponse.DESCEND
+
+
+def three_lost(altitude_m: float, parachute: bool = True, esc_hz: float = 100.0):
+    return parse_scenario({
+        "name": "parachute", "duration_s": 45.0, "flight": {"takeoff_s": 1.0, "altitude_m": altitude_m, "land_s": 44.0},
+        "faults": [{"t_s": 20.0, "motor": 1, "type": "off"}, {"t_s": 23.0, "motor": 3, "type": "off"},
+                   {"t_s": 26.0, "motor": 2, "type": "off"}],
+        "sitl": {"parachute": parachute, "esc_telemetry_hz": esc_hz}})
+
+
+@pytest.mark.parametrize("esc_hz", [100.0, 0.0])
+def test_motors_1_3_2_lost_at_20_m_land_under_the_parachute(tmp_path, esc_hz):
+    s = run_simulation(three_lost(20.0, esc_hz=esc_hz), tmp_path)
+    last = s["faults"][-1]
+    assert [f["correct"] for f in s["faults"]] == [True, True, True] and s["final_failed"] == [1, 2, 3]
+    assert s["parachute_s"] is not None and 0.0 <= s["parachute_s"] - last["isolated_s"] <= 0.2
+    assert s["outcome"] == "landed_parachute" and not s["crashed"]
+    truth = [json.loads(line) for line in (tmp_path / "truth.jsonl").read_text().splitlines()]
+    release = [r for r in truth if r["kind"] == "parachute_release"]
+    assert len(release) == 1 and release[0]["accepted"] and release[0]["source"] == "service"
+    assert 2.0 < s["touchdown_speed_m_s"] <= PlantConfig().parachute_landing_speed_m_s   # the canopy's terminal speed
+
+
+def test_below_the_minimum_altitude_no_release_is_commanded(tmp_path):
+    s = run_simulation(three_lost(5.0), tmp_path)
+    assert s["parachute_s"] is None and s["outcome"] == "crashed"     # what the best effort gives today

@@ -451,3 +451,25 @@ def test_ftc_run_with_an_unresolvable_vehicle_host_is_exit_2(tmp_path, capsys):
     assert main(["run", "--connect", "udpout:no-such-host.invalid:14560", "--log-dir", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert "does not resolve" in err and "Traceback" not in err
+
+
+# ----- parachute ------------------------------------------------------------------------------
+def test_parachute_release_only_from_the_controller():
+    plant = Plant("coax_octo_paper", PlantConfig(noise=False, parachute=True), seed=1)
+    plant.place([0.0, 0.0, -30.0])
+    rig = Rig(plant)
+    try:
+        stranger = mav.MAVLink(None, srcSystem=7, srcComponent=1)
+        rig.step()                                     # (255, 190) commands the motors: the controller
+        rig.ep.handle_datagram(stranger.command_long_encode(1, 1, mav.MAV_CMD_DO_PARACHUTE, 0, 2, 0, 0, 0, 0, 0, 0)
+                               .pack(stranger), rig.addr)
+        msgs = rig.drain()
+        assert [m.result for m in msgs if m.get_type() == "COMMAND_ACK"] == [mav.MAV_RESULT_DENIED]
+        assert not plant.parachute_released
+        assert rig.command(mav.MAV_CMD_DO_PARACHUTE, 1) == mav.MAV_RESULT_ACCEPTED     # enable: nothing to do
+        assert rig.command(mav.MAV_CMD_DO_PARACHUTE, 2) == mav.MAV_RESULT_ACCEPTED
+        assert plant.parachute_released
+        assert rig.command(mav.MAV_CMD_DO_PARACHUTE, 2) == mav.MAV_RESULT_DENIED       # already released
+        assert rig.command(mav.MAV_CMD_DO_PARACHUTE, 7) == mav.MAV_RESULT_DENIED       # no such action
+    finally:
+        rig.close()

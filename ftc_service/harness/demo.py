@@ -130,7 +130,8 @@ def fly_lockstep(scenario: Any, out_dir: Path, *, seed: int | None = None,
         "log_dir": str(out), "airframe": sc.airframe, "stop_at_s": sc.duration_s,
         "gcs_allow_inject": True,  # a ground station on --gcs may inject failures in the demo
         "flight": sc.flight.model_dump(mode="json"),
-        "core": {"control_period_s": sc.sitl.control_period_s, **(core or {})},
+        "core": {"control_period_s": sc.sitl.control_period_s,
+                 **({"parachute": {"enabled": True}} if sc.sitl.parachute else {}), **(core or {})},
     })
 
     procs = []

@@ -81,6 +81,11 @@ def run_simulation(scenario: Any, out_dir: str | Path, *, seed: int | None = Non
     logs = RunLogs(out).attach(plant)
     truth: list[dict[str, Any]] = []
     plant.add_listener(truth.append)
+    if sc.sitl.parachute:   # the core may release the parachute the scenario fits
+        from ftc_service.core import CoreConfig
+
+        cc = core_config if core_config is not None else CoreConfig()
+        core_config = cc.model_copy(update={"parachute": cc.parachute.model_copy(update={"enabled": True})})
     core = FlightCore(af, table, core_config, FlightPlan(**sc.flight.model_dump()))
     period = sc.sitl.control_period_s
     hz = sc.sitl.esc_telemetry_hz if esc_telemetry_hz is None else float(esc_telemetry_hz)
@@ -106,6 +111,8 @@ def run_simulation(scenario: Any, out_dir: str | Path, *, seed: int | None = Non
                     log.write(e)
                 events.extend(o.events)
             plant.set_command(o.controls)
+            if o.parachute_release:
+                plant.release_parachute(source="service")
             plant.advance(period)
             logs.sample(plant)
             if progress is not None and k % report_every == 0:
