@@ -16,12 +16,14 @@ import struct
 import sys
 import time
 
+__all__ = ["register", "run"]
+
 TYPES = {"ok": 0, "off": 1, "stuck": 2, "prop_loss": 4, "partial": 5}
 RESULTS = {0: "accepted", 1: "temporarily rejected", 2: "denied", 3: "unsupported", 4: "failed",
            5: "in progress", 6: "cancelled"}
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:
+def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
     parser = subparsers.add_parser(
         "inject", help="inject a motor failure into a vehicle (MAV_CMD_INJECT_FAILURE)",
         description="Send MAV_CMD_INJECT_FAILURE (420) for one motor and wait for the ACK. "
