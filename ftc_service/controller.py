@@ -39,6 +39,8 @@ off). ``parachute``: the motors were cut in the air for a parachute release
 from __future__ import annotations
 
 import math
+from collections import deque
+from dataclasses import dataclass
 from typing import Annotated
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
@@ -48,7 +50,8 @@ from ftc_service.errors import GuidanceError
 from ftc_service.guidance import GuidanceMode, Reference, StraightLeg, Vec3, leg_speed, slew
 from ftc_service.observer import wrap_pi
 
-__all__ = ["ControllerConfig", "FlightController", "FlightPlan", "GuidanceMode", "Waypoint", "euler_to_rotation"]
+__all__ = ["ControllerConfig", "FlightController", "FlightPlan", "GuidanceMode", "SpinTarget", "Waypoint",
+           "euler_to_rotation", "spin_targets"]
 
 Pos = Annotated[float, Field(gt=0)]
 NonNeg = Annotated[float, Field(ge=0)]
@@ -141,6 +144,26 @@ class ControllerConfig(BaseModel):
     waypoint_radius_m: Pos = Field(default=0.5, description="a target is reached within this distance ...")
     reach_speed_m_s: Pos = Field(default=0.3, description="... and below this speed")
     min_guided_altitude_m: Pos = Field(default=0.5, description="velocity commands do not take the reference lower")
+    spin_axis_gain_rad_s: Pos = Field(
+        default=4.0, description="spinning descent: rate asked per rad of error of the spin axis (reduced attitude)")
+    spin_rate_gain: Pos = Field(default=18.0, description="spinning descent: rad/s^2 per rad/s across the spin axis")
+    spin_spinup_gain: Pos = Field(default=3.0, description="spinning descent: rad/s^2 per rad/s along the spin axis")
+    spin_descent_rate_m_s: Pos = Field(default=1.0, description="spinning descent rate (m/s)")
+    spin_max_axis_tilt_deg: Annotated[float, Field(gt=0, lt=45)] = Field(
+        default=8.0, description="spinning descent: the position loop tilts the spin axis at most this much")
+    spin_descent: bool = Field(default=True, description="fly the spinning descent where mixers.spin finds one")
+    spin_descent_accel_m_s2: Pos = Field(default=0.5, description="the spinning descent's rate builds up at this")
+    spinup_thrust_fraction: Annotated[float, Field(gt=0, le=1)] = Field(
+        default=0.65, description="spinning descent, for spinup_time_s: at most this fraction of the weight "
+        "(the pairs' upper/lower split, hence the spin-up torque, is largest at low thrust)")
+    spinup_time_s: NonNeg = Field(default=1.0, description="spinning descent: how long the spin-up thrust holds")
+    spin_min_altitude_m: NonNeg = Field(
+        default=3.0, description="no spinning descent below this height (the best-effort descent instead)")
+    spinup_full_above_m: NonNeg = Field(
+        default=8.0, description="the spin-up thrust is spinup_thrust_fraction above this height, growing to the "
+        "full weight at spin_min_altitude_m")
+    spin_max_thrust_fraction: Annotated[float, Field(gt=0)] = Field(
+        default=1.3, description="spinning descent: at most this multiple of the weight (torque margin)")
 
 
 def euler_to_rotation(phi: float, theta: float, psi: float) -> tuple[float, ...]:
@@ -151,6 +174,42 @@ def euler_to_rotation(phi: float, theta: float, psi: float) -> tuple[float, ...]
     return (ct * cp, sf * st * cp - cf * sp, cf * st * cp + sf * sp,
             ct * sp, sf * st * sp + cf * cp, cf * st * sp - sf * cp,
             -st, sf * ct, cf * ct)
+
+
+@dataclass(frozen=True, slots=True)
+class SpinTarget:
+    """A spinning equilibrium to descend in (``mixers.spin``): signed spin rate, tilt and its azimuth in the body.
+
+    ``spin_rate_rad_s`` is the rate about the vertical (positive counter-clockwise seen
+    from above); ``tilt_rad`` and ``azimuth_rad`` place the vertical in the body frame:
+    ``u = (sin t cos a, sin t sin a, -cos t)``.
+    """
+
+    spin_rate_rad_s: float
+    tilt_rad: float
+    azimuth_rad: float
+
+    def with_sign(self, sign: float) -> "SpinTarget":
+        """The same equilibrium turning the way ``sign`` says (the steady moment does not depend on it)."""
+        return SpinTarget(math.copysign(abs(self.spin_rate_rad_s), sign), self.tilt_rad, self.azimuth_rad)
+
+
+def spin_targets(airframe: Airframe, table) -> dict[tuple[int, ...], SpinTarget]:
+    """The spinning equilibria (``mixers.spin``) of the table's ``equilibrium_only`` sets that have one.
+
+    Computed once per process and airframe (a grid search, about 0.2 s a set): call it
+    at start, never in a control period.
+    """
+    from mixers.spin import spin_table
+
+    sets = [e.failed for e in table if e.status == "equilibrium_only"]
+    out = {}
+    for failed, eq in spin_table(airframe, sets).items():
+        if eq.exists:
+            u = eq.up_body
+            out[failed] = SpinTarget(eq.spin_rate_rad_s, math.acos(max(-1.0, min(1.0, -float(u[2])))),
+                                     math.atan2(float(u[1]), float(u[0])))
+    return out
 
 
 class FlightController:
@@ -183,6 +242,7 @@ class FlightController:
         self.ixx, self.iyy, self.izz = airframe.body.inertia_kg_m2
         self.jr = airframe.rotor.inertia_kg_m2
         self._a_xy_max = self.g * math.tan(math.radians(cfg.max_tilt_deg))
+        self._a_xy_spin = self.g * math.tan(math.radians(cfg.spin_max_axis_tilt_deg))
         self.phase = "ground"
         self.guidance = GuidanceMode.IDLE
         self.integral = [0.0, 0.0, 0.0]
@@ -212,6 +272,13 @@ class FlightController:
         self._plan_next = 0           # index of the next waypoint of the scripted plan
         self._plan_done = False
         self._reached_since: float | None = None
+        self.spin: SpinTarget | None = None   # the spinning descent in force, if any
+        self._spin_age_s = 0.0
+        self._spinup_fraction = cfg.spinup_thrust_fraction
+        self._avg_buf: deque[tuple[float, tuple[float, ...]]] = deque()
+        self._avg_sum = [0.0] * 4
+        self._avg_t = 0.0
+        self._drag = tuple(airframe.body.drag_angular_nm_s_rad)
 
     # ----- integrators across a mixer switch ---------------------------------------
     def snapshot(self) -> tuple[float, float, float]:
@@ -335,6 +402,24 @@ class FlightController:
         """
         self._begin_descent(t_s, altitude_m, rate_m_s, fast=False, forced=True)
 
+    def start_spin(self, t_s: float, altitude_m: float, target: "SpinTarget") -> None:
+        """The spinning descent of ``target`` (a whole arm lost): forced, at ``spin_descent_rate_m_s``.
+
+        The spin axis is controlled instead of the thrust axis (module docstring); the
+        spin builds up from the rate the vehicle has (its sign is kept, or ``target``'s).
+        """
+        self.spin = target
+        self._spin_age_s = 0.0
+        cfg = self.config
+        # the reduced-thrust spin-up costs height (about 4 m from 20 m): only high enough
+        span = max(1e-6, cfg.spinup_full_above_m - cfg.spin_min_altitude_m)
+        depth = min(1.0, max(0.0, (altitude_m - cfg.spin_min_altitude_m) / span))
+        self._spinup_fraction = 1.0 - depth * (1.0 - cfg.spinup_thrust_fraction)
+        self._avg_buf.clear()
+        self._avg_sum = [0.0] * 4
+        self._avg_t = 0.0
+        self._begin_descent(t_s, altitude_m, self.config.spin_descent_rate_m_s, fast=False, forced=True)
+
     def cut_motors(self, t_s: float) -> None:
         """Motors off in the air for good: the parachute is released (phase ``parachute``).
 
@@ -455,6 +540,7 @@ class FlightController:
         self._t_phase = t_s
         self.integral = [0.0, 0.0, 0.0]
         self.forced_descent = False
+        self.spin = None
 
     def _rate_at(self, height_m: float, slow: float, fast: float) -> float:
         """Climb or descent rate at ``height_m``: ``slow`` below ``fast_above_m``, growing 0.5 m/s per m to ``fast``."""
@@ -521,6 +607,8 @@ class FlightController:
         rate = self._descent_rate
         if self._descent_fast:
             rate = self._rate_at(self.altitude_ref_m, rate, max(rate, cfg.descent_fast_rate_m_s))
+        if self.spin is not None:   # no step of the rate reference: it would cut the thrust at once
+            rate = min(rate, -self.altitude_rate_ref_m_s + cfg.spin_descent_accel_m_s2 * dt)
         ref = self.altitude_ref_m - rate * dt
         if ref > -0.3:
             self.altitude_ref_m, self.altitude_rate_ref_m_s = ref, -rate
@@ -585,6 +673,8 @@ class FlightController:
         else:
             x, y, z = float(pos_ned_m[0]), float(pos_ned_m[1]), float(pos_ned_m[2])
             vx, vy, vz = float(vel_ned_m_s[0]), float(vel_ned_m_s[1]), float(vel_ned_m_s[2])
+            if self.spin is not None:
+                x, y, vx, vy = self._spin_average(dt_s, (x, y, vx, vy), r)
             alt = oz - z
             ex, ey, ez = ox + rn - x, oy + re_ - y, (oz - self.altitude_ref_m) - z
             evx, evy = self.ref_vel_ne_m_s[0] - vx, self.ref_vel_ne_m_s[1] - vy
@@ -601,16 +691,19 @@ class FlightController:
         ay = kp[1] * ey + kd[1] * evy + integ[1] + ff[1]
         az = kp[2] * ez + kd[2] * evz + integ[2] - self.altitude_acc_ref_m_s2
         ah = math.hypot(ax, ay)
-        if ah > self._a_xy_max:
-            ax *= self._a_xy_max / ah
-            ay *= self._a_xy_max / ah
+        a_xy_max = self._a_xy_max if self.spin is None else self._a_xy_spin
+        if ah > a_xy_max:
+            ax *= a_xy_max / ah
+            ay *= a_xy_max / ah
         amax = cfg.max_vertical_accel_m_s2
         az = max(-amax, min(amax, az))
         m = self.mass_kg
         fx, fy, fz = m * ax, m * ay, m * (az - self.g)      # NED; fz < 0 is up
         fn = math.sqrt(fx * fx + fy * fy + fz * fz)
-        zdx, zdy, zdz = -fx / fn, -fy / fn, -fz / fn        # desired body z axis (points down)
         R = euler_to_rotation(roll, pitch, yaw)
+        if self.spin is not None:
+            return self._spin_wrench(dt_s, R, p, q, r, (fx / fn, fy / fn, fz / fn), fn, omega_r)
+        zdx, zdy, zdz = -fx / fn, -fy / fn, -fz / fn        # desired body z axis (points down)
         zbx, zby, zbz = R[2], R[5], R[8]
         thrust = max(0.0, fn * (zbx * zdx + zby * zdy + zbz * zdz))
         # rotation axis taking z_b to z_d, in the world frame, then in the body frame
@@ -631,4 +724,71 @@ class FlightController:
         tau_x = ixx * alpha_x - (iyy - izz) * q * r - h * q
         tau_y = iyy * alpha_y - (izz - ixx) * p * r + h * p
         tau_z = izz * alpha_z - (ixx - iyy) * p * q
+        return thrust, tau_x, tau_y, tau_z
+
+    def _spin_average(self, dt_s: float, sample: tuple[float, ...], r: float) -> tuple[float, ...]:
+        """Horizontal position and velocity averaged over the last turn of the spin.
+
+        The thrust's horizontal part turns with the body and moves the vehicle on a
+        small circle at the spin rate (velocity amplitude ``g tan(tilt) / s``, about
+        0.5 m/s); a position loop that answered it would bias the spin axis by a
+        constant angle in the body frame. A moving average over one turn is a notch
+        at the spin rate and its harmonics. (The vertical needs none: the thrust's
+        vertical part does not turn, and a delay there would destabilise the height.)
+        """
+        spin = self.spin
+        assert spin is not None
+        window = 2.0 * math.pi / max(abs(r), 0.5 * abs(spin.spin_rate_rad_s), 1.0)
+        buf, sums = self._avg_buf, self._avg_sum
+        self._avg_t += dt_s
+        buf.append((self._avg_t, sample))
+        for i in range(4):
+            sums[i] += sample[i]
+        while len(buf) > 1 and buf[0][0] <= self._avg_t - window:
+            _, old = buf.popleft()
+            for i in range(4):
+                sums[i] -= old[i]
+        n = len(buf)
+        return tuple(v / n for v in sums)
+
+    def _spin_wrench(self, dt_s: float, R: tuple[float, ...], p: float, q: float, r: float, f_w: Vec3, f_n: float,
+                     omega_r: float) -> tuple[float, float, float, float]:
+        """The spinning descent's wrench: steer the spin axis along the desired force ``f_w`` (NED, unit).
+
+        ``f_b`` is that direction in the body frame; the body rate across it turns it
+        (``d f_b/dt = f_b x w``), so ``w_perp = k (u* x f_b)`` brings it to the
+        equilibrium's ``u*``, and the rate along it is the spin. The tilt of ``u*`` grows
+        with the square of the spin reached (the steady moment does), so a slow spin
+        is not asked to lean far. Then ``tau = I alpha + w x I w - h (q, -p, 0) + D w``.
+        """
+        cfg, spin = self.config, self.spin
+        assert spin is not None
+        self._spin_age_s += dt_s
+        fb = (R[0] * f_w[0] + R[3] * f_w[1] + R[6] * f_w[2],
+              R[1] * f_w[0] + R[4] * f_w[1] + R[7] * f_w[2],
+              R[2] * f_w[0] + R[5] * f_w[1] + R[8] * f_w[2])
+        s_meas = p * fb[0] + q * fb[1] + r * fb[2]
+        k = min(1.0, max(0.0, s_meas / spin.spin_rate_rad_s) ** 2)
+        tilt = k * spin.tilt_rad
+        st = math.sin(tilt)
+        u = (st * math.cos(spin.azimuth_rad), st * math.sin(spin.azimuth_rad), -math.cos(tilt))
+        ku = cfg.spin_axis_gain_rad_s
+        wd = (ku * (u[1] * fb[2] - u[2] * fb[1]) + spin.spin_rate_rad_s * fb[0],
+              ku * (u[2] * fb[0] - u[0] * fb[2]) + spin.spin_rate_rad_s * fb[1],
+              ku * (u[0] * fb[1] - u[1] * fb[0]) + spin.spin_rate_rad_s * fb[2])
+        e = (wd[0] - p, wd[1] - q, wd[2] - r)
+        e_along = e[0] * fb[0] + e[1] * fb[1] + e[2] * fb[2]
+        kw, ks = cfg.spin_rate_gain, cfg.spin_spinup_gain
+        alpha = tuple(kw * (e[i] - e_along * fb[i]) + ks * e_along * fb[i] for i in range(3))
+        h = self.jr * omega_r
+        ixx, iyy, izz = self.ixx, self.iyy, self.izz
+        dx, dy, dz = self._drag
+        tau_x = ixx * alpha[0] - (iyy - izz) * q * r - h * q + dx * p
+        tau_y = iyy * alpha[1] - (izz - ixx) * p * r + h * p + dy * q
+        tau_z = izz * alpha[2] - (ixx - iyy) * p * q + dz * r
+        # for spinup_time_s after the switch at most spinup_thrust_fraction of the weight
+        # (the spin-up torque is largest there), then within 0.5 s up to spin_max_thrust_fraction
+        blend = min(1.0, max(0.0, (self._spin_age_s - cfg.spinup_time_s) / 0.5))
+        frac = self._spinup_fraction + blend * (cfg.spin_max_thrust_fraction - self._spinup_fraction)
+        thrust = min(f_n / max(0.5, -fb[2]), frac * self.mass_kg * self.g)
         return thrust, tau_x, tau_y, tau_z

@@ -31,7 +31,7 @@ from mixers.allocators import Allocator
 from mixers.bank import LawBank, law_bank
 from mixers.effectiveness import effectiveness_matrix, hover_wrench
 from mixers.table import MixerTable, default_table
-from ftc_service.controller import ControllerConfig, FlightController, FlightPlan
+from ftc_service.controller import ControllerConfig, FlightController, FlightPlan, spin_targets
 from ftc_service.events import Event
 from ftc_service.isolation import (RPM_TO_RAD_S, EscConfig, EscMonitor, IsolationConfig, ObserverIsolator,
                                    YawReference)
@@ -124,6 +124,7 @@ class FlightCore:
         esc = EscMonitor(airframe, cfg.esc) if cfg.use_esc else None
         self.supervisor = Supervisor(airframe, self.table, ObserverIsolator(airframe, iso), esc)
         self.controller = FlightController(airframe, cfg.controller, self.plan)
+        self._spins = spin_targets(airframe, self.table) if cfg.controller.spin_descent else {}
         self.allocator: Allocator = self.laws.primary(())
         self.control_mode = "full"
         self.mode = "ground"
@@ -489,11 +490,20 @@ class FlightCore:
         ctrl = self.controller
         if recon.control_mode == "emergency" and ctrl.motors_on and self._pos is not None:
             alt = ctrl.altitude_of(self._pos.pos_ned_m)
-            if emergency_response(recon.status, False, alt, self.config.parachute) is EmergencyResponse.RELEASE:
+            spin = self._spins.get(recon.failed) if alt >= self.config.controller.spin_min_altitude_m else None
+            response = emergency_response(recon.status, spin is not None, alt, self.config.parachute)
+            if response is EmergencyResponse.RELEASE:
                 ctrl.cut_motors(t_s)
                 self._release = True
                 events.append(Event(t_s, "parachute_release", failed=recon.failed,
                                     extra={"status": recon.status, "altitude_m": round(alt, 2)}))
+            elif response is EmergencyResponse.SPIN and spin is not None:
+                r = self._att.r_rad_s if self._att is not None else 0.0
+                target = spin.with_sign(-1.0 if r > 0.0 else 1.0)   # keep the way it turns (r about z down)
+                ctrl.start_spin(t_s, alt, target)
+                events.append(Event(t_s, "spinning_descent", failed=recon.failed,
+                                    extra={"spin_rate_rad_s": round(target.spin_rate_rad_s, 2),
+                                           "tilt_deg": round(math.degrees(target.tilt_rad), 1)}))
             elif not was_emergency:
                 ctrl.start_landing(t_s, alt, self.config.controller.emergency_descent_rate_m_s)
 

@@ -30,8 +30,9 @@ processes), so both judge a run by the same rules:
   touchdown under an open canopy), ``landed`` (the final touchdown without one, or
   the vehicle never left the ground), ``airborne`` (still flying at the end of the run).
   ``touchdown_speed_m_s`` (vertical, what the plant judges) and ``touchdown_ned_m``
-  ([n, e, d], m) are those of the final touchdown or ground impact (``null`` for a
-  crash in the air or a vehicle still airborne); ``parachute_s`` is the first time
+  ([n, e, d], m) are those of the final touchdown (the one that ended the last flight:
+  a bounce of less than 1 s after it is no new flight) or ground impact (``null`` for
+  a vehicle still airborne); ``parachute_s`` is the first time
   the service commanded a release (its ``parachute_release`` event, else the plant's
   record of the request; ``null`` if never).
 """
@@ -146,23 +147,37 @@ def distance_to_path(points: np.ndarray, path: np.ndarray) -> np.ndarray:
     return best
 
 
+#: an airborne spell shorter than this (a bounce at touchdown, a hop at lift-off) is not a flight
+HOP_S = 1.0
+
+
 def _outcome(truth: list[dict[str, Any]], t_takeoff: float) -> dict[str, Any]:
     """outcome, touchdown_speed_m_s, touchdown_ned_m (module docstring)."""
     crash = next((r for r in truth if r.get("kind") == "crash"), None)
-    downs = [r for r in truth if r.get("kind") == "touchdown" and float(r["t_s"]) >= t_takeoff]
-    flew = any(r.get("kind") == "takeoff" for r in truth)
-    last_up = max((float(r["t_s"]) for r in truth if r.get("kind") == "takeoff"), default=-math.inf)
-    final = crash or (downs[-1] if downs and float(downs[-1]["t_s"]) >= last_up else None)
+    final = None
+    up: float | None = None
+    flew = False
+    for r in sorted((r for r in truth if r.get("kind") in ("takeoff", "touchdown")), key=lambda r: float(r["t_s"])):
+        t = float(r["t_s"])
+        if r["kind"] == "takeoff":
+            up, flew = t, True
+        elif t >= t_takeoff and (final is None or up is None or t - up >= HOP_S):
+            final = r     # the touchdown that ends a flight (a bounce after it does not replace it)
     if crash is not None:
-        outcome = "crashed"
-    elif final is not None:
+        outcome, final = "crashed", crash
+    elif final is not None and (up is None or float(final["t_s"]) >= up or _last_up_is_hop(truth, up)):
         outcome = "landed_parachute" if final.get("parachute") else "landed"
     else:
         outcome = "airborne" if flew else "landed"
-    speed = final.get("speed_m_s") if final is not None else None
-    pos = final.get("pos_ned_m") if final is not None else None
+    speed = final.get("speed_m_s") if final is not None and outcome != "airborne" else None
+    pos = final.get("pos_ned_m") if final is not None and outcome != "airborne" else None
     return {"outcome": outcome, "touchdown_speed_m_s": _round(speed, 3),
             "touchdown_ned_m": [round(float(v), 3) for v in pos] if pos is not None else None}
+
+
+def _last_up_is_hop(truth: list[dict[str, Any]], up: float) -> bool:
+    """Did the last lift-off end in a touchdown within HOP_S (a bounce)?"""
+    return any(r.get("kind") == "touchdown" and 0.0 <= float(r["t_s"]) - up < HOP_S for r in truth)
 
 
 def summarize(scenario: Any, truth: Iterable[Any], events: Iterable[Any], state_csv: str | Path,

@@ -55,6 +55,12 @@ def test_outcomes(tmp_path):
              {"t_s": 9.0, "kind": "crash", "reason": "impact", "speed_m_s": 4.5, "pos_ned_m": [0.0, 3.0, 0.0]}]
     s = flight(tmp_path, crash)
     assert s["outcome"] == "crashed" and s["touchdown_speed_m_s"] == 4.5 and s["touchdown_ned_m"] == [0.0, 3.0, 0.0]
+    bounce = [{"t_s": 1.01, "kind": "takeoff"},
+              {"t_s": 9.0, "kind": "touchdown", "speed_m_s": 0.9, "parachute": False, "pos_ned_m": [1.0, 2.0, 0.0]},
+              {"t_s": 9.01, "kind": "takeoff"},
+              {"t_s": 9.03, "kind": "touchdown", "speed_m_s": 0.01, "parachute": False, "pos_ned_m": [1.0, 2.0, 0.0]}]
+    s = flight(tmp_path, bounce)
+    assert s["outcome"] == "landed" and s["touchdown_speed_m_s"] == 0.9      # the impact, not the bounce's
     assert flight(tmp_path, [{"t_s": 1.01, "kind": "takeoff"}])["outcome"] == "airborne"
     assert flight(tmp_path, [])["outcome"] == "landed"     # never left the ground
 
