@@ -16,7 +16,7 @@ Cascade, all in SI units:
   collective thrust is the projection of F on the current thrust axis.
 * yaw: in ``full`` control a PD law holds the take-off heading; in ``yaw_sacrificed``
   and ``emergency`` control yaw only gets a rate-damping request, which the allocator
-  meets as far as the remaining rotors allow (DESIGN.md section 5), and the vehicle
+  meets as far as the remaining rotors allow (docs/mixers.md, "Laws"), and the vehicle
   may turn while the tilt loop keeps the thrust axis where the position loop wants it.
 * torques: ``tau = I alpha + w x I w + gyroscopic term`` (equation (2) inverted).
 
@@ -197,14 +197,15 @@ class SpinTarget:
 def spin_targets(airframe: Airframe, table) -> dict[tuple[int, ...], SpinTarget]:
     """The spinning equilibria (``mixers.spin``) of the table's ``equilibrium_only`` sets that have one.
 
-    Computed once per process and airframe (a grid search, about 0.2 s a set): call it
-    at start, never in a control period.
+    Read from the shipped table of the airframe (``mixers/data/<name>.spin.json``), or
+    computed once per process for another airframe (a grid search, about 0.2 s a set):
+    call it at start, never in a control period.
     """
-    from mixers.spin import spin_table
+    from mixers.spin import load_spin_table
 
     sets = [e.failed for e in table if e.status == "equilibrium_only"]
     out = {}
-    for failed, eq in spin_table(airframe, sets).items():
+    for failed, eq in load_spin_table(airframe, sets).items():
         if eq.exists:
             u = eq.up_body
             out[failed] = SpinTarget(eq.spin_rate_rad_s, math.acos(max(-1.0, min(1.0, -float(u[2])))),

@@ -49,6 +49,8 @@ counters and loop latency, logs closed.
 
 from __future__ import annotations
 
+__all__ = ["Core", "Daemon", "DaemonOptions", "DaemonStats", "scheduler_name", "status_text"]
+
 import asyncio
 import math
 import os
@@ -503,7 +505,7 @@ class Daemon:
         if status is None:
             self.vehicle.stats.malformed += 1
             return
-        if not self.inputs.esc_half(status.t_s, status.index, status.rpm, self._wall_s(msg)):
+        if not self.inputs.esc_half(status.t_s, status.index, status.rpm, self._wall_s(msg), status.current_a):
             return
         sample = self._esc.add(status)
         if sample is not None and self.inputs.esc(sample):
@@ -704,11 +706,14 @@ class Daemon:
             self.report(Event(t_s, "resumed", failed=tuple(core.failed),
                               extra={"phase": state["phase"], "mode": state["mode"],
                                      "control_mode": state["control_mode"],
+                                     "detector": getattr(getattr(core, "detector", None), "name", None),
                                      "journal_age_s": round(read.age_s or 0.0, 3),
                                      "journal_vehicle_time_s": state["vehicle_time_s"]}))
         else:
             self._log(f"fresh start: {reason}")
-            self.report(Event(t_s, "fresh_start", failed=tuple(core.failed), extra={"reason": reason}))
+            detector = getattr(getattr(core, "detector", None), "name", None)
+            self.report(Event(t_s, "fresh_start", failed=tuple(core.failed),
+                              extra={"reason": reason, "detector": detector}))
         return True
 
     def _resume_refusal(self, state: dict, t_s: float, pos_ned_m) -> str | None:
@@ -718,7 +723,7 @@ class Daemon:
             return f"vehicle time {t_s:.2f} s is before the journal's {state['vehicle_time_s']:.2f} s (vehicle restarted)"
         if state["phase"] not in ("takeoff", "hover", "landing") or state["origin_ned_m"] is None:
             return f"journal phase {state['phase']}: the vehicle was not flying"
-        if state["plan"] != core.plan.model_dump():
+        if state["plan"] != (core.plan.model_dump(mode="json") if core.plan is not None else None):
             return "the flight plan differs from the journal's"
         height = state["origin_ned_m"][2] - float(pos_ned_m[2])
         if height < core.controller.config.touchdown_altitude_m:
@@ -753,7 +758,7 @@ class Daemon:
                 self._log_write_failed(err)
         if event.kind == "mixer_switched" and event.motor is None:
             new = set(event.failed) - set(self._announced_failed)
-            if len(new) == 1:  # name the motor in the text, as DESIGN section 3 shows
+            if len(new) == 1:  # name the motor in the text, as docs/daemon.md ("Reports") shows
                 event = Event(event.t_s, event.kind, new.pop(), event.failed, event.source, event.extra)
             self._announced_failed = tuple(event.failed)
         text, severity = status_text(event, self.mode)
@@ -901,6 +906,7 @@ class Daemon:
             "vehicle_foreign": self.stats.foreign,
             "vehicle_stale": self.stats.stale,
             "input_drops": dict(self.inputs.drops),
+            "detector": getattr(getattr(self.core, "detector", None), "name", None),
             "core_errors": self.stats.core_errors,
             "vehicle_reboots": self.stats.vehicle_reboots,
             "vehicle_lockstep": self.vehicle_clock.lockstep,

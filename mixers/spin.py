@@ -39,9 +39,12 @@ the margin is positive and the full 4-axis wrench (with the yaw moment) is attai
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Iterable
+from importlib import resources
 from itertools import combinations
+from typing import Any
 from dataclasses import dataclass
 
 import numpy as np
@@ -52,7 +55,8 @@ from mixers.controllability import acai, distance_to_attainable
 from mixers.effectiveness import effectiveness_matrix, moment_signs
 from mixers.problem import wrench_scale
 
-__all__ = ["SpinEquilibrium", "body_up", "required_wrench", "spin_equilibrium", "spin_table"]
+__all__ = ["SpinEquilibrium", "body_up", "load_spin_table", "parse_spin_table", "required_wrench", "spin_equilibrium",
+           "spin_table", "spin_table_json"]
 
 #: Iterations of the rotor-momentum fixed point (the moment depends on the rotor speeds).
 _FIXED_POINT_ITERATIONS = 4
@@ -234,3 +238,76 @@ def _spin_table(key: str, sets: tuple[tuple[int, ...], ...],
         got = tuple((f, spin_equilibrium(airframe, f)) for f in sets)
         _CACHE[(key, sets)] = got
     return got
+
+
+# ----- the shipped table (mixers/data/<airframe>.spin.json) -----------------------------------
+SPIN_FORMAT = "octo-ftc spin table"
+
+
+def spin_table_json(airframe: Airframe, table: dict[tuple[int, ...], SpinEquilibrium]) -> str:
+    """The spin table as JSON (sorted keys, 9 significant digits: building it twice gives the same bytes)."""
+    def num(x: float) -> float:
+        return float(f"{float(x):.9g}")
+
+    entries = [{"failed": list(e.failed), "exists": e.exists, "spin_rate_rad_s": num(e.spin_rate_rad_s),
+                "tilt_deg": num(e.tilt_deg), "up_body": [num(v) for v in e.up_body],
+                "wrench": [num(v) for v in e.wrench], "thrusts_n": [num(v) for v in e.thrusts_n],
+                "acai_n": num(e.acai_n), "static_acai_n": num(e.static_acai_n)}
+               for _, e in sorted(table.items())]
+    doc = {"format": SPIN_FORMAT, "airframe": airframe.name, "airframe_hash": airframe.content_hash,
+           "entries": entries}
+    return json.dumps(doc, indent=1, sort_keys=True) + "\n"
+
+
+def parse_spin_table(text: str, airframe: Airframe) -> dict[tuple[int, ...], SpinEquilibrium] | None:
+    """The entries of a spin table's JSON, or None if it is for another airframe (content hash) or malformed."""
+    try:
+        doc: dict[str, Any] = json.loads(text)
+        if doc.get("format") != SPIN_FORMAT or doc.get("airframe_hash") != airframe.content_hash:
+            return None
+        out = {}
+        for d in doc["entries"]:
+            failed = tuple(int(m) for m in d["failed"])
+            out[failed] = SpinEquilibrium(failed, bool(d["exists"]), float(d["spin_rate_rad_s"]),
+                                          float(d["tilt_deg"]), np.array(d["up_body"], dtype=float),
+                                          np.array(d["wrench"], dtype=float), np.array(d["thrusts_n"], dtype=float),
+                                          float(d["acai_n"]), float(d["static_acai_n"]))
+        return out
+    except (ValueError, KeyError, TypeError):
+        return None
+
+
+def load_spin_table(airframe: Airframe, fault_sets: Iterable[Iterable[int]]) -> dict[tuple[int, ...], SpinEquilibrium]:
+    """The spinning equilibria of ``fault_sets``: from the shipped table when it is this airframe's, else computed.
+
+    The shipped file is a JSON read (no solver is imported); computing takes about
+    0.2 s a set and imports scipy.
+    """
+    sets = [tuple(sorted(int(m) for m in f)) for f in fault_sets]
+    res = resources.files("mixers") / "data" / f"{airframe.name}.spin.json"
+    shipped = parse_spin_table(res.read_text(encoding="utf-8"), airframe) if res.is_file() else None
+    if shipped is not None and all(f in shipped for f in sets):
+        return {f: shipped[f] for f in sets}
+    return spin_table(airframe, sets)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m mixers.spin AIRFRAME... ``: write mixers/data/<airframe>.spin.json for each (equilibrium_only sets)."""
+    import sys
+    from pathlib import Path
+
+    from mixers.airframe import load_airframe
+    from mixers.table import default_table
+
+    names = argv if argv is not None else sys.argv[1:]
+    for name in names:
+        af = load_airframe(name)
+        sets = [e.failed for e in default_table(af) if e.status == "equilibrium_only"]
+        path = Path(__file__).parent / "data" / f"{af.name}.spin.json"
+        path.write_text(spin_table_json(af, spin_table(af, sets)), encoding="utf-8")
+        print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

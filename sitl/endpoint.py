@@ -44,6 +44,8 @@ change nothing.
 
 from __future__ import annotations
 
+__all__ = ["VehicleEndpoint", "LOCKSTEP_FLAG"]
+
 import math
 import socket
 import struct

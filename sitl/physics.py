@@ -45,6 +45,11 @@ canopy and damps its swinging.
 
 from __future__ import annotations
 
+__all__ = [
+    "derivative", "derivative_numpy", "euler_to_quat", "integrate", "quat_to_euler",
+    "rotation_entries", "rotation_matrix", "rotor_thrusts", "total_thrust",
+]
+
 import math
 
 import numpy as np
