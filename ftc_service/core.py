@@ -60,6 +60,7 @@ REBASELINE_ESC_AGE_S = 0.05
 
 #: The modes the core reports (:class:`ftc_service.modes.FlightMode`).
 MODES = tuple(m.value for m in FlightMode)
+_MODE_OF_PHASE = {p.value: FlightMode(p.value) for p in FlightPhase}
 _EVENT_OF = {VerdictKind.DETECTED: "fault_detected", VerdictKind.CLEARED: "detection_cleared",
              VerdictKind.REJECTED: "isolation_rejected"}
 
@@ -313,8 +314,9 @@ class FlightCore:
         pos_m = pos.pos_ned_m if pos is not None else None
         vel = pos.vel_ned_m_s if pos is not None else None
         ctrl.update_phase(t_s, pos_m, vel, att.yaw_rad)
-        height = ctrl.altitude_of(pos_m) if pos_m is not None else None
-        if (self.control_mode == ControlMode.YAW_SACRIFICED and height is not None
+        motors_on = ctrl.motors_on
+        height = ctrl.altitude_of(pos_m) if pos_m is not None and motors_on else None
+        if (self.control_mode is ControlMode.YAW_SACRIFICED and height is not None
                 and ctrl.phase in (FlightPhase.TAKEOFF, FlightPhase.HOVER)
                 and abs(att.r_rad_s) > cfg.controller.max_spin_rate_rad_s):
             # the remaining rotors cannot stop the spin-up: land while the vehicle is controllable
@@ -322,9 +324,13 @@ class FlightCore:
             events.append(Event(t_s, "spin_limit", failed=self.failed,
                                 extra={"r_rad_s": round(att.r_rad_s, 3),
                                        "limit_rad_s": cfg.controller.max_spin_rate_rad_s}))
-        esc = self._fresh_esc(t_s)
+        esc = self._esc
+        if esc is not None and esc.t_s > self._esc_t_done:
+            esc = self._fresh_esc(t_s, esc)
+        else:
+            esc = None
         verdicts = self.detector.step(DetectorInput(
-            t_s, dt, att, esc, height, ctrl.motors_on, controls_held, wrench, act.omega_rad_s, act.omega_r,
+            t_s, dt, att, esc, height, motors_on, controls_held, wrench, act.omega_rad_s, act.omega_r,
             self.supervisor.failed))
         recon = self._judge(t_s, verdicts, events) if verdicts else None
         if events:
@@ -348,16 +354,15 @@ class FlightCore:
         return CoreOutput(t_s, controls, events, self.mode, self.detector.residuals.copy(), self.failed,
                           self.control_mode, v_arr)
 
-    def _fresh_esc(self, t_s: float) -> EscSample | None:
-        """The ESC sample of this period, once, with the actuator model told its speeds.
+    def _fresh_esc(self, t_s: float, esc: EscSample) -> EscSample | None:
+        """``esc`` (newer than the last one used) if it is of this period, with the actuator
+        model told its speeds; else None.
 
         Evidence comes only from an rpm sample of this period: one stamped after t_s
         (beyond time_boot_ms's 1 ms resolution) waits, an old one is not compared with
         the model's speeds now; so future-stamped samples cannot make the real ones look old.
         """
-        esc = self._esc
-        if (esc is None or esc.t_s <= self._esc_t_done
-                or not t_s - ESC_MAX_AGE_S <= esc.t_s <= t_s + ESC_STAMP_SLACK_S):
+        if not t_s - ESC_MAX_AGE_S <= esc.t_s <= t_s + ESC_STAMP_SLACK_S:
             return None
         self._esc_t_done = esc.t_s
         w_meas = np.asarray(esc.rpm, dtype=float) * RPM_TO_RAD_S
@@ -395,7 +400,7 @@ class FlightCore:
             self.controller.restore(self._snapshot)
             self._snapshot = None
         was_emergency = self.control_mode == ControlMode.EMERGENCY
-        self.control_mode = recon.control_mode
+        self.control_mode = ControlMode(recon.control_mode)
         ctrl = self.controller
         if (recon.control_mode == ControlMode.EMERGENCY and not was_emergency and ctrl.motors_on
                 and self._pos is not None):
@@ -404,15 +409,14 @@ class FlightCore:
 
     def _update_mode(self, t_s: float, events: list[Event]) -> None:
         phase = self.controller.phase
-        if phase in (FlightPhase.GROUND, FlightPhase.LANDED):
-            mode = FlightMode(phase)
-        elif self.control_mode == ControlMode.EMERGENCY:
-            mode = FlightMode.EMERGENCY
-        elif phase == FlightPhase.HOVER and self.control_mode == ControlMode.YAW_SACRIFICED:
-            mode = FlightMode.YAW_SACRIFICED
-        else:
-            mode = FlightMode(phase)
-        if mode != self.mode:
+        mode = _MODE_OF_PHASE.get(phase) or FlightMode(phase)   # a phase FlightMode lacks: ValueError
+        cm = self.control_mode
+        if cm is not ControlMode.FULL and mode is not FlightMode.GROUND and mode is not FlightMode.LANDED:
+            if cm is ControlMode.EMERGENCY:
+                mode = FlightMode.EMERGENCY
+            elif mode is FlightMode.HOVER:   # yaw_sacrificed control while hovering
+                mode = FlightMode.YAW_SACRIFICED
+        if mode is not self.mode:
             events.append(Event(t_s, "mode_changed", failed=self.failed,
                                 extra={"mode": mode.value, "previous": self.mode.value,
                                        "control_mode": self.control_mode.value}))

@@ -72,9 +72,10 @@ class Verdict:
     extra: dict[str, Any] = field(default_factory=dict)
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class DetectorInput:
-    """What one control period gives the detector.
+    """What one control period gives the detector (read-only for the detector; not frozen
+    only because a frozen dataclass costs microseconds to build, once per period).
 
     Attributes
     ----------
@@ -87,8 +88,8 @@ class DetectorInput:
         sample once, and only if it belongs to this period (not older than
         ``ESC_MAX_AGE_S``, not stamped after ``t_s``).
     height_m
-        Height above the take-off point from the latest position sample (m), ``None``
-        before the first one.
+        Height above the take-off point from the latest position sample (m); ``None``
+        before the first one and while the motors are off.
     motors_on
         The flight phase commands the motors (take-off, hover, landing).
     controls

@@ -95,6 +95,8 @@ class OctoDetector:
         self._att: AttitudeSample | None = None
         self._prev_rates = (0.0, 0.0, 0.0)
         self._rpm_seen = False
+        self._healthy_of: tuple[int, ...] = ()
+        self._healthy = [True] * N_MOTORS
         self._t_reconf = 0.0
         self._boost_until = 0.0
         self._uncertain: dict[int, float] = {}   # motor -> until when its efficiency is unknown
@@ -109,7 +111,10 @@ class OctoDetector:
         att = self._att = inp.attitude
         t_s, dt = inp.t_s, inp.dt_s
         verdicts: list[Verdict] = []
-        healthy = [m not in inp.failed for m in range(1, N_MOTORS + 1)]
+        if inp.failed != self._healthy_of:
+            self._healthy_of = inp.failed
+            self._healthy = [m not in inp.failed for m in range(1, N_MOTORS + 1)]
+        healthy = self._healthy   # copied before an isolation of this period marks a motor
         armed = inp.motors_on and inp.height_m is not None and inp.height_m > self.config.armed_altitude_m
         restart = False
         if self._boost_until > t_s:
@@ -172,6 +177,7 @@ class OctoDetector:
             extra["detected_s"] = round(self._detected_t, 6)
         verdicts.append(Verdict(VerdictKind.ISOLATED, Channel.OBSERVER, (v.motor,), extra=extra))
         healthy[v.motor - 1] = False
+        self._healthy_of = (-1,)   # the cached list now holds this period's isolation: rebuild next time
         return False
 
     def _esc_step(self, rpm: np.ndarray, expected_rad_s: np.ndarray, healthy: list[bool],
@@ -187,6 +193,7 @@ class OctoDetector:
         verdicts.append(Verdict(VerdictKind.ISOLATED, Channel.ESC, tuple(m for m, _ in found), stuck=stuck))
         for m, _ in found:
             healthy[m - 1] = False
+        self._healthy_of = (-1,)
 
     def _restart(self, att: AttitudeSample) -> None:
         """The observer and the yaw reference start again from the measurements."""
