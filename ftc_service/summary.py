@@ -39,7 +39,7 @@ processes), so both judge a run by the same rules:
 
 from __future__ import annotations
 
-__all__ = ["format_table", "match_faults", "read_state_csv", "summarize"]
+__all__ = ["distance_to_path", "format_table", "match_faults", "plan_path", "read_state_csv", "summarize"]
 
 import math
 from collections.abc import Iterable, Mapping

@@ -55,7 +55,7 @@ from mixers.controllability import acai, distance_to_attainable
 from mixers.effectiveness import effectiveness_matrix, moment_signs
 from mixers.problem import wrench_scale
 
-__all__ = ["SpinEquilibrium", "body_up", "load_spin_table", "parse_spin_table", "required_wrench", "spin_equilibrium",
+__all__ = ["SpinEquilibrium", "main", "body_up", "load_spin_table", "parse_spin_table", "required_wrench", "spin_equilibrium",
            "spin_table", "spin_table_json"]
 
 #: Iterations of the rotor-momentum fixed point (the moment depends on the rotor speeds).

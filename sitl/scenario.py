@@ -8,7 +8,7 @@ from __future__ import annotations
 
 __all__ = [
     "FlightPlan", "Scenario", "ScenarioFault", "SitlSettings", "load_scenario",
-    "parse_scenario", "shipped_scenarios",
+    "Waypoint", "parse_scenario", "shipped_scenarios",
 ]
 
 from pathlib import Path
