@@ -624,6 +624,8 @@ class Daemon:
         if self.tlog is not None:
             self.tlog.add(self.clock.time_usec(), packet)
         if out is not None:
+            if out.parachute_release:   # the motors are cut already (controls above)
+                self._release_parachute()
             self.mode = out.mode
             if self.gcs_server is not None:
                 self._gcs_period(t_s, out.mode)
@@ -658,6 +660,15 @@ class Daemon:
             return
         pilot.update(VehicleState(t_s, None if p is None else (float(p[0]), float(p[1]), float(p[2])),
                                   flying, getattr(ctrl, "phase", "") == "landed", core_mode))
+
+    def _release_parachute(self) -> None:
+        """MAV_CMD_DO_PARACHUTE release to the vehicle, sent three times (a lost datagram must not lose it)."""
+        for k in range(3):
+            self.vehicle.send_nowait(self.encoder.parachute_release(confirmation=k))
+        self.send_both(self.encoder.statustext("FTC: parachute release commanded", "critical"))
+        if self.gcs_server is not None:
+            self.gcs_server.pilot.parachute()
+            self.gcs_server.statustext("FTC: parachute release commanded", "critical")
 
     def _step_core(self, sample: AttitudeSample, t_s: float, resumed: bool, last: float | None,
                    rx_ns: int) -> Any:

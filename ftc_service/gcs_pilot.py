@@ -163,8 +163,17 @@ class Pilot:
     def _update(self, state: VehicleState) -> None:
         self.state = state
         t = state.t_s
-        if state.core_mode == "emergency" and self.mode not in (GcsMode.EMERGENCY, GcsMode.PARACHUTE):
+        if state.core_mode == "parachute":
+            self._set_mode(GcsMode.PARACHUTE)
+        elif state.core_mode == "emergency" and self.mode not in (GcsMode.EMERGENCY, GcsMode.PARACHUTE):
             self._set_mode(GcsMode.EMERGENCY)
+        if self.mode is GcsMode.PARACHUTE:  # motors cut, under the canopy: down when the core says so
+            if state.core_mode in ("landed", "ground"):
+                self.armed = False
+                self._set_mode(GcsMode.STANDBY)
+                self.notes.append(("down under the parachute, disarmed", "info"))
+            self._was_flying = state.flying
+            return
         if self.home_ned_m is None and state.pos_ned_m is not None and not state.flying:
             self.home_ned_m = state.pos_ned_m  # provisional, as PX4 sets it at the first fix: arming moves it
         touchdown = self._was_flying and not state.flying

@@ -55,7 +55,7 @@ __all__ = ["ControllerGuidance", "GUIDANCE_METHODS", "build_gcs_server", "build_
 #: The core's modes -> the modes shown while a scripted plan flies (control = "plan").
 PLAN_MODES = {"ground": GcsMode.STANDBY, "takeoff": GcsMode.TAKEOFF, "hover": GcsMode.HOLD,
               "landing": GcsMode.LAND, "landed": GcsMode.STANDBY, "yaw_sacrificed": GcsMode.HOLD,
-              "emergency": GcsMode.EMERGENCY}
+              "emergency": GcsMode.EMERGENCY, "parachute": GcsMode.PARACHUTE}
 
 
 def plan_mode(core_mode: str | None) -> GcsMode:

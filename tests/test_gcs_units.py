@@ -313,3 +313,17 @@ def test_a_forced_disarm_in_flight_kills_the_motors_and_a_refused_mission_step_h
     g2.goto = refuse  # type: ignore[method-assign]
     pilot2.update(VehicleState(9.0, (0.0, 0.0, -5.0), True, False))
     assert pilot2.mode is GcsMode.HOLD and any("mission stopped" in t for t, _ in pilot2.notes)
+
+
+def test_parachute_mode_takes_command_away_until_the_core_reports_the_vehicle_down():
+    pilot, g, _ = make_pilot()
+    pilot.update(VehicleState(1.0, (0.0, 0.0, 0.0), False, False))
+    pilot.command(Arm())
+    pilot.command(Takeoff(Altitude(3.0, True)))
+    pilot.update(VehicleState(3.0, (0.0, 0.0, -3.0), True, False, "hover"))
+    pilot.update(VehicleState(4.0, (0.0, 0.0, -3.0), False, False, "parachute"))  # motors cut
+    assert pilot.mode is GcsMode.PARACHUTE and pilot.armed
+    with pytest.raises(Denied, match="parachute"):
+        pilot.command(SetMode(GcsMode.LAND))
+    pilot.update(VehicleState(9.0, (0.0, 0.0, 0.0), False, True, "landed"))
+    assert pilot.mode is GcsMode.STANDBY and not pilot.armed

@@ -460,3 +460,25 @@ def test_inject_with_unused_time_parameters_as_mavsdk_sends_them_applies_now(rig
     assert rig.command(mav.MAV_CMD_INJECT_FAILURE, 101, 1, 3, 0, math.nan, math.nan, math.nan) == \
         mav.MAV_RESULT_ACCEPTED
     assert 3 in rig.plant.faults
+
+
+# ----- parachute ------------------------------------------------------------------------------
+def test_parachute_release_only_from_the_controller():
+    plant = Plant("coax_octo_paper", PlantConfig(noise=False, parachute=True), seed=1)
+    plant.place([0.0, 0.0, -30.0])
+    rig = Rig(plant)
+    try:
+        stranger = mav.MAVLink(None, srcSystem=7, srcComponent=1)
+        rig.step()                                     # (255, 190) commands the motors: the controller
+        rig.ep.handle_datagram(stranger.command_long_encode(1, 1, mav.MAV_CMD_DO_PARACHUTE, 0, 2, 0, 0, 0, 0, 0, 0)
+                               .pack(stranger), rig.addr)
+        msgs = rig.drain()
+        assert [m.result for m in msgs if m.get_type() == "COMMAND_ACK"] == [mav.MAV_RESULT_DENIED]
+        assert not plant.parachute_released
+        assert rig.command(mav.MAV_CMD_DO_PARACHUTE, 1) == mav.MAV_RESULT_ACCEPTED     # enable: nothing to do
+        assert rig.command(mav.MAV_CMD_DO_PARACHUTE, 2) == mav.MAV_RESULT_ACCEPTED
+        assert plant.parachute_released
+        assert rig.command(mav.MAV_CMD_DO_PARACHUTE, 2) == mav.MAV_RESULT_DENIED       # already released
+        assert rig.command(mav.MAV_CMD_DO_PARACHUTE, 7) == mav.MAV_RESULT_DENIED       # no such action
+    finally:
+        rig.close()
