@@ -203,7 +203,7 @@ class GcsLink:
         if limiter.active and not limiter.admit(packet, self.daemon.clock.monotonic()):
             self.rate_limited += 1
             return
-        server = self.daemon.gcs_server
+        server = getattr(self.daemon, "gcs_server", None)
         out = self._renumber(packet, server.mav) if server is not None else packet
         self.transport.send_nowait(out)
         self.to_gcs += 1
@@ -265,7 +265,7 @@ class GcsLink:
         if daemon.tlog is not None:
             daemon.tlog.add(daemon.clock.time_usec(), buf)
         opts = daemon.options
-        server = daemon.gcs_server
+        server = getattr(daemon, "gcs_server", None)
         msg_id, system, _ = header_ids(buf)
         try:
             if system in (opts.vehicle_system_id, opts.system_id):
@@ -298,7 +298,7 @@ class GcsLink:
         opts = self.daemon.options
         command = msg.command
         to_service = msg.target_system == opts.system_id and msg.target_component == opts.component_id
-        server = self.daemon.gcs_server
+        server = getattr(self.daemon, "gcs_server", None)
         forwarded = command == M.MAV_CMD_INJECT_FAILURE or (not self.autopilot and command in FORWARDED_COMMANDS)
         if command == M.MAV_CMD_SET_MESSAGE_INTERVAL:
             self._set_message_interval(msg)
@@ -343,7 +343,7 @@ class GcsLink:
     def _ack(self, msg: mavlink.MAVLink_message, result: int) -> None:
         daemon, opts = self.daemon, self.daemon.options
         to_service = msg.target_system == opts.system_id and msg.target_component == opts.component_id
-        server = daemon.gcs_server
+        server = getattr(daemon, "gcs_server", None)
         if server is not None and server.for_me(msg):  # one sequence for everything of that identity
             server.ack(msg, result)
             self.answered += 1
