@@ -459,6 +459,52 @@ class FlightController:
         speed = math.sqrt(sum(v * v for v in self._vel_m_s))
         return err < cfg.waypoint_radius_m and speed < cfg.reach_speed_m_s
 
+    # ----- the journal (a restarted daemon flies on) ------------------------------------------
+    def guidance_state(self) -> dict:
+        """What :meth:`restore_guidance` needs (plain JSON values): the reference, the command, the plan's progress."""
+        leg = self._leg
+        target = leg.end if leg is not None else (self._pending_leg[0] if self._pending_leg else None)
+        speed = leg.speed_m_s if leg is not None else (self._pending_leg[1] if self._pending_leg else None)
+        spin = self.spin
+        return {"guidance": self.guidance.value, "ref_ne_m": list(self.ref_ne_m), "climb_target_m": self.climb_target_m,
+                "goto": None if target is None else [*target, speed], "vel_target": list(self._vel_target),
+                "plan_next": self._plan_next, "plan_done": self._plan_done, "forced": self.forced_descent,
+                "spin": None if spin is None else [spin.spin_rate_rad_s, spin.tilt_rad, spin.azimuth_rad]}
+
+    @property
+    def plan_progress(self) -> tuple[str, int]:
+        """(command in force, index of the next waypoint): the journal is written when it changes."""
+        return (self.guidance.value, self._plan_next)
+
+    def restore_guidance(self, state: dict | None, t_s: float) -> None:
+        """Fly on from :meth:`guidance_state` (after the phase and references are restored).
+
+        A leg goes on to its target from where the reference is (stopping first); a
+        spinning descent keeps its equilibrium. ``None`` (an older journal): hold.
+        """
+        if not state:
+            return
+        self.ref_ne_m = [float(v) for v in state["ref_ne_m"]]
+        self.ref_vel_ne_m_s = [0.0, 0.0]
+        self.climb_target_m = float(state["climb_target_m"])
+        self._plan_next = int(state["plan_next"])
+        self._plan_done = bool(state["plan_done"])
+        self.forced_descent = bool(state["forced"])
+        self.guidance = GuidanceMode(state["guidance"])
+        self._leg = None
+        self._pending_leg = None
+        self._vel_target = (0.0, 0.0, 0.0)
+        goto = state.get("goto")
+        if self.guidance is GuidanceMode.GOTO and goto is not None:
+            self._pending_leg = ((float(goto[0]), float(goto[1]), float(goto[2])), float(goto[3]))
+        elif self.guidance is GuidanceMode.VELOCITY:
+            vt = state["vel_target"]
+            self._vel_target = (float(vt[0]), float(vt[1]), float(vt[2]))
+        spin = state.get("spin")
+        if spin is not None:
+            self.spin = SpinTarget(float(spin[0]), float(spin[1]), float(spin[2]))
+            self._spin_age_s = self.config.spinup_time_s + 1.0    # a restart does not spin up again
+
     # ----- the references, once per period ------------------------------------------------
     def update_phase(self, t_s: float, pos_ned_m, vel_ned_m_s, yaw_rad: float) -> None:
         """Advance the scripted plan, the guidance and the references to time ``t_s``."""

@@ -235,7 +235,7 @@ class FlightCore:
         """What the journal must record when it changes (cheap: once per step)."""
         ctrl = self.controller
         return (self.supervisor.failed, self.control_mode, ctrl.phase, ctrl.origin_ned_m,
-                tuple(sorted(self.supervisor.stuck)))
+                tuple(sorted(self.supervisor.stuck)), ctrl.plan_progress)
 
     def flight_state(self) -> dict:
         """The flight state a restarted daemon needs to fly on (plain JSON values).
@@ -255,6 +255,7 @@ class FlightCore:
             "phase_t_s": ctrl._t_phase, "phase_altitude_m": ctrl._alt_phase_start,
             "descent_rate_m_s": ctrl._descent_rate, "integral": list(ctrl.integral),
             "plan": self.plan.model_dump(mode="json") if self.plan is not None else None,
+            "guidance": ctrl.guidance_state(),
         }
 
     def restore_flight(self, state: dict, t_s: float) -> None:
@@ -294,6 +295,7 @@ class FlightCore:
             # the climb goes on from where the vehicle is, not from the last refresh
             ctrl.altitude_ref_m = min(self.plan.altitude_m, max(0.0, ctrl.altitude_of(self._pos.pos_ned_m)))
             ctrl._t_phase = t_s
+        ctrl.restore_guidance(state.get("guidance"), t_s)
         self.mode = FlightMode(state["mode"])
         # the command the vehicle holds is unknown: the hover split of the mixer in force
         self._controls = self.allocation.hover_commands()

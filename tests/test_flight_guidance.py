@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -192,3 +193,20 @@ def test_plan_validation():
         Waypoint(north_m=1.0, alt_m=10.0, speed_m_s=6.0)
     with pytest.raises(ValidationError):
         FlightPlan(waypoints=[{"north_m": 1.0}])            # alt_m is required
+
+
+def test_a_restarted_controller_flies_on_to_the_leg_s_target():
+    """The journal's guidance state: a controller restored mid-leg finishes the leg and the plan."""
+    wps = [Waypoint(north_m=30.0, alt_m=10.0), Waypoint(north_m=30.0, east_m=20.0, alt_m=10.0)]
+    plan = FlightPlan(takeoff_s=1.0, altitude_m=10.0, waypoints=wps)
+    c = FlightController(AF, plan=plan)
+    t = fly(c, 0.0, 200.0, until=lambda c: c.guidance is GuidanceMode.GOTO and c.ref_ne_m[0] > 15.0)
+    state = json.loads(json.dumps(c.guidance_state()))       # through the journal's JSON
+    d = FlightController(AF, plan=plan)
+    d.phase, d.origin_ned_m, d.altitude_ref_m, d._t_phase = c.phase, c.origin_ned_m, c.altitude_ref_m, t
+    d.restore_guidance(state, t)
+    assert d.guidance is GuidanceMode.GOTO and d.plan_progress == c.plan_progress
+    seen = []
+    fly(d, t, t + 120.0, until=lambda d: seen.append(tuple(d.ref_ne_m)) or d.phase == "landed")
+    assert d.phase == "landed" and d.ref_ne_m == pytest.approx([30.0, 20.0])
+    assert min(ne[0] for ne in seen) > 14.0                    # it did not fly back to the take-off point
