@@ -210,3 +210,20 @@ def test_a_restarted_controller_flies_on_to_the_leg_s_target():
     fly(d, t, t + 120.0, until=lambda d: seen.append(tuple(d.ref_ne_m)) or d.phase == "landed")
     assert d.phase == "landed" and d.ref_ne_m == pytest.approx([30.0, 20.0])
     assert min(ne[0] for ne in seen) > 14.0                    # it did not fly back to the take-off point
+
+
+def test_the_daemon_s_settings_take_waypoints(tmp_path):
+    from ftc_service.config import load_settings
+    from ftc_service.errors import ConfigError
+
+    path = tmp_path / "ftc.toml"
+    path.write_text('[flight]\ntakeoff_s = 5.0\naltitude_m = 20.0\n'
+                    '[[flight.waypoints]]\nnorth_m = 30.0\nalt_m = 20.0\nspeed_m_s = 4.0\n'
+                    '[[flight.waypoints]]\nnorth_m = 30.0\neast_m = 10.0\nalt_m = 25.0\nhold_s = 2.0\n'
+                    '[core.parachute]\nenabled = true\n')
+    s = load_settings(path)
+    assert s.flight.land_s is None and [w.north_m for w in s.flight.waypoints] == [30.0, 30.0]
+    assert s.flight.waypoints[1].hold_s == 2.0 and s.core.parachute.enabled
+    path.write_text('[flight]\ntakeoff_s = 5.0\naltitude_m = 20.0\n[[flight.waypoints]]\nnorth_m = 3.0\nalt_m = 99.0\n')
+    with pytest.raises(ConfigError, match="alt_m"):
+        load_settings(path)
