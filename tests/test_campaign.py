@@ -165,3 +165,34 @@ def test_an_existing_campaign_is_not_overwritten_and_resume_refuses_another_spec
     assert cli.main(["campaign", str(path), "--out", str(out), "--dask", "nowhere"]) == 2
     assert cli.main(["campaign", "no-such-spec", "--out", str(out)]) == 2
     assert "shipped campaign specs: compare, small" in capsys.readouterr().err
+
+
+def test_a_flight_without_files_has_the_summary_of_one_with_files_to_the_bit(tmp_path):
+    import tomllib
+
+    from ftc_service.harness.simulate import run_simulation
+    from ftc_service.summary import read_state_csv
+    from sitl.plant import Plant
+    from sitl.scenario import parse_scenario
+    from sitl.truth import StateCsvWriter
+
+    data = tomllib.loads(SHORT_SCENARIO)
+    data["faults"] = [{"t_s": 3.0, "motor": 3, "type": "off"}]
+    sc = parse_scenario(data)
+    with_files = run_simulation(sc, tmp_path / "files")
+    without = run_simulation(sc, tmp_path / "none", write_files=False)
+    assert not (tmp_path / "none").exists()
+    drop = set(WALL_CLOCK_FIELDS)
+    assert {k: v for k, v in with_files.items() if k not in drop} == {k: v for k, v in without.items() if k not in drop}
+    # the kept columns are the CSV's numbers exactly (rounded as the text rounds them)
+    plant = Plant(sc.load_airframe())
+    writer = StateCsvWriter(tmp_path / "s.csv", keep=True, chunk_rows=7)
+    plant.set_command([0.5] * 8)
+    for _ in range(60):
+        plant.advance(0.005)
+        writer.sample(plant)
+    writer.close()
+    cols, csv = writer.columns, read_state_csv(tmp_path / "s.csv")
+    assert len(csv["t_s"]) == 31
+    for name in ("t_s", "z_m", "roll_rad", "pitch_rad", "omega1_rad_s", "thrust8_n"):
+        assert cols[name].tolist() == csv[name].tolist(), name
