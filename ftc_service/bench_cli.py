@@ -16,6 +16,7 @@ BENCH_MODULES = (
     "ftc_service.harness.bench_fuzz",  # ftc bench fuzz
     "ftc_service.bench_reconfigure",   # ftc bench reconfigure
     "ftc_service.harness.bench_restart",  # ftc bench restart
+    "ftc_service.harness.bench_detect",   # ftc bench detect
 )
 
 
