@@ -1,0 +1,383 @@
+"""Which rotors stopped: a least-squares test of loss hypotheses over a short window.
+
+The residual-sign table names one rotor from the signs of the roll and pitch residuals.
+Two rotors lost at once give the sum of two columns of B, which on the shipped
+airframes either coincides with another pair's sum or cancels in roll, pitch and yaw
+(:mod:`mixers.ambiguity`): the signs never decide it. This module compares, over a
+window opened when the evidence starts, what the vehicle did with what each hypothesis
+(no loss, one rotor, two rotors of the healthy ones) predicts:
+
+* the body rates: ``e(t) = w(t) - w(t0) - integral of w'_model`` (the model's angular
+  acceleration for the commanded, lagged rotor thrusts), and for a lost set H the
+  prediction ``-I^-1 D_H S(t)`` with ``S(t)`` the integral of the modelled rotor thrusts
+  and ``D_H = B(F) - B(F | H)`` (F the known failed set);
+* the vertical speed (NED down, at the position samples): ``e_z(t) = v_d(t) - v_d(t0) -
+  integral of the model's vertical acceleration`` and the prediction ``D_H[0] S_z(t) / m``
+  (``S_z`` the integral of the thrusts times cos(roll) cos(pitch)): thrust is the only
+  trace of the pairs whose torques cancel.
+
+Each hypothesis gets a weighted sum of squared errors (one standard deviation per
+channel: ``sigma_rate_rad_s``, ``sigma_yaw_rad_s``, ``sigma_vz_m_s``). A pair is decided
+when its cost undercuts every other hypothesis by ``decide_margin``. When the best
+hypotheses are pairs that predict the same thing (the same class), the candidates are
+told apart actively: :meth:`LossFit.excitation` asks for a short, bounded extra thrust
+``excite_fraction`` x the nominal hover thrust on one candidate rotor for
+``excite_s``; a live rotor answers in the body rates, a lost one does not, and the
+costs separate. Each rotor is excited at most once per window, at most
+``max_excitations`` per window, never one the fit has already found healthy.
+
+:meth:`LossFit.supports_loss` is the check against a stuck rotor seen without rpm: a
+rotor stuck above its command gives the torque pattern of a lost rotor on the opposite
+arm, but pushes the vehicle up where a loss lets it sink.
+
+Pure: no clock, no I/O; the caller gives vehicle times and the modelled thrusts.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Annotated
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from mixers.airframe import N_MOTORS, Airframe
+from mixers.effectiveness import effectiveness_matrix
+
+__all__ = ["LossFitConfig", "LossFit", "FitVerdict"]
+
+Pos = Annotated[float, Field(gt=0)]
+
+
+class LossFitConfig(BaseModel):
+    """Thresholds and timing of the loss-hypothesis fit (times in s, vehicle time)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    enabled: bool = Field(True, description="run the fit (simultaneous and close double losses)")
+    trigger_rate_rad_s: Pos = Field(0.1, description="|roll or pitch rate innovation| over the trigger window that opens a fit")
+    trigger_yaw_rad_s: Pos = Field(0.15, description="|yaw rate innovation| over the trigger window that opens a fit")
+    trigger_vz_m_s: Pos = Field(0.08, description="|vertical speed innovation| over the trigger window that opens a fit")
+    trigger_samples: Annotated[int, Field(ge=1)] = Field(3, description="consecutive periods beyond a trigger threshold")
+    trigger_window_s: Pos = Field(0.08, description="the innovations are the change of a slow predictor's error over this")
+    reference_time_constant_s: Pos = Field(0.5, description="time constant of the slow predictors")
+    sigma_rate_rad_s: Pos = Field(0.03, description="roll, pitch rate error standard deviation")
+    sigma_yaw_rad_s: Pos = Field(0.12, description="yaw rate error standard deviation (the stopping rotor's reaction is not modelled)")
+    sigma_vz_m_s: Pos = Field(0.015, description="vertical speed error standard deviation")
+    min_window_s: Pos = Field(0.03, description="no decision before the window is this long")
+    min_vertical_samples: Annotated[int, Field(ge=0)] = Field(
+        2, description="no decision before this many vertical speed samples (how many rotors are lost shows there)")
+    max_window_s: Pos = Field(0.6, description="a window that decided nothing is closed after this")
+    decide_margin: Pos = Field(30.0, description="cost gap (chi-square units) by which a pair must beat every other hypothesis")
+    evidence_min: Pos = Field(200.0, description="cost gap by which the best hypothesis must beat 'no loss'")
+    misfit_per_sample: Pos = Field(6.0, description="best cost per sample above this: the window does not fit a loss (restart it)")
+    stuck_check_samples: Annotated[int, Field(ge=1)] = Field(
+        4, description="samples of the window before a sign-table isolation is checked against the fit")
+    stuck_scale_min: float = Field(
+        0.45, description="a sign-table isolation whose rotor's fitted loss is below this fraction of a whole loss is refused")
+    decide_fit_per_sample: Pos = Field(4.0, description="a hypothesis is decided only if its cost per sample is below this")
+    excite_fraction: Annotated[float, Field(gt=0, le=1)] = Field(
+        0.5, description="excitation: extra thrust on one candidate rotor, times the nominal hover thrust")
+    excite_s: Pos = Field(0.05, description="excitation duration")
+    excite_settle_s: Pos = Field(0.015, description="wait after an excitation before a decision")
+    max_excitations: Annotated[int, Field(ge=0, le=8)] = Field(4, description="excitations per window at most")
+    holdoff_s: Annotated[float, Field(ge=0)] = Field(0.05, description="no new window this long after a reconfiguration")
+
+
+@dataclass(slots=True)
+class FitVerdict:
+    """What the fit concluded: ``kind`` ``"isolated"`` (``motors``) or ``"excite"`` (one rotor)."""
+
+    kind: str
+    motors: tuple[int, ...] = ()
+    extra: dict[str, object] = field(default_factory=dict)
+
+
+class _SlowReference:
+    """A predictor pulled towards the measurement with a long time constant; its error,
+    differenced over a window, is the innovation that opens a fit (as the yaw reference)."""
+
+    def __init__(self, n: int) -> None:
+        self._n = max(1, n)
+        self.reset(np.zeros(4))
+
+    def reset(self, x: np.ndarray) -> None:
+        self.x_hat = np.array(x, dtype=float)
+        self._buf = np.zeros((self._n, 4))
+        self._ema = np.zeros(4)
+        self._i = 0
+        self._filled = 0
+
+    def update(self, dt_s: float, x: np.ndarray, x_dot: np.ndarray, tc_s: float, valid: np.ndarray) -> np.ndarray:
+        pred = self.x_hat + dt_s * x_dot
+        innov = np.where(valid, x - pred, 0.0)
+        self.x_hat = np.where(valid, pred + innov * min(1.0, dt_s / tc_s), pred)
+        self._ema = np.where(valid, innov, self._ema)      # the vertical speed comes at 50 Hz only
+        old = self._buf[self._i].copy()
+        self._buf[self._i] = self._ema
+        self._i = (self._i + 1) % self._n
+        self._filled = min(self._n, self._filled + 1)
+        return self._ema - old if self._filled >= self._n else np.zeros(4)
+
+
+class _Window:
+    """Data of one window: rate errors and thrust integrals (every period), vertical ones
+    (at the position samples), all from the window's first sample."""
+
+    def __init__(self, t_s: float, rates: np.ndarray, vz: float | None) -> None:
+        self.t0 = t_s
+        self._w0 = np.array(rates, dtype=float)
+        self._int_w = np.zeros(3)
+        self._int_s = np.zeros(N_MOTORS)
+        self._vz0 = vz
+        self._int_z = 0.0
+        self._int_sz = np.zeros(N_MOTORS)
+        self.e: list[np.ndarray] = []
+        self.s: list[np.ndarray] = []
+        self.ez: list[float] = []
+        self.sz: list[np.ndarray] = []
+
+    def add(self, dt: float, rates: np.ndarray, accel: np.ndarray, az: float, thrust: np.ndarray,
+            vz: float | None, tilt_cos: float) -> None:
+        self._int_w += dt * np.asarray(accel, dtype=float)
+        self._int_s += dt * thrust
+        self._int_z += dt * az
+        self._int_sz += dt * tilt_cos * thrust
+        self.e.append(np.asarray(rates, dtype=float) - self._w0 - self._int_w)
+        self.s.append(self._int_s.copy())
+        if vz is not None:
+            if self._vz0 is None:       # the first position sample of the window is its zero
+                self._vz0 = vz
+                self._int_z = 0.0
+                self._int_sz = np.zeros(N_MOTORS)
+            else:
+                self.ez.append(vz - self._vz0 - self._int_z)
+                self.sz.append(self._int_sz.copy())
+
+
+class LossFit:
+    """The fit of the module docstring for one airframe.
+
+    Per control period, :meth:`update` with the measured body rates, the model's angular
+    acceleration (rad/s^2) for the commanded torque, the modelled rotor thrusts (N) and,
+    when a position sample arrived, the vertical speed (m/s, NED down) and the
+    attitude's cos(roll) cos(pitch). It returns a :class:`FitVerdict` or ``None``;
+    :meth:`excitation` gives the extra thrust (N) to add to a rotor's command now.
+    ``decidable(failed)`` says whether a failed set may be the outcome of a pair decision
+    (the core: the table calls it ``controllable``); default: every set.
+    """
+
+    def __init__(self, airframe: Airframe, config: LossFitConfig | None = None, period_s: float = 0.005,
+                 decidable: Callable[[tuple[int, ...]], bool] | None = None) -> None:
+        self.airframe = airframe
+        self._decidable = decidable or (lambda failed: True)
+        self.config = cfg = config or LossFitConfig()
+        self._inv_inertia = 1.0 / np.asarray(airframe.body.inertia_kg_m2, dtype=float)
+        self._mass = airframe.body.mass_kg
+        self._g = airframe.body.gravity_m_s2
+        self._nominal_n = airframe.weight_n / (N_MOTORS * airframe.coaxial.efficiency_both)
+        self._ref = _SlowReference(round(cfg.trigger_window_s / period_s))
+        # B of every failed set: a switch only subtracts prebuilt matrices
+        self._b = {frozenset(s): effectiveness_matrix(airframe, s)
+                   for k in range(N_MOTORS + 1) for s in itertools.combinations(range(1, N_MOTORS + 1), k)}
+        self.set_failed(())
+
+    # ----- known failed set -------------------------------------------------------
+    def set_failed(self, failed: tuple[int, ...], t_s: float = -math.inf) -> None:
+        """The known failed set changed (a reconfiguration at ``t_s``): new hypotheses."""
+        f = frozenset(failed)
+        self.failed = f
+        healthy = [m for m in range(1, N_MOTORS + 1) if m not in f]
+        hyps: list[tuple[int, ...]] = [()]
+        hyps += [(m,) for m in healthy]
+        hyps += list(itertools.combinations(healthy, 2))
+        self.hypotheses = hyps
+        # a pair is decided only where its set can be flown with full control: elsewhere a
+        # single loss with a model error (a coasting rotor) must not be taken for a pair
+        self._pair_ok = [len(h) == 2 and self._decidable(tuple(sorted(f | frozenset(h)))) for h in hyps]
+        b0 = self._b[f]
+        d = np.array([b0 - self._b.get(f | frozenset(h), b0) for h in hyps])     # (H, 4, 8)
+        self._g_rot = -d[:, 1:4, :] * self._inv_inertia[None, :, None]           # rate change per N s
+        self._g_z = d[:, 0, :] / self._mass                                       # down speed per N s
+        self._b_thrust = b0[0]
+        self._t_quiet = t_s + self.config.holdoff_s
+        self._fired = 0
+        self._check: _Window | None = None
+        self.close()
+
+    def close(self) -> None:
+        """Forget the open window (a decision, a clear, a reconfiguration, a gap)."""
+        self._win: _Window | None = None
+        self._excited: list[int] = []
+        self._rounds: list[tuple[int, ...]] = []
+        self._excite: tuple[tuple[int, ...], float, float] | None = None   # motors, start, end
+        self._cleared_healthy: set[int] = set()
+
+    def reset(self, rates: np.ndarray, vz: float | None) -> None:
+        """Restart the slow predictors from measurements (after a gap) and close the window."""
+        x = np.array([*rates, vz if vz is not None else 0.0], dtype=float)
+        self._ref.reset(x)
+        self.close()
+
+    # ----- one period ---------------------------------------------------------------
+    def update(self, t_s: float, dt_s: float, rates: np.ndarray, accel_model: np.ndarray, thrust_n: np.ndarray,
+               vz_m_s: float | None, tilt_cos: float, trigger: bool = False, singles: bool = False
+               ) -> FitVerdict | None:
+        """Take one period's data; ``trigger`` opens a window (another channel's detection).
+
+        ``singles``: a single rotor may be decided too (the sign table's channel is blind,
+        e.g. in its hold-off after a switch); otherwise only pairs are, and a single loss
+        is left to the sign table.
+        """
+        cfg = self.config
+        az_model = self._g - tilt_cos * float(self._b_thrust @ thrust_n) / self._mass
+        x = np.array([*rates, vz_m_s if vz_m_s is not None else 0.0], dtype=float)
+        xdot = np.array([*accel_model, az_model], dtype=float)
+        valid = np.array([True, True, True, vz_m_s is not None])
+        innov = self._ref.update(dt_s, x, xdot, cfg.reference_time_constant_s, valid)
+        chk = self._check
+        if chk is not None:
+            chk.add(dt_s, rates, accel_model, az_model, thrust_n, vz_m_s, tilt_cos)
+        if trigger and chk is None and cfg.enabled:
+            self._check = _Window(t_s, rates, vz_m_s)
+        elif not trigger:
+            self._check = None
+        if self._win is None:
+            if t_s < self._t_quiet or not cfg.enabled:
+                return None
+            fired = (abs(innov[0]) > cfg.trigger_rate_rad_s or abs(innov[1]) > cfg.trigger_rate_rad_s
+                     or abs(innov[2]) > cfg.trigger_yaw_rad_s or abs(innov[3]) > cfg.trigger_vz_m_s)
+            self._fired = self._fired + 1 if fired else 0
+            if self._fired >= cfg.trigger_samples or trigger:
+                self._fired = 0
+                self._win = _Window(t_s, rates, vz_m_s)
+            return None
+        self._win.add(dt_s, rates, accel_model, az_model, thrust_n, vz_m_s, tilt_cos)
+        return self._decide(t_s, singles)
+
+    @property
+    def open(self) -> bool:
+        """Is a fit window open?"""
+        return self._win is not None
+
+    def costs(self) -> np.ndarray:
+        """Weighted squared error of every hypothesis over the open window, shape (H,)."""
+        cfg = self.config
+        win = self._win
+        assert win is not None
+        e = np.array(win.e)                                     # (n, 3)
+        s = np.array(win.s)                                     # (n, 8)
+        pred = np.einsum("hcm,nm->hnc", self._g_rot, s)         # (H, n, 3)
+        w = 1.0 / np.array([cfg.sigma_rate_rad_s, cfg.sigma_rate_rad_s, cfg.sigma_yaw_rad_s]) ** 2
+        cost = ((e[None] - pred) ** 2 * w).sum(axis=(1, 2))
+        if win.ez:
+            ez = np.array(win.ez)
+            pz = self._g_z @ np.array(win.sz).T                 # (H, nz)
+            cost = cost + ((ez[None] - pz) ** 2).sum(axis=1) / cfg.sigma_vz_m_s ** 2
+        return np.asarray(cost, dtype=float)
+
+    def _decide(self, t_s: float, singles: bool) -> FitVerdict | None:
+        cfg = self.config
+        win = self._win
+        assert win is not None
+        age = t_s - win.t0
+        exc = self._excite
+        if exc is not None and t_s < exc[2] + cfg.excite_settle_s:
+            return None
+        self._excite = None
+        if age < cfg.min_window_s or len(win.ez) < cfg.min_vertical_samples:
+            return None
+        cost = self.costs()
+        order = np.argsort(cost)
+        best, second = int(order[0]), int(order[1])
+        hb = self.hypotheses[best]
+        n = len(win.e) + len(win.ez)
+        extra: dict[str, object] = {"window_s": round(age, 4), "cost": round(float(cost[best]), 1),
+                                    "runner_up": list(self.hypotheses[second]),
+                                    "margin": round(float(cost[second] - cost[best]), 1),
+                                    "evidence": round(float(cost[0] - cost[best]), 1),
+                                    "excited": list(self._excited)}
+        if cost[best] > cfg.misfit_per_sample * n and age >= 2 * cfg.min_window_s:
+            self.close()            # the window straddles a change: open a new one on fresh evidence
+            return None
+        strong = cost[0] - cost[best] >= cfg.evidence_min and cost[best] <= cfg.decide_fit_per_sample * n
+        if ((self._pair_ok[best] or (singles and len(hb) == 1)) and strong
+                and cost[second] - cost[best] >= cfg.decide_margin):
+            self.close()
+            return FitVerdict("isolated", hb, extra)
+        if self._pair_ok[best] and strong:
+            ties = [self.hypotheses[int(i)] for i in order[1:]
+                    if cost[int(i)] - cost[best] < cfg.decide_margin]
+            if all(len(h) == 2 for h in ties):
+                motors = self._pick_excitation(hb, ties)
+                if motors:
+                    self._excited.extend(motors)
+                    self._rounds.append(motors)
+                    self._excite = (motors, t_s, t_s + cfg.excite_s)
+                    extra["candidates"] = [list(h) for h in (hb, *ties)]
+                    return FitVerdict("excite", motors, extra)
+        if age > cfg.max_window_s:
+            self.close()
+        return None
+
+    def _pick_excitation(self, best: tuple[int, ...], ties: list[tuple[int, ...]]) -> tuple[int, ...]:
+        """Rotors to excite at once so that every tied hypothesis answers differently.
+
+        A hypothesis H predicts no answer from the excited rotors it holds lost, so two
+        hypotheses are told apart when they hold different excited rotors lost: one rotor
+        of each hypothesis but the last, held by no other (the two pairs of a coinciding
+        class need one rotor, the four cancelling pairs three). Rotors already excited in
+        this window are not excited again; at most ``max_excitations`` rounds.
+        """
+        if len(self._rounds) >= self.config.max_excitations:
+            return ()
+        hyps = [best, *ties]
+        pool = sorted({m for h in hyps for m in h} - set(self._excited))
+        found: tuple[int, ...] = ()
+        n_found = 1
+        for k in (1, 2, 3):
+            for xs in itertools.combinations(pool, k):
+                n = len({tuple(m for m in xs if m in h) for h in hyps})
+                if n > n_found:
+                    found, n_found = xs, n
+            if n_found == len(hyps):
+                break
+        return found
+
+    def excitation(self, t_s: float) -> tuple[tuple[int, ...], float] | None:
+        """``(motors, extra thrust N)`` to add to those rotors' commands at ``t_s``, or ``None``."""
+        exc = self._excite
+        if exc is None or not exc[1] <= t_s < exc[2]:
+            return None
+        return exc[0], self.config.excite_fraction * self._nominal_n
+
+    def loss_scale(self, motor: int) -> float | None:
+        """How much of a whole loss of ``motor`` the check window shows (least squares, 1 = all of it).
+
+        The check window opens with the other channel's detection (``trigger`` rising)
+        and lasts while it is pending. Its rotational and vertical data against the
+        prediction of that rotor's loss, scaled: about 1 for a rotor that stopped (0.65-1.1
+        measured, a coasting rotor the least), about 0.15-0.3 when the torque that set off
+        the detection is not a lost rotor's but a rotor stuck above its command, whose
+        pattern is that of a loss on the opposite arm but which grows from nothing.
+        ``None`` before ``stuck_check_samples`` samples.
+        """
+        cfg = self.config
+        win = self._check
+        if win is None or len(win.e) < cfg.stuck_check_samples:
+            return None
+        i = self.hypotheses.index((motor,))
+        w = 1.0 / np.array([cfg.sigma_rate_rad_s, cfg.sigma_rate_rad_s, cfg.sigma_yaw_rad_s]) ** 2
+        e = np.array(win.e)
+        p = np.array(win.s) @ self._g_rot[i].T                  # (n, 3)
+        num = float((e * p * w).sum())
+        den = float((p * p * w).sum())
+        if len(win.ez) >= 2:
+            ez = np.array(win.ez)
+            pz = np.array(win.sz) @ self._g_z[i]
+            num += float((ez * pz).sum()) / cfg.sigma_vz_m_s ** 2
+            den += float((pz * pz).sum()) / cfg.sigma_vz_m_s ** 2
+        return num / den if den > 0.0 else None

@@ -1,0 +1,113 @@
+"""The loss-hypothesis fit against a rigid body whose rotors are known (pure, no plant)."""
+
+import numpy as np
+import pytest
+
+from mixers.airframe import load_airframe
+from mixers.effectiveness import effectiveness_matrix
+from ftc_service.loss_fit import LossFit, LossFitConfig
+
+DT = 0.005
+
+
+def fly(af, lost, *, stuck_excess_n=None, steps=200, seed=1, fit=None):
+    """A rigid body at hover, rotors ``lost`` stop at t = 0.1 s (or one rotor gives
+    ``stuck_excess_n`` = (motor, N) more than commanded, growing). The fit is fed what the
+    core would give it: measured rates and vertical speed (noisy), the model's acceleration
+    for the commanded thrusts with every rotor healthy. Returns (fit, verdicts)."""
+    rng = np.random.default_rng(seed)
+    inertia = np.asarray(af.body.inertia_kg_m2)
+    m, g = af.body.mass_kg, af.body.gravity_m_s2
+    b0 = effectiveness_matrix(af)
+    fit = fit or LossFit(af, LossFitConfig(), DT)
+    thrust = np.full(8, af.weight_n / (8 * af.coaxial.efficiency_both))
+    w = np.zeros(3)
+    vz = 0.0
+    out = []
+    for k in range(steps):
+        t = k * DT
+        cmd = thrust.copy()
+        exc = fit.excitation(t)
+        if exc is not None:
+            cmd[[i - 1 for i in exc[0]]] += exc[1]
+        true = cmd.copy()
+        b_true = b0
+        if t >= 0.1:
+            b_true = effectiveness_matrix(af, lost)
+            if stuck_excess_n is not None:
+                mot, rate = stuck_excess_n
+                true[mot - 1] += rate * (t - 0.1)
+        wrench_true = b_true @ true
+        w = w + DT * wrench_true[1:4] / inertia
+        vz += DT * (g - wrench_true[0] / m)
+        accel_model = (b0 @ cmd)[1:4] / inertia
+        meas = w + rng.normal(0, 0.02, 3)
+        v_meas = vz + rng.normal(0, 0.005) if k % 4 == 0 else None
+        v = fit.update(t, DT, meas, accel_model, cmd, v_meas, 1.0, trigger=False)
+        if v is not None:
+            out.append((round(t, 3), v))
+            if v.kind == "isolated":
+                break
+    return fit, out
+
+
+@pytest.mark.parametrize("lost", [(1, 3), (2, 4), (1, 6), (4, 7), (2, 6)])
+def test_coinciding_and_cancelling_pairs_are_told_apart_by_excitation(lost):
+    af = load_airframe("coax_octo_paper")
+    _, verdicts = fly(af, lost)
+    kinds = [v.kind for _, v in verdicts]
+    assert "excite" in kinds                       # the residuals alone cannot decide these
+    isolated = [v for _, v in verdicts if v.kind == "isolated"]
+    assert isolated and isolated[0].motors == lost
+    # the excited rotors are bounded: at most three at once, never twice in a window
+    excited = [m for _, v in verdicts if v.kind == "excite" for m in v.motors]
+    assert len(excited) == len(set(excited)) and all(len(v.motors) <= 3 for _, v in verdicts if v.kind == "excite")
+
+
+def test_a_distinct_pair_is_decided_within_015_s():
+    """{1, 4} is controllable and unique on the interference airframe; its pattern differs
+    from {1, 3}'s in yaw only, which the fit weighs little, so one excitation may help."""
+    af = load_airframe("coax_octo_interference")
+    _, verdicts = fly(af, (1, 4))
+    t, v = verdicts[-1]
+    assert v.kind == "isolated" and v.motors == (1, 4) and t <= 0.1 + 0.15
+
+
+def test_fault_free_hover_decides_nothing():
+    af = load_airframe("coax_octo_paper")
+    _, verdicts = fly(af, (), steps=600)
+    assert verdicts == []
+
+
+def test_a_single_loss_is_left_to_the_sign_table_and_scaled_as_a_whole_loss():
+    af = load_airframe("coax_octo_paper")
+    fit = LossFit(af, LossFitConfig(), DT)
+    # open the check window at the fault, as the sign table's detection does
+    _, verdicts = fly(af, (6,), steps=20, fit=fit)
+    assert verdicts == []
+    fit2, _ = _with_trigger(af, (6,), None)
+    scale = fit2.loss_scale(6)
+    assert scale is not None and 0.8 < scale < 1.2
+
+
+def test_a_stuck_rotor_does_not_look_like_a_whole_loss():
+    """A rotor giving more than commanded (stuck while the command falls) has the torque
+    pattern of a loss on the opposite arm; the fitted scale of that loss stays small."""
+    af = load_airframe("coax_octo_paper")
+    fit, _ = _with_trigger(af, (), (1, 20.0))
+    scale = fit.loss_scale(6)
+    assert scale is not None and scale < LossFitConfig().stuck_scale_min
+
+
+def _with_trigger(af, lost, stuck):
+    """Fly until 5 periods after the fault with the check window opened at the fault."""
+    fit = LossFit(af, LossFitConfig(), DT)
+    orig = fit.update
+
+    def update(t, *a, **k):
+        k["trigger"] = t >= 0.1
+        return orig(t, *a, **k)
+
+    fit.update = update
+    fly(af, lost, stuck_excess_n=stuck, steps=26, fit=fit)
+    return fit, None
