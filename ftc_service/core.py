@@ -40,10 +40,11 @@ from mixers.table import MixerTable, default_table
 from ftc_service.allocation import AllocationStrategy, Reconfiguration
 from ftc_service.allocation_baselines import ArduPilotConfig
 from ftc_service.controller import ControllerConfig, FlightController, FlightPlan
-from ftc_service.detection import Detector, DetectorInput, Verdict, VerdictKind
+from ftc_service.detection import Detector, DetectorInput, Exciting, Verdict, VerdictKind
 from ftc_service.detection_px4 import Px4Config
 from ftc_service.events import Event
 from ftc_service.isolation import RPM_TO_RAD_S, EscConfig, IsolationConfig
+from ftc_service.loss_fit import excite_commands
 from ftc_service.modes import ControlMode, FlightMode, FlightPhase, control_mode_of
 from ftc_service.observer import ObserverConfig
 from ftc_service.parts import CoreParts, build_parts
@@ -61,7 +62,8 @@ REBASELINE_ESC_AGE_S = 0.05
 #: The modes the core reports (:class:`ftc_service.modes.FlightMode`).
 MODES = tuple(m.value for m in FlightMode)
 _EVENT_OF = {VerdictKind.DETECTED: "fault_detected", VerdictKind.CLEARED: "detection_cleared",
-             VerdictKind.REJECTED: "isolation_rejected"}
+             VerdictKind.REJECTED: "isolation_rejected", VerdictKind.EXCITE: "excitation",
+             VerdictKind.LAND: "land_requested"}
 
 
 class CoreConfig(BaseModel):
@@ -142,6 +144,7 @@ class FlightCore:
         self.mode = FlightMode.GROUND
         self._att: AttitudeSample | None = None
         self._pos: PositionSample | None = None
+        self._pos_done: PositionSample | None = None   # the position sample given to the detector
         self._esc: EscSample | None = None
         self._esc_t_done = -np.inf
         self._t_prev: float | None = None
@@ -325,7 +328,7 @@ class FlightCore:
         esc = self._fresh_esc(t_s)
         verdicts = self.detector.step(DetectorInput(
             t_s, dt, att, esc, height, ctrl.motors_on, controls_held, wrench, act.omega_rad_s, act.omega_r,
-            self.supervisor.failed))
+            self.supervisor.failed, self._fresh_vel_down()))
         recon = self._judge(t_s, verdicts, events) if verdicts else None
         if events:
             if self._snapshot is None and any(e.kind == "fault_detected" for e in events):
@@ -340,6 +343,9 @@ class FlightCore:
                              att.r_rad_s, pos_m, vel, self.control_mode, act.omega_r)
             v_arr = np.array(v)
             controls = self.allocation.allocate(v_arr, act.stuck)
+            exc = self.detector.excitation(t_s) if isinstance(self.detector, Exciting) else None
+            if exc is not None:
+                controls = excite_commands(controls, exc[0], exc[1], self.airframe.max_thrust_n)
         else:
             v_arr = np.zeros(4)
             controls = np.zeros(N_MOTORS)
@@ -347,6 +353,14 @@ class FlightCore:
         self._update_mode(t_s, events)
         return CoreOutput(t_s, controls, events, self.mode, self.detector.residuals.copy(), self.failed,
                           self.control_mode, v_arr)
+
+    def _fresh_vel_down(self) -> float | None:
+        """The vertical speed (m/s, down) of a position sample new this period, once."""
+        pos = self._pos
+        if pos is None or pos is self._pos_done:
+            return None
+        self._pos_done = pos
+        return float(pos.vel_ned_m_s[2])
 
     def _fresh_esc(self, t_s: float) -> EscSample | None:
         """The ESC sample of this period, once, with the actuator model told its speeds.
@@ -377,9 +391,19 @@ class FlightCore:
                 recon = sup.isolate(t_s, v.motors, source, events, v.extra, v.stuck) or recon
             else:
                 motor = v.motors[0] if len(v.motors) == 1 else None
+                extra = {**v.extra, "motors": list(v.motors)} if v.kind == VerdictKind.EXCITE else v.extra
                 events.append(Event(t_s, _EVENT_OF[v.kind], motor=motor, failed=sup.failed, source=source,
-                                    extra=v.extra))
+                                    extra=extra))
+                if v.kind == VerdictKind.LAND:
+                    self._land_without_switching(t_s)
         return recon
+
+    def _land_without_switching(self, t_s: float) -> None:
+        """The detector cannot single out a lost rotor (a stuck rotor without rpm): land now
+        at the normal descent rate with the mixer in force."""
+        ctrl = self.controller
+        if ctrl.phase in (FlightPhase.TAKEOFF, FlightPhase.HOVER) and self._pos is not None:
+            ctrl.start_landing(t_s, ctrl.altitude_of(self._pos.pos_ned_m), self.config.controller.descent_rate_m_s)
 
     def _reconfigure(self, t_s: float, recon: Reconfiguration, events: list[Event]) -> None:
         """Switch allocation, actuator model, detector and control mode to ``recon`` (bumpless)."""

@@ -31,7 +31,7 @@ import numpy as np
 
 from ftc_service.telemetry import AttitudeSample, EscSample
 
-__all__ = ["DETECTORS", "Channel", "Detector", "DetectorInput", "Verdict", "VerdictKind"]
+__all__ = ["DETECTORS", "Channel", "Detector", "DetectorInput", "Exciting", "Verdict", "VerdictKind"]
 
 #: Detector names, in the order reports list them.
 DETECTORS = ("octo", "px4", "ardupilot", "none", "oracle")
@@ -44,6 +44,8 @@ class VerdictKind(StrEnum):
     ISOLATED = "isolated"    # these motors failed ("fault_isolated", then the switch)
     CLEARED = "cleared"      # a detection dropped: no motor matches ("detection_cleared")
     REJECTED = "rejected"    # an isolation refused, e.g. both rotors of an arm known failed ("isolation_rejected")
+    EXCITE = "excite"        # candidate rotors get a short bounded excitation to tell them apart ("excitation")
+    LAND = "land"            # the evidence does not single out a lost rotor: land without switching ("land_requested")
 
 
 class Channel(StrEnum):
@@ -102,6 +104,9 @@ class DetectorInput:
         Residual rotor speed Omega_r of equation (5) (rad/s).
     failed
         Motors the core knows failed (1-based, sorted).
+    vel_down_m_s
+        Vertical speed (m/s, NED down) of a position sample that arrived this period,
+        else ``None``.
     """
 
     t_s: float
@@ -115,6 +120,7 @@ class DetectorInput:
     omega_model_rad_s: np.ndarray
     omega_r: float
     failed: tuple[int, ...]
+    vel_down_m_s: float | None = None
 
 
 @runtime_checkable
@@ -151,4 +157,14 @@ class Detector(Protocol):
     def restore(self, failed: tuple[int, ...], stuck: Mapping[int, float]) -> None:
         """A restarted daemon flies on with a failed set from its journal: know it as
         failed (called after the core applied it), with no evidence pending."""
+        ...
+
+
+@runtime_checkable
+class Exciting(Protocol):
+    """A detector that may ask for a short, bounded excitation of some rotors' commands
+    (the octo detector, to tell apart rotor pairs whose losses look alike)."""
+
+    def excitation(self, t_s: float) -> tuple[tuple[int, ...], float] | None:
+        """``(motors, extra thrust N each)`` to add to those rotors' commands now, or ``None``."""
         ...

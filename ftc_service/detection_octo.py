@@ -15,6 +15,25 @@ Two channels behind one :class:`~ftc_service.detection.Detector`:
 - the ESC channel (:class:`ftc_service.isolation.EscMonitor`): measured rpm against the
   modelled speeds, ``off`` and ``stuck`` verdicts; the motors must be on.
 
+- the loss fit (:class:`ftc_service.loss_fit.LossFit`): a least-squares test of
+  loss hypotheses over a short window of body rates and vertical speed. It decides
+  the double losses the sign table cannot (two rotors lost at once: their patterns
+  coincide with another pair's or cancel, :mod:`mixers.ambiguity`), telling coinciding
+  candidates apart by a short bounded excitation of a candidate rotor's command
+  (:meth:`OctoDetector.excitation`, applied by the core); during the hold-off after a
+  switch, when the sign table is blind, it decides a single loss as well (a second
+  fault close after the first). It also checks every sign-table isolation: a rotor
+  stuck above its command without rpm telemetry shows the sign pattern of a loss on the
+  opposite arm, but not the size of one (``isolation.fit.stuck_scale_min``); such an
+  isolation is refused and the detector asks the core to land without switching
+  (:attr:`~ftc_service.detection.VerdictKind.LAND`).
+
+The observer channel runs while the motors are on, at least
+``isolation.armed_min_height_m`` above the take-off point, and either above
+``isolation.armed_altitude_m`` or with the healthy rotors' mean modelled speed at
+``isolation.armed_speed_fraction`` of the hover speed or more (the rotors carry the
+vehicle: early in the climb and late in the landing the observer watches too).
+
 Observer channel states::
 
     monitor --detection--> detected --isolation--> (core switches) --> holding_off --> monitor
@@ -30,7 +49,7 @@ the isolator for more evidence before it names that partner.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from enum import StrEnum
 
 import numpy as np
@@ -39,6 +58,7 @@ from mixers.airframe import N_MOTORS, Airframe
 from ftc_service.detection import Channel, DetectorInput, Verdict, VerdictKind
 from ftc_service.isolation import (EscConfig, EscMonitor, IsolationConfig, ObserverIsolator, Verdict as IsoVerdict,
                                    YawReference)
+from ftc_service.loss_fit import FitVerdict, LossFit
 from ftc_service.model import ActuatorModel, RotationalModel
 from ftc_service.observer import ObserverConfig, SuperTwistingObserver
 from ftc_service.telemetry import AttitudeSample
@@ -70,13 +90,17 @@ class OctoDetector:
         Use the ESC rpm channel.
     control_period_s
         Nominal period (the yaw residual's window).
+    decidable
+        Whether a failed set may come out of a pair decision of the loss fit (the core:
+        the table calls it ``controllable``); default: every set.
     """
 
     name = "octo"
 
     def __init__(self, airframe: Airframe, actuators: ActuatorModel, observer: ObserverConfig | None = None,
                  isolation: IsolationConfig | None = None, esc: EscConfig | None = None, use_esc: bool = True,
-                 control_period_s: float = 0.005) -> None:
+                 control_period_s: float = 0.005,
+                 decidable: Callable[[tuple[int, ...]], bool] | None = None) -> None:
         self.airframe = airframe
         self.actuators = actuators
         self.observer_config = ocfg = observer or ObserverConfig()
@@ -98,6 +122,13 @@ class OctoDetector:
         self._t_reconf = 0.0
         self._boost_until = 0.0
         self._uncertain: dict[int, float] = {}   # motor -> until when its efficiency is unknown
+        self._hover_speed = airframe.hover_speed_rad_s
+        self._kfs = airframe.thrust_coefficient
+        self._max_thrust_n = airframe.max_thrust_n
+        self.fit = LossFit(airframe, iso.fit, control_period_s, decidable=decidable)
+        self._pending: tuple[IsoVerdict, float] | None = None   # a sign-table isolation waiting for its check
+        self._land_asked = False
+        self._fit_singles_from = -1.0     # the fit may decide a single loss in a hold-off after a switch
 
     @property
     def holding_off(self) -> bool:
@@ -110,7 +141,7 @@ class OctoDetector:
         t_s, dt = inp.t_s, inp.dt_s
         verdicts: list[Verdict] = []
         healthy = [m not in inp.failed for m in range(1, N_MOTORS + 1)]
-        armed = inp.motors_on and inp.height_m is not None and inp.height_m > self.config.armed_altitude_m
+        armed = self._armed(inp, healthy)
         restart = False
         if self._boost_until > t_s:
             self._boost_alpha(t_s)
@@ -128,6 +159,7 @@ class OctoDetector:
             yaw_res = self.yaw_reference.update(dt, att.r_rad_s, r_dot)
             restart = self._observer_step(t_s, dt, res, yaw_res, inp.omega_model_rad_s, healthy, verdicts)
             self.residuals[:] = res
+            self._fit_step(inp, (p0, q0, r0), healthy, verdicts)
         elif armed:
             restart = True
             self._observer_on = True
@@ -135,6 +167,7 @@ class OctoDetector:
             self._disarm()
             self._observer_on = False
             self.residuals[:] = 0.0
+            self.fit.close()
         if inp.esc is not None:
             self._rpm_seen = True
             if inp.motors_on and self.esc is not None:
@@ -153,6 +186,8 @@ class OctoDetector:
             self.state = ObserverState.MONITOR
             self.isolator.reset()
             return True
+        if self._pending is not None:
+            return self._check_pending(t_s, healthy, verdicts)
         v: IsoVerdict | None = self.isolator.update(t_s, dt_s, res, yaw_res, healthy, omega_rad_s)
         if v is None:
             return False
@@ -167,12 +202,103 @@ class OctoDetector:
             verdicts.append(Verdict(kind, Channel.OBSERVER, extra=v.extra))
             return True
         assert v.kind == "isolated" and v.motor is not None
+        self._pending = (v, t_s)
+        return self._check_pending(t_s, healthy, verdicts)
+
+    def _check_pending(self, t_s: float, healthy: list[bool], verdicts: list[Verdict]) -> bool:
+        """A sign-table isolation goes out once the loss fit has seen enough of it.
+
+        It shows a whole loss of that rotor: isolated. It shows much less (a rotor stuck
+        above its command, seen without rpm): refused, the channel holds off and the core
+        is asked, once, to land without switching. A scale between ``stuck_scale_min`` and
+        ``stuck_scale_accept`` waits for ``stuck_check_final_samples`` (a cut rotor that
+        coasts loses its thrust gradually). Nothing to judge within ``fit.check_wait_s``:
+        isolated as before.
+        """
+        assert self._pending is not None
+        v, t_first = self._pending
+        assert v.motor is not None
+        cfg = self.config.fit
+        scale = self.fit.loss_scale(v.motor) if cfg.enabled else 1.0
+        waited = t_s - t_first >= cfg.check_wait_s
+        if scale is None and not waited:
+            return False
+        if (scale is not None and scale < cfg.stuck_scale_accept and not waited
+                and self.fit.check_samples < cfg.stuck_check_final_samples):
+            return False        # a coasting rotor's loss grows: look a little longer
+        self._pending = None
         extra = dict(v.extra)
+        if scale is not None:
+            extra["loss_scale"] = round(scale, 3)
+        if scale is not None and scale < cfg.stuck_scale_min:
+            verdicts.append(Verdict(VerdictKind.REJECTED, Channel.OBSERVER, (v.motor,), extra={
+                **extra, "reason": f"the residuals name motor {v.motor} but show {scale:.2f} of its loss: "
+                "a rotor stuck above its command looks so (no rpm to tell)"}))
+            if not self._land_asked:
+                self._land_asked = True
+                verdicts.append(Verdict(VerdictKind.LAND, Channel.OBSERVER, (v.motor,), extra={
+                    "reason": "the evidence does not single out a lost rotor: land without switching"}))
+            self.hold_off(t_s)
+            return True
         if self._detected_t is not None:
             extra["detected_s"] = round(self._detected_t, 6)
         verdicts.append(Verdict(VerdictKind.ISOLATED, Channel.OBSERVER, (v.motor,), extra=extra))
         healthy[v.motor - 1] = False
         return False
+
+    def _fit_step(self, inp: DetectorInput, prev_rates: tuple[float, float, float], healthy: list[bool],
+                  verdicts: list[Verdict]) -> None:
+        """One period of the loss fit; its decisions as verdicts."""
+        fit = self.fit
+        if self._uncertain:
+            # a cut rotor's partner has an uncertain thrust (no rpm, interference): the
+            # model the fit compares with is not good enough yet
+            fit.close()
+            return
+        att = inp.attitude
+        w = inp.wrench
+        accel = np.array(self.model.body_accel(*prev_rates, float(w[1]), float(w[2]), float(w[3]), inp.omega_r))
+        thrust = self._kfs * inp.omega_model_rad_s ** 2
+        tilt_cos = math.cos(att.roll_rad) * math.cos(att.pitch_rad)
+        singles = self.state == ObserverState.HOLDING_OFF and inp.t_s >= self._fit_singles_from
+        fv: FitVerdict | None = fit.update(inp.t_s, inp.dt_s, np.array([att.p_rad_s, att.q_rad_s, att.r_rad_s]),
+                                           accel, thrust, inp.vel_down_m_s, tilt_cos,
+                                           trigger=self.state == ObserverState.DETECTED, singles=singles)
+        if fv is None:
+            return
+        extra = {"by": "fit", **fv.extra}
+        if fv.kind == "excite":
+            verdicts.append(Verdict(VerdictKind.EXCITE, Channel.OBSERVER, fv.motors, extra=extra))
+            return
+        new = tuple(m for m in fv.motors if healthy[m - 1])
+        if not new:
+            return
+        if self.state != ObserverState.DETECTED:
+            verdicts.append(Verdict(VerdictKind.DETECTED, Channel.OBSERVER, extra={"by": "fit"}))
+        elif self._detected_t is not None:
+            extra["detected_s"] = round(self._detected_t, 6)
+        self._pending = None
+        self.isolator.reset()
+        verdicts.append(Verdict(VerdictKind.ISOLATED, Channel.OBSERVER, new, extra=extra))
+        for m in new:
+            healthy[m - 1] = False
+
+    def excitation(self, t_s: float) -> tuple[tuple[int, ...], float] | None:
+        """Rotors to excite now and the extra thrust (N) for each: the core adds it to their
+        commands (:func:`ftc_service.loss_fit.excite_commands`). ``None`` most of the time."""
+        return self.fit.excitation(t_s)
+
+    def _armed(self, inp: DetectorInput, healthy: list[bool]) -> bool:
+        """The observer channel runs (module docstring): motors on, off the ground, and high
+        enough or carried by the rotors."""
+        cfg = self.config
+        h = inp.height_m
+        if not inp.motors_on or h is None or h <= cfg.armed_min_height_m:
+            return False
+        if h > cfg.armed_altitude_m:
+            return True
+        speeds = [float(inp.omega_model_rad_s[i]) for i in range(N_MOTORS) if healthy[i]]
+        return bool(speeds) and sum(speeds) / len(speeds) >= cfg.armed_speed_fraction * self._hover_speed
 
     def _esc_step(self, rpm: np.ndarray, expected_rad_s: np.ndarray, healthy: list[bool],
                   verdicts: list[Verdict]) -> None:
@@ -196,6 +322,7 @@ class OctoDetector:
     def _disarm(self) -> None:
         """Forget a pending detection (the observer channel stops, e.g. near the ground)."""
         self.isolator.reset()
+        self._pending = None
         if self.state == ObserverState.DETECTED:
             self.state = ObserverState.MONITOR
         self._detected_t = None
@@ -223,9 +350,12 @@ class OctoDetector:
         ``actuators.failed`` is still the set flown so far.
         """
         self.isolator.reset()
+        self._pending = None
         self.state = ObserverState.HOLDING_OFF
         self._holdoff_until = t_s + self.config.holdoff_s
         self._detected_t = None
+        self.fit.set_failed(failed, t_s)
+        self._fit_singles_from = t_s
         act = self.actuators
         new = [m for m in failed if m not in act.failed]
         coax = self.airframe.coaxial
@@ -252,15 +382,19 @@ class OctoDetector:
             self._restart(attitude)
             self._prev_rates = (attitude.p_rad_s, attitude.q_rad_s, attitude.r_rad_s)
         self._disarm()
+        self.fit.close()
         if self.esc is not None:
             self.esc.reset()
 
     def hold_off(self, t_s: float) -> None:
         self._disarm()
+        self.fit.close()
         self.state = ObserverState.HOLDING_OFF
         self._holdoff_until = t_s + self.config.holdoff_s
+        self._fit_singles_from = self._holdoff_until   # not a switch: the fit decides pairs only
 
     def restore(self, failed: tuple[int, ...], stuck: Mapping[int, float]) -> None:
+        self.fit.set_failed(failed)
         self._uncertain.clear()
         self.isolator.uncertain = frozenset()
         for m in range(1, N_MOTORS + 1):

@@ -41,6 +41,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from mixers.airframe import N_MOTORS, Airframe
 from mixers.effectiveness import effectiveness_matrix
+from ftc_service.loss_fit import LossFitConfig
 
 RPM_TO_RAD_S = 2.0 * math.pi / 60.0
 
@@ -93,7 +94,13 @@ class IsolationConfig(BaseModel):
     thrust_ratio_min: Annotated[float, Field(ge=0, lt=1)] = Field(
         0.25, description="a rotor commanded below this fraction of its partner's thrust cannot be the fault")
     holdoff_s: NonNeg = Field(0.5, description="no observer detection for this long after a reconfiguration")
-    armed_altitude_m: NonNeg = Field(0.3, description="the observer channel runs only above this height")
+    armed_altitude_m: NonNeg = Field(
+        0.3, description="above this height (m above the take-off point) the observer channel always runs ...")
+    armed_min_height_m: NonNeg = Field(
+        0.05, description="... below it, it runs above this height (clear of the ground) ...")
+    armed_speed_fraction: NonNeg = Field(
+        0.9, description="... while the healthy rotors' mean modelled speed is at least this x the hover speed")
+    fit: LossFitConfig = Field(LossFitConfig(), description="the loss-hypothesis fit (ftc_service.loss_fit)")
 
 
 class EscConfig(BaseModel):

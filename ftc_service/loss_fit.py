@@ -47,7 +47,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from mixers.airframe import N_MOTORS, Airframe
 from mixers.effectiveness import effectiveness_matrix
 
-__all__ = ["LossFitConfig", "LossFit", "FitVerdict"]
+__all__ = ["LossFitConfig", "LossFit", "FitVerdict", "excite_commands"]
 
 Pos = Annotated[float, Field(gt=0)]
 
@@ -77,8 +77,17 @@ class LossFitConfig(BaseModel):
     stuck_check_samples: Annotated[int, Field(ge=1)] = Field(
         4, description="samples of the window before a sign-table isolation is checked against the fit")
     stuck_scale_min: float = Field(
-        0.45, description="a sign-table isolation whose rotor's fitted loss is below this fraction of a whole loss is refused")
-    decide_fit_per_sample: Pos = Field(4.0, description="a hypothesis is decided only if its cost per sample is below this")
+        0.35, description="a sign-table isolation whose rotor's fitted loss is below this fraction of a whole loss is refused ...")
+    stuck_scale_accept: float = Field(
+        0.6, description="... one at or above this goes out at once; in between it waits for stuck_check_final_samples")
+    stuck_check_final_samples: Annotated[int, Field(ge=1)] = Field(
+        8, description="samples of the check window for the final word on a scale between the two")
+    explained_min: Annotated[float, Field(gt=0, lt=1)] = Field(
+        0.9, description="a hypothesis is decided only if it explains this fraction of the 'no loss' cost")
+    check_wait_s: Pos = Field(
+        0.05, description="a sign-table isolation waits at most this long for the check (then goes out unchecked)")
+    decide_scale_min: Annotated[float, Field(gt=0, le=1)] = Field(
+        0.75, description="a hypothesis is decided only if the data show at least this much of its whole loss")
     excite_fraction: Annotated[float, Field(gt=0, le=1)] = Field(
         0.5, description="excitation: extra thrust on one candidate rotor, times the nominal hover thrust")
     excite_s: Pos = Field(0.05, description="excitation duration")
@@ -203,6 +212,7 @@ class LossFit:
         self._g_rot = -d[:, 1:4, :] * self._inv_inertia[None, :, None]           # rate change per N s
         self._g_z = d[:, 0, :] / self._mass                                       # down speed per N s
         self._b_thrust = b0[0]
+        self._b_rot = b0[1:4] * self._inv_inertia[:, None]        # rate change per N s of each rotor
         self._t_quiet = t_s + self.config.holdoff_s
         self._fired = 0
         self._check: _Window | None = None
@@ -263,6 +273,21 @@ class LossFit:
         """Is a fit window open?"""
         return self._win is not None
 
+    def _fitted_scale(self, win: _Window, i: int) -> float | None:
+        """Least-squares scale of hypothesis ``i``'s prediction over ``win`` (1: a whole loss)."""
+        cfg = self.config
+        w = 1.0 / np.array([cfg.sigma_rate_rad_s, cfg.sigma_rate_rad_s, cfg.sigma_yaw_rad_s]) ** 2
+        e = np.array(win.e)
+        p = np.array(win.s) @ self._g_rot[i].T                  # (n, 3)
+        num = float((e * p * w).sum())
+        den = float((p * p * w).sum())
+        if len(win.ez) >= 2:
+            ez = np.array(win.ez)
+            pz = np.array(win.sz) @ self._g_z[i]
+            num += float((ez * pz).sum()) / cfg.sigma_vz_m_s ** 2
+            den += float((pz * pz).sum()) / cfg.sigma_vz_m_s ** 2
+        return num / den if den > 0.0 else None
+
     def costs(self) -> np.ndarray:
         """Weighted squared error of every hypothesis over the open window, shape (H,)."""
         cfg = self.config
@@ -303,7 +328,14 @@ class LossFit:
         if cost[best] > cfg.misfit_per_sample * n and age >= 2 * cfg.min_window_s:
             self.close()            # the window straddles a change: open a new one on fresh evidence
             return None
-        strong = cost[0] - cost[best] >= cfg.evidence_min and cost[best] <= cfg.decide_fit_per_sample * n
+        strong = (cost[0] - cost[best] >= cfg.evidence_min
+                  and cost[best] <= (1.0 - cfg.explained_min) * cost[0])
+        if strong and best:
+            # a whole loss of those rotors, not part of one (a partial loss of one rotor can
+            # look like part of a pair's)
+            scale = self._fitted_scale(win, best)
+            strong = scale is not None and scale >= cfg.decide_scale_min
+            extra["scale"] = None if scale is None else round(scale, 3)
         if ((self._pair_ok[best] or (singles and len(hb) == 1)) and strong
                 and cost[second] - cost[best] >= cfg.decide_margin):
             self.close()
@@ -324,28 +356,32 @@ class LossFit:
         return None
 
     def _pick_excitation(self, best: tuple[int, ...], ties: list[tuple[int, ...]]) -> tuple[int, ...]:
-        """Rotors to excite at once so that every tied hypothesis answers differently.
+        """Rotors to excite at once so that every tied hypothesis predicts a different answer.
 
-        A hypothesis H predicts no answer from the excited rotors it holds lost, so two
-        hypotheses are told apart when they hold different excited rotors lost: one rotor
-        of each hypothesis but the last, held by no other (the two pairs of a coinciding
-        class need one rotor, the four cancelling pairs three). Rotors already excited in
-        this window are not excited again; at most ``max_excitations`` rounds.
+        A hypothesis H predicts an answer only from the excited rotors it holds alive, so
+        exciting the set X, H predicts the sum of the columns (roll, pitch, yaw
+        acceleration per N, over their noise) of X without H. The chosen X (one to three
+        rotors not excited yet in this window) makes the closest two of those predictions
+        as far apart as possible: the two pairs of a coinciding class need one rotor, the
+        four cancelling pairs three (and never both rotors of a cancelling pair, whose
+        answers cancel). At most ``max_excitations`` rounds per window.
         """
-        if len(self._rounds) >= self.config.max_excitations:
+        cfg = self.config
+        if len(self._rounds) >= cfg.max_excitations:
             return ()
         hyps = [best, *ties]
         pool = sorted({m for h in hyps for m in h} - set(self._excited))
+        sigma = np.array([cfg.sigma_rate_rad_s, cfg.sigma_rate_rad_s, cfg.sigma_yaw_rad_s])
+        cols = self._b_rot / sigma[:, None]                       # (3, 8)
         found: tuple[int, ...] = ()
-        n_found = 1
+        best_sep = 0.0
         for k in (1, 2, 3):
             for xs in itertools.combinations(pool, k):
-                n = len({tuple(m for m in xs if m in h) for h in hyps})
-                if n > n_found:
-                    found, n_found = xs, n
-            if n_found == len(hyps):
-                break
-        return found
+                preds = [cols[:, [m - 1 for m in xs if m not in h]].sum(axis=1) for h in hyps]
+                sep = min(float(np.linalg.norm(a - b)) for a, b in itertools.combinations(preds, 2))
+                if sep > best_sep * 1.05:
+                    found, best_sep = xs, sep
+        return found if best_sep > 0.0 else ()
 
     def excitation(self, t_s: float) -> tuple[tuple[int, ...], float] | None:
         """``(motors, extra thrust N)`` to add to those rotors' commands at ``t_s``, or ``None``."""
@@ -353,6 +389,11 @@ class LossFit:
         if exc is None or not exc[1] <= t_s < exc[2]:
             return None
         return exc[0], self.config.excite_fraction * self._nominal_n
+
+    @property
+    def check_samples(self) -> int:
+        """Samples in the check window (0 if none is open)."""
+        return 0 if self._check is None else len(self._check.e)
 
     def loss_scale(self, motor: int) -> float | None:
         """How much of a whole loss of ``motor`` the check window shows (least squares, 1 = all of it).
@@ -369,15 +410,15 @@ class LossFit:
         win = self._check
         if win is None or len(win.e) < cfg.stuck_check_samples:
             return None
-        i = self.hypotheses.index((motor,))
-        w = 1.0 / np.array([cfg.sigma_rate_rad_s, cfg.sigma_rate_rad_s, cfg.sigma_yaw_rad_s]) ** 2
-        e = np.array(win.e)
-        p = np.array(win.s) @ self._g_rot[i].T                  # (n, 3)
-        num = float((e * p * w).sum())
-        den = float((p * p * w).sum())
-        if len(win.ez) >= 2:
-            ez = np.array(win.ez)
-            pz = np.array(win.sz) @ self._g_z[i]
-            num += float((ez * pz).sum()) / cfg.sigma_vz_m_s ** 2
-            den += float((pz * pz).sum()) / cfg.sigma_vz_m_s ** 2
-        return num / den if den > 0.0 else None
+        return self._fitted_scale(win, self.hypotheses.index((motor,)))
+
+
+def excite_commands(controls: np.ndarray, motors: tuple[int, ...], thrust_n: float, max_thrust_n: float) -> np.ndarray:
+    """``controls`` (normalised, (8,)) with ``thrust_n`` more on each of ``motors``, or that
+    much less where more would pass full thrust: the excitation stays within [0, 1]."""
+    out = np.array(controls, dtype=float)
+    d = thrust_n / max_thrust_n
+    for m in motors:
+        c = out[m - 1]
+        out[m - 1] = c + d if c + d <= 1.0 else max(0.0, c - d)
+    return out

@@ -28,7 +28,8 @@ from typing import Any
 
 from mixers.airframe import Airframe
 from mixers.bank import LawBank, law_bank
-from mixers.table import MixerTable
+from mixers.errors import MixersError
+from mixers.table import MixerTable, TableStatus
 from ftc_service.allocation import AllocationStrategy, TableAllocation
 from ftc_service.detection import DETECTORS, Detector
 from ftc_service.model import ActuatorModel
@@ -55,6 +56,14 @@ def _laws(airframe: Airframe, table: MixerTable, config: Any, laws: LawBank | No
                          f"config {config.allocator!r}): build them with mixers.bank.law_bank(airframe, table, "
                          "config.allocator)")
     return laws
+
+
+def _status(table: MixerTable, failed: tuple[int, ...]) -> str:
+    """A failed set's table status (``uncontrollable`` if the table has no entry)."""
+    try:
+        return str(table.entry(failed).status)
+    except MixersError:
+        return str(TableStatus.UNCONTROLLABLE)
 
 
 def build_parts(detector: str, airframe: Airframe, table: MixerTable, config: Any,
@@ -87,7 +96,8 @@ def build_parts(detector: str, airframe: Airframe, table: MixerTable, config: An
         from ftc_service.detection_octo import OctoDetector
 
         det = OctoDetector(airframe, act, config.observer, config.isolation, config.esc, config.use_esc,
-                           config.control_period_s)
+                           config.control_period_s,
+                           decidable=lambda failed: _status(table, failed) == TableStatus.CONTROLLABLE)
         allocation = TableAllocation(airframe, laws, act.partner_of)
     elif detector == "px4":
         from ftc_service.allocation_baselines import Px4Allocation

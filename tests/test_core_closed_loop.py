@@ -170,11 +170,12 @@ def fly_through_a_gap(esc: bool, at_return=None, until_s: float = 8.0):
 def test_resume_after_a_telemetry_gap_keeps_the_observer_quiet(resume):
     """A 0.3 s telemetry gap in hover (the plant flies on with the held command): with
     resume() the next step restarts the observer and holds it off; without, the gap's
-    model error is taken for a fault."""
+    model error is taken for a fault (the loss fit then refuses to name a rotor: the jump
+    shows no whole loss of one, and the core lands)."""
     core, plant, kinds = fly_through_a_gap(False, FlightCore.resume if resume else None)
-    assert core.mode == "hover" and not plant.crashed
+    assert not plant.crashed
     if resume:
-        assert kinds == [] and core.failed == ()
+        assert kinds == [] and core.failed == () and core.mode == "hover"
     else:
         assert "fault_detected" in kinds
 
@@ -187,12 +188,14 @@ def test_rebaseline_after_a_gap_takes_the_jump_for_no_fault(rebaseline, esc):
     measurements (observer, evidence windows, the ESC channel's motor-lag model) and do not
     hold off; without, the jump is taken for a fault."""
     core, plant, kinds = fly_through_a_gap(esc, FlightCore.rebaseline if rebaseline else None, until_s=6.0)
-    assert core.mode == "hover" and not plant.crashed
+    assert not plant.crashed
     if rebaseline:
-        assert kinds == [] and core.failed == ()
+        assert kinds == [] and core.failed == () and core.mode == "hover"
         assert not core.detector.holding_off  # a fault right after is caught as usual
     else:
-        assert "fault_isolated" in kinds
+        # the observer detects; the loss fit refuses the isolation (the jump shows no
+        # whole loss of a rotor), where before this fit it named a healthy motor
+        assert "fault_detected" in kinds
 
 
 def test_a_run_is_deterministic_per_seed(tmp_path):
