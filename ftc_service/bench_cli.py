@@ -1,4 +1,4 @@
-"""``ftc bench allocation|plant|flood|loop|fuzz|reconfigure|restart``: benchmark figures as one JSON document on stdout.
+"""``ftc bench allocation|plant|flood|loop|fuzz|reconfigure|restart|detect``: benchmark figures as one JSON document on stdout.
 
 Each benchmark lives beside the code it measures and registers its own sub-parser
 (``register(bench_subparsers)``), returning a handler that prints the JSON document.
@@ -24,7 +24,7 @@ BENCH_MODULES = (
 
 def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
     parser = subparsers.add_parser(
-        "bench", help="benchmark figures as JSON (allocation, plant, flood, loop, fuzz, reconfigure, restart)",
+        "bench", help="benchmark figures as JSON (allocation, plant, flood, loop, fuzz, reconfigure, restart, detect)",
         description="Run a benchmark and print its figures as one JSON document on stdout; "
         "progress goes to stderr.",
     )
