@@ -49,6 +49,8 @@ counters and loop latency, logs closed.
 
 from __future__ import annotations
 
+__all__ = ["Core", "Daemon", "DaemonOptions", "DaemonStats", "scheduler_name", "status_text"]
+
 import asyncio
 import math
 import os
@@ -555,6 +557,8 @@ class Daemon:
         if self.tlog is not None:
             self.tlog.add(self.clock.time_usec(), packet)
         if out is not None:
+            if out.parachute_release:   # the motors are cut already (controls above)
+                self._release_parachute()
             self.mode = out.mode
             if out.events:
                 for event in out.events:
@@ -569,6 +573,12 @@ class Daemon:
         stop_at = self.options.stop_at_s
         if stop_at is not None and t_s >= stop_at - 1e-9:
             self.request_stop(f"vehicle time reached {stop_at} s")
+
+    def _release_parachute(self) -> None:
+        """MAV_CMD_DO_PARACHUTE release to the vehicle, sent three times (a lost datagram must not lose it)."""
+        for k in range(3):
+            self.vehicle.send_nowait(self.encoder.parachute_release(confirmation=k))
+        self.send_both(self.encoder.statustext("FTC: parachute release commanded", "critical"))
 
     def _step_core(self, sample: AttitudeSample, t_s: float, resumed: bool, last: float | None,
                    rx_ns: int) -> Any:
@@ -696,13 +706,14 @@ class Daemon:
             self.report(Event(t_s, "resumed", failed=tuple(core.failed),
                               extra={"phase": state["phase"], "mode": state["mode"],
                                      "control_mode": state["control_mode"],
-                                     "detector": getattr(core.detector, "name", None),
+                                     "detector": getattr(getattr(core, "detector", None), "name", None),
                                      "journal_age_s": round(read.age_s or 0.0, 3),
                                      "journal_vehicle_time_s": state["vehicle_time_s"]}))
         else:
             self._log(f"fresh start: {reason}")
+            detector = getattr(getattr(core, "detector", None), "name", None)
             self.report(Event(t_s, "fresh_start", failed=tuple(core.failed),
-                              extra={"reason": reason, "detector": getattr(core.detector, "name", None)}))
+                              extra={"reason": reason, "detector": detector}))
         return True
 
     def _resume_refusal(self, state: dict, t_s: float, pos_ned_m) -> str | None:
@@ -712,7 +723,7 @@ class Daemon:
             return f"vehicle time {t_s:.2f} s is before the journal's {state['vehicle_time_s']:.2f} s (vehicle restarted)"
         if state["phase"] not in ("takeoff", "hover", "landing") or state["origin_ned_m"] is None:
             return f"journal phase {state['phase']}: the vehicle was not flying"
-        if state["plan"] != core.plan.model_dump():
+        if state["plan"] != (core.plan.model_dump(mode="json") if core.plan is not None else None):
             return "the flight plan differs from the journal's"
         height = state["origin_ned_m"][2] - float(pos_ned_m[2])
         if height < core.controller.config.touchdown_altitude_m:
@@ -747,7 +758,7 @@ class Daemon:
                 self._log_write_failed(err)
         if event.kind == "mixer_switched" and event.motor is None:
             new = set(event.failed) - set(self._announced_failed)
-            if len(new) == 1:  # name the motor in the text, as DESIGN section 3 shows
+            if len(new) == 1:  # name the motor in the text, as docs/daemon.md ("Reports") shows
                 event = Event(event.t_s, event.kind, new.pop(), event.failed, event.source, event.extra)
             self._announced_failed = tuple(event.failed)
         text, severity = status_text(event, self.mode)

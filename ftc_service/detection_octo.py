@@ -119,6 +119,8 @@ class OctoDetector:
         self._att: AttitudeSample | None = None
         self._prev_rates = (0.0, 0.0, 0.0)
         self._rpm_seen = False
+        self._healthy_of: tuple[int, ...] = ()
+        self._healthy = [True] * N_MOTORS
         self._t_reconf = 0.0
         self._boost_until = 0.0
         self._uncertain: dict[int, float] = {}   # motor -> until when its efficiency is unknown
@@ -140,7 +142,10 @@ class OctoDetector:
         att = self._att = inp.attitude
         t_s, dt = inp.t_s, inp.dt_s
         verdicts: list[Verdict] = []
-        healthy = [m not in inp.failed for m in range(1, N_MOTORS + 1)]
+        if inp.failed != self._healthy_of:
+            self._healthy_of = inp.failed
+            self._healthy = [m not in inp.failed for m in range(1, N_MOTORS + 1)]
+        healthy = self._healthy   # copied before an isolation of this period marks a motor
         armed = self._armed(inp, healthy)
         restart = False
         if self._boost_until > t_s:
@@ -244,6 +249,7 @@ class OctoDetector:
             extra["detected_s"] = round(self._detected_t, 6)
         verdicts.append(Verdict(VerdictKind.ISOLATED, Channel.OBSERVER, (v.motor,), extra=extra))
         healthy[v.motor - 1] = False
+        self._healthy_of = (-1,)   # the cached list now holds this period's isolation: rebuild next time
         return False
 
     def _fit_step(self, inp: DetectorInput, prev_rates: tuple[float, float, float], healthy: list[bool],
@@ -282,6 +288,7 @@ class OctoDetector:
         verdicts.append(Verdict(VerdictKind.ISOLATED, Channel.OBSERVER, new, extra=extra))
         for m in new:
             healthy[m - 1] = False
+        self._healthy_of = (-1,)
 
     def excitation(self, t_s: float) -> tuple[tuple[int, ...], float] | None:
         """Rotors to excite now and the extra thrust (N) for each: the core adds it to their
@@ -313,6 +320,7 @@ class OctoDetector:
         verdicts.append(Verdict(VerdictKind.ISOLATED, Channel.ESC, tuple(m for m, _ in found), stuck=stuck))
         for m, _ in found:
             healthy[m - 1] = False
+        self._healthy_of = (-1,)
 
     def _restart(self, att: AttitudeSample) -> None:
         """The observer and the yaw reference start again from the measurements."""

@@ -39,7 +39,7 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
-__all__ = ["CATEGORIES", "run_case", "sweep_cases", "summarize_runs", "register"]
+__all__ = ["CATEGORIES", "controllable_pairs", "handler", "register", "run_case", "summarize_runs", "sweep_cases"]
 
 CATEGORIES = ("pairs", "stuck", "interference", "climb", "landing")
 TAKEOFF_S = 0.5
