@@ -315,6 +315,9 @@ class LossFit:
         self._excite = None
         if age < cfg.min_window_s or len(win.ez) < cfg.min_vertical_samples:
             return None
+        if len(self.hypotheses) < 2:      # every rotor already failed: nothing left to tell apart
+            self.close()
+            return None
         cost = self.costs()
         order = np.argsort(cost)
         best, second = int(order[0]), int(order[1])

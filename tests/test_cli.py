@@ -19,7 +19,8 @@ def test_every_contract_command_is_registered():
     assert set(commands) == {"mixers", "sitl", "inject", "run", "simulate", "demo", "bench",
                              "keygen"}
     assert set(_choices(commands["mixers"])) == {"build", "show", "list"}
-    assert set(_choices(commands["bench"])) == {"allocation", "plant", "loop", "flood", "fuzz", "reconfigure", "restart"}
+    assert set(_choices(commands["bench"])) == {"allocation", "plant", "loop", "flood", "fuzz", "reconfigure", "restart",
+                                                "detect"}
 
 
 def test_a_command_registers_only_its_own_module():

@@ -111,3 +111,15 @@ def _with_trigger(af, lost, stuck):
     fit.update = update
     fly(af, lost, stuck_excess_n=stuck, steps=26, fit=fit)
     return fit, None
+
+
+def test_with_every_rotor_failed_the_fit_stays_quiet():
+    """No hypothesis but 'no loss' is left: the fit must not fail (it did, in a control step)."""
+    af = load_airframe("coax_octo_paper")
+    for failed in [tuple(range(1, 9)), tuple(range(1, 8))]:
+        fit = LossFit(af, LossFitConfig(), DT)
+        fit.set_failed(failed)
+        for k in range(40):
+            rates = np.array([0.5 * k * DT, 0.0, 0.0])      # spinning up: a window opens
+            assert fit.update(k * DT, DT, rates, np.zeros(3), np.zeros(8), 0.1 * k if k % 4 == 0 else None,
+                              1.0, trigger=True) is None
