@@ -9,6 +9,6 @@ __all__ = [
     "allocation", "allocation_baselines", "backlog", "bench_cli", "bench_reconfigure", "cli", "clock",
     "codec", "config", "controller", "core", "daemon", "daemon_cli", "detection", "detection_ardupilot",
     "detection_octo", "detection_px4", "detection_simple", "errors", "events", "gcs", "guidance", "harness",
-    "inputs", "isolation", "journal", "model", "modes", "observer", "parts", "safety", "sdnotify", "summary",
+    "inputs", "isolation", "journal", "loss_fit", "model", "modes", "observer", "parts", "safety", "sdnotify", "summary",
     "supervisor", "telemetry", "tlog", "transport",
 ]

@@ -1,7 +1,8 @@
 """What wires the SITL and the service together, for users and tests only: ``ftc simulate``
 (in process), ``ftc demo`` and the process rig, and the benchmarks ``ftc bench
-loop|fuzz|restart``. The one part of ``ftc_service`` that may import ``sitl``; the daemon
+loop|fuzz|restart|detect``. The one part of ``ftc_service`` that may import ``sitl``; the daemon
 never imports it (docs/architecture.md).
 """
 
-__all__ = ["bench_fuzz", "bench_loop", "bench_restart", "demo", "fuzz_data", "rig", "simulate"]
+__all__ = ["bench_detect", "bench_fuzz", "bench_loop", "bench_restart", "demo", "fuzz_data", "gcs_mission", "rig",
+           "simulate"]
