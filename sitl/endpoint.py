@@ -580,7 +580,7 @@ class VehicleEndpoint:
             self._ack(m, self._inject(m, addr), addr)
         elif m.command == mav.MAV_CMD_SET_MESSAGE_INTERVAL:
             sid, interval_us = _whole(m.param1), m.param2
-            if sid not in self.streams or math.isnan(interval_us):
+            if sid is None or sid not in self.streams or math.isnan(interval_us):
                 self._ack(m, mav.MAV_RESULT_DENIED, addr)
                 return
             if interval_us < 0:
@@ -601,7 +601,7 @@ class VehicleEndpoint:
             self._ack(m, mav.MAV_RESULT_ACCEPTED, addr)
         elif m.command == mav.MAV_CMD_REQUEST_MESSAGE:
             sid = _whole(m.param1)
-            if sid in self.streams:
+            if sid is not None and sid in self.streams:
                 self._ack(m, mav.MAV_RESULT_ACCEPTED, addr)
                 for msg in self._encode(sid):
                     self._send(msg, addr)
