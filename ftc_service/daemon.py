@@ -698,13 +698,14 @@ class Daemon:
             self.report(Event(t_s, "resumed", failed=tuple(core.failed),
                               extra={"phase": state["phase"], "mode": state["mode"],
                                      "control_mode": state["control_mode"],
-                                     "detector": getattr(core.detector, "name", None),
+                                     "detector": getattr(getattr(core, "detector", None), "name", None),
                                      "journal_age_s": round(read.age_s or 0.0, 3),
                                      "journal_vehicle_time_s": state["vehicle_time_s"]}))
         else:
             self._log(f"fresh start: {reason}")
+            detector = getattr(getattr(core, "detector", None), "name", None)
             self.report(Event(t_s, "fresh_start", failed=tuple(core.failed),
-                              extra={"reason": reason, "detector": getattr(core.detector, "name", None)}))
+                              extra={"reason": reason, "detector": detector}))
         return True
 
     def _resume_refusal(self, state: dict, t_s: float, pos_ned_m) -> str | None:
@@ -714,7 +715,7 @@ class Daemon:
             return f"vehicle time {t_s:.2f} s is before the journal's {state['vehicle_time_s']:.2f} s (vehicle restarted)"
         if state["phase"] not in ("takeoff", "hover", "landing") or state["origin_ned_m"] is None:
             return f"journal phase {state['phase']}: the vehicle was not flying"
-        if state["plan"] != core.plan.model_dump():
+        if state["plan"] != (core.plan.model_dump(mode="json") if core.plan is not None else None):
             return "the flight plan differs from the journal's"
         height = state["origin_ned_m"][2] - float(pos_ned_m[2])
         if height < core.controller.config.touchdown_altitude_m:
