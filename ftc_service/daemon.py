@@ -59,7 +59,7 @@ import time
 from array import array
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Protocol
+from typing import TYPE_CHECKING, Any, Callable, Protocol
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
@@ -77,6 +77,10 @@ from ftc_service.sdnotify import SdNotifier
 from ftc_service.telemetry import AttitudeSample, EscSample, PositionSample  # noqa: F401
 from ftc_service.tlog import TlogWriter
 from ftc_service.transport import Transport
+
+if TYPE_CHECKING:  # the core's parts, for the checker (the daemon is handed a built core)
+    from ftc_service.controller import FlightController, FlightPlan
+    from ftc_service.detection import Detector
 
 GROUND_MODES = frozenset({"ground", "landed"})
 #: Consecutive vehicle HEARTBEATs with the other lockstep flag before the clock follows it.
@@ -100,16 +104,26 @@ RESUME_POSITION_WAIT_S = 0.25
 class Core(Protocol):
     """What the daemon needs of :class:`ftc_service.core.FlightCore`."""
 
-    failed: tuple[int, ...]
+    airframe: Any
+    table: Any
+    detector: Detector
+    plan: FlightPlan | None
+    controller: FlightController
+
+    @property
+    def failed(self) -> tuple[int, ...]: ...
+    @property
+    def position(self) -> PositionSample | None: ...
 
     def on_attitude(self, sample: AttitudeSample) -> None: ...
     def on_position(self, sample: PositionSample) -> None: ...
     def on_esc(self, sample: EscSample) -> None: ...
     def step(self, t_s: float) -> Any: ...
-    airframe: Any
-    table: Any
     def resume(self, t_s: float) -> None: ...
     def rebaseline(self, t_s: float) -> None: ...
+    def flight_key(self) -> tuple[Any, ...]: ...
+    def flight_state(self) -> dict[str, Any]: ...
+    def restore_flight(self, state: dict[str, Any], t_s: float) -> None: ...
 
 
 @dataclass(frozen=True, slots=True)
