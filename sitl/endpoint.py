@@ -37,7 +37,7 @@ counted and dropped.
 
 from __future__ import annotations
 
-__all__ = ["VehicleEndpoint", "LOCKSTEP_FLAG"]
+__all__ = ["DatagramPort", "VehicleEndpoint", "LOCKSTEP_FLAG"]
 
 import math
 import socket
@@ -46,6 +46,7 @@ import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mav
@@ -114,6 +115,14 @@ def _hz_to_ns(hz: float) -> int:
     return 0 if hz <= 0 else max(1, round(1e9 / hz))
 
 
+class DatagramPort(Protocol):
+    """What the endpoint's logic sends through: a UDP socket, or a stand-in in tests and
+    offline replays (:meth:`VehicleEndpoint.serve` alone needs a real socket)."""
+
+    def sendto(self, data: bytes, address: tuple[str, int], /) -> int: ...
+    def send(self, data: bytes, /) -> int: ...
+
+
 class VehicleEndpoint:
     """Serve one :class:`Plant` over a bound UDP socket.
 
@@ -145,7 +154,7 @@ class VehicleEndpoint:
         Realtime receive budget per control period (the controller's datagrams excepted).
     """
 
-    def __init__(self, plant: Plant, sock: socket.socket, *, lockstep: bool = True,
+    def __init__(self, plant: Plant, sock: DatagramPort, *, lockstep: bool = True,
                  control_period_s: float = 0.005, attitude_hz: float | None = None,
                  position_hz: float = 50.0, imu_hz: float = 50.0, esc_hz: float = 100.0,
                  command_timeout_s: float = 0.5, peer_timeout_s: float = 5.0,
@@ -763,13 +772,16 @@ class VehicleEndpoint:
             self._next_heartbeat = self._wall0 + 1.0
         timeout, current = 0.1, None
         stats = self.link_stats
+        sock = self.sock
+        if not isinstance(sock, socket.socket):
+            raise TypeError(f"serve() reads from a UDP socket, not {type(sock).__name__}")
         while not should_stop() and not self._done():
             if not self.lockstep:
                 timeout = min(0.1, self._realtime_steps(self._clock()))
             if timeout != current:
                 current = timeout
-                self.sock.settimeout(timeout if timeout > 0 else 0.0)
-            got = recv_datagram(self.sock, stats)
+                sock.settimeout(timeout if timeout > 0 else 0.0)
+            got = recv_datagram(sock, stats)
             if got is not None:
                 data, addr, _rx_ns = got
                 if not self._over_budget(addr):
