@@ -18,7 +18,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = {"mixers", "sitl", "ftc_service", "ftc_link"}
 #: the packages mypy must pass today (all of PACKAGES once the last errors are fixed)
-CHECKED = ("mixers", "ftc_link")
+CHECKED = ("mixers", "ftc_link", "sitl")
 
 pytestmark = pytest.mark.timeout(240)
 
