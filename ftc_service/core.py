@@ -27,6 +27,7 @@ is sent after a switch.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 from typing import Annotated, Literal
 
@@ -39,13 +40,14 @@ from mixers.bank import LawBank
 from mixers.table import MixerTable, default_table
 from ftc_service.allocation import AllocationStrategy, Reconfiguration
 from ftc_service.allocation_baselines import ArduPilotConfig
-from ftc_service.controller import ControllerConfig, FlightController, FlightPlan
+from ftc_service.controller import ControllerConfig, FlightController, FlightPlan, spin_targets
 from ftc_service.detection import Detector, DetectorInput, Verdict, VerdictKind
 from ftc_service.detection_px4 import Px4Config
 from ftc_service.events import Event
 from ftc_service.isolation import RPM_TO_RAD_S, EscConfig, IsolationConfig
 from ftc_service.modes import ControlMode, FlightMode, FlightPhase, control_mode_of
 from ftc_service.observer import ObserverConfig
+from ftc_service.parachute import EmergencyResponse, ParachuteConfig, emergency_response
 from ftc_service.parts import CoreParts, build_parts
 from ftc_service.supervisor import Supervisor
 from ftc_service.telemetry import AttitudeSample, EscSample, PositionSample
@@ -60,8 +62,10 @@ REBASELINE_ESC_AGE_S = 0.05
 
 #: The modes the core reports (:class:`ftc_service.modes.FlightMode`).
 MODES = tuple(m.value for m in FlightMode)
+_MODE_OF_PHASE = {p.value: FlightMode(p.value) for p in FlightPhase}
 _EVENT_OF = {VerdictKind.DETECTED: "fault_detected", VerdictKind.CLEARED: "detection_cleared",
              VerdictKind.REJECTED: "isolation_rejected"}
+_MOTORS_OFF_MODES = frozenset((FlightMode.GROUND, FlightMode.LANDED, FlightMode.PARACHUTE))
 
 
 class CoreConfig(BaseModel):
@@ -79,6 +83,7 @@ class CoreConfig(BaseModel):
     controller: ControllerConfig = ControllerConfig()
     px4: Px4Config = Field(Px4Config(), description="the px4 baseline's failure detector parameters")
     ardupilot: ArduPilotConfig = Field(ArduPilotConfig(), description="the ardupilot baseline's mixer and motor-loss check")
+    parachute: ParachuteConfig = Field(ParachuteConfig(), description="the parachute the core may release")
 
 
 @dataclass(slots=True)
@@ -93,6 +98,7 @@ class CoreOutput:
     failed: tuple[int, ...] = ()         # known failed motors after this step
     control_mode: ControlMode = ControlMode.FULL
     wrench: np.ndarray = field(default_factory=lambda: np.zeros(4))  # requested v (N, N m)
+    parachute_release: bool = False      # release the parachute now (the motors are cut)
 
 
 class FlightCore:
@@ -147,6 +153,9 @@ class FlightCore:
         self._t_prev: float | None = None
         self._controls = np.zeros(N_MOTORS)
         self._snapshot: tuple[float, float, float] | None = None
+        # the spinning equilibria of the equilibrium_only sets, found at start (mixers.spin)
+        self._spins = spin_targets(airframe, self.table) if cfg.controller.spin_descent else {}
+        self._release = False                 # a parachute release was requested this step
 
     # ----- inputs ------------------------------------------------------------------
     def on_attitude(self, sample: AttitudeSample) -> None:
@@ -313,8 +322,9 @@ class FlightCore:
         pos_m = pos.pos_ned_m if pos is not None else None
         vel = pos.vel_ned_m_s if pos is not None else None
         ctrl.update_phase(t_s, pos_m, vel, att.yaw_rad)
-        height = ctrl.altitude_of(pos_m) if pos_m is not None else None
-        if (self.control_mode == ControlMode.YAW_SACRIFICED and height is not None
+        motors_on = ctrl.motors_on
+        height = ctrl.altitude_of(pos_m) if pos_m is not None and motors_on else None
+        if (self.control_mode is ControlMode.YAW_SACRIFICED and height is not None
                 and ctrl.phase in (FlightPhase.TAKEOFF, FlightPhase.HOVER)
                 and abs(att.r_rad_s) > cfg.controller.max_spin_rate_rad_s):
             # the remaining rotors cannot stop the spin-up: land while the vehicle is controllable
@@ -322,9 +332,13 @@ class FlightCore:
             events.append(Event(t_s, "spin_limit", failed=self.failed,
                                 extra={"r_rad_s": round(att.r_rad_s, 3),
                                        "limit_rad_s": cfg.controller.max_spin_rate_rad_s}))
-        esc = self._fresh_esc(t_s)
+        esc = self._esc
+        if esc is not None and esc.t_s > self._esc_t_done:
+            esc = self._fresh_esc(t_s, esc)
+        else:
+            esc = None
         verdicts = self.detector.step(DetectorInput(
-            t_s, dt, att, esc, height, ctrl.motors_on, controls_held, wrench, act.omega_rad_s, act.omega_r,
+            t_s, dt, att, esc, height, motors_on, controls_held, wrench, act.omega_rad_s, act.omega_r,
             self.supervisor.failed))
         recon = self._judge(t_s, verdicts, events) if verdicts else None
         if events:
@@ -345,19 +359,19 @@ class FlightCore:
             controls = np.zeros(N_MOTORS)
         self._controls = controls
         self._update_mode(t_s, events)
+        release, self._release = self._release, False
         return CoreOutput(t_s, controls, events, self.mode, self.detector.residuals.copy(), self.failed,
-                          self.control_mode, v_arr)
+                          self.control_mode, v_arr, release)
 
-    def _fresh_esc(self, t_s: float) -> EscSample | None:
-        """The ESC sample of this period, once, with the actuator model told its speeds.
+    def _fresh_esc(self, t_s: float, esc: EscSample) -> EscSample | None:
+        """``esc`` (newer than the last one used) if it is of this period, with the actuator
+        model told its speeds; else None.
 
         Evidence comes only from an rpm sample of this period: one stamped after t_s
         (beyond time_boot_ms's 1 ms resolution) waits, an old one is not compared with
         the model's speeds now; so future-stamped samples cannot make the real ones look old.
         """
-        esc = self._esc
-        if (esc is None or esc.t_s <= self._esc_t_done
-                or not t_s - ESC_MAX_AGE_S <= esc.t_s <= t_s + ESC_STAMP_SLACK_S):
+        if not t_s - ESC_MAX_AGE_S <= esc.t_s <= t_s + ESC_STAMP_SLACK_S:
             return None
         self._esc_t_done = esc.t_s
         w_meas = np.asarray(esc.rpm, dtype=float) * RPM_TO_RAD_S
@@ -395,24 +409,42 @@ class FlightCore:
             self.controller.restore(self._snapshot)
             self._snapshot = None
         was_emergency = self.control_mode == ControlMode.EMERGENCY
-        self.control_mode = recon.control_mode
+        self.control_mode = ControlMode(recon.control_mode)
         ctrl = self.controller
-        if (recon.control_mode == ControlMode.EMERGENCY and not was_emergency and ctrl.motors_on
-                and self._pos is not None):
-            ctrl.start_landing(t_s, ctrl.altitude_of(self._pos.pos_ned_m),
-                               self.config.controller.emergency_descent_rate_m_s)
+        if recon.control_mode == ControlMode.EMERGENCY and ctrl.motors_on and self._pos is not None:
+            self._emergency(t_s, recon, ctrl.altitude_of(self._pos.pos_ned_m), was_emergency, events)
+
+    def _emergency(self, t_s: float, recon: Reconfiguration, alt: float, was_emergency: bool,
+                   events: list[Event]) -> None:
+        """A set that cannot hover level: parachute, spinning descent or best-effort descent (parachute.py)."""
+        ctrl, cfg = self.controller, self.config
+        spin = self._spins.get(recon.failed) if alt >= cfg.controller.spin_min_altitude_m else None
+        response = emergency_response(recon.status, spin is not None, alt, cfg.parachute)
+        if response is EmergencyResponse.RELEASE:
+            ctrl.cut_motors(t_s)
+            self._release = True
+            events.append(Event(t_s, "parachute_release", failed=recon.failed,
+                                extra={"status": str(recon.status), "altitude_m": round(alt, 2)}))
+        elif response is EmergencyResponse.SPIN and spin is not None:
+            r = self._att.r_rad_s if self._att is not None else 0.0
+            target = spin.with_sign(-1.0 if r > 0.0 else 1.0)   # keep the way it turns (r is about z down)
+            ctrl.start_spin(t_s, alt, target)
+            events.append(Event(t_s, "spinning_descent", failed=recon.failed,
+                                extra={"spin_rate_rad_s": round(target.spin_rate_rad_s, 2),
+                                       "tilt_deg": round(math.degrees(target.tilt_rad), 1)}))
+        elif not was_emergency:
+            ctrl.start_landing(t_s, alt, cfg.controller.emergency_descent_rate_m_s)
 
     def _update_mode(self, t_s: float, events: list[Event]) -> None:
         phase = self.controller.phase
-        if phase in (FlightPhase.GROUND, FlightPhase.LANDED):
-            mode = FlightMode(phase)
-        elif self.control_mode == ControlMode.EMERGENCY:
-            mode = FlightMode.EMERGENCY
-        elif phase == FlightPhase.HOVER and self.control_mode == ControlMode.YAW_SACRIFICED:
-            mode = FlightMode.YAW_SACRIFICED
-        else:
-            mode = FlightMode(phase)
-        if mode != self.mode:
+        mode = _MODE_OF_PHASE.get(phase) or FlightMode(phase)   # a phase FlightMode lacks: ValueError
+        cm = self.control_mode
+        if cm is not ControlMode.FULL and mode not in _MOTORS_OFF_MODES:
+            if cm is ControlMode.EMERGENCY:
+                mode = FlightMode.EMERGENCY
+            elif mode is FlightMode.HOVER:   # yaw_sacrificed control while hovering
+                mode = FlightMode.YAW_SACRIFICED
+        if mode is not self.mode:
             events.append(Event(t_s, "mode_changed", failed=self.failed,
                                 extra={"mode": mode.value, "previous": self.mode.value,
                                        "control_mode": self.control_mode.value}))

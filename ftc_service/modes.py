@@ -27,6 +27,7 @@ class FlightPhase(StrEnum):
     HOVER = "hover"        # holding the plan altitude and position
     LANDING = "landing"    # descending (also the emergency descent)
     LANDED = "landed"      # down, motors off
+    PARACHUTE = "parachute"  # motors cut in the air, the parachute released
 
 
 class ControlMode(StrEnum):
@@ -46,7 +47,8 @@ class FlightMode(StrEnum):
     LANDING = "landing"
     LANDED = "landed"
     YAW_SACRIFICED = "yaw_sacrificed"  # hovering in ControlMode.YAW_SACRIFICED
-    EMERGENCY = "emergency"            # any airborne phase in ControlMode.EMERGENCY
+    EMERGENCY = "emergency"            # any airborne phase in ControlMode.EMERGENCY (also the spinning descent)
+    PARACHUTE = "parachute"            # motors cut, the parachute released
 
 
 #: The control mode a table status gives; a status not listed flies in an emergency.

@@ -93,6 +93,8 @@ def run_simulation(scenario: Any, out_dir: str | Path, *, seed: int | None = Non
     truth: list[dict[str, Any]] = []
     plant.add_listener(truth.append)
     cfg = core_config if core_config is not None else CoreConfig()
+    if sc.sitl.parachute:   # the core may release the parachute the scenario fits
+        cfg = cfg.model_copy(update={"parachute": cfg.parachute.model_copy(update={"enabled": True})})
     core = FlightCore(af, table, cfg, FlightPlan(**sc.flight.model_dump()),
                       parts=build_parts(detector, af, table, cfg))
     if isinstance(core.detector, OracleDetector):
@@ -123,6 +125,8 @@ def run_simulation(scenario: Any, out_dir: str | Path, *, seed: int | None = Non
                     log.write(e)
                 events.extend(o.events)
             plant.set_command(o.controls)
+            if o.parachute_release:
+                plant.release_parachute(source="service")
             plant.advance(period)
             logs.sample(plant)
             if progress is not None and k % report_every == 0:
