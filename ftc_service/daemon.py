@@ -707,12 +707,12 @@ class Daemon:
             else:
                 reason = self._resume_refusal(state, t_s, pos.pos_ned_m)
         self._start = None
-        if reason is None:
+        if reason is None and state is not None:  # a usable journal (JournalRead.reason None)
             try:
                 core.restore_flight(state, t_s)
             except Exception as err:  # a journal that passed the checks but cannot be flown
                 reason = f"journal could not be applied ({err!r})"
-        if reason is None:
+        if reason is None and state is not None:
             self._announced_failed = tuple(core.failed)
             self.mode = state["mode"]
             self._log(f"resumed from the journal ({read.age_s:.2f} s old): failed {list(core.failed)}, "
@@ -746,12 +746,14 @@ class Daemon:
 
     def _journal_offer(self, t_s: float, now_wall: float) -> None:
         """Hand the writer thread a snapshot on a change of flight state, and at 1 Hz."""
-        core = self.core
+        core, journal = self.core, self._journal
+        if journal is None:
+            return
         key = core.flight_key()
         if key != self._journal_key or now_wall >= self._journal_next:
             self._journal_key = key
             self._journal_next = now_wall + 1.0
-            self._journal.offer({**core.flight_state(), "vehicle_time_s": t_s,
+            journal.offer({**core.flight_state(), "vehicle_time_s": t_s,
                                  "wall_time_s": self.clock.time_usec() / 1e6})
 
     # --------------------------------------------------------------- reports
@@ -781,10 +783,13 @@ class Daemon:
 
     def flush_tlog(self) -> None:
         """Write the queued flight-log packets; a failed write is counted, never fatal."""
+        tlog = self.tlog
+        if tlog is None:
+            return
         try:
-            self.tlog.flush()
+            tlog.flush()
         except OSError as err:
-            self.tlog.discard()  # those packets are lost; do not retry them forever
+            tlog.discard()  # those packets are lost; do not retry them forever
             self._log_write_failed(err)
 
     def _log_write_failed(self, err: OSError) -> None:
@@ -817,7 +822,9 @@ class Daemon:
         """systemd watchdog pings while no control period runs (vehicle silent or not yet
         heard): the control period pings otherwise. A task of the same event loop, so a
         loop that blocks stops these pings too."""
-        interval = self.notifier.watchdog_s / 4.0
+        watchdog_s = self.notifier.watchdog_s
+        assert watchdog_s is not None  # the task runs only with the watchdog enabled
+        interval = watchdog_s / 4.0
         while True:
             await self.clock.sleep(interval)
             now = self.clock.monotonic()
@@ -938,7 +945,8 @@ class Daemon:
             "journal_errors": self._journal.errors if self._journal is not None else 0,
             "vehicle_time_s": self.vehicle_clock.now_s,
             "flight_wall_s": (round(self._last_attitude_wall - self._first_attitude_wall, 4)
-                              if self._first_attitude_wall is not None else None),
+                              if self._first_attitude_wall is not None and self._last_attitude_wall is not None
+                              else None),
         }
         if self.gcs is not None:
             out.update(self.gcs.summary())
