@@ -17,8 +17,6 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = {"mixers", "sitl", "ftc_service", "ftc_link"}
-#: the packages mypy must pass today (all of PACKAGES once the last errors are fixed)
-CHECKED = ("mixers", "ftc_link", "sitl")
 
 pytestmark = pytest.mark.timeout(240)
 
@@ -35,6 +33,7 @@ def test_the_configuration_names_every_package_and_the_strict_modules() -> None:
 
 
 def test_mypy_finds_no_error() -> None:
-    out = subprocess.run([sys.executable, "-m", "mypy", "--no-color-output", *CHECKED],
+    # no paths: mypy checks the configuration's `files`, every package
+    out = subprocess.run([sys.executable, "-m", "mypy", "--no-color-output"],
                          cwd=ROOT, capture_output=True, text=True, timeout=220)
     assert out.returncode == 0, f"mypy exited {out.returncode}:\n{out.stdout}{out.stderr}"
