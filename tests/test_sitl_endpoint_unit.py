@@ -253,7 +253,6 @@ def test_motor_instance_zero_is_denied_without_allow_inject_all(rig):
     (mav.MAV_CMD_INJECT_FAILURE, (101, 1, 2.5), mav.MAV_RESULT_DENIED),
     (mav.MAV_CMD_INJECT_FAILURE, (101, 5, 3, math.nan), mav.MAV_RESULT_DENIED),
     (mav.MAV_CMD_INJECT_FAILURE, (101, 1, 3, 0, math.inf), mav.MAV_RESULT_DENIED),
-    (mav.MAV_CMD_INJECT_FAILURE, (101, 1, 3, 0, math.nan), mav.MAV_RESULT_DENIED),
     (mav.MAV_CMD_INJECT_FAILURE, (101, 1, 3, 0, -math.inf), mav.MAV_RESULT_DENIED),
     (mav.MAV_CMD_INJECT_FAILURE, (101, 1, 3, 0, 1.0, math.nan), mav.MAV_RESULT_DENIED),
     (mav.MAV_CMD_SET_MESSAGE_INTERVAL, (math.nan, 1000), mav.MAV_RESULT_DENIED),
@@ -284,7 +283,9 @@ def test_command_int_and_request_message(rig):
     assert sorted(esc_index(m) for m in msgs if is_esc(m)) == [0, 4]
     msgs = rig.send(rig.link.command_long_encode(1, 1, mav.MAV_CMD_REQUEST_MESSAGE, 0, 0, 0, 0, 0, 0, 0, 0))
     assert "HEARTBEAT" in kinds(msgs) and "COMMAND_ACK" in kinds(msgs)
-    assert rig.command(mav.MAV_CMD_REQUEST_MESSAGE, 33) == mav.MAV_RESULT_DENIED
+    assert rig.command(mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_BATTERY_STATUS) == mav.MAV_RESULT_DENIED
+    msgs = rig.send(rig.link.command_long_encode(1, 1, mav.MAV_CMD_REQUEST_MESSAGE, 0, 33, 0, 0, 0, 0, 0, 0))
+    assert "GLOBAL_POSITION_INT" in kinds(msgs)
 
 
 # ----- the control period at run time -------------------------------------------------------------
@@ -451,6 +452,14 @@ def test_ftc_run_with_an_unresolvable_vehicle_host_is_exit_2(tmp_path, capsys):
     assert main(["run", "--connect", "udpout:no-such-host.invalid:14560", "--log-dir", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert "does not resolve" in err and "Traceback" not in err
+
+
+def test_inject_with_unused_time_parameters_as_mavsdk_sends_them_applies_now(rig):
+    # MAVSDK's failure.inject sends NaN in the unused param5..7: "no time given", i.e. now
+    rig.hello()
+    assert rig.command(mav.MAV_CMD_INJECT_FAILURE, 101, 1, 3, 0, math.nan, math.nan, math.nan) == \
+        mav.MAV_RESULT_ACCEPTED
+    assert 3 in rig.plant.faults
 
 
 # ----- parachute ------------------------------------------------------------------------------
