@@ -37,6 +37,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from mixers.airframe import N_MOTORS, Airframe
+from mixers.arrays import FloatArray
 from mixers.bank import LawBank
 from mixers.effectiveness import effectiveness_matrix, hover_wrench
 from ftc_service.allocation import Plan, Reconfiguration
@@ -49,12 +50,12 @@ __all__ = ["ArduPilotConfig", "ArduPilotMixer", "Px4Allocation"]
 MINIMUM_YAW_MARGIN = 0.15
 
 
-def _command_mix(airframe: Airframe, removed: tuple[int, ...] = ()) -> np.ndarray:
+def _command_mix(airframe: Airframe, removed: tuple[int, ...] = ()) -> FloatArray:
     """Pseudo-inverse (8, 4) of the effectiveness per unit of command, ``removed`` columns zeroed."""
     B = effectiveness_matrix(airframe, ()) * airframe.max_thrust_n
     for m in removed:
         B[:, m - 1] = 0.0
-    return np.linalg.pinv(B)
+    return np.linalg.pinv(B).astype(np.float64, copy=False)
 
 
 class Px4Allocation:
@@ -65,7 +66,7 @@ class Px4Allocation:
     def __init__(self, airframe: Airframe, laws: LawBank) -> None:
         self.airframe = airframe
         self.laws = laws
-        self._mix: dict[tuple[int, ...], np.ndarray] = {(): _command_mix(airframe)}
+        self._mix: dict[tuple[int, ...], FloatArray] = {(): _command_mix(airframe)}
         for m in range(1, N_MOTORS + 1):
             self._mix[(m,)] = _command_mix(airframe, (m,))
         hover = hover_wrench(airframe)
@@ -87,11 +88,11 @@ class Px4Allocation:
             self.mix = self._mix[self.handled]
         return ControlMode.FULL
 
-    def allocate(self, v: np.ndarray, stuck_rad_s: Mapping[int, float]) -> np.ndarray:
+    def allocate(self, v: FloatArray, stuck_rad_s: Mapping[int, float]) -> FloatArray:
         return np.clip(self._allocate(self.mix, v), 0.0, 1.0)
 
     @staticmethod
-    def _allocate(mix: np.ndarray, v: np.ndarray) -> np.ndarray:
+    def _allocate(mix: FloatArray, v: FloatArray) -> FloatArray:
         """``mixAirmodeDisabled``: thrust, roll, pitch; desaturate; then yaw on its own."""
         thrust, roll, pitch, yaw = mix[:, 0], mix[:, 1], mix[:, 2], mix[:, 3]
         u = mix[:, :3] @ v[:3]
@@ -103,17 +104,17 @@ class Px4Allocation:
         _desaturate(u, thrust, reduce_only=True)
         return u
 
-    def observe_rpm(self, omega_rad_s: np.ndarray) -> Mapping[int, float]:
+    def observe_rpm(self, omega_rad_s: FloatArray) -> Mapping[int, float]:
         return {}
 
-    def fallback(self, failed: tuple[int, ...]) -> np.ndarray:
+    def fallback(self, failed: tuple[int, ...]) -> FloatArray:
         return self._hover[self.handled]
 
-    def hover_commands(self) -> np.ndarray:
+    def hover_commands(self) -> FloatArray:
         return self._hover[self.handled].copy()
 
 
-def _desaturation_gain(u: np.ndarray, d: np.ndarray, top: float) -> float:
+def _desaturation_gain(u: FloatArray, d: FloatArray, top: float) -> float:
     """``computeDesaturationGain``: the shift along ``d`` that reduces the saturation most."""
     k_min = k_max = 0.0
     for i in range(u.size):
@@ -129,7 +130,7 @@ def _desaturation_gain(u: np.ndarray, d: np.ndarray, top: float) -> float:
     return k_min + k_max
 
 
-def _desaturate(u: np.ndarray, d: np.ndarray, reduce_only: bool = False, top: float = 1.0) -> None:
+def _desaturate(u: FloatArray, d: FloatArray, reduce_only: bool = False, top: float = 1.0) -> None:
     """``desaturateActuators`` in place: shift along ``d``, then half the remaining gain again.
 
     ``reduce_only`` (PX4's ``increase_only`` on the -z thrust axis): never a positive shift
@@ -213,16 +214,16 @@ class ArduPilotMixer:
                   events: list[Event]) -> ControlMode:
         return ControlMode.FULL
 
-    def observe_rpm(self, omega_rad_s: np.ndarray) -> Mapping[int, float]:
+    def observe_rpm(self, omega_rad_s: FloatArray) -> Mapping[int, float]:
         return {}
 
-    def fallback(self, failed: tuple[int, ...]) -> np.ndarray:
+    def fallback(self, failed: tuple[int, ...]) -> FloatArray:
         return self._hover
 
-    def hover_commands(self) -> np.ndarray:
+    def hover_commands(self) -> FloatArray:
         return self._hover.copy()
 
-    def allocate(self, v: np.ndarray, stuck_rad_s: Mapping[int, float]) -> np.ndarray:
+    def allocate(self, v: FloatArray, stuck_rad_s: Mapping[int, float]) -> FloatArray:
         """``output_armed_stabilizing`` for the wrench ``v``; the commands clipped to [0, 1]."""
         step = self._dt / self.config.boost_ramp_s
         if self.thrust_boost and not self.thrust_balanced:
