@@ -46,7 +46,7 @@ from typing import Any
 from ftc_service.campaign_results import RESULTS_FILE, read_results, write_results
 from ftc_service.campaign_spec import CampaignError, CampaignSpec, Flight, expand, load_spec
 
-__all__ = ["CAMPAIGN_FILE", "RESULTS_FILE", "SUMMARY_FILE", "WALL_CLOCK_FIELDS", "fly", "plan_campaign",
+__all__ = ["CAMPAIGN_FILE", "RESULTS_FILE", "SUMMARY_FILE", "WALL_CLOCK_FIELDS", "fly", "fly_many", "plan_campaign",
            "read_results", "register", "run_campaign"]
 
 SUMMARY_FILE = "summary.json"
@@ -121,6 +121,11 @@ def fly(task: Task) -> dict[str, Any]:
     return line
 
 
+def fly_many(tasks: list[Task]) -> list[dict[str, Any]]:
+    """:func:`fly` for each task, in order (one Dask task carries a few flights)."""
+    return [fly(t) for t in tasks]
+
+
 # ----------------------------------------------------------------- executors
 def _pool_results(tasks: list[Task], workers: int) -> Iterator[dict[str, Any]]:
     """Results as flights finish on a pool of forked worker processes (killed at once if interrupted)."""
@@ -157,9 +162,13 @@ def _dask_results(tasks: list[Task], address: str, workers: int) -> Iterator[dic
     try:
         # as the pool's parent does before it forks: tables, laws and kernels loaded once per worker
         client.run(_warm_up, {t[0].airframe for t in tasks})
-        futures = client.map(fly, tasks, pure=False)
+        # a few flights a task: fewer messages for the scheduler and the worker's event loop,
+        # which otherwise take the interpreter from the flight for a good part of its time
+        size = max(1, min(8, len(tasks) // (4 * workers)))
+        chunks = [tasks[i:i + size] for i in range(0, len(tasks), size)]
+        futures = client.map(fly_many, chunks, pure=False)
         for fut in as_completed(futures):
-            yield fut.result()
+            yield from fut.result()
             fut.release()
     finally:
         client.close()
