@@ -11,4 +11,6 @@ __all__ = [
     "detection_octo", "detection_px4", "detection_simple", "errors", "events", "gcs", "guidance", "harness",
     "inputs", "isolation", "journal", "loss_fit", "model", "modes", "observer", "parts", "safety", "sdnotify", "summary",
     "supervisor", "telemetry", "tlog", "transport",
+    "campaign_results", "campaign_spec", "campaign_stats", "report", "report_campaign", "report_flight",
+    "report_html", "series",
 ]

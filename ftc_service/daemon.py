@@ -78,6 +78,7 @@ from ftc_service.inputs import InputGate
 from ftc_service.journal import JOURNAL_NAME, JournalRead, JournalWriter, read_journal
 from ftc_service.safety import SafeCommand
 from ftc_service.sdnotify import SdNotifier
+from ftc_service.series import SeriesRecorder
 from ftc_service.telemetry import AttitudeSample, EscSample, PositionSample  # noqa: F401
 from ftc_service.tlog import TlogWriter
 from ftc_service.transport import Transport
@@ -306,6 +307,8 @@ class Daemon:
         if log_dir is not None:
             self.events = EventLog(Path(log_dir) / "events.jsonl")
             self.tlog = TlogWriter(Path(log_dir) / "flight.tlog")
+        # the report's time series (residuals, modes, commands): ftc_service.series
+        self.series = SeriesRecorder.for_core(log_dir, core) if log_dir is not None else None
         self.gcs_server: Any = None  # ftc_service.gcs_server.GcsServer on a GCS link
         self.gcs = GcsLink(gcs, self) if gcs is not None else None
         if self.gcs is not None:
@@ -641,6 +644,8 @@ class Daemon:
             if out.parachute_release:   # the motors are cut already (controls above)
                 self._release_parachute()
             self.mode = out.mode
+            if self.series is not None:
+                self.series.record(out)
             if self.gcs_server is not None:
                 self._gcs_period(t_s, out.mode)
             if out.events:
@@ -1026,6 +1031,7 @@ class Daemon:
         finally:
             for close in (self._journal and self._journal.close,
                           self.events and self.events.close, self.tlog and self.tlog.close,
+                          self.series and self.series.close,
                           self.vehicle.close, self.gcs and self.gcs.close):
                 if close:
                     try:
