@@ -142,6 +142,8 @@ class FlightCore:
         self.laws = parts.laws
         self.actuators = parts.actuators
         self.detector: Detector = parts.detector
+        # checked once: isinstance on a runtime_checkable Protocol walks its attributes each call
+        self._exciting: Exciting | None = parts.detector if isinstance(parts.detector, Exciting) else None
         self.allocation: AllocationStrategy = parts.allocation
         self.supervisor: Supervisor = parts.supervisor
         self.plan: FlightPlan | None = plan or (controller.plan if controller is not None else FlightPlan())
@@ -359,7 +361,7 @@ class FlightCore:
                              att.r_rad_s, pos_m, vel, self.control_mode, act.omega_r)
             v_arr = np.array(v)
             controls = self.allocation.allocate(v_arr, act.stuck)
-            exc = self.detector.excitation(t_s) if isinstance(self.detector, Exciting) else None
+            exc = self._exciting.excitation(t_s) if self._exciting is not None else None
             if exc is not None:
                 controls = excite_commands(controls, exc[0], exc[1], self.airframe.max_thrust_n)
         else:
