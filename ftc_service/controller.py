@@ -456,7 +456,8 @@ class FlightController:
             return False
         cfg = self.config
         err = math.dist(self._pos_m, (self.ref_ne_m[0], self.ref_ne_m[1], self.altitude_ref_m))
-        speed = math.sqrt(sum(v * v for v in self._vel_m_s))
+        vx, vy, vz = self._vel_m_s
+        speed = math.sqrt(vx * vx + vy * vy + vz * vz)
         return err < cfg.waypoint_radius_m and speed < cfg.reach_speed_m_s
 
     # ----- the journal (a restarted daemon flies on) ------------------------------------------
@@ -549,12 +550,15 @@ class FlightController:
         return (self.ref_vel_ne_m_s[0], self.ref_vel_ne_m_s[1], self.altitude_rate_ref_m_s)
 
     def _set_ref(self, ref: Reference) -> None:
-        self.ref_ne_m = [ref.pos_m[0], ref.pos_m[1]]
-        self.altitude_ref_m = ref.pos_m[2]
-        self.ref_vel_ne_m_s = [ref.vel_m_s[0], ref.vel_m_s[1]]
-        self.altitude_rate_ref_m_s = ref.vel_m_s[2]
-        self.ref_acc_ne_m_s2 = [ref.acc_m_s2[0], ref.acc_m_s2[1]]
-        self.altitude_acc_ref_m_s2 = ref.acc_m_s2[2]
+        self._set_ref_parts(ref.pos_m, ref.vel_m_s, ref.acc_m_s2)
+
+    def _set_ref_parts(self, pos_m: Vec3, vel_m_s: Vec3, acc_m_s2: Vec3) -> None:
+        self.ref_ne_m = [pos_m[0], pos_m[1]]
+        self.altitude_ref_m = pos_m[2]
+        self.ref_vel_ne_m_s = [vel_m_s[0], vel_m_s[1]]
+        self.altitude_rate_ref_m_s = vel_m_s[2]
+        self.ref_acc_ne_m_s2 = [acc_m_s2[0], acc_m_s2[1]]
+        self.altitude_acc_ref_m_s2 = acc_m_s2[2]
 
     def _command_hold(self) -> None:
         self.guidance = GuidanceMode.HOLD
@@ -613,14 +617,17 @@ class FlightController:
         if self.guidance is GuidanceMode.GOTO and self._leg is not None:
             self._set_ref(self._leg.sample(t_s - self._leg_t0))
             return
-        vel, acc = slew(self._vel_ref(), self._vel_target, cfg.guidance_accel_m_s2, dt)
         old = self._vel_ref()
+        if old == self._vel_target and dt > 0.0:   # at the setpoint (a hold): what slew would give
+            vel, acc = self._vel_target, (0.0, 0.0, 0.0)
+        else:
+            vel, acc = slew(old, self._vel_target, cfg.guidance_accel_m_s2, dt)
         pos = (self.ref_ne_m[0] + 0.5 * (old[0] + vel[0]) * dt, self.ref_ne_m[1] + 0.5 * (old[1] + vel[1]) * dt,
                self.altitude_ref_m + 0.5 * (old[2] + vel[2]) * dt)
         if pos[2] < cfg.min_guided_altitude_m and vel[2] <= 0.0:
             pos = (pos[0], pos[1], max(pos[2], min(self.altitude_ref_m, cfg.min_guided_altitude_m)))
             vel, acc = (vel[0], vel[1], 0.0), (acc[0], acc[1], 0.0)
-        self._set_ref(Reference(pos, vel, acc))
+        self._set_ref_parts(pos, vel, acc)
         if self._pending_leg is not None and vel == (0.0, 0.0, 0.0):
             target, speed = self._pending_leg
             speed = leg_speed(pos, target, speed, cfg.max_climb_rate_m_s, cfg.max_descent_rate_m_s)
