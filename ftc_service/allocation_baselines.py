@@ -275,7 +275,8 @@ class ArduPilotMixer:
         self.throttle_out = best_rpy + thr_adj
         self.outputs = self.throttle_out + rpy_scale * out
         self.throttle_upper = upper
-        return np.clip(self.outputs, 0.0, 1.0)
+        clipped: FloatArray = np.clip(self.outputs, 0.0, 1.0)
+        return clipped
 
     @staticmethod
     def _yaw_room(thrust_rp: float, yaw_times_factor: float) -> float:

@@ -72,7 +72,8 @@ def hover_thrusts(airframe: Airframe, table: MixerTable, failed: Iterable[int] =
     if ratio is None:
         raise MixersError(f"failed set {sorted(failed)} has no hover solution: give the thrusts explicitly")
     nominal = airframe.weight_n / (N_MOTORS * airframe.coaxial.efficiency_both)
-    return np.asarray(ratio, dtype=float) * nominal
+    thrust_n: np.ndarray = np.asarray(ratio, dtype=float) * nominal
+    return thrust_n
 
 
 def pair_pattern(airframe: Airframe, lost: Iterable[int], thrust_n: npt.ArrayLike,
