@@ -146,6 +146,7 @@ class ActuatorModel:
         # B per unit efficiency: thrust, roll, pitch rows scale with sigma_i, yaw does not
         self._geometry = effectiveness_matrix(airframe, ())
         self._geometry[:3] /= airframe.coaxial.efficiency_both
+        self._thrust_geometry = self._geometry[:3] * (0.5 * self._kfs)   # per unit efficiency, x 1/2 for the mean
         self._decay_dt = -1.0
         self._decay = 0.0
         self.omega_rad_s = np.zeros(N_MOTORS)
@@ -176,6 +177,7 @@ class ActuatorModel:
             healthy[k - 1] = 0.0
         # "healthy" below means "turning as the model says": stuck rotors included
         self._healthy = healthy
+        self._all_healthy = not dead
         self._spin_healthy = self._spin * healthy
         self._yaw_row = self._geometry[3] * healthy * (0.5 * self._kfs)
         B = effectiveness_matrix(self.airframe, dead)
@@ -259,20 +261,22 @@ class ActuatorModel:
             wrench = self._thrust_rows @ sq
         else:
             healthy = self._healthy
-            speed = w1 * healthy
             measured = self.measured_rad_s
-            if coasting and measured is not None:  # coasting is set from a measurement
+            if self._all_healthy:       # x 1.0 changes nothing: skipped
+                speed = w1
+            elif coasting and measured is not None:  # coasting is set from a measurement
                 wm = measured * (1.0 - healthy)
-                speed = speed + wm
+                speed = w1 * healthy + wm
                 sq = sq * healthy + 2.0 * wm * wm
             else:
+                speed = w1 * healthy
                 sq = sq * healthy
             both = speed[self._partner] > self._w_stop
             sigma = np.where(both, self._eff[0], self._eff[1])
             if self._any_fixed:
                 sigma = np.where(np.isnan(self._sigma_fixed), sigma, self._sigma_fixed)
             wrench = np.empty(4)
-            wrench[:3] = (self._geometry[:3] * (0.5 * self._kfs)) @ (sigma * sq)
+            wrench[:3] = self._thrust_geometry @ (sigma * sq)
             wrench[3] = float(self._yaw_row @ sq)
         if self._jr and dt_s > 0:
             wrench[3] += self._jr / dt_s * float(self._spin_healthy @ (w1 - w0))
