@@ -255,13 +255,33 @@ def test_symmetries_map_the_table_onto_itself(airframe, request):
 
 
 # ----- files ------------------------------------------------------------------------
+def _assert_same_document(built, shipped, where="table"):
+    """Equal structure, keys, strings and integers; floats to 1e-9 (relative) or 1e-12.
+
+    The table's floats are written to 12 significant digits; another BLAS or solver build
+    (a fresh install picks up new numpy, scipy and clarabel wheels) may move the last one.
+    """
+    if isinstance(shipped, dict):
+        assert isinstance(built, dict) and set(built) == set(shipped), where
+        for k in shipped:
+            _assert_same_document(built[k], shipped[k], f"{where}.{k}")
+    elif isinstance(shipped, list):
+        assert isinstance(built, list) and len(built) == len(shipped), where
+        for i, (x, y) in enumerate(zip(built, shipped)):
+            _assert_same_document(x, y, f"{where}[{i}]")
+    elif isinstance(shipped, float) or isinstance(built, float):
+        assert built == pytest.approx(shipped, rel=1e-9, abs=1e-12), where
+    else:
+        assert built == shipped, where
+
+
 @pytest.mark.parametrize("airframe", [PAPER, INTERFERENCE], ids=lambda a: a.name)
-def test_rebuilding_gives_the_shipped_bytes(airframe, request):
+def test_rebuilding_gives_the_shipped_table(airframe, request):
     table = request.getfixturevalue("table" if airframe is PAPER else "table_interference")
     shipped = shipped_table_text(airframe.name)
     assert shipped is not None, "run `ftc mixers build --out mixers/data/<name>.json`"
-    assert table.to_json() == shipped
-    assert build_table(airframe).to_json() == shipped  # twice: identical
+    _assert_same_document(json.loads(table.to_json()), json.loads(shipped))
+    assert build_table(airframe).to_json() == table.to_json()  # twice: the same bytes
 
 
 def test_table_metadata(table):

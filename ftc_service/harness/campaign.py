@@ -163,8 +163,9 @@ def _dask_results(tasks: list[Task], address: str, workers: int) -> Iterator[dic
         # as the pool's parent does before it forks: tables, laws and kernels loaded once per worker
         client.run(_warm_up, {t[0].airframe for t in tasks})
         # a few flights a task: fewer messages for the scheduler and the worker's event loop,
-        # which otherwise take the interpreter from the flight for a good part of its time
-        size = max(1, min(8, len(tasks) // (4 * workers)))
+        # which otherwise take the interpreter from the flight for a good part of its time;
+        # but at least 32 tasks a worker, so that the last ones do not leave a worker idle
+        size = max(1, min(8, len(tasks) // (32 * workers)))
         chunks = [tasks[i:i + size] for i in range(0, len(tasks), size)]
         futures = client.map(fly_many, chunks, pure=False)
         for fut in as_completed(futures):
