@@ -137,7 +137,12 @@ def test_kill_9_and_an_immediate_restart_resumes_the_failed_set(tmp_path, esc_hz
     assert [m for m, _ in iso] == [6] and iso[0][1] < resumed["t_s"]  # isolated once, before the kill
     after = [e for e in events if e["t_s"] >= resumed["t_s"]]
     assert not [e for e in after if e["kind"] == "mode_changed" and e["mode"] == "takeoff"]
-    window = (state["t_s"] > resumed["t_s"] - 1.5)
+    # up to the second daemon's stop (SIGTERM): after it the SITL's ESC failsafe cuts the
+    # motors by design, and under load the SITL may log that before it is stopped
+    stopped = [e for e in after if e["kind"] == "stopped"]
+    assert stopped, [e["kind"] for e in after]
+    window = (state["t_s"] > resumed["t_s"] - 1.5) & (state["t_s"] <= stopped[-1]["t_s"])
+    assert window.sum() > 100, window.sum()
     altitude = -state["z_m"][window]
     assert np.abs(altitude - ALTITUDE_M).max() < 0.3, np.abs(altitude - ALTITUDE_M).max()
 
