@@ -159,12 +159,11 @@ class OctoDetector:
             omega_r = inp.omega_r
             res = self.observer.update(dt, att.roll_rad, att.pitch_rad, att.yaw_rad,
                                        att.p_rad_s, att.q_rad_s, att.r_rad_s, tx, ty, tz, omega_r)
-            p0, q0, r0 = self._prev_rates
-            r_dot = self.model.body_accel(p0, q0, r0, tx, ty, tz, omega_r)[2]
-            yaw_res = self.yaw_reference.update(dt, att.r_rad_s, r_dot)
+            accel = self.model.body_accel(*self._prev_rates, tx, ty, tz, omega_r)
+            yaw_res = self.yaw_reference.update(dt, att.r_rad_s, accel[2])
             restart = self._observer_step(t_s, dt, res, yaw_res, inp.omega_model_rad_s, healthy, verdicts)
             self.residuals[:] = res
-            self._fit_step(inp, (p0, q0, r0), healthy, verdicts)
+            self._fit_step(inp, accel, healthy, verdicts)
         elif armed:
             restart = True
             self._observer_on = True
@@ -252,9 +251,10 @@ class OctoDetector:
         self._healthy_of = (-1,)   # the cached list now holds this period's isolation: rebuild next time
         return False
 
-    def _fit_step(self, inp: DetectorInput, prev_rates: tuple[float, float, float], healthy: list[bool],
+    def _fit_step(self, inp: DetectorInput, accel: tuple[float, float, float], healthy: list[bool],
                   verdicts: list[Verdict]) -> None:
-        """One period of the loss fit; its decisions as verdicts."""
+        """One period of the loss fit (``accel``: the model's body acceleration, rad/s^2, from
+        the last period's rates and this interval's torque); its decisions as verdicts."""
         fit = self.fit
         if self._uncertain:
             # a cut rotor's partner has an uncertain thrust (no rpm, interference): the
@@ -262,12 +262,11 @@ class OctoDetector:
             fit.close()
             return
         att = inp.attitude
-        w = inp.wrench
-        accel = np.array(self.model.body_accel(*prev_rates, float(w[1]), float(w[2]), float(w[3]), inp.omega_r))
-        thrust = self._kfs * inp.omega_model_rad_s ** 2
+        kfs = self._kfs
+        thrust = [kfs * (w * w) for w in inp.omega_model_rad_s.tolist()]
         tilt_cos = math.cos(att.roll_rad) * math.cos(att.pitch_rad)
         singles = self.state == ObserverState.HOLDING_OFF and inp.t_s >= self._fit_singles_from
-        fv: FitVerdict | None = fit.update(inp.t_s, inp.dt_s, np.array([att.p_rad_s, att.q_rad_s, att.r_rad_s]),
+        fv: FitVerdict | None = fit.update(inp.t_s, inp.dt_s, (att.p_rad_s, att.q_rad_s, att.r_rad_s),
                                            accel, thrust, inp.vel_down_m_s, tilt_cos,
                                            trigger=self.state == ObserverState.DETECTED, singles=singles)
         if fv is None:

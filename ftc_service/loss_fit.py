@@ -37,7 +37,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Annotated
 
@@ -105,38 +105,70 @@ class FitVerdict:
     extra: dict[str, object] = field(default_factory=dict)
 
 
+_ZERO4 = (0.0, 0.0, 0.0, 0.0)
+
+
 class _SlowReference:
     """A predictor pulled towards the measurement with a long time constant; its error,
-    differenced over a window, is the innovation that opens a fit (as the yaw reference)."""
+    differenced over a window, is the innovation that opens a fit (as the yaw reference).
+
+    Four channels (roll, pitch, yaw rate, vertical speed) as plain floats: the vertical
+    speed may be missing in a period (it comes at the position samples only)."""
 
     def __init__(self, n: int) -> None:
         self._n = max(1, n)
-        self.reset(np.zeros(4))
+        self.reset(_ZERO4)
 
-    def reset(self, x: np.ndarray) -> None:
-        self.x_hat = np.array(x, dtype=float)
-        self._buf = np.zeros((self._n, 4))
-        self._ema = np.zeros(4)
+    def reset(self, x: Sequence[float]) -> None:
+        self.x_hat = tuple(float(v) for v in x)
+        self._buf = [_ZERO4] * self._n
+        self._ema = _ZERO4
         self._i = 0
         self._filled = 0
 
-    def update(self, dt_s: float, x: np.ndarray, x_dot: np.ndarray, tc_s: float, valid: np.ndarray) -> np.ndarray:
-        pred = self.x_hat + dt_s * x_dot
-        innov = np.where(valid, x - pred, 0.0)
-        self.x_hat = np.where(valid, pred + innov * min(1.0, dt_s / tc_s), pred)
-        self._ema = np.where(valid, innov, self._ema)      # the vertical speed comes at 50 Hz only
-        old = self._buf[self._i].copy()
-        self._buf[self._i] = self._ema
-        self._i = (self._i + 1) % self._n
-        self._filled = min(self._n, self._filled + 1)
-        return self._ema - old if self._filled >= self._n else np.zeros(4)
+    def update(self, dt_s: float, x: Sequence[float], x_dot: Sequence[float], tc_s: float,
+               vz_valid: bool) -> tuple[float, float, float, float]:
+        """Propagate over ``dt_s`` with ``x_dot`` and take the sample ``x`` (its fourth channel
+        only if ``vz_valid``); return the innovation's change over the window (zeros until full)."""
+        gain = min(1.0, dt_s / tc_s)
+        h0, h1, h2, h3 = self.x_hat
+        p0 = h0 + dt_s * x_dot[0]
+        p1 = h1 + dt_s * x_dot[1]
+        p2 = h2 + dt_s * x_dot[2]
+        p3 = h3 + dt_s * x_dot[3]
+        i0, i1, i2 = x[0] - p0, x[1] - p1, x[2] - p2
+        if vz_valid:
+            i3 = x[3] - p3
+            self.x_hat = (p0 + i0 * gain, p1 + i1 * gain, p2 + i2 * gain, p3 + i3 * gain)
+            ema = (i0, i1, i2, i3)
+        else:                   # the vertical speed comes at 50 Hz only: its channel keeps its last innovation
+            self.x_hat = (p0 + i0 * gain, p1 + i1 * gain, p2 + i2 * gain, p3)
+            ema = (i0, i1, i2, self._ema[3])
+        self._ema = ema
+        i = self._i
+        old = self._buf[i]
+        self._buf[i] = ema
+        self._i = (i + 1) % self._n
+        if self._filled < self._n:
+            self._filled += 1
+            if self._filled < self._n:
+                return _ZERO4
+        return (ema[0] - old[0], ema[1] - old[1], ema[2] - old[2], ema[3] - old[3])
+
+
+def _dot(a: Sequence[float], b: Sequence[float]) -> float:
+    """Sum of the products, added in order (as numpy's dot of two short vectors adds them)."""
+    total = 0.0
+    for x, y in zip(a, b):
+        total += x * y
+    return total
 
 
 class _Window:
     """Data of one window: rate errors and thrust integrals (every period), vertical ones
     (at the position samples), all from the window's first sample."""
 
-    def __init__(self, t_s: float, rates: np.ndarray, vz: float | None) -> None:
+    def __init__(self, t_s: float, rates: Sequence[float], vz: float | None) -> None:
         self.t0 = t_s
         self._w0 = np.array(rates, dtype=float)
         self._int_w = np.zeros(3)
@@ -149,8 +181,9 @@ class _Window:
         self.ez: list[float] = []
         self.sz: list[np.ndarray] = []
 
-    def add(self, dt: float, rates: np.ndarray, accel: np.ndarray, az: float, thrust: np.ndarray,
-            vz: float | None, tilt_cos: float) -> None:
+    def add(self, dt: float, rates: Sequence[float], accel: Sequence[float], az: float,
+            thrust_n: Sequence[float] | np.ndarray, vz: float | None, tilt_cos: float) -> None:
+        thrust = np.asarray(thrust_n, dtype=float)
         self._int_w += dt * np.asarray(accel, dtype=float)
         self._int_s += dt * thrust
         self._int_z += dt * az
@@ -211,7 +244,7 @@ class LossFit:
         d = np.array([b0 - self._b.get(f | frozenset(h), b0) for h in hyps])     # (H, 4, 8)
         self._g_rot = -d[:, 1:4, :] * self._inv_inertia[None, :, None]           # rate change per N s
         self._g_z = d[:, 0, :] / self._mass                                       # down speed per N s
-        self._b_thrust = b0[0]
+        self._b_thrust_list = b0[0].tolist()       # thrust per N of each rotor's thrust
         self._b_rot = b0[1:4] * self._inv_inertia[:, None]        # rate change per N s of each rotor
         self._t_quiet = t_s + self.config.holdoff_s
         self._fired = 0
@@ -226,15 +259,14 @@ class LossFit:
         self._excite: tuple[tuple[int, ...], float, float] | None = None   # motors, start, end
         self._cleared_healthy: set[int] = set()
 
-    def reset(self, rates: np.ndarray, vz: float | None) -> None:
+    def reset(self, rates: Sequence[float], vz: float | None) -> None:
         """Restart the slow predictors from measurements (after a gap) and close the window."""
-        x = np.array([*rates, vz if vz is not None else 0.0], dtype=float)
-        self._ref.reset(x)
+        self._ref.reset((*rates, vz if vz is not None else 0.0))
         self.close()
 
     # ----- one period ---------------------------------------------------------------
-    def update(self, t_s: float, dt_s: float, rates: np.ndarray, accel_model: np.ndarray, thrust_n: np.ndarray,
-               vz_m_s: float | None, tilt_cos: float, trigger: bool = False, singles: bool = False
+    def update(self, t_s: float, dt_s: float, rates: Sequence[float], accel_model: Sequence[float],
+               thrust_n: Sequence[float] | np.ndarray, vz_m_s: float | None, tilt_cos: float, trigger: bool = False, singles: bool = False
                ) -> FitVerdict | None:
         """Take one period's data; ``trigger`` opens a window (another channel's detection).
 
@@ -243,11 +275,12 @@ class LossFit:
         is left to the sign table.
         """
         cfg = self.config
-        az_model = self._g - tilt_cos * float(self._b_thrust @ thrust_n) / self._mass
-        x = np.array([*rates, vz_m_s if vz_m_s is not None else 0.0], dtype=float)
-        xdot = np.array([*accel_model, az_model], dtype=float)
-        valid = np.array([True, True, True, vz_m_s is not None])
-        innov = self._ref.update(dt_s, x, xdot, cfg.reference_time_constant_s, valid)
+        thrust = thrust_n.tolist() if isinstance(thrust_n, np.ndarray) else thrust_n
+        az_model = self._g - tilt_cos * _dot(self._b_thrust_list, thrust) / self._mass
+        vz_valid = vz_m_s is not None
+        x = (rates[0], rates[1], rates[2], vz_m_s if vz_valid else 0.0)
+        xdot = (accel_model[0], accel_model[1], accel_model[2], az_model)
+        innov = self._ref.update(dt_s, x, xdot, cfg.reference_time_constant_s, vz_valid)
         chk = self._check
         if chk is not None:
             chk.add(dt_s, rates, accel_model, az_model, thrust_n, vz_m_s, tilt_cos)
