@@ -33,7 +33,6 @@ from __future__ import annotations
 import functools
 import math
 import operator
-import statistics
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Annotated, Any
@@ -329,43 +328,65 @@ class EscMonitor:
         of the flat samples, rad/s) is left in :attr:`stuck_speed_rad_s`."""
         cfg = self.config
         # plain floats: the same IEEE values, at a fraction of numpy scalars' cost per operation
-        rpm = np.asarray(rpm, dtype=float).tolist()
-        expected_rad_s = np.asarray(expected_rad_s, dtype=float).tolist()
+        speeds = [v * RPM_TO_RAD_S for v in _floats(rpm)]
+        expected = _floats(expected_rad_s)
+        min_speed = self._min_speed
         out: list[tuple[int, str]] = []
         keep = 1.0 - cfg.rel_tolerance
         n_flat = cfg.stuck_samples
-        checked = [rpm[i] * RPM_TO_RAD_S - expected_rad_s[i] for i in range(N_MOTORS)
-                   if healthy[i] and expected_rad_s[i] >= self._min_speed]
-        common = statistics.median(checked) if len(checked) >= 3 else 0.0
-        for i in range(N_MOTORS):
-            w = rpm[i] * RPM_TO_RAD_S
-            hist = self._hist[i]
+        checked = [speeds[i] - expected[i] for i in range(N_MOTORS) if healthy[i] and expected[i] >= min_speed]
+        common = _median(checked) if len(checked) >= 3 else 0.0
+        dip = min(common, 0.0)
+        stuck_rel, stuck_abs = cfg.stuck_rel_tolerance, cfg.stuck_abs_tolerance_rad_s
+        far_count, off_count = self._far, self._count
+        for i, hist in enumerate(self._hist):
+            w = speeds[i]
             hist.append(w)
             if len(hist) > n_flat:
                 del hist[0]
-            exp = expected_rad_s[i]
-            if not healthy[i] or exp < self._min_speed:
-                self._count[i] = 0
-                self._far[i] = 0
+            exp = expected[i]
+            if not healthy[i] or exp < min_speed:
+                off_count[i] = 0
+                far_count[i] = 0
                 continue
             dev = w - exp - common
-            if abs(dev) > max(cfg.stuck_rel_tolerance * exp, cfg.stuck_abs_tolerance_rad_s):
+            if abs(dev) > max(stuck_rel * exp, stuck_abs):
                 side = 1 if dev > 0 else -1
-                self._far[i] = self._far[i] + side if self._far[i] * side > 0 else side
+                far_count[i] = far_count[i] + side if far_count[i] * side > 0 else side
             else:
-                self._far[i] = 0
-            # a rotor below the minimum speed is as good as stopped: that is "off"
-            flat = max(hist) - min(hist) <= cfg.stuck_flat_rad_s and min(hist) >= self._min_speed
-            if abs(self._far[i]) >= n_flat and len(hist) == n_flat and flat:
+                far_count[i] = 0
+            if abs(far_count[i]) >= n_flat and len(hist) == n_flat and self._flat(hist):
                 # a left fold, as sum() of numpy scalars was (sum() of floats compensates from 3.12)
                 self.stuck_speed_rad_s[i + 1] = functools.reduce(operator.add, hist) / len(hist)
                 out.append((i + 1, "stuck"))
                 continue
-            w_own = w - min(common, 0.0)  # the rotor's own deficit: a dip common to all is timing
+            w_own = w - dip  # the rotor's own deficit: a dip common to all is timing
             if w_own < keep * exp and exp - w_own > cfg.abs_tolerance_rad_s:
-                self._count[i] += 1
-                if self._count[i] >= cfg.samples and not flat:
+                off_count[i] += 1
+                if off_count[i] >= cfg.samples and not self._flat(hist):
                     out.append((i + 1, "off"))
             else:
-                self._count[i] = 0
+                off_count[i] = 0
         return out
+
+    def _flat(self, hist: list[float]) -> bool:
+        """The recent measured speeds stay within ``stuck_flat_rad_s`` and above the minimum
+        speed (a rotor below it is as good as stopped: that is "off", not "stuck")."""
+        low = min(hist)
+        return max(hist) - low <= self.config.stuck_flat_rad_s and low >= self._min_speed
+
+
+def _floats(values: Sequence[float] | np.ndarray) -> list[float]:
+    """``values`` as a list of Python floats (the same IEEE values as numpy's float64)."""
+    if isinstance(values, np.ndarray) and values.dtype == np.float64:
+        return values.tolist()
+    return np.asarray(values, dtype=float).tolist()
+
+
+def _median(values: list[float]) -> float:
+    """The median as :func:`statistics.median` computes it (the mean of the middle two of an even count)."""
+    ordered = sorted(values)
+    half = len(ordered) // 2
+    if len(ordered) % 2:
+        return ordered[half]
+    return (ordered[half - 1] + ordered[half]) / 2

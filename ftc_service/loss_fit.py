@@ -278,7 +278,7 @@ class LossFit:
         thrust = thrust_n.tolist() if isinstance(thrust_n, np.ndarray) else thrust_n
         az_model = self._g - tilt_cos * _dot(self._b_thrust_list, thrust) / self._mass
         vz_valid = vz_m_s is not None
-        x = (rates[0], rates[1], rates[2], vz_m_s if vz_valid else 0.0)
+        x = (rates[0], rates[1], rates[2], vz_m_s if vz_m_s is not None else 0.0)
         xdot = (accel_model[0], accel_model[1], accel_model[2], az_model)
         innov = self._ref.update(dt_s, x, xdot, cfg.reference_time_constant_s, vz_valid)
         chk = self._check
