@@ -180,6 +180,27 @@ class _Window:
         self.s: list[np.ndarray] = []
         self.ez: list[float] = []
         self.sz: list[np.ndarray] = []
+        self._e_rows = np.zeros((0, 3))
+        self._pred = np.zeros((0, 0, 3))
+
+    def rate_errors(self) -> np.ndarray:
+        """``e`` as an (n, 3) array; rows added since the last call are appended, not rebuilt."""
+        done = len(self._e_rows)
+        if done < len(self.e):
+            self._e_rows = np.concatenate((self._e_rows, np.array(self.e[done:])))
+        return self._e_rows
+
+    def predictions(self, g_rot: np.ndarray) -> np.ndarray:
+        """``s`` times each hypothesis' rate change per N s, (H, n, 3), for the hypotheses
+        ``g_rot`` (H, 3, 8), the same over the window's life (a new failed set closes it).
+
+        Each row depends on its own thrust integral only: a row is computed once, by the
+        same einsum over the new rows (elementwise the same floats as over all of them)."""
+        done = self._pred.shape[1]
+        if done < len(self.s):
+            rows = np.einsum("hcm,nm->hnc", g_rot, np.array(self.s[done:]))
+            self._pred = rows if done == 0 else np.concatenate((self._pred, rows), axis=1)
+        return self._pred
 
     def add(self, dt: float, rates: Sequence[float], accel: Sequence[float], az: float,
             thrust_n: Sequence[float] | np.ndarray, vz: float | None, tilt_cos: float) -> None:
@@ -326,9 +347,8 @@ class LossFit:
         cfg = self.config
         win = self._win
         assert win is not None
-        e = np.array(win.e)                                     # (n, 3)
-        s = np.array(win.s)                                     # (n, 8)
-        pred = np.einsum("hcm,nm->hnc", self._g_rot, s)         # (H, n, 3)
+        e = win.rate_errors()                                   # (n, 3)
+        pred = win.predictions(self._g_rot)                     # (H, n, 3)
         w = 1.0 / np.array([cfg.sigma_rate_rad_s, cfg.sigma_rate_rad_s, cfg.sigma_yaw_rad_s]) ** 2
         cost = ((e[None] - pred) ** 2 * w).sum(axis=(1, 2))
         if win.ez:
