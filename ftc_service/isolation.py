@@ -337,7 +337,7 @@ class EscMonitor:
         checked = [speeds[i] - expected[i] for i in range(N_MOTORS) if healthy[i] and expected[i] >= min_speed]
         common = _median(checked) if len(checked) >= 3 else 0.0
         dip = min(common, 0.0)
-        stuck_rel, stuck_abs = cfg.stuck_rel_tolerance, cfg.stuck_abs_tolerance_rad_s
+        stuck_rel, stuck_abs, off_abs = cfg.stuck_rel_tolerance, cfg.stuck_abs_tolerance_rad_s, cfg.abs_tolerance_rad_s
         far_count, off_count = self._far, self._count
         for i, hist in enumerate(self._hist):
             w = speeds[i]
@@ -350,18 +350,20 @@ class EscMonitor:
                 far_count[i] = 0
                 continue
             dev = w - exp - common
-            if abs(dev) > max(stuck_rel * exp, stuck_abs):
+            dev_abs = abs(dev)
+            if dev_abs > stuck_abs and dev_abs > stuck_rel * exp:      # far, on one side
                 side = 1 if dev > 0 else -1
-                far_count[i] = far_count[i] + side if far_count[i] * side > 0 else side
+                far = far_count[i] + side if far_count[i] * side > 0 else side
+                far_count[i] = far
+                if abs(far) >= n_flat and len(hist) == n_flat and self._flat(hist):
+                    # a left fold, as sum() of numpy scalars was (sum() of floats compensates from 3.12)
+                    self.stuck_speed_rad_s[i + 1] = functools.reduce(operator.add, hist) / len(hist)
+                    out.append((i + 1, "stuck"))
+                    continue
             else:
                 far_count[i] = 0
-            if abs(far_count[i]) >= n_flat and len(hist) == n_flat and self._flat(hist):
-                # a left fold, as sum() of numpy scalars was (sum() of floats compensates from 3.12)
-                self.stuck_speed_rad_s[i + 1] = functools.reduce(operator.add, hist) / len(hist)
-                out.append((i + 1, "stuck"))
-                continue
             w_own = w - dip  # the rotor's own deficit: a dip common to all is timing
-            if w_own < keep * exp and exp - w_own > cfg.abs_tolerance_rad_s:
+            if w_own < keep * exp and exp - w_own > off_abs:
                 off_count[i] += 1
                 if off_count[i] >= cfg.samples and not self._flat(hist):
                     out.append((i + 1, "off"))
