@@ -154,8 +154,7 @@ class OctoDetector:
             self.observer.scale_alpha(1.0)
             self._boost_until = 0.0
         if armed and self._observer_on:
-            w = inp.wrench
-            tx, ty, tz = float(w[1]), float(w[2]), float(w[3])
+            _, tx, ty, tz = inp.wrench.tolist()
             omega_r = inp.omega_r
             res = self.observer.update(dt, att.roll_rad, att.pitch_rad, att.yaw_rad,
                                        att.p_rad_s, att.q_rad_s, att.r_rad_s, tx, ty, tz, omega_r)
@@ -339,7 +338,7 @@ class OctoDetector:
         ocfg = self.observer_config
         factor = 1.0 + ocfg.switch_alpha_boost * math.exp(-(t_s - self._t_reconf) / ocfg.switch_boost_time_constant_s)
         ex = ey = 0.0
-        for m, until in list(self._uncertain.items()):
+        for m, until in list(self._uncertain.items()) if self._uncertain else ():
             if t_s > until:
                 del self._uncertain[m]
                 self.actuators.assume_efficiency(m, None)
