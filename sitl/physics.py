@@ -46,8 +46,8 @@ canopy and damps its swinging.
 from __future__ import annotations
 
 __all__ = [
-    "derivative", "derivative_numpy", "euler_to_quat", "integrate", "quat_to_euler",
-    "rotation_entries", "rotation_matrix", "rotor_thrusts", "total_thrust",
+    "derivative", "derivative_numpy", "euler_to_quat", "integrate", "motor_targets", "quat_to_euler",
+    "quat_to_euler_floats", "rotation_entries", "rotation_matrix", "rotor_thrusts", "total_thrust",
 ]
 
 import math
@@ -260,6 +260,28 @@ def rotor_thrusts(x, mot, geo, prm, out):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
+def motor_targets(controls, held, cut, speed_per_sqrt_c, mot):  # pragma: no cover - compiled
+    """Hold the normalised thrusts ``controls`` (8,) and set the commanded rotor speeds.
+
+    ``held`` gets ``controls`` clipped to [0, 1] with NaN -> 0 (what ``np.clip`` then
+    NaN -> 0 give, value for value: -0.0 stays -0.0); ``mot[0:8]`` gets
+    ``sqrt(held) * speed_per_sqrt_c`` (rad/s), 0 where ``cut`` is non-zero (a motor
+    switched off, or all of them under a released parachute). ``held`` may be
+    ``controls`` itself.
+    """
+    for i in range(8):
+        c = controls[i]
+        if c != c:
+            c = 0.0
+        elif c < 0.0:
+            c = 0.0
+        elif c > 1.0:
+            c = 1.0
+        held[i] = c
+        mot[i] = 0.0 if cut[i] != 0.0 else math.sqrt(c) * speed_per_sqrt_c
+
+
+@njit(cache=True)
 def integrate(x, mot, geo, prm, wind, h, n, grounded, work):  # pragma: no cover - compiled
     """Advance ``x`` in place by ``n`` RK4 steps of ``h`` seconds.
 
@@ -305,7 +327,11 @@ def integrate(x, mot, geo, prm, wind, h, n, grounded, work):  # pragma: no cover
 
 def quat_to_euler(q) -> tuple[float, float, float]:
     """ZYX Euler angles (roll, pitch, yaw) in rad from a unit quaternion (w, x, y, z)."""
-    w, x, y, z = float(q[0]), float(q[1]), float(q[2]), float(q[3])
+    return quat_to_euler_floats(float(q[0]), float(q[1]), float(q[2]), float(q[3]))
+
+
+def quat_to_euler_floats(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:
+    """:func:`quat_to_euler` of the quaternion's four components given as Python floats."""
     roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
     s = max(-1.0, min(1.0, 2.0 * (w * y - z * x)))
     pitch = math.asin(s)

@@ -170,7 +170,11 @@ class Plant:
         self._mot[8:16] = 1.0
         self._work = np.zeros((5, ph.N_STATE))
         self._buf = np.zeros(ph.N_STATE)
+        self._thrust_buf = np.zeros(ph.N_MOTORS)
         self._controls = np.zeros(ph.N_MOTORS)
+        self._cut = np.zeros(ph.N_MOTORS)            # 1.0 where the motor's command is forced to 0
+        self._h_s = cfg.integration_step_s
+        self._steps_of_dt = (0.0, 0, 0.0)            # the last (dt, whole steps, remainder) of _integrate
         self._faults: dict[int, tuple[str, float]] = {}
         self._schedule: list[tuple[int, int, int, str, float | None, str]] = []
         self._schedule_seq = 0
@@ -181,11 +185,15 @@ class Plant:
         self._crash_reason: str | None = None
         self._wind = np.array(cfg.wind_ned_m_s, dtype=float)
         self._gust = np.zeros(3)
+        self._air = self._wind + self._gust           # the wind the body sees (steady + gust), m/s
         self._gust_step_ns = max(1, round(cfg.gust_update_s * 1e9))
         self._next_gust_ns = self._gust_step_ns
         self._frame: SensorFrame | None = None
-        self._noise = np.zeros(sn.N_NOISE)
-        self._readings = np.zeros(sn.N_READINGS)
+        # standard normal draws for NOISE_BLOCK frames at a time, frame after frame (the same
+        # numbers as one draw of N_NOISE per frame: the generator fills the block in order)
+        self._noise_rows = np.zeros((self._NOISE_BLOCK if cfg.noise else 1, sn.N_NOISE))
+        self._noise_flat = self._noise_rows.reshape(-1)
+        self._noise_row = len(self._noise_rows) if cfg.noise else 0
         levels = np.zeros(sn.N_LEVELS)
         levels[[sn.S_GYRO, sn.S_ATT, sn.S_POS, sn.S_VEL, sn.S_ACC, sn.S_BARO, sn.S_RPM, sn.S_CUR]] = [
             cfg.gyro_noise_rad_s, cfg.attitude_noise_rad, cfg.position_noise_m, cfg.velocity_noise_m_s,
@@ -193,6 +201,9 @@ class Plant:
         levels[sn.S_KQ] = cfg.motor_torque_constant_nm_a
         self._levels = levels
         self._speed_per_sqrt_c = math.sqrt(af.max_thrust_n / af.thrust_coefficient)
+
+    #: sensor frames whose noise is drawn in one call of the generator
+    _NOISE_BLOCK = 64
 
     # ----- commands and time ---------------------------------------------------
     @property
@@ -237,27 +248,32 @@ class Plant:
 
     def set_command(self, controls: ArrayLike) -> None:
         """Hold the normalised thrusts ``controls`` (8,) in [0, 1] (clipped; NaN -> 0)."""
-        c = np.asarray(controls, dtype=float).reshape(-1)
+        c = np.asarray(controls, dtype=float)
         if c.shape != (ph.N_MOTORS,):
-            raise PlantError(f"a command needs {ph.N_MOTORS} values, got {c.size}")
-        np.clip(c, 0.0, 1.0, out=self._controls)
-        self._controls[np.isnan(self._controls)] = 0.0
-        self._update_motor_targets()
+            c = c.reshape(-1)
+            if c.shape != (ph.N_MOTORS,):
+                raise PlantError(f"a command needs {ph.N_MOTORS} values, got {c.size}")
+        ph.motor_targets(c, self._controls, self._cut, self._speed_per_sqrt_c, self._mot)
 
     def _update_motor_targets(self) -> None:
-        w_cmd = np.sqrt(self._controls) * self._speed_per_sqrt_c
-        for motor, (kind, _) in self._faults.items():
-            if kind == "off":
-                w_cmd[motor - 1] = 0.0
-        if self._chute_released_ns is not None:
-            w_cmd[:] = 0.0    # a released parachute: the vehicle has cut its motors
-        self._mot[0:8] = w_cmd
+        """Recompute which motors are cut (switched off; all under a released parachute)."""
+        released = self._chute_released_ns is not None
+        for i in range(ph.N_MOTORS):
+            fault = self._faults.get(i + 1)
+            self._cut[i] = 1.0 if released or (fault is not None and fault[0] == "off") else 0.0
+        ph.motor_targets(self._controls, self._controls, self._cut, self._speed_per_sqrt_c, self._mot)
 
     def advance(self, dt_s: float) -> None:
         """Integrate ``dt_s`` seconds, applying scheduled faults at their exact times."""
         if not dt_s > 0.0:
             raise PlantError(f"advance needs a positive step, got {dt_s!r}")
         t_end = self._t_ns + max(1, round(dt_s * 1e9))
+        if self._quiet_until(t_end):
+            # the common case, the same as the loop below when no event falls in the step
+            self._integrate((t_end - self._t_ns) * 1e-9)
+            self._t_ns = t_end
+            self._frame = None
+            return
         while True:
             self._apply_due_faults()
             seg_end = t_end
@@ -279,35 +295,46 @@ class Plant:
         self._apply_due_faults()
         self._frame = None
 
+    def _quiet_until(self, t_end_ns: int) -> bool:
+        """No scheduled fault, gust update or inflation step falls in (now, ``t_end_ns``]."""
+        return ((not self._schedule or self._schedule[0][0] > t_end_ns)
+                and (not self.config.gusts or self._next_gust_ns > t_end_ns)
+                and (self._chute_next_ns is None or self._chute_next_ns > t_end_ns))
+
     def _integrate(self, dt: float) -> None:
         if self._crashed:
             return
-        h = self.config.integration_step_s
-        n = int(math.floor(dt / h + 1e-9))
-        rest = dt - n * h
-        wind = self._wind + self._gust
-        steps = [(h, n)]
+        h = self._h_s
+        last_dt, n, rest = self._steps_of_dt
+        if dt != last_dt:
+            n = int(math.floor(dt / h + 1e-9))
+            rest = dt - n * h
+            self._steps_of_dt = (dt, n, rest)
+        self._rk4_steps(h, n)
         if rest > 1e-12:
-            steps.append((rest, 1))
-        for step, count in steps:
-            while count > 0 and not self._crashed:
-                was_grounded = self._grounded
-                event, done, grounded = ph.integrate(
-                    self._x, self._mot, self._geo, self._prm, wind, step, count, self._grounded, self._work)
-                self._grounded = bool(grounded)
-                if was_grounded and not self._grounded:
-                    self._emit({"t_s": round(self._t, 6), "kind": "takeoff"})
-                count -= done
-                if event == ph.EV_TOUCHDOWN:
-                    self._touchdown()
+            self._rk4_steps(rest, 1)
         if (not self._crashed and not self._grounded and self._chute_released_ns is None
                 and self._tilt_deg() > self.config.crash_tilt_deg):
             # (under a released parachute the vehicle falls without control by design:
             # only its touchdown speed is judged)
             self._crash("tilt", tilt_deg=round(self._tilt_deg(), 2))
 
+    def _rk4_steps(self, step_s: float, count: int) -> None:
+        """``count`` RK4 steps of ``step_s``, with the take-off and touchdown events between."""
+        while count > 0 and not self._crashed:
+            was_grounded = self._grounded
+            event, done, grounded = ph.integrate(
+                self._x, self._mot, self._geo, self._prm, self._air, step_s, count, was_grounded, self._work)
+            self._grounded = bool(grounded)
+            if was_grounded and not self._grounded:
+                self._emit({"t_s": round(self._t, 6), "kind": "takeoff"})
+            count -= done
+            if event == ph.EV_TOUCHDOWN:
+                self._touchdown()
+
     def _tilt_deg(self) -> float:
-        qw, qx, qy, qz = self._x[6:10]
+        qx = self._x.item(7)
+        qy = self._x.item(8)
         r22 = 1.0 - 2.0 * (qx * qx + qy * qy)
         return math.degrees(math.acos(max(-1.0, min(1.0, r22))))
 
@@ -406,6 +433,7 @@ class Plant:
         cfg = self.config
         a = math.exp(-cfg.gust_update_s / cfg.gust_time_constant_s)
         self._gust = a * self._gust + math.sqrt(1.0 - a * a) * cfg.gust_std_m_s * self._gust_rng.standard_normal(3)
+        self._air = self._wind + self._gust
         self._next_gust_ns += self._gust_step_ns
 
     # ----- faults ----------------------------------------------------------------
@@ -498,7 +526,7 @@ class Plant:
     def derivative(self) -> np.ndarray:
         """dx/dt at the current state and command (21,)."""
         out = np.zeros(ph.N_STATE)
-        ph.derivative(self._x, self._mot, self._geo, self._prm, self._wind + self._gust, self._grounded, out)
+        ph.derivative(self._x, self._mot, self._geo, self._prm, self._air, self._grounded, out)
         return out
 
     def rotor_thrusts(self) -> np.ndarray:
@@ -522,26 +550,28 @@ class Plant:
         t, position, velocity, Euler angles, rates, rotor speeds, rotor thrusts: the same
         numbers as :attr:`truth` without building its arrays (a state.csv row per call).
         """
-        x = self._x
-        thrust = np.empty(ph.N_MOTORS)
-        ph.rotor_thrusts(x, self._mot, self._geo, self._prm, thrust)
-        xs = x.tolist()
-        return [self._t, *xs[0:6], *ph.quat_to_euler(x[6:10]), *xs[10:21], *thrust.tolist()]
+        thrust = self._thrust_buf
+        ph.rotor_thrusts(self._x, self._mot, self._geo, self._prm, thrust)
+        xs = self._x.tolist()
+        return [self._t_ns * 1e-9, *xs[0:6], *ph.quat_to_euler_floats(*xs[6:10]), *xs[10:21], *thrust.tolist()]
 
     def sense(self) -> SensorFrame:
         """The sensor readings at :attr:`t_s`: one noise draw per time instant."""
         if self._frame is not None:
             return self._frame
+        row = self._noise_row
         if self.config.noise:
-            self._noise_rng.standard_normal(out=self._noise)
-        out = self._readings
-        sn.sensor_readings(self._x, self._mot, self._geo, self._prm, self._wind + self._gust, self._grounded,
-                           self._noise, self._levels, self._buf, out)
-        # one copy of the readings per frame, its arrays views of that copy (nobody else holds it)
-        r = out.copy()
+            if row == len(self._noise_rows):
+                self._noise_rng.standard_normal(out=self._noise_rows)
+                row = 0
+            self._noise_row = row + 1
+        # one array of readings per frame, the frame's arrays views of it (nobody else holds it)
+        r = np.zeros(sn.N_READINGS)
+        sn.sensor_readings_at(self._x, self._mot, self._geo, self._prm, self._air, self._grounded,
+                              self._noise_flat, row * sn.N_NOISE, self._levels, self._buf, r)
         v = r.tolist()
         self._frame = SensorFrame(
-            t_s=self._t, roll_rad=v[0], pitch_rad=v[1], yaw_rad=v[2], p_rad_s=v[3], q_rad_s=v[4], r_rad_s=v[5],
+            t_s=self._t_ns * 1e-9, roll_rad=v[0], pitch_rad=v[1], yaw_rad=v[2], p_rad_s=v[3], q_rad_s=v[4], r_rad_s=v[5],
             pos_ned_m=r[6:9], vel_ned_m_s=r[9:12], accel_body_m_s2=r[12:15], gyro_rad_s=r[3:6], rpm=r[15:23],
             current_a=r[23:31], voltage_v=self.config.battery_voltage_v, pressure_alt_m=v[31])
         return self._frame

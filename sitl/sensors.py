@@ -15,7 +15,7 @@ from numba import njit
 
 from sitl.physics import derivative, rotation_entries
 
-__all__ = ["sensor_readings"]
+__all__ = ["sensor_readings", "sensor_readings_at"]
 
 N_NOISE = 32
 N_READINGS = 37
@@ -36,6 +36,15 @@ def _wrap(a):  # pragma: no cover - compiled
 @njit(cache=True)
 def sensor_readings(x, mot, geo, prm, wind, grounded, noise, levels, d, out):  # pragma: no cover
     """Fill ``out`` (37,) with the readings of state ``x``; ``d`` is a (21,) scratch array."""
+    sensor_readings_at(x, mot, geo, prm, wind, grounded, noise, 0, levels, d, out)
+
+
+@njit(cache=True)
+def sensor_readings_at(x, mot, geo, prm, wind, grounded, noise, base, levels, d, out):  # pragma: no cover
+    """:func:`sensor_readings` with the frame's N_NOISE draws at ``noise[base:base + N_NOISE]``.
+
+    (The plant draws the noise of many frames in one block and passes the block.)
+    """
     qw = x[6]
     qx = x[7]
     qy = x[8]
@@ -45,30 +54,30 @@ def sensor_readings(x, mot, geo, prm, wind, grounded, noise, levels, d, out):  #
     s = min(1.0, max(-1.0, s))
     pitch = math.asin(s)
     yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
-    out[0] = _wrap(roll + levels[1] * noise[3])
-    out[1] = pitch + levels[1] * noise[4]
-    out[2] = _wrap(yaw + levels[1] * noise[5])
+    out[0] = _wrap(roll + levels[1] * noise[base + 3])
+    out[1] = pitch + levels[1] * noise[base + 4]
+    out[2] = _wrap(yaw + levels[1] * noise[base + 5])
     for k in range(3):
-        out[3 + k] = x[10 + k] + levels[0] * noise[k]
-        out[6 + k] = x[k] + levels[2] * noise[6 + k]
-        out[9 + k] = x[3 + k] + levels[3] * noise[9 + k]
+        out[3 + k] = x[10 + k] + levels[0] * noise[base + k]
+        out[6 + k] = x[k] + levels[2] * noise[base + 6 + k]
+        out[9 + k] = x[3 + k] + levels[3] * noise[base + 9 + k]
     derivative(x, mot, geo, prm, wind, grounded, d)
     ax = d[3]
     ay = d[4]
     az = d[5] - prm[1]
     # specific force in the body frame: R^T (a - g)
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = rotation_entries(qw, qx, qy, qz)
-    out[12] = r00 * ax + r10 * ay + r20 * az + levels[4] * noise[12]
-    out[13] = r01 * ax + r11 * ay + r21 * az + levels[4] * noise[13]
-    out[14] = r02 * ax + r12 * ay + r22 * az + levels[4] * noise[14]
+    out[12] = r00 * ax + r10 * ay + r20 * az + levels[4] * noise[base + 12]
+    out[13] = r01 * ax + r11 * ay + r21 * az + levels[4] * noise[base + 13]
+    out[14] = r02 * ax + r12 * ay + r22 * az + levels[4] * noise[base + 14]
     kt = prm[7]
     jr = prm[5]
     for i in range(8):
         w = x[13 + i]
-        out[15 + i] = max(0.0, w * 60.0 / (2.0 * math.pi) + levels[6] * noise[15 + i])
+        out[15 + i] = max(0.0, w * 60.0 / (2.0 * math.pi) + levels[6] * noise[base + 15 + i])
         if mot[16 + i] == 2.0:
             torque = 0.0  # freewheeling: the motor is not driven
         else:
             torque = mot[8 + i] * kt * w * w + jr * d[13 + i]
-        out[23 + i] = max(0.0, max(torque, 0.0) / levels[8] + levels[7] * noise[23 + i])
-    out[31] = -x[2] + levels[5] * noise[31]
+        out[23 + i] = max(0.0, max(torque, 0.0) / levels[8] + levels[7] * noise[base + 23 + i])
+    out[31] = -x[2] + levels[5] * noise[base + 31]
