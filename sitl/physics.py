@@ -47,7 +47,7 @@ from __future__ import annotations
 
 __all__ = [
     "derivative", "derivative_numpy", "euler_to_quat", "integrate", "motor_targets", "quat_to_euler",
-    "quat_to_euler_floats", "rotation_entries", "rotation_matrix", "rotor_thrusts", "total_thrust",
+    "rotation_entries", "rotation_matrix", "rotor_thrusts", "state_values", "total_thrust",
 ]
 
 import math
@@ -260,6 +260,34 @@ def rotor_thrusts(x, mot, geo, prm, out):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
+def state_values(t_s, x, mot, geo, prm, out):  # pragma: no cover - compiled
+    """One state.csv row into ``out`` (29,): t, position, velocity, roll pitch yaw, rates, speeds, thrusts.
+
+    The Euler angles are :func:`quat_to_euler`'s, operation for operation (the same
+    libm calls, so the same bits); the thrusts are :func:`rotor_thrusts`'.
+    """
+    out[0] = t_s
+    for k in range(6):
+        out[1 + k] = x[k]
+    w = x[6]
+    qx = x[7]
+    qy = x[8]
+    qz = x[9]
+    out[7] = math.atan2(2.0 * (w * qx + qy * qz), 1.0 - 2.0 * (qx * qx + qy * qy))
+    s = 2.0 * (w * qy - qz * qx)
+    s = s if s < 1.0 else 1.0      # min(1.0, s) as Python evaluates it
+    s = s if s > -1.0 else -1.0    # then max(-1.0, s)
+    out[8] = math.asin(s)
+    out[9] = math.atan2(2.0 * (w * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+    for k in range(11):
+        out[10 + k] = x[10 + k]
+    for i in range(8):
+        j = int(geo[24 + i])
+        sigma = prm[10] if (x[13 + j] > prm[12] and mot[8 + j] > 0.0) else prm[11]
+        out[21 + i] = sigma * mot[8 + i] * prm[6] * x[13 + i] * x[13 + i]
+
+
+@njit(cache=True)
 def motor_targets(controls, held, cut, speed_per_sqrt_c, mot):  # pragma: no cover - compiled
     """Hold the normalised thrusts ``controls`` (8,) and set the commanded rotor speeds.
 
@@ -327,11 +355,7 @@ def integrate(x, mot, geo, prm, wind, h, n, grounded, work):  # pragma: no cover
 
 def quat_to_euler(q) -> tuple[float, float, float]:
     """ZYX Euler angles (roll, pitch, yaw) in rad from a unit quaternion (w, x, y, z)."""
-    return quat_to_euler_floats(float(q[0]), float(q[1]), float(q[2]), float(q[3]))
-
-
-def quat_to_euler_floats(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:
-    """:func:`quat_to_euler` of the quaternion's four components given as Python floats."""
+    w, x, y, z = float(q[0]), float(q[1]), float(q[2]), float(q[3])
     roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
     s = max(-1.0, min(1.0, 2.0 * (w * y - z * x)))
     pitch = math.asin(s)

@@ -170,10 +170,13 @@ class Plant:
         self._mot[8:16] = 1.0
         self._work = np.zeros((5, ph.N_STATE))
         self._buf = np.zeros(ph.N_STATE)
-        self._thrust_buf = np.zeros(ph.N_MOTORS)
+        self._row_buf = np.zeros(13 + 2 * ph.N_MOTORS)   # one state_row: t, 12 body values, speeds, thrusts
         self._controls = np.zeros(ph.N_MOTORS)
         self._cut = np.zeros(ph.N_MOTORS)            # 1.0 where the motor's command is forced to 0
         self._h_s = cfg.integration_step_s
+        # r22 (cos of the tilt) below which _integrate computes the tilt: cos(limit) plus a margin
+        # far above the rounding of acos and degrees
+        self._r22_tilt_check = math.cos(math.radians(cfg.crash_tilt_deg)) + 1e-6
         self._steps_of_dt = (0.0, 0, 0.0)            # the last (dt, whole steps, remainder) of _integrate
         self._faults: dict[int, tuple[str, float]] = {}
         self._schedule: list[tuple[int, int, int, str, float | None, str]] = []
@@ -313,11 +316,15 @@ class Plant:
         self._rk4_steps(h, n)
         if rest > 1e-12:
             self._rk4_steps(rest, 1)
-        if (not self._crashed and not self._grounded and self._chute_released_ns is None
-                and self._tilt_deg() > self.config.crash_tilt_deg):
+        if not self._crashed and not self._grounded and self._chute_released_ns is None:
             # (under a released parachute the vehicle falls without control by design:
             # only its touchdown speed is judged)
-            self._crash("tilt", tilt_deg=round(self._tilt_deg(), 2))
+            qx = self._x.item(7)
+            qy = self._x.item(8)
+            # a tilt past the limit needs cos(tilt) = r22 below cos(limit): only then the exact test
+            if (1.0 - 2.0 * (qx * qx + qy * qy) < self._r22_tilt_check
+                    and self._tilt_deg() > self.config.crash_tilt_deg):
+                self._crash("tilt", tilt_deg=round(self._tilt_deg(), 2))
 
     def _rk4_steps(self, step_s: float, count: int) -> None:
         """``count`` RK4 steps of ``step_s``, with the take-off and touchdown events between."""
@@ -550,10 +557,9 @@ class Plant:
         t, position, velocity, Euler angles, rates, rotor speeds, rotor thrusts: the same
         numbers as :attr:`truth` without building its arrays (a state.csv row per call).
         """
-        thrust = self._thrust_buf
-        ph.rotor_thrusts(self._x, self._mot, self._geo, self._prm, thrust)
-        xs = self._x.tolist()
-        return [self._t_ns * 1e-9, *xs[0:6], *ph.quat_to_euler_floats(*xs[6:10]), *xs[10:21], *thrust.tolist()]
+        row = self._row_buf
+        ph.state_values(self._t_ns * 1e-9, self._x, self._mot, self._geo, self._prm, row)
+        return row.tolist()
 
     def sense(self) -> SensorFrame:
         """The sensor readings at :attr:`t_s`: one noise draw per time instant."""
@@ -570,8 +576,9 @@ class Plant:
         sn.sensor_readings_at(self._x, self._mot, self._geo, self._prm, self._air, self._grounded,
                               self._noise_flat, row * sn.N_NOISE, self._levels, self._buf, r)
         v = r.tolist()
+        # (positional, in field order: keywords cost a third more here, once per control period)
         self._frame = SensorFrame(
-            t_s=self._t_ns * 1e-9, roll_rad=v[0], pitch_rad=v[1], yaw_rad=v[2], p_rad_s=v[3], q_rad_s=v[4], r_rad_s=v[5],
-            pos_ned_m=r[6:9], vel_ned_m_s=r[9:12], accel_body_m_s2=r[12:15], gyro_rad_s=r[3:6], rpm=r[15:23],
-            current_a=r[23:31], voltage_v=self.config.battery_voltage_v, pressure_alt_m=v[31])
+            self._t_ns * 1e-9, v[0], v[1], v[2], v[3], v[4], v[5],          # t, roll pitch yaw, p q r
+            r[6:9], r[9:12], r[12:15], r[3:6], r[15:23], r[23:31],          # pos vel accel gyro rpm current
+            self.config.battery_voltage_v, v[31])                             # voltage, pressure altitude
         return self._frame
