@@ -379,3 +379,53 @@ def test_sensor_noise_is_seeded_and_drawn_once_per_instant():
             frames.append(np.concatenate([a.gyro_rad_s, a.rpm, a.pos_ned_m]))
         runs.append(np.array(frames))
     assert np.array_equal(runs[0], runs[1]) and not np.array_equal(runs[0], runs[2])
+
+
+def test_sensor_frames_use_one_draw_of_n_noise_per_frame_in_order():
+    """Noise drawn a block of frames at a time gives each frame the numbers a draw per frame would."""
+    from sitl import sensors as sn
+
+    af = load_airframe("coax_octo_paper")
+    plant = _hovering(af, PlantConfig(), seed=5)
+    twin = _hovering(af, PlantConfig(), seed=5)
+    rng = np.random.default_rng(np.random.SeedSequence(5).spawn(2)[0])
+    noise, out = np.zeros(sn.N_NOISE), np.zeros(sn.N_READINGS)
+    for _ in range(Plant._NOISE_BLOCK + 10):    # across the end of the first block
+        frame = plant.sense()
+        rng.standard_normal(out=noise)
+        sn.sensor_readings(twin._x, twin._mot, twin._geo, twin._prm, twin._air, twin._grounded,
+                           noise, twin._levels, np.zeros(ph.N_STATE), out)
+        got = np.concatenate([[frame.roll_rad, frame.pitch_rad, frame.yaw_rad], frame.gyro_rad_s, frame.pos_ned_m,
+                              frame.vel_ned_m_s, frame.accel_body_m_s2, frame.rpm, frame.current_a,
+                              [frame.pressure_alt_m]])
+        assert np.array_equal(got, out[0:32])
+        for p in (plant, twin):
+            p.advance(0.005)
+
+
+def test_motor_targets_are_clip_nan_to_zero_sqrt_and_cut_value_for_value():
+    rng = np.random.default_rng(3)
+    k = 1234.5
+    for _ in range(200):
+        c = rng.uniform(-0.5, 1.5, 8)
+        c[rng.integers(0, 8, 2)] = rng.choice([np.nan, -0.0, 0.0, np.inf, -np.inf, 1.0], 2)
+        cut = (rng.uniform(size=8) < 0.3).astype(float)
+        held, mot = np.empty(8), np.zeros(24)
+        ph.motor_targets(c, held, cut, k, mot)
+        want = np.clip(c, 0.0, 1.0)
+        want[np.isnan(want)] = 0.0
+        w_cmd = np.sqrt(want) * k
+        w_cmd[cut != 0.0] = 0.0
+        assert held.tobytes() == want.tobytes() and mot[0:8].tobytes() == w_cmd.tobytes()
+
+
+def test_state_row_is_truth_flattened_bit_for_bit():
+    af = load_airframe("coax_octo_paper")
+    plant = _hovering(af, PlantConfig(), seed=2)
+    plant.place([1.0, -2.0, -10.0], euler_rad=(0.3, -0.2, 2.9), rates_rad_s=(0.1, -0.4, 0.2),
+                omega_rad_s=np.linspace(0.5, 1.0, 8) * af.hover_speed_rad_s)
+    plant.inject_fault(3, "off")
+    plant.advance(0.0123)
+    tr = plant.truth
+    want = [tr.t_s, *tr.pos_ned_m, *tr.vel_ned_m_s, *tr.euler_rad, *tr.rates_rad_s, *tr.omega_rad_s, *tr.thrust_n]
+    assert np.array(plant.state_row()).tobytes() == np.array(want, dtype=float).tobytes()
