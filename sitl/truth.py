@@ -6,14 +6,17 @@ through :class:`RunLogs`, so the two kinds of run can be compared line for line.
 
 from __future__ import annotations
 
-__all__ = ["RunLogs", "StateColumns", "StateCsvWriter", "TruthLog", "read_truth", "STATE_COLUMNS"]
+__all__ = ["RunLogs", "StateColumns", "StateCsvWriter", "TruthLog", "format_rows", "parse_back", "read_truth",
+           "STATE_COLUMNS"]
 
 import json
+import math
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
+from numba import njit
 
 from sitl.plant import Plant
 
@@ -57,6 +60,250 @@ class TruthLog:
 # one row of state.csv: time to 0.1 ms, every other value to 9 significant digits
 _ROW_FORMAT = "%.4f," + ",".join(["%.9g"] * (len(STATE_COLUMNS) - 1)) + "\n"
 
+# ----- the same text and values, compiled ---------------------------------------------
+# Python formats a float correctly rounded from its exact binary value. Scaled to 9
+# integer digits by exact powers of ten (10**22 at most per IEEE operation, each off by
+# at most 0.5 ulp: under 15 of them, < 1e-6 in all at 1e9), a value rounds to the same
+# integer of 9 (or 4 decimal) digits unless its fraction lies within _TIE_MARGIN of one
+# half: those values (and huge ones, inf and NaN) are left to Python, every other one
+# gets exactly Python's text. Where one operation scales (exponents -14..29), the
+# integer times or divided by an exact power of ten is again one correctly rounded
+# operation: float() of that text, to the bit (parse_back leaves the rest to Python).
+_POW10 = np.array([10.0 ** k for k in range(23)])    # exact doubles (a constant in the kernels)
+_TIE_MARGIN = 1e-5
+_MAX_G9 = 1e30
+_MAX_F4 = 1e11
+
+
+@njit(cache=True)
+def _scaled(a, k):  # pragma: no cover - compiled
+    """a * 10**k in steps of exact powers of ten (k >= -22)."""
+    if k < 0:
+        return a / _POW10[-k]
+    while k > 22:
+        a *= _POW10[22]
+        k -= 22
+    return a * _POW10[k]
+
+
+@njit(cache=True)
+def _g9_digits(v):  # pragma: no cover - compiled
+    """(9-digit integer, decimal exponent, ok) of ``'%.9g' % v`` for a finite non-zero v."""
+    a = abs(v)
+    if not (a > 0.0 and a < _MAX_G9):
+        return 0, 0, False
+    x = int(math.floor(math.log10(a)))
+    s = 0.0
+    for _ in range(3):
+        s = _scaled(a, 8 - x)
+        if s < 1e8:
+            x -= 1
+        elif s >= 1e9:
+            x += 1
+        else:
+            break
+    if not (s >= 1e8 and s < 1e9):
+        return 0, 0, False
+    whole = math.floor(s)
+    frac = s - whole
+    if abs(frac - 0.5) <= _TIE_MARGIN:
+        return 0, 0, False
+    n = int(whole) + (1 if frac > 0.5 else 0)
+    if n == 1000000000:
+        n = 100000000
+        x += 1
+    return n, x, True
+
+
+@njit(cache=True)
+def _f4_units(v):  # pragma: no cover - compiled
+    """(|v| in 1e-4 units, ok) of ``'%.4f' % v``."""
+    a = abs(v)
+    if not a < _MAX_F4:
+        return 0, False
+    s = a * 1e4
+    whole = math.floor(s)
+    frac = s - whole
+    if abs(frac - 0.5) <= _TIE_MARGIN:
+        return 0, False
+    return int(whole) + (1 if frac > 0.5 else 0), True
+
+
+@njit(cache=True)
+def _put_int(n, width, buf, p):  # pragma: no cover - compiled
+    """Write n >= 0 in decimal, zero-padded to ``width`` digits; returns the new position."""
+    m = 1
+    bound = 10
+    while n >= bound:
+        m += 1
+        bound *= 10
+    m = max(m, width)
+    for i in range(m):
+        buf[p + m - 1 - i] = 48 + n % 10
+        n //= 10
+    return p + m
+
+
+@njit(cache=True)
+def _put_g9(v, buf, p, dig):  # pragma: no cover - compiled
+    """Write ``'%.9g' % v`` at ``buf[p]``; returns the new position, or -1 (leave it to Python)."""
+    neg = math.copysign(1.0, v) < 0.0
+    if v == 0.0:
+        if neg:
+            buf[p] = 45
+            p += 1
+        buf[p] = 48
+        return p + 1
+    n, x, ok = _g9_digits(v)
+    if not ok:
+        return -1
+    m = 9
+    while n % 10 == 0:       # %g drops trailing zeros
+        n //= 10
+        m -= 1
+    for i in range(m):
+        dig[m - 1 - i] = n % 10
+        n //= 10
+    if neg:
+        buf[p] = 45
+        p += 1
+    if -4 <= x < 9:          # fixed notation
+        if x >= 0:
+            for i in range(x + 1):
+                buf[p] = 48 + (dig[i] if i < m else 0)
+                p += 1
+            if m > x + 1:
+                buf[p] = 46
+                p += 1
+                for i in range(x + 1, m):
+                    buf[p] = 48 + dig[i]
+                    p += 1
+        else:
+            buf[p] = 48
+            buf[p + 1] = 46
+            p += 2
+            for i in range(-x - 1):
+                buf[p] = 48
+                p += 1
+            for i in range(m):
+                buf[p] = 48 + dig[i]
+                p += 1
+        return p
+    buf[p] = 48 + dig[0]     # d.ddde+XX
+    p += 1
+    if m > 1:
+        buf[p] = 46
+        p += 1
+        for i in range(1, m):
+            buf[p] = 48 + dig[i]
+            p += 1
+    buf[p] = 101
+    buf[p + 1] = 45 if x < 0 else 43
+    return _put_int(abs(x), 2, buf, p + 2)
+
+
+@njit(cache=True)
+def _put_f4(v, buf, p):  # pragma: no cover - compiled
+    """Write ``'%.4f' % v`` at ``buf[p]``; returns the new position, or -1 (leave it to Python)."""
+    n, ok = _f4_units(v)
+    if not ok:
+        return -1
+    if math.copysign(1.0, v) < 0.0:
+        buf[p] = 45
+        p += 1
+    p = _put_int(n // 10000, 1, buf, p)
+    buf[p] = 46
+    return _put_int(n % 10000, 4, buf, p + 1)
+
+
+@njit(cache=True)
+def format_rows(rows, buf, ends):  # pragma: no cover - compiled
+    """Write rows (n, columns) as state.csv lines (``_ROW_FORMAT``) into ``buf`` (uint8).
+
+    ``ends[i]`` is the end of row i's text; a row whose text the kernel cannot be sure
+    of is left empty with ``ends[i] = -1 - start`` (the caller formats it). Returns the
+    end of the text.
+    """
+    dig = np.zeros(9, dtype=np.int64)
+    p = 0
+    for r in range(rows.shape[0]):
+        start = p
+        p = _put_f4(rows[r, 0], buf, p)
+        for c in range(1, rows.shape[1]):
+            if p < 0:
+                break
+            buf[p] = 44
+            p = _put_g9(rows[r, c], buf, p + 1, dig)
+        if p < 0:
+            ends[r] = -1 - start
+            p = start
+        else:
+            buf[p] = 10
+            p += 1
+            ends[r] = p
+    return p
+
+
+@njit(cache=True)
+def parse_back(values, fixed4, out, ok):  # pragma: no cover - compiled
+    """``float('%.4f' % v)`` (``fixed4``) or ``float('%.9g' % v)`` of each value into ``out``.
+
+    ``ok[i]`` is False where the value is left to Python.
+    """
+    for i in range(values.shape[0]):
+        v = values[i]
+        ok[i] = True
+        if v == 0.0:
+            out[i] = v
+            continue
+        if fixed4:
+            n, good = _f4_units(v)
+            y = n / 1e4
+        else:
+            n, x, good = _g9_digits(v)
+            good = good and x >= -14       # 10**(8 - x) exact
+            y = n * _POW10[x - 8] if x >= 8 else n / _POW10[min(8 - x, 22)]
+        if not good:
+            ok[i] = False
+            continue
+        out[i] = -y if v < 0.0 else y
+
+
+#: the longest line format_rows writes: "-12345678901.2345" then 28 x ",-0.000123456789", newline
+_MAX_ROW_BYTES = 512
+
+
+def _format_rows(rows: list[list[float]]) -> str:
+    """``_ROW_FORMAT % tuple(row)`` of every row, joined: compiled, Python for the rows it leaves."""
+    block = np.array(rows, dtype=float)
+    if block.ndim != 2 or block.shape[1] != len(STATE_COLUMNS):
+        return "".join([_ROW_FORMAT % tuple(r) for r in rows])
+    buf = np.empty(len(rows) * _MAX_ROW_BYTES, dtype=np.uint8)
+    ends = np.empty(len(rows), dtype=np.int64)
+    end = format_rows(block, buf, ends)
+    if ends.min() >= 0:
+        return buf[:end].tobytes().decode("ascii")
+    parts, start = [], 0
+    for row, stop in zip(rows, ends.tolist()):
+        if stop < 0:
+            parts.append(_ROW_FORMAT % tuple(row))
+        else:
+            parts.append(buf[start:stop].tobytes().decode("ascii"))
+            start = stop
+    return "".join(parts)
+
+
+def _column_as_written(rows: list[list[float]], i: int) -> np.ndarray:
+    """Column ``i`` of ``rows`` as ``float(text)`` of its state.csv text (compiled, Python where it leaves)."""
+    fmt = "%.4f" if i == 0 else "%.9g"
+    values = np.array([r[i] for r in rows], dtype=float)
+    out = np.empty_like(values)
+    ok = np.empty(len(values), dtype=np.bool_)
+    parse_back(values, i == 0, out, ok)
+    for j in np.flatnonzero(~ok).tolist():
+        out[j] = float(fmt % rows[j][i])
+    return out
+
 
 class StateColumns(Mapping[str, np.ndarray]):
     """The columns of the rows a :class:`StateCsvWriter` sampled, as ``state.csv`` holds them.
@@ -73,8 +320,7 @@ class StateColumns(Mapping[str, np.ndarray]):
     def __getitem__(self, name: str) -> np.ndarray:
         if name not in self._cache:
             i = STATE_COLUMNS.index(name)  # ValueError -> KeyError below
-            fmt = "%.4f" if i == 0 else "%.9g"
-            self._cache[name] = np.array([float(fmt % r[i]) for r in self._rows], dtype=float)
+            self._cache[name] = _column_as_written(self._rows, i)
         return self._cache[name]
 
     def __contains__(self, name: object) -> bool:
@@ -132,7 +378,7 @@ class StateCsvWriter:
 
     def _write_pending(self) -> None:
         if self._fh is not None and self._pending:
-            self._fh.write("".join([_ROW_FORMAT % tuple(r) for r in self._pending]))
+            self._fh.write(_format_rows(self._pending))
         self._pending = []
 
     @property
