@@ -259,7 +259,7 @@ class Plant:
         ph.motor_targets(c, self._controls, self._cut, self._speed_per_sqrt_c, self._mot)
 
     def _update_motor_targets(self) -> None:
-        """Recompute which motors are cut (switched off; all under a released parachute)."""
+        """Recompute which motors are cut (switched off; all under a released parachute) and the speeds."""
         released = self._chute_released_ns is not None
         for i in range(ph.N_MOTORS):
             fault = self._faults.get(i + 1)

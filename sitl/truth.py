@@ -308,9 +308,10 @@ def _column_as_written(rows: list[list[float]], i: int) -> np.ndarray:
 class StateColumns(Mapping[str, np.ndarray]):
     """The columns of the rows a :class:`StateCsvWriter` sampled, as ``state.csv`` holds them.
 
-    Each value is rounded exactly as the CSV text rounds it (parsed back from that
-    text), so a summary computed from these columns equals one computed from the
-    file, to the bit. Columns are built when first asked for.
+    Each value is rounded exactly as the CSV text rounds it (``float()`` of that text,
+    which :func:`parse_back` computes without the text), so a summary computed from
+    these columns equals one computed from the file, to the bit. Columns are built
+    when first asked for.
     """
 
     def __init__(self, rows: list[list[float]]) -> None:
@@ -340,10 +341,11 @@ class StateCsvWriter:
     plant's time has reached the next multiple of ``1 / rate_hz`` (rows are the state
     at the sampling call, so with a control period dividing 10 ms the times are exact).
 
-    Rows are formatted and appended ``chunk_rows`` at a time (one format string per
-    row, a buffered write per chunk): per-value formatting was about a third of an
-    ``ftc simulate`` run. ``path=None`` writes no file; with ``keep=True`` the rows
-    also stay in memory for :attr:`columns` (the summary reads them from there).
+    Rows are formatted and appended ``chunk_rows`` at a time (:func:`format_rows`
+    writes ``_ROW_FORMAT``'s text for a whole chunk, a buffered write per chunk):
+    per-value formatting was about a third of an ``ftc simulate`` run. ``path=None``
+    writes no file; with ``keep=True`` the rows also stay in memory for
+    :attr:`columns` (the summary reads them from there).
     """
 
     def __init__(self, path: Path | None, rate_hz: float = 100.0, *, keep: bool = False,
