@@ -46,8 +46,8 @@ canopy and damps its swinging.
 from __future__ import annotations
 
 __all__ = [
-    "derivative", "derivative_numpy", "euler_to_quat", "integrate", "quat_to_euler",
-    "rotation_entries", "rotation_matrix", "rotor_thrusts", "total_thrust",
+    "derivative", "derivative_numpy", "euler_to_quat", "integrate", "motor_targets", "quat_to_euler",
+    "rotation_entries", "rotation_matrix", "rotor_thrusts", "state_values", "total_thrust",
 ]
 
 import math
@@ -257,6 +257,56 @@ def rotor_thrusts(x, mot, geo, prm, out):  # pragma: no cover - compiled
         j = int(geo[24 + i])
         sigma = prm[10] if (x[13 + j] > prm[12] and mot[8 + j] > 0.0) else prm[11]
         out[i] = sigma * mot[8 + i] * prm[6] * x[13 + i] * x[13 + i]
+
+
+@njit(cache=True)
+def state_values(t_s, x, mot, geo, prm, out):  # pragma: no cover - compiled
+    """One state.csv row into ``out`` (29,): t, position, velocity, roll pitch yaw, rates, speeds, thrusts.
+
+    The Euler angles are :func:`quat_to_euler`'s, operation for operation (the same
+    libm calls, so the same bits); the thrusts are :func:`rotor_thrusts`'.
+    """
+    out[0] = t_s
+    for k in range(6):
+        out[1 + k] = x[k]
+    w = x[6]
+    qx = x[7]
+    qy = x[8]
+    qz = x[9]
+    out[7] = math.atan2(2.0 * (w * qx + qy * qz), 1.0 - 2.0 * (qx * qx + qy * qy))
+    s = 2.0 * (w * qy - qz * qx)
+    s = s if s < 1.0 else 1.0      # min(1.0, s) as Python evaluates it
+    s = s if s > -1.0 else -1.0    # then max(-1.0, s)
+    out[8] = math.asin(s)
+    out[9] = math.atan2(2.0 * (w * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+    for k in range(11):
+        out[10 + k] = x[10 + k]
+    for i in range(8):
+        j = int(geo[24 + i])
+        sigma = prm[10] if (x[13 + j] > prm[12] and mot[8 + j] > 0.0) else prm[11]
+        out[21 + i] = sigma * mot[8 + i] * prm[6] * x[13 + i] * x[13 + i]
+
+
+@njit(cache=True)
+def motor_targets(controls, held, cut, speed_per_sqrt_c, mot):  # pragma: no cover - compiled
+    """Hold the normalised thrusts ``controls`` (8,) and set the commanded rotor speeds.
+
+    ``held`` gets ``controls`` clipped to [0, 1] with NaN -> 0 (what ``np.clip`` then
+    NaN -> 0 give, value for value: -0.0 stays -0.0); ``mot[0:8]`` gets
+    ``sqrt(held) * speed_per_sqrt_c`` (rad/s), 0 where ``cut`` is non-zero (a motor
+    switched off, or all of them under a released parachute). ``held`` may be
+    ``controls`` itself.
+    """
+    for i in range(8):
+        c = controls[i]
+        if c != c:
+            c = 0.0
+        elif c < 0.0:
+            c = 0.0
+        elif c > 1.0:
+            c = 1.0
+        held[i] = c
+        mot[i] = 0.0 if cut[i] != 0.0 else math.sqrt(c) * speed_per_sqrt_c
 
 
 @njit(cache=True)
