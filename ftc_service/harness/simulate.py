@@ -19,17 +19,36 @@ from __future__ import annotations
 __all__ = ["load_core_config", "register", "run_simulation"]
 
 import argparse
+import gc
 import json
 import sys
 import time
 import tomllib
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, TextIO
 
 from ftc_service.detection import DETECTORS
 
 POSITION_HZ = 50.0
+
+
+@contextmanager
+def _collector_paused() -> Iterator[None]:
+    """The cyclic garbage collector off for the flight loop, as it was after.
+
+    The loop's objects are short-lived and freed by reference counting (a run leaves a
+    few hundred cycles behind, collected once the collector is back); its passes over the
+    growing truth and state rows found nothing and cost about 4 % of a run.
+    """
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was_enabled:
+            gc.enable()
 
 
 def load_core_config(path: str | Path | None):
@@ -125,38 +144,39 @@ def run_simulation(scenario: Any, out_dir: str | Path, *, seed: int | None = Non
     events = []
     log = EventLog(events_path) if events_path is not None else None
     t0 = time.perf_counter()
-    try:
-        for k in range(n_steps):
-            s = plant.sense()
-            t = s.t_s
-            core.on_attitude(AttitudeSample(t, s.roll_rad, s.pitch_rad, s.yaw_rad, s.p_rad_s, s.q_rad_s, s.r_rad_s))
-            if k % pos_every == 0:
-                core.on_position(PositionSample(t, s.pos_ned_m, s.vel_ned_m_s))
-            if esc_every and k % esc_every == 0:
-                core.on_esc(EscSample(t, s.rpm, s.current_a))
-            o = core.step(t)
-            if o.events:
-                if log is not None:
-                    for e in o.events:
-                        log.write(e)
-                events.extend(o.events)
+    with _collector_paused():
+        try:
+            for k in range(n_steps):
+                s = plant.sense()
+                t = s.t_s
+                core.on_attitude(AttitudeSample(t, s.roll_rad, s.pitch_rad, s.yaw_rad, s.p_rad_s, s.q_rad_s, s.r_rad_s))
+                if k % pos_every == 0:
+                    core.on_position(PositionSample(t, s.pos_ned_m, s.vel_ned_m_s))
+                if esc_every and k % esc_every == 0:
+                    core.on_esc(EscSample(t, s.rpm, s.current_a))
+                o = core.step(t)
+                if o.events:
+                    if log is not None:
+                        for e in o.events:
+                            log.write(e)
+                    events.extend(o.events)
+                if series is not None:
+                    series.record(o)
+                plant.set_command(o.controls)
+                if o.parachute_release:
+                    plant.release_parachute(source="service")
+                plant.advance(period)
+                logs.sample(plant)
+                if progress is not None and k % report_every == 0:
+                    progress(t, sc.duration_s, o.mode, o.failed)
+                if plant.crashed:
+                    break
+        finally:
+            if log is not None:
+                log.close()
             if series is not None:
-                series.record(o)
-            plant.set_command(o.controls)
-            if o.parachute_release:
-                plant.release_parachute(source="service")
-            plant.advance(period)
-            logs.sample(plant)
-            if progress is not None and k % report_every == 0:
-                progress(t, sc.duration_s, o.mode, o.failed)
-            if plant.crashed:
-                break
-    finally:
-        if log is not None:
-            log.close()
-        if series is not None:
-            series.close()
-        logs.close()
+                series.close()
+            logs.close()
     wall = time.perf_counter() - t0
     summary = summarize(sc, truth, events, state.columns, wall, seed=seed, sim_time_s=plant.t_s)
     summary["esc_telemetry_hz"] = hz
