@@ -465,8 +465,16 @@ class Plant:
         ``partial``: thrust and drag torque scaled by ``effectiveness`` at the same
         speed (a damaged propeller). ``prop_loss``: the motor spins as commanded but
         gives no thrust and no drag torque.
+
+        The same fault again on a motor that has it changes nothing and is a
+        ``fault_unchanged`` truth record, not a second ``fault_injected`` (which the
+        summary would count as a new fault that is never isolated).
         """
         eff = self._check_fault(motor, kind, effectiveness)
+        if kind != "ok" and self._faults.get(motor) == (kind, eff):
+            self._emit({"t_s": round(self._t, 6), "kind": "fault_unchanged", "motor": int(motor), "type": kind,
+                        "source": source})
+            return
         i = motor - 1
         if kind == "ok":
             self._faults.pop(motor, None)

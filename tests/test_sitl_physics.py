@@ -366,6 +366,23 @@ def test_scheduled_faults_apply_at_their_exact_time():
     assert np.abs(other.state_vector() - plant.state_vector()).max() < 1e-9  # substeps differ
 
 
+def test_the_same_fault_again_changes_nothing_and_is_no_new_fault():
+    af = load_airframe("coax_octo_paper")
+    plant = _hovering(af)
+    events = []
+    plant.add_listener(events.append)
+    plant.inject_fault(6, "off", source="mavlink")
+    plant.advance(0.05)
+    before = plant.state_vector()
+    plant.inject_fault(6, "off", source="mavlink")          # a ground station's repeat
+    plant.inject_fault(2, "partial", 0.5, source="mavlink")
+    plant.inject_fault(2, "partial", 0.7, source="mavlink")  # another effectiveness: a change
+    assert [(e["kind"], e["motor"]) for e in events] == [
+        ("fault_injected", 6), ("fault_unchanged", 6), ("fault_injected", 2), ("fault_injected", 2)]
+    assert plant.faults == {6: ("off", 0.0), 2: ("partial", 0.7)}
+    assert np.array_equal(plant.state_vector(), before)
+
+
 def test_sensor_noise_is_seeded_and_drawn_once_per_instant():
     af = load_airframe("coax_octo_paper")
     runs = []
