@@ -102,7 +102,6 @@ def run_simulation(scenario: Any, out_dir: str | Path, *, seed: int | None = Non
     from ftc_service.events import EventLog
     from ftc_service.series import SERIES_FILE, SeriesRecorder
     from ftc_service.summary import summarize
-    from ftc_service.telemetry import AttitudeSample, EscSample, PositionSample
 
     sc: Scenario = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     seed = sc.seed if seed is None else int(seed)
@@ -135,42 +134,12 @@ def run_simulation(scenario: Any, out_dir: str | Path, *, seed: int | None = Non
         events_path, series = None, None
         logs = state = StateCsvWriter(None)
         state.sample(plant)
-    period = sc.sitl.control_period_s
     hz = sc.sitl.esc_telemetry_hz if esc_telemetry_hz is None else float(esc_telemetry_hz)
-    n_steps = round(sc.duration_s / period)
-    pos_every = max(1, round(1.0 / (POSITION_HZ * period)))
-    esc_every = max(1, round(1.0 / (hz * period))) if hz > 0 else 0
-    report_every = max(1, n_steps // 20)
-    events = []
     log = EventLog(events_path) if events_path is not None else None
     t0 = time.perf_counter()
     with _collector_paused():
         try:
-            for k in range(n_steps):
-                s = plant.sense()
-                t = s.t_s
-                core.on_attitude(AttitudeSample(t, s.roll_rad, s.pitch_rad, s.yaw_rad, s.p_rad_s, s.q_rad_s, s.r_rad_s))
-                if k % pos_every == 0:
-                    core.on_position(PositionSample(t, s.pos_ned_m, s.vel_ned_m_s))
-                if esc_every and k % esc_every == 0:
-                    core.on_esc(EscSample(t, s.rpm, s.current_a))
-                o = core.step(t)
-                if o.events:
-                    if log is not None:
-                        for e in o.events:
-                            log.write(e)
-                    events.extend(o.events)
-                if series is not None:
-                    series.record(o)
-                plant.set_command(o.controls)
-                if o.parachute_release:
-                    plant.release_parachute(source="service")
-                plant.advance(period)
-                logs.sample(plant)
-                if progress is not None and k % report_every == 0:
-                    progress(t, sc.duration_s, o.mode, o.failed)
-                if plant.crashed:
-                    break
+            events = _fly(plant, core, sc.sitl.control_period_s, sc.duration_s, hz, log, series, logs, progress)
         finally:
             if log is not None:
                 log.close()
@@ -185,6 +154,44 @@ def run_simulation(scenario: Any, out_dir: str | Path, *, seed: int | None = Non
     if write_files:
         (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
     return summary
+
+
+def _fly(plant: Any, core: Any, period_s: float, duration_s: float, esc_hz: float, log: Any, series: Any,
+         logs: Any, progress: Callable[[float, float, str, tuple[int, ...]], None] | None) -> list[Any]:
+    """The lockstep loop: sense, core step, command, advance, log, every ``period_s``; the core's events."""
+    from ftc_service.telemetry import AttitudeSample, EscSample, PositionSample
+
+    n_steps = round(duration_s / period_s)
+    pos_every = max(1, round(1.0 / (POSITION_HZ * period_s)))
+    esc_every = max(1, round(1.0 / (esc_hz * period_s))) if esc_hz > 0 else 0
+    report_every = max(1, n_steps // 20)
+    events: list[Any] = []
+    for k in range(n_steps):
+        s = plant.sense()
+        t = s.t_s
+        core.on_attitude(AttitudeSample(t, s.roll_rad, s.pitch_rad, s.yaw_rad, s.p_rad_s, s.q_rad_s, s.r_rad_s))
+        if k % pos_every == 0:
+            core.on_position(PositionSample(t, s.pos_ned_m, s.vel_ned_m_s))
+        if esc_every and k % esc_every == 0:
+            core.on_esc(EscSample(t, s.rpm, s.current_a))
+        o = core.step(t)
+        if o.events:
+            if log is not None:
+                for e in o.events:
+                    log.write(e)
+            events.extend(o.events)
+        if series is not None:
+            series.record(o)
+        plant.set_command(o.controls)
+        if o.parachute_release:
+            plant.release_parachute(source="service")
+        plant.advance(period_s)
+        logs.sample(plant)
+        if progress is not None and k % report_every == 0:
+            progress(t, duration_s, o.mode, o.failed)
+        if plant.crashed:
+            break
+    return events
 
 
 def _progress_printer(stream: TextIO) -> Callable[[float, float, str, tuple[int, ...]], None]:
