@@ -24,15 +24,19 @@ import numpy as np
 from mixers.airframe import N_MOTORS, Airframe
 from mixers.effectiveness import effectiveness_matrix, moment_signs
 
-__all__ = ["ActuatorModel", "RotationalModel", "body_rates", "euler_rates"]
+__all__ = ["ActuatorModel", "RotationalModel", "body_rates", "euler_rates", "euler_rates_trig"]
 
 
 def euler_rates(phi: float, theta: float, p: float, q: float, r: float) -> tuple[float, float, float]:
     """Euler-angle rates (rad/s) from body rates p, q, r (rad/s), ZYX angles (a_phi.. of (3))."""
-    sp, cp = math.sin(phi), math.cos(phi)
-    ct = math.cos(theta)
-    tt = math.sin(theta) / ct
-    return (p + (q * sp + r * cp) * tt, q * cp - r * sp, (q * sp + r * cp) / ct)
+    return euler_rates_trig(math.sin(phi), math.cos(phi), math.sin(theta), math.cos(theta), p, q, r)
+
+
+def euler_rates_trig(sin_phi: float, cos_phi: float, sin_theta: float, cos_theta: float,
+                     p: float, q: float, r: float) -> tuple[float, float, float]:
+    """:func:`euler_rates` from the sines and cosines of roll and pitch (for a caller that reuses them)."""
+    u = q * sin_phi + r * cos_phi
+    return (p + u * (sin_theta / cos_theta), q * cos_phi - r * sin_phi, u / cos_theta)
 
 
 def body_rates(phi: float, theta: float, dphi: float, dtheta: float, dpsi: float) -> tuple[float, float, float]:
@@ -83,8 +87,13 @@ class RotationalModel:
     def euler_accel(self, phi: float, theta: float, dphi: float, dtheta: float, dpsi: float,
                     tau_x: float, tau_y: float, tau_z: float, omega_r: float) -> tuple[float, float, float]:
         """Second derivatives of roll, pitch, yaw (rad/s^2) at angles (rad) and angle rates (rad/s)."""
-        sp, cp = math.sin(phi), math.cos(phi)
-        st, ct = math.sin(theta), math.cos(theta)
+        return self.euler_accel_trig(math.sin(phi), math.cos(phi), math.sin(theta), math.cos(theta),
+                                     dphi, dtheta, dpsi, tau_x, tau_y, tau_z, omega_r)
+
+    def euler_accel_trig(self, sp: float, cp: float, st: float, ct: float, dphi: float, dtheta: float,
+                         dpsi: float, tau_x: float, tau_y: float, tau_z: float,
+                         omega_r: float) -> tuple[float, float, float]:
+        """:meth:`euler_accel` from the sines and cosines of roll (sp, cp) and pitch (st, ct)."""
         p = dphi - st * dpsi
         q = cp * dtheta + sp * ct * dpsi
         r = -sp * dtheta + cp * ct * dpsi
@@ -95,9 +104,10 @@ class RotationalModel:
         # d/dt of the rows of W(phi, theta): eta' = W w
         u = q * sp + r * cp                  # so that psi' = u / ct
         ud = qd * sp + rd * cp + dphi * (q * cp - r * sp)
-        ddphi = pd + ud * tt + u * dtheta / (ct * ct)
-        ddtheta = qd * cp - rd * sp - dphi * (q * sp + r * cp)
-        ddpsi = ud / ct + u * st * dtheta / (ct * ct)
+        ct2 = ct * ct
+        ddphi = pd + ud * tt + u * dtheta / ct2
+        ddtheta = qd * cp - rd * sp - dphi * u
+        ddpsi = ud / ct + u * st * dtheta / ct2
         return ddphi, ddtheta, ddpsi
 
 

@@ -25,7 +25,7 @@ from typing import Annotated
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from ftc_service.model import RotationalModel, euler_rates
+from ftc_service.model import RotationalModel, euler_rates_trig
 
 __all__ = ["ObserverConfig", "SuperTwistingObserver", "wrap_pi"]
 
@@ -40,10 +40,6 @@ def wrap_pi(angle_rad: float) -> float:
     if a <= 0.0:
         a += TWO_PI
     return a - math.pi
-
-
-def _sign(x: float) -> float:
-    return 1.0 if x > 0.0 else (-1.0 if x < 0.0 else 0.0)
 
 
 class ObserverConfig(BaseModel):
@@ -85,15 +81,16 @@ class SuperTwistingObserver:
         self._x1 = [0.0, 0.0, 0.0]      # estimates phi, theta, psi
         self._x2 = [0.0, 0.0, 0.0]      # estimates of their rates
         self._e = [0.0, 0.0, 0.0]       # x1 - x1_hat at the last sample
-        self._meas = (0.0, 0.0)         # last measured roll, pitch (for f)
+        self._trig = (0.0, 1.0, 0.0, 1.0)   # sin, cos of the last measured roll, pitch (for f)
 
     def reset(self, roll_rad: float, pitch_rad: float, yaw_rad: float,
               p_rad_s: float, q_rad_s: float, r_rad_s: float) -> None:
         """Start (or restart) the estimate at a measured attitude and body rates."""
         self._x1 = [roll_rad, pitch_rad, wrap_pi(yaw_rad)]
-        self._x2 = list(euler_rates(roll_rad, pitch_rad, p_rad_s, q_rad_s, r_rad_s))
+        sp, cp, st, ct = math.sin(roll_rad), math.cos(roll_rad), math.sin(pitch_rad), math.cos(pitch_rad)
+        self._trig = (sp, cp, st, ct)
+        self._x2 = list(euler_rates_trig(sp, cp, st, ct, p_rad_s, q_rad_s, r_rad_s))
         self._e = [0.0, 0.0, 0.0]
-        self._meas = (roll_rad, pitch_rad)
         self.residuals = [0.0] * 6
         self.initialised = True
 
@@ -128,22 +125,29 @@ class SuperTwistingObserver:
             self.reset(roll_rad, pitch_rad, yaw_rad, p_rad_s, q_rad_s, r_rad_s)
             return self.residuals
         x1, x2, e = self._x1, self._x2, self._e
-        phi_m, theta_m = self._meas
-        f1, f2, f3 = self.model.euler_accel(phi_m, theta_m, x2[0], x2[1], x2[2], tau_x, tau_y, tau_z, omega_r)
+        v1, v2, v3 = x2
+        sp, cp, st, ct = self._trig
+        f1, f2, f3 = self.model.euler_accel_trig(sp, cp, st, ct, v1, v2, v3, tau_x, tau_y, tau_z, omega_r)
         e1, e2, e3 = e
-        s1, s2, s3 = _sign(e1), _sign(e2), _sign(e3)
-        x1[0] += dt_s * (x2[0] + self.l1 * math.sqrt(abs(e1)) * s1)
-        x1[1] += dt_s * (x2[1] + self.l2 * math.sqrt(abs(e2)) * s2)
-        x1[2] = wrap_pi(x1[2] + dt_s * (x2[2] + self.l3 * math.sqrt(abs(e3)) * s3))
-        x2[0] += dt_s * (f1 + self.a1 * s1)
-        x2[1] += dt_s * (f2 + self.a2 * s2)
-        x2[2] += dt_s * (f3 + self.a3 * s3)
-        d1, d2, d3 = euler_rates(roll_rad, pitch_rad, p_rad_s, q_rad_s, r_rad_s)
-        r1 = roll_rad - x1[0]
-        r2 = pitch_rad - x1[1]
-        r3 = wrap_pi(yaw_rad - x1[2])
+        s1 = 1.0 if e1 > 0.0 else (-1.0 if e1 < 0.0 else 0.0)     # sign(e)
+        s2 = 1.0 if e2 > 0.0 else (-1.0 if e2 < 0.0 else 0.0)
+        s3 = 1.0 if e3 > 0.0 else (-1.0 if e3 < 0.0 else 0.0)
+        y1 = x1[0] + dt_s * (v1 + self.l1 * math.sqrt(abs(e1)) * s1)
+        y2 = x1[1] + dt_s * (v2 + self.l2 * math.sqrt(abs(e2)) * s2)
+        y3 = wrap_pi(x1[2] + dt_s * (v3 + self.l3 * math.sqrt(abs(e3)) * s3))
+        v1 += dt_s * (f1 + self.a1 * s1)
+        v2 += dt_s * (f2 + self.a2 * s2)
+        v3 += dt_s * (f3 + self.a3 * s3)
+        x1[0], x1[1], x1[2] = y1, y2, y3
+        x2[0], x2[1], x2[2] = v1, v2, v3
+        # the measurement's sines and cosines serve its Euler rates now and f at the next sample
+        sp, cp, st, ct = math.sin(roll_rad), math.cos(roll_rad), math.sin(pitch_rad), math.cos(pitch_rad)
+        self._trig = (sp, cp, st, ct)
+        d1, d2, d3 = euler_rates_trig(sp, cp, st, ct, p_rad_s, q_rad_s, r_rad_s)
+        r1 = roll_rad - y1
+        r2 = pitch_rad - y2
+        r3 = wrap_pi(yaw_rad - y3)
         e[0], e[1], e[2] = r1, r2, r3
-        self._meas = (roll_rad, pitch_rad)
-        res = [r1, r2, r3, d1 - x2[0], d2 - x2[1], d3 - x2[2]]
+        res = [r1, r2, r3, d1 - v1, d2 - v2, d3 - v3]
         self.residuals = res
         return res
