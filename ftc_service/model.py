@@ -157,9 +157,16 @@ class ActuatorModel:
         self._geometry = effectiveness_matrix(airframe, ())
         self._geometry[:3] /= airframe.coaxial.efficiency_both
         self._thrust_geometry = self._geometry[:3] * (0.5 * self._kfs)   # per unit efficiency, x 1/2 for the mean
+        # per-motor constants as 8-element arrays: numpy converts a Python float operand
+        # at every operation (elementwise the same products, bit for bit)
+        self._zeros = np.zeros(N_MOTORS)
+        self._speed_per_sqrt_c_8 = np.full(N_MOTORS, self._speed_per_sqrt_c)
         self._decay_dt = -1.0
         self._decay = 0.0
+        self._decay_8 = np.zeros(N_MOTORS)
         self.omega_rad_s = np.zeros(N_MOTORS)
+        self._sq_of: np.ndarray | None = None   # the speeds whose squares _sq holds (the last w1)
+        self._sq = np.zeros(N_MOTORS)
         self.measured_rad_s: np.ndarray | None = None
         self._coasting = False
         self.wrench = np.zeros(4)
@@ -181,6 +188,7 @@ class ActuatorModel:
         self._stuck_idx = np.array(sorted(m - 1 for m in self.stuck), dtype=int)
         self._stuck_w = np.array([self.stuck[i + 1] for i in self._stuck_idx])
         self.omega_rad_s[self._stuck_idx] = self._stuck_w
+        self._sq_of = None
         dead = [k for k in self.failed if k not in self.stuck]
         healthy = np.ones(N_MOTORS)
         for k in dead:
@@ -247,7 +255,7 @@ class ActuatorModel:
     def commanded_speed(self, controls: np.ndarray) -> np.ndarray:
         """Commanded speed (rad/s) of normalised thrust commands c in [0, 1]."""
         # allocators return [0, 1]; only negatives would break the square root
-        return np.sqrt(np.maximum(controls, 0.0)) * self._speed_per_sqrt_c
+        return np.sqrt(np.maximum(controls, self._zeros)) * self._speed_per_sqrt_c_8
 
     def advance(self, dt_s: float, controls: np.ndarray) -> np.ndarray:
         """Advance the speeds by ``dt_s`` under the held ``controls``; return the mean wrench.
@@ -258,17 +266,24 @@ class ActuatorModel:
         if dt_s != self._decay_dt:
             self._decay_dt = dt_s
             self._decay = math.exp(-dt_s / self._tau_s) if dt_s > 0 else 1.0
+            self._decay_8.fill(self._decay)
         w0 = self.omega_rad_s
-        wc = self.commanded_speed(controls)
-        w1 = wc + (w0 - wc) * self._decay
+        wc = np.sqrt(np.maximum(controls, self._zeros)) * self._speed_per_sqrt_c_8   # commanded_speed
+        w1 = wc + (w0 - wc) * self._decay_8
+        w1_sq = w1 * w1
         if self._stuck_idx.size:
             w0 = w0.copy()
             w0[self._stuck_idx] = self._stuck_w
             w1[self._stuck_idx] = self._stuck_w
-        sq = w0 * w0 + w1 * w1
+            w1_sq = w1 * w1
+            sq = w0 * w0 + w1_sq
+        elif w0 is self._sq_of:      # the squares of the last end speeds, unchanged since
+            sq = self._sq + w1_sq
+        else:
+            sq = w0 * w0 + w1_sq
         coasting = self._coasting
         if self._simple and not coasting:
-            wrench = self._thrust_rows @ sq
+            wrench = self._thrust_rows.dot(sq)
         else:
             healthy = self._healthy
             measured = self.measured_rad_s
@@ -286,11 +301,12 @@ class ActuatorModel:
             if self._any_fixed:
                 sigma = np.where(np.isnan(self._sigma_fixed), sigma, self._sigma_fixed)
             wrench = np.empty(4)
-            wrench[:3] = self._thrust_geometry @ (sigma * sq)
-            wrench[3] = float(self._yaw_row @ sq)
+            wrench[:3] = self._thrust_geometry.dot(sigma * sq)
+            wrench[3] = float(self._yaw_row.dot(sq))
         if self._jr and dt_s > 0:
-            wrench[3] += self._jr / dt_s * float(self._spin_healthy @ (w1 - w0))
+            wrench[3] += self._jr / dt_s * float(self._spin_healthy.dot(w1 - w0))
         self.omega_rad_s = w1
-        self.omega_r = float(self._spin_healthy @ w1)
+        self._sq_of, self._sq = w1, w1_sq
+        self.omega_r = float(self._spin_healthy.dot(w1))
         self.wrench = wrench
         return wrench
