@@ -203,11 +203,13 @@ class ActuatorModel:
         # constant efficiencies and nothing coasting: B of the table is exact
         self._any_fixed = bool(np.isfinite(self._sigma_fixed).any())
         self._simple = self._eff[0] == self._eff[1] and not self._any_fixed
-        self._coasting = self.measured_rad_s is not None and any(
-            self.measured_rad_s[k - 1] > self._w_stop for k in dead)
+        self._unstuck_idx = tuple(k - 1 for k in dead)
+        self._coasting = self.measured_rad_s is not None and self._any_coasting(self.measured_rad_s)
 
     def set_stuck_speed(self, motor: int, omega_rad_s: float) -> None:
         """A better estimate (rad/s) of a stuck motor's speed (e.g. a running mean of its rpm)."""
+        if motor not in self.stuck:    # a failed rotor known stuck from now on: it no longer coasts
+            self._unstuck_idx = tuple(k - 1 for k in self.failed if k != motor and k not in self.stuck)
         self.stuck[motor] = float(omega_rad_s)
         self._stuck_w = np.array([self.stuck[i + 1] for i in self._stuck_idx])
 
@@ -243,8 +245,17 @@ class ActuatorModel:
 
     def observe_speeds(self, omega_rad_s: np.ndarray) -> None:
         """Measured rotor speeds (rad/s) from ESC telemetry; used for the failed rotors."""
-        self.measured_rad_s = np.asarray(omega_rad_s, dtype=float)
-        self._coasting = any(self.measured_rad_s[k - 1] > self._w_stop for k in self.failed if k not in self.stuck)
+        self.measured_rad_s = measured = np.asarray(omega_rad_s, dtype=float)
+        self._coasting = self._any_coasting(measured) if self._unstuck_idx else False
+
+    def _any_coasting(self, measured_rad_s: np.ndarray) -> bool:
+        """Whether a failed rotor that is not stuck still turns faster than the stop speed."""
+        w = measured_rad_s.tolist()
+        w_stop = self._w_stop
+        for i in self._unstuck_idx:
+            if w[i] > w_stop:
+                return True
+        return False
 
     def reset(self, omega_rad_s: np.ndarray | None = None) -> None:
         """Set the modelled speeds (rad/s), zero if ``None``."""
