@@ -165,7 +165,10 @@ class ActuatorModel:
         self._decay = 0.0
         self._decay_8 = np.zeros(N_MOTORS)
         self.omega_rad_s = np.zeros(N_MOTORS)
-        self._sq_of: np.ndarray | None = None   # the speeds whose squares _sq holds (the last w1)
+        # the speeds whose squares _sq holds: the last end speeds, reused as the next start
+        # speeds while omega_rad_s is that same array (whoever sets other speeds assigns a
+        # new array, as reset does; set_failed, which writes into it, forgets the squares)
+        self._sq_of: np.ndarray | None = None
         self._sq = np.zeros(N_MOTORS)
         self.measured_rad_s: np.ndarray | None = None
         self._coasting = False
@@ -281,17 +284,17 @@ class ActuatorModel:
         w0 = self.omega_rad_s
         wc = np.sqrt(np.maximum(controls, self._zeros)) * self._speed_per_sqrt_c_8   # commanded_speed
         w1 = wc + (w0 - wc) * self._decay_8
-        w1_sq = w1 * w1
         if self._stuck_idx.size:
             w0 = w0.copy()
             w0[self._stuck_idx] = self._stuck_w
             w1[self._stuck_idx] = self._stuck_w
-            w1_sq = w1 * w1
-            sq = w0 * w0 + w1_sq
-        elif w0 is self._sq_of:      # the squares of the last end speeds, unchanged since
-            sq = self._sq + w1_sq
+            w0_sq = w0 * w0
+        elif w0 is self._sq_of:      # the squares of the last end speeds
+            w0_sq = self._sq
         else:
-            sq = w0 * w0 + w1_sq
+            w0_sq = w0 * w0
+        w1_sq = w1 * w1
+        sq = w0_sq + w1_sq
         coasting = self._coasting
         if self._simple and not coasting:
             wrench = self._thrust_rows.dot(sq)
