@@ -24,15 +24,19 @@ import numpy as np
 from mixers.airframe import N_MOTORS, Airframe
 from mixers.effectiveness import effectiveness_matrix, moment_signs
 
-__all__ = ["ActuatorModel", "RotationalModel", "body_rates", "euler_rates"]
+__all__ = ["ActuatorModel", "RotationalModel", "body_rates", "euler_rates", "euler_rates_trig"]
 
 
 def euler_rates(phi: float, theta: float, p: float, q: float, r: float) -> tuple[float, float, float]:
     """Euler-angle rates (rad/s) from body rates p, q, r (rad/s), ZYX angles (a_phi.. of (3))."""
-    sp, cp = math.sin(phi), math.cos(phi)
-    ct = math.cos(theta)
-    tt = math.sin(theta) / ct
-    return (p + (q * sp + r * cp) * tt, q * cp - r * sp, (q * sp + r * cp) / ct)
+    return euler_rates_trig(math.sin(phi), math.cos(phi), math.sin(theta), math.cos(theta), p, q, r)
+
+
+def euler_rates_trig(sin_phi: float, cos_phi: float, sin_theta: float, cos_theta: float,
+                     p: float, q: float, r: float) -> tuple[float, float, float]:
+    """:func:`euler_rates` from the sines and cosines of roll and pitch (for a caller that reuses them)."""
+    u = q * sin_phi + r * cos_phi
+    return (p + u * (sin_theta / cos_theta), q * cos_phi - r * sin_phi, u / cos_theta)
 
 
 def body_rates(phi: float, theta: float, dphi: float, dtheta: float, dpsi: float) -> tuple[float, float, float]:
@@ -83,8 +87,13 @@ class RotationalModel:
     def euler_accel(self, phi: float, theta: float, dphi: float, dtheta: float, dpsi: float,
                     tau_x: float, tau_y: float, tau_z: float, omega_r: float) -> tuple[float, float, float]:
         """Second derivatives of roll, pitch, yaw (rad/s^2) at angles (rad) and angle rates (rad/s)."""
-        sp, cp = math.sin(phi), math.cos(phi)
-        st, ct = math.sin(theta), math.cos(theta)
+        return self.euler_accel_trig(math.sin(phi), math.cos(phi), math.sin(theta), math.cos(theta),
+                                     dphi, dtheta, dpsi, tau_x, tau_y, tau_z, omega_r)
+
+    def euler_accel_trig(self, sp: float, cp: float, st: float, ct: float, dphi: float, dtheta: float,
+                         dpsi: float, tau_x: float, tau_y: float, tau_z: float,
+                         omega_r: float) -> tuple[float, float, float]:
+        """:meth:`euler_accel` from the sines and cosines of roll (sp, cp) and pitch (st, ct)."""
         p = dphi - st * dpsi
         q = cp * dtheta + sp * ct * dpsi
         r = -sp * dtheta + cp * ct * dpsi
@@ -95,9 +104,10 @@ class RotationalModel:
         # d/dt of the rows of W(phi, theta): eta' = W w
         u = q * sp + r * cp                  # so that psi' = u / ct
         ud = qd * sp + rd * cp + dphi * (q * cp - r * sp)
-        ddphi = pd + ud * tt + u * dtheta / (ct * ct)
-        ddtheta = qd * cp - rd * sp - dphi * (q * sp + r * cp)
-        ddpsi = ud / ct + u * st * dtheta / (ct * ct)
+        ct2 = ct * ct
+        ddphi = pd + ud * tt + u * dtheta / ct2
+        ddtheta = qd * cp - rd * sp - dphi * u
+        ddpsi = ud / ct + u * st * dtheta / ct2
         return ddphi, ddtheta, ddpsi
 
 
@@ -147,9 +157,19 @@ class ActuatorModel:
         self._geometry = effectiveness_matrix(airframe, ())
         self._geometry[:3] /= airframe.coaxial.efficiency_both
         self._thrust_geometry = self._geometry[:3] * (0.5 * self._kfs)   # per unit efficiency, x 1/2 for the mean
+        # per-motor constants as 8-element arrays: numpy converts a Python float operand
+        # at every operation (elementwise the same products, bit for bit)
+        self._zeros = np.zeros(N_MOTORS)
+        self._speed_per_sqrt_c_8 = np.full(N_MOTORS, self._speed_per_sqrt_c)
         self._decay_dt = -1.0
         self._decay = 0.0
+        self._decay_8 = np.zeros(N_MOTORS)
         self.omega_rad_s = np.zeros(N_MOTORS)
+        # the speeds whose squares _sq holds: the last end speeds, reused as the next start
+        # speeds while omega_rad_s is that same array (whoever sets other speeds assigns a
+        # new array, as reset does; set_failed, which writes into it, forgets the squares)
+        self._sq_of: np.ndarray | None = None
+        self._sq = np.zeros(N_MOTORS)
         self.measured_rad_s: np.ndarray | None = None
         self._coasting = False
         self.wrench = np.zeros(4)
@@ -171,6 +191,7 @@ class ActuatorModel:
         self._stuck_idx = np.array(sorted(m - 1 for m in self.stuck), dtype=int)
         self._stuck_w = np.array([self.stuck[i + 1] for i in self._stuck_idx])
         self.omega_rad_s[self._stuck_idx] = self._stuck_w
+        self._sq_of = None
         dead = [k for k in self.failed if k not in self.stuck]
         healthy = np.ones(N_MOTORS)
         for k in dead:
@@ -185,11 +206,13 @@ class ActuatorModel:
         # constant efficiencies and nothing coasting: B of the table is exact
         self._any_fixed = bool(np.isfinite(self._sigma_fixed).any())
         self._simple = self._eff[0] == self._eff[1] and not self._any_fixed
-        self._coasting = self.measured_rad_s is not None and any(
-            self.measured_rad_s[k - 1] > self._w_stop for k in dead)
+        self._unstuck_idx = tuple(k - 1 for k in dead)
+        self._coasting = self.measured_rad_s is not None and self._any_coasting(self.measured_rad_s)
 
     def set_stuck_speed(self, motor: int, omega_rad_s: float) -> None:
         """A better estimate (rad/s) of a stuck motor's speed (e.g. a running mean of its rpm)."""
+        if motor not in self.stuck:    # a failed rotor known stuck from now on: it no longer coasts
+            self._unstuck_idx = tuple(k - 1 for k in self.failed if k != motor and k not in self.stuck)
         self.stuck[motor] = float(omega_rad_s)
         self._stuck_w = np.array([self.stuck[i + 1] for i in self._stuck_idx])
 
@@ -225,8 +248,17 @@ class ActuatorModel:
 
     def observe_speeds(self, omega_rad_s: np.ndarray) -> None:
         """Measured rotor speeds (rad/s) from ESC telemetry; used for the failed rotors."""
-        self.measured_rad_s = np.asarray(omega_rad_s, dtype=float)
-        self._coasting = any(self.measured_rad_s[k - 1] > self._w_stop for k in self.failed if k not in self.stuck)
+        self.measured_rad_s = measured = np.asarray(omega_rad_s, dtype=float)
+        self._coasting = self._any_coasting(measured) if self._unstuck_idx else False
+
+    def _any_coasting(self, measured_rad_s: np.ndarray) -> bool:
+        """Whether a failed rotor that is not stuck still turns faster than the stop speed."""
+        w = measured_rad_s.tolist()
+        w_stop = self._w_stop
+        for i in self._unstuck_idx:
+            if w[i] > w_stop:
+                return True
+        return False
 
     def reset(self, omega_rad_s: np.ndarray | None = None) -> None:
         """Set the modelled speeds (rad/s), zero if ``None``."""
@@ -237,7 +269,7 @@ class ActuatorModel:
     def commanded_speed(self, controls: np.ndarray) -> np.ndarray:
         """Commanded speed (rad/s) of normalised thrust commands c in [0, 1]."""
         # allocators return [0, 1]; only negatives would break the square root
-        return np.sqrt(np.maximum(controls, 0.0)) * self._speed_per_sqrt_c
+        return np.sqrt(np.maximum(controls, self._zeros)) * self._speed_per_sqrt_c_8
 
     def advance(self, dt_s: float, controls: np.ndarray) -> np.ndarray:
         """Advance the speeds by ``dt_s`` under the held ``controls``; return the mean wrench.
@@ -248,17 +280,24 @@ class ActuatorModel:
         if dt_s != self._decay_dt:
             self._decay_dt = dt_s
             self._decay = math.exp(-dt_s / self._tau_s) if dt_s > 0 else 1.0
+            self._decay_8.fill(self._decay)
         w0 = self.omega_rad_s
-        wc = self.commanded_speed(controls)
-        w1 = wc + (w0 - wc) * self._decay
+        wc = np.sqrt(np.maximum(controls, self._zeros)) * self._speed_per_sqrt_c_8   # commanded_speed
+        w1 = wc + (w0 - wc) * self._decay_8
         if self._stuck_idx.size:
             w0 = w0.copy()
             w0[self._stuck_idx] = self._stuck_w
             w1[self._stuck_idx] = self._stuck_w
-        sq = w0 * w0 + w1 * w1
+            w0_sq = w0 * w0
+        elif w0 is self._sq_of:      # the squares of the last end speeds
+            w0_sq = self._sq
+        else:
+            w0_sq = w0 * w0
+        w1_sq = w1 * w1
+        sq = w0_sq + w1_sq
         coasting = self._coasting
         if self._simple and not coasting:
-            wrench = self._thrust_rows @ sq
+            wrench = self._thrust_rows.dot(sq)
         else:
             healthy = self._healthy
             measured = self.measured_rad_s
@@ -276,11 +315,12 @@ class ActuatorModel:
             if self._any_fixed:
                 sigma = np.where(np.isnan(self._sigma_fixed), sigma, self._sigma_fixed)
             wrench = np.empty(4)
-            wrench[:3] = self._thrust_geometry @ (sigma * sq)
-            wrench[3] = float(self._yaw_row @ sq)
+            wrench[:3] = self._thrust_geometry.dot(sigma * sq)
+            wrench[3] = float(self._yaw_row.dot(sq))
         if self._jr and dt_s > 0:
-            wrench[3] += self._jr / dt_s * float(self._spin_healthy @ (w1 - w0))
+            wrench[3] += self._jr / dt_s * float(self._spin_healthy.dot(w1 - w0))
         self.omega_rad_s = w1
-        self.omega_r = float(self._spin_healthy @ w1)
+        self._sq_of, self._sq = w1, w1_sq
+        self.omega_r = float(self._spin_healthy.dot(w1))
         self.wrench = wrench
         return wrench
