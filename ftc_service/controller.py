@@ -694,6 +694,8 @@ class FlightController:
             self._begin_descent(t_s, min(alt, self.altitude_ref_m), self.config.descent_rate_m_s,
                                 fast=True, forced=False)
             return
+        if plan.land_s is not None and self._plan_next >= len(plan.waypoints):
+            return    # every waypoint flown: the plan only waits for its landing time
         if self.phase == "takeoff" or not self.target_reached:
             self._reached_since = None
             return

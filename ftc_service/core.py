@@ -44,6 +44,7 @@ from ftc_service.controller import ControllerConfig, FlightController, FlightPla
 from ftc_service.detection import Detector, DetectorInput, Exciting, Verdict, VerdictKind
 from ftc_service.detection_px4 import Px4Config
 from ftc_service.events import Event
+from ftc_service.guidance import Vec3
 from ftc_service.isolation import RPM_TO_RAD_S, EscConfig, IsolationConfig
 from ftc_service.loss_fit import excite_commands
 from ftc_service.modes import ControlMode, FlightMode, FlightPhase, control_mode_of
@@ -152,6 +153,7 @@ class FlightCore:
         self.mode = FlightMode.GROUND
         self._att: AttitudeSample | None = None
         self._pos: PositionSample | None = None
+        self._pos_floats: tuple[Vec3, Vec3] | None = None
         self._pos_done: PositionSample | None = None   # the position sample given to the detector
         self._esc: EscSample | None = None
         self._esc_t_done = -np.inf
@@ -168,6 +170,7 @@ class FlightCore:
 
     def on_position(self, sample: PositionSample) -> None:
         self._pos = sample
+        self._pos_floats = None   # its vectors as float tuples, made at the next step
 
     def on_esc(self, sample: EscSample) -> None:
         self._esc = sample
@@ -325,9 +328,7 @@ class FlightCore:
         controls_held = self._controls
         wrench = act.advance(dt, controls_held)
         ctrl = self.controller
-        pos = self._pos
-        pos_m = pos.pos_ned_m if pos is not None else None
-        vel = pos.vel_ned_m_s if pos is not None else None
+        pos_m, vel = self._position_floats()
         ctrl.update_phase(t_s, pos_m, vel, att.yaw_rad)
         motors_on = ctrl.motors_on
         height = ctrl.altitude_of(pos_m) if pos_m is not None and motors_on else None
@@ -372,6 +373,17 @@ class FlightCore:
         release, self._release = self._release, False
         return CoreOutput(t_s, controls, events, self.mode, self.detector.residuals.copy(), self.failed,
                           self.control_mode, v_arr, release)
+
+    def _position_floats(self) -> tuple[Vec3 | None, Vec3 | None]:
+        """The latest position sample's position and velocity (NED) as float tuples, once per
+        sample (the controller reads them element by element, several times a period)."""
+        pos = self._pos
+        if pos is None:
+            return None, None
+        if self._pos_floats is None:
+            p, v = pos.pos_ned_m, pos.vel_ned_m_s
+            self._pos_floats = ((float(p[0]), float(p[1]), float(p[2])), (float(v[0]), float(v[1]), float(v[2])))
+        return self._pos_floats
 
     def _fresh_vel_down(self) -> float | None:
         """The vertical speed (m/s, down) of a position sample new this period, once."""
