@@ -30,6 +30,7 @@ propeller keeps its speed, so only the observer sees it.
 
 from __future__ import annotations
 
+import collections
 import functools
 import math
 import operator
@@ -313,7 +314,8 @@ class EscMonitor:
     def reset(self) -> None:
         self._count = [0] * N_MOTORS
         self._far = [0] * N_MOTORS            # signed count of consecutive far samples
-        self._hist: list[list[float]] = [[] for _ in range(N_MOTORS)]
+        # the last stuck_samples ESC samples' speeds (rad/s), oldest first: one row per sample
+        self._rows: collections.deque[list[float]] = collections.deque(maxlen=self.config.stuck_samples)
         self.stuck_speed_rad_s: dict[int, float] = {}
         self.t_last = -math.inf
 
@@ -339,37 +341,43 @@ class EscMonitor:
         dip = min(common, 0.0)
         stuck_rel, stuck_abs, off_abs = cfg.stuck_rel_tolerance, cfg.stuck_abs_tolerance_rad_s, cfg.abs_tolerance_rad_s
         far_count, off_count = self._far, self._count
-        for i, hist in enumerate(self._hist):
-            w = speeds[i]
-            hist.append(w)
-            if len(hist) > n_flat:
-                del hist[0]
+        rows = self._rows
+        rows.append(speeds)
+        full = len(rows) == n_flat
+        for i in range(N_MOTORS):
             exp = expected[i]
             if not healthy[i] or exp < min_speed:
                 off_count[i] = 0
                 far_count[i] = 0
                 continue
+            w = speeds[i]
             dev = w - exp - common
             dev_abs = abs(dev)
             if dev_abs > stuck_abs and dev_abs > stuck_rel * exp:      # far, on one side
                 side = 1 if dev > 0 else -1
                 far = far_count[i] + side if far_count[i] * side > 0 else side
                 far_count[i] = far
-                if abs(far) >= n_flat and len(hist) == n_flat and self._flat(hist):
-                    # a left fold, as sum() of numpy scalars was (sum() of floats compensates from 3.12)
-                    self.stuck_speed_rad_s[i + 1] = functools.reduce(operator.add, hist) / len(hist)
-                    out.append((i + 1, "stuck"))
-                    continue
+                if abs(far) >= n_flat and full:
+                    hist = self._history(i)
+                    if self._flat(hist):
+                        # a left fold, as sum() of numpy scalars was (sum() of floats compensates from 3.12)
+                        self.stuck_speed_rad_s[i + 1] = functools.reduce(operator.add, hist) / len(hist)
+                        out.append((i + 1, "stuck"))
+                        continue
             else:
                 far_count[i] = 0
             w_own = w - dip  # the rotor's own deficit: a dip common to all is timing
             if w_own < keep * exp and exp - w_own > off_abs:
                 off_count[i] += 1
-                if off_count[i] >= cfg.samples and not self._flat(hist):
+                if off_count[i] >= cfg.samples and not self._flat(self._history(i)):
                     out.append((i + 1, "off"))
             else:
                 off_count[i] = 0
         return out
+
+    def _history(self, i: int) -> list[float]:
+        """Motor ``i``'s (0-based) measured speeds of the last ``stuck_samples`` ESC samples, oldest first."""
+        return [row[i] for row in self._rows]
 
     def _flat(self, hist: list[float]) -> bool:
         """The recent measured speeds stay within ``stuck_flat_rad_s`` and above the minimum
