@@ -126,34 +126,38 @@ class _SlowReference:
         self._i = 0
         self._filled = 0
 
-    def update(self, dt_s: float, x: Sequence[float], x_dot: Sequence[float], tc_s: float,
-               vz_valid: bool) -> tuple[float, float, float, float]:
-        """Propagate over ``dt_s`` with ``x_dot`` and take the sample ``x`` (its fourth channel
-        only if ``vz_valid``); return the innovation's change over the window (zeros until full)."""
-        gain = min(1.0, dt_s / tc_s)
+    def update(self, dt_s: float, p: float, q: float, r: float, vz: float | None,
+               p_dot: float, q_dot: float, r_dot: float, vz_dot: float,
+               tc_s: float) -> tuple[float, float, float, float]:
+        """Propagate over ``dt_s`` with the rates of change ``*_dot`` and take the sample
+        (body rates ``p, q, r``, vertical speed ``vz``, ``None`` in a period without a
+        position sample); return the innovation's change over the window (zeros until full)."""
+        gain = dt_s / tc_s
+        if not gain < 1.0:      # min(1.0, dt_s / tc_s), as min() picks
+            gain = 1.0
         h0, h1, h2, h3 = self.x_hat
-        p0 = h0 + dt_s * x_dot[0]
-        p1 = h1 + dt_s * x_dot[1]
-        p2 = h2 + dt_s * x_dot[2]
-        p3 = h3 + dt_s * x_dot[3]
-        i0, i1, i2 = x[0] - p0, x[1] - p1, x[2] - p2
-        if vz_valid:
-            i3 = x[3] - p3
+        p0 = h0 + dt_s * p_dot
+        p1 = h1 + dt_s * q_dot
+        p2 = h2 + dt_s * r_dot
+        p3 = h3 + dt_s * vz_dot
+        i0, i1, i2 = p - p0, q - p1, r - p2
+        if vz is not None:
+            i3 = vz - p3
             self.x_hat = (p0 + i0 * gain, p1 + i1 * gain, p2 + i2 * gain, p3 + i3 * gain)
-            ema = (i0, i1, i2, i3)
         else:                   # the vertical speed comes at 50 Hz only: its channel keeps its last innovation
             self.x_hat = (p0 + i0 * gain, p1 + i1 * gain, p2 + i2 * gain, p3)
-            ema = (i0, i1, i2, self._ema[3])
-        self._ema = ema
+            i3 = self._ema[3]
+        ema = self._ema = (i0, i1, i2, i3)
         i = self._i
         old = self._buf[i]
         self._buf[i] = ema
-        self._i = (i + 1) % self._n
+        i += 1
+        self._i = 0 if i == self._n else i
         if self._filled < self._n:
             self._filled += 1
             if self._filled < self._n:
                 return _ZERO4
-        return (ema[0] - old[0], ema[1] - old[1], ema[2] - old[2], ema[3] - old[3])
+        return (i0 - old[0], i1 - old[1], i2 - old[2], i3 - old[3])
 
 
 def _dot(a: Sequence[float], b: Sequence[float]) -> float:
@@ -181,7 +185,7 @@ class _Window:
         self.ez: list[float] = []
         self.sz: list[np.ndarray] = []
         self._e_rows = np.zeros((0, 3))
-        self._pred = np.zeros((0, 0, 3))
+        self._sq = np.zeros((0, 0, 3))
 
     def rate_errors(self) -> np.ndarray:
         """``e`` as an (n, 3) array; rows added since the last call are appended, not rebuilt."""
@@ -190,17 +194,22 @@ class _Window:
             self._e_rows = np.concatenate((self._e_rows, np.array(self.e[done:])))
         return self._e_rows
 
-    def predictions(self, g_rot: np.ndarray) -> np.ndarray:
-        """``s`` times each hypothesis' rate change per N s, (H, n, 3), for the hypotheses
-        ``g_rot`` (H, 3, 8), the same over the window's life (a new failed set closes it).
+    def weighted_errors(self, g_rot: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """``(e - s g_rot^T)^2 w`` for each hypothesis: the weighted squared rate errors,
+        (H, n, 3), for the hypotheses ``g_rot`` (H, 3, 8, each hypothesis' rate change per
+        N s), the same over the window's life (a new failed set closes it), and the
+        weights ``w`` (3,).
 
-        Each row depends on its own thrust integral only: a row is computed once, by the
-        same einsum over the new rows (elementwise the same floats as over all of them)."""
-        done = self._pred.shape[1]
+        Each row depends on its own rate error and thrust integral only: a row is
+        computed once, by the same einsum and elementwise operations over the new rows
+        (elementwise the same floats as over all of them)."""
+        done = self._sq.shape[1]
         if done < len(self.s):
-            rows = np.einsum("hcm,nm->hnc", g_rot, np.array(self.s[done:]))
-            self._pred = rows if done == 0 else np.concatenate((self._pred, rows), axis=1)
-        return self._pred
+            e_new = self.rate_errors()[None, done:]
+            pred = np.einsum("hcm,nm->hnc", g_rot, np.array(self.s[done:]))
+            rows = (e_new - pred) ** 2 * w
+            self._sq = rows if done == 0 else np.concatenate((self._sq, rows), axis=1)
+        return self._sq
 
     def add(self, dt: float, rates: Sequence[float], accel: Sequence[float], az: float,
             thrust_n: Sequence[float] | np.ndarray, vz: float | None, tilt_cos: float) -> None:
@@ -243,6 +252,7 @@ class LossFit:
         self._g = airframe.body.gravity_m_s2
         self._nominal_n = airframe.weight_n / (N_MOTORS * airframe.coaxial.efficiency_both)
         self._ref = _SlowReference(round(cfg.trigger_window_s / period_s))
+        self._w_rate = 1.0 / np.array([cfg.sigma_rate_rad_s, cfg.sigma_rate_rad_s, cfg.sigma_yaw_rad_s]) ** 2
         # B of every failed set: a switch only subtracts prebuilt matrices
         self._b = {frozenset(s): effectiveness_matrix(airframe, s)
                    for k in range(N_MOTORS + 1) for s in itertools.combinations(range(1, N_MOTORS + 1), k)}
@@ -298,10 +308,10 @@ class LossFit:
         cfg = self.config
         thrust = thrust_n.tolist() if isinstance(thrust_n, np.ndarray) else thrust_n
         az_model = self._g - tilt_cos * _dot(self._b_thrust_list, thrust) / self._mass
-        vz_valid = vz_m_s is not None
-        x = (rates[0], rates[1], rates[2], vz_m_s if vz_m_s is not None else 0.0)
-        xdot = (accel_model[0], accel_model[1], accel_model[2], az_model)
-        innov = self._ref.update(dt_s, x, xdot, cfg.reference_time_constant_s, vz_valid)
+        p, q, r = rates
+        p_dot, q_dot, r_dot = accel_model
+        d0, d1, d2, d3 = self._ref.update(dt_s, p, q, r, vz_m_s, p_dot, q_dot, r_dot, az_model,
+                                          cfg.reference_time_constant_s)
         chk = self._check
         if chk is not None:
             chk.add(dt_s, rates, accel_model, az_model, thrust_n, vz_m_s, tilt_cos)
@@ -312,8 +322,8 @@ class LossFit:
         if self._win is None:
             if t_s < self._t_quiet or not cfg.enabled:
                 return None
-            fired = (abs(innov[0]) > cfg.trigger_rate_rad_s or abs(innov[1]) > cfg.trigger_rate_rad_s
-                     or abs(innov[2]) > cfg.trigger_yaw_rad_s or abs(innov[3]) > cfg.trigger_vz_m_s)
+            fired = (abs(d0) > cfg.trigger_rate_rad_s or abs(d1) > cfg.trigger_rate_rad_s
+                     or abs(d2) > cfg.trigger_yaw_rad_s or abs(d3) > cfg.trigger_vz_m_s)
             self._fired = self._fired + 1 if fired else 0
             if self._fired >= cfg.trigger_samples or trigger:
                 self._fired = 0
@@ -347,10 +357,7 @@ class LossFit:
         cfg = self.config
         win = self._win
         assert win is not None
-        e = win.rate_errors()                                   # (n, 3)
-        pred = win.predictions(self._g_rot)                     # (H, n, 3)
-        w = 1.0 / np.array([cfg.sigma_rate_rad_s, cfg.sigma_rate_rad_s, cfg.sigma_yaw_rad_s]) ** 2
-        cost = ((e[None] - pred) ** 2 * w).sum(axis=(1, 2))
+        cost = win.weighted_errors(self._g_rot, self._w_rate).sum(axis=(1, 2))
         if win.ez:
             ez = np.array(win.ez)
             pz = self._g_z @ np.array(win.sz).T                 # (H, nz)
