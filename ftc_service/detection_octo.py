@@ -74,6 +74,11 @@ class ObserverState(StrEnum):
     HOLDING_OFF = "reconfigured"   # after a switch, until the hold-off ends
 
 
+# the states as module constants: a member looked up on the enum class costs ~0.1 us in
+# Python 3.11, and the observer channel compares its state a few times every period
+_MONITOR, _DETECTED, _HOLDING_OFF = ObserverState.MONITOR, ObserverState.DETECTED, ObserverState.HOLDING_OFF
+
+
 class OctoDetector:
     """octo-ftc's detector (module docstring).
 
@@ -111,7 +116,7 @@ class OctoDetector:
                                           iso.yaw_filter_time_constant_s, iso.yaw_window_s)
         self.isolator = ObserverIsolator(airframe, iso)
         self.esc = EscMonitor(airframe, esc) if use_esc else None
-        self.state = ObserverState.MONITOR
+        self.state = _MONITOR
         self.residuals = np.zeros(6)
         self._holdoff_until = -1.0
         self._detected_t: float | None = None
@@ -135,7 +140,7 @@ class OctoDetector:
     @property
     def holding_off(self) -> bool:
         """The observer channel waits out the hold-off after a switch (or a gap)."""
-        return self.state == ObserverState.HOLDING_OFF
+        return self.state == _HOLDING_OFF
 
     # ----- one period --------------------------------------------------------------
     def step(self, inp: DetectorInput) -> list[Verdict]:
@@ -153,16 +158,17 @@ class OctoDetector:
         elif self._boost_until > 0.0:
             self.observer.scale_alpha(1.0)
             self._boost_until = 0.0
+        rates = (p, q, r) = (att.p_rad_s, att.q_rad_s, att.r_rad_s)
         if armed and self._observer_on:
             _, tx, ty, tz = inp.wrench.tolist()
             omega_r = inp.omega_r
-            res = self.observer.update(dt, att.roll_rad, att.pitch_rad, att.yaw_rad,
-                                       att.p_rad_s, att.q_rad_s, att.r_rad_s, tx, ty, tz, omega_r)
-            accel = self.model.body_accel(*self._prev_rates, tx, ty, tz, omega_r)
-            yaw_res = self.yaw_reference.update(dt, att.r_rad_s, accel[2])
+            res = self.observer.update(dt, att.roll_rad, att.pitch_rad, att.yaw_rad, p, q, r, tx, ty, tz, omega_r)
+            p0, q0, r0 = self._prev_rates
+            accel = self.model.body_accel(p0, q0, r0, tx, ty, tz, omega_r)
+            yaw_res = self.yaw_reference.update(dt, r, accel[2])
             restart = self._observer_step(t_s, dt, res, yaw_res, inp.omega_model_rad_s, healthy, verdicts)
             self.residuals[:] = res
-            self._fit_step(inp, accel, healthy, verdicts)
+            self._fit_step(inp, rates, accel, healthy, verdicts)
         elif armed:
             restart = True
             self._observer_on = True
@@ -177,16 +183,16 @@ class OctoDetector:
                 self._esc_step(inp.esc.rpm, inp.omega_model_rad_s, healthy, verdicts)
         if restart:
             self._restart(att)
-        self._prev_rates = (att.p_rad_s, att.q_rad_s, att.r_rad_s)
+        self._prev_rates = rates
         return verdicts
 
     def _observer_step(self, t_s: float, dt_s: float, res: list[float], yaw_res: float, omega_rad_s: np.ndarray,
                        healthy: list[bool], verdicts: list[Verdict]) -> bool:
         """Judge one observer sample; True asks for an observer restart."""
-        if self.state == ObserverState.HOLDING_OFF:
+        if self.state == _HOLDING_OFF:
             if t_s < self._holdoff_until:
                 return False
-            self.state = ObserverState.MONITOR
+            self.state = _MONITOR
             self.isolator.reset()
             return True
         if self._pending is not None:
@@ -195,12 +201,12 @@ class OctoDetector:
         if v is None:
             return False
         if v.kind == "detected":
-            self.state = ObserverState.DETECTED
+            self.state = _DETECTED
             self._detected_t = t_s
             verdicts.append(Verdict(VerdictKind.DETECTED, Channel.OBSERVER, extra=v.extra))
             return False
         if v.kind in ("cleared", "rejected"):
-            self.state = ObserverState.MONITOR
+            self.state = _MONITOR
             kind = VerdictKind.CLEARED if v.kind == "cleared" else VerdictKind.REJECTED
             verdicts.append(Verdict(kind, Channel.OBSERVER, extra=v.extra))
             return True
@@ -250,10 +256,11 @@ class OctoDetector:
         self._healthy_of = (-1,)   # the cached list now holds this period's isolation: rebuild next time
         return False
 
-    def _fit_step(self, inp: DetectorInput, accel: tuple[float, float, float], healthy: list[bool],
-                  verdicts: list[Verdict]) -> None:
-        """One period of the loss fit (``accel``: the model's body acceleration, rad/s^2, from
-        the last period's rates and this interval's torque); its decisions as verdicts."""
+    def _fit_step(self, inp: DetectorInput, rates: tuple[float, float, float], accel: tuple[float, float, float],
+                  healthy: list[bool], verdicts: list[Verdict]) -> None:
+        """One period of the loss fit (``rates``: the measured body rates, rad/s; ``accel``: the
+        model's body acceleration, rad/s^2, from the last period's rates and this interval's
+        torque); its decisions as verdicts."""
         fit = self.fit
         if self._uncertain:
             # a cut rotor's partner has an uncertain thrust (no rpm, interference): the
@@ -264,10 +271,10 @@ class OctoDetector:
         kfs = self._kfs
         thrust = [kfs * (w * w) for w in inp.omega_model_rad_s.tolist()]
         tilt_cos = math.cos(att.roll_rad) * math.cos(att.pitch_rad)
-        singles = self.state == ObserverState.HOLDING_OFF and inp.t_s >= self._fit_singles_from
-        fv: FitVerdict | None = fit.update(inp.t_s, inp.dt_s, (att.p_rad_s, att.q_rad_s, att.r_rad_s),
-                                           accel, thrust, inp.vel_down_m_s, tilt_cos,
-                                           trigger=self.state == ObserverState.DETECTED, singles=singles)
+        state = self.state
+        singles = state == _HOLDING_OFF and inp.t_s >= self._fit_singles_from
+        fv: FitVerdict | None = fit.update(inp.t_s, inp.dt_s, rates, accel, thrust, inp.vel_down_m_s, tilt_cos,
+                                           trigger=state == _DETECTED, singles=singles)
         if fv is None:
             return
         extra = {"by": "fit", **fv.extra}
@@ -277,7 +284,7 @@ class OctoDetector:
         new = tuple(m for m in fv.motors if healthy[m - 1])
         if not new:
             return
-        if self.state != ObserverState.DETECTED:
+        if self.state != _DETECTED:
             verdicts.append(Verdict(VerdictKind.DETECTED, Channel.OBSERVER, extra={"by": "fit"}))
         elif self._detected_t is not None:
             extra["detected_s"] = round(self._detected_t, 6)
@@ -329,8 +336,8 @@ class OctoDetector:
         """Forget a pending detection (the observer channel stops, e.g. near the ground)."""
         self.isolator.reset()
         self._pending = None
-        if self.state == ObserverState.DETECTED:
-            self.state = ObserverState.MONITOR
+        if self.state == _DETECTED:
+            self.state = _MONITOR
         self._detected_t = None
 
     def _boost_alpha(self, t_s: float) -> None:
@@ -357,7 +364,7 @@ class OctoDetector:
         """
         self.isolator.reset()
         self._pending = None
-        self.state = ObserverState.HOLDING_OFF
+        self.state = _HOLDING_OFF
         self._holdoff_until = t_s + self.config.holdoff_s
         self._detected_t = None
         self.fit.set_failed(failed, t_s)
@@ -395,7 +402,7 @@ class OctoDetector:
     def hold_off(self, t_s: float) -> None:
         self._disarm()
         self.fit.close()
-        self.state = ObserverState.HOLDING_OFF
+        self.state = _HOLDING_OFF
         self._holdoff_until = t_s + self.config.holdoff_s
         self._fit_singles_from = self._holdoff_until   # not a switch: the fit decides pairs only
 
