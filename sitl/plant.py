@@ -13,7 +13,7 @@ __all__ = ["Plant", "PlantConfig", "SensorFrame", "TrueState"]
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Annotated, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -24,6 +24,9 @@ from mixers.effectiveness import moment_signs
 from sitl import physics as ph
 from sitl import sensors as sn
 from sitl.errors import PlantError
+
+if TYPE_CHECKING:
+    from sitl.truth import StateCsvWriter
 
 FAULT_KINDS = ("ok", "off", "stuck", "partial", "prop_loss")
 NonNeg = Annotated[float, Field(ge=0)]
@@ -170,6 +173,7 @@ class Plant:
         self._mot[8:16] = 1.0
         self._work = np.zeros((5, ph.N_STATE))
         self._buf = np.zeros(ph.N_STATE)
+        self._x_saved = np.zeros(ph.N_STATE)          # lockstep's copy of x, put back on an event
         self._row_buf = np.zeros(13 + 2 * ph.N_MOTORS)   # one state_row: t, 12 body values, speeds, thrusts
         self._controls = np.zeros(ph.N_MOTORS)
         self._cut = np.zeros(ph.N_MOTORS)            # 1.0 where the motor's command is forced to 0
@@ -257,6 +261,65 @@ class Plant:
             if c.shape != (ph.N_MOTORS,):
                 raise PlantError(f"a command needs {ph.N_MOTORS} values, got {c.size}")
         ph.motor_targets(c, self._controls, self._cut, self._speed_per_sqrt_c, self._mot)
+
+    def lockstep(self, controls: ArrayLike, dt_s: float, state: StateCsvWriter | None = None) -> SensorFrame:
+        """One period of a lockstep loop: the same as ``set_command(controls)``, ``advance(dt_s)``,
+        ``state.sample(self)`` (if ``state`` is given) and ``return self.sense()``, in that order.
+
+        When no scheduled fault, gust update or inflation step falls in the step and the
+        vehicle is not crashed, the command, the integration, the new instant's readings
+        and the state row (if due) take one compiled call
+        (:func:`sitl.sensors.lockstep_readings`); a take-off, a touchdown or a tilt near
+        the crash limit in the step puts the state back and runs those four calls.
+        Same floats, same noise draws, same truth records either way.
+        """
+        c = np.asarray(controls, dtype=float)
+        if c.shape != (ph.N_MOTORS,) or not dt_s > 0.0:
+            return self._lockstep_calls(c, dt_s, state)
+        t_end = self._t_ns + max(1, round(dt_s * 1e9))
+        if self._crashed or not self._quiet_until(t_end):
+            return self._lockstep_calls(c, dt_s, state)
+        dt = (t_end - self._t_ns) * 1e-9
+        last_dt, n, rest = self._steps_of_dt
+        if dt != last_dt:
+            n = int(math.floor(dt / self._h_s + 1e-9))
+            rest = dt - n * self._h_s
+            self._steps_of_dt = (dt, n, rest)
+        row = self._noise_row
+        if self.config.noise:
+            if row == len(self._noise_rows):
+                # drawn now, as sense() would after the step (the generator is the noise's own)
+                self._noise_rng.standard_normal(out=self._noise_rows)
+                row = self._noise_row = 0
+        t_row_s = -1.0
+        if state is not None and state.due(t_end):
+            t_row_s = t_end * 1e-9
+        r = np.zeros(sn.N_READINGS)
+        tilt_r22_min = self._r22_tilt_check if self._chute_released_ns is None else -math.inf
+        if sn.lockstep_readings(c, self._controls, self._cut, self._speed_per_sqrt_c, self._x, self._mot,
+                                self._geo, self._prm, self._air, self._grounded, self._h_s, n, rest,
+                                tilt_r22_min, self._work, self._x_saved, self._noise_flat, row * sn.N_NOISE,
+                                self._levels, self._buf, r, t_row_s, self._row_buf) != sn.LOCKSTEP_DONE:
+            if t_row_s >= 0.0:
+                assert state is not None
+                state.undo_due()
+            return self._lockstep_calls(c, dt_s, state)
+        self._t_ns = t_end
+        if self.config.noise:
+            self._noise_row = row + 1
+        if t_row_s >= 0.0:
+            assert state is not None
+            state.take(self._row_buf.tolist())
+        self._frame = frame = self._frame_of(r)
+        return frame
+
+    def _lockstep_calls(self, controls: np.ndarray, dt_s: float, state: StateCsvWriter | None) -> SensorFrame:
+        """:meth:`lockstep` as its four calls."""
+        self.set_command(controls)
+        self.advance(dt_s)
+        if state is not None:
+            state.sample(self)
+        return self.sense()
 
     def _update_motor_targets(self) -> None:
         """Recompute which motors are cut (switched off; all under a released parachute) and the speeds."""
@@ -583,10 +646,14 @@ class Plant:
         r = np.zeros(sn.N_READINGS)
         sn.sensor_readings_at(self._x, self._mot, self._geo, self._prm, self._air, self._grounded,
                               self._noise_flat, row * sn.N_NOISE, self._levels, self._buf, r)
+        self._frame = self._frame_of(r)
+        return self._frame
+
+    def _frame_of(self, r: np.ndarray) -> SensorFrame:
+        """The :class:`SensorFrame` at :attr:`t_s` of readings ``r`` (its arrays are views of ``r``)."""
         v = r.tolist()
         # (positional, in field order: keywords cost a third more here, once per control period)
-        self._frame = SensorFrame(
+        return SensorFrame(
             self._t_ns * 1e-9, v[0], v[1], v[2], v[3], v[4], v[5],          # t, roll pitch yaw, p q r
             r[6:9], r[9:12], r[12:15], r[3:6], r[15:23], r[23:31],          # pos vel accel gyro rpm current
             self.config.battery_voltage_v, v[31])                             # voltage, pressure altitude
-        return self._frame

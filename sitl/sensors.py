@@ -13,15 +13,17 @@ import math
 
 from numba import njit
 
-from sitl.physics import derivative, rotation_entries
+from sitl.physics import derivative, integrate, motor_targets, rotation_entries, state_values
 
-__all__ = ["sensor_readings", "sensor_readings_at"]
+__all__ = ["lockstep_readings", "sensor_readings", "sensor_readings_at"]
 
 N_NOISE = 32
 N_READINGS = 37
 # noise level vector layout
 S_GYRO, S_ATT, S_POS, S_VEL, S_ACC, S_BARO, S_RPM, S_CUR, S_KQ = range(9)
 N_LEVELS = 9
+# lockstep_readings' outcomes
+LOCKSTEP_DONE, LOCKSTEP_EVENT = 0, 1
 RAD_S_TO_RPM = 60.0 / (2.0 * math.pi)
 
 # readings layout: 0:3 roll pitch yaw, 3:6 p q r, 6:9 pos, 9:12 vel, 12:15 specific force,
@@ -81,3 +83,36 @@ def sensor_readings_at(x, mot, geo, prm, wind, grounded, noise, base, levels, d,
             torque = mot[8 + i] * kt * w * w + jr * d[13 + i]
         out[23 + i] = max(0.0, max(torque, 0.0) / levels[8] + levels[7] * noise[base + 23 + i])
     out[31] = -x[2] + levels[5] * noise[base + 31]
+
+
+@njit(cache=True)
+def lockstep_readings(controls, held, cut, speed_per_sqrt_c, x, mot, geo, prm, wind, grounded, h, n, rest,
+                      tilt_r22_min, work, x_saved, noise, base, levels, d, out, t_row_s, row):  # pragma: no cover
+    """One lockstep period in one call: command, ``n`` RK4 steps of ``h`` (+ one of ``rest``), readings.
+
+    The same arithmetic as :func:`sitl.physics.motor_targets` (``controls`` -> ``held``,
+    ``mot``), :func:`sitl.physics.integrate` (``n`` steps of ``h``, then one step of
+    ``rest`` if ``rest > 1e-12``), then :func:`sensor_readings_at` into ``out`` and, if
+    ``t_row_s >= 0``, :func:`sitl.physics.state_values` at ``t_row_s`` into ``row``.
+    Returns ``LOCKSTEP_DONE``, or ``LOCKSTEP_EVENT`` with ``x`` put back as it was
+    (saved in ``x_saved``) and no readings when the step holds an event the caller
+    must handle: a take-off, a touchdown, or ``cos(tilt) < tilt_r22_min`` airborne
+    at the end (a possible tilt crash). The command stays applied either way.
+    """
+    motor_targets(controls, held, cut, speed_per_sqrt_c, mot)
+    for k in range(21):
+        x_saved[k] = x[k]
+    event, done, now_grounded = integrate(x, mot, geo, prm, wind, h, n, grounded, work)
+    if event == 0 and now_grounded == grounded and rest > 1e-12:
+        event, done, now_grounded = integrate(x, mot, geo, prm, wind, rest, 1, grounded, work)
+    if event == 0 and now_grounded == grounded and not grounded:
+        if 1.0 - 2.0 * (x[7] * x[7] + x[8] * x[8]) < tilt_r22_min:
+            event = 1
+    if event != 0 or now_grounded != grounded:
+        for k in range(21):
+            x[k] = x_saved[k]
+        return LOCKSTEP_EVENT
+    sensor_readings_at(x, mot, geo, prm, wind, grounded, noise, base, levels, d, out)
+    if t_row_s >= 0.0:
+        state_values(t_row_s, x, mot, geo, prm, row)
+    return LOCKSTEP_DONE

@@ -358,19 +358,37 @@ class StateCsvWriter:
             self._fh.write(",".join(STATE_COLUMNS) + "\n")
         self._period_ns = round(1e9 / rate_hz)
         self._next_ns = 0
+        self._last_next_ns = 0
         self._chunk_rows = max(1, int(chunk_rows))
         self._pending: list[list[float]] = []
         self._kept: list[list[float]] | None = [] if keep or self.path is None else None
         self._open = True
 
     def sample(self, plant: Plant) -> None:
-        if not self._open:
-            return
-        t_ns = round(plant.t_s * 1e9)
+        if self._open and self._due_at(round(plant.t_s * 1e9)):
+            self.take(plant.state_row())
+
+    def due(self, t_ns: int) -> bool:
+        """Is a row due when the plant's time is ``t_ns`` (ns)? If so, the next one is booked after it.
+
+        (For :meth:`sitl.plant.Plant.lockstep`, which computes the row itself and hands
+        it to :meth:`take`, or calls :meth:`undo_due` if it does not.)
+        """
+        return self._open and self._due_at(round(t_ns * 1e-9 * 1e9))   # the time as sample() reads plant.t_s
+
+    def _due_at(self, t_ns: int) -> bool:
         if t_ns < self._next_ns:
-            return
+            return False
+        self._last_next_ns = self._next_ns
         self._next_ns = (t_ns // self._period_ns + 1) * self._period_ns
-        row = plant.state_row()
+        return True
+
+    def undo_due(self) -> None:
+        """Forget the last :meth:`due` that returned True (its row was not taken)."""
+        self._next_ns = self._last_next_ns
+
+    def take(self, row: list[float]) -> None:
+        """Keep and write one state row (the values of :meth:`sitl.plant.Plant.state_row`)."""
         if self._kept is not None:
             self._kept.append(row)
         if self._fh is not None:
