@@ -112,6 +112,35 @@ class TrueState:
     on_ground: bool
 
 
+#: SensorFrame's slot setters in field order (what its frozen __init__ does through object.__setattr__,
+#: at half the cost: a frame is built every control period)
+_FRAME_SLOTS = tuple(SensorFrame.__dict__[name].__set__ for name in SensorFrame.__dataclass_fields__)
+
+
+def _new_frame(t_s: float, roll: float, pitch: float, yaw: float, p: float, q: float, r: float,
+               pos: np.ndarray, vel: np.ndarray, accel: np.ndarray, gyro: np.ndarray, rpm: np.ndarray,
+               current: np.ndarray, voltage: float, alt: float) -> SensorFrame:
+    """``SensorFrame(t_s, roll, ..., alt)``, the same object, built slot by slot."""
+    f = object.__new__(SensorFrame)
+    s = _FRAME_SLOTS
+    s[0](f, t_s)
+    s[1](f, roll)
+    s[2](f, pitch)
+    s[3](f, yaw)
+    s[4](f, p)
+    s[5](f, q)
+    s[6](f, r)
+    s[7](f, pos)
+    s[8](f, vel)
+    s[9](f, accel)
+    s[10](f, gyro)
+    s[11](f, rpm)
+    s[12](f, current)
+    s[13](f, voltage)
+    s[14](f, alt)
+    return f
+
+
 class Plant:
     """A coaxial octorotor resting on the ground at t = 0.
 
@@ -134,7 +163,9 @@ class Plant:
         self._noise_rng = np.random.default_rng(noise_seq)
         self._gust_rng = np.random.default_rng(gust_seq)
 
-        prm = np.zeros(ph.N_PARAMS)
+        # the plant's arrays are slices of one block, laid out as sensors.lockstep_readings reads it
+        self._mem = mem = np.zeros(sn.M_SIZE)
+        prm = mem[sn.M_PRM:sn.M_PRM + ph.N_PARAMS]
         prm[ph.P_MASS] = af.body.mass_kg
         prm[ph.P_G] = af.body.gravity_m_s2
         prm[ph.P_IXX:ph.P_IZZ + 1] = af.body.inertia_kg_m2
@@ -165,19 +196,19 @@ class Plant:
         geo[1] = signs[1] * af.moment_arm_m
         geo[2] = signs[2]
         geo[3] = [partner[k] - 1 for k in range(1, ph.N_MOTORS + 1)]
-        self._geo = geo.ravel()
+        self._geo = mem[sn.M_GEO:sn.M_GEO + 4 * ph.N_MOTORS]
+        self._geo[:] = geo.ravel()
 
-        self._x = np.zeros(ph.N_STATE)
+        self._x = mem[sn.M_X:sn.M_X + ph.N_STATE]
         self._x[6] = 1.0
-        self._mot = np.zeros(3 * ph.N_MOTORS)
+        self._mot = mem[sn.M_MOT:sn.M_MOT + 3 * ph.N_MOTORS]
         self._mot[8:16] = 1.0
-        self._work = np.zeros((5, ph.N_STATE))
-        self._buf = np.zeros(ph.N_STATE)
-        self._x_saved = np.zeros(ph.N_STATE)          # lockstep's copy of x, put back on an event
-        self._row_buf = np.zeros(13 + 2 * ph.N_MOTORS)   # one state_row: t, 12 body values, speeds, thrusts
-        self._controls = np.zeros(ph.N_MOTORS)
-        self._cut = np.zeros(ph.N_MOTORS)            # 1.0 where the motor's command is forced to 0
-        self._h_s = cfg.integration_step_s
+        self._work = mem[sn.M_WORK:sn.M_WORK + 5 * ph.N_STATE].reshape(5, ph.N_STATE)
+        self._buf = mem[sn.M_D:sn.M_D + ph.N_STATE]
+        self._row_buf = mem[sn.M_ROW:sn.M_ROW + 13 + 2 * ph.N_MOTORS]   # one state_row: t, 12 body values, speeds, thrusts
+        self._controls = mem[sn.M_HELD:sn.M_HELD + ph.N_MOTORS]
+        self._cut = mem[sn.M_CUT:sn.M_CUT + ph.N_MOTORS]   # 1.0 where the motor's command is forced to 0
+        self._h_s = mem[sn.M_H] = cfg.integration_step_s
         # r22 (cos of the tilt) below which _integrate computes the tilt: cos(limit) plus a margin
         # far above the rounding of acos and degrees
         self._r22_tilt_check = math.cos(math.radians(cfg.crash_tilt_deg)) + 1e-6
@@ -192,7 +223,8 @@ class Plant:
         self._crash_reason: str | None = None
         self._wind = np.array(cfg.wind_ned_m_s, dtype=float)
         self._gust = np.zeros(3)
-        self._air = self._wind + self._gust           # the wind the body sees (steady + gust), m/s
+        self._air = mem[sn.M_AIR:sn.M_AIR + 3]        # the wind the body sees (steady + gust), m/s
+        self._air[:] = self._wind + self._gust
         self._gust_step_ns = max(1, round(cfg.gust_update_s * 1e9))
         self._next_gust_ns = self._gust_step_ns
         self._frame: SensorFrame | None = None
@@ -201,13 +233,13 @@ class Plant:
         self._noise_rows = np.zeros((self._NOISE_BLOCK if cfg.noise else 1, sn.N_NOISE))
         self._noise_flat = self._noise_rows.reshape(-1)
         self._noise_row = len(self._noise_rows) if cfg.noise else 0
-        levels = np.zeros(sn.N_LEVELS)
+        levels = mem[sn.M_LEVELS:sn.M_LEVELS + sn.N_LEVELS]
         levels[[sn.S_GYRO, sn.S_ATT, sn.S_POS, sn.S_VEL, sn.S_ACC, sn.S_BARO, sn.S_RPM, sn.S_CUR]] = [
             cfg.gyro_noise_rad_s, cfg.attitude_noise_rad, cfg.position_noise_m, cfg.velocity_noise_m_s,
             cfg.accel_noise_m_s2, cfg.baro_noise_m, cfg.rpm_noise_rpm, cfg.current_noise_a]
         levels[sn.S_KQ] = cfg.motor_torque_constant_nm_a
         self._levels = levels
-        self._speed_per_sqrt_c = math.sqrt(af.max_thrust_n / af.thrust_coefficient)
+        self._speed_per_sqrt_c = mem[sn.M_SPEED_PER_SQRT_C] = math.sqrt(af.max_thrust_n / af.thrust_coefficient)
 
     #: sensor frames whose noise is drawn in one call of the generator
     _NOISE_BLOCK = 64
@@ -296,10 +328,8 @@ class Plant:
             t_row_s = t_end * 1e-9
         r = np.zeros(sn.N_READINGS)
         tilt_r22_min = self._r22_tilt_check if self._chute_released_ns is None else -math.inf
-        if sn.lockstep_readings(c, self._controls, self._cut, self._speed_per_sqrt_c, self._x, self._mot,
-                                self._geo, self._prm, self._air, self._grounded, self._h_s, n, rest,
-                                tilt_r22_min, self._work, self._x_saved, self._noise_flat, row * sn.N_NOISE,
-                                self._levels, self._buf, r, t_row_s, self._row_buf) != sn.LOCKSTEP_DONE:
+        if sn.lockstep_readings(self._mem, c, self._grounded, n, rest, tilt_r22_min, self._noise_flat,
+                                row * sn.N_NOISE, r, t_row_s) != sn.LOCKSTEP_DONE:
             if t_row_s >= 0.0:
                 assert state is not None
                 state.undo_due()
@@ -503,7 +533,7 @@ class Plant:
         cfg = self.config
         a = math.exp(-cfg.gust_update_s / cfg.gust_time_constant_s)
         self._gust = a * self._gust + math.sqrt(1.0 - a * a) * cfg.gust_std_m_s * self._gust_rng.standard_normal(3)
-        self._air = self._wind + self._gust
+        self._air[:] = self._wind + self._gust
         self._next_gust_ns += self._gust_step_ns
 
     # ----- faults ----------------------------------------------------------------
@@ -653,7 +683,7 @@ class Plant:
         """The :class:`SensorFrame` at :attr:`t_s` of readings ``r`` (its arrays are views of ``r``)."""
         v = r.tolist()
         # (positional, in field order: keywords cost a third more here, once per control period)
-        return SensorFrame(
+        return _new_frame(
             self._t_ns * 1e-9, v[0], v[1], v[2], v[3], v[4], v[5],          # t, roll pitch yaw, p q r
             r[6:9], r[9:12], r[12:15], r[3:6], r[15:23], r[23:31],          # pos vel accel gyro rpm current
             self.config.battery_voltage_v, v[31])                             # voltage, pressure altitude

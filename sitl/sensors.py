@@ -24,6 +24,23 @@ S_GYRO, S_ATT, S_POS, S_VEL, S_ACC, S_BARO, S_RPM, S_CUR, S_KQ = range(9)
 N_LEVELS = 9
 # lockstep_readings' outcomes
 LOCKSTEP_DONE, LOCKSTEP_EVENT = 0, 1
+# the plant's arrays as slices of one block (sitl.plant.Plant._mem), so that lockstep_readings
+# takes one array argument for all of them: start of each, then the block's size
+M_X = 0                          # state x (21)
+M_MOT = M_X + 21                 # motor block: commanded speeds, gains, modes (24)
+M_GEO = M_MOT + 24               # geometry (4 x 8)
+M_PRM = M_GEO + 32               # parameters (N_PARAMS = 23)
+M_AIR = M_PRM + 23               # wind the body sees (3)
+M_HELD = M_AIR + 3               # held normalised commands (8)
+M_CUT = M_HELD + 8               # 1.0 where a motor is cut (8)
+M_LEVELS = M_CUT + 8             # noise levels (N_LEVELS = 9)
+M_X_SAVED = M_LEVELS + 9         # lockstep's copy of x (21)
+M_D = M_X_SAVED + 21             # derivative scratch (21)
+M_ROW = M_D + 21                 # one state row (29)
+M_WORK = M_ROW + 29              # RK4 scratch (5 x 21)
+M_SPEED_PER_SQRT_C = M_WORK + 105  # rotor speed at full command per sqrt of the command (rad/s)
+M_H = M_SPEED_PER_SQRT_C + 1     # integration step (s)
+M_SIZE = M_H + 1
 RAD_S_TO_RPM = 60.0 / (2.0 * math.pi)
 
 # readings layout: 0:3 roll pitch yaw, 3:6 p q r, 6:9 pos, 9:12 vel, 12:15 specific force,
@@ -86,23 +103,30 @@ def sensor_readings_at(x, mot, geo, prm, wind, grounded, noise, base, levels, d,
 
 
 @njit(cache=True)
-def lockstep_readings(controls, held, cut, speed_per_sqrt_c, x, mot, geo, prm, wind, grounded, h, n, rest,
-                      tilt_r22_min, work, x_saved, noise, base, levels, d, out, t_row_s, row):  # pragma: no cover
-    """One lockstep period in one call: command, ``n`` RK4 steps of ``h`` (+ one of ``rest``), readings.
+def lockstep_readings(mem, controls, grounded, n, rest, tilt_r22_min, noise, base, out, t_row_s):  # pragma: no cover
+    """One lockstep period in one call: command, ``n`` RK4 steps (+ one of ``rest``), readings.
 
-    The same arithmetic as :func:`sitl.physics.motor_targets` (``controls`` -> ``held``,
-    ``mot``), :func:`sitl.physics.integrate` (``n`` steps of ``h``, then one step of
-    ``rest`` if ``rest > 1e-12``), then :func:`sensor_readings_at` into ``out`` and, if
-    ``t_row_s >= 0``, :func:`sitl.physics.state_values` at ``t_row_s`` into ``row``.
-    Returns ``LOCKSTEP_DONE``, or ``LOCKSTEP_EVENT`` with ``x`` put back as it was
-    (saved in ``x_saved``) and no readings when the step holds an event the caller
+    ``mem`` holds the plant's arrays at the ``M_*`` offsets. The same arithmetic as
+    :func:`sitl.physics.motor_targets` (``controls`` -> held commands and speeds),
+    :func:`sitl.physics.integrate` (``n`` steps of the integration step, then one
+    step of ``rest`` if ``rest > 1e-12``), then :func:`sensor_readings_at` into
+    ``out`` and, if ``t_row_s >= 0``, :func:`sitl.physics.state_values` at ``t_row_s``
+    into the row slice. Returns ``LOCKSTEP_DONE``, or ``LOCKSTEP_EVENT`` with the
+    state put back as it was and no readings when the step holds an event the caller
     must handle: a take-off, a touchdown, or ``cos(tilt) < tilt_r22_min`` airborne
     at the end (a possible tilt crash). The command stays applied either way.
     """
-    motor_targets(controls, held, cut, speed_per_sqrt_c, mot)
+    x = mem[M_X:M_X + 21]
+    mot = mem[M_MOT:M_MOT + 24]
+    geo = mem[M_GEO:M_GEO + 32]
+    prm = mem[M_PRM:M_PRM + 23]
+    wind = mem[M_AIR:M_AIR + 3]
+    x_saved = mem[M_X_SAVED:M_X_SAVED + 21]
+    work = mem[M_WORK:M_WORK + 105].reshape((5, 21))
+    motor_targets(controls, mem[M_HELD:M_HELD + 8], mem[M_CUT:M_CUT + 8], mem[M_SPEED_PER_SQRT_C], mot)
     for k in range(21):
         x_saved[k] = x[k]
-    event, done, now_grounded = integrate(x, mot, geo, prm, wind, h, n, grounded, work)
+    event, done, now_grounded = integrate(x, mot, geo, prm, wind, mem[M_H], n, grounded, work)
     if event == 0 and now_grounded == grounded and rest > 1e-12:
         event, done, now_grounded = integrate(x, mot, geo, prm, wind, rest, 1, grounded, work)
     if event == 0 and now_grounded == grounded and not grounded:
@@ -112,7 +136,8 @@ def lockstep_readings(controls, held, cut, speed_per_sqrt_c, x, mot, geo, prm, w
         for k in range(21):
             x[k] = x_saved[k]
         return LOCKSTEP_EVENT
-    sensor_readings_at(x, mot, geo, prm, wind, grounded, noise, base, levels, d, out)
+    sensor_readings_at(x, mot, geo, prm, wind, grounded, noise, base, mem[M_LEVELS:M_LEVELS + 9],
+                       mem[M_D:M_D + 21], out)
     if t_row_s >= 0.0:
-        state_values(t_row_s, x, mot, geo, prm, row)
+        state_values(t_row_s, x, mot, geo, prm, mem[M_ROW:M_ROW + 29])
     return LOCKSTEP_DONE
