@@ -117,30 +117,6 @@ class TrueState:
 _FRAME_SLOTS = tuple(SensorFrame.__dict__[name].__set__ for name in SensorFrame.__dataclass_fields__)
 
 
-def _new_frame(t_s: float, roll: float, pitch: float, yaw: float, p: float, q: float, r: float,
-               pos: np.ndarray, vel: np.ndarray, accel: np.ndarray, gyro: np.ndarray, rpm: np.ndarray,
-               current: np.ndarray, voltage: float, alt: float) -> SensorFrame:
-    """``SensorFrame(t_s, roll, ..., alt)``, the same object, built slot by slot."""
-    f = object.__new__(SensorFrame)
-    s = _FRAME_SLOTS
-    s[0](f, t_s)
-    s[1](f, roll)
-    s[2](f, pitch)
-    s[3](f, yaw)
-    s[4](f, p)
-    s[5](f, q)
-    s[6](f, r)
-    s[7](f, pos)
-    s[8](f, vel)
-    s[9](f, accel)
-    s[10](f, gyro)
-    s[11](f, rpm)
-    s[12](f, current)
-    s[13](f, voltage)
-    s[14](f, alt)
-    return f
-
-
 class Plant:
     """A coaxial octorotor resting on the ground at t = 0.
 
@@ -213,6 +189,8 @@ class Plant:
         # far above the rounding of acos and degrees
         self._r22_tilt_check = math.cos(math.radians(cfg.crash_tilt_deg)) + 1e-6
         self._steps_of_dt = (0.0, 0, 0.0)            # the last (dt, whole steps, remainder) of _integrate
+        self._lockstep_dt = (0.0, 0, 0, 0.0)          # the last (dt_s, its ns, whole steps, remainder) of lockstep
+        self._gusts = cfg.gusts
         self._faults: dict[int, tuple[str, float]] = {}
         self._schedule: list[tuple[int, int, int, str, float | None, str]] = []
         self._schedule_seq = 0
@@ -233,6 +211,9 @@ class Plant:
         self._noise_rows = np.zeros((self._NOISE_BLOCK if cfg.noise else 1, sn.N_NOISE))
         self._noise_flat = self._noise_rows.reshape(-1)
         self._noise_row = len(self._noise_rows) if cfg.noise else 0
+        self._noise_on = cfg.noise
+        self._voltage_v = cfg.battery_voltage_v
+        self._noise_rows_n = len(self._noise_rows) if cfg.noise else -1   # row index at which to draw a block
         levels = mem[sn.M_LEVELS:sn.M_LEVELS + sn.N_LEVELS]
         levels[[sn.S_GYRO, sn.S_ATT, sn.S_POS, sn.S_VEL, sn.S_ACC, sn.S_BARO, sn.S_RPM, sn.S_CUR]] = [
             cfg.gyro_noise_rad_s, cfg.attitude_noise_rad, cfg.position_noise_m, cfg.velocity_noise_m_s,
@@ -306,42 +287,48 @@ class Plant:
         Same floats, same noise draws, same truth records either way.
         """
         c = np.asarray(controls, dtype=float)
-        if c.shape != (ph.N_MOTORS,) or not dt_s > 0.0:
+        if dt_s != self._lockstep_dt[0]:
+            if c.shape != (ph.N_MOTORS,) or not dt_s > 0.0:
+                return self._lockstep_calls(c, dt_s, state)
+            self._lockstep_dt = (dt_s, *self._lockstep_steps(dt_s))
+        _, step_ns, n, rest = self._lockstep_dt
+        t_end = self._t_ns + step_ns
+        schedule = self._schedule
+        if (self._crashed or c.shape != (ph.N_MOTORS,)
+                or (schedule and schedule[0][0] <= t_end)                       # not self._quiet_until(t_end)
+                or (self._gusts and self._next_gust_ns <= t_end)
+                or (self._chute_next_ns is not None and self._chute_next_ns <= t_end)):
             return self._lockstep_calls(c, dt_s, state)
-        t_end = self._t_ns + max(1, round(dt_s * 1e9))
-        if self._crashed or not self._quiet_until(t_end):
-            return self._lockstep_calls(c, dt_s, state)
-        dt = (t_end - self._t_ns) * 1e-9
-        last_dt, n, rest = self._steps_of_dt
-        if dt != last_dt:
-            n = int(math.floor(dt / self._h_s + 1e-9))
-            rest = dt - n * self._h_s
-            self._steps_of_dt = (dt, n, rest)
         row = self._noise_row
-        if self.config.noise:
-            if row == len(self._noise_rows):
-                # drawn now, as sense() would after the step (the generator is the noise's own)
-                self._noise_rng.standard_normal(out=self._noise_rows)
-                row = self._noise_row = 0
-        t_row_s = -1.0
-        if state is not None and state.due(t_end):
-            t_row_s = t_end * 1e-9
+        if row == self._noise_rows_n:   # (never with noise off: 0 then)
+            # drawn now, as sense() would after the step (the generator is the noise's own)
+            self._noise_rng.standard_normal(out=self._noise_rows)
+            row = self._noise_row = 0
+        t_s = t_end * 1e-9
+        t_row_s = t_s if state is not None and state.due(t_s) else -1.0
         r = np.zeros(sn.N_READINGS)
-        tilt_r22_min = self._r22_tilt_check if self._chute_released_ns is None else -math.inf
-        if sn.lockstep_readings(self._mem, c, self._grounded, n, rest, tilt_r22_min, self._noise_flat,
-                                row * sn.N_NOISE, r, t_row_s) != sn.LOCKSTEP_DONE:
+        if sn.lockstep_readings(self._mem, c, self._grounded, n, rest,
+                                self._r22_tilt_check if self._chute_released_ns is None else -math.inf,
+                                self._noise_flat, row * sn.N_NOISE, r, t_row_s) != sn.LOCKSTEP_DONE:
             if t_row_s >= 0.0:
                 assert state is not None
                 state.undo_due()
             return self._lockstep_calls(c, dt_s, state)
         self._t_ns = t_end
-        if self.config.noise:
+        if self._noise_on:
             self._noise_row = row + 1
         if t_row_s >= 0.0:
             assert state is not None
             state.take(self._row_buf.tolist())
         self._frame = frame = self._frame_of(r)
         return frame
+
+    def _lockstep_steps(self, dt_s: float) -> tuple[int, int, float]:
+        """(nanoseconds, whole integration steps, rest in s) of a step of ``dt_s``, as advance and _integrate split it."""
+        step_ns = max(1, round(dt_s * 1e9))
+        dt = step_ns * 1e-9
+        n = int(math.floor(dt / self._h_s + 1e-9))
+        return step_ns, n, dt - n * self._h_s
 
     def _lockstep_calls(self, controls: np.ndarray, dt_s: float, state: StateCsvWriter | None) -> SensorFrame:
         """:meth:`lockstep` as its four calls."""
@@ -680,10 +667,26 @@ class Plant:
         return self._frame
 
     def _frame_of(self, r: np.ndarray) -> SensorFrame:
-        """The :class:`SensorFrame` at :attr:`t_s` of readings ``r`` (its arrays are views of ``r``)."""
-        v = r.tolist()
-        # (positional, in field order: keywords cost a third more here, once per control period)
-        return _new_frame(
-            self._t_ns * 1e-9, v[0], v[1], v[2], v[3], v[4], v[5],          # t, roll pitch yaw, p q r
-            r[6:9], r[9:12], r[12:15], r[3:6], r[15:23], r[23:31],          # pos vel accel gyro rpm current
-            self.config.battery_voltage_v, v[31])                             # voltage, pressure altitude
+        """The :class:`SensorFrame` at :attr:`t_s` of readings ``r`` (its arrays are views of ``r``).
+
+        The same object as ``SensorFrame(t_s, roll, ..., pressure_alt_m)``, built slot by slot.
+        """
+        roll, pitch, yaw, p, q, rr = r[0:6].tolist()
+        f = object.__new__(SensorFrame)
+        s = _FRAME_SLOTS
+        s[0](f, self._t_ns * 1e-9)
+        s[1](f, roll)
+        s[2](f, pitch)
+        s[3](f, yaw)
+        s[4](f, p)
+        s[5](f, q)
+        s[6](f, rr)
+        s[7](f, r[6:9])           # position
+        s[8](f, r[9:12])          # velocity
+        s[9](f, r[12:15])         # specific force
+        s[10](f, r[3:6])          # gyro (the rates' array)
+        s[11](f, r[15:23])        # rpm
+        s[12](f, r[23:31])        # current
+        s[13](f, self._voltage_v)
+        s[14](f, r.item(31))      # pressure altitude
+        return f

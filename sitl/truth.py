@@ -365,18 +365,18 @@ class StateCsvWriter:
         self._open = True
 
     def sample(self, plant: Plant) -> None:
-        if self._open and self._due_at(round(plant.t_s * 1e9)):
+        if self.due(plant.t_s):
             self.take(plant.state_row())
 
-    def due(self, t_ns: int) -> bool:
-        """Is a row due when the plant's time is ``t_ns`` (ns)? If so, the next one is booked after it.
+    def due(self, t_s: float) -> bool:
+        """Is a row due when the plant's time is ``t_s``? If so, the next one is booked after it.
 
-        (For :meth:`sitl.plant.Plant.lockstep`, which computes the row itself and hands
-        it to :meth:`take`, or calls :meth:`undo_due` if it does not.)
+        (:meth:`sample` asks it; so does :meth:`sitl.plant.Plant.lockstep`, which computes
+        the row itself and hands it to :meth:`take`, or calls :meth:`undo_due` if it does not.)
         """
-        return self._open and self._due_at(round(t_ns * 1e-9 * 1e9))   # the time as sample() reads plant.t_s
-
-    def _due_at(self, t_ns: int) -> bool:
+        if not self._open:
+            return False
+        t_ns = round(t_s * 1e9)
         if t_ns < self._next_ns:
             return False
         self._last_next_ns = self._next_ns
