@@ -71,6 +71,7 @@ _ROW_FORMAT = "%.4f," + ",".join(["%.9g"] * (len(STATE_COLUMNS) - 1)) + "\n"
 # operation: float() of that text, to the bit (parse_back leaves the rest to Python).
 _POW10 = np.array([10.0 ** k for k in range(23)])    # exact doubles (a constant in the kernels)
 _TIE_MARGIN = 1e-5
+_TEN = np.uint64(10)
 _MAX_G9 = 1e30
 _MAX_F4 = 1e11
 
@@ -157,13 +158,14 @@ def _put_g9(v, buf, p, dig):  # pragma: no cover - compiled
     n, x, ok = _g9_digits(v)
     if not ok:
         return -1
+    u = np.uint64(n)         # 9 digits (unsigned: // and % by 10 are a multiply, not a floor division)
+    for i in range(8, -1, -1):
+        q = u // _TEN
+        dig[i] = u - q * _TEN
+        u = q
     m = 9
-    while n % 10 == 0:       # %g drops trailing zeros
-        n //= 10
+    while dig[m - 1] == 0:   # %g drops trailing zeros (the leading digit is not 0)
         m -= 1
-    for i in range(m):
-        dig[m - 1 - i] = n % 10
-        n //= 10
     if neg:
         buf[p] = 45
         p += 1
