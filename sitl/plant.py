@@ -13,7 +13,7 @@ __all__ = ["Plant", "PlantConfig", "SensorFrame", "TrueState"]
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Annotated, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -24,6 +24,9 @@ from mixers.effectiveness import moment_signs
 from sitl import physics as ph
 from sitl import sensors as sn
 from sitl.errors import PlantError
+
+if TYPE_CHECKING:
+    from sitl.truth import StateCsvWriter
 
 FAULT_KINDS = ("ok", "off", "stuck", "partial", "prop_loss")
 NonNeg = Annotated[float, Field(ge=0)]
@@ -109,6 +112,11 @@ class TrueState:
     on_ground: bool
 
 
+#: SensorFrame's slot setters in field order (what its frozen __init__ does through object.__setattr__,
+#: at half the cost: a frame is built every control period)
+_FRAME_SLOTS = tuple(SensorFrame.__dict__[name].__set__ for name in SensorFrame.__dataclass_fields__)
+
+
 class Plant:
     """A coaxial octorotor resting on the ground at t = 0.
 
@@ -131,7 +139,9 @@ class Plant:
         self._noise_rng = np.random.default_rng(noise_seq)
         self._gust_rng = np.random.default_rng(gust_seq)
 
-        prm = np.zeros(ph.N_PARAMS)
+        # the plant's arrays are slices of one block, laid out as sensors.lockstep_readings reads it
+        self._mem = mem = np.zeros(sn.M_SIZE)
+        prm = mem[sn.M_PRM:sn.M_PRM + ph.N_PARAMS]
         prm[ph.P_MASS] = af.body.mass_kg
         prm[ph.P_G] = af.body.gravity_m_s2
         prm[ph.P_IXX:ph.P_IZZ + 1] = af.body.inertia_kg_m2
@@ -162,22 +172,25 @@ class Plant:
         geo[1] = signs[1] * af.moment_arm_m
         geo[2] = signs[2]
         geo[3] = [partner[k] - 1 for k in range(1, ph.N_MOTORS + 1)]
-        self._geo = geo.ravel()
+        self._geo = mem[sn.M_GEO:sn.M_GEO + 4 * ph.N_MOTORS]
+        self._geo[:] = geo.ravel()
 
-        self._x = np.zeros(ph.N_STATE)
+        self._x = mem[sn.M_X:sn.M_X + ph.N_STATE]
         self._x[6] = 1.0
-        self._mot = np.zeros(3 * ph.N_MOTORS)
+        self._mot = mem[sn.M_MOT:sn.M_MOT + 3 * ph.N_MOTORS]
         self._mot[8:16] = 1.0
-        self._work = np.zeros((5, ph.N_STATE))
-        self._buf = np.zeros(ph.N_STATE)
-        self._row_buf = np.zeros(13 + 2 * ph.N_MOTORS)   # one state_row: t, 12 body values, speeds, thrusts
-        self._controls = np.zeros(ph.N_MOTORS)
-        self._cut = np.zeros(ph.N_MOTORS)            # 1.0 where the motor's command is forced to 0
-        self._h_s = cfg.integration_step_s
+        self._work = mem[sn.M_WORK:sn.M_WORK + 5 * ph.N_STATE].reshape(5, ph.N_STATE)
+        self._buf = mem[sn.M_D:sn.M_D + ph.N_STATE]
+        self._row_buf = mem[sn.M_ROW:sn.M_ROW + 13 + 2 * ph.N_MOTORS]   # one state_row: t, 12 body values, speeds, thrusts
+        self._controls = mem[sn.M_HELD:sn.M_HELD + ph.N_MOTORS]
+        self._cut = mem[sn.M_CUT:sn.M_CUT + ph.N_MOTORS]   # 1.0 where the motor's command is forced to 0
+        self._h_s = mem[sn.M_H] = cfg.integration_step_s
         # r22 (cos of the tilt) below which _integrate computes the tilt: cos(limit) plus a margin
         # far above the rounding of acos and degrees
         self._r22_tilt_check = math.cos(math.radians(cfg.crash_tilt_deg)) + 1e-6
         self._steps_of_dt = (0.0, 0, 0.0)            # the last (dt, whole steps, remainder) of _integrate
+        self._lockstep_dt = (0.0, 0, 0, 0.0)          # the last (dt_s, its ns, whole steps, remainder) of lockstep
+        self._gusts = cfg.gusts
         self._faults: dict[int, tuple[str, float]] = {}
         self._schedule: list[tuple[int, int, int, str, float | None, str]] = []
         self._schedule_seq = 0
@@ -188,7 +201,8 @@ class Plant:
         self._crash_reason: str | None = None
         self._wind = np.array(cfg.wind_ned_m_s, dtype=float)
         self._gust = np.zeros(3)
-        self._air = self._wind + self._gust           # the wind the body sees (steady + gust), m/s
+        self._air = mem[sn.M_AIR:sn.M_AIR + 3]        # the wind the body sees (steady + gust), m/s
+        self._air[:] = self._wind + self._gust
         self._gust_step_ns = max(1, round(cfg.gust_update_s * 1e9))
         self._next_gust_ns = self._gust_step_ns
         self._frame: SensorFrame | None = None
@@ -197,13 +211,16 @@ class Plant:
         self._noise_rows = np.zeros((self._NOISE_BLOCK if cfg.noise else 1, sn.N_NOISE))
         self._noise_flat = self._noise_rows.reshape(-1)
         self._noise_row = len(self._noise_rows) if cfg.noise else 0
-        levels = np.zeros(sn.N_LEVELS)
+        self._noise_on = cfg.noise
+        self._voltage_v = cfg.battery_voltage_v
+        self._noise_rows_n = len(self._noise_rows) if cfg.noise else -1   # row index at which to draw a block
+        levels = mem[sn.M_LEVELS:sn.M_LEVELS + sn.N_LEVELS]
         levels[[sn.S_GYRO, sn.S_ATT, sn.S_POS, sn.S_VEL, sn.S_ACC, sn.S_BARO, sn.S_RPM, sn.S_CUR]] = [
             cfg.gyro_noise_rad_s, cfg.attitude_noise_rad, cfg.position_noise_m, cfg.velocity_noise_m_s,
             cfg.accel_noise_m_s2, cfg.baro_noise_m, cfg.rpm_noise_rpm, cfg.current_noise_a]
         levels[sn.S_KQ] = cfg.motor_torque_constant_nm_a
         self._levels = levels
-        self._speed_per_sqrt_c = math.sqrt(af.max_thrust_n / af.thrust_coefficient)
+        self._speed_per_sqrt_c = mem[sn.M_SPEED_PER_SQRT_C] = math.sqrt(af.max_thrust_n / af.thrust_coefficient)
 
     #: sensor frames whose noise is drawn in one call of the generator
     _NOISE_BLOCK = 64
@@ -257,6 +274,69 @@ class Plant:
             if c.shape != (ph.N_MOTORS,):
                 raise PlantError(f"a command needs {ph.N_MOTORS} values, got {c.size}")
         ph.motor_targets(c, self._controls, self._cut, self._speed_per_sqrt_c, self._mot)
+
+    def lockstep(self, controls: ArrayLike, dt_s: float, state: StateCsvWriter | None = None) -> SensorFrame:
+        """One period of a lockstep loop: the same as ``set_command(controls)``, ``advance(dt_s)``,
+        ``state.sample(self)`` (if ``state`` is given) and ``return self.sense()``, in that order.
+
+        When no scheduled fault, gust update or inflation step falls in the step and the
+        vehicle is not crashed, the command, the integration, the new instant's readings
+        and the state row (if due) take one compiled call
+        (:func:`sitl.sensors.lockstep_readings`); a take-off, a touchdown or a tilt near
+        the crash limit in the step puts the state back and runs those four calls.
+        Same floats, same noise draws, same truth records either way.
+        """
+        c = np.asarray(controls, dtype=float)
+        if dt_s != self._lockstep_dt[0]:
+            if c.shape != (ph.N_MOTORS,) or not dt_s > 0.0:
+                return self._lockstep_calls(c, dt_s, state)
+            self._lockstep_dt = (dt_s, *self._lockstep_steps(dt_s))
+        _, step_ns, n, rest = self._lockstep_dt
+        t_end = self._t_ns + step_ns
+        schedule = self._schedule
+        if (self._crashed or c.shape != (ph.N_MOTORS,)
+                or (schedule and schedule[0][0] <= t_end)                       # not self._quiet_until(t_end)
+                or (self._gusts and self._next_gust_ns <= t_end)
+                or (self._chute_next_ns is not None and self._chute_next_ns <= t_end)):
+            return self._lockstep_calls(c, dt_s, state)
+        row = self._noise_row
+        if row == self._noise_rows_n:   # (never with noise off: 0 then)
+            # drawn now, as sense() would after the step (the generator is the noise's own)
+            self._noise_rng.standard_normal(out=self._noise_rows)
+            row = self._noise_row = 0
+        t_s = t_end * 1e-9
+        t_row_s = t_s if state is not None and state.due(t_s) else -1.0
+        r = np.zeros(sn.N_READINGS)
+        if sn.lockstep_readings(self._mem, c, self._grounded, n, rest,
+                                self._r22_tilt_check if self._chute_released_ns is None else -math.inf,
+                                self._noise_flat, row * sn.N_NOISE, r, t_row_s) != sn.LOCKSTEP_DONE:
+            if t_row_s >= 0.0:
+                assert state is not None
+                state.undo_due()
+            return self._lockstep_calls(c, dt_s, state)
+        self._t_ns = t_end
+        if self._noise_on:
+            self._noise_row = row + 1
+        if t_row_s >= 0.0:
+            assert state is not None
+            state.take(self._row_buf.tolist())
+        self._frame = frame = self._frame_of(r)
+        return frame
+
+    def _lockstep_steps(self, dt_s: float) -> tuple[int, int, float]:
+        """(nanoseconds, whole integration steps, rest in s) of a step of ``dt_s``, as advance and _integrate split it."""
+        step_ns = max(1, round(dt_s * 1e9))
+        dt = step_ns * 1e-9
+        n = int(math.floor(dt / self._h_s + 1e-9))
+        return step_ns, n, dt - n * self._h_s
+
+    def _lockstep_calls(self, controls: np.ndarray, dt_s: float, state: StateCsvWriter | None) -> SensorFrame:
+        """:meth:`lockstep` as its four calls."""
+        self.set_command(controls)
+        self.advance(dt_s)
+        if state is not None:
+            state.sample(self)
+        return self.sense()
 
     def _update_motor_targets(self) -> None:
         """Recompute which motors are cut (switched off; all under a released parachute) and the speeds."""
@@ -440,7 +520,7 @@ class Plant:
         cfg = self.config
         a = math.exp(-cfg.gust_update_s / cfg.gust_time_constant_s)
         self._gust = a * self._gust + math.sqrt(1.0 - a * a) * cfg.gust_std_m_s * self._gust_rng.standard_normal(3)
-        self._air = self._wind + self._gust
+        self._air[:] = self._wind + self._gust
         self._next_gust_ns += self._gust_step_ns
 
     # ----- faults ----------------------------------------------------------------
@@ -583,10 +663,30 @@ class Plant:
         r = np.zeros(sn.N_READINGS)
         sn.sensor_readings_at(self._x, self._mot, self._geo, self._prm, self._air, self._grounded,
                               self._noise_flat, row * sn.N_NOISE, self._levels, self._buf, r)
-        v = r.tolist()
-        # (positional, in field order: keywords cost a third more here, once per control period)
-        self._frame = SensorFrame(
-            self._t_ns * 1e-9, v[0], v[1], v[2], v[3], v[4], v[5],          # t, roll pitch yaw, p q r
-            r[6:9], r[9:12], r[12:15], r[3:6], r[15:23], r[23:31],          # pos vel accel gyro rpm current
-            self.config.battery_voltage_v, v[31])                             # voltage, pressure altitude
+        self._frame = self._frame_of(r)
         return self._frame
+
+    def _frame_of(self, r: np.ndarray) -> SensorFrame:
+        """The :class:`SensorFrame` at :attr:`t_s` of readings ``r`` (its arrays are views of ``r``).
+
+        The same object as ``SensorFrame(t_s, roll, ..., pressure_alt_m)``, built slot by slot.
+        """
+        roll, pitch, yaw, p, q, rr = r[0:6].tolist()
+        f = object.__new__(SensorFrame)
+        s = _FRAME_SLOTS
+        s[0](f, self._t_ns * 1e-9)
+        s[1](f, roll)
+        s[2](f, pitch)
+        s[3](f, yaw)
+        s[4](f, p)
+        s[5](f, q)
+        s[6](f, rr)
+        s[7](f, r[6:9])           # position
+        s[8](f, r[9:12])          # velocity
+        s[9](f, r[12:15])         # specific force
+        s[10](f, r[3:6])          # gyro (the rates' array)
+        s[11](f, r[15:23])        # rpm
+        s[12](f, r[23:31])        # current
+        s[13](f, self._voltage_v)
+        s[14](f, r.item(31))      # pressure altitude
+        return f

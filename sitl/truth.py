@@ -71,6 +71,7 @@ _ROW_FORMAT = "%.4f," + ",".join(["%.9g"] * (len(STATE_COLUMNS) - 1)) + "\n"
 # operation: float() of that text, to the bit (parse_back leaves the rest to Python).
 _POW10 = np.array([10.0 ** k for k in range(23)])    # exact doubles (a constant in the kernels)
 _TIE_MARGIN = 1e-5
+_TEN = np.uint64(10)
 _MAX_G9 = 1e30
 _MAX_F4 = 1e11
 
@@ -157,13 +158,14 @@ def _put_g9(v, buf, p, dig):  # pragma: no cover - compiled
     n, x, ok = _g9_digits(v)
     if not ok:
         return -1
+    u = np.uint64(n)         # 9 digits (unsigned: // and % by 10 are a multiply, not a floor division)
+    for i in range(8, -1, -1):
+        q = u // _TEN
+        dig[i] = u - q * _TEN
+        u = q
     m = 9
-    while n % 10 == 0:       # %g drops trailing zeros
-        n //= 10
+    while dig[m - 1] == 0:   # %g drops trailing zeros (the leading digit is not 0)
         m -= 1
-    for i in range(m):
-        dig[m - 1 - i] = n % 10
-        n //= 10
     if neg:
         buf[p] = 45
         p += 1
@@ -358,19 +360,37 @@ class StateCsvWriter:
             self._fh.write(",".join(STATE_COLUMNS) + "\n")
         self._period_ns = round(1e9 / rate_hz)
         self._next_ns = 0
+        self._last_next_ns = 0
         self._chunk_rows = max(1, int(chunk_rows))
         self._pending: list[list[float]] = []
         self._kept: list[list[float]] | None = [] if keep or self.path is None else None
         self._open = True
 
     def sample(self, plant: Plant) -> None:
+        if self.due(plant.t_s):
+            self.take(plant.state_row())
+
+    def due(self, t_s: float) -> bool:
+        """Is a row due when the plant's time is ``t_s``? If so, the next one is booked after it.
+
+        (:meth:`sample` asks it; so does :meth:`sitl.plant.Plant.lockstep`, which computes
+        the row itself and hands it to :meth:`take`, or calls :meth:`undo_due` if it does not.)
+        """
         if not self._open:
-            return
-        t_ns = round(plant.t_s * 1e9)
+            return False
+        t_ns = round(t_s * 1e9)
         if t_ns < self._next_ns:
-            return
+            return False
+        self._last_next_ns = self._next_ns
         self._next_ns = (t_ns // self._period_ns + 1) * self._period_ns
-        row = plant.state_row()
+        return True
+
+    def undo_due(self) -> None:
+        """Forget the last :meth:`due` that returned True (its row was not taken)."""
+        self._next_ns = self._last_next_ns
+
+    def take(self, row: list[float]) -> None:
+        """Keep and write one state row (the values of :meth:`sitl.plant.Plant.state_row`)."""
         if self._kept is not None:
             self._kept.append(row)
         if self._fh is not None:
