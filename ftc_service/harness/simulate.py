@@ -139,7 +139,7 @@ def run_simulation(scenario: Any, out_dir: str | Path, *, seed: int | None = Non
     t0 = time.perf_counter()
     with _collector_paused():
         try:
-            events = _fly(plant, core, sc.sitl.control_period_s, sc.duration_s, hz, log, series, logs, progress)
+            events = _fly(plant, core, sc.sitl.control_period_s, sc.duration_s, hz, log, series, state, progress)
         finally:
             if log is not None:
                 log.close()
@@ -157,8 +157,13 @@ def run_simulation(scenario: Any, out_dir: str | Path, *, seed: int | None = Non
 
 
 def _fly(plant: Any, core: Any, period_s: float, duration_s: float, esc_hz: float, log: Any, series: Any,
-         logs: Any, progress: Callable[[float, float, str, tuple[int, ...]], None] | None) -> list[Any]:
-    """The lockstep loop: sense, core step, command, advance, log, every ``period_s``; the core's events."""
+         state: Any, progress: Callable[[float, float, str, tuple[int, ...]], None] | None) -> list[Any]:
+    """The lockstep loop: sense, core step, command, advance, state row, every ``period_s``; the core's events.
+
+    ``state`` is the run's ``sitl.truth.StateCsvWriter``. :meth:`sitl.plant.Plant.lockstep` does
+    the command, the step, the state row and the next instant's readings in one call (the
+    plant's own calls one by one in a period that releases the parachute).
+    """
     from ftc_service.telemetry import AttitudeSample, EscSample, PositionSample
 
     n_steps = round(duration_s / period_s)
@@ -166,8 +171,8 @@ def _fly(plant: Any, core: Any, period_s: float, duration_s: float, esc_hz: floa
     esc_every = max(1, round(1.0 / (esc_hz * period_s))) if esc_hz > 0 else 0
     report_every = max(1, n_steps // 20)
     events: list[Any] = []
+    s = plant.sense()
     for k in range(n_steps):
-        s = plant.sense()
         t = s.t_s
         core.on_attitude(AttitudeSample(t, s.roll_rad, s.pitch_rad, s.yaw_rad, s.p_rad_s, s.q_rad_s, s.r_rad_s))
         if k % pos_every == 0:
@@ -182,11 +187,14 @@ def _fly(plant: Any, core: Any, period_s: float, duration_s: float, esc_hz: floa
             events.extend(o.events)
         if series is not None:
             series.record(o)
-        plant.set_command(o.controls)
         if o.parachute_release:
+            plant.set_command(o.controls)
             plant.release_parachute(source="service")
-        plant.advance(period_s)
-        logs.sample(plant)
+            plant.advance(period_s)
+            state.sample(plant)
+            s = plant.sense()
+        else:
+            s = plant.lockstep(o.controls, period_s, state)
         if progress is not None and k % report_every == 0:
             progress(t, duration_s, o.mode, o.failed)
         if plant.crashed:
