@@ -3,19 +3,21 @@
 These are the only inputs of :mod:`ftc_service.core`; the MAVLink codec builds them
 from messages and the in-process simulator builds them from the plant's sensors.
 Times are vehicle time in seconds.
+
+They are named tuples: immutable like a frozen dataclass, built in a third of its time
+(one of each a control period, in the daemon and in ``ftc simulate``).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
 __all__ = ["AttitudeSample", "EscSample", "PositionSample"]
 
 
-@dataclass(frozen=True, slots=True)
-class AttitudeSample:
+class AttitudeSample(NamedTuple):
     """Euler angles (rad, ZYX, NED/FRD) and body rates (rad/s): MAVLink ATTITUDE."""
 
     t_s: float
@@ -27,8 +29,7 @@ class AttitudeSample:
     r_rad_s: float
 
 
-@dataclass(frozen=True, slots=True)
-class PositionSample:
+class PositionSample(NamedTuple):
     """Local position and velocity, NED (m, m/s): MAVLink LOCAL_POSITION_NED."""
 
     t_s: float
@@ -36,8 +37,7 @@ class PositionSample:
     vel_ned_m_s: np.ndarray
 
 
-@dataclass(frozen=True, slots=True)
-class EscSample:
+class EscSample(NamedTuple):
     """Measured rotor speeds (rpm) and motor currents (A) of motors 1..8: MAVLink ESC_STATUS
     (two messages). ``current_a`` is ``None`` where the source reports no current."""
 
