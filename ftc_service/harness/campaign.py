@@ -46,7 +46,7 @@ from typing import Any
 from ftc_service.campaign_results import RESULTS_FILE, read_results, write_results
 from ftc_service.campaign_spec import CampaignError, CampaignSpec, Flight, expand, load_spec
 
-__all__ = ["CAMPAIGN_FILE", "RESULTS_FILE", "SUMMARY_FILE", "WALL_CLOCK_FIELDS", "fly", "fly_many", "plan_campaign",
+__all__ = ["CAMPAIGN_FILE", "LOCAL_CLUSTER_CONFIG", "guided_chunks", "RESULTS_FILE", "SUMMARY_FILE", "WALL_CLOCK_FIELDS", "fly", "fly_many", "plan_campaign",
            "read_results", "register", "run_campaign"]
 
 SUMMARY_FILE = "summary.json"
@@ -144,6 +144,30 @@ def _pool_results(tasks: list[Task], workers: int) -> Iterator[dict[str, Any]]:
         pool.join()
 
 
+def guided_chunks(tasks: list[Task], workers: int, largest: int = 8) -> list[list[Task]]:
+    """The tasks cut into Dask tasks of a few flights, smaller towards the end.
+
+    A few flights a task means fewer messages for the scheduler and the worker's event
+    loop, which otherwise take the interpreter from the flights; each chunk is a quarter
+    of a worker's share of what is left (at most ``largest``), so the last chunks are
+    single flights and no worker waits idle for another's long last chunk.
+    """
+    chunks, i = [], 0
+    while i < len(tasks):
+        size = max(1, min(largest, (len(tasks) - i) // (4 * max(1, workers))))
+        chunks.append(tasks[i:i + size])
+        i += size
+    return chunks
+
+
+#: dask settings of the LocalCluster ``--dask local`` starts (a remote cluster keeps its own)
+LOCAL_CLUSTER_CONFIG: dict[str, Any] = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.system-monitor.gil.enabled": False,
+    "distributed.scheduler.work-stealing": False,
+}
+
+
 def _dask_results(tasks: list[Task], address: str, workers: int) -> Iterator[dict[str, Any]]:
     try:
         from dask.distributed import Client, LocalCluster, as_completed
@@ -151,8 +175,13 @@ def _dask_results(tasks: list[Task], address: str, workers: int) -> Iterator[dic
         raise CampaignError("--dask needs dask.distributed: pip install 'octo-ftc[cluster]'") from None
     cluster = None
     if address == "local":
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               dashboard_address=None, worker_dashboard_address=None, silence_logs=40)
+        import dask
+
+        # the workers' statistical profiler samples the flight's thread every 10 ms and the
+        # GIL monitor every 1 ms: CPU and interpreter time taken from the flights; nobody looks
+        with dask.config.set(LOCAL_CLUSTER_CONFIG):
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                   dashboard_address=None, worker_dashboard_address=None, silence_logs=40)
         client = Client(cluster)
     else:
         try:
@@ -162,11 +191,7 @@ def _dask_results(tasks: list[Task], address: str, workers: int) -> Iterator[dic
     try:
         # as the pool's parent does before it forks: tables, laws and kernels loaded once per worker
         client.run(_warm_up, {t[0].airframe for t in tasks})
-        # a few flights a task: fewer messages for the scheduler and the worker's event loop,
-        # which otherwise take the interpreter from the flight for a good part of its time;
-        # but at least 32 tasks a worker, so that the last ones do not leave a worker idle
-        size = max(1, min(8, len(tasks) // (32 * workers)))
-        chunks = [tasks[i:i + size] for i in range(0, len(tasks), size)]
+        chunks = guided_chunks(tasks, workers)
         futures = client.map(fly_many, chunks, pure=False)
         for fut in as_completed(futures):
             yield from fut.result()
