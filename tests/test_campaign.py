@@ -196,3 +196,16 @@ def test_a_flight_without_files_has_the_summary_of_one_with_files_to_the_bit(tmp
     assert len(csv["t_s"]) == 31
     for name in ("t_s", "z_m", "roll_rad", "pitch_rad", "omega1_rad_s", "thrust8_n"):
         assert cols[name].tolist() == csv[name].tolist(), name
+
+
+def test_guided_chunks_keep_every_flight_in_order_and_end_with_single_flights():
+    from ftc_service.harness.campaign import guided_chunks
+
+    for n, workers in ((1, 2), (7, 2), (80, 2), (1680, 2), (100, 4)):
+        tasks = list(range(n))
+        chunks = guided_chunks(tasks, workers)  # type: ignore[arg-type]
+        assert [t for c in chunks for t in c] == tasks
+        sizes = [len(c) for c in chunks]
+        assert max(sizes) <= 8 and min(sizes) >= 1
+        assert sizes == sorted(sizes, reverse=True)      # smaller towards the end
+        assert sizes[-min(n, 2 * workers):] == [1] * min(n, 2 * workers)
