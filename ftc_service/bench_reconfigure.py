@@ -13,7 +13,10 @@ VM's wall clock stalls on its own) with the wall time (``perf_counter_ns``) besi
 
 All cores are built before the first flight and ``sys.modules`` is compared before and
 after the flights: ``modules_imported_in_flight`` must be empty (no import inside a
-control period). Like ``ftc run``, the start-up heap is collected and frozen first.
+control period). Like ``ftc run``, the start-up heap is collected and frozen first. The
+cyclic collector is paused while a flight is timed and runs between flights: what is timed
+is the step's own work (a full collection over the 255 flights' heap took 4-5 ms of one
+step, deterministically, where the daemon flies one core).
 """
 
 from __future__ import annotations
@@ -91,7 +94,10 @@ def fly_switches(airframe_name: str = "coax_octo_paper", warmup: int = 100, afte
     gc.freeze()
     before = set(sys.modules)
     cpu, wall = time.thread_time_ns, time.perf_counter_ns
+    gc_was_enabled = gc.isenabled()
     for failed, core in zip(sets, cores):
+        gc.collect()
+        gc.disable()
         stages = _stages(failed)
         dead: list[int] = []      # motors (0-based) at 0 rpm so far
         switched = False
@@ -124,6 +130,8 @@ def fly_switches(airframe_name: str = "coax_octo_paper", warmup: int = 100, afte
                 out.switch_wall_ns.append(dw)
                 out.control_modes.append(step.control_mode)
             k += 1
+        if gc_was_enabled:
+            gc.enable()
         if not switched:
             out.unswitched.append(failed)
     out.imported = sorted(set(sys.modules) - before)
@@ -148,6 +156,7 @@ def report(flights: SwitchFlights) -> dict[str, Any]:
         "modules_imported_in_flight": flights.imported,
         "build_s": round(flights.build_s, 3),
         "clock": "cpu: time.thread_time_ns of the step; wall: time.perf_counter_ns",
+        "gc": "the cyclic collector paused during each timed flight, run between flights",
     }
 
 
