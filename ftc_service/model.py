@@ -282,7 +282,7 @@ class ActuatorModel:
             self._decay = math.exp(-dt_s / self._tau_s) if dt_s > 0 else 1.0
             self._decay_8.fill(self._decay)
         w0 = self.omega_rad_s
-        wc = np.sqrt(np.maximum(controls, self._zeros)) * self._speed_per_sqrt_c_8   # commanded_speed
+        wc = self.commanded_speed(controls)
         w1 = wc + (w0 - wc) * self._decay_8
         if self._stuck_idx.size:
             w0 = w0.copy()

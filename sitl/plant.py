@@ -190,7 +190,6 @@ class Plant:
         self._r22_tilt_check = math.cos(math.radians(cfg.crash_tilt_deg)) + 1e-6
         self._steps_of_dt = (0.0, 0, 0.0)            # the last (dt, whole steps, remainder) of _integrate
         self._lockstep_dt = (0.0, 0, 0, 0.0)          # the last (dt_s, its ns, whole steps, remainder) of lockstep
-        self._gusts = cfg.gusts
         self._faults: dict[int, tuple[str, float]] = {}
         self._schedule: list[tuple[int, int, int, str, float | None, str]] = []
         self._schedule_seq = 0
@@ -293,11 +292,7 @@ class Plant:
             self._lockstep_dt = (dt_s, *self._lockstep_steps(dt_s))
         _, step_ns, n, rest = self._lockstep_dt
         t_end = self._t_ns + step_ns
-        schedule = self._schedule
-        if (self._crashed or c.shape != (ph.N_MOTORS,)
-                or (schedule and schedule[0][0] <= t_end)                       # not self._quiet_until(t_end)
-                or (self._gusts and self._next_gust_ns <= t_end)
-                or (self._chute_next_ns is not None and self._chute_next_ns <= t_end)):
+        if self._crashed or c.shape != (ph.N_MOTORS,) or not self._quiet_until(t_end):
             return self._lockstep_calls(c, dt_s, state)
         row = self._noise_row
         if row == self._noise_rows_n:   # (never with noise off: 0 then)
