@@ -1,16 +1,16 @@
-"""The fault-tolerant flight control service: telemetry checks, the observer, fault
-detection and isolation, the supervisor, the flight controller, the asyncio daemon
-``ftc run`` and the ``ftc`` command. Imports ``mixers`` and ``ftc_link``; only
-``ftc_service.harness`` (demo, simulate, benchmarks) may import ``sitl``
-(docs/architecture.md).
+"""The fault-tolerant flight control service, in packages by concern (docs/architecture.md):
+
+- :mod:`ftc_service.control`: the pure control core (observer, detectors, isolation,
+  supervisor, flight controller, guidance, allocation, model, modes, parachute, safety);
+- :mod:`ftc_service.gcs`: ground-station support (parameters, commands, missions, modes,
+  the pilot, the server and the relay link);
+- :mod:`ftc_service.runtime`: the asyncio daemon ``ftc run`` (vehicle link, input
+  checks, clock, backlog, codec, journal, tlog, systemd notify, settings);
+- :mod:`ftc_service.offline`: campaign specs and results, flight summaries, reports;
+- :mod:`ftc_service.harness`: what wires the SITL in (``ftc simulate``, ``ftc demo``,
+  campaigns, benchmarks), the only part that may import ``sitl``.
+
+Imports ``mixers`` and ``ftc_link``; ``cli`` (and ``bench_cli``) is the composition root.
 """
 
-__all__ = [
-    "allocation", "allocation_baselines", "backlog", "bench_cli", "bench_reconfigure", "cli", "clock",
-    "codec", "config", "controller", "core", "daemon", "daemon_cli", "detection", "detection_ardupilot",
-    "detection_octo", "detection_px4", "detection_simple", "errors", "events", "gcs", "guidance", "harness",
-    "inputs", "isolation", "journal", "loss_fit", "model", "modes", "observer", "parts", "safety", "sdnotify", "summary",
-    "supervisor", "telemetry", "tlog", "transport",
-    "campaign_results", "campaign_spec", "campaign_stats", "report", "report_campaign", "report_flight",
-    "report_html", "series",
-]
+__all__ = ["bench_cli", "cli", "control", "errors", "gcs", "harness", "offline", "runtime"]

@@ -16,7 +16,7 @@ BENCH_MODULES = (
     "sitl.bench",                      # ftc bench plant
     "ftc_service.harness.bench_loop",  # ftc bench loop
     "ftc_service.harness.bench_fuzz",  # ftc bench fuzz
-    "ftc_service.bench_reconfigure",   # ftc bench reconfigure
+    "ftc_service.harness.bench_reconfigure",   # ftc bench reconfigure
     "ftc_service.harness.bench_restart",  # ftc bench restart
     "ftc_service.harness.bench_detect",   # ftc bench detect
     "ftc_service.harness.bench_campaign",  # ftc bench campaign

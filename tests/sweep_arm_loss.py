@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from ftc_service.harness.simulate import run_simulation
-from ftc_service.summary import read_state_csv
+from ftc_service.offline.summary import read_state_csv
 from sitl.scenario import parse_scenario
 
 ARMS = [(1, 2), (2, 1), (3, 4), (4, 3), (5, 6), (6, 5), (7, 8), (8, 7)]

@@ -33,14 +33,14 @@ FORBIDDEN = {
 #: the one part of ftc_service that wires in the SITL (tests, demo, simulate, benchmarks)
 HARNESS = "ftc_service.harness"
 #: pure math: time and state are arguments; no event loop, socket or wire format
-MATH_PREFIXES = ("mixers", "ftc_service.model", "ftc_service.observer", "ftc_service.isolation",
-                 "ftc_service.controller", "ftc_service.guidance", "ftc_service.supervisor",
-                 "ftc_service.core", "ftc_service.detection", "ftc_service.allocation")
+MATH_PREFIXES = ("mixers", "ftc_service.control.model", "ftc_service.control.observer", "ftc_service.control.isolation",
+                 "ftc_service.control.controller", "ftc_service.control.guidance", "ftc_service.control.supervisor",
+                 "ftc_service.control.core", "ftc_service.control.detectors.base", "ftc_service.control.allocation")
 IO_MODULES = {"asyncio", "socket", "pymavlink"}
 #: what the daemon never needs at start-up (a restart in flight waits for it)
 HEAVY_AT_START = ("numba", "llvmlite", "matplotlib", "dask", "distributed", "scipy", "clarabel",
                   "qpsolvers", "quadprog", "sitl", HARNESS)
-DAEMON_ROOT = "ftc_service.daemon_cli"
+DAEMON_ROOT = "ftc_service.runtime.daemon_cli"
 
 
 def _module_files() -> dict[str, Path]:
@@ -153,7 +153,7 @@ def _start_up_closure(root: str) -> dict[str, str]:
 
 def test_the_daemon_s_start_up_imports_nothing_heavy() -> None:
     closure = _start_up_closure(DAEMON_ROOT)
-    assert "ftc_service.daemon" in closure and "ftc_service.core" in closure
+    assert "ftc_service.runtime.daemon" in closure and "ftc_service.control.core" in closure
     bad = sorted(f"{name} (imported by {by})" for name, by in closure.items()
                  if any(_under(name, h) for h in HEAVY_AT_START))
     assert bad == [], "ftc run would import at start-up:\n" + "\n".join(bad)
@@ -164,12 +164,12 @@ def test_the_checks_see_a_forbidden_import(tmp_path: Path) -> None:
     MODULES["sitl._probe"] = probe = tmp_path / "probe.py"
     probe.write_text("from __future__ import annotations\nfrom typing import TYPE_CHECKING\n"
                      "if TYPE_CHECKING:\n    import matplotlib\n"
-                     "def f():\n    try:\n        from ftc_service.daemon import Daemon\n"
+                     "def f():\n    try:\n        from ftc_service.runtime.daemon import Daemon\n"
                      "    except ImportError:\n        pass\n"
                      "from .physics import derivative\n")
     try:
-        assert _imports("sitl._probe", top_level_only=False) >= {"ftc_service.daemon", "sitl.physics"}
-        assert "ftc_service.daemon" not in _imports("sitl._probe", top_level_only=True)
+        assert _imports("sitl._probe", top_level_only=False) >= {"ftc_service.runtime.daemon", "sitl.physics"}
+        assert "ftc_service.runtime.daemon" not in _imports("sitl._probe", top_level_only=True)
         assert "matplotlib" not in _imports("sitl._probe", top_level_only=False)
     finally:
         del MODULES["sitl._probe"]

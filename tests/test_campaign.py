@@ -7,9 +7,9 @@ import json
 import pytest
 
 from ftc_service import cli
-from ftc_service.campaign_results import read_results
-from ftc_service.campaign_spec import CampaignError, expand, load_spec, parse_spec
-from ftc_service.campaign_stats import aggregate, group_stats, wilson_interval
+from ftc_service.offline.campaign_results import read_results
+from ftc_service.offline.campaign_spec import CampaignError, expand, load_spec, parse_spec
+from ftc_service.offline.campaign_stats import aggregate, group_stats, wilson_interval
 from ftc_service.harness.campaign import WALL_CLOCK_FIELDS, plan_campaign, run_campaign
 
 SHORT_SCENARIO = """name = "short"
@@ -70,7 +70,7 @@ def test_spec_rejects_unknown_keys_and_bad_values_with_the_field_named():
 def test_the_spec_takes_exactly_the_core_s_detectors():
     from typing import get_args
 
-    from ftc_service.campaign_spec import DETECTORS, Detector
+    from ftc_service.offline.campaign_spec import DETECTORS, Detector
 
     assert get_args(Detector) == DETECTORS
 
@@ -171,7 +171,7 @@ def test_a_flight_without_files_has_the_summary_of_one_with_files_to_the_bit(tmp
     import tomllib
 
     from ftc_service.harness.simulate import run_simulation
-    from ftc_service.summary import read_state_csv
+    from ftc_service.offline.summary import read_state_csv
     from sitl.plant import Plant
     from sitl.scenario import parse_scenario
     from sitl.truth import StateCsvWriter

@@ -16,19 +16,19 @@ from mixers.effectiveness import effectiveness_matrix, hover_wrench
 from mixers.table import default_table
 from sitl.scenario import parse_scenario
 from ftc_service import cli
-from ftc_service.allocation import AllocationStrategy, Reconfiguration, TableAllocation
-from ftc_service.allocation_baselines import ArduPilotMixer, Px4Allocation
-from ftc_service.config import load_settings
-from ftc_service.core import CoreConfig
-from ftc_service.daemon_cli import build_core
-from ftc_service.detection import DETECTORS, Detector, DetectorInput, VerdictKind
-from ftc_service.detection_ardupilot import ArduPilotDetector
-from ftc_service.detection_px4 import Px4Detector
+from ftc_service.control.allocation import AllocationStrategy, Reconfiguration, TableAllocation
+from ftc_service.control.allocation_baselines import ArduPilotMixer, Px4Allocation
+from ftc_service.runtime.config import load_settings
+from ftc_service.control.core import CoreConfig
+from ftc_service.runtime.daemon_cli import build_core
+from ftc_service.control.detectors.base import DETECTORS, Detector, DetectorInput, VerdictKind
+from ftc_service.control.detectors.ardupilot import ArduPilotDetector
+from ftc_service.control.detectors.px4 import Px4Detector
 from ftc_service.errors import ConfigError
 from ftc_service.harness.simulate import run_simulation
-from ftc_service.modes import ControlMode, TableStatus
-from ftc_service.parts import build_parts
-from ftc_service.telemetry import AttitudeSample, EscSample
+from ftc_service.control.modes import ControlMode, TableStatus
+from ftc_service.control.parts import build_parts
+from ftc_service.control.telemetry import AttitudeSample, EscSample
 
 AF = load_airframe("coax_octo_paper")
 TABLE = default_table(AF)

@@ -15,10 +15,10 @@ from mixers.airframe import load_airframe
 from mixers.table import default_table
 from sitl.plant import Plant
 from sitl.scenario import load_scenario, parse_scenario
-from ftc_service.core import FlightCore, FlightPlan
+from ftc_service.control.core import FlightCore, FlightPlan
 from ftc_service.harness.simulate import run_simulation
-from ftc_service.summary import read_state_csv
-from ftc_service.telemetry import AttitudeSample, EscSample, PositionSample
+from ftc_service.offline.summary import read_state_csv
+from ftc_service.control.telemetry import AttitudeSample, EscSample, PositionSample
 
 AF = load_airframe("coax_octo_paper")
 TABLE = default_table(AF)
@@ -142,7 +142,7 @@ def fly_through_a_gap(esc: bool, at_return=None, until_s: float = 8.0):
     """Hover; no samples from 5.0 to 5.3 s (the plant flies on with the held command).
     ``at_return(core, t_s)`` runs after the first new ATTITUDE, before the step.
     Returns the core, the plant and the kinds of the events from 5 s on."""
-    from ftc_service.core import CoreConfig
+    from ftc_service.control.core import CoreConfig
 
     sc = scenario([], esc_hz=100.0 if esc else 0.0, duration=10.0, land=9.5)
     plant = Plant(AF, sc.plant_config(), seed=1)

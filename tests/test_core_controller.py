@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from pydantic import ValidationError
 
 from mixers.airframe import load_airframe
-from ftc_service.controller import FlightController, FlightPlan, euler_to_rotation
+from ftc_service.control.controller import FlightController, FlightPlan, euler_to_rotation
 
 AF = load_airframe("coax_octo_paper")
 ZERO = np.zeros(3)

@@ -10,9 +10,9 @@ from pymavlink.dialects.v20 import common as mavlink
 from mixers.airframe import load_airframe
 from sitl.esc_status import motor_current_a, pack_esc_status
 from sitl.plant import Plant, PlantConfig
-from ftc_service import codec
-from ftc_service.clock import VehicleClock
-from ftc_service.inputs import MAX_MOTOR_CURRENT_A, DropReason, InputGate
+from ftc_service.runtime import codec
+from ftc_service.runtime.clock import VehicleClock
+from ftc_service.runtime.inputs import MAX_MOTOR_CURRENT_A, DropReason, InputGate
 
 AF = load_airframe("coax_octo_paper")
 KQ = PlantConfig().motor_torque_constant_nm_a

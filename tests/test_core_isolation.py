@@ -7,11 +7,11 @@ import pytest
 
 from mixers.airframe import load_airframe
 from mixers.table import default_table
-from ftc_service.isolation import (RPM_TO_RAD_S, EscConfig, EscMonitor, IsolationConfig, ObserverIsolator,
+from ftc_service.control.isolation import (RPM_TO_RAD_S, EscConfig, EscMonitor, IsolationConfig, ObserverIsolator,
                                    YawReference, residual_signatures)
-from ftc_service.core import FlightCore
-from ftc_service.detection import DetectorInput
-from ftc_service.telemetry import AttitudeSample, EscSample
+from ftc_service.control.core import FlightCore
+from ftc_service.control.detectors.base import DetectorInput
+from ftc_service.control.telemetry import AttitudeSample, EscSample
 
 AF = load_airframe("coax_octo_paper")
 TABLE = default_table(AF)

@@ -5,7 +5,7 @@ import pytest
 
 from mixers.airframe import load_airframe
 from mixers.effectiveness import effectiveness_matrix
-from ftc_service.loss_fit import LossFit, LossFitConfig
+from ftc_service.control.loss_fit import LossFit, LossFitConfig
 
 DT = 0.005
 

@@ -11,8 +11,8 @@ from hypothesis import strategies as st
 
 from mixers.airframe import load_airframe
 from mixers.effectiveness import effectiveness_matrix
-from ftc_service.isolation import arms, residual_signatures
-from ftc_service.model import ActuatorModel, RotationalModel, body_rates, euler_rates
+from ftc_service.control.isolation import arms, residual_signatures
+from ftc_service.control.model import ActuatorModel, RotationalModel, body_rates, euler_rates
 
 AF = load_airframe("coax_octo_paper")
 AF_INT = load_airframe("coax_octo_interference")

@@ -11,9 +11,9 @@ from hypothesis import strategies as st
 
 from mixers.airframe import load_airframe
 from mixers.effectiveness import effectiveness_matrix
-from ftc_service.isolation import residual_signatures
-from ftc_service.model import RotationalModel, body_rates, euler_rates
-from ftc_service.observer import SuperTwistingObserver, wrap_pi
+from ftc_service.control.isolation import residual_signatures
+from ftc_service.control.model import RotationalModel, body_rates, euler_rates
+from ftc_service.control.observer import SuperTwistingObserver, wrap_pi
 
 AF = load_airframe("coax_octo_paper")
 MODEL = RotationalModel(AF)

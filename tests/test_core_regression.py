@@ -44,7 +44,7 @@ def scenario_names() -> list[str]:
 
 def record(summary: dict[str, Any], events_path: Path) -> dict[str, Any]:
     """What the regression table keeps of one flight's summary.json and events.jsonl."""
-    from ftc_service.events import read_events
+    from ftc_service.control.events import read_events
 
     isolations = [[e["t_s"], e["motor"], e.get("source")] for e in read_events(events_path)
                   if e["kind"] == "fault_isolated"]

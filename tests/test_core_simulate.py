@@ -8,7 +8,7 @@ import pytest
 
 from ftc_service import cli
 from ftc_service.harness import simulate
-from ftc_service.summary import format_table, match_faults, summarize
+from ftc_service.offline.summary import format_table, match_faults, summarize
 
 CONTRACT_FIELDS = {"scenario", "seed", "survived", "crashed", "faults", "false_alarms", "wrong_isolations",
                  "max_altitude_error_m", "max_tilt_deg", "sim_time_s", "wall_time_s", "realtime_factor"}

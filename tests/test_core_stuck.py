@@ -11,11 +11,11 @@ from mixers.airframe import load_airframe
 from mixers.effectiveness import effectiveness_matrix, hover_wrench
 from mixers.table import default_table
 from sitl.scenario import load_scenario, parse_scenario
-from ftc_service.core import FlightCore, FlightPlan
+from ftc_service.control.core import FlightCore, FlightPlan
 from ftc_service.harness.simulate import run_simulation
-from ftc_service.isolation import RPM_TO_RAD_S, EscConfig, EscMonitor
-from ftc_service.model import ActuatorModel
-from ftc_service.supervisor import Reconfiguration
+from ftc_service.control.isolation import RPM_TO_RAD_S, EscConfig, EscMonitor
+from ftc_service.control.model import ActuatorModel
+from ftc_service.control.supervisor import Reconfiguration
 
 AF = load_airframe("coax_octo_paper")
 TABLE = default_table(AF)

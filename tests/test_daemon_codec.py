@@ -9,9 +9,9 @@ import pytest
 from hypothesis import given, strategies as st
 from pymavlink.dialects.v20 import common as mavlink
 
-from ftc_service import codec
+from ftc_service.runtime import codec
 from sitl.esc_status import pack_esc_status
-from ftc_service.tlog import TlogWriter
+from ftc_service.runtime.tlog import TlogWriter
 
 
 def parse(data: bytes) -> list:

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from ftc_service.cli import main
-from ftc_service.config import DaemonSettings, load_settings
+from ftc_service.runtime.config import DaemonSettings, load_settings
 from ftc_service.errors import ConfigError
 
 
@@ -128,8 +128,8 @@ def test_ftc_run_exits_2_with_the_field_named(tmp_path, capsys):
 def test_rt_priority_setting_and_refusal_is_a_warning_not_a_failure(monkeypatch, capsys):
     import os
 
-    from ftc_service.daemon import scheduler_name
-    from ftc_service.daemon_cli import take_rt_priority
+    from ftc_service.runtime.daemon import scheduler_name
+    from ftc_service.runtime.daemon_cli import take_rt_priority
 
     assert load_settings().rt_priority == 0
     monkeypatch.setenv("FTC_RT_PRIORITY", "10")
@@ -145,7 +145,7 @@ def test_rt_priority_setting_and_refusal_is_a_warning_not_a_failure(monkeypatch,
     assert take_rt_priority(10) is False
     err = capsys.readouterr().err
     assert "cannot take SCHED_FIFO priority 10 (Operation not permitted)" in err and "CAP_SYS_NICE" in err
-    from ftc_service.daemon_cli import request_rt_priority
+    from ftc_service.runtime.daemon_cli import request_rt_priority
 
     note = request_rt_priority(10)  # what goes into the stopped event as scheduler_note
     assert note.startswith("cannot take SCHED_FIFO priority 10 (Operation not permitted)")
@@ -158,7 +158,7 @@ def test_rt_priority_is_taken_when_permitted():
     import subprocess
     import sys
 
-    code = ("from ftc_service.daemon_cli import take_rt_priority; from ftc_service.daemon import "
+    code = ("from ftc_service.runtime.daemon_cli import take_rt_priority; from ftc_service.runtime.daemon import "
             "scheduler_name; print(take_rt_priority(5), scheduler_name())")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.stdout.split() == ["True", "fifo:5"], out.stderr
@@ -168,7 +168,7 @@ def test_a_gcs_port_that_cannot_be_opened_exits_2_and_closes_the_vehicle_link(tm
     # the vehicle link, opened first, was left open when the GCS link failed to open
     import socket
 
-    from ftc_service.transport import UdpTransport
+    from ftc_link.transport import UdpTransport
 
     opened = []
     real_open = UdpTransport.open.__func__

@@ -9,12 +9,12 @@ import os
 
 import pytest
 
-from ftc_service.clock import ManualClock
-from ftc_service.core import CoreConfig, FlightCore
-from ftc_service.daemon import Daemon, DaemonOptions
-from ftc_service.events import read_events
-from ftc_service.journal import JOURNAL_FORMAT, JOURNAL_VERSION, JournalWriter, read_journal, write_atomic
-from ftc_service.transport import memory_pair
+from ftc_service.runtime.clock import ManualClock
+from ftc_service.control.core import CoreConfig, FlightCore
+from ftc_service.runtime.daemon import Daemon, DaemonOptions
+from ftc_service.control.events import read_events
+from ftc_service.runtime.journal import JOURNAL_FORMAT, JOURNAL_VERSION, JournalWriter, read_journal, write_atomic
+from ftc_link.transport import memory_pair
 from test_daemon_loop import AIRFRAME, PLAN, TABLE, ScriptedVehicle
 
 pytestmark = pytest.mark.timeout(120)

@@ -15,14 +15,14 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from ftc_service import codec
+from ftc_service.runtime import codec
 from sitl.esc_status import pack_esc_status
-from ftc_service.clock import ManualClock
-from ftc_service.core import CoreConfig, FlightCore, FlightPlan
-from ftc_service.daemon import Daemon, DaemonOptions, status_text
-from ftc_service.events import Event, read_events
-from ftc_service.telemetry import AttitudeSample, EscSample, PositionSample
-from ftc_service.transport import memory_pair
+from ftc_service.runtime.clock import ManualClock
+from ftc_service.control.core import CoreConfig, FlightCore, FlightPlan
+from ftc_service.runtime.daemon import Daemon, DaemonOptions, status_text
+from ftc_service.control.events import Event, read_events
+from ftc_service.control.telemetry import AttitudeSample, EscSample, PositionSample
+from ftc_link.transport import memory_pair
 from mixers.airframe import load_airframe
 from mixers.table import default_table
 from sitl.plant import Plant

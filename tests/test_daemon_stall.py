@@ -16,10 +16,10 @@ import time
 import numpy as np
 import pytest
 
-from ftc_service.clock import ManualClock
-from ftc_service.core import CoreConfig, FlightCore
-from ftc_service.events import read_events
-from ftc_service.telemetry import AttitudeSample, EscSample, PositionSample
+from ftc_service.runtime.clock import ManualClock
+from ftc_service.control.core import CoreConfig, FlightCore
+from ftc_service.control.events import read_events
+from ftc_service.control.telemetry import AttitudeSample, EscSample, PositionSample
 from test_daemon_loop import AIRFRAME, PERIOD_S, PLAN, TABLE, ScriptedVehicle, drain, start
 
 pytestmark = pytest.mark.timeout(120)

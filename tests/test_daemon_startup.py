@@ -19,11 +19,11 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from ftc_service.core import CoreConfig, FlightCore, FlightPlan
-from ftc_service.daemon import Daemon, DaemonOptions
+from ftc_service.control.core import CoreConfig, FlightCore, FlightPlan
+from ftc_service.runtime.daemon import Daemon, DaemonOptions
 from ftc_service.harness.rig import ftc_argv, spawn, stop_all
-from ftc_service.sdnotify import SdNotifier
-from ftc_service.transport import memory_pair
+from ftc_service.runtime.sdnotify import SdNotifier
+from ftc_link.transport import memory_pair
 from mixers.airframe import load_airframe
 from mixers.bank import LawBank
 from mixers.errors import AllocationError
@@ -170,7 +170,7 @@ def test_a_flying_daemon_has_not_imported_solvers_jit_or_sitl(tmp_path):
     notify.close()
     states = notify.states
     modules = json.loads(daemon.stdout().strip().splitlines()[-1])
-    assert "ftc_service.daemon" in modules and "daqp" in modules
+    assert "ftc_service.runtime.daemon" in modules and "daqp" in modules
     assert [m for m in modules if m.split(".")[0] in HEAVY or m.startswith("ftc_service.harness")] == []
     assert states[0].startswith("READY=1") and states[-1].startswith("STOPPING=1"), states
     assert states.count("WATCHDOG=1") >= 5  # 40 periods of 5 ms, a ping per 10 ms at most
@@ -314,7 +314,7 @@ def test_bench_restart_times_exec_to_first_command_against_a_sitl(tmp_path):
 
 
 def test_the_daemon_s_safe_command_takes_the_prebuilt_hover_law():
-    from ftc_service.safety import SafeCommand
+    from ftc_service.control.safety import SafeCommand
 
     solved = SafeCommand(AF, TABLE)                 # solves every set itself
     prebuilt = SafeCommand(AF, TABLE, laws=LawBank(AF, TABLE))

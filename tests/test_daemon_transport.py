@@ -10,7 +10,8 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from ftc_link.errors import LinkConfigError as ConfigError
 from ftc_service.errors import TransportClosed
-from ftc_service.transport import UdpTransport, memory_pair, parse_endpoint
+from ftc_link.endpoint import parse_endpoint
+from ftc_link.transport import UdpTransport, memory_pair
 
 pytestmark = pytest.mark.timeout(30)
 

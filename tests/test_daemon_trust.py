@@ -18,12 +18,12 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink
 
-from ftc_service.clock import BOOT_MS_WRAP_S, ClockVerdict, VehicleClock
-from ftc_service.daemon import DaemonOptions
-from ftc_service.events import read_events
-from ftc_service.inputs import GYRO_RANGE_RAD_S
-from ftc_service.safety import HOLD_PERIODS, SafeCommand
-from ftc_service.telemetry import AttitudeSample, EscSample, PositionSample
+from ftc_service.runtime.clock import BOOT_MS_WRAP_S, ClockVerdict, VehicleClock
+from ftc_service.runtime.daemon import DaemonOptions
+from ftc_service.control.events import read_events
+from ftc_service.runtime.inputs import GYRO_RANGE_RAD_S
+from ftc_service.control.safety import HOLD_PERIODS, SafeCommand
+from ftc_service.control.telemetry import AttitudeSample, EscSample, PositionSample
 from mixers.allocators import make_allocator
 from sitl.esc_status import pack_esc_status
 from sitl.plant import Plant
@@ -373,7 +373,7 @@ def test_allocators_answer_absurd_and_non_finite_requests_within_bounds(kind, fa
 
 # ------------------------------------------------------------------- the GCS link
 def test_gcs_cannot_change_the_vehicle_streams_and_commands_pass_an_allowlist(tmp_path):
-    from ftc_service.transport import memory_pair
+    from ftc_link.transport import memory_pair
 
     gcs_ours, gcs_theirs = memory_pair()
     ground = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
@@ -424,7 +424,7 @@ def test_gcs_cannot_change_the_vehicle_streams_and_commands_pass_an_allowlist(tm
 
 
 def test_radio_profile_limits_each_message_kind(tmp_path):
-    from ftc_service.transport import memory_pair
+    from ftc_link.transport import memory_pair
 
     gcs_ours, gcs_theirs = memory_pair()
 
@@ -521,7 +521,7 @@ def test_missed_periods_and_gap_s_stay_true_after_spoofed_input(tmp_path):
 
 
 def test_relay_rates_count_each_instance_and_requests_never_exceed_the_radio():
-    from ftc_service.gcs import PROFILES, RateLimiter
+    from ftc_service.gcs.link import PROFILES, RateLimiter
 
     v = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
     esc = [pack_esc_status(v, 1.0, 0, [1, 2, 3, 4]), pack_esc_status(v, 1.0, 4, [5, 6, 7, 8])]

@@ -20,7 +20,7 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from ftc_service.events import read_events
+from ftc_service.control.events import read_events
 from ftc_service.harness.demo import fly_lockstep
 from ftc_service.harness.rig import ftc_argv, spawn, stop_all, wait_for_listen_port
 from ftc_service.harness.simulate import run_simulation

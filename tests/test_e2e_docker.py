@@ -19,8 +19,8 @@ import pytest
 import yaml
 
 from ftc_service.cli import build_parser
-from ftc_service.config import load_settings
-from ftc_service.events import read_events
+from ftc_service.runtime.config import load_settings
+from ftc_service.control.events import read_events
 from ftc_service.harness.rig import ftc_argv, spawn, stop_all, wait_for_listen_port
 
 ROOT = Path(__file__).resolve().parents[1]

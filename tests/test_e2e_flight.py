@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from ftc_service.events import read_events
+from ftc_service.control.events import read_events
 from ftc_service.harness.demo import fly_lockstep
 from sitl.scenario import parse_scenario
 

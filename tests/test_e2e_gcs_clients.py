@@ -22,7 +22,7 @@ from pathlib import Path
 
 import pytest
 
-from ftc_service.events import read_events
+from ftc_service.control.events import read_events
 from ftc_service.harness.rig import Proc, ftc_argv, spawn, stop_all, wait_for_listen_port
 
 pytestmark = [pytest.mark.e2e]

@@ -20,9 +20,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ftc_service.events import read_events
+from ftc_service.control.events import read_events
 from ftc_service.harness.rig import ftc_argv, spawn, stop_all, wait_for_listen_port, write_toml
-from ftc_service.summary import read_state_csv
+from ftc_service.offline.summary import read_state_csv
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(180)]
 TAKEOFF_S, ALTITUDE_M = 1.5, 1.0

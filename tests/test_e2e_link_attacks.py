@@ -28,7 +28,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mav
 
 from ftc_link.signing import Signer, load_key_file, write_key_file
-from ftc_service.events import read_events
+from ftc_service.control.events import read_events
 from ftc_service.harness.rig import ftc_argv, spawn, stop_all, wait_for_listen_port
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(120)]

@@ -10,9 +10,9 @@ import pytest
 from pydantic import ValidationError
 
 from mixers.airframe import load_airframe
-from ftc_service.controller import ControllerConfig, FlightController, FlightPlan, Waypoint
+from ftc_service.control.controller import ControllerConfig, FlightController, FlightPlan, Waypoint
 from ftc_service.errors import GuidanceError
-from ftc_service.guidance import GuidanceMode, StraightLeg, leg_speed, slew, trapezoid, trapezoid_duration
+from ftc_service.control.guidance import GuidanceMode, StraightLeg, leg_speed, slew, trapezoid, trapezoid_duration
 
 AF = load_airframe("coax_octo_paper")
 DT = 0.005
@@ -213,7 +213,7 @@ def test_a_restarted_controller_flies_on_to_the_leg_s_target():
 
 
 def test_the_daemon_s_settings_take_waypoints(tmp_path):
-    from ftc_service.config import load_settings
+    from ftc_service.runtime.config import load_settings
     from ftc_service.errors import ConfigError
 
     path = tmp_path / "ftc.toml"

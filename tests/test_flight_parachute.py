@@ -83,7 +83,7 @@ def test_without_release_the_same_fall_is_a_crash():
 # ----- the service's side: decision and closed loop -----------------------------------------
 
 from ftc_service.harness.simulate import run_simulation  # noqa: E402
-from ftc_service.parachute import EmergencyResponse, ParachuteConfig, emergency_response  # noqa: E402
+from ftc_service.control.parachute import EmergencyResponse, ParachuteConfig, emergency_response  # noqa: E402
 from sitl.scenario import parse_scenario  # noqa: E402
 
 

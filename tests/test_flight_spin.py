@@ -92,7 +92,7 @@ def test_the_shipped_spin_table_is_what_the_search_finds():
 @pytest.mark.parametrize("faults, esc_hz", [((1, 2), 100.0), ((6, 5), 0.0)])
 def test_a_whole_arm_lost_at_20_m_is_a_spinning_descent(tmp_path, faults, esc_hz):
     from ftc_service.harness.simulate import run_simulation
-    from ftc_service.summary import read_state_csv
+    from ftc_service.offline.summary import read_state_csv
     from sitl.scenario import parse_scenario
 
     sc = parse_scenario({

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from ftc_service.summary import distance_to_path, plan_path, summarize
+from ftc_service.offline.summary import distance_to_path, plan_path, summarize
 
 COLUMNS = ("t_s", "x_m", "y_m", "z_m", "roll_rad", "pitch_rad")
 

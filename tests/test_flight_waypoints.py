@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from ftc_service.harness.simulate import run_simulation
-from ftc_service.summary import distance_to_path, plan_path, read_state_csv
+from ftc_service.offline.summary import distance_to_path, plan_path, read_state_csv
 from sitl.scenario import ScenarioError, parse_scenario
 
 

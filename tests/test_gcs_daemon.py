@@ -16,10 +16,10 @@ import pytest
 from pymavlink.dialects.v20 import common as M
 
 from ftc_link.geo import DEFAULT_ORIGIN
-from ftc_service.codec import statustext_chunks
-from ftc_service.daemon import DaemonOptions
-from ftc_service.gcs_modes import GcsMode, encode_px4
-from ftc_service.transport import memory_pair
+from ftc_service.runtime.codec import statustext_chunks
+from ftc_service.runtime.daemon import DaemonOptions
+from ftc_service.gcs.modes import GcsMode, encode_px4
+from ftc_link.transport import memory_pair
 from test_daemon_loop import PERIOD_S, drain, start
 
 pytestmark = pytest.mark.timeout(120)
@@ -266,8 +266,8 @@ def test_the_daemon_takes_rpm_from_esc_telemetry_when_the_vehicle_sends_no_esc_s
 
     async def main():
         ours, theirs = memory_pair()
-        from ftc_service.clock import ManualClock
-        from ftc_service.daemon import Daemon
+        from ftc_service.runtime.clock import ManualClock
+        from ftc_service.runtime.daemon import Daemon
         from test_daemon_loop import new_core
 
         clock = ManualClock()
@@ -283,7 +283,7 @@ def test_the_daemon_takes_rpm_from_esc_telemetry_when_the_vehicle_sends_no_esc_s
         return daemon
 
     daemon = asyncio.run(main())
-    from ftc_service.events import read_events
+    from ftc_service.control.events import read_events
     iso = [e for e in read_events(tmp_path / "events.jsonl") if e["kind"] == "fault_isolated"]
     assert [(e["motor"], e["source"]) for e in iso] == [(6, "esc")]  # the ESC channel saw the rpm
     assert daemon.summary()["vehicle_malformed"] == 0

@@ -10,13 +10,13 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as M
 
 from ftc_link.geo import DEFAULT_ORIGIN, GeoOrigin, parse_origin
-from ftc_service.gcs_commands import (Altitude, Arm, Denied, Disarm, GotoLocal, Reposition, RequestMessage, SetMode,
+from ftc_service.gcs.commands import (Altitude, Arm, Denied, Disarm, GotoLocal, Reposition, RequestMessage, SetMode,
                                       Takeoff, Unsupported, Velocity, parse_command, parse_setpoint)
-from ftc_service.gcs_mission import MissionStore
-from ftc_service.gcs_modes import GcsMode, ModeError, base_mode, decode_px4, encode_px4, mode_from_command
+from ftc_service.gcs.mission import MissionStore
+from ftc_service.gcs.modes import GcsMode, ModeError, base_mode, decode_px4, encode_px4, mode_from_command
 from ftc_link.params import ParamTable
-from ftc_service.gcs_params import GcsFlightSettings, ParamError, config_param, set_checked
-from ftc_service.gcs_pilot import AUTO_DISARM_S, LandedState, Pilot, VehicleState
+from ftc_service.gcs.params import GcsFlightSettings, ParamError, config_param, set_checked
+from ftc_service.gcs.pilot import AUTO_DISARM_S, LandedState, Pilot, VehicleState
 
 GCS = M.MAVLink(None, srcSystem=255, srcComponent=190)
 NAN = float("nan")

@@ -269,8 +269,8 @@ def test_udp_kernel_drops_are_counted(tmp_path):
 
 
 def test_a_signed_gcs_link_relays_signed_commands_only_and_never_an_unsigned_heartbeat(tmp_path):
-    from ftc_service.daemon import DaemonOptions
-    from ftc_service.gcs import GcsLink
+    from ftc_service.runtime.daemon import DaemonOptions
+    from ftc_service.gcs.link import GcsLink
     from ftc_link.transport import memory_pair
 
     vehicle_ours, vehicle_theirs = memory_pair()
@@ -295,8 +295,8 @@ def test_a_signed_gcs_link_relays_signed_commands_only_and_never_an_unsigned_hea
 
 def test_daemon_signing_settings_from_flags_env_and_bad_key_files(tmp_path, monkeypatch, capsys):
     from ftc_service.cli import main
-    from ftc_service.config import load_settings
-    from ftc_service.daemon_cli import link_keys
+    from ftc_service.runtime.config import load_settings
+    from ftc_service.runtime.daemon_cli import link_keys
 
     write_key_file(tmp_path / "v.key", "vehicleword")
     monkeypatch.setenv("FTC_SIGNING_KEY_FILE", str(tmp_path / "v.key"))

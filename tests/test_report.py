@@ -12,11 +12,11 @@ import subprocess
 import pytest
 
 from ftc_service import cli
-from ftc_service.campaign_results import write_results
+from ftc_service.offline.campaign_results import write_results
 from ftc_service.harness.simulate import run_simulation
-from ftc_service.report_campaign import CAMPAIGN_FIGURE_PX
-from ftc_service.report_flight import FIGURE_PX, FLIGHT_FIGURES
-from ftc_service.series import SERIES_COLUMNS, read_series
+from ftc_service.offline.report_campaign import CAMPAIGN_FIGURE_PX
+from ftc_service.offline.report_flight import FIGURE_PX, FLIGHT_FIGURES
+from ftc_service.runtime.series import SERIES_COLUMNS, read_series
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 

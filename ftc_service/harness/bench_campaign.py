@@ -58,8 +58,8 @@ def _cpu_s() -> float:
 def bench_campaign(spec_name: str = "compare", n_flights: int = 40, workers: int = 2,
                    executors: tuple[str, ...] = ("pool_1", "pool_n", "dask_n")) -> dict[str, Any]:
     """Run the measurement of the module docstring and return its document."""
-    from ftc_service.campaign_results import read_results
-    from ftc_service.campaign_spec import load_spec
+    from ftc_service.offline.campaign_results import read_results
+    from ftc_service.offline.campaign_spec import load_spec
     from ftc_service.harness.campaign import RESULTS_FILE, plan_campaign, run_campaign
 
     spec = load_spec(spec_name)
@@ -125,7 +125,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _handler(args: argparse.Namespace) -> int:
-    from ftc_service.campaign_spec import CampaignError
+    from ftc_service.offline.campaign_spec import CampaignError
 
     if args.flights < 1 or args.workers < 1:
         print("ftc bench campaign: --flights and --workers must be at least 1", file=sys.stderr)

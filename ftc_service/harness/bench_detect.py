@@ -74,7 +74,7 @@ def _reference_times() -> tuple[list[float], list[float]]:
 
     from sitl.scenario import parse_scenario
     from ftc_service.harness.simulate import run_simulation
-    from ftc_service.summary import read_state_csv
+    from ftc_service.offline.summary import read_state_csv
 
     with tempfile.TemporaryDirectory() as tmp:
         run_simulation(parse_scenario(_scenario_dict("reference", [])), tmp)

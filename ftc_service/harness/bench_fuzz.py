@@ -237,7 +237,7 @@ def _finish(sitl, daemon, kind: str, stop_s: float) -> tuple[int | None, int | N
 def run_rig(kind: str, opts: FuzzOptions, signed: bool, run_dir: Path) -> dict[str, Any]:
     """One hover with the fuzz of this rig's targets; the verdict and the comparison."""
     from ftc_link.signing import load_key_file, write_key_file
-    from ftc_service.events import read_events
+    from ftc_service.control.events import read_events
     from ftc_service.harness.fuzz_data import Target, make_datagrams, replay_daemon, replay_sitl
     from ftc_service.harness.rig import stop_all
 

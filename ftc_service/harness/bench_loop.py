@@ -175,7 +175,7 @@ def bench_realtime(out_dir: Path, rate_hz: float, duration_s: float,
     ``rt_priority`` is the daemon's SCHED_FIFO priority (0: normal scheduling); the
     result's ``scheduler`` is what the daemon actually ran with.
     """
-    from ftc_service.events import read_events
+    from ftc_service.control.events import read_events
     from ftc_service.harness.rig import ftc_argv, spawn, stop_all, wait_for_listen_port, write_toml
 
     period = 1.0 / rate_hz

@@ -1,6 +1,6 @@
 """``ftc campaign SPEC --out DIR``: fly a grid of fault sequences, detectors and seeds.
 
-The spec (:mod:`ftc_service.campaign_spec`) expands into a sorted list of flights;
+The spec (:mod:`ftc_service.offline.campaign_spec`) expands into a sorted list of flights;
 each flight is the base scenario with its faults replaced by the flight's sequence,
 flown by :func:`ftc_service.harness.simulate.run_simulation` (``ftc simulate``'s
 machinery) with the flight's detector, airframe, seed and rpm telemetry rate.
@@ -20,7 +20,7 @@ Files in ``DIR``:
   the sorted file is identical for any executor apart from the wall-clock fields
   ``wall_time_s`` and ``realtime_factor``. A flight that raised has ``error`` instead
   of the summary fields (and is flown again by ``--resume``).
-* ``summary.json``: :func:`ftc_service.campaign_stats.aggregate` plus ``name``,
+* ``summary.json``: :func:`ftc_service.offline.campaign_stats.aggregate` plus ``name``,
   ``wall_time_s``, ``workers``, ``executor``, ``flights_run``, ``flights_per_min``.
 * ``campaign.json``: the validated spec (``--resume`` refuses another spec).
 * ``flights/<id>/``: each flight's simulate files, only with ``keep_flights = true``.
@@ -43,8 +43,8 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
-from ftc_service.campaign_results import RESULTS_FILE, read_results, write_results
-from ftc_service.campaign_spec import CampaignError, CampaignSpec, Flight, expand, load_spec
+from ftc_service.offline.campaign_results import RESULTS_FILE, read_results, write_results
+from ftc_service.offline.campaign_spec import CampaignError, CampaignSpec, Flight, expand, load_spec
 
 __all__ = ["CAMPAIGN_FILE", "LOCAL_CLUSTER_CONFIG", "guided_chunks", "RESULTS_FILE", "SUMMARY_FILE", "WALL_CLOCK_FIELDS", "fly", "fly_many", "plan_campaign",
            "read_results", "register", "run_campaign"]
@@ -298,7 +298,7 @@ def run_campaign(spec: CampaignSpec, out: str | Path, *, workers: int | None = N
     wall = time.perf_counter() - t0
     lines = sorted((r for r in done.values() if r["id"] in order), key=lambda r: order[r["id"]])
     write_results(out / RESULTS_FILE, lines)
-    from ftc_service.campaign_stats import aggregate
+    from ftc_service.offline.campaign_stats import aggregate
 
     summary = {"name": spec.name, **aggregate(lines), "wall_time_s": round(wall, 3), "workers": workers,
                "executor": executor, "flights_run": len(todo),
@@ -307,7 +307,7 @@ def run_campaign(spec: CampaignSpec, out: str | Path, *, workers: int | None = N
     if errors:
         log(f"{errors} flight(s) raised: see the 'error' field in {out / RESULTS_FILE}")
     if report:
-        from ftc_service.report import report_directory
+        from ftc_service.offline.report import report_directory
 
         report_directory(out)
     return summary

@@ -8,7 +8,7 @@ lockstep SITL is frozen at t = 0 until commanded): each sends its command at onc
 param5 = T and exits on the ACK, so no process start-up races the fast lockstep
 clock and no idle injector loads the SITL with telemetry. When the SITL reaches
 the scenario's duration every process is stopped, ``summary.json`` is written from
-``truth.jsonl`` and ``events.jsonl`` (:func:`ftc_service.summary.summarize`) and a
+``truth.jsonl`` and ``events.jsonl`` (:func:`ftc_service.offline.summary.summarize`) and a
 short table printed. Exit code 0 only if the vehicle survived and every fault was
 isolated correctly.
 
@@ -107,9 +107,9 @@ def fly_lockstep(scenario: Any, out_dir: Path, *, seed: int | None = None,
     """
     from sitl.scenario import Scenario, load_scenario
 
-    from ftc_service.events import read_events
+    from ftc_service.control.events import read_events
     from ftc_service.harness.rig import ftc_argv, spawn, stop_all, wait_for_listen_port, write_toml
-    from ftc_service.summary import summarize
+    from ftc_service.offline.summary import summarize
 
     log = log or (lambda line: print(f"ftc demo: {line}", file=sys.stderr, flush=True))
     sc: Scenario = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
@@ -233,7 +233,7 @@ def handler(args: argparse.Namespace) -> int:
     from sitl.errors import ScenarioError
     from sitl.scenario import load_scenario
 
-    from ftc_service.summary import format_table
+    from ftc_service.offline.summary import format_table
 
     from ftc_service.harness.rig import RigError
 

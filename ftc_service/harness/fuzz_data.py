@@ -289,10 +289,10 @@ def replay_daemon(vehicle: list[bytes], gcs: list[bytes], vehicle_key: bytes | N
     """Replay the vehicle-port and GCS-port fuzz through a daemon built as ``ftc run``
     builds it (default settings), its links in memory with the same keys."""
     from ftc_link.transport import MemoryTransport
-    from ftc_service.clock import ManualClock
-    from ftc_service.config import DaemonSettings
-    from ftc_service.daemon import Daemon, DaemonOptions
-    from ftc_service.daemon_cli import build_core
+    from ftc_service.runtime.clock import ManualClock
+    from ftc_service.runtime.config import DaemonSettings
+    from ftc_service.runtime.daemon import Daemon, DaemonOptions
+    from ftc_service.runtime.daemon_cli import build_core
 
     settings = DaemonSettings()
     vlink, glink = MemoryTransport(vehicle_key), MemoryTransport(gcs_key)

@@ -1,6 +1,6 @@
 """``ftc simulate``: the SITL plant and the control core in one process, no MAVLink.
 
-The plant (``sitl.plant``) and :class:`ftc_service.core.FlightCore` run in lockstep at
+The plant (``sitl.plant``) and :class:`ftc_service.control.core.FlightCore` run in lockstep at
 the scenario's control period. The core sees what the daemon would see from the
 SITL's MAVLink streams: ATTITUDE every period, LOCAL_POSITION_NED at 50 Hz, ESC_STATUS
 at the scenario's ``esc_telemetry_hz`` (0: none). Faults are applied by the plant at
@@ -8,8 +8,8 @@ their exact simulated times. A run is deterministic for a given scenario and see
 
 Files written to ``--out``: ``truth.jsonl`` and ``state.csv`` (the plant's truth logs),
 ``events.jsonl`` (the core's events), ``series.csv`` / ``series.json`` (the core's
-residuals, thresholds, modes, commands and modelled rotor speeds, :mod:`ftc_service.series`)
-and ``summary.json`` (:mod:`ftc_service.summary`). A campaign flight may write none of
+residuals, thresholds, modes, commands and modelled rotor speeds, :mod:`ftc_service.runtime.series`)
+and ``summary.json`` (:mod:`ftc_service.offline.summary`). A campaign flight may write none of
 them (``write_files=False``): the summary is then computed from the rows kept in memory,
 to the same bits.
 """
@@ -29,7 +29,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, TextIO
 
-from ftc_service.detection import DETECTORS
+from ftc_service.control.detectors.base import DETECTORS
 
 POSITION_HZ = 50.0
 
@@ -52,8 +52,8 @@ def _collector_paused() -> Iterator[None]:
 
 
 def load_core_config(path: str | Path | None):
-    """A :class:`~ftc_service.core.CoreConfig` from a TOML file of its fields (defaults if ``None``)."""
-    from ftc_service.core import CoreConfig
+    """A :class:`~ftc_service.control.core.CoreConfig` from a TOML file of its fields (defaults if ``None``)."""
+    from ftc_service.control.core import CoreConfig
 
     if path is None:
         return CoreConfig()
@@ -77,9 +77,9 @@ def run_simulation(scenario: Any, out_dir: str | Path, *, seed: int | None = Non
     seed
         Noise seed (default: the scenario's).
     core_config
-        :class:`~ftc_service.core.CoreConfig` (default: its defaults).
+        :class:`~ftc_service.control.core.CoreConfig` (default: its defaults).
     detector
-        Which detector and allocation fly (:data:`ftc_service.detection.DETECTORS`:
+        Which detector and allocation fly (:data:`ftc_service.control.detectors.base.DETECTORS`:
         ``octo``, ``px4``, ``ardupilot``, ``none``, ``oracle``); the flight controller
         is octo-ftc's for all. The oracle is told each fault the plant applies.
     esc_telemetry_hz
@@ -96,12 +96,12 @@ def run_simulation(scenario: Any, out_dir: str | Path, *, seed: int | None = Non
     from sitl.plant import Plant
     from sitl.scenario import Scenario, load_scenario
     from sitl.truth import RunLogs, StateCsvWriter
-    from ftc_service.core import CoreConfig, FlightCore, FlightPlan
-    from ftc_service.detection_simple import OracleDetector
-    from ftc_service.parts import build_parts
-    from ftc_service.events import EventLog
-    from ftc_service.series import SERIES_FILE, SeriesRecorder
-    from ftc_service.summary import summarize
+    from ftc_service.control.core import CoreConfig, FlightCore, FlightPlan
+    from ftc_service.control.detectors.simple import OracleDetector
+    from ftc_service.control.parts import build_parts
+    from ftc_service.control.events import EventLog
+    from ftc_service.runtime.series import SERIES_FILE, SeriesRecorder
+    from ftc_service.offline.summary import summarize
 
     sc: Scenario = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     seed = sc.seed if seed is None else int(seed)
@@ -164,7 +164,7 @@ def _fly(plant: Any, core: Any, period_s: float, duration_s: float, esc_hz: floa
     the command, the step, the state row and the next instant's readings in one call (the
     plant's own calls one by one in a period that releases the parachute).
     """
-    from ftc_service.telemetry import AttitudeSample, EscSample, PositionSample
+    from ftc_service.control.telemetry import AttitudeSample, EscSample, PositionSample
 
     n_steps = round(duration_s / period_s)
     pos_every = max(1, round(1.0 / (POSITION_HZ * period_s)))
@@ -240,7 +240,7 @@ def _handler(args: argparse.Namespace) -> int:
     from mixers.errors import MixersError
     from sitl.errors import ScenarioError
     from sitl.scenario import load_scenario
-    from ftc_service.summary import format_table
+    from ftc_service.offline.summary import format_table
 
     try:
         sc = load_scenario(args.scenario)

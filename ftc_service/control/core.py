@@ -1,0 +1,493 @@
+"""The control core: it sequences the parts of one control period, and does nothing else.
+
+The daemon (over MAVLink) and ``ftc simulate`` (in process) drive it the same way,
+once per control period::
+
+    core = FlightCore(airframe, table, CoreConfig(), FlightPlan(takeoff_s=15, altitude_m=1, land_s=68))
+    core.on_attitude(AttitudeSample(...)); core.on_position(...); core.on_esc(...)
+    out = core.step(t_s)        # right after the ATTITUDE sample of that period
+    out.controls                # np.ndarray(8): normalised thrusts in [0, 1], motor 1..8
+
+The parts (:class:`ftc_service.control.parts.CoreParts`) are passed in; by default
+:func:`ftc_service.control.parts.build_parts` builds octo-ftc's own (detector ``octo``)::
+
+    core = FlightCore(airframe, table, config, plan, parts=build_parts("px4", airframe, table, config))
+
+The core is pure and deterministic: it never reads a clock; ``t_s`` and the sample
+times are vehicle time. Per step it (1) advances the actuator model over the last
+interval with the command it sent, (2) advances the flight plan's phase, (3) hands the
+period's telemetry and the applied wrench to the detector
+(:class:`ftc_service.control.detectors.base.Detector`), (4) turns its verdicts into events and lets
+the supervisor grow the failed set, (5) applies a reconfiguration (allocation, actuator
+model, detector, controller mode) at once, and (6) computes the wrench and allocates
+it with the allocation strategy now in force
+(:class:`ftc_service.control.allocation.AllocationStrategy`), so no command of the old mixer
+is sent after a switch.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import Annotated, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from mixers.airframe import N_MOTORS, Airframe
+from mixers.allocators import Allocator
+from mixers.bank import LawBank
+from mixers.table import MixerTable, default_table
+from ftc_service.control.allocation import AllocationStrategy, Reconfiguration
+from ftc_service.control.allocation_baselines import ArduPilotConfig
+from ftc_service.control.controller import ControllerConfig, FlightController, FlightPlan, spin_targets
+from ftc_service.control.detectors.base import Detector, DetectorInput, Exciting, Verdict, VerdictKind
+from ftc_service.control.detectors.px4 import Px4Config
+from ftc_service.control.events import Event
+from ftc_service.control.guidance import Vec3
+from ftc_service.control.isolation import RPM_TO_RAD_S, EscConfig, IsolationConfig
+from ftc_service.control.loss_fit import excite_commands
+from ftc_service.control.modes import ControlMode, FlightMode, FlightPhase, control_mode_of
+from ftc_service.control.observer import ObserverConfig
+from ftc_service.control.parachute import EmergencyResponse, ParachuteConfig, emergency_response
+from ftc_service.control.parts import CoreParts, build_parts
+from ftc_service.control.supervisor import Supervisor
+from ftc_service.control.telemetry import AttitudeSample, EscSample, PositionSample
+
+__all__ = ["CoreConfig", "CoreOutput", "FlightCore", "FlightPlan", "MODES"]
+
+#: An ESC sample is judged only within these bounds of the step's time (s).
+ESC_MAX_AGE_S = 0.25
+ESC_STAMP_SLACK_S = 1e-3
+# an ESC sample at most this old (vehicle s) gives the motor-lag model its speeds on a re-baseline
+REBASELINE_ESC_AGE_S = 0.05
+
+#: The modes the core reports (:class:`ftc_service.control.modes.FlightMode`).
+MODES = tuple(m.value for m in FlightMode)
+_MODE_OF_PHASE = {p.value: FlightMode(p.value) for p in FlightPhase}
+_EVENT_OF = {VerdictKind.DETECTED: "fault_detected", VerdictKind.CLEARED: "detection_cleared",
+             VerdictKind.REJECTED: "isolation_rejected", VerdictKind.EXCITE: "excitation",
+             VerdictKind.LAND: "land_requested"}
+_MOTORS_OFF_MODES = frozenset((FlightMode.GROUND, FlightMode.LANDED, FlightMode.PARACHUTE))
+
+
+class CoreConfig(BaseModel):
+    """Every tunable of the core, with documented defaults (docs/core.md)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    control_period_s: Annotated[float, Field(ge=1e-4, le=0.1)] = Field(
+        0.005, description="nominal control period (s), 0.1 ms to 100 ms; the first step and the yaw window use it")
+    allocator: Literal["table", "qp"] = Field("table", description="runtime allocator of mixers.allocators")
+    use_esc: bool = Field(True, description="use ESC rpm telemetry as a second isolation channel")
+    observer: ObserverConfig = ObserverConfig()
+    isolation: IsolationConfig = IsolationConfig()
+    esc: EscConfig = EscConfig()
+    controller: ControllerConfig = ControllerConfig()
+    px4: Px4Config = Field(Px4Config(), description="the px4 baseline's failure detector parameters")
+    ardupilot: ArduPilotConfig = Field(ArduPilotConfig(), description="the ardupilot baseline's mixer and motor-loss check")
+    parachute: ParachuteConfig = Field(ParachuteConfig(), description="the parachute the core may release")
+
+
+@dataclass(slots=True)
+class CoreOutput:
+    """What one :meth:`FlightCore.step` produced."""
+
+    t_s: float
+    controls: np.ndarray                 # (8,) normalised thrust commands in [0, 1]
+    events: list[Event]                  # events of this step, in order
+    mode: FlightMode                     # one of MODES
+    residuals: np.ndarray                # (6,) the detector's residuals (octo: r1..r6 of (13)); zeros if none
+    failed: tuple[int, ...] = ()         # known failed motors after this step
+    control_mode: ControlMode = ControlMode.FULL
+    wrench: np.ndarray = field(default_factory=lambda: np.zeros(4))  # requested v (N, N m)
+    parachute_release: bool = False      # release the parachute now (the motors are cut)
+
+
+class FlightCore:
+    """The sequencer of the module docstring.
+
+    Parameters
+    ----------
+    airframe
+        The vehicle (``mixers.airframe.load_airframe``).
+    table
+        Its offline mixer table (``mixers.table.default_table(airframe)`` if ``None``).
+    config
+        :class:`CoreConfig`; defaults if ``None``.
+    plan
+        :class:`FlightPlan` (take-off, altitude, landing); defaults if ``None``.
+    laws
+        The prebuilt allocators of every fault set (:class:`mixers.bank.LawBank`);
+        default: :func:`mixers.bank.law_bank` of ``table`` and ``config.allocator``,
+        built once per process (ValueError if given for another table or kind). Every
+        switch takes its allocator from here, so a reconfiguration builds, solves and
+        imports nothing. Used only when ``parts`` is ``None``.
+    parts
+        The actuator model, detector, allocation strategy and supervisor
+        (:func:`ftc_service.control.parts.build_parts`); default: the ``octo`` parts.
+    controller
+        The flight controller; default: one of ``config.controller`` and ``plan``.
+    """
+
+    def __init__(self, airframe: Airframe, table: MixerTable | None = None,
+                 config: CoreConfig | None = None, plan: FlightPlan | None = None,
+                 laws: LawBank | None = None, *, parts: CoreParts | None = None,
+                 controller: FlightController | None = None) -> None:
+        self.airframe = airframe
+        self.table = table if table is not None else default_table(airframe)
+        self.config = cfg = config or CoreConfig()
+        if parts is None:
+            parts = build_parts("octo", airframe, self.table, cfg, laws=laws)
+        self.parts = parts
+        self.laws = parts.laws
+        self.actuators = parts.actuators
+        self.detector: Detector = parts.detector
+        # checked once: isinstance on a runtime_checkable Protocol walks its attributes each call
+        self._exciting: Exciting | None = parts.detector if isinstance(parts.detector, Exciting) else None
+        self.allocation: AllocationStrategy = parts.allocation
+        self.supervisor: Supervisor = parts.supervisor
+        self.plan: FlightPlan | None = plan or (controller.plan if controller is not None else FlightPlan())
+        self.controller = controller or FlightController(airframe, cfg.controller, self.plan)
+        self.control_mode = ControlMode.FULL
+        self.mode = FlightMode.GROUND
+        self._att: AttitudeSample | None = None
+        self._pos: PositionSample | None = None
+        self._pos_floats: tuple[Vec3, Vec3] | None = None
+        self._pos_done: PositionSample | None = None   # the position sample given to the detector
+        self._esc: EscSample | None = None
+        self._esc_t_done = -np.inf
+        self._t_prev: float | None = None
+        self._controls = np.zeros(N_MOTORS)
+        self._snapshot: tuple[float, float, float] | None = None
+        # the spinning equilibria of the equilibrium_only sets, found at start (mixers.spin)
+        self._spins = spin_targets(airframe, self.table) if cfg.controller.spin_descent else {}
+        self._release = False                 # a parachute release was requested this step
+
+    # ----- inputs ------------------------------------------------------------------
+    def on_attitude(self, sample: AttitudeSample) -> None:
+        self._att = sample
+
+    def on_position(self, sample: PositionSample) -> None:
+        self._pos = sample
+        self._pos_floats = None   # its vectors as float tuples, made at the next step
+
+    def on_esc(self, sample: EscSample) -> None:
+        self._esc = sample
+
+    @property
+    def failed(self) -> tuple[int, ...]:
+        """Known failed motors (1-based, sorted)."""
+        return self.supervisor.failed
+
+    @property
+    def allocator(self) -> Allocator | None:
+        """The prebuilt law the allocation strategy flies with now (``None`` if it has none)."""
+        return getattr(self.allocation, "law", None)
+
+    @property
+    def observer(self):  # -> SuperTwistingObserver | None
+        """The octo detector's observer (``None`` for a detector without one)."""
+        return getattr(self.detector, "observer", None)
+
+    def fallback_controls(self) -> np.ndarray:
+        """Best-effort hover commands (8,) for the current failed set, prebuilt at start.
+
+        The safe output when a step cannot be computed: thrust first, then roll and
+        pitch, then yaw, for the hover wrench (``LawBank.hover_commands``). A lookup,
+        no solve; read-only. Stuck rotors are treated as failed (commanded 0).
+        """
+        return self.allocation.fallback(self.failed)
+
+    def rebaseline(self, t_s: float) -> None:
+        """The last samples and the commands sent meanwhile do not belong together in time.
+
+        Call after the new ATTITUDE sample, before ``step``, when the loop had a gap: its
+        own stall (the backlog was dropped), a telemetry gap, a burst of queued messages.
+        The vehicle held the last command through the gap, so the jump between the old
+        state and the new samples is no evidence of a fault. The detector starts afresh
+        instead of judging it (octo: the observer and the yaw reference restart from the
+        latest measurements, the isolation and ESC evidence windows are cleared, a
+        pending detection is forgotten), the next step integrates one nominal period,
+        and the motor-lag model restarts from the measured rotor speeds (a fresh ESC
+        sample) or else from the steady speed of the command in force. Failed set,
+        mixer, hold-off and flight phase are kept.
+        """
+        self._t_prev = None
+        self.detector.rebaseline(self._att)
+        act = self.actuators
+        esc = self._esc
+        if esc is not None and abs(t_s - esc.t_s) <= REBASELINE_ESC_AGE_S:
+            omega = np.asarray(esc.rpm, dtype=float) * RPM_TO_RAD_S
+        else:
+            omega = act.commanded_speed(self._controls)
+        act.omega_rad_s = np.array(omega, dtype=float)
+        for m, w in act.stuck.items():
+            act.omega_rad_s[m - 1] = w
+
+    def resume(self, t_s: float) -> None:
+        """Telemetry stopped and came back; call after the new ATTITUDE sample, before ``step``.
+
+        :meth:`rebaseline`, and the detector holds new detections off (octo: for
+        ``isolation.holdoff_s``; the vehicle's own failsafe may have acted during a long
+        gap). The known failed set, the mixer and the flight phase stay as they were.
+        """
+        self.rebaseline(t_s)
+        self.detector.hold_off(t_s)
+
+    # ----- flight state (the daemon's journal) --------------------------------------
+    @property
+    def position(self) -> PositionSample | None:
+        """The latest position sample given, or None."""
+        return self._pos
+
+    def flight_key(self) -> tuple:
+        """What the journal must record when it changes (cheap: once per step)."""
+        ctrl = self.controller
+        return (self.supervisor.failed, self.control_mode, ctrl.phase, ctrl.origin_ned_m,
+                tuple(sorted(self.supervisor.stuck)), ctrl.plan_progress)
+
+    def flight_state(self) -> dict:
+        """The flight state a restarted daemon needs to fly on (plain JSON values).
+
+        Failed set and stuck rotor speeds (rad/s), control mode, mode, flight phase, the
+        take-off point (home, NED m), heading and altitude references and the phase
+        timing of the controller, its integrators, and the flight plan.
+        """
+        ctrl = self.controller
+        return {
+            "airframe": self.airframe.name,
+            "failed": list(self.supervisor.failed),
+            "stuck_rad_s": {str(m): float(w) for m, w in sorted(self.actuators.stuck.items())},
+            "control_mode": self.control_mode.value, "mode": self.mode.value, "phase": str(ctrl.phase),
+            "origin_ned_m": list(ctrl.origin_ned_m) if ctrl.origin_ned_m is not None else None,
+            "yaw_ref_rad": ctrl.yaw_ref_rad, "altitude_ref_m": ctrl.altitude_ref_m,
+            "phase_t_s": ctrl._t_phase, "phase_altitude_m": ctrl._alt_phase_start,
+            "descent_rate_m_s": ctrl._descent_rate, "integral": list(ctrl.integral),
+            "plan": self.plan.model_dump(mode="json") if self.plan is not None else None,
+            "guidance": ctrl.guidance_state(),
+        }
+
+    def restore_flight(self, state: dict, t_s: float) -> None:
+        """Fly on from a journal's :meth:`flight_state` (a restarted daemon, vehicle airborne).
+
+        Call after the first ATTITUDE and position samples, before ``step``: the failed
+        set's mixer and control mode, the stuck rotors' thrust, the flight phase with its
+        take-off point and references come back (no new take-off); then
+        :meth:`resume` (the detector starts from the measurements and holds off).
+        """
+        failed = tuple(sorted(int(m) for m in state["failed"]))
+        stuck = {int(m): float(w) for m, w in state["stuck_rad_s"].items()}
+        sup = self.supervisor
+        if failed:
+            sup.restore(failed, stuck)
+            # the mode follows the table, as at the isolation; an emergency stays one
+            status = sup.status_of(failed)
+            mode = (ControlMode.EMERGENCY if state["control_mode"] == ControlMode.EMERGENCY
+                    else control_mode_of(status))
+            try:
+                self._reconfigure(t_s, Reconfiguration(failed, status, mode, stuck), [])
+            except Exception:
+                sup.restore((), {})  # as fresh as before
+                raise
+        self.detector.restore(failed, stuck)
+        ctrl = self.controller
+        ctrl.phase = state["phase"]
+        origin = state["origin_ned_m"]
+        ctrl.origin_ned_m = (float(origin[0]), float(origin[1]), float(origin[2])) if origin is not None else None
+        ctrl.yaw_ref_rad = float(state["yaw_ref_rad"])
+        ctrl.altitude_ref_m = float(state["altitude_ref_m"])
+        ctrl._t_phase = float(state["phase_t_s"])
+        ctrl._alt_phase_start = float(state["phase_altitude_m"])
+        ctrl._descent_rate = float(state["descent_rate_m_s"])
+        ctrl.integral = [float(x) for x in state["integral"]]
+        if ctrl.phase == FlightPhase.TAKEOFF and self._pos is not None and self.plan is not None:
+            # the climb goes on from where the vehicle is, not from the last refresh
+            ctrl.altitude_ref_m = min(self.plan.altitude_m, max(0.0, ctrl.altitude_of(self._pos.pos_ned_m)))
+            ctrl._t_phase = t_s
+        ctrl.restore_guidance(state.get("guidance"), t_s)
+        self.mode = FlightMode(state["mode"])
+        # the command the vehicle holds is unknown: the hover split of the mixer in force
+        self._controls = self.allocation.hover_commands()
+        self.resume(t_s)
+
+    # ----- one control period ---------------------------------------------------------
+    def step(self, t_s: float) -> CoreOutput:
+        """Run one control period at vehicle time ``t_s``; see the module docstring."""
+        events: list[Event] = []
+        att = self._att
+        if att is None:
+            return CoreOutput(t_s, np.zeros(N_MOTORS), events, self.mode, self.detector.residuals.copy(),
+                              self.failed, self.control_mode)
+        cfg = self.config
+        dt = cfg.control_period_s if self._t_prev is None else t_s - self._t_prev
+        if dt <= 0.0:
+            dt = cfg.control_period_s
+        self._t_prev = t_s
+        act = self.actuators
+        controls_held = self._controls
+        wrench = act.advance(dt, controls_held)
+        ctrl = self.controller
+        pos_m, vel = self._position_floats()
+        ctrl.update_phase(t_s, pos_m, vel, att.yaw_rad)
+        motors_on = ctrl.motors_on
+        height = ctrl.altitude_of(pos_m) if pos_m is not None and motors_on else None
+        if (self.control_mode is ControlMode.YAW_SACRIFICED and height is not None
+                and ctrl.phase in (FlightPhase.TAKEOFF, FlightPhase.HOVER)
+                and abs(att.r_rad_s) > cfg.controller.max_spin_rate_rad_s):
+            # the remaining rotors cannot stop the spin-up: land while the vehicle is controllable
+            ctrl.start_landing(t_s, height, cfg.controller.emergency_descent_rate_m_s)
+            events.append(Event(t_s, "spin_limit", failed=self.failed,
+                                extra={"r_rad_s": round(att.r_rad_s, 3),
+                                       "limit_rad_s": cfg.controller.max_spin_rate_rad_s}))
+        esc = self._esc
+        if esc is not None and esc.t_s > self._esc_t_done:
+            esc = self._fresh_esc(t_s, esc)
+        else:
+            esc = None
+        verdicts = self.detector.step(DetectorInput(
+            t_s, dt, att, esc, height, motors_on, controls_held, wrench, act.omega_rad_s, act.omega_r,
+            self.supervisor.failed, self._fresh_vel_down()))
+        recon = self._judge(t_s, verdicts, events) if verdicts else None
+        if events:
+            if self._snapshot is None and any(e.kind == "fault_detected" for e in events):
+                self._snapshot = ctrl.snapshot()
+            if recon is None and any(e.kind in ("detection_cleared", "isolation_rejected") for e in events):
+                self._snapshot = None
+        if recon is not None:
+            self._reconfigure(t_s, recon, events)
+
+        if ctrl.motors_on:
+            v = ctrl.compute(dt, att.roll_rad, att.pitch_rad, att.yaw_rad, att.p_rad_s, att.q_rad_s,
+                             att.r_rad_s, pos_m, vel, self.control_mode, act.omega_r)
+            v_arr = np.array(v)
+            controls = self.allocation.allocate(v_arr, act.stuck)
+            exc = self._exciting.excitation(t_s) if self._exciting is not None else None
+            if exc is not None:
+                controls = excite_commands(controls, exc[0], exc[1], self.airframe.max_thrust_n)
+        else:
+            v_arr = np.zeros(4)
+            controls = np.zeros(N_MOTORS)
+        self._controls = controls
+        self._update_mode(t_s, events)
+        release, self._release = self._release, False
+        return CoreOutput(t_s, controls, events, self.mode, self.detector.residuals.copy(), self.failed,
+                          self.control_mode, v_arr, release)
+
+    def _position_floats(self) -> tuple[Vec3 | None, Vec3 | None]:
+        """The latest position sample's position and velocity (NED) as float tuples, once per
+        sample (the controller reads them element by element, several times a period)."""
+        pos = self._pos
+        if pos is None:
+            return None, None
+        if self._pos_floats is None:
+            p, v = pos.pos_ned_m, pos.vel_ned_m_s
+            self._pos_floats = ((float(p[0]), float(p[1]), float(p[2])), (float(v[0]), float(v[1]), float(v[2])))
+        return self._pos_floats
+
+    def _fresh_vel_down(self) -> float | None:
+        """The vertical speed (m/s, down) of a position sample new this period, once."""
+        pos = self._pos
+        if pos is None or pos is self._pos_done:
+            return None
+        self._pos_done = pos
+        return float(pos.vel_ned_m_s[2])
+
+    def _fresh_esc(self, t_s: float, esc: EscSample) -> EscSample | None:
+        """``esc`` (newer than the last one used) if it is of this period, with the actuator
+        model told its speeds; else None.
+
+        Evidence comes only from an rpm sample of this period: one stamped after t_s
+        (beyond time_boot_ms's 1 ms resolution) waits, an old one is not compared with
+        the model's speeds now; so future-stamped samples cannot make the real ones look old.
+        """
+        if not t_s - ESC_MAX_AGE_S <= esc.t_s <= t_s + ESC_STAMP_SLACK_S:
+            return None
+        self._esc_t_done = esc.t_s
+        w_meas = np.asarray(esc.rpm, dtype=float) * RPM_TO_RAD_S
+        act = self.actuators
+        act.observe_speeds(w_meas)
+        for m, w in self.allocation.observe_rpm(w_meas).items():
+            act.set_stuck_speed(m, w)
+        return esc
+
+    def _judge(self, t_s: float, verdicts: list[Verdict], events: list[Event]) -> Reconfiguration | None:
+        """The detector's verdicts as events, in order; isolations go to the supervisor."""
+        sup = self.supervisor
+        recon = None
+        for v in verdicts:
+            source = v.channel.value
+            if v.kind == VerdictKind.ISOLATED:
+                recon = sup.isolate(t_s, v.motors, source, events, v.extra, v.stuck) or recon
+            else:
+                motor = v.motors[0] if len(v.motors) == 1 else None
+                extra = {**v.extra, "motors": list(v.motors)} if v.kind == VerdictKind.EXCITE else v.extra
+                events.append(Event(t_s, _EVENT_OF[v.kind], motor=motor, failed=sup.failed, source=source,
+                                    extra=extra))
+                if v.kind == VerdictKind.LAND:
+                    self._land_without_switching(t_s)
+        return recon
+
+    def _land_without_switching(self, t_s: float) -> None:
+        """The detector cannot single out a lost rotor (a stuck rotor without rpm): land now
+        at the normal descent rate with the mixer in force."""
+        ctrl = self.controller
+        if ctrl.phase in (FlightPhase.TAKEOFF, FlightPhase.HOVER) and self._pos is not None:
+            ctrl.start_landing(t_s, ctrl.altitude_of(self._pos.pos_ned_m), self.config.controller.descent_rate_m_s)
+
+    def _reconfigure(self, t_s: float, recon: Reconfiguration, events: list[Event]) -> None:
+        """Switch allocation, actuator model, detector and control mode to ``recon`` (bumpless)."""
+        act = self.actuators
+        if recon.stuck:
+            act.set_failed(recon.failed, dict(recon.stuck))
+        mode = self.allocation.configure(t_s, recon, act.stuck, events)
+        if mode != recon.control_mode:
+            recon = replace(recon, control_mode=mode)
+        self.detector.reconfigured(t_s, recon.failed, recon.stuck)
+        act.set_failed(recon.failed, {m: act.stuck.get(m, w) for m, w in recon.stuck.items()})
+        if self._snapshot is not None:
+            self.controller.restore(self._snapshot)
+            self._snapshot = None
+        was_emergency = self.control_mode == ControlMode.EMERGENCY
+        self.control_mode = ControlMode(recon.control_mode)
+        ctrl = self.controller
+        if recon.control_mode == ControlMode.EMERGENCY and ctrl.motors_on and self._pos is not None:
+            self._emergency(t_s, recon, ctrl.altitude_of(self._pos.pos_ned_m), was_emergency, events)
+
+    def _emergency(self, t_s: float, recon: Reconfiguration, alt: float, was_emergency: bool,
+                   events: list[Event]) -> None:
+        """A set that cannot hover level: parachute, spinning descent or best-effort descent (parachute.py)."""
+        ctrl, cfg = self.controller, self.config
+        spin = self._spins.get(recon.failed) if alt >= cfg.controller.spin_min_altitude_m else None
+        response = emergency_response(recon.status, spin is not None, alt, cfg.parachute)
+        if response is EmergencyResponse.RELEASE:
+            ctrl.cut_motors(t_s)
+            self._release = True
+            events.append(Event(t_s, "parachute_release", failed=recon.failed,
+                                extra={"status": str(recon.status), "altitude_m": round(alt, 2)}))
+        elif response is EmergencyResponse.SPIN and spin is not None:
+            r = self._att.r_rad_s if self._att is not None else 0.0
+            target = spin.with_sign(-1.0 if r > 0.0 else 1.0)   # keep the way it turns (r is about z down)
+            ctrl.start_spin(t_s, alt, target)
+            events.append(Event(t_s, "spinning_descent", failed=recon.failed,
+                                extra={"spin_rate_rad_s": round(target.spin_rate_rad_s, 2),
+                                       "tilt_deg": round(math.degrees(target.tilt_rad), 1)}))
+        elif not was_emergency:
+            ctrl.start_landing(t_s, alt, cfg.controller.emergency_descent_rate_m_s)
+
+    def _update_mode(self, t_s: float, events: list[Event]) -> None:
+        phase = self.controller.phase
+        mode = _MODE_OF_PHASE.get(phase) or FlightMode(phase)   # a phase FlightMode lacks: ValueError
+        cm = self.control_mode
+        if cm is not ControlMode.FULL and mode not in _MOTORS_OFF_MODES:
+            if cm is ControlMode.EMERGENCY:
+                mode = FlightMode.EMERGENCY
+            elif mode is FlightMode.HOVER:   # yaw_sacrificed control while hovering
+                mode = FlightMode.YAW_SACRIFICED
+        if mode is not self.mode:
+            events.append(Event(t_s, "mode_changed", failed=self.failed,
+                                extra={"mode": mode.value, "previous": self.mode.value,
+                                       "control_mode": self.control_mode.value}))
+            if mode == FlightMode.LANDED:
+                events.append(Event(t_s, "landed", failed=self.failed))
+            self.mode = mode

@@ -1,0 +1,95 @@
+"""The ``ardupilot`` detector: ArduPilot's "motor lost" check on its own mixer outputs.
+
+Re-implemented from ArduPilot ``libraries/AP_Motors/AP_MotorsMatrix.cpp``,
+``AP_MotorsMatrix::check_for_failed_motor`` (run right after ``output_armed_stabilizing``):
+
+- each motor's output ``_thrust_rpyt_out`` (before the limits) is low-passed with
+  ``alpha = dt / (dt + 0.5)``;
+- the motor with the highest filtered output is the candidate ``_motor_lost_index``
+  (held while thrust boost is on);
+- ``thrust_balance = highest x motors / sum`` (1 when the sum is below 0.1); at 1.5 or
+  more, on a frame of 6 motors or more, the motors are no longer balanced
+  (``_thrust_balanced = false``); at 1.25 or less they are balanced again;
+- thrust boost ends when the throttle is below its maximum, the highest filtered output
+  below 0.9 and the motors balanced.
+
+Thrust boost itself is engaged in ArduCopter by ``Copter::thrust_loss_check``
+(``ArduCopter/crash_check.cpp``) once the symptoms last ``THRUST_LOSS_CHECK_TRIGGER_SEC``
+(1 s), and it reports ``Potential Thrust Loss`` naming the lost motor. Here the boost
+is engaged once the imbalance has lasted that long (``ArduPilotConfig.boost_after_s``);
+ArduCopter also requires the throttle at 90 % or saturated, a level attitude target and
+a descent, which this baseline does not check (so it boosts at least as early as
+ArduCopter would). The verdicts: ``detected`` naming the lost motor when the balance
+breaks, ``isolated`` (the thrust-loss report) when the boost engages. The mixer
+(:class:`ftc_service.control.allocation_baselines.ArduPilotMixer`) never changes.
+
+The check reads the outputs of the mixer's last call, so it judges them one control
+period later than ArduPilot, which runs it in the same call.
+"""
+
+from __future__ import annotations
+
+from mixers.airframe import N_MOTORS
+from ftc_service.control.allocation_baselines import ArduPilotMixer
+from ftc_service.control.detectors.base import Channel, DetectorInput, Verdict, VerdictKind
+from ftc_service.control.detectors.simple import NoDetector
+
+__all__ = ["ArduPilotDetector"]
+
+
+class ArduPilotDetector(NoDetector):
+    """ArduPilot's motor-lost check and thrust-boost trigger (module docstring).
+
+    Parameters
+    ----------
+    mixer
+        The :class:`ArduPilotMixer` the vehicle flies with (its outputs and boost state).
+    """
+
+    name = "ardupilot"
+
+    def __init__(self, mixer: ArduPilotMixer) -> None:
+        super().__init__()
+        self.mixer = mixer
+        self.config = mixer.config
+        self.filtered = [0.0] * N_MOTORS
+        self._unbalanced_since: float | None = None
+        self._reported: set[int] = set()
+
+    def step(self, inp: DetectorInput) -> list[Verdict]:
+        mx, cfg = self.mixer, self.config
+        if not inp.motors_on:
+            self._unbalanced_since = None
+            return []
+        verdicts: list[Verdict] = []
+        alpha = inp.dt_s / (inp.dt_s + cfg.filter_time_constant_s)
+        out = mx.outputs
+        high, total = 0.0, 0.0
+        for i in range(N_MOTORS):
+            self.filtered[i] += alpha * (float(out[i]) - self.filtered[i])
+            total += self.filtered[i]
+            if self.filtered[i] > high:
+                high = self.filtered[i]
+                if not mx.thrust_boost:
+                    mx.motor_lost = i
+        balance = high * N_MOTORS / total if total > 0.1 else 1.0
+        if N_MOTORS >= 6 and balance >= cfg.lost_balance and mx.thrust_balanced:
+            mx.thrust_balanced = False
+            self._unbalanced_since = inp.t_s
+            verdicts.append(Verdict(VerdictKind.DETECTED, Channel.MIXER, (mx.motor_lost + 1,),
+                                    extra={"thrust_balance": round(balance, 3)}))
+        if balance <= cfg.balanced_balance and not mx.thrust_balanced:
+            mx.thrust_balanced = True
+            self._unbalanced_since = None
+        if mx.thrust_boost:
+            if mx.throttle_out < 1.0 and high < 0.9 and mx.thrust_balanced:
+                mx.thrust_boost = False
+        elif (not mx.thrust_balanced and self._unbalanced_since is not None
+              and inp.t_s - self._unbalanced_since >= cfg.boost_after_s - 1e-9):
+            mx.thrust_boost = True
+            lost = mx.motor_lost + 1
+            if lost not in inp.failed and lost not in self._reported:
+                self._reported.add(lost)
+                verdicts.append(Verdict(VerdictKind.ISOLATED, Channel.MIXER, (lost,),
+                                        extra={"thrust_boost": True, "thrust_balance": round(balance, 3)}))
+        return verdicts

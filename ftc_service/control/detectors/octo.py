@@ -1,0 +1,415 @@
+"""The ``octo`` detector: super-twisting observer, residual-sign isolation and the ESC rpm channel.
+
+Two channels behind one :class:`~ftc_service.control.detectors.base.Detector`:
+
+- the observer channel: the super-twisting observer of (9)-(12)
+  (:class:`ftc_service.control.observer.SuperTwistingObserver`) fed with the torque the core's
+  actuator model says the commands produced, its residuals judged by
+  :class:`ftc_service.control.isolation.ObserverIsolator` (detection, arm from the roll and
+  pitch rate signs, rotor from the yaw residual of a slow yaw-rate predictor). It runs
+  only while the motors are on above ``isolation.armed_altitude_m``; after each
+  reconfiguration it holds off for ``isolation.holdoff_s`` and restarts from the
+  measurements (the paper's supervision unit, section IV.B.1), with its gains alpha
+  boosted and decaying back (``observer.switch_alpha_boost``,
+  ``switch_boost_time_constant_s``): the new model is least sure then;
+- the ESC channel (:class:`ftc_service.control.isolation.EscMonitor`): measured rpm against the
+  modelled speeds, ``off`` and ``stuck`` verdicts; the motors must be on.
+
+- the loss fit (:class:`ftc_service.control.loss_fit.LossFit`): a least-squares test of
+  loss hypotheses over a short window of body rates and vertical speed. It decides
+  the double losses the sign table cannot (two rotors lost at once: their patterns
+  coincide with another pair's or cancel, :mod:`mixers.ambiguity`), telling coinciding
+  candidates apart by a short bounded excitation of a candidate rotor's command
+  (:meth:`OctoDetector.excitation`, applied by the core); during the hold-off after a
+  switch, when the sign table is blind, it decides a single loss as well (a second
+  fault close after the first). It also checks every sign-table isolation: a rotor
+  stuck above its command without rpm telemetry shows the sign pattern of a loss on the
+  opposite arm, but not the size of one (``isolation.fit.stuck_scale_min``); such an
+  isolation is refused and the detector asks the core to land without switching
+  (:attr:`~ftc_service.control.detectors.base.VerdictKind.LAND`).
+
+The observer channel runs while the motors are on, at least
+``isolation.armed_min_height_m`` above the take-off point, and either above
+``isolation.armed_altitude_m`` or with the healthy rotors' mean modelled speed at
+``isolation.armed_speed_fraction`` of the hover speed or more (the rotors carry the
+vehicle: early in the climb and late in the landing the observer watches too).
+
+Observer channel states::
+
+    monitor --detection--> detected --isolation--> (core switches) --> holding_off --> monitor
+                              \\--clear / reject--> monitor
+
+Without rpm telemetry, a cut rotor of a coaxial pair with interference may coast, and
+while it spins its partner keeps the both-spinning efficiency: that partner's thrust
+is unknown until the cut rotor must have stopped. The detector models the middle of
+the interval on the shared actuator model, widens alpha by the uncertainty and asks
+the isolator for more evidence before it names that partner.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from enum import StrEnum
+
+import numpy as np
+
+from mixers.airframe import N_MOTORS, Airframe
+from ftc_service.control.detectors.base import Channel, DetectorInput, Verdict, VerdictKind
+from ftc_service.control.isolation import (EscConfig, EscMonitor, IsolationConfig, ObserverIsolator, Verdict as IsoVerdict,
+                                   YawReference)
+from ftc_service.control.loss_fit import FitVerdict, LossFit
+from ftc_service.control.model import ActuatorModel, RotationalModel
+from ftc_service.control.observer import ObserverConfig, SuperTwistingObserver
+from ftc_service.control.telemetry import AttitudeSample
+
+__all__ = ["ObserverState", "OctoDetector"]
+
+
+class ObserverState(StrEnum):
+    """The observer channel's state."""
+
+    MONITOR = "monitor"
+    DETECTED = "detected"
+    HOLDING_OFF = "reconfigured"   # after a switch, until the hold-off ends
+
+
+# the states as module constants: a member looked up on the enum class costs ~0.1 us in
+# Python 3.11, and the observer channel compares its state a few times every period
+_MONITOR, _DETECTED, _HOLDING_OFF = ObserverState.MONITOR, ObserverState.DETECTED, ObserverState.HOLDING_OFF
+
+
+class OctoDetector:
+    """octo-ftc's detector (module docstring).
+
+    Parameters
+    ----------
+    airframe
+        The vehicle.
+    actuators
+        The core's actuator model (shared: the detector sets the assumed efficiency of
+        a cut rotor's partner on it while that partner's thrust is uncertain).
+    observer, isolation, esc
+        The observer's gains, the observer channel's thresholds, the ESC channel's.
+    use_esc
+        Use the ESC rpm channel.
+    control_period_s
+        Nominal period (the yaw residual's window).
+    decidable
+        Whether a failed set may come out of a pair decision of the loss fit (the core:
+        the table calls it ``controllable``); default: every set.
+    """
+
+    name = "octo"
+
+    def __init__(self, airframe: Airframe, actuators: ActuatorModel, observer: ObserverConfig | None = None,
+                 isolation: IsolationConfig | None = None, esc: EscConfig | None = None, use_esc: bool = True,
+                 control_period_s: float = 0.005,
+                 decidable: Callable[[tuple[int, ...]], bool] | None = None) -> None:
+        self.airframe = airframe
+        self.actuators = actuators
+        self.observer_config = ocfg = observer or ObserverConfig()
+        self.config = iso = isolation or IsolationConfig()
+        self.model = RotationalModel(airframe)
+        self.observer = SuperTwistingObserver(self.model, ocfg.lam, ocfg.alpha)
+        self.yaw_reference = YawReference(control_period_s, iso.yaw_reference_time_constant_s,
+                                          iso.yaw_filter_time_constant_s, iso.yaw_window_s)
+        self.isolator = ObserverIsolator(airframe, iso)
+        self.esc = EscMonitor(airframe, esc) if use_esc else None
+        self.state = _MONITOR
+        self.residuals = np.zeros(6)
+        self._holdoff_until = -1.0
+        self._detected_t: float | None = None
+        self._observer_on = False
+        self._att: AttitudeSample | None = None
+        self._prev_rates = (0.0, 0.0, 0.0)
+        self._rpm_seen = False
+        self._healthy_of: tuple[int, ...] = ()
+        self._healthy = [True] * N_MOTORS
+        self._t_reconf = 0.0
+        self._boost_until = 0.0
+        self._uncertain: dict[int, float] = {}   # motor -> until when its efficiency is unknown
+        self._hover_speed = airframe.hover_speed_rad_s
+        self._kfs = airframe.thrust_coefficient
+        self._max_thrust_n = airframe.max_thrust_n
+        self.fit = LossFit(airframe, iso.fit, control_period_s, decidable=decidable)
+        self._pending: tuple[IsoVerdict, float] | None = None   # a sign-table isolation waiting for its check
+        self._land_asked = False
+        self._fit_singles_from = -1.0     # the fit may decide a single loss in a hold-off after a switch
+
+    @property
+    def holding_off(self) -> bool:
+        """The observer channel waits out the hold-off after a switch (or a gap)."""
+        return self.state == _HOLDING_OFF
+
+    # ----- one period --------------------------------------------------------------
+    def step(self, inp: DetectorInput) -> list[Verdict]:
+        att = self._att = inp.attitude
+        t_s, dt = inp.t_s, inp.dt_s
+        verdicts: list[Verdict] = []
+        if inp.failed != self._healthy_of:
+            self._healthy_of = inp.failed
+            self._healthy = [m not in inp.failed for m in range(1, N_MOTORS + 1)]
+        healthy = self._healthy   # copied before an isolation of this period marks a motor
+        armed = self._armed(inp, healthy)
+        restart = False
+        if self._boost_until > t_s:
+            self._boost_alpha(t_s)
+        elif self._boost_until > 0.0:
+            self.observer.scale_alpha(1.0)
+            self._boost_until = 0.0
+        rates = (p, q, r) = (att.p_rad_s, att.q_rad_s, att.r_rad_s)
+        if armed and self._observer_on:
+            _, tx, ty, tz = inp.wrench.tolist()
+            omega_r = inp.omega_r
+            res = self.observer.update(dt, att.roll_rad, att.pitch_rad, att.yaw_rad, p, q, r, tx, ty, tz, omega_r)
+            p0, q0, r0 = self._prev_rates
+            accel = self.model.body_accel(p0, q0, r0, tx, ty, tz, omega_r)
+            yaw_res = self.yaw_reference.update(dt, r, accel[2])
+            restart = self._observer_step(t_s, dt, res, yaw_res, inp.omega_model_rad_s, healthy, verdicts)
+            self.residuals[:] = res
+            self._fit_step(inp, rates, accel, healthy, verdicts)
+        elif armed:
+            restart = True
+            self._observer_on = True
+        elif self._observer_on:
+            self._disarm()
+            self._observer_on = False
+            self.residuals[:] = 0.0
+            self.fit.close()
+        if inp.esc is not None:
+            self._rpm_seen = True
+            if inp.motors_on and self.esc is not None:
+                self._esc_step(inp.esc.rpm, inp.omega_model_rad_s, healthy, verdicts)
+        if restart:
+            self._restart(att)
+        self._prev_rates = rates
+        return verdicts
+
+    def _observer_step(self, t_s: float, dt_s: float, res: list[float], yaw_res: float, omega_rad_s: np.ndarray,
+                       healthy: list[bool], verdicts: list[Verdict]) -> bool:
+        """Judge one observer sample; True asks for an observer restart."""
+        if self.state == _HOLDING_OFF:
+            if t_s < self._holdoff_until:
+                return False
+            self.state = _MONITOR
+            self.isolator.reset()
+            return True
+        if self._pending is not None:
+            return self._check_pending(t_s, healthy, verdicts)
+        v: IsoVerdict | None = self.isolator.update(t_s, dt_s, res, yaw_res, healthy, omega_rad_s)
+        if v is None:
+            return False
+        if v.kind == "detected":
+            self.state = _DETECTED
+            self._detected_t = t_s
+            verdicts.append(Verdict(VerdictKind.DETECTED, Channel.OBSERVER, extra=v.extra))
+            return False
+        if v.kind in ("cleared", "rejected"):
+            self.state = _MONITOR
+            kind = VerdictKind.CLEARED if v.kind == "cleared" else VerdictKind.REJECTED
+            verdicts.append(Verdict(kind, Channel.OBSERVER, extra=v.extra))
+            return True
+        assert v.kind == "isolated" and v.motor is not None
+        self._pending = (v, t_s)
+        return self._check_pending(t_s, healthy, verdicts)
+
+    def _check_pending(self, t_s: float, healthy: list[bool], verdicts: list[Verdict]) -> bool:
+        """A sign-table isolation goes out once the loss fit has seen enough of it.
+
+        It shows a whole loss of that rotor: isolated. It shows much less (a rotor stuck
+        above its command, seen without rpm): refused, the channel holds off and the core
+        is asked, once, to land without switching. A scale between ``stuck_scale_min`` and
+        ``stuck_scale_accept`` waits for ``stuck_check_final_samples`` (a cut rotor that
+        coasts loses its thrust gradually). Nothing to judge within ``fit.check_wait_s``:
+        isolated as before.
+        """
+        assert self._pending is not None
+        v, t_first = self._pending
+        assert v.motor is not None
+        cfg = self.config.fit
+        scale = self.fit.loss_scale(v.motor) if cfg.enabled else 1.0
+        waited = t_s - t_first >= cfg.check_wait_s
+        if scale is None and not waited:
+            return False
+        if (scale is not None and scale < cfg.stuck_scale_accept and not waited
+                and self.fit.check_samples < cfg.stuck_check_final_samples):
+            return False        # a coasting rotor's loss grows: look a little longer
+        self._pending = None
+        extra = dict(v.extra)
+        if scale is not None:
+            extra["loss_scale"] = round(scale, 3)
+        if scale is not None and scale < cfg.stuck_scale_min:
+            verdicts.append(Verdict(VerdictKind.REJECTED, Channel.OBSERVER, (v.motor,), extra={
+                **extra, "reason": f"the residuals name motor {v.motor} but show {scale:.2f} of its loss: "
+                "a rotor stuck above its command looks so (no rpm to tell)"}))
+            if not self._land_asked:
+                self._land_asked = True
+                verdicts.append(Verdict(VerdictKind.LAND, Channel.OBSERVER, (v.motor,), extra={
+                    "reason": "the evidence does not single out a lost rotor: land without switching"}))
+            self.hold_off(t_s)
+            return True
+        if self._detected_t is not None:
+            extra["detected_s"] = round(self._detected_t, 6)
+        verdicts.append(Verdict(VerdictKind.ISOLATED, Channel.OBSERVER, (v.motor,), extra=extra))
+        healthy[v.motor - 1] = False
+        self._healthy_of = (-1,)   # the cached list now holds this period's isolation: rebuild next time
+        return False
+
+    def _fit_step(self, inp: DetectorInput, rates: tuple[float, float, float], accel: tuple[float, float, float],
+                  healthy: list[bool], verdicts: list[Verdict]) -> None:
+        """One period of the loss fit (``rates``: the measured body rates, rad/s; ``accel``: the
+        model's body acceleration, rad/s^2, from the last period's rates and this interval's
+        torque); its decisions as verdicts."""
+        fit = self.fit
+        if self._uncertain:
+            # a cut rotor's partner has an uncertain thrust (no rpm, interference): the
+            # model the fit compares with is not good enough yet
+            fit.close()
+            return
+        att = inp.attitude
+        kfs = self._kfs
+        thrust = [kfs * (w * w) for w in inp.omega_model_rad_s.tolist()]
+        tilt_cos = math.cos(att.roll_rad) * math.cos(att.pitch_rad)
+        state = self.state
+        singles = state == _HOLDING_OFF and inp.t_s >= self._fit_singles_from
+        fv: FitVerdict | None = fit.update(inp.t_s, inp.dt_s, rates, accel, thrust, inp.vel_down_m_s, tilt_cos,
+                                           trigger=state == _DETECTED, singles=singles)
+        if fv is None:
+            return
+        extra = {"by": "fit", **fv.extra}
+        if fv.kind == "excite":
+            verdicts.append(Verdict(VerdictKind.EXCITE, Channel.OBSERVER, fv.motors, extra=extra))
+            return
+        new = tuple(m for m in fv.motors if healthy[m - 1])
+        if not new:
+            return
+        if self.state != _DETECTED:
+            verdicts.append(Verdict(VerdictKind.DETECTED, Channel.OBSERVER, extra={"by": "fit"}))
+        elif self._detected_t is not None:
+            extra["detected_s"] = round(self._detected_t, 6)
+        self._pending = None
+        self.isolator.reset()
+        verdicts.append(Verdict(VerdictKind.ISOLATED, Channel.OBSERVER, new, extra=extra))
+        for m in new:
+            healthy[m - 1] = False
+        self._healthy_of = (-1,)
+
+    def excitation(self, t_s: float) -> tuple[tuple[int, ...], float] | None:
+        """Rotors to excite now and the extra thrust (N) for each: the core adds it to their
+        commands (:func:`ftc_service.control.loss_fit.excite_commands`). ``None`` most of the time."""
+        return self.fit.excitation(t_s)
+
+    def _armed(self, inp: DetectorInput, healthy: list[bool]) -> bool:
+        """The observer channel runs (module docstring): motors on, off the ground, and high
+        enough or carried by the rotors."""
+        cfg = self.config
+        h = inp.height_m
+        if not inp.motors_on or h is None or h <= cfg.armed_min_height_m:
+            return False
+        if h > cfg.armed_altitude_m:
+            return True
+        speeds = [float(inp.omega_model_rad_s[i]) for i in range(N_MOTORS) if healthy[i]]
+        return bool(speeds) and sum(speeds) / len(speeds) >= cfg.armed_speed_fraction * self._hover_speed
+
+    def _esc_step(self, rpm: np.ndarray, expected_rad_s: np.ndarray, healthy: list[bool],
+                  verdicts: list[Verdict]) -> None:
+        assert self.esc is not None
+        found = self.esc.update_kinds(rpm, expected_rad_s, healthy)
+        if not found:
+            return
+        stuck = {m: self.esc.stuck_speed_rad_s[m] for m, kind in found if kind == "stuck"}
+        for m, kind in found:
+            extra = {"fault": "stuck", "speed_rad_s": round(stuck[m], 2)} if kind == "stuck" else {}
+            verdicts.append(Verdict(VerdictKind.DETECTED, Channel.ESC, (m,), extra=extra))
+        verdicts.append(Verdict(VerdictKind.ISOLATED, Channel.ESC, tuple(m for m, _ in found), stuck=stuck))
+        for m, _ in found:
+            healthy[m - 1] = False
+        self._healthy_of = (-1,)
+
+    def _restart(self, att: AttitudeSample) -> None:
+        """The observer and the yaw reference start again from the measurements."""
+        self.observer.reset(att.roll_rad, att.pitch_rad, att.yaw_rad, att.p_rad_s, att.q_rad_s, att.r_rad_s)
+        self.yaw_reference.reset(att.r_rad_s)
+
+    def _disarm(self) -> None:
+        """Forget a pending detection (the observer channel stops, e.g. near the ground)."""
+        self.isolator.reset()
+        self._pending = None
+        if self.state == _DETECTED:
+            self.state = _MONITOR
+        self._detected_t = None
+
+    def _boost_alpha(self, t_s: float) -> None:
+        """Observer gains after a reconfiguration: a decaying boost plus the known uncertainty."""
+        ocfg = self.observer_config
+        factor = 1.0 + ocfg.switch_alpha_boost * math.exp(-(t_s - self._t_reconf) / ocfg.switch_boost_time_constant_s)
+        ex = ey = 0.0
+        for m, until in list(self._uncertain.items()) if self._uncertain else ():
+            if t_s > until:
+                del self._uncertain[m]
+                self.actuators.assume_efficiency(m, None)
+                self.isolator.uncertain = frozenset(self._uncertain)
+                continue
+            ux, uy = self.actuators.efficiency_uncertainty(m)
+            ex, ey = max(ex, 1.25 * ux), max(ey, 1.25 * uy)
+        self.observer.scale_alpha(factor, (ex, ey))
+
+    # ----- told by the core ----------------------------------------------------------
+    def reconfigured(self, t_s: float, failed: tuple[int, ...], stuck: Mapping[int, float]) -> None:
+        """Hold off, restart, boost the gains; model a cut rotor's partner as uncertain (no rpm).
+
+        Called before the core gives the actuator model the new failed set, so
+        ``actuators.failed`` is still the set flown so far.
+        """
+        self.isolator.reset()
+        self._pending = None
+        self.state = _HOLDING_OFF
+        self._holdoff_until = t_s + self.config.holdoff_s
+        self._detected_t = None
+        self.fit.set_failed(failed, t_s)
+        self._fit_singles_from = t_s
+        act = self.actuators
+        new = [m for m in failed if m not in act.failed]
+        coax = self.airframe.coaxial
+        if not self._rpm_seen and coax.efficiency_both != coax.efficiency_single:
+            # the middle of the interval: half the error whether the cut rotor brakes or coasts
+            for m in new:
+                p = act.partner_of(m)
+                if p not in failed:
+                    self._uncertain[p] = t_s + 1.2 * act.coast_time_s(m)
+                    act.assume_efficiency(p, 0.5 * (coax.efficiency_both + coax.efficiency_single))
+        for m in failed:
+            if self._uncertain.pop(m, None) is not None:
+                act.assume_efficiency(m, None)
+        self.isolator.uncertain = frozenset(self._uncertain)
+        self._t_reconf = t_s
+        self._boost_until = max([t_s + 5.0 * self.observer_config.switch_boost_time_constant_s,
+                                 *self._uncertain.values()])
+        if self._att is not None:
+            self._restart(self._att)
+
+    def rebaseline(self, attitude: AttitudeSample | None) -> None:
+        if attitude is not None:
+            self._att = attitude
+            self._restart(attitude)
+            self._prev_rates = (attitude.p_rad_s, attitude.q_rad_s, attitude.r_rad_s)
+        self._disarm()
+        self.fit.close()
+        if self.esc is not None:
+            self.esc.reset()
+
+    def hold_off(self, t_s: float) -> None:
+        self._disarm()
+        self.fit.close()
+        self.state = _HOLDING_OFF
+        self._holdoff_until = t_s + self.config.holdoff_s
+        self._fit_singles_from = self._holdoff_until   # not a switch: the fit decides pairs only
+
+    def restore(self, failed: tuple[int, ...], stuck: Mapping[int, float]) -> None:
+        self.fit.set_failed(failed)
+        self._uncertain.clear()
+        self.isolator.uncertain = frozenset()
+        for m in range(1, N_MOTORS + 1):
+            self.actuators.assume_efficiency(m, None)
+        self._observer_on = False

@@ -1,0 +1,119 @@
+"""The parts of a :class:`ftc_service.control.core.FlightCore`, and the factory that builds them by detector name.
+
+A core sequences five parts: the actuator model (shared by the core and the detectors
+that need the modelled wrench), the detector (:class:`ftc_service.control.detectors.base.Detector`),
+the allocation strategy (:class:`ftc_service.control.allocation.AllocationStrategy`), the
+supervisor (the known failed set) and the flight controller (built by the core from
+its configuration unless given). :func:`build_parts` builds the first four for one of
+:data:`ftc_service.control.detectors.base.DETECTORS`; every one flies octo-ftc's own flight
+controller, only detection and allocation differ:
+
+=============  ==========================================  ===============================================
+name           detector                                    allocation
+=============  ==========================================  ===============================================
+``octo``       observer + sign table + ESC rpm             offline table laws, stuck rotors flown around
+``px4``        ESC current against command (PX4 FD)        pseudo-inverse, first failed motor removed
+``ardupilot``  "motor lost" on the mixer's outputs         ArduPilot's matrix mixer, thrust boost; never changes
+``none``       nothing                                     the nominal (fault-free) table law
+``oracle``     the true faults, told by the harness        offline table laws (as ``octo``)
+=============  ==========================================  ===============================================
+
+Everything a switch may need is built here, at start (prebuilt laws, pseudo-inverses).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from mixers.airframe import Airframe
+from mixers.bank import LawBank, law_bank
+from mixers.errors import MixersError
+from mixers.table import MixerTable, TableStatus
+from ftc_service.control.allocation import AllocationStrategy, TableAllocation
+from ftc_service.control.detectors.base import DETECTORS, Detector
+from ftc_service.control.model import ActuatorModel
+from ftc_service.control.supervisor import Supervisor
+
+__all__ = ["CoreParts", "build_parts"]
+
+
+@dataclass(frozen=True, slots=True)
+class CoreParts:
+    """What :class:`ftc_service.control.core.FlightCore` is built of (its controller aside)."""
+
+    actuators: ActuatorModel
+    detector: Detector
+    allocation: AllocationStrategy
+    supervisor: Supervisor
+    laws: LawBank
+
+
+def _laws(airframe: Airframe, table: MixerTable, config: Any, laws: LawBank | None) -> LawBank:
+    laws = laws if laws is not None else law_bank(airframe, table, config.allocator)
+    if laws.table is not table or laws.kind != config.allocator:
+        raise ValueError(f"the prebuilt laws are of another table or allocator ({laws.kind!r}, "
+                         f"config {config.allocator!r}): build them with mixers.bank.law_bank(airframe, table, "
+                         "config.allocator)")
+    return laws
+
+
+def _status(table: MixerTable, failed: tuple[int, ...]) -> str:
+    """A failed set's table status (``uncontrollable`` if the table has no entry)."""
+    try:
+        return str(table.entry(failed).status)
+    except MixersError:
+        return str(TableStatus.UNCONTROLLABLE)
+
+
+def build_parts(detector: str, airframe: Airframe, table: MixerTable, config: Any,
+                laws: LawBank | None = None) -> CoreParts:
+    """The parts of a core flying with ``detector`` (one of :data:`~ftc_service.control.detectors.base.DETECTORS`).
+
+    Parameters
+    ----------
+    detector
+        The detector's name.
+    airframe, table
+        The vehicle and its offline mixer table.
+    config
+        The core's :class:`~ftc_service.control.core.CoreConfig`.
+    laws
+        Prebuilt allocators (default :func:`mixers.bank.law_bank`, shared per process).
+
+    Raises
+    ------
+    ValueError
+        An unknown detector name, or ``laws`` of another table or allocator kind.
+    """
+    if detector not in DETECTORS:
+        raise ValueError(f"unknown detector {detector!r}; choose one of {', '.join(DETECTORS)}")
+    laws = _laws(airframe, table, config, laws)
+    act = ActuatorModel(airframe, reaction_torque=config.observer.rotor_reaction_torque)
+    allocation: AllocationStrategy
+    det: Detector
+    if detector == "octo":
+        from ftc_service.control.detectors.octo import OctoDetector
+
+        det = OctoDetector(airframe, act, config.observer, config.isolation, config.esc, config.use_esc,
+                           config.control_period_s,
+                           decidable=lambda failed: _status(table, failed) == TableStatus.CONTROLLABLE)
+        allocation = TableAllocation(airframe, laws, act.partner_of)
+    elif detector == "px4":
+        from ftc_service.control.allocation_baselines import Px4Allocation
+        from ftc_service.control.detectors.px4 import Px4Detector
+
+        det = Px4Detector(config.px4)
+        allocation = Px4Allocation(airframe, laws)
+    elif detector == "ardupilot":
+        from ftc_service.control.allocation_baselines import ArduPilotMixer
+        from ftc_service.control.detectors.ardupilot import ArduPilotDetector
+
+        mixer = ArduPilotMixer(airframe, laws, config.ardupilot, config.control_period_s)
+        det, allocation = ArduPilotDetector(mixer), mixer
+    else:
+        from ftc_service.control.detectors.simple import NoDetector, OracleDetector
+
+        det = OracleDetector() if detector == "oracle" else NoDetector()
+        allocation = TableAllocation(airframe, laws, act.partner_of)
+    return CoreParts(act, det, allocation, Supervisor(table, allocation), laws)

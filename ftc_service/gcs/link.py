@@ -1,0 +1,378 @@
+"""The GCS link: the companion computer as a relay between ground station and vehicle.
+
+The ground station must not be able to change the control stream, so this relay keeps
+two directions apart:
+
+Towards the ground station go the vehicle's packets (unchanged bytes, so the GCS sees
+the vehicle's own ids and sequence numbers) and the service's own reports (HEARTBEAT,
+STATUSTEXT, NAMED_VALUE_FLOAT), each message kind limited to the relay's rate
+(:data:`PROFILES`: ``lan`` relays everything, ``radio`` fits a 57600-baud telemetry
+radio). HEARTBEAT, STATUSTEXT, COMMAND_ACK and PARAM_VALUE always pass.
+
+From the ground station:
+
+- SET_MESSAGE_INTERVAL (MAV_CMD_SET_MESSAGE_INTERVAL in COMMAND_LONG / COMMAND_INT)
+  and REQUEST_DATA_STREAM set the relay's rates towards the GCS, never the vehicle's
+  streams (the control loop lives on them); the command is answered with COMMAND_ACK
+  ACCEPTED from the component it was addressed to;
+- commands are forwarded to the vehicle only from :data:`FORWARDED_COMMANDS`
+  (MAV_CMD_INJECT_FAILURE only with ``gcs_allow_inject``); any other command is answered
+  with COMMAND_ACK DENIED, and commands addressed to the service itself with
+  ``MAV_RESULT_UNSUPPORTED`` (it takes none yet);
+- other messages are forwarded only from :data:`FORWARDED_MESSAGES` (read-only ones:
+  no motor commands, no PARAM_SET of the stream rates); the rest is counted
+  (``gcs_refused``) and dropped;
+- packets that claim the vehicle's or the service's system id: a GCS never has those,
+  so they are echoes of a misrouted link, counted as foreign and dropped (relaying them
+  would loop);
+- on a signed GCS link, an unsigned HEARTBEAT (passed on by the link for display only):
+  logged, not relayed.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from ftc_link.framing import is_display_only
+from ftc_link.dialect import EXTRA_CRC, MSG_ID_ESC_TELEMETRY_1_TO_4, MSG_ID_ESC_TELEMETRY_5_TO_8
+from ftc_service.runtime.codec import MSG_ID_ESC_STATUS, header_ids
+from ftc_link.transport import Transport
+
+if TYPE_CHECKING:
+    from ftc_service.runtime.daemon import Daemon
+
+__all__ = ["ALWAYS_RELAYED", "DATA_STREAMS", "FORWARDED_COMMANDS", "FORWARDED_MESSAGES", "GcsLink",
+           "INSTANCES", "PROFILES", "RateLimiter"]
+
+M = mavlink
+#: Message ids relayed to the GCS whatever the rates (reports and answers).
+ALWAYS_RELAYED = frozenset({M.MAVLINK_MSG_ID_HEARTBEAT, M.MAVLINK_MSG_ID_STATUSTEXT,
+                            M.MAVLINK_MSG_ID_COMMAND_ACK, M.MAVLINK_MSG_ID_PARAM_VALUE,
+                            # answers of the daemon's own protocols (ftc_service.gcs.server)
+                            M.MAVLINK_MSG_ID_MISSION_COUNT, M.MAVLINK_MSG_ID_MISSION_ITEM_INT,
+                            M.MAVLINK_MSG_ID_MISSION_ITEM, M.MAVLINK_MSG_ID_MISSION_REQUEST_INT,
+                            M.MAVLINK_MSG_ID_MISSION_REQUEST, M.MAVLINK_MSG_ID_MISSION_ACK,
+                            M.MAVLINK_MSG_ID_MISSION_ITEM_REACHED, M.MAVLINK_MSG_ID_PING,
+                            M.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+                            M.MAVLINK_MSG_ID_HOME_POSITION})
+#: Relay rates per profile: message id -> Hz per sender. ``None`` is the rate of every
+#: message id not listed; ``lan`` has no limits.
+PROFILES: dict[str, dict[int | None, float] | None] = {
+    "lan": None,
+    "radio": {
+        M.MAVLINK_MSG_ID_ATTITUDE: 10.0,
+        M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 5.0,
+        M.MAVLINK_MSG_ID_HIGHRES_IMU: 2.0,
+        MSG_ID_ESC_STATUS: 2.0,
+        M.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: 1.0,
+        M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 5.0,
+        M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 5.0,
+        MSG_ID_ESC_TELEMETRY_1_TO_4: 1.0,
+        MSG_ID_ESC_TELEMETRY_5_TO_8: 1.0,
+        None: 2.0,
+    },
+}
+#: Messages a sender sends several instances of per instant, and where in the payload the
+#: instance is (MAVLink 2 drops trailing zero bytes, so a short payload means 0 there):
+#: ESC_STATUS's ``index`` (motors 1-4, 5-8), NAMED_VALUE_FLOAT's ``name`` (FTC_R1..R6).
+#: A rate of N Hz relays N of each instance.
+INSTANCES = {MSG_ID_ESC_STATUS: (56, 57), M.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: (8, 18)}
+#: REQUEST_DATA_STREAM stream ids -> the relayed message ids they stand for.
+DATA_STREAMS: dict[int, tuple[int, ...]] = {
+    M.MAV_DATA_STREAM_RAW_SENSORS: (M.MAVLINK_MSG_ID_HIGHRES_IMU,),
+    M.MAV_DATA_STREAM_EXTENDED_STATUS: (MSG_ID_ESC_STATUS, M.MAVLINK_MSG_ID_SYS_STATUS,
+                                        M.MAVLINK_MSG_ID_GPS_RAW_INT, MSG_ID_ESC_TELEMETRY_1_TO_4,
+                                        MSG_ID_ESC_TELEMETRY_5_TO_8),
+    M.MAV_DATA_STREAM_POSITION: (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT),
+    M.MAV_DATA_STREAM_EXTRA1: (M.MAVLINK_MSG_ID_ATTITUDE, M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION),
+    M.MAV_DATA_STREAM_EXTRA2: (M.MAVLINK_MSG_ID_VFR_HUD,),
+}
+DATA_STREAMS[M.MAV_DATA_STREAM_ALL] = tuple(i for ids in DATA_STREAMS.values() for i in ids)
+#: Commands a ground station may send to the vehicle through the relay.
+FORWARDED_COMMANDS = frozenset({M.MAV_CMD_INJECT_FAILURE, M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
+                                M.MAV_CMD_REQUEST_PROTOCOL_VERSION})
+#: Other messages a ground station may send to the vehicle (read-only requests).
+FORWARDED_MESSAGES = frozenset({M.MAVLINK_MSG_ID_HEARTBEAT, M.MAVLINK_MSG_ID_PING,
+                                M.MAVLINK_MSG_ID_PARAM_REQUEST_READ, M.MAVLINK_MSG_ID_PARAM_REQUEST_LIST})
+_COMMANDS = frozenset({M.MAVLINK_MSG_ID_COMMAND_LONG, M.MAVLINK_MSG_ID_COMMAND_INT})
+
+
+class RateLimiter:
+    """Per message id, sender and instance token buckets (burst 1) for what is relayed
+    to the GCS.
+
+    Parameters
+    ----------
+    profile:
+        The profile's table (:data:`PROFILES`), or None for no profile limits.
+    """
+
+    def __init__(self, profile: dict[int | None, float] | None) -> None:
+        self.profile = profile
+        self.requested: dict[int, float] = {}  # message id -> Hz the GCS asked for (0: off)
+        self._buckets: dict[tuple[int, int, int, bytes], list[float]] = {}  # [tokens, time]
+
+    @property
+    def active(self) -> bool:
+        """False when everything passes (``lan`` and no rate requested)."""
+        return self.profile is not None or bool(self.requested)
+
+    def set_rate(self, msg_id: int, hz: float | None) -> None:
+        """The GCS's rate for one message id (Hz; 0 stops it, None back to the profile)."""
+        if hz is None:
+            self.requested.pop(msg_id, None)
+        else:
+            self.requested[msg_id] = max(0.0, hz)
+        self._buckets = {k: v for k, v in self._buckets.items() if k[0] != msg_id}
+
+    def rate(self, msg_id: int) -> float | None:
+        """Hz relayed of one message id per sender and instance; None: unlimited."""
+        hz = None
+        if self.profile is not None:
+            hz = self.profile.get(msg_id, self.profile[None])
+        want = self.requested.get(msg_id)
+        if want is not None and (hz is None or want < hz):
+            hz = want  # a radio cannot carry more than its profile
+        return hz
+
+    def admit(self, packet: bytes | bytearray, now_s: float) -> bool:
+        """True if ``packet`` may be relayed at wall time ``now_s``."""
+        msg_id, system, component = header_ids(packet)
+        if msg_id in ALWAYS_RELAYED:
+            return True
+        hz = self.rate(msg_id)
+        if hz is None:
+            return True
+        if hz <= 0.0:
+            return False
+        where = INSTANCES.get(msg_id)
+        instance = bytes(packet[10 + where[0]:min(10 + where[1], 10 + packet[1])]).rstrip(b"\0") if where else b""
+        key = (msg_id, system, component, instance)
+        bucket = self._buckets.get(key)
+        if bucket is None:
+            self._buckets[key] = [0.0, now_s]
+            return True
+        tokens = min(1.0, bucket[0] + (now_s - bucket[1]) * hz)
+        bucket[1] = now_s
+        if tokens >= 1.0:
+            bucket[0] = tokens - 1.0
+            return True
+        bucket[0] = tokens
+        return False
+
+
+class GcsLink:
+    """Relay between the ground-station link and the daemon's vehicle link."""
+
+    def __init__(self, transport: Transport, daemon: "Daemon") -> None:
+        self.transport = transport
+        self.daemon = daemon
+        opts = daemon.options
+        self.limiter = RateLimiter(PROFILES[getattr(opts, "gcs_profile", "lan")])
+        self.allow_inject = bool(getattr(opts, "gcs_allow_inject", False))
+        # answers in the name of the vehicle (to commands addressed to it), own sequence
+        self._as_vehicle = mavlink.MAVLink(None, srcSystem=opts.vehicle_system_id,
+                                           srcComponent=opts.vehicle_component_id)
+        # as the vehicle's autopilot the daemon sends the heartbeat of (1, 1): the vehicle's
+        # own one is not relayed (two heartbeats of one component would disagree)
+        self.autopilot = getattr(opts, "gcs_identity", "companion") == "autopilot"
+        self.withheld = 0
+        self.to_gcs = 0
+        self.to_gcs_bytes = 0
+        self.rate_limited = 0
+        self.to_vehicle = 0
+        self.answered = 0
+        self.foreign = 0
+        self.refused = 0
+        self.rate_requests = 0
+
+    def relay_vehicle(self, packet: bytes | bytearray) -> None:
+        """Relay one packet of the vehicle. As the autopilot: not the vehicle's HEARTBEAT,
+        and each packet renumbered in the sequence of the identity the daemon speaks as
+        (1/1 is one component to the ground station: one sequence, so its link-quality
+        figure counts no loss that is not there)."""
+        if not self.autopilot or packet[0] != M.PROTOCOL_MARKER_V2:
+            self.forward_to_gcs(packet)
+            return
+        if packet[7] == 0 and packet[8] == 0 and packet[9] == 0:
+            self.withheld += 1
+            return
+        limiter = self.limiter
+        if limiter.active and not limiter.admit(packet, self.daemon.clock.monotonic()):
+            self.rate_limited += 1
+            return
+        server = getattr(self.daemon, "gcs_server", None)
+        out = self._renumber(packet, server.mav) if server is not None else packet
+        self.transport.send_nowait(out)
+        self.to_gcs += 1
+        self.to_gcs_bytes += len(out)
+
+    @staticmethod
+    def _renumber(packet: bytes | bytearray, mav: mavlink.MAVLink) -> bytes | bytearray:
+        """``packet`` with the next sequence number of ``mav``, CRC recomputed, the vehicle
+        link's signature dropped (the GCS link signs with its own key, if it has one).
+        A message whose CRC_EXTRA is unknown goes unchanged."""
+        msg_id = packet[7] | (packet[8] << 8) | (packet[9] << 16)
+        cls = M.mavlink_map.get(msg_id)
+        crc_extra = cls.crc_extra if cls is not None else EXTRA_CRC.get(msg_id)
+        if crc_extra is None:
+            return packet
+        end = 10 + packet[1]
+        out = bytearray(packet[:end])
+        out[2] &= ~M.MAVLINK_IFLAG_SIGNED & 0xFF
+        out[4] = mav.seq
+        mav.seq = (mav.seq + 1) % 256
+        crc = M.x25crc(bytes(out[1:end]))
+        crc.accumulate(bytes((crc_extra,)))
+        out += bytes((crc.crc & 0xFF, crc.crc >> 8))
+        return out
+
+    def send_own(self, packet: bytes) -> None:
+        """Send one packet of the daemon's own (the GCS server's) and log it."""
+        self.forward_to_gcs(packet)
+        daemon = self.daemon
+        if daemon.tlog is not None:
+            daemon.tlog.add(daemon.clock.time_usec(), packet)
+
+    def to_vehicle_raw(self, packet: bytes | bytearray) -> None:
+        """Forward a ground station's packet to the vehicle (the server's requests of the
+        vehicle's telemetry)."""
+        self._to_vehicle(packet)
+
+    def forward_to_gcs(self, packet: bytes | bytearray) -> None:
+        """Send one packet (the vehicle's or the service's own) to the ground station,
+        within the relay's rate for its message id."""
+        limiter = self.limiter
+        if limiter.active and not limiter.admit(packet, self.daemon.clock.monotonic()):
+            self.rate_limited += 1
+            return
+        self.transport.send_nowait(packet)
+        self.to_gcs += 1
+        self.to_gcs_bytes += len(packet)
+
+    async def run(self) -> None:
+        """Relay what the ground station sends until the link closes."""
+        recv = self.transport.recv
+        while True:
+            self.on_gcs_message(await recv())
+
+    def on_gcs_message(self, msg: mavlink.MAVLink_message) -> None:
+        """Log one packet from the GCS and relay it, answer it or refuse it."""
+        daemon = self.daemon
+        buf = msg.get_msgbuf()
+        if daemon.tlog is not None:
+            daemon.tlog.add(daemon.clock.time_usec(), buf)
+        opts = daemon.options
+        server = getattr(daemon, "gcs_server", None)
+        msg_id, system, _ = header_ids(buf)
+        try:
+            if system in (opts.vehicle_system_id, opts.system_id):
+                self.foreign += 1
+            elif is_display_only(msg):
+                pass  # an unsigned HEARTBEAT on a signed GCS link: logged, never relayed
+            elif msg_id in _COMMANDS:
+                self._on_command(msg, buf)
+            elif msg_id == M.MAVLINK_MSG_ID_REQUEST_DATA_STREAM:
+                self._on_request_data_stream(msg)
+            elif server is not None and server.handle(msg, daemon.clock.monotonic()):
+                self.answered += 1
+            elif self.autopilot and msg_id in (M.MAVLINK_MSG_ID_PARAM_REQUEST_READ,
+                                               M.MAVLINK_MSG_ID_PARAM_REQUEST_LIST):
+                self.refused += 1  # the vehicle's own parameters are not the autopilot's
+            elif msg_id in FORWARDED_MESSAGES:
+                self._to_vehicle(buf)
+            else:
+                self.refused += 1
+        except Exception:  # nothing the GCS sends may end the relay: count it as malformed
+            self.transport.stats.malformed += 1
+        if daemon.tlog is not None:
+            daemon.flush_tlog()
+
+    def _to_vehicle(self, buf: bytes | bytearray) -> None:
+        self.daemon.vehicle.send_nowait(buf)
+        self.to_vehicle += 1
+
+    def _on_command(self, msg: mavlink.MAVLink_message, buf: bytes | bytearray) -> None:
+        opts = self.daemon.options
+        command = msg.command
+        to_service = msg.target_system == opts.system_id and msg.target_component == opts.component_id
+        server = getattr(self.daemon, "gcs_server", None)
+        forwarded = command == M.MAV_CMD_INJECT_FAILURE or (not self.autopilot and command in FORWARDED_COMMANDS)
+        if command == M.MAV_CMD_SET_MESSAGE_INTERVAL:
+            self._set_message_interval(msg)
+        elif forwarded and not to_service and (command != M.MAV_CMD_INJECT_FAILURE or self.allow_inject):
+            self._to_vehicle(buf)
+        elif (not forwarded or to_service) and server is not None and server.handle(msg, self.daemon.clock.monotonic()):
+            self.answered += 1
+        elif to_service:
+            self._ack(msg, M.MAV_RESULT_UNSUPPORTED)
+        else:
+            self.refused += 1
+            self._ack(msg, M.MAV_RESULT_DENIED)
+            if server is not None and command == M.MAV_CMD_INJECT_FAILURE:
+                server.statustext("FTC: failure injection from the GCS is off (gcs_allow_inject)", "warning")
+
+    def _set_message_interval(self, msg: mavlink.MAVLink_message) -> None:
+        """param1 = message id, param2 = interval (us; -1 off, 0 the profile's rate)."""
+        self.rate_requests += 1
+        try:
+            msg_id, interval_us = int(msg.param1), float(msg.param2)
+        except (ValueError, OverflowError):  # NaN / inf
+            self._ack(msg, M.MAV_RESULT_DENIED)
+            return
+        if not 0 <= msg_id <= 0xFFFFFF or interval_us != interval_us:
+            self._ack(msg, M.MAV_RESULT_DENIED)
+            return
+        if interval_us < 0:
+            self.limiter.set_rate(msg_id, 0.0)
+        elif interval_us == 0:
+            self.limiter.set_rate(msg_id, None)
+        else:
+            self.limiter.set_rate(msg_id, 1e6 / interval_us)
+        self._ack(msg, M.MAV_RESULT_ACCEPTED)
+
+    def _on_request_data_stream(self, msg: mavlink.MAVLink_request_data_stream_message) -> None:
+        """The relay's rate of a stream (MAVLink expects no answer to this message)."""
+        self.rate_requests += 1
+        hz = float(msg.req_message_rate) if msg.start_stop else 0.0
+        for msg_id in DATA_STREAMS.get(msg.req_stream_id, ()):
+            self.limiter.set_rate(msg_id, hz)
+
+    def _ack(self, msg: mavlink.MAVLink_message, result: int) -> None:
+        daemon, opts = self.daemon, self.daemon.options
+        to_service = msg.target_system == opts.system_id and msg.target_component == opts.component_id
+        server = getattr(daemon, "gcs_server", None)
+        if server is not None and server.for_me(msg):  # one sequence for everything of that identity
+            server.ack(msg, result)
+            self.answered += 1
+            return
+        if to_service:
+            packet = daemon.encoder.command_ack(msg.command, result, msg.get_srcSystem(), msg.get_srcComponent())
+        else:  # the relay answers for the vehicle it stands in front of
+            mav = self._as_vehicle
+            packet = mav.command_ack_encode(msg.command, result, 0, 0, msg.get_srcSystem(),
+                                            msg.get_srcComponent()).pack(mav)
+            mav.seq = (mav.seq + 1) % 256
+        self.transport.send_nowait(packet)
+        self.to_gcs += 1
+        self.to_gcs_bytes += len(packet)
+        if daemon.tlog is not None:
+            daemon.tlog.add(daemon.clock.time_usec(), packet)
+        self.answered += 1
+
+    def close(self) -> None:
+        self.transport.close()
+
+    def summary(self) -> dict[str, Any]:
+        """Counters of the GCS link."""
+        stats = self.transport.stats
+        return {"gcs_received": stats.received, "gcs_malformed": stats.malformed,
+                "gcs_foreign": self.foreign, "gcs_to_vehicle": self.to_vehicle,
+                "gcs_answered": self.answered, "gcs_refused": self.refused,
+                "gcs_rate_requests": self.rate_requests, "to_gcs": self.to_gcs,
+                "gcs_vehicle_heartbeats_withheld": self.withheld,
+                "to_gcs_bytes": self.to_gcs_bytes, "gcs_rate_limited": self.rate_limited,
+                "gcs_unsigned": stats.unsigned, "gcs_bad_signature": stats.bad_signature,
+                "gcs_replayed": stats.replayed, "gcs_kernel_dropped": stats.kernel_dropped}

@@ -1,0 +1,281 @@
+"""Wiring of ground-station control into the daemon: the parameter table, the pilot, the
+mission store and the :class:`ftc_service.gcs.server.GcsServer`, built once at start.
+
+The parameters (validated like the settings file, see :mod:`ftc_service.gcs.params`):
+
+================  ======================================  ==========================
+name              setting                                  what
+================  ======================================  ==========================
+MIS_TAKEOFF_ALT   gcs_flight.takeoff_altitude_m           default take-off altitude
+MPC_XY_CRUISE     gcs_flight.cruise_speed_m_s             default horizontal speed
+MPC_XY_VEL_MAX    gcs_flight.max_speed_m_s                fastest speed a command may ask
+GF_MAX_HOR_DIST   gcs_flight.geofence_radius_m            geofence radius about home
+GF_MAX_VER_DIST   gcs_flight.geofence_altitude_m          geofence altitude above home
+RTL_RETURN_ALT    gcs_flight.rtl_altitude_m               RTL altitude
+SYS_FAILURE_EN    gcs_allow_inject (read-only)             failure injection forwarded
+FTC_TEL_TMO       telemetry_timeout_s                      telemetry loss timeout
+FTC_ISO_HOLDOFF   core.isolation.holdoff_s                 no detection after a switch
+FTC_ISO_TMO       core.isolation.isolation_timeout_s       detection without an arm: cleared
+FTC_ISO_RP_THR    core.isolation.rate_threshold_rad_s[0,1] roll/pitch rate residual threshold
+FTC_ISO_YAW_THR   core.isolation.rate_threshold_rad_s[2]   yaw rate residual threshold
+FTC_ISO_PERSIST   core.isolation.persistence_samples       samples over threshold needed
+FTC_ESC_REL_TOL   core.esc.rel_tolerance                   ESC channel relative tolerance
+FTC_ESC_SAMPLES   core.esc.samples                         ESC samples needed
+================  ======================================  ==========================
+
+The isolation and ESC parameters act on the running core's octo detector (its
+``config``, its isolator's and its ESC monitor's); with another detector (``detector =
+"px4"``, ...) those parameters are left out.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from importlib import metadata
+from typing import TYPE_CHECKING, Any
+
+from pydantic import BaseModel
+from pymavlink.dialects.v20 import common as mavlink
+
+from ftc_link.params import Param, ParamTable
+from ftc_service.errors import ConfigError, GuidanceError
+from ftc_service.gcs.commands import Denied
+from ftc_service.gcs.mission import MissionStore
+from ftc_service.gcs.modes import GcsMode
+from ftc_service.gcs.params import GcsFlightSettings, ParamError, config_param
+from ftc_service.gcs.pilot import Pilot
+from ftc_service.gcs.server import GcsServer, ParamServer, Status
+
+if TYPE_CHECKING:
+    from ftc_service.runtime.daemon import Daemon
+
+__all__ = ["ControllerGuidance", "GUIDANCE_METHODS", "build_gcs_server", "build_vehicle_params", "daemon_params", "guidance_of",
+           "plan_mode", "PLAN_MODES"]
+
+#: The core's modes -> the modes shown while a scripted plan flies (control = "plan").
+PLAN_MODES = {"ground": GcsMode.STANDBY, "takeoff": GcsMode.TAKEOFF, "hover": GcsMode.HOLD,
+              "landing": GcsMode.LAND, "landed": GcsMode.STANDBY, "yaw_sacrificed": GcsMode.HOLD,
+              "emergency": GcsMode.EMERGENCY, "parachute": GcsMode.PARACHUTE}
+
+
+def plan_mode(core_mode: str | None) -> GcsMode:
+    return PLAN_MODES.get(core_mode or "ground", GcsMode.HOLD)
+
+
+def _version() -> str:
+    try:
+        return metadata.version("octo-ftc")
+    except metadata.PackageNotFoundError:
+        return "0.0.0"
+
+
+class _Holder:
+    """A pydantic model kept in one attribute of some object (get/put for config_param)."""
+
+    def __init__(self, owners: list[tuple[Any, str]]) -> None:
+        self.owners = owners
+
+    def get(self) -> BaseModel:
+        owner, attr = self.owners[0]
+        return getattr(owner, attr)
+
+    def put(self, model: BaseModel) -> None:
+        for owner, attr in self.owners:
+            setattr(owner, attr, model)
+
+
+def _isolation_holders(core: Any) -> tuple[_Holder | None, _Holder | None]:
+    """Where the running core keeps its isolation and ESC settings: the octo detector
+    (``core.detector``: its ``config``, its isolator's, its ESC monitor's)."""
+    det = getattr(core, "detector", None)
+    iso = getattr(det, "isolator", None)
+    esc = getattr(det, "esc", None)
+    iso_owners = [(o, "config") for o in (det, iso) if o is not None and hasattr(o, "config")
+                  and type(getattr(o, "config")).__name__ == "IsolationConfig"]
+    esc_owner = [(esc, "config")] if esc is not None and type(getattr(esc, "config", None)).__name__ == "EscConfig" else []
+    return (_Holder(iso_owners) if iso_owners else None, _Holder(esc_owner) if esc_owner else None)
+
+
+def daemon_params(daemon: "Daemon", flight: dict[str, GcsFlightSettings]) -> ParamTable:
+    """The daemon's parameters (module docstring); ``flight["s"]`` holds the live
+    :class:`GcsFlightSettings` (the pilot reads it from there)."""
+
+    def get_flight() -> BaseModel:
+        return flight["s"]
+
+    def put_flight(model: BaseModel) -> None:
+        assert isinstance(model, GcsFlightSettings)
+        flight["s"] = model
+        if daemon.gcs_server is not None:
+            daemon.gcs_server.pilot.settings = model
+
+    params = [config_param(name, doc, get_flight, put_flight, field) for name, field, doc in (
+        ("MIS_TAKEOFF_ALT", "takeoff_altitude_m", "default take-off altitude (m above home)"),
+        ("MPC_XY_CRUISE", "cruise_speed_m_s", "default horizontal speed (m/s)"),
+        ("MPC_XY_VEL_MAX", "max_speed_m_s", "fastest horizontal speed a command may ask for (m/s)"),
+        ("GF_MAX_HOR_DIST", "geofence_radius_m", "geofence radius about home (m)"),
+        ("GF_MAX_VER_DIST", "geofence_altitude_m", "geofence altitude above home (m)"),
+        ("RTL_RETURN_ALT", "rtl_altitude_m", "RTL altitude above home (m)"))]
+
+    def set_timeout(value: float) -> None:
+        if not 0.01 <= value <= 60.0:
+            raise ParamError("telemetry_timeout_s: must be in [0.01, 60] s")
+        daemon.options = dataclasses.replace(daemon.options, telemetry_timeout_s=value)
+
+    # MAVSDK's failure plugin reads PX4's SYS_FAILURE_EN before it injects: the relay's setting
+    params.append(Param("SYS_FAILURE_EN", lambda: float(daemon.options.gcs_allow_inject), None,
+                        "1: failure injection from the GCS is forwarded (gcs_allow_inject, read-only)"))
+    params.append(Param("FTC_TEL_TMO", lambda: daemon.options.telemetry_timeout_s, set_timeout,
+                        "wall time without ATTITUDE before telemetry is lost (s)"))
+    iso, esc = _isolation_holders(daemon.core)
+    if iso is not None:
+        params += [config_param(name, doc, iso.get, iso.put, field, integer=integer)
+                   for name, field, doc, integer in (
+                       ("FTC_ISO_HOLDOFF", "holdoff_s", "no observer detection after a switch (s)", False),
+                       ("FTC_ISO_TMO", "isolation_timeout_s", "a detection with no arm is cleared after (s)", False),
+                       ("FTC_ISO_RP_THR", "rate_threshold_rad_s[0,1]", "roll/pitch rate residual threshold (rad/s)",
+                        False),
+                       ("FTC_ISO_YAW_THR", "rate_threshold_rad_s[2]", "yaw rate residual threshold (rad/s)", False),
+                       ("FTC_ISO_PERSIST", "persistence_samples", "samples over threshold needed", True))]
+    if esc is not None:
+        params += [config_param("FTC_ESC_REL_TOL", "ESC channel: failed below (1 - this) x the model", esc.get,
+                                esc.put, "rel_tolerance"),
+                   config_param("FTC_ESC_SAMPLES", "ESC channel: consecutive samples needed", esc.get, esc.put,
+                                "samples", integer=True)]
+    # every value travels as REAL32 (whole numbers are checked all the same), as PX4's
+    # float parameters do: a PX4 ground station reads it without an integer encoding
+    return ParamTable([dataclasses.replace(p, param_type=mavlink.MAV_PARAM_TYPE_REAL32) for p in params])
+
+
+class _PlanFlies:
+    """The guidance of ``control = "plan"``: the scripted plan flies, the pilot does not."""
+
+    target_reached = False
+
+    def _refuse(self, *args: Any) -> None:
+        raise Denied('the vehicle flies its scripted plan (control = "plan")')
+
+    takeoff = goto = velocity = hold = land = _refuse
+
+
+class ControllerGuidance:
+    """The flight controller's guidance methods as the pilot uses them.
+
+    The pilot counts from home (where the vehicle armed), the controller from its
+    take-off point (where it first took off): the same place unless the vehicle landed
+    somewhere else and took off again; targets are shifted by the difference. A refusal
+    of the controller (:class:`ftc_service.errors.GuidanceError`) becomes a DENIED with
+    its reason.
+    """
+
+    def __init__(self, controller: Any) -> None:
+        self.controller = controller
+        self.pilot: Pilot | None = None  # whose home the targets count from
+
+    def _shift(self) -> tuple[float, float, float]:
+        origin = self.controller.origin_ned_m
+        home = self.pilot.home_ned_m if self.pilot is not None else None
+        if origin is None or home is None:
+            return (0.0, 0.0, 0.0)
+        return (home[0] - origin[0], home[1] - origin[1], origin[2] - home[2])
+
+    def _call(self, name: str, *args: float) -> None:
+        try:
+            getattr(self.controller, name)(*args)
+        except GuidanceError as err:
+            raise Denied(str(err)) from None
+
+    def takeoff(self, t_s: float, altitude_m: float) -> None:
+        self._call("takeoff", t_s, altitude_m + self._shift()[2])
+
+    def goto(self, t_s: float, north_m: float, east_m: float, alt_m: float, speed_m_s: float) -> None:
+        d = self._shift()
+        self._call("goto", t_s, north_m + d[0], east_m + d[1], alt_m + d[2], speed_m_s)
+
+    def velocity(self, t_s: float, vn_m_s: float, ve_m_s: float, vd_m_s: float) -> None:
+        self._call("velocity", t_s, vn_m_s, ve_m_s, vd_m_s)
+
+    def hold(self, t_s: float) -> None:
+        self._call("hold", t_s)
+
+    def land(self, t_s: float) -> None:
+        self._call("land", t_s)
+
+    @property
+    def target_reached(self) -> bool:
+        return bool(self.controller.target_reached)
+
+
+GUIDANCE_METHODS = ("takeoff", "goto", "velocity", "hold", "land")
+
+
+def guidance_of(core: Any, control: str) -> Any:
+    """The pilot's guidance for ``control`` (``"plan"``: none, commands are refused).
+
+    Raises
+    ------
+    ConfigError
+        ``control = "gcs"`` with a controller that has no guidance methods.
+    """
+    if control != "gcs":
+        return _PlanFlies()
+    ctrl = getattr(core, "controller", None)
+    missing = [m for m in (*GUIDANCE_METHODS, "set_plan") if not callable(getattr(ctrl, m, None))]
+    if missing:
+        raise ConfigError(f'control = "gcs" needs the flight controller\'s guidance ({", ".join(missing)} missing)')
+    assert ctrl is not None
+    ctrl.set_plan(None)  # no scripted plan: it waits disarmed on the ground for commands
+    return ControllerGuidance(ctrl)
+
+
+def build_gcs_server(daemon: "Daemon", guidance: Any) -> GcsServer:
+    """The GCS server of a daemon, speaking as the vehicle's autopilot (1, 1) or as the
+    companion computer, per ``daemon.options.gcs_identity``."""
+    opts = daemon.options
+    flight = {"s": opts.gcs_flight}
+    store = MissionStore()
+    pilot = Pilot(guidance, flight["s"], store)
+    pilot.enabled = opts.control == "gcs"
+    if isinstance(guidance, ControllerGuidance):
+        guidance.pilot = pilot
+    store._check = pilot.check_item
+    autopilot = opts.gcs_identity == "autopilot"
+    identity = ((opts.vehicle_system_id, opts.vehicle_component_id) if autopilot
+                else (opts.system_id, opts.component_id))
+    gcs = daemon.gcs
+    assert gcs is not None
+
+    def status() -> Status:
+        sys_status = daemon.system_status()
+        if opts.control == "gcs":
+            return Status(pilot.mode, pilot.armed, sys_status)
+        mode = plan_mode(daemon.mode)
+        return Status(mode, bool(getattr(getattr(daemon.core, "controller", None), "motors_on", False)), sys_status)
+
+    daemon.gcs_server = None
+    server = GcsServer(identity, autopilot, pilot, ParamTable([]), gcs.send_own, status, gcs.to_vehicle_raw,
+                       _version())
+    daemon.gcs_server = server
+    server.params = daemon_params(daemon, flight)
+    return server
+
+
+def build_vehicle_params(daemon: "Daemon") -> ParamServer:
+    """The daemon's parameters on the vehicle link, as 1/191 (the SITL's own stay 1/1
+    there): the GCS server's table if there is a GCS link, else a table of its own."""
+    server = daemon.gcs_server
+    table = server.params if server is not None else daemon_params(daemon, {"s": daemon.options.gcs_flight})
+    mav = mavlink.MAVLink(None, srcSystem=daemon.options.system_id, srcComponent=daemon.options.component_id)
+
+    def send(msg: mavlink.MAVLink_message) -> None:
+        buf = msg.pack(mav)
+        mav.seq = (mav.seq + 1) % 256
+        daemon.vehicle.send_nowait(buf)
+        if daemon.tlog is not None:
+            daemon.tlog.add(daemon.clock.time_usec(), buf)
+
+    def text(line: str, severity: str) -> None:
+        for packet in daemon.encoder.statustexts(line, severity):
+            daemon.vehicle.send_nowait(packet)
+
+    return ParamServer(table, send, text)

@@ -1,0 +1,165 @@
+"""MAVLink messages <-> the service's typed values (MAVLink 2, common dialect).
+
+Decoding turns the vehicle's ATTITUDE, LOCAL_POSITION_NED and ESC_STATUS into the
+frozen samples of :mod:`ftc_service.control.telemetry`, stamped with vehicle time from the
+messages' own ``time_boot_ms`` / ``time_usec``. Encoding builds the service's packets
+(HEARTBEAT as an onboard controller, SET_ACTUATOR_CONTROL_TARGET, STATUSTEXT,
+NAMED_VALUE_FLOAT, COMMAND_ACK) through one pymavlink ``MAVLink`` object, so sequence
+numbers run on.
+
+ESC_STATUS (291), which pymavlink's common dialect lacks, is defined and decoded in the
+shared link layer (:mod:`ftc_link.dialect`); its names are re-exported here.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from ftc_link.dialect import (ESC_STATUS_CRC_EXTRA, MSG_ID_ESC_STATUS, EscStatus, decode_esc_status,
+                              header_ids, is_esc_status)
+from ftc_service.control.telemetry import AttitudeSample, EscSample, PositionSample
+
+__all__ = ["MSG_ID_ESC_STATUS", "ESC_STATUS_CRC_EXTRA", "EscStatus", "decode_esc_status", "header_ids",
+           "is_esc_status", "attitude_sample", "position_sample", "message_time_s", "EscAssembler",
+           "Encoder", "SEVERITY", "statustext_chunks"]
+
+SEVERITY = {
+    "emergency": mavlink.MAV_SEVERITY_EMERGENCY,
+    "alert": mavlink.MAV_SEVERITY_ALERT,
+    "critical": mavlink.MAV_SEVERITY_CRITICAL,
+    "error": mavlink.MAV_SEVERITY_ERROR,
+    "warning": mavlink.MAV_SEVERITY_WARNING,
+    "notice": mavlink.MAV_SEVERITY_NOTICE,
+    "info": mavlink.MAV_SEVERITY_INFO,
+}
+STATUSTEXT_MAX_CHARS = 50
+NAMED_VALUE_MAX_CHARS = 10
+
+
+def attitude_sample(msg: mavlink.MAVLink_attitude_message) -> AttitudeSample:
+    """ATTITUDE -> :class:`AttitudeSample` at ``time_boot_ms`` (s)."""
+    return AttitudeSample(msg.time_boot_ms / 1000.0, msg.roll, msg.pitch, msg.yaw,
+                          msg.rollspeed, msg.pitchspeed, msg.yawspeed)
+
+
+def position_sample(msg: mavlink.MAVLink_local_position_ned_message) -> PositionSample:
+    """LOCAL_POSITION_NED -> :class:`PositionSample` (NED m, m/s) at ``time_boot_ms``."""
+    return PositionSample(msg.time_boot_ms / 1000.0,
+                          np.array((msg.x, msg.y, msg.z)),
+                          np.array((msg.vx, msg.vy, msg.vz)))
+
+
+def message_time_s(msg: mavlink.MAVLink_message) -> float | None:
+    """Vehicle time carried by a message (s), or None where it carries none."""
+    t_ms = getattr(msg, "time_boot_ms", None)
+    if t_ms is not None:
+        return t_ms / 1000.0
+    t_us = getattr(msg, "time_usec", None)
+    if t_us is not None:
+        return t_us / 1e6
+    return None
+
+
+def statustext_chunks(text: str, severity: int, text_id: int) -> list[mavlink.MAVLink_message]:
+    """STATUSTEXT messages of ``text``: one if it fits in 50 characters, else MAVLink 2
+    chunks with ``id = text_id`` (1..65535) and ``chunk_seq`` 0, 1, ...; a text of a whole
+    number of chunks ends with an empty one, so the receiver knows it is complete."""
+    data = text.encode("ascii", "replace")
+    if len(data) <= STATUSTEXT_MAX_CHARS:
+        return [mavlink.MAVLink_statustext_message(severity, data, 0, 0)]
+    parts = [data[i:i + STATUSTEXT_MAX_CHARS] for i in range(0, len(data), STATUSTEXT_MAX_CHARS)]
+    if len(parts[-1]) == STATUSTEXT_MAX_CHARS:
+        parts.append(b"")
+    return [mavlink.MAVLink_statustext_message(severity, p, text_id, k) for k, p in enumerate(parts[:256])]
+
+
+class EscAssembler:
+    """Join the two ESC_STATUS messages of one instant (index 0: motors 1-4, index 4:
+    motors 5-8) into one :class:`EscSample` of all eight motors."""
+
+    def __init__(self) -> None:
+        self._rpm = np.zeros(8)
+        self._current = np.zeros(8)
+        self._t_s: list[float | None] = [None, None]
+
+    def add(self, status: EscStatus) -> EscSample | None:
+        """Take one half; return the full sample once both halves of one time are in."""
+        if status.index not in (0, 4):
+            return None
+        half = status.index // 4
+        self._rpm[status.index:status.index + 4] = status.rpm
+        self._current[status.index:status.index + 4] = status.current_a
+        self._t_s[half] = status.t_s
+        other = self._t_s[1 - half]
+        if other is not None and abs(other - status.t_s) < 1e-6:
+            self._t_s = [None, None]
+            return EscSample(status.t_s, self._rpm.copy(), self._current.copy())
+        return None
+
+
+class Encoder:
+    """Packs the service's own messages (one sequence counter for all of them).
+
+    Parameters
+    ----------
+    system_id, component_id:
+        The service's MAVLink identity (1 and MAV_COMP_ID_ONBOARD_COMPUTER = 191).
+    target_system, target_component:
+        The vehicle the motor commands are addressed to.
+    """
+
+    def __init__(self, system_id: int = 1, component_id: int = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER,
+                 target_system: int = 1, target_component: int = 1) -> None:
+        self.mav = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
+        self.target_system = target_system
+        self.target_component = target_component
+        self._text_id = 0
+
+    def _pack(self, msg: mavlink.MAVLink_message) -> bytes:
+        buf = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256
+        return buf
+
+    def heartbeat(self, system_status: int = mavlink.MAV_STATE_ACTIVE) -> bytes:
+        """HEARTBEAT of an onboard controller (MAV_TYPE_ONBOARD_CONTROLLER = 18)."""
+        return self._pack(mavlink.MAVLink_heartbeat_message(
+            mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+            system_status, 3))
+
+    def actuator_controls(self, t_s: float, controls: Sequence[float] | np.ndarray) -> bytes:
+        """SET_ACTUATOR_CONTROL_TARGET, group 0, controls[0..7] = normalised thrust of
+        motors 1..8 in [0, 1], stamped with vehicle time ``t_s``."""
+        return self._pack(mavlink.MAVLink_set_actuator_control_target_message(
+            int(t_s * 1e6 + 0.5), 0, self.target_system, self.target_component,
+            controls.tolist() if isinstance(controls, np.ndarray) else list(controls)))
+
+    def statustext(self, text: str, severity: str = "info") -> bytes:
+        """STATUSTEXT; ``text`` is cut to the 50 characters one message holds."""
+        return self._pack(mavlink.MAVLink_statustext_message(
+            SEVERITY[severity], text[:STATUSTEXT_MAX_CHARS].encode("ascii", "replace")))
+
+    def statustexts(self, text: str, severity: str = "info") -> list[bytes]:
+        """STATUSTEXT of any length: MAVLink 2 chunks (:func:`statustext_chunks`) past 50
+        characters, numbered with this encoder's own text ids."""
+        self._text_id = self._text_id % 65535 + 1
+        return [self._pack(m) for m in statustext_chunks(text, SEVERITY[severity], self._text_id)]
+
+    def named_value_float(self, t_s: float, name: str, value: float) -> bytes:
+        """NAMED_VALUE_FLOAT (``name`` at most 10 characters) at vehicle time ``t_s``."""
+        return self._pack(mavlink.MAVLink_named_value_float_message(
+            int(t_s * 1000.0 + 0.5), name[:NAMED_VALUE_MAX_CHARS].encode("ascii"), float(value)))
+
+    def parachute_release(self, confirmation: int = 0) -> bytes:
+        """COMMAND_LONG MAV_CMD_DO_PARACHUTE (208), param1 = PARACHUTE_RELEASE (2), to the vehicle."""
+        return self._pack(mavlink.MAVLink_command_long_message(
+            self.target_system, self.target_component, mavlink.MAV_CMD_DO_PARACHUTE, confirmation,
+            float(mavlink.PARACHUTE_RELEASE), 0, 0, 0, 0, 0, 0))
+
+    def command_ack(self, command: int, result: int, target_system: int = 0,
+                    target_component: int = 0) -> bytes:
+        """COMMAND_ACK for a command addressed to the service itself."""
+        return self._pack(mavlink.MAVLink_command_ack_message(
+            command, result, 0, 0, target_system, target_component))

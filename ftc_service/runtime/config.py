@@ -1,0 +1,179 @@
+"""Configuration of the daemon ``ftc run``: pydantic-settings from a TOML file and ``FTC_``
+environment variables.
+
+Precedence, highest first: command-line flags, environment variables, the TOML file
+(``--config``), the defaults below. Nested tables use ``__`` in environment names:
+``FTC_CORE__USE_ESC=false`` sets ``[core] use_esc = false``; ``FTC_FLIGHT__LAND_S=60``
+sets ``[flight] land_s = 60``. Unknown keys in the file are an error. Nothing is built at
+import time: call :func:`load_settings`.
+
+Example file::
+
+    connect = "udpout:127.0.0.1:14560"
+    gcs = "udpout:127.0.0.1:14550"
+    signing_key_file = "vehicle.key"
+    log_dir = "ftc-logs"
+    telemetry_timeout_s = 0.5
+    [flight]
+    takeoff_s = 15.0
+    altitude_m = 1.0
+    land_s = 68.0
+    [core]
+    use_esc = true
+"""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import Field, ValidationError, field_validator
+from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict
+from pydantic_settings import TomlConfigSettingsSource
+
+from ftc_service.control.core import CoreConfig, FlightPlan
+from ftc_service.errors import ConfigError
+from ftc_service.gcs.params import GcsFlightSettings
+from ftc_link.endpoint import parse_endpoint
+from ftc_link.errors import LinkConfigError
+
+__all__ = ["DaemonSettings", "describe_validation_error", "load_settings"]
+
+
+class DaemonSettings(BaseSettings):
+    """Every setting of ``ftc run`` (see docs/daemon.md for the table)."""
+
+    model_config = SettingsConfigDict(env_prefix="FTC_", env_nested_delimiter="__",
+                                      extra="forbid", validate_default=True, allow_inf_nan=False)
+
+    connect: str = Field("udpout:127.0.0.1:14560",
+                         description="vehicle link: udpout:HOST:PORT or udpin:HOST:PORT")
+    gcs: str | None = Field(None, description="ground-station link (off when unset)")
+    log_dir: Path = Field(Path("ftc-logs"), description="directory of events.jsonl and flight.tlog")
+    airframe: str = Field("coax_octo_paper", description="shipped airframe name or TOML file")
+    mixer_table: Path | None = Field(None, description="mixer table JSON; default: the shipped one")
+    system_id: int = Field(1, ge=1, le=255, description="the service's MAVLink system id")
+    component_id: int = Field(191, ge=1, le=255,
+                              description="the service's component (MAV_COMP_ID_ONBOARD_COMPUTER)")
+    vehicle_system_id: int = Field(1, ge=1, le=255, description="system id of the vehicle")
+    vehicle_component_id: int = Field(1, ge=0, le=255, description="component id of the vehicle")
+    telemetry_timeout_s: float = Field(0.5, ge=0.01, le=60.0,
+                                       description="wall time without ATTITUDE before telemetry is lost")
+    heartbeat_period_s: float = Field(1.0, ge=0.01, le=60.0, description="HEARTBEAT period (wall s)")
+    residual_report_hz: float = Field(5.0, ge=0.0, le=1000.0,
+                                      description="NAMED_VALUE_FLOAT residual rate, vehicle time (0: off)")
+    stop_at_s: float | None = Field(None, gt=0.0,
+                                    description="stop by itself once vehicle time reaches this (s)")
+    rt_priority: int = Field(0, ge=0, le=99,
+                             description="SCHED_FIFO priority of the daemon (Linux, needs CAP_SYS_NICE); "
+                             "0: normal scheduling")
+    # --- trust in the links (docs/daemon.md, "What the daemon checks")
+    clock_jump_tolerance_s: float = Field(
+        0.1, ge=0.001, le=10.0,
+        description="an ATTITUDE stamp further ahead of the predicted vehicle time is quarantined (s)")
+    clock_reboot_samples: int = Field(
+        10, ge=2, le=10000,
+        description="consecutive agreeing samples before a new vehicle time base is adopted")
+    gcs_profile: Literal["lan", "radio"] = Field(
+        "lan", description="relay rates towards the GCS: lan relays everything, radio fits 57600 baud")
+    gcs_allow_inject: bool = Field(
+        False, description="forward MAV_CMD_INJECT_FAILURE from the GCS to the vehicle")
+    # restart: the flight-state journal state.json in log_dir (docs/daemon.md, "The flight-state journal")
+    resume_window_s: float = Field(5.0, ge=0.0, le=3600.0,
+                                   description="a restarted daemon resumes from a journal written at most "
+                                   "this long ago (wall s) if the vehicle flies; 0: always a fresh start")
+    flight: FlightPlan = Field(default_factory=FlightPlan)
+    core: CoreConfig = Field(default_factory=CoreConfig)
+    # --- ground-station control (GCS, docs/daemon.md "Flying from a ground station")
+    control: Literal["plan", "gcs"] = Field(
+        "plan", description="plan: fly [flight] (scripted runs); gcs: wait disarmed on the ground for a "
+        "ground station's commands")
+    gcs_identity: Literal["autopilot", "companion"] = Field(
+        "autopilot", description="on the GCS link speak for the vehicle as its autopilot (1/1), or stay "
+        "the companion computer (1/191) and leave flight commands to the vehicle's autopilot")
+    gcs_flight: GcsFlightSettings = Field(default_factory=GcsFlightSettings)
+    # --- which detection and allocation fly (CORE; docs/daemon.md, docs/core.md)
+    detector: str = Field("octo", description="octo (this project's), or the baselines px4, ardupilot, none; "
+                          "oracle only in ftc simulate")
+
+    @field_validator("detector")
+    @classmethod
+    def _detector(cls, value: str) -> str:
+        if value == "oracle":
+            raise ValueError("the oracle detector needs the simulation's truth and flies only in ftc simulate "
+                             "(--detector oracle); choose octo, px4, ardupilot or none")
+        if value not in ("octo", "px4", "ardupilot", "none"):
+            raise ValueError(f"unknown detector {value!r}; choose octo, px4, ardupilot or none")
+        return value
+
+    @field_validator("connect", "gcs")
+    @classmethod
+    def _endpoint(cls, value: str | None) -> str | None:
+        if value is not None:
+            try:
+                parse_endpoint(value)
+            except LinkConfigError as err:
+                raise ValueError(str(err)) from None
+        return value
+
+    # --- link signing (MAVLink 2), per link; see docs/daemon.md "Signing" ---
+    signing_key_file: Path | None = Field(
+        None, description="vehicle link signing key file (passphrase on its first line); "
+        "unset: the vehicle link is unsigned")
+    gcs_signing_key_file: Path | None = Field(
+        None, description="GCS link signing key file; unset: the GCS link is unsigned "
+        "(MAVSDK-Python cannot sign)")
+
+    @classmethod
+    def settings_customise_sources(
+        cls, settings_cls: type[BaseSettings], init_settings: PydanticBaseSettingsSource,
+        env_settings: PydanticBaseSettingsSource, dotenv_settings: PydanticBaseSettingsSource,
+        file_secret_settings: PydanticBaseSettingsSource,
+    ) -> tuple[PydanticBaseSettingsSource, ...]:
+        sources: list[PydanticBaseSettingsSource] = [init_settings, env_settings]
+        if settings_cls.model_config.get("toml_file"):
+            sources.append(TomlConfigSettingsSource(settings_cls))
+        return tuple(sources)
+
+
+def describe_validation_error(err: ValidationError, origin: str) -> str:
+    """One line per problem, each naming the field (``core.use_esc: ...``)."""
+    lines = [f"invalid configuration ({origin}):"]
+    for e in err.errors():
+        where = ".".join(str(p) for p in e["loc"]) or "(top level)"
+        lines.append(f"  {where}: {e['msg']}" + (f" (got {e['input']!r})"
+                                                  if e.get("type") != "missing" and not isinstance(e.get("input"), dict) else ""))
+    return "\n".join(lines)
+
+
+def load_settings(config_file: Path | None = None, **overrides: Any) -> DaemonSettings:
+    """Build the settings from the file, the environment and ``overrides`` (flags).
+
+    ``overrides`` whose value is None are ignored (a flag that was not given).
+
+    Raises
+    ------
+    ConfigError
+        The file is missing or not TOML, or a value is invalid; the message names the
+        field and the problem.
+    """
+    cls: type[DaemonSettings] = DaemonSettings
+    origin = "environment and flags"
+    if config_file is not None:
+        config_file = Path(config_file)
+        if not config_file.is_file():
+            raise ConfigError(f"config file {config_file} does not exist")
+        try:
+            tomllib.loads(config_file.read_text(encoding="utf-8"))
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
+            raise ConfigError(f"config file {config_file} is not valid TOML: {err}") from None
+        cls = type("DaemonSettingsFromFile", (DaemonSettings,), {
+            "model_config": SettingsConfigDict(**{**DaemonSettings.model_config,
+                                                  "toml_file": config_file}),
+            "__module__": __name__})
+        origin = f"{config_file}, environment and flags"
+    try:
+        return cls(**{k: v for k, v in overrides.items() if v is not None})
+    except ValidationError as err:
+        raise ConfigError(describe_validation_error(err, origin)) from None

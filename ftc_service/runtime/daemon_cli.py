@@ -1,0 +1,228 @@
+"""``ftc run``: the fault-tolerant control daemon (see docs/daemon.md)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # imported when the command runs, so that `ftc --help` stays quick
+    from ftc_link.transport import SerialTransport, UdpTransport
+    from ftc_service.runtime.config import DaemonSettings
+    from ftc_service.control.core import FlightCore
+
+__all__ = [
+    "build_core", "handler", "link_keys", "open_links", "register", "request_rt_priority",
+    "serve", "take_rt_priority",
+]
+
+
+def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
+    parser = subparsers.add_parser(
+        "run", help="the daemon: fault-tolerant control over MAVLink",
+        description="Fly the vehicle over MAVLink through motor failures: telemetry in, "
+        "SET_ACTUATOR_CONTROL_TARGET out, reports to the GCS. Settings come from flags, "
+        "FTC_* environment variables and --config FILE (TOML), in that order of precedence.")
+    parser.add_argument("--connect", metavar="ENDPOINT", default=None,
+                        help="vehicle link, udpout:HOST:PORT, udpin:HOST:PORT or serial:DEVICE:BAUD "
+                        "(default udpout:127.0.0.1:14560)")
+    parser.add_argument("--gcs", metavar="ENDPOINT", default=None,
+                        help="ground-station link, e.g. udpout:127.0.0.1:14550 (default: none)")
+    parser.add_argument("--signing-key-file", metavar="FILE", type=Path, default=None,
+                        help="sign the vehicle link (MAVLink 2) with the passphrase on this file's "
+                        "first line; unsigned, badly signed and replayed packets are dropped "
+                        "(setting signing_key_file, FTC_SIGNING_KEY_FILE)")
+    parser.add_argument("--gcs-signing-key-file", metavar="FILE", type=Path, default=None,
+                        help="the same for the GCS link (default: unsigned)")
+    parser.add_argument("--config", metavar="FILE", type=Path, default=None,
+                        help="TOML settings file (keys as in docs/daemon.md)")
+    parser.add_argument("--log-dir", metavar="DIR", type=Path, default=None,
+                        help="where events.jsonl and flight.tlog go (default ftc-logs)")
+    parser.add_argument("--stop-at", metavar="SIM_TIME_S", type=float, default=None,
+                        dest="stop_at_s", help="stop by itself at this vehicle time (default: never)")
+    parser.set_defaults(func=handler)
+
+
+def build_core(settings: DaemonSettings) -> FlightCore:
+    """The control core the settings describe (airframe, mixer table, gains, plan)."""
+    from mixers.airframe import load_airframe
+    from mixers.table import default_table, load_table
+
+    from ftc_service.control.core import FlightCore
+    from ftc_service.control.parts import build_parts
+
+    airframe = load_airframe(settings.airframe)
+    table = (load_table(settings.mixer_table, airframe=airframe)
+             if settings.mixer_table is not None else default_table(airframe))
+    return FlightCore(airframe, table, settings.core, settings.flight,
+                      parts=build_parts(settings.detector, airframe, table, settings.core))
+
+
+def link_keys(settings: DaemonSettings) -> tuple[bytes | None, bytes | None]:
+    """The signing secrets of the vehicle and GCS links (None: unsigned).
+
+    Raises
+    ------
+    ConfigError
+        A key file that cannot be read or holds no one-word ASCII passphrase.
+    """
+    from ftc_link.errors import LinkConfigError
+    from ftc_link.signing import load_key_file
+
+    from ftc_service.errors import ConfigError
+
+    try:
+        return tuple(load_key_file(f) if f is not None else None  # type: ignore[return-value]
+                     for f in (settings.signing_key_file, settings.gcs_signing_key_file))
+    except LinkConfigError as err:
+        raise ConfigError(str(err)) from None
+
+
+async def open_links(
+        settings: DaemonSettings) -> tuple[UdpTransport | SerialTransport, UdpTransport | SerialTransport | None]:
+    """The vehicle and GCS transports the settings describe, opened and keyed.
+
+    Raises
+    ------
+    ConfigError
+        An endpoint that cannot be opened (a host that does not resolve, a port in use,
+        a missing serial device) or a bad key file; nothing stays open.
+    """
+    from ftc_link.errors import LinkConfigError
+    from ftc_link.transport import open_transport
+
+    from ftc_service.errors import ConfigError
+
+    vehicle_key, gcs_key = link_keys(settings)
+    try:
+        vehicle = await open_transport(settings.connect, signing_key=vehicle_key)
+    except LinkConfigError as err:
+        raise ConfigError(str(err)) from None
+    try:
+        gcs = await open_transport(settings.gcs, signing_key=gcs_key) if settings.gcs else None
+    except LinkConfigError as err:
+        vehicle.close()
+        raise ConfigError(str(err)) from None
+    return vehicle, gcs
+
+
+async def serve(settings: DaemonSettings) -> int:
+    """Open the links, run the daemon until a signal or ``stop_at_s``; the exit code."""
+    import asyncio
+    import gc
+    import signal
+
+    from ftc_service.runtime.daemon import Daemon, DaemonOptions
+    from ftc_service.errors import ConfigError
+    from ftc_service.runtime.sdnotify import SdNotifier
+
+    core = build_core(settings)
+    vehicle, gcs = await open_links(settings)
+    try:
+        daemon = Daemon(core, vehicle, DaemonOptions.from_settings(settings), gcs=gcs,
+                        log_dir=settings.log_dir, notifier=SdNotifier.from_env())
+    except OSError as err:
+        vehicle.close()
+        if gcs is not None:
+            gcs.close()
+        raise ConfigError(f"cannot write the logs in {settings.log_dir}: {err.strerror or err}") from None
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, daemon.request_stop, signal.Signals(sig).name)
+    print(f"ftc run: vehicle {settings.connect}" + (" (signed)" if vehicle.signed else "")
+          + (f", gcs {settings.gcs}" + (" (signed)" if gcs.signed else "") if gcs else "")
+          + f", logs in {settings.log_dir}", file=sys.stderr, flush=True)
+    if settings.rt_priority:
+        daemon.scheduler_note = request_rt_priority(settings.rt_priority)
+    # everything built so far lives for the whole run: keep it out of the collector's
+    # scans, so a full collection cannot stall a control period for milliseconds. No
+    # collection first: it took 25-30 ms of the restart budget for a few hundred objects
+    gc.freeze()
+    gc.enable()
+    return await daemon.run()
+
+
+def take_rt_priority(priority: int) -> bool:
+    """Run this thread under SCHED_FIFO at ``priority``; False (and a warning) if refused."""
+    return request_rt_priority(priority) is None
+
+
+def request_rt_priority(priority: int) -> str | None:
+    """Take SCHED_FIFO at ``priority`` for this thread; None if granted, else why not.
+
+    Under the normal scheduler each motor command wakes the vehicle process, which may
+    then preempt the daemon on its CPU; on a busy machine the next telemetry waits
+    milliseconds for it. A real-time priority keeps the control loop from being preempted
+    by ordinary processes (docs/daemon.md, "Real-time scheduling"). A refusal is not
+    fatal: the returned note goes to stderr now and into the ``stopped`` event.
+    """
+    import os
+
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (AttributeError, OSError) as err:
+        reason = getattr(err, "strerror", None) or str(err)
+        note = (f"cannot take SCHED_FIFO priority {priority} ({reason}); running WITHOUT "
+                f"real-time priority, normal scheduling: {_rt_refusal_hint()}")
+        print(f"ftc run: warning: {note}", file=sys.stderr, flush=True)
+        return note
+    return None
+
+
+def _rt_refusal_hint() -> str:
+    """The likely cause of a refused SCHED_FIFO: no real-time budget in this cgroup
+    (cgroup v1 with RT group scheduling, e.g. a container without --cpu-rt-runtime),
+    else a missing capability."""
+    from pathlib import Path
+
+    try:
+        lines = Path("/proc/self/cgroup").read_text(encoding="ascii").splitlines()
+        paths = [line.split(":", 2)[2] for line in lines if "cpu" in line.split(":")[1].split(",")]
+    except (OSError, IndexError):
+        paths = []
+    roots = [Path("/sys/fs/cgroup/cpu"), Path("/sys/fs/cgroup/cpu,cpuacct")]
+    for root in roots:
+        for candidate in [root / p.lstrip("/") for p in paths] + [root]:
+            try:
+                budget = int((candidate / "cpu.rt_runtime_us").read_text(encoding="ascii"))
+            except (OSError, ValueError):
+                continue
+            if budget == 0:
+                return ("this cgroup has no real-time budget (cpu.rt_runtime_us = 0; docker: "
+                        "--cpu-rt-runtime, compose: cpu_rt_runtime, and dockerd --cpu-rt-runtime)")
+            break
+    return "needs root or CAP_SYS_NICE (docker: --cap-add SYS_NICE)"
+
+
+def handler(args: argparse.Namespace) -> int:
+    import asyncio
+    import gc
+    import os
+
+    from ftc_service.errors import ConfigError
+
+    # pydantic looks for plugins in every installed distribution's entry points the first
+    # time a model validates (20-30 ms of the restart budget); the daemon uses none
+    os.environ.setdefault("PYDANTIC_DISABLE_PLUGINS", "__all__")
+    # start-up allocates a heap that lives for the whole run: collecting it while it is
+    # built (a few full collections during the imports) only delays the first command
+    gc.disable()
+    try:
+        from ftc_service.runtime.config import load_settings
+
+        settings = load_settings(args.config, connect=args.connect, gcs=args.gcs,
+                                 log_dir=args.log_dir, stop_at_s=args.stop_at_s,
+                                 signing_key_file=args.signing_key_file,
+                                 gcs_signing_key_file=args.gcs_signing_key_file)
+        return asyncio.run(serve(settings))
+    except ConfigError as err:
+        print(f"ftc run: {err}", file=sys.stderr)
+        return 2
+    except Exception as err:
+        from mixers.errors import MixersError
+
+        if isinstance(err, MixersError):  # a bad airframe or table file
+            print(f"ftc run: {err}", file=sys.stderr)
+            return 2
+        raise
