@@ -4,5 +4,5 @@ loop|fuzz|restart|detect|campaign``. The one part of ``ftc_service`` that may im
 never imports it (docs/architecture.md).
 """
 
-__all__ = ["bench_campaign", "bench_detect", "bench_reconfigure", "bench_fuzz", "bench_loop", "bench_restart", "campaign", "demo",
-           "fuzz_data", "gcs_mission", "rig", "simulate"]
+__all__ = ["bench_arm_loss", "bench_campaign", "bench_detect", "bench_reconfigure", "bench_fuzz", "bench_loop", "bench_restart", "campaign", "demo",
+           "bench_simulate", "fuzz_data", "gcs_mission", "rig", "simulate"]

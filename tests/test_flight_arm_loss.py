@@ -1,0 +1,37 @@
+"""A whole coaxial arm lost in hover at 20 m (``ftc bench arm-loss`` flies all 48 cases per
+airframe): two of its flights here, one with rpm and one with the observer alone, and the
+sweep's case list and summary."""
+
+from __future__ import annotations
+
+import pytest
+
+from ftc_service.harness.bench_arm_loss import (ARM_ORDERS, TOUCHDOWN_LIMIT_M_S, arm_loss_cases, fly_arm_loss,
+                                                summarize)
+
+
+def test_the_sweep_flies_every_arm_in_both_orders_with_and_without_rpm() -> None:
+    cases = arm_loss_cases("coax_octo_paper")
+    assert len(cases) == 48
+    assert {(c["first"], c["second"]) for c in cases} == set(ARM_ORDERS)
+    assert {frozenset(o) for o in ARM_ORDERS} == {frozenset({1, 2}), frozenset({3, 4}), frozenset({5, 6}),
+                                                  frozenset({7, 8})}
+    assert {c["esc_hz"] for c in cases} == {0.0, 100.0} and {c["seed"] for c in cases} == {1, 2, 3}
+
+
+def test_the_summary_counts_a_hard_landing_as_a_failure() -> None:
+    good = {"faults": [1, 2], "seed": 1, "esc_hz": 100.0, "outcome": "landed", "touchdown_speed_m_s": 1.0,
+            "drift_m": 0.2, "correct": True}
+    hard = {**good, "touchdown_speed_m_s": TOUCHDOWN_LIMIT_M_S + 0.1}
+    crash = {**good, "outcome": "crashed", "touchdown_speed_m_s": None, "drift_m": None, "correct": False}
+    s = summarize([good, hard, crash])
+    assert s["flights"] == 3 and s["landed_at_most_1.5_m_s"] == 1 and s["isolations_correct"] == 2
+    assert len(s["failures"]) == 2 and s["touchdown_speed_max_m_s"] == TOUCHDOWN_LIMIT_M_S + 0.1
+
+
+@pytest.mark.parametrize(("first", "second", "seed", "esc_hz"), [(1, 2, 1, 100.0), (4, 3, 2, 0.0)])
+def test_a_lost_arm_lands_softly_near_where_it_failed(first: int, second: int, seed: int, esc_hz: float) -> None:
+    r = fly_arm_loss("coax_octo_paper", first, second, seed, esc_hz)
+    assert r["outcome"] == "landed" and r["correct"]
+    assert r["touchdown_speed_m_s"] <= TOUCHDOWN_LIMIT_M_S
+    assert r["drift_m"] < 1.0
