@@ -67,12 +67,13 @@ def test_spec_rejects_unknown_keys_and_bad_values_with_the_field_named():
         parse_spec({"name": "x", "faults": {"sets": [[9]]}})
 
 
-def test_the_spec_takes_exactly_the_core_s_detectors():
-    from typing import get_args
+def test_the_spec_takes_exactly_the_registry_s_detectors():
+    from ftc_service.control.detectors import registry
 
-    from ftc_service.offline.campaign_spec import DETECTORS, Detector
-
-    assert get_args(Detector) == DETECTORS
+    assert parse_spec({"name": "x", "detectors": list(registry.names())}).detectors == registry.names()
+    with pytest.raises(CampaignError, match="detectors.0: unknown detector 'magic'; choose one of "
+                       + ", ".join(registry.names())):
+        parse_spec({"name": "x", "detectors": ["magic"]})
 
 
 def test_the_comparison_spec_is_every_single_and_double_that_stays_controllable():

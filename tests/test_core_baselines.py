@@ -21,7 +21,8 @@ from ftc_service.control.allocation_baselines import ArduPilotMixer, Px4Allocati
 from ftc_service.runtime.config import load_settings
 from ftc_service.control.core import CoreConfig
 from ftc_service.runtime.daemon_cli import build_core
-from ftc_service.control.detectors.base import DETECTORS, Detector, DetectorInput, VerdictKind
+from ftc_service.control.detectors import registry
+from ftc_service.control.detectors.base import Detector, DetectorInput, VerdictKind
 from ftc_service.control.detectors.ardupilot import ArduPilotDetector
 from ftc_service.control.detectors.px4 import Px4Detector
 from ftc_service.errors import ConfigError
@@ -57,7 +58,7 @@ def kinds(events, kind):
 
 
 # ----- the parts -----------------------------------------------------------------------
-@pytest.mark.parametrize("name", DETECTORS)
+@pytest.mark.parametrize("name", registry.names())
 def test_every_detector_builds_parts_that_meet_the_interfaces(name):
     parts = build_parts(name, AF, TABLE, CoreConfig())
     assert isinstance(parts.detector, Detector) and parts.detector.name == name

@@ -353,7 +353,7 @@ def test_non_finite_telemetry_is_counted_and_dropped_not_flown_on(tmp_path):
 
     daemon, commands = asyncio.run(main())
     assert all(np.isfinite(c).all() for c in commands)
-    assert np.isfinite(daemon.core.observer.estimate).all()
+    assert np.isfinite(daemon.core.detector.observer.estimate).all()
     s = daemon.summary()
     assert s["vehicle_malformed"] == 2 and s["periods"] == 400
 

@@ -26,7 +26,7 @@ def test_the_configuration_names_every_package_and_the_strict_modules() -> None:
     assert set(config["files"]) == PACKAGES
     strict = [o for o in config["overrides"] if o.get("disallow_untyped_defs")]
     strict_modules = {m for o in strict for m in o["module"]}
-    assert {"mixers.*", "ftc_service.control.detectors.base", "ftc_service.control.allocation"} <= strict_modules
+    assert {"mixers.*", "ftc_service.control.detectors.*", "ftc_service.control.allocation"} <= strict_modules
     # a global `strict = true` would check every module strictly (mypy applies it globally
     # even inside an override), not the ones named
     assert "strict" not in config and all("strict" not in o for o in config["overrides"])

@@ -59,6 +59,11 @@ class AllocationStrategy(Protocol):
     #: ``table`` (octo-ftc's), ``px4_pinv``, ``ardupilot_matrix``, ``nominal``.
     name: str
 
+    @property
+    def law(self) -> Allocator | None:
+        """The prebuilt law of :mod:`mixers.bank` it flies with now (``None``: it has none)."""
+        ...
+
     def plan(self, failed: tuple[int, ...], status: TableStatus) -> Plan:
         """What a switch to ``failed`` (table status ``status``) would do; changes nothing."""
         ...

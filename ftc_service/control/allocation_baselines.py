@@ -62,6 +62,7 @@ class Px4Allocation:
     """PX4's pseudo-inverse allocation with ``CA_FAILURE_MODE = 1`` (module docstring)."""
 
     name = "px4_pinv"
+    law = None   # its own pseudo-inverses, no law of the bank
 
     def __init__(self, airframe: Airframe, laws: LawBank) -> None:
         self.airframe = airframe
@@ -173,6 +174,7 @@ class ArduPilotMixer:
     """
 
     name = "ardupilot_matrix"
+    law = None   # its own matrix mixer, no law of the bank
 
     def __init__(self, airframe: Airframe, laws: LawBank, config: ArduPilotConfig | None = None,
                  control_period_s: float = 0.005) -> None:

@@ -29,20 +29,19 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
-from typing import Annotated, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, create_model
 
 from mixers.airframe import N_MOTORS, Airframe
 from mixers.allocators import Allocator
 from mixers.bank import LawBank
 from mixers.table import MixerTable, default_table
 from ftc_service.control.allocation import AllocationStrategy, Reconfiguration
-from ftc_service.control.allocation_baselines import ArduPilotConfig
 from ftc_service.control.controller import ControllerConfig, FlightController, FlightPlan, spin_targets
-from ftc_service.control.detectors.base import Detector, DetectorInput, Exciting, Verdict, VerdictKind
-from ftc_service.control.detectors.px4 import Px4Config
+from ftc_service.control.detectors import registry
+from ftc_service.control.detectors.base import Detector, DetectorInput, Verdict, VerdictKind
 from ftc_service.control.events import Event
 from ftc_service.control.guidance import Vec3
 from ftc_service.control.isolation import RPM_TO_RAD_S, EscConfig, IsolationConfig
@@ -71,8 +70,8 @@ _EVENT_OF = {VerdictKind.DETECTED: "fault_detected", VerdictKind.CLEARED: "detec
 _MOTORS_OFF_MODES = frozenset((FlightMode.GROUND, FlightMode.LANDED, FlightMode.PARACHUTE))
 
 
-class CoreConfig(BaseModel):
-    """Every tunable of the core, with documented defaults (docs/core.md)."""
+class _CoreSettings(BaseModel):
+    """The fields of :class:`CoreConfig` that every detector shares."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
@@ -84,9 +83,26 @@ class CoreConfig(BaseModel):
     isolation: IsolationConfig = IsolationConfig()
     esc: EscConfig = EscConfig()
     controller: ControllerConfig = ControllerConfig()
-    px4: Px4Config = Field(Px4Config(), description="the px4 baseline's failure detector parameters")
-    ardupilot: ArduPilotConfig = Field(ArduPilotConfig(), description="the ardupilot baseline's mixer and motor-loss check")
-    parachute: ParachuteConfig = Field(ParachuteConfig(), description="the parachute the core may release")
+
+
+def _core_config() -> type[_CoreSettings]:
+    """:class:`CoreConfig`: the shared fields, then each detector's own section
+    (:attr:`ftc_service.control.detectors.registry.DetectorEntry.settings`: ``px4``,
+    ``ardupilot``), then the parachute's."""
+    fields: dict[str, Any] = {s.key: (s.model, Field(s.model(), description=s.doc))
+                              for s in (e.settings for e in registry.entries()) if s is not None}
+    fields["parachute"] = (ParachuteConfig, Field(ParachuteConfig(), description="the parachute the core may release"))
+    return create_model("CoreConfig", __base__=_CoreSettings, __module__=__name__,
+                        __doc__="Every tunable of the core, with documented defaults (docs/core.md).", **fields)
+
+
+if TYPE_CHECKING:
+    class CoreConfig(_CoreSettings):
+        """Every tunable of the core, with documented defaults (docs/core.md)."""
+
+        parachute: ParachuteConfig = ParachuteConfig()
+else:
+    CoreConfig = _core_config()
 
 
 @dataclass(slots=True)
@@ -143,8 +159,6 @@ class FlightCore:
         self.laws = parts.laws
         self.actuators = parts.actuators
         self.detector: Detector = parts.detector
-        # checked once: isinstance on a runtime_checkable Protocol walks its attributes each call
-        self._exciting: Exciting | None = parts.detector if isinstance(parts.detector, Exciting) else None
         self.allocation: AllocationStrategy = parts.allocation
         self.supervisor: Supervisor = parts.supervisor
         self.plan: FlightPlan | None = plan or (controller.plan if controller is not None else FlightPlan())
@@ -183,12 +197,7 @@ class FlightCore:
     @property
     def allocator(self) -> Allocator | None:
         """The prebuilt law the allocation strategy flies with now (``None`` if it has none)."""
-        return getattr(self.allocation, "law", None)
-
-    @property
-    def observer(self):  # -> SuperTwistingObserver | None
-        """The octo detector's observer (``None`` for a detector without one)."""
-        return getattr(self.detector, "observer", None)
+        return self.allocation.law
 
     def fallback_controls(self) -> np.ndarray:
         """Best-effort hover commands (8,) for the current failed set, prebuilt at start.
@@ -362,7 +371,7 @@ class FlightCore:
                              att.r_rad_s, pos_m, vel, self.control_mode, act.omega_r)
             v_arr = np.array(v)
             controls = self.allocation.allocate(v_arr, act.stuck)
-            exc = self._exciting.excitation(t_s) if self._exciting is not None else None
+            exc = self.detector.excitation(t_s)
             if exc is not None:
                 controls = excite_commands(controls, exc[0], exc[1], self.airframe.max_thrust_n)
         else:

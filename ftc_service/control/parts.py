@@ -4,8 +4,9 @@ A core sequences five parts: the actuator model (shared by the core and the dete
 that need the modelled wrench), the detector (:class:`ftc_service.control.detectors.base.Detector`),
 the allocation strategy (:class:`ftc_service.control.allocation.AllocationStrategy`), the
 supervisor (the known failed set) and the flight controller (built by the core from
-its configuration unless given). :func:`build_parts` builds the first four for one of
-:data:`ftc_service.control.detectors.base.DETECTORS`; every one flies octo-ftc's own flight
+its configuration unless given). :func:`build_parts` builds the first four for an
+entry of :mod:`ftc_service.control.detectors.registry` (the entry's builder makes the
+detector and its allocation strategy); every one flies octo-ftc's own flight
 controller, only detection and allocation differ:
 
 =============  ==========================================  ===============================================
@@ -24,16 +25,19 @@ Everything a switch may need is built here, at start (prebuilt laws, pseudo-inve
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING
 
 from mixers.airframe import Airframe
 from mixers.bank import LawBank, law_bank
-from mixers.errors import MixersError
-from mixers.table import MixerTable, TableStatus
-from ftc_service.control.allocation import AllocationStrategy, TableAllocation
-from ftc_service.control.detectors.base import DETECTORS, Detector
+from mixers.table import MixerTable
+from ftc_service.control.allocation import AllocationStrategy
+from ftc_service.control.detectors import registry
+from ftc_service.control.detectors.base import Detector
 from ftc_service.control.model import ActuatorModel
 from ftc_service.control.supervisor import Supervisor
+
+if TYPE_CHECKING:
+    from ftc_service.control.core import CoreConfig
 
 __all__ = ["CoreParts", "build_parts"]
 
@@ -49,7 +53,7 @@ class CoreParts:
     laws: LawBank
 
 
-def _laws(airframe: Airframe, table: MixerTable, config: Any, laws: LawBank | None) -> LawBank:
+def _laws(airframe: Airframe, table: MixerTable, config: CoreConfig, laws: LawBank | None) -> LawBank:
     laws = laws if laws is not None else law_bank(airframe, table, config.allocator)
     if laws.table is not table or laws.kind != config.allocator:
         raise ValueError(f"the prebuilt laws are of another table or allocator ({laws.kind!r}, "
@@ -58,17 +62,10 @@ def _laws(airframe: Airframe, table: MixerTable, config: Any, laws: LawBank | No
     return laws
 
 
-def _status(table: MixerTable, failed: tuple[int, ...]) -> str:
-    """A failed set's table status (``uncontrollable`` if the table has no entry)."""
-    try:
-        return str(table.entry(failed).status)
-    except MixersError:
-        return str(TableStatus.UNCONTROLLABLE)
-
-
-def build_parts(detector: str, airframe: Airframe, table: MixerTable, config: Any,
+def build_parts(detector: str, airframe: Airframe, table: MixerTable, config: CoreConfig,
                 laws: LawBank | None = None) -> CoreParts:
-    """The parts of a core flying with ``detector`` (one of :data:`~ftc_service.control.detectors.base.DETECTORS`).
+    """The parts of a core flying with ``detector`` (a name of
+    :func:`ftc_service.control.detectors.registry.names`).
 
     Parameters
     ----------
@@ -86,34 +83,9 @@ def build_parts(detector: str, airframe: Airframe, table: MixerTable, config: An
     ValueError
         An unknown detector name, or ``laws`` of another table or allocator kind.
     """
-    if detector not in DETECTORS:
-        raise ValueError(f"unknown detector {detector!r}; choose one of {', '.join(DETECTORS)}")
+    entry = registry.entry(detector)
     laws = _laws(airframe, table, config, laws)
     act = ActuatorModel(airframe, reaction_torque=config.observer.rotor_reaction_torque)
-    allocation: AllocationStrategy
-    det: Detector
-    if detector == "octo":
-        from ftc_service.control.detectors.octo import OctoDetector
-
-        det = OctoDetector(airframe, act, config.observer, config.isolation, config.esc, config.use_esc,
-                           config.control_period_s,
-                           decidable=lambda failed: _status(table, failed) == TableStatus.CONTROLLABLE)
-        allocation = TableAllocation(airframe, laws, act.partner_of)
-    elif detector == "px4":
-        from ftc_service.control.allocation_baselines import Px4Allocation
-        from ftc_service.control.detectors.px4 import Px4Detector
-
-        det = Px4Detector(config.px4)
-        allocation = Px4Allocation(airframe, laws)
-    elif detector == "ardupilot":
-        from ftc_service.control.allocation_baselines import ArduPilotMixer
-        from ftc_service.control.detectors.ardupilot import ArduPilotDetector
-
-        mixer = ArduPilotMixer(airframe, laws, config.ardupilot, config.control_period_s)
-        det, allocation = ArduPilotDetector(mixer), mixer
-    else:
-        from ftc_service.control.detectors.simple import NoDetector, OracleDetector
-
-        det = OracleDetector() if detector == "oracle" else NoDetector()
-        allocation = TableAllocation(airframe, laws, act.partner_of)
+    settings = getattr(config, entry.settings.key) if entry.settings is not None else None
+    det, allocation = entry.build(registry.BuildContext(airframe, table, config, laws, act, settings))
     return CoreParts(act, det, allocation, Supervisor(table, allocation), laws)

@@ -23,9 +23,10 @@ FTC_ESC_REL_TOL   core.esc.rel_tolerance                   ESC channel relative 
 FTC_ESC_SAMPLES   core.esc.samples                         ESC samples needed
 ================  ======================================  ==========================
 
-The isolation and ESC parameters act on the running core's octo detector (its
-``config``, its isolator's and its ESC monitor's); with another detector (``detector =
-"px4"``, ...) those parameters are left out.
+The ``FTC_ISO_*`` and ``FTC_ESC_*`` parameters are the octo detector's entry of
+:mod:`ftc_service.control.detectors.registry` (its ``gcs_params``); they act on the
+running detector through its ``tunable`` and ``retune``. With another detector
+(``detector = "px4"``, ...) the parameters of its own entry (none) take their place.
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ from pydantic import BaseModel
 from pymavlink.dialects.v20 import common as mavlink
 
 from ftc_link.params import Param, ParamTable
+from ftc_service.control.detectors import registry
 from ftc_service.errors import ConfigError, GuidanceError
 from ftc_service.gcs.commands import Denied
 from ftc_service.gcs.mission import MissionStore
@@ -69,31 +71,28 @@ def _version() -> str:
         return "0.0.0"
 
 
-class _Holder:
-    """A pydantic model kept in one attribute of some object (get/put for config_param)."""
-
-    def __init__(self, owners: list[tuple[Any, str]]) -> None:
-        self.owners = owners
-
-    def get(self) -> BaseModel:
-        owner, attr = self.owners[0]
-        return getattr(owner, attr)
-
-    def put(self, model: BaseModel) -> None:
-        for owner, attr in self.owners:
-            setattr(owner, attr, model)
-
-
-def _isolation_holders(core: Any) -> tuple[_Holder | None, _Holder | None]:
-    """Where the running core keeps its isolation and ESC settings: the octo detector
-    (``core.detector``: its ``config``, its isolator's, its ESC monitor's)."""
+def _detector_params(core: Any) -> list[Param]:
+    """The running detector's parameters (its registry entry's ``gcs_params``, read and
+    set through its ``tunable`` and ``retune``); those of a section it has none of now
+    are left out."""
     det = getattr(core, "detector", None)
-    iso = getattr(det, "isolator", None)
-    esc = getattr(det, "esc", None)
-    iso_owners = [(o, "config") for o in (det, iso) if o is not None and hasattr(o, "config")
-                  and type(getattr(o, "config")).__name__ == "IsolationConfig"]
-    esc_owner = [(esc, "config")] if esc is not None and type(getattr(esc, "config", None)).__name__ == "EscConfig" else []
-    return (_Holder(iso_owners) if iso_owners else None, _Holder(esc_owner) if esc_owner else None)
+    if det is None:
+        return []
+    params = []
+    for p in registry.entry(det.name).gcs_params:
+        if det.tunable(p.section) is None:
+            continue
+
+        def get(section: str = p.section) -> BaseModel:
+            model = det.tunable(section)
+            assert model is not None
+            return model
+
+        def put(model: BaseModel, section: str = p.section) -> None:
+            det.retune(section, model)
+
+        params.append(config_param(p.name, p.doc, get, put, p.field, integer=p.integer))
+    return params
 
 
 def daemon_params(daemon: "Daemon", flight: dict[str, GcsFlightSettings]) -> ParamTable:
@@ -127,21 +126,7 @@ def daemon_params(daemon: "Daemon", flight: dict[str, GcsFlightSettings]) -> Par
                         "1: failure injection from the GCS is forwarded (gcs_allow_inject, read-only)"))
     params.append(Param("FTC_TEL_TMO", lambda: daemon.options.telemetry_timeout_s, set_timeout,
                         "wall time without ATTITUDE before telemetry is lost (s)"))
-    iso, esc = _isolation_holders(daemon.core)
-    if iso is not None:
-        params += [config_param(name, doc, iso.get, iso.put, field, integer=integer)
-                   for name, field, doc, integer in (
-                       ("FTC_ISO_HOLDOFF", "holdoff_s", "no observer detection after a switch (s)", False),
-                       ("FTC_ISO_TMO", "isolation_timeout_s", "a detection with no arm is cleared after (s)", False),
-                       ("FTC_ISO_RP_THR", "rate_threshold_rad_s[0,1]", "roll/pitch rate residual threshold (rad/s)",
-                        False),
-                       ("FTC_ISO_YAW_THR", "rate_threshold_rad_s[2]", "yaw rate residual threshold (rad/s)", False),
-                       ("FTC_ISO_PERSIST", "persistence_samples", "samples over threshold needed", True))]
-    if esc is not None:
-        params += [config_param("FTC_ESC_REL_TOL", "ESC channel: failed below (1 - this) x the model", esc.get,
-                                esc.put, "rel_tolerance"),
-                   config_param("FTC_ESC_SAMPLES", "ESC channel: consecutive samples needed", esc.get, esc.put,
-                                "samples", integer=True)]
+    params += _detector_params(daemon.core)
     # every value travels as REAL32 (whole numbers are checked all the same), as PX4's
     # float parameters do: a PX4 ground station reads it without an integer encoding
     return ParamTable([dataclasses.replace(p, param_type=mavlink.MAV_PARAM_TYPE_REAL32) for p in params])

@@ -29,7 +29,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, TextIO
 
-from ftc_service.control.detectors.base import DETECTORS
+from ftc_service.control.detectors import registry
 
 POSITION_HZ = 50.0
 
@@ -79,8 +79,9 @@ def run_simulation(scenario: Any, out_dir: str | Path, *, seed: int | None = Non
     core_config
         :class:`~ftc_service.control.core.CoreConfig` (default: its defaults).
     detector
-        Which detector and allocation fly (:data:`ftc_service.control.detectors.base.DETECTORS`:
-        ``octo``, ``px4``, ``ardupilot``, ``none``, ``oracle``); the flight controller
+        Which detector and allocation fly (a name of
+        :func:`ftc_service.control.detectors.registry.names`: ``octo``, ``px4``,
+        ``ardupilot``, ``none``, ``oracle``); the flight controller
         is octo-ftc's for all. The oracle is told each fault the plant applies.
     esc_telemetry_hz
         Override the scenario's ESC rpm telemetry rate (0: none).
@@ -226,7 +227,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--esc-telemetry-hz", type=float, metavar="N",
                         help="override the scenario's ESC rpm telemetry rate; 0 = observer alone")
     parser.add_argument("--core-config", metavar="FILE", help="TOML file of CoreConfig fields (docs/core.md)")
-    parser.add_argument("--detector", default="octo", choices=DETECTORS,
+    parser.add_argument("--detector", default="octo", choices=registry.names(),
                         help="detection and allocation to fly with: octo (this project's), the autopilots' "
                         "px4 and ardupilot, or the bounds none and oracle; the flight controller is octo-ftc's "
                         "for all (default octo)")

@@ -34,18 +34,26 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from mixers.errors import MixersError
 from mixers.resources import format_validation_error, read_named_toml, shipped_names
-from ftc_service.control.detectors.base import DETECTORS
+from ftc_service.control.detectors import registry
 from ftc_service.errors import FtcServiceError
 
-__all__ = ["DETECTORS", "CampaignError", "CampaignSpec", "FaultGrid", "Flight", "expand", "load_spec",
+__all__ = ["CampaignError", "CampaignSpec", "FaultGrid", "Flight", "expand", "load_spec",
            "parse_spec", "shipped_campaigns"]
 
-# the core's detector names (ftc_service.control.detectors.base.DETECTORS, checked in the tests)
-Detector = Literal["octo", "px4", "ardupilot", "none", "oracle"]
+
+
+def _known_detector(name: str) -> str:
+    """``name`` if the detector registry has it (ftc_service.control.detectors.registry)."""
+    registry.entry(name)   # ValueError naming the choices
+    return name
+
+
+#: A detector's name, checked against the registry when a spec is read.
+Detector = Annotated[str, AfterValidator(_known_detector)]
 Status = Literal["controllable", "yaw_sacrificed", "equilibrium_only", "uncontrollable"]
 FaultType = Literal["off", "stuck", "partial", "prop_loss"]
 N_MOTORS = 8

@@ -33,6 +33,7 @@ from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, Settings
 from pydantic_settings import TomlConfigSettingsSource
 
 from ftc_service.control.core import CoreConfig, FlightPlan
+from ftc_service.control.detectors import registry
 from ftc_service.errors import ConfigError
 from ftc_service.gcs.params import GcsFlightSettings
 from ftc_link.endpoint import parse_endpoint
@@ -94,17 +95,20 @@ class DaemonSettings(BaseSettings):
         "the companion computer (1/191) and leave flight commands to the vehicle's autopilot")
     gcs_flight: GcsFlightSettings = Field(default_factory=GcsFlightSettings)
     # --- which detection and allocation fly (CORE; docs/daemon.md, docs/core.md)
-    detector: str = Field("octo", description="octo (this project's), or the baselines px4, ardupilot, none; "
-                          "oracle only in ftc simulate")
+    detector: str = Field("octo", description="a detector of the registry (docs/core.md, \"Parts\"), but "
+                          "not one that flies only in ftc simulate (oracle)")
 
     @field_validator("detector")
     @classmethod
     def _detector(cls, value: str) -> str:
-        if value == "oracle":
-            raise ValueError("the oracle detector needs the simulation's truth and flies only in ftc simulate "
-                             "(--detector oracle); choose octo, px4, ardupilot or none")
-        if value not in ("octo", "px4", "ardupilot", "none"):
-            raise ValueError(f"unknown detector {value!r}; choose octo, px4, ardupilot or none")
+        flown = registry.names(daemon=True)
+        choose = f"choose {', '.join(flown[:-1])} or {flown[-1]}"
+        if value not in registry.names():
+            raise ValueError(f"unknown detector {value!r}; {choose}")
+        why = registry.entry(value).simulation_only
+        if why is not None:
+            raise ValueError(f"the {value} detector {why} and flies only in ftc simulate "
+                             f"(--detector {value}); {choose}")
         return value
 
     @field_validator("connect", "gcs")

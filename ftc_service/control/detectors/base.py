@@ -1,4 +1,5 @@
-"""The fault detector's interface: what one control period gives it, what it answers.
+"""The fault detector's interface: what one control period gives it, what it answers,
+and what it may change.
 
 :class:`ftc_service.control.core.FlightCore` calls a :class:`Detector` once per period with a
 :class:`DetectorInput` (the telemetry of that period and what the core applied over
@@ -6,18 +7,11 @@ the last interval: commands, the modelled wrench and rotor speeds) and gets back
 ordered list of :class:`Verdict`: a fault detected, a detection cleared or rejected,
 motors isolated (with the speed of those whose rotor is stuck). The core turns the
 verdicts into events, grows the failed set, and tells the detector when a new failed
-set is in force (:meth:`Detector.reconfigured`). It never looks inside a detector.
+set is in force (:meth:`Detector.reconfigured`). It calls only the members declared on
+:class:`Detector`, never anything else of a detector.
 
-Implementations (``ftc_service.detection_*``), selected by name (:data:`DETECTORS`,
-:func:`ftc_service.control.parts.build_parts`):
-
-- ``octo``: this project's super-twisting observer, residual-sign isolation and ESC
-  rpm channel (:mod:`ftc_service.control.detectors.octo`);
-- ``px4``: PX4's ESC-current failure detector (:mod:`ftc_service.control.detectors.px4`);
-- ``ardupilot``: ArduPilot's "motor lost" check on its own mixer outputs
-  (:mod:`ftc_service.control.detectors.ardupilot`);
-- ``none``: nothing is ever detected; ``oracle``: the true faults at the moment of
-  injection, told by a simulation harness (:mod:`ftc_service.control.detectors.simple`).
+Implementations are selected by name in :mod:`ftc_service.control.detectors.registry`
+(one entry each: name, settings, builder, ground-station parameters), which lists them.
 """
 
 from __future__ import annotations
@@ -28,13 +22,11 @@ from enum import StrEnum
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
+from pydantic import BaseModel
 
 from ftc_service.control.telemetry import AttitudeSample, EscSample
 
-__all__ = ["DETECTORS", "Channel", "Detector", "DetectorInput", "Exciting", "Verdict", "VerdictKind"]
-
-#: Detector names, in the order reports list them.
-DETECTORS = ("octo", "px4", "ardupilot", "none", "oracle")
+__all__ = ["Channel", "Detector", "DetectorInput", "SharedActuators", "Verdict", "VerdictKind"]
 
 
 class VerdictKind(StrEnum):
@@ -124,16 +116,65 @@ class DetectorInput:
     vel_down_m_s: float | None = None
 
 
+class SharedActuators(Protocol):
+    """What a detector may read and change of the core's actuator model
+    (:class:`ftc_service.control.model.ActuatorModel`), if its builder hands it over.
+
+    It may read the failed set the model flies, a rotor's coaxial partner, how long a
+    cut rotor coasts and the uncertainty of an assumed efficiency; the one thing it may
+    change is the efficiency assumed for a rotor's thrust (the octo detector, while a cut
+    rotor's partner is uncertain, :meth:`assume_efficiency`). The rest of the model (its
+    speeds, its stuck rotors, its failed set) is the core's.
+    """
+
+    @property
+    def failed(self) -> tuple[int, ...]:
+        """The failed set the model flies (1-based, sorted)."""
+        ...
+
+    def partner_of(self, motor: int) -> int:
+        """The coaxial partner of ``motor`` (1-based)."""
+        ...
+
+    def coast_time_s(self, motor: int) -> float:
+        """Longest time ``motor``'s rotor, cut now, may coast (s)."""
+        ...
+
+    def efficiency_uncertainty(self, motor: int) -> tuple[float, float]:
+        """Roll and pitch acceleration (rad/s^2) by which ``motor``'s thrust is uncertain."""
+        ...
+
+    def assume_efficiency(self, motor: int, sigma: float | None) -> None:
+        """Use coaxial efficiency ``sigma`` for ``motor`` (``None``: the model's own rule again)."""
+        ...
+
+
 @runtime_checkable
 class Detector(Protocol):
     """Fault detection and isolation behind one call per control period.
 
-    A detector never touches the allocation or the controller; it may keep the
-    observer model's parts it was built with (the octo detector shares the core's
-    :class:`ftc_service.control.model.ActuatorModel`).
+    The core calls these members and nothing else. ``name``, ``residuals``, :meth:`step`,
+    :meth:`reconfigured`, :meth:`rebaseline`, :meth:`hold_off` and :meth:`restore` are
+    required; :meth:`excitation`, :meth:`tunable` and :meth:`retune` are optional
+    capabilities with the defaults below (a detector gets them by deriving from
+    :class:`Detector`, as every shipped one does).
+
+    What a detector may read and change:
+
+    - it reads the :class:`DetectorInput` of each period (read-only) and what its
+      registry builder handed it at start (airframe, its settings, prebuilt tables);
+    - it may change the core's actuator model only through :class:`SharedActuators` (the
+      assumed efficiency of a rotor), and only if its builder hands it the model (octo);
+    - it may change the state of an allocation strategy its builder built together with
+      it and handed it (ardupilot: the mixer's ``motor_lost``, ``thrust_balanced`` and
+      ``thrust_boost``, as ArduPilot's check sets them on its own mixer);
+    - it never changes the controller, the supervisor or the failed set: the failed set
+      grows only through its verdicts, and it learns the new one in :meth:`reconfigured`;
+    - its own settings change only through :meth:`retune` (the ground station's
+      parameters of its registry entry).
     """
 
-    #: The detector's name, one of :data:`DETECTORS` (events, summary ``detector``).
+    #: The detector's name, its registry entry's (events, summary ``detector``).
     name: str
     #: Six residuals for reports (octo: r1..r6 of (13)); zeros for a detector without any.
     residuals: np.ndarray
@@ -160,12 +201,20 @@ class Detector(Protocol):
         failed (called after the core applied it), with no evidence pending."""
         ...
 
-
-@runtime_checkable
-class Exciting(Protocol):
-    """A detector that may ask for a short, bounded excitation of some rotors' commands
-    (the octo detector, to tell apart rotor pairs whose losses look alike)."""
-
+    # ----- optional capabilities, with their defaults ---------------------------------
     def excitation(self, t_s: float) -> tuple[tuple[int, ...], float] | None:
-        """``(motors, extra thrust N each)`` to add to those rotors' commands now, or ``None``."""
-        ...
+        """``(motors, extra thrust N each)`` to add to those rotors' commands after the
+        allocation now (the octo detector, to tell apart rotor pairs whose losses look
+        alike), or ``None`` (the default: never)."""
+        return None
+
+    def tunable(self, section: str) -> BaseModel | None:
+        """The live settings of ``section`` (a name of the registry entry's ground-station
+        parameters, e.g. ``isolation``), or ``None`` if this detector has none there now
+        (the default: none)."""
+        return None
+
+    def retune(self, section: str, settings: BaseModel) -> None:
+        """Fly on with ``settings`` for ``section`` (one :meth:`tunable` returned, with
+        fields changed). The default has nothing to retune."""
+        raise KeyError(f"detector {self.name!r} has no settings {section!r} to retune")

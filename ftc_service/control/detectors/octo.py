@@ -53,13 +53,14 @@ from collections.abc import Callable, Mapping
 from enum import StrEnum
 
 import numpy as np
+from pydantic import BaseModel
 
 from mixers.airframe import N_MOTORS, Airframe
-from ftc_service.control.detectors.base import Channel, DetectorInput, Verdict, VerdictKind
+from ftc_service.control.detectors.base import Channel, Detector, DetectorInput, SharedActuators, Verdict, VerdictKind
 from ftc_service.control.isolation import (EscConfig, EscMonitor, IsolationConfig, ObserverIsolator, Verdict as IsoVerdict,
                                    YawReference)
 from ftc_service.control.loss_fit import FitVerdict, LossFit
-from ftc_service.control.model import ActuatorModel, RotationalModel
+from ftc_service.control.model import RotationalModel
 from ftc_service.control.observer import ObserverConfig, SuperTwistingObserver
 from ftc_service.control.telemetry import AttitudeSample
 
@@ -79,7 +80,7 @@ class ObserverState(StrEnum):
 _MONITOR, _DETECTED, _HOLDING_OFF = ObserverState.MONITOR, ObserverState.DETECTED, ObserverState.HOLDING_OFF
 
 
-class OctoDetector:
+class OctoDetector(Detector):
     """octo-ftc's detector (module docstring).
 
     Parameters
@@ -87,8 +88,10 @@ class OctoDetector:
     airframe
         The vehicle.
     actuators
-        The core's actuator model (shared: the detector sets the assumed efficiency of
-        a cut rotor's partner on it while that partner's thrust is uncertain).
+        The core's actuator model, as far as a detector may use it
+        (:class:`~ftc_service.control.detectors.base.SharedActuators`): the detector sets
+        the assumed efficiency of a cut rotor's partner on it while that partner's thrust
+        is uncertain.
     observer, isolation, esc
         The observer's gains, the observer channel's thresholds, the ESC channel's.
     use_esc
@@ -102,7 +105,7 @@ class OctoDetector:
 
     name = "octo"
 
-    def __init__(self, airframe: Airframe, actuators: ActuatorModel, observer: ObserverConfig | None = None,
+    def __init__(self, airframe: Airframe, actuators: SharedActuators, observer: ObserverConfig | None = None,
                  isolation: IsolationConfig | None = None, esc: EscConfig | None = None, use_esc: bool = True,
                  control_period_s: float = 0.005,
                  decidable: Callable[[tuple[int, ...]], bool] | None = None) -> None:
@@ -299,6 +302,26 @@ class OctoDetector:
         """Rotors to excite now and the extra thrust (N) for each: the core adds it to their
         commands (:func:`ftc_service.control.loss_fit.excite_commands`). ``None`` most of the time."""
         return self.fit.excitation(t_s)
+
+    # ----- settings a ground station may change (the registry's FTC_ISO_*, FTC_ESC_*) -------
+    def tunable(self, section: str) -> BaseModel | None:
+        """``isolation``: the observer channel's :class:`IsolationConfig`; ``esc``: the ESC
+        channel's :class:`EscConfig` (``None`` without the ESC channel)."""
+        if section == "isolation":
+            return self.config
+        if section == "esc" and self.esc is not None:
+            return self.esc.config
+        return None
+
+    def retune(self, section: str, settings: BaseModel) -> None:
+        """The detector and its isolator fly on with new isolation settings; the ESC
+        monitor with new ESC settings."""
+        if section == "isolation" and isinstance(settings, IsolationConfig):
+            self.config = self.isolator.config = settings
+        elif section == "esc" and self.esc is not None and isinstance(settings, EscConfig):
+            self.esc.config = settings
+        else:
+            super().retune(section, settings)
 
     def _armed(self, inp: DetectorInput, healthy: list[bool]) -> bool:
         """The observer channel runs (module docstring): motors on, off the ground, and high

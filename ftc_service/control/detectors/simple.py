@@ -16,15 +16,15 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from ftc_service.control.detectors.base import Channel, DetectorInput, Verdict, VerdictKind
+from ftc_service.control.detectors.base import Channel, Detector, DetectorInput, Verdict, VerdictKind
 from ftc_service.control.isolation import RPM_TO_RAD_S
 from ftc_service.control.telemetry import AttitudeSample
 
 __all__ = ["NoDetector", "OracleDetector"]
 
 
-class NoDetector:
-    """Detector ``none``: never a verdict."""
+class NoDetector(Detector):
+    """Detector ``none``: never a verdict (and the base of the baselines: every member a no-op)."""
 
     name = "none"
 
