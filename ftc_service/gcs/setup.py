@@ -51,8 +51,8 @@ from ftc_service.gcs.server import GcsServer, ParamServer, Status
 if TYPE_CHECKING:
     from ftc_service.runtime.daemon import Daemon
 
-__all__ = ["ControllerGuidance", "GUIDANCE_METHODS", "build_gcs_server", "build_vehicle_params", "daemon_params", "guidance_of",
-           "plan_mode", "PLAN_MODES"]
+__all__ = ["ControllerGuidance", "GUIDANCE_METHODS", "build_gcs_server", "build_vehicle_params", "daemon_params",
+           "detector_params", "guidance_of", "plan_mode", "PLAN_MODES"]
 
 #: The core's modes -> the modes shown while a scripted plan flies (control = "plan").
 PLAN_MODES = {"ground": GcsMode.STANDBY, "takeoff": GcsMode.TAKEOFF, "hover": GcsMode.HOLD,
@@ -71,7 +71,7 @@ def _version() -> str:
         return "0.0.0"
 
 
-def _detector_params(core: Any) -> list[Param]:
+def detector_params(core: Any) -> list[Param]:
     """The running detector's parameters (its registry entry's ``gcs_params``, read and
     set through its ``tunable`` and ``retune``); those of a section it has none of now
     are left out."""
@@ -126,7 +126,7 @@ def daemon_params(daemon: "Daemon", flight: dict[str, GcsFlightSettings]) -> Par
                         "1: failure injection from the GCS is forwarded (gcs_allow_inject, read-only)"))
     params.append(Param("FTC_TEL_TMO", lambda: daemon.options.telemetry_timeout_s, set_timeout,
                         "wall time without ATTITUDE before telemetry is lost (s)"))
-    params += _detector_params(daemon.core)
+    params += detector_params(daemon.core)
     # every value travels as REAL32 (whole numbers are checked all the same), as PX4's
     # float parameters do: a PX4 ground station reads it without an integer encoding
     return ParamTable([dataclasses.replace(p, param_type=mavlink.MAV_PARAM_TYPE_REAL32) for p in params])
