@@ -56,7 +56,8 @@ import numpy as np
 from pydantic import BaseModel
 
 from mixers.airframe import N_MOTORS, Airframe
-from ftc_service.control.detectors.base import Channel, Detector, DetectorInput, SharedActuators, Verdict, VerdictKind
+from ftc_service.control.detectors.base import (Channel, Detector, DetectorInput, SharedActuators, Verdict,
+                                                VerdictKind)
 from ftc_service.control.isolation import (EscConfig, EscMonitor, IsolationConfig, ObserverIsolator, Verdict as IsoVerdict,
                                    YawReference)
 from ftc_service.control.loss_fit import FitVerdict, LossFit
