@@ -23,8 +23,10 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mav
 
+from ftc_link.wire import crc_ok, header_ids  # (re-exported: the frame layout is ftc_link.wire's)
+
 __all__ = ["MSG_ID_ESC_STATUS", "ESC_STATUS_CRC_EXTRA", "EXTRA_CRC", "MAVLinkEscStatus", "EscStatus",
-           "pack_esc_status", "decode_esc_status", "is_esc_status", "header_ids", "crc_ok",
+           "pack_esc_status", "decode_esc_status", "is_esc_status", "header_ids", "crc_ok", "crc_extra",
            "MSG_ID_ESC_TELEMETRY_1_TO_4", "MSG_ID_ESC_TELEMETRY_5_TO_8", "EscTelemetry", "decode_esc_telemetry"]
 
 MSG_ID_ESC_STATUS = 291
@@ -91,24 +93,11 @@ def pack_esc_status(mav_: mav.MAVLink, t_s: float, index: int, rpm: Sequence[flo
                             voltage, current).pack(mav_)
 
 
-def header_ids(buf: bytes | bytearray) -> tuple[int, int, int]:
-    """(msg id, source system, source component) from a raw MAVLink 1 or 2 packet."""
-    if buf[0] == mav.PROTOCOL_MARKER_V2:
-        return buf[7] | (buf[8] << 8) | (buf[9] << 16), buf[5], buf[6]
-    return buf[5], buf[3], buf[4]
-
-
-def crc_ok(buf: bytes | bytearray, crc_extra: int) -> bool:
-    """True if the raw MAVLink 2 packet ``buf`` (signed or not) has a whole frame and its
-    CRC matches ``crc_extra``."""
-    if len(buf) < 12 or buf[0] != mav.PROTOCOL_MARKER_V2:
-        return False
-    length = buf[1]
-    signed = 13 if buf[2] & mav.MAVLINK_IFLAG_SIGNED else 0
-    if len(buf) != 10 + length + 2 + signed:
-        return False
-    crc = mav.x25crc(bytes(buf[1:10 + length]) + bytes((crc_extra,))).crc
-    return crc == (buf[10 + length] | (buf[11 + length] << 8))
+def crc_extra(msg_id: int) -> int | None:
+    """The CRC_EXTRA of a message id: pymavlink's common dialect's, or this module's
+    (:data:`EXTRA_CRC`); None for an id neither knows."""
+    cls = mav.mavlink_map.get(msg_id)
+    return cls.crc_extra if cls is not None else EXTRA_CRC.get(msg_id)
 
 
 def decode_esc_status(msg: mav.MAVLink_message) -> EscStatus | None:
@@ -164,8 +153,8 @@ def decode_esc_telemetry(msg: mav.MAVLink_message) -> EscTelemetry | None:
         if len(buf) < 12 or buf[0] != mav.PROTOCOL_MARKER_V2:
             return None
         msg_id, *src_ids = header_ids(buf)
-        crc_extra = _ESC_TELEMETRY_CRC_EXTRA.get(msg_id)
-        if crc_extra is None or not crc_ok(buf, crc_extra):
+        extra = _ESC_TELEMETRY_CRC_EXTRA.get(msg_id)
+        if extra is None or not crc_ok(buf, extra):
             return None
         index = 0 if msg_id == MSG_ID_ESC_TELEMETRY_1_TO_4 else 4
         fields = _ESC_TELEMETRY.unpack(buf[10:10 + buf[1]].ljust(_ESC_TELEMETRY.size, b"\0")[:_ESC_TELEMETRY.size])

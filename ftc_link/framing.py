@@ -1,4 +1,12 @@
-"""Bytes in -> verified MAVLink messages out, with every drop counted.
+"""Bytes in -> verified MAVLink messages out, with every drop counted; messages in ->
+numbered (and signed) packets out; raw packets checked, fixed and renumbered.
+
+Sending: :class:`Packer` (or :func:`pack_next` for code that keeps its own pymavlink
+``MAVLink`` object) packs a message with its identity's next sequence number, then
+signs it; :func:`renumber` gives a received packet another identity's next sequence
+number (a relay speaking as one component); :func:`fix_crc` / :func:`crc_valid` work on
+raw frames whose CRC_EXTRA :func:`ftc_link.dialect.crc_extra` knows. The byte layout
+is :mod:`ftc_link.wire`.
 
 :class:`FrameParser` is the receive half of every link (UDP, serial, memory, and the
 SITL's socket loop): pymavlink's parser (MAVLink 2, common dialect, robust mode), then
@@ -21,10 +29,12 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mav
 
-from ftc_link.dialect import EXTRA_CRC, crc_ok, header_ids
-from ftc_link.signing import Verdict, Verifier
+from ftc_link.dialect import EXTRA_CRC, crc_extra, crc_ok, header_ids
+from ftc_link.signing import Signer, Verdict, Verifier
+from ftc_link.wire import IFLAG_SIGNED, crc_end, frame_crc, msg_id
 
-__all__ = ["LinkStats", "FrameParser", "is_display_only"]
+__all__ = ["LinkStats", "FrameParser", "is_display_only", "Packer", "pack_next", "renumber", "fix_crc",
+           "crc_valid"]
 
 
 @dataclass(slots=True)
@@ -121,3 +131,81 @@ class FrameParser:
             out.append(m)
         stats.received += len(out)
         return out
+
+
+def pack_next(link: mav.MAVLink, msg: mav.MAVLink_message, force_mavlink1: bool = False) -> bytes:
+    """``msg`` packed by ``link`` (its ids, its sequence number), then ``link``'s sequence
+    number moved on (0-255, wrapping), as pymavlink's ``MAVLink.send`` does."""
+    buf = msg.pack(link, force_mavlink1=force_mavlink1)
+    link.seq = (link.seq + 1) % 256
+    return buf
+
+
+class Packer:
+    """Packs messages as one MAVLink identity: each with the next sequence number, then
+    signed if there is a signer.
+
+    Parameters
+    ----------
+    system, component
+        The identity (the packets' source ids).
+    signer
+        Signs every packet (:class:`~ftc_link.signing.Signer`), or None: unsigned.
+    numbered
+        False: every packet keeps sequence number ``seq`` (the SITL vehicle has always
+        sent 0; a one-off packet of a fuzz set its own).
+    seq
+        The first sequence number.
+    """
+
+    def __init__(self, system: int, component: int, signer: Signer | None = None, *,
+                 numbered: bool = True, seq: int = 0) -> None:
+        self.mav = mav.MAVLink(None, srcSystem=system, srcComponent=component)
+        self.mav.seq = seq
+        self.signer = signer
+        self.numbered = numbered
+
+    def pack(self, msg: mav.MAVLink_message, force_mavlink1: bool = False) -> bytes:
+        """One packet of ``msg`` (signed with the signer, MAVLink 2 only)."""
+        if self.numbered:
+            buf = pack_next(self.mav, msg, force_mavlink1)
+        else:
+            buf = msg.pack(self.mav, force_mavlink1=force_mavlink1)
+        if self.signer is not None and not force_mavlink1:
+            buf = self.signer.sign_packet(buf)
+        return buf
+
+
+def renumber(packet: bytes | bytearray, link: mav.MAVLink) -> bytes | bytearray:
+    """MAVLink 2 ``packet`` with ``link``'s next sequence number, its signature dropped,
+    its CRC recomputed; a packet whose CRC_EXTRA is unknown is returned unchanged."""
+    extra = crc_extra(header_ids(packet)[0])
+    if extra is None:
+        return packet
+    end = 10 + packet[1]
+    out = bytearray(packet[:end])
+    out[2] &= ~IFLAG_SIGNED & 0xFF
+    out[4] = link.seq
+    link.seq = (link.seq + 1) % 256
+    crc = frame_crc(out, end, extra)
+    out += bytes((crc & 0xFF, crc >> 8))
+    return out
+
+
+def fix_crc(packet: bytearray) -> bool:
+    """Recompute the CRC of the MAVLink 1/2 frame at the start of ``packet`` in place;
+    False (nothing changed) if there is no whole frame or its message id is unknown."""
+    end = crc_end(packet)
+    mid = msg_id(packet) if end is not None else None
+    extra = crc_extra(mid) if mid is not None else None
+    if end is None or extra is None:
+        return False
+    crc = frame_crc(packet, end, extra)
+    packet[end:end + 2] = bytes((crc & 0xFF, crc >> 8))
+    return True
+
+
+def crc_valid(packet: bytes | bytearray) -> bool:
+    """True if ``packet`` starts with a whole frame whose CRC is right."""
+    fixed = bytearray(packet)
+    return fix_crc(fixed) and fixed == bytearray(packet)

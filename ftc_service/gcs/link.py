@@ -35,8 +35,8 @@ from typing import TYPE_CHECKING, Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from ftc_link.framing import is_display_only
-from ftc_link.dialect import EXTRA_CRC, MSG_ID_ESC_TELEMETRY_1_TO_4, MSG_ID_ESC_TELEMETRY_5_TO_8
+from ftc_link.framing import is_display_only, renumber
+from ftc_link.dialect import MSG_ID_ESC_TELEMETRY_1_TO_4, MSG_ID_ESC_TELEMETRY_5_TO_8
 from ftc_service.runtime.codec import MSG_ID_ESC_STATUS, header_ids
 from ftc_link.transport import Transport
 
@@ -214,20 +214,7 @@ class GcsLink:
         """``packet`` with the next sequence number of ``mav``, CRC recomputed, the vehicle
         link's signature dropped (the GCS link signs with its own key, if it has one).
         A message whose CRC_EXTRA is unknown goes unchanged."""
-        msg_id = packet[7] | (packet[8] << 8) | (packet[9] << 16)
-        cls = M.mavlink_map.get(msg_id)
-        crc_extra = cls.crc_extra if cls is not None else EXTRA_CRC.get(msg_id)
-        if crc_extra is None:
-            return packet
-        end = 10 + packet[1]
-        out = bytearray(packet[:end])
-        out[2] &= ~M.MAVLINK_IFLAG_SIGNED & 0xFF
-        out[4] = mav.seq
-        mav.seq = (mav.seq + 1) % 256
-        crc = M.x25crc(bytes(out[1:end]))
-        crc.accumulate(bytes((crc_extra,)))
-        out += bytes((crc.crc & 0xFF, crc.crc >> 8))
-        return out
+        return renumber(packet, mav)
 
     def send_own(self, packet: bytes) -> None:
         """Send one packet of the daemon's own (the GCS server's) and log it."""

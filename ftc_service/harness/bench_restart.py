@@ -41,15 +41,6 @@ __all__ = ["Relay", "bench_restart", "register"]
 _MSG_ID_ACTUATOR_CONTROL_TARGET = 139
 
 
-def _msg_id(datagram: bytes) -> int | None:
-    """The message id of a MAVLink 2 (or 1) datagram's first packet."""
-    if len(datagram) >= 10 and datagram[0] == 0xFD:
-        return datagram[7] | datagram[8] << 8 | datagram[9] << 16
-    if len(datagram) >= 6 and datagram[0] == 0xFE:
-        return datagram[5]
-    return None
-
-
 class Relay:
     """Forwards datagrams between one daemon (front port) and the SITL; stamps arrivals.
 
@@ -90,11 +81,15 @@ class Relay:
     def _keepalive(self) -> None:
         from pymavlink.dialects.v20 import common as mavlink
 
-        mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
-        self.back.send(mav.heartbeat_encode(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID,
-                                            0, 0, 0).pack(mav))
+        from ftc_link.framing import Packer
+
+        packer = Packer(255, 190)  # a new one each time: every keepalive is sequence 0
+        self.back.send(packer.pack(packer.mav.heartbeat_encode(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID,
+                                                               0, 0, 0)))
 
     def _run(self) -> None:
+        from ftc_link.wire import msg_id  # (pymavlink: not imported while the CLI starts)
+
         next_keepalive = 0.0
         while not self._stop.is_set():
             now = time.perf_counter()
@@ -116,7 +111,7 @@ class Relay:
                             self._daemon = addr
                             self.first_packet_s = t
                         if (addr == self._daemon and self.first_command_s is None
-                                and _msg_id(data) == _MSG_ID_ACTUATOR_CONTROL_TARGET):
+                                and msg_id(data) == _MSG_ID_ACTUATOR_CONTROL_TARGET):
                             self.first_command_s = t
                             self.command_seen.set()
                     try:

@@ -37,8 +37,10 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mav
 
-from ftc_link.dialect import EXTRA_CRC, pack_esc_status
+from ftc_link.dialect import pack_esc_status
+from ftc_link.framing import crc_valid, fix_crc
 from ftc_link.signing import Signer
+from ftc_link.wire import HEADER_LEN_V1, MAGIC_V1, MAGIC_V2, header_len, system_at
 
 __all__ = ["Target", "CONTROLLER", "DAEMON_PREDICTED", "GCS_PREDICTED", "SITL_PREDICTED",
            "SIGNED_AGE_S", "FuzzSet", "Replay", "crc_valid", "fix_crc", "make_datagrams",
@@ -139,48 +141,13 @@ def _template(target: Target, rng: random.Random) -> bytes:
 
 
 # ------------------------------------------------------------------ mutations
-def _crc_extra(packet: bytes | bytearray) -> int | None:
-    msg_id = packet[7] | (packet[8] << 8) | (packet[9] << 16) if packet[0] == 0xFD else packet[5]
-    if msg_id in EXTRA_CRC:
-        return EXTRA_CRC[msg_id]
-    cls = mav.mavlink_map.get(msg_id)
-    return cls.crc_extra if cls is not None else None
-
-
-def _crc_span(packet: bytes | bytearray) -> tuple[int, int] | None:
-    """(start, end) of the bytes under the CRC, the CRC at ``end``; None if cut short."""
-    if len(packet) < 8 or packet[0] not in (0xFD, 0xFE):
-        return None
-    end = (10 if packet[0] == 0xFD else 6) + packet[1]
-    return (1, end) if len(packet) >= end + 2 and (packet[0] == 0xFE or len(packet) >= 10) else None
-
-
-def fix_crc(packet: bytearray) -> bool:
-    """Recompute the CRC of a MAVLink 1/2 frame at the start of ``packet`` in place;
-    False if there is no whole frame or its message id is unknown."""
-    span = _crc_span(packet)
-    extra = _crc_extra(packet) if span is not None else None
-    if span is None or extra is None:
-        return False
-    crc = mav.x25crc(bytes(packet[span[0]:span[1]]))
-    crc.accumulate(bytes((extra,)))
-    packet[span[1]:span[1] + 2] = struct.pack("<H", crc.crc)
-    return True
-
-
-def crc_valid(packet: bytes | bytearray) -> bool:
-    """True if ``packet`` starts with a whole frame whose CRC is right."""
-    fixed = bytearray(packet)
-    return fix_crc(fixed) and fixed == bytearray(packet)
-
-
 _FLOATS = (math.nan, -math.nan, math.inf, -math.inf, 3.4e38, -3.4e38, 1e-45, 1e10, -1e10, 0.0)
 
 
 def _mutate(packet: bytes, rng: random.Random) -> bytes:
     p = bytearray(packet)
     kind = rng.randrange(7)
-    header = 10 if p[0] == 0xFD else 6
+    header = header_len(p) or HEADER_LEN_V1
     if kind == 0:  # flip 1-3 bytes anywhere, CRC left as it is
         for _ in range(rng.randint(1, 3)):
             p[rng.randrange(len(p))] ^= rng.randint(1, 255)
@@ -199,10 +166,10 @@ def _mutate(packet: bytes, rng: random.Random) -> bytes:
     elif kind == 4:  # extended by random bytes (sometimes a second magic)
         tail = bytearray(rng.randbytes(rng.randint(1, 40)))
         if rng.random() < 0.3:
-            tail[0] = rng.choice((0xFD, 0xFE))
+            tail[0] = rng.choice((MAGIC_V2, MAGIC_V1))
         p += tail
     elif kind == 5:  # ids changed: sequence, system, component, message id or length
-        field = rng.choice((2, 3, 4, 5) if p[0] == 0xFE else (4, 5, 6, 7, 1))
+        field = rng.choice((2, 3, 4, 5) if p[0] == MAGIC_V1 else (4, 5, 6, 7, 1))
         p[field] = rng.randrange(256)
         if rng.random() < 0.5:
             fix_crc(p)
@@ -216,7 +183,7 @@ def _not_the_controller(packet: bytes) -> bytes:
     if not crc_valid(packet):
         return packet
     p = bytearray(packet)
-    sys_at = 5 if p[0] == 0xFD else 3
+    sys_at = system_at(p)
     if (p[sys_at], p[sys_at + 1]) != CONTROLLER:
         return packet
     p[sys_at] = 42
@@ -228,9 +195,9 @@ def _random_datagram(rng: random.Random) -> bytes:
     data = bytearray(rng.randbytes(rng.randint(1, 300)))
     r = rng.random()
     if r < 0.25:
-        data[0] = 0xFD
+        data[0] = MAGIC_V2
     elif r < 0.375:
-        data[0] = 0xFE
+        data[0] = MAGIC_V1
     return bytes(data)
 
 
@@ -254,7 +221,7 @@ def make_datagrams(target: Target, seed: int, n_random: int, n_mutated: int, key
             out.append(_random_datagram(rng))
             continue
         packet = _template(target, rng)
-        if signer is not None and packet[0] == 0xFD and rng.random() < 0.8:
+        if signer is not None and packet[0] == MAGIC_V2 and rng.random() < 0.8:
             packet = signer.sign_packet(packet)
         packet = _mutate(packet, rng)
         if target is Target.SITL and key is None:
