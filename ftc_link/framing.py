@@ -136,7 +136,7 @@ class FrameParser:
 def pack_next(link: mav.MAVLink, msg: mav.MAVLink_message, force_mavlink1: bool = False) -> bytes:
     """``msg`` packed by ``link`` (its ids, its sequence number), then ``link``'s sequence
     number moved on (0-255, wrapping), as pymavlink's ``MAVLink.send`` does."""
-    buf = msg.pack(link, force_mavlink1=force_mavlink1)
+    buf: bytes = msg.pack(link, force_mavlink1=force_mavlink1)
     link.seq = (link.seq + 1) % 256
     return buf
 
@@ -170,7 +170,7 @@ class Packer:
         if self.numbered:
             buf = pack_next(self.mav, msg, force_mavlink1)
         else:
-            buf = msg.pack(self.mav, force_mavlink1=force_mavlink1)
+            buf = bytes(msg.pack(self.mav, force_mavlink1=force_mavlink1))
         if self.signer is not None and not force_mavlink1:
             buf = self.signer.sign_packet(buf)
         return buf

@@ -4,6 +4,6 @@ airframe) and ``ftc_link``, never ``ftc_service`` (docs/architecture.md).
 """
 
 __all__ = [
-    "bench", "cli", "endpoint", "errors", "esc_status", "inject", "params", "physics", "plant",
-    "scenario", "sensors", "truth",
+    "bench", "cli", "clock", "commands", "endpoint", "errors", "esc_status", "inject", "params", "physics",
+    "plant", "port", "scenario", "seat", "sensors", "streams", "truth",
 ]

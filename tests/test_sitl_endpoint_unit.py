@@ -344,9 +344,9 @@ def test_control_period_is_the_realtime_step():
         r.hello()
         r.set_param("SITL_CTRL_DT", 0.002)
         assert r.ep.period_ns == 2_000_000
-        r.ep._wall0, r.ep._sim0_ns = 100.0, 0
-        r.ep._realtime_started = True  # past the first (kernel-loading) step
-        wait = r.ep._realtime_steps(100.0101)  # 10.1 ms of wall time: five 2 ms steps
+        r.ep.clock._wall0, r.ep.clock._sim0_ns = 100.0, 0
+        r.ep.clock._realtime_started = True  # past the first (kernel-loading) step
+        wait = r.ep.clock.realtime_steps(100.0101)  # 10.1 ms of wall time: five 2 ms steps
         assert r.plant.t_s == pytest.approx(0.010) and wait == pytest.approx(0.0019, abs=1e-9)
     finally:
         r.close()

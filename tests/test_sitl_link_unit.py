@@ -245,12 +245,12 @@ def test_max_lag_measures_how_late_the_physics_runs_behind_the_wall_clock():
     ep, port, clock = make(lockstep=False)
     t0 = clock.t
     clock.t = t0 + 0.0051
-    ep._realtime_steps(clock.t)  # the first step: the schedule starts after it (plant warm)
+    ep.clock.realtime_steps(clock.t)  # the first step: the schedule starts after it (plant warm)
     clock.t = t0 + 0.0102
-    ep._realtime_steps(clock.t)
+    ep.clock.realtime_steps(clock.t)
     assert ep.plant.t_s == pytest.approx(0.010)
     assert ep.max_lag_ns < 1_000_000 and ep.counters["late_steps"] == 0
     clock.t += 0.030  # a 30 ms stall of the loop: the next step runs 25 ms late
-    ep._realtime_steps(clock.t)
+    ep.clock.realtime_steps(clock.t)
     assert ep.max_lag_ns == pytest.approx(25_100_000, abs=200_000) and ep.counters["late_steps"] >= 1
     assert ep.summary()["max_lag_ms"] == pytest.approx(25.1, abs=0.2)

@@ -314,7 +314,7 @@ def replay_sitl(datagrams: list[bytes], key: bytes | None, *, esc_hz: float = 10
     ep = VehicleEndpoint(Plant("coax_octo_paper", seed=1), _NullPort(), lockstep=False, esc_hz=esc_hz,
                          peer_timeout_s=peer_timeout_s, inject_enabled=False, signing_key=key,
                          clock=lambda: now[0], log=lambda line: None)
-    ep.controller, ep._controller_heard = CONTROLLER, 0.0
+    ep.seat.controller, ep.seat.heard_s = CONTROLLER, 0.0
     addr = ("127.0.0.1", 9)
 
     def read() -> dict[str, int]:  # the keys of ep.summary(), without its cost per datagram
