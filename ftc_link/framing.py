@@ -31,7 +31,7 @@ from pymavlink.dialects.v20 import common as mav
 
 from ftc_link.dialect import EXTRA_CRC, crc_extra, crc_ok, header_ids
 from ftc_link.signing import Signer, Verdict, Verifier
-from ftc_link.wire import IFLAG_SIGNED, crc_end, frame_crc, msg_id
+from ftc_link.wire import HEADER_LEN_V2, IFLAG_SIGNED, crc_end, frame_crc, msg_id
 
 __all__ = ["LinkStats", "FrameParser", "is_display_only", "Packer", "pack_next", "renumber", "fix_crc",
            "crc_valid"]
@@ -182,7 +182,7 @@ def renumber(packet: bytes | bytearray, link: mav.MAVLink) -> bytes | bytearray:
     extra = crc_extra(header_ids(packet)[0])
     if extra is None:
         return packet
-    end = 10 + packet[1]
+    end = HEADER_LEN_V2 + packet[1]
     out = bytearray(packet[:end])
     out[2] &= ~IFLAG_SIGNED & 0xFF
     out[4] = link.seq

@@ -118,6 +118,7 @@ def bench_roundtrip(commands: int) -> dict:
 
     import numpy as np
     from pymavlink.dialects.v20 import common as mav
+    from ftc_link.wire import MAGIC_V2, msg_id
 
     proc = subprocess.Popen([sys.executable, "-m", "sitl.cli", "--lockstep", "--listen", "udpin:127.0.0.1:0"],
                             stderr=subprocess.PIPE, text=True)
@@ -147,7 +148,7 @@ def bench_roundtrip(commands: int) -> dict:
             sock.send(command)
             while True:  # ATTITUDE (id 30) goes out last in each frame, every control period
                 data = sock.recv(65535)
-                if data[0] == mav.PROTOCOL_MARKER_V2 and data[7] == 30 and data[8] == 0 and data[9] == 0:
+                if data[0] == MAGIC_V2 and msg_id(data) == mav.MAVLINK_MSG_ID_ATTITUDE:
                     break
             rtt[k] = (time.perf_counter_ns() - t0) / 1e3
         time.sleep(0.05)

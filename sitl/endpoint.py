@@ -55,7 +55,7 @@ __all__ = ["DatagramPort", "VehicleEndpoint", "LOCKSTEP_FLAG"]
 
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from pymavlink.dialects.v20 import common as mav
@@ -66,7 +66,7 @@ from sitl.clock import SitlClock
 from sitl.commands import CommandServer
 from sitl.params import Param, ParamTable
 from sitl.plant import Plant
-from sitl.port import Address, DatagramPort, SitlPort
+from sitl.port import Address, DatagramPort, MotorCommand, SitlPort
 from sitl.seat import Controller, ControllerSeat
 from sitl.streams import STREAM_IDS, StreamScheduler
 from sitl.truth import RunLogs
@@ -244,7 +244,7 @@ class VehicleEndpoint:
         if stepped:
             self.clock.record_step(t0)
 
-    def _fast_command(self, fast: Any, addr: Address) -> bool:
+    def _fast_command(self, fast: MotorCommand, addr: Address) -> bool:
         """A motor command the port decoded on its own; whether the plant stepped."""
         controls, src = fast
         now = self.clock.now()
@@ -262,7 +262,7 @@ class VehicleEndpoint:
         self.commands.dispatch(m, mid, addr)
         return False
 
-    def _motor_command(self, controls: Any, now: float, src: Controller, addr: Address) -> bool:
+    def _motor_command(self, controls: Sequence[float], now: float, src: Controller, addr: Address) -> bool:
         """Apply a motor command; in lockstep step the plant. Whether it stepped."""
         if not self.seat.command(controls, now, src, addr) or not self.lockstep:
             return False

@@ -14,7 +14,7 @@ from __future__ import annotations
 import socket
 import struct
 from collections.abc import Sequence
-from typing import Protocol
+from typing import Literal, Protocol
 
 from pymavlink.dialects.v20 import common as mav
 
@@ -137,7 +137,7 @@ class SitlPort:
             sock.settimeout(timeout_s if timeout_s > 0 else 0.0)
         return recv_datagram(sock, self.stats)
 
-    def decode_motor_command(self, data: bytes) -> MotorCommand | bool | None:
+    def decode_motor_command(self, data: bytes) -> MotorCommand | Literal[False] | None:
         """Decode a lone MAVLink 2 motor command without the generic parser.
 
         Returns (controls, source ids) of a command for this vehicle; False if it was
