@@ -32,7 +32,8 @@ Around the loop:
 - the flight state goes to ``state.json`` (:mod:`ftc_service.runtime.journal`, on a thread of its
   own); a restarted daemon resumes from it if it is recent and the vehicle flies
   (``resumed``), else starts fresh and says why (``fresh_start``);
-- packets from other systems, malformed datagrams and telemetry with a NaN or infinite
+- packets not from the vehicle's (system, component) (another system, or another
+  component of the vehicle's system), malformed datagrams and telemetry with a NaN or infinite
   value (it would poison the observer and the controller for good) are counted and
   dropped; so is an ATTITUDE not newer than the last one (a repeat, a replay, a late one);
 - every sample passes :class:`ftc_service.runtime.inputs.InputGate` first: the guarded control
@@ -409,14 +410,15 @@ class Daemon:
         tlog = self.tlog
         if tlog is not None:
             tlog.add(self.clock.time_usec(), buf)
-        msg_id, system, _ = codec.header_ids(buf)
+        msg_id, system, component = codec.header_ids(buf)
         if msg_id in PARAM_MESSAGE_IDS and self._for_service(msg):
             try:  # the daemon's own parameters, asked for through the vehicle (any system)
                 self._vehicle_params.handle(msg)
             except Exception:  # nothing received may end the loop
                 self.vehicle.stats.malformed += 1
             return
-        if system != self.options.vehicle_system_id:
+        opts = self.options
+        if system != opts.vehicle_system_id or component != opts.vehicle_component_id:
             self.stats.foreign += 1
             return
         if self.gcs is not None:
