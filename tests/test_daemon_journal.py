@@ -101,8 +101,8 @@ async def restart(tmp_path, fly_first: int, journal_age_s: float = 0.0, options=
     await asyncio.wait_for(theirs.recv(), 5.0)
     vehicle.plant.schedule_fault(3.0, 6, "off")
     await vehicle.fly(fly_first)
-    assert first._journal.flush()
-    first._journal.close()
+    assert first.journal.writer.flush()
+    first.journal.writer.close()
     task.cancel()  # no clean shutdown: nothing more is written
     await asyncio.gather(task, return_exceptions=True)
     await clock.advance(journal_age_s)

@@ -276,12 +276,23 @@ def test_a_signed_gcs_link_relays_signed_commands_only_and_never_an_unsigned_hea
     vehicle_ours, vehicle_theirs = memory_pair()
     gcs_ours, gcs_theirs = memory_pair(KEY)
 
-    class Stub:  # what GcsLink needs of the daemon
-        tlog = None
-        vehicle = vehicle_ours
-        options = DaemonOptions(gcs_allow_inject=True)
+    class Port:  # what GcsLink sees of the service (ftc_service.gcs.link.RelayPort)
+        def monotonic(self) -> float:
+            return 0.0
 
-    link = GcsLink(gcs_ours, Stub())
+        def log_packet(self, packet) -> None:
+            pass
+
+        def flush_log(self) -> None:
+            pass
+
+        def to_vehicle(self, packet) -> None:
+            vehicle_ours.send_nowait(packet)
+
+        def service_ack(self, command, result, target_system, target_component) -> bytes:
+            raise AssertionError("no command here is the service's")
+
+    link = GcsLink(gcs_ours, DaemonOptions(gcs_allow_inject=True), Port())
     ground = mav.MAVLink(None, srcSystem=255, srcComponent=190)
     gcs_ours.feed(ground.heartbeat_encode(6, 8, 0, 0, 0).pack(ground))  # unsigned: display only
     gcs_ours.feed(ground.command_long_encode(1, 1, 420, 0, 101, 1, 3, 0, 0, 0, 0).pack(ground))  # unsigned

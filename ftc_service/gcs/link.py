@@ -31,20 +31,18 @@ From the ground station:
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from ftc_link.dialect import (EXTRA_CRC, MSG_ID_ESC_STATUS, MSG_ID_ESC_TELEMETRY_1_TO_4,
+                              MSG_ID_ESC_TELEMETRY_5_TO_8, header_ids)
 from ftc_link.framing import is_display_only
-from ftc_link.dialect import EXTRA_CRC, MSG_ID_ESC_TELEMETRY_1_TO_4, MSG_ID_ESC_TELEMETRY_5_TO_8
-from ftc_service.runtime.codec import MSG_ID_ESC_STATUS, header_ids
 from ftc_link.transport import Transport
-
-if TYPE_CHECKING:
-    from ftc_service.runtime.daemon import Daemon
+from ftc_service.gcs.server import GcsServer
 
 __all__ = ["ALWAYS_RELAYED", "DATA_STREAMS", "FORWARDED_COMMANDS", "FORWARDED_MESSAGES", "GcsLink",
-           "INSTANCES", "PROFILES", "RateLimiter"]
+           "GcsLinkOptions", "INSTANCES", "PROFILES", "RateLimiter", "RelayPort"]
 
 M = mavlink
 #: Message ids relayed to the GCS whatever the rates (reports and answers).
@@ -163,21 +161,80 @@ class RateLimiter:
         return False
 
 
-class GcsLink:
-    """Relay between the ground-station link and the daemon's vehicle link."""
+class GcsLinkOptions(Protocol):
+    """The ids and relay settings the link reads (the daemon's options have them)."""
 
-    def __init__(self, transport: Transport, daemon: "Daemon") -> None:
+    @property
+    def system_id(self) -> int: ...
+    @property
+    def component_id(self) -> int: ...
+    @property
+    def vehicle_system_id(self) -> int: ...
+    @property
+    def vehicle_component_id(self) -> int: ...
+    @property
+    def gcs_profile(self) -> str: ...
+    @property
+    def gcs_allow_inject(self) -> bool: ...
+    @property
+    def gcs_identity(self) -> str: ...
+
+
+class RelayPort(Protocol):
+    """What the relay uses of the service behind it: the wall clock, the flight log, the
+    vehicle link (the command port) and the service's own COMMAND_ACK (its encoder, one
+    sequence with everything else the service sends as itself)."""
+
+    def monotonic(self) -> float:
+        """Wall time (s) for the rate limits and the GCS server."""
+        ...
+
+    def log_packet(self, packet: bytes | bytearray) -> None:
+        """Add one packet seen or sent to the flight log (nothing without a log)."""
+        ...
+
+    def flush_log(self) -> None:
+        """Write the flight log's queued packets (a failed write is the service's to count)."""
+        ...
+
+    def to_vehicle(self, packet: bytes | bytearray) -> None:
+        """Send one packet to the vehicle."""
+        ...
+
+    def service_ack(self, command: int, result: int, target_system: int, target_component: int) -> bytes:
+        """A COMMAND_ACK packed as the service itself (its own sequence)."""
+        ...
+
+
+class GcsLink:
+    """Relay between the ground-station link and the service's vehicle link.
+
+    Parameters
+    ----------
+    transport:
+        The ground-station link.
+    options:
+        Ids and relay settings (:class:`GcsLinkOptions`).
+    port:
+        The service's clock, log, vehicle link and own acks (:class:`RelayPort`).
+
+    ``server`` is the GCS server answering for the service (set by
+    :func:`ftc_service.gcs.setup.build_gcs_server`), None until then.
+    """
+
+    def __init__(self, transport: Transport, options: GcsLinkOptions, port: RelayPort) -> None:
         self.transport = transport
-        self.daemon = daemon
-        opts = daemon.options
-        self.limiter = RateLimiter(PROFILES[getattr(opts, "gcs_profile", "lan")])
-        self.allow_inject = bool(getattr(opts, "gcs_allow_inject", False))
+        self.port = port
+        self.options = opts = options
+        self.server: GcsServer | None = None
+        self.limiter = RateLimiter(PROFILES[opts.gcs_profile])
+        self.allow_inject = bool(opts.gcs_allow_inject)
         # answers in the name of the vehicle (to commands addressed to it), own sequence
         self._as_vehicle = mavlink.MAVLink(None, srcSystem=opts.vehicle_system_id,
                                            srcComponent=opts.vehicle_component_id)
         # as the vehicle's autopilot the daemon sends the heartbeat of (1, 1): the vehicle's
         # own one is not relayed (two heartbeats of one component would disagree)
-        self.autopilot = getattr(opts, "gcs_identity", "companion") == "autopilot"
+        self.autopilot = opts.gcs_identity == "autopilot"
         self.withheld = 0
         self.to_gcs = 0
         self.to_gcs_bytes = 0
@@ -200,10 +257,10 @@ class GcsLink:
             self.withheld += 1
             return
         limiter = self.limiter
-        if limiter.active and not limiter.admit(packet, self.daemon.clock.monotonic()):
+        if limiter.active and not limiter.admit(packet, self.port.monotonic()):
             self.rate_limited += 1
             return
-        server = getattr(self.daemon, "gcs_server", None)
+        server = self.server
         out = self._renumber(packet, server.mav) if server is not None else packet
         self.transport.send_nowait(out)
         self.to_gcs += 1
@@ -232,9 +289,7 @@ class GcsLink:
     def send_own(self, packet: bytes) -> None:
         """Send one packet of the daemon's own (the GCS server's) and log it."""
         self.forward_to_gcs(packet)
-        daemon = self.daemon
-        if daemon.tlog is not None:
-            daemon.tlog.add(daemon.clock.time_usec(), packet)
+        self.port.log_packet(packet)
 
     def to_vehicle_raw(self, packet: bytes | bytearray) -> None:
         """Forward a ground station's packet to the vehicle (the server's requests of the
@@ -245,7 +300,7 @@ class GcsLink:
         """Send one packet (the vehicle's or the service's own) to the ground station,
         within the relay's rate for its message id."""
         limiter = self.limiter
-        if limiter.active and not limiter.admit(packet, self.daemon.clock.monotonic()):
+        if limiter.active and not limiter.admit(packet, self.port.monotonic()):
             self.rate_limited += 1
             return
         self.transport.send_nowait(packet)
@@ -260,12 +315,11 @@ class GcsLink:
 
     def on_gcs_message(self, msg: mavlink.MAVLink_message) -> None:
         """Log one packet from the GCS and relay it, answer it or refuse it."""
-        daemon = self.daemon
+        port = self.port
         buf = msg.get_msgbuf()
-        if daemon.tlog is not None:
-            daemon.tlog.add(daemon.clock.time_usec(), buf)
-        opts = daemon.options
-        server = getattr(daemon, "gcs_server", None)
+        port.log_packet(buf)
+        opts = self.options
+        server = self.server
         msg_id, system, _ = header_ids(buf)
         try:
             if system in (opts.vehicle_system_id, opts.system_id):
@@ -276,7 +330,7 @@ class GcsLink:
                 self._on_command(msg, buf)
             elif msg_id == M.MAVLINK_MSG_ID_REQUEST_DATA_STREAM:
                 self._on_request_data_stream(msg)
-            elif server is not None and server.handle(msg, daemon.clock.monotonic()):
+            elif server is not None and server.handle(msg, port.monotonic()):
                 self.answered += 1
             elif self.autopilot and msg_id in (M.MAVLINK_MSG_ID_PARAM_REQUEST_READ,
                                                M.MAVLINK_MSG_ID_PARAM_REQUEST_LIST):
@@ -287,24 +341,23 @@ class GcsLink:
                 self.refused += 1
         except Exception:  # nothing the GCS sends may end the relay: count it as malformed
             self.transport.stats.malformed += 1
-        if daemon.tlog is not None:
-            daemon.flush_tlog()
+        port.flush_log()
 
     def _to_vehicle(self, buf: bytes | bytearray) -> None:
-        self.daemon.vehicle.send_nowait(buf)
+        self.port.to_vehicle(buf)
         self.to_vehicle += 1
 
     def _on_command(self, msg: mavlink.MAVLink_message, buf: bytes | bytearray) -> None:
-        opts = self.daemon.options
+        opts = self.options
         command = msg.command
         to_service = msg.target_system == opts.system_id and msg.target_component == opts.component_id
-        server = getattr(self.daemon, "gcs_server", None)
+        server = self.server
         forwarded = command == M.MAV_CMD_INJECT_FAILURE or (not self.autopilot and command in FORWARDED_COMMANDS)
         if command == M.MAV_CMD_SET_MESSAGE_INTERVAL:
             self._set_message_interval(msg)
         elif forwarded and not to_service and (command != M.MAV_CMD_INJECT_FAILURE or self.allow_inject):
             self._to_vehicle(buf)
-        elif (not forwarded or to_service) and server is not None and server.handle(msg, self.daemon.clock.monotonic()):
+        elif (not forwarded or to_service) and server is not None and server.handle(msg, self.port.monotonic()):
             self.answered += 1
         elif to_service:
             self._ack(msg, M.MAV_RESULT_UNSUPPORTED)
@@ -341,15 +394,15 @@ class GcsLink:
             self.limiter.set_rate(msg_id, hz)
 
     def _ack(self, msg: mavlink.MAVLink_message, result: int) -> None:
-        daemon, opts = self.daemon, self.daemon.options
+        opts = self.options
         to_service = msg.target_system == opts.system_id and msg.target_component == opts.component_id
-        server = getattr(daemon, "gcs_server", None)
+        server = self.server
         if server is not None and server.for_me(msg):  # one sequence for everything of that identity
             server.ack(msg, result)
             self.answered += 1
             return
         if to_service:
-            packet = daemon.encoder.command_ack(msg.command, result, msg.get_srcSystem(), msg.get_srcComponent())
+            packet = self.port.service_ack(msg.command, result, msg.get_srcSystem(), msg.get_srcComponent())
         else:  # the relay answers for the vehicle it stands in front of
             mav = self._as_vehicle
             packet = mav.command_ack_encode(msg.command, result, 0, 0, msg.get_srcSystem(),
@@ -358,8 +411,7 @@ class GcsLink:
         self.transport.send_nowait(packet)
         self.to_gcs += 1
         self.to_gcs_bytes += len(packet)
-        if daemon.tlog is not None:
-            daemon.tlog.add(daemon.clock.time_usec(), packet)
+        self.port.log_packet(packet)
         self.answered += 1
 
     def close(self) -> None:

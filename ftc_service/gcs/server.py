@@ -37,7 +37,7 @@ from dataclasses import dataclass
 from pymavlink.dialects.v20 import common as mavlink
 
 from ftc_link.params import ParamTable
-from ftc_service.runtime.codec import SEVERITY, statustext_chunks
+from ftc_link.statustext import SEVERITY, statustext_chunks
 from ftc_service.gcs.commands import CommandError, Denied, RequestMessage, parse_command, parse_setpoint
 from ftc_service.gcs.modes import GcsMode, ModeError, base_mode, decode_px4, encode_px4
 from ftc_service.gcs.params import ParamError, set_checked

@@ -31,8 +31,9 @@ The isolation and ESC parameters act on the running core's octo detector (its
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from importlib import metadata
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 from pydantic import BaseModel
 from pymavlink.dialects.v20 import common as mavlink
@@ -40,17 +41,15 @@ from pymavlink.dialects.v20 import common as mavlink
 from ftc_link.params import Param, ParamTable
 from ftc_service.errors import ConfigError, GuidanceError
 from ftc_service.gcs.commands import Denied
+from ftc_service.gcs.link import GcsLink
 from ftc_service.gcs.mission import MissionStore
 from ftc_service.gcs.modes import GcsMode
 from ftc_service.gcs.params import GcsFlightSettings, ParamError, config_param
 from ftc_service.gcs.pilot import Pilot
 from ftc_service.gcs.server import GcsServer, ParamServer, Status
 
-if TYPE_CHECKING:
-    from ftc_service.runtime.daemon import Daemon
-
-__all__ = ["ControllerGuidance", "GUIDANCE_METHODS", "build_gcs_server", "build_vehicle_params", "daemon_params", "guidance_of",
-           "plan_mode", "PLAN_MODES"]
+__all__ = ["ControllerGuidance", "GUIDANCE_METHODS", "StatusSource", "Tunable", "build_gcs_server",
+           "build_vehicle_params", "daemon_params", "guidance_of", "plan_mode", "PLAN_MODES"]
 
 #: The core's modes -> the modes shown while a scripted plan flies (control = "plan").
 PLAN_MODES = {"ground": GcsMode.STANDBY, "takeoff": GcsMode.TAKEOFF, "hover": GcsMode.HOLD,
@@ -96,9 +95,28 @@ def _isolation_holders(core: Any) -> tuple[_Holder | None, _Holder | None]:
     return (_Holder(iso_owners) if iso_owners else None, _Holder(esc_owner) if esc_owner else None)
 
 
-def daemon_params(daemon: "Daemon", flight: dict[str, GcsFlightSettings]) -> ParamTable:
+class Tunable(Protocol):
+    """What the parameter table reads and sets of the running service: its core (the
+    detector's settings) and its options (``telemetry_timeout_s`` is replaced in flight,
+    ``gcs_allow_inject`` read; also the ids, ``gcs_identity``, ``gcs_flight``, ``control``)."""
+
+    core: Any
+    options: Any
+
+
+class StatusSource(Protocol):
+    """Where the GCS server's HEARTBEAT status comes from: MAV_STATE and the core's mode."""
+
+    @property
+    def mode(self) -> str | None: ...
+
+    def system_status(self) -> int: ...
+
+
+def daemon_params(daemon: Tunable, flight: dict[str, GcsFlightSettings], pilot: Pilot | None = None) -> ParamTable:
     """The daemon's parameters (module docstring); ``flight["s"]`` holds the live
-    :class:`GcsFlightSettings` (the pilot reads it from there)."""
+    :class:`GcsFlightSettings` (the pilot, if any, reads it from there). ``daemon`` is the
+    running service as :class:`Tunable`, not the daemon object."""
 
     def get_flight() -> BaseModel:
         return flight["s"]
@@ -106,8 +124,8 @@ def daemon_params(daemon: "Daemon", flight: dict[str, GcsFlightSettings]) -> Par
     def put_flight(model: BaseModel) -> None:
         assert isinstance(model, GcsFlightSettings)
         flight["s"] = model
-        if daemon.gcs_server is not None:
-            daemon.gcs_server.pilot.settings = model
+        if pilot is not None:
+            pilot.settings = model
 
     params = [config_param(name, doc, get_flight, put_flight, field) for name, field, doc in (
         ("MIS_TAKEOFF_ALT", "takeoff_altitude_m", "default take-off altitude (m above home)"),
@@ -228,9 +246,10 @@ def guidance_of(core: Any, control: str) -> Any:
     return ControllerGuidance(ctrl)
 
 
-def build_gcs_server(daemon: "Daemon", guidance: Any) -> GcsServer:
-    """The GCS server of a daemon, speaking as the vehicle's autopilot (1, 1) or as the
-    companion computer, per ``daemon.options.gcs_identity``."""
+def build_gcs_server(link: GcsLink, daemon: Tunable, status: StatusSource, guidance: Any) -> GcsServer:
+    """The GCS server answering on ``link`` (and set as its ``server``), speaking as the
+    vehicle's autopilot (1, 1) or as the companion computer, per
+    ``daemon.options.gcs_identity``; ``status`` gives its HEARTBEAT's state."""
     opts = daemon.options
     flight = {"s": opts.gcs_flight}
     store = MissionStore()
@@ -242,40 +261,34 @@ def build_gcs_server(daemon: "Daemon", guidance: Any) -> GcsServer:
     autopilot = opts.gcs_identity == "autopilot"
     identity = ((opts.vehicle_system_id, opts.vehicle_component_id) if autopilot
                 else (opts.system_id, opts.component_id))
-    gcs = daemon.gcs
-    assert gcs is not None
+    core = daemon.core
 
-    def status() -> Status:
-        sys_status = daemon.system_status()
+    def current() -> Status:
+        sys_status = status.system_status()
         if opts.control == "gcs":
             return Status(pilot.mode, pilot.armed, sys_status)
-        mode = plan_mode(daemon.mode)
-        return Status(mode, bool(getattr(getattr(daemon.core, "controller", None), "motors_on", False)), sys_status)
+        mode = plan_mode(status.mode)
+        return Status(mode, bool(getattr(getattr(core, "controller", None), "motors_on", False)), sys_status)
 
-    daemon.gcs_server = None
-    server = GcsServer(identity, autopilot, pilot, ParamTable([]), gcs.send_own, status, gcs.to_vehicle_raw,
+    link.server = None
+    server = GcsServer(identity, autopilot, pilot, ParamTable([]), link.send_own, current, link.to_vehicle_raw,
                        _version())
-    daemon.gcs_server = server
-    server.params = daemon_params(daemon, flight)
+    link.server = server
+    server.params = daemon_params(daemon, flight, pilot)
     return server
 
 
-def build_vehicle_params(daemon: "Daemon") -> ParamServer:
-    """The daemon's parameters on the vehicle link, as 1/191 (the SITL's own stay 1/1
-    there): the GCS server's table if there is a GCS link, else a table of its own."""
-    server = daemon.gcs_server
-    table = server.params if server is not None else daemon_params(daemon, {"s": daemon.options.gcs_flight})
-    mav = mavlink.MAVLink(None, srcSystem=daemon.options.system_id, srcComponent=daemon.options.component_id)
+def build_vehicle_params(table: ParamTable, system_id: int, component_id: int,
+                         send: Callable[[bytes], None], send_texts: Callable[[str, str], None]) -> ParamServer:
+    """The daemon's parameters on the vehicle link, as ``system_id``/``component_id``
+    (1/191; the SITL's own stay 1/1 there): ``table`` is the GCS server's table if there
+    is a GCS link, else one of its own. ``send`` sends (and logs) one packet to the
+    vehicle, ``send_texts`` a STATUSTEXT (text, severity)."""
+    mav = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
 
-    def send(msg: mavlink.MAVLink_message) -> None:
+    def send_msg(msg: mavlink.MAVLink_message) -> None:
         buf = msg.pack(mav)
         mav.seq = (mav.seq + 1) % 256
-        daemon.vehicle.send_nowait(buf)
-        if daemon.tlog is not None:
-            daemon.tlog.add(daemon.clock.time_usec(), buf)
+        send(buf)
 
-    def text(line: str, severity: str) -> None:
-        for packet in daemon.encoder.statustexts(line, severity):
-            daemon.vehicle.send_nowait(packet)
-
-    return ParamServer(table, send, text)
+    return ParamServer(table, send_msg, send_texts)

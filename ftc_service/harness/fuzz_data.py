@@ -298,7 +298,7 @@ def replay_daemon(vehicle: list[bytes], gcs: list[bytes], vehicle_key: bytes | N
     vlink, glink = MemoryTransport(vehicle_key), MemoryTransport(gcs_key)
     daemon = Daemon(build_core(settings), vlink, DaemonOptions.from_settings(settings), gcs=glink,
                     clock=ManualClock(), log=lambda line: None)
-    daemon._stall_ns = 1 << 62  # offline nothing waits in a socket: never hold a backlog back
+    daemon.link.catchup.stall_ns = 1 << 62  # offline nothing waits in a socket: never hold a backlog back
     gcs_link = daemon.gcs
     assert gcs_link is not None  # built with a GCS transport
 

@@ -8,7 +8,8 @@ NAMED_VALUE_FLOAT, COMMAND_ACK) through one pymavlink ``MAVLink`` object, so seq
 numbers run on.
 
 ESC_STATUS (291), which pymavlink's common dialect lacks, is defined and decoded in the
-shared link layer (:mod:`ftc_link.dialect`); its names are re-exported here.
+shared link layer (:mod:`ftc_link.dialect`), STATUSTEXT chunking lives in
+:mod:`ftc_link.statustext`; their names are re-exported here.
 """
 
 from __future__ import annotations
@@ -20,22 +21,13 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from ftc_link.dialect import (ESC_STATUS_CRC_EXTRA, MSG_ID_ESC_STATUS, EscStatus, decode_esc_status,
                               header_ids, is_esc_status)
+from ftc_link.statustext import SEVERITY, STATUSTEXT_MAX_CHARS, statustext_chunks
 from ftc_service.control.telemetry import AttitudeSample, EscSample, PositionSample
 
 __all__ = ["MSG_ID_ESC_STATUS", "ESC_STATUS_CRC_EXTRA", "EscStatus", "decode_esc_status", "header_ids",
            "is_esc_status", "attitude_sample", "position_sample", "message_time_s", "EscAssembler",
            "Encoder", "SEVERITY", "statustext_chunks"]
 
-SEVERITY = {
-    "emergency": mavlink.MAV_SEVERITY_EMERGENCY,
-    "alert": mavlink.MAV_SEVERITY_ALERT,
-    "critical": mavlink.MAV_SEVERITY_CRITICAL,
-    "error": mavlink.MAV_SEVERITY_ERROR,
-    "warning": mavlink.MAV_SEVERITY_WARNING,
-    "notice": mavlink.MAV_SEVERITY_NOTICE,
-    "info": mavlink.MAV_SEVERITY_INFO,
-}
-STATUSTEXT_MAX_CHARS = 50
 NAMED_VALUE_MAX_CHARS = 10
 
 
@@ -61,19 +53,6 @@ def message_time_s(msg: mavlink.MAVLink_message) -> float | None:
     if t_us is not None:
         return t_us / 1e6
     return None
-
-
-def statustext_chunks(text: str, severity: int, text_id: int) -> list[mavlink.MAVLink_message]:
-    """STATUSTEXT messages of ``text``: one if it fits in 50 characters, else MAVLink 2
-    chunks with ``id = text_id`` (1..65535) and ``chunk_seq`` 0, 1, ...; a text of a whole
-    number of chunks ends with an empty one, so the receiver knows it is complete."""
-    data = text.encode("ascii", "replace")
-    if len(data) <= STATUSTEXT_MAX_CHARS:
-        return [mavlink.MAVLink_statustext_message(severity, data, 0, 0)]
-    parts = [data[i:i + STATUSTEXT_MAX_CHARS] for i in range(0, len(data), STATUSTEXT_MAX_CHARS)]
-    if len(parts[-1]) == STATUSTEXT_MAX_CHARS:
-        parts.append(b"")
-    return [mavlink.MAVLink_statustext_message(severity, p, text_id, k) for k, p in enumerate(parts[:256])]
 
 
 class EscAssembler:

@@ -1,0 +1,144 @@
+"""The daemon's side of the journal: the start-up decision and the snapshots.
+
+A restarted daemon reads the ``state.json`` a killed one left
+(:mod:`ftc_service.runtime.journal`); at the first ATTITUDE it resumes from it if it is
+recent and the vehicle flies (``resumed``), else starts fresh and says why
+(``fresh_start``). No command leaves before that decision (it waits up to
+``RESUME_POSITION_WAIT_S`` of vehicle time for a position). Afterwards the flight state
+is offered to the writer thread on each change and at 1 Hz.
+"""
+
+from __future__ import annotations
+
+__all__ = ["FlightJournal", "RESUME_POSITION_WAIT_S"]
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from ftc_service.control.events import Event
+from ftc_service.runtime.clock import WallClock
+from ftc_service.runtime.journal import JournalRead, JournalWriter, read_journal
+from ftc_service.runtime.options import Core
+from ftc_service.runtime.reporting import FlightStatus, Reporter
+
+# a restart waits at most this long (vehicle s) for a position to tell whether it flies
+RESUME_POSITION_WAIT_S = 0.25
+
+
+class FlightJournal:
+    """The start-up decision still to take (``pending``) and the journal writer.
+
+    Parameters
+    ----------
+    core:
+        The control core (its flight state is what is journalled).
+    path:
+        The journal file; None writes none (and nothing is resumed).
+    window_s:
+        How old a journal may be to be resumed (0: never resume).
+    clock:
+        The wall clock (the journal's age).
+    reporter, status:
+        The reports (``resumed``, ``fresh_start``) and the loop's state (the mode resumed).
+    log:
+        Where progress lines go.
+    """
+
+    def __init__(self, core: Core, path: Path | None, window_s: float, clock: WallClock, reporter: Reporter,
+                 status: FlightStatus, log: Callable[[str], None]) -> None:
+        self.core = core
+        self.clock = clock
+        self.reporter = reporter
+        self.status = status
+        self.log = log
+        self.writer: JournalWriter | None = None
+        self._start: JournalRead | None = None   # the start-up decision still to take
+        self._start_t: float | None = None
+        self._key: tuple[Any, ...] | None = None
+        self._next = 0.0
+        if path is not None:
+            self._open(path, window_s)
+
+    def _open(self, path: Path, window_s: float) -> None:
+        """Read the journal a killed daemon left (the start-up decision waits for telemetry)
+        and start the writer thread; nothing is written before that decision."""
+        airframe = getattr(getattr(self.core, "airframe", None), "name", None)
+        if airframe is None:
+            return  # a core without flight state (tests): no journal
+        if window_s > 0:
+            self._start = read_journal(path, airframe, window_s, self.clock.time_usec() / 1e6)
+        else:
+            self._start = JournalRead(None, "resume_window_s is 0")
+        self.writer = JournalWriter(path)
+
+    @property
+    def pending(self) -> bool:
+        """The start-up decision is still to take."""
+        return self._start is not None
+
+    def decide(self, t_s: float) -> bool:
+        """Resume from the journal or start fresh; False while waiting for a position."""
+        read = self._start
+        assert read is not None
+        core = self.core
+        state = read.state
+        reason = read.reason
+        if state is not None:
+            pos = core.position
+            if pos is None:
+                if self._start_t is None:
+                    self._start_t = t_s
+                if t_s - self._start_t < RESUME_POSITION_WAIT_S:
+                    return False
+                reason = "no position telemetry to tell whether the vehicle flies"
+            else:
+                reason = self._refusal(state, t_s, pos.pos_ned_m)
+        self._start = None
+        if reason is None and state is not None:  # a usable journal (JournalRead.reason None)
+            try:
+                core.restore_flight(state, t_s)
+            except Exception as err:  # a journal that passed the checks but cannot be flown
+                reason = f"journal could not be applied ({err!r})"
+        detector = getattr(getattr(core, "detector", None), "name", None)
+        if reason is None and state is not None:
+            self.reporter.announced_failed = tuple(core.failed)
+            self.status.mode = state["mode"]
+            self.log(f"resumed from the journal ({read.age_s:.2f} s old): failed {list(core.failed)}, "
+                     f"phase {state['phase']}")
+            self.reporter.report(Event(t_s, "resumed", failed=tuple(core.failed),
+                                       extra={"phase": state["phase"], "mode": state["mode"],
+                                              "control_mode": state["control_mode"], "detector": detector,
+                                              "journal_age_s": round(read.age_s or 0.0, 3),
+                                              "journal_vehicle_time_s": state["vehicle_time_s"]}))
+        else:
+            self.log(f"fresh start: {reason}")
+            self.reporter.report(Event(t_s, "fresh_start", failed=tuple(core.failed),
+                                       extra={"reason": reason, "detector": detector}))
+        return True
+
+    def _refusal(self, state: dict[str, Any], t_s: float, pos_ned_m: Any) -> str | None:
+        """Why the journal cannot be resumed with the vehicle at ``pos_ned_m``, or None."""
+        core = self.core
+        if t_s + 1.0 < state["vehicle_time_s"]:
+            return f"vehicle time {t_s:.2f} s is before the journal's {state['vehicle_time_s']:.2f} s (vehicle restarted)"
+        if state["phase"] not in ("takeoff", "hover", "landing") or state["origin_ned_m"] is None:
+            return f"journal phase {state['phase']}: the vehicle was not flying"
+        if state["plan"] != (core.plan.model_dump(mode="json") if core.plan is not None else None):
+            return "the flight plan differs from the journal's"
+        height = state["origin_ned_m"][2] - float(pos_ned_m[2])
+        if height < core.controller.config.touchdown_altitude_m:
+            return f"telemetry shows the vehicle on the ground ({height:.2f} m above the take-off point)"
+        return None
+
+    def offer(self, t_s: float, now_wall: float) -> None:
+        """Hand the writer thread a snapshot on a change of flight state, and at 1 Hz."""
+        writer = self.writer
+        if writer is None:
+            return
+        key = self.core.flight_key()
+        if key != self._key or now_wall >= self._next:
+            self._key = key
+            self._next = now_wall + 1.0
+            writer.offer({**self.core.flight_state(), "vehicle_time_s": t_s,
+                          "wall_time_s": self.clock.time_usec() / 1e6})
