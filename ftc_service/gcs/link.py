@@ -219,7 +219,8 @@ class GcsLink:
         The service's clock, log, vehicle link and own acks (:class:`RelayPort`).
 
     ``server`` is the GCS server answering for the service (set by
-    :func:`ftc_service.gcs.setup.build_gcs_server`), None until then.
+    :func:`ftc_service.gcs.setup.build_gcs_server`), None until then. Nine of its 17
+    fields are the relay's counters (:meth:`summary`), hence more than 15.
     """
 
     def __init__(self, transport: Transport, options: GcsLinkOptions, port: RelayPort) -> None:
