@@ -27,11 +27,11 @@ COMMANDS = {
     "mixers": "mixers.cli",                       # ftc mixers build|show|list
     "sitl": "sitl.cli",                           # ftc sitl
     "inject": "sitl.inject",                      # ftc inject
-    "run": "ftc_service.runtime.daemon_cli",              # ftc run
+    "run": "ftc_service.runtime.daemon_cli",     # ftc run
     "simulate": "ftc_service.harness.simulate",   # ftc simulate
     "demo": "ftc_service.harness.demo",           # ftc demo
     "campaign": "ftc_service.harness.campaign",   # ftc campaign SPEC --out DIR
-    "report": "ftc_service.offline.report",               # ftc report DIR
+    "report": "ftc_service.offline.report",         # ftc report DIR
     "bench": "ftc_service.bench_cli",             # ftc bench allocation|plant|flood|loop|reconfigure|restart
     "keygen": "ftc_link.keygen_cli",              # ftc keygen FILE
 }

@@ -8,12 +8,12 @@ time moves with :meth:`Plant.advance`, and the only way out for a controller is
 
 from __future__ import annotations
 
-__all__ = ["Plant", "PlantConfig", "SensorFrame", "TrueState"]
+__all__ = ["Plant", "PlantConfig", "SensorFrame", "StateRecorder", "TrueState"]
 
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Annotated, Any, Literal
+from typing import Annotated, Any, Literal, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -25,12 +25,22 @@ from sitl import physics as ph
 from sitl import sensors as sn
 from sitl.errors import PlantError
 
-if TYPE_CHECKING:
-    from sitl.truth import StateCsvWriter
-
 FAULT_KINDS = ("ok", "off", "stuck", "partial", "prop_loss")
 NonNeg = Annotated[float, Field(ge=0)]
 Positive = Annotated[float, Field(gt=0)]
+
+
+class StateRecorder(Protocol):
+    """Where :meth:`Plant.lockstep` records the true state (``sitl.truth.StateCsvWriter``):
+    asked once per period, it keeps a row when one is due."""
+
+    def sample(self, plant: Plant) -> None: ...
+
+    def due(self, t_s: float) -> bool: ...
+
+    def undo_due(self) -> None: ...
+
+    def take(self, row: list[float]) -> None: ...
 
 
 class PlantConfig(BaseModel):
@@ -274,7 +284,7 @@ class Plant:
                 raise PlantError(f"a command needs {ph.N_MOTORS} values, got {c.size}")
         ph.motor_targets(c, self._controls, self._cut, self._speed_per_sqrt_c, self._mot)
 
-    def lockstep(self, controls: ArrayLike, dt_s: float, state: StateCsvWriter | None = None) -> SensorFrame:
+    def lockstep(self, controls: ArrayLike, dt_s: float, state: StateRecorder | None = None) -> SensorFrame:
         """One period of a lockstep loop: the same as ``set_command(controls)``, ``advance(dt_s)``,
         ``state.sample(self)`` (if ``state`` is given) and ``return self.sense()``, in that order.
 
@@ -325,7 +335,7 @@ class Plant:
         n = int(math.floor(dt / self._h_s + 1e-9))
         return step_ns, n, dt - n * self._h_s
 
-    def _lockstep_calls(self, controls: np.ndarray, dt_s: float, state: StateCsvWriter | None) -> SensorFrame:
+    def _lockstep_calls(self, controls: np.ndarray, dt_s: float, state: StateRecorder | None) -> SensorFrame:
         """:meth:`lockstep` as its four calls."""
         self.set_command(controls)
         self.advance(dt_s)

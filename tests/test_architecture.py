@@ -4,6 +4,11 @@
   ``sitl`` nor ``ftc_service``, ``sitl`` never ``ftc_service``, ``ftc_service`` never
   ``sitl`` outside its harness), counting imports inside functions too;
 - the math modules import no asyncio, socket or pymavlink;
+- inside ``ftc_service``, the packages by concern are floors: ``errors`` < ``control`` <
+  ``gcs`` < ``runtime`` < ``offline`` < ``harness`` < the ``ftc`` command (``cli``,
+  ``bench_cli``); a module imports only its own floor or one below (imports under ``if
+  TYPE_CHECKING`` count: a cycle hidden there is still a cycle), no module imports itself
+  back through others, and no folder holds more than 20 modules;
 - what ``ftc run`` imports at start-up (its module and everything imported at module
   level from there) holds no JIT, plotting, cluster, solver set-up, SITL or harness;
 - every module declares its public names in ``__all__``, and each package lists its
@@ -68,17 +73,17 @@ def _is_type_checking(node: ast.If) -> bool:
     return "TYPE_CHECKING" in ast.unparse(node.test)
 
 
-def _imports(module: str, *, top_level_only: bool) -> set[str]:
+def _imports(module: str, *, top_level_only: bool, type_checking: bool = False) -> set[str]:
     """Absolute names of the modules ``module`` imports (``from a.b import c`` gives ``a.b``
     and, where ``a.b.c`` is a module of the project, that too); imports under ``if
-    TYPE_CHECKING`` never run and are left out."""
+    TYPE_CHECKING`` never run and are left out unless ``type_checking``."""
     found: set[str] = set()
     package = module if MODULES[module].name == "__init__.py" else module.rpartition(".")[0]
 
     def visit(nodes: list[ast.stmt]) -> None:
         for node in nodes:
             if isinstance(node, ast.If) and _is_type_checking(node):
-                visit(node.orelse)
+                visit([*node.body, *node.orelse] if type_checking else node.orelse)
                 continue
             if isinstance(node, ast.Import):
                 found.update(a.name for a in node.names)
@@ -124,6 +129,68 @@ def test_a_package_imports_only_what_its_layer_allows(package: str) -> None:
             if _top(name) in FORBIDDEN[package]:
                 bad.append(f"{module} imports {name}")
     assert bad == [], "import rules of docs/architecture.md broken:\n" + "\n".join(bad)
+
+
+#: the floors of ftc_service, lowest first; a module imports only its floor or below
+FLOORS = ("ftc_service.errors", "ftc_service.control", "ftc_service.gcs", "ftc_service.runtime",
+          "ftc_service.offline", "ftc_service.harness", "ftc_service.cli")
+MAX_MODULES_PER_FOLDER = 20
+
+
+def _floor(module: str) -> int | None:
+    if module == "ftc_service":  # the package's __init__: a docstring and its module map
+        return 0
+    if module == "ftc_service.bench_cli":
+        return len(FLOORS) - 1
+    return next((i for i, f in enumerate(FLOORS) if _under(module, f)), None)
+
+
+def test_every_module_of_ftc_service_lives_on_a_floor() -> None:
+    assert [m for m in MODULES if _top(m) == "ftc_service" and _floor(m) is None] == []
+
+
+def test_no_import_goes_up_a_floor() -> None:
+    bad = []
+    for module in sorted(MODULES):
+        if _top(module) != "ftc_service":
+            continue
+        here = _floor(module)
+        assert here is not None
+        for name in sorted(_imports(module, top_level_only=False, type_checking=True)):
+            there = _floor(name) if _top(name) == "ftc_service" else None
+            if there is not None and there > here:
+                bad.append(f"{module} (floor {FLOORS[here]}) imports {name} (floor {FLOORS[there]})")
+    assert bad == [], "imports that go up a floor:\n" + "\n".join(bad)
+
+
+def test_no_module_imports_itself_back() -> None:
+    graph = {m: {n for n in _imports(m, top_level_only=False, type_checking=True)
+                 if n in MODULES and n != m and MODULES[n].name != "__init__.py"}
+             for m in MODULES if MODULES[m].name != "__init__.py"}
+    cycles = []
+    done: set[str] = set()
+
+    def walk(module: str, path: list[str]) -> None:
+        for name in sorted(graph[module]):
+            if name in path:
+                cycles.append(" -> ".join([*path[path.index(name):], name]))
+            elif name not in done:
+                walk(name, [*path, name])
+        done.add(module)
+
+    for module in sorted(graph):
+        if module not in done:
+            walk(module, [module])
+    assert cycles == [], "import cycles:\n" + "\n".join(sorted(set(cycles)))
+
+
+def test_no_folder_holds_more_than_twenty_modules() -> None:
+    per_folder: dict[str, int] = {}
+    for path in MODULES.values():
+        if path.name != "__init__.py":
+            folder = str(path.parent.relative_to(ROOT))
+            per_folder[folder] = per_folder.get(folder, 0) + 1
+    assert {f: n for f, n in per_folder.items() if n > MAX_MODULES_PER_FOLDER} == {}
 
 
 def test_the_math_modules_do_no_io() -> None:

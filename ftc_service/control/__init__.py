@@ -5,5 +5,5 @@ the allocation's motor commands out, sequenced by :class:`.core.FlightCore`.
 """
 
 __all__ = ["allocation", "allocation_baselines", "controller", "core", "detectors", "events", "guidance",
-           "isolation", "loss_fit", "model", "modes", "observer", "parachute", "parts", "safety", "supervisor",
+           "isolation", "loss_fit", "model", "modes", "observer", "parachute", "parts", "safety", "settings", "supervisor",
            "telemetry"]

@@ -29,27 +29,27 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
-from typing import TYPE_CHECKING, Annotated, Any, Literal
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, create_model
+from pydantic import BaseModel, Field, create_model
 
 from mixers.airframe import N_MOTORS, Airframe
 from mixers.allocators import Allocator
 from mixers.bank import LawBank
 from mixers.table import MixerTable, default_table
 from ftc_service.control.allocation import AllocationStrategy, Reconfiguration
-from ftc_service.control.controller import ControllerConfig, FlightController, FlightPlan, spin_targets
+from ftc_service.control.controller import FlightController, FlightPlan, spin_targets
 from ftc_service.control.detectors import registry
 from ftc_service.control.detectors.base import Detector, DetectorInput, Verdict, VerdictKind
 from ftc_service.control.events import Event
 from ftc_service.control.guidance import Vec3
-from ftc_service.control.isolation import RPM_TO_RAD_S, EscConfig, IsolationConfig
+from ftc_service.control.isolation import RPM_TO_RAD_S
 from ftc_service.control.loss_fit import excite_commands
 from ftc_service.control.modes import ControlMode, FlightMode, FlightPhase, control_mode_of
-from ftc_service.control.observer import ObserverConfig
 from ftc_service.control.parachute import EmergencyResponse, ParachuteConfig, emergency_response
 from ftc_service.control.parts import CoreParts, build_parts
+from ftc_service.control.settings import CoreSettings
 from ftc_service.control.supervisor import Supervisor
 from ftc_service.control.telemetry import AttitudeSample, EscSample, PositionSample
 
@@ -70,34 +70,19 @@ _EVENT_OF = {VerdictKind.DETECTED: "fault_detected", VerdictKind.CLEARED: "detec
 _MOTORS_OFF_MODES = frozenset((FlightMode.GROUND, FlightMode.LANDED, FlightMode.PARACHUTE))
 
 
-class _CoreSettings(BaseModel):
-    """The fields of :class:`CoreConfig` that every detector shares."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    control_period_s: Annotated[float, Field(ge=1e-4, le=0.1)] = Field(
-        0.005, description="nominal control period (s), 0.1 ms to 100 ms; the first step and the yaw window use it")
-    allocator: Literal["table", "qp"] = Field("table", description="runtime allocator of mixers.allocators")
-    use_esc: bool = Field(True, description="use ESC rpm telemetry as a second isolation channel")
-    observer: ObserverConfig = ObserverConfig()
-    isolation: IsolationConfig = IsolationConfig()
-    esc: EscConfig = EscConfig()
-    controller: ControllerConfig = ControllerConfig()
-
-
-def _core_config() -> type[_CoreSettings]:
+def _core_config() -> type[CoreSettings]:
     """:class:`CoreConfig`: the shared fields, then each detector's own section
     (:attr:`ftc_service.control.detectors.registry.DetectorEntry.settings`: ``px4``,
     ``ardupilot``), then the parachute's."""
     fields: dict[str, Any] = {s.key: (s.model, Field(s.model(), description=s.doc))
                               for s in (e.settings for e in registry.entries()) if s is not None}
     fields["parachute"] = (ParachuteConfig, Field(ParachuteConfig(), description="the parachute the core may release"))
-    return create_model("CoreConfig", __base__=_CoreSettings, __module__=__name__,
+    return create_model("CoreConfig", __base__=CoreSettings, __module__=__name__,
                         __doc__="Every tunable of the core, with documented defaults (docs/core.md).", **fields)
 
 
 if TYPE_CHECKING:
-    class CoreConfig(_CoreSettings):
+    class CoreConfig(CoreSettings):
         """Every tunable of the core, with documented defaults (docs/core.md)."""
 
         parachute: ParachuteConfig = ParachuteConfig()

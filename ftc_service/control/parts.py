@@ -25,7 +25,6 @@ Everything a switch may need is built here, at start (prebuilt laws, pseudo-inve
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 from mixers.airframe import Airframe
 from mixers.bank import LawBank, law_bank
@@ -34,10 +33,8 @@ from ftc_service.control.allocation import AllocationStrategy
 from ftc_service.control.detectors import registry
 from ftc_service.control.detectors.base import Detector
 from ftc_service.control.model import ActuatorModel
+from ftc_service.control.settings import CoreSettings
 from ftc_service.control.supervisor import Supervisor
-
-if TYPE_CHECKING:
-    from ftc_service.control.core import CoreConfig
 
 __all__ = ["CoreParts", "build_parts"]
 
@@ -53,7 +50,7 @@ class CoreParts:
     laws: LawBank
 
 
-def _laws(airframe: Airframe, table: MixerTable, config: CoreConfig, laws: LawBank | None) -> LawBank:
+def _laws(airframe: Airframe, table: MixerTable, config: CoreSettings, laws: LawBank | None) -> LawBank:
     laws = laws if laws is not None else law_bank(airframe, table, config.allocator)
     if laws.table is not table or laws.kind != config.allocator:
         raise ValueError(f"the prebuilt laws are of another table or allocator ({laws.kind!r}, "
@@ -62,7 +59,7 @@ def _laws(airframe: Airframe, table: MixerTable, config: CoreConfig, laws: LawBa
     return laws
 
 
-def build_parts(detector: str, airframe: Airframe, table: MixerTable, config: CoreConfig,
+def build_parts(detector: str, airframe: Airframe, table: MixerTable, config: CoreSettings,
                 laws: LawBank | None = None) -> CoreParts:
     """The parts of a core flying with ``detector`` (a name of
     :func:`ftc_service.control.detectors.registry.names`).

@@ -79,7 +79,7 @@ def _fly_kwargs(kwargs: dict[str, Any]) -> dict[str, Any]:
     return fly_arm_loss(**kwargs)
 
 
-def handler(args: argparse.Namespace) -> int:
+def _handler(args: argparse.Namespace) -> int:
     if args.workers < 1:
         print("ftc bench arm-loss: --workers must be >= 1", file=sys.stderr)
         return 2
@@ -98,7 +98,7 @@ def handler(args: argparse.Namespace) -> int:
     return 0 if doc["summary"]["landed_at_most_1.5_m_s"] == len(rows) else 1
 
 
-def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         "arm-loss", help="a whole coaxial arm lost at 20 m: 8 orders x seeds 1-3 x rpm on/off",
         description="Fly the arm-loss sweep in process and print the landings as JSON "
@@ -107,4 +107,4 @@ def register(subparsers: argparse._SubParsersAction) -> None:  # type: ignore[ty
                         help="airframe name (mixers/airframes) [%(default)s]")
     parser.add_argument("--workers", type=int, default=2, help="processes flying at once [%(default)s]")
     parser.add_argument("--runs", action="store_true", help="include every flight in the JSON")
-    parser.set_defaults(func=handler)
+    parser.set_defaults(func=_handler)

@@ -32,7 +32,6 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 from pydantic import BaseModel
 
@@ -45,9 +44,7 @@ from ftc_service.control.allocation_baselines import ArduPilotConfig
 from ftc_service.control.detectors.base import Detector
 from ftc_service.control.detectors.px4 import Px4Config
 from ftc_service.control.model import ActuatorModel
-
-if TYPE_CHECKING:
-    from ftc_service.control.core import CoreConfig
+from ftc_service.control.settings import CoreSettings
 
 __all__ = ["BuildContext", "Builder", "DetectorEntry", "GcsParam", "SettingsSection", "entries", "entry", "names",
            "register", "unregister"]
@@ -84,7 +81,7 @@ class BuildContext:
 
     airframe: Airframe
     table: MixerTable
-    config: CoreConfig
+    config: CoreSettings
     laws: LawBank
     actuators: ActuatorModel
     settings: BaseModel | None

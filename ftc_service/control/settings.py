@@ -1,0 +1,35 @@
+"""The settings every detector shares: the shared half of the core's configuration.
+
+:class:`~ftc_service.control.core.CoreConfig` is these fields, then each registered
+detector's own section, then the parachute's. Builders and
+:func:`~ftc_service.control.parts.build_parts` see only this half, so the registry and
+the parts need nothing of the core (which imports them).
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from ftc_service.control.controller import ControllerConfig
+from ftc_service.control.isolation import EscConfig, IsolationConfig
+from ftc_service.control.observer import ObserverConfig
+
+__all__ = ["CoreSettings"]
+
+
+class CoreSettings(BaseModel):
+    """The fields of :class:`~ftc_service.control.core.CoreConfig` that every detector shares
+    (what a detector's builder and :func:`~ftc_service.control.parts.build_parts` read)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    control_period_s: Annotated[float, Field(ge=1e-4, le=0.1)] = Field(
+        0.005, description="nominal control period (s), 0.1 ms to 100 ms; the first step and the yaw window use it")
+    allocator: Literal["table", "qp"] = Field("table", description="runtime allocator of mixers.allocators")
+    use_esc: bool = Field(True, description="use ESC rpm telemetry as a second isolation channel")
+    observer: ObserverConfig = ObserverConfig()
+    isolation: IsolationConfig = IsolationConfig()
+    esc: EscConfig = EscConfig()
+    controller: ControllerConfig = ControllerConfig()
