@@ -37,7 +37,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from ftc_link.dialect import (MSG_ID_ESC_STATUS, MSG_ID_ESC_TELEMETRY_1_TO_4, MSG_ID_ESC_TELEMETRY_5_TO_8,
                               header_ids)
-from ftc_link.framing import is_display_only, renumber
+from ftc_link.framing import is_display_only, pack_next, renumber
 from ftc_link.transport import Transport
 from ftc_service.gcs.server import GcsServer
 
@@ -393,9 +393,8 @@ class GcsLink:
             packet = self.port.service_ack(msg.command, result, msg.get_srcSystem(), msg.get_srcComponent())
         else:  # the relay answers for the vehicle it stands in front of
             mav = self._as_vehicle
-            packet = mav.command_ack_encode(msg.command, result, 0, 0, msg.get_srcSystem(),
-                                            msg.get_srcComponent()).pack(mav)
-            mav.seq = (mav.seq + 1) % 256
+            packet = pack_next(mav, mav.command_ack_encode(msg.command, result, 0, 0, msg.get_srcSystem(),
+                                                           msg.get_srcComponent()))
         self.transport.send_nowait(packet)
         self.to_gcs += 1
         self.to_gcs_bytes += len(packet)

@@ -36,6 +36,7 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from ftc_link.framing import pack_next
 from ftc_link.params import ParamTable
 from ftc_link.statustext import SEVERITY, statustext_chunks
 from ftc_service.gcs.commands import CommandError, Denied, RequestMessage, parse_command, parse_setpoint
@@ -117,9 +118,7 @@ class GcsServer:
 
     # ----------------------------------------------------------------- sending
     def send(self, msg: mavlink.MAVLink_message) -> None:
-        buf = msg.pack(self.mav)
-        self.mav.seq = (self.mav.seq + 1) % 256
-        self._send(buf)
+        self._send(pack_next(self.mav, msg))
 
     def statustext(self, text: str, severity: str = "info") -> None:
         """One text, chunked if it is longer than 50 characters."""

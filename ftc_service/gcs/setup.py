@@ -39,6 +39,7 @@ from typing import Any, Protocol
 from pydantic import BaseModel
 from pymavlink.dialects.v20 import common as mavlink
 
+from ftc_link.framing import pack_next
 from ftc_link.params import Param, ParamTable
 from ftc_service.control.detectors import registry
 from ftc_service.errors import ConfigError, GuidanceError
@@ -272,8 +273,6 @@ def build_vehicle_params(table: ParamTable, system_id: int, component_id: int,
     mav = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
 
     def send_msg(msg: mavlink.MAVLink_message) -> None:
-        buf = msg.pack(mav)
-        mav.seq = (mav.seq + 1) % 256
-        send(buf)
+        send(pack_next(mav, msg))
 
     return ParamServer(table, send_msg, send_texts)

@@ -137,10 +137,11 @@ class _GenuineGcs(threading.Thread):
         self._mav = mav
 
     def run(self) -> None:
+        from ftc_link.framing import pack_next
+
         mav, link = self._mav, self._link
         while not self.stop.is_set():
-            packet = link.heartbeat_encode(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0).pack(link)
-            link.seq = (link.seq + 1) % 256
+            packet = pack_next(link, link.heartbeat_encode(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0))
             try:
                 self._sock.send(self._signer.sign(packet) if self._signer else packet)
                 self.sent += 1

@@ -21,6 +21,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from ftc_link.dialect import (ESC_STATUS_CRC_EXTRA, MSG_ID_ESC_STATUS, EscStatus, decode_esc_status,
                               header_ids, is_esc_status)
+from ftc_link.framing import pack_next
 from ftc_link.statustext import SEVERITY, STATUSTEXT_MAX_CHARS, statustext_chunks
 from ftc_service.control.telemetry import AttitudeSample, EscSample, PositionSample
 
@@ -98,9 +99,7 @@ class Encoder:
         self._text_id = 0
 
     def _pack(self, msg: mavlink.MAVLink_message) -> bytes:
-        buf = msg.pack(self.mav)
-        self.mav.seq = (self.mav.seq + 1) % 256
-        return buf
+        return pack_next(self.mav, msg)
 
     def heartbeat(self, system_status: int = mavlink.MAV_STATE_ACTIVE) -> bytes:
         """HEARTBEAT of an onboard controller (MAV_TYPE_ONBOARD_CONTROLLER = 18)."""
