@@ -13,6 +13,7 @@
   level from there) holds no JIT, plotting, cluster, solver set-up, SITL or harness;
 - every module declares its public names in ``__all__``, and each package lists its
   public modules;
+- every file and module the docs and the README name exists;
 - the repository's files cite nothing outside it (the steering team's design note).
 """
 
@@ -312,6 +313,49 @@ def test_every_module_lists_its_public_names_in_all() -> None:
         if len(set(declared)) != len(declared):
             problems.append(f"{module}: __all__ repeats a name")
     assert problems == [], "\n".join(problems)
+
+
+# ----- the docs name what exists ---------------------------------------------------------
+DOCS = sorted((ROOT / "docs").glob("*.md")) + [ROOT / "README.md"]
+
+
+def _named_in(doc: Path) -> tuple[set[str], set[str]]:
+    """(repository paths, dotted project names) ``doc`` mentions."""
+    import re
+
+    text = doc.read_text(encoding="utf-8")
+    top = r"(?:mixers|sitl|ftc_link|ftc_service|tests|docs|deploy|docker)"
+    paths = set(re.findall(rf"(?<![\w./-])({top}/[\w/]+\.(?:py|md|toml|sh|json))", text))
+    dotted = set(re.findall(r"(?<![\w./-])((?:mixers|sitl|ftc_link|ftc_service)(?:\.\w+)+)", text))
+    return paths, dotted
+
+
+def _resolves(dotted: str) -> bool:
+    """A module of the project, or a name defined at the top of one (a class, function or
+    constant), or an attribute of such a class (``Encoder.actuator_controls``)."""
+    parts = dotted.split(".")
+    for i in range(len(parts), 0, -1):
+        module = ".".join(parts[:i])
+        if module in MODULES:
+            rest = parts[i:]
+            if not rest:
+                return True
+            names, _ = _defined(_tree(module))
+            return rest[0] in names
+    return False
+
+
+def test_the_architecture_doc_names_its_modules() -> None:
+    paths, dotted = _named_in(ROOT / "docs" / "architecture.md")
+    assert len(paths) > 20 and len(dotted) > 20
+
+
+@pytest.mark.parametrize("doc", DOCS, ids=lambda p: p.name)
+def test_a_doc_names_only_files_and_modules_that_exist(doc: Path) -> None:
+    paths, dotted = _named_in(doc)
+    missing = sorted(p for p in paths if "NAME" not in p and not (ROOT / p).exists())  # NAME: a placeholder
+    unknown = sorted(d for d in dotted if not _resolves(d))
+    assert missing == [] and unknown == [], f"{doc.name} names files {missing} and names {unknown}"
 
 
 # ----- the repository stands alone ---------------------------------------------------
