@@ -2,8 +2,11 @@
 daemon's own).
 
 A parameter is a name (at most 16 characters, MAVLink's limit), a getter, an optional
-setter (read-only parameters, counters and the seed, have none) and its MAVLink type
-(MAV_PARAM_TYPE_REAL32 unless given; the value always travels as a float).
+setter (read-only parameters, counters and the seed, have none), its MAVLink type
+(MAV_PARAM_TYPE_REAL32 unless given; the value always travels as a float) and, for a
+settable one, its range ``[low, high]`` (``None``: unbounded on that side): a value
+outside it is refused by whoever serves the table (the daemon's
+:func:`ftc_service.gcs.params.set_checked`).
 """
 
 from __future__ import annotations
@@ -24,6 +27,8 @@ class Param:
     set: Callable[[float], None] | None
     doc: str
     param_type: int = PARAM_TYPE_REAL32
+    low: float | None = None
+    high: float | None = None
 
 
 class ParamTable:

@@ -117,7 +117,8 @@ def build(ctx):
 ENTRY = registry.DetectorEntry(
     "toy", "isolates one motor after a while; the offline table's laws", build,
     registry.SettingsSection("toy", ToyConfig, "the toy detector's motor and delay"),
-    (registry.GcsParam("FTC_TOY_AFTER", "toy", "after_s", "toy: isolate after (s)"),))
+    (registry.GcsParam("FTC_TOY_AFTER", "toy", "after_s", "toy: isolate after (s)", limits=(0.0, 10.0),
+                       why="a toy's delay"),))
 '''
 
 # Run in a fresh interpreter: the entry is registered before the core is imported, as

@@ -172,9 +172,11 @@ def test_ground_station_commands_with_bad_arguments_are_denied_and_the_vehicle_f
         await fly(vehicle, clock, 2)
         got = ground.take()
         back = {m.param_id: m.param_value for m in got if m.get_type() == "PARAM_VALUE"}
-        assert back == {"MIS_TAKEOFF_ALT": 2.5, "FTC_ISO_HOLDOFF": 0.75}
-        assert any("takeoff_altitude_m" in x for x in texts_of(got))
-        assert daemon.core.detector.config.holdoff_s == 0.75 == daemon.core.detector.isolator.config.holdoff_s
+        # out of range: refused with the range; a detector parameter in flight: refused (land first)
+        assert back == {"MIS_TAKEOFF_ALT": 2.5, "FTC_ISO_HOLDOFF": 0.5}
+        assert any("MIS_TAKEOFF_ALT" in x and "[0.5, 100]" in x for x in texts_of(got))
+        assert any("FTC_ISO_HOLDOFF" in x and "not in flight" in x for x in texts_of(got))
+        assert daemon.core.detector.config.holdoff_s == 0.5 == daemon.core.detector.isolator.config.holdoff_s
         # PING, FTP (NAK, so a ground station falls back at once), AUTOPILOT_VERSION on request
         await ground.send(M.MAVLink_ping_message(123456, 7, 0, 0))
         await ground.send(M.MAVLink_file_transfer_protocol_message(0, 1, 1, [0] * 251))

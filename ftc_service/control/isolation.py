@@ -91,7 +91,8 @@ class IsolationConfig(BaseModel):
         0.4, description="min(|r4|,|r5|)/max(...) needed: the residual lies near the arm's diagonal")
     uncertain_arm_min_rad_s: Pos = Field(
         0.3, description="filtered |r4| or |r5| needed to name an arm whose only healthy rotor has an uncertain thrust")
-    isolation_timeout_s: Pos = Field(0.5, description="a detection with no arm after this is cleared")
+    isolation_timeout_s: Annotated[float, Field(gt=0, le=2.0)] = Field(
+        0.5, description="a detection with no arm after this is cleared")
     yaw_reference_time_constant_s: Pos = Field(
         0.5, description="time constant of the slow yaw-rate predictor whose innovation is the yaw residual")
     yaw_filter_time_constant_s: Pos = Field(0.015, description="low-pass of that innovation")
@@ -100,7 +101,8 @@ class IsolationConfig(BaseModel):
     yaw_timeout_s: Pos = Field(0.3, description="after the arm is named, pick by the yaw sign anyway after this")
     thrust_ratio_min: Annotated[float, Field(ge=0, lt=1)] = Field(
         0.25, description="a rotor commanded below this fraction of its partner's thrust cannot be the fault")
-    holdoff_s: NonNeg = Field(0.5, description="no observer detection for this long after a reconfiguration")
+    holdoff_s: Annotated[float, Field(ge=0, le=2.0)] = Field(
+        0.5, description="no observer detection for this long after a reconfiguration")
     armed_altitude_m: NonNeg = Field(
         0.3, description="above this height (m above the take-off point) the observer channel always runs ...")
     armed_min_height_m: NonNeg = Field(
@@ -190,16 +192,26 @@ class ObserverIsolator:
     """
 
     def __init__(self, airframe: Airframe, config: IsolationConfig | None = None) -> None:
-        self.config = cfg = config or IsolationConfig()
+        self.config = config or IsolationConfig()
         self.signatures = residual_signatures(airframe)
         self.arms = arms(airframe)
         sig = self.signatures
         # (pair, roll-rate sign, pitch-rate sign, motors) of each arm
         self._arm_signs = [(pair, float(sig[3, ms[0] - 1]), float(sig[4, ms[0] - 1]), ms)
                            for pair, ms in self.arms.items()]
-        self._thr = (*cfg.angle_threshold_rad, *cfg.rate_threshold_rad_s)
         self.uncertain: frozenset[int] = frozenset()
         self.reset()
+
+    @property
+    def config(self) -> IsolationConfig:
+        """The thresholds and timing; a new one (a ground station's parameter) is used
+        from the next sample on, its thresholds included."""
+        return self._config
+
+    @config.setter
+    def config(self, config: IsolationConfig) -> None:
+        self._config = config
+        self._thr = (*config.angle_threshold_rad, *config.rate_threshold_rad_s)
 
     def reset(self) -> None:
         """Back to monitoring (after an isolation, a clear, or a reconfiguration)."""
@@ -315,15 +327,29 @@ class EscMonitor:
     """
 
     def __init__(self, airframe: Airframe, config: EscConfig | None = None) -> None:
+        self._hover_speed = airframe.hover_speed_rad_s
+        self._rows: collections.deque[list[float]] = collections.deque()
         self.config = config or EscConfig()
-        self._min_speed = self.config.min_speed_fraction * airframe.hover_speed_rad_s
         self.reset()
+
+    @property
+    def config(self) -> EscConfig:
+        """The channel's settings; a new one (a ground station's parameter) is used from the
+        next sample on (the flat-speed history keeps its newest ``stuck_samples``)."""
+        return self._config
+
+    @config.setter
+    def config(self, config: EscConfig) -> None:
+        self._config = config
+        self._min_speed = config.min_speed_fraction * self._hover_speed
+        if self._rows.maxlen != config.stuck_samples:
+            self._rows = collections.deque(self._rows, maxlen=config.stuck_samples)
 
     def reset(self) -> None:
         self._count = [0] * N_MOTORS
         self._far = [0] * N_MOTORS            # signed count of consecutive far samples
         # the last stuck_samples ESC samples' speeds (rad/s), oldest first: one row per sample
-        self._rows: collections.deque[list[float]] = collections.deque(maxlen=self.config.stuck_samples)
+        self._rows = collections.deque(maxlen=self.config.stuck_samples)
         self.stuck_speed_rad_s: dict[int, float] = {}
         self.t_last = -math.inf
 

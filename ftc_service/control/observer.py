@@ -77,6 +77,7 @@ class SuperTwistingObserver:
         self.alpha = tuple(float(v) for v in alpha)
         self.a1, self.a2, self.a3 = self.alpha
         self.initialised = False
+        self.diverged = 0               # restarts because the estimate left the finite numbers
         self.residuals = [0.0] * 6
         self._x1 = [0.0, 0.0, 0.0]      # estimates phi, theta, psi
         self._x2 = [0.0, 0.0, 0.0]      # estimates of their rates
@@ -134,10 +135,18 @@ class SuperTwistingObserver:
         s3 = 1.0 if e3 > 0.0 else (-1.0 if e3 < 0.0 else 0.0)
         y1 = x1[0] + dt_s * (v1 + self.l1 * math.sqrt(abs(e1)) * s1)
         y2 = x1[1] + dt_s * (v2 + self.l2 * math.sqrt(abs(e2)) * s2)
-        y3 = wrap_pi(x1[2] + dt_s * (v3 + self.l3 * math.sqrt(abs(e3)) * s3))
+        y3 = x1[2] + dt_s * (v3 + self.l3 * math.sqrt(abs(e3)) * s3)
         v1 += dt_s * (f1 + self.a1 * s1)
         v2 += dt_s * (f2 + self.a2 * s2)
         v3 += dt_s * (f3 + self.a3 * s3)
+        if not math.isfinite(y1 + y2 + y3 + v1 + v2 + v3):
+            # the Euler model is singular at a pitch of +-90 degrees (a vehicle on its side):
+            # the estimate overflowed. Start again from this measurement, or it stays
+            # non-finite for good (and wrap_pi of inf raised every period after)
+            self.diverged += 1
+            self.reset(roll_rad, pitch_rad, yaw_rad, p_rad_s, q_rad_s, r_rad_s)
+            return self.residuals
+        y3 = wrap_pi(y3)
         x1[0], x1[1], x1[2] = y1, y2, y3
         x2[0], x2[1], x2[2] = v1, v2, v3
         # the measurement's sines and cosines serve its Euler rates now and f at the next sample

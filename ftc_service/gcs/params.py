@@ -4,22 +4,30 @@ Only settings that are safe to change in flight are parameters: the ground-stati
 flight limits (:class:`GcsFlightSettings`, the ``[gcs_flight]`` block of the settings
 file, under PX4's parameter names where PX4 has one, so MAVSDK's ``set_takeoff_altitude``
 and a ground station's geofence page work), the telemetry timeout, and the isolation
-thresholds and hold-off. A value is validated exactly as the settings file validates it
-(the same pydantic models): an invalid one is refused with the reason, and the current
-value is sent back, as the parameter protocol expects.
+thresholds and hold-off. Every settable parameter has a range (:class:`ftc_link.params.Param`'s
+``low``, ``high``; docs/daemon.md, "Parameters", gives each one's and why): a value outside
+it is refused with the range named (:func:`set_checked`), and the current value is sent
+back, as the parameter protocol expects. A value travels as float32, so a bound is met
+within float32 rounding (0.01 arrives as 0.0099999998) and such a value is taken as the
+bound itself. Inside the range, a value is validated exactly as the settings file
+validates it (the same pydantic models, :func:`config_param`), whose constraints the
+range lies within (:func:`field_bounds`).
 """
 
 from __future__ import annotations
 
 import math
+import struct
 from collections.abc import Callable
 from typing import Annotated, Any
 
+import annotated_types
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from ftc_link.params import PARAM_TYPE_INT32, PARAM_TYPE_REAL32, Param, ParamTable
 
-__all__ = ["GcsFlightSettings", "ParamError", "config_param", "set_checked", "validated_update"]
+__all__ = ["GcsFlightSettings", "ParamError", "config_param", "field_bounds", "float32", "in_range",
+           "range_text", "set_checked", "validated_update"]
 
 Pos = Annotated[float, Field(gt=0)]
 
@@ -49,14 +57,42 @@ class ParamError(ValueError):
     """A PARAM_SET refused; the message says why."""
 
 
+def float32(value: float) -> float:
+    """``value`` rounded to the nearest float32 (as PARAM_SET carries it); beyond float32's
+    range: +-inf."""
+    try:
+        return float(struct.unpack("<f", struct.pack("<f", value))[0])
+    except OverflowError:
+        return math.copysign(math.inf, value)
+
+
+def in_range(value: float, low: float | None, high: float | None) -> float | None:
+    """``value`` if it lies in ``[low, high]``, the bound if it misses it only by float32
+    rounding (the bound as float32 equals it), ``None`` if it lies outside."""
+    if low is not None and value < low:
+        return low if float32(value) >= float32(low) else None
+    if high is not None and value > high:
+        return high if float32(value) <= float32(high) else None
+    return value
+
+
+def range_text(p: Param) -> str:
+    """``[low, high]`` of ``p`` for a message (``-inf``/``inf`` for an open side)."""
+    lo = "-inf" if p.low is None else f"{p.low:g}"
+    hi = "inf" if p.high is None else f"{p.high:g}"
+    return f"[{lo}, {hi}]"
+
+
 def set_checked(table: ParamTable, name: str, value: float) -> Param:
-    """Set one parameter of ``table``.
+    """Set one parameter of ``table`` to ``value``, or to its bound if ``value`` misses it
+    by float32 rounding only (:func:`in_range`).
 
     Raises
     ------
     ParamError
-        Unknown, read-only, not finite, not a whole number for an INT32, or invalid (the
-        setter's own :class:`ParamError`).
+        Unknown, read-only, not finite, outside its range (the message names it), not a
+        whole number for an INT32, or invalid (the setter's own :class:`ParamError`, e.g.
+        not while flying).
     """
     i = table.index(name)
     if i is None:
@@ -66,9 +102,36 @@ def set_checked(table: ParamTable, name: str, value: float) -> Param:
     if p.set is None:
         raise ParamError(f"{name} is read-only")
     if not math.isfinite(value):
-        raise ParamError(f"{name} needs a finite value")
-    p.set(float(value))
+        raise ParamError(f"{name} needs a finite value, range {range_text(p)}")
+    checked = in_range(float(value), p.low, p.high)
+    if checked is None:
+        raise ParamError(f"{name} {value:g} refused: range {range_text(p)}")
+    p.set(checked)
     return p
+
+
+def field_bounds(model: type[BaseModel], field: str) -> tuple[float | None, float | None]:
+    """The closed bounds ``(low, high)`` the pydantic ``model`` puts on ``field`` (``name``
+    or ``name[i]``: an element of a tuple field), ``None`` where it sets none; an open
+    bound (``gt``, ``lt``) is returned as ``None`` too (a parameter's range must then
+    give a closed one inside it)."""
+    base, _, idx = field.partition("[")
+    info = model.model_fields[base]
+    metadata = list(info.metadata)
+    if idx:
+        args = getattr(info.annotation, "__args__", ())
+        i = int(idx.rstrip("]").split(",")[0])
+        element = args[i] if i < len(args) else None
+        metadata = list(getattr(element, "__metadata__", ()))
+        for m in list(metadata):
+            metadata += getattr(m, "metadata", [])
+    low = high = None
+    for m in metadata:
+        if isinstance(m, annotated_types.Ge):
+            low = float(m.ge)
+        elif isinstance(m, annotated_types.Le):
+            high = float(m.le)
+    return low, high
 
 
 def validated_update(model: BaseModel, field: str, value: Any) -> BaseModel:
@@ -97,11 +160,27 @@ def validated_update(model: BaseModel, field: str, value: Any) -> BaseModel:
 
 
 def config_param(name: str, doc: str, get_model: Callable[[], BaseModel],
-                 put_model: Callable[[BaseModel], None], field: str, *, integer: bool = False) -> Param:
+                 put_model: Callable[[BaseModel], None], field: str, *, integer: bool = False,
+                 limits: tuple[float, float] | None = None) -> Param:
     """A parameter bound to one field of a pydantic model held somewhere else: reading
     takes the field from ``get_model()``, setting validates a copy and hands it to
-    ``put_model``."""
+    ``put_model``. Its range is ``limits`` (which must lie within the field's own
+    constraints) or, without, the field's closed bounds (:func:`field_bounds`).
+
+    Raises
+    ------
+    ValueError
+        ``limits`` outside the field's constraints, or no closed range at all.
+    """
     base, _, idx = field.partition("[")
+    model = type(get_model())
+    f_low, f_high = field_bounds(model, field)
+    low, high = limits if limits is not None else (f_low, f_high)
+    if low is None or high is None or not low <= high:
+        raise ValueError(f"parameter {name} ({model.__name__}.{field}) needs a closed range")
+    if (f_low is not None and low < f_low) or (f_high is not None and high > f_high):
+        raise ValueError(f"parameter {name}: range [{low:g}, {high:g}] outside {model.__name__}.{field}'s "
+                         f"[{f_low}, {f_high}]")
 
     def get() -> float:
         value = getattr(get_model(), base)
@@ -114,4 +193,4 @@ def config_param(name: str, doc: str, get_model: Callable[[], BaseModel],
             raise ParamError(f"{base}: needs a whole number")
         put_model(validated_update(get_model(), field, int(value) if integer else value))
 
-    return Param(name, get, set_, doc, PARAM_TYPE_INT32 if integer else PARAM_TYPE_REAL32)
+    return Param(name, get, set_, doc, PARAM_TYPE_INT32 if integer else PARAM_TYPE_REAL32, low, high)

@@ -51,8 +51,22 @@ from ftc_service.gcs.params import GcsFlightSettings, ParamError, config_param
 from ftc_service.gcs.pilot import Pilot
 from ftc_service.gcs.server import GcsServer, ParamServer, Status
 
-__all__ = ["ControllerGuidance", "GUIDANCE_METHODS", "StatusSource", "Tunable", "build_gcs_server",
+__all__ = ["ControllerGuidance", "DEFAULT_PERIOD_S", "FLIGHT_PARAMS", "GUIDANCE_METHODS", "TEL_TMO_RANGE_S", "StatusSource", "Tunable", "build_gcs_server",
            "build_vehicle_params", "daemon_params", "detector_params", "guidance_of", "plan_mode", "PLAN_MODES"]
+
+#: The flight-limit parameters: (PARAM_ID, field of :class:`GcsFlightSettings`, doc); their
+#: ranges are the fields' own bounds.
+FLIGHT_PARAMS = (
+    ("MIS_TAKEOFF_ALT", "takeoff_altitude_m", "default take-off altitude (m above home)"),
+    ("MPC_XY_CRUISE", "cruise_speed_m_s", "default horizontal speed (m/s)"),
+    ("MPC_XY_VEL_MAX", "max_speed_m_s", "fastest horizontal speed a command may ask for (m/s)"),
+    ("GF_MAX_HOR_DIST", "geofence_radius_m", "geofence radius about home (m)"),
+    ("GF_MAX_VER_DIST", "geofence_altitude_m", "geofence altitude above home (m)"),
+    ("RTL_RETURN_ALT", "rtl_altitude_m", "RTL altitude above home (m)"))
+#: FTC_TEL_TMO's range (s): the settings file's (``telemetry_timeout_s``): two control periods to a minute.
+TEL_TMO_RANGE_S = (0.01, 60.0)
+#: The control period assumed for a core that does not say its own (s).
+DEFAULT_PERIOD_S = 0.005
 
 #: The core's modes -> the modes shown while a scripted plan flies (control = "plan").
 PLAN_MODES = {"ground": GcsMode.STANDBY, "takeoff": GcsMode.TAKEOFF, "hover": GcsMode.HOLD,
@@ -73,11 +87,12 @@ def _version() -> str:
 
 def detector_params(core: Any) -> list[Param]:
     """The running detector's parameters (its registry entry's ``gcs_params``, read and
-    set through its ``tunable`` and ``retune``); those of a section it has none of now
-    are left out."""
+    set through its ``tunable`` and ``retune``, ranged by :meth:`GcsParam.range_for` with
+    the core's control period); those of a section it has none of now are left out."""
     det = getattr(core, "detector", None)
     if det is None:
         return []
+    period_s = float(getattr(getattr(core, "config", None), "control_period_s", DEFAULT_PERIOD_S))
     params = []
     for p in registry.entry(det.name).gcs_params:
         if det.tunable(p.section) is None:
@@ -91,7 +106,8 @@ def detector_params(core: Any) -> list[Param]:
         def put(model: BaseModel, section: str = p.section) -> None:
             det.retune(section, model)
 
-        params.append(config_param(p.name, p.doc, get, put, p.field, integer=p.integer))
+        params.append(config_param(p.name, p.doc, get, put, p.field, integer=p.integer,
+                                   limits=p.range_for(period_s)))
     return params
 
 
@@ -113,10 +129,33 @@ class StatusSource(Protocol):
     def system_status(self) -> int: ...
 
 
-def daemon_params(daemon: Tunable, flight: dict[str, GcsFlightSettings], pilot: Pilot | None = None) -> ParamTable:
+def _ground_only(p: Param, airborne: Callable[[], bool]) -> Param:
+    """``p`` refused while ``airborne()`` (docs/daemon.md, "Parameters": what may change in flight)."""
+    setter = p.set
+    assert setter is not None
+
+    def set_(value: float) -> None:
+        if airborne():
+            raise ParamError(f"{p.name}: not in flight (motors on); land first")
+        setter(value)
+
+    return dataclasses.replace(p, set=set_)
+
+
+def _motors_on(daemon: Tunable) -> Callable[[], bool]:
+    def airborne() -> bool:
+        return bool(getattr(getattr(daemon.core, "controller", None), "motors_on", False))
+    return airborne
+
+
+def daemon_params(daemon: Tunable, flight: dict[str, GcsFlightSettings], pilot: Pilot | None = None,
+                  airborne: Callable[[], bool] | None = None) -> ParamTable:
     """The daemon's parameters (module docstring); ``flight["s"]`` holds the live
     :class:`GcsFlightSettings` (the pilot, if any, reads it from there). ``daemon`` is the
-    running service as :class:`Tunable`, not the daemon object."""
+    running service as :class:`Tunable`, not the daemon object. Each has its range
+    (:func:`ftc_service.gcs.params.set_checked` refuses a value outside it); the ``FTC_*``
+    ones are refused while ``airborne()`` (default: the core's controller drives the
+    motors), the flight limits may change any time (they bound the next command)."""
 
     def get_flight() -> BaseModel:
         return flight["s"]
@@ -127,25 +166,20 @@ def daemon_params(daemon: Tunable, flight: dict[str, GcsFlightSettings], pilot: 
         if pilot is not None:
             pilot.settings = model
 
-    params = [config_param(name, doc, get_flight, put_flight, field) for name, field, doc in (
-        ("MIS_TAKEOFF_ALT", "takeoff_altitude_m", "default take-off altitude (m above home)"),
-        ("MPC_XY_CRUISE", "cruise_speed_m_s", "default horizontal speed (m/s)"),
-        ("MPC_XY_VEL_MAX", "max_speed_m_s", "fastest horizontal speed a command may ask for (m/s)"),
-        ("GF_MAX_HOR_DIST", "geofence_radius_m", "geofence radius about home (m)"),
-        ("GF_MAX_VER_DIST", "geofence_altitude_m", "geofence altitude above home (m)"),
-        ("RTL_RETURN_ALT", "rtl_altitude_m", "RTL altitude above home (m)"))]
+    params = [config_param(name, doc, get_flight, put_flight, field) for name, field, doc in FLIGHT_PARAMS]
 
     def set_timeout(value: float) -> None:
-        if not 0.01 <= value <= 60.0:
-            raise ParamError("telemetry_timeout_s: must be in [0.01, 60] s")
         daemon.options = dataclasses.replace(daemon.options, telemetry_timeout_s=value)
 
     # MAVSDK's failure plugin reads PX4's SYS_FAILURE_EN before it injects: the relay's setting
     params.append(Param("SYS_FAILURE_EN", lambda: float(daemon.options.gcs_allow_inject), None,
                         "1: failure injection from the GCS is forwarded (gcs_allow_inject, read-only)"))
-    params.append(Param("FTC_TEL_TMO", lambda: daemon.options.telemetry_timeout_s, set_timeout,
-                        "wall time without ATTITUDE before telemetry is lost (s)"))
-    params += detector_params(daemon.core)
+    flying = airborne if airborne is not None else _motors_on(daemon)
+    ftc = [Param("FTC_TEL_TMO", lambda: daemon.options.telemetry_timeout_s, set_timeout,
+                 "wall time without ATTITUDE before telemetry is lost (s)", low=TEL_TMO_RANGE_S[0],
+                 high=TEL_TMO_RANGE_S[1])]
+    ftc += detector_params(daemon.core)
+    params += [_ground_only(p, flying) for p in ftc]
     # every value travels as REAL32 (whole numbers are checked all the same), as PX4's
     # float parameters do: a PX4 ground station reads it without an integer encoding
     return ParamTable([dataclasses.replace(p, param_type=mavlink.MAV_PARAM_TYPE_REAL32) for p in params])

@@ -122,7 +122,7 @@ class OctoDetector(Detector):
         self.esc = EscMonitor(airframe, esc) if use_esc else None
         self.state = _MONITOR
         self.residuals = np.zeros(6)
-        self._holdoff_until = -1.0
+        self._holdoff_from = -math.inf    # the hold-off started here; it ends holdoff_s later (read live)
         self._detected_t: float | None = None
         self._observer_on = False
         self._att: AttitudeSample | None = None
@@ -194,7 +194,7 @@ class OctoDetector(Detector):
                        healthy: list[bool], verdicts: list[Verdict]) -> bool:
         """Judge one observer sample; True asks for an observer restart."""
         if self.state == _HOLDING_OFF:
-            if t_s < self._holdoff_until:
+            if t_s < self._holdoff_from + self.config.holdoff_s:
                 return False
             self.state = _MONITOR
             self.isolator.reset()
@@ -316,7 +316,8 @@ class OctoDetector(Detector):
 
     def retune(self, section: str, settings: BaseModel) -> None:
         """The detector and its isolator fly on with new isolation settings; the ESC
-        monitor with new ESC settings."""
+        monitor with new ESC settings: both from the next period on (the isolator's
+        thresholds, the hold-off under way, the counts and timeouts are read live)."""
         if section == "isolation" and isinstance(settings, IsolationConfig):
             self.config = self.isolator.config = settings
         elif section == "esc" and self.esc is not None and isinstance(settings, EscConfig):
@@ -389,7 +390,7 @@ class OctoDetector(Detector):
         self.isolator.reset()
         self._pending = None
         self.state = _HOLDING_OFF
-        self._holdoff_until = t_s + self.config.holdoff_s
+        self._holdoff_from = t_s
         self._detected_t = None
         self.fit.set_failed(failed, t_s)
         self._fit_singles_from = t_s
@@ -427,8 +428,8 @@ class OctoDetector(Detector):
         self._disarm()
         self.fit.close()
         self.state = _HOLDING_OFF
-        self._holdoff_until = t_s + self.config.holdoff_s
-        self._fit_singles_from = self._holdoff_until   # not a switch: the fit decides pairs only
+        self._holdoff_from = t_s
+        self._fit_singles_from = t_s + self.config.holdoff_s   # not a switch: the fit decides pairs only
 
     def restore(self, failed: tuple[int, ...], stuck: Mapping[int, float]) -> None:
         self.fit.set_failed(failed)

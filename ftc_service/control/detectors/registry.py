@@ -30,6 +30,7 @@ only if the builder built it for this detector.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -65,13 +66,30 @@ class GcsParam:
     """One ground-station parameter of a detector: PARAM_ID ``name`` (at most 16
     characters) is ``field`` (``name[i]`` or ``name[i,j]``: elements of a vector field) of
     the settings the detector's :meth:`~ftc_service.control.detectors.base.Detector.tunable`
-    returns for ``section``; left out while that returns ``None``."""
+    returns for ``section``; left out while that returns ``None``.
+
+    Its range is ``limits`` (within the field's own constraints; ``None``: the field's
+    closed bounds), in control periods of the running core if ``per_period`` (the limits
+    are then seconds: a count of samples, one per period at most); ``why`` ties the range
+    to the physics or the code (docs/daemon.md, "Parameters")."""
 
     name: str
     section: str
     field: str
     doc: str
     integer: bool = False
+    limits: tuple[float, float] | None = None
+    per_period: bool = False
+    why: str = ""
+
+    def range_for(self, control_period_s: float) -> tuple[float, float] | None:
+        """The range with the core's ``control_period_s`` (s): ``limits``, or for a count
+        ``per_period`` whole samples in ``limits`` seconds (at least 1)."""
+        if self.limits is None or not self.per_period:
+            return self.limits
+        low, high = self.limits
+        return (max(1.0, float(math.ceil(low / control_period_s - 1e-9))),
+                max(1.0, float(math.floor(high / control_period_s + 1e-9))))
 
 
 @dataclass(frozen=True, slots=True)
@@ -156,13 +174,23 @@ def _build_oracle(ctx: BuildContext) -> tuple[Detector, AllocationStrategy]:
 
 
 _OCTO_PARAMS = (
-    GcsParam("FTC_ISO_HOLDOFF", "isolation", "holdoff_s", "no observer detection after a switch (s)"),
-    GcsParam("FTC_ISO_TMO", "isolation", "isolation_timeout_s", "a detection with no arm is cleared after (s)"),
-    GcsParam("FTC_ISO_RP_THR", "isolation", "rate_threshold_rad_s[0,1]", "roll/pitch rate residual threshold (rad/s)"),
-    GcsParam("FTC_ISO_YAW_THR", "isolation", "rate_threshold_rad_s[2]", "yaw rate residual threshold (rad/s)"),
-    GcsParam("FTC_ISO_PERSIST", "isolation", "persistence_samples", "samples over threshold needed", integer=True),
-    GcsParam("FTC_ESC_REL_TOL", "esc", "rel_tolerance", "ESC channel: failed below (1 - this) x the model"),
-    GcsParam("FTC_ESC_SAMPLES", "esc", "samples", "ESC channel: consecutive samples needed", integer=True),
+    GcsParam("FTC_ISO_HOLDOFF", "isolation", "holdoff_s", "no observer detection after a switch (s)",
+             why="the field's own bounds: at most 2 s blind after a switch (the loss fit watches meanwhile)"),
+    GcsParam("FTC_ISO_TMO", "isolation", "isolation_timeout_s", "a detection with no arm is cleared after (s)",
+             limits=(0.05, 2.0), why="at least the arm filter's few periods; at most the field's 2 s"),
+    GcsParam("FTC_ISO_RP_THR", "isolation", "rate_threshold_rad_s[0,1]", "roll/pitch rate residual threshold (rad/s)",
+             limits=(0.05, 5.0), why="above the gyro noise (SITL: 0.028 rad/s); a roll or pitch rate residual "
+             "beyond 5 rad/s comes only after the vehicle has tipped over"),
+    GcsParam("FTC_ISO_YAW_THR", "isolation", "rate_threshold_rad_s[2]", "yaw rate residual threshold (rad/s)",
+             limits=(0.05, 10.0), why="above the gyro noise; the yaw residual of a lost rotor stays far below 10 rad/s"),
+    GcsParam("FTC_ISO_PERSIST", "isolation", "persistence_samples", "samples over threshold needed", integer=True,
+             limits=(0.0, 1.0), per_period=True, why="one sample to one second of control periods (200 at 200 Hz)"),
+    GcsParam("FTC_ESC_REL_TOL", "esc", "rel_tolerance", "ESC channel: failed below (1 - this) x the model",
+             limits=(0.05, 0.9), why="above the rpm noise and the motor lag's error; at 0.9 only a rotor at a tenth "
+             "of its modelled speed is failed"),
+    GcsParam("FTC_ESC_SAMPLES", "esc", "samples", "ESC channel: consecutive samples needed", integer=True,
+             limits=(0.0, 1.0), per_period=True, why="one sample to one second of control periods: at most one ESC "
+             "sample counts per period"),
 )
 
 #: The entries by name, in the order reports and docs list them.
