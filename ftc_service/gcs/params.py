@@ -67,12 +67,15 @@ def float32(value: float) -> float:
 
 
 def in_range(value: float, low: float | None, high: float | None) -> float | None:
-    """``value`` if it lies in ``[low, high]``, the bound if it misses it only by float32
-    rounding (the bound as float32 equals it), ``None`` if it lies outside."""
-    if low is not None and value < low:
-        return low if float32(value) >= float32(low) else None
-    if high is not None and value > high:
-        return high if float32(value) <= float32(high) else None
+    """``value`` if it lies in ``[low, high]``; a bound itself if ``value`` is that bound as
+    float32 carries it (rounded either way: float32 0.1 is 0.10000000149); ``None`` if it
+    lies outside by more."""
+    f = float32(value)
+    for bound in (low, high):
+        if bound is not None and f == float32(bound):
+            return bound
+    if (low is not None and value < low) or (high is not None and value > high):
+        return None
     return value
 
 
@@ -128,9 +131,9 @@ def field_bounds(model: type[BaseModel], field: str) -> tuple[float | None, floa
     low = high = None
     for m in metadata:
         if isinstance(m, annotated_types.Ge):
-            low = float(m.ge)
+            low = float(m.ge)  # type: ignore[arg-type]  # a number here: the fields are floats and ints
         elif isinstance(m, annotated_types.Le):
-            high = float(m.le)
+            high = float(m.le)  # type: ignore[arg-type]
     return low, high
 
 

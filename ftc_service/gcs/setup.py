@@ -1,27 +1,28 @@
 """Wiring of ground-station control into the daemon: the parameter table, the pilot, the
 mission store and the :class:`ftc_service.gcs.server.GcsServer`, built once at start.
 
-The parameters (validated like the settings file, see :mod:`ftc_service.gcs.params`):
+The parameters (validated like the settings file, see :mod:`ftc_service.gcs.params`;
+ranges, why and what may change in flight: docs/daemon.md, "Parameters"):
 
-================  ======================================  ==========================
-name              setting                                  what
-================  ======================================  ==========================
-MIS_TAKEOFF_ALT   gcs_flight.takeoff_altitude_m           default take-off altitude
-MPC_XY_CRUISE     gcs_flight.cruise_speed_m_s             default horizontal speed
-MPC_XY_VEL_MAX    gcs_flight.max_speed_m_s                fastest speed a command may ask
-GF_MAX_HOR_DIST   gcs_flight.geofence_radius_m            geofence radius about home
-GF_MAX_VER_DIST   gcs_flight.geofence_altitude_m          geofence altitude above home
-RTL_RETURN_ALT    gcs_flight.rtl_altitude_m               RTL altitude
-SYS_FAILURE_EN    gcs_allow_inject (read-only)             failure injection forwarded
-FTC_TEL_TMO       telemetry_timeout_s                      telemetry loss timeout
-FTC_ISO_HOLDOFF   core.isolation.holdoff_s                 no detection after a switch
-FTC_ISO_TMO       core.isolation.isolation_timeout_s       detection without an arm: cleared
-FTC_ISO_RP_THR    core.isolation.rate_threshold_rad_s[0,1] roll/pitch rate residual threshold
-FTC_ISO_YAW_THR   core.isolation.rate_threshold_rad_s[2]   yaw rate residual threshold
-FTC_ISO_PERSIST   core.isolation.persistence_samples       samples over threshold needed
-FTC_ESC_REL_TOL   core.esc.rel_tolerance                   ESC channel relative tolerance
-FTC_ESC_SAMPLES   core.esc.samples                         ESC samples needed
-================  ======================================  ==========================
+================  ======================================  ============  =========
+name              setting                                  range         in flight
+================  ======================================  ============  =========
+MIS_TAKEOFF_ALT   gcs_flight.takeoff_altitude_m           0.5 .. 100    yes
+MPC_XY_CRUISE     gcs_flight.cruise_speed_m_s             0.1 .. 10     yes
+MPC_XY_VEL_MAX    gcs_flight.max_speed_m_s                0.1 .. 15     yes
+GF_MAX_HOR_DIST   gcs_flight.geofence_radius_m            1 .. 10000    yes
+GF_MAX_VER_DIST   gcs_flight.geofence_altitude_m          1 .. 1000     yes
+RTL_RETURN_ALT    gcs_flight.rtl_altitude_m               0.5 .. 100    yes
+SYS_FAILURE_EN    gcs_allow_inject (read-only)             -             -
+FTC_TEL_TMO       telemetry_timeout_s                      0.01 .. 60    no
+FTC_ISO_HOLDOFF   core.isolation.holdoff_s                 0 .. 2        no
+FTC_ISO_TMO       core.isolation.isolation_timeout_s       0.05 .. 2     no
+FTC_ISO_RP_THR    core.isolation.rate_threshold_rad_s[0,1] 0.05 .. 5     no
+FTC_ISO_YAW_THR   core.isolation.rate_threshold_rad_s[2]   0.05 .. 10    no
+FTC_ISO_PERSIST   core.isolation.persistence_samples       1 .. 1 s      no
+FTC_ESC_REL_TOL   core.esc.rel_tolerance                   0.05 .. 0.9   no
+FTC_ESC_SAMPLES   core.esc.samples                         1 .. 1 s      no
+================  ======================================  ============  =========
 
 The ``FTC_ISO_*`` and ``FTC_ESC_*`` parameters are the octo detector's entry of
 :mod:`ftc_service.control.detectors.registry` (its ``gcs_params``); they act on the
