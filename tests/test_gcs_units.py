@@ -327,3 +327,61 @@ def test_parachute_mode_takes_command_away_until_the_core_reports_the_vehicle_do
         pilot.command(SetMode(GcsMode.LAND))
     pilot.update(VehicleState(9.0, (0.0, 0.0, 0.0), False, True, "landed"))
     assert pilot.mode is GcsMode.STANDBY and not pilot.armed
+
+
+# ---------------------------------------------------------------- issue 21, smaller items
+def test_a_wrong_sequence_item_is_asked_again_a_bounded_number_of_times_then_naked():
+    store = MissionStore(retries=5)
+    out = store.handle(_with_src(M.MAVLink_mission_count_message(1, 1, 2, 0)), 0.0)
+    assert out[-1].seq == 0
+    store.handle(_with_src(_item(0)), 0.0)
+    asked = []
+    for k in range(50):    # a ground station answering every request for item 1 with item 0
+        out = store.handle(_with_src(_item(0)), 0.01 * k)
+        asked += [m.seq for m in out if m.get_type() == "MISSION_REQUEST_INT"]
+        if any(m.get_type() == "MISSION_ACK" for m in out):
+            break
+    assert asked == [1] * 5
+    assert [m.type for m in out] == [M.MAV_MISSION_INVALID_SEQUENCE] and "item 0 sent 6 times" in store.notes[-1]
+    assert store.handle(_with_src(_item(1)), 1.0) == [] and store.items == []   # the upload is over
+    # a stray item now and then does not end an upload: the count starts again per item
+    out = store.handle(_with_src(M.MAVLink_mission_count_message(1, 1, 3, 0)), 2.0)
+    for seq in range(3):
+        assert store.handle(_with_src(_item(seq + 1 if seq < 2 else 0)), 2.0)[-1].seq == seq  # asked again
+        out = store.handle(_with_src(_item(seq)), 2.0)
+    assert out[-1].type == M.MAV_MISSION_ACCEPTED and len(store.items) == 3
+
+
+def _speed_item(seq, speed):
+    # as MAVSDK's upload_mission inserts it: MAV_FRAME_MISSION, param1 1 (ground speed), param2 m/s
+    return M.MAVLink_mission_item_int_message(1, 1, seq, M.MAV_FRAME_MISSION, M.MAV_CMD_DO_CHANGE_SPEED, 0, 1,
+                                              1.0, speed, -1.0, 0.0, 0, 0, 0.0, 0)
+
+
+def test_a_mission_with_do_change_speed_flies_the_following_legs_at_that_speed():
+    pilot, g, store = make_pilot()
+    pilot.update(VehicleState(1.0, (0.0, 0.0, 0.0), False, False))
+    out = upload(store, [_item(0, M.MAV_CMD_NAV_TAKEOFF, alt=10), _speed_item(1, 2.0), _item(2, n=20, alt=10),
+                         _speed_item(3, -1.0), _item(4, n=20, e=20, alt=10), _item(5, M.MAV_CMD_NAV_LAND, n=20, e=20)])
+    assert out[-1].type == M.MAV_MISSION_ACCEPTED
+    pilot.command(Arm())
+    pilot.command(SetMode(GcsMode.MISSION))
+    g.target_reached = True
+    pilot.update(VehicleState(10.0, (0.0, 0.0, -10.0), True, False))
+    assert g.calls[-1][0] == "goto" and g.calls[-1][-1] == 2.0          # item 2 at DO_CHANGE_SPEED's 2 m/s
+    pilot.update(VehicleState(16.0, (20.0, 0.0, -10.0), True, False))
+    assert g.calls[-1][0] == "goto" and g.calls[-1][-1] == 2.0          # -1: unchanged
+    assert [m.seq for m in pilot.outbox if m.get_type() == "MISSION_ITEM_REACHED"] == [0, 1, 2, 3]
+    # a speed above MPC_XY_VEL_MAX is refused at upload, with the reason
+    out = upload(store, [_item(0, M.MAV_CMD_NAV_TAKEOFF, alt=10), _speed_item(1, 20.0)])
+    assert out[-1].type == M.MAV_MISSION_INVALID_PARAM2 and "MPC_XY_VEL_MAX" in store.notes[-1]
+
+
+def test_a_mode_change_is_no_statustext_of_the_pilot():
+    # the HEARTBEAT shows it at once; the core's event says "FTC: mode takeoff" once
+    pilot, g, _ = make_pilot()
+    pilot.update(VehicleState(1.0, (0.0, 0.0, 0.0), False, False))
+    pilot.command(Arm())
+    pilot.command(Takeoff(None))
+    assert pilot.mode is GcsMode.TAKEOFF
+    assert not any(text.startswith("mode ") for text, _ in pilot.notes)

@@ -6,9 +6,10 @@ one message from the ground station and the wall time and returns the messages t
 back (pymavlink message objects, packed by the caller under the identity it speaks
 with); :meth:`MissionStore.tick` resends a request the ground station did not answer
 (every ``retry_s``, at most ``retries`` times, then the upload is dropped and the old
-mission kept). An upload replaces the mission only once every item arrived and passed
-the check: an item with a command not flown here is answered with
-``MAV_MISSION_UNSUPPORTED``, an item the ``check`` callback refuses (a NaN where MAVLink
+mission kept); an item of the wrong sequence number is answered with a request for the
+right one, ``retries`` times per item, then with ``MAV_MISSION_INVALID_SEQUENCE``. An
+upload replaces the mission only once every item arrived and passed the check: an item
+with a command not flown here is answered with ``MAV_MISSION_UNSUPPORTED``, an item the ``check`` callback refuses (a NaN where MAVLink
 gives NaN no meaning, beyond the geofence) with ``MAV_MISSION_INVALID_PARAM*`` or
 ``MAV_MISSION_DENIED``, and a STATUSTEXT saying why (``notes``).
 
@@ -31,7 +32,8 @@ __all__ = ["MissionItem", "MissionStore", "FLOWN_COMMANDS", "MAX_ITEMS", "item_f
 M = mavlink
 #: Mission commands the vehicle flies.
 FLOWN_COMMANDS = frozenset({M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_TAKEOFF, M.MAV_CMD_NAV_LAND,
-                            M.MAV_CMD_NAV_LOITER_TIME, M.MAV_CMD_NAV_RETURN_TO_LAUNCH})
+                            M.MAV_CMD_NAV_LOITER_TIME, M.MAV_CMD_NAV_RETURN_TO_LAUNCH,
+                            M.MAV_CMD_DO_CHANGE_SPEED})
 MAX_ITEMS = 500
 _INT_FRAMES = {M.MAV_FRAME_GLOBAL: M.MAV_FRAME_GLOBAL_INT,
                M.MAV_FRAME_GLOBAL_RELATIVE_ALT: M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
@@ -112,6 +114,7 @@ class _Transfer:
     use_int: bool
     last_s: float
     tries: int = 0
+    wrong: int = 0      # items of another sequence number since the last one taken
 
 
 class MissionStore:
@@ -232,8 +235,15 @@ class MissionStore:
         if up is None or src != up.partner:
             return []  # no upload from this sender: an echo or a late retransmission
         if msg.seq != up.expected:
+            # a repeat or one out of order: ask for the expected one again, ``retries`` times,
+            # then refuse (a ground station answering every request with the wrong item
+            # would otherwise be asked forever)
+            up.wrong += 1
+            if up.wrong > self.retries:
+                return self._refuse(src, M.MAV_MISSION_INVALID_SEQUENCE,
+                                    f"item {msg.seq} sent {up.wrong} times for item {up.expected}")
             up.last_s = now_s
-            return [self._request(up)]  # a repeat or one out of order: ask for the expected one
+            return [self._request(up)]
         up.use_int = msg.get_type() == "MISSION_ITEM_INT"
         try:
             item = item_from_message(msg)
@@ -246,7 +256,7 @@ class MissionStore:
             return self._refuse(src, verdict[0], f"item {item.seq}: {verdict[1]}")
         up.items.append(replace(item, seq=up.expected))
         up.expected += 1
-        up.last_s, up.tries = now_s, 0
+        up.last_s, up.tries, up.wrong = now_s, 0, 0
         if up.expected < up.count:
             return [self._request(up)]
         self._upload = None

@@ -361,9 +361,10 @@ class Pilot:
 
     # ------------------------------------------------------------- internals
     def _set_mode(self, mode: GcsMode) -> None:
-        if mode is not self.mode:
-            self.mode = mode
-            self.notes.append((f"mode {mode.name}", "info"))
+        # no STATUSTEXT: the HEARTBEAT sent at once on the change shows the mode (ground
+        # stations announce it), and the core's event names its own phase ("FTC: mode
+        # takeoff"); a second text per change said the same twice
+        self.mode = mode
 
     def _need_air(self, what: str) -> None:
         if not self.state.flying:
@@ -418,7 +419,9 @@ class Pilot:
         self.check_target(*target)
         if speed is not None:
             self._check_speed(speed)
-        use = speed if speed is not None else (self._speed or self.settings.cruise_speed_m_s)
+        # a speed set earlier (DO_CHANGE_SPEED) stays within MPC_XY_VEL_MAX, lowered since or not
+        use = speed if speed is not None else min(self._speed or self.settings.cruise_speed_m_s,
+                                                  self.settings.max_speed_m_s)
         self.guidance.goto(t, target[0], target[1], target[2], use)
         self._target = target
 
@@ -454,8 +457,15 @@ class Pilot:
         return n, e, alt
 
     def check_item(self, item: MissionItem) -> tuple[int, str] | None:
-        """The mission store's check: finite values where used, targets within the geofence."""
+        """The mission store's check: finite values where used, targets within the geofence,
+        a DO_CHANGE_SPEED's speed (param2; -1 or NaN: unchanged) within MPC_XY_VEL_MAX."""
         if item.command in (M.MAV_CMD_NAV_RETURN_TO_LAUNCH,):
+            return None
+        if item.command == M.MAV_CMD_DO_CHANGE_SPEED:
+            speed = _item_speed(item)
+            if speed is not None and not 0.0 < speed <= self.settings.max_speed_m_s:
+                return M.MAV_MISSION_INVALID_PARAM2, (f"speed {item.param2:g} m/s not in "
+                                                      f"(0, {self.settings.max_speed_m_s:g}] (MPC_XY_VEL_MAX)")
             return None
         if item.frame not in (M.MAV_FRAME_GLOBAL_INT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
             return M.MAV_MISSION_UNSUPPORTED_FRAME, f"frame {item.frame} (use a global frame)"
@@ -486,6 +496,12 @@ class Pilot:
         item = store.items[store.current]
         cmd = item.command
         if self._item_phase == "":
+            if cmd == M.MAV_CMD_DO_CHANGE_SPEED:   # the legs after it fly at its speed
+                speed = _item_speed(item)
+                if speed is not None:
+                    self._speed = speed
+                self._next_item(t)
+                return
             if cmd == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
                 self._rtl_stage = 0
                 self.outbox += store.reached(item.seq)
@@ -540,3 +556,11 @@ class Pilot:
             self._hold_here(t)
             return
         self._mission_step(t)
+
+
+def _item_speed(item: MissionItem) -> float | None:
+    """A DO_CHANGE_SPEED item's speed (param2, m/s), ``None`` for "unchanged" (-1 or NaN)."""
+    speed = item.param2
+    if not math.isfinite(speed) or speed == -1.0:
+        return None
+    return float(speed)
