@@ -332,3 +332,24 @@ def test_an_observer_on_a_vehicle_lying_on_its_side_restarts_instead_of_raising(
         res = obs.update(DT, 0.2, pitch, 0.1, 0.5, 0.3, 0.2, 0.0, 0.0, 0.0, 0.0)
         assert all(math.isfinite(r) for r in res)
     assert obs.diverged > 0
+
+
+def test_a_core_whose_observer_never_restarts_survives_a_vehicle_tipping_over():
+    # the flight of issue 21 in the core: detection off (persistence 1e30 as the settings
+    # file still takes it; a parameter is refused beyond 200), the vehicle tips over to a
+    # pitch near 90 degrees with the motors on. Before: the estimate went NaN for good (or
+    # inf, and wrap_pi raised "math domain error" every period)
+    from ftc_service.control.core import CoreConfig, FlightPlan
+    from ftc_service.control.telemetry import PositionSample
+
+    cfg = CoreConfig()
+    cfg = cfg.model_copy(update={"isolation": cfg.isolation.model_copy(update={"persistence_samples": 10 ** 30})})
+    core = FlightCore(AF, TABLE, cfg, FlightPlan(takeoff_s=0.0, altitude_m=1.0, land_s=600.0))
+    for k in range(3000):
+        t = k * DT
+        pitch = min(math.pi / 2 - 1e-4, max(0.0, (t - 5.0) * 1.5))
+        core.on_attitude(AttitudeSample(t, 0.0, pitch, 0.0, 0.0, 1.5 if 5.0 < t < 6.1 else 0.0, 0.0))
+        core.on_position(PositionSample(t, np.array([0.0, 0.0, -min(1.0, 0.5 * t)]), np.zeros(3)))
+        core.step(t)
+        assert np.isfinite(core.detector.residuals).all(), t
+    assert core.detector.observer.diverged > 0
