@@ -1,10 +1,10 @@
 """The daemon's own parameters over the MAVLink parameter protocol.
 
-Only settings that are safe to change in flight are parameters: the ground-station
-flight limits (:class:`GcsFlightSettings`, the ``[gcs_flight]`` block of the settings
-file, under PX4's parameter names where PX4 has one, so MAVSDK's ``set_takeoff_altitude``
-and a ground station's geofence page work), the telemetry timeout, and the isolation
-thresholds and hold-off. Every settable parameter has a range (:class:`ftc_link.params.Param`'s
+The parameters: the ground-station flight limits (:class:`GcsFlightSettings`, the
+``[gcs_flight]`` block of the settings file, under PX4's parameter names where PX4 has
+one, so MAVSDK's ``set_takeoff_altitude`` and a ground station's geofence page work; they
+may change in flight), the telemetry timeout, and the detector's thresholds and timing
+(on the ground only, :mod:`ftc_service.gcs.setup`). Every settable parameter has a range (:class:`ftc_link.params.Param`'s
 ``low``, ``high``; docs/daemon.md, "Parameters", gives each one's and why): a value outside
 it is refused with the range named (:func:`set_checked`), and the current value is sent
 back, as the parameter protocol expects. A value travels as float32, so a bound is met
@@ -21,7 +21,6 @@ import struct
 from collections.abc import Callable
 from typing import Annotated, Any
 
-import annotated_types
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from ftc_link.params import PARAM_TYPE_INT32, PARAM_TYPE_REAL32, Param, ParamTable
@@ -130,10 +129,11 @@ def field_bounds(model: type[BaseModel], field: str) -> tuple[float | None, floa
             metadata += getattr(m, "metadata", [])
     low = high = None
     for m in metadata:
-        if isinstance(m, annotated_types.Ge):
-            low = float(m.ge)  # type: ignore[arg-type]  # a number here: the fields are floats and ints
-        elif isinstance(m, annotated_types.Le):
-            high = float(m.le)  # type: ignore[arg-type]
+        ge, le = getattr(m, "ge", None), getattr(m, "le", None)   # annotated_types.Ge / Le
+        if ge is not None:
+            low = float(ge)
+        if le is not None:
+            high = float(le)
     return low, high
 
 
