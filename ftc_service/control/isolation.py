@@ -54,6 +54,9 @@ RPM_TO_RAD_S = 2.0 * math.pi / 60.0
 
 Pos = Annotated[float, Field(gt=0)]
 NonNeg = Annotated[float, Field(ge=0)]
+#: A rate residual threshold (rad/s): beyond 10 rad/s (573 deg/s) a residual comes only
+#: from a vehicle tumbling already, a threshold there detects nothing in flight
+RateThreshold = Annotated[float, Field(gt=0, le=10.0)]
 
 
 def residual_signatures(airframe: Airframe) -> np.ndarray:
@@ -79,7 +82,7 @@ class IsolationConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    rate_threshold_rad_s: tuple[Pos, Pos, Pos] = Field(
+    rate_threshold_rad_s: tuple[RateThreshold, RateThreshold, RateThreshold] = Field(
         (0.2, 0.2, 0.8), description="|r4|, |r5|, |r6| detection thresholds (paper: 0.2 on roll and pitch rates)")
     angle_threshold_rad: tuple[Pos, Pos, Pos] = Field(
         (0.05, 0.05, 0.3), description="|r1|, |r2|, |r3| detection thresholds")

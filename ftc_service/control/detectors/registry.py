@@ -182,7 +182,8 @@ _OCTO_PARAMS = (
              limits=(0.05, 5.0), why="above the gyro noise (SITL: 0.028 rad/s); a roll or pitch rate residual "
              "beyond 5 rad/s comes only after the vehicle has tipped over"),
     GcsParam("FTC_ISO_YAW_THR", "isolation", "rate_threshold_rad_s[2]", "yaw rate residual threshold (rad/s)",
-             limits=(0.05, 10.0), why="above the gyro noise; the yaw residual of a lost rotor stays far below 10 rad/s"),
+             limits=(0.05, 10.0), why="above the gyro noise; at most the field's 10 rad/s: the yaw residual of a lost "
+             "rotor stays far below it"),
     GcsParam("FTC_ISO_PERSIST", "isolation", "persistence_samples", "samples over threshold needed", integer=True,
              limits=(0.0, 1.0), per_period=True, why="one sample to one second of control periods (200 at 200 Hz)"),
     GcsParam("FTC_ESC_REL_TOL", "esc", "rel_tolerance", "ESC channel: failed below (1 - this) x the model",
