@@ -9,9 +9,10 @@ with); :meth:`MissionStore.tick` resends a request the ground station did not an
 mission kept); an item of the wrong sequence number is answered with a request for the
 right one, ``retries`` times per item, then with ``MAV_MISSION_INVALID_SEQUENCE``. An
 upload replaces the mission only once every item arrived and passed the check: an item
-with a command not flown here is answered with ``MAV_MISSION_UNSUPPORTED``, an item the ``check`` callback refuses (a NaN where MAVLink
-gives NaN no meaning, beyond the geofence) with ``MAV_MISSION_INVALID_PARAM*`` or
-``MAV_MISSION_DENIED``, and a STATUSTEXT saying why (``notes``).
+with a command not flown here is answered with ``MAV_MISSION_UNSUPPORTED``, an item the
+``check`` callback refuses (a NaN where MAVLink gives NaN no meaning, beyond the
+geofence) with ``MAV_MISSION_INVALID_PARAM*`` or ``MAV_MISSION_DENIED``, and a
+STATUSTEXT saying why (``notes``).
 
 Items are kept as MISSION_ITEM_INT holds them (latitude and longitude in 1e-7 degrees);
 a ground station that speaks the older MISSION_REQUEST / MISSION_ITEM gets answers in

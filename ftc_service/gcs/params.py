@@ -2,16 +2,17 @@
 
 The parameters: the ground-station flight limits (:class:`GcsFlightSettings`, the
 ``[gcs_flight]`` block of the settings file, under PX4's parameter names where PX4 has
-one, so MAVSDK's ``set_takeoff_altitude`` and a ground station's geofence page work; they
-may change in flight), the telemetry timeout, and the detector's thresholds and timing
-(on the ground only, :mod:`ftc_service.gcs.setup`). Every settable parameter has a range (:class:`ftc_link.params.Param`'s
-``low``, ``high``; docs/daemon.md, "Parameters", gives each one's and why): a value outside
-it is refused with the range named (:func:`set_checked`), and the current value is sent
-back, as the parameter protocol expects. A value travels as float32, so a bound is met
-within float32 rounding (0.01 arrives as 0.0099999998) and such a value is taken as the
-bound itself. Inside the range, a value is validated exactly as the settings file
-validates it (the same pydantic models, :func:`config_param`), whose constraints the
-range lies within (:func:`field_bounds`).
+one, so MAVSDK's ``set_takeoff_altitude`` and a ground station's geofence page work;
+they may change in flight), the telemetry timeout, and the detector's thresholds and
+timing (on the ground only, :mod:`ftc_service.gcs.setup`). Every settable parameter has
+a range (:class:`ftc_link.params.Param`'s ``low``, ``high``; docs/daemon.md,
+"Parameters", gives each one's and why): a value outside it is refused with the range
+named (:func:`set_checked`), and the current value is sent back, as the parameter
+protocol expects. A value travels as float32, so a bound is met within float32 rounding
+(0.01 arrives as 0.0099999998) and such a value is taken as the bound itself. Inside the
+range, a value is validated exactly as the settings file validates it (the same pydantic
+models, :func:`config_param`), whose constraints the range lies within
+(:func:`field_bounds`).
 """
 
 from __future__ import annotations

@@ -52,8 +52,9 @@ from ftc_service.gcs.params import GcsFlightSettings, ParamError, config_param
 from ftc_service.gcs.pilot import Pilot
 from ftc_service.gcs.server import GcsServer, ParamServer, Status
 
-__all__ = ["ControllerGuidance", "DEFAULT_PERIOD_S", "FLIGHT_PARAMS", "GUIDANCE_METHODS", "TEL_TMO_RANGE_S", "StatusSource", "Tunable", "build_gcs_server",
-           "build_vehicle_params", "daemon_params", "detector_params", "guidance_of", "plan_mode", "PLAN_MODES"]
+__all__ = ["ControllerGuidance", "DEFAULT_PERIOD_S", "FLIGHT_PARAMS", "GUIDANCE_METHODS", "TEL_TMO_RANGE_S",
+           "StatusSource", "Tunable", "build_gcs_server", "build_vehicle_params", "daemon_params", "detector_params",
+           "guidance_of", "plan_mode", "PLAN_MODES"]
 
 #: The flight-limit parameters: (PARAM_ID, field of :class:`GcsFlightSettings`, doc); their
 #: ranges are the fields' own bounds.
