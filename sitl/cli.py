@@ -99,6 +99,10 @@ def _check_numbers(args: argparse.Namespace) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from sitl.warmup import ensure_cache_dir
+
+    ensure_cache_dir()  # before the kernels' modules are imported
+
     from ftc_link.endpoint import Mode, parse_endpoint
     from ftc_link.errors import LinkConfigError
     from ftc_link.signing import load_key_file
@@ -132,6 +136,7 @@ def run(args: argparse.Namespace) -> int:
         return 2
     if scenario:
         plant.schedule_scenario(scenario)
+    _warm_up()
     esc_hz = args.esc_telemetry_hz if args.esc_telemetry_hz is not None else (
         scenario.sitl.esc_telemetry_hz if scenario else 100.0)
     period = args.control_period if args.control_period is not None else (
@@ -184,6 +189,17 @@ def run(args: argparse.Namespace) -> int:
         print(f"ftc sitl: the vehicle crashed ({plant.crash_reason})", file=sys.stderr)
         return 1
     return 0
+
+
+def _warm_up() -> None:
+    """Compile or load every kernel now, before the socket is bound and "listening" printed
+    (a first start compiles for seconds: nothing of it may fall in the first seconds of service)."""
+    from sitl.warmup import warm_up
+
+    report = warm_up()
+    if report.wall_s > 1.0:
+        print(f"ftc sitl: numba kernels ready in {report.wall_s:.1f} s (cache: {report.cache_dir}; "
+              "a later start loads them)", file=sys.stderr, flush=True)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

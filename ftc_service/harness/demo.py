@@ -33,6 +33,12 @@ from typing import Any
 __all__ = ["DemoRun", "fly_lockstep", "handler", "register", "verdict"]
 
 DEFAULT_SCENARIO = "paper-iros2015"
+#: bound of the SITL's start, from spawn to its first answer (wall s): a first start compiles
+#: the plant's kernels (about 8 s of CPU, sitl.warmup), several times that niced on a busy machine
+STARTUP_TIMEOUT_S = 180.0
+#: the injectors' ``--timeout``: they start once the vehicle has answered, but each is a
+#: new interpreter on the same busy machine (ftc inject's 3 s default is for a person at a prompt)
+INJECT_TIMEOUT_S = 30.0
 
 
 @dataclass
@@ -61,12 +67,17 @@ def _inject_argv(fault: Any, port: int, key_file: Path | None = None) -> list[st
 
     argv = ["inject", "--motor", str(fault.motor), "--type", fault.type,
             "--connect", f"udpout:127.0.0.1:{port}", "--at", repr(fault.t_s),
-            "--lead", repr(fault.t_s + 1.0), "--json"]
+            "--lead", repr(fault.t_s + 1.0), "--timeout", repr(INJECT_TIMEOUT_S), "--json"]
     if key_file is not None:
         argv += ["--signing-key-file", str(key_file)]
     if fault.effectiveness is not None:
         argv += ["--effectiveness", repr(fault.effectiveness)]
     return ftc_argv(*argv)
+
+
+def _startup_bound_s(deadline: float) -> float:
+    """What is left of the start-up's bound, within the flight's wall-time ``deadline`` (monotonic s)."""
+    return min(STARTUP_TIMEOUT_S, max(1.0, deadline - time.monotonic()))
 
 
 def _last_json_line(text: str) -> dict[str, Any]:
@@ -108,7 +119,8 @@ def fly_lockstep(scenario: Any, out_dir: Path, *, seed: int | None = None,
     from sitl.scenario import Scenario, load_scenario
 
     from ftc_service.control.events import read_events
-    from ftc_service.harness.rig import ftc_argv, spawn, stop_all, wait_for_listen_port, write_toml
+    from ftc_service.harness.rig import (ftc_argv, spawn, stop_all, wait_for_listen_port, wait_for_vehicle,
+                                         write_toml)
     from ftc_service.offline.summary import summarize
 
     log = log or (lambda line: print(f"ftc demo: {line}", file=sys.stderr, flush=True))
@@ -146,8 +158,12 @@ def fly_lockstep(scenario: Any, out_dir: Path, *, seed: int | None = None,
         "--peer-timeout", "1.0", "--json", *signed_argv), out)
     procs.append(sitl)
     try:
-        port = wait_for_listen_port(sitl)
-        log(f"SITL (lockstep, seed {seed}{', signed' if key_file else ''}) on udpin:127.0.0.1:{port}")
+        # a first start compiles the plant's kernels before it listens (sitl.warmup): seconds
+        # on a loaded machine, so the bound is the start-up's, not a network round trip's
+        port = wait_for_listen_port(sitl, timeout_s=_startup_bound_s(deadline))
+        waited_s = wait_for_vehicle(sitl, port, key_file, timeout_s=_startup_bound_s(deadline))
+        log(f"SITL (lockstep, seed {seed}{', signed' if key_file else ''}) on udpin:127.0.0.1:{port}, "
+            f"answered in {waited_s:.2f} s")
         # the injectors first, all at once: each hears the vehicle (frozen at t = 0 until
         # the daemon commands it), sends MAV_CMD_INJECT_FAILURE with param5 = T at once
         # (--lead covers the whole wait) and exits on the ACK; the SITL applies it at T.

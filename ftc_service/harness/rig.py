@@ -21,7 +21,7 @@ from typing import Any
 import tomli_w
 
 __all__ = [
-    "Proc", "RigError", "ftc_argv", "spawn", "stop_all", "wait_for_listen_port", "write_toml",
+    "Proc", "RigError", "ftc_argv", "spawn", "stop_all", "wait_for_listen_port", "wait_for_vehicle", "write_toml",
 ]
 
 _LISTENING = re.compile(r"listening on udpin:([0-9.]+):(\d+)")
@@ -95,6 +95,52 @@ def wait_for_listen_port(proc: Proc, timeout_s: float = 30.0) -> int:
         time.sleep(0.02)
     proc.stop()
     raise RigError(f"{proc.name} did not report its port within {timeout_s} s")
+
+
+def wait_for_vehicle(proc: Proc, port: int, key_file: Path | None = None, timeout_s: float = 60.0) -> float:
+    """Wait until the vehicle ``proc`` on ``udpin:127.0.0.1:PORT`` answers a HEARTBEAT; the wall s it took.
+
+    A ground station's HEARTBEAT goes out every 0.25 s (signed with ``key_file``'s
+    passphrase if given, as the vehicle's link wants) until any message comes back, the
+    SITL's HEARTBEAT and telemetry for a new peer. :class:`RigError` if none comes within
+    ``timeout_s`` or the process exits first.
+    """
+    import asyncio
+
+    return asyncio.run(_probe_vehicle(proc, port, key_file, timeout_s))
+
+
+async def _probe_vehicle(proc: Proc, port: int, key_file: Path | None, timeout_s: float) -> float:
+    import asyncio
+
+    from pymavlink.dialects.v20 import common as mav
+
+    from ftc_link.endpoint import parse_endpoint
+    from ftc_link.framing import is_display_only, pack_next
+    from ftc_link.signing import load_key_file
+    from ftc_link.transport import open_transport
+
+    t0 = time.monotonic()
+    key = load_key_file(key_file) if key_file is not None else None
+    link = await open_transport(parse_endpoint(f"udpout:127.0.0.1:{port}"), signing_key=key)
+    packer = mav.MAVLink(None, srcSystem=255, srcComponent=mav.MAV_COMP_ID_MISSIONPLANNER)
+    beat = packer.heartbeat_encode(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, mav.MAV_STATE_ACTIVE)
+    try:
+        while time.monotonic() - t0 < timeout_s:
+            if proc.poll() is not None:
+                raise RigError(f"{proc.name} exited with code {proc.popen.returncode} before it answered:\n"
+                               f"{proc.stderr()[-2000:]}")
+            link.send_nowait(pack_next(packer, beat))
+            try:
+                msg = await asyncio.wait_for(link.recv(), 0.25)
+            except asyncio.TimeoutError:
+                continue
+            if not is_display_only(msg):
+                return time.monotonic() - t0
+    finally:
+        link.close()
+    raise RigError(f"{proc.name} listens on udpin:127.0.0.1:{port} but did not answer a HEARTBEAT within "
+                   f"{timeout_s:g} s (see {proc.stderr_path})")
 
 
 def write_toml(path: Path, data: dict[str, Any]) -> Path:

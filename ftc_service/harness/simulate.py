@@ -236,6 +236,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _handler(args: argparse.Namespace) -> int:
+    from sitl.warmup import ensure_cache_dir, warm_up
+
+    ensure_cache_dir()  # before the kernels' modules are imported
+
     from pydantic import ValidationError
 
     from mixers.errors import MixersError
@@ -265,6 +269,7 @@ def _handler(args: argparse.Namespace) -> int:
         print(f"ftc simulate: cannot write the output directory {out}: {err.strerror or err}; "
               "give a writable --out DIR", file=sys.stderr)
         return 2
+    warm_up()  # the kernels compiled (first run) or loaded before the flight's wall clock starts
     show = _progress_printer(sys.stderr)
     summary = run_simulation(sc, out, seed=args.seed, core_config=cfg, detector=args.detector,
                              esc_telemetry_hz=args.esc_telemetry_hz, airframe=airframe, progress=show)
