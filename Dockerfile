@@ -32,9 +32,14 @@ RUN set -eu \
  && install -m 0755 /src/docker/entrypoint.sh /usr/local/bin/octo-ftc-entrypoint \
  && install -m 0755 /src/docker/healthcheck.py /usr/local/bin/octo-ftc-healthcheck \
  && install -d -o ftc -g ftc "$NUMBA_CACHE_DIR" /work /logs \
- # compile numba's kernels into the image's cache as the user that runs them (numba only
- # uses a cache directory it can write) and check the install: a short simulate
- && cd /tmp && setpriv --reuid=ftc --regid=ftc --init-groups \
+ # compile every numba kernel of the SITL into the image's cache (sitl/warmup.py), as the
+ # user that runs them (numba only uses a cache directory it can write; the entrypoint
+ # copies it for any other --user), then check the install with a simulated flight, which
+ # must load them all and compile nothing
+ && cd /tmp && setpriv --reuid=ftc --regid=ftc --init-groups python3 -m sitl.warmup \
+ && setpriv --reuid=ftc --regid=ftc --init-groups python3 -m sitl.warmup --json \
+        | python3 -c "import json, sys; r = json.load(sys.stdin); sys.exit(r['compiled'] != 0)" \
+ && setpriv --reuid=ftc --regid=ftc --init-groups \
         ftc simulate --scenario paper-iros2015 --out /tmp/warm-up --json > /dev/null \
  && rm -rf /tmp/warm-up /src
 

@@ -197,9 +197,9 @@ def _warm_up() -> None:
     from sitl.warmup import warm_up
 
     report = warm_up()
-    if report.wall_s > 1.0:
-        print(f"ftc sitl: numba kernels ready in {report.wall_s:.1f} s (cache: {report.cache_dir}; "
-              "a later start loads them)", file=sys.stderr, flush=True)
+    if report.compiled:
+        print(f"ftc sitl: compiled {report.compiled} numba kernels in {report.wall_s:.1f} s (cache: "
+              f"{report.cache_dir}; a later start loads them)", file=sys.stderr, flush=True)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

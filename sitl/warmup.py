@@ -52,17 +52,21 @@ _PERIOD_S = 0.005
 
 @dataclass(frozen=True)
 class WarmUp:
-    """What :func:`warm_up` did: kernels found, compiled or loaded, missed, and its wall time."""
+    """What :func:`warm_up` did: kernels found and missed, signatures compiled (numba's cache
+    misses) and loaded from the cache (its hits) in this process, and its wall time."""
 
     kernels: tuple[str, ...]
     missed: tuple[str, ...]
+    compiled: int
+    loaded: int
     wall_s: float
     cache_dir: str | None
     signatures: dict[str, int] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, Any]:
-        return {"kernels": len(self.kernels), "missed": list(self.missed), "wall_s": round(self.wall_s, 3),
-                "cache_dir": self.cache_dir, "signatures": self.signatures}
+        return {"kernels": len(self.kernels), "missed": list(self.missed), "compiled": self.compiled,
+                "loaded": self.loaded, "wall_s": round(self.wall_s, 3), "cache_dir": self.cache_dir,
+                "signatures": self.signatures}
 
 
 def _writable(path: Path) -> bool:
@@ -185,7 +189,9 @@ def warm_up() -> WarmUp:
     wall = time.perf_counter() - t0
     found = list(kernels())
     missed = tuple(name for name, k in found if not _reached(k))
-    return WarmUp(tuple(name for name, _ in found), missed, wall, cache_dir(),
+    compiled = sum(sum(k.stats.cache_misses.values()) for _, k in found)
+    loaded = sum(sum(k.stats.cache_hits.values()) for _, k in found)
+    return WarmUp(tuple(name for name, _ in found), missed, compiled, loaded, wall, cache_dir(),
                   {name: len(k.signatures) for name, k in found})
 
 
@@ -198,8 +204,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.json:
         print(json.dumps(report.as_dict()))
     else:
-        print(f"sitl.warmup: {len(report.kernels)} kernels ready in {report.wall_s:.2f} s "
-              f"(numba cache: {report.cache_dir})", file=sys.stderr)
+        print(f"sitl.warmup: {len(report.kernels)} kernels ready in {report.wall_s:.2f} s: {report.compiled} "
+              f"signatures compiled, {report.loaded} loaded (numba cache: {report.cache_dir})", file=sys.stderr)
     if report.missed:
         print(f"sitl.warmup: not on the SITL's paths (compiled on first use): {', '.join(report.missed)}",
               file=sys.stderr)

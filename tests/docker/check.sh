@@ -310,6 +310,22 @@ summary_field() {  # summary.json of DIR, field
 
 median() { python3 -c "import statistics, sys; print(f'{statistics.median(map(float, sys.argv[1:])):.2f}')" "$@"; }
 
+check_kernels_in_image() {  # [UID:GID]: the SITL's numba kernels load from the image, none compiles
+    local user=() who="the image user" log
+    if [ -n "$1" ]; then user=(--user "$1"); who="--user $1"; fi
+    log="$WORK/warm-up-${1:-image}"
+    timeout 300 docker run --rm "${user[@]}" --entrypoint octo-ftc-entrypoint "$IMAGE" \
+        python3 -m sitl.warmup --json >"$log.json" 2>"$log.err" \
+        || { tail -n 20 "$log.err"; fail "python -m sitl.warmup as $who failed"; }
+    python3 - "$log.json" >"$log.verdict" 2>&1 <<'PY' || { cat "$log.json" "$log.verdict"; fail "the image's numba cache misses kernels ($who)"; }
+import json, sys
+r = json.loads(open(sys.argv[1]).read().strip().splitlines()[-1])
+print(f"{r['loaded']} loaded, {r['compiled']} compiled, in {r['wall_s']} s")
+sys.exit(r["compiled"] != 0)
+PY
+    say "the SITL's kernels in the image ($who): $(cat "$log.verdict")"
+}
+
 run_demos() {
     local host_ftc=""
     if command -v ftc >/dev/null; then host_ftc="$(command -v ftc)"
@@ -337,6 +353,8 @@ run_demos() {
     timeout 120 docker run --rm "$IMAGE" --help >/dev/null 2>&1 || fail "docker run $IMAGE --help failed"
     say "demo in the container: exit 0, $(grep -o 'OK: .*' "$WORK/demo-c1.log" | head -n 1)"
     say "a container's own cost (docker run --rm $IMAGE --help): $(since "$t") s"
+    check_kernels_in_image ""
+    check_kernels_in_image 4321:4321
     t="$(now)"
     timeout 300 docker run --rm --user 4321:4321 "$IMAGE" simulate --scenario paper-iros2015 \
         --out /tmp/sim --json >"$WORK/user.log" 2>&1 \
