@@ -34,8 +34,8 @@ RUN set -eu \
  && install -d -o ftc -g ftc "$NUMBA_CACHE_DIR" /work /logs \
  # compile every numba kernel of the SITL into the image's cache (sitl/warmup.py), as the
  # user that runs them (numba only uses a cache directory it can write; the entrypoint
- # copies it for any other --user), then check the install with a simulated flight, which
- # must load them all and compile nothing
+ # copies it for any other --user); check that a second start loads them all and compiles
+ # nothing, and check the install with a simulated flight
  && cd /tmp && setpriv --reuid=ftc --regid=ftc --init-groups python3 -m sitl.warmup \
  && setpriv --reuid=ftc --regid=ftc --init-groups python3 -m sitl.warmup --json \
         | python3 -c "import json, sys; r = json.load(sys.stdin); sys.exit(r['compiled'] != 0)" \

@@ -138,7 +138,7 @@ def _reached(kernel: Any) -> bool:
     if kernel.signatures or kernel.targetoptions.get("inline") == "always":
         return True
     index = getattr(getattr(getattr(kernel, "_cache", None), "_cache_file", None), "_index_path", None)
-    return bool(index) and os.path.exists(index)
+    return index is not None and os.path.exists(index)
 
 
 def _fly(plant: Any, logs: Any, controls: Any, periods: int) -> None:
@@ -181,7 +181,11 @@ def _exercise(log_dir: Path) -> None:
 
 
 def warm_up() -> WarmUp:
-    """Compile or load every SITL kernel for the types it meets in service (a few seconds cold, ms warm)."""
+    """Compile or load every SITL kernel for the types it meets in service.
+
+    Cold, seconds (about 8 s of CPU); warm, about 0.5 s of CPU, nearly all numba's own
+    first-use set-up and the cache loads, which the first kernel call would pay anyway.
+    """
     ensure_cache_dir()
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="octo-ftc-warm-up-") as tmp:
