@@ -50,6 +50,8 @@ class LinkStats:
     replayed: int = 0  # with a key: good signature, timestamp not newer than the stream's
     kernel_dropped: int = 0  # datagrams the kernel dropped, socket buffer full (SO_RXQ_OVFL)
     display_only: int = 0  # unsigned HEARTBEATs passed on for display on a signed link
+    source_limited: int = 0  # datagrams over their source's rate, dropped unparsed (RxLimit)
+    queue_dropped: int = 0  # messages the full receive queue had no room for (RxLimit)
 
 
 def is_display_only(msg: mav.MAVLink_message) -> bool:

@@ -9,7 +9,20 @@ STATUSTEXT, NAMED_VALUE_FLOAT), each message kind limited to the relay's rate
 (:data:`PROFILES`: ``lan`` relays everything, ``radio`` fits a 57600-baud telemetry
 radio). HEARTBEAT, STATUSTEXT, COMMAND_ACK and PARAM_VALUE always pass.
 
-From the ground station:
+From the ground station, within a bounded share of each control period (so no ground
+station, flooding or not, can take the control loop's time or the vehicle link's
+bandwidth; :data:`GCS_RX_LIMIT`, :data:`MESSAGES_PER_PERIOD`):
+
+- the link reads at most 32 datagrams and parses at most 512 bytes per control period,
+  each source address at most 200 datagrams/s (burst 50); at most 64 parsed messages
+  wait, and the relay handles at most :data:`MESSAGES_PER_PERIOD` of them per period,
+  then yields to the next period; the excess is dropped and counted
+  (``gcs_source_limited``, ``gcs_queue_dropped``, ``gcs_kernel_dropped``);
+- everything forwarded to the vehicle is rate-limited per message id and command
+  (:data:`FORWARD_HZ`, burst :data:`FORWARD_BURST`): a command over it is answered with
+  COMMAND_ACK TEMPORARILY_REJECTED, anything else dropped, both counted
+  (``gcs_forward_limited``); ``gcs_forwarded`` counts what went, per kind;
+- a GCS HEARTBEAT is never forwarded (``gcs_heartbeats`` counts them);
 
 - SET_MESSAGE_INTERVAL (MAV_CMD_SET_MESSAGE_INTERVAL in COMMAND_LONG / COMMAND_INT)
   and REQUEST_DATA_STREAM set the relay's rates towards the GCS, never the vehicle's
@@ -19,8 +32,9 @@ From the ground station:
   (MAV_CMD_INJECT_FAILURE only with ``gcs_allow_inject``); any other command is answered
   with COMMAND_ACK DENIED, and commands addressed to the service itself with
   ``MAV_RESULT_UNSUPPORTED`` (it takes none yet);
-- other messages are forwarded only from :data:`FORWARDED_MESSAGES` (read-only ones:
-  no motor commands, no PARAM_SET of the stream rates); the rest is counted
+- other messages are forwarded only from :data:`FORWARDED_MESSAGES` (read-only
+  requests of the companion identity: no HEARTBEAT, no motor commands, no PARAM_SET of
+  the stream rates); the rest is counted
   (``gcs_refused``) and dropped;
 - packets that claim the vehicle's or the service's system id: a GCS never has those,
   so they are echoes of a misrouted link, counted as foreign and dropped (relaying them
@@ -31,6 +45,8 @@ From the ground station:
 
 from __future__ import annotations
 
+import asyncio
+import time
 from typing import Any, Protocol
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -38,11 +54,12 @@ from pymavlink.dialects.v20 import common as mavlink
 from ftc_link.dialect import (MSG_ID_ESC_STATUS, MSG_ID_ESC_TELEMETRY_1_TO_4, MSG_ID_ESC_TELEMETRY_5_TO_8,
                               header_ids)
 from ftc_link.framing import is_display_only, pack_next, renumber
-from ftc_link.transport import Transport
+from ftc_link.transport import RxLimit, SourceLimiter, Transport
 from ftc_service.gcs.server import GcsServer
 
-__all__ = ["ALWAYS_RELAYED", "DATA_STREAMS", "FORWARDED_COMMANDS", "FORWARDED_MESSAGES", "GcsLink",
-           "GcsLinkOptions", "INSTANCES", "PROFILES", "RateLimiter", "RelayPort"]
+__all__ = ["ALWAYS_RELAYED", "DATA_STREAMS", "FORWARD_BURST", "FORWARD_HZ", "FORWARDED_COMMANDS",
+           "FORWARDED_MESSAGES", "GCS_RX_LIMIT", "GcsLink", "GcsLinkOptions", "INSTANCES", "MESSAGES_PER_PERIOD",
+           "PROFILES", "RateLimiter", "RelayPort", "forward_kind"]
 
 M = mavlink
 #: Message ids relayed to the GCS whatever the rates (reports and answers).
@@ -91,10 +108,35 @@ DATA_STREAMS[M.MAV_DATA_STREAM_ALL] = tuple(i for ids in DATA_STREAMS.values() f
 #: Commands a ground station may send to the vehicle through the relay.
 FORWARDED_COMMANDS = frozenset({M.MAV_CMD_INJECT_FAILURE, M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
                                 M.MAV_CMD_REQUEST_PROTOCOL_VERSION})
-#: Other messages a ground station may send to the vehicle (read-only requests).
-FORWARDED_MESSAGES = frozenset({M.MAVLINK_MSG_ID_HEARTBEAT, M.MAVLINK_MSG_ID_PING,
-                                M.MAVLINK_MSG_ID_PARAM_REQUEST_READ, M.MAVLINK_MSG_ID_PARAM_REQUEST_LIST})
+#: Other messages a ground station may send to the vehicle (read-only requests; never a
+#: HEARTBEAT: the vehicle's controller is the daemon, not the ground station).
+FORWARDED_MESSAGES = frozenset({M.MAVLINK_MSG_ID_PING, M.MAVLINK_MSG_ID_PARAM_REQUEST_READ,
+                                M.MAVLINK_MSG_ID_PARAM_REQUEST_LIST})
 _COMMANDS = frozenset({M.MAVLINK_MSG_ID_COMMAND_LONG, M.MAVLINK_MSG_ID_COMMAND_INT})
+#: The GCS link's input budget per control period (``window_s`` is set to the period):
+#: 32 datagrams read (6,400/s at 200 Hz), 512 bytes parsed (100 KB/s), 200 datagrams/s
+#: per source address (burst 50), 64 parsed messages waiting. A ground station sends a
+#: few dozen messages a second; a 57600-baud radio carries 5.7 KB/s.
+GCS_RX_LIMIT = RxLimit(datagrams_per_window=32, bytes_per_window=512, source_hz=200.0, source_burst=50,
+                       queue_max=64)
+#: GCS messages the relay handles per control period (1,600/s at 200 Hz); the rest wait.
+MESSAGES_PER_PERIOD = 8
+#: Packets forwarded to the vehicle per second, per message id and command, and the burst.
+FORWARD_HZ = 4.0
+FORWARD_BURST = 4
+
+
+def forward_kind(packet: bytes | bytearray) -> str:
+    """What a packet forwarded to the vehicle is, for the rate limit and ``gcs_forwarded``:
+    the message name, a command's also its number (``COMMAND_LONG 420``)."""
+    msg_id = header_ids(packet)[0]
+    msg_cls = M.mavlink_map.get(msg_id)
+    name = msg_cls.msgname if msg_cls is not None else str(msg_id)
+    if msg_id in _COMMANDS and packet[0] == M.PROTOCOL_MARKER_V2:
+        # command is uint16 at payload offset 28 in both; MAVLink 2 drops trailing zeros
+        payload = bytes(packet[10:10 + packet[1]]).ljust(30, b"\0")
+        return f"{name} {payload[28] | payload[29] << 8}"
+    return name
 
 
 class RateLimiter:
@@ -178,6 +220,8 @@ class GcsLinkOptions(Protocol):
     def gcs_allow_inject(self) -> bool: ...
     @property
     def gcs_identity(self) -> str: ...
+    @property
+    def control_period_s(self) -> float: ...
 
 
 class RelayPort(Protocol):
@@ -219,7 +263,7 @@ class GcsLink:
         The service's clock, log, vehicle link and own acks (:class:`RelayPort`).
 
     ``server`` is the GCS server answering for the service (set by
-    :func:`ftc_service.gcs.setup.build_gcs_server`), None until then. Nine of its 17
+    :func:`ftc_service.gcs.setup.build_gcs_server`), None until then. Most of its
     fields are the relay's counters (:meth:`summary`), hence more than 15.
     """
 
@@ -245,6 +289,15 @@ class GcsLink:
         self.foreign = 0
         self.refused = 0
         self.rate_requests = 0
+        self.heartbeats = 0
+        self.forward_limited = 0
+        self.forwarded: dict[str, int] = {}
+        self.period_s = float(opts.control_period_s)
+        transport.limit_input(RxLimit(self.period_s, GCS_RX_LIMIT.datagrams_per_window,
+                                      GCS_RX_LIMIT.bytes_per_window, GCS_RX_LIMIT.source_hz,
+                                      GCS_RX_LIMIT.source_burst, GCS_RX_LIMIT.queue_max))
+        # per forwarded kind (forward_kind): the source key is the kind
+        self._forward = SourceLimiter(RxLimit(source_hz=FORWARD_HZ, source_burst=FORWARD_BURST))
 
     def relay_vehicle(self, packet: bytes | bytearray) -> None:
         """Relay one packet of the vehicle. As the autopilot: not the vehicle's HEARTBEAT,
@@ -296,10 +349,21 @@ class GcsLink:
         self.to_gcs_bytes += len(packet)
 
     async def run(self) -> None:
-        """Relay what the ground station sends until the link closes."""
-        recv = self.transport.recv
+        """Relay what the ground station sends until the link closes: at most
+        :data:`MESSAGES_PER_PERIOD` per control period, then the rest of the period is the
+        control loop's (the queue waits in the transport, bounded)."""
+        recv, period_s = self.transport.recv, self.period_s
+        window_end_s, used = 0.0, 0
         while True:
-            self.on_gcs_message(await recv())
+            msg = await recv()
+            now_s = time.monotonic()
+            if now_s >= window_end_s:
+                window_end_s, used = now_s + period_s, 0
+            elif used >= MESSAGES_PER_PERIOD:
+                await asyncio.sleep(window_end_s - now_s)
+                window_end_s, used = time.monotonic() + period_s, 0
+            used += 1
+            self.on_gcs_message(msg)
 
     def on_gcs_message(self, msg: mavlink.MAVLink_message) -> None:
         """Log one packet from the GCS and relay it, answer it or refuse it."""
@@ -312,6 +376,8 @@ class GcsLink:
         try:
             if system in (opts.vehicle_system_id, opts.system_id):
                 self.foreign += 1
+            elif msg_id == M.MAVLINK_MSG_ID_HEARTBEAT:
+                self.heartbeats += 1  # the ground station is there; the vehicle need not know
             elif is_display_only(msg):
                 pass  # an unsigned HEARTBEAT on a signed GCS link: logged, never relayed
             elif msg_id in _COMMANDS:
@@ -331,9 +397,18 @@ class GcsLink:
             self.transport.stats.malformed += 1
         port.flush_log()
 
-    def _to_vehicle(self, buf: bytes | bytearray) -> None:
+    def _to_vehicle(self, buf: bytes | bytearray, msg: mavlink.MAVLink_message | None = None) -> None:
+        """Forward one packet to the vehicle within its kind's rate (:data:`FORWARD_HZ`);
+        a command over it is answered TEMPORARILY_REJECTED (``msg``: the command)."""
+        kind = forward_kind(buf)
+        if not self._forward.admit(kind, time.monotonic()):
+            self.forward_limited += 1
+            if msg is not None:
+                self._ack(msg, M.MAV_RESULT_TEMPORARILY_REJECTED)
+            return
         self.port.to_vehicle(buf)
         self.to_vehicle += 1
+        self.forwarded[kind] = self.forwarded.get(kind, 0) + 1
 
     def _on_command(self, msg: mavlink.MAVLink_message, buf: bytes | bytearray) -> None:
         opts = self.options
@@ -344,7 +419,7 @@ class GcsLink:
         if command == M.MAV_CMD_SET_MESSAGE_INTERVAL:
             self._set_message_interval(msg)
         elif forwarded and not to_service and (command != M.MAV_CMD_INJECT_FAILURE or self.allow_inject):
-            self._to_vehicle(buf)
+            self._to_vehicle(buf, msg)
         elif (not forwarded or to_service) and server is not None and server.handle(msg, self.port.monotonic()):
             self.answered += 1
         elif to_service:
@@ -414,4 +489,7 @@ class GcsLink:
                 "gcs_vehicle_heartbeats_withheld": self.withheld,
                 "to_gcs_bytes": self.to_gcs_bytes, "gcs_rate_limited": self.rate_limited,
                 "gcs_unsigned": stats.unsigned, "gcs_bad_signature": stats.bad_signature,
-                "gcs_replayed": stats.replayed, "gcs_kernel_dropped": stats.kernel_dropped}
+                "gcs_replayed": stats.replayed, "gcs_kernel_dropped": stats.kernel_dropped,
+                "gcs_source_limited": stats.source_limited, "gcs_queue_dropped": stats.queue_dropped,
+                "gcs_heartbeats": self.heartbeats, "gcs_forward_limited": self.forward_limited,
+                "gcs_forwarded": dict(self.forwarded)}

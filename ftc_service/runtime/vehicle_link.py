@@ -2,11 +2,23 @@
 
 :class:`VehicleLink` logs each message from the vehicle, answers the daemon's own
 parameters (PARAM_* addressed to it, from any sender), and drops everything else not
-sent by the configured vehicle's (system, component): another system, or another
-component of the vehicle's own system, is counted foreign (``vehicle_foreign``), neither
-relayed to the GCS nor flown on. The vehicle's messages go to the GCS relay (the
-telemetry tap) and to their stream; after a stall of the loop the telemetry is held
-first (:mod:`ftc_service.runtime.catchup`).
+sent by the vehicle it holds to; each drop is counted foreign (``vehicle_foreign``, per
+reason in ``vehicle_foreign_by_reason``), neither relayed to the GCS nor flown on:
+
+- ``system``, ``component``: not the configured vehicle's (system, component);
+- ``mavlink1`` (unsigned link): a MAVLink 1 frame. The SITL, ArduPilot and PX4 speak
+  MAVLink 2 to a MAVLink 2 peer, and the daemon sends MAVLink 2 only, so a MAVLink 1
+  frame with the vehicle's ids is someone else (on a signed link it is unsigned, dropped
+  by the link already);
+- ``address`` (unsigned link): the right ids from another source address than the one
+  the link holds to (:class:`AddressLock`): on ``udpout`` the configured peer (the
+  kernel already delivers nothing else), on ``udpin`` the first address heard with the
+  vehicle's ids. The lock moves only once the locked address has sent nothing with the
+  vehicle's ids for :data:`RELOCK_SILENCE_S` (a vehicle restarted from a new port);
+  on ``udpout`` it never moves. A signed link holds to the key, not the address.
+
+The vehicle's messages go to the GCS relay (the telemetry tap) and to their stream;
+after a stall of the loop the telemetry is held first (:mod:`ftc_service.runtime.catchup`).
 
 :class:`Streams` decodes the streams through the input gate
 (:class:`ftc_service.runtime.inputs.InputGate`): LOCAL_POSITION_NED and ESC_STATUS (or
@@ -18,7 +30,8 @@ not newer than the last one is stale.
 
 from __future__ import annotations
 
-__all__ = ["LOCKSTEP_VOTES", "PARAM_MESSAGE_IDS", "Streams", "VehicleLink"]
+__all__ = ["AddressLock", "FOREIGN_REASONS", "LOCKSTEP_VOTES", "PARAM_MESSAGE_IDS", "RELOCK_SILENCE_S",
+           "Streams", "VehicleLink"]
 
 import math
 import time
@@ -30,6 +43,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from ftc_link.dialect import decode_esc_telemetry
 from ftc_link.geo import GeoOrigin
 from ftc_link.transport import Transport
+from ftc_link.wire import MAGIC_V1
 from ftc_service.control.telemetry import AttitudeSample
 from ftc_service.gcs.server import ParamServer
 from ftc_service.runtime import codec
@@ -45,6 +59,13 @@ LOCKSTEP_VOTES = 3
 #: PARAM_REQUEST_READ, PARAM_REQUEST_LIST, PARAM_SET: addressed to the daemon, answered by it
 PARAM_MESSAGE_IDS = frozenset({mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_READ, mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST,
                                mavlink.MAVLINK_MSG_ID_PARAM_SET})
+
+#: Why a packet on the vehicle link was foreign (keys of ``vehicle_foreign_by_reason``).
+FOREIGN_REASONS = ("system", "component", "mavlink1", "address")
+#: Wall time (s) the locked address must have been silent before another may take the
+#: lock on an unsigned ``udpin`` link: four telemetry timeouts (the daemon has long
+#: stopped commanding by then), shorter than a vehicle's reboot.
+RELOCK_SILENCE_S = 2.0
 
 #: An ATTITUDE the gate accepted: (message, clock verdict, sample) to the control loop.
 AttitudeSink = Callable[[mavlink.MAVLink_attitude_message, ClockVerdict, AttitudeSample], None]
@@ -208,6 +229,44 @@ class Streams:
         self.on_attitude(msg, verdict, sample)
 
 
+class AddressLock:
+    """The source address an unsigned vehicle link holds to (module docstring).
+
+    Parameters
+    ----------
+    fixed:
+        The ``udpout`` peer (the lock never moves), or None: the first address heard locks.
+    relock_silence_s:
+        How long the locked address must have been silent before another takes the lock.
+    log:
+        Where a lock taken or moved is said.
+    """
+
+    def __init__(self, fixed: object | None, relock_silence_s: float, log: Callable[[str], None]) -> None:
+        self.address = fixed
+        self.fixed = fixed is not None
+        self.relock_ns = round(relock_silence_s * 1e9)
+        self.log = log
+        self.relocks = 0
+        self._heard_ns = 0
+
+    def admit(self, source: object, now_ns: int) -> bool:
+        """True if a packet with the vehicle's ids from ``source`` is the vehicle's.
+        A source of None (a serial line) has no address to hold to."""
+        if source is None or source == self.address:
+            self._heard_ns = now_ns
+            return True
+        if self.address is None or (not self.fixed and now_ns - self._heard_ns > self.relock_ns):
+            if self.address is not None:
+                self.relocks += 1
+                self.log(f"vehicle address {self.address} silent {(now_ns - self._heard_ns) * 1e-9:.1f} s: "
+                         f"now {source}")
+            self.address = source
+            self._heard_ns = now_ns
+            return True
+        return False
+
+
 class VehicleLink:
     """Identity, logging and dispatch of everything the vehicle link receives.
 
@@ -241,6 +300,9 @@ class VehicleLink:
         self.params: ParamServer | None = None
         self.relay: Callable[[bytes | bytearray], None] | None = None
         self._handlers = streams.handlers()
+        self.signed = bool(getattr(transport, "signed", False))
+        self.lock = AddressLock(getattr(transport, "remote", None), RELOCK_SILENCE_S, streams.log)
+        self.foreign_by_reason = dict.fromkeys(FOREIGN_REASONS, 0)
 
     def dispatch(self, kind: str, msg: Any) -> None:
         """Hand one message to its stream's handler (a held one after a stall)."""
@@ -266,8 +328,10 @@ class VehicleLink:
             except Exception:  # nothing received may end the loop
                 self.transport.stats.malformed += 1
             return
-        if system != opts.vehicle_system_id or component != opts.vehicle_component_id:
+        reason = self._foreign(msg, buf, system, component)
+        if reason is not None:
             self.streams.stats.foreign += 1
+            self.foreign_by_reason[reason] += 1
             return
         if self.relay is not None:
             self.relay(buf)
@@ -284,6 +348,21 @@ class VehicleLink:
                 handler(msg)
         except Exception as err:  # nothing received may end the loop
             self.on_error(err)
+
+    def _foreign(self, msg: mavlink.MAVLink_message, buf: bytes | bytearray, system: int,
+                 component: int) -> str | None:
+        """Why a packet is not the vehicle's (a key of :data:`FOREIGN_REASONS`), or None."""
+        opts = self.options
+        if system != opts.vehicle_system_id:
+            return "system"
+        if component != opts.vehicle_component_id:
+            return "component"
+        if self.signed:
+            return None
+        if buf[0] == MAGIC_V1:
+            return "mavlink1"
+        now_ns = getattr(msg, "_ftc_rx_ns", 0) or time.perf_counter_ns()
+        return None if self.lock.admit(getattr(msg, "_ftc_src", None), now_ns) else "address"
 
     def _for_service(self, msg: mavlink.MAVLink_message) -> bool:
         opts = self.options
