@@ -58,7 +58,9 @@ class RxLimit:
     ``bytes_per_window`` bytes parsed (a bigger datagram is parsed and the debt paid by the
     next windows); then reading pauses to the window's end. Each source address may have
     ``source_hz`` datagrams a second parsed (a burst of ``source_burst``); at most
-    ``queue_max`` parsed messages wait for the consumer.
+    ``queue_max`` parsed messages wait for the consumer. A UDP socket's receive buffer is
+    cut to ``socket_buffer_bytes`` (the kernel doubles it), so what waits there while
+    reading pauses is bounded too (the kernel's drops: ``stats.kernel_dropped``).
     """
 
     window_s: float = 0.005
@@ -67,6 +69,7 @@ class RxLimit:
     source_hz: float = 200.0
     source_burst: int = 50
     queue_max: int = 64
+    socket_buffer_bytes: int = 65536
 
 
 class SourceLimiter:
@@ -272,6 +275,11 @@ class UdpTransport(_LinkBase):
         self._datagram_tokens = float(limit.datagrams_per_window)
         self._byte_tokens = float(limit.bytes_per_window)
         self._refilled_s = time.monotonic()
+        if self._sock is not None:
+            try:
+                self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, limit.socket_buffer_bytes)
+            except OSError:
+                pass
 
     def _readable(self) -> None:
         sock, stats, inbox = self._sock, self.stats, self._inbox

@@ -14,8 +14,8 @@ station, flooding or not, can take the control loop's time or the vehicle link's
 bandwidth; :data:`GCS_RX_LIMIT`, :data:`MESSAGES_PER_PERIOD`):
 
 - the link reads at most 32 datagrams and parses at most 512 bytes per control period,
-  each source address at most 200 datagrams/s (burst 50); at most 64 parsed messages
-  wait, and the relay handles at most :data:`MESSAGES_PER_PERIOD` of them per period,
+  each source address at most 200 datagrams/s (burst 50); the socket buffer is 64 KB
+  (the kernel doubles it), at most 64 parsed messages wait, and the relay handles at most :data:`MESSAGES_PER_PERIOD` of them per period,
   then yields to the next period; the excess is dropped and counted
   (``gcs_source_limited``, ``gcs_queue_dropped``, ``gcs_kernel_dropped``);
 - everything forwarded to the vehicle is rate-limited per message id and command
@@ -115,8 +115,9 @@ FORWARDED_MESSAGES = frozenset({M.MAVLINK_MSG_ID_PING, M.MAVLINK_MSG_ID_PARAM_RE
 _COMMANDS = frozenset({M.MAVLINK_MSG_ID_COMMAND_LONG, M.MAVLINK_MSG_ID_COMMAND_INT})
 #: The GCS link's input budget per control period (``window_s`` is set to the period):
 #: 32 datagrams read (6,400/s at 200 Hz), 512 bytes parsed (100 KB/s), 200 datagrams/s
-#: per source address (burst 50), 64 parsed messages waiting. A ground station sends a
-#: few dozen messages a second; a 57600-baud radio carries 5.7 KB/s.
+#: per source address (burst 50), 64 parsed messages waiting, a 64 KB socket buffer (the
+#: kernel doubles it). A ground station sends a few dozen messages a second; a
+#: 57600-baud radio carries 5.7 KB/s.
 GCS_RX_LIMIT = RxLimit(datagrams_per_window=32, bytes_per_window=512, source_hz=200.0, source_burst=50,
                        queue_max=64)
 #: GCS messages the relay handles per control period (1,600/s at 200 Hz); the rest wait.
@@ -295,7 +296,8 @@ class GcsLink:
         self.period_s = float(opts.control_period_s)
         transport.limit_input(RxLimit(self.period_s, GCS_RX_LIMIT.datagrams_per_window,
                                       GCS_RX_LIMIT.bytes_per_window, GCS_RX_LIMIT.source_hz,
-                                      GCS_RX_LIMIT.source_burst, GCS_RX_LIMIT.queue_max))
+                                      GCS_RX_LIMIT.source_burst, GCS_RX_LIMIT.queue_max,
+                                      GCS_RX_LIMIT.socket_buffer_bytes))
         # per forwarded kind (forward_kind): the source key is the kind
         self._forward = SourceLimiter(RxLimit(source_hz=FORWARD_HZ, source_burst=FORWARD_BURST))
 
