@@ -69,6 +69,9 @@ def run_flood(tmp_path):
         for k in range(PERIODS):
             for i, packet in enumerate(gcs_burst(ground, k)):
                 gcs_ours.feed(packet, ("127.0.0.1", 20000 + i % SOURCES))
+            if k == 0:  # one source over its burst at once
+                for packet in gcs_burst(ground, 0)[:60]:
+                    gcs_ours.feed(packet, ("127.0.0.1", 30000))
             before = handled[0]
             await vehicle.fly(1)  # the period's ATTITUDE, then its command
             per_command.append(at_command[-1] - before)
@@ -88,7 +91,7 @@ def test_a_gcs_flood_does_not_delay_the_period_s_command_and_forwards_only_allow
     assert s["periods"] == PERIODS and s["missed_periods"] == 0
     # each period's command left after at most one period's share of GCS messages
     assert max(per_command) <= MESSAGES_PER_PERIOD
-    assert s["gcs_queue_dropped"] > 0 and s["gcs_source_limited"] > 0 and s["gcs_heartbeats"] > 0
+    assert s["gcs_queue_dropped"] > 0 and s["gcs_source_limited"] >= 10 and s["gcs_heartbeats"] > 0
     from_gcs = [m for m in vehicle.received if m.get_srcSystem() == 255]
     assert {m.get_type() for m in from_gcs} == {"COMMAND_LONG"}  # no HEARTBEAT, PARAM_SET, motor command
     assert {m.command for m in from_gcs} == {mavlink.MAV_CMD_INJECT_FAILURE}
