@@ -51,7 +51,10 @@ def test_replay_counts_every_datagram_and_the_comparison_catches_a_difference():
     assert compare_counters(c, off, 1, r.max_per_datagram)["ok"]  # one datagram never parsed
     assert not compare_counters(c, {**c, "replayed": c["replayed"] + 1}, 1, r.max_per_datagram)["ok"]
     v, g = replay_daemon(make_datagrams(Target.VEHICLE, 2, 200, 200, None).datagrams, [], None, None)
-    assert v.counters["vehicle_malformed"] > 0 and v.counters["input_drops.angle_range"] > 0
+    # the fuzz comes from another address than the vehicle's: with the vehicle's ids it is
+    # foreign before the input gate (unsigned udpin), so no range drop is predicted
+    assert v.counters["vehicle_malformed"] > 0 and v.counters["vehicle_foreign"] > 0
+    assert v.counters["input_drops.angle_range"] == 0
     assert g.counters["gcs_received"] == 0
 
 

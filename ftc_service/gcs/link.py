@@ -299,7 +299,7 @@ class GcsLink:
                                       GCS_RX_LIMIT.source_burst, GCS_RX_LIMIT.queue_max,
                                       GCS_RX_LIMIT.socket_buffer_bytes))
         # per forwarded kind (forward_kind): the source key is the kind
-        self._forward = SourceLimiter(RxLimit(source_hz=FORWARD_HZ, source_burst=FORWARD_BURST))
+        self.forward_limit = SourceLimiter(RxLimit(source_hz=FORWARD_HZ, source_burst=FORWARD_BURST))
 
     def relay_vehicle(self, packet: bytes | bytearray) -> None:
         """Relay one packet of the vehicle. As the autopilot: not the vehicle's HEARTBEAT,
@@ -403,7 +403,7 @@ class GcsLink:
         """Forward one packet to the vehicle within its kind's rate (:data:`FORWARD_HZ`);
         a command over it is answered TEMPORARILY_REJECTED (``msg``: the command)."""
         kind = forward_kind(buf)
-        if not self._forward.admit(kind, time.monotonic()):
+        if not self.forward_limit.admit(kind, time.monotonic()):
             self.forward_limited += 1
             if msg is not None:
                 self._ack(msg, M.MAV_RESULT_TEMPORARILY_REJECTED)

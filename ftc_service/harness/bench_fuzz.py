@@ -220,8 +220,7 @@ def _observed_daemon(stopped: dict, sitl_summary: dict, gcs_sent: int, targets) 
         out["vehicle"] = vehicle
     if "gcs" in targets:
         gcs = {k: get(k) for k in GCS_PREDICTED}
-        gcs["gcs_received"] -= gcs_sent
-        gcs["gcs_to_vehicle"] -= gcs_sent  # a GCS HEARTBEAT is relayed to the vehicle
+        gcs["gcs_received"] -= gcs_sent  # (a GCS HEARTBEAT is not relayed to the vehicle)
         out["gcs"] = gcs
     return out
 
@@ -318,7 +317,8 @@ def _compare(kind, replays, stopped, sitl_summary, gcs_sent, targets) -> dict[st
     # after a stall of its loop the daemon handles only the newest queued telemetry of each
     # kind (backlog_dropped): those messages were parsed, never handled
     drops = {"vehicle": stopped["vehicle_kernel_dropped"] + stopped.get("backlog_dropped", 0),
-             "gcs": stopped.get("gcs_kernel_dropped", 0)}
+             "gcs": stopped.get("gcs_kernel_dropped", 0) + stopped.get("gcs_source_limited", 0)
+             + stopped.get("gcs_queue_dropped", 0) + stopped.get("gcs_forward_limited", 0)}
     for t in targets:
         r = replays[t]
         out[t] = compare_counters(r.counters, observed[t], drops[t], r.max_per_datagram)

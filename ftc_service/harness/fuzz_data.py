@@ -28,6 +28,7 @@ genuine traffic did; the others are not predicted (see :data:`DAEMON_PREDICTED`)
 from __future__ import annotations
 
 import enum
+import itertools
 import math
 import random
 import struct
@@ -255,22 +256,29 @@ def replay_daemon(vehicle: list[bytes], gcs: list[bytes], vehicle_key: bytes | N
                   gcs_key: bytes | None) -> tuple[Replay, Replay]:
     """Replay the vehicle-port and GCS-port fuzz through a daemon built as ``ftc run``
     builds it (default settings), its links in memory with the same keys."""
-    from ftc_link.transport import MemoryTransport
+    from ftc_link.transport import MemoryTransport, RxLimit, SourceLimiter
     from ftc_service.runtime.clock import ManualClock
     from ftc_service.runtime.config import DaemonSettings
     from ftc_service.runtime.daemon import Daemon, DaemonOptions
     from ftc_service.runtime.daemon_cli import build_core
+    from ftc_service.runtime.vehicle_link import RELOCK_SILENCE_S, AddressLock
 
     settings = DaemonSettings()
     vlink, glink = MemoryTransport(vehicle_key), MemoryTransport(gcs_key)
     daemon = Daemon(build_core(settings), vlink, DaemonOptions.from_settings(settings), gcs=glink,
                     clock=ManualClock(), log=lambda line: None)
     daemon.link.catchup.stall_ns = 1 << 62  # offline nothing waits in a socket: never hold a backlog back
+    # live, the vehicle's address is locked before the fuzz (from a socket of its own) arrives
+    daemon.link.lock = AddressLock(("vehicle", 1), RELOCK_SILENCE_S, lambda line: None)
     gcs_link = daemon.gcs
     assert gcs_link is not None  # built with a GCS transport
+    # the prediction is without the wall-clock limits: each datagram from a source of its
+    # own, nothing forwarded held back (the live run's shortfall from them is counted)
+    gcs_link.forward_limit = SourceLimiter(RxLimit(source_hz=1e12, source_burst=1 << 40))
+    sources = itertools.count()
 
     def feed_vehicle(data: bytes) -> None:
-        vlink.feed(data)
+        vlink.feed(data, ("fuzz", 1))
         while (m := vlink.recv_nowait()) is not None:
             daemon.on_vehicle_message(m)
 
@@ -282,7 +290,7 @@ def replay_daemon(vehicle: list[bytes], gcs: list[bytes], vehicle_key: bytes | N
                 **{f"input_drops.{k}": drops[k] for k in ("angle_range", "gyro_range", "rpm_range")}}
 
     def feed_gcs(data: bytes) -> None:
-        glink.feed(data)
+        glink.feed(data, ("replay", next(sources)))
         while (m := glink.recv_nowait()) is not None:
             gcs_link.on_gcs_message(m)
 
