@@ -45,6 +45,8 @@ def run_flood(tmp_path):
         gcs_ours, gcs_theirs = memory_pair()
         daemon = Daemon(new_core(), ours, DaemonOptions(gcs_allow_inject=True), gcs=gcs_ours, clock=ManualClock(),
                         log_dir=tmp_path, log=lambda line: None)
+        # a slow test machine must not look like a stall of the loop (which defers the telemetry)
+        daemon.link.catchup.stall_ns = 1 << 62
         handled = [0]
         on_message = daemon.gcs.on_gcs_message
 
@@ -70,7 +72,7 @@ def run_flood(tmp_path):
             for i, packet in enumerate(gcs_burst(ground, k)):
                 gcs_ours.feed(packet, ("127.0.0.1", 20000 + i % SOURCES))
             if k == 0:  # one source over its burst at once
-                for packet in gcs_burst(ground, 0)[:60]:
+                for packet in gcs_burst(ground, 0) * 2:
                     gcs_ours.feed(packet, ("127.0.0.1", 30000))
             before = handled[0]
             await vehicle.fly(1)  # the period's ATTITUDE, then its command
@@ -80,6 +82,7 @@ def run_flood(tmp_path):
         daemon.request_stop("test")
         assert await asyncio.wait_for(task, 5) == 0
         drain(gcs_theirs)
+        vehicle.received += drain(theirs)  # forwarded while the queue drained
         return daemon, vehicle, per_command, elapsed_s
 
     return asyncio.run(main())

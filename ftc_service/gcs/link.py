@@ -358,12 +358,11 @@ class GcsLink:
         window_end_s, used = 0.0, 0
         while True:
             msg = await recv()
-            now_s = time.monotonic()
-            if now_s >= window_end_s:
-                window_end_s, used = now_s + period_s, 0
-            elif used >= MESSAGES_PER_PERIOD:
-                await asyncio.sleep(window_end_s - now_s)
-                window_end_s, used = time.monotonic() + period_s, 0
+            if used >= MESSAGES_PER_PERIOD:  # a share done: yield to the period's end (at least once)
+                await asyncio.sleep(max(0.0, window_end_s - time.monotonic()))
+                used = 0
+            if used == 0:  # a share starts a period; so no run of the relay is longer than one share
+                window_end_s = time.monotonic() + period_s
             used += 1
             self.on_gcs_message(msg)
 
