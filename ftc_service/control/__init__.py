@@ -4,6 +4,6 @@ pymavlink). Telemetry samples in (:mod:`.telemetry`), per-period verdicts from a
 the allocation's motor commands out, sequenced by :class:`.core.FlightCore`.
 """
 
-__all__ = ["allocation", "allocation_baselines", "controller", "core", "detectors", "events", "guidance",
+__all__ = ["allocation", "allocation_baselines", "controller", "core", "detectors", "events", "flight", "guidance",
            "isolation", "loss_fit", "model", "modes", "observer", "parachute", "parts", "safety", "settings", "supervisor",
            "telemetry"]

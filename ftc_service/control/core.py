@@ -256,8 +256,8 @@ class FlightCore:
             "control_mode": self.control_mode.value, "mode": self.mode.value, "phase": str(ctrl.phase),
             "origin_ned_m": list(ctrl.origin_ned_m) if ctrl.origin_ned_m is not None else None,
             "yaw_ref_rad": ctrl.yaw_ref_rad, "altitude_ref_m": ctrl.altitude_ref_m,
-            "phase_t_s": ctrl._t_phase, "phase_altitude_m": ctrl._alt_phase_start,
-            "descent_rate_m_s": ctrl._descent_rate, "integral": list(ctrl.integral),
+            "phase_t_s": ctrl._t_phase, "phase_altitude_m": ctrl.descent_start_altitude_m,
+            "descent_rate_m_s": ctrl.descent_rate_m_s, "integral": list(ctrl.integral),
             "plan": self.plan.model_dump(mode="json") if self.plan is not None else None,
             "guidance": ctrl.guidance_state(),
         }
@@ -292,8 +292,8 @@ class FlightCore:
         ctrl.yaw_ref_rad = float(state["yaw_ref_rad"])
         ctrl.altitude_ref_m = float(state["altitude_ref_m"])
         ctrl._t_phase = float(state["phase_t_s"])
-        ctrl._alt_phase_start = float(state["phase_altitude_m"])
-        ctrl._descent_rate = float(state["descent_rate_m_s"])
+        ctrl.descent_start_altitude_m = float(state["phase_altitude_m"])
+        ctrl.descent_rate_m_s = float(state["descent_rate_m_s"])
         ctrl.integral = [float(x) for x in state["integral"]]
         if ctrl.phase == FlightPhase.TAKEOFF and self._pos is not None and self.plan is not None:
             # the climb goes on from where the vehicle is, not from the last refresh

@@ -52,6 +52,7 @@ __all__ = ["LossFitConfig", "LossFit", "FitVerdict", "excite_commands"]
 Pos = Annotated[float, Field(gt=0)]
 
 
+# Settings, not state: one validated field per documented threshold and time of the fit.
 class LossFitConfig(BaseModel):
     """Thresholds and timing of the loss-hypothesis fit (times in s, vehicle time)."""
 
@@ -230,6 +231,9 @@ class _Window:
                 self.sz.append(self._int_sz.copy())
 
 
+# Over 15 fields: the fit keeps the airframe constants and prebuilt matrices it uses every
+# period, the failed set and the hypotheses under test with their evidence, and the decision's
+# timing and excitation; the window and the slow reference are parts of their own already.
 class LossFit:
     """The fit of the module docstring for one airframe.
 

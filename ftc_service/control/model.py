@@ -111,6 +111,9 @@ class RotationalModel:
         return ddphi, ddtheta, ddpsi
 
 
+# Over 15 fields: the airframe's per-motor constants are precomputed as arrays (a per-period
+# hot path, bit for bit the same products), with the lag state, the failed and stuck rotors
+# and the measured speeds they act on; splitting them would only pass them back and forth.
 class ActuatorModel:
     """Commanded rotor speeds through the motor lag, and the wrench they produce.
 

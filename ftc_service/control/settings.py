@@ -12,7 +12,7 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from ftc_service.control.controller import ControllerConfig
+from ftc_service.control.flight.settings import ControllerConfig
 from ftc_service.control.isolation import EscConfig, IsolationConfig
 from ftc_service.control.observer import ObserverConfig
 
