@@ -20,12 +20,12 @@ Cascade, all in SI units:
   may turn while the tilt loop keeps the thrust axis where the position loop wants it.
 * torques: ``tau = I alpha + w x I w + gyroscopic term`` (equation (2) inverted).
 
-The parts live in :mod:`ftc_service.control.flight`: the position loop with its
-integrators and the tilt and yaw loops (:mod:`~ftc_service.control.flight.law`), the
-spinning descent (:mod:`~ftc_service.control.flight.spin`), the reference and the
-guidance command shaping it (:mod:`~ftc_service.control.flight.reference`), the landing
-descent (:mod:`~ftc_service.control.flight.descent`), the scripted plan's progress
-(:mod:`~ftc_service.control.flight.plan`) and the settings
+The parts live in :mod:`ftc_service.control.flight`: the cascade, with the position
+loop and its integrators and the tilt and yaw loops (:mod:`~ftc_service.control.flight.law`),
+the spinning descent (:mod:`~ftc_service.control.flight.spin`), the reference and the
+guidance command shaping it (:mod:`~ftc_service.control.flight.reference`), the take-off
+climb and the landing descent (:mod:`~ftc_service.control.flight.vertical`), the scripted
+plan's progress (:mod:`~ftc_service.control.flight.plan`) and the settings
 (:mod:`~ftc_service.control.flight.settings`); :class:`FlightController` composes them
 and holds the flight phase.
 
@@ -47,18 +47,19 @@ off). ``parachute``: the motors were cut in the air for a parachute release
 
 from __future__ import annotations
 
-import math
+from operator import attrgetter
 from typing import Generic, TypeVar
 
 from mixers.airframe import Airframe
 from ftc_service.errors import GuidanceError
-from ftc_service.control.flight.descent import Descent, rate_at
-from ftc_service.control.flight.law import AttitudeLoop, PositionLoop, euler_to_rotation
+from ftc_service.control.flight.law import FlightLaw, euler_to_rotation
 from ftc_service.control.flight.plan import ScriptedPlan
-from ftc_service.control.flight.reference import GuidanceCommands, TrackedReference, check_number
+from ftc_service.control.flight.reference import (GuidanceCommands, TrackedReference, check_goto, check_number,
+                                                  check_velocity)
 from ftc_service.control.flight.settings import (DEFAULT_LAND_S, MAX_ALTITUDE_M, MAX_RANGE_M, MAX_SPEED_M_S,
                                                  ControllerConfig, FlightPlan, Waypoint)
-from ftc_service.control.flight.spin import SpinDescent, SpinTarget, spin_targets
+from ftc_service.control.flight.spin import SpinTarget, spin_targets
+from ftc_service.control.flight.vertical import Descent, climb
 from ftc_service.control.guidance import GuidanceMode, Reference, Vec3
 
 __all__ = ["DEFAULT_LAND_S", "MAX_ALTITUDE_M", "MAX_RANGE_M", "MAX_SPEED_M_S", "ControllerConfig", "FlightController",
@@ -68,16 +69,16 @@ T = TypeVar("T")
 
 
 class _Part(Generic[T]):
-    """An attribute of the controller that one of its parts holds (read and written through)."""
+    """An attribute of the controller that one of its parts (a dotted path) holds, read and written through."""
 
     def __init__(self, part: str, name: str) -> None:
-        self.part, self.name = part, name
+        self.part, self.name = attrgetter(part), name
 
     def __get__(self, obj: object, owner: type | None = None) -> T:
-        return getattr(getattr(obj, self.part), self.name)
+        return getattr(self.part(obj), self.name)
 
     def __set__(self, obj: object, value: T) -> None:
-        setattr(getattr(obj, self.part), self.name, value)
+        setattr(self.part(obj), self.name, value)
 
 
 class FlightController:
@@ -112,22 +113,20 @@ class FlightController:
     altitude_ref_m = _Part[float]("_ref", "altitude_ref_m")
     altitude_rate_ref_m_s = _Part[float]("_ref", "altitude_rate_ref_m_s")
     altitude_acc_ref_m_s2 = _Part[float]("_ref", "altitude_acc_ref_m_s2")
-    integral = _Part[list[float]]("_position", "integral")
+    integral = _Part[list[float]]("_law.position", "integral")
     guidance = _Part[GuidanceMode]("_command", "mode")
     climb_target_m = _Part[float]("_command", "climb_target_m")
     forced_descent = _Part[bool]("_descent", "forced")   # a descent the core started: only land() is accepted
     descent_start_altitude_m = _Part[float]("_descent", "start_altitude_m")   # where the landing began
     descent_rate_m_s = _Part[float]("_descent", "rate_m_s")
-    spin = _Part[SpinTarget | None]("_spin", "target")   # the spinning descent in force, if any
+    spin = _Part[SpinTarget | None]("_law.spin", "target")   # the spinning descent in force, if any
     plan = _Part[FlightPlan | None]("_script", "plan")
 
     def __init__(self, airframe: Airframe, config: ControllerConfig | None = None,
                  plan: FlightPlan | None = None) -> None:
         self.config = cfg = config or ControllerConfig()
         self._script = ScriptedPlan(plan or FlightPlan())
-        self._position = PositionLoop(airframe, cfg)
-        self._attitude = AttitudeLoop(airframe, cfg)
-        self._spin = SpinDescent(airframe, cfg)
+        self._law = FlightLaw(airframe, cfg)
         self._ref = TrackedReference()
         self._command = GuidanceCommands(cfg, self.plan.altitude_m if self.plan is not None else 0.0)
         self._descent = Descent(cfg)
@@ -141,10 +140,10 @@ class FlightController:
     # ----- integrators across a mixer switch ---------------------------------------
     def snapshot(self) -> tuple[float, float, float]:
         """The integrators' state (restore it with :meth:`restore`)."""
-        return self._position.snapshot()
+        return self._law.position.snapshot()
 
     def restore(self, snap: tuple[float, float, float]) -> None:
-        self._position.restore(snap)
+        self._law.position.restore(snap)
 
     # ----- frames ----------------------------------------------------------------------
     def altitude_of(self, pos_ned_m) -> float:
@@ -195,12 +194,8 @@ class FlightController:
         is moving); its vertical speed stays within ``max_climb_rate_m_s`` /
         ``max_descent_rate_m_s``.
         """
-        cfg = self.config
         self._check_airborne("goto")
-        check_number("north_m", north_m, -MAX_RANGE_M, MAX_RANGE_M)
-        check_number("east_m", east_m, -MAX_RANGE_M, MAX_RANGE_M)
-        check_number("alt_m", alt_m, 0.0, MAX_ALTITUDE_M, low_open=True)
-        check_number("speed_m_s", speed_m_s, 0.0, cfg.max_speed_m_s, low_open=True)
+        check_goto(self.config, north_m, east_m, alt_m, speed_m_s)
         self._leave_takeoff(t_s)
         self._command.set(GuidanceMode.GOTO, ((float(north_m), float(east_m), float(alt_m)), float(speed_m_s)))
         self._script.reached_since = None
@@ -211,14 +206,8 @@ class FlightController:
         The position reference integrates it (it never goes below ``min_guided_altitude_m``);
         the setpoint stays until the next command.
         """
-        cfg = self.config
         self._check_airborne("velocity")
-        for name, v in (("vn_m_s", vn_m_s), ("ve_m_s", ve_m_s)):
-            check_number(name, v, -cfg.max_speed_m_s, cfg.max_speed_m_s)
-        check_number("vd_m_s", vd_m_s, -cfg.max_climb_rate_m_s, cfg.max_descent_rate_m_s)
-        if math.hypot(vn_m_s, ve_m_s) > cfg.max_speed_m_s:
-            raise GuidanceError(f"velocity refused: horizontal speed {math.hypot(vn_m_s, ve_m_s):.2f} m/s "
-                                f"is above max_speed_m_s ({cfg.max_speed_m_s})")
+        check_velocity(self.config, vn_m_s, ve_m_s, vd_m_s)
         self._leave_takeoff(t_s)
         self._command.set(GuidanceMode.VELOCITY, None, (float(vn_m_s), float(ve_m_s), -float(vd_m_s)))
         self._script.reached_since = None
@@ -259,7 +248,7 @@ class FlightController:
         The spin axis is controlled instead of the thrust axis (module docstring); the
         spin builds up from the rate the vehicle has (its sign is kept, or ``target``'s).
         """
-        self._spin.start(altitude_m, target)
+        self._law.spin.start(altitude_m, target)
         self._begin_descent(t_s, altitude_m, self.config.spin_descent_rate_m_s, fast=False, forced=True)
 
     def cut_motors(self, t_s: float) -> None:
@@ -313,7 +302,7 @@ class FlightController:
         self._command.restore(state)
         spin = state.get("spin")
         if spin is not None:
-            self._spin.resume(SpinTarget(float(spin[0]), float(spin[1]), float(spin[2])))
+            self._law.spin.resume(SpinTarget(float(spin[0]), float(spin[1]), float(spin[2])))
 
     # ----- the references, once per period ------------------------------------------------
     def update_phase(self, t_s: float, pos_ned_m, vel_ned_m_s, yaw_rad: float) -> None:
@@ -329,7 +318,10 @@ class FlightController:
         self._t_phase = t_s
         self._run_plan(t_s)
         if self.phase == "takeoff":
-            self._climb(t_s, dt)
+            if climb(self.config, self._ref, self._command.climb_target_m, dt,
+                     self._pos_m[2] if self._pos_m is not None else 0.0):
+                self.phase = "hover"
+                self._command_hold()
         elif self.phase == "hover":
             self._command.advance(t_s, dt, self._ref)
         elif self.phase == "landing":
@@ -377,24 +369,9 @@ class FlightController:
         cmd.mode = GuidanceMode.TAKEOFF
         cmd.takeoff_request = None
         self._t_phase = t_s
-        self._position.integral = [0.0, 0.0, 0.0]
+        self._law.position.integral = [0.0, 0.0, 0.0]
         self._descent.forced = False
-        self._spin.target = None
-
-    def _climb(self, t_s: float, dt: float) -> None:
-        # climb at the height's rate, then approach the target altitude exponentially
-        # (time constant climb_blend_s) instead of stopping the reference dead
-        cfg, ref = self.config, self._ref
-        target = self._command.climb_target_m
-        cap = rate_at(cfg, ref.altitude_ref_m, cfg.climb_rate_m_s, cfg.climb_fast_rate_m_s)
-        rate = min(cap, (target - ref.altitude_ref_m) / cfg.climb_blend_s)
-        ref.altitude_ref_m = min(target, ref.altitude_ref_m + rate * dt)
-        ref.altitude_rate_ref_m_s = rate
-        alt = self._pos_m[2] if self._pos_m is not None else 0.0
-        if target - ref.altitude_ref_m < 0.2 * cfg.hover_tolerance_m and abs(alt - target) < cfg.hover_tolerance_m:
-            self.phase = "hover"
-            ref.altitude_ref_m, ref.altitude_rate_ref_m_s = target, 0.0
-            self._command_hold()
+        self._law.spin.target = None
 
     def _begin_descent(self, t_s: float, altitude_m: float, rate_m_s: float, *, fast: bool, forced: bool) -> None:
         self.phase = "landing"
@@ -434,28 +411,5 @@ class FlightController:
         position sample, ``control_mode`` ``"full"``, ``"yaw_sacrificed"`` or ``"emergency"``,
         ``omega_r`` the residual rotor speed of (5) (rad/s) for the gyroscopic term.
         """
-        errors, alt = self._errors(dt_s, pos_ned_m, vel_ned_m_s, r)
-        ref, spinning = self._ref, self._spin.target is not None
-        fx, fy, fz = self._position.force(dt_s, errors, alt, self.phase == "takeoff", ref.ref_acc_ne_m_s2,
-                                          ref.altitude_acc_ref_m_s2, spinning)
-        fn = math.sqrt(fx * fx + fy * fy + fz * fz)
-        R = euler_to_rotation(roll, pitch, yaw)
-        if spinning:
-            return self._spin.wrench(dt_s, R, p, q, r, (fx / fn, fy / fn, fz / fn), fn, omega_r)
-        return self._attitude.wrench(R, (fx, fy, fz), fn, p, q, r, yaw, self.yaw_ref_rad, control_mode, omega_r)
-
-    def _errors(self, dt_s: float, pos_ned_m, vel_ned_m_s, r: float) -> tuple[tuple[float, ...], float]:
-        """The position and velocity errors ``(ex, ey, ez, evx, evy, evz)`` (NED) of the sample
-        against the reference (while spinning, horizontally averaged over a turn), and the height."""
-        if pos_ned_m is None:
-            return (0.0, 0.0, 0.0, 0.0, 0.0, 0.0), 0.0
-        ref = self._ref
-        ox, oy, oz = self.origin_ned_m or (0.0, 0.0, 0.0)
-        rn, re_ = ref.ref_ne_m
-        x, y, z = float(pos_ned_m[0]), float(pos_ned_m[1]), float(pos_ned_m[2])
-        vx, vy, vz = float(vel_ned_m_s[0]), float(vel_ned_m_s[1]), float(vel_ned_m_s[2])
-        if self._spin.target is not None:
-            x, y, vx, vy = self._spin.average(dt_s, (x, y, vx, vy), r)
-        errors = (ox + rn - x, oy + re_ - y, (oz - ref.altitude_ref_m) - z,
-                  ref.ref_vel_ne_m_s[0] - vx, ref.ref_vel_ne_m_s[1] - vy, -ref.altitude_rate_ref_m_s - vz)
-        return errors, oz - z
+        return self._law.wrench(dt_s, (roll, pitch, yaw), (p, q, r), pos_ned_m, vel_ned_m_s, self._ref,
+                                self.origin_ned_m, self.phase == "takeoff", self.yaw_ref_rad, control_mode, omega_r)

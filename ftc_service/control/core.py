@@ -105,6 +105,9 @@ class CoreOutput:
     parachute_release: bool = False      # release the parachute now (the motors are cut)
 
 
+# Over 15 fields: the parts it sequences (kept as the attributes the daemon, the journal and the
+# tests read), the latest samples, and the state that links one period to the next (the last
+# step's time and commands, the integrators kept across a switch, the release request).
 class FlightCore:
     """The sequencer of the module docstring.
 
@@ -313,11 +316,7 @@ class FlightCore:
         if att is None:
             return CoreOutput(t_s, np.zeros(N_MOTORS), events, self.mode, self.detector.residuals.copy(),
                               self.failed, self.control_mode)
-        cfg = self.config
-        dt = cfg.control_period_s if self._t_prev is None else t_s - self._t_prev
-        if dt <= 0.0:
-            dt = cfg.control_period_s
-        self._t_prev = t_s
+        dt = self._period(t_s)
         act = self.actuators
         controls_held = self._controls
         wrench = act.advance(dt, controls_held)
@@ -326,6 +325,36 @@ class FlightCore:
         ctrl.update_phase(t_s, pos_m, vel, att.yaw_rad)
         motors_on = ctrl.motors_on
         height = ctrl.altitude_of(pos_m) if pos_m is not None and motors_on else None
+        self._check_spin_limit(t_s, att, height, events)
+        esc = self._period_esc(t_s)
+        verdicts = self.detector.step(DetectorInput(
+            t_s, dt, att, esc, height, motors_on, controls_held, wrench, act.omega_rad_s, act.omega_r,
+            self.supervisor.failed, self._fresh_vel_down()))
+        recon = self._judge(t_s, verdicts, events) if verdicts else None
+        if events:
+            self._keep_integrators(recon, events)
+        if recon is not None:
+            self._reconfigure(t_s, recon, events)
+        v_arr, controls = self._commands(t_s, dt, att, pos_m, vel)
+        self._controls = controls
+        self._update_mode(t_s, events)
+        release, self._release = self._release, False
+        return CoreOutput(t_s, controls, events, self.mode, self.detector.residuals.copy(), self.failed,
+                          self.control_mode, v_arr, release)
+
+    def _period(self, t_s: float) -> float:
+        """The interval (s) since the last step: the nominal period for the first step and
+        for a time that did not advance."""
+        cfg = self.config
+        dt = cfg.control_period_s if self._t_prev is None else t_s - self._t_prev
+        if dt <= 0.0:
+            dt = cfg.control_period_s
+        self._t_prev = t_s
+        return dt
+
+    def _check_spin_limit(self, t_s: float, att: AttitudeSample, height: float | None, events: list[Event]) -> None:
+        """In yaw_sacrificed control, a yaw rate beyond ``max_spin_rate_rad_s`` starts an emergency landing."""
+        ctrl, cfg = self.controller, self.config
         if (self.control_mode is ControlMode.YAW_SACRIFICED and height is not None
                 and ctrl.phase in (FlightPhase.TAKEOFF, FlightPhase.HOVER)
                 and abs(att.r_rad_s) > cfg.controller.max_spin_rate_rad_s):
@@ -334,39 +363,37 @@ class FlightCore:
             events.append(Event(t_s, "spin_limit", failed=self.failed,
                                 extra={"r_rad_s": round(att.r_rad_s, 3),
                                        "limit_rad_s": cfg.controller.max_spin_rate_rad_s}))
+
+    def _period_esc(self, t_s: float) -> EscSample | None:
+        """The ESC sample the detector judges this period (:meth:`_fresh_esc`), or None."""
         esc = self._esc
         if esc is not None and esc.t_s > self._esc_t_done:
-            esc = self._fresh_esc(t_s, esc)
-        else:
-            esc = None
-        verdicts = self.detector.step(DetectorInput(
-            t_s, dt, att, esc, height, motors_on, controls_held, wrench, act.omega_rad_s, act.omega_r,
-            self.supervisor.failed, self._fresh_vel_down()))
-        recon = self._judge(t_s, verdicts, events) if verdicts else None
-        if events:
-            if self._snapshot is None and any(e.kind == "fault_detected" for e in events):
-                self._snapshot = ctrl.snapshot()
-            if recon is None and any(e.kind in ("detection_cleared", "isolation_rejected") for e in events):
-                self._snapshot = None
-        if recon is not None:
-            self._reconfigure(t_s, recon, events)
+            return self._fresh_esc(t_s, esc)
+        return None
 
-        if ctrl.motors_on:
-            v = ctrl.compute(dt, att.roll_rad, att.pitch_rad, att.yaw_rad, att.p_rad_s, att.q_rad_s,
-                             att.r_rad_s, pos_m, vel, self.control_mode, act.omega_r)
-            v_arr = np.array(v)
-            controls = self.allocation.allocate(v_arr, act.stuck)
-            exc = self.detector.excitation(t_s)
-            if exc is not None:
-                controls = excite_commands(controls, exc[0], exc[1], self.airframe.max_thrust_n)
-        else:
-            v_arr = np.zeros(4)
-            controls = np.zeros(N_MOTORS)
-        self._controls = controls
-        self._update_mode(t_s, events)
-        release, self._release = self._release, False
-        return CoreOutput(t_s, controls, events, self.mode, self.detector.residuals.copy(), self.failed,
-                          self.control_mode, v_arr, release)
+    def _keep_integrators(self, recon: Reconfiguration | None, events: list[Event]) -> None:
+        """At a detection the controller's integrators are kept, to be restored at the switch
+        (:meth:`_reconfigure`); a detection cleared or rejected forgets them."""
+        if self._snapshot is None and any(e.kind == "fault_detected" for e in events):
+            self._snapshot = self.controller.snapshot()
+        if recon is None and any(e.kind in ("detection_cleared", "isolation_rejected") for e in events):
+            self._snapshot = None
+
+    def _commands(self, t_s: float, dt: float, att: AttitudeSample, pos_m: Vec3 | None,
+                  vel: Vec3 | None) -> tuple[np.ndarray, np.ndarray]:
+        """The wrench asked for (4,) and the motor commands (8,) of this period, with the
+        detector's excitation added; zeros with the motors off."""
+        ctrl, act = self.controller, self.actuators
+        if not ctrl.motors_on:
+            return np.zeros(4), np.zeros(N_MOTORS)
+        v = ctrl.compute(dt, att.roll_rad, att.pitch_rad, att.yaw_rad, att.p_rad_s, att.q_rad_s,
+                         att.r_rad_s, pos_m, vel, self.control_mode, act.omega_r)
+        v_arr = np.array(v)
+        controls = self.allocation.allocate(v_arr, act.stuck)
+        exc = self.detector.excitation(t_s)
+        if exc is not None:
+            controls = excite_commands(controls, exc[0], exc[1], self.airframe.max_thrust_n)
+        return v_arr, controls
 
     def _position_floats(self) -> tuple[Vec3 | None, Vec3 | None]:
         """The latest position sample's position and velocity (NED) as float tuples, once per

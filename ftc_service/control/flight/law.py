@@ -8,6 +8,10 @@
   the reduced-attitude error (body frame, independent of yaw), the collective thrust is
   the projection of F on the current thrust axis; yaw is held by a PD law in ``full``
   control, only damped otherwise; ``tau = I alpha + w x I w + gyroscopic term``.
+
+:class:`FlightLaw` is the cascade: the errors of the position sample against the
+reference, the position loop, then the tilt and yaw loops, or in a spinning descent the
+spin axis's law (:class:`~ftc_service.control.flight.spin.SpinDescent`).
 """
 
 from __future__ import annotations
@@ -15,10 +19,12 @@ from __future__ import annotations
 import math
 
 from mixers.airframe import Airframe
+from ftc_service.control.flight.reference import TrackedReference
 from ftc_service.control.flight.settings import ControllerConfig
+from ftc_service.control.flight.spin import SpinDescent
 from ftc_service.control.observer import wrap_pi
 
-__all__ = ["AttitudeLoop", "PositionLoop", "euler_to_rotation"]
+__all__ = ["AttitudeLoop", "FlightLaw", "PositionLoop", "euler_to_rotation"]
 
 
 def euler_to_rotation(phi: float, theta: float, psi: float) -> tuple[float, ...]:
@@ -118,3 +124,47 @@ class AttitudeLoop:
         tau_y = iyy * alpha_y - (izz - ixx) * p * r + h * p
         tau_z = izz * alpha_z - (ixx - iyy) * p * q
         return thrust, tau_x, tau_y, tau_z
+
+
+class FlightLaw:
+    """The cascade of the module docstring, from the sample and the reference to the wrench."""
+
+    def __init__(self, airframe: Airframe, config: ControllerConfig) -> None:
+        self.position = PositionLoop(airframe, config)
+        self.attitude = AttitudeLoop(airframe, config)
+        self.spin = SpinDescent(airframe, config)
+
+    def wrench(self, dt_s: float, angles: tuple[float, float, float], rates: tuple[float, float, float],
+               pos_ned_m, vel_ned_m_s, ref: TrackedReference, origin_ned_m: tuple[float, float, float] | None,
+               climbing: bool, yaw_ref_rad: float, control_mode: str,
+               omega_r: float) -> tuple[float, float, float, float]:
+        """``(thrust N, tau_x, tau_y, tau_z N m)`` for the attitude ``angles`` (roll, pitch, yaw;
+        rad), body ``rates`` (rad/s) and the position sample (NED; ``None`` before the first)
+        against ``ref`` (plan frame, origin ``origin_ned_m``); ``climbing``: the take-off."""
+        roll, pitch, yaw = angles
+        p, q, r = rates
+        errors, alt = self.errors(dt_s, pos_ned_m, vel_ned_m_s, r, ref, origin_ned_m)
+        spinning = self.spin.target is not None
+        fx, fy, fz = self.position.force(dt_s, errors, alt, climbing, ref.ref_acc_ne_m_s2,
+                                         ref.altitude_acc_ref_m_s2, spinning)
+        fn = math.sqrt(fx * fx + fy * fy + fz * fz)
+        R = euler_to_rotation(roll, pitch, yaw)
+        if spinning:
+            return self.spin.wrench(dt_s, R, p, q, r, (fx / fn, fy / fn, fz / fn), fn, omega_r)
+        return self.attitude.wrench(R, (fx, fy, fz), fn, p, q, r, yaw, yaw_ref_rad, control_mode, omega_r)
+
+    def errors(self, dt_s: float, pos_ned_m, vel_ned_m_s, r: float, ref: TrackedReference,
+               origin_ned_m: tuple[float, float, float] | None) -> tuple[tuple[float, ...], float]:
+        """The position and velocity errors ``(ex, ey, ez, evx, evy, evz)`` (NED) of the sample
+        against the reference (while spinning, horizontally averaged over a turn), and the height."""
+        if pos_ned_m is None:
+            return (0.0, 0.0, 0.0, 0.0, 0.0, 0.0), 0.0
+        ox, oy, oz = origin_ned_m or (0.0, 0.0, 0.0)
+        rn, re_ = ref.ref_ne_m
+        x, y, z = float(pos_ned_m[0]), float(pos_ned_m[1]), float(pos_ned_m[2])
+        vx, vy, vz = float(vel_ned_m_s[0]), float(vel_ned_m_s[1]), float(vel_ned_m_s[2])
+        if self.spin.target is not None:
+            x, y, vx, vy = self.spin.average(dt_s, (x, y, vx, vy), r)
+        errors = (ox + rn - x, oy + re_ - y, (oz - ref.altitude_ref_m) - z,
+                  ref.ref_vel_ne_m_s[0] - vx, ref.ref_vel_ne_m_s[1] - vy, -ref.altitude_rate_ref_m_s - vz)
+        return errors, oz - z

@@ -13,10 +13,10 @@ from __future__ import annotations
 import math
 
 from ftc_service.errors import GuidanceError
-from ftc_service.control.flight.settings import ControllerConfig
+from ftc_service.control.flight.settings import MAX_ALTITUDE_M, MAX_RANGE_M, ControllerConfig
 from ftc_service.control.guidance import GuidanceMode, Reference, StraightLeg, Vec3, leg_speed, slew
 
-__all__ = ["GuidanceCommands", "TrackedReference", "check_number"]
+__all__ = ["GuidanceCommands", "TrackedReference", "check_goto", "check_number", "check_velocity"]
 
 
 def check_number(name: str, value: float, low: float, high: float, low_open: bool = False) -> None:
@@ -26,6 +26,25 @@ def check_number(name: str, value: float, low: float, high: float, low_open: boo
     if value > high or value < low or (low_open and value == low):
         raise GuidanceError(f"{name} = {value} is out of range ({low}{', exclusive' if low_open else ''} "
                             f"to {high})")
+
+
+def check_goto(config: ControllerConfig, north_m: float, east_m: float, alt_m: float, speed_m_s: float) -> None:
+    """The arguments of a ``goto``: within range, below ``MAX_ALTITUDE_M``, at most ``max_speed_m_s``."""
+    check_number("north_m", north_m, -MAX_RANGE_M, MAX_RANGE_M)
+    check_number("east_m", east_m, -MAX_RANGE_M, MAX_RANGE_M)
+    check_number("alt_m", alt_m, 0.0, MAX_ALTITUDE_M, low_open=True)
+    check_number("speed_m_s", speed_m_s, 0.0, config.max_speed_m_s, low_open=True)
+
+
+def check_velocity(config: ControllerConfig, vn_m_s: float, ve_m_s: float, vd_m_s: float) -> None:
+    """The arguments of a ``velocity``: within ``max_speed_m_s`` and the climb and descent rates."""
+    cfg = config
+    for name, v in (("vn_m_s", vn_m_s), ("ve_m_s", ve_m_s)):
+        check_number(name, v, -cfg.max_speed_m_s, cfg.max_speed_m_s)
+    check_number("vd_m_s", vd_m_s, -cfg.max_climb_rate_m_s, cfg.max_descent_rate_m_s)
+    if math.hypot(vn_m_s, ve_m_s) > cfg.max_speed_m_s:
+        raise GuidanceError(f"velocity refused: horizontal speed {math.hypot(vn_m_s, ve_m_s):.2f} m/s "
+                            f"is above max_speed_m_s ({cfg.max_speed_m_s})")
 
 
 class TrackedReference:

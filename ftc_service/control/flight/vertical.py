@@ -1,6 +1,7 @@
-"""The landing descent: the vertical profile down to the ground and the touchdown.
+"""The vertical profiles of take-off and landing: the climb, the descent and the touchdown.
 
-A normal landing descends at ``descent_rate_m_s`` near the ground and faster high up
+The take-off climbs at ``climb_rate_m_s`` near the ground, faster high up (:func:`rate_at`),
+then approaches the target altitude exponentially (:func:`climb`). A normal landing descends at ``descent_rate_m_s`` near the ground and faster high up
 (:func:`rate_at`, as the take-off climb); a forced one (an emergency, a spinning descent,
 after a parachute release) at a constant rate. Horizontally the reference stops at the
 guidance deceleration and holds the stop point. Low and slow for ``touchdown_time_s``:
@@ -13,12 +14,28 @@ from ftc_service.control.flight.reference import TrackedReference
 from ftc_service.control.flight.settings import ControllerConfig
 from ftc_service.control.guidance import slew
 
-__all__ = ["Descent", "rate_at"]
+__all__ = ["Descent", "climb", "rate_at"]
 
 
 def rate_at(config: ControllerConfig, height_m: float, slow: float, fast: float) -> float:
     """Climb or descent rate at ``height_m``: ``slow`` below ``fast_above_m``, growing 0.5 m/s per m to ``fast``."""
     return min(fast, max(slow, slow + 0.5 * (height_m - config.fast_above_m)))
+
+
+def climb(config: ControllerConfig, ref: TrackedReference, target_m: float, dt: float, alt: float) -> bool:
+    """Move ``ref`` up by ``dt`` (s) towards ``target_m`` (m); with it and the vehicle's height
+    ``alt`` within ``hover_tolerance_m`` the climb is over (True; ``ref`` holds the target)."""
+    # climb at the height's rate, then approach the target altitude exponentially
+    # (time constant climb_blend_s) instead of stopping the reference dead
+    cfg, target = config, target_m
+    cap = rate_at(cfg, ref.altitude_ref_m, cfg.climb_rate_m_s, cfg.climb_fast_rate_m_s)
+    rate = min(cap, (target - ref.altitude_ref_m) / cfg.climb_blend_s)
+    ref.altitude_ref_m = min(target, ref.altitude_ref_m + rate * dt)
+    ref.altitude_rate_ref_m_s = rate
+    if target - ref.altitude_ref_m < 0.2 * cfg.hover_tolerance_m and abs(alt - target) < cfg.hover_tolerance_m:
+        ref.altitude_ref_m, ref.altitude_rate_ref_m_s = target, 0.0
+        return True
+    return False
 
 
 class Descent:
