@@ -81,6 +81,9 @@ class _Part(Generic[T]):
         setattr(self.part(obj), self.name, value)
 
 
+# Over 300 lines: the controller's public face, the five guidance commands, the three descents
+# the core starts, the phase machine and the journal's state, each documented; the loops, the
+# reference, the climb and descent and the plan's progress are its parts' (ftc_service/control/flight/).
 class FlightController:
     """The cascade of the module docstring, its guidance commands and the scripted plan.
 
@@ -117,8 +120,6 @@ class FlightController:
     guidance = _Part[GuidanceMode]("_command", "mode")
     climb_target_m = _Part[float]("_command", "climb_target_m")
     forced_descent = _Part[bool]("_descent", "forced")   # a descent the core started: only land() is accepted
-    descent_start_altitude_m = _Part[float]("_descent", "start_altitude_m")   # where the landing began
-    descent_rate_m_s = _Part[float]("_descent", "rate_m_s")
     spin = _Part[SpinTarget | None]("_law.spin", "target")   # the spinning descent in force, if any
     plan = _Part[FlightPlan | None]("_script", "plan")
 
@@ -273,6 +274,32 @@ class FlightController:
         return self._command.reached(self.phase, self._ref, self._t_phase, self._pos_m, self._vel_m_s)
 
     # ----- the journal (a restarted daemon flies on) ------------------------------------------
+    def phase_state(self) -> dict:
+        """What :meth:`restore_phase` needs (plain JSON values): the phase, the take-off point
+        (NED m), the heading and altitude references, the phase's timing, the integrators."""
+        origin, descent = self.origin_ned_m, self._descent
+        return {"phase": str(self.phase), "origin_ned_m": list(origin) if origin is not None else None,
+                "yaw_ref_rad": self.yaw_ref_rad, "altitude_ref_m": self._ref.altitude_ref_m,
+                "phase_t_s": self._t_phase, "phase_altitude_m": descent.start_altitude_m,
+                "descent_rate_m_s": descent.rate_m_s, "integral": list(self._law.position.integral)}
+
+    def restore_phase(self, state: dict) -> None:
+        """Fly on in the phase of :meth:`phase_state` (no new take-off); then :meth:`restore_guidance`."""
+        self.phase = state["phase"]
+        origin = state["origin_ned_m"]
+        self.origin_ned_m = (float(origin[0]), float(origin[1]), float(origin[2])) if origin is not None else None
+        self.yaw_ref_rad = float(state["yaw_ref_rad"])
+        self._ref.altitude_ref_m = float(state["altitude_ref_m"])
+        self._t_phase = float(state["phase_t_s"])
+        self._descent.start_altitude_m = float(state["phase_altitude_m"])
+        self._descent.rate_m_s = float(state["descent_rate_m_s"])
+        self._law.position.integral = [float(x) for x in state["integral"]]
+
+    def resume_climb(self, t_s: float, altitude_m: float) -> None:
+        """A take-off restored from the journal climbs on from ``altitude_m`` (where the vehicle is) at ``t_s``."""
+        self._ref.altitude_ref_m = altitude_m
+        self._t_phase = t_s
+
     def guidance_state(self) -> dict:
         """What :meth:`restore_guidance` needs (plain JSON values): the reference, the command, the plan's progress."""
         cmd, spin = self._command, self.spin

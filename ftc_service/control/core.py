@@ -51,7 +51,7 @@ from ftc_service.control.parachute import EmergencyResponse, ParachuteConfig, em
 from ftc_service.control.parts import CoreParts, build_parts
 from ftc_service.control.settings import CoreSettings
 from ftc_service.control.supervisor import Supervisor
-from ftc_service.control.telemetry import AttitudeSample, EscSample, PositionSample
+from ftc_service.control.telemetry import AttitudeSample, EscSample, LatestSamples, PositionSample
 
 __all__ = ["CoreConfig", "CoreOutput", "FlightCore", "FlightPlan", "MODES"]
 
@@ -105,9 +105,10 @@ class CoreOutput:
     parachute_release: bool = False      # release the parachute now (the motors are cut)
 
 
-# Over 15 fields: the parts it sequences (kept as the attributes the daemon, the journal and the
-# tests read), the latest samples, and the state that links one period to the next (the last
-# step's time and commands, the integrators kept across a switch, the release request).
+# Over 15 fields and 300 lines: the parts it sequences (kept as the attributes the daemon, the
+# journal and the tests read), the latest samples, the state linking one period to the next (the
+# last step's time and commands, the integrators kept across a switch, the release request) and
+# the journal's flight state; each period's work is its parts'.
 class FlightCore:
     """The sequencer of the module docstring.
 
@@ -153,12 +154,7 @@ class FlightCore:
         self.controller = controller or FlightController(airframe, cfg.controller, self.plan)
         self.control_mode = ControlMode.FULL
         self.mode = FlightMode.GROUND
-        self._att: AttitudeSample | None = None
-        self._pos: PositionSample | None = None
-        self._pos_floats: tuple[Vec3, Vec3] | None = None
-        self._pos_done: PositionSample | None = None   # the position sample given to the detector
-        self._esc: EscSample | None = None
-        self._esc_t_done = -np.inf
+        self._samples = LatestSamples()
         self._t_prev: float | None = None
         self._controls = np.zeros(N_MOTORS)
         self._snapshot: tuple[float, float, float] | None = None
@@ -168,14 +164,13 @@ class FlightCore:
 
     # ----- inputs ------------------------------------------------------------------
     def on_attitude(self, sample: AttitudeSample) -> None:
-        self._att = sample
+        self._samples.att = sample
 
     def on_position(self, sample: PositionSample) -> None:
-        self._pos = sample
-        self._pos_floats = None   # its vectors as float tuples, made at the next step
+        self._samples.set_position(sample)
 
     def on_esc(self, sample: EscSample) -> None:
-        self._esc = sample
+        self._samples.esc = sample
 
     @property
     def failed(self) -> tuple[int, ...]:
@@ -211,9 +206,9 @@ class FlightCore:
         mixer, hold-off and flight phase are kept.
         """
         self._t_prev = None
-        self.detector.rebaseline(self._att)
+        self.detector.rebaseline(self._samples.att)
         act = self.actuators
-        esc = self._esc
+        esc = self._samples.esc
         if esc is not None and abs(t_s - esc.t_s) <= REBASELINE_ESC_AGE_S:
             omega = np.asarray(esc.rpm, dtype=float) * RPM_TO_RAD_S
         else:
@@ -236,7 +231,7 @@ class FlightCore:
     @property
     def position(self) -> PositionSample | None:
         """The latest position sample given, or None."""
-        return self._pos
+        return self._samples.pos
 
     def flight_key(self) -> tuple:
         """What the journal must record when it changes (cheap: once per step)."""
@@ -256,11 +251,7 @@ class FlightCore:
             "airframe": self.airframe.name,
             "failed": list(self.supervisor.failed),
             "stuck_rad_s": {str(m): float(w) for m, w in sorted(self.actuators.stuck.items())},
-            "control_mode": self.control_mode.value, "mode": self.mode.value, "phase": str(ctrl.phase),
-            "origin_ned_m": list(ctrl.origin_ned_m) if ctrl.origin_ned_m is not None else None,
-            "yaw_ref_rad": ctrl.yaw_ref_rad, "altitude_ref_m": ctrl.altitude_ref_m,
-            "phase_t_s": ctrl._t_phase, "phase_altitude_m": ctrl.descent_start_altitude_m,
-            "descent_rate_m_s": ctrl.descent_rate_m_s, "integral": list(ctrl.integral),
+            "control_mode": self.control_mode.value, "mode": self.mode.value, **ctrl.phase_state(),
             "plan": self.plan.model_dump(mode="json") if self.plan is not None else None,
             "guidance": ctrl.guidance_state(),
         }
@@ -289,19 +280,11 @@ class FlightCore:
                 raise
         self.detector.restore(failed, stuck)
         ctrl = self.controller
-        ctrl.phase = state["phase"]
-        origin = state["origin_ned_m"]
-        ctrl.origin_ned_m = (float(origin[0]), float(origin[1]), float(origin[2])) if origin is not None else None
-        ctrl.yaw_ref_rad = float(state["yaw_ref_rad"])
-        ctrl.altitude_ref_m = float(state["altitude_ref_m"])
-        ctrl._t_phase = float(state["phase_t_s"])
-        ctrl.descent_start_altitude_m = float(state["phase_altitude_m"])
-        ctrl.descent_rate_m_s = float(state["descent_rate_m_s"])
-        ctrl.integral = [float(x) for x in state["integral"]]
-        if ctrl.phase == FlightPhase.TAKEOFF and self._pos is not None and self.plan is not None:
+        ctrl.restore_phase(state)
+        pos = self._samples.pos
+        if ctrl.phase == FlightPhase.TAKEOFF and pos is not None and self.plan is not None:
             # the climb goes on from where the vehicle is, not from the last refresh
-            ctrl.altitude_ref_m = min(self.plan.altitude_m, max(0.0, ctrl.altitude_of(self._pos.pos_ned_m)))
-            ctrl._t_phase = t_s
+            ctrl.resume_climb(t_s, min(self.plan.altitude_m, max(0.0, ctrl.altitude_of(pos.pos_ned_m))))
         ctrl.restore_guidance(state.get("guidance"), t_s)
         self.mode = FlightMode(state["mode"])
         # the command the vehicle holds is unknown: the hover split of the mixer in force
@@ -312,7 +295,8 @@ class FlightCore:
     def step(self, t_s: float) -> CoreOutput:
         """Run one control period at vehicle time ``t_s``; see the module docstring."""
         events: list[Event] = []
-        att = self._att
+        samples = self._samples
+        att = samples.att
         if att is None:
             return CoreOutput(t_s, np.zeros(N_MOTORS), events, self.mode, self.detector.residuals.copy(),
                               self.failed, self.control_mode)
@@ -321,7 +305,7 @@ class FlightCore:
         controls_held = self._controls
         wrench = act.advance(dt, controls_held)
         ctrl = self.controller
-        pos_m, vel = self._position_floats()
+        pos_m, vel = samples.position_floats()
         ctrl.update_phase(t_s, pos_m, vel, att.yaw_rad)
         motors_on = ctrl.motors_on
         height = ctrl.altitude_of(pos_m) if pos_m is not None and motors_on else None
@@ -329,7 +313,7 @@ class FlightCore:
         esc = self._period_esc(t_s)
         verdicts = self.detector.step(DetectorInput(
             t_s, dt, att, esc, height, motors_on, controls_held, wrench, act.omega_rad_s, act.omega_r,
-            self.supervisor.failed, self._fresh_vel_down()))
+            self.supervisor.failed, samples.fresh_vel_down()))
         recon = self._judge(t_s, verdicts, events) if verdicts else None
         if events:
             self._keep_integrators(recon, events)
@@ -366,10 +350,8 @@ class FlightCore:
 
     def _period_esc(self, t_s: float) -> EscSample | None:
         """The ESC sample the detector judges this period (:meth:`_fresh_esc`), or None."""
-        esc = self._esc
-        if esc is not None and esc.t_s > self._esc_t_done:
-            return self._fresh_esc(t_s, esc)
-        return None
+        esc = self._samples.unjudged_esc()
+        return self._fresh_esc(t_s, esc) if esc is not None else None
 
     def _keep_integrators(self, recon: Reconfiguration | None, events: list[Event]) -> None:
         """At a detection the controller's integrators are kept, to be restored at the switch
@@ -395,25 +377,6 @@ class FlightCore:
             controls = excite_commands(controls, exc[0], exc[1], self.airframe.max_thrust_n)
         return v_arr, controls
 
-    def _position_floats(self) -> tuple[Vec3 | None, Vec3 | None]:
-        """The latest position sample's position and velocity (NED) as float tuples, once per
-        sample (the controller reads them element by element, several times a period)."""
-        pos = self._pos
-        if pos is None:
-            return None, None
-        if self._pos_floats is None:
-            p, v = pos.pos_ned_m, pos.vel_ned_m_s
-            self._pos_floats = ((float(p[0]), float(p[1]), float(p[2])), (float(v[0]), float(v[1]), float(v[2])))
-        return self._pos_floats
-
-    def _fresh_vel_down(self) -> float | None:
-        """The vertical speed (m/s, down) of a position sample new this period, once."""
-        pos = self._pos
-        if pos is None or pos is self._pos_done:
-            return None
-        self._pos_done = pos
-        return float(pos.vel_ned_m_s[2])
-
     def _fresh_esc(self, t_s: float, esc: EscSample) -> EscSample | None:
         """``esc`` (newer than the last one used) if it is of this period, with the actuator
         model told its speeds; else None.
@@ -424,7 +387,7 @@ class FlightCore:
         """
         if not t_s - ESC_MAX_AGE_S <= esc.t_s <= t_s + ESC_STAMP_SLACK_S:
             return None
-        self._esc_t_done = esc.t_s
+        self._samples.esc_t_done = esc.t_s
         w_meas = np.asarray(esc.rpm, dtype=float) * RPM_TO_RAD_S
         act = self.actuators
         act.observe_speeds(w_meas)
@@ -453,8 +416,9 @@ class FlightCore:
         """The detector cannot single out a lost rotor (a stuck rotor without rpm): land now
         at the normal descent rate with the mixer in force."""
         ctrl = self.controller
-        if ctrl.phase in (FlightPhase.TAKEOFF, FlightPhase.HOVER) and self._pos is not None:
-            ctrl.start_landing(t_s, ctrl.altitude_of(self._pos.pos_ned_m), self.config.controller.descent_rate_m_s)
+        pos = self._samples.pos
+        if ctrl.phase in (FlightPhase.TAKEOFF, FlightPhase.HOVER) and pos is not None:
+            ctrl.start_landing(t_s, ctrl.altitude_of(pos.pos_ned_m), self.config.controller.descent_rate_m_s)
 
     def _reconfigure(self, t_s: float, recon: Reconfiguration, events: list[Event]) -> None:
         """Switch allocation, actuator model, detector and control mode to ``recon`` (bumpless)."""
@@ -472,8 +436,9 @@ class FlightCore:
         was_emergency = self.control_mode == ControlMode.EMERGENCY
         self.control_mode = ControlMode(recon.control_mode)
         ctrl = self.controller
-        if recon.control_mode == ControlMode.EMERGENCY and ctrl.motors_on and self._pos is not None:
-            self._emergency(t_s, recon, ctrl.altitude_of(self._pos.pos_ned_m), was_emergency, events)
+        pos = self._samples.pos
+        if recon.control_mode == ControlMode.EMERGENCY and ctrl.motors_on and pos is not None:
+            self._emergency(t_s, recon, ctrl.altitude_of(pos.pos_ned_m), was_emergency, events)
 
     def _emergency(self, t_s: float, recon: Reconfiguration, alt: float, was_emergency: bool,
                    events: list[Event]) -> None:
@@ -487,7 +452,8 @@ class FlightCore:
             events.append(Event(t_s, "parachute_release", failed=recon.failed,
                                 extra={"status": str(recon.status), "altitude_m": round(alt, 2)}))
         elif response is EmergencyResponse.SPIN and spin is not None:
-            r = self._att.r_rad_s if self._att is not None else 0.0
+            att = self._samples.att
+            r = att.r_rad_s if att is not None else 0.0
             target = spin.with_sign(-1.0 if r > 0.0 else 1.0)   # keep the way it turns (r is about z down)
             ctrl.start_spin(t_s, alt, target)
             events.append(Event(t_s, "spinning_descent", failed=recon.failed,
