@@ -165,6 +165,9 @@ class ArduPilotConfig(BaseModel):
         1.0, description="_thrust_boost_ratio goes from 0 to 1 (and back) in this time")
 
 
+# Over 15 fields: a model of ArduPilot's AP_MotorsMatrix, it mirrors that class's state (the
+# normalised factors, the throttle limits, the thrust boost with its ramp, the outputs the
+# motor-lost check reads) so that each line can be read against the C++.
 class ArduPilotMixer:
     """ArduPilot's matrix mixer with priorities and thrust boost (module docstring).
 
