@@ -5,5 +5,5 @@ airframe) and ``ftc_link``, never ``ftc_service`` (docs/architecture.md).
 
 __all__ = [
     "bench", "cli", "clock", "commands", "endpoint", "errors", "esc_status", "inject", "params", "physics",
-    "plant", "port", "scenario", "seat", "sensors", "streams", "truth",
+    "plant", "plant_parts", "port", "scenario", "seat", "sensors", "streams", "truth",
 ]

@@ -63,7 +63,7 @@ def bench_derivative(plant, calls: int = 20000) -> dict:
     from sitl import physics as ph
 
     x = plant.state_vector()
-    args = (x, plant._mot, plant._geo, plant._prm, np.zeros(3), False)
+    args = (x, plant.block.mot, plant.block.geo, plant.block.prm, np.zeros(3), False)
     out = np.zeros(ph.N_STATE)
     lists = [list(map(float, a)) if isinstance(a, np.ndarray) else a for a in args]
     out_list = [0.0] * ph.N_STATE
@@ -77,7 +77,8 @@ def bench_derivative(plant, calls: int = 20000) -> dict:
     xs = x.copy()
     n = 20000
     t0 = time.perf_counter_ns()
-    ph.integrate(xs, plant._mot, plant._geo, plant._prm, np.zeros(3), 1e-4, n, False, plant._work)
+    ph.integrate(xs, plant.block.mot, plant.block.geo, plant.block.prm, np.zeros(3), 1e-4, n, False,
+                 plant.block.work)
     result["numba_inside_rk4_loop"] = {"median_us": round((time.perf_counter_ns() - t0) / n / 4 / 1e3, 3)}
     return result
 

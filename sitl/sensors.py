@@ -24,7 +24,7 @@ S_GYRO, S_ATT, S_POS, S_VEL, S_ACC, S_BARO, S_RPM, S_CUR, S_KQ = range(9)
 N_LEVELS = 9
 # lockstep_readings' outcomes
 LOCKSTEP_DONE, LOCKSTEP_EVENT = 0, 1
-# the plant's arrays as slices of one block (sitl.plant.Plant._mem), so that lockstep_readings
+# the plant's arrays as slices of one block (sitl.plant_parts.block.PlantBlock), so that lockstep_readings
 # takes one array argument for all of them: start of each, then the block's size
 M_X = 0                          # state x (21)
 M_MOT = M_X + 21                 # motor block: commanded speeds, gains, modes (24)

@@ -33,9 +33,9 @@ def test_release_cuts_the_motors_and_the_canopy_opens_after_the_delay():
     plant, records = falling()
     run(plant, 1.0)
     assert plant.release_parachute("test") == (True, "released")
-    assert np.all(plant.command >= 0) and plant._mot[0:8].max() == 0.0    # motors commanded off, for good
+    assert np.all(plant.command >= 0) and plant.block.mot[0:8].max() == 0.0    # motors commanded off, for good
     plant.set_command(np.ones(8))
-    assert plant._mot[0:8].max() == 0.0
+    assert plant.block.mot[0:8].max() == 0.0
     run(plant, 1.49)
     assert not plant.parachute_open
     run(plant, 1.51)

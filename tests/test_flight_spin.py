@@ -44,11 +44,11 @@ def test_the_equilibrium_holds_in_the_plant_s_own_equations(arm):
     x[6:10] = quat_with_up(eq.up_body)
     x[10:13] = eq.spin_rate_rad_s * eq.up_body
     x[13:21] = np.sqrt(eq.thrusts_n / AF.thrust_coefficient)
-    mot = plant._mot.copy()
+    mot = plant.block.mot.copy()
     mot[0:8] = x[13:21]                         # commanded = actual: no motor acceleration
     for m in arm:
         mot[8 + m - 1] = 0.0                    # the arm's rotors give nothing
-    out = ph.derivative_numpy(x, mot, plant._geo, plant._prm, np.zeros(3), False)
+    out = ph.derivative_numpy(x, mot, plant.block.geo, plant.block.prm, np.zeros(3), False)
     R = ph.rotation_matrix(x[6:10])
     assert R.T @ np.array([0.0, 0.0, -1.0]) == pytest.approx(eq.up_body, abs=1e-9)
     assert out[10:13] == pytest.approx(0.0, abs=1e-3)                      # rad/s^2: a steady spin

@@ -332,9 +332,9 @@ def test_numba_python_and_numpy_derivatives_agree(pos, vel, euler, rates, omega,
     plant = Plant(af, QUIET)
     x = np.concatenate([pos, vel, ph.euler_to_quat(*euler), rates, omega])
     mot = np.concatenate([cmd, gain, mode])
-    prm = plant._prm.copy()
+    prm = plant.block.prm.copy()
     prm[ph.P_CHUTE_K], prm[ph.P_CHUTE_ARM] = chute, 0.5     # an open canopy's drag and moment
-    args = (x, mot, plant._geo, prm, np.array(wind), grounded)
+    args = (x, mot, plant.block.geo, prm, np.array(wind), grounded)
     out_nb = np.zeros(ph.N_STATE)
     ph.derivative(*args, out_nb)
     out_py = [0.0] * ph.N_STATE
@@ -401,17 +401,18 @@ def test_sensor_noise_is_seeded_and_drawn_once_per_instant():
 def test_sensor_frames_use_one_draw_of_n_noise_per_frame_in_order():
     """Noise drawn a block of frames at a time gives each frame the numbers a draw per frame would."""
     from sitl import sensors as sn
+    from sitl.plant_parts.sensing import NOISE_BLOCK
 
     af = load_airframe("coax_octo_paper")
     plant = _hovering(af, PlantConfig(), seed=5)
     twin = _hovering(af, PlantConfig(), seed=5)
     rng = np.random.default_rng(np.random.SeedSequence(5).spawn(2)[0])
     noise, out = np.zeros(sn.N_NOISE), np.zeros(sn.N_READINGS)
-    for _ in range(Plant._NOISE_BLOCK + 10):    # across the end of the first block
+    for _ in range(NOISE_BLOCK + 10):    # across the end of the first block
         frame = plant.sense()
         rng.standard_normal(out=noise)
-        sn.sensor_readings(twin._x, twin._mot, twin._geo, twin._prm, twin._air, twin._grounded,
-                           noise, twin._levels, np.zeros(ph.N_STATE), out)
+        sn.sensor_readings(twin.block.x, twin.block.mot, twin.block.geo, twin.block.prm, twin.block.air, twin.on_ground,
+                           noise, twin.block.levels, np.zeros(ph.N_STATE), out)
         got = np.concatenate([[frame.roll_rad, frame.pitch_rad, frame.yaw_rad], frame.gyro_rad_s, frame.pos_ned_m,
                               frame.vel_ned_m_s, frame.accel_body_m_s2, frame.rpm, frame.current_a,
                               [frame.pressure_alt_m]])
