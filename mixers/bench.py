@@ -15,7 +15,14 @@ import json
 import platform
 import sys
 import time
-from typing import Any, TextIO
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any, TextIO
+
+if TYPE_CHECKING:
+    import numpy as np
+
+    from mixers.airframe import Airframe
+    from mixers.table import MixerTable
 
 __all__ = ["register", "run"]
 
@@ -58,25 +65,14 @@ def run(airframe_name: str = "coax_octo_paper", calls: int = 2000, seed: int = 1
     import numpy as np
 
     from mixers.airframe import load_airframe
-    from mixers.allocators import make_allocator
-    from mixers.problem import AllocationProblem
-    from mixers.qp import DEFAULT_SOLVER, SOLVERS, QPSolver
-    from mixers.table import build_table
+    from mixers.qp import DEFAULT_SOLVER, SOLVERS
 
     def say(msg: str) -> None:
         if progress is not None:
             print(msg, file=progress, flush=True)
 
     af = load_airframe(airframe_name)
-    say("building the table (3 times) ...")
-    t0 = time.perf_counter()
-    table = build_table(af)
-    first = time.perf_counter() - t0
-    builds = []
-    for _ in range(2):
-        t0 = time.perf_counter()
-        build_table(af)
-        builds.append(time.perf_counter() - t0)
+    table, first, builds = _build_table_timed(af, say)
 
     rng = np.random.default_rng(seed)
     names = ["table", *(f"qp[{s}]" for s in SOLVERS), "best_effort", "paper"]
@@ -85,36 +81,8 @@ def run(airframe_name: str = "coax_octo_paper", calls: int = 2000, seed: int = 1
     all_ns: dict[str, list[int]] = {n: [] for n in names}
     for fs in BENCH_SETS:
         label = str(len(fs))
-        p = AllocationProblem.of(af, fs)
-        allocs = {"table": make_allocator("table", af, fs, table=table)}
-        for s in SOLVERS:
-            allocs[f"qp[{s}]"] = make_allocator("qp", af, fs, table=table, solver=s)
-        allocs["best_effort"] = make_allocator("best_effort", af, fs, table=table)
-        allocs["paper"] = make_allocator("paper", af, fs, table=table)
-        # near hover: thrust +-5 %, moments ~0.1 rotor hover thrust on each scaled axis
-        wrenches = p.hover + spread * rng.normal(0.0, 1.0, (calls, 4)) * p.scale * np.array(
-            [0.05 * af.weight_n, 0.1 * af.hover_thrust_n, 0.1 * af.hover_thrust_n,
-             0.1 * af.hover_thrust_n])
-        say(f"fault set {list(fs) or 'none'}: {calls} calls x {len(allocs)} allocators ...")
-        ns: dict[str, list[int]] = {n: [] for n in allocs}
-        err = dict.fromkeys(allocs, 0.0)
-        clock = time.perf_counter_ns
-        # ROUNDS rounds; in each, every allocator runs its block of the same wrenches
-        for block in np.array_split(wrenches, ROUNDS):
-            for n, a in allocs.items():
-                out = []
-                times = ns[n]
-                for w in block:
-                    t0 = clock()
-                    c = a.allocate(w)
-                    times.append(clock() - t0)
-                    out.append(c)
-                achieved = (np.array(out) * af.max_thrust_n) @ p.B.T
-                err[n] = max(err[n], float(np.max(np.abs(achieved - block) / p.scale)))
-        exact = QPSolver(p.B, p.lo, p.hi, p.scale, "quadprog")
-        attainable = [exact.min_energy(w) is not None for w in wrenches]
-        saturated[label] = round(1.0 - float(np.mean(attainable)), 4)
-        for n in allocs:
+        ns, err, saturated[label] = _bench_fault_set(af, fs, table, rng, calls, spread, say)
+        for n in ns:
             results[n][label] = {**_stats(ns[n]), "max_wrench_error_n": float(f"{err[n]:.3g}")}
             all_ns[n].extend(ns[n])
     for n in names:
@@ -142,6 +110,63 @@ def run(airframe_name: str = "coax_octo_paper", calls: int = 2000, seed: int = 1
                  "including requests outside the attainable set (unattainable_fraction); "
                  "paper is the literal scaling of the paper and is not exact away from hover",
     }
+
+
+def _build_table_timed(af: Airframe, say: Callable[[str], None]) -> tuple[MixerTable, float, list[float]]:
+    """The table of ``af``, the time of its first build (s) and of two more builds."""
+    from mixers.table import build_table
+
+    say("building the table (3 times) ...")
+    t0 = time.perf_counter()
+    table = build_table(af)
+    first = time.perf_counter() - t0
+    builds = []
+    for _ in range(2):
+        t0 = time.perf_counter()
+        build_table(af)
+        builds.append(time.perf_counter() - t0)
+    return table, first, builds
+
+
+def _bench_fault_set(af: Airframe, fs: tuple[int, ...], table: MixerTable, rng: np.random.Generator, calls: int,
+                     spread: float, say: Callable[[str], None]) -> tuple[dict[str, list[int]], dict[str, float], float]:
+    """Every allocator on ``calls`` random wrenches near hover with ``fs`` failed: the time of each
+    call (ns) and the largest wrench error per allocator, and the fraction of unattainable wrenches."""
+    import numpy as np
+
+    from mixers.allocators import make_allocator
+    from mixers.problem import AllocationProblem
+    from mixers.qp import SOLVERS, QPSolver
+
+    p = AllocationProblem.of(af, fs)
+    allocs = {"table": make_allocator("table", af, fs, table=table)}
+    for s in SOLVERS:
+        allocs[f"qp[{s}]"] = make_allocator("qp", af, fs, table=table, solver=s)
+    allocs["best_effort"] = make_allocator("best_effort", af, fs, table=table)
+    allocs["paper"] = make_allocator("paper", af, fs, table=table)
+    # near hover: thrust +-5 %, moments ~0.1 rotor hover thrust on each scaled axis
+    wrenches = p.hover + spread * rng.normal(0.0, 1.0, (calls, 4)) * p.scale * np.array(
+        [0.05 * af.weight_n, 0.1 * af.hover_thrust_n, 0.1 * af.hover_thrust_n,
+         0.1 * af.hover_thrust_n])
+    say(f"fault set {list(fs) or 'none'}: {calls} calls x {len(allocs)} allocators ...")
+    ns: dict[str, list[int]] = {n: [] for n in allocs}
+    err = dict.fromkeys(allocs, 0.0)
+    clock = time.perf_counter_ns
+    # ROUNDS rounds; in each, every allocator runs its block of the same wrenches
+    for block in np.array_split(wrenches, ROUNDS):
+        for n, a in allocs.items():
+            out = []
+            times = ns[n]
+            for w in block:
+                t0 = clock()
+                c = a.allocate(w)
+                times.append(clock() - t0)
+                out.append(c)
+            achieved = (np.array(out) * af.max_thrust_n) @ p.B.T
+            err[n] = max(err[n], float(np.max(np.abs(achieved - block) / p.scale)))
+    exact = QPSolver(p.B, p.lo, p.hi, p.scale, "quadprog")
+    attainable = [exact.min_energy(w) is not None for w in wrenches]
+    return ns, err, round(1.0 - float(np.mean(attainable)), 4)
 
 
 def _cmd(args: argparse.Namespace) -> int:

@@ -119,7 +119,6 @@ def bench_roundtrip(commands: int) -> dict:
 
     import numpy as np
     from pymavlink.dialects.v20 import common as mav
-    from ftc_link.wire import MAGIC_V2, msg_id
 
     proc = subprocess.Popen([sys.executable, "-m", "sitl.cli", "--lockstep", "--listen", "udpin:127.0.0.1:0"],
                             stderr=subprocess.PIPE, text=True)
@@ -142,30 +141,9 @@ def bench_roundtrip(commands: int) -> dict:
         except BlockingIOError:
             pass
         sock.settimeout(5.0)
-        command = link.set_actuator_control_target_encode(0, 0, 1, 1, [0.45] * 8).pack(link)
-        rtt = np.zeros(commands)
-        for k in range(commands):
-            t0 = time.perf_counter_ns()
-            sock.send(command)
-            while True:  # ATTITUDE (id 30) goes out last in each frame, every control period
-                data = sock.recv(65535)
-                if data[0] == MAGIC_V2 and msg_id(data) == mav.MAVLINK_MSG_ID_ATTITUDE:
-                    break
-            rtt[k] = (time.perf_counter_ns() - t0) / 1e3
+        rtt = _round_trips_us(sock, link, commands)
         time.sleep(0.05)
-        sitl_side = {}
-        for name in ("STAT_RT_MED_US", "STAT_RT_P99_US"):
-            sock.send(link.param_request_read_encode(1, 1, name.encode(), -1).pack(link))
-            deadline = time.monotonic() + 2.0
-            while time.monotonic() < deadline and name not in sitl_side:
-                try:
-                    data = sock.recv(65535)
-                except (TimeoutError, BlockingIOError):
-                    continue
-                link.buf, link.buf_index = bytearray(), 0
-                for m in link.parse_buffer(data) or []:
-                    if m.get_type() == "PARAM_VALUE" and m.param_id == name:
-                        sitl_side[name] = round(m.param_value, 1)
+        sitl_side = _sitl_side_stats(sock, link)
         return {"commands": commands, "median_us": round(float(np.median(rtt)), 1),
                 "p99_us": round(float(np.percentile(rtt, 99)), 1),
                 "sitl_side_median_us": sitl_side.get("STAT_RT_MED_US"),
@@ -178,6 +156,43 @@ def bench_roundtrip(commands: int) -> dict:
             proc.wait(5)
         except subprocess.TimeoutExpired:
             proc.kill()
+
+
+def _round_trips_us(sock, link, commands: int):
+    """``commands`` times: send a SET_ACTUATOR_CONTROL_TARGET, wait for the next ATTITUDE; the times (us)."""
+    import numpy as np
+    from pymavlink.dialects.v20 import common as mav
+    from ftc_link.wire import MAGIC_V2, msg_id
+
+    command = link.set_actuator_control_target_encode(0, 0, 1, 1, [0.45] * 8).pack(link)
+    rtt = np.zeros(commands)
+    for k in range(commands):
+        t0 = time.perf_counter_ns()
+        sock.send(command)
+        while True:  # ATTITUDE (id 30) goes out last in each frame, every control period
+            data = sock.recv(65535)
+            if data[0] == MAGIC_V2 and msg_id(data) == mav.MAVLINK_MSG_ID_ATTITUDE:
+                break
+        rtt[k] = (time.perf_counter_ns() - t0) / 1e3
+    return rtt
+
+
+def _sitl_side_stats(sock, link) -> dict:
+    """The SITL's own round-trip statistics (its STAT_RT_MED_US and STAT_RT_P99_US parameters), those that answer."""
+    sitl_side = {}
+    for name in ("STAT_RT_MED_US", "STAT_RT_P99_US"):
+        sock.send(link.param_request_read_encode(1, 1, name.encode(), -1).pack(link))
+        deadline = time.monotonic() + 2.0
+        while time.monotonic() < deadline and name not in sitl_side:
+            try:
+                data = sock.recv(65535)
+            except (TimeoutError, BlockingIOError):
+                continue
+            link.buf, link.buf_index = bytearray(), 0
+            for m in link.parse_buffer(data) or []:
+                if m.get_type() == "PARAM_VALUE" and m.param_id == name:
+                    sitl_side[name] = round(m.param_value, 1)
+    return sitl_side
 
 
 def _start_sitl(*extra: str):
