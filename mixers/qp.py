@@ -129,6 +129,9 @@ def linear_range(c: FloatArray, B: FloatArray, v: FloatArray, lo: FloatArray,
     return out[0], out[1]
 
 
+# 28 fields: one fault set's problem reduced to its free motors, with the solver's workspace
+# and the prioritised stages' Hessians built from it once, so that a control period sets up
+# nothing; every field is a view of that one problem, read by both entry points.
 class QPSolver:
     """Online constrained allocation for one fault set.
 
