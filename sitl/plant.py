@@ -90,10 +90,6 @@ class Plant:
         return self._t_ns * 1e-9
 
     @property
-    def _t(self) -> float:
-        return self._t_ns * 1e-9
-
-    @property
     def crashed(self) -> bool:
         return self._ground.crashed
 
@@ -227,7 +223,7 @@ class Plant:
         if not ground.crashed and not ground.grounded and self._chute.released_ns is None:
             # (under a released parachute the vehicle falls without control by design:
             # only its touchdown speed is judged)
-            ground.check_tilt(self._t)
+            ground.check_tilt(self.t_s)
 
     def _rk4_steps(self, step_s: float, count: int) -> None:
         """``count`` RK4 steps of ``step_s``, with the take-off and touchdown events between."""
@@ -237,10 +233,10 @@ class Plant:
             event, done, grounded = ph.integrate(b.x, b.mot, b.geo, b.prm, b.air, step_s, count, was_grounded, b.work)
             ground.grounded = bool(grounded)
             if was_grounded and not ground.grounded:
-                self._events.emit({"t_s": round(self._t, 6), "kind": "takeoff"})
+                self._events.emit({"t_s": round(self.t_s, 6), "kind": "takeoff"})
             count -= done
             if event == ph.EV_TOUCHDOWN:
-                ground.touchdown(self._t, self.parachute_open)
+                ground.touchdown(self.t_s, self.parachute_open)
 
     # ----- parachute ---------------------------------------------------------------
     @property
@@ -284,7 +280,7 @@ class Plant:
         ``fault_unchanged`` truth record, not a second ``fault_injected`` (which the
         summary would count as a new fault that is never isolated).
         """
-        record = self._faults.apply(motor, kind, effectiveness, source, requested_t_s, self._t)
+        record = self._faults.apply(motor, kind, effectiveness, source, requested_t_s, self.t_s)
         if record["kind"] != "fault_unchanged":
             self._update_motor_targets()
             self._sensors.frame = None
@@ -338,7 +334,7 @@ class Plant:
     def truth(self) -> TrueState:
         x = self.block.x
         return TrueState(
-            t_s=self._t, pos_ned_m=x[0:3].copy(), vel_ned_m_s=x[3:6].copy(),
+            t_s=self.t_s, pos_ned_m=x[0:3].copy(), vel_ned_m_s=x[3:6].copy(),
             euler_rad=np.array(ph.quat_to_euler(x[6:10])), rates_rad_s=x[10:13].copy(),
             quat_wxyz=x[6:10].copy(), omega_rad_s=x[13:21].copy(), thrust_n=self.rotor_thrusts(),
             on_ground=self._ground.grounded)
