@@ -129,9 +129,28 @@ def linear_range(c: FloatArray, B: FloatArray, v: FloatArray, lo: FloatArray,
     return out[0], out[1]
 
 
-# 28 fields: one fault set's problem reduced to its free motors, with the solver's workspace
-# and the prioritised stages' Hessians built from it once, so that a control period sets up
-# nothing; every field is a view of that one problem, read by both entry points.
+class _FreeMotors:
+    """One fault set's problem on the motors that can move (``hi > lo``); the others are
+    fixed at ``lo`` and give the fixed thrust ``B lo`` (both entry points read this)."""
+
+    def __init__(self, B: FloatArray, lo: FloatArray, hi: FloatArray, scale: FloatArray) -> None:
+        self.n_motors = B.shape[1]
+        self.idx = np.flatnonzero(hi - lo > 0)
+        self.fixed_thrust = B @ np.where(hi - lo > 0, 0.0, lo)
+        self.lo = np.ascontiguousarray(lo[self.idx], dtype=float)
+        self.hi = np.ascontiguousarray(hi[self.idx], dtype=float)
+        self.B = np.ascontiguousarray(B[:, self.idx], dtype=float)
+        self.Bs = self.B / scale[:, None]
+        self.scale = scale
+        self.u_fixed = np.where(hi - lo > 0, 0.0, lo)
+        n = self.idx.size
+        self.n = n
+        self.H = np.eye(n)
+        self.f = np.zeros(n)
+        self.all_healthy = n == self.n_motors
+        self.has_fixed_thrust = bool(np.any(self.fixed_thrust != 0.0))
+
+
 class QPSolver:
     """Online constrained allocation for one fault set.
 
@@ -152,58 +171,42 @@ class QPSolver:
         if solver not in SOLVERS:
             raise AllocationError(f"unknown QP solver {solver!r}; choose one of {', '.join(SOLVERS)}")
         self.solver = solver
-        self._n_motors = B.shape[1]
-        self._idx = np.flatnonzero(hi - lo > 0)
-        self._fixed_thrust = B @ np.where(hi - lo > 0, 0.0, lo)
-        self._lo = np.ascontiguousarray(lo[self._idx], dtype=float)
-        self._hi = np.ascontiguousarray(hi[self._idx], dtype=float)
-        self._B = np.ascontiguousarray(B[:, self._idx], dtype=float)
-        self._Bs = self._B / scale[:, None]
-        self._scale = scale
-        self._u_fixed = np.where(hi - lo > 0, 0.0, lo)
-        n = self._idx.size
-        self._n = n
-        self._H = np.eye(n)
-        self._f = np.zeros(n)
-        self._all_healthy = n == self._n_motors
-        self._has_fixed_thrust = bool(np.any(self._fixed_thrust != 0.0))
+        self._p = p = _FreeMotors(B, lo, hi, scale)
+        n = p.n
         self._prioritised_only = prioritised_only
         if solver == "daqp" and n > 0 and not prioritised_only:
             # daqp: simple bounds first, then the equality rows
             self._sense4 = np.zeros(n + 4, dtype=np.intc)
             self._sense4[n:] = _DAQP_EQ
-            self._bu = np.concatenate([self._hi, np.zeros(4)])
-            self._bl = np.concatenate([self._lo, np.zeros(4)])
+            self._bu = np.concatenate([p.hi, np.zeros(4)])
+            self._bl = np.concatenate([p.lo, np.zeros(4)])
             self._daqp = daqp.Model()  # workspace reused by every call
-            self._daqp.setup(self._H, self._f, self._B, self._bu, self._bl, self._sense4)
+            self._daqp.setup(p.H, p.f, p.B, self._bu, self._bl, self._sense4)
         if solver == "quadprog":  # C' x >= b with the equalities first
-            self._qp_C = np.hstack([self._B.T, np.eye(n), -np.eye(n)])
-            self._qp_b = np.concatenate([np.zeros(4), self._lo, -self._hi])
-        # prioritised fallback: least-squares stage Hessians (singular: daqp regularises
-        # them itself with proximal-point iterations, which keep the optimum exact)
-        self._band = 1e-9 * max(1.0, float(np.max(self._hi, initial=1.0)))
-        self._thrust_range = (float(self._Bs[0] @ self._lo), float(self._Bs[0] @ self._hi))
-        self._H_rp = self._Bs[1:3].T @ self._Bs[1:3]
-        self._H_y = np.outer(self._Bs[3], self._Bs[3])
-        # largest |row . x| over the bounds, per wrench row (in v / scale)
-        span = np.maximum(np.abs(self._lo), np.abs(self._hi))
-        self._reach = np.maximum(np.abs(self._Bs) @ span, 1e-9)
-        self.stage_failures = 0  # stages that kept the previous stage's answer
+            self._qp_C = np.hstack([p.B.T, np.eye(n), -np.eye(n)])
+            self._qp_b = np.concatenate([np.zeros(4), p.lo, -p.hi])
+        self._stages = _PrioritisedStages(p)
+
+    @property
+    def stage_failures(self) -> int:
+        """Stages of :meth:`prioritised` that kept the previous stage's answer."""
+        return self._stages.failures
 
     # ----- minimum energy, exact wrench -------------------------------------------
     def min_energy(self, v: FloatArray) -> FloatArray | None:
         """min 1/2 T'T s.t. B T = v, bounds; the (8,) thrusts, or ``None`` if infeasible."""
-        if self._n == 0:
+        p = self._p
+        if p.n == 0:
             return None
         if self._prioritised_only:
             raise AllocationError("this QPSolver was built for the prioritised fallback only")
-        w = v - self._fixed_thrust if self._has_fixed_thrust else v
+        w = v - p.fixed_thrust if p.has_fixed_thrust else v
         if not np.isfinite(w).all():  # no exact answer; the prioritised fallback takes it
             return None
         if self.solver == "daqp":
             bu, bl = self._bu, self._bl
-            bu[self._n:] = w
-            bl[self._n:] = w
+            bu[p.n:] = w
+            bl[p.n:] = w
             self._daqp.update(bupper=bu, blower=bl)
             x, _, flag, _ = self._daqp.solve()
             if flag <= 0:
@@ -211,26 +214,27 @@ class QPSolver:
             x = cast(FloatArray, x)  # daqp has no type information
         else:
             x = self._solve_eq(np.asarray(w, dtype=float))
-            if x is None or np.abs(self._B @ x - w).max() > 1e-6 * max(1.0, float(np.abs(w).max())):
+            if x is None or np.abs(p.B @ x - w).max() > 1e-6 * max(1.0, float(np.abs(w).max())):
                 return None
-        if self._all_healthy:
+        if p.all_healthy:
             return x
-        u = self._u_fixed.copy()
-        u[self._idx] = x
+        u = p.u_fixed.copy()
+        u[p.idx] = x
         return u
 
     def _solve_eq(self, w: FloatArray) -> FloatArray | None:
+        p = self._p
         if self.solver == "quadprog":
             import quadprog
 
             self._qp_b[:4] = w
             try:
                 # quadprog has no type information: its first result is the solution
-                return cast(FloatArray, quadprog.solve_qp(self._H, self._f, self._qp_C, self._qp_b, 4)[0])
+                return cast(FloatArray, quadprog.solve_qp(p.H, p.f, self._qp_C, self._qp_b, 4)[0])
             except ValueError:  # "constraints are inconsistent, no solution"
                 return None
         name = self.solver.split(":", 1)[-1]
-        return _qpsolvers_solve(self._H, self._f, self._B, w, self._lo, self._hi, name)
+        return _qpsolvers_solve(p.H, p.f, p.B, w, p.lo, p.hi, name)
 
     # ----- prioritised fallback ----------------------------------------------------
     def prioritised(self, v: FloatArray) -> FloatArray:
@@ -244,26 +248,48 @@ class QPSolver:
         every stage is feasible. Where ``v`` is attainable the result meets it (to the
         band) with minimum energy.
         """
-        u = self._u_fixed.copy()
-        if self._n == 0:
+        return self._stages.solve(v)
+
+
+class _PrioritisedStages:
+    """:meth:`QPSolver.prioritised`: the stages' Hessians and bounds, built once per fault set."""
+
+    def __init__(self, p: _FreeMotors) -> None:
+        self.p = p
+        # prioritised fallback: least-squares stage Hessians (singular: daqp regularises
+        # them itself with proximal-point iterations, which keep the optimum exact)
+        self.band = 1e-9 * max(1.0, float(np.max(p.hi, initial=1.0)))
+        self.thrust_range = (float(p.Bs[0] @ p.lo), float(p.Bs[0] @ p.hi))
+        self.H_rp = p.Bs[1:3].T @ p.Bs[1:3]
+        self.H_y = np.outer(p.Bs[3], p.Bs[3])
+        # largest |row . x| over the bounds, per wrench row (in v / scale)
+        span = np.maximum(np.abs(p.lo), np.abs(p.hi))
+        self.reach = np.maximum(np.abs(p.Bs) @ span, 1e-9)
+        self.failures = 0  # stages that kept the previous stage's answer
+
+    def solve(self, v: FloatArray) -> FloatArray:
+        """:meth:`QPSolver.prioritised`."""
+        p = self.p
+        u = p.u_fixed.copy()
+        if p.n == 0:
             return u
-        w = self._bounded_request((np.asarray(v, dtype=float) - self._fixed_thrust) / self._scale)
-        Bs = self._Bs
-        t_lo, t_hi = self._thrust_range
-        if w[0] <= t_lo + self._band or w[0] >= t_hi - self._band:
+        w = self._bounded_request((np.asarray(v, dtype=float) - p.fixed_thrust) / p.scale)
+        Bs = p.Bs
+        t_lo, t_hi = self.thrust_range
+        if w[0] <= t_lo + self.band or w[0] >= t_hi - self.band:
             # the thrust row is positive: the extreme thrusts have one allocation each
-            u[self._idx] = self._lo if w[0] <= t_lo + self._band else self._hi
+            u[p.idx] = p.lo if w[0] <= t_lo + self.band else p.hi
             return u
         t_star = w[0]
         # each stage's answer is clipped into the bounds before the next stage holds what
         # it achieved, so the next stage always has that point inside its band
         # the point of the bounds with exactly that thrust (the thrust row is positive):
         # what a stage keeps if its solver fails, so every stage has a feasible answer
-        x = self._lo + (t_star - t_lo) / (t_hi - t_lo) * (self._hi - self._lo)
-        x = self._stage(self._H_rp, -Bs[1:3].T @ w[1:3], Bs[:1], np.array([t_star]), True, x)
-        x = self._stage(self._H_y, -Bs[3] * w[3], Bs[:3], Bs[:3] @ x, True, x)
-        x = self._stage(self._H, self._f, Bs, Bs @ x, False, x)
-        u[self._idx] = x
+        x = p.lo + (t_star - t_lo) / (t_hi - t_lo) * (p.hi - p.lo)
+        x = self._stage(self.H_rp, -Bs[1:3].T @ w[1:3], Bs[:1], np.array([t_star]), True, x)
+        x = self._stage(self.H_y, -Bs[3] * w[3], Bs[:3], Bs[:3] @ x, True, x)
+        x = self._stage(p.H, p.f, Bs, Bs @ x, False, x)
+        u[p.idx] = x
         return u
 
     def _bounded_request(self, w: FloatArray) -> FloatArray:
@@ -274,7 +300,7 @@ class QPSolver:
         no gyro reports) made the stages' linear terms so large that daqp failed."""
         if not np.isfinite(w).all():
             w = np.nan_to_num(w, nan=0.0, posinf=1e300, neginf=-1e300)
-        reach = self._reach
+        reach = self.reach
         for rows in ((1, 2), (3,)):
             sub = w[list(rows)]
             big = float(np.abs(sub).max())
@@ -289,18 +315,19 @@ class QPSolver:
                singular: bool, x_prev: FloatArray) -> FloatArray:
         """min 1/2 x'Hx + f'x s.t. |A x - a| <= band, bounds (daqp); ``x_prev`` (which
         meets the constraints) if daqp finds no solution even with a widened band."""
-        n = self._n
-        bu = np.concatenate([self._hi, a + self._band])
-        bl = np.concatenate([self._lo, a - self._band])
+        p = self.p
+        n = p.n
+        bu = np.concatenate([p.hi, a + self.band])
+        bl = np.concatenate([p.lo, a - self.band])
         sense = np.zeros(n + A.shape[0], dtype=np.intc)
         for widen in (0.0, 1e3, 1e6):  # the band may be tighter than daqp's tolerance
-            bu[n:] = a + self._band * (1.0 + widen)
-            bl[n:] = a - self._band * (1.0 + widen)
+            bu[n:] = a + self.band * (1.0 + widen)
+            bl[n:] = a - self.band * (1.0 + widen)
             if singular:
                 x, _, flag, _ = daqp.solve(H, f, A, bu, bl, sense, eps_prox=-1.0)
             else:
                 x, _, flag, _ = daqp.solve(H, f, A, bu, bl, sense)
             if flag > 0:
-                return np.clip(cast(FloatArray, x), self._lo, self._hi)
-        self.stage_failures += 1
+                return np.clip(cast(FloatArray, x), p.lo, p.hi)
+        self.failures += 1
         return x_prev
