@@ -19,36 +19,17 @@ from __future__ import annotations
 __all__ = ["load_core_config", "register", "run_simulation"]
 
 import argparse
-import gc
 import json
 import sys
 import time
 import tomllib
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TextIO
 
 from ftc_service.control.detectors import registry
 
 POSITION_HZ = 50.0
-
-
-@contextmanager
-def _collector_paused() -> Iterator[None]:
-    """The cyclic garbage collector off for the flight loop, as it was after.
-
-    The loop's objects are short-lived and freed by reference counting (a run leaves a
-    few hundred cycles behind, collected once the collector is back); its passes over the
-    growing truth and state rows found nothing and cost about 4 % of a run.
-    """
-    was_enabled = gc.isenabled()
-    gc.disable()
-    try:
-        yield
-    finally:
-        if was_enabled:
-            gc.enable()
 
 
 def load_core_config(path: str | Path | None):
@@ -138,15 +119,14 @@ def run_simulation(scenario: Any, out_dir: str | Path, *, seed: int | None = Non
     hz = sc.sitl.esc_telemetry_hz if esc_telemetry_hz is None else float(esc_telemetry_hz)
     log = EventLog(events_path) if events_path is not None else None
     t0 = time.perf_counter()
-    with _collector_paused():
-        try:
-            events = _fly(plant, core, sc.sitl.control_period_s, sc.duration_s, hz, log, series, state, progress)
-        finally:
-            if log is not None:
-                log.close()
-            if series is not None:
-                series.close()
-            logs.close()
+    try:
+        events = _fly(plant, core, sc.sitl.control_period_s, sc.duration_s, hz, log, series, state, progress)
+    finally:
+        if log is not None:
+            log.close()
+        if series is not None:
+            series.close()
+        logs.close()
     wall = time.perf_counter() - t0
     summary = summarize(sc, truth, events, state.columns, wall, seed=seed, sim_time_s=plant.t_s)
     summary["esc_telemetry_hz"] = hz
