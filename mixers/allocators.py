@@ -178,7 +178,7 @@ class TableAllocator(Allocator):
     def _allocate_zero_min(self, wrench: FloatArray) -> FloatArray:
         # rotors' lower bound is 0 (failed rows are exactly 0): check with two builtin
         # reductions over a list, cheaper than numpy's for eight numbers
-        c: FloatArray = self._M.dot(wrench)  # ndarray.dot: the same BLAS call as @ at half its overhead
+        c: FloatArray = self._M @ wrench
         c += self._c
         values = c.tolist()
         if min(values) >= 0.0 and max(values) <= self._hi_max:
