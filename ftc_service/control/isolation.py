@@ -77,6 +77,7 @@ def arms(airframe: Airframe) -> dict[int, tuple[int, ...]]:
     return {k: tuple(sorted(v)) for k, v in sorted(out.items())}
 
 
+# 19 fields: settings, one per documented tunable of the observer channel (docs/core.md), not state.
 class IsolationConfig(BaseModel):
     """Thresholds and timing of the observer channel (all times in s, vehicle time)."""
 
@@ -186,6 +187,9 @@ class YawReference:
         return value
 
 
+# 16 fields: the precomputed sign table and arm signatures, the thresholds derived from the
+# config (recomputed when it is replaced) and the detection's evidence (candidate, counts,
+# filtered r4 and r5, times): one decision, kept together so a period reads it in one place.
 class ObserverIsolator:
     """Detection, arm and rotor decision from the observer's residuals (module docstring).
 

@@ -57,6 +57,9 @@ class ObserverConfig(BaseModel):
         1.5, description="... and decays back with this time constant (s): the new model is least sure then")
 
 
+# 16 fields: the gains of equation (21) per axis (lambda, alpha and their three-axis copies
+# l1..l3, a1..a3 the period reads), the estimate x1, x2 and its error, the residuals, the
+# divergence count: the observer's state, which the paper writes as one system.
 class SuperTwistingObserver:
     """The observer of equations (9)-(10), gains lambda and alpha per axis (21).
 

@@ -79,6 +79,10 @@ class VehicleState:
     core_mode: str = "ground"
 
 
+# 23 fields and about 480 lines: one state machine (the module docstring) of a ground
+# station's flight: armed state, mode, the mission item in progress, RTL's stages, the target
+# and speed in force, home and origin; its transitions read and write the same state, and the
+# mission's own storage and checks live apart (ftc_service/gcs/mission.py).
 class Pilot:
     """The state machine of the module docstring.
 

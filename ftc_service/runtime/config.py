@@ -42,6 +42,7 @@ from ftc_link.errors import LinkConfigError
 __all__ = ["DaemonSettings", "describe_validation_error", "load_settings"]
 
 
+# 27 fields: settings, one per documented key of ``ftc run`` (docs/daemon.md, "Settings"), not state.
 class DaemonSettings(BaseSettings):
     """Every setting of ``ftc run`` (see docs/daemon.md for the table)."""
 

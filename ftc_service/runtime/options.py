@@ -48,6 +48,7 @@ class Core(Protocol):
     def restore_flight(self, state: dict[str, Any], t_s: float) -> None: ...
 
 
+# 17 fields: the frozen settings the daemon's parts read (ids, periods, timeouts, rates), not state.
 @dataclass(frozen=True, slots=True)
 class DaemonOptions:
     """The daemon's own settings (the link and reporting part of ``DaemonSettings``)."""

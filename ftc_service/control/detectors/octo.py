@@ -81,6 +81,10 @@ class ObserverState(StrEnum):
 _MONITOR, _DETECTED, _HOLDING_OFF = ObserverState.MONITOR, ObserverState.DETECTED, ObserverState.HOLDING_OFF
 
 
+# 29 fields: the parts it composes (observer, isolator, ESC monitor, loss fit, yaw reference,
+# the shared actuator model) and the evidence that links one period to the next (the pending
+# verdict, the detection's time, hold-off, excitation and landing requests, the last rates and
+# rpm); splitting them further would pass the same period state between the parts.
 class OctoDetector(Detector):
     """octo-ftc's detector (module docstring).
 
