@@ -14,6 +14,7 @@
 - every module declares its public names in ``__all__``, and each package lists its
   public modules;
 - every file and module the docs and the README name exists;
+- a class over 300 lines or 15 fields has a sentence beside it saying why;
 - the repository's files cite nothing outside it (the steering team's design note).
 """
 
@@ -242,6 +243,43 @@ def test_the_checks_see_a_forbidden_import(tmp_path: Path) -> None:
     finally:
         del MODULES["sitl._probe"]
         _tree.cache_clear()
+
+
+# ----- sizes -------------------------------------------------------------------------------
+MAX_CLASS_LINES, MAX_CLASS_FIELDS = 300, 15
+
+
+def _fields(node: ast.ClassDef) -> set[str]:
+    """The attributes a class assigns on ``self`` and the fields it annotates."""
+    assigned = {t.attr for m in ast.walk(node) if isinstance(m, (ast.Assign, ast.AnnAssign, ast.AugAssign))
+                for target in (m.targets if isinstance(m, ast.Assign) else [m.target])
+                for t in ast.walk(target)
+                if isinstance(t, ast.Attribute) and isinstance(t.value, ast.Name) and t.value.id == "self"}
+    annotated = {s.target.id for s in node.body if isinstance(s, ast.AnnAssign) and isinstance(s.target, ast.Name)}
+    return assigned | annotated
+
+
+def _says_why(lines: list[str], node: ast.ClassDef) -> bool:
+    """A comment right above the class (or its decorators), or a docstring that says why it
+    holds what it does (it names its fields)."""
+    first = min([node.lineno, *(d.lineno for d in node.decorator_list)])
+    above = lines[first - 2].strip() if first >= 2 else ""
+    doc = ast.get_docstring(node) or ""
+    return above.startswith("#") or "fields" in doc
+
+
+def test_a_big_class_says_why_beside_it() -> None:
+    quiet = []
+    for module, path in sorted(MODULES.items()):
+        lines = path.read_text(encoding="utf-8").splitlines()
+        for node in ast.walk(_tree(module)):
+            if not isinstance(node, ast.ClassDef):
+                continue
+            size, fields = node.end_lineno - node.lineno + 1, len(_fields(node))  # type: ignore[operator]
+            if (size > MAX_CLASS_LINES or fields > MAX_CLASS_FIELDS) and not _says_why(lines, node):
+                quiet.append(f"{module}.{node.name}: {size} lines, {fields} fields")
+    assert quiet == [], ("classes over 300 lines or 15 fields with no sentence beside them saying why "
+                         "(a comment right above the class, or its docstring on its fields):\n" + "\n".join(quiet))
 
 
 # ----- __all__ --------------------------------------------------------------------------
