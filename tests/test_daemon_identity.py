@@ -151,3 +151,37 @@ def test_the_address_lock_moves_only_after_the_locked_address_was_silent(tmp_pat
     assert foreign_at_once >= 1  # the first frame from the new port, before the old was silent
     assert s["vehicle_address_relocks"] == 1 and daemon.link.lock.address == ("memory", 3)
     assert s["periods"] == 40
+
+
+def test_unsigned_heartbeats_on_a_signed_link_do_not_move_the_lockstep_flag(tmp_path):
+    """An unsigned HEARTBEAT with the vehicle's ids is passed on for display only: a run of
+    them claiming realtime must not switch the clock's prediction (LOCKSTEP_VOTES)."""
+
+    async def main():
+        ours, theirs = memory_pair(KEY)
+        daemon = Daemon(new_core(), ours, DaemonOptions(), clock=ManualClock(), log_dir=tmp_path,
+                        log=lambda line: None)
+        task = asyncio.create_task(daemon.run())
+        await asyncio.sleep(0)
+        await asyncio.wait_for(theirs.recv(), 5.0)
+        vehicle = ScriptedVehicle(theirs)
+        genuine = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+        lockstep_hb = genuine.heartbeat_encode(mavlink.MAV_TYPE_OCTOROTOR, mavlink.MAV_AUTOPILOT_GENERIC, 0, 1, 0)
+        await theirs.send(lockstep_hb.pack(genuine))  # signed by the link: the vehicle, in lockstep
+        await vehicle.fly(20)
+        assert daemon.link.streams.clock.lockstep is True
+        forger = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+        for _ in range(10):  # unsigned, realtime (custom_mode bit 0 clear), from the vehicle's port
+            hb = forger.heartbeat_encode(mavlink.MAV_TYPE_OCTOROTOR, mavlink.MAV_AUTOPILOT_GENERIC, 0, 0, 0)
+            ours.feed(hb.pack(forger), theirs.address)
+        for _ in range(5):
+            await asyncio.sleep(0)
+        await vehicle.fly(20)
+        daemon.request_stop("test")
+        assert await asyncio.wait_for(task, 5) == 0
+        return daemon
+
+    daemon = asyncio.run(main())
+    assert daemon.link.streams.clock.lockstep is True
+    s = daemon.summary()
+    assert s["periods"] == 40 and s["vehicle_stale"] == 0

@@ -41,6 +41,7 @@ from typing import Any
 from pymavlink.dialects.v20 import common as mavlink
 
 from ftc_link.dialect import decode_esc_telemetry
+from ftc_link.framing import is_display_only
 from ftc_link.geo import GeoOrigin
 from ftc_link.transport import Transport
 from ftc_link.wire import MAGIC_V1
@@ -145,7 +146,9 @@ class Streams:
         return False
 
     def heartbeat(self, msg: mavlink.MAVLink_heartbeat_message) -> None:
-        if msg.get_srcComponent() != self.vehicle_component_id:
+        if msg.get_srcComponent() != self.vehicle_component_id or is_display_only(msg):
+            # (an unsigned HEARTBEAT on a signed link is for display: it proves nothing, so it
+            # neither finds the vehicle nor votes on the lockstep flag)
             return
         # the SITL's lockstep flag (custom_mode bit 0); other autopilots (ArduPilot, PX4) put
         # their flight mode in custom_mode, and a real vehicle is never in lockstep
