@@ -264,6 +264,9 @@ class FlightController:
         self.forced_descent = False  # a descent the core started (emergency): only land() is accepted
         self._down_since: float | None = None
         self._takeoff_request: float | None = None
+        # why no take-off may start (a restart that kept a failed set the table does not
+        # call controllable, docs/daemon.md "The flight-state journal"); None: allowed
+        self.takeoff_hold: str | None = None
         self._leg: StraightLeg | None = None
         self._leg_t0 = 0.0
         self._pending_leg: tuple[Vec3, float] | None = None   # (target, speed) after the stop
@@ -327,6 +330,8 @@ class FlightController:
         first take-off; it starts at the next update with a position sample.
         """
         self._check_number("altitude_m", altitude_m, 0.0, MAX_ALTITUDE_M, low_open=True)
+        if self.takeoff_hold is not None:
+            raise GuidanceError(f"take-off refused: {self.takeoff_hold}")
         if self.phase not in ("ground", "landed"):
             raise GuidanceError(f"take-off refused: the vehicle is airborne ({self.phase}); "
                                 "use goto to change altitude")
@@ -576,7 +581,7 @@ class FlightController:
         plan = self.plan
         scripted = (plan is not None and not self._plan_done and self.phase == "ground"
                     and t_s >= plan.takeoff_s and (plan.land_s is None or t_s < plan.land_s))
-        if pos_ned_m is None or not (scripted or self._takeoff_request is not None):
+        if pos_ned_m is None or self.takeoff_hold is not None or not (scripted or self._takeoff_request is not None):
             return
         if scripted and self._takeoff_request is None:
             self.climb_target_m = plan.altitude_m  # type: ignore[union-attr]

@@ -262,14 +262,10 @@ class FlightCore:
             "guidance": ctrl.guidance_state(),
         }
 
-    def restore_flight(self, state: dict, t_s: float) -> None:
-        """Fly on from a journal's :meth:`flight_state` (a restarted daemon, vehicle airborne).
-
-        Call after the first ATTITUDE and position samples, before ``step``: the failed
-        set's mixer and control mode, the stuck rotors' thrust, the flight phase with its
-        take-off point and references come back (no new take-off); then
-        :meth:`resume` (the detector starts from the measurements and holds off).
-        """
+    def restore_failed(self, state: dict, t_s: float) -> None:
+        """Know a journal's failed set and stuck rotors again, with their mixer and control
+        mode (a restarted daemon: in flight, and on the ground, so that a second take-off
+        does not forget a dead rotor). The flight phase is left as it is."""
         failed = tuple(sorted(int(m) for m in state["failed"]))
         stuck = {int(m): float(w) for m, w in state["stuck_rad_s"].items()}
         sup = self.supervisor
@@ -285,6 +281,16 @@ class FlightCore:
                 sup.restore((), {})  # as fresh as before
                 raise
         self.detector.restore(failed, stuck)
+
+    def restore_flight(self, state: dict, t_s: float) -> None:
+        """Fly on from a journal's :meth:`flight_state` (a restarted daemon, vehicle airborne).
+
+        Call after the first ATTITUDE and position samples, before ``step``: the failed
+        set's mixer and control mode, the stuck rotors' thrust, the flight phase with its
+        take-off point and references come back (no new take-off); then
+        :meth:`resume` (the detector starts from the measurements and holds off).
+        """
+        self.restore_failed(state, t_s)
         ctrl = self.controller
         ctrl.phase = state["phase"]
         origin = state["origin_ned_m"]

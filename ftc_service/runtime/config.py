@@ -84,6 +84,9 @@ class DaemonSettings(BaseSettings):
     resume_window_s: float = Field(5.0, ge=0.0, le=3600.0,
                                    description="a restarted daemon resumes from a journal written at most "
                                    "this long ago (wall s) if the vehicle flies; 0: always a fresh start")
+    allow_degraded_takeoff: bool = Field(
+        False, description="a restart that kept a failed set the table does not call controllable may "
+        "take off on it (default: take-off held)")
     flight: FlightPlan = Field(default_factory=FlightPlan)
     core: CoreConfig = Field(default_factory=CoreConfig)
     # --- ground-station control (GCS, docs/daemon.md "Flying from a ground station")

@@ -133,7 +133,8 @@ class Daemon:
                                             opts.residual_report_hz, self._log)
         vehicle_clock = VehicleClock(opts.control_period_s, opts.clock_jump_tolerance_s, opts.clock_reboot_samples)
         self.journal = FlightJournal(core, Path(log_dir) / JOURNAL_NAME if log_dir is not None else None,
-                                     opts.resume_window_s, clock, reporter, status, self._log)
+                                     opts.resume_window_s, clock, reporter, status, self._log,
+                                     allow_degraded_takeoff=opts.allow_degraded_takeoff)
         self.loop = loop = ControlLoop(tuning, vehicle, reporter, stats, status, vehicle_clock, clock,
                                        self.journal, self.notifier, self.request_stop, self._log)
         # the transports' receive stamps are host time: use them with the host's clock only

@@ -41,6 +41,10 @@ def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") 
                         help="where events.jsonl and flight.tlog go (default ftc-logs)")
     parser.add_argument("--stop-at", metavar="SIM_TIME_S", type=float, default=None,
                         dest="stop_at_s", help="stop by itself at this vehicle time (default: never)")
+    parser.add_argument("--allow-degraded-takeoff", action="store_true", default=None,
+                        help="a restart that kept a failed set the mixer table does not call "
+                        "controllable may take off on it (default: take-off held; setting "
+                        "allow_degraded_takeoff)")
     parser.set_defaults(func=handler)
 
 
@@ -214,7 +218,8 @@ def handler(args: argparse.Namespace) -> int:
         settings = load_settings(args.config, connect=args.connect, gcs=args.gcs,
                                  log_dir=args.log_dir, stop_at_s=args.stop_at_s,
                                  signing_key_file=args.signing_key_file,
-                                 gcs_signing_key_file=args.gcs_signing_key_file)
+                                 gcs_signing_key_file=args.gcs_signing_key_file,
+                                 allow_degraded_takeoff=args.allow_degraded_takeoff)
         return asyncio.run(serve(settings))
     except ConfigError as err:
         print(f"ftc run: {err}", file=sys.stderr)

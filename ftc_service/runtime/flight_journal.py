@@ -6,6 +6,14 @@ recent and the vehicle flies (``resumed``), else starts fresh and says why
 (``fresh_start``). No command leaves before that decision (it waits up to
 ``RESUME_POSITION_WAIT_S`` of vehicle time for a position). Afterwards the flight state
 is offered to the writer thread on each change and at 1 Hz.
+
+A fresh start still keeps the journal's failed set (and stuck rotors, mixer, control
+mode) when the journal is well formed, of this airframe and of the same vehicle boot
+(the vehicle time has not gone back: no power cycle, so no repair), whatever its age:
+a motor that died before a touchdown is still dead at the next take-off. When the kept
+set is not one the table calls ``controllable``, no take-off starts (scripted or
+commanded: the controller's ``takeoff_hold``) unless ``allow_degraded_takeoff`` is set
+(``ftc run --allow-degraded-takeoff``).
 """
 
 from __future__ import annotations
@@ -43,11 +51,14 @@ class FlightJournal:
         The reports (``resumed``, ``fresh_start``) and the loop's state (the mode resumed).
     log:
         Where progress lines go.
+    allow_degraded_takeoff:
+        Let a kept failed set that is not ``controllable`` take off again.
     """
 
     def __init__(self, core: Core, path: Path | None, window_s: float, clock: WallClock, reporter: Reporter,
-                 status: FlightStatus, log: Callable[[str], None]) -> None:
+                 status: FlightStatus, log: Callable[[str], None], *, allow_degraded_takeoff: bool = False) -> None:
         self.core = core
+        self.allow_degraded_takeoff = allow_degraded_takeoff
         self.clock = clock
         self.reporter = reporter
         self.status = status
@@ -66,10 +77,8 @@ class FlightJournal:
         airframe = getattr(getattr(self.core, "airframe", None), "name", None)
         if airframe is None:
             return  # a core without flight state (tests): no journal
-        if window_s > 0:
-            self._start = read_journal(path, airframe, window_s, self.clock.time_usec() / 1e6)
-        else:
-            self._start = JournalRead(None, "resume_window_s is 0")
+        read = read_journal(path, airframe, window_s, self.clock.time_usec() / 1e6)
+        self._start = read if window_s > 0 else JournalRead(None, "resume_window_s is 0", read.age_s, read.checked)
         self.writer = JournalWriter(path)
 
     @property
@@ -112,10 +121,34 @@ class FlightJournal:
                                               "journal_age_s": round(read.age_s or 0.0, 3),
                                               "journal_vehicle_time_s": state["vehicle_time_s"]}))
         else:
-            self.log(f"fresh start: {reason}")
-            self.reporter.report(Event(t_s, "fresh_start", failed=tuple(core.failed),
-                                       extra={"reason": reason, "detector": detector}))
+            extra = {"reason": reason, "detector": detector, **self._keep_failed(read.checked, t_s)}
+            self.log(f"fresh start: {reason}" + (f"; failed {list(core.failed)} kept" if core.failed else ""))
+            self.reporter.announced_failed = tuple(core.failed)
+            self.reporter.report(Event(t_s, "fresh_start", failed=tuple(core.failed), extra=extra))
         return True
+
+    def _keep_failed(self, doc: dict[str, Any] | None, t_s: float) -> dict[str, Any]:
+        """Know the failed set of a journal that is not resumed, if it is of this vehicle
+        boot; hold take-off on a set that is not ``controllable``. What the
+        ``fresh_start`` event says of it."""
+        if doc is None or not doc["failed"]:
+            return {}
+        if t_s + 1.0 < doc["vehicle_time_s"]:
+            return {"failed_forgotten": list(doc["failed"]), "why": "the vehicle restarted"}
+        core = self.core
+        try:
+            core.restore_failed(doc, t_s)
+        except Exception as err:  # no mixer for it: found again by the detector, as before
+            return {"failed_forgotten": list(doc["failed"]), "why": f"could not be applied ({err!r})"}
+        status = str(core.supervisor.status_of(core.failed).value)
+        out: dict[str, Any] = {"failed_kept": list(core.failed), "table_status": status}
+        if status != "controllable" and not self.allow_degraded_takeoff:
+            hold = (f"motors {list(core.failed)} failed ({status}); restart with "
+                    "--allow-degraded-takeoff to fly on them")
+            core.controller.takeoff_hold = hold
+            out["takeoff_hold"] = hold
+            self.reporter.text(f"FTC: take-off held: {hold}", "critical")
+        return out
 
     def _refusal(self, state: dict[str, Any], t_s: float, pos_ned_m: Any) -> str | None:
         """Why the journal cannot be resumed with the vehicle at ``pos_ned_m``, or None."""

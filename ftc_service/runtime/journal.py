@@ -66,6 +66,9 @@ class JournalRead:
     state: dict[str, Any] | None
     reason: str | None          # None when ``state`` is usable
     age_s: float | None = None  # wall time since the last write
+    # the journal when it is well formed and of this airframe, whatever its age: what a
+    # fresh start keeps of it (the failed set, docs/daemon.md "The flight-state journal")
+    checked: dict[str, Any] | None = None
 
 
 def _check(doc: Any, airframe: str) -> str | None:
@@ -130,10 +133,10 @@ def read_journal(path: Path, airframe: str, window_s: float, now_wall_s: float |
         return JournalRead(None, reason)
     age = now - float(doc["wall_time_s"])
     if age > window_s:
-        return JournalRead(None, f"journal too old ({age:.1f} s > resume_window_s {window_s:g} s)", age)
+        return JournalRead(None, f"journal too old ({age:.1f} s > resume_window_s {window_s:g} s)", age, doc)
     if age < -1.0:
-        return JournalRead(None, f"journal written {-age:.1f} s in the future (wall clock moved)", age)
-    return JournalRead(doc, None, age)
+        return JournalRead(None, f"journal written {-age:.1f} s in the future (wall clock moved)", age, doc)
+    return JournalRead(doc, None, age, doc)
 
 
 class JournalWriter:

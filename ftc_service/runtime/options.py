@@ -31,6 +31,7 @@ class Core(Protocol):
     detector: Detector
     plan: FlightPlan | None
     controller: FlightController
+    supervisor: Any
 
     @property
     def failed(self) -> tuple[int, ...]: ...
@@ -46,6 +47,7 @@ class Core(Protocol):
     def flight_key(self) -> tuple[Any, ...]: ...
     def flight_state(self) -> dict[str, Any]: ...
     def restore_flight(self, state: dict[str, Any], t_s: float) -> None: ...
+    def restore_failed(self, state: dict[str, Any], t_s: float) -> None: ...
 
 
 @dataclass(frozen=True, slots=True)
@@ -66,6 +68,7 @@ class DaemonOptions:
     gcs_profile: str = "lan"
     gcs_allow_inject: bool = False
     resume_window_s: float = 5.0
+    allow_degraded_takeoff: bool = False
     control: str = "plan"
     gcs_identity: str = "autopilot"
     gcs_flight: GcsFlightSettings = field(default_factory=GcsFlightSettings)
@@ -84,7 +87,8 @@ class DaemonOptions:
                    clock_jump_tolerance_s=settings.clock_jump_tolerance_s,
                    clock_reboot_samples=settings.clock_reboot_samples,
                    gcs_profile=settings.gcs_profile, gcs_allow_inject=settings.gcs_allow_inject,
-                   resume_window_s=settings.resume_window_s, control=settings.control,
+                   resume_window_s=settings.resume_window_s,
+                   allow_degraded_takeoff=settings.allow_degraded_takeoff, control=settings.control,
                    gcs_identity=settings.gcs_identity, gcs_flight=settings.gcs_flight)
 
 
