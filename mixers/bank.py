@@ -70,10 +70,15 @@ class LawBank:
     solver
         QP solver of the primary allocators (:data:`mixers.qp.SOLVERS`); the
         best-effort allocators always use daqp.
+    first
+        Build only these fault sets now (each warmed up as above) and the others
+        later: :meth:`build_pending` a few at a time (the daemon, between control
+        periods after its first command, so a restart commands sooner), or on first
+        use. None (the default): every set now.
     """
 
     def __init__(self, airframe: Airframe, table: MixerTable, kind: str = "table",
-                 solver: str | None = None) -> None:
+                 solver: str | None = None, *, first: Iterable[Iterable[int]] | None = None) -> None:
         if kind not in PRIMARY_KINDS:
             raise AllocationError(f"unknown primary allocator {kind!r}; choose one of {', '.join(PRIMARY_KINDS)}")
         table.check_airframe(airframe)
@@ -85,6 +90,14 @@ class LawBank:
         self._primary: dict[FaultSet, Allocator] = {}
         self._best_effort: dict[FaultSet, BestEffortAllocator] = {}
         self._hover_commands: dict[FaultSet, FloatArray] = {}
+        self._solver = solver
+        self._pending: list[FaultSet] = []
+        if first is not None:
+            self._pending = [frozenset(c) for k in range(N_MOTORS + 1)
+                             for c in combinations(range(1, N_MOTORS + 1), k)]
+            for failed in first:
+                self._ensure(frozenset(failed))
+            return
         missing = []
         for k in range(N_MOTORS + 1):
             for combo in combinations(range(1, N_MOTORS + 1), k):
@@ -137,16 +150,59 @@ class LawBank:
             primary.allocate(hover)
             primary.allocate(hard)
 
+    # ----- a bank built in parts (``first``) ------------------------------------------
+    def _ensure(self, fs: FaultSet) -> FaultSet:
+        """Build ``fs`` now if it is still pending: its allocators, then their warm-up in
+        the order :meth:`_warm_up` runs them on the set's own solver workspace."""
+        if fs in self._entries:
+            return fs
+        self._pending.remove(fs)
+        table, airframe = self.table, self.airframe
+        if fs in table:
+            entry = table.entry(fs)
+        elif fs == _ALL_MOTORS:
+            entry = _all_failed_entry(airframe)
+        else:
+            log.warning("mixer table of %r lacks fault set %s (solved now)", airframe.name, sorted(fs))
+            entry = build_entry(airframe, fs)
+        self._add(fs, entry, self._solver)
+        hover = hover_wrench(airframe)
+        hard = hover * 3.0 + np.array([0.0, 0.5, -0.5, 0.2])
+        alloc = self._best_effort[fs]
+        stored = entry.hover_thrust_n
+        commands = np.clip(stored / airframe.max_thrust_n, 0.0, 1.0) if stored is not None else alloc.allocate(hover)
+        commands.setflags(write=False)
+        self._hover_commands[fs] = commands
+        if not fs:
+            alloc.allocate(hover)
+            alloc.allocate(hard)
+        primary = self._primary.get(fs)
+        if primary is not None:
+            primary.allocate(hover)
+            primary.allocate(hard)
+        return fs
+
+    @property
+    def pending(self) -> int:
+        """Fault sets not built yet (0 for a bank built whole)."""
+        return len(self._pending)
+
+    def build_pending(self, max_sets: int = 1) -> int:
+        """Build up to ``max_sets`` of the sets still pending; how many are left."""
+        for fs in self._pending[:max_sets]:
+            self._ensure(fs)
+        return len(self._pending)
+
     def __len__(self) -> int:
-        return len(self._entries)
+        return len(self._entries) + len(self._pending)
 
     def entry(self, failed: Iterable[int]) -> TableEntry:
         """The table entry of any subset of the motors (all eight: ``uncontrollable``)."""
-        return self._entries[validate_fault_set(failed)]
+        return self._entries[self._ensure(validate_fault_set(failed))]
 
     def primary(self, failed: Iterable[int]) -> Allocator:
         """The prebuilt ``kind`` allocator of a set with a law (AllocationError otherwise)."""
-        fs = validate_fault_set(failed)
+        fs = self._ensure(validate_fault_set(failed))
         try:
             return self._primary[fs]
         except KeyError:
@@ -155,7 +211,7 @@ class LawBank:
 
     def best_effort(self, failed: Iterable[int]) -> BestEffortAllocator:
         """The prebuilt ``best_effort`` allocator of any subset of the motors."""
-        return self._best_effort[validate_fault_set(failed)]
+        return self._best_effort[self._ensure(validate_fault_set(failed))]
 
     def allocator(self, failed: Iterable[int], emergency: bool) -> Allocator:
         """What a switch to ``failed`` uses: best effort in an emergency, else the primary."""
@@ -166,7 +222,7 @@ class LawBank:
         at start (read-only): thrust first, then roll and pitch, then yaw. Where hover is
         attainable that is the table's minimum-energy hover (``hover_thrust_n``, stored
         exactly); elsewhere the prioritised solve's answer."""
-        return self._hover_commands[validate_fault_set(failed)]
+        return self._hover_commands[self._ensure(validate_fault_set(failed))]
 
 
 @lru_cache(maxsize=4)

@@ -51,10 +51,8 @@ class SafeCommand:
         self._hover: dict[tuple[int, ...], np.ndarray] = {}
         self.last_good: np.ndarray = np.zeros(N_MOTORS)
         self.failed_periods = 0
-        if laws is not None:
-            for n in range(N_MOTORS + 1):
-                for failed in itertools.combinations(range(1, N_MOTORS + 1), n):
-                    self._hover[failed] = laws.hover_commands(failed)
+        self._laws = laws
+        if laws is not None:  # looked up there when first needed (a bank built in parts)
             return
         for n in range(N_MOTORS + 1):
             for failed in itertools.combinations(range(1, N_MOTORS + 1), n):
@@ -78,6 +76,8 @@ class SafeCommand:
 
     def hover(self, failed: tuple[int, ...]) -> np.ndarray:
         """The best-effort hover command (8,) of the failed set (1-based motors)."""
+        if self._laws is not None:
+            return self._laws.hover_commands(failed).copy()
         return self._hover[tuple(sorted(failed))].copy()
 
     def command(self, failed: tuple[int, ...]) -> np.ndarray:

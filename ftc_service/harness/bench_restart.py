@@ -192,6 +192,9 @@ def bench_restart(out_dir: Path, runs: int = 10, rate_hz: float = 500.0,
         argv = ftc_argv("run", "--connect", f"udpout:127.0.0.1:{relay.port}",
                         "--config", str(out_dir / "daemon.toml"), "--log-dir", "logs")
         env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONDONTWRITEBYTECODE")}
+        # the daemon of this checkout (the one running the bench), not whatever an
+        # editable install points at
+        env["PYTHONPATH"] = str(Path(__file__).resolve().parents[2])
         base_env = {**env, "PYTHONPATH": str(baseline)} if baseline is not None else None
         for variant in (env, base_env):  # fill the bytecode caches
             if variant is not None:

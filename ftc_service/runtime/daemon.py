@@ -64,16 +64,13 @@ import asyncio
 import sys
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
 from ftc_link.transport import Transport
 from ftc_service.control.events import Event, EventLog
 from ftc_service.errors import TransportClosed
-from ftc_service.gcs.link import GcsLink
-from ftc_service.gcs.server import GcsServer
-from ftc_service.gcs.setup import build_gcs_server, build_vehicle_params, daemon_params, guidance_of
 from ftc_service.runtime import codec
 from ftc_service.runtime.catchup import CatchUp
 from ftc_service.runtime.clock import SystemClock, VehicleClock, WallClock
@@ -87,6 +84,28 @@ from ftc_service.runtime.sdnotify import SdNotifier
 from ftc_service.runtime.tlog import TlogWriter
 from ftc_service.runtime.vehicle_link import Streams, VehicleLink
 from ftc_service.runtime.watch import TelemetryWatch
+
+if TYPE_CHECKING:  # the GCS code is imported only with a GCS link, or after the first command
+    from ftc_service.gcs.link import GcsLink
+    from ftc_service.gcs.server import GcsServer, ParamServer
+
+
+class _VehicleParams:
+    """The daemon's parameters on the vehicle link (:func:`ftc_service.gcs.setup.build_vehicle_params`),
+    built on first use or after the first command, so that ``ftc run`` without a GCS
+    link imports no GCS code before it commands."""
+
+    def __init__(self, build: Callable[[], ParamServer]) -> None:
+        self._build = build
+        self.server: ParamServer | None = None
+
+    def ensure(self) -> ParamServer:
+        if self.server is None:
+            self.server = self._build()
+        return self.server
+
+    def handle(self, msg: Any) -> None:
+        self.ensure().handle(msg)
 
 
 class Daemon:
@@ -146,16 +165,26 @@ class Daemon:
                                                self._stop_is_set, on_error), on_error)
         self.watch = loop.watch = TelemetryWatch(tuning, status, stats, reporter, clock,
                                                  lambda: link.catchup.stall_ns, loop.vehicle_time, self._log)
-        self.gcs = GcsLink(gcs, opts, RelayPort(reporter)) if gcs is not None else None
-        server = self._build_gcs(streams) if self.gcs is not None else None
-        table = server.params if server is not None else daemon_params(tuning, {"s": opts.gcs_flight})
-        link.params = build_vehicle_params(table, opts.system_id, opts.component_id, self._to_vehicle_logged,
-                                           self._to_vehicle_texts)  # the daemon's parameters as 1/191 there
+        self.gcs: GcsLink | None = None
+        server = self._build_gcs(gcs, streams) if gcs is not None else None
+        # the daemon's parameters as 1/191 there
+        self.vehicle_params = _VehicleParams(lambda: self._vehicle_params(server))
+        link.params = cast("ParamServer", self.vehicle_params)
 
-    def _build_gcs(self, streams: Streams) -> GcsServer:
-        """The GCS server on the GCS link, wired to the parts that feed and read it."""
-        gcs = self.gcs
-        assert gcs is not None
+    def _vehicle_params(self, server: GcsServer | None) -> ParamServer:
+        from ftc_service.gcs.setup import build_vehicle_params, daemon_params
+
+        opts = self.options
+        table = server.params if server is not None else daemon_params(self.tuning, {"s": opts.gcs_flight})
+        return build_vehicle_params(table, opts.system_id, opts.component_id, self._to_vehicle_logged,
+                                    self._to_vehicle_texts)
+
+    def _build_gcs(self, transport: Transport, streams: Streams) -> GcsServer:
+        """The GCS link and its server, wired to the parts that feed and read it."""
+        from ftc_service.gcs.link import GcsLink
+        from ftc_service.gcs.setup import build_gcs_server, guidance_of
+
+        self.gcs = gcs = GcsLink(transport, self.options, RelayPort(self.reporter))
         server = build_gcs_server(gcs, self.tuning, self.status, guidance_of(self.core, self.options.control))
         self.reporter.gcs = gcs
         self.reporter.gcs_server = self.loop.gcs_server = server
@@ -249,6 +278,7 @@ class Daemon:
             tasks.append(asyncio.create_task(self._idle_ping_loop(), name="sd-watchdog"))
         for task in tasks:
             task.add_done_callback(self._task_done)
+        tasks.append(asyncio.create_task(self._after_first_command(), name="deferred"))  # ends by itself
         self.notifier.ready("commanding the vehicle on each ATTITUDE")
         try:
             await self._stop.wait()
@@ -275,6 +305,20 @@ class Daemon:
         self._failed = True
         self._log(f"internal error in the {task.get_name()} task: {err!r}")
         self.request_stop(f"error: {err!r}")
+
+    async def _after_first_command(self) -> None:
+        """What start-up leaves for after the first command: the vehicle link's parameter
+        table, then the mixer laws ``ftc run`` did not build (:class:`mixers.bank.LawBank`,
+        ``first``), one fault set (about 0.3 ms) per turn of the event loop, so no period
+        waits for more than one; each is built on its first use if needed sooner."""
+        while self.status.first_attitude_wall is None:
+            await asyncio.sleep(0.005)
+        self.vehicle_params.ensure()
+        build = getattr(getattr(self.core, "laws", None), "build_pending", None)
+        if build is None:
+            return
+        while build(1):
+            await asyncio.sleep(0)
 
     async def _heartbeat_loop(self) -> None:
         reporter, clock = self.reporter, self.reporter.clock

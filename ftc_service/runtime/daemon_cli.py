@@ -51,6 +51,7 @@ def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") 
 def build_core(settings: DaemonSettings) -> FlightCore:
     """The control core the settings describe (airframe, mixer table, gains, plan)."""
     from mixers.airframe import load_airframe
+    from mixers.bank import LawBank
     from mixers.table import default_table, load_table
 
     from ftc_service.control.core import FlightCore
@@ -59,8 +60,11 @@ def build_core(settings: DaemonSettings) -> FlightCore:
     airframe = load_airframe(settings.airframe)
     table = (load_table(settings.mixer_table, airframe=airframe)
              if settings.mixer_table is not None else default_table(airframe))
+    # the nominal set's laws now, the other 255 sets' between the first control periods
+    # (Daemon: the laws task) or on first use: a restart commands sooner
+    laws = LawBank(airframe, table, settings.core.allocator, first=[()])
     return FlightCore(airframe, table, settings.core, settings.flight,
-                      parts=build_parts(settings.detector, airframe, table, settings.core))
+                      parts=build_parts(settings.detector, airframe, table, settings.core, laws=laws))
 
 
 def link_keys(settings: DaemonSettings) -> tuple[bytes | None, bytes | None]:

@@ -16,7 +16,7 @@ __all__ = ["Aligner", "BURST_MARGIN_NS", "ControlLoop", "GROUND_MODES", "REALIGN
 
 import time
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
@@ -25,8 +25,6 @@ from ftc_link.transport import Transport
 from ftc_service.control.events import Event
 from ftc_service.control.safety import SafeCommand
 from ftc_service.control.telemetry import AttitudeSample
-from ftc_service.gcs.pilot import VehicleState
-from ftc_service.gcs.server import GcsServer
 from ftc_service.runtime import codec
 from ftc_service.runtime.catchup import Stall
 from ftc_service.runtime.clock import ClockVerdict, VehicleClock, WallClock
@@ -35,6 +33,9 @@ from ftc_service.runtime.options import Core, Tuning
 from ftc_service.runtime.reporting import DaemonStats, FlightStatus, Reporter
 from ftc_service.runtime.sdnotify import SdNotifier
 from ftc_service.runtime.watch import TelemetryWatch
+
+if TYPE_CHECKING:  # the GCS code is imported only with a GCS link
+    from ftc_service.gcs.server import GcsServer
 
 GROUND_MODES = frozenset({"ground", "landed"})
 # ATTITUDE stamps further apart than max(this, 4 periods): a telemetry gap, re-baseline
@@ -234,6 +235,8 @@ class ControlLoop:
 
     def _gcs_period(self, t_s: float, core_mode: str) -> None:
         """Hand the ground-station pilot this period's state (positions, flying, landed)."""
+        from ftc_service.gcs.pilot import VehicleState  # (a GCS server runs: imported already)
+
         assert self.gcs_server is not None
         core = self.core
         pos = getattr(core, "position", None)

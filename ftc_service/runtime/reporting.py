@@ -19,19 +19,21 @@ from array import array
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from ftc_link.transport import Transport
 from ftc_service.control.events import Event, EventLog
-from ftc_service.gcs.link import GcsLink
-from ftc_service.gcs.server import GcsServer
 from ftc_service.runtime import codec
 from ftc_service.runtime.clock import WallClock
 from ftc_service.runtime.series import SeriesRecorder
 from ftc_service.runtime.tlog import TlogWriter
+
+if TYPE_CHECKING:  # the GCS code is imported only with a GCS link
+    from ftc_service.gcs.link import GcsLink
+    from ftc_service.gcs.server import GcsServer
 
 RESIDUAL_NAMES = tuple(f"FTC_R{i}" for i in range(1, 7))
 

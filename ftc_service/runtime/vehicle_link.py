@@ -23,7 +23,7 @@ __all__ = ["LOCKSTEP_VOTES", "PARAM_MESSAGE_IDS", "Streams", "VehicleLink"]
 import math
 import time
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -31,7 +31,6 @@ from ftc_link.dialect import decode_esc_telemetry
 from ftc_link.geo import GeoOrigin
 from ftc_link.transport import Transport
 from ftc_service.control.telemetry import AttitudeSample
-from ftc_service.gcs.server import ParamServer
 from ftc_service.runtime import codec
 from ftc_service.runtime.backlog import TELEMETRY_KINDS
 from ftc_service.runtime.catchup import CatchUp
@@ -39,6 +38,9 @@ from ftc_service.runtime.clock import ClockVerdict, VehicleClock, WallClock
 from ftc_service.runtime.inputs import InputGate
 from ftc_service.runtime.options import Core, DaemonOptions
 from ftc_service.runtime.reporting import DaemonStats, Reporter
+
+if TYPE_CHECKING:  # built by the daemon (GCS code is not imported at start-up)
+    from ftc_service.gcs.server import ParamServer
 
 #: Consecutive vehicle HEARTBEATs with the other lockstep flag before the clock follows it.
 LOCKSTEP_VOTES = 3
