@@ -6,8 +6,8 @@ this way, so a name and a path behave the same for every command that takes them
 
 from __future__ import annotations
 
+import importlib
 import tomllib
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -16,9 +16,20 @@ from pydantic import ValidationError
 __all__ = ["format_validation_error", "read_named_toml", "shipped_names"]
 
 
+def _folder(package: str, folder: str) -> Any:
+    """``package/folder``: a directory of the installed package (importlib.resources, whose
+    import costs ``ftc run`` 10-30 ms of its start-up, only for a package that is not one)."""
+    path = getattr(importlib.import_module(package), "__file__", None)
+    if path is not None and (Path(path).parent / folder).is_dir():
+        return Path(path).parent / folder
+    from importlib import resources
+
+    return resources.files(package) / folder
+
+
 def shipped_names(package: str, folder: str) -> list[str]:
     """Names (file stems) of the ``*.toml`` files shipped in ``package/folder``."""
-    base = resources.files(package) / folder
+    base = _folder(package, folder)
     return sorted(p.name[: -len(".toml")] for p in base.iterdir() if p.name.endswith(".toml"))
 
 
@@ -47,7 +58,7 @@ def read_named_toml(name_or_path: str | Path, package: str, folder: str, kind: s
         if text not in names:
             raise error(f"unknown {kind} {text!r}; shipped {kind}s: {', '.join(names)} "
                         "(or give a path to a .toml file)")
-        raw = (resources.files(package) / folder / f"{text}.toml").read_bytes()
+        raw = (_folder(package, folder) / f"{text}.toml").read_bytes()
     try:
         return tomllib.loads(raw.decode("utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:

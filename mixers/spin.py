@@ -42,7 +42,7 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Iterable
-from importlib import resources
+from pathlib import Path
 from itertools import combinations
 from typing import Any
 from dataclasses import dataclass
@@ -60,6 +60,8 @@ __all__ = ["SpinEquilibrium", "main", "body_up", "load_spin_table", "parse_spin_
 
 #: Iterations of the rotor-momentum fixed point (the moment depends on the rotor speeds).
 _FIXED_POINT_ITERATIONS = 4
+
+_DATA = Path(__file__).resolve().parent / "data"  # the shipped tables (package data)
 
 
 @dataclass(frozen=True)
@@ -284,7 +286,7 @@ def load_spin_table(airframe: Airframe, fault_sets: Iterable[Iterable[int]]) -> 
     0.2 s a set and imports scipy.
     """
     sets = [tuple(sorted(int(m) for m in f)) for f in fault_sets]
-    res = resources.files("mixers") / "data" / f"{airframe.name}.spin.json"
+    res = _DATA / f"{airframe.name}.spin.json"
     shipped = parse_spin_table(res.read_text(encoding="utf-8"), airframe) if res.is_file() else None
     if shipped is not None and all(f in shipped for f in sets):
         return {f: shipped[f] for f in sets}

@@ -36,8 +36,6 @@ from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from enum import StrEnum
 from functools import lru_cache
-from importlib import metadata as importlib_metadata
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -58,6 +56,8 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
+
+_DATA = Path(__file__).resolve().parent / "data"  # the shipped tables (package data)
 
 
 
@@ -237,8 +237,10 @@ def build_entry(airframe: Airframe, failed: Iterable[int]) -> TableEntry:
 
 def _package_version() -> str:
     try:
+        from importlib import metadata as importlib_metadata  # (a table build, not a start-up)
+
         return importlib_metadata.version("octo-ftc")
-    except importlib_metadata.PackageNotFoundError:
+    except ImportError:  # PackageNotFoundError: not installed
         return "unknown"
 
 
@@ -437,7 +439,7 @@ def load_table(path: str | Path, airframe: Airframe | None = None) -> MixerTable
 
 def shipped_table_text(name: str) -> str | None:
     """Text of the table shipped as ``mixers/data/<name>.json``, or ``None``."""
-    res = resources.files("mixers") / "data" / f"{name}.json"
+    res = _DATA / f"{name}.json"
     return res.read_text(encoding="utf-8") if res.is_file() else None
 
 
