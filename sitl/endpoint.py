@@ -67,7 +67,7 @@ from sitl.commands import CommandServer
 from sitl.params import Param, ParamTable
 from sitl.plant import Plant
 from sitl.port import Address, DatagramPort, MotorCommand, SitlPort
-from sitl.seat import Controller, ControllerSeat
+from sitl.seat import MAV_CMD_FTC_TAKE_SEAT, Controller, ControllerSeat
 from sitl.streams import STREAM_IDS, StreamScheduler
 from sitl.truth import RunLogs
 
@@ -134,6 +134,7 @@ class VehicleEndpoint:
         self.port = SitlPort(sock, remote, signing_key, self.counters, max_datagrams_per_period)
         self.seat = ControllerSeat(plant, self.counters, self._record, self._log,
                                    command_timeout_s=command_timeout_s, peer_timeout_s=peer_timeout_s)
+        self.seat.tell = lambda text, addr: self.port.statustext(text, mav.MAV_SEVERITY_WARNING, addr)
         self.streams = StreamScheduler(plant, self.port, self.clock, self.seat, attitude_hz=attitude_hz,
                                        position_hz=position_hz, imu_hz=imu_hz, esc_hz=esc_hz, origin=origin,
                                        esc_message=esc_message)
@@ -259,6 +260,11 @@ class VehicleEndpoint:
             return self._motor_command(m.controls[:8], now, (m.get_srcSystem(), m.get_srcComponent()), addr)
         if mid == mav.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS:
             return self._motor_command(m.controls[:8], now, (m.get_srcSystem(), m.get_srcComponent()), addr)
+        if mid == mav.MAVLINK_MSG_ID_COMMAND_LONG and m.command == MAV_CMD_FTC_TAKE_SEAT and self.commands.for_us(m):
+            ok = self.seat.claim((m.get_srcSystem(), m.get_srcComponent()), int(m.param1), now, addr)
+            self.port.send(self.port.mav.command_ack_encode(
+                MAV_CMD_FTC_TAKE_SEAT, mav.MAV_RESULT_ACCEPTED if ok else mav.MAV_RESULT_DENIED), addr)
+            return False
         self.commands.dispatch(m, mid, addr)
         return False
 

@@ -87,6 +87,15 @@ class DaemonSettings(BaseSettings):
     allow_degraded_takeoff: bool = Field(
         False, description="a restart that kept a failed set the table does not call controllable may "
         "take off on it (default: take-off held)")
+    # hot standby (docs/daemon.md, "Hot standby and fencing")
+    state_dir: Path | None = Field(None, description="directory of the journal state.json and the seat "
+                                   "file, shared by an active daemon and its standby; default log_dir")
+    fencing: bool = Field(False, description="take part in the seat protocol (term in the seat file, seat "
+                          "claims to the vehicle), so that a standby can take over")
+    standby: bool = Field(False, description="start as the hot standby: shadow the active daemon, take over "
+                          "after takeover_s of its silence (implies fencing)")
+    takeover_s: float = Field(0.2, ge=0.05, le=0.45, description="silence of the commanding daemon (wall s) "
+                              "after which a standby takes over; inside the 0.5 s ESC failsafe")
     flight: FlightPlan = Field(default_factory=FlightPlan)
     core: CoreConfig = Field(default_factory=CoreConfig)
     # --- ground-station control (GCS, docs/daemon.md "Flying from a ground station")

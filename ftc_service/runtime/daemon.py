@@ -62,6 +62,7 @@ __all__ = ["Core", "Daemon", "DaemonOptions", "DaemonStats", "scheduler_name", "
 
 import asyncio
 import sys
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, cast
@@ -81,6 +82,7 @@ from ftc_service.runtime.loop import GROUND_MODES, ControlLoop
 from ftc_service.runtime.options import Core, DaemonOptions, Tuning
 from ftc_service.runtime.reporting import DaemonStats, FlightStatus, RelayPort, Reporter, scheduler_name, status_text
 from ftc_service.runtime.sdnotify import SdNotifier
+from ftc_service.runtime.standby import SEAT_NAME, Seat, SeatFile, SeatGate
 from ftc_service.runtime.tlog import TlogWriter
 from ftc_service.runtime.vehicle_link import Streams, VehicleLink
 from ftc_service.runtime.watch import TelemetryWatch
@@ -134,6 +136,7 @@ class Daemon:
     def __init__(self, core: Core, vehicle: Transport, options: DaemonOptions | None = None, *,
                  gcs: Transport | None = None, clock: WallClock | None = None,
                  log_dir: Path | None = None, log: Callable[[str], None] | None = None,
+                 state_dir: Path | None = None,
                  notifier: SdNotifier | None = None) -> None:
         self.tuning = tuning = Tuning(core, options or DaemonOptions())
         opts = tuning.options
@@ -151,7 +154,8 @@ class Daemon:
         self.reporter = reporter = Reporter(vehicle, encoder, clock, stats, status, log_dir, core,
                                             opts.residual_report_hz, self._log)
         vehicle_clock = VehicleClock(opts.control_period_s, opts.clock_jump_tolerance_s, opts.clock_reboot_samples)
-        self.journal = FlightJournal(core, Path(log_dir) / JOURNAL_NAME if log_dir is not None else None,
+        state_dir = state_dir if state_dir is not None else log_dir
+        self.journal = FlightJournal(core, Path(state_dir) / JOURNAL_NAME if state_dir is not None else None,
                                      opts.resume_window_s, clock, reporter, status, self._log,
                                      allow_degraded_takeoff=opts.allow_degraded_takeoff)
         self.loop = loop = ControlLoop(tuning, vehicle, reporter, stats, status, vehicle_clock, clock,
@@ -167,9 +171,23 @@ class Daemon:
                                                  lambda: link.catchup.stall_ns, loop.vehicle_time, self._log)
         self.gcs: GcsLink | None = None
         server = self._build_gcs(gcs, streams) if gcs is not None else None
+        self.seat_gate = loop.seat_gate = self._seat_gate(state_dir, encoder) if opts.fencing else None
         # the daemon's parameters as 1/191 there
         self.vehicle_params = _VehicleParams(lambda: self._vehicle_params(server))
         link.params = cast("ParamServer", self.vehicle_params)
+
+    def _seat_gate(self, state_dir: Path | None, encoder: codec.Encoder) -> SeatGate:
+        """The hot-standby seat in ``state_dir`` (runtime.standby), checked before each command."""
+        if state_dir is None:
+            raise ValueError("fencing and standby need a state directory (log_dir or state_dir)")
+        opts = self.options
+        Path(state_dir).mkdir(parents=True, exist_ok=True)
+        seat = Seat(SeatFile(Path(state_dir) / SEAT_NAME), opts.standby, opts.takeover_s, time.monotonic_ns())
+        return SeatGate(seat, self.core, self.journal, self.reporter, self.notifier, self._to_vehicle_logged,
+                        encoder.mav, (opts.vehicle_system_id, opts.vehicle_component_id))
+
+    def _may_command(self) -> bool:
+        return self.seat_gate is None or self.seat_gate.seat.commanding
 
     def _vehicle_params(self, server: GcsServer | None) -> ParamServer:
         from ftc_service.gcs.setup import build_vehicle_params, daemon_params
@@ -324,6 +342,8 @@ class Daemon:
         reporter, clock = self.reporter, self.reporter.clock
         while True:
             reporter.send_both(reporter.encoder.heartbeat(self.status.system_status()))
+            if self.seat_gate is not None:
+                self.seat_gate.heartbeat()
             reporter.flush_tlog()
             await clock.sleep(self.options.heartbeat_period_s)
 
@@ -361,7 +381,7 @@ class Daemon:
         reporter = self.reporter
         self.notifier.stopping(reason)
         try:
-            if self.status.mode in GROUND_MODES and not self.status.telemetry_lost:
+            if self.status.mode in GROUND_MODES and not self.status.telemetry_lost and self._may_command():
                 packet = reporter.encoder.actuator_controls(self.loop.vehicle_time(), np.zeros(8))
                 self.vehicle.send_nowait(packet)
                 reporter.log_packet(packet)

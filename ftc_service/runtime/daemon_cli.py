@@ -45,6 +45,15 @@ def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") 
                         help="a restart that kept a failed set the mixer table does not call "
                         "controllable may take off on it (default: take-off held; setting "
                         "allow_degraded_takeoff)")
+    parser.add_argument("--standby", action="store_true", default=None,
+                        help="the hot standby: shadow the commanding daemon on the same telemetry and "
+                        "state directory, take over after takeover_s (0.2 s) of its silence (setting standby)")
+    parser.add_argument("--fencing", action="store_true", default=None,
+                        help="take part in the seat protocol so that a standby can take over "
+                        "(setting fencing; implied by --standby)")
+    parser.add_argument("--state-dir", metavar="DIR", type=Path, default=None,
+                        help="where the journal state.json and the seat file go, shared with the "
+                        "standby (default: the log directory)")
     parser.set_defaults(func=handler)
 
 
@@ -129,7 +138,7 @@ async def serve(settings: DaemonSettings) -> int:
     vehicle, gcs = await open_links(settings)
     try:
         daemon = Daemon(core, vehicle, DaemonOptions.from_settings(settings), gcs=gcs,
-                        log_dir=settings.log_dir, notifier=SdNotifier.from_env())
+                        log_dir=settings.log_dir, notifier=SdNotifier.from_env(), state_dir=settings.state_dir)
     except OSError as err:
         vehicle.close()
         if gcs is not None:
@@ -223,7 +232,8 @@ def handler(args: argparse.Namespace) -> int:
                                  log_dir=args.log_dir, stop_at_s=args.stop_at_s,
                                  signing_key_file=args.signing_key_file,
                                  gcs_signing_key_file=args.gcs_signing_key_file,
-                                 allow_degraded_takeoff=args.allow_degraded_takeoff)
+                                 allow_degraded_takeoff=args.allow_degraded_takeoff,
+                                 standby=args.standby, fencing=args.fencing, state_dir=args.state_dir)
         return asyncio.run(serve(settings))
     except ConfigError as err:
         print(f"ftc run: {err}", file=sys.stderr)

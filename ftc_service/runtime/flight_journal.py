@@ -68,6 +68,8 @@ class FlightJournal:
         self._start_t: float | None = None
         self._key: tuple[Any, ...] | None = None
         self._next = 0.0
+        self._path = path
+        self._window_s = window_s
         if path is not None:
             self._open(path, window_s)
 
@@ -80,6 +82,18 @@ class FlightJournal:
         read = read_journal(path, airframe, window_s, self.clock.time_usec() / 1e6)
         self._start = read if window_s > 0 else JournalRead(None, "resume_window_s is 0", read.age_s, read.checked)
         self.writer = JournalWriter(path)
+
+    def reopen(self) -> None:
+        """Read the journal again and take the start-up decision anew (a standby taking
+        over: the journal is the active's, written at most 1 s ago)."""
+        airframe = getattr(getattr(self.core, "airframe", None), "name", None)
+        if self._path is None or airframe is None:
+            return
+        read = read_journal(self._path, airframe, self._window_s, self.clock.time_usec() / 1e6)
+        self._start = read if self._window_s > 0 else JournalRead(None, "resume_window_s is 0", read.age_s,
+                                                                   read.checked)
+        self._start_t = None
+        self._key = None
 
     @property
     def pending(self) -> bool:

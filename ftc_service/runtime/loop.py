@@ -136,6 +136,8 @@ class ControlLoop:
         self.aligner = Aligner(core, tuning.options.control_period_s, stats)
         self.watch: TelemetryWatch | None = None  # set by the daemon (it needs the link's stall threshold)
         self.gcs_server: GcsServer | None = None
+        # the hot standby's check before each command (runtime.standby.SeatGate), or None
+        self.seat_gate: Callable[[float, AttitudeSample, float], bool] | None = None
 
     @property
     def core(self) -> Core:
@@ -167,6 +169,8 @@ class ControlLoop:
         if last is not None and t_s - last > 1.5 * period:
             self.stats.missed_periods += int(round((t_s - last) / period)) - 1
         status.last_attitude_t = t_s
+        if self.seat_gate is not None and not self.seat_gate(t_s, sample, now_wall):
+            return  # a standby: shadow, no command (runtime.standby)
         if self.journal.pending:
             self.core.on_attitude(sample)
             if not self.journal.decide(t_s):

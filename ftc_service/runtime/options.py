@@ -69,6 +69,9 @@ class DaemonOptions:
     gcs_allow_inject: bool = False
     resume_window_s: float = 5.0
     allow_degraded_takeoff: bool = False
+    fencing: bool = False
+    standby: bool = False
+    takeover_s: float = 0.2
     control: str = "plan"
     gcs_identity: str = "autopilot"
     gcs_flight: GcsFlightSettings = field(default_factory=GcsFlightSettings)
@@ -88,7 +91,9 @@ class DaemonOptions:
                    clock_reboot_samples=settings.clock_reboot_samples,
                    gcs_profile=settings.gcs_profile, gcs_allow_inject=settings.gcs_allow_inject,
                    resume_window_s=settings.resume_window_s,
-                   allow_degraded_takeoff=settings.allow_degraded_takeoff, control=settings.control,
+                   allow_degraded_takeoff=settings.allow_degraded_takeoff,
+                   fencing=settings.fencing or settings.standby, standby=settings.standby,
+                   takeover_s=settings.takeover_s, control=settings.control,
                    gcs_identity=settings.gcs_identity, gcs_flight=settings.gcs_flight)
 
 
