@@ -70,7 +70,11 @@ class ControllerSeat:
         self._told: dict[Address, float] = {}
 
     def claim(self, src: Controller, term: int, now: float, addr: Address) -> bool:
-        """A seat claim with ``term``: taken if higher than the seat's, else refused."""
+        """A seat claim with ``term``: taken if higher than the seat's, else refused (the
+        holder's own claim again, repeated once a second, is just heard)."""
+        if term == self.term and src == self.controller and addr == self.addr:
+            self.heard_s = now
+            return True
         if term <= self.term:
             self.counters["seat_claims_refused"] = self.counters.get("seat_claims_refused", 0) + 1
             self._record({"kind": "seat_claim_refused", "term": term, "seat_term": self.term,

@@ -23,8 +23,9 @@ pytestmark = pytest.mark.timeout(120)
 
 
 def test_the_seat_file_gives_each_takeover_a_higher_term_and_fences_the_lower(tmp_path):
-    a = Seat(SeatFile(tmp_path / "seat"), False, 0.2, 0)
-    b = Seat(SeatFile(tmp_path / "seat"), True, 0.2, 0)
+    a = Seat(SeatFile(tmp_path / "seat"), False, 0.2)
+    b = Seat(SeatFile(tmp_path / "seat"), True, 0.2)
+    assert b.poll(0) is None  # a standby at term 0 waits takeover_s from its first poll
     assert a.poll(1) == "took_over" and a.term == 1
     assert b.poll(int(0.1e9)) is None and not b.commanding          # the active is heard
     assert a.poll(int(0.1e9)) is None                               # its beat

@@ -62,7 +62,6 @@ __all__ = ["Core", "Daemon", "DaemonOptions", "DaemonStats", "scheduler_name", "
 
 import asyncio
 import sys
-import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, cast
@@ -182,7 +181,7 @@ class Daemon:
             raise ValueError("fencing and standby need a state directory (log_dir or state_dir)")
         opts = self.options
         Path(state_dir).mkdir(parents=True, exist_ok=True)
-        seat = Seat(SeatFile(Path(state_dir) / SEAT_NAME), opts.standby, opts.takeover_s, time.monotonic_ns())
+        seat = Seat(SeatFile(Path(state_dir) / SEAT_NAME), opts.standby, opts.takeover_s)
         return SeatGate(seat, self.core, self.journal, self.reporter, self.notifier, self._to_vehicle_logged,
                         encoder.mav, (opts.vehicle_system_id, opts.vehicle_component_id))
 

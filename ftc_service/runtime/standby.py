@@ -19,7 +19,7 @@ being replaced (65-140 ms were measured under a ground-station flood, issue 21),
 standby must command well inside the vehicle's 0.5 s ESC failsafe: 0.2 s + one telemetry
 period + the resume (about 1 ms: the journal read and the core restore) leaves about
 0.29 s. At term 0 (no daemon has commanded yet) a daemon started without ``--standby``
-takes the seat at its first ATTITUDE, a standby after ``takeover_s`` of its own.
+takes the seat at its first ATTITUDE, a standby ``takeover_s`` after its own first.
 
 On takeover the daemon (1) claims the term in the seat file, (2) sends the vehicle a
 seat claim (COMMAND_LONG ``MAV_CMD_FTC_TAKE_SEAT`` = 31010, param1 = term; repeated with
@@ -115,22 +115,22 @@ class Seat:
         Started as the standby (``--standby``): at term 0 wait ``takeover_s`` too.
     takeover_s:
         The holder's silence (s) after which this daemon takes the seat.
-    now_ns:
-        CLOCK_MONOTONIC now (ns), the start of the wait at term 0.
     """
 
-    def __init__(self, file: SeatFile, standby: bool, takeover_s: float, now_ns: int) -> None:
+    def __init__(self, file: SeatFile, standby: bool, takeover_s: float) -> None:
         self.file = file
         self.standby = standby
         self.takeover_ns = int(takeover_s * 1e9)
         self.term = 0            # the term this daemon holds (0: none)
         self.commanding = False
-        self._since_ns = now_ns
+        self._since_ns: int | None = None  # first poll (its first ATTITUDE), or when fenced
 
     def silence_s(self, now_ns: int) -> float:
         """How long the seat has had no command (s): the holder's silence, or at term 0
         the time since this daemon started waiting."""
         term, _, last_ns = self.file.read()
+        if self._since_ns is None:
+            self._since_ns = now_ns
         return (now_ns - (last_ns if term else self._since_ns)) / 1e9
 
     def poll(self, now_ns: int) -> str | None:
