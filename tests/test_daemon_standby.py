@@ -15,7 +15,7 @@ from ftc_service.control.core import CoreConfig, FlightCore
 from ftc_service.control.events import read_events
 from ftc_service.runtime.clock import ManualClock
 from ftc_service.runtime.daemon import Daemon, DaemonOptions
-from ftc_service.runtime.standby import Seat, SeatFile
+from ftc_service.runtime.standby import MIN_MISSED, Seat, SeatFile
 from sitl.seat import ControllerSeat
 from test_daemon_loop import AIRFRAME, PERIOD_S, PLAN, TABLE, ScriptedVehicle
 
@@ -29,8 +29,11 @@ def test_the_seat_file_gives_each_takeover_a_higher_term_and_fences_the_lower(tm
     assert a.poll(1) == "took_over" and a.term == 1
     assert b.poll(int(0.1e9)) is None and not b.commanding          # the active is heard
     assert a.poll(int(0.1e9)) is None                               # its beat
-    assert b.poll(int(0.35e9)) == "took_over" and b.term == 2       # 0.25 s silent
-    assert a.poll(int(0.36e9)) == "fenced" and not a.commanding     # woken: a higher term holds
+    assert b.poll(int(0.35e9)) is None          # 0.25 s silent, but no telemetry meanwhile
+    for k in range(1, 10):                      # ATTITUDEs the holder does not answer
+        assert b.poll(int(0.35e9) + k * 5_000_000) is None
+    assert b.poll(int(0.4e9)) == "took_over" and b.term == 2  # the 11th
+    assert a.poll(int(0.41e9)) == "fenced" and not a.commanding     # woken: a higher term holds
 
 
 async def _feed(vehicle: ScriptedVehicle, links, periods: int, commanding) -> list:
@@ -72,12 +75,17 @@ def test_a_standby_takes_over_with_the_failed_set_and_a_woken_active_is_fenced(t
         shadow = [m for m in drain(links["standby"]) if m.get_type() == "SET_ACTUATOR_CONTROL_TARGET"]
         assert shadow == []  # the standby commanded nothing
         time.sleep(0.25)  # the active is silent (as if killed): longer than takeover_s
+        for _ in range(MIN_MISSED):  # telemetry the active does not answer; the vehicle holds its command
+            await links["standby"].send(vehicle.frame())
+            await asyncio.sleep(0.001)
+            vehicle.plant.advance(PERIOD_S)
+            vehicle.k += 1
         sent = await _feed(vehicle, [links["standby"]], 300, links["standby"])
         claims = [m for m in sent if m.get_type() == "COMMAND_LONG" and m.command == 31010]
         assert claims and claims[0].param1 == 2.0
         # the active wakes (its clock gate adopts the new time base after 10 samples): it
         # must not command; the frames fly on the standby's commands
-        await clock.advance(320 * PERIOD_S)  # its wall clock ran on while it was paused
+        await clock.advance(330 * PERIOD_S)  # its wall clock ran on while it was paused
         await _feed(vehicle, [links["active"], links["standby"]], 20, links["standby"])
         await asyncio.sleep(0.05)
         woken = [m for m in drain(links["active"]) if m.get_type() == "SET_ACTUATOR_CONTROL_TARGET"]

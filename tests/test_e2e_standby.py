@@ -37,12 +37,14 @@ def start_rig(run_dir: Path, esc_hz: float = 0.0):
         "flight": {"takeoff_s": TAKEOFF_S, "altitude_m": ALTITUDE_M, "land_s": 590.0},
         "faults": [{"t_s": T_FAULT, "motor": 6, "type": "off"}],
         "sitl": {"esc_telemetry_hz": esc_hz}})
-    sitl = spawn("ftc-sitl", ftc_argv("sitl", "--realtime", "--listen", "udpin:127.0.0.1:0", "--scenario",
+    # the SITL and the daemons at SCHED_FIFO 10, as the systemd units run the daemons and
+    # the hold-out ran its SITL (the CPU hogs run under the normal scheduler)
+    sitl = spawn("ftc-sitl", ["chrt", "-f", "10"] + ftc_argv("sitl", "--realtime", "--listen", "udpin:127.0.0.1:0", "--scenario",
                                       str(run_dir / "scenario.toml"), "--log-dir", str(run_dir)), run_dir)
     port = wait_for_listen_port(sitl)
     write_toml(run_dir / "daemon.toml", {
         "connect": f"udpout:127.0.0.1:{port}", "state_dir": str(run_dir / "state"),
-        "core": {"use_esc": esc_hz > 0},
+        "core": {"use_esc": esc_hz > 0}, "rt_priority": 10,
         "flight": {"takeoff_s": TAKEOFF_S, "altitude_m": ALTITUDE_M, "land_s": 590.0}})
     return sitl
 
@@ -74,6 +76,17 @@ def wait_events(path: Path, pred, timeout_s: float, procs) -> dict:
             assert p.poll() is None, f"{p.name} exited with {p.poll()}:\n{p.stderr()[-3000:]}"
         time.sleep(0.02)
     raise AssertionError(f"no such event in {path} within {timeout_s} s")
+
+
+def wait_ready(proc, timeout_s: float = 30.0) -> None:
+    """Until the daemon has opened its links (its ``ftc run: vehicle ...`` line)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if "ftc run: vehicle" in proc.stderr():
+            return
+        assert proc.poll() is None, proc.stderr()[-3000:]
+        time.sleep(0.02)
+    raise AssertionError(f"{proc.name} not ready within {timeout_s} s")
 
 
 def hogs(n: int) -> list[subprocess.Popen]:
@@ -108,6 +121,7 @@ def standby_trials(run_dir: Path, tries: int, every_s: float = 2.0, hog: bool = 
             p = daemon(run_dir, f"d{k}", True)
             procs.append(p)
             names[p.popen.pid] = f"d{k}"
+            wait_ready(p)  # (systemd: the unit is active once READY=1)
         time.sleep(every_s + 1.0)
     finally:
         for h in busy:

@@ -13,8 +13,10 @@ disk). A term only grows: a takeover takes the next one, under ``flock``, so no 
 daemons hold the same term.
 
 **Takeover.** A daemon that does not command takes the seat once the holder's last
-command is older than ``takeover_s`` (default :data:`TAKEOVER_S` = 0.2 s), checked on
-every ATTITUDE it receives. Why 0.2 s: the active must survive its own stalls without
+command is older than ``takeover_s`` (default :data:`TAKEOVER_S` = 0.2 s) and it has
+itself handled more than :data:`MIN_MISSED` ATTITUDEs since that command (the telemetry
+flowed and the holder did not answer it: a gap of the telemetry silences both), checked
+on every ATTITUDE it receives. Why 0.2 s: the active must survive its own stalls without
 being replaced (65-140 ms were measured under a ground-station flood, issue 21), and the
 standby must command well inside the vehicle's 0.5 s ESC failsafe: 0.2 s + one telemetry
 period + the resume (about 1 ms: the journal read and the core restore) leaves about
@@ -39,7 +41,7 @@ term: the lower is refused by the vehicle and, on one host, stops by itself.
 
 from __future__ import annotations
 
-__all__ = ["MAV_CMD_FTC_TAKE_SEAT", "SEAT_NAME", "Seat", "SeatFile", "SeatGate", "TAKEOVER_S"]
+__all__ = ["MAV_CMD_FTC_TAKE_SEAT", "MIN_MISSED", "SEAT_NAME", "Seat", "SeatFile", "SeatGate", "TAKEOVER_S"]
 
 import fcntl
 import mmap
@@ -56,6 +58,10 @@ from ftc_service.control.events import Event
 SEAT_NAME = "seat"
 #: Default takeover timeout (s of the holder's silence); see the module docstring.
 TAKEOVER_S = 0.2
+#: ATTITUDEs a standby must have handled since the holder's last command before it takes
+#: over: telemetry flowed while the holder was silent (after a gap in the telemetry
+#: itself, which silences the holder too, the standby does not take over at once)
+MIN_MISSED = 10
 #: COMMAND_LONG command id of a seat claim (MAV_CMD_USER_1; param1 = the term).
 MAV_CMD_FTC_TAKE_SEAT = 31010
 _RECORD = struct.Struct("<QQQ")  # term, pid, last command (CLOCK_MONOTONIC ns)
@@ -124,6 +130,8 @@ class Seat:
         self.term = 0            # the term this daemon holds (0: none)
         self.commanding = False
         self._since_ns: int | None = None  # first poll (its first ATTITUDE), or when fenced
+        self._beat_seen = -1  # the holder's last command as last read, and the ATTITUDEs
+        self._missed = 0      # this daemon handled since (the holder missed them)
 
     def silence_s(self, now_ns: int) -> float:
         """How long the seat has had no command (s): the holder's silence, or at term 0
@@ -144,7 +152,11 @@ class Seat:
         term = self.file.read()[0]
         if term == 0 and not self.standby:
             return self._take(now_ns)
-        if self.silence_s(now_ns) * 1e9 > self.takeover_ns:
+        last_ns = self.file.read()[2]
+        if last_ns != self._beat_seen:
+            self._beat_seen, self._missed = last_ns, 0
+        self._missed += 1
+        if self.silence_s(now_ns) * 1e9 > self.takeover_ns and (self._missed > MIN_MISSED or term == 0):
             return self._take(now_ns)
         return None
 
