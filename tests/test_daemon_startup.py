@@ -212,6 +212,17 @@ def test_the_unit_restarts_always_notifies_and_runs_real_time():
     assert u["Install"]["WantedBy"] == "multi-user.target"
 
 
+def test_the_standby_unit_is_the_same_service_as_the_standby_on_the_same_state():
+    active, standby = (_unit_fields((ROOT / "deploy" / n).read_text())["Service"]
+                       for n in ("octo-ftc.service", "octo-ftc-standby.service"))
+    a, b = active["ExecStart"].split(), standby["ExecStart"].split()
+    assert "--fencing" in a and "--standby" in b
+    assert a[a.index("--state-dir") + 1] == b[b.index("--state-dir") + 1]  # one journal, one seat
+    assert a[a.index("--log-dir") + 1] != b[b.index("--log-dir") + 1]      # two event logs
+    for key in ("Type", "Restart", "RestartSec", "WatchdogSec", "CPUSchedulingPolicy", "CPUSchedulingPriority"):
+        assert active[key] == standby[key], key
+
+
 @pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="systemd-analyze is not installed")
 def test_systemd_analyze_verifies_the_unit(tmp_path):
     ftc = shutil.which("ftc") or str(Path(sys.executable).with_name("ftc"))
