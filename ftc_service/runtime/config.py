@@ -1,5 +1,6 @@
-"""Configuration of the daemon ``ftc run``: pydantic-settings from a TOML file and ``FTC_``
-environment variables.
+"""Configuration of the daemon ``ftc run``: a pydantic model from a TOML file and ``FTC_``
+environment variables (read here, not by pydantic-settings, whose import took 40-60 ms
+of a restart's CPU).
 
 Precedence, highest first: command-line flags, environment variables, the TOML file
 (``--config``), the defaults below. Nested tables use ``__`` in environment names:
@@ -24,13 +25,14 @@ Example file::
 
 from __future__ import annotations
 
+import json
+import os
 import tomllib
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import Field, ValidationError, field_validator
-from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict
-from pydantic_settings import TomlConfigSettingsSource
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from ftc_service.control.core import CoreConfig, FlightPlan
 from ftc_service.control.detectors import registry
@@ -39,14 +41,18 @@ from ftc_service.gcs.params import GcsFlightSettings
 from ftc_link.endpoint import parse_endpoint
 from ftc_link.errors import LinkConfigError
 
-__all__ = ["DaemonSettings", "describe_validation_error", "load_settings"]
+__all__ = ["DaemonSettings", "ENV_NESTED", "ENV_PREFIX", "describe_validation_error", "env_settings",
+           "load_settings"]
 
 
-class DaemonSettings(BaseSettings):
+ENV_PREFIX = "FTC_"
+ENV_NESTED = "__"
+
+
+class DaemonSettings(BaseModel):
     """Every setting of ``ftc run`` (see docs/daemon.md for the table)."""
 
-    model_config = SettingsConfigDict(env_prefix="FTC_", env_nested_delimiter="__",
-                                      extra="forbid", validate_default=True, allow_inf_nan=False)
+    model_config = ConfigDict(extra="forbid", validate_default=True, allow_inf_nan=False)
 
     connect: str = Field("udpout:127.0.0.1:14560",
                          description="vehicle link: udpout:HOST:PORT or udpin:HOST:PORT")
@@ -141,16 +147,49 @@ class DaemonSettings(BaseSettings):
         None, description="GCS link signing key file; unset: the GCS link is unsigned "
         "(MAVSDK-Python cannot sign)")
 
-    @classmethod
-    def settings_customise_sources(
-        cls, settings_cls: type[BaseSettings], init_settings: PydanticBaseSettingsSource,
-        env_settings: PydanticBaseSettingsSource, dotenv_settings: PydanticBaseSettingsSource,
-        file_secret_settings: PydanticBaseSettingsSource,
-    ) -> tuple[PydanticBaseSettingsSource, ...]:
-        sources: list[PydanticBaseSettingsSource] = [init_settings, env_settings]
-        if settings_cls.model_config.get("toml_file"):
-            sources.append(TomlConfigSettingsSource(settings_cls))
-        return tuple(sources)
+
+
+def env_settings(environ: Mapping[str, str] | None = None) -> dict[str, Any]:
+    """The settings the ``FTC_`` environment variables give (names case-insensitive).
+
+    ``FTC_NAME`` sets a top-level setting (a JSON object for a table such as ``core``);
+    ``FTC_CORE__USE_ESC`` sets ``[core] use_esc``, any depth. Values stay strings for
+    pydantic to convert (``true``, ``0.25``); variables that name no setting are ignored.
+    """
+    environ = os.environ if environ is None else environ
+    fields = DaemonSettings.model_fields
+    out: dict[str, Any] = {}
+    for key, value in environ.items():
+        if not key.upper().startswith(ENV_PREFIX):
+            continue
+        path = key[len(ENV_PREFIX):].lower().split(ENV_NESTED)
+        field = fields.get(path[0])
+        if field is None:
+            continue
+        if len(path) == 1:
+            table = isinstance(field.annotation, type) and issubclass(field.annotation, BaseModel)
+            if table:
+                try:
+                    value = json.loads(value)
+                except json.JSONDecodeError:
+                    pass  # pydantic names the field and the problem
+            _merge(out, {path[0]: value})
+            continue
+        nested: Any = value
+        for part in reversed(path[1:]):
+            nested = {part: nested}
+        _merge(out, {path[0]: nested})
+    return out
+
+
+def _merge(into: dict[str, Any], new: Mapping[str, Any]) -> dict[str, Any]:
+    """Deep-merge ``new`` into ``into`` (tables merged key by key, ``new`` wins)."""
+    for key, value in new.items():
+        if isinstance(value, Mapping) and isinstance(into.get(key), dict):
+            _merge(into[key], value)
+        else:
+            into[key] = dict(value) if isinstance(value, Mapping) else value
+    return into
 
 
 def describe_validation_error(err: ValidationError, origin: str) -> str:
@@ -174,22 +213,20 @@ def load_settings(config_file: Path | None = None, **overrides: Any) -> DaemonSe
         The file is missing or not TOML, or a value is invalid; the message names the
         field and the problem.
     """
-    cls: type[DaemonSettings] = DaemonSettings
+    values: dict[str, Any] = {}
     origin = "environment and flags"
     if config_file is not None:
         config_file = Path(config_file)
         if not config_file.is_file():
             raise ConfigError(f"config file {config_file} does not exist")
         try:
-            tomllib.loads(config_file.read_text(encoding="utf-8"))
+            values = tomllib.loads(config_file.read_text(encoding="utf-8"))
         except (tomllib.TOMLDecodeError, UnicodeDecodeError) as err:
             raise ConfigError(f"config file {config_file} is not valid TOML: {err}") from None
-        cls = type("DaemonSettingsFromFile", (DaemonSettings,), {
-            "model_config": SettingsConfigDict(**{**DaemonSettings.model_config,
-                                                  "toml_file": config_file}),
-            "__module__": __name__})
         origin = f"{config_file}, environment and flags"
+    _merge(values, env_settings())
+    values.update({k: v for k, v in overrides.items() if v is not None})
     try:
-        return cls(**{k: v for k, v in overrides.items() if v is not None})
+        return DaemonSettings.model_validate(values)
     except ValidationError as err:
         raise ConfigError(describe_validation_error(err, origin)) from None
