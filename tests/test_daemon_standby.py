@@ -131,3 +131,32 @@ def test_the_sitl_seat_refuses_a_lower_term_and_other_addresses_while_a_term_hol
     assert not seat.command([0.1] * 8, 1.0, (1, 191), old)      # the woken active: fenced
     assert counters["motor_commands_fenced"] == 1 and told == [("FTC seat: refused, term 2 holds the seat", old)]
     assert [r["kind"] for r in records] == ["seat_taken", "seat_taken", "seat_claim_refused", "seat_fenced"]
+
+
+def test_a_claim_the_vehicle_refuses_fences_the_daemon_and_it_says_so(tmp_path):
+    """A split brain without a shared seat file: the vehicle's COMMAND_ACK denied is enough."""
+    from pymavlink.dialects.v20 import common as mavlink
+
+    async def main():
+        ours, theirs = memory_pair()
+        d = Daemon(FlightCore(AIRFRAME, TABLE, CoreConfig(), PLAN), ours, DaemonOptions(fencing=True),
+                   clock=ManualClock(), log_dir=tmp_path, log=lambda line: None)
+        task = asyncio.create_task(d.run())
+        await asyncio.sleep(0)
+        vehicle = ScriptedVehicle(theirs)
+        sent = await _feed(vehicle, [theirs], 20, theirs)
+        assert {m.param1 for m in sent if m.get_type() == "COMMAND_LONG" and m.command == 31010} == {1.0}
+        await theirs.send(vehicle.mav.command_ack_encode(31010, mavlink.MAV_RESULT_DENIED).pack(vehicle.mav))
+        for _ in range(5):
+            await theirs.send(vehicle.frame())
+            await asyncio.sleep(0.01)
+        after = drain(theirs)
+        d.request_stop("test")
+        await task
+        return after
+
+    after = asyncio.run(main())
+    assert [m for m in after if m.get_type() == "SET_ACTUATOR_CONTROL_TARGET"] == []  # none after the refusal
+    assert any("the vehicle refused term 1" in m.text for m in after if m.get_type() == "STATUSTEXT")
+    (fenced,) = [e for e in read_events(tmp_path / "events.jsonl") if e["kind"] == "fenced"]
+    assert fenced["by"] == "vehicle" and fenced["term"] == 1

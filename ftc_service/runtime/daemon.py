@@ -171,6 +171,8 @@ class Daemon:
         self.gcs: GcsLink | None = None
         server = self._build_gcs(gcs, streams) if gcs is not None else None
         self.seat_gate = loop.seat_gate = self._seat_gate(state_dir, encoder) if opts.fencing else None
+        if self.seat_gate is not None:
+            link.add_handler("COMMAND_ACK", self.seat_gate.on_ack)
         # the daemon's parameters as 1/191 there
         self.vehicle_params = _VehicleParams(lambda: self._vehicle_params(server))
         link.params = cast("ParamServer", self.vehicle_params)
@@ -183,7 +185,7 @@ class Daemon:
         Path(state_dir).mkdir(parents=True, exist_ok=True)
         seat = Seat(SeatFile(Path(state_dir) / SEAT_NAME), opts.standby, opts.takeover_s)
         return SeatGate(seat, self.core, self.journal, self.reporter, self.notifier, self._to_vehicle_logged,
-                        encoder.mav, (opts.vehicle_system_id, opts.vehicle_component_id))
+                        encoder.mav, (opts.vehicle_system_id, opts.vehicle_component_id), self.loop.vehicle_time)
 
     def _may_command(self) -> bool:
         return self.seat_gate is None or self.seat_gate.seat.commanding

@@ -34,7 +34,8 @@ higher than its seat's and, while a term holds the seat, every motor command fro
 another address, and tells that address so (STATUSTEXT ``FTC seat: refused ...``). The
 daemon itself checks the seat file before each command: a daemon that finds a higher
 term there (it was paused, the standby took over) sends nothing more, reports
-``fenced`` (event and STATUSTEXT) and becomes the standby. A split brain (both alive,
+``fenced`` (event and STATUSTEXT) and becomes the standby; so does one whose seat claim
+the vehicle answers with COMMAND_ACK denied (two daemons without a shared seat file). A split brain (both alive,
 e.g. after a pause, or a seat file that is not shared) therefore resolves to the higher
 term: the lower is refused by the vehicle and, on one host, stops by itself.
 """
@@ -160,6 +161,13 @@ class Seat:
             return self._take(now_ns)
         return None
 
+    def resign(self, now_ns: int) -> bool:
+        """The vehicle refused this daemon's claim: stop commanding (True if it was)."""
+        was, self.commanding = self.commanding, False
+        if was:
+            self._since_ns = now_ns
+        return was
+
     def _take(self, now_ns: int) -> str:
         self.term = self.file.claim(now_ns)
         self.commanding = True
@@ -183,10 +191,14 @@ class SeatGate:
         The daemon's MAVLink encoder (``Encoder.mav``) for the seat claim.
     target:
         The vehicle's (system, component).
+    vehicle_time:
+        The control clock's time now (s), for the events outside a period.
     """
 
     def __init__(self, seat: Seat, core: Any, journal: Any, reporter: Any, notifier: Any,
-                 send: Callable[[bytes], None], encoder_mav: Any, target: tuple[int, int]) -> None:
+                 send: Callable[[bytes], None], encoder_mav: Any, target: tuple[int, int],
+                 vehicle_time: Callable[[], float] = lambda: 0.0) -> None:
+        self.vehicle_time = vehicle_time
         self.seat = seat
         self.core = core
         self.journal = journal
@@ -209,6 +221,17 @@ class SeatGate:
         if self.seat.commanding:
             self._send(self.claim_packet())
 
+    def on_ack(self, msg: Any) -> None:
+        """COMMAND_ACK from the vehicle: a refused seat claim fences this daemon (another,
+        with a higher term, holds the seat: a split brain without a shared seat file)."""
+        if getattr(msg, "command", None) != MAV_CMD_FTC_TAKE_SEAT or msg.result == 0:  # 0: MAV_RESULT_ACCEPTED
+            return
+        seat = self.seat
+        if seat.resign(time.monotonic_ns()):
+            self.reporter.report(Event(self.vehicle_time(), "fenced", failed=tuple(self.core.failed),
+                                       extra={"term": seat.term, "by": "vehicle", "result": int(msg.result)}))
+            self.reporter.text(f"FTC: fenced, the vehicle refused term {seat.term}; standing by", "critical")
+
     def __call__(self, t_s: float, sample: Any, now_wall: float) -> bool:
         seat = self.seat
         now_ns = time.monotonic_ns()
@@ -223,7 +246,8 @@ class SeatGate:
             self.reporter.text(f"FTC: commanding, term {seat.term}", "warning")
         elif verdict == "fenced":
             holder = seat.file.read()[0]
-            self.reporter.report(Event(t_s, "fenced", failed=failed, extra={"term": seat.term, "seat_term": holder}))
+            self.reporter.report(Event(t_s, "fenced", failed=failed, extra={"term": seat.term, "seat_term": holder,
+                                                                        "by": "seat file"}))
             self.reporter.text(f"FTC: fenced, term {holder} holds the seat; standing by", "critical")
         if seat.commanding:
             return True

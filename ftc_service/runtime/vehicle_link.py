@@ -248,6 +248,10 @@ class VehicleLink:
         """Hand one message to its stream's handler (a held one after a stall)."""
         self._handlers[kind](msg)
 
+    def add_handler(self, kind: str, handler: Callable[[Any], None]) -> None:
+        """Also read the vehicle's ``kind`` messages (the hot standby: the seat's COMMAND_ACK)."""
+        self._handlers[kind] = handler
+
     async def run(self) -> None:
         """Handle what the vehicle sends until the link closes."""
         recv = self.transport.recv
