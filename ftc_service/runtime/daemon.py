@@ -327,12 +327,18 @@ class Daemon:
 
     async def _after_first_command(self) -> None:
         """What start-up leaves for after the first command: the vehicle link's parameter
-        table, then the mixer laws ``ftc run`` did not build (:class:`mixers.bank.LawBank`,
+        table (its imports on a thread), then the mixer laws ``ftc run`` did not build (:class:`mixers.bank.LawBank`,
         ``first``), one fault set (about 0.3 ms) per turn of the event loop, so no period
         waits for more than one; each is built on its first use if needed sooner."""
         while self.status.first_attitude_wall is None:
             await asyncio.sleep(0.005)
-        self.vehicle_params.ensure()
+        if self.vehicle_params.server is None:
+            # the GCS modules' import (about 50 ms) on a thread, so that no period waits
+            # for it (it yields the interpreter every few ms); the table itself is quick
+            import importlib
+
+            await asyncio.to_thread(importlib.import_module, "ftc_service.gcs.setup")
+            self.vehicle_params.ensure()
         build = getattr(getattr(self.core, "laws", None), "build_pending", None)
         if build is None:
             return
