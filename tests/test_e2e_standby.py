@@ -173,7 +173,8 @@ def test_a_paused_active_that_wakes_after_the_takeover_is_fenced_and_says_so(tmp
         time.sleep(2.0)
     finally:
         stop_all(procs)
-    assert fenced["seat_term"] == took["term"] > term
+    # by the seat file at its first period, or by the vehicle's refusal of its 1 Hz claim
+    assert fenced["seat_term"] == took["term"] > term and fenced["by"] in ("seat file", "vehicle")
     truth = read_events(tmp_path / "truth.jsonl")
     seats = [r["term"] for r in truth if r["kind"] == "seat_taken"]
     assert seats[seats.index(took["term"]) - 1] == term  # the seat went from the paused term to the new one

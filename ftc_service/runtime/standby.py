@@ -229,7 +229,8 @@ class SeatGate:
         seat = self.seat
         if seat.resign(time.monotonic_ns()):
             self.reporter.report(Event(self.vehicle_time(), "fenced", failed=tuple(self.core.failed),
-                                       extra={"term": seat.term, "by": "vehicle", "result": int(msg.result)}))
+                                       extra={"term": seat.term, "seat_term": seat.file.read()[0], "by": "vehicle",
+                                              "result": int(msg.result)}))
             self.reporter.text(f"FTC: fenced, the vehicle refused term {seat.term}; standing by", "critical")
 
     def __call__(self, t_s: float, sample: Any, now_wall: float) -> bool:
