@@ -135,6 +135,9 @@ class FlightController:
         self.origin_ned_m: tuple[float, float, float] | None = None
         self.yaw_ref_rad = 0.0
         self._t_phase = 0.0          # time of the last reference update
+        # why no take-off may start (a restart that kept a failed set the table does not
+        # call controllable, docs/daemon.md "The flight-state journal"); None: allowed
+        self.takeoff_hold: str | None = None
         self._pos_m: Vec3 | None = None   # the vehicle, plan frame
         self._vel_m_s: Vec3 = (0.0, 0.0, 0.0)
 
@@ -180,6 +183,8 @@ class FlightController:
         first take-off; it starts at the next update with a position sample.
         """
         check_number("altitude_m", altitude_m, 0.0, MAX_ALTITUDE_M, low_open=True)
+        if self.takeoff_hold is not None:
+            raise GuidanceError(f"take-off refused: {self.takeoff_hold}")
         if self.phase not in ("ground", "landed"):
             raise GuidanceError(f"take-off refused: the vehicle is airborne ({self.phase}); "
                                 "use goto to change altitude")
@@ -383,7 +388,7 @@ class FlightController:
     def _maybe_take_off(self, t_s: float, pos_ned_m, yaw_rad: float) -> None:
         cmd = self._command
         scripted = self.phase == "ground" and self._script.takeoff_due(t_s)
-        if pos_ned_m is None or not (scripted or cmd.takeoff_request is not None):
+        if pos_ned_m is None or self.takeoff_hold is not None or not (scripted or cmd.takeoff_request is not None):
             return
         if scripted and cmd.takeoff_request is None:
             cmd.climb_target_m = self.plan.altitude_m  # type: ignore[union-attr]

@@ -64,16 +64,13 @@ import asyncio
 import sys
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
 from ftc_link.transport import Transport
 from ftc_service.control.events import Event, EventLog
 from ftc_service.errors import TransportClosed
-from ftc_service.gcs.link import GcsLink
-from ftc_service.gcs.server import GcsServer
-from ftc_service.gcs.setup import build_gcs_server, build_vehicle_params, daemon_params, guidance_of
 from ftc_service.runtime import codec
 from ftc_service.runtime.catchup import CatchUp
 from ftc_service.runtime.clock import SystemClock, VehicleClock, WallClock
@@ -84,11 +81,37 @@ from ftc_service.runtime.loop import GROUND_MODES, ControlLoop
 from ftc_service.runtime.options import Core, DaemonOptions, Tuning
 from ftc_service.runtime.reporting import DaemonStats, FlightStatus, RelayPort, Reporter, scheduler_name, status_text
 from ftc_service.runtime.sdnotify import SdNotifier
+from ftc_service.runtime.standby import SEAT_NAME, Seat, SeatFile, SeatGate
 from ftc_service.runtime.tlog import TlogWriter
 from ftc_service.runtime.vehicle_link import Streams, VehicleLink
 from ftc_service.runtime.watch import TelemetryWatch
 
+if TYPE_CHECKING:  # the GCS code is imported only with a GCS link, or after the first command
+    from ftc_service.gcs.link import GcsLink
+    from ftc_service.gcs.server import GcsServer, ParamServer
 
+
+class _VehicleParams:
+    """The daemon's parameters on the vehicle link (:func:`ftc_service.gcs.setup.build_vehicle_params`),
+    built on first use or after the first command, so that ``ftc run`` without a GCS
+    link imports no GCS code before it commands."""
+
+    def __init__(self, build: Callable[[], ParamServer]) -> None:
+        self._build = build
+        self.server: ParamServer | None = None
+
+    def ensure(self) -> ParamServer:
+        if self.server is None:
+            self.server = self._build()
+        return self.server
+
+    def handle(self, msg: Any) -> None:
+        self.ensure().handle(msg)
+
+
+# Over 300 lines and 15 fields: the composition root of one run; it holds the parts it builds
+# and wires (vehicle link, streams, control loop, watch, journal, reporter, GCS link, seat gate,
+# notifier) and runs the tasks around them; each period's work is the parts'.
 class Daemon:
     """The service: one vehicle link, an optional GCS link, the control core.
 
@@ -115,6 +138,7 @@ class Daemon:
     def __init__(self, core: Core, vehicle: Transport, options: DaemonOptions | None = None, *,
                  gcs: Transport | None = None, clock: WallClock | None = None,
                  log_dir: Path | None = None, log: Callable[[str], None] | None = None,
+                 state_dir: Path | None = None,
                  notifier: SdNotifier | None = None) -> None:
         self.tuning = tuning = Tuning(core, options or DaemonOptions())
         opts = tuning.options
@@ -132,8 +156,10 @@ class Daemon:
         self.reporter = reporter = Reporter(vehicle, encoder, clock, stats, status, log_dir, core,
                                             opts.residual_report_hz, self._log)
         vehicle_clock = VehicleClock(opts.control_period_s, opts.clock_jump_tolerance_s, opts.clock_reboot_samples)
-        self.journal = FlightJournal(core, Path(log_dir) / JOURNAL_NAME if log_dir is not None else None,
-                                     opts.resume_window_s, clock, reporter, status, self._log)
+        state_dir = state_dir if state_dir is not None else log_dir
+        self.journal = FlightJournal(core, Path(state_dir) / JOURNAL_NAME if state_dir is not None else None,
+                                     opts.resume_window_s, clock, reporter, status, self._log,
+                                     allow_degraded_takeoff=opts.allow_degraded_takeoff)
         self.loop = loop = ControlLoop(tuning, vehicle, reporter, stats, status, vehicle_clock, clock,
                                        self.journal, self.notifier, self.request_stop, self._log)
         # the transports' receive stamps are host time: use them with the host's clock only
@@ -145,16 +171,42 @@ class Daemon:
                                                self._stop_is_set, on_error), on_error)
         self.watch = loop.watch = TelemetryWatch(tuning, status, stats, reporter, clock,
                                                  lambda: link.catchup.stall_ns, loop.vehicle_time, self._log)
-        self.gcs = GcsLink(gcs, opts, RelayPort(reporter)) if gcs is not None else None
-        server = self._build_gcs(streams) if self.gcs is not None else None
-        table = server.params if server is not None else daemon_params(tuning, {"s": opts.gcs_flight})
-        link.params = build_vehicle_params(table, opts.system_id, opts.component_id, self._to_vehicle_logged,
-                                           self._to_vehicle_texts)  # the daemon's parameters as 1/191 there
+        self.gcs: GcsLink | None = None
+        server = self._build_gcs(gcs, streams) if gcs is not None else None
+        self.seat_gate = loop.seat_gate = self._seat_gate(state_dir, encoder) if opts.fencing else None
+        if self.seat_gate is not None:
+            link.add_handler("COMMAND_ACK", self.seat_gate.on_ack)
+        # the daemon's parameters as 1/191 there
+        self.vehicle_params = _VehicleParams(lambda: self._vehicle_params(server))
+        link.params = cast("ParamServer", self.vehicle_params)
 
-    def _build_gcs(self, streams: Streams) -> GcsServer:
-        """The GCS server on the GCS link, wired to the parts that feed and read it."""
-        gcs = self.gcs
-        assert gcs is not None
+    def _seat_gate(self, state_dir: Path | None, encoder: codec.Encoder) -> SeatGate:
+        """The hot-standby seat in ``state_dir`` (runtime.standby), checked before each command."""
+        if state_dir is None:
+            raise ValueError("fencing and standby need a state directory (log_dir or state_dir)")
+        opts = self.options
+        Path(state_dir).mkdir(parents=True, exist_ok=True)
+        seat = Seat(SeatFile(Path(state_dir) / SEAT_NAME), opts.standby, opts.takeover_s)
+        return SeatGate(seat, self.core, self.journal, self.reporter, self.notifier, self._to_vehicle_logged,
+                        encoder.mav, (opts.vehicle_system_id, opts.vehicle_component_id), self.loop.vehicle_time)
+
+    def _may_command(self) -> bool:
+        return self.seat_gate is None or self.seat_gate.seat.commanding
+
+    def _vehicle_params(self, server: GcsServer | None) -> ParamServer:
+        from ftc_service.gcs.setup import build_vehicle_params, daemon_params
+
+        opts = self.options
+        table = server.params if server is not None else daemon_params(self.tuning, {"s": opts.gcs_flight})
+        return build_vehicle_params(table, opts.system_id, opts.component_id, self._to_vehicle_logged,
+                                    self._to_vehicle_texts)
+
+    def _build_gcs(self, transport: Transport, streams: Streams) -> GcsServer:
+        """The GCS link and its server, wired to the parts that feed and read it."""
+        from ftc_service.gcs.link import GcsLink
+        from ftc_service.gcs.setup import build_gcs_server, guidance_of
+
+        self.gcs = gcs = GcsLink(transport, self.options, RelayPort(self.reporter))
         server = build_gcs_server(gcs, self.tuning, self.status, guidance_of(self.core, self.options.control))
         self.reporter.gcs = gcs
         self.reporter.gcs_server = self.loop.gcs_server = server
@@ -248,6 +300,7 @@ class Daemon:
             tasks.append(asyncio.create_task(self._idle_ping_loop(), name="sd-watchdog"))
         for task in tasks:
             task.add_done_callback(self._task_done)
+        tasks.append(asyncio.create_task(self._after_first_command(), name="deferred"))  # ends by itself
         self.notifier.ready("commanding the vehicle on each ATTITUDE")
         try:
             await self._stop.wait()
@@ -275,10 +328,32 @@ class Daemon:
         self._log(f"internal error in the {task.get_name()} task: {err!r}")
         self.request_stop(f"error: {err!r}")
 
+    async def _after_first_command(self) -> None:
+        """What start-up leaves for after the first command: the vehicle link's parameter
+        table (its imports on a thread), then the mixer laws ``ftc run`` did not build (:class:`mixers.bank.LawBank`,
+        ``first``), one fault set (about 0.3 ms) per turn of the event loop, so no period
+        waits for more than one; each is built on its first use if needed sooner."""
+        while self.status.first_attitude_wall is None:
+            await asyncio.sleep(0.005)
+        if self.vehicle_params.server is None:
+            # the GCS modules' import (about 50 ms) on a thread, so that no period waits
+            # for it (it yields the interpreter every few ms); the table itself is quick
+            import importlib
+
+            await asyncio.to_thread(importlib.import_module, "ftc_service.gcs.setup")
+            self.vehicle_params.ensure()
+        build = getattr(getattr(self.core, "laws", None), "build_pending", None)
+        if build is None:
+            return
+        while build(1):
+            await asyncio.sleep(0)
+
     async def _heartbeat_loop(self) -> None:
         reporter, clock = self.reporter, self.reporter.clock
         while True:
             reporter.send_both(reporter.encoder.heartbeat(self.status.system_status()))
+            if self.seat_gate is not None:
+                self.seat_gate.heartbeat()
             reporter.flush_tlog()
             await clock.sleep(self.options.heartbeat_period_s)
 
@@ -316,7 +391,7 @@ class Daemon:
         reporter = self.reporter
         self.notifier.stopping(reason)
         try:
-            if self.status.mode in GROUND_MODES and not self.status.telemetry_lost:
+            if self.status.mode in GROUND_MODES and not self.status.telemetry_lost and self._may_command():
                 packet = reporter.encoder.actuator_controls(self.loop.vehicle_time(), np.zeros(8))
                 self.vehicle.send_nowait(packet)
                 reporter.log_packet(packet)

@@ -41,12 +41,26 @@ def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") 
                         help="where events.jsonl and flight.tlog go (default ftc-logs)")
     parser.add_argument("--stop-at", metavar="SIM_TIME_S", type=float, default=None,
                         dest="stop_at_s", help="stop by itself at this vehicle time (default: never)")
+    parser.add_argument("--allow-degraded-takeoff", action="store_true", default=None,
+                        help="a restart that kept a failed set the mixer table does not call "
+                        "controllable may take off on it (default: take-off held; setting "
+                        "allow_degraded_takeoff)")
+    parser.add_argument("--standby", action="store_true", default=None,
+                        help="the hot standby: shadow the commanding daemon on the same telemetry and "
+                        "state directory, take over after takeover_s (0.2 s) of its silence (setting standby)")
+    parser.add_argument("--fencing", action="store_true", default=None,
+                        help="take part in the seat protocol so that a standby can take over "
+                        "(setting fencing; implied by --standby)")
+    parser.add_argument("--state-dir", metavar="DIR", type=Path, default=None,
+                        help="where the journal state.json and the seat file go, shared with the "
+                        "standby (default: the log directory)")
     parser.set_defaults(func=handler)
 
 
 def build_core(settings: DaemonSettings) -> FlightCore:
     """The control core the settings describe (airframe, mixer table, gains, plan)."""
     from mixers.airframe import load_airframe
+    from mixers.bank import LawBank
     from mixers.table import default_table, load_table
 
     from ftc_service.control.core import FlightCore
@@ -55,8 +69,11 @@ def build_core(settings: DaemonSettings) -> FlightCore:
     airframe = load_airframe(settings.airframe)
     table = (load_table(settings.mixer_table, airframe=airframe)
              if settings.mixer_table is not None else default_table(airframe))
+    # the nominal set's laws now, the other 255 sets' between the first control periods
+    # (Daemon: the laws task) or on first use: a restart commands sooner
+    laws = LawBank(airframe, table, settings.core.allocator, first=[()])
     return FlightCore(airframe, table, settings.core, settings.flight,
-                      parts=build_parts(settings.detector, airframe, table, settings.core))
+                      parts=build_parts(settings.detector, airframe, table, settings.core, laws=laws))
 
 
 def link_keys(settings: DaemonSettings) -> tuple[bytes | None, bytes | None]:
@@ -121,7 +138,7 @@ async def serve(settings: DaemonSettings) -> int:
     vehicle, gcs = await open_links(settings)
     try:
         daemon = Daemon(core, vehicle, DaemonOptions.from_settings(settings), gcs=gcs,
-                        log_dir=settings.log_dir, notifier=SdNotifier.from_env())
+                        log_dir=settings.log_dir, notifier=SdNotifier.from_env(), state_dir=settings.state_dir)
     except OSError as err:
         vehicle.close()
         if gcs is not None:
@@ -214,7 +231,9 @@ def handler(args: argparse.Namespace) -> int:
         settings = load_settings(args.config, connect=args.connect, gcs=args.gcs,
                                  log_dir=args.log_dir, stop_at_s=args.stop_at_s,
                                  signing_key_file=args.signing_key_file,
-                                 gcs_signing_key_file=args.gcs_signing_key_file)
+                                 gcs_signing_key_file=args.gcs_signing_key_file,
+                                 allow_degraded_takeoff=args.allow_degraded_takeoff,
+                                 standby=args.standby, fencing=args.fencing, state_dir=args.state_dir)
         return asyncio.run(serve(settings))
     except ConfigError as err:
         print(f"ftc run: {err}", file=sys.stderr)

@@ -16,7 +16,7 @@ __all__ = ["Aligner", "BURST_MARGIN_NS", "ControlLoop", "GROUND_MODES", "REALIGN
 
 import time
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
@@ -25,8 +25,6 @@ from ftc_link.transport import Transport
 from ftc_service.control.events import Event
 from ftc_service.control.safety import SafeCommand
 from ftc_service.control.telemetry import AttitudeSample
-from ftc_service.gcs.pilot import VehicleState
-from ftc_service.gcs.server import GcsServer
 from ftc_service.runtime import codec
 from ftc_service.runtime.catchup import Stall
 from ftc_service.runtime.clock import ClockVerdict, VehicleClock, WallClock
@@ -35,6 +33,9 @@ from ftc_service.runtime.options import Core, Tuning
 from ftc_service.runtime.reporting import DaemonStats, FlightStatus, Reporter
 from ftc_service.runtime.sdnotify import SdNotifier
 from ftc_service.runtime.watch import TelemetryWatch
+
+if TYPE_CHECKING:  # the GCS code is imported only with a GCS link
+    from ftc_service.gcs.server import GcsServer
 
 GROUND_MODES = frozenset({"ground", "landed"})
 # ATTITUDE stamps further apart than max(this, 4 periods): a telemetry gap, re-baseline
@@ -135,6 +136,8 @@ class ControlLoop:
         self.aligner = Aligner(core, tuning.options.control_period_s, stats)
         self.watch: TelemetryWatch | None = None  # set by the daemon (it needs the link's stall threshold)
         self.gcs_server: GcsServer | None = None
+        # the hot standby's check before each command (runtime.standby.SeatGate), or None
+        self.seat_gate: Callable[[float, AttitudeSample, float], bool] | None = None
 
     @property
     def core(self) -> Core:
@@ -166,6 +169,8 @@ class ControlLoop:
         if last is not None and t_s - last > 1.5 * period:
             self.stats.missed_periods += int(round((t_s - last) / period)) - 1
         status.last_attitude_t = t_s
+        if self.seat_gate is not None and not self.seat_gate(t_s, sample, now_wall):
+            return  # a standby: shadow, no command (runtime.standby)
         if self.journal.pending:
             self.core.on_attitude(sample)
             if not self.journal.decide(t_s):
@@ -234,6 +239,8 @@ class ControlLoop:
 
     def _gcs_period(self, t_s: float, core_mode: str) -> None:
         """Hand the ground-station pilot this period's state (positions, flying, landed)."""
+        from ftc_service.gcs.pilot import VehicleState  # (a GCS server runs: imported already)
+
         assert self.gcs_server is not None
         core = self.core
         pos = getattr(core, "position", None)

@@ -36,7 +36,7 @@ __all__ = ["AddressLock", "FOREIGN_REASONS", "LOCKSTEP_VOTES", "PARAM_MESSAGE_ID
 import math
 import time
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -46,7 +46,6 @@ from ftc_link.geo import GeoOrigin
 from ftc_link.transport import Transport
 from ftc_link.wire import MAGIC_V1
 from ftc_service.control.telemetry import AttitudeSample
-from ftc_service.gcs.server import ParamServer
 from ftc_service.runtime import codec
 from ftc_service.runtime.backlog import TELEMETRY_KINDS
 from ftc_service.runtime.catchup import CatchUp
@@ -54,6 +53,9 @@ from ftc_service.runtime.clock import ClockVerdict, VehicleClock, WallClock
 from ftc_service.runtime.inputs import InputGate
 from ftc_service.runtime.options import Core, DaemonOptions
 from ftc_service.runtime.reporting import DaemonStats, Reporter
+
+if TYPE_CHECKING:  # built by the daemon (GCS code is not imported at start-up)
+    from ftc_service.gcs.server import ParamServer
 
 #: Consecutive vehicle HEARTBEATs with the other lockstep flag before the clock follows it.
 LOCKSTEP_VOTES = 3
@@ -310,6 +312,10 @@ class VehicleLink:
     def dispatch(self, kind: str, msg: Any) -> None:
         """Hand one message to its stream's handler (a held one after a stall)."""
         self._handlers[kind](msg)
+
+    def add_handler(self, kind: str, handler: Callable[[Any], None]) -> None:
+        """Also read the vehicle's ``kind`` messages (the hot standby: the seat's COMMAND_ACK)."""
+        self._handlers[kind] = handler
 
     async def run(self) -> None:
         """Handle what the vehicle sends until the link closes."""
