@@ -108,6 +108,11 @@ class _VehicleParams:
     def handle(self, msg: Any) -> None:
         self.ensure().handle(msg)
 
+    @property
+    def params(self) -> Any:
+        """The parameter table (built now if it was not yet)."""
+        return self.ensure().params
+
 
 # Over 300 lines and 15 fields: the composition root of one run; it holds the parts it builds
 # and wires (vehicle link, streams, control loop, watch, journal, reporter, GCS link, seat gate,
