@@ -91,6 +91,112 @@ def _last_json_line(text: str) -> dict[str, Any]:
     return {}
 
 
+def _prepare_run_dir(sc: Any, out: Path, core: dict[str, Any] | None, signing: bool) -> Path | None:
+    """Clear ``out`` of an earlier run's files and write the run's inputs; return the key file, if signed."""
+    from ftc_service.harness.rig import write_toml
+
+    out.mkdir(parents=True, exist_ok=True)
+    for name in ("truth.jsonl", "state.csv", "events.jsonl", "flight.tlog", "summary.json", "state.json"):
+        (out / name).unlink(missing_ok=True)
+
+    key_file = out / "signing.key" if signing else None
+    if key_file is not None:
+        from ftc_link.signing import write_key_file
+
+        write_key_file(key_file)  # a new random passphrase per run
+    plant_only = sc.model_dump(mode="json", exclude={"faults"})
+    write_toml(out / "scenario-sitl.toml", plant_only)
+    write_toml(out / "daemon.toml", {
+        "connect": "udpout:127.0.0.1:1",  # replaced by --connect below
+        "log_dir": str(out), "airframe": sc.airframe, "stop_at_s": sc.duration_s,
+        "gcs_allow_inject": True,  # a ground station on --gcs may inject failures in the demo
+        "flight": sc.flight.model_dump(mode="json"),
+        "core": {"control_period_s": sc.sitl.control_period_s,
+                 **({"parachute": {"enabled": True}} if sc.sitl.parachute else {}), **(core or {})},
+    })
+    return key_file
+
+
+def _wait_for_sitl(sitl: Any, key_file: Path | None, seed: int, deadline: float, log: Any) -> int:
+    """Wait for the started SITL to listen and answer; return its port."""
+    from ftc_service.harness.rig import wait_for_listen_port, wait_for_vehicle
+
+    # a first start compiles the plant's kernels before it listens (sitl.warmup): seconds
+    # on a loaded machine, so the bound is the start-up's, not a network round trip's
+    port = wait_for_listen_port(sitl, timeout_s=_startup_bound_s(deadline))
+    waited_s = wait_for_vehicle(sitl, port, key_file, timeout_s=_startup_bound_s(deadline))
+    log(f"SITL (lockstep, seed {seed}{', signed' if key_file else ''}) on udpin:127.0.0.1:{port}, "
+        f"answered in {waited_s:.2f} s")
+    return port
+
+
+def _inject_faults(sc: Any, port: int, key_file: Path | None, out: Path, procs: list[Any],
+                   deadline: float) -> list[dict[str, Any]]:
+    """Inject every fault of ``sc`` from its own ``ftc inject`` process; return what each answered.
+
+    Each injector hears the vehicle (frozen at t = 0 until the daemon commands it), sends
+    MAV_CMD_INJECT_FAILURE with param5 = T at once (--lead covers the whole wait) and exits
+    on the ACK; the SITL applies it at T. Each process joins ``procs`` as it starts.
+    """
+    from ftc_service.harness.rig import spawn
+
+    injectors = []
+    for k, fault in enumerate(sc.faults):
+        proc = spawn(f"ftc-inject-{k + 1}", _inject_argv(fault, port, key_file), out)
+        procs.append(proc)  # at once: a later failure must stop it too
+        injectors.append((fault, proc))
+    injections: list[dict[str, Any]] = []
+    for fault, proc in injectors:
+        rc = proc.wait(max(1.0, deadline - time.monotonic()))
+        if rc is None:
+            rc = proc.stop()
+        injections.append({"motor": fault.motor, "type": fault.type, "at_s": fault.t_s,
+                           "rc": rc, **_last_json_line(proc.stdout())})
+    return injections
+
+
+def _fly_daemon(out: Path, port: int, signed_argv: list[str], gcs: str | None, sitl: Any,
+                procs: list[Any], deadline: float, timeout_s: float, log: Any) -> None:
+    """Start ``ftc run`` on the SITL's ``port`` and wait for the flight to end (or the ``deadline``)."""
+    from ftc_service.harness.rig import ftc_argv, spawn
+
+    run_argv = ["run", "--config", str(out / "daemon.toml"), "--connect", f"udpout:127.0.0.1:{port}",
+                *signed_argv]
+    if gcs:
+        run_argv += ["--gcs", gcs]
+    daemon = spawn("ftc-run", ftc_argv(*run_argv), out)
+    procs.append(daemon)
+    while time.monotonic() < deadline and sitl.poll() is None and daemon.poll() is None:
+        time.sleep(0.02)
+    if daemon.poll() not in (None, 0):
+        log(f"ftc run failed with code {daemon.poll()} (see {out}/ftc-run.err); stopping")
+    elif time.monotonic() >= deadline:
+        log(f"the flight did not end within {timeout_s} s of wall time; stopping")
+    sitl.wait(10.0)  # both stop by themselves at the scenario's end (--stop-at)
+    daemon.wait(10.0)
+
+
+def _write_summary(sc: Any, out: Path, seed: int, wall_s: float, signed: bool,
+                   injections: list[dict[str, Any]]) -> tuple[dict[str, Any], float, dict[str, Any]]:
+    """Summarize the run's files into ``summary.json``; return the summary, the flight's wall s and
+    the daemon's ``stopped`` event."""
+    from ftc_service.control.events import read_events
+    from ftc_service.offline.summary import summarize
+
+    truth = read_events(out / "truth.jsonl") if (out / "truth.jsonl").exists() else []
+    events = read_events(out / "events.jsonl") if (out / "events.jsonl").exists() else []
+    stopped: dict[str, Any] = next((e for e in reversed(events) if e.get("kind") == "stopped"), {})
+    # wall time of the flight: the daemon's first to last control period
+    flight_wall_s = stopped.get("flight_wall_s") or wall_s
+    summary = summarize(sc, truth, [e for e in events if e.get("kind") != "stopped"],
+                        out / "state.csv", flight_wall_s, seed=seed)
+    summary["mode"] = "lockstep, separate processes" + (", signed" if signed else ", unsigned")
+    summary["total_wall_s"] = round(wall_s, 3)
+    summary["injections"] = injections
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    return summary, flight_wall_s, stopped
+
+
 def fly_lockstep(scenario: Any, out_dir: Path, *, seed: int | None = None,
                  core: dict[str, Any] | None = None, gcs: str | None = None,
                  timeout_s: float = 300.0, log=None, signing: bool = True) -> DemoRun:
@@ -118,35 +224,14 @@ def fly_lockstep(scenario: Any, out_dir: Path, *, seed: int | None = None,
     """
     from sitl.scenario import Scenario, load_scenario
 
-    from ftc_service.control.events import read_events
-    from ftc_service.harness.rig import (ftc_argv, spawn, stop_all, wait_for_listen_port, wait_for_vehicle,
-                                         write_toml)
-    from ftc_service.offline.summary import summarize
+    from ftc_service.harness.rig import ftc_argv, spawn, stop_all
 
     log = log or (lambda line: print(f"ftc demo: {line}", file=sys.stderr, flush=True))
     sc: Scenario = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     seed = sc.seed if seed is None else int(seed)
     out = Path(out_dir).resolve()
-    out.mkdir(parents=True, exist_ok=True)
-    for name in ("truth.jsonl", "state.csv", "events.jsonl", "flight.tlog", "summary.json", "state.json"):
-        (out / name).unlink(missing_ok=True)
-
-    key_file = out / "signing.key" if signing else None
-    if key_file is not None:
-        from ftc_link.signing import write_key_file
-
-        write_key_file(key_file)  # a new random passphrase per run
+    key_file = _prepare_run_dir(sc, out, core, signing)
     signed_argv = ["--signing-key-file", str(key_file)] if key_file is not None else []
-    plant_only = sc.model_dump(mode="json", exclude={"faults"})
-    write_toml(out / "scenario-sitl.toml", plant_only)
-    write_toml(out / "daemon.toml", {
-        "connect": "udpout:127.0.0.1:1",  # replaced by --connect below
-        "log_dir": str(out), "airframe": sc.airframe, "stop_at_s": sc.duration_s,
-        "gcs_allow_inject": True,  # a ground station on --gcs may inject failures in the demo
-        "flight": sc.flight.model_dump(mode="json"),
-        "core": {"control_period_s": sc.sitl.control_period_s,
-                 **({"parachute": {"enabled": True}} if sc.sitl.parachute else {}), **(core or {})},
-    })
 
     procs = []
     injections: list[dict[str, Any]] = []
@@ -158,57 +243,17 @@ def fly_lockstep(scenario: Any, out_dir: Path, *, seed: int | None = None,
         "--peer-timeout", "1.0", "--json", *signed_argv), out)
     procs.append(sitl)
     try:
-        # a first start compiles the plant's kernels before it listens (sitl.warmup): seconds
-        # on a loaded machine, so the bound is the start-up's, not a network round trip's
-        port = wait_for_listen_port(sitl, timeout_s=_startup_bound_s(deadline))
-        waited_s = wait_for_vehicle(sitl, port, key_file, timeout_s=_startup_bound_s(deadline))
-        log(f"SITL (lockstep, seed {seed}{', signed' if key_file else ''}) on udpin:127.0.0.1:{port}, "
-            f"answered in {waited_s:.2f} s")
-        # the injectors first, all at once: each hears the vehicle (frozen at t = 0 until
-        # the daemon commands it), sends MAV_CMD_INJECT_FAILURE with param5 = T at once
-        # (--lead covers the whole wait) and exits on the ACK; the SITL applies it at T.
-        injectors = []
-        for k, fault in enumerate(sc.faults):
-            proc = spawn(f"ftc-inject-{k + 1}", _inject_argv(fault, port, key_file), out)
-            procs.append(proc)  # at once: a later failure must stop it too
-            injectors.append((fault, proc))
-        for fault, proc in injectors:
-            rc = proc.wait(max(1.0, deadline - time.monotonic()))
-            if rc is None:
-                rc = proc.stop()
-            injections.append({"motor": fault.motor, "type": fault.type, "at_s": fault.t_s,
-                               "rc": rc, **_last_json_line(proc.stdout())})
+        port = _wait_for_sitl(sitl, key_file, seed, deadline, log)
+        # the injectors first, all at once, then the daemon
+        injections = _inject_faults(sc, port, key_file, out, procs, deadline)
         if any(i["rc"] != 0 for i in injections):
             log(f"an injection failed: {injections}")
         log(f"{len(injections)} faults injected by MAVLink; starting the daemon")
-        run_argv = ["run", "--config", str(out / "daemon.toml"), "--connect", f"udpout:127.0.0.1:{port}",
-                    *signed_argv]
-        if gcs:
-            run_argv += ["--gcs", gcs]
-        daemon = spawn("ftc-run", ftc_argv(*run_argv), out)
-        procs.append(daemon)
-        while time.monotonic() < deadline and sitl.poll() is None and daemon.poll() is None:
-            time.sleep(0.02)
-        if daemon.poll() not in (None, 0):
-            log(f"ftc run failed with code {daemon.poll()} (see {out}/ftc-run.err); stopping")
-        elif time.monotonic() >= deadline:
-            log(f"the flight did not end within {timeout_s} s of wall time; stopping")
-        sitl.wait(10.0)  # both stop by themselves at the scenario's end (--stop-at)
-        daemon.wait(10.0)
+        _fly_daemon(out, port, signed_argv, gcs, sitl, procs, deadline, timeout_s, log)
     finally:
         codes = stop_all(procs)
     wall = time.monotonic() - t_start
-    truth = read_events(out / "truth.jsonl") if (out / "truth.jsonl").exists() else []
-    events = read_events(out / "events.jsonl") if (out / "events.jsonl").exists() else []
-    stopped: dict[str, Any] = next((e for e in reversed(events) if e.get("kind") == "stopped"), {})
-    # wall time of the flight: the daemon's first to last control period
-    flight_wall_s = stopped.get("flight_wall_s") or wall
-    summary = summarize(sc, truth, [e for e in events if e.get("kind") != "stopped"],
-                        out / "state.csv", flight_wall_s, seed=seed)
-    summary["mode"] = "lockstep, separate processes" + (", signed" if key_file else ", unsigned")
-    summary["total_wall_s"] = round(wall, 3)
-    summary["injections"] = injections
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    summary, flight_wall_s, stopped = _write_summary(sc, out, seed, wall, key_file is not None, injections)
     log(f"done in {wall:.1f} s wall; exit codes {codes}")
     return DemoRun(out, summary, codes, injections, flight_wall_s, stopped,
                    _last_json_line(sitl.stdout()))
