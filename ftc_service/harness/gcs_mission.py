@@ -102,99 +102,119 @@ def _read_track(path: Path) -> list[tuple[float, float, float, float]]:
         return [(float(r["t_s"]), float(r["x_m"]), float(r["y_m"]), -float(r["z_m"])) for r in csv.DictReader(f)]
 
 
-def fly_mission(out_dir: Path, profile: str = "radio", timeout_s: float = 240.0,
-                log=lambda line: print(line, file=sys.stderr, flush=True)) -> dict[str, Any]:
-    """Fly the trial of the module docstring; the summary (also ``mission_summary.json``)."""
-    os.environ["MAVLINK20"] = "1"
+def _connect_gcs(port: int) -> Any:
+    """Listen on ``port`` as the ground station until the daemon's heartbeat and the vehicle's position arrive."""
     from pymavlink import mavutil
 
-    out_dir.mkdir(parents=True, exist_ok=True)
-    port = _free_port()
-    sitl = spawn("ftc-sitl", ftc_argv("sitl", "--realtime", "--listen", "udpin:127.0.0.1:0",
-                                      "--log-dir", str(out_dir)), out_dir)
-    procs = [sitl]
-    reached: list[int] = []
-    texts: list[str] = []
-    injected: list[dict[str, Any]] = []
-    try:
-        vport = wait_for_listen_port(sitl)
-        env = {"FTC_CONTROL": "gcs", "FTC_GCS_ALLOW_INJECT": "true", "FTC_GCS_PROFILE": profile}
-        procs.append(spawn("ftc-run", ftc_argv("run", "--connect", f"udpout:127.0.0.1:{vport}", "--gcs",
-                                               f"udpout:127.0.0.1:{port}", "--log-dir", str(out_dir)),
-                           out_dir, env=env))
-        gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255, source_component=190)
-        if gcs.wait_heartbeat(timeout=30) is None:
-            raise RuntimeError("no heartbeat from the daemon")
-        if gcs.recv_match(type="GLOBAL_POSITION_INT", blocking=True, timeout=30) is None:
-            raise RuntimeError("no global position from the vehicle")
-        time.sleep(1.0)  # as a person would: the vehicle has its GPS origin by now
-        mav = gcs.mav
-        items = _mission_items(mavutil.mavlink)
-        mav.mission_count_send(1, 1, len(items))
-        deadline = time.monotonic() + 20.0
-        while time.monotonic() < deadline:
-            msg = gcs.recv_match(type=["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK", "STATUSTEXT"],
-                                 blocking=True, timeout=1.0)
-            if msg is None:
-                continue
-            if msg.get_type() == "STATUSTEXT":
-                texts.append(msg.text)
-                continue
-            if msg.get_type() == "MISSION_ACK":
-                if msg.type != mavutil.mavlink.MAV_MISSION_ACCEPTED:
-                    raise RuntimeError(f"mission refused ({msg.type}): {texts[-3:]}")
+    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255, source_component=190)
+    if gcs.wait_heartbeat(timeout=30) is None:
+        raise RuntimeError("no heartbeat from the daemon")
+    if gcs.recv_match(type="GLOBAL_POSITION_INT", blocking=True, timeout=30) is None:
+        raise RuntimeError("no global position from the vehicle")
+    time.sleep(1.0)  # as a person would: the vehicle has its GPS origin by now
+    return gcs
+
+
+def _upload_mission(gcs: Any, texts: list[str]) -> None:
+    """Upload the mission item by item as the vehicle requests them; ``texts`` collects its STATUSTEXTs."""
+    from pymavlink import mavutil
+
+    mav = gcs.mav
+    items = _mission_items(mavutil.mavlink)
+    mav.mission_count_send(1, 1, len(items))
+    deadline = time.monotonic() + 20.0
+    while time.monotonic() < deadline:
+        msg = gcs.recv_match(type=["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK", "STATUSTEXT"],
+                             blocking=True, timeout=1.0)
+        if msg is None:
+            continue
+        if msg.get_type() == "STATUSTEXT":
+            texts.append(msg.text)
+            continue
+        if msg.get_type() == "MISSION_ACK":
+            if msg.type != mavutil.mavlink.MAV_MISSION_ACCEPTED:
+                raise RuntimeError(f"mission refused ({msg.type}): {texts[-3:]}")
+            break
+        cmd, lat, lon, alt = items[msg.seq]
+        mav.mission_item_int_send(1, 1, msg.seq, mavutil.mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, cmd, 0, 1,
+                                  0, 0, 0, float("nan"), round(lat * 1e7), round(lon * 1e7), alt)
+    else:
+        raise RuntimeError("mission upload timed out")
+
+
+def _start_mission(gcs: Any, log: Any) -> None:
+    """Set the cruise speed, arm and switch to MISSION."""
+    from pymavlink import mavutil
+
+    mav = gcs.mav
+    mav.param_set_send(1, 1, b"MPC_XY_CRUISE", SPEED_M_S, mavutil.mavlink.MAV_PARAM_TYPE_REAL32)
+    time.sleep(1.0)
+    mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+    time.sleep(0.5)
+    mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_DO_SET_MODE, 0, 157, 4, 4, 0, 0, 0, 0)
+    log("gcs mission: armed, MISSION")
+
+
+def _drain_reached(gcs: Any, reached: list[int]) -> None:
+    """After the disarm: the MISSION_ITEM_REACHED still on its way (the last item reached)."""
+    end = time.monotonic() + 1.0
+    while (late := gcs.recv_match(type="MISSION_ITEM_REACHED", blocking=True,
+                                  timeout=max(0.01, end - time.monotonic()))) is not None:
+        if late.seq not in reached:
+            reached.append(late.seq)
+
+
+def _inject_halfway(gcs: Any, msg: Any, current: int, failures: dict[int, int],
+                    injected: list[dict[str, Any]], log: Any) -> None:
+    """Switch the leg's motor off once the vehicle (``msg``, LOCAL_POSITION_NED) is half way along leg ``current``."""
+    from pymavlink import mavutil
+
+    points = [(0.0, 0.0), *WAYPOINTS_M]
+    a, b = points[current - 1], points[current]
+    done = math.hypot(msg.x - a[0], msg.y - a[1]) / math.hypot(b[0] - a[0], b[1] - a[1])
+    if done >= 0.5:
+        motor = failures.pop(current)
+        gcs.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_INJECT_FAILURE, 0,
+                                  mavutil.mavlink.FAILURE_UNIT_SYSTEM_MOTOR, mavutil.mavlink.FAILURE_TYPE_OFF,
+                                  motor, 0, 0, 0, 0)
+        injected.append({"motor": motor, "leg": current, "north_m": round(msg.x, 2),
+                         "east_m": round(msg.y, 2)})
+        log(f"gcs mission: motor {motor} off on leg {current}")
+
+
+def _follow_mission(gcs: Any, timeout_s: float, reached: list[int], injected: list[dict[str, Any]],
+                    log: Any) -> None:
+    """Watch the mission until the vehicle lands and disarms (or ``timeout_s``), injecting FAILURES on the way."""
+    from pymavlink import mavutil
+
+    failures = dict(FAILURES)
+    current, armed_seen = 0, False
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        msg = gcs.recv_match(blocking=True, timeout=1.0)
+        if msg is None:
+            continue
+        kind = msg.get_type()
+        if kind == "MISSION_ITEM_REACHED" and msg.seq not in reached:
+            reached.append(msg.seq)
+        elif kind == "MISSION_CURRENT":
+            current = msg.seq
+        elif kind == "HEARTBEAT" and msg.get_srcComponent() == 1:
+            armed = bool(msg.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+            if armed:
+                armed_seen = True
+            elif armed_seen:  # landed and disarmed
+                _drain_reached(gcs, reached)
                 break
-            cmd, lat, lon, alt = items[msg.seq]
-            mav.mission_item_int_send(1, 1, msg.seq, mavutil.mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, cmd, 0, 1,
-                                      0, 0, 0, float("nan"), round(lat * 1e7), round(lon * 1e7), alt)
-        else:
-            raise RuntimeError("mission upload timed out")
-        mav.param_set_send(1, 1, b"MPC_XY_CRUISE", SPEED_M_S, mavutil.mavlink.MAV_PARAM_TYPE_REAL32)
-        time.sleep(1.0)
-        mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
-        time.sleep(0.5)
-        mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_DO_SET_MODE, 0, 157, 4, 4, 0, 0, 0, 0)
-        log("gcs mission: armed, MISSION")
-        failures = dict(FAILURES)
-        current, armed_seen = 0, False
-        points = [(0.0, 0.0), *WAYPOINTS_M]
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            msg = gcs.recv_match(blocking=True, timeout=1.0)
-            if msg is None:
-                continue
-            kind = msg.get_type()
-            if kind == "MISSION_ITEM_REACHED" and msg.seq not in reached:
-                reached.append(msg.seq)
-            elif kind == "MISSION_CURRENT":
-                current = msg.seq
-            elif kind == "HEARTBEAT" and msg.get_srcComponent() == 1:
-                armed = bool(msg.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
-                if armed:
-                    armed_seen = True
-                elif armed_seen:  # landed and disarmed: what is still on its way (the last item reached)
-                    end = time.monotonic() + 1.0
-                    while (late := gcs.recv_match(type="MISSION_ITEM_REACHED", blocking=True,
-                                                  timeout=max(0.01, end - time.monotonic()))) is not None:
-                        if late.seq not in reached:
-                            reached.append(late.seq)
-                    break
-            elif kind == "LOCAL_POSITION_NED" and current in failures:
-                a, b = points[current - 1], points[current]
-                done = math.hypot(msg.x - a[0], msg.y - a[1]) / math.hypot(b[0] - a[0], b[1] - a[1])
-                if done >= 0.5:
-                    motor = failures.pop(current)
-                    mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_INJECT_FAILURE, 0,
-                                          mavutil.mavlink.FAILURE_UNIT_SYSTEM_MOTOR, mavutil.mavlink.FAILURE_TYPE_OFF,
-                                          motor, 0, 0, 0, 0)
-                    injected.append({"motor": motor, "leg": current, "north_m": round(msg.x, 2),
-                                     "east_m": round(msg.y, 2)})
-                    log(f"gcs mission: motor {motor} off on leg {current}")
-        else:
-            log("gcs mission: timed out")
-        gcs.close()
-    finally:
-        codes = stop_all(procs)
+        elif kind == "LOCAL_POSITION_NED" and current in failures:
+            _inject_halfway(gcs, msg, current, failures, injected, log)
+    else:
+        log("gcs mission: timed out")
+
+
+def _mission_summary(out_dir: Path, profile: str, codes: dict[str, int], reached: list[int],
+                     injected: list[dict[str, Any]]) -> dict[str, Any]:
+    """The trial's summary from the run's files, also written to ``mission_summary.json``."""
     truth = [json.loads(line) for line in (out_dir / "truth.jsonl").read_text().splitlines() if line.strip()]
     events = [json.loads(line) for line in (out_dir / "events.jsonl").read_text().splitlines() if line.strip()]
     stopped: dict[str, Any] = next((e for e in reversed(events) if e["kind"] == "stopped"), {})
@@ -216,6 +236,35 @@ def fly_mission(out_dir: Path, profile: str = "radio", timeout_s: float = 240.0,
     }
     (out_dir / "mission_summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary
+
+
+def fly_mission(out_dir: Path, profile: str = "radio", timeout_s: float = 240.0,
+                log=lambda line: print(line, file=sys.stderr, flush=True)) -> dict[str, Any]:
+    """Fly the trial of the module docstring; the summary (also ``mission_summary.json``)."""
+    os.environ["MAVLINK20"] = "1"
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    port = _free_port()
+    sitl = spawn("ftc-sitl", ftc_argv("sitl", "--realtime", "--listen", "udpin:127.0.0.1:0",
+                                      "--log-dir", str(out_dir)), out_dir)
+    procs = [sitl]
+    reached: list[int] = []
+    texts: list[str] = []
+    injected: list[dict[str, Any]] = []
+    try:
+        vport = wait_for_listen_port(sitl)
+        env = {"FTC_CONTROL": "gcs", "FTC_GCS_ALLOW_INJECT": "true", "FTC_GCS_PROFILE": profile}
+        procs.append(spawn("ftc-run", ftc_argv("run", "--connect", f"udpout:127.0.0.1:{vport}", "--gcs",
+                                               f"udpout:127.0.0.1:{port}", "--log-dir", str(out_dir)),
+                           out_dir, env=env))
+        gcs = _connect_gcs(port)
+        _upload_mission(gcs, texts)
+        _start_mission(gcs, log)
+        _follow_mission(gcs, timeout_s, reached, injected, log)
+        gcs.close()
+    finally:
+        codes = stop_all(procs)
+    return _mission_summary(out_dir, profile, codes, reached, injected)
 
 
 def main(argv: list[str] | None = None) -> int:
