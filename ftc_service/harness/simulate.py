@@ -42,6 +42,67 @@ def load_core_config(path: str | Path | None):
         return CoreConfig.model_validate(tomllib.load(fh))
 
 
+def _build_plant(sc: Any, af: Any, seed: int) -> tuple[Any, list[dict[str, Any]]]:
+    """The scenario's plant with its faults scheduled, and the list its truth records go to."""
+    from sitl.plant import Plant
+
+    plant = Plant(af, sc.plant_config(), seed=seed)
+    plant.schedule_scenario(sc)
+    truth: list[dict[str, Any]] = []
+    plant.add_listener(truth.append)
+    return plant, truth
+
+
+def _build_core(sc: Any, af: Any, table: Any, core_config: Any, detector: str, plant: Any) -> Any:
+    """The flight core for ``detector``; an oracle detector is told each fault ``plant`` applies."""
+    from ftc_service.control.core import CoreConfig, FlightCore, FlightPlan
+    from ftc_service.control.detectors.simple import OracleDetector
+    from ftc_service.control.parts import build_parts
+
+    cfg = core_config if core_config is not None else CoreConfig()
+    if sc.sitl.parachute:   # the core may release the parachute the scenario fits
+        cfg = cfg.model_copy(update={"parachute": cfg.parachute.model_copy(update={"enabled": True})})
+    core = FlightCore(af, table, cfg, FlightPlan(**sc.flight.model_dump()),
+                      parts=build_parts(detector, af, table, cfg))
+    if isinstance(core.detector, OracleDetector):
+        oracle = core.detector
+        plant.add_listener(lambda rec: oracle.tell(rec["t_s"], rec["motor"], rec["type"])
+                           if rec.get("kind") == "fault_injected" else None)
+    return core
+
+
+def _open_logs(out: Path, write_files: bool, plant: Any, core: Any) -> tuple[Any, Any, Any, Any]:
+    """The run's logs, state writer, series recorder and event log (the last two None without files)."""
+    from sitl.truth import RunLogs, StateCsvWriter
+    from ftc_service.control.events import EventLog
+    from ftc_service.runtime.series import SERIES_FILE, SeriesRecorder
+
+    logs: RunLogs | StateCsvWriter
+    if write_files:
+        out.mkdir(parents=True, exist_ok=True)
+        events_path: Path | None = out / "events.jsonl"
+        (out / "events.jsonl").unlink(missing_ok=True)
+        (out / SERIES_FILE).unlink(missing_ok=True)
+        logs = RunLogs(out, keep_state=True).attach(plant)
+        state = logs.state
+        series: SeriesRecorder | None = SeriesRecorder.for_core(out, core)
+    else:
+        events_path, series = None, None
+        logs = state = StateCsvWriter(None)
+        state.sample(plant)
+    log = EventLog(events_path) if events_path is not None else None
+    return logs, state, series, log
+
+
+def _close_logs(log: Any, series: Any, logs: Any) -> None:
+    """Close the event log and the series recorder (if any), then the plant's logs."""
+    if log is not None:
+        log.close()
+    if series is not None:
+        series.close()
+    logs.close()
+
+
 def run_simulation(scenario: Any, out_dir: str | Path, *, seed: int | None = None, core_config: Any = None,
                    detector: str = "octo",
                    esc_telemetry_hz: float | None = None, airframe: Any = None, table: Any = None,
@@ -75,14 +136,7 @@ def run_simulation(scenario: Any, out_dir: str | Path, *, seed: int | None = Non
     """
 
     from mixers.table import default_table
-    from sitl.plant import Plant
     from sitl.scenario import Scenario, load_scenario
-    from sitl.truth import RunLogs, StateCsvWriter
-    from ftc_service.control.core import CoreConfig, FlightCore, FlightPlan
-    from ftc_service.control.detectors.simple import OracleDetector
-    from ftc_service.control.parts import build_parts
-    from ftc_service.control.events import EventLog
-    from ftc_service.runtime.series import SERIES_FILE, SeriesRecorder
     from ftc_service.offline.summary import summarize
 
     sc: Scenario = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
@@ -90,43 +144,15 @@ def run_simulation(scenario: Any, out_dir: str | Path, *, seed: int | None = Non
     af = airframe if airframe is not None else sc.load_airframe()
     table = table if table is not None else default_table(af)
     out = Path(out_dir)
-    plant = Plant(af, sc.plant_config(), seed=seed)
-    plant.schedule_scenario(sc)
-    truth: list[dict[str, Any]] = []
-    plant.add_listener(truth.append)
-    cfg = core_config if core_config is not None else CoreConfig()
-    if sc.sitl.parachute:   # the core may release the parachute the scenario fits
-        cfg = cfg.model_copy(update={"parachute": cfg.parachute.model_copy(update={"enabled": True})})
-    core = FlightCore(af, table, cfg, FlightPlan(**sc.flight.model_dump()),
-                      parts=build_parts(detector, af, table, cfg))
-    if isinstance(core.detector, OracleDetector):
-        oracle = core.detector
-        plant.add_listener(lambda rec: oracle.tell(rec["t_s"], rec["motor"], rec["type"])
-                           if rec.get("kind") == "fault_injected" else None)
-    logs: RunLogs | StateCsvWriter
-    if write_files:
-        out.mkdir(parents=True, exist_ok=True)
-        events_path: Path | None = out / "events.jsonl"
-        (out / "events.jsonl").unlink(missing_ok=True)
-        (out / SERIES_FILE).unlink(missing_ok=True)
-        logs = RunLogs(out, keep_state=True).attach(plant)
-        state = logs.state
-        series: SeriesRecorder | None = SeriesRecorder.for_core(out, core)
-    else:
-        events_path, series = None, None
-        logs = state = StateCsvWriter(None)
-        state.sample(plant)
+    plant, truth = _build_plant(sc, af, seed)
+    core = _build_core(sc, af, table, core_config, detector, plant)
+    logs, state, series, log = _open_logs(out, write_files, plant, core)
     hz = sc.sitl.esc_telemetry_hz if esc_telemetry_hz is None else float(esc_telemetry_hz)
-    log = EventLog(events_path) if events_path is not None else None
     t0 = time.perf_counter()
     try:
         events = _fly(plant, core, sc.sitl.control_period_s, sc.duration_s, hz, log, series, state, progress)
     finally:
-        if log is not None:
-            log.close()
-        if series is not None:
-            series.close()
-        logs.close()
+        _close_logs(log, series, logs)
     wall = time.perf_counter() - t0
     summary = summarize(sc, truth, events, state.columns, wall, seed=seed, sim_time_s=plant.t_s)
     summary["esc_telemetry_hz"] = hz
