@@ -182,6 +182,67 @@ def _last_up_is_hop(truth: list[dict[str, Any]], up: float) -> bool:
     return any(r.get("kind") == "touchdown" and 0.0 <= float(r["t_s"]) - up < HOP_S for r in truth)
 
 
+def _altitude_error_m(st: Mapping[str, np.ndarray], t: np.ndarray, z0: float,
+                      flight: Mapping[str, Any]) -> float | None:
+    """Largest height error over the hold window of a flight without waypoints (None: no window)."""
+    alt_err = None
+    if len(t) and not flight.get("waypoints"):
+        height = z0 - st["z_m"]
+        h0, h1 = _hold_window(t, height, flight)
+        m = (t >= (h0 if h0 is not None else math.inf)) & (t <= h1)
+        if m.any():
+            alt_err = float(np.max(np.abs(height[m] - float(flight.get("altitude_m", 0.0)))))
+    return alt_err
+
+
+def _down_s(truth: list[dict[str, Any]], crash: dict[str, Any] | None, t_takeoff: float) -> float:
+    """When the flight ended: the crash, else the last touchdown after take-off (inf: none)."""
+    downs = [float(r["t_s"]) for r in truth if r.get("kind") in ("touchdown", "crash")
+             and float(r["t_s"]) > t_takeoff]
+    return max(downs) if downs and crash is None else (float(crash["t_s"]) if crash else math.inf)
+
+
+def _tilt_and_path_errors(st: Mapping[str, np.ndarray], t: np.ndarray, z0: float, flight: Mapping[str, Any],
+                          t_takeoff: float, t_down: float) -> tuple[float | None, float | None]:
+    """Largest tilt (deg) from take-off to the end of the flight, and largest distance (m) to the
+    planned path until the landing starts (None: no sample)."""
+    tilt = path_err = None
+    if len(t):
+        m = (t >= t_takeoff) & (t <= t_down)
+        if m.any():
+            c = np.clip(np.cos(st["roll_rad"][m]) * np.cos(st["pitch_rad"][m]), -1.0, 1.0)
+            tilt = float(np.degrees(np.max(np.arccos(c))))
+        land_s = flight.get("land_s")
+        m &= t <= (float(land_s) if land_s is not None else math.inf)
+        if m.any():
+            xs, ys = st.get("x_m", np.zeros(len(t))), st.get("y_m", np.zeros(len(t)))
+            pts = np.stack([xs[m] - xs[0], ys[m] - ys[0], z0 - st["z_m"][m]], axis=1)
+            path_err = float(np.max(distance_to_path(pts, plan_path(flight))))
+    return tilt, path_err
+
+
+def _parachute_s(events: list[dict[str, Any]], truth: list[dict[str, Any]]) -> float | None:
+    """When the parachute was released: the service's event, else the plant's record (None: never)."""
+    chute = next((float(e["t_s"]) for e in events if e.get("kind") == "parachute_release"), None)
+    if chute is None:
+        chute = next((float(r["t_s"]) for r in truth if r.get("kind") == "parachute_release"), None)
+    return chute
+
+
+def _final_failed(events: list[dict[str, Any]]) -> list[Any]:
+    """The motors failed at the last allocation switch ([]: none)."""
+    return next((list(e.get("failed", [])) for e in reversed(events) if e.get("kind") == "mixer_switched"), [])
+
+
+def _modes(events: list[dict[str, Any]]) -> list[Any]:
+    """The modes the service flew in, each once, in the order first entered."""
+    modes = []
+    for e in events:
+        if e.get("kind") == "mode_changed" and e.get("mode") not in modes:
+            modes.append(e.get("mode"))
+    return modes
+
+
 def summarize(scenario: Any, truth: Iterable[Any], events: Iterable[Any],
               state_csv: str | Path | Mapping[str, np.ndarray],
               wall_time_s: float, *, seed: int | None = None, sim_time_s: float | None = None) -> dict[str, Any]:
@@ -213,39 +274,13 @@ def summarize(scenario: Any, truth: Iterable[Any], events: Iterable[Any],
     st = state_csv if isinstance(state_csv, Mapping) else read_state_csv(state_csv)
     t = st.get("t_s", np.zeros(0))
     z0 = float(st["z_m"][0]) if len(t) else 0.0
-    alt_err = None
-    if len(t) and not flight.get("waypoints"):
-        height = z0 - st["z_m"]
-        h0, h1 = _hold_window(t, height, flight)
-        m = (t >= (h0 if h0 is not None else math.inf)) & (t <= h1)
-        if m.any():
-            alt_err = float(np.max(np.abs(height[m] - float(flight.get("altitude_m", 0.0)))))
-    tilt = path_err = None
+    alt_err = _altitude_error_m(st, t, z0, flight)
     t_takeoff = float(flight.get("takeoff_s", 0.0))
-    downs = [float(r["t_s"]) for r in truth_l if r.get("kind") in ("touchdown", "crash")
-             and float(r["t_s"]) > t_takeoff]
-    t_down = max(downs) if downs and crash is None else (float(crash["t_s"]) if crash else math.inf)
-    if len(t):
-        m = (t >= t_takeoff) & (t <= t_down)
-        if m.any():
-            c = np.clip(np.cos(st["roll_rad"][m]) * np.cos(st["pitch_rad"][m]), -1.0, 1.0)
-            tilt = float(np.degrees(np.max(np.arccos(c))))
-        land_s = flight.get("land_s")
-        m &= t <= (float(land_s) if land_s is not None else math.inf)
-        if m.any():
-            xs, ys = st.get("x_m", np.zeros(len(t))), st.get("y_m", np.zeros(len(t)))
-            pts = np.stack([xs[m] - xs[0], ys[m] - ys[0], z0 - st["z_m"][m]], axis=1)
-            path_err = float(np.max(distance_to_path(pts, plan_path(flight))))
-    chute = next((float(e["t_s"]) for e in events_l if e.get("kind") == "parachute_release"), None)
-    if chute is None:
-        chute = next((float(r["t_s"]) for r in truth_l if r.get("kind") == "parachute_release"), None)
+    t_down = _down_s(truth_l, crash, t_takeoff)
+    tilt, path_err = _tilt_and_path_errors(st, t, z0, flight, t_takeoff, t_down)
+    chute = _parachute_s(events_l, truth_l)
     sim_t = float(sim_time_s) if sim_time_s is not None else (float(t[-1]) if len(t) else 0.0)
-    failed_final = next((list(e.get("failed", [])) for e in reversed(events_l)
-                         if e.get("kind") == "mixer_switched"), [])
-    modes = []
-    for e in events_l:
-        if e.get("kind") == "mode_changed" and e.get("mode") not in modes:
-            modes.append(e.get("mode"))
+    modes = _modes(events_l)
     return {
         "scenario": sc.get("name"),
         "seed": int(seed if seed is not None else sc.get("seed", 0)),
@@ -261,7 +296,7 @@ def summarize(scenario: Any, truth: Iterable[Any], events: Iterable[Any],
         "max_path_error_m": _round(path_err),
         **_outcome(truth_l, t_takeoff),
         "parachute_s": _round(chute),
-        "final_failed": failed_final,
+        "final_failed": _final_failed(events_l),
         "modes": modes,
         "sim_time_s": _round(sim_t, 3),
         "wall_time_s": _round(wall_time_s, 3),
