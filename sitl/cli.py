@@ -10,6 +10,7 @@ import json
 import signal
 import sys
 from collections.abc import Sequence
+from typing import Any
 
 __all__ = ["add_arguments", "main", "register", "run"]
 
@@ -98,90 +99,127 @@ def _check_numbers(args: argparse.Namespace) -> None:
         raise ValueError(f"--stop-at needs a simulated time >= 0 (s), not {args.stop_at:g}")
 
 
-def run(args: argparse.Namespace) -> int:
-    from sitl.warmup import ensure_cache_dir
+class _Refused(Exception):
+    """A start-up failure ``run`` reports as ``ftc sitl: <message>`` with exit code 2."""
 
-    ensure_cache_dir()  # before the kernels' modules are imported
 
+def _configure(args: argparse.Namespace) -> tuple[Any, Any, Any, Any, int, Any]:
+    """The scenario (or None), listen endpoint, signing key, plant, seed and origin the options ask for.
+
+    Raises the option's SitlError, MixersError, ValueError or LinkConfigError.
+    """
     from ftc_link.endpoint import Mode, parse_endpoint
-    from ftc_link.errors import LinkConfigError
-    from ftc_link.signing import load_key_file
-    from ftc_link.udp import open_udp_socket
-    from mixers.errors import MixersError
     from ftc_link.geo import DEFAULT_ORIGIN, parse_origin
-    from sitl.endpoint import VehicleEndpoint
-    from sitl.errors import SitlError
+    from ftc_link.signing import load_key_file
     from sitl.plant import Plant, PlantConfig
     from sitl.scenario import load_scenario
+
+    _check_numbers(args)
+    scenario = load_scenario(args.scenario) if args.scenario else None
+    listen = parse_endpoint(args.listen)
+    if listen.mode is Mode.SERIAL:
+        raise ValueError(f"--listen {args.listen}: the SITL listens on udpin: or sends to udpout:")
+    key = load_key_file(args.signing_key_file) if args.signing_key_file else None
+    config = scenario.plant_config() if scenario else PlantConfig()
+    if args.no_noise:
+        config = config.model_copy(update={"noise": False})
+    if args.parachute:
+        config = config.model_copy(update={"parachute": True})
+    airframe = args.airframe or (scenario.airframe if scenario else "coax_octo_paper")
+    seed = args.seed if args.seed is not None else (scenario.seed if scenario else 1)
+    plant = Plant(airframe, config, seed=seed)
+    origin = parse_origin(args.origin) if args.origin else DEFAULT_ORIGIN
+    return scenario, listen, key, plant, seed, origin
+
+
+def _open_io(args: argparse.Namespace, listen: Any) -> tuple[Any, Any, Any]:
+    """The run's logs (None without ``--log-dir``), then the socket and its remote (_Refused if either fails)."""
+    from ftc_link.errors import LinkConfigError
+    from ftc_link.udp import open_udp_socket
     from sitl.truth import RunLogs
 
     try:
-        _check_numbers(args)
-        scenario = load_scenario(args.scenario) if args.scenario else None
-        listen = parse_endpoint(args.listen)
-        if listen.mode is Mode.SERIAL:
-            raise ValueError(f"--listen {args.listen}: the SITL listens on udpin: or sends to udpout:")
-        key = load_key_file(args.signing_key_file) if args.signing_key_file else None
-        config = scenario.plant_config() if scenario else PlantConfig()
-        if args.no_noise:
-            config = config.model_copy(update={"noise": False})
-        if args.parachute:
-            config = config.model_copy(update={"parachute": True})
-        airframe = args.airframe or (scenario.airframe if scenario else "coax_octo_paper")
-        seed = args.seed if args.seed is not None else (scenario.seed if scenario else 1)
-        plant = Plant(airframe, config, seed=seed)
-        origin = parse_origin(args.origin) if args.origin else DEFAULT_ORIGIN
-    except (SitlError, MixersError, ValueError, LinkConfigError) as err:
-        print(f"ftc sitl: {err}", file=sys.stderr)
-        return 2
-    if scenario:
-        plant.schedule_scenario(scenario)
-    _warm_up()
-    esc_hz = args.esc_telemetry_hz if args.esc_telemetry_hz is not None else (
-        scenario.sitl.esc_telemetry_hz if scenario else 100.0)
-    period = args.control_period if args.control_period is not None else (
-        scenario.sitl.control_period_s if scenario else 0.005)
-    try:
         logs = RunLogs(args.log_dir) if args.log_dir else None
     except OSError as err:
-        print(f"ftc sitl: cannot write logs to {args.log_dir}: {err}", file=sys.stderr)
-        return 2
+        raise _Refused(f"cannot write logs to {args.log_dir}: {err}") from err
     try:
         sock, remote = open_udp_socket(listen)
     except LinkConfigError as err:
         if logs is not None:
             logs.close()
-        print(f"ftc sitl: {err}", file=sys.stderr)
-        return 2
+        raise _Refused(str(err)) from err
+    return sock, remote, logs
+
+
+def _make_endpoint(args: argparse.Namespace, scenario: Any, plant: Any, sock: Any, remote: Any, logs: Any,
+                   key: Any, origin: Any) -> Any:
+    """The vehicle endpoint on ``sock`` (rates from the options, else the scenario, else the defaults)."""
+    from sitl.endpoint import VehicleEndpoint
+
+    esc_hz = args.esc_telemetry_hz if args.esc_telemetry_hz is not None else (
+        scenario.sitl.esc_telemetry_hz if scenario else 100.0)
+    period = args.control_period if args.control_period is not None else (
+        scenario.sitl.control_period_s if scenario else 0.005)
     if logs is not None:
         logs.attach(plant)
-    endpoint = VehicleEndpoint(
+    return VehicleEndpoint(
         plant, sock, lockstep=args.lockstep, control_period_s=period, attitude_hz=args.attitude_hz,
         position_hz=args.position_hz, imu_hz=args.imu_hz, esc_hz=esc_hz,
         command_timeout_s=args.command_timeout, peer_timeout_s=args.peer_timeout,
         inject_enabled=not args.no_inject, logs=logs, stop_at_s=args.stop_at, signing_key=key,
         allow_inject_all=args.allow_inject_all, remote=remote, origin=origin, esc_message=args.esc_message)
+
+
+def _serve(endpoint: Any, sock: Any, logs: Any, banner: str) -> dict[str, Any]:
+    """Print ``banner`` and serve until SIGINT / SIGTERM or the endpoint stops; close all; its summary."""
     stop = {"flag": False}
 
     def _stop(signum: int, frame: object) -> None:  # noqa: ARG001
         stop["flag"] = True
 
     old = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
-    bound = sock.getsockname()
-    to = f", sending to {listen}" if remote is not None else ""
-    print(f"ftc sitl: listening on udpin:{bound[0]}:{bound[1]} "
-          f"({'lockstep' if args.lockstep else 'realtime'}, seed {seed}"
-          f"{', signed' if key else ''}{to})", file=sys.stderr, flush=True)
+    print(banner, file=sys.stderr, flush=True)
     try:
         endpoint.serve(lambda: stop["flag"])
     finally:
         for s, handler in old.items():
             signal.signal(s, handler)
-        summary = endpoint.summary()
+        summary: dict[str, Any] = endpoint.summary()
         if logs is not None:
             logs.write({"kind": "sitl_stopped", **summary})
             logs.close()
         sock.close()
+    return summary
+
+
+def run(args: argparse.Namespace) -> int:
+    from sitl.warmup import ensure_cache_dir
+
+    ensure_cache_dir()  # before the kernels' modules are imported
+
+    from ftc_link.errors import LinkConfigError
+    from mixers.errors import MixersError
+    from sitl.errors import SitlError
+
+    try:
+        scenario, listen, key, plant, seed, origin = _configure(args)
+    except (SitlError, MixersError, ValueError, LinkConfigError) as err:
+        print(f"ftc sitl: {err}", file=sys.stderr)
+        return 2
+    if scenario:
+        plant.schedule_scenario(scenario)
+    _warm_up()
+    try:
+        sock, remote, logs = _open_io(args, listen)
+    except _Refused as err:
+        print(f"ftc sitl: {err}", file=sys.stderr)
+        return 2
+    endpoint = _make_endpoint(args, scenario, plant, sock, remote, logs, key, origin)
+    bound = sock.getsockname()
+    to = f", sending to {listen}" if remote is not None else ""
+    summary = _serve(endpoint, sock, logs, f"ftc sitl: listening on udpin:{bound[0]}:{bound[1]} "
+                     f"({'lockstep' if args.lockstep else 'realtime'}, seed {seed}"
+                     f"{', signed' if key else ''}{to})")
     print("ftc sitl: stopped " + json.dumps(summary), file=sys.stderr, flush=True)
     if args.json:
         print(json.dumps(summary))
