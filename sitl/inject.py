@@ -114,83 +114,117 @@ async def _session(args: argparse.Namespace, endpoint, key: bytes | None) -> int
         link.close()
 
 
-async def _exchange(args: argparse.Namespace, link, where: str) -> int:
-    """Send the command (after waiting for ``--at``) on ``link``; the exit code."""
-    import asyncio
+class _Chat:
+    """The ground station's side of ``link``: its packer, heartbeats, a receive without display-only
+    messages, and what was heard so far (the last vehicle time, the STATUSTEXTs)."""
 
-    from pymavlink.dialects.v20 import common as mav
+    def __init__(self, link) -> None:
+        from pymavlink.dialects.v20 import common as mav
 
-    from ftc_link.framing import is_display_only
+        self.link = link
+        self.mav = mav
+        self.packer = mav.MAVLink(None, srcSystem=255, srcComponent=mav.MAV_COMP_ID_MISSIONPLANNER)
+        self.vehicle_t: float | None = None
+        self.texts: list[str] = []
 
-    packer = mav.MAVLink(None, srcSystem=255, srcComponent=mav.MAV_COMP_ID_MISSIONPLANNER)
+    def send(self, msg) -> None:
+        self.link.send_nowait(msg.pack(self.packer))  # signed by the link when it has a key
 
-    def send(msg) -> None:
-        link.send_nowait(msg.pack(packer))  # signed by the link when it has a key
+    def heartbeat(self) -> None:
+        mav = self.mav
+        self.send(self.packer.heartbeat_encode(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0,
+                                               mav.MAV_STATE_ACTIVE))
 
-    def heartbeat() -> None:
-        send(packer.heartbeat_encode(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, mav.MAV_STATE_ACTIVE))
+    async def receive(self, timeout_s: float = 0.1) -> list:
+        import asyncio
 
-    async def receive(timeout_s: float = 0.1):
+        from ftc_link.framing import is_display_only
+
         try:
-            first = await asyncio.wait_for(link.recv(), timeout_s)
+            first = await asyncio.wait_for(self.link.recv(), timeout_s)
         except asyncio.TimeoutError:
             return []
         out = [first]
-        while (m := link.recv_nowait()) is not None:
+        while (m := self.link.recv_nowait()) is not None:
             out.append(m)
         return [m for m in out if not is_display_only(m)]
 
-    heartbeat()
+    def note_time(self, msg) -> None:
+        t = _vehicle_time(msg)
+        if t is not None:
+            self.vehicle_t = t
+
+
+async def _wait_for_at(args: argparse.Namespace, chat: _Chat, where: str) -> int | None:
+    """Heartbeat and listen until the vehicle time is ``--lead`` before ``--at``; None then, or the
+    exit code when the vehicle falls silent for ``--timeout``."""
     last_heard = last_beat = time.monotonic()
-    vehicle_t = None
-    texts: list[str] = []
-    if args.at is not None:
-        while vehicle_t is None or vehicle_t < args.at - args.lead:
-            now = time.monotonic()
-            if now - last_beat >= 1.0:
-                heartbeat()
-                last_beat = now
-            msgs = await receive()
-            if msgs:
-                last_heard = now
-            elif now - last_heard > args.timeout:
-                return _fail(args, f"no telemetry from {where} for {args.timeout:g} s "
-                             "(is `ftc sitl` running there?)", 1, result="no answer", vehicle_t_s=vehicle_t)
-            for m in msgs:
-                t = _vehicle_time(m)
-                if t is not None:
-                    vehicle_t = t
+    while chat.vehicle_t is None or chat.vehicle_t < args.at - args.lead:
+        now = time.monotonic()
+        if now - last_beat >= 1.0:
+            chat.heartbeat()
+            last_beat = now
+        msgs = await chat.receive()
+        if msgs:
+            last_heard = now
+        elif now - last_heard > args.timeout:
+            return _fail(args, f"no telemetry from {where} for {args.timeout:g} s "
+                         "(is `ftc sitl` running there?)", 1, result="no answer", vehicle_t_s=chat.vehicle_t)
+        for m in msgs:
+            chat.note_time(m)
+    return None
+
+
+def _answered(args: argparse.Namespace, chat: _Chat, ack) -> int:
+    """Report the vehicle's COMMAND_ACK ``ack``; the exit code (0: accepted)."""
+    mav = chat.mav
+    result = RESULTS.get(ack.result, str(ack.result))
+    outcome = {"motor": args.motor, "type": args.type, "result": result,
+               "at_s": args.at, "vehicle_t_s": chat.vehicle_t}
+    if ack.result == mav.MAV_RESULT_ACCEPTED:
+        when = f"at t={args.at:g} s" if args.at is not None else "now"
+        print(f"ftc inject: motor {args.motor} {args.type} accepted ({when})", file=sys.stderr)
+        if args.json:
+            print(json.dumps(outcome))
+        return 0
+    texts = chat.texts
+    reason = f": {texts[-1]}" if texts else ""
+    hint = " (injection disabled? check SITL_INJECT_EN)" if ack.result == mav.MAV_RESULT_DENIED \
+        and not texts else ""
+    return _fail(args, f"the vehicle answered {result.upper()}{reason}{hint}", 1,
+                 result=result, vehicle_t_s=chat.vehicle_t)
+
+
+async def _command(args: argparse.Namespace, chat: _Chat, where: str) -> int:
+    """Send MAV_CMD_INJECT_FAILURE, resending while no ACK comes; the exit code."""
+    mav = chat.mav
     at = float(args.at) if args.at is not None else 0.0
     at32 = float(struct.unpack("<f", struct.pack("<f", at))[0])
     effectiveness = float(args.effectiveness) if args.effectiveness is not None else 0.0
     for attempt in range(args.retries + 1):
-        send(packer.command_long_encode(args.target_system, args.target_component, mav.MAV_CMD_INJECT_FAILURE,
-                                        attempt, mav.FAILURE_UNIT_SYSTEM_MOTOR, TYPES[args.type], args.motor,
-                                        effectiveness, at32, at - at32, 0.0))
+        chat.send(chat.packer.command_long_encode(
+            args.target_system, args.target_component, mav.MAV_CMD_INJECT_FAILURE, attempt,
+            mav.FAILURE_UNIT_SYSTEM_MOTOR, TYPES[args.type], args.motor, effectiveness, at32, at - at32, 0.0))
         deadline = time.monotonic() + args.timeout / (args.retries + 1)
         while time.monotonic() < deadline:
-            for m in await receive(max(0.001, min(0.1, deadline - time.monotonic()))):
-                t = _vehicle_time(m)
-                if t is not None:
-                    vehicle_t = t
+            for m in await chat.receive(max(0.001, min(0.1, deadline - time.monotonic()))):
+                chat.note_time(m)
                 if m.get_type() == "STATUSTEXT":
-                    texts.append(m.text)
+                    chat.texts.append(m.text)
                 if m.get_type() == "COMMAND_ACK" and m.command == mav.MAV_CMD_INJECT_FAILURE:
-                    result = RESULTS.get(m.result, str(m.result))
-                    outcome = {"motor": args.motor, "type": args.type, "result": result,
-                               "at_s": args.at, "vehicle_t_s": vehicle_t}
-                    if m.result == mav.MAV_RESULT_ACCEPTED:
-                        when = f"at t={args.at:g} s" if args.at is not None else "now"
-                        print(f"ftc inject: motor {args.motor} {args.type} accepted ({when})", file=sys.stderr)
-                        if args.json:
-                            print(json.dumps(outcome))
-                        return 0
-                    reason = f": {texts[-1]}" if texts else ""
-                    hint = " (injection disabled? check SITL_INJECT_EN)" if m.result == mav.MAV_RESULT_DENIED \
-                        and not texts else ""
-                    return _fail(args, f"the vehicle answered {result.upper()}{reason}{hint}", 1,
-                                 result=result, vehicle_t_s=vehicle_t)
-    signed = " (signed: does the vehicle have the same key?)" if getattr(link, "signed", False) else ""
+                    return _answered(args, chat, m)
+    signed = " (signed: does the vehicle have the same key?)" if getattr(chat.link, "signed", False) else ""
     return _fail(args, f"no COMMAND_ACK from {where} after {args.retries + 1} tries "
                  f"({args.timeout:g} s); is the vehicle there?{signed}", 1, result="no answer",
-                 vehicle_t_s=vehicle_t)
+                 vehicle_t_s=chat.vehicle_t)
+
+
+async def _exchange(args: argparse.Namespace, link, where: str) -> int:
+    """Send the command (after waiting for ``--at``) on ``link``; the exit code."""
+    chat = _Chat(link)
+    chat.heartbeat()
+    if args.at is not None:
+        code = await _wait_for_at(args, chat, where)
+        if code is not None:
+            return code
+    return await _command(args, chat, where)
