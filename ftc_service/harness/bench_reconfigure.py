@@ -68,6 +68,54 @@ def _stats_us(ns: list[int]) -> dict[str, float]:
             "max_us": round(float(a.max()), 1), "n": int(a.size)}
 
 
+def _fly_one(core: Any, failed: tuple[int, ...], out: SwitchFlights, warmup: int, after: int,
+             period_s: float) -> None:
+    """Fly ``core`` until it has switched to ``failed`` (and ``after`` more periods), or its step
+    limit; the step times, and the switch's, go to ``out``."""
+    from ftc_service.control.isolation import RPM_TO_RAD_S
+    from ftc_service.control.telemetry import AttitudeSample, EscSample, PositionSample
+
+    pos = np.array([0.0, 0.0, -1.0])
+    still = np.zeros(3)
+    ground = np.zeros(3)
+    to_rpm = 1.0 / RPM_TO_RAD_S
+    cpu, wall = time.thread_time_ns, time.perf_counter_ns
+    stages = _stages(failed)
+    dead: list[int] = []      # motors (0-based) at 0 rpm so far
+    switched = False
+    k = 0
+    limit = warmup + len(stages) * (4 * core.config.esc.samples + 8) + after
+    done_at = None
+    while k < limit and (done_at is None or k < done_at + after):
+        t_s = k * period_s
+        if k >= warmup and stages and {m + 1 for m in dead} <= set(core.failed):
+            dead += [m - 1 for m in stages.pop(0)]  # the next stage, once the last is isolated
+        rpm = core.actuators.omega_rad_s * to_rpm
+        if dead:
+            rpm = rpm.copy()
+            rpm[dead] = 0.0
+        c0, w0 = cpu(), wall()
+        # the first sample on the ground is the take-off point; then at 1 m, above the
+        # armed altitude, so the observer channel runs too
+        core.on_position(PositionSample(t_s, pos if k else ground, still))
+        if k >= warmup - _ESC_LEAD:
+            core.on_esc(EscSample(t_s, rpm))
+        core.on_attitude(AttitudeSample(t_s, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+        step = core.step(t_s)
+        dc, dw = cpu() - c0, wall() - w0
+        out.cpu_ns.append(dc)
+        out.wall_ns.append(dw)
+        if not switched and step.failed == failed:
+            switched = True
+            done_at = k
+            out.switch_cpu_ns.append(dc)
+            out.switch_wall_ns.append(dw)
+            out.control_modes.append(step.control_mode)
+        k += 1
+    if not switched:
+        out.unswitched.append(failed)
+
+
 def fly_switches(airframe_name: str = "coax_octo_paper", warmup: int = 100, after: int = 20,
                  period_s: float = 0.005) -> SwitchFlights:
     """Fly one core per fault set through its switch; see the module docstring."""
@@ -75,8 +123,6 @@ def fly_switches(airframe_name: str = "coax_octo_paper", warmup: int = 100, afte
     from mixers.table import default_table
 
     from ftc_service.control.core import CoreConfig, FlightCore, FlightPlan
-    from ftc_service.control.isolation import RPM_TO_RAD_S
-    from ftc_service.control.telemetry import AttitudeSample, EscSample, PositionSample
 
     t0 = time.perf_counter()
     af = load_airframe(airframe_name)
@@ -86,54 +132,16 @@ def fly_switches(airframe_name: str = "coax_octo_paper", warmup: int = 100, afte
     sets = [c for k in range(1, _N_MOTORS + 1) for c in combinations(range(1, _N_MOTORS + 1), k)]
     cores = [FlightCore(af, table, cfg, plan) for _ in sets]
     out = SwitchFlights(sets=sets, build_s=time.perf_counter() - t0)
-    pos = np.array([0.0, 0.0, -1.0])
-    still = np.zeros(3)
-    ground = np.zeros(3)
-    to_rpm = 1.0 / RPM_TO_RAD_S
     gc.collect()
     gc.freeze()
     before = set(sys.modules)
-    cpu, wall = time.thread_time_ns, time.perf_counter_ns
     gc_was_enabled = gc.isenabled()
     for failed, core in zip(sets, cores):
         gc.collect()
         gc.disable()
-        stages = _stages(failed)
-        dead: list[int] = []      # motors (0-based) at 0 rpm so far
-        switched = False
-        k = 0
-        limit = warmup + len(stages) * (4 * core.config.esc.samples + 8) + after
-        done_at = None
-        while k < limit and (done_at is None or k < done_at + after):
-            t_s = k * period_s
-            if k >= warmup and stages and {m + 1 for m in dead} <= set(core.failed):
-                dead += [m - 1 for m in stages.pop(0)]  # the next stage, once the last is isolated
-            rpm = core.actuators.omega_rad_s * to_rpm
-            if dead:
-                rpm = rpm.copy()
-                rpm[dead] = 0.0
-            c0, w0 = cpu(), wall()
-            # the first sample on the ground is the take-off point; then at 1 m, above the
-            # armed altitude, so the observer channel runs too
-            core.on_position(PositionSample(t_s, pos if k else ground, still))
-            if k >= warmup - _ESC_LEAD:
-                core.on_esc(EscSample(t_s, rpm))
-            core.on_attitude(AttitudeSample(t_s, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
-            step = core.step(t_s)
-            dc, dw = cpu() - c0, wall() - w0
-            out.cpu_ns.append(dc)
-            out.wall_ns.append(dw)
-            if not switched and step.failed == failed:
-                switched = True
-                done_at = k
-                out.switch_cpu_ns.append(dc)
-                out.switch_wall_ns.append(dw)
-                out.control_modes.append(step.control_mode)
-            k += 1
+        _fly_one(core, failed, out, warmup, after, period_s)
         if gc_was_enabled:
             gc.enable()
-        if not switched:
-            out.unswitched.append(failed)
     out.imported = sorted(set(sys.modules) - before)
     gc.unfreeze()
     return out
