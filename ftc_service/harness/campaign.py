@@ -243,6 +243,49 @@ def _prepare_dir(out: Path, spec: CampaignSpec, resume: bool) -> list[dict[str, 
     return kept
 
 
+def _collect(stream: Iterator[dict[str, Any]], out: Path, done: dict[str, dict[str, Any]], n_flights: int,
+             bar: Any, on_result: Callable[[dict[str, Any]], None] | None, log: Callable[[str], None]) -> int:
+    """Append each flight's line of ``stream`` to the results file (and to ``done``) as it arrives;
+    the number of flights that raised. On Ctrl-C, say how to resume and re-raise."""
+    errors = 0
+    try:
+        with (out / RESULTS_FILE).open("a", encoding="utf-8") as fh:
+            for line in stream:
+                fh.write(json.dumps(line) + "\n")
+                fh.flush()
+                done[line["id"]] = line
+                errors += "error" in line
+                if on_result is not None:
+                    on_result(line)
+                if bar is not None:
+                    bar.update(1)
+    except KeyboardInterrupt:
+        if bar is not None:
+            bar.close()
+        log(f"interrupted: {len(done)} of {n_flights} flights in {out / RESULTS_FILE}; "
+            "run the same command with --resume to fly the rest")
+        raise
+    finally:
+        close = getattr(stream, "close", None)
+        if close is not None:
+            close()
+    if bar is not None:
+        bar.close()
+    return errors
+
+
+def _write_summary(spec: CampaignSpec, out: Path, lines: list[dict[str, Any]], wall_s: float, workers: int,
+                   executor: str, flights_run: int) -> dict[str, Any]:
+    """The campaign's summary.json document from its result ``lines`` (written to ``out``)."""
+    from ftc_service.offline.campaign_stats import aggregate
+
+    summary = {"name": spec.name, **aggregate(lines), "wall_time_s": round(wall_s, 3), "workers": workers,
+               "executor": executor, "flights_run": flights_run,
+               "flights_per_min": round(60.0 * flights_run / wall_s, 2) if wall_s > 0 and flights_run else None}
+    (out / SUMMARY_FILE).write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    return summary
+
+
 def run_campaign(spec: CampaignSpec, out: str | Path, *, workers: int | None = None, dask: str | None = None,
                  resume: bool = False, report: bool = True, flights: list[Flight] | None = None,
                  progress: bool = True, log: Callable[[str], None] | None = None,
@@ -271,39 +314,11 @@ def run_campaign(spec: CampaignSpec, out: str | Path, *, workers: int | None = N
         _warm_up({f.airframe for f in todo})
     bar = _progress_bar(len(todo)) if progress else None
     stream = _pool_results(tasks, workers) if dask is None else _dask_results(tasks, dask, workers)
-    errors = 0
-    try:
-        with (out / RESULTS_FILE).open("a", encoding="utf-8") as fh:
-            for line in stream:
-                fh.write(json.dumps(line) + "\n")
-                fh.flush()
-                done[line["id"]] = line
-                errors += "error" in line
-                if on_result is not None:
-                    on_result(line)
-                if bar is not None:
-                    bar.update(1)
-    except KeyboardInterrupt:
-        if bar is not None:
-            bar.close()
-        log(f"interrupted: {len(done)} of {len(all_flights)} flights in {out / RESULTS_FILE}; "
-            "run the same command with --resume to fly the rest")
-        raise
-    finally:
-        close = getattr(stream, "close", None)
-        if close is not None:
-            close()
-    if bar is not None:
-        bar.close()
+    errors = _collect(stream, out, done, len(all_flights), bar, on_result, log)
     wall = time.perf_counter() - t0
     lines = sorted((r for r in done.values() if r["id"] in order), key=lambda r: order[r["id"]])
     write_results(out / RESULTS_FILE, lines)
-    from ftc_service.offline.campaign_stats import aggregate
-
-    summary = {"name": spec.name, **aggregate(lines), "wall_time_s": round(wall, 3), "workers": workers,
-               "executor": executor, "flights_run": len(todo),
-               "flights_per_min": round(60.0 * len(todo) / wall, 2) if wall > 0 and todo else None}
-    (out / SUMMARY_FILE).write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    summary = _write_summary(spec, out, lines, wall, workers, executor, len(todo))
     if errors:
         log(f"{errors} flight(s) raised: see the 'error' field in {out / RESULTS_FILE}")
     if report:
