@@ -234,30 +234,54 @@ def _finish(sitl, daemon, kind: str, stop_s: float) -> tuple[int | None, int | N
     return sitl.wait(30.0), daemon_rc
 
 
-def run_rig(kind: str, opts: FuzzOptions, signed: bool, run_dir: Path) -> dict[str, Any]:
-    """One hover with the fuzz of this rig's targets; the verdict and the comparison."""
+def _rig_key(run_dir: Path, signed: bool) -> tuple[Path | None, bytes | None]:
+    """A new signing key in ``run_dir`` and its bytes, if ``signed`` (else None, None)."""
     from ftc_link.signing import load_key_file, write_key_file
-    from ftc_service.control.events import read_events
-    from ftc_service.harness.fuzz_data import Target, make_datagrams, replay_daemon, replay_sitl
-    from ftc_service.harness.rig import stop_all
 
-    targets = [t for t in opts.targets if (t == "sitl") == (kind == "sitl")]
-    run_dir.mkdir(parents=True, exist_ok=True)
     key_file = None
     if signed:
         key_file = run_dir / "signing.key"
         write_key_file(key_file)
     key = load_key_file(key_file) if key_file else None
+    return key_file, key
+
+
+def _replays(kind: str, sets: dict[str, Any], key: bytes | None, esc: bool) -> dict[str, Any]:
+    """What the rig's targets should count for these datagram ``sets``, by replaying them in process."""
+    from ftc_service.harness.fuzz_data import replay_daemon, replay_sitl
+
+    if kind == "sitl":
+        return {"sitl": replay_sitl(sets["sitl"].datagrams, key, esc_hz=100.0 if esc else 0.0)}
+    v, g = replay_daemon(sets["vehicle"].datagrams if "vehicle" in sets else [],
+                         sets["gcs"].datagrams if "gcs" in sets else [], key, key)
+    return {"vehicle": v, "gcs": g}
+
+
+def _read_run(run_dir: Path, sitl: Any) -> tuple[list[Any], list[Any], Any, dict[str, Any]]:
+    """The run's events, truth records, the daemon's ``stopped`` event (or None) and the SITL's summary."""
+    from ftc_service.control.events import read_events
+
+    events = read_events(run_dir / "events.jsonl")
+    truth = read_events(run_dir / "truth.jsonl")
+    stopped = next((e for e in reversed(events) if e["kind"] == "stopped"), None)
+    sitl_lines = sitl.stdout().strip().splitlines()
+    sitl_summary = json.loads(sitl_lines[-1]) if sitl_lines else {}
+    return events, truth, stopped, sitl_summary
+
+
+def run_rig(kind: str, opts: FuzzOptions, signed: bool, run_dir: Path) -> dict[str, Any]:
+    """One hover with the fuzz of this rig's targets; the verdict and the comparison."""
+    from ftc_service.harness.fuzz_data import Target, make_datagrams
+    from ftc_service.harness.rig import stop_all
+
+    targets = [t for t in opts.targets if (t == "sitl") == (kind == "sitl")]
+    run_dir.mkdir(parents=True, exist_ok=True)
+    key_file, key = _rig_key(run_dir, signed)
     label = f"{kind} rig, {'signed' if signed else 'unsigned'}"
     print(f"ftc bench fuzz: {label}: generating and replaying {opts.count} random + {opts.n_mutated} "
           f"mutated datagrams per target ({', '.join(targets)})", file=sys.stderr, flush=True)
     sets = {t: make_datagrams(Target(t), opts.seed, opts.count, opts.n_mutated, key) for t in targets}
-    if kind == "sitl":
-        replays = {"sitl": replay_sitl(sets["sitl"].datagrams, key, esc_hz=100.0 if opts.esc else 0.0)}
-    else:
-        v, g = replay_daemon(sets["vehicle"].datagrams if "vehicle" in sets else [],
-                             sets["gcs"].datagrams if "gcs" in sets else [], key, key)
-        replays = {"vehicle": v, "gcs": g}
+    replays = _replays(kind, sets, key, opts.esc)
     stop_s = FUZZ_AT_S + 1.25 * opts.fuzz_s + 2.0
     sitl, daemon, ports, t0 = _start_rig(kind, run_dir, key_file, stop_s, opts.esc)
     procs, gcs = [daemon, sitl], None
@@ -277,11 +301,7 @@ def run_rig(kind: str, opts: FuzzOptions, signed: bool, run_dir: Path) -> dict[s
         if gcs is not None:
             gcs.stop.set()
         stop_all(procs)
-    events = read_events(run_dir / "events.jsonl")
-    truth = read_events(run_dir / "truth.jsonl")
-    stopped = next((e for e in reversed(events) if e["kind"] == "stopped"), None)
-    sitl_lines = sitl.stdout().strip().splitlines()
-    sitl_summary = json.loads(sitl_lines[-1]) if sitl_lines else {}
+    events, truth, stopped, sitl_summary = _read_run(run_dir, sitl)
     result: dict[str, Any] = {
         "rig": kind, "signed": signed, "targets": targets, "rate_per_s": opts.rate,
         "sent": sent, "send_wall_s": round(wall_s, 2),
