@@ -179,6 +179,65 @@ def _frame(frame: int | None) -> bool:
     raise Denied(f"frame {frame} not supported (use a global frame)")
 
 
+def _position_params(msg: mavlink.MAVLink_message) -> tuple[int | None, float | None, float | None, float]:
+    """The (frame, x, y, z) of a command: COMMAND_INT's frame and scaled lat/lon (None: INT32_MAX,
+    unset), else COMMAND_LONG's param5-7 with no frame."""
+    if msg.get_type() == "COMMAND_INT":
+        frame: int | None = msg.frame
+        x = None if msg.x == 0x7FFFFFFF else msg.x * 1e-7
+        y = None if msg.y == 0x7FFFFFFF else msg.y * 1e-7
+        return frame, x, y, float(msg.z)
+    return None, msg.param5, msg.param6, msg.param7
+
+
+def _arm(p1: float, p2: float) -> Request:
+    """ARM_DISARM: param1 arms (1) or disarms (0); param2 21196 forces it."""
+    arm = _whole("arm flag (param1)", p1, 0, 1)
+    force = p2 == FORCE_MAGIC
+    return Arm(force) if arm else Disarm(force)
+
+
+def _takeoff(frame: int | None, z: float) -> Request:
+    """NAV_TAKEOFF to the altitude ``z`` (NaN: not given); relative to home for COMMAND_LONG, else as its frame says."""
+    alt = _optional("take-off altitude", z)
+    if alt is None:
+        return Takeoff(None)
+    return Takeoff(Altitude(alt, True if frame is None else _frame(frame)))
+
+
+def _set_mode(p1: float, p2: float, p3: float) -> Request:
+    """DO_SET_MODE: the mode of (base mode, custom main mode, custom sub mode)."""
+    try:
+        return SetMode(mode_from_command(p1, p2, p3))
+    except ModeError as err:
+        raise Denied(str(err)) from None
+
+
+def _reposition(p1: float, frame: int | None, x: float | None, y: float | None, z: float) -> Request:
+    """DO_REPOSITION to (lat, lon, alt) at speed ``p1`` (each NaN or unset: unchanged; speed -1: the default)."""
+    speed = _optional("speed", p1)
+    if speed is not None and speed < 0:
+        speed = None  # -1: the default speed
+    lat = _optional("latitude", x) if x is not None else None
+    lon = _optional("longitude", y) if y is not None else None
+    _lat_lon(lat, lon)
+    alt = _optional("altitude", z)
+    return Reposition(lat, lon, None if alt is None else Altitude(alt, _frame(frame)), speed)
+
+
+def _capabilities(p1: float) -> Request:
+    """REQUEST_AUTOPILOT_CAPABILITIES (param1 1): AUTOPILOT_VERSION."""
+    if p1 != 1:
+        raise Denied(f"param1 {p1:g}: 1 requests the capabilities")
+    return RequestMessage(M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+
+
+def _change_speed(p2: float) -> Request:
+    """DO_CHANGE_SPEED to ``p2`` m/s (NaN or negative: None, the default)."""
+    speed = _optional("speed", p2)
+    return ChangeSpeed(None if speed is None or speed < 0 else speed)
+
+
 def parse_command(msg: mavlink.MAVLink_message) -> Request:
     """The request of one COMMAND_LONG or COMMAND_INT.
 
@@ -189,49 +248,25 @@ def parse_command(msg: mavlink.MAVLink_message) -> Request:
     Unsupported
         A command the vehicle does not carry out.
     """
-    is_int = msg.get_type() == "COMMAND_INT"
     cmd = msg.command
-    p1, p2, p3, p4 = msg.param1, msg.param2, msg.param3, msg.param4
-    if is_int:
-        frame: int | None = msg.frame
-        x = None if msg.x == 0x7FFFFFFF else msg.x * 1e-7
-        y = None if msg.y == 0x7FFFFFFF else msg.y * 1e-7
-        z = float(msg.z)
-    else:
-        frame, x, y, z = None, msg.param5, msg.param6, msg.param7
+    p1, p2, p3 = msg.param1, msg.param2, msg.param3
+    frame, x, y, z = _position_params(msg)
     if cmd == M.MAV_CMD_COMPONENT_ARM_DISARM:
-        arm = _whole("arm flag (param1)", p1, 0, 1)
-        force = p2 == FORCE_MAGIC
-        return Arm(force) if arm else Disarm(force)
+        return _arm(p1, p2)
     if cmd == M.MAV_CMD_NAV_TAKEOFF:
-        alt = _optional("take-off altitude", z)
-        if alt is None:
-            return Takeoff(None)
-        return Takeoff(Altitude(alt, True if frame is None else _frame(frame)))
+        return _takeoff(frame, z)
     if cmd == M.MAV_CMD_NAV_LAND:
         return Land()
     if cmd == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
         return ReturnToLaunch()
     if cmd == M.MAV_CMD_DO_SET_MODE:
-        try:
-            return SetMode(mode_from_command(p1, p2, p3))
-        except ModeError as err:
-            raise Denied(str(err)) from None
+        return _set_mode(p1, p2, p3)
     if cmd == M.MAV_CMD_DO_REPOSITION:
-        speed = _optional("speed", p1)
-        if speed is not None and speed < 0:
-            speed = None  # -1: the default speed
-        lat = _optional("latitude", x) if x is not None else None
-        lon = _optional("longitude", y) if y is not None else None
-        _lat_lon(lat, lon)
-        alt = _optional("altitude", z)
-        return Reposition(lat, lon, None if alt is None else Altitude(alt, _frame(frame)), speed)
+        return _reposition(p1, frame, x, y, z)
     if cmd in (M.MAV_CMD_REQUEST_MESSAGE,):
         return RequestMessage(_whole("message id", p1, 0, 0xFFFFFF))
     if cmd == M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
-        if p1 != 1:
-            raise Denied(f"param1 {p1:g}: 1 requests the capabilities")
-        return RequestMessage(M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+        return _capabilities(p1)
     if cmd == M.MAV_CMD_GET_HOME_POSITION:  # the legacy request (MAVProxy, QGroundControl)
         return RequestMessage(M.MAVLINK_MSG_ID_HOME_POSITION)
     if cmd == M.MAV_CMD_DO_SET_MISSION_CURRENT:
@@ -239,8 +274,7 @@ def parse_command(msg: mavlink.MAVLink_message) -> Request:
     if cmd == M.MAV_CMD_MISSION_START:
         return MissionStart(_whole("first item", p1, 0, 65535))
     if cmd == M.MAV_CMD_DO_CHANGE_SPEED:
-        speed = _optional("speed", p2)
-        return ChangeSpeed(None if speed is None or speed < 0 else speed)
+        return _change_speed(p2)
     raise Unsupported(f"command {cmd} not supported")
 
 
