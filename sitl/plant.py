@@ -132,15 +132,12 @@ class Plant:
         Same floats, same noise draws, same truth records either way.
         """
         c = np.asarray(controls, dtype=float)
-        body = self._body
-        if dt_s != body.lockstep_dt[0]:
-            if c.shape != (ph.N_MOTORS,) or not dt_s > 0.0:
-                return self._lockstep_calls(c, dt_s, state)
-            body.lockstep_dt = (dt_s, *body.lockstep_steps(dt_s))
-        _, step_ns, n, rest = body.lockstep_dt
-        t_end = self._t_ns + step_ns
         ground = self._ground
-        if ground.crashed or c.shape != (ph.N_MOTORS,) or not self._quiet_until(t_end):
+        if ground.crashed or c.shape != (ph.N_MOTORS,) or not dt_s > 0.0:
+            return self._lockstep_calls(c, dt_s, state)
+        step_ns, n, rest = self._body.lockstep_steps(dt_s)
+        t_end = self._t_ns + step_ns
+        if not self._quiet_until(t_end):
             return self._lockstep_calls(c, dt_s, state)
         sensors = self._sensors
         row = sensors.reserve_row()

@@ -43,7 +43,6 @@ class RigidBody:
         self.x[6] = 1.0
         self.h_s = block.mem[sn.M_H] = cfg.integration_step_s
         self.steps_of_dt = (0.0, 0, 0.0)            # the last (dt, whole steps, remainder) of steps_of
-        self.lockstep_dt = (0.0, 0, 0, 0.0)          # the last (dt_s, its ns, whole steps, remainder) of lockstep
 
     def steps_of(self, dt: float) -> tuple[int, float]:
         """(whole integration steps, remainder in s) of ``dt`` seconds."""

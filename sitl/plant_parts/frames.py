@@ -46,32 +46,10 @@ class TrueState:
     on_ground: bool
 
 
-#: SensorFrame's slot setters in field order (what its frozen __init__ does through object.__setattr__,
-#: at half the cost: a frame is built every control period)
-_FRAME_SLOTS = tuple(SensorFrame.__dict__[name].__set__ for name in SensorFrame.__dataclass_fields__)
-
-
 def frame_of(t_s: float, r: np.ndarray, voltage_v: float) -> SensorFrame:
-    """The :class:`SensorFrame` at ``t_s`` of readings ``r`` (its arrays are views of ``r``).
-
-    The same object as ``SensorFrame(t_s, roll, ..., pressure_alt_m)``, built slot by slot.
-    """
+    """The :class:`SensorFrame` at ``t_s`` of readings ``r`` (its arrays are views of ``r``)."""
     roll, pitch, yaw, p, q, rr = r[0:6].tolist()
-    f = object.__new__(SensorFrame)
-    s = _FRAME_SLOTS
-    s[0](f, t_s)
-    s[1](f, roll)
-    s[2](f, pitch)
-    s[3](f, yaw)
-    s[4](f, p)
-    s[5](f, q)
-    s[6](f, rr)
-    s[7](f, r[6:9])           # position
-    s[8](f, r[9:12])          # velocity
-    s[9](f, r[12:15])         # specific force
-    s[10](f, r[3:6])          # gyro (the rates' array)
-    s[11](f, r[15:23])        # rpm
-    s[12](f, r[23:31])        # current
-    s[13](f, voltage_v)
-    s[14](f, r.item(31))      # pressure altitude
-    return f
+    return SensorFrame(t_s, roll, pitch, yaw, p, q, rr,
+                       r[6:9], r[9:12], r[12:15],   # position, velocity, specific force
+                       r[3:6], r[15:23], r[23:31],  # gyro (the rates' array), rpm, current
+                       voltage_v, r.item(31))       # voltage, pressure altitude
