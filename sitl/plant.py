@@ -174,12 +174,6 @@ class Plant:
         if not dt_s > 0.0:
             raise PlantError(f"advance needs a positive step, got {dt_s!r}")
         t_end = self._t_ns + max(1, round(dt_s * 1e9))
-        if self._quiet_until(t_end):
-            # the common case, the same as the loop below when no event falls in the step
-            self._integrate((t_end - self._t_ns) * 1e-9)
-            self._t_ns = t_end
-            self._sensors.frame = None
-            return
         wind, chute = self._wind, self._chute
         while True:
             self._apply_due_faults()

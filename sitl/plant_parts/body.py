@@ -42,17 +42,11 @@ class RigidBody:
         self.x = block.x
         self.x[6] = 1.0
         self.h_s = block.mem[sn.M_H] = cfg.integration_step_s
-        self.steps_of_dt = (0.0, 0, 0.0)            # the last (dt, whole steps, remainder) of steps_of
 
     def steps_of(self, dt: float) -> tuple[int, float]:
         """(whole integration steps, remainder in s) of ``dt`` seconds."""
-        h = self.h_s
-        last_dt, n, rest = self.steps_of_dt
-        if dt != last_dt:
-            n = int(math.floor(dt / h + 1e-9))
-            rest = dt - n * h
-            self.steps_of_dt = (dt, n, rest)
-        return n, rest
+        n = int(math.floor(dt / self.h_s + 1e-9))
+        return n, dt - n * self.h_s
 
     def lockstep_steps(self, dt_s: float) -> tuple[int, int, float]:
         """(nanoseconds, whole integration steps, rest in s) of a step of ``dt_s``, as advance and _integrate split it."""

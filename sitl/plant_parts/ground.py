@@ -23,18 +23,13 @@ class GroundContact:
         self.grounded = True
         self.crashed = False
         self.crash_reason: str | None = None
-        # r22 (cos of the tilt) below which check_tilt computes the tilt: cos(limit) plus a margin
-        # far above the rounding of acos and degrees
+        # r22 (cos of the tilt) below which Plant.lockstep hands the step to check_tilt's exact test:
+        # cos(limit) plus a margin far above the rounding of acos and degrees
         self.tilt_check = math.cos(math.radians(cfg.crash_tilt_deg)) + 1e-6
 
     def check_tilt(self, t_s: float) -> None:
         """Crash (``"tilt"``) if the tilt is past ``crash_tilt_deg``."""
-        x = self.body.x
-        qx = x.item(7)
-        qy = x.item(8)
-        # a tilt past the limit needs cos(tilt) = r22 below cos(limit): only then the exact test
-        if (1.0 - 2.0 * (qx * qx + qy * qy) < self.tilt_check
-                and self.body.tilt_deg() > self.config.crash_tilt_deg):
+        if self.body.tilt_deg() > self.config.crash_tilt_deg:
             self.crash(t_s, "tilt", tilt_deg=round(self.body.tilt_deg(), 2))
 
     def touchdown(self, t_s: float, chute: bool) -> None:
