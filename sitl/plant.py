@@ -120,6 +120,7 @@ class Plant:
         """Hold the normalised thrusts ``controls`` (8,) in [0, 1] (clipped; NaN -> 0)."""
         self._motors.set_command(controls)
 
+    # speed: 10-13 % of ftc simulate paper-iros2015, 6-11 % of a campaign flight (bench 2026-12-23)
     def lockstep(self, controls: ArrayLike, dt_s: float, state: StateRecorder | None = None) -> SensorFrame:
         """One period of a lockstep loop: the same as ``set_command(controls)``, ``advance(dt_s)``,
         ``state.sample(self)`` (if ``state`` is given) and ``return self.sense()``, in that order.
@@ -140,13 +141,13 @@ class Plant:
         if not self._quiet_until(t_end):
             return self._lockstep_calls(c, dt_s, state)
         sensors = self._sensors
-        row = sensors.reserve_row()
+        sensors.draw_noise()   # drawn now, as sense() would after the step (the generator is the noise's own)
         t_s = t_end * 1e-9
         t_row_s = t_s if state is not None and state.due(t_s) else -1.0
         r = np.zeros(sn.N_READINGS)
         if sn.lockstep_readings(self.block.mem, c, ground.grounded, n, rest,
                                 ground.tilt_check if self._chute.released_ns is None else -math.inf,
-                                sensors.noise_flat, row * sn.N_NOISE, r, t_row_s) != sn.LOCKSTEP_DONE:
+                                sensors.noise, r, t_row_s) != sn.LOCKSTEP_DONE:
             if t_row_s >= 0.0:
                 assert state is not None
                 state.undo_due()
@@ -155,7 +156,7 @@ class Plant:
         if t_row_s >= 0.0:
             assert state is not None
             state.take(self.block.row.tolist())
-        return sensors.take_row(row, self._t_ns * 1e-9, r)
+        return sensors.take(self._t_ns * 1e-9, r)
 
     def _lockstep_calls(self, controls: np.ndarray, dt_s: float, state: StateRecorder | None) -> SensorFrame:
         """:meth:`lockstep` as its four calls."""

@@ -15,7 +15,7 @@ from numba import njit
 
 from sitl.physics import derivative, integrate, motor_targets, rotation_entries, state_values
 
-__all__ = ["lockstep_readings", "sensor_readings", "sensor_readings_at"]
+__all__ = ["lockstep_readings", "sensor_readings"]
 
 N_NOISE = 32
 N_READINGS = 37
@@ -54,16 +54,8 @@ def _wrap(a):  # pragma: no cover - compiled
 
 @njit(cache=True)
 def sensor_readings(x, mot, geo, prm, wind, grounded, noise, levels, d, out):  # pragma: no cover
-    """Fill ``out`` (37,) with the readings of state ``x``; ``d`` is a (21,) scratch array."""
-    sensor_readings_at(x, mot, geo, prm, wind, grounded, noise, 0, levels, d, out)
-
-
-@njit(cache=True)
-def sensor_readings_at(x, mot, geo, prm, wind, grounded, noise, base, levels, d, out):  # pragma: no cover
-    """:func:`sensor_readings` with the frame's N_NOISE draws at ``noise[base:base + N_NOISE]``.
-
-    (The plant draws the noise of many frames in one block and passes the block.)
-    """
+    """Fill ``out`` (37,) with the readings of state ``x`` and the frame's N_NOISE draws ``noise``;
+    ``d`` is a (21,) scratch array."""
     qw = x[6]
     qx = x[7]
     qy = x[8]
@@ -73,43 +65,44 @@ def sensor_readings_at(x, mot, geo, prm, wind, grounded, noise, base, levels, d,
     s = min(1.0, max(-1.0, s))
     pitch = math.asin(s)
     yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
-    out[0] = _wrap(roll + levels[1] * noise[base + 3])
-    out[1] = pitch + levels[1] * noise[base + 4]
-    out[2] = _wrap(yaw + levels[1] * noise[base + 5])
+    out[0] = _wrap(roll + levels[1] * noise[3])
+    out[1] = pitch + levels[1] * noise[4]
+    out[2] = _wrap(yaw + levels[1] * noise[5])
     for k in range(3):
-        out[3 + k] = x[10 + k] + levels[0] * noise[base + k]
-        out[6 + k] = x[k] + levels[2] * noise[base + 6 + k]
-        out[9 + k] = x[3 + k] + levels[3] * noise[base + 9 + k]
+        out[3 + k] = x[10 + k] + levels[0] * noise[k]
+        out[6 + k] = x[k] + levels[2] * noise[6 + k]
+        out[9 + k] = x[3 + k] + levels[3] * noise[9 + k]
     derivative(x, mot, geo, prm, wind, grounded, d)
     ax = d[3]
     ay = d[4]
     az = d[5] - prm[1]
     # specific force in the body frame: R^T (a - g)
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = rotation_entries(qw, qx, qy, qz)
-    out[12] = r00 * ax + r10 * ay + r20 * az + levels[4] * noise[base + 12]
-    out[13] = r01 * ax + r11 * ay + r21 * az + levels[4] * noise[base + 13]
-    out[14] = r02 * ax + r12 * ay + r22 * az + levels[4] * noise[base + 14]
+    out[12] = r00 * ax + r10 * ay + r20 * az + levels[4] * noise[12]
+    out[13] = r01 * ax + r11 * ay + r21 * az + levels[4] * noise[13]
+    out[14] = r02 * ax + r12 * ay + r22 * az + levels[4] * noise[14]
     kt = prm[7]
     jr = prm[5]
     for i in range(8):
         w = x[13 + i]
-        out[15 + i] = max(0.0, w * 60.0 / (2.0 * math.pi) + levels[6] * noise[base + 15 + i])
+        out[15 + i] = max(0.0, w * 60.0 / (2.0 * math.pi) + levels[6] * noise[15 + i])
         if mot[16 + i] == 2.0:
             torque = 0.0  # freewheeling: the motor is not driven
         else:
             torque = mot[8 + i] * kt * w * w + jr * d[13 + i]
-        out[23 + i] = max(0.0, max(torque, 0.0) / levels[8] + levels[7] * noise[base + 23 + i])
-    out[31] = -x[2] + levels[5] * noise[base + 31]
+        out[23 + i] = max(0.0, max(torque, 0.0) / levels[8] + levels[7] * noise[23 + i])
+    out[31] = -x[2] + levels[5] * noise[31]
 
 
+# speed: with Plant.lockstep, 10-13 % of ftc simulate paper-iros2015 (bench 2026-12-23)
 @njit(cache=True)
-def lockstep_readings(mem, controls, grounded, n, rest, tilt_r22_min, noise, base, out, t_row_s):  # pragma: no cover
+def lockstep_readings(mem, controls, grounded, n, rest, tilt_r22_min, noise, out, t_row_s):  # pragma: no cover
     """One lockstep period in one call: command, ``n`` RK4 steps (+ one of ``rest``), readings.
 
     ``mem`` holds the plant's arrays at the ``M_*`` offsets. The same arithmetic as
     :func:`sitl.physics.motor_targets` (``controls`` -> held commands and speeds),
     :func:`sitl.physics.integrate` (``n`` steps of the integration step, then one
-    step of ``rest`` if ``rest > 1e-12``), then :func:`sensor_readings_at` into
+    step of ``rest`` if ``rest > 1e-12``), then :func:`sensor_readings` into
     ``out`` and, if ``t_row_s >= 0``, :func:`sitl.physics.state_values` at ``t_row_s``
     into the row slice. Returns ``LOCKSTEP_DONE``, or ``LOCKSTEP_EVENT`` with the
     state put back as it was and no readings when the step holds an event the caller
@@ -136,8 +129,7 @@ def lockstep_readings(mem, controls, grounded, n, rest, tilt_r22_min, noise, bas
         for k in range(21):
             x[k] = x_saved[k]
         return LOCKSTEP_EVENT
-    sensor_readings_at(x, mot, geo, prm, wind, grounded, noise, base, mem[M_LEVELS:M_LEVELS + 9],
-                       mem[M_D:M_D + 21], out)
+    sensor_readings(x, mot, geo, prm, wind, grounded, noise, mem[M_LEVELS:M_LEVELS + 9], mem[M_D:M_D + 21], out)
     if t_row_s >= 0.0:
         state_values(t_row_s, x, mot, geo, prm, mem[M_ROW:M_ROW + 29])
     return LOCKSTEP_DONE

@@ -12,9 +12,8 @@ kernel is compiled for the argument types it meets in service, and numba's cache
 stream and its outputs are the same with or without the warm-up.
 
 The kernels are found, not listed: every numba dispatcher defined in a ``sitl`` module
-(:func:`kernels`). :attr:`WarmUp.missed` names any the flight did not reach (today
-``sitl.sensors.sensor_readings``, which only the tests and ``ftc bench plant`` call), so a
-kernel added later on a path the flight misses shows up in ``python -m sitl.warmup``;
+(:func:`kernels`). :attr:`WarmUp.missed` names any the flight did not reach (today none),
+so a kernel added later on a path the flight misses shows up in ``python -m sitl.warmup``;
 tests/test_sitl_warmup.py checks that after the warm-up a SITL session and a simulated
 flight compile nothing.
 

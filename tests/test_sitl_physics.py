@@ -399,16 +399,15 @@ def test_sensor_noise_is_seeded_and_drawn_once_per_instant():
 
 
 def test_sensor_frames_use_one_draw_of_n_noise_per_frame_in_order():
-    """Noise drawn a block of frames at a time gives each frame the numbers a draw per frame would."""
+    """Each frame gets the next N_NOISE numbers of the plant's noise generator, in order."""
     from sitl import sensors as sn
-    from sitl.plant_parts.sensing import NOISE_BLOCK
 
     af = load_airframe("coax_octo_paper")
     plant = _hovering(af, PlantConfig(), seed=5)
     twin = _hovering(af, PlantConfig(), seed=5)
     rng = np.random.default_rng(np.random.SeedSequence(5).spawn(2)[0])
     noise, out = np.zeros(sn.N_NOISE), np.zeros(sn.N_READINGS)
-    for _ in range(NOISE_BLOCK + 10):    # across the end of the first block
+    for _ in range(74):
         frame = plant.sense()
         rng.standard_normal(out=noise)
         sn.sensor_readings(twin.block.x, twin.block.mot, twin.block.geo, twin.block.prm, twin.block.air, twin.on_ground,

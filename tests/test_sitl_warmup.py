@@ -105,8 +105,8 @@ def test_after_the_warm_up_the_sitl_and_simulate_compile_nothing(tmp_path):
     assert grown == {}, f"compiled in service after the warm-up: {grown}"
     report = out["report"]
     assert report["kernels"] >= 1 and report["cache_dir"] and report["compiled"] + report["loaded"] >= 1
-    # only the tests and the plant benchmark call sensor_readings; every other kernel is reached
-    assert set(report["missed"]) <= {"sitl.sensors.sensor_readings"}
+    # every kernel is reached (sensor_readings by the plant's sense, lockstep_readings by its lockstep)
+    assert report["missed"] == []
 
 
 @pytest.mark.timeout(300)

@@ -12,6 +12,7 @@ from sitl import physics as ph
 from sitl import sensors as sn
 
 
+# speed: part of Plant.lockstep's 10-13 % of ftc simulate, bench 2026-12-23
 class PlantBlock:
     """The block (:attr:`mem`) and its named slices (views: writing one writes the block).
 
