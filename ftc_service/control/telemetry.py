@@ -4,21 +4,21 @@ These are the only inputs of :mod:`ftc_service.control.core`; the MAVLink codec 
 from messages and the in-process simulator builds them from the plant's sensors.
 Times are vehicle time in seconds.
 
-They are named tuples: immutable like a frozen dataclass, built in a third of its time
-(one of each a control period, in the daemon and in ``ftc simulate``). :class:`LatestSamples`
-holds the latest of each stream given to the core, and what of them a step has used.
+:class:`LatestSamples` holds the latest of each stream given to the core, and what of them
+a step has used.
 """
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from dataclasses import dataclass
 
 import numpy as np
 
 __all__ = ["AttitudeSample", "EscSample", "LatestSamples", "PositionSample"]
 
 
-class AttitudeSample(NamedTuple):
+@dataclass(frozen=True, slots=True)
+class AttitudeSample:
     """Euler angles (rad, ZYX, NED/FRD) and body rates (rad/s): MAVLink ATTITUDE."""
 
     t_s: float
@@ -30,7 +30,8 @@ class AttitudeSample(NamedTuple):
     r_rad_s: float
 
 
-class PositionSample(NamedTuple):
+@dataclass(frozen=True, slots=True)
+class PositionSample:
     """Local position and velocity, NED (m, m/s): MAVLink LOCAL_POSITION_NED."""
 
     t_s: float
@@ -38,7 +39,8 @@ class PositionSample(NamedTuple):
     vel_ned_m_s: np.ndarray
 
 
-class EscSample(NamedTuple):
+@dataclass(frozen=True, slots=True)
+class EscSample:
     """Measured rotor speeds (rpm) and motor currents (A) of motors 1..8: MAVLink ESC_STATUS
     (two messages). ``current_a`` is ``None`` where the source reports no current."""
 

@@ -23,6 +23,7 @@ NaN and infinite values are left to the caller (the daemon counts them as malfor
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import math
 
@@ -132,7 +133,7 @@ class InputGate:
             self._esc_t_last = -math.inf
             self._esc_half_t = [-math.inf, -math.inf]
         if t_s != s.t_s:
-            s = s._replace(t_s=t_s)
+            s = dataclasses.replace(s, t_s=t_s)
         return verdict, s
 
     # ---------------------------------------------------------------- position
@@ -154,7 +155,7 @@ class InputGate:
                 self._drop(DropReason.POSITION_JUMP)
                 return None
         if t_s != sample.t_s:
-            sample = sample._replace(t_s=t_s)
+            sample = dataclasses.replace(sample, t_s=t_s)
         self._pos_last = sample
         return sample
 
