@@ -164,26 +164,18 @@ class YawReference:
         self._buf = [0.0] * self._n
         self._i = 0
         self.value = 0.0
-        self._gains_dt_s = math.nan     # the interval the gains below are for (none yet)
-        self._gains = (0.0, 0.0)
 
     def update(self, dt_s: float, r_rad_s: float, r_dot_model: float) -> float:
         """Propagate with the model's yaw acceleration (rad/s^2) and take the sample r (rad/s)."""
-        if dt_s != self._gains_dt_s:    # the period is nearly always the same: its gains kept
-            self._gains_dt_s = dt_s
-            self._gains = (min(1.0, dt_s / self._tc_s), min(1.0, dt_s / self._filter_s))
-        k_ref, k_filter = self._gains
         pred = self._r_hat + dt_s * r_dot_model
         innov = r_rad_s - pred
-        self._r_hat = pred + innov * k_ref
-        ema = self._ema = self._ema + (innov - self._ema) * k_filter
-        i = self._i
-        old = self._buf[i]
-        self._buf[i] = ema
-        i += 1
-        self._i = 0 if i == self._n else i
-        value = self.value = ema - old
-        return value
+        self._r_hat = pred + innov * min(1.0, dt_s / self._tc_s)
+        self._ema += (innov - self._ema) * min(1.0, dt_s / self._filter_s)
+        old = self._buf[self._i]
+        self._buf[self._i] = self._ema
+        self._i = (self._i + 1) % self._n
+        self.value = self._ema - old
+        return self.value
 
 
 class ObserverIsolator:
