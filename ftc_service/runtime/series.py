@@ -50,13 +50,6 @@ def _name(value: Any) -> str:
     return str(getattr(value, "value", value))
 
 
-def _floats(values: Any) -> list[float]:
-    """An array's values as Python floats (``tolist`` of a float array; converted otherwise)."""
-    if isinstance(values, np.ndarray) and values.dtype == np.float64:
-        return values.tolist()
-    return np.asarray(values, dtype=float).tolist()
-
-
 class SeriesRecorder:
     """Append the core's outputs to ``series.csv`` at ``rate_hz`` of vehicle time.
 
@@ -87,7 +80,6 @@ class SeriesRecorder:
         self.error: str | None = None
         self._failed: tuple[int, ...] = ()
         self._failed_text = ""
-        self._names: dict[Any, str] = {}
 
     @classmethod
     def for_core(cls, log_dir: str | Path, core: Any, rate_hz: float = 100.0) -> "SeriesRecorder":
@@ -117,12 +109,8 @@ class SeriesRecorder:
         failed = tuple(out.failed)
         if failed != self._failed:
             self._failed, self._failed_text = failed, " ".join(str(int(m)) for m in failed)
-        names = self._names      # an enum member's text, looked up once
-        mode, control_mode = out.mode, getattr(out, "control_mode", "")
-        mode_text = names.get(mode) or names.setdefault(mode, _name(mode))
-        control_text = names.get(control_mode) or names.setdefault(control_mode, _name(control_mode))
-        row = (t, mode_text, control_text, self._failed_text,
-               *_floats(out.residuals), *_floats(out.controls))
+        row = (t, _name(out.mode), _name(getattr(out, "control_mode", "")), self._failed_text,
+               *np.asarray(out.residuals, dtype=float).tolist(), *np.asarray(out.controls, dtype=float).tolist())
         try:
             self._fh.write(_ROW_FORMAT % row)  # a buffered append: the OS sees one write per 8 KB
         except OSError as err:
