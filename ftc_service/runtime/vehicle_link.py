@@ -351,8 +351,12 @@ class VehicleLink:
         now_ns = time.perf_counter_ns()
         catchup = self.catchup
         try:
-            held = kind in TELEMETRY_KINDS and catchup.holds(kind, msg, now_ns)
-            catchup.last_active_ns = now_ns
+            held = False
+            if kind in TELEMETRY_KINDS:
+                held = catchup.holds(kind, msg, now_ns)
+                # (telemetry only: a HEARTBEAT or an ACK read first after a pause must not
+                # shorten the stall the next telemetry measures)
+                catchup.last_active_ns = now_ns
             if not held:
                 handler(msg)
         except Exception as err:  # nothing received may end the loop
