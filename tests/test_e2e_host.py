@@ -49,13 +49,16 @@ def daemon_argv(run_dir: Path) -> list[str]:
 
 
 def wait_for(path: Path, pred, timeout_s: float, procs) -> dict:
-    """The first event of ``path`` for which ``pred`` holds (polling), else a failure."""
+    """The first event of the daemon log ``path`` (or, a directory: of any daemon's log in
+    it) for which ``pred`` holds."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
-        if path.exists():
-            for e in read_events(path):
-                if pred(e):
-                    return e
+        paths = [path] if path.suffix else sorted(path.glob("d*/events.jsonl"))
+        for p in paths:
+            if p.exists():
+                for e in read_events(p):
+                    if pred(e):
+                        return e
         for p in procs:
             assert p.poll() is None, f"{p.name} exited with {p.poll()}:\n{p.stderr()[-3000:]}"
         time.sleep(0.02)

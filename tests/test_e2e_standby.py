@@ -26,6 +26,7 @@ import pytest
 from ftc_service.control.events import read_events
 from ftc_service.harness.rig import ftc_argv, spawn, stop_all, wait_for_listen_port, write_toml
 from ftc_service.offline.summary import read_state_csv
+from test_e2e_host import wait_for as wait_events
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(240)]
 TAKEOFF_S, ALTITUDE_M, T_FAULT = 1.5, 1.0, 5.0
@@ -59,23 +60,6 @@ def holder_pid(run_dir: Path) -> tuple[int, int]:
     """(term, pid) of the seat file."""
     term, pid, _ = struct.unpack_from("<QQQ", (run_dir / "state" / "seat").read_bytes())
     return term, pid
-
-
-def wait_events(path: Path, pred, timeout_s: float, procs) -> dict:
-    """The first event of the daemon log ``path`` (or, a directory: of any daemon's log in
-    it) for which ``pred`` holds."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        paths = [path] if path.suffix else sorted(path.glob("d*/events.jsonl"))
-        for p in paths:
-            if p.exists():
-                for e in read_events(p):
-                    if pred(e):
-                        return e
-        for p in procs:
-            assert p.poll() is None, f"{p.name} exited with {p.poll()}:\n{p.stderr()[-3000:]}"
-        time.sleep(0.02)
-    raise AssertionError(f"no such event in {path} within {timeout_s} s")
 
 
 def wait_ready(proc, timeout_s: float = 30.0) -> None:
