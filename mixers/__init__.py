@@ -5,7 +5,7 @@ allocators. Pure numpy / scipy / qpsolvers; imports no other package of this pro
 """
 
 __all__ = [
-    "airframe", "allocators", "ambiguity", "arrays", "bank", "bench", "cli", "controllability",
+    "airframe", "allocators", "ambiguity", "ardupilot", "arrays", "bank", "bench", "cli", "controllability",
     "effectiveness", "errors", "faultset", "paper", "problem", "qp", "resources", "symmetry",
     "table",
 ]

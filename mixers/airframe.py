@@ -21,8 +21,8 @@ from mixers.errors import AirframeError
 from mixers.resources import format_validation_error, read_named_toml, shipped_names
 
 __all__ = [
-    "Airframe", "Body", "Coaxial", "Motor", "Rotor", "load_airframe", "parse_airframe",
-    "shipped_airframes", "N_MOTORS",
+    "Airframe", "ArdupilotFrame", "Body", "Coaxial", "Motor", "Rotor", "load_airframe",
+    "parse_airframe", "shipped_airframes", "N_MOTORS",
 ]
 
 N_MOTORS = 8
@@ -90,6 +90,19 @@ class Motor(_Strict):
         return int(value)
 
 
+class ArdupilotFrame(_Strict):
+    """How ArduPilot names this airframe: its FRAME_CLASS / FRAME_TYPE and motor numbering.
+
+    ``motor_order[k - 1]`` is the airframe's motor that ArduPilot's motor ``k`` (servo
+    function 33 + k - 1) drives. The order is data, checked against ArduPilot's own frame
+    table by ``mixers.ardupilot.frames`` (docs/ardupilot.md).
+    """
+
+    frame_class: Annotated[int, Field(ge=1)]
+    frame_type: Annotated[int, Field(ge=0)]
+    motor_order: tuple[int, ...]
+
+
 class Airframe(_Strict):
     """A coaxial octorotor.
 
@@ -103,6 +116,7 @@ class Airframe(_Strict):
     rotor: Rotor
     coaxial: Coaxial = Coaxial()
     motors: tuple[Motor, ...]
+    ardupilot: ArdupilotFrame | None = None
 
     @model_validator(mode="after")
     def _check_motors(self) -> "Airframe":
@@ -125,6 +139,9 @@ class Airframe(_Strict):
             if not math.isclose(a.arm_angle_deg, b.arm_angle_deg, abs_tol=1e-9):
                 raise ValueError(f"motors: pair {pair} rotors must share one arm_angle_deg")
         object.__setattr__(self, "motors", tuple(sorted(self.motors, key=lambda m: m.number)))
+        if self.ardupilot is not None and sorted(self.ardupilot.motor_order) != sorted(numbers):
+            raise ValueError(f"ardupilot.motor_order: must name each motor {sorted(numbers)} once, "
+                             f"got {list(self.ardupilot.motor_order)}")
         return self
 
     # ----- derived quantities -------------------------------------------------
@@ -175,8 +192,12 @@ class Airframe(_Strict):
 
     @cached_property
     def content_hash(self) -> str:
-        """SHA-256 of the validated content (not of the file's text), hex."""
-        return hashlib.sha256(self.model_dump_json().encode()).hexdigest()
+        """SHA-256 of the validated content (not of the file's text), hex.
+
+        The ``ardupilot`` section is left out: it names the motors, it does not change the
+        physics or any allocation, so the tables built before it stay valid.
+        """
+        return hashlib.sha256(self.model_dump_json(exclude={"ardupilot"}).encode()).hexdigest()
 
 
 def shipped_airframes() -> list[str]:
