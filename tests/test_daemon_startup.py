@@ -38,6 +38,8 @@ TABLE = default_table(AF)
 #: what the loop never needs: the offline solvers, the plant's JIT, the SITL, the harness
 HEAVY = ("scipy", "clarabel", "numba", "llvmlite", "qpsolvers", "quadprog", "matplotlib", "dask", "distributed",
          "sitl", "ftc_service.harness")
+#: what ``lean_process`` leaves out of a daemon: asyncio's TLS, pydantic's plugin discovery
+LEFT_OUT = ("ssl", "importlib.metadata", "email", "zipfile")
 
 
 # ----- prebuilt laws ----------------------------------------------------------------
@@ -141,6 +143,28 @@ _PRINT_MODULES = ("import json, sys\nfrom ftc_service.cli import main\ncode = ma
                   "print(json.dumps(sorted(sys.modules)))\nsys.exit(code)\n")
 
 
+def test_a_lean_process_runs_numpy_on_one_thread_and_pydantic_asyncio_without_extras():
+    """In a fresh interpreter: after ``lean_process``, numpy, a validated pydantic model and
+    a run of asyncio leave the process with its main thread only (OpenBLAS started none) and
+    no ``ssl`` or ``importlib.metadata``; ``ssl`` is still importable afterwards."""
+    code = ("import json, os, sys\n"
+            "from ftc_service.runtime.daemon_cli import lean_process\n"
+            "lean_process()\n"
+            "import asyncio, numpy, pydantic\n"
+            "class M(pydantic.BaseModel):\n    x: int\n"
+            "assert M.model_validate({'x': 3}).x == 3\n"
+            "asyncio.run(asyncio.sleep(0))\n"
+            "numpy.ones((64, 64)) @ numpy.ones((64, 64))\n"
+            "threads = len(os.listdir('/proc/self/task'))\n"
+            "left = [m for m in ('ssl', 'importlib.metadata') if m in sys.modules]\n"
+            "import ssl\n"
+            "print(json.dumps([threads, left, os.environ['OPENBLAS_NUM_THREADS']]))\n")
+    env = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_NUM_THREADS", "PYDANTIC_DISABLE_PLUGINS")}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert json.loads(out.stdout) == [1, [], "1"]
+
+
 def test_a_flying_daemon_has_not_imported_solvers_jit_or_sitl(tmp_path):
     """`ftc run` against a scripted vehicle for 40 periods, then its sys.modules; under
     a notify socket of the test's own it also says READY, pings and says STOPPING."""
@@ -172,6 +196,7 @@ def test_a_flying_daemon_has_not_imported_solvers_jit_or_sitl(tmp_path):
     modules = json.loads(daemon.stdout().strip().splitlines()[-1])
     assert "ftc_service.runtime.daemon" in modules and "daqp" in modules
     assert [m for m in modules if m.split(".")[0] in HEAVY or m.startswith("ftc_service.harness")] == []
+    assert [m for m in LEFT_OUT if m in modules] == []
     assert states[0].startswith("READY=1") and states[-1].startswith("STOPPING=1"), states
     assert states.count("WATCHDOG=1") >= 5  # 40 periods of 5 ms, a ping per 10 ms at most
 

@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
-from importlib import metadata
 from typing import Any, Protocol
 
 from pydantic import BaseModel
@@ -81,6 +80,11 @@ def plan_mode(core_mode: str | None) -> GcsMode:
 
 
 def _version() -> str:
+    # (imported here, by the GCS server only: importlib.metadata with email and zipfile
+    # is about 11 ms of CPU, and every daemon imports this module for its vehicle link's
+    # parameter table, on a thread beside its control loop)
+    from importlib import metadata
+
     try:
         return metadata.version("octo-ftc")
     except metadata.PackageNotFoundError:

@@ -13,7 +13,7 @@ if TYPE_CHECKING:  # imported when the command runs, so that `ftc --help` stays 
     from ftc_service.control.core import FlightCore
 
 __all__ = [
-    "build_core", "handler", "link_keys", "open_links", "register", "request_rt_priority",
+    "build_core", "handler", "lean_process", "link_keys", "open_links", "register", "request_rt_priority",
     "serve", "take_rt_priority",
 ]
 
@@ -212,16 +212,52 @@ def _rt_refusal_hint() -> str:
     return "needs root or CAP_SYS_NICE (docker: --cap-add SYS_NICE)"
 
 
+def lean_process() -> None:
+    """Leave out, for this process, the start-up work a daemon never needs (docs/daemon.md,
+    "Start-up"); called by ``ftc run`` before it imports numpy, pydantic or asyncio.
+
+    Each item is start-up time of a restart in flight, measured with ``python -X importtime``
+    and ``ftc bench restart`` on a 2-core machine:
+
+    - OpenBLAS starts one thread per core when numpy is imported (about 0.1 s of CPU,
+      taken from the main thread on a busy machine) and would run a product of large
+      matrices on them; the daemon's are 8 x 4 and its loop must not share its CPU, so
+      one thread (``OPENBLAS_NUM_THREADS=1``, unless set already).
+    - pydantic looks for plugins in every installed distribution's entry points the
+      first time a model validates (20-30 ms); the daemon uses none
+      (``PYDANTIC_DISABLE_PLUGINS``). Even so, its plugin loader imports
+      ``importlib.metadata`` (with ``email``, ``zipfile``, ``tempfile``: about 11 ms), so
+      while plugins are off that loader is replaced by one that returns none.
+    - asyncio imports ``ssl`` (about 7 ms) for TLS streams; the daemon speaks UDP and
+      serial only, so asyncio is imported without it (its TLS calls then raise; ``ssl``
+      itself stays importable).
+    """
+    import os
+
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    os.environ.setdefault("PYDANTIC_DISABLE_PLUGINS", "__all__")
+    if (os.environ["PYDANTIC_DISABLE_PLUGINS"] in ("__all__", "1", "true")
+            and "pydantic.plugin._loader" not in sys.modules):
+        import types
+
+        loader = types.ModuleType("pydantic.plugin._loader", "no plugins (ftc run, lean_process)")
+        loader.get_plugins = tuple  # type: ignore[attr-defined]  # () : no plugin
+        sys.modules[loader.__name__] = loader
+    if "asyncio" not in sys.modules and "ssl" not in sys.modules:
+        sys.modules["ssl"] = None  # type: ignore[assignment]  # `import ssl` raises ImportError
+        try:
+            import asyncio  # noqa: F401
+        finally:
+            del sys.modules["ssl"]
+
+
 def handler(args: argparse.Namespace) -> int:
+    lean_process()
     import asyncio
     import gc
-    import os
 
     from ftc_service.errors import ConfigError
 
-    # pydantic looks for plugins in every installed distribution's entry points the first
-    # time a model validates (20-30 ms of the restart budget); the daemon uses none
-    os.environ.setdefault("PYDANTIC_DISABLE_PLUGINS", "__all__")
     # start-up allocates a heap that lives for the whole run: collecting it while it is
     # built (a few full collections during the imports) only delays the first command
     gc.disable()
