@@ -336,17 +336,31 @@ def test_pings_come_from_the_control_loop_and_stop_while_it_is_stuck(tmp_path):
     assert len(before) >= 4 and during == [] and len(after) >= 2
 
 
+def _fifo_allowed() -> bool:
+    return shutil.which("chrt") is not None and subprocess.run(["chrt", "-f", "1", "true"]).returncode == 0
+
+
 def test_bench_restart_times_exec_to_first_command_against_a_sitl(tmp_path):
-    out = subprocess.run(ftc_argv("bench", "restart", "--runs", "2", "--out", str(tmp_path)),
+    """Two restarts; under SCHED_FIFO (``--rt-priority``, as the unit starts the daemon)
+    where this machine allows it."""
+    rt = ["--rt-priority", "10"] if _fifo_allowed() else []
+    out = subprocess.run(ftc_argv("bench", "restart", "--runs", "2", "--out", str(tmp_path), *rt),
                          capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert out.returncode == 0, out.stderr
     doc = json.loads(out.stdout)
     cur = doc["current"]
     assert doc["runs"] == 2 and cur["no_command"] == 0 and "baseline" not in doc
+    assert doc["rt_priority"] == (10 if rt else None)
     for run in cur["runs"]:  # the start-up HEARTBEAT comes first, then the first command
         assert 0 < run["first_packet_s"] <= run["first_command_s"] < 10.0 and run["cpu_s"] > 0
     assert cur["exec_to_first_command_median_s"] == pytest.approx(
         sum(r["first_command_s"] for r in cur["runs"]) / 2, abs=1e-3)
+
+
+def test_bench_restart_refuses_a_priority_outside_sched_fifo_s_range(tmp_path):
+    out = subprocess.run(ftc_argv("bench", "restart", "--rt-priority", "0", "--out", str(tmp_path)),
+                         capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    assert out.returncode == 2 and "--rt-priority must be 1-99" in out.stderr
 
 
 def test_the_daemon_s_safe_command_takes_the_prebuilt_hover_law():

@@ -16,6 +16,11 @@ The daemons run with Python's bytecode cache on (``PYTHONDONTWRITEBYTECODE`` rem
 from their environment), as an installed package has it, after one unmeasured start
 that fills the cache.
 
+With ``--rt-priority N`` each daemon is exec'd under ``chrt -f N`` (SCHED_FIFO from its
+first instruction, as the systemd unit starts it: ``CPUSchedulingPolicy=fifo``), so its
+start-up does not wait for a CPU behind ordinary processes; the SITL and the relay stay
+at normal priority.
+
 With ``--baseline DIR`` every run is paired with one of the daemon found on
 ``PYTHONPATH=DIR`` (another checkout, e.g. ``git archive OLD | tar -x -C DIR``),
 alternating, so both are measured side by side under the same load.
@@ -172,7 +177,8 @@ def _summary(runs: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 def bench_restart(out_dir: Path, runs: int = 10, rate_hz: float = 500.0,
-                  baseline: Path | None = None, timeout_s: float = 10.0) -> dict[str, Any]:
+                  baseline: Path | None = None, timeout_s: float = 10.0,
+                  rt_priority: int | None = None) -> dict[str, Any]:
     """Run the benchmark of the module docstring; its JSON document."""
     from ftc_service.harness.rig import ftc_argv, spawn, stop_all, wait_for_listen_port, write_toml
 
@@ -191,6 +197,8 @@ def bench_restart(out_dir: Path, runs: int = 10, rate_hz: float = 500.0,
         relay.start()
         argv = ftc_argv("run", "--connect", f"udpout:127.0.0.1:{relay.port}",
                         "--config", str(out_dir / "daemon.toml"), "--log-dir", "logs")
+        if rt_priority is not None:
+            argv = ["chrt", "-f", str(rt_priority), *argv]
         env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONDONTWRITEBYTECODE")}
         # the daemon of this checkout (the one running the bench), not whatever an
         # editable install points at
@@ -208,7 +216,8 @@ def bench_restart(out_dir: Path, runs: int = 10, rate_hz: float = 500.0,
         if relay is not None:
             relay.close()
         stop_all([sitl])
-    doc: dict[str, Any] = {"rate_hz": rate_hz, "runs": runs, "current": _summary(current)}
+    doc: dict[str, Any] = {"rate_hz": rate_hz, "runs": runs, "rt_priority": rt_priority,
+                           "current": _summary(current)}
     if baseline is not None:
         doc["baseline"] = {"pythonpath": str(baseline), **_summary(base)}
         a = doc["current"]["exec_to_first_command_median_s"]
@@ -231,6 +240,9 @@ def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") 
                    help="SITL telemetry and control rate (default 500)")
     p.add_argument("--baseline", type=Path, default=None, metavar="DIR",
                    help="also time the daemon of another checkout (PYTHONPATH=DIR), alternating")
+    p.add_argument("--rt-priority", type=int, default=None, metavar="N",
+                   help="exec each daemon under `chrt -f N` (SCHED_FIFO, as the systemd unit "
+                   "starts it; default: normal scheduling)")
     p.add_argument("--out", type=Path, default=Path("ftc-bench-restart"), metavar="DIR",
                    help="run directory (default ftc-bench-restart)")
     p.set_defaults(func=_handler)
@@ -240,10 +252,13 @@ def _handler(args: argparse.Namespace) -> int:
     if args.runs < 1 or not args.rate_hz > 0:
         print("ftc bench restart: --runs must be >= 1 and --rate-hz > 0", file=sys.stderr)
         return 2
+    if args.rt_priority is not None and not 1 <= args.rt_priority <= 99:
+        print("ftc bench restart: --rt-priority must be 1-99", file=sys.stderr)
+        return 2
     if args.baseline is not None and not args.baseline.is_dir():
         print(f"ftc bench restart: --baseline {args.baseline} is not a directory", file=sys.stderr)
         return 2
     doc = bench_restart(args.out.resolve(), args.runs, args.rate_hz,
-                        args.baseline.resolve() if args.baseline else None)
+                        args.baseline.resolve() if args.baseline else None, rt_priority=args.rt_priority)
     print(json.dumps(doc, indent=1))
     return 0 if doc["current"]["no_command"] == 0 else 1
