@@ -17,8 +17,10 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 from collections.abc import Sequence
+from typing import Any
 
 __all__ = ["build_parser", "main"]
 
@@ -38,16 +40,52 @@ COMMANDS = {
 COMMAND_MODULES = tuple(COMMANDS.values())
 
 
+def _terminal_columns() -> int:
+    """The terminal's width as :func:`shutil.get_terminal_size` finds it: ``COLUMNS``, else
+    the size of stdout's terminal, else 80."""
+    try:
+        columns = int(os.environ.get("COLUMNS", "0"))
+    except ValueError:
+        columns = 0
+    if columns <= 0:
+        try:
+            columns = os.get_terminal_size(sys.__stdout__.fileno()).columns if sys.__stdout__ else 0
+        except (AttributeError, ValueError, OSError):
+            columns = 0
+    return columns or 80
+
+
+class _HelpFormatter(argparse.HelpFormatter):
+    """argparse's formatter, given the terminal's width so that it does not import
+    :mod:`shutil` for it: argparse makes a formatter for every ``add_argument`` (to check
+    its metavar), and shutil (with bz2 and lzma) is about 3 ms of ``ftc run``'s start-up,
+    part of a restart in flight (docs/daemon.md, "Start-up")."""
+
+    def __init__(self, prog: str, indent_increment: int = 2, max_help_position: int = 24,
+                 width: int | None = None) -> None:
+        super().__init__(prog, indent_increment, max_help_position,
+                         _terminal_columns() - 2 if width is None else width)
+
+
+class _Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose default formatter is :class:`_HelpFormatter`; also the class
+    of every command's parser."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs.setdefault("formatter_class", _HelpFormatter)
+        super().__init__(*args, **kwargs)
+
+
 def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     """The ``ftc`` parser; with ``argv`` whose first item is a command, only that command's."""
     first = argv[0] if argv else None
     modules = [COMMANDS[first]] if first in COMMANDS else COMMAND_MODULES
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="ftc",
         description="octo-ftc: fault-tolerant control for coaxial octorotors "
         "(Saied et al., IROS 2015).",
     )
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True, parser_class=_Parser)
     for name in modules:
         importlib.import_module(name).register(sub)
     return parser

@@ -54,3 +54,13 @@ def test_keygen_writes_a_key_keeps_it_on_request_and_refuses_bad_files(tmp_path,
     assert cli.main(["keygen", str(tmp_path / "file" / "under-a-file.key")]) == 2
     err = capsys.readouterr().err
     assert "one word" in err and "cannot write" in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize("columns", ["100", "61", "", "x"])
+def test_the_help_is_as_wide_as_argparse_makes_it_without_importing_shutil(columns, monkeypatch):
+    """`ftc`'s parsers format help for the terminal's width as argparse's own formatter does
+    (COLUMNS, else the terminal, else 80), but find it without :mod:`shutil`."""
+    monkeypatch.setenv("COLUMNS", columns)
+    ours = cli.build_parser(["run"])._subparsers._group_actions[0].choices["run"]  # type: ignore[union-attr]
+    assert ours.formatter_class is cli._HelpFormatter
+    assert ours._get_formatter()._width == argparse.HelpFormatter("ftc run")._width

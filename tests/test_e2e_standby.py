@@ -174,3 +174,23 @@ if __name__ == "__main__":  # python tests/test_e2e_standby.py [TRIES]: the figu
     n = int(sys.argv[1]) if len(sys.argv) > 1 else 20
     with tempfile.TemporaryDirectory(prefix="ftc-standby-") as tmp:
         print(json.dumps(standby_trials(Path(tmp), n), indent=1))
+
+
+def test_a_standby_on_the_active_s_udpin_port_exits_2_and_says_how_to_deploy_it(tmp_path):
+    """A standby cannot bind the port its active holds on a ``udpin`` vehicle link (the
+    vehicle sends to one address; docs/daemon.md, "Hot standby and fencing"): ``ftc run``
+    exits 2 at once, naming the port and the deployments that work."""
+    import socket
+
+    active = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # the active's vehicle port
+    active.bind(("127.0.0.1", 0))
+    port = active.getsockname()[1]
+    try:
+        out = subprocess.run(ftc_argv("run", "--connect", f"udpin:127.0.0.1:{port}", "--standby",
+                                      "--state-dir", str(tmp_path / "state"), "--log-dir", str(tmp_path / "logs")),
+                             capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    finally:
+        active.close()
+    assert out.returncode == 2, out.stderr
+    assert f"cannot open udpin:127.0.0.1:{port}: Address already in use" in out.stderr
+    assert "cannot share one udpin port" in out.stderr

@@ -115,7 +115,13 @@ async def open_links(
     try:
         vehicle = await open_transport(settings.connect, signing_key=vehicle_key)
     except LinkConfigError as err:
-        raise ConfigError(str(err)) from None
+        hint = ""
+        shared = settings.fencing or settings.standby
+        if shared and settings.connect.startswith("udpin:") and "in use" in str(err):
+            hint = ("; the active daemon and its standby cannot share one udpin port: give each "
+                    "its own and have the vehicle send to both, or let the vehicle listen "
+                    "(--connect udpout:VEHICLE; docs/daemon.md, \"Hot standby and fencing\")")
+        raise ConfigError(str(err) + hint) from None
     try:
         gcs = await open_transport(settings.gcs, signing_key=gcs_key) if settings.gcs else None
     except LinkConfigError as err:
