@@ -258,15 +258,16 @@ def lean_process() -> None:
 
 
 def handler(args: argparse.Namespace) -> int:
-    lean_process()
-    import asyncio
     import gc
-
-    from ftc_service.errors import ConfigError
 
     # start-up allocates a heap that lives for the whole run: collecting it while it is
     # built (a few full collections during the imports) only delays the first command
     gc.disable()
+    lean_process()
+    import asyncio
+
+    from ftc_service.errors import ConfigError
+
     try:
         from ftc_service.runtime.config import load_settings
 
