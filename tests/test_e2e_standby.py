@@ -6,6 +6,9 @@
   with the failed set; a new standby is started at once in the killed one's place (as
   systemd does). A few tries here; ``python tests/test_e2e_standby.py 20`` runs more.
 - A paused (SIGSTOP) active that wakes after the standby took over: refused, says so.
+- A ``udpin`` vehicle link: a standby on its active's port exits 2 and says why; each on
+  a port of its own, the vehicle sending to both (two outputs in front of the SITL), the
+  standby takes over after a kill -9.
 
 What happened to the vehicle is read from the SITL's truth logs (truth.jsonl, state.csv).
 """
@@ -13,15 +16,19 @@ What happened to the vehicle is read from the SITL's truth logs (truth.jsonl, st
 from __future__ import annotations
 
 import os
+import select
 import signal
+import socket
 import struct
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from pymavlink.dialects.v20 import common as mavlink
 
 from ftc_service.control.events import read_events
 from ftc_service.harness.rig import ftc_argv, spawn, stop_all, wait_for_listen_port, write_toml
@@ -167,21 +174,10 @@ def test_a_paused_active_that_wakes_after_the_takeover_is_fenced_and_says_so(tmp
         [r for r in truth if r["kind"] == "seat_taken" and r["term"] == term][:1]  # never handed back
 
 
-if __name__ == "__main__":  # python tests/test_e2e_standby.py [TRIES]: the figures of docs/daemon.md
-    import json
-    import tempfile
-
-    n = int(sys.argv[1]) if len(sys.argv) > 1 else 20
-    with tempfile.TemporaryDirectory(prefix="ftc-standby-") as tmp:
-        print(json.dumps(standby_trials(Path(tmp), n), indent=1))
-
-
 def test_a_standby_on_the_active_s_udpin_port_exits_2_and_says_how_to_deploy_it(tmp_path):
     """A standby cannot bind the port its active holds on a ``udpin`` vehicle link (the
     vehicle sends to one address; docs/daemon.md, "Hot standby and fencing"): ``ftc run``
     exits 2 at once, naming the port and the deployments that work."""
-    import socket
-
     active = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # the active's vehicle port
     active.bind(("127.0.0.1", 0))
     port = active.getsockname()[1]
@@ -194,3 +190,94 @@ def test_a_standby_on_the_active_s_udpin_port_exits_2_and_says_how_to_deploy_it(
     assert out.returncode == 2, out.stderr
     assert f"cannot open udpin:127.0.0.1:{port}: Address already in use" in out.stderr
     assert "cannot share one udpin port" in out.stderr
+
+
+class VehicleOutput:
+    """One MAVLink output of a vehicle that sends to a listening (``udpin``) daemon, as an
+    autopilot's second serial or UDP output does: it hears the SITL (as one of its
+    ``udpin`` peers, a HEARTBEAT a second keeps it streaming) and sends all of it to
+    ``daemon_port``; what the daemon sends back goes to the SITL. One per daemon, each from
+    its own address, so the SITL's seat fencing tells the daemons apart."""
+
+    def __init__(self, sitl_port: int, daemon_port: int) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sitl, self.daemon = ("127.0.0.1", sitl_port), ("127.0.0.1", daemon_port)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="vehicle-output", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        gcs = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+        next_heartbeat = 0.0
+        while not self._stop.is_set():
+            if time.monotonic() >= next_heartbeat:
+                self.sock.sendto(gcs.heartbeat_encode(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID,
+                                                      0, 0, 0).pack(gcs), self.sitl)
+                next_heartbeat = time.monotonic() + 1.0
+            if not select.select([self.sock], [], [], 0.05)[0]:
+                continue
+            try:
+                data, addr = self.sock.recvfrom(65536)
+                self.sock.sendto(data, self.daemon if addr == self.sitl else self.sitl)
+            except OSError:  # (a daemon not listening yet, or killed)
+                pass
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        self.sock.close()
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def test_on_udpin_each_daemon_on_its_own_port_and_the_vehicle_sending_to_both_the_standby_takes_over(tmp_path):
+    """Deployment (2) of docs/daemon.md, "Hot standby and fencing": the active and the
+    standby each listen on a port of their own (``--connect udpin:``), the vehicle sends to
+    both (here two outputs in front of the SITL). kill -9 of the commanding one, motor 6
+    failed: the other takes over with the failed set, the vehicle flies on."""
+    sitl = start_rig(tmp_path)
+    sitl_port = wait_for_listen_port(sitl)
+    ports = [_free_udp_port(), _free_udp_port()]
+    outputs = [VehicleOutput(sitl_port, q) for q in ports]
+    procs = [sitl]
+    try:
+        for k, q in enumerate(ports):
+            argv = ftc_argv("run", "--config", str(tmp_path / "daemon.toml"), "--log-dir", str(tmp_path / f"d{k}"),
+                            "--connect", f"udpin:127.0.0.1:{q}", "--standby" if k else "--fencing")
+            procs.append(spawn(f"d{k}", argv, tmp_path))
+        wait_events(tmp_path, lambda e: e["kind"] == "fault_isolated", 90.0, procs)
+        time.sleep(1.5)  # the journal has the failed set
+        term, pid = holder_pid(tmp_path)
+        victim = next(p for p in procs if p.popen.pid == pid)
+        other = next(p for p in procs[1:] if p is not victim)
+        victim.popen.kill()
+        took = wait_events(tmp_path / other.name / "events.jsonl",
+                           lambda e: e["kind"] == "took_over" and e["term"] > term, 10.0, procs[:1])
+        time.sleep(2.0)
+    finally:
+        stop_all(procs)
+        for o in outputs:
+            o.close()
+    resumed = [e for e in read_events(tmp_path / other.name / "events.jsonl") if e["kind"] == "resumed"]
+    assert resumed and resumed[-1]["failed"] == [6], resumed
+    truth = read_events(tmp_path / "truth.jsonl")
+    assert [r["term"] for r in truth if r["kind"] == "seat_taken"][-1] == took["term"]
+    assert not [r for r in truth if r["kind"] in ("crash", "esc_failsafe")]
+    state = read_state_csv(tmp_path / "state.csv")
+    after = state["t_s"] > T_FAULT + 1.5
+    assert float(np.abs(-state["z_m"][after] - ALTITUDE_M).max()) < 0.3
+
+
+if __name__ == "__main__":  # python tests/test_e2e_standby.py [TRIES]: the figures of docs/daemon.md
+    import json
+    import tempfile
+
+    n = int(sys.argv[1]) if len(sys.argv) > 1 else 20
+    with tempfile.TemporaryDirectory(prefix="ftc-standby-") as tmp:
+        print(json.dumps(standby_trials(Path(tmp), n), indent=1))
+
