@@ -343,3 +343,25 @@ def test_velocity_and_position_setpoints_then_rtl_fly_the_real_controller(tmp_pa
     assert seen["rtl_max_alt"] == pytest.approx(5.0, abs=0.3)  # RTL_RETURN_ALT
     assert math.hypot(*seen["end"][:2]) < 0.5 and -seen["end"][2] < 0.1 and not seen["armed"]
     assert not vehicle.plant.crashed
+
+
+def test_the_gcs_server_finds_its_version_at_its_first_use_once():
+    """The daemon hands the server a function for its version (importlib.metadata: 20 ms,
+    not before the first command); it is called at the first use only, and once."""
+    from ftc_link.params import ParamTable
+    from ftc_service.gcs.server import GcsServer, software_version
+
+    calls = []
+
+    def version() -> str:
+        calls.append(1)
+        return "1.2.3"
+
+    server = GcsServer((1, 191), False, None, ParamTable([]), lambda b: None, lambda: None,  # type: ignore[arg-type]
+                       lambda b: None, version)
+    assert calls == []
+    msg = server._autopilot_version()
+    assert (msg.flight_sw_version, bytes(msg.flight_custom_version)) == (software_version("1.2.3"), b"1.2.3\0\0\0")
+    assert server.version == "1.2.3" and calls == [1]
+    assert GcsServer((1, 191), False, None, ParamTable([]), lambda b: None, lambda: None,  # type: ignore[arg-type]
+                     lambda b: None, "0.9.1").version == "0.9.1"

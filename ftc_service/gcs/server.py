@@ -95,12 +95,14 @@ class GcsServer:
     forward:
         Sends a raw packet from the ground station on to the vehicle.
     version:
-        octo-ftc's version (AUTOPILOT_VERSION).
+        octo-ftc's version (AUTOPILOT_VERSION), or a function that finds it (called once,
+        at the first use of :attr:`version`: the daemon calls it on a thread after its
+        first command, since finding the installed package's version takes 20 ms).
     """
 
     def __init__(self, identity: tuple[int, int], autopilot: bool, pilot: Pilot, params: ParamTable,
                  send: Callable[[bytes], None], status: Callable[[], Status],
-                 forward: Callable[[bytes], None], version: str = "0.0.0") -> None:
+                 forward: Callable[[bytes], None], version: str | Callable[[], str] = "0.0.0") -> None:
         self.identity = identity
         self.autopilot = autopilot
         self.pilot = pilot
@@ -109,7 +111,7 @@ class GcsServer:
         self._send = send
         self._status = status
         self._forward = forward
-        self.version = version
+        self._version = version
         self._text_id = 0
         self._shown: tuple[GcsMode, bool] | None = None
         self._next = {"heartbeat": 0.0, "ext": 0.0, "home": 0.0, "mission": 0.0}
@@ -186,6 +188,13 @@ class GcsServer:
         h = self.pilot.home_ned_m or (0.0, 0.0, 0.0)
         return M.MAVLink_home_position_message(round(lat * 1e7), round(lon * 1e7), round(alt * 1e3),
                                                h[0], h[1], h[2], [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0)
+
+    @property
+    def version(self) -> str:
+        """octo-ftc's version (found at the first use, if given as a function)."""
+        if not isinstance(self._version, str):
+            self._version = self._version()
+        return self._version
 
     def _autopilot_version(self) -> mavlink.MAVLink_message:
         return M.MAVLink_autopilot_version_message(

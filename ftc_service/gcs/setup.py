@@ -80,9 +80,9 @@ def plan_mode(core_mode: str | None) -> GcsMode:
 
 
 def _version() -> str:
-    # (imported here, by the GCS server only: importlib.metadata with email and zipfile
-    # is about 11 ms of CPU, and every daemon imports this module for its vehicle link's
-    # parameter table, on a thread beside its control loop)
+    # (imported here, for the GCS server only, which calls this after the first command:
+    # importlib.metadata with email and zipfile is about 16 ms, the look-up 4 ms, and
+    # every daemon imports this module, with a GCS link before its first command)
     from importlib import metadata
 
     try:
@@ -298,7 +298,7 @@ def build_gcs_server(link: GcsLink, daemon: Tunable, status: StatusSource, guida
 
     link.server = None
     server = GcsServer(identity, autopilot, pilot, ParamTable([]), link.send_own, current, link.to_vehicle_raw,
-                       _version())
+                       _version)
     link.server = server
     server.params = daemon_params(daemon, flight, pilot)
     return server

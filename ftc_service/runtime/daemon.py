@@ -335,7 +335,8 @@ class Daemon:
 
     async def _after_first_command(self) -> None:
         """What start-up leaves for after the first command: the vehicle link's parameter
-        table (its imports on a thread), then the mixer laws ``ftc run`` did not build (:class:`mixers.bank.LawBank`,
+        table (its imports on a thread), the GCS server's version (on a thread; a ground
+        station that asks sooner waits for it once), then the mixer laws ``ftc run`` did not build (:class:`mixers.bank.LawBank`,
         ``first``), one fault set (about 0.3 ms) per turn of the event loop, so no period
         waits for more than one; each is built on its first use if needed sooner."""
         while self.status.first_attitude_wall is None:
@@ -347,6 +348,8 @@ class Daemon:
 
             await asyncio.to_thread(importlib.import_module, "ftc_service.gcs.setup")
             self.vehicle_params.ensure()
+        if self.gcs_server is not None:  # its version (importlib.metadata, 20 ms), likewise
+            await asyncio.to_thread(getattr, self.gcs_server, "version")
         build = getattr(getattr(self.core, "laws", None), "build_pending", None)
         if build is None:
             return
