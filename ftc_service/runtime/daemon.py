@@ -66,12 +66,16 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, cast
 
-import numpy as np
 
+from pymavlink.dialects.v20 import common as mavlink
+
+from ftc_link.framing import pack_next
 from ftc_link.transport import Transport
 from ftc_service.control.events import Event, EventLog
 from ftc_service.errors import TransportClosed
 from ftc_service.runtime import codec
+from ftc_service.runtime.backends.actuators import ActuatorBackend
+from ftc_service.runtime.backends.base import BackendPort, BackendRefused, VehicleBackend
 from ftc_service.runtime.catchup import CatchUp
 from ftc_service.runtime.clock import SystemClock, VehicleClock, WallClock
 from ftc_service.runtime.flight_journal import FlightJournal
@@ -130,6 +134,9 @@ class Daemon:
         Ids, timeouts and report rates.
     gcs:
         The ground-station link, or None.
+    backend:
+        Builds the vehicle backend from the daemon's encoder
+        (:mod:`ftc_service.runtime.backends`); default: the direct-actuator one.
     clock:
         Wall clock (heartbeat, telemetry timeout, tlog stamps); the host's by default.
     log_dir:
@@ -144,7 +151,8 @@ class Daemon:
                  gcs: Transport | None = None, clock: WallClock | None = None,
                  log_dir: Path | None = None, log: Callable[[str], None] | None = None,
                  state_dir: Path | None = None,
-                 notifier: SdNotifier | None = None) -> None:
+                 notifier: SdNotifier | None = None,
+                 backend: Callable[[codec.Encoder], VehicleBackend] | None = None) -> None:
         self.tuning = tuning = Tuning(core, options or DaemonOptions())
         opts = tuning.options
         clock = clock or SystemClock()
@@ -167,6 +175,7 @@ class Daemon:
                                      allow_degraded_takeoff=opts.allow_degraded_takeoff)
         self.loop = loop = ControlLoop(tuning, vehicle, reporter, stats, status, vehicle_clock, clock,
                                        self.journal, self.notifier, self.request_stop, self._log)
+        self.backend = loop.backend = backend(encoder) if backend is not None else ActuatorBackend(encoder)
         # the transports' receive stamps are host time: use them with the host's clock only
         streams = Streams(core, InputGate(core.airframe, vehicle_clock), clock, isinstance(clock, SystemClock),
                           vehicle, stats, opts.vehicle_component_id, loop.on_attitude, self._log)
@@ -181,6 +190,8 @@ class Daemon:
         self.seat_gate = loop.seat_gate = self._seat_gate(state_dir, encoder) if opts.fencing else None
         if self.seat_gate is not None:
             link.add_handler("COMMAND_ACK", self.seat_gate.on_ack)
+        for kind, handle in self.backend.handlers().items():
+            link.add_handler(kind, handle)
         # the daemon's parameters as 1/191 there
         self.vehicle_params = _VehicleParams(lambda: self._vehicle_params(server))
         link.params = cast("ParamServer", self.vehicle_params)
@@ -292,8 +303,33 @@ class Daemon:
         return self.status.system_status()
 
     # ---------------------------------------------------------------- the run
+    async def start_backend(self) -> None:
+        """The backend's start checks and stream requests (nothing for the direct path).
+
+        Raises
+        ------
+        BackendRefused
+            The vehicle is not what the backend needs (the links and logs are closed).
+        """
+        reporter = self.reporter
+        port = BackendPort(self.vehicle, reporter.encoder, reporter.clock, self._log, reporter.log_packet,
+                           reporter.report)
+        try:
+            await self.backend.start(port)
+        except BackendRefused:
+            self._close_all()
+            raise
+        opts = self.options
+        for request in self.backend.stream_requests():
+            self._to_vehicle_logged(pack_next(reporter.encoder.mav, mavlink.MAVLink_command_long_message(
+                opts.vehicle_system_id, opts.vehicle_component_id, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                float(request.msg_id), float(request.interval_us), 0, 0, 0, 0, 0)))
+
     async def run(self) -> int:
-        """Serve until :meth:`request_stop` or a failure; return the exit code (0 or 1)."""
+        """Serve until :meth:`request_stop` or a failure; return the exit code (0 or 1).
+
+        Raises BackendRefused (exit code 2 in ``ftc run``) if the backend's start checks refuse."""
+        await self.start_backend()
         self._stop = asyncio.Event()
         tasks = [asyncio.create_task(self.link.run(), name="vehicle"),
                  asyncio.create_task(self._heartbeat_loop(), name="heartbeat"),
@@ -396,8 +432,9 @@ class Daemon:
         reporter = self.reporter
         self.notifier.stopping(reason)
         try:
-            if self.status.mode in GROUND_MODES and not self.status.telemetry_lost and self._may_command():
-                packet = reporter.encoder.actuator_controls(self.loop.vehicle_time(), np.zeros(8))
+            on_ground = (self.status.mode in GROUND_MODES and not self.status.telemetry_lost
+                         and self._may_command())
+            for packet in self.backend.stop_packets(self.loop.vehicle_time(), on_ground):
                 self.vehicle.send_nowait(packet)
                 reporter.log_packet(packet)
             reporter.text(f"FTC: stopping ({reason})", "notice")
@@ -455,6 +492,9 @@ class Daemon:
         }
         if self.gcs is not None:
             out.update(self.gcs.summary())
+        backend_summary = getattr(self.backend, "summary", None)
+        if backend_summary is not None:
+            out.update(backend_summary())
         out["scheduler"] = scheduler_name()
         if self.scheduler_note:
             out["scheduler_note"] = self.scheduler_note

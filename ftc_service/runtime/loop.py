@@ -5,8 +5,10 @@ decoding, the input gate and its guarded clock) is one period: a reboot of the v
 time base or the end of a telemetry loss is reported, missed periods are counted, the
 core re-baselines after a gap (:class:`Aligner`), ``core.step(t_s)`` runs inside a guard
 (an exception is event ``core_error`` and the safe command of
-:class:`ftc_service.control.safety.SafeCommand`), and the eight normalised thrusts leave
-at once as SET_ACTUATOR_CONTROL_TARGET. Then the period's reports: events, series,
+:class:`ftc_service.control.safety.SafeCommand`), and what the vehicle backend sends after
+a step leaves at once (:mod:`ftc_service.runtime.backends`: the eight normalised thrusts as
+SET_ACTUATOR_CONTROL_TARGET; with ArduPilot a mixer request when the failed set changed,
+and the backend decides first whether the ATTITUDE is a period at all). Then the period's reports: events, series,
 residuals, the ground-station pilot's state, the flight log and the journal.
 """
 
@@ -26,6 +28,8 @@ from ftc_service.control.events import Event
 from ftc_service.control.safety import SafeCommand
 from ftc_service.control.telemetry import AttitudeSample
 from ftc_service.runtime import codec
+from ftc_service.runtime.backends.actuators import ActuatorBackend
+from ftc_service.runtime.backends.base import VehicleBackend
 from ftc_service.runtime.catchup import Stall
 from ftc_service.runtime.clock import ClockVerdict, VehicleClock, WallClock
 from ftc_service.runtime.flight_journal import FlightJournal
@@ -138,6 +142,8 @@ class ControlLoop:
         self.gcs_server: GcsServer | None = None
         # the hot standby's check before each command (runtime.standby.SeatGate), or None
         self.seat_gate: Callable[[float, AttitudeSample, float], bool] | None = None
+        # what leaves after each step and which periods are stepped (runtime.backends)
+        self.backend: VehicleBackend = ActuatorBackend(self.encoder)
 
     @property
     def core(self) -> Core:
@@ -176,9 +182,11 @@ class ControlLoop:
             if not self.journal.decide(t_s):
                 self.notifier.watchdog(now_wall)  # alive: waiting to know whether the vehicle flies
                 return  # a restart: no command before it knows whether the vehicle flies
+        if not self.backend.admit(t_s):
+            return  # no motor output of this time (ArduPilot backend): skipped, counted there
         rx_ns = getattr(msg, "_ftc_rx_ns", 0)
         out = self._step_core(sample, t_s, resumed, last, rx_ns)
-        self._command(t_s, out.controls if out is not None else self._safe_controls(), now_wall, rx_ns)
+        self._command(t_s, out.controls if out is not None else self._safe_controls(), now_wall, rx_ns, out)
         if out is not None:
             self._after_step(t_s, out)
         self.reporter.flush_tlog()
@@ -187,18 +195,21 @@ class ControlLoop:
         if stop_at is not None and t_s >= stop_at - 1e-9:
             self.request_stop(f"vehicle time reached {stop_at} s")
 
-    def _command(self, t_s: float, controls: Any, now_wall: float, rx_ns: int) -> None:
-        """Send the period's motor command (motors off after a forced disarm) and count it."""
+    def _command(self, t_s: float, controls: Any, now_wall: float, rx_ns: int, out: Any = None) -> None:
+        """Send what the backend sends after a step (the period's motor command, motors off
+        after a forced disarm; or a mixer request) and count the period."""
         if self.gcs_server is not None and self.gcs_server.pilot.killed:
             controls = np.zeros(8)  # a ground station's forced disarm in flight
-        packet = self.encoder.actuator_controls(t_s, controls)
+        packets = self.backend.after_step(t_s, controls, out)
         self.aligner.sent_ns = time.perf_counter_ns()  # before the send: no answer to it can arrive earlier
-        self.vehicle.send_nowait(packet)
+        for packet in packets:
+            self.vehicle.send_nowait(packet)
         self.notifier.watchdog(now_wall)
         if rx_ns:
             self.stats.latency_ns.append(time.perf_counter_ns() - rx_ns)
         self.stats.periods += 1
-        self.reporter.log_packet(packet)
+        for packet in packets:
+            self.reporter.log_packet(packet)
 
     def _after_step(self, t_s: float, out: Any) -> None:
         """The period's reports: parachute, mode, series, the GCS pilot, events, residuals."""

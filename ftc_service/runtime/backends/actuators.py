@@ -1,0 +1,54 @@
+"""The direct-actuator backend: eight motor commands every period (octo-ftc's own SITL).
+
+What ``ftc run`` always did: no start checks, no stream requests (the SITL streams by
+itself), every accepted ATTITUDE is a period, the core's eight normalised thrusts leave as
+SET_ACTUATOR_CONTROL_TARGET (group 0) right after its step, and at shutdown on the
+ground the motors are commanded off. The packets are the encoder's, byte for byte.
+"""
+
+from __future__ import annotations
+
+__all__ = ["ActuatorBackend"]
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from ftc_service.runtime import codec
+from ftc_service.runtime.backends.base import BackendPort, StreamRequest
+
+
+class ActuatorBackend:
+    """:class:`ftc_service.runtime.backends.base.VehicleBackend` of a vehicle that takes motor commands.
+
+    Parameters
+    ----------
+    encoder:
+        The daemon's encoder (its sequence numbers and the vehicle's ids).
+    """
+
+    name = "actuators"
+
+    def __init__(self, encoder: codec.Encoder) -> None:
+        self.encoder = encoder
+
+    async def start(self, port: BackendPort) -> None:
+        """Nothing to check: octo-ftc's SITL is what the daemon expects."""
+
+    def stream_requests(self) -> tuple[StreamRequest, ...]:
+        return ()
+
+    def handlers(self) -> dict[str, Callable[[Any], None]]:
+        return {}
+
+    def admit(self, t_s: float) -> bool:
+        return True
+
+    def after_step(self, t_s: float, controls: np.ndarray, out: Any) -> list[bytes]:
+        """The period's command: SET_ACTUATOR_CONTROL_TARGET of ``controls``."""
+        return [self.encoder.actuator_controls(t_s, controls)]
+
+    def stop_packets(self, t_s: float, on_ground: bool) -> list[bytes]:
+        """Motors off, if the vehicle is on the ground."""
+        return [self.encoder.actuator_controls(t_s, np.zeros(8))] if on_ground else []
