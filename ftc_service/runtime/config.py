@@ -34,6 +34,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
+from ftc_service.runtime.backends.settings import ArdupilotSettings
 from ftc_service.control.core import CoreConfig, FlightPlan
 from ftc_service.control.detectors import registry
 from ftc_service.errors import ConfigError
@@ -113,6 +114,11 @@ class DaemonSettings(BaseModel):
         "autopilot", description="on the GCS link speak for the vehicle as its autopilot (1/1), or stay "
         "the companion computer (1/191) and leave flight commands to the vehicle's autopilot")
     gcs_flight: GcsFlightSettings = Field(default_factory=GcsFlightSettings)
+    # --- what flies (docs/daemon.md, "Autopilot backend")
+    vehicle_backend: Literal["actuators", "ardupilot"] = Field(
+        "actuators", description="actuators: command eight motors every period (octo-ftc's SITL); ardupilot: "
+        "observe ArduPilot and switch its mixer through octo-ftc's Lua script")
+    ardupilot: ArdupilotSettings = Field(default_factory=ArdupilotSettings)
     # --- which detection and allocation fly (CORE; docs/daemon.md, docs/core.md)
     detector: str = Field("octo", description="a detector of the registry (docs/core.md, \"Parts\"), but "
                           "not one that flies only in ftc simulate (oracle)")

@@ -8,12 +8,16 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:  # imported when the command runs, so that `ftc --help` stays quick
+    from collections.abc import Callable
+
+    from ftc_service.runtime.backends.base import VehicleBackend
+    from ftc_service.runtime.codec import Encoder
     from ftc_link.transport import SerialTransport, UdpTransport
     from ftc_service.runtime.config import DaemonSettings
     from ftc_service.control.core import FlightCore
 
 __all__ = [
-    "build_core", "handler", "link_keys", "open_links", "register", "request_rt_priority",
+    "build_backend", "build_core", "handler", "link_keys", "open_links", "register", "request_rt_priority",
     "serve", "take_rt_priority",
 ]
 
@@ -51,6 +55,10 @@ def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") 
     parser.add_argument("--fencing", action="store_true", default=None,
                         help="take part in the seat protocol so that a standby can take over "
                         "(setting fencing; implied by --standby)")
+    parser.add_argument("--backend", choices=("actuators", "ardupilot"), default=None, dest="vehicle_backend",
+                        help="what flies: actuators (eight motor commands every period, octo-ftc's SITL; the "
+                        "default) or ardupilot (observe ArduPilot, switch its mixer through octo-ftc's Lua script; "
+                        "setting vehicle_backend, docs/daemon.md \"Autopilot backend\")")
     parser.add_argument("--state-dir", metavar="DIR", type=Path, default=None,
                         help="where the journal state.json and the seat file go, shared with the "
                         "standby (default: the log directory)")
@@ -72,8 +80,40 @@ def build_core(settings: DaemonSettings) -> FlightCore:
     # the nominal set's laws now, the other 255 sets' between the first control periods
     # (Daemon: the laws task) or on first use: a restart commands sooner
     laws = LawBank(airframe, table, settings.core.allocator, first=[()])
-    return FlightCore(airframe, table, settings.core, settings.flight,
-                      parts=build_parts(settings.detector, airframe, table, settings.core, laws=laws))
+    parts = build_parts(settings.detector, airframe, table, settings.core, laws=laws)
+    if settings.vehicle_backend == "ardupilot":
+        from ftc_service.control.monitor import FaultMonitor  # the autopilot flies: observe only
+
+        return FaultMonitor(airframe, table, settings.core, settings.flight, parts=parts)
+    return FlightCore(airframe, table, settings.core, settings.flight, parts=parts)
+
+
+def build_backend(settings: DaemonSettings, core: FlightCore) -> Callable[[Encoder], VehicleBackend] | None:
+    """The vehicle backend the settings choose (None: the direct-actuator default).
+
+    Raises
+    ------
+    ConfigError
+        A setting the ArduPilot backend cannot honour (its own GCS link, the standby).
+    """
+    if settings.vehicle_backend != "ardupilot":
+        return None
+    from ftc_service.control.monitor import FaultMonitor
+    from ftc_service.errors import ConfigError
+    from ftc_service.runtime.backends.ardupilot import ArdupilotBackend
+
+    if settings.gcs is not None:
+        raise ConfigError("with vehicle_backend = \"ardupilot\" the ground station talks to ArduPilot directly "
+                          "(its own MAVLink port); leave --gcs / gcs unset (docs/daemon.md, \"Autopilot backend\")")
+    if settings.standby or settings.fencing:
+        raise ConfigError("the hot standby and fencing command motors; with vehicle_backend = \"ardupilot\" "
+                          "ArduPilot flies on by itself: leave standby and fencing off")
+    assert isinstance(core, FaultMonitor)
+    options = settings.ardupilot.options()
+    state_dir = settings.state_dir if settings.state_dir is not None else settings.log_dir
+    vehicle = (settings.vehicle_system_id, settings.vehicle_component_id)
+    backend = ArdupilotBackend(core, options, vehicle=vehicle, state_dir=state_dir)
+    return lambda _encoder: backend
 
 
 def link_keys(settings: DaemonSettings) -> tuple[bytes | None, bytes | None]:
@@ -135,10 +175,12 @@ async def serve(settings: DaemonSettings) -> int:
     from ftc_service.runtime.sdnotify import SdNotifier
 
     core = build_core(settings)
+    backend = build_backend(settings, core)
     vehicle, gcs = await open_links(settings)
     try:
         daemon = Daemon(core, vehicle, DaemonOptions.from_settings(settings), gcs=gcs,
-                        log_dir=settings.log_dir, notifier=SdNotifier.from_env(), state_dir=settings.state_dir)
+                        log_dir=settings.log_dir, notifier=SdNotifier.from_env(), state_dir=settings.state_dir,
+                        backend=backend)
     except OSError as err:
         vehicle.close()
         if gcs is not None:
@@ -233,7 +275,8 @@ def handler(args: argparse.Namespace) -> int:
                                  signing_key_file=args.signing_key_file,
                                  gcs_signing_key_file=args.gcs_signing_key_file,
                                  allow_degraded_takeoff=args.allow_degraded_takeoff,
-                                 standby=args.standby, fencing=args.fencing, state_dir=args.state_dir)
+                                 standby=args.standby, fencing=args.fencing, state_dir=args.state_dir,
+                                 vehicle_backend=args.vehicle_backend)
         return asyncio.run(serve(settings))
     except ConfigError as err:
         print(f"ftc run: {err}", file=sys.stderr)

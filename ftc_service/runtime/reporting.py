@@ -119,6 +119,14 @@ def status_text(event: Event, mode: str | None = None) -> tuple[str, str]:
         return "FTC: control error, safe command", "critical"
     if kind == "vehicle_reboot":
         return "FTC: vehicle time base changed (reboot)", "warning"
+    if kind == "mixer_requested":
+        return f"FTC: mixer {failed} requested", "warning"
+    if kind == "mixer_unconfirmed":
+        return f"FTC: mixer {failed} NOT confirmed", "critical"
+    if kind == "mixer_mismatch":
+        return f"FTC: autopilot flies mixer {failed}, re-asserting", "critical"
+    if kind == "unflyable_set":
+        return f"FTC: {failed} unflyable: {event.extra.get('action', '?')}", "emergency"
     if kind == "isolation_rejected":
         return f"FTC: isolation of motor {m} rejected", "warning"
     return f"FTC: {kind.replace('_', ' ')}", "info"

@@ -15,7 +15,7 @@ last said it flies (``loaded``) and what it confirmed of ours (``confirmed``):
 - an ``FTC_MIX`` that differs from the target while nothing is out (the script restarted
   and loaded nominal, a ground station set ``SCR_USER1``, or the retries gave up earlier)
   is :class:`Mismatch`, and the target is requested anew (re-asserted), with a fresh
-  count of tries; the 1 Hz heartbeat bounds how often.
+  count of tries; after an :class:`Unconfirmed` at most once per ``reassert_s``.
 
 Times are vehicle seconds (ATTITUDE and NAMED_VALUE_FLOAT carry ``time_boot_ms``), so the
 state machine runs against recorded or scripted telemetry without a clock.
@@ -84,14 +84,18 @@ class MixerSwitch:
         Requests of one target before it is :class:`Unconfirmed`.
     target:
         The mask asked for before any :meth:`want` (0, nominal; -1: none, so that the first
-        :meth:`want` of any mask is acted on).
+        :meth:`want` of any mask is acted on, and nothing is re-asserted before it).
+    reassert_s:
+        After an :class:`Unconfirmed`, the least vehicle time before the next round of requests.
     """
 
-    def __init__(self, retry_s: float = 0.02, max_tries: int = 5, target: int = 0) -> None:
+    def __init__(self, retry_s: float = 0.02, max_tries: int = 5, target: int = 0, reassert_s: float = 1.0) -> None:
         if retry_s <= 0 or max_tries < 1:
             raise ValueError("retry_s must be > 0 and max_tries >= 1")
         self.retry_s = retry_s
         self.max_tries = max_tries
+        self.reassert_s = reassert_s
+        self._gave_up_t = -math.inf
         self.target = target
         self.loaded: int | None = None       # the script's last FTC_MIX
         self.confirmed: int | None = None    # the last of our requests it confirmed
@@ -124,6 +128,8 @@ class MixerSwitch:
             self.bad_values += 1
             return []
         previous, self.loaded = self.loaded, mask
+        if self.target < 0:
+            return []   # nothing asked yet
         if self.pending:
             if mask != self.target:
                 return []   # another set: no confirmation, the retries go on
@@ -136,7 +142,8 @@ class MixerSwitch:
             self.confirmed = mask   # a late confirmation, after the retries gave up
             return [Confirmed(mask, 0, max(0.0, t_s - self._first_t))]
         out: list[SwitchAction] = [] if previous == mask and self.unconfirmed else [Mismatch(mask, self.target)]
-        out.append(self._request(t_s, first=True))
+        if t_s - self._gave_up_t >= self.reassert_s - 1e-9:
+            out.append(self._request(t_s, first=True))
         return out
 
     def tick(self, t_s: float) -> list[SwitchAction]:
@@ -146,6 +153,7 @@ class MixerSwitch:
         if self._tries >= self.max_tries:
             tries, self._tries = self._tries, 0
             self.unconfirmed += 1
+            self._gave_up_t = t_s
             return [Unconfirmed(self.target, tries, self.loaded)]
         return [self._request(t_s, first=False)]
 

@@ -1,0 +1,47 @@
+"""The ``[ardupilot]`` settings of ``ftc run`` (docs/daemon.md, "Autopilot backend").
+
+A pydantic model, so the daemon's TOML file, ``FTC_ARDUPILOT__*`` variables and defaults
+validate like every other setting; :meth:`ArdupilotSettings.options` hands the backend its
+frozen :class:`ftc_service.runtime.backends.ardupilot.ArdupilotOptions`.
+"""
+
+from __future__ import annotations
+
+__all__ = ["ArdupilotSettings"]
+
+from typing import TYPE_CHECKING
+
+from pydantic import BaseModel, ConfigDict, Field
+
+if TYPE_CHECKING:
+    from ftc_service.runtime.backends.ardupilot import ArdupilotOptions
+
+
+class ArdupilotSettings(BaseModel):
+    """The ArduPilot backend's rates, retry bounds, start-check timeouts and parachute use."""
+
+    model_config = ConfigDict(extra="forbid", validate_default=True, allow_inf_nan=False)
+
+    attitude_hz: float = Field(200.0, gt=0.0, le=400.0, description="ATTITUDE rate asked for (Hz); copter "
+                               "sends at most every 3 ms (about 333 Hz)")
+    servo_hz: float = Field(200.0, gt=0.0, le=400.0, description="SERVO_OUTPUT_RAW rate asked for (Hz)")
+    position_hz: float = Field(50.0, gt=0.0, le=400.0, description="LOCAL_POSITION_NED rate asked for (Hz)")
+    esc_hz: float = Field(100.0, ge=0.0, le=400.0,
+                          description="ESC_TELEMETRY_1_TO_4 / 5_TO_8 rate asked for (Hz; 0: not asked)")
+    retry_s: float = Field(0.02, ge=0.005, le=1.0, description="vehicle time between mixer requests (s)")
+    max_tries: int = Field(5, ge=1, le=100, description="mixer requests before mixer_unconfirmed")
+    param_timeout_s: float = Field(3.0, gt=0.0, le=60.0, description="wall time for the parameters at start (s)")
+    heartbeat_wait_s: float = Field(3.0, gt=0.0, le=60.0,
+                                    description="wall time for the mixer script's FTC_MIX / FTC_HASH at start (s)")
+    script_hash: int | None = Field(None, ge=0, lt=2 ** 24, description="the FTC_HASH the installed export must "
+                                    "announce (first 6 hex digits of its table hash); unset: any, logged")
+    parachute: bool = Field(True, description="release the parachute (CHUTE_ENABLED 1, above CHUTE_ALT_MIN) on a "
+                            "set the mixer cannot fly; false: always the best flyable subset and LAND")
+
+    def options(self) -> ArdupilotOptions:
+        """The backend's frozen options."""
+        from ftc_service.runtime.backends.ardupilot import ArdupilotOptions
+
+        return ArdupilotOptions(self.attitude_hz, self.servo_hz, self.position_hz, self.esc_hz, self.retry_s,
+                                self.max_tries, self.param_timeout_s, self.heartbeat_wait_s, self.script_hash,
+                                self.parachute)
