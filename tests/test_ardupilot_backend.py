@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from pymavlink.dialects.v20 import ardupilotmega as apm
 from pymavlink.dialects.v20 import common as mavlink
 
 from ftc_link.transport import memory_pair
@@ -320,7 +321,7 @@ class StandIn:
         self.curve = ThrustCurve()
         self.k = 0
 
-    def period(self, servo_ok=lambda k: True) -> float:
+    def period(self, servo_ok=lambda k: True, esc=False) -> float:
         s, v = self.plant.sense(), self.vehicle
         t_ms = round(s.t_s * 1e3)
         v.t_ms = t_ms
@@ -334,6 +335,11 @@ class StandIn:
         mav = v.mav
         if self.k % 4 == 0:
             v.send(mavlink.MAVLink_local_position_ned_message(t_ms, *s.pos_ned_m, *s.vel_ned_m_s))
+        if esc and self.k % 2 == 0:   # 100 Hz, ArduPilot's ESC numbering
+            rpm = [max(0, round(float(s.rpm[m - 1]))) for m in ORDER]
+            zeros = [0] * 4
+            v.send(apm.MAVLink_esc_telemetry_1_to_4_message(zeros, [1600] * 4, zeros, zeros, rpm[:4], zeros))
+            v.send(apm.MAVLink_esc_telemetry_5_to_8_message(zeros, [1600] * 4, zeros, zeros, rpm[4:], zeros))
         if servo_ok(self.k):
             v.send(mavlink.MAVLink_servo_output_raw_message(t_ms * 1000, 0, *(int(p) for p in pwm)))
         v.send(mavlink.MAVLink_attitude_message(t_ms, s.roll_rad, s.pitch_rad, s.yaw_rad,
@@ -371,10 +377,10 @@ async def _fly(daemon, stand_in, periods, **kw):
         stand_in.vehicle.drain()
 
 
-async def _start_daemon(tmp_path, confirm="yes"):
+async def _start_daemon(tmp_path, confirm="yes", use_esc=False):
     ours, theirs = memory_pair()
     vehicle = ScriptedArduPilot(theirs, confirm=confirm)
-    core = new_monitor()
+    core = new_monitor(use_esc)
     backend = ArdupilotBackend(core, ArdupilotOptions(expected_hash=HASH), state_dir=tmp_path)
     daemon = Daemon(core, ours, DaemonOptions(), clock=ManualClock(), log_dir=tmp_path, log=lambda line: None,
                     backend=lambda _enc: backend)
@@ -463,3 +469,26 @@ def test_servo_outputs_missing_or_from_another_component_are_counted_and_not_flo
     # old, within two stream intervals), none skipped; the stepped periods are all paired
     assert backend.pairing.paired + backend.pairing.drops["skipped"] == 200
     assert daemon.stats.periods == backend.pairing.paired
+
+
+def test_esc_telemetry_in_ardupilot_numbering_reaches_the_core_in_the_airframe_s(tmp_path):
+    async def main():
+        daemon, task, vehicle, backend = await _start_daemon(tmp_path, use_esc=True)
+        stand_in = StandIn(vehicle)
+        stand_in.plant.schedule_fault(3.0, 6, "off")
+        await _fly(daemon, stand_in, 700, esc=True)
+        rpm_core = backend.core._samples.esc.rpm.copy()
+        rpm_plant = stand_in.plant.sense().rpm
+        daemon.request_stop("test")
+        await asyncio.wait_for(task, 5)
+        return backend, rpm_core, rpm_plant
+
+    backend, rpm_core, rpm_plant = asyncio.run(main())
+    assert backend.esc.joined > 300 and backend.esc.malformed == 0
+    assert rpm_core[5] == 0.0 and rpm_core.min() == 0.0            # airframe motor 6 stopped
+    np.testing.assert_allclose(rpm_core, rpm_plant, atol=0.02 * rpm_plant.max())   # a period apart at most
+    events = read_events(tmp_path / "events.jsonl")
+    iso = [e for e in events if e["kind"] == "fault_isolated"]
+    assert [(e["motor"], e["failed"]) for e in iso] == [(6, [6])]
+    assert 3.0 < iso[0]["t_s"] < 3.1
+    assert [e["mask"] for e in events if e["kind"] == "mixer_switched"] == [0, 0x10]

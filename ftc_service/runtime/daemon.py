@@ -313,7 +313,7 @@ class Daemon:
         """
         reporter = self.reporter
         port = BackendPort(self.vehicle, reporter.encoder, reporter.clock, self._log, reporter.log_packet,
-                           reporter.report)
+                           reporter.report, self.inputs)
         try:
             await self.backend.start(port)
         except BackendRefused:
@@ -339,6 +339,8 @@ class Daemon:
             tasks.append(asyncio.create_task(self._gcs_tick_loop(), name="gcs-telemetry"))
         if self.notifier.watchdog_enabled:
             tasks.append(asyncio.create_task(self._idle_ping_loop(), name="sd-watchdog"))
+        tasks += [asyncio.create_task(side, name=f"{self.backend.name} side link")
+                  for side in self.backend.side_tasks()]
         for task in tasks:
             task.add_done_callback(self._task_done)
         tasks.append(asyncio.create_task(self._after_first_command(), name="deferred"))  # ends by itself

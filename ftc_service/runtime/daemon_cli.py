@@ -88,7 +88,7 @@ def build_core(settings: DaemonSettings) -> FlightCore:
     return FlightCore(airframe, table, settings.core, settings.flight, parts=parts)
 
 
-def build_backend(settings: DaemonSettings, core: FlightCore) -> Callable[[Encoder], VehicleBackend] | None:
+async def build_backend(settings: DaemonSettings, core: FlightCore) -> Callable[[Encoder], VehicleBackend] | None:
     """The vehicle backend the settings choose (None: the direct-actuator default).
 
     Raises
@@ -112,7 +112,16 @@ def build_backend(settings: DaemonSettings, core: FlightCore) -> Callable[[Encod
     options = settings.ardupilot.options()
     state_dir = settings.state_dir if settings.state_dir is not None else settings.log_dir
     vehicle = (settings.vehicle_system_id, settings.vehicle_component_id)
-    backend = ArdupilotBackend(core, options, vehicle=vehicle, state_dir=state_dir)
+    esc_link = None
+    if settings.ardupilot.esc_telemetry_link is not None:
+        from ftc_link.errors import LinkConfigError
+        from ftc_link.transport import open_transport
+
+        try:
+            esc_link = await open_transport(settings.ardupilot.esc_telemetry_link)
+        except LinkConfigError as err:
+            raise ConfigError(f"ardupilot.esc_telemetry_link: {err}") from None
+    backend = ArdupilotBackend(core, options, vehicle=vehicle, state_dir=state_dir, esc_link=esc_link)
     return lambda _encoder: backend
 
 
@@ -175,7 +184,7 @@ async def serve(settings: DaemonSettings) -> int:
     from ftc_service.runtime.sdnotify import SdNotifier
 
     core = build_core(settings)
-    backend = build_backend(settings, core)
+    backend = await build_backend(settings, core)
     vehicle, gcs = await open_links(settings)
     try:
         daemon = Daemon(core, vehicle, DaemonOptions.from_settings(settings), gcs=gcs,

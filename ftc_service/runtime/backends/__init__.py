@@ -8,4 +8,4 @@ pairs ArduPilot's motor outputs with its attitude samples; :mod:`.mixer_switch` 
 request/confirm/retry state of the mixer switch; :mod:`.preflight` the start checks.
 """
 
-__all__ = ["actuators", "ardupilot", "base", "mixer_switch", "preflight", "servo", "settings"]
+__all__ = ["actuators", "ardupilot", "base", "esc", "mixer_switch", "preflight", "servo", "settings"]

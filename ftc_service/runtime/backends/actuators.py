@@ -10,7 +10,7 @@ from __future__ import annotations
 
 __all__ = ["ActuatorBackend"]
 
-from collections.abc import Callable
+from collections.abc import Callable, Coroutine
 from typing import Any
 
 import numpy as np
@@ -48,6 +48,9 @@ class ActuatorBackend:
     def after_step(self, t_s: float, controls: np.ndarray, out: Any) -> list[bytes]:
         """The period's command: SET_ACTUATOR_CONTROL_TARGET of ``controls``."""
         return [self.encoder.actuator_controls(t_s, controls)]
+
+    def side_tasks(self) -> list[Coroutine[Any, Any, None]]:
+        return []
 
     def stop_packets(self, t_s: float, on_ground: bool) -> list[bytes]:
         """Motors off, if the vehicle is on the ground."""

@@ -25,10 +25,11 @@ from __future__ import annotations
 
 __all__ = ["ArdupilotOptions", "ArdupilotBackend", "ardupilot_mask", "best_flyable_subset", "failed_of_mask"]
 
+import asyncio
 import itertools
 import json
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Coroutine, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -37,9 +38,11 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from ftc_link.framing import pack_next
+from ftc_link.transport import Transport
 from mixers.table import TableStatus
 from ftc_service.control.events import Event
 from ftc_service.control.monitor import FaultMonitor
+from ftc_service.runtime.backends.esc import EscJoiner
 from ftc_service.runtime.backends.base import BackendPort, BackendRefused, StreamRequest
 from ftc_service.runtime.backends.mixer_switch import (Confirmed, Mismatch, MixerSwitch, Request, SwitchAction,
                                                        mask_of_value)
@@ -105,7 +108,7 @@ def _interval_us(rate_hz: float) -> int:
     return int(round(1e6 / rate_hz)) if rate_hz > 0 else -1
 
 
-# 16 fields: the parts it wires (core, options, switch, pairing, the port) and the few facts of
+# 18 fields: the parts it wires (core, options, switch, pairing, ESC joiner and link, the port) and the facts of
 # the run it keeps (the start checks' result, the set handled, the journal, the counters).
 class ArdupilotBackend:
     """:class:`ftc_service.runtime.backends.base.VehicleBackend` of ArduPilot with the mixer script.
@@ -120,12 +123,15 @@ class ArdupilotBackend:
         ArduPilot's (system, component).
     state_dir:
         Where ``mixer.json`` goes (None: no journal).
+    esc_link:
+        The physics process's MAVLink port (its ESC telemetry), or None.
     """
 
     name = "ardupilot"
 
     def __init__(self, core: FaultMonitor, options: ArdupilotOptions | None = None, *,
-                 vehicle: tuple[int, int] = (1, 1), state_dir: Path | None = None) -> None:
+                 vehicle: tuple[int, int] = (1, 1), state_dir: Path | None = None,
+                 esc_link: Transport | None = None) -> None:
         self.core = core
         self.options = opts = options or ArdupilotOptions()
         self.vehicle = vehicle
@@ -144,7 +150,9 @@ class ArdupilotBackend:
         self._actions_done: list[str] = []
         self._journal_path = Path(state_dir) / MIXER_JOURNAL_NAME if state_dir is not None else None
         self._writer: JournalWriter | None = None
-        self.counts = {"servo_port": 0, "mixer_requests": 0, "mixer_unconfirmed": 0, "mixer_mismatch": 0,
+        self.esc_link = esc_link
+        self.esc: EscJoiner | None = None
+        self.counts = {"esc_side_link": 0, "servo_port": 0, "mixer_requests": 0, "mixer_unconfirmed": 0, "mixer_mismatch": 0,
                        "land_commands": 0, "parachute_commands": 0}
 
     # ----------------------------------------------------------------- start
@@ -156,6 +164,10 @@ class ArdupilotBackend:
                                  opts.expected_hash).run()
         self.preflight = result
         self.pairing = ServoPairing(result.curve, self.motor_order, max_age_s=2.0 / opts.servo_hz + 1e-3)
+        if port.gate is not None:
+            core = self.core
+            self.esc = EscJoiner(self.motor_order, port.gate, lambda: core.last_attitude_s, port.clock.monotonic,
+                                 core.on_esc)
         journalled = self._read_journal()
         loaded = mask_of_value(result.loaded_mask)
         self.switch.loaded = loaded
@@ -192,7 +204,39 @@ class ArdupilotBackend:
                 StreamRequest(MSG_ID_ESC_TELEMETRY_5_TO_8, _interval_us(opts.esc_hz)))
 
     def handlers(self) -> dict[str, Callable[[Any], None]]:
-        return {"SERVO_OUTPUT_RAW": self.on_servo, "NAMED_VALUE_FLOAT": self.on_named_value}
+        """SERVO_OUTPUT_RAW, the script's NAMED_VALUE_FLOAT and ArduPilot's ESC telemetry
+        (in ArduPilot's numbering: these replace the direct path's ESC_TELEMETRY handlers)."""
+        return {"SERVO_OUTPUT_RAW": self.on_servo, "NAMED_VALUE_FLOAT": self.on_named_value,
+                f"UNKNOWN_{MSG_ID_ESC_TELEMETRY_1_TO_4}": self.on_esc_telemetry,
+                f"UNKNOWN_{MSG_ID_ESC_TELEMETRY_5_TO_8}": self.on_esc_telemetry}
+
+    def on_esc_telemetry(self, msg: Any) -> None:
+        """ESC_TELEMETRY_1_TO_4 / 5_TO_8 (:mod:`.esc`), from the vehicle link or the side link."""
+        if self.esc is not None:
+            self.esc.on_message(msg)
+
+    def side_tasks(self) -> list[Coroutine[Any, Any, None]]:
+        """The ESC side link's reader, when ``esc_link`` is given."""
+        return [self._esc_link_loop()] if self.esc_link is not None else []
+
+    async def _esc_link_loop(self) -> None:
+        """Read the physics process's port: ESC telemetry in, a HEARTBEAT out each second."""
+        link, port = self.esc_link, self.port
+        assert link is not None and port is not None
+        beat_at = -math.inf
+        while True:
+            now = port.clock.monotonic()
+            if now >= beat_at:
+                link.send_nowait(port.encoder.heartbeat())
+                beat_at = now + 1.0
+            try:
+                msg = await asyncio.wait_for(link.recv(), 1.0)
+            except asyncio.TimeoutError:
+                continue
+            port.log_packet(msg.get_msgbuf())
+            if msg.get_msgId() in (MSG_ID_ESC_TELEMETRY_1_TO_4, MSG_ID_ESC_TELEMETRY_5_TO_8):
+                self.counts["esc_side_link"] += 1
+                self.on_esc_telemetry(msg)
 
     # ---------------------------------------------------------------- inputs
     def on_servo(self, msg: mavlink.MAVLink_servo_output_raw_message) -> None:
@@ -245,6 +289,8 @@ class ArdupilotBackend:
         """Nothing: ArduPilot flies on with the last confirmed mixer."""
         if self._writer is not None:
             self._writer.close()
+        if self.esc_link is not None:
+            self.esc_link.close()
         return []
 
     def _target_mask(self, t_s: float, failed: tuple[int, ...], packets: list[bytes]) -> int:
@@ -335,5 +381,7 @@ class ArdupilotBackend:
         pairing = self.pairing
         return {"backend": self.name, **self.counts,
                 "servo_drops": dict(pairing.drops) if pairing is not None else {},
+                "esc_joined": self.esc.joined if self.esc is not None else 0,
+                "esc_malformed": self.esc.malformed if self.esc is not None else 0,
                 "servo_paired": pairing.paired if pairing is not None else 0,
                 "mixer_confirmed_mask": self.switch.confirmed, "mixer_loaded_mask": self.switch.loaded}

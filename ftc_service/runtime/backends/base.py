@@ -12,14 +12,16 @@ control loop and the reports; a backend says what differs between vehicles:
   (:meth:`VehicleBackend.admit`: ArduPilot's paired motor outputs);
 - what leaves after the core's step (:meth:`VehicleBackend.after_step`: eight motor
   commands, or a mixer request when the failed set changed);
-- what it sends at shutdown (:meth:`VehicleBackend.stop_packets`).
+- what it sends at shutdown (:meth:`VehicleBackend.stop_packets`);
+- the tasks of its own links (:meth:`VehicleBackend.side_tasks`: ArduPilot's optional ESC
+  side link), run beside the daemon's.
 """
 
 from __future__ import annotations
 
 __all__ = ["BackendPort", "BackendRefused", "StreamRequest", "VehicleBackend"]
 
-from collections.abc import Callable
+from collections.abc import Callable, Coroutine
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -30,6 +32,7 @@ from ftc_service.control.events import Event
 from ftc_service.errors import ConfigError
 from ftc_service.runtime import codec
 from ftc_service.runtime.clock import WallClock
+from ftc_service.runtime.inputs import InputGate
 
 
 class BackendRefused(ConfigError):
@@ -48,7 +51,8 @@ class StreamRequest:
 class BackendPort:
     """What a backend may use of the daemon: the vehicle link (at start nothing else reads
     it yet), the encoder, the wall clock, the log, the flight log (every packet sent or
-    read goes to ``log_packet``) and the reports (``report``: events.jsonl and STATUSTEXT)."""
+    read goes to ``log_packet``), the reports (``report``: events.jsonl and STATUSTEXT) and
+    the input gate (``gate``: ranges and times of what the backend reads itself)."""
 
     transport: Transport
     encoder: codec.Encoder
@@ -56,6 +60,7 @@ class BackendPort:
     log: Callable[[str], None]
     log_packet: Callable[[bytes | bytearray], None]
     report: Callable[[Event], None]
+    gate: InputGate | None = None
 
 
 class VehicleBackend(Protocol):
@@ -69,3 +74,4 @@ class VehicleBackend(Protocol):
     def admit(self, t_s: float) -> bool: ...
     def after_step(self, t_s: float, controls: np.ndarray, out: Any) -> list[bytes]: ...
     def stop_packets(self, t_s: float, on_ground: bool) -> list[bytes]: ...
+    def side_tasks(self) -> list[Coroutine[Any, Any, None]]: ...

@@ -11,7 +11,10 @@ __all__ = ["ArdupilotSettings"]
 
 from typing import TYPE_CHECKING
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+from ftc_link.endpoint import parse_endpoint
+from ftc_link.errors import LinkConfigError
 
 if TYPE_CHECKING:
     from ftc_service.runtime.backends.ardupilot import ArdupilotOptions
@@ -35,8 +38,21 @@ class ArdupilotSettings(BaseModel):
                                     description="wall time for the mixer script's FTC_MIX / FTC_HASH at start (s)")
     script_hash: int | None = Field(None, ge=0, lt=2 ** 24, description="the FTC_HASH the installed export must "
                                     "announce (first 6 hex digits of its table hash); unset: any, logged")
+    esc_telemetry_link: str | None = Field(None, description="a second MAVLink link whose ESC_TELEMETRY_1_TO_4 / "
+                                           "5_TO_8 (ArduPilot ESC numbering) give rpm, e.g. the physics process's "
+                                           "port udpout:127.0.0.1:14560; unset: rpm only if ArduPilot sends it")
     parachute: bool = Field(True, description="release the parachute (CHUTE_ENABLED 1, above CHUTE_ALT_MIN) on a "
                             "set the mixer cannot fly; false: always the best flyable subset and LAND")
+
+    @field_validator("esc_telemetry_link")
+    @classmethod
+    def _endpoint(cls, value: str | None) -> str | None:
+        if value is not None:
+            try:
+                parse_endpoint(value)
+            except LinkConfigError as err:
+                raise ValueError(str(err)) from None
+        return value
 
     def options(self) -> ArdupilotOptions:
         """The backend's frozen options."""
