@@ -492,3 +492,74 @@ def test_esc_telemetry_in_ardupilot_numbering_reaches_the_core_in_the_airframe_s
     assert [(e["motor"], e["failed"]) for e in iso] == [(6, [6])]
     assert 3.0 < iso[0]["t_s"] < 3.1
     assert [e["mask"] for e in events if e["kind"] == "mixer_switched"] == [0, 0x10]
+
+
+def test_a_confirmation_naming_another_set_in_flight_is_retried_then_unconfirmed(tmp_path):
+    async def main():
+        daemon, task, vehicle, backend = await _start_daemon(tmp_path, confirm="other")
+        stand_in = StandIn(vehicle)
+        stand_in.plant.schedule_fault(3.0, 6, "off")
+        await _fly(daemon, stand_in, 700)
+        daemon.request_stop("test")
+        await asyncio.wait_for(task, 5)
+        return backend
+
+    backend = asyncio.run(main())
+    events = read_events(tmp_path / "events.jsonl")
+    unconfirmed = [e for e in events if e["kind"] == "mixer_unconfirmed"]
+    assert unconfirmed[0]["attempts"] == 5 and unconfirmed[0]["loaded_mask"] == 0x01
+    assert backend.switch.confirmed == 0 and backend.switch.loaded == 0x01
+
+
+def test_a_restarted_daemon_re_asserts_the_journalled_set(tmp_path):
+    (tmp_path / "mixer.json").write_text(json.dumps({
+        "format": "octo-ftc-flight-state", "version": 1, "airframe": "coax_octo_paper", "confirmed_mask": 0x10,
+        "failed": [6], "vehicle_time_s": 40.0, "wall_time_s": 0.0}))
+
+    async def main():
+        daemon, task, vehicle, backend = await _start_daemon(tmp_path)   # the script flies nominal
+        await _fly(daemon, StandIn(vehicle), 20)
+        daemon.request_stop("test")
+        await asyncio.wait_for(task, 5)
+        return vehicle
+
+    vehicle = asyncio.run(main())
+    assert vehicle.requests == [16.0] and vehicle.loaded == 0x10
+
+
+async def _started_backend(params=None):
+    ours, theirs = memory_pair()
+    vehicle = ScriptedArduPilot(theirs, params=params)
+    serve = asyncio.create_task(vehicle.serve())
+    reports: list = []
+    backend = ArdupilotBackend(new_monitor())
+    await backend.start(_port(ours, ManualClock(), reports))
+    serve.cancel()
+    return backend, reports
+
+
+def _unflyable_set():
+    return next(e.failed for e in TABLE if e.status == TableStatus.UNCONTROLLABLE and len(e.failed) == 3)
+
+
+@pytest.mark.parametrize("chute, height_m, action", [(0.0, 20.0, "land"), (1.0, 20.0, "parachute"),
+                                                      (1.0, 5.0, "land")])
+def test_a_set_the_script_cannot_fly_lands_on_the_best_subset_or_releases_the_parachute(chute, height_m, action):
+    from ftc_service.control.telemetry import PositionSample
+
+    backend, reports = asyncio.run(_started_backend({**GOOD_PARAMS, "CHUTE_ENABLED": chute}))
+    core = backend.core
+    bad = _unflyable_set()
+    core.supervisor.restore(bad, {})
+    core.on_position(PositionSample(1.0, np.array([0.0, 0.0, -height_m]), np.zeros(3)))
+    packets = backend.after_step(1.0, np.zeros(8), None)
+    mav = mavlink.MAVLink(None)
+    msgs = [mav.parse_char(p) for p in packets]
+    commands = [m.command for m in msgs if m.get_type() == "COMMAND_LONG"]
+    want = mavlink.MAV_CMD_DO_PARACHUTE if action == "parachute" else mavlink.MAV_CMD_NAV_LAND
+    assert commands == [want] * 3
+    (request,) = [m for m in msgs if m.get_type() == "PARAM_SET"]
+    keep = failed_of_mask(int(request.param_value), ORDER)
+    assert set(keep) < set(bad) and backend.core.supervisor.status_of(keep) != TableStatus.UNCONTROLLABLE
+    (event,) = [e for e in reports if e.kind == "unflyable_set"]
+    assert event.extra["action"] == action and event.extra["kept"] == list(keep)
