@@ -148,6 +148,8 @@ def test_parameters_the_backend_cannot_work_with_are_refused_with_what_to_set(ch
         assert word in str(err.value)
     with pytest.raises(BackendRefused, match="did not report FRAME_CLASS"):
         check_params({k: v for k, v in GOOD_PARAMS.items() if k != "FRAME_CLASS"})
+    with pytest.raises(BackendRefused, match="no parameters from the autopilot"):
+        check_params({})
     assert check_params(GOOD_PARAMS) == ThrustCurve()
 
 

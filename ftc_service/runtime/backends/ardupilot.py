@@ -108,7 +108,7 @@ def _interval_us(rate_hz: float) -> int:
     return int(round(1e6 / rate_hz)) if rate_hz > 0 else -1
 
 
-# 18 fields: the parts it wires (core, options, switch, pairing, ESC joiner and link, the port) and the facts of
+# 15 fields: the parts it wires (core, options, switch, pairing, ESC joiner and link, the port) and the facts of
 # the run it keeps (the start checks' result, the set handled, the journal, the counters).
 class ArdupilotBackend:
     """:class:`ftc_service.runtime.backends.base.VehicleBackend` of ArduPilot with the mixer script.
@@ -146,8 +146,6 @@ class ArdupilotBackend:
         self.preflight: PreflightResult | None = None
         self.floor_mask = 0          # what the journal or the script flew before this run
         self._handled: tuple[int, ...] | None = None
-        self._skipped = False
-        self._actions_done: list[str] = []
         self._journal_path = Path(state_dir) / MIXER_JOURNAL_NAME if state_dir is not None else None
         self._writer: JournalWriter | None = None
         self.esc_link = esc_link
@@ -268,7 +266,6 @@ class ArdupilotBackend:
         pairing = self.pairing
         thrusts = pairing.command_for(t_s) if pairing is not None else None
         if thrusts is None:
-            self._skipped = True
             self.core.mark_gap()
             return False
         self.core.on_command(thrusts)

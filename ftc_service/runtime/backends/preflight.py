@@ -59,6 +59,9 @@ class PreflightResult:
 def check_params(params: Mapping[str, float]) -> ThrustCurve:
     """The thrust curve, if the parameters are what the backend needs; else BackendRefused."""
     missing = [name for name in REQUIRED_PARAMS if name not in params]
+    if len(missing) == len(REQUIRED_PARAMS):
+        raise BackendRefused(f"no parameters from the autopilot: is the link ArduPilot's MAVLink port, and the "
+                             f"vehicle ids right (vehicle_system_id, vehicle_component_id)? See {DOC}")
     if missing:
         raise BackendRefused(f"the autopilot did not report {', '.join(missing)}: is it ArduPilot (copter 4.5 "
                              f"or later) and the link its MAVLink port? See {DOC}")
