@@ -48,7 +48,10 @@ identity, streams; :mod:`.catchup` after a stall), the control loop (:mod:`.loop
 clock, gate, core, safety, encode; :mod:`.watch` for telemetry loss), the GCS link
 (:mod:`ftc_service.gcs.link`, which sees the telemetry tap, a :class:`.reporting.RelayPort`
 and the loop's :class:`.reporting.FlightStatus`, never the daemon), the journal
-(:mod:`.flight_journal`) and the reporting (:mod:`.reporting`). :class:`Daemon` builds
+(:mod:`.flight_journal`), the reporting (:mod:`.reporting`) and the vehicle backend
+(:mod:`ftc_service.runtime.backends`: its start checks and stream requests before the run,
+which ATTITUDE is a period, what leaves after each step; the direct-actuator one by
+default, ArduPilot's with ``vehicle_backend = "ardupilot"``). :class:`Daemon` builds
 them, runs their tasks and shuts them down.
 
 :meth:`Daemon.request_stop` (SIGINT/SIGTERM in ``ftc run``) ends it cleanly: motors off
