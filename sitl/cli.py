@@ -70,6 +70,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="ESC messages sent: ESC_STATUS, ArduPilot's ESC_TELEMETRY_1_TO_4/5_TO_8, "
                         "or both [%(default)s]")
     parser.add_argument("--json", action="store_true", help="print the exit summary as JSON on stdout")
+    from sitl.ardupilot_json.options import add_arguments as add_json_arguments
+
+    add_json_arguments(parser)
 
 
 def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
@@ -193,6 +196,10 @@ def _serve(endpoint: Any, sock: Any, logs: Any, banner: str) -> dict[str, Any]:
 
 
 def run(args: argparse.Namespace) -> int:
+    if getattr(args, "ardupilot_json", False):  # ArduPilot's JSON physics backend (docs/sitl.md)
+        from sitl.ardupilot_json.server import run as run_json
+
+        return run_json(args)
     from sitl.warmup import ensure_cache_dir
 
     ensure_cache_dir()  # before the kernels' modules are imported

@@ -390,6 +390,10 @@ class StateCsvWriter:
         """Forget the last :meth:`due` that returned True (its row was not taken)."""
         self._next_ns = self._last_next_ns
 
+    def rewind(self) -> None:
+        """The plant started again at t = 0 (a fresh plant): rows are due from t = 0 again."""
+        self._next_ns = self._last_next_ns = 0
+
     def take(self, row: list[float]) -> None:
         """Keep and write one state row (the values of :meth:`sitl.plant.Plant.state_row`)."""
         if self._kept is not None:
