@@ -197,9 +197,9 @@ def _serve(endpoint: Any, sock: Any, logs: Any, banner: str) -> dict[str, Any]:
 
 def run(args: argparse.Namespace) -> int:
     if getattr(args, "ardupilot_json", False):  # ArduPilot's JSON physics backend (docs/sitl.md)
-        from sitl.ardupilot_json.server import run as run_json
+        from sitl.ardupilot_json.server import StartKit, run as run_json
 
-        return run_json(args)
+        return run_json(args, StartKit(_configure, _open_io, _warm_up, _serve, _Refused))
     from sitl.warmup import ensure_cache_dir
 
     ensure_cache_dir()  # before the kernels' modules are imported

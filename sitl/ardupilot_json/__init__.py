@@ -8,3 +8,5 @@ and out), :mod:`.physics` (the lockstep rules, PWM to thrust, the parachute chan
 in ArduPilot's numbering) and :mod:`.server` (the two UDP sockets and the command).
 docs/sitl.md "ArduPilot JSON physics" is the user's description.
 """
+
+__all__ = ["options", "packet", "physics", "server", "side_port"]

@@ -179,8 +179,9 @@ class JsonPhysics:
         truth = self.plant.truth
         accel_ned = self.plant.derivative()[3:6]
         gravity = self.plant.airframe.body.gravity_m_s2
-        return PhysicsState(truth.t_s, truth.rates_rad_s, specific_force_body(truth.quat_wxyz, accel_ned, gravity),
-                            truth.pos_ned_m, truth.vel_ned_m_s, truth.quat_wxyz)
+        return PhysicsState(truth.t_s, truth.rates_rad_s.tolist(),
+                            specific_force_body(truth.quat_wxyz, accel_ned, gravity).tolist(),
+                            truth.pos_ned_m.tolist(), truth.vel_ned_m_s.tolist(), truth.quat_wxyz.tolist())
 
     def summary(self) -> dict[str, Any]:
         """The counters and the last frame, for the exit summary."""

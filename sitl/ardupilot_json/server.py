@@ -15,13 +15,24 @@ import select
 import socket
 import sys
 from collections.abc import Callable
-from typing import Any
+from typing import Any, NamedTuple
 
 from sitl.ardupilot_json.physics import JsonPhysics
 from sitl.ardupilot_json.side_port import SidePort, carry_over
 from sitl.plant import Plant
 
-__all__ = ["JsonServer", "run"]
+__all__ = ["JsonServer", "StartKit", "run"]
+
+
+class StartKit(NamedTuple):
+    """The start-up steps ``ftc sitl`` shares with this command (sitl/cli.py hands them over,
+    so this package does not import the command that imports it)."""
+
+    configure: Callable[[argparse.Namespace], tuple[Any, Any, Any, Any, int, Any]]
+    open_io: Callable[[argparse.Namespace, Any], tuple[Any, Any, Any]]
+    warm_up: Callable[[], None]
+    serve: Callable[[Any, Any, Any, str], dict[str, Any]]
+    refused: type[Exception]
 
 class JsonServer:
     """The JSON physics and its side port on two sockets (see the module docstring).
@@ -109,11 +120,9 @@ def _open_json(text: str) -> socket.socket:
     return sock
 
 
-def _build(args: argparse.Namespace) -> tuple[JsonServer, Any]:
+def _build(args: argparse.Namespace, kit: StartKit) -> tuple[JsonServer, Any]:
     """The server and its logs (or None), from the options (raises on bad input)."""
-    from sitl import cli
-
-    scenario, listen, key, first, seed, origin = cli._configure(args)
+    scenario, listen, key, first, seed, origin = kit.configure(args)
     if first.airframe.ardupilot is None:
         raise ValueError(f"airframe {first.airframe.name!r} has no [ardupilot] section (frame_class, "
                          "frame_type, motor_order): the JSON backend cannot map ArduPilot's outputs to its motors")
@@ -127,10 +136,10 @@ def _build(args: argparse.Namespace) -> tuple[JsonServer, Any]:
             plant.schedule_scenario(scenario)
         return plant
 
-    cli._warm_up()
+    kit.warm_up()
     json_sock = _open_json(args.json_listen)
     try:
-        side_sock, remote, logs = cli._open_io(args, listen)
+        side_sock, remote, logs = kit.open_io(args, listen)
     except Exception:
         json_sock.close()
         raise
@@ -145,22 +154,21 @@ def _build(args: argparse.Namespace) -> tuple[JsonServer, Any]:
     return JsonServer(physics, json_sock, make_side, args.stop_at), logs
 
 
-def run(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace, kit: StartKit) -> int:
     """``ftc sitl --ardupilot-json``: exit 1 if the vehicle crashed, 2 on bad input."""
     from ftc_link.errors import LinkConfigError
     from mixers.errors import MixersError
-    from sitl import cli
     from sitl.errors import SitlError
     from sitl.warmup import ensure_cache_dir
 
     ensure_cache_dir()
     try:
-        server, logs = _build(args)
-    except (SitlError, MixersError, ValueError, LinkConfigError, cli._Refused) as err:
+        server, logs = _build(args, kit)
+    except (SitlError, MixersError, ValueError, LinkConfigError, kit.refused) as err:
         print(f"ftc sitl: {err}", file=sys.stderr)
         return 2
     j, m = server.json_sock.getsockname(), server.side.port.check_socket().getsockname()
-    summary = cli._serve(server, server, logs, f"ftc sitl: ArduPilot JSON physics on udpin:{j[0]}:{j[1]}, "
+    summary = kit.serve(server, server, logs, f"ftc sitl: ArduPilot JSON physics on udpin:{j[0]}:{j[1]}, "
                          f"MAVLink side port on udpin:{m[0]}:{m[1]} (lockstep, seed {server.physics.plant.seed}"
                          f"{', signed' if server.side.port.signed else ''})")
     print("ftc sitl: stopped " + json.dumps(summary), file=sys.stderr, flush=True)

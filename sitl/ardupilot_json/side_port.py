@@ -39,7 +39,7 @@ class ArduPilotEscTelemetry(GroundTelemetry):
         super().__init__(origin)
         self.index = [m - 1 for m in motor_order]
 
-    def esc_telemetry(self, s):  # type: ignore[no-untyped-def]  # (the base's signature)
+    def esc_telemetry(self, s):  # (untyped as the base's)
         return super().esc_telemetry(dataclasses.replace(s, rpm=s.rpm[self.index], current_a=s.current_a[self.index]))
 
 
