@@ -25,7 +25,7 @@ from mixers.airframe import load_airframe
 from mixers.ardupilot.curve import ThrustCurve
 from sitl.ardupilot_json.packet import (BAD_MAGIC, BAD_SIZE, MAGIC_16, MAGIC_32, ServoPacket, decode_servo,
                                         encode_servo)
-from sitl.ardupilot_json.physics import JsonPhysics, motor_commands
+from sitl.ardupilot_json.physics import JsonPhysics, motor_commands, specific_force_body
 from sitl.ardupilot_json.side_port import SidePort
 from sitl.errors import SitlError
 from sitl.plant import Plant, PlantConfig
@@ -135,6 +135,17 @@ def test_take_off_thrust_climbs_and_the_reply_matches_the_plants_truth_in_ned_an
     weight_n = phys.plant.airframe.body.mass_kg * G
     assert -f[2] == pytest.approx(phys.plant.rotor_thrusts().sum() / phys.plant.airframe.body.mass_kg, rel=0.05)
     assert phys.plant.rotor_thrusts().sum() > 1.3 * weight_n
+
+
+def test_the_specific_force_is_gravitys_reaction_in_the_body_frame_at_any_attitude():
+    half = np.sqrt(0.5)
+    assert specific_force_body(np.array([1.0, 0, 0, 0]), np.zeros(3), G) == pytest.approx([0, 0, -G])
+    # rolled 90 deg right (right side down): body y points down, the reaction reads along -y
+    assert specific_force_body(np.array([half, half, 0, 0]), np.zeros(3), G) == pytest.approx([0, -G, 0], abs=1e-12)
+    # pitched 90 deg nose up: body x points up, so the support force reads +g along x
+    assert specific_force_body(np.array([half, 0, half, 0]), np.zeros(3), G) == pytest.approx([G, 0, 0], abs=1e-12)
+    # free fall reads nothing; yaw changes nothing for a vertical force
+    assert specific_force_body(np.array([half, 0, 0, half]), np.array([0, 0, G]), G) == pytest.approx([0, 0, 0])
 
 
 def test_channel_k_drives_airframe_motor_motor_order_k_through_the_pinned_curve():
