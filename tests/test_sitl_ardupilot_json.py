@@ -431,3 +431,28 @@ def test_the_command_refuses_an_airframe_without_an_ardupilot_section(tmp_path):
                           "--json-listen", "udpin:127.0.0.1:0", "--listen", "udpin:127.0.0.1:0"],
                          capture_output=True, text=True, timeout=60, cwd=REPO)
     assert out.returncode == 2 and "no [ardupilot] section" in out.stderr
+
+
+def test_the_server_replies_to_the_sender_and_an_arducopter_restart_keeps_the_side_ports_peers():
+    from sitl.ardupilot_json.server import JsonServer
+
+    json_sock, side_sock = MemorySock(), MemorySock()
+    phys = physics()
+    server = JsonServer(phys, json_sock, lambda plant: SidePort(plant, side_sock, esc_hz=100.0, clock=lambda: 0.0))
+    gcs = ("127.0.0.1", 5000)
+    server.side.handle_datagram(gcs_heartbeat(), gcs)
+    ardupilot = ("127.0.0.1", 41000)
+    for frame in range(120):
+        server.handle_json(encode_servo(1200, frame, [pwm_for(0.35)] * 8), ardupilot)
+    assert len(json_sock.sent) == 120 and json.loads(json_sock.sent[-1])["timestamp"] == pytest.approx(0.1, abs=1e-6)
+    # 100 Hz from 0.01 s to 0.0999999 s (120 frames of 833 333 ns), and one at the hello
+    assert len(messages(side_sock.sent, "ESC_TELEMETRY_1_TO_4")) == 9 + 1
+    old_side = server.side
+    side_sock.sent.clear()
+    for frame in range(120):  # frame counts from 0 again: ArduPilot restarted
+        server.handle_json(encode_servo(1200, frame, [pwm_for(0.35)] * 8), ardupilot)
+    assert server.side is not old_side and server.side.plant is phys.plant and phys.counters["restarts"] == 1
+    assert gcs in server.side.port.peers and len(messages(side_sock.sent, "ESC_TELEMETRY_1_TO_4")) == 9
+    assert server.physics.plant.t_s == pytest.approx(0.1, abs=1e-6)
+    server.handle_json(b"junk", ardupilot)  # dropped: no reply
+    assert len(json_sock.sent) == 240 and server.summary()["json"]["bad_magic"] == 1
