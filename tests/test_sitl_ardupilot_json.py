@@ -388,8 +388,7 @@ def test_the_command_flies_a_scripted_arducopter_and_ftc_inject_fails_a_motor(tm
                               timeout=30, cwd=REPO, env={**os.environ})
         assert done.returncode == 0, done.stderr
         assert json.loads(done.stdout)["result"] == "accepted"
-        gcs.sendto(gcs_heartbeat(), ("127.0.0.1", side_port))
-        time.sleep(0.2)  # the side port reads the heartbeat between servo packets
+        gcs.sendto(gcs_heartbeat(), ("127.0.0.1", side_port))  # read between the next servo packets
         fly(1.0, [pwm_for(0.45)] * 8)
         raw = []
         deadline = time.monotonic() + 2.0
