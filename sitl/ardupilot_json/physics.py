@@ -31,7 +31,8 @@ SERVOn_FUNCTION 27 (parachute release, CHUTE_TYPE 10 = servo, CHUTE_SERVO_OFF 11
 CHUTE_SERVO_ON 1300): once that channel has read "off" (900 up to
 :data:`PARACHUTE_ON_US`), a rise to :data:`PARACHUTE_ON_US` or more releases the plant's
 parachute (:meth:`sitl.plant.Plant.release_parachute`, source ``ardupilot_servo``). An
-unassigned output (0 or any constant) never releases it.
+unassigned output (ArduPilot's SITL holds it at its start value 1000, or 0) never rises,
+so it never releases one.
 """
 
 from __future__ import annotations
