@@ -1,4 +1,5 @@
-"""``ftc mixers build|show|list``: write and inspect the offline mixer table.
+"""``ftc mixers build|show|list|export-ardupilot``: write and inspect the offline mixer table,
+and export it as ArduPilot's Lua mixer (docs/ardupilot.md).
 
 Exit codes: 0 success, 2 bad usage or input (unknown airframe, invalid motor list,
 unreadable table or a table built for another airframe).
@@ -65,6 +66,20 @@ def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") 
                      help="list only the sets of this status")
     common(lst)
     lst.set_defaults(func=_cmd_list)
+
+    x = sub.add_parser("export-ardupilot", help="write the ArduPilot Lua mixer script and its parameters",
+                       description="Write the Lua mixer octo-ftc switches on ArduPilot (FRAME_CLASS 17): "
+                       "the factor tables of nominal and of every set ArduPilot can fly, and the "
+                       "request protocol over SCR_USER1 (docs/ardupilot.md). Prints the parameters "
+                       "it needs; the output is the same bytes on every run.")
+    x.add_argument("--airframe", default=_DEFAULT_AIRFRAME, metavar="NAME|FILE",
+                   help=f"shipped airframe name or path to a TOML file (default {_DEFAULT_AIRFRAME})")
+    x.add_argument("--out", metavar="FILE", default="ftc_mixer.lua",
+                   help="script file to write (default ./ftc_mixer.lua; '-' for stdout)")
+    x.add_argument("--params", metavar="FILE", default=None,
+                   help="also write the parameters as a .parm file (NAME value lines)")
+    x.add_argument("--json", action="store_true", help="print one JSON document on stdout")
+    x.set_defaults(func=_cmd_export_ardupilot)
 
 
 def _fail(msg: str) -> int:
@@ -174,4 +189,44 @@ def _cmd_list(args: argparse.Namespace) -> int:
         print(f"{name:<9} {e.status:<17} acai {e.acai:8.3f}   hover/F {_fmt_ratios(e.hover_thrust_ratio)}")
     counts = table.counts()
     print(f"{len(table)} fault sets: " + ", ".join(f"{k} {v}" for k, v in counts.items()))
+    return 0
+
+
+def _cmd_export_ardupilot(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from mixers.airframe import load_airframe
+    from mixers.ardupilot.factors import export_factors
+    from mixers.ardupilot.lua import parm_text, render_script, required_params
+    from mixers.errors import MixersError
+
+    try:
+        export = export_factors(load_airframe(args.airframe))
+    except MixersError as err:
+        return _fail(str(err))
+    script = render_script(export)
+    if args.out == "-":
+        sys.stdout.write(script)
+    else:
+        try:
+            Path(args.out).write_text(script, encoding="utf-8")
+            if args.params:
+                Path(args.params).write_text(parm_text(export), encoding="utf-8")
+        except OSError as err:
+            return _fail(f"cannot write {err.filename}: {err.strerror}")
+    params = required_params(export)
+    out = sys.stderr if args.out == "-" else sys.stdout
+    if args.json:
+        print(json.dumps({"out": args.out, "params_file": args.params, "airframe": export.airframe_name,
+                          "hash": export.sha256, "ftc_hash": export.hash24,
+                          "sets": [s.mask for s in export.sets], "params": params}), file=out)
+        return 0
+    yaw_free = sum(1 for s in export.sets if not s.yaw_held)
+    print(f"wrote {args.out}: {len(export.sets)} sets of {export.airframe_name} (nominal, "
+          f"{len(export.sets) - 1 - yaw_free} controllable, {yaw_free} yaw_sacrificed), "
+          f"table hash {export.sha256[:12]}, FTC_HASH {export.hash24}", file=out)
+    print("set these ArduPilot parameters (reboot after FRAME_CLASS), install the script as "
+          "APM/scripts/ftc_mixer.lua:", file=out)
+    for name, value in params.items():
+        print(f"  {name} {value:g}", file=out)
     return 0
