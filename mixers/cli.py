@@ -229,4 +229,6 @@ def _cmd_export_ardupilot(args: argparse.Namespace) -> int:
           "APM/scripts/ftc_mixer.lua:", file=out)
     for name, value in params.items():
         print(f"  {name} {value:g}", file=out)
+    print("  (SCR_HEAP_SIZE: the default of SITL and of boards with 1 MB of RAM, 200 KB, holds "
+          "the script; see docs/ardupilot.md, \"Memory\", for smaller boards)", file=out)
     return 0

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from mixers.ardupilot.curve import PINNED_PARAMS
-from mixers.ardupilot.factors import FACTOR_SLOTS, FactorExport, FactorSet
+from mixers.ardupilot.factors import COLUMNS, FACTOR_SLOTS, FactorExport, FactorSet
 
 __all__ = [
     "HEARTBEAT_MS", "MixerMessage", "PERIOD_MS", "REQUEST_PARAM", "SCRIPT_NAME", "parm_text",
@@ -52,7 +52,8 @@ def _set_lines(s: FactorSet) -> str:
         "ArduPilot motors " + ",".join(str(k + 1) for k in range(s.factors.shape[0]) if s.mask >> k & 1)
         + " off = airframe motors " + ",".join(map(str, s.failed)))
     note = "" if s.yaw_held else ", yaw column 0 (yaw not held)"
-    cols = ["  " + ", ".join(_lua_number(x) for x in s.factors[:, c]) + "," for c in range(4)]
+    cols = [f"    '{' '.join(_lua_number(x) for x in s.factors[:, c])}', -- {name}"
+            for c, name in enumerate(COLUMNS)]
     return (f"  [0x{s.mask:02X}] = {{ -- {what}; {s.status.value}{note}\n"
             + "\n".join(cols) + "\n  },")
 
