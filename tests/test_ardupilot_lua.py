@@ -27,10 +27,19 @@ STANDIN = Path(__file__).resolve().parent / "data" / "ardupilot_bindings_standin
 VM_I_COUNT = 10000      # SCR_VM_I_COUNT default: instructions one run of a script may take
 HEAP_BYTES = 200 * 1024  # SCR_HEAP_SIZE default on SITL / Linux / boards of 1 MB and more
 
+# Runs f and counts the VM instructions it executes; with script_only, only those of the
+# script's own functions (ArduPilot's bindings are C and do not count against the limit).
 _COUNTED = """
-return function(f)
+return function(f, script_only)
   local n = 0
-  debug.sethook(function() n = n + 1 end, '', 1)
+  local function count()
+    if not script_only then
+      n = n + 1
+    elseif debug.getinfo(2, 'S').source == '=ftc_mixer.lua' then
+      n = n + 1
+    end
+  end
+  debug.sethook(count, '', 1)
   local r = table.pack(pcall(f))
   debug.sethook()
   return n, table.unpack(r, 1, r.n)
@@ -43,7 +52,9 @@ class Autopilot:
     returned function every returned delay (lua_scripts: next run = start + delay), on a
     manual clock; counts the VM instructions of every run."""
 
-    def __init__(self, script: str, stored_request: float = 0.0, frame_class: int = 17) -> None:
+    def __init__(self, script: str, stored_request: float = 0.0, frame_class: int = 17,
+                 script_only: bool = False) -> None:
+        self.script_only = script_only
         self.lua = lua53.LuaRuntime(unpack_returned_tuples=True)
         self.lua.execute(STANDIN.read_text(encoding="utf-8"))
         self.s = self.lua.globals().STANDIN
@@ -63,7 +74,7 @@ class Autopilot:
         return float(self.lua.globals().STANDIN_F32(float(x)))
 
     def _run(self, fn: Any) -> tuple[Any, ...]:
-        n, ok, *ret = self._counted(fn)
+        n, ok, *ret = self._counted(fn, self.script_only)
         assert ok, ret
         self.max_instructions = max(self.max_instructions, n)
         return tuple(ret)
@@ -233,10 +244,21 @@ def test_standin_keeps_the_documented_refusals() -> None:
         lua.execute("motor_factor_table():roll(12, 0.5)")
 
 
-def test_script_fits_the_default_heap_and_instruction_limit(script: str) -> None:
-    ap = Autopilot(script)
+@pytest.mark.parametrize("name", ["coax_octo_paper", "coax_octo_interference"])
+def test_figures_script_fits_the_default_heap_and_instruction_limit(name: str) -> None:
+    export = export_factors(load_airframe(name))
+    script = render_script(export)
+    ap = Autopilot(script, script_only=True)
+    boot, ap.max_instructions = ap.max_instructions, 0
     ap.run_ms(2000)
-    assert ap.max_instructions < VM_I_COUNT
+    idle, ap.max_instructions = ap.max_instructions, 0
+    for s in export.sets:
+        ap.param_set(s.mask)
+        ap.run_ms(PERIOD_MS)
+    print(f"\n{name}: {len(export.sets)} sets, script {len(script.encode()) / 1024:.0f} KB, "
+          f"Lua heap after boot {ap.heap_bytes / 1024:.0f} KB, VM instructions: boot {boot}, "
+          f"poll {idle}, poll that loads {ap.max_instructions}")
+    assert max(boot, idle, ap.max_instructions) < VM_I_COUNT / 4
     assert ap.heap_bytes < HEAP_BYTES / 2
 
 

@@ -3,4 +3,4 @@
 mixer octo-ftc switches (docs/ardupilot.md). Imports nothing but numpy and ``mixers``.
 """
 
-__all__ = ["curve", "frames"]
+__all__ = ["curve", "factors", "frames", "lua"]

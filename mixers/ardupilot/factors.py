@@ -183,7 +183,7 @@ def nominal_factors(airframe: Airframe) -> FloatArray:
         if peak > 0.0:
             raw[:, c] = 0.5 * raw[:, c] / peak
     raw[:, 3] = np.maximum(raw[:, 3], 0.0) / float(raw[:, 3].max())
-    return np.round(raw, 12) + 0.0
+    return np.asarray(np.round(raw, 12) + 0.0, dtype=float)
 
 
 def _effectiveness_ap(airframe: Airframe, failed: Iterable[int], order: tuple[int, ...]) -> FloatArray:

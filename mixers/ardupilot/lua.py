@@ -137,6 +137,6 @@ def parse_statustext(text: str) -> MixerMessage | None:
     m = _REFUSED.match(text)
     if m:
         shown = m.group(1)
-        mask = int(shown[2:], 16) if re.fullmatch(r"0x[0-9A-F]{2,}", shown) else None
-        return MixerMessage("refused", mask, int(m.group(2), 16), shown)
+        refused = int(shown[2:], 16) if re.fullmatch(r"0x[0-9A-F]{2,}", shown) else None
+        return MixerMessage("refused", refused, int(m.group(2), 16), shown)
     return None
