@@ -4,8 +4,10 @@ bindings it calls (tests/data/ardupilot_bindings_standin.lua), and its export co
 from __future__ import annotations
 
 import math
+import re
 import subprocess
 import sys
+from decimal import Decimal
 from pathlib import Path
 from typing import Any
 
@@ -267,6 +269,28 @@ def test_script_is_deterministic_and_carries_the_hash(export: FactorExport, scri
     assert again == script
     assert export.sha256 in script and f"local HASH24 = {export.hash24}" in script
     assert "{{" not in script
+
+
+def _nearest_float32(text: str) -> float:
+    """The float32 nearest to a decimal text, exactly (what ArduPilot's LUA_32BITS parser
+    should give), by comparing the neighbours of the double's float32 in exact decimals."""
+    x = Decimal(text)
+    f = np.float32(float(text))
+    candidates = [np.nextafter(f, np.float32(-np.inf)), f, np.nextafter(f, np.float32(np.inf))]
+    return float(min(candidates, key=lambda c: abs(Decimal(float(c)) - x)))
+
+
+@pytest.mark.parametrize("name", ["coax_octo_paper", "coax_octo_interference"])
+def test_factor_text_reads_the_same_as_float32_and_as_double(name: str) -> None:
+    # ArduPilot builds Lua with LUA_32BITS (float32 numbers): it reads each factor straight
+    # to float32, lupa's Lua to a double that the binding then rounds to float32. The two
+    # must agree (no double rounding) for the loaded tables to equal the exported ones.
+    script = render_script(export_factors(load_airframe(name)))
+    words = re.findall(r"'([-0-9. e+]+)'", script)
+    numbers = {w for line in words for w in line.split()}
+    assert len(numbers) > 20
+    for w in numbers:
+        assert _nearest_float32(w) == float(np.float32(float(w))), w
 
 
 def test_required_params() -> None:
