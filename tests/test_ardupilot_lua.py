@@ -3,6 +3,7 @@ bindings it calls (tests/data/ardupilot_bindings_standin.lua), and its export co
 
 from __future__ import annotations
 
+import json
 import math
 import re
 import subprocess
@@ -333,3 +334,16 @@ def test_export_command_refuses_an_airframe_without_ardupilot_section(tmp_path: 
                            "--airframe", str(bare), "--out", str(tmp_path / "x.lua")],
                           capture_output=True, text=True, timeout=120, check=False)
     assert proc.returncode == 2 and "[ardupilot]" in proc.stderr
+
+
+def test_export_to_stdout_keeps_the_summary_on_stderr(capsys: pytest.CaptureFixture[str]) -> None:
+    from ftc_service import cli
+
+    assert cli.main(["mixers", "export-ardupilot", "--out", "-", "--json"]) == 0
+    out, err = capsys.readouterr()
+    export = export_factors(load_airframe("coax_octo_paper"))
+    assert out == render_script(export)
+    summary = json.loads(err)
+    assert summary["hash"] == export.sha256 and summary["ftc_hash"] == export.hash24
+    assert summary["sets"] == [s.mask for s in export.sets]
+    assert summary["params"] == required_params(export)
