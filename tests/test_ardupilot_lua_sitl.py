@@ -51,6 +51,7 @@ class Link:
         self.texts: list[tuple[float, str]] = []
         self.named: list[tuple[float, str, float]] = []
         self.mav_type: int | None = None
+        self.params: dict[str, float] = {}
 
     def pump(self, timeout_s: float) -> Any:
         msg = self.m.recv_match(blocking=True, timeout=timeout_s)
@@ -62,6 +63,8 @@ class Link:
             self.texts.append((now, msg.text))
         elif kind == "NAMED_VALUE_FLOAT":
             self.named.append((now, msg.name, msg.value))
+        elif kind == "PARAM_VALUE":
+            self.params[msg.param_id] = msg.param_value
         elif kind == "HEARTBEAT" and msg.get_srcComponent() == 1:
             self.mav_type = msg.type
         return msg
@@ -161,18 +164,12 @@ def test_boot_rule_resets_a_stored_request_across_a_reboot(sitl: Link) -> None:
     t_reboot = time.monotonic()
     sitl.m.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, 0,
                                  1, 0, 0, 0, 0, 0, 0)
-    sitl.wait("the script's ready after the reboot",
-              lambda: sitl.text_after(t_reboot, "FTC mixer script ready, nominal"), 90.0)
-    assert sitl.mix_after(t_reboot, 0) or sitl.wait("FTC_MIX 0", lambda: sitl.mix_after(t_reboot, 0), 3.0)
+    t_ready = sitl.wait("the script's ready after the reboot",
+                        lambda: sitl.text_after(t_reboot, "FTC mixer script ready, nominal"), 90.0)
+    sitl.wait("FTC_MIX 0", lambda: sitl.mix_after(t_reboot, 0), 3.0)
+    sitl.params.pop("SCR_USER1", None)
     sitl.m.mav.param_request_read_send(1, 1, b"SCR_USER1", -1)
-    values: list[float] = []
-
-    def got() -> bool:
-        msg = sitl.pump(0.2)
-        if msg is not None and msg.get_type() == "PARAM_VALUE" and msg.param_id == "SCR_USER1":
-            values.append(msg.param_value)
-        return bool(values)
-
-    sitl.wait("SCR_USER1's value", got, 5.0)
-    assert values[-1] == 0.0
-    assert not any(ts >= t_reboot and name == "FTC_MIX" and value == 0x10 for ts, name, value in sitl.named)
+    sitl.wait("SCR_USER1's value", lambda: "SCR_USER1" in sitl.params, 5.0)
+    assert sitl.params["SCR_USER1"] == 0.0
+    sitl.wait("a heartbeat after the reboot", lambda: sitl.mix_after(t_ready + 1.0, 0), 3.0)
+    assert not any(ts >= t_ready and name == "FTC_MIX" and value == 0x10 for ts, name, value in sitl.named)
