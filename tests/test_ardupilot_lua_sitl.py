@@ -52,9 +52,17 @@ class Link:
         self.named: list[tuple[float, str, float]] = []
         self.mav_type: int | None = None
         self.params: dict[str, float] = {}
+        self._beat = 0.0
 
     def pump(self, timeout_s: float) -> Any:
-        msg = self.m.recv_match(blocking=True, timeout=timeout_s)
+        from pymavlink import mavutil
+
+        now = time.monotonic()
+        if now - self._beat >= 0.5:  # ArduPilot sends only to links it has heard from
+            self.m.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID,
+                                      0, 0, 0)
+            self._beat = now
+        msg = self.m.recv_match(blocking=True, timeout=min(timeout_s, 0.5))
         now = time.monotonic()
         if msg is None:
             return None
@@ -111,7 +119,9 @@ def sitl(export: FactorExport, tmp_path_factory: pytest.TempPathFactory) -> Iter
                             cwd=work, stdout=log, stderr=subprocess.STDOUT)
     try:
         link = Link()
-        link.wait("the script's ready", lambda: link.text_after(0.0, "FTC mixer script ready, nominal"), 90.0)
+        # the first "ready" may go out before ArduPilot has heard from this link: the
+        # once-a-second FTC_HASH says the script runs
+        link.wait("the script's FTC_HASH", lambda: any(n == "FTC_HASH" for _, n, _ in link.named), 120.0)
         yield link
     finally:
         proc.terminate()
@@ -127,8 +137,8 @@ def test_script_starts_on_frame_class_17_and_reports_its_hash(sitl: Link, export
     sitl.wait("FTC_HASH", lambda: any(n == "FTC_HASH" for _, n, _ in sitl.named), 5.0)
     assert {v for _, n, v in sitl.named if n == "FTC_HASH"} == {float(export.hash24)}
     assert [v for _, n, v in sitl.named if n == "FTC_MIX"][0] == 0.0
-    sitl.wait("a heartbeat", lambda: sitl.mav_type is not None, 5.0)
-    assert sitl.mav_type == 14  # MAV_TYPE_OCTOROTOR: Motors_dynamic:init(8) ran
+    # MAV_TYPE_OCTOROTOR once Motors_dynamic:init(8) ran (a quadrotor, the default, before)
+    sitl.wait("an octorotor's heartbeat", lambda: sitl.mav_type == 14, 5.0)
 
 
 def test_requests_are_confirmed_and_refusals_keep_the_last_set(sitl: Link, export: FactorExport) -> None:
