@@ -41,7 +41,8 @@ class Link:
         deadline = time.monotonic() + 60.0
         while True:
             try:
-                self.m = mavutil.mavlink_connection(f"tcp:127.0.0.1:{_PORT}", source_system=245,
+                # system 255: SYSID_MYGCS, whose RC overrides ArduPilot accepts
+                self.m = mavutil.mavlink_connection(f"tcp:127.0.0.1:{_PORT}", source_system=255,
                                                     autoreconnect=True)
                 break
             except OSError:
@@ -53,6 +54,8 @@ class Link:
         self.mav_type: int | None = None
         self.params: dict[str, float] = {}
         self._beat = 0.0
+        self.servo_us: list[int] = []
+        self.armed = False
 
     def pump(self, timeout_s: float) -> Any:
         from pymavlink import mavutil
@@ -71,10 +74,13 @@ class Link:
             self.texts.append((now, msg.text))
         elif kind == "NAMED_VALUE_FLOAT":
             self.named.append((now, msg.name, msg.value))
+        elif kind == "SERVO_OUTPUT_RAW":
+            self.servo_us = [getattr(msg, f"servo{k}_raw") for k in range(1, 9)]
         elif kind == "PARAM_VALUE":
             self.params[msg.param_id] = msg.param_value
         elif kind == "HEARTBEAT" and msg.get_srcComponent() == 1:
             self.mav_type = msg.type
+            self.armed = bool(msg.base_mode & 128)  # MAV_MODE_FLAG_SAFETY_ARMED
         return msg
 
     def wait(self, what: str, pred: Any, timeout_s: float) -> float:
@@ -112,7 +118,8 @@ def sitl(export: FactorExport, tmp_path_factory: pytest.TempPathFactory) -> Iter
     (work / "scripts").mkdir()
     (work / "scripts" / SCRIPT_NAME).write_text(render_script(export), encoding="utf-8")
     defaults = work / "ftc_mixer.parm"
-    defaults.write_text(parm_text(export), encoding="utf-8")
+    # ARMING_CHECK 0: the motor-output test arms on the ground without a GPS fix
+    defaults.write_text(parm_text(export) + "ARMING_CHECK 0\n", encoding="utf-8")
     log = (work / "sitl.log").open("wb")
     proc = subprocess.Popen([SITL, "--model", "octa-quad", "--speedup", "1", "-I", str(_INSTANCE),
                              "--defaults", str(defaults), "--home", _HOME],
@@ -163,6 +170,50 @@ def test_requests_are_confirmed_and_refusals_keep_the_last_set(sitl: Link, expor
         message = parse_statustext(expected)
         assert message is not None and message.kept == 0x10
         assert sitl.mix_after(t, 0x10)
+
+
+def _hold_throttle(sitl: Link, duration_s: float) -> None:
+    end = time.monotonic() + duration_s
+    while time.monotonic() < end:
+        sitl.m.mav.rc_channels_override_send(1, 1, 1500, 1500, 1620, 1500, 0, 0, 0, 0)
+        sitl.pump(0.2)
+
+
+def test_a_loaded_set_drives_the_motor_outputs(sitl: Link) -> None:
+    # Armed in STABILIZE at a fixed throttle: a failed set's motors go to MOT_SPIN_MIN
+    # (1150 us, zero thrust on the pinned curve), the others carry the load; so factor slot
+    # k-1 is ArduPilot motor k, servo output k.
+    from pymavlink import mavutil
+
+    sitl.m.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                 mavutil.mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, 50000, 0, 0, 0, 0, 0)
+    t = sitl.param_set(0)
+    sitl.wait("nominal", lambda: sitl.mix_after(t, 0), 2.0)
+    asked = [0.0]
+
+    def arm() -> bool:  # refused until the EKF has aligned: asked again every second
+        if time.monotonic() - asked[0] >= 1.0:
+            sitl.m.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0,
+                                         1, 21196, 0, 0, 0, 0, 0)
+            asked[0] = time.monotonic()
+        return sitl.armed
+
+    sitl.wait("armed", arm, 60.0)
+    try:
+        _hold_throttle(sitl, 3.0)
+        nominal = list(sitl.servo_us)
+        assert len(nominal) == 8 and min(nominal) > 1300, (nominal, sitl.texts[-8:])
+        for mask, off in ((0x10, {5}), (0x50, {5, 7})):
+            t = sitl.param_set(mask)
+            sitl.wait(f"{mask:#x}", lambda: sitl.mix_after(t, mask), 2.0)
+            _hold_throttle(sitl, 1.0)
+            out = sitl.servo_us
+            assert all(abs(out[k - 1] - 1150) <= 2 for k in off), out
+            assert all(out[k - 1] > 1300 for k in range(1, 9) if k not in off), out
+    finally:
+        sitl.m.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0,
+                                     0, 21196, 0, 0, 0, 0, 0)
+        sitl.pump(1.0)
 
 
 def test_boot_rule_resets_a_stored_request_across_a_reboot(sitl: Link) -> None:
