@@ -125,3 +125,15 @@ def test_export_hash_is_stable_and_fits_a_float() -> None:
     b = export_factors(airframe, default_table(airframe))
     assert a.sha256 == b.sha256 and a.canonical_json() == b.canonical_json()
     assert 0 <= a.hash24 < 2**24 and float(np.float32(a.hash24)) == a.hash24
+
+
+def test_the_companion_asks_only_for_sets_the_script_knows() -> None:
+    # The ArduPilot backend requests a set when its status is in FLYABLE (else the best
+    # flyable subset): exactly the sets the export holds, with the same masks.
+    from ftc_service.runtime.backends.ardupilot import FLYABLE, ardupilot_mask as backend_mask
+
+    airframe = load_airframe("coax_octo_paper")
+    order = airframe.ardupilot.motor_order  # type: ignore[union-attr]
+    table = default_table(airframe)
+    assert exported_sets(airframe) == tuple(sorted(backend_mask(e.failed, order) for e in table
+                                                   if e.status in FLYABLE))

@@ -19,8 +19,8 @@ from mixers.airframe import load_airframe
 from mixers.ardupilot.curve import PINNED_PARAMS
 from mixers.ardupilot.factors import FactorExport, ardupilot_mask, export_factors
 from mixers.ardupilot.lua import (
-    HEARTBEAT_MS, PERIOD_MS, MixerMessage, parm_text, parse_statustext, render_script,
-    required_params,
+    HEARTBEAT_MS, PERIOD_MS, REPEAT_FOR_MS, REPEAT_MS, MixerMessage, parm_text, parse_statustext,
+    render_script, required_params,
 )
 from mixers.table import TableStatus, default_table
 
@@ -222,9 +222,14 @@ def test_heartbeat_sends_the_loaded_mask_and_the_hash_at_1_hz(export: FactorExpo
     ap.param_set(0x50)
     ap.run_ms(3000)
     assert ap.named("FTC_HASH") == [float(export.hash24)] * 4          # boot + 3 s
-    assert ap.named("FTC_MIX") == [0.0, 80.0, 80.0, 80.0, 80.0]        # boot, confirm, 3 beats
     beats = [n.t_ms for n in ap.s.named.values() if n.name == "FTC_HASH"]
     assert np.diff(beats).tolist() == [HEARTBEAT_MS] * 3
+    mixes = [(n.t_ms, n.value) for n in ap.s.named.values() if n.name == "FTC_MIX"]
+    assert mixes[0] == (0, 0.0) and {v for _, v in mixes[1:]} == {80.0}
+    # the confirmation, then a repeat every REPEAT_MS for REPEAT_FOR_MS, then the beats
+    t_confirm = mixes[1][0]
+    repeats = [t for t, _ in mixes[2:] if t not in beats]
+    assert repeats == list(range(t_confirm + REPEAT_MS, t_confirm + REPEAT_FOR_MS, REPEAT_MS))
 
 
 def test_without_the_dynamic_matrix_the_script_reports_and_stops(script: str) -> None:

@@ -36,7 +36,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -52,7 +52,7 @@ from mixers.table import MixerLaw, MixerTable, TableStatus, default_table
 
 __all__ = [
     "COLUMNS", "FACTOR_SLOTS", "FactorExport", "FactorSet", "ardupilot_mask", "export_factors",
-    "exported_sets", "failed_from_mask", "moments", "nominal_factors",
+    "exported_sets", "failed_from_mask", "failed_of", "mask_of", "moments", "nominal_factors",
 ]
 
 #: Column order of every factor array here: ArduPilot's demand axes.
@@ -144,10 +144,22 @@ def _frame(airframe: Airframe) -> tuple[int, int, tuple[int, ...]]:
     return ap.frame_class, ap.frame_type, tuple(ap.motor_order)
 
 
+def mask_of(failed_airframe_motors: Iterable[int], motor_order: Sequence[int]) -> int:
+    """The request mask of a failed set, given the motor order: bit k-1 set when ArduPilot
+    motor k drives a failed airframe motor (motors not in the order are ignored)."""
+    dead = set(failed_airframe_motors)
+    return sum(1 << k for k, motor in enumerate(motor_order) if motor in dead)
+
+
+def failed_of(mask: int, motor_order: Sequence[int]) -> tuple[int, ...]:
+    """The airframe motors (sorted) a mask names, given the motor order; bits beyond the
+    order's motors are ignored. The inverse of :func:`mask_of`."""
+    return tuple(sorted(motor for k, motor in enumerate(motor_order) if mask >> k & 1))
+
+
 def ardupilot_mask(failed_airframe_motors: Iterable[int], airframe: Airframe) -> int:
     """The request mask (ArduPilot numbering) of a failed set in the airframe's numbering."""
-    order = _frame(airframe)[2]
-    return sum(1 << order.index(m) for m in validate_fault_set(failed_airframe_motors))
+    return mask_of(validate_fault_set(failed_airframe_motors), _frame(airframe)[2])
 
 
 def failed_from_mask(mask: int, airframe: Airframe) -> tuple[int, ...]:
@@ -162,7 +174,7 @@ def failed_from_mask(mask: int, airframe: Airframe) -> tuple[int, ...]:
     order = _frame(airframe)[2]
     if isinstance(mask, bool) or not isinstance(mask, int) or not 0 <= mask < 1 << len(order):
         raise ValueError(f"mixer mask must be an integer in [0, {1 << len(order)}), got {mask!r}")
-    return tuple(sorted(order[k] for k in range(len(order)) if mask >> k & 1))
+    return failed_of(mask, order)
 
 
 def nominal_factors(airframe: Airframe) -> FloatArray:

@@ -18,7 +18,8 @@ from mixers.ardupilot.curve import PINNED_PARAMS
 from mixers.ardupilot.factors import COLUMNS, FACTOR_SLOTS, FactorExport, FactorSet
 
 __all__ = [
-    "HEARTBEAT_MS", "MixerMessage", "PERIOD_MS", "REQUEST_PARAM", "SCRIPT_NAME", "parm_text",
+    "HEARTBEAT_MS", "MixerMessage", "PERIOD_MS", "REPEAT_FOR_MS", "REPEAT_MS", "REQUEST_PARAM",
+    "SCRIPT_NAME", "parm_text",
     "parse_statustext", "render_script", "required_params",
 ]
 
@@ -26,6 +27,11 @@ __all__ = [
 PERIOD_MS = 5
 #: Period of the FTC_MIX / FTC_HASH heartbeat (ms).
 HEARTBEAT_MS = 1000
+#: After a request, FTC_MIX is sent again every REPEAT_MS for REPEAT_FOR_MS (ms): a
+#: PARAM_SET repeated with the same value is no new request to the script, so a lost
+#: confirmation is covered by these repeats well inside the companion's retry bound.
+REPEAT_MS = 20
+REPEAT_FOR_MS = 200
 #: The parameter the companion sets to request a set.
 REQUEST_PARAM = "SCR_USER1"
 #: File name the script is installed under (APM/scripts/ on the autopilot's SD card).
@@ -67,6 +73,7 @@ def render_script(export: FactorExport) -> str:
         "FRAME_CLASS": str(export.frame_class), "FRAME_TYPE": str(export.frame_type),
         "MOTOR_ORDER": ", ".join(map(str, export.motor_order)), "N_MOTORS": str(n),
         "N_SLOTS": str(FACTOR_SLOTS), "PERIOD_MS": str(PERIOD_MS), "HEARTBEAT_MS": str(HEARTBEAT_MS),
+        "REPEAT_MS": str(REPEAT_MS), "REPEAT_FOR_MS": str(REPEAT_FOR_MS),
         "TEST_ORDER": ", ".join(map(str, export.testing_order)),
         "SETS": "\n".join(_set_lines(s) for s in export.sets),
     }

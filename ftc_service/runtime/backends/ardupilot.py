@@ -39,6 +39,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from ftc_link.framing import pack_next
 from ftc_link.transport import Transport
+from mixers.ardupilot.factors import failed_of, mask_of
 from mixers.table import TableStatus
 from ftc_service.control.events import Event
 from ftc_service.control.monitor import FaultMonitor
@@ -58,18 +59,10 @@ MSG_ID_ESC_TELEMETRY_5_TO_8 = 11031
 _USEC_WRAP_S = 2 ** 32 / 1e6
 
 
-def ardupilot_mask(failed: Sequence[int], motor_order: Sequence[int]) -> int:
-    """The mixer request's mask of an airframe failed set: bit k-1 = ArduPilot motor k.
-
-    (A private conversion until ``mixers.ardupilot`` ships the shared one.)
-    """
-    dead = set(failed)
-    return sum(1 << k for k, motor in enumerate(motor_order) if motor in dead)
-
-
-def failed_of_mask(mask: int, motor_order: Sequence[int]) -> tuple[int, ...]:
-    """The airframe failed set a mask names (its inverse)."""
-    return tuple(sorted(motor for k, motor in enumerate(motor_order) if mask >> k & 1))
+# The mixer request's mask (bit k-1 = ArduPilot motor k) and back, shared with the script's
+# export (mixers.ardupilot.factors): ardupilot_mask(failed, motor_order), failed_of_mask(mask, motor_order).
+ardupilot_mask = mask_of
+failed_of_mask = failed_of
 
 
 def best_flyable_subset(failed: Sequence[int], status_of: Callable[[Sequence[int]], TableStatus],
