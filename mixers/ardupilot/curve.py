@@ -79,8 +79,12 @@ class ThrustCurve:
         e = self.expo
         if abs(e) < _EXPO_ZERO:
             return thrust
+        # ArduPilot's ((e - 1) + sqrt(D)) / (2 e), rationalised to 2 t / ((1 - e) + sqrt(D)):
+        # the same value without the cancellation at small e.
         root = np.sqrt(np.maximum((1.0 - e) ** 2 + 4.0 * e * thrust, 0.0))
-        return np.clip(((e - 1.0) + root) / (2.0 * e), 0.0, 1.0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            throttle = np.where(thrust > 0.0, 2.0 * thrust / ((1.0 - e) + root), 0.0)
+        return np.clip(throttle, 0.0, 1.0)
 
     def pwm_from_thrust(self, thrust_fraction: ArrayLike) -> NDArray[np.float64]:
         """PWM (us) ArduPilot outputs for a thrust demand in [0, 1] (clipped to it)."""
@@ -95,7 +99,7 @@ class ThrustCurve:
         """
         actuator = (np.asarray(pwm_us, dtype=float) - self.pwm_min_us) / (self.pwm_max_us - self.pwm_min_us)
         throttle = np.clip((actuator - self.spin_min) / (self.spin_max - self.spin_min), 0.0, 1.0)
-        e = self.expo
+        e = 0.0 if abs(self.expo) < _EXPO_ZERO else self.expo  # linear, as the forward map takes it
         return np.asarray(np.clip(e * throttle**2 + (1.0 - e) * throttle, 0.0, 1.0))
 
     def params(self) -> dict[str, float]:
