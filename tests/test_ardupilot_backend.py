@@ -565,3 +565,20 @@ def test_a_set_the_script_cannot_fly_lands_on_the_best_subset_or_releases_the_pa
     assert set(keep) < set(bad) and backend.core.supervisor.status_of(keep) != TableStatus.UNCONTROLLABLE
     (event,) = [e for e in reports if e.kind == "unflyable_set"]
     assert event.extra["action"] == action and event.extra["kept"] == list(keep)
+
+
+def test_esc_telemetry_off_the_wire_is_recognised() -> None:
+    # Over a real link the parser hands ESC_TELEMETRY_* out as pymavlink's MAVLink_unknown
+    # (id -2, the common dialect lacks them): the side link must still take them.
+    from pymavlink.dialects.v20 import ardupilotmega as apm
+
+    from ftc_link.framing import FrameParser, LinkStats
+    from ftc_service.runtime.backends.ardupilot import is_esc_telemetry
+
+    packer = apm.MAVLink(None, srcSystem=1, srcComponent=1)
+    zeros = [0] * 4
+    data = (apm.MAVLink_esc_telemetry_1_to_4_message(zeros, [1600] * 4, zeros, zeros, [2000] * 4, zeros).pack(packer)
+            + apm.MAVLink_esc_telemetry_5_to_8_message(zeros, [1600] * 4, zeros, zeros, [2000] * 4, zeros).pack(packer)
+            + packer.heartbeat_encode(2, 3, 0, 0, 4).pack(packer))
+    msgs = FrameParser(LinkStats()).parse(data)
+    assert [is_esc_telemetry(m) for m in msgs] == [True, True, False]

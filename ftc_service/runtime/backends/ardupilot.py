@@ -23,7 +23,7 @@ MAV_CMD_NAV_LAND is sent (copter switches to LAND; it does not stop a spin).
 
 from __future__ import annotations
 
-__all__ = ["ArdupilotOptions", "ArdupilotBackend", "ardupilot_mask", "best_flyable_subset", "failed_of_mask"]
+__all__ = ["ArdupilotOptions", "ArdupilotBackend", "ardupilot_mask", "best_flyable_subset", "failed_of_mask", "is_esc_telemetry"]
 
 import asyncio
 import itertools
@@ -55,6 +55,15 @@ MIXER_JOURNAL_NAME = "mixer.json"
 FLYABLE = frozenset({TableStatus.CONTROLLABLE, TableStatus.YAW_SACRIFICED})
 MSG_ID_ESC_TELEMETRY_1_TO_4 = 11030
 MSG_ID_ESC_TELEMETRY_5_TO_8 = 11031
+#: how the link's parser hands them out: the common dialect lacks them, so they arrive as
+#: pymavlink's MAVLink_unknown (id -2, type UNKNOWN_<id>); decoded ones keep their id
+_ESC_TELEMETRY_TYPES = frozenset({f"UNKNOWN_{MSG_ID_ESC_TELEMETRY_1_TO_4}", f"UNKNOWN_{MSG_ID_ESC_TELEMETRY_5_TO_8}",
+                                  "ESC_TELEMETRY_1_TO_4", "ESC_TELEMETRY_5_TO_8"})
+
+
+def is_esc_telemetry(msg: Any) -> bool:
+    """Whether ``msg`` is ESC_TELEMETRY_1_TO_4 or 5_TO_8, decoded or as the parser's unknown."""
+    return bool(msg.get_type() in _ESC_TELEMETRY_TYPES)
 #: SERVO_OUTPUT_RAW.time_usec is 32 bits: it wraps after 4294.967296 s of boot time
 _USEC_WRAP_S = 2 ** 32 / 1e6
 
@@ -225,7 +234,7 @@ class ArdupilotBackend:
             except asyncio.TimeoutError:
                 continue
             port.log_packet(msg.get_msgbuf())
-            if msg.get_msgId() in (MSG_ID_ESC_TELEMETRY_1_TO_4, MSG_ID_ESC_TELEMETRY_5_TO_8):
+            if is_esc_telemetry(msg):
                 self.counts["esc_side_link"] += 1
                 self.on_esc_telemetry(msg)
 
