@@ -1,0 +1,68 @@
+"""The verdict on one ArduPilot flight, from the plant's truth and the daemon's events.
+
+Peak tilt and altitude loss per failure come from ``state.csv`` (``offline.fault_windows``);
+isolations and their latency from the daemon's ``events.jsonl`` matched to the truth's
+``fault_injected`` records (``offline.summary.match_faults``); the outcome from the truth's
+``crash`` and ``touchdown`` records. Nothing the autopilot or the daemon says about
+itself decides a verdict.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from ftc_service.offline.fault_windows import fault_windows
+from ftc_service.offline.summary import match_faults, read_state_csv
+
+__all__ = ["judge", "read_jsonl"]
+
+
+def read_jsonl(path: Path) -> list[dict[str, Any]]:
+    """The records of a JSON-lines file ([] if it does not exist; a torn last line is skipped)."""
+    if not path.exists():
+        return []
+    out = []
+    for line in path.read_text(encoding="utf-8").splitlines():
+        try:
+            out.append(json.loads(line))
+        except json.JSONDecodeError:
+            continue
+    return out
+
+
+def _landing_s(events: list[dict[str, Any]], truth: list[dict[str, Any]]) -> float:
+    downs = [float(r["t_s"]) for r in truth if r.get("kind") in ("touchdown", "crash")]
+    return max(downs) if downs else float("inf")
+
+
+def judge(run_dir: Path, *, spec_dict: Mapping[str, Any], error: str | None,
+          exit_codes: Mapping[str, int]) -> dict[str, Any]:
+    """The flight's summary (written by the caller as ``summary.json``)."""
+    truth = read_jsonl(run_dir / "physics" / "truth.jsonl")
+    events = read_jsonl(run_dir / "daemon" / "events.jsonl")
+    state_path = run_dir / "physics" / "state.csv"
+    injected = [(float(r["t_s"]), int(r["motor"])) for r in truth
+                if r.get("kind") == "fault_injected" and r.get("type") != "ok"]
+    crash = next((r for r in truth if r.get("kind") == "crash"), None)
+    windows = []
+    if state_path.exists() and injected:
+        end = float(crash["t_s"]) if crash else _landing_s(events, truth)
+        windows = [w.to_dict() for w in fault_windows(read_state_csv(state_path), injected, end)]
+    faults, false_alarms, wrong = match_faults(truth, events)
+    switched = [e for e in events if e.get("kind") == "mixer_switched"]
+    return {
+        "spec": dict(spec_dict),
+        "outcome": "crashed" if crash else ("aborted" if error else "landed"),
+        "error": error,
+        "crash": crash,
+        "windows": windows,
+        "faults": faults,
+        "false_alarms": false_alarms,
+        "wrong_isolations": wrong,
+        "mixer_switches": [{k: e.get(k) for k in ("t_s", "mask", "attempts", "confirm_latency_s")}
+                           for e in switched],
+        "exit_codes": dict(exit_codes),
+    }
