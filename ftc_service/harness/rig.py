@@ -82,11 +82,11 @@ def spawn(name: str, argv: list[str], run_dir: Path, env: dict[str, str] | None 
     return Proc(name, argv, popen, out, err)
 
 
-def wait_for_listen_port(proc: Proc, timeout_s: float = 30.0) -> int:
-    """The UDP port a ``ftc sitl --listen udpin:HOST:0`` reported on stderr."""
+def wait_for_listen_port(proc: Proc, timeout_s: float = 30.0, pattern: re.Pattern[str] = _LISTENING) -> int:
+    """The UDP port a ``ftc sitl --listen udpin:HOST:0`` reported on stderr (group 2 of ``pattern``)."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
-        match = _LISTENING.search(proc.stderr())
+        match = pattern.search(proc.stderr())
         if match:
             return int(match.group(2))
         if proc.poll() is not None:

@@ -21,6 +21,7 @@ reported (``offline.summary.match_faults``) and the outcome.
 from __future__ import annotations
 
 import json
+import re
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
@@ -33,8 +34,8 @@ from ftc_service.harness.rig import Proc, ftc_argv, spawn, stop_all, wait_for_li
 
 __all__ = ["FlightSpec", "fly"]
 
-DAEMON_PORT = 14570     # ArduPilot's SERIAL1 sends here (udpclient); the daemon listens
-PILOT_URL = "tcp:127.0.0.1:5760"  # ArduPilot's SERIAL0
+DAEMON_PORT = 14570     # ArduPilot's SERIAL1 sends here (udpclient); the daemon listens (+ 10 per instance)
+_SIDE_PORT = re.compile(r"MAVLink side port on udpin:([0-9.]+):(\d+)")
 
 
 @dataclass(frozen=True)
@@ -50,6 +51,7 @@ class FlightSpec:
     gap_s: float = 8.0
     after_s: float = 8.0
     seed: int = 1
+    instance: int = 0
     ardupilot: str | None = None
     extra: dict[str, Any] = field(default_factory=dict)
 
@@ -73,9 +75,10 @@ def _scenario_without_faults(spec: FlightSpec, run_dir: Path) -> Path:
 def _start_physics(spec: FlightSpec, run_dir: Path) -> tuple[Proc, int]:
     scenario = _scenario_without_faults(spec, run_dir)
     proc = spawn("physics", ftc_argv("sitl", "--ardupilot-json", "--scenario", str(scenario),
+                                     "--json-listen", f"udpin:127.0.0.1:{9002 + 10 * spec.instance}",
                                      "--listen", "udpin:127.0.0.1:0", "--log-dir", str(run_dir / "physics"),
                                      "--esc-telemetry-hz", f"{spec.esc_telemetry_hz:g}"), run_dir)
-    return proc, wait_for_listen_port(proc)
+    return proc, wait_for_listen_port(proc, pattern=_SIDE_PORT)
 
 
 def _start_daemon(spec: FlightSpec, run_dir: Path, physics_port: int, script_hash: int | None) -> Proc:
@@ -86,7 +89,7 @@ def _start_daemon(spec: FlightSpec, run_dir: Path, physics_port: int, script_has
         ardupilot["script_hash"] = script_hash
     config = write_toml(run_dir / "daemon.toml", {"vehicle_backend": "ardupilot", "ardupilot": ardupilot})
     return spawn("daemon", ftc_argv("run", "--config", str(config), "--backend", "ardupilot",
-                                    "--connect", f"udpin:127.0.0.1:{DAEMON_PORT}",
+                                    "--connect", f"udpin:127.0.0.1:{DAEMON_PORT + 10 * spec.instance}",
                                     "--log-dir", str(run_dir / "daemon")), run_dir)
 
 
@@ -144,9 +147,10 @@ def fly(spec: FlightSpec, run_dir: Path) -> dict[str, Any]:
             script, script_hash = _export_script(airframe.name, run_dir)
             procs.append(_start_daemon(spec, run_dir, port, script_hash))
         params = write_params(run_dir / "ardupilot.parm", flight_params(airframe, scripted_mixer=spec.mixer == "octo"))
-        serials = {1: f"udpclient:127.0.0.1:{DAEMON_PORT}"} if spec.mixer == "octo" else {}
-        procs.append(start_arducopter(binary, run_dir, params, serials=serials, script=script))
-        _fly_plan(spec, Pilot(PILOT_URL), _Injector(port))
+        serials = {1: f"udpclient:127.0.0.1:{DAEMON_PORT + 10 * spec.instance}"} if spec.mixer == "octo" else {}
+        procs.append(start_arducopter(binary, run_dir, params, serials=serials, script=script,
+                                      instance=spec.instance))
+        _fly_plan(spec, Pilot(f"tcp:127.0.0.1:{5760 + 10 * spec.instance}"), _Injector(port))
     except PilotError as err:
         error = str(err)
     finally:

@@ -56,6 +56,8 @@ def flight_params(airframe: Airframe, *, scripted_mixer: bool) -> dict[str, floa
         # SITL's barometer: the standard atmosphere's temperature at the default home (584 m),
         # so the baro reads the physics' true height.
         "BARO_GND_TEMP": 11.2,
+        # The rig flies without RC, a battery monitor or a calibrated compass set-up.
+        "ARMING_CHECK": 0.0,
     })
     for k in range(1, len(frame.motor_order) + 1):
         params[f"SERVO{k}_FUNCTION"] = float(32 + k)  # ArduPilot motor k on output k
@@ -72,18 +74,19 @@ def write_params(path: Path, params: Mapping[str, float]) -> Path:
 
 def start_arducopter(binary: Path, run_dir: Path, params_file: Path, *, json_host: str = "127.0.0.1",
                      serials: Mapping[int, str] | None = None, script: Path | None = None,
-                     speedup: float = 1.0) -> Proc:
+                     speedup: float = 1.0, instance: int = 0) -> Proc:
     """``arducopter`` with JSON physics at ``json_host`` (UDP 9002), in ``run_dir``.
 
     ``serials`` maps a SERIALn to ArduPilot's port syntax (``udpclient:127.0.0.1:14570``);
-    SERIAL0 stays TCP 5760, where the rig's ground station connects. ``script``, when given,
-    is copied to ``run_dir/scripts/``.
+    SERIAL0 stays TCP 5760, where the rig's ground station connects. ``instance`` moves
+    ArduPilot's ports by 10 each (TCP 5760 + 10 I, JSON 9002 + 10 I), so flights can run side
+    by side. ``script``, when given, is copied to ``run_dir/scripts/``.
     """
     if script is not None:
         (run_dir / "scripts").mkdir(exist_ok=True)
         (run_dir / "scripts" / script.name).write_bytes(script.read_bytes())
     argv = [str(binary), "--model", f"JSON:{json_host}", "--speedup", f"{speedup:g}", "-w",
-            "--defaults", str(params_file), "-I0"]
+            "--defaults", str(params_file), f"-I{instance}"]
     for n, port in sorted((serials or {}).items()):
         argv += [f"--serial{n}", port]
     return spawn("arducopter", argv, run_dir)
