@@ -115,8 +115,7 @@ class _Injector:
 
 def _fly_plan(spec: FlightSpec, pilot: Pilot, injector: _Injector) -> None:
     pilot.wait_heartbeat()
-    pilot.wait_ready_to_arm()
-    pilot.set_mode("GUIDED")
+    pilot.wait_ready_to_fly()
     pilot.arm()
     pilot.takeoff(spec.altitude_m)
     pilot.pump(spec.settle_s)
@@ -155,13 +154,19 @@ def fly(spec: FlightSpec, run_dir: Path) -> dict[str, Any]:
         error = str(err)
     finally:
         codes = stop_all(procs)
-    summary = judge(run_dir, spec_dict=asdict(spec), error=error, exit_codes=codes)
+    summary = judge(run_dir, spec_dict=asdict(spec), error=error, exit_codes=codes,
+                    hold_s=spec.after_s)
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
     return summary
 
 
-def _export_script(airframe: str, run_dir: Path) -> tuple[Path, int | None]:
-    from mixers.ardupilot.lua import export_script
+def _export_script(airframe_name: str, run_dir: Path) -> tuple[Path, int]:
+    """The Lua mixer for ``airframe_name`` in ``run_dir`` and its FTC_HASH."""
+    from mixers.airframe import load_airframe
+    from mixers.ardupilot.factors import export_factors
+    from mixers.ardupilot.lua import render_script
 
+    export = export_factors(load_airframe(airframe_name))
     path = run_dir / "ftc_mixer.lua"
-    return path, export_script(airframe, path)
+    path.write_text(render_script(export), encoding="utf-8")
+    return path, export.hash24

@@ -33,14 +33,10 @@ def read_jsonl(path: Path) -> list[dict[str, Any]]:
     return out
 
 
-def _landing_s(events: list[dict[str, Any]], truth: list[dict[str, Any]]) -> float:
-    downs = [float(r["t_s"]) for r in truth if r.get("kind") in ("touchdown", "crash")]
-    return max(downs) if downs else float("inf")
-
-
 def judge(run_dir: Path, *, spec_dict: Mapping[str, Any], error: str | None,
-          exit_codes: Mapping[str, int]) -> dict[str, Any]:
-    """The flight's summary (written by the caller as ``summary.json``)."""
+          exit_codes: Mapping[str, int], hold_s: float) -> dict[str, Any]:
+    """The flight's summary (written by the caller as ``summary.json``); the last failure's
+    window ends ``hold_s`` after it (the landing follows), or at a crash."""
     truth = read_jsonl(run_dir / "physics" / "truth.jsonl")
     events = read_jsonl(run_dir / "daemon" / "events.jsonl")
     state_path = run_dir / "physics" / "state.csv"
@@ -49,7 +45,7 @@ def judge(run_dir: Path, *, spec_dict: Mapping[str, Any], error: str | None,
     crash = next((r for r in truth if r.get("kind") == "crash"), None)
     windows = []
     if state_path.exists() and injected:
-        end = float(crash["t_s"]) if crash else _landing_s(events, truth)
+        end = min(injected[-1][0] + hold_s, float(crash["t_s"]) if crash else float("inf"))
         windows = [w.to_dict() for w in fault_windows(read_state_csv(state_path), injected, end)]
     faults, false_alarms, wrong = match_faults(truth, events)
     switched = [e for e in events if e.get("kind") == "mixer_switched"]

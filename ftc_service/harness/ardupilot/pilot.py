@@ -18,8 +18,6 @@ __all__ = ["COPTER_MODES", "Pilot", "PilotError"]
 #: ArduCopter's custom mode numbers (ArduCopter/mode.h).
 COPTER_MODES = {"STABILIZE": 0, "ALT_HOLD": 2, "AUTO": 3, "GUIDED": 4, "LOITER": 5, "RTL": 6, "LAND": 9}
 
-_PREARM_BIT = 1 << 28  # MAV_SYS_STATUS_PREARM_CHECK in onboard_control_sensors_health
-
 
 class PilotError(RuntimeError):
     """A step of the flight did not happen within its bound (the message says which)."""
@@ -62,7 +60,11 @@ class Pilot:
             if msg.get_type() in kinds and pred(msg):
                 return msg
         said = " | ".join(list(self.texts)[-5:]) or "nothing"
-        raise PilotError(f"ArduPilot: {what} did not happen within {timeout_s:g} s (last STATUSTEXTs: {said})")
+        seen = ", ".join(sorted(self.last)) or "none"
+        if "LOCAL_POSITION_NED" in self.last:
+            seen += f" (last LOCAL_POSITION_NED z {self.last['LOCAL_POSITION_NED'].z:.2f} m)"
+        raise PilotError(f"ArduPilot: {what} did not happen within {timeout_s:g} s (last STATUSTEXTs: {said}; "
+                         f"messages seen: {seen})")
 
     def pump(self, duration_s: float) -> None:
         """Read (and remember) whatever arrives for ``duration_s``."""
@@ -109,10 +111,14 @@ class Pilot:
         self.wait(f"mode {mode}", lambda m: m.get_srcComponent() == 1 and m.custom_mode == number,
                   ["HEARTBEAT"], timeout_s)
 
-    def wait_ready_to_arm(self, timeout_s: float = 120.0) -> None:
-        """Until SYS_STATUS says the pre-arm checks pass (EKF converged, GPS fix, ...)."""
-        self.wait("the pre-arm checks passing", lambda m: bool(m.onboard_control_sensors_health & _PREARM_BIT),
-                  ["SYS_STATUS"], timeout_s)
+    def wait_ready_to_fly(self, timeout_s: float = 180.0) -> None:
+        """Until the EKF has an absolute horizontal position (EKF_STATUS_REPORT flags:
+        POS_HORIZ_ABS set, CONST_POS_MODE clear), then GUIDED: take-off needs both."""
+        self.request_rate(193, 4.0)  # EKF_STATUS_REPORT
+        self.wait("an EKF position", lambda m: bool(m.flags & 16) and not m.flags & 128,
+                  ["EKF_STATUS_REPORT"], timeout_s)
+        self.request_rate(32, 20.0)  # LOCAL_POSITION_NED, for the take-off and landing waits
+        self.set_mode("GUIDED")
 
     def arm(self, timeout_s: float = 30.0) -> None:
         deadline = time.monotonic() + timeout_s
@@ -121,11 +127,18 @@ class Pilot:
                 said = " | ".join(list(self.texts)[-5:])
                 raise PilotError(f"ArduPilot refused to arm for {timeout_s:g} s: {said}")
             self.pump(1.0)
+        self.wait("the armed flag", lambda m: m.get_srcComponent() == 1 and bool(m.base_mode & 128),
+                  ["HEARTBEAT"], timeout_s)
 
-    def takeoff(self, altitude_m: float, timeout_s: float = 60.0, tolerance_m: float = 0.1) -> None:
+    def takeoff(self, altitude_m: float, timeout_s: float = 60.0, tolerance_m: float = 0.5) -> None:
         """MAV_CMD_NAV_TAKEOFF, then wait until the height is within ``tolerance_m`` of ``altitude_m``."""
-        result = self.command(22, 0, 0, 0, 0, 0, 0, float(altitude_m))
-        if result != 0:
-            raise PilotError(f"ArduPilot refused NAV_TAKEOFF (result {result})")
+        for _ in range(5):  # refused while the motors still spool up after arming
+            result = self.command(22, 0, 0, 0, 0, 0, 0, float(altitude_m))
+            if result == 0:
+                break
+            self.pump(0.5)
+        else:
+            said = " | ".join(list(self.texts)[-5:]) or "nothing"
+            raise PilotError(f"ArduPilot refused NAV_TAKEOFF (result {result}); last STATUSTEXTs: {said}")
         self.wait(f"reaching {altitude_m:g} m", lambda m: -m.z >= altitude_m - tolerance_m,
                   ["LOCAL_POSITION_NED"], timeout_s)
