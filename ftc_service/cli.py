@@ -34,6 +34,7 @@ COMMANDS = {
     "demo": "ftc_service.harness.demo",           # ftc demo
     "campaign": "ftc_service.harness.campaign",   # ftc campaign SPEC --out DIR
     "report": "ftc_service.offline.report",         # ftc report DIR
+    "ardupilot": "ftc_service.harness.ardupilot.cli",  # ftc ardupilot compare
     "bench": "ftc_service.bench_cli",             # ftc bench allocation|plant|flood|loop|reconfigure|restart
     "keygen": "ftc_link.keygen_cli",              # ftc keygen FILE
 }

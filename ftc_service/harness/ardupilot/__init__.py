@@ -4,4 +4,4 @@ side-by-side comparison of ArduPilot alone with ArduPilot plus octo-ftc
 (docs/ardupilot.md). Needs an ArduCopter SITL binary: ``OCTO_FTC_ARDUPILOT_SITL``.
 """
 
-__all__ = ["launch", "pilot"]
+__all__ = ["cli", "compare", "flight", "judge", "launch", "pilot"]

@@ -1,0 +1,70 @@
+"""``ftc ardupilot``: fly ArduCopter SITL on octo-ftc's plant, alone or with octo-ftc.
+
+    ftc ardupilot compare [--cases singles,paper] [--configs ardupilot,octo-observer,octo-rpm]
+                          [--seeds 1] [--jobs 2] [--ardupilot PATH] --out DIR
+
+The ArduCopter SITL binary comes from ``--ardupilot`` or ``OCTO_FTC_ARDUPILOT_SITL``
+(docs/ardupilot.md, "ArduPilot in the loop"); without one the command exits 2 saying so.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+__all__ = ["register", "run"]
+
+
+def _names(text: str, known: dict[str, object], what: str) -> list[str]:
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    bad = [n for n in names if n not in known]
+    if bad or not names:
+        raise argparse.ArgumentTypeError(f"unknown {what} {bad or text!r}; known: {', '.join(known)}")
+    return names
+
+
+def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
+    from ftc_service.harness.ardupilot.compare import CASES, CONFIGS
+
+    parser = subparsers.add_parser(
+        "ardupilot", help="fly ArduCopter SITL on octo-ftc's plant, alone or with octo-ftc switching its mixer",
+        description="Fly ArduCopter SITL (a binary you built; OCTO_FTC_ARDUPILOT_SITL or --ardupilot) on the "
+        "JSON physics, hover at --altitude, fail motors, and compare ArduPilot alone with ArduPilot plus octo-ftc "
+        "from the plant's truth. Exit 0 when every flight ran, 1 if one could not be flown, 2 on bad usage.")
+    sub = parser.add_subparsers(dest="ardupilot_command", metavar="ACTION", required=True)
+    cmp = sub.add_parser("compare", help="fly cases x configurations side by side")
+    cmp.add_argument("--cases", type=lambda t: _names(t, dict(CASES), "case"), default=["singles", "paper"],
+                     help=f"comma-separated: {', '.join(CASES)} [singles,paper]")
+    cmp.add_argument("--configs", type=lambda t: _names(t, dict(CONFIGS), "configuration"),
+                     default=list(CONFIGS), help=f"comma-separated: {', '.join(CONFIGS)} [all]")
+    cmp.add_argument("--seeds", default="1", help="comma-separated noise seeds [%(default)s]")
+    cmp.add_argument("--scenario", default="paper-iros2015", help="airframe, noise and wind from this scenario "
+                     "(its faults are not used) [%(default)s]")
+    cmp.add_argument("--altitude", type=float, default=5.0, help="hover height (m) [%(default)s]")
+    cmp.add_argument("--gap", type=float, default=8.0, help="seconds between failures [%(default)s]")
+    cmp.add_argument("--jobs", type=int, default=1, help="flights at a time (one ArduPilot instance each) [%(default)s]")
+    cmp.add_argument("--ardupilot", help="ArduCopter SITL binary [$OCTO_FTC_ARDUPILOT_SITL]")
+    cmp.add_argument("--out", required=True, help="directory for the flights and results.jsonl")
+    cmp.add_argument("--json", action="store_true", help="print the results as JSON on stdout")
+    cmp.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ftc_service.harness.ardupilot.compare import compare, plan, table
+    from ftc_service.harness.ardupilot.flight import FlightSpec
+    from ftc_service.harness.ardupilot.launch import ArdupilotMissing, find_binary
+
+    try:
+        binary = find_binary(args.ardupilot)
+        seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
+    except (ArdupilotMissing, ValueError) as err:
+        print(f"ftc ardupilot: {err}")
+        return 2
+    if args.jobs < 1 or not 0.5 <= args.altitude <= 100 or args.gap <= 0:
+        print("ftc ardupilot: --jobs must be at least 1, --altitude within 0.5-100 m, --gap positive")
+        return 2
+    base = FlightSpec(scenario=args.scenario, altitude_m=args.altitude, gap_s=args.gap, ardupilot=str(binary))
+    results = compare(plan(args.cases, args.configs, seeds, base), Path(args.out), jobs=args.jobs)
+    print(json.dumps(results, indent=2) if args.json else table(results))
+    return 1 if any(r["outcome"] == "aborted" for r in results) else 0

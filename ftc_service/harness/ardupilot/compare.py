@@ -1,0 +1,98 @@
+"""ArduPilot alone against ArduPilot with octo-ftc switching its mixer, side by side.
+
+A comparison is a list of flights (:class:`~ftc_service.harness.ardupilot.flight.FlightSpec`):
+every case (a sequence of failed motors) flown by every configuration (ArduPilot's own
+FRAME_CLASS 4 mixer; octo-ftc observer only; octo-ftc with rpm), ``jobs`` flights at a
+time on separate ArduPilot instances. Each flight's ``summary.json`` is a line of
+``results.jsonl``; :func:`table` prints them as rows per failure.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from collections.abc import Iterable, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+from ftc_service.harness.ardupilot.flight import FlightSpec, fly
+
+__all__ = ["CASES", "CONFIGS", "compare", "plan", "table"]
+
+#: case name -> the failure sequences it flies
+CASES: dict[str, tuple[tuple[int, ...], ...]] = {
+    "singles": tuple((m,) for m in range(1, 9)),
+    "paper": ((6, 2, 4, 8),),
+}
+
+#: configuration name -> (mixer, rpm rate Hz)
+CONFIGS: dict[str, tuple[str, float]] = {
+    "ardupilot": ("ardupilot", 0.0),
+    "octo-observer": ("octo", 0.0),
+    "octo-rpm": ("octo", 100.0),
+}
+
+
+def plan(cases: Iterable[str], configs: Iterable[str], seeds: Iterable[int], base: FlightSpec) -> list[tuple[str, FlightSpec]]:
+    """(name, spec) of every flight, configurations side by side within each case."""
+    flights = []
+    for case in cases:
+        for motors in CASES[case]:
+            for seed in seeds:
+                for config in configs:
+                    mixer, rpm = CONFIGS[config]
+                    name = f"{config}-{'-'.join(map(str, motors))}-s{seed}"
+                    flights.append((name, replace(base, motors=motors, seed=seed, mixer=mixer,  # type: ignore[arg-type]
+                                                  esc_telemetry_hz=rpm)))
+    return flights
+
+
+def compare(flights: Sequence[tuple[str, FlightSpec]], out_dir: Path, jobs: int = 1,
+            first_instance: int = 1) -> list[dict[str, Any]]:
+    """Fly ``flights`` (``jobs`` at a time) into ``out_dir/NAME``; their summaries, in order."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    results: list[dict[str, Any] | None] = [None] * len(flights)
+
+    def one(i: int) -> None:
+        name, spec = flights[i]
+        spec = replace(spec, instance=first_instance + i % max(1, jobs))
+        summary = fly(spec, out_dir / name)
+        summary["name"] = name
+        results[i] = summary
+        print(f"ftc ardupilot: {name}: {summary['outcome']}" + (f" ({summary['error']})" if summary["error"] else ""),
+              file=sys.stderr, flush=True)
+
+    with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
+        # in rounds of ``jobs`` flights: the flights of one round have distinct instance
+        # numbers, so no two running ArduPilots share a port
+        for start in range(0, len(flights), max(1, jobs)):
+            list(pool.map(one, range(start, min(len(flights), start + max(1, jobs)))))
+    done = [r for r in results if r is not None]
+    with (out_dir / "results.jsonl").open("w", encoding="utf-8") as fh:
+        for r in done:
+            fh.write(json.dumps(r) + "\n")
+    return done
+
+
+def _num(x: Any, fmt: str) -> str:
+    return "-" if x is None else format(x, fmt)
+
+
+def table(results: Iterable[dict[str, Any]]) -> str:
+    """One row per failure of every flight: configuration, case, seed, outcome, peak tilt,
+    altitude loss, isolation latency and correctness, and the mixer's confirmation delay."""
+    rows = ["| flight | failure | outcome | peak tilt (deg) | altitude loss (m) | isolated (s) | correct | mixer confirmed (s) |",
+            "|---|---|---|---|---|---|---|---|"]
+    for r in results:
+        switches = [s for s in r.get("mixer_switches", []) if s.get("mask")]
+        for i, w in enumerate(r.get("windows", [])):
+            fault = next((f for f in r.get("faults", []) if f["motor"] == w["motor"]), {})
+            confirm = switches[i].get("confirm_latency_s") if i < len(switches) else None
+            rows.append(f"| {r.get('name')} | {w['motor']} | {r['outcome']} | {_num(w['peak_tilt_deg'], '.1f')} | "
+                        f"{_num(w['altitude_loss_m'], '.3f')} | {_num(fault.get('latency_s'), '.3f')} | "
+                        f"{fault.get('correct', '-') if r['spec']['mixer'] == 'octo' else '-'} | {_num(confirm, '.3f')} |")
+        if not r.get("windows"):
+            rows.append(f"| {r.get('name')} | - | {r['outcome']} | - | - | - | - | - |")
+    return "\n".join(rows)
