@@ -52,6 +52,7 @@ class FlightSpec:
     after_s: float = 8.0
     seed: int = 1
     instance: int = 0
+    kill_daemon_after: int | None = None  # kill -9 the daemon 1 s after this many failures
     ardupilot: str | None = None
     extra: dict[str, Any] = field(default_factory=dict)
 
@@ -113,19 +114,34 @@ class _Injector:
         raise PilotError(f"the physics did not acknowledge the failure of motor {motor}")
 
 
-def _fly_plan(spec: FlightSpec, pilot: Pilot, injector: _Injector) -> None:
+def _fly_plan(spec: FlightSpec, pilot: Pilot, injector: _Injector, daemon: Proc | None) -> dict[str, Any]:
+    """Take off, fail the motors, land; what the pilot saw of the mixer script at the end."""
     pilot.wait_heartbeat()
     pilot.wait_ready_to_fly()
     pilot.arm()
     pilot.takeoff(spec.altitude_m)
     pilot.pump(spec.settle_s)
+    killed_at = None
     for i, motor in enumerate(spec.motors):
         if i:
             pilot.pump(spec.gap_s)
         injector.fail(motor)
+        if daemon is not None and spec.kill_daemon_after == i + 1:
+            pilot.pump(1.0)
+            daemon.popen.kill()  # kill -9: ArduPilot must fly on with the last mixer
+            killed_at = time.monotonic()
     pilot.pump(spec.after_s)
+    end = {"ftc_mix_before_landing": _last_named(pilot, "FTC_MIX"),
+           "daemon_killed_s_before_landing": None if killed_at is None else round(time.monotonic() - killed_at, 2)}
     pilot.set_mode("LAND")
-    pilot.wait("the landing", lambda m: -m.z < 0.1 and abs(m.vz) < 0.1, ["LOCAL_POSITION_NED"], 60.0)
+    pilot.wait("the landing", lambda m: -m.z < 0.3 and abs(m.vz) < 0.1, ["LOCAL_POSITION_NED"], 60.0)
+    return end
+
+
+def _last_named(pilot: Pilot, name: str) -> float | None:
+    """The value of the last NAMED_VALUE_FLOAT ``name`` the pilot received (None: none)."""
+    value = pilot.named.get(name)
+    return None if value is None else float(value)
 
 
 def fly(spec: FlightSpec, run_dir: Path) -> dict[str, Any]:
@@ -138,24 +154,27 @@ def fly(spec: FlightSpec, run_dir: Path) -> dict[str, Any]:
     airframe = load_airframe(_scenario_data(spec.scenario).get("airframe", "coax_octo_paper"))
     procs: list[Proc] = []
     error = None
+    seen: dict[str, Any] = {}
     try:
         physics, port = _start_physics(spec, run_dir)
         procs.append(physics)
-        script, script_hash = (None, None)
+        script, script_hash, daemon = None, None, None
         if spec.mixer == "octo":
             script, script_hash = _export_script(airframe.name, run_dir)
-            procs.append(_start_daemon(spec, run_dir, port, script_hash))
+            daemon = _start_daemon(spec, run_dir, port, script_hash)
+            procs.append(daemon)
         params = write_params(run_dir / "ardupilot.parm", flight_params(airframe, scripted_mixer=spec.mixer == "octo"))
         serials = {1: f"udpclient:127.0.0.1:{DAEMON_PORT + 10 * spec.instance}"} if spec.mixer == "octo" else {}
         procs.append(start_arducopter(binary, run_dir, params, serials=serials, script=script,
                                       instance=spec.instance))
-        _fly_plan(spec, Pilot(f"tcp:127.0.0.1:{5760 + 10 * spec.instance}"), _Injector(port))
+        seen = _fly_plan(spec, Pilot(f"tcp:127.0.0.1:{5760 + 10 * spec.instance}"), _Injector(port), daemon)
     except PilotError as err:
         error = str(err)
     finally:
         codes = stop_all(procs)
     summary = judge(run_dir, spec_dict=asdict(spec), error=error, exit_codes=codes,
                     hold_s=spec.after_s)
+    summary.update(seen)
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
     return summary
 

@@ -40,6 +40,7 @@ class Pilot:
                     raise PilotError(f"cannot connect to ArduPilot at {url}: {err}") from None
                 time.sleep(0.2)
         self.texts: deque[str] = deque(maxlen=200)
+        self.named: dict[str, float] = {}
         self.last: dict[str, Any] = {}
 
     # ----- receiving -----------------------------------------------------------------
@@ -48,6 +49,8 @@ class Pilot:
         self.last[kind] = msg
         if kind == "STATUSTEXT":
             self.texts.append(str(msg.text))
+        elif kind == "NAMED_VALUE_FLOAT":
+            self.named[str(msg.name)] = float(msg.value)
 
     def wait(self, what: str, pred: Callable[[Any], bool], kinds: list[str], timeout_s: float) -> Any:
         """The first message of ``kinds`` for which ``pred`` holds; PilotError after ``timeout_s``."""
