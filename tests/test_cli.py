@@ -17,7 +17,7 @@ def _choices(parser: argparse.ArgumentParser) -> dict[str, argparse.ArgumentPars
 def test_every_contract_command_is_registered():
     commands = _choices(cli.build_parser())
     assert set(commands) == {"mixers", "sitl", "inject", "run", "simulate", "demo", "bench",
-                             "keygen", "campaign", "report"}
+                             "keygen", "campaign", "report", "ardupilot"}
     assert set(_choices(commands["mixers"])) == {"build", "show", "list", "export-ardupilot"}
     assert set(_choices(commands["bench"])) == {"allocation", "plant", "loop", "flood", "fuzz", "reconfigure", "restart",
                                                 "detect", "campaign", "simulate", "arm-loss"}

@@ -88,7 +88,7 @@ def table(results: Iterable[dict[str, Any]]) -> str:
     for r in results:
         switches = [s for s in r.get("mixer_switches", []) if s.get("mask")]
         for i, w in enumerate(r.get("windows", [])):
-            fault = next((f for f in r.get("faults", []) if f["motor"] == w["motor"]), {})
+            fault: dict[str, Any] = next((f for f in r.get("faults", []) if f["motor"] == w["motor"]), {})
             confirm = switches[i].get("confirm_latency_s") if i < len(switches) else None
             rows.append(f"| {r.get('name')} | {w['motor']} | {r['outcome']} | {_num(w['peak_tilt_deg'], '.1f')} | "
                         f"{_num(w['altitude_loss_m'], '.3f')} | {_num(fault.get('latency_s'), '.3f')} | "
