@@ -1,7 +1,8 @@
 """``ftc ardupilot``: fly ArduCopter SITL on octo-ftc's plant, alone or with octo-ftc.
 
-    ftc ardupilot compare [--cases singles,paper] [--configs ardupilot,octo-observer,octo-rpm]
-                          [--seeds 1] [--jobs 2] [--ardupilot PATH] --out DIR
+    ftc ardupilot compare [--cases singles,paper,doubles,first-two]
+                          [--configs ardupilot,octo-observer,octo-rpm] [--seeds 1,2,3]
+                          [--kill-daemon-after N] [--jobs 2] [--ardupilot PATH] --out DIR
 
 The ArduCopter SITL binary comes from ``--ardupilot`` or ``OCTO_FTC_ARDUPILOT_SITL``
 (docs/ardupilot.md, "ArduPilot in the loop"); without one the command exits 2 saying so.
@@ -43,6 +44,8 @@ def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") 
                      "(its faults are not used) [%(default)s]")
     cmp.add_argument("--altitude", type=float, default=5.0, help="hover height (m) [%(default)s]")
     cmp.add_argument("--gap", type=float, default=8.0, help="seconds between failures [%(default)s]")
+    cmp.add_argument("--kill-daemon-after", type=int, metavar="N",
+                     help="kill -9 the daemon 1 s after the N-th failure (octo configurations)")
     cmp.add_argument("--jobs", type=int, default=1, help="flights at a time (one ArduPilot instance each) [%(default)s]")
     cmp.add_argument("--ardupilot", help="ArduCopter SITL binary [$OCTO_FTC_ARDUPILOT_SITL]")
     cmp.add_argument("--out", required=True, help="directory for the flights and results.jsonl")
@@ -64,7 +67,17 @@ def run(args: argparse.Namespace) -> int:
     if args.jobs < 1 or not 0.5 <= args.altitude <= 100 or args.gap <= 0:
         print("ftc ardupilot: --jobs must be at least 1, --altitude within 0.5-100 m, --gap positive")
         return 2
-    base = FlightSpec(scenario=args.scenario, altitude_m=args.altitude, gap_s=args.gap, ardupilot=str(binary))
-    results = compare(plan(args.cases, args.configs, seeds, base), Path(args.out), jobs=args.jobs)
+    from mixers.resources import read_named_toml
+    from sitl.errors import ScenarioError
+
+    try:
+        airframe = str(read_named_toml(args.scenario, "sitl", "scenarios", "scenario", ScenarioError)
+                       .get("airframe", "coax_octo_paper"))
+    except ScenarioError as err:
+        print(f"ftc ardupilot: {err}")
+        return 2
+    base = FlightSpec(scenario=args.scenario, altitude_m=args.altitude, gap_s=args.gap, ardupilot=str(binary),
+                      kill_daemon_after=args.kill_daemon_after)
+    results = compare(plan(args.cases, args.configs, seeds, base, airframe), Path(args.out), jobs=args.jobs)
     print(json.dumps(results, indent=2) if args.json else table(results))
     return 1 if any(r["outcome"] == "aborted" for r in results) else 0

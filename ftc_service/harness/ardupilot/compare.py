@@ -19,13 +19,29 @@ from typing import Any
 
 from ftc_service.harness.ardupilot.flight import FlightSpec, fly
 
-__all__ = ["CASES", "CONFIGS", "compare", "plan", "table"]
+__all__ = ["CASES", "CONFIGS", "compare", "flyable_doubles", "plan", "table"]
 
-#: case name -> the failure sequences it flies
+#: case name -> the failure sequences it flies ("doubles" is filled from the airframe's table)
 CASES: dict[str, tuple[tuple[int, ...], ...]] = {
     "singles": tuple((m,) for m in range(1, 9)),
     "paper": ((6, 2, 4, 8),),
+    "first-two": ((6, 2),),
+    "doubles": (),
 }
+
+
+def flyable_doubles(airframe_name: str) -> tuple[tuple[int, int], ...]:
+    """Every pair of motors whose failed set the table calls ``controllable`` or ``yaw_sacrificed``."""
+    import itertools
+
+    from mixers.airframe import load_airframe
+    from mixers.table import TableStatus, default_table
+
+    airframe = load_airframe(airframe_name)
+    table = default_table(airframe)
+    numbers = [m.number for m in airframe.motors]
+    return tuple(p for p in itertools.combinations(numbers, 2)
+                 if table.entry(p).status in (TableStatus.CONTROLLABLE, TableStatus.YAW_SACRIFICED))
 
 #: configuration name -> (mixer, rpm rate Hz)
 CONFIGS: dict[str, tuple[str, float]] = {
@@ -35,17 +51,20 @@ CONFIGS: dict[str, tuple[str, float]] = {
 }
 
 
-def plan(cases: Iterable[str], configs: Iterable[str], seeds: Iterable[int], base: FlightSpec) -> list[tuple[str, FlightSpec]]:
+def plan(cases: Iterable[str], configs: Iterable[str], seeds: Iterable[int], base: FlightSpec,
+         airframe_name: str = "coax_octo_paper") -> list[tuple[str, FlightSpec]]:
     """(name, spec) of every flight, configurations side by side within each case."""
     flights = []
     for case in cases:
-        for motors in CASES[case]:
+        sequences = flyable_doubles(airframe_name) if case == "doubles" else CASES[case]
+        for motors in sequences:
             for seed in seeds:
                 for config in configs:
                     mixer, rpm = CONFIGS[config]
                     name = f"{config}-{'-'.join(map(str, motors))}-s{seed}"
+                    kill = base.kill_daemon_after if mixer == "octo" else None
                     flights.append((name, replace(base, motors=motors, seed=seed, mixer=mixer,  # type: ignore[arg-type]
-                                                  esc_telemetry_hz=rpm)))
+                                                  esc_telemetry_hz=rpm, kill_daemon_after=kill)))
     return flights
 
 
