@@ -30,7 +30,7 @@ from typing import Any, Literal
 
 from ftc_service.harness.ardupilot.launch import find_binary, flight_params, start_arducopter, write_params
 from ftc_service.harness.ardupilot.pilot import Pilot, PilotError
-from ftc_service.harness.rig import Proc, ftc_argv, spawn, stop_all, wait_for_listen_port, write_toml
+from ftc_service.harness.rig import Proc, RigError, ftc_argv, spawn, stop_all, wait_for_listen_port, write_toml
 
 __all__ = ["FlightSpec", "fly"]
 
@@ -168,7 +168,7 @@ def fly(spec: FlightSpec, run_dir: Path) -> dict[str, Any]:
         procs.append(start_arducopter(binary, run_dir, params, serials=serials, script=script,
                                       instance=spec.instance))
         seen = _fly_plan(spec, Pilot(f"tcp:127.0.0.1:{5760 + 10 * spec.instance}"), _Injector(port), daemon)
-    except PilotError as err:
+    except (PilotError, RigError) as err:  # the flight could not be flown: said in its summary
         error = str(err)
     finally:
         codes = stop_all(procs)
