@@ -60,6 +60,7 @@ def _run_dir(tmp_path: Path) -> Path:
     (tmp_path / "physics").mkdir()
     (tmp_path / "daemon").mkdir()
     truth = [{"t_s": 10.0, "kind": "fault_injected", "motor": 6, "type": "off"},
+             {"t_s": 10.075, "kind": "motor_output_idle", "motor": 6, "ardupilot_motor": 5, "pwm_us": 1150},
              {"t_s": 20.0, "kind": "fault_injected", "motor": 2, "type": "off"}]
     (tmp_path / "physics" / "truth.jsonl").write_text("".join(json.dumps(r) + "\n" for r in truth))
     events = [{"t_s": 10.06, "kind": "fault_isolated", "motor": 6, "source": "observer"},
@@ -84,4 +85,5 @@ def test_judge_reads_the_truth_and_the_daemon_s_events(tmp_path: Path) -> None:
     assert [f["correct"] for f in summary["faults"]] == [True, False]   # motor 2 was never isolated
     assert summary["mixer_switches"] == [{"t_s": 10.07, "mask": 16, "attempts": 1, "confirm_latency_s": 0.004}]
     text = table([{**summary, "name": "octo-observer-6-2-s1"}])
-    assert "| octo-observer-6-2-s1 | 6 | landed | 3.0 | 0.200 | 0.060 | True | 0.004 |" in text
+    assert [f["mixer_effect_s"] for f in summary["faults"]] == [0.075, None]
+    assert "| octo-observer-6-2-s1 | 6 | landed | 3.0 | 0.200 | 0.060 | True | 0.004 | 0.075 |" in text

@@ -455,3 +455,23 @@ def test_the_server_replies_to_the_sender_and_an_arducopter_restart_keeps_the_si
     assert server.physics.plant.t_s == pytest.approx(0.1, abs=1e-6)
     server.handle_json(b"junk", ardupilot)  # dropped: no reply
     assert len(json_sock.sent) == 240 and server.summary()["json"]["bad_magic"] == 1
+
+
+def test_a_motor_output_dropping_to_no_thrust_is_a_truth_record_in_plant_time(tmp_path):
+    # The moment a switched mixer takes a motor out (its PWM at MOT_SPIN_MIN while the
+    # others fly) is recorded once per drop, in plant time and in airframe numbering.
+    logs = RunLogs(tmp_path)
+    phys = physics(logs=logs)
+    peer = Peer(phys)
+    idle = int(ThrustCurve().pwm_from_thrust(0.0))
+    peer.run(0.1, [1000] * 8)                                  # disarmed: all at the bottom, no record
+    peer.run(0.1, [pwm_for(0.5)] * 8)
+    t_drop = phys.plant.t_s
+    out = [pwm_for(0.5)] * 8
+    out[4] = idle                                              # ArduPilot motor 5 = airframe motor 6
+    peer.run(0.1, out)
+    peer.run(0.1, out)                                         # still idle: no second record
+    logs.close()
+    records = [r for r in read_truth(tmp_path / "truth.jsonl") if r["kind"] == "motor_output_idle"]
+    assert [(r["motor"], r["ardupilot_motor"]) for r in records] == [(6, 5)]
+    assert records[0]["t_s"] == pytest.approx(t_drop, abs=1e-6)

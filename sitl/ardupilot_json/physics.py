@@ -109,6 +109,7 @@ class JsonPhysics:
         self.last_frame: int | None = None
         self._reply: bytes | None = None
         self._chute_low_seen = False
+        self._idle: list[bool] = []
 
     def _new_plant(self) -> Plant:
         plant = self._make_plant()
@@ -162,7 +163,22 @@ class JsonPhysics:
         self.counters["pwm_out_of_range"] += bad
         self.counters["frames"] += 1
         self._watch_parachute(pkt.pwm_us)
+        self._watch_idle(pkt.pwm_us)
         self.plant.lockstep(command, 1.0 / pkt.frame_rate_hz, self.logs.state if self.logs is not None else None)
+
+    def _watch_idle(self, pwm_us: tuple[int, ...]) -> None:
+        """A truth record ``motor_output_idle`` when a motor's PWM drops to the no-thrust point
+        (MOT_SPIN_MIN) while another motor still has thrust: the moment a switched mixer
+        takes a motor out, in plant time (docs/sitl.md)."""
+        order = self._motor_order
+        idle_us = self.curve.pwm_from_thrust(0.0) + 0.5
+        idle = [0 < pwm_us[k] <= idle_us for k in range(len(order))]
+        if len(self._idle) == len(idle) and not all(idle) and self.logs is not None:
+            for k, now in enumerate(idle):
+                if now and not self._idle[k]:
+                    self.logs.write({"t_s": round(self.plant.t_s, 6), "kind": "motor_output_idle",
+                                     "motor": order[k], "ardupilot_motor": k + 1, "pwm_us": int(pwm_us[k])})
+        self._idle = idle
 
     def _watch_parachute(self, pwm_us: tuple[int, ...]) -> None:
         plant = self.plant

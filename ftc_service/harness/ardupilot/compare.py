@@ -102,8 +102,9 @@ def _num(x: Any, fmt: str) -> str:
 def table(results: Iterable[dict[str, Any]]) -> str:
     """One row per failure of every flight: configuration, case, seed, outcome, peak tilt,
     altitude loss, isolation latency and correctness, and the mixer's confirmation delay."""
-    rows = ["| flight | failure | outcome | peak tilt (deg) | altitude loss (m) | isolated (s) | correct | mixer confirmed (s) |",
-            "|---|---|---|---|---|---|---|---|"]
+    rows = ["| flight | failure | outcome | peak tilt (deg) | altitude loss (m) | isolated (s) | correct | "
+            "mixer confirmed (s) | mixer in effect (s) |",
+            "|---|---|---|---|---|---|---|---|---|"]
     for r in results:
         switches = [s for s in r.get("mixer_switches", []) if s.get("mask")]
         for i, w in enumerate(r.get("windows", [])):
@@ -111,7 +112,8 @@ def table(results: Iterable[dict[str, Any]]) -> str:
             confirm = switches[i].get("confirm_latency_s") if i < len(switches) else None
             rows.append(f"| {r.get('name')} | {w['motor']} | {r['outcome']} | {_num(w['peak_tilt_deg'], '.1f')} | "
                         f"{_num(w['altitude_loss_m'], '.3f')} | {_num(fault.get('latency_s'), '.3f')} | "
-                        f"{fault.get('correct', '-') if r['spec']['mixer'] == 'octo' else '-'} | {_num(confirm, '.3f')} |")
+                        f"{fault.get('correct', '-') if r['spec']['mixer'] == 'octo' else '-'} | {_num(confirm, '.3f')} | "
+                        f"{_num(fault.get('mixer_effect_s'), '.3f')} |")
         if not r.get("windows"):
-            rows.append(f"| {r.get('name')} | - | {r['outcome']} | - | - | - | - | - |")
+            rows.append(f"| {r.get('name')} | - | {r['outcome']} | - | - | - | - | - | - |")
     return "\n".join(rows)
