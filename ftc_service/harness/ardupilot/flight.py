@@ -131,7 +131,9 @@ def _fly_plan(spec: FlightSpec, pilot: Pilot, injector: _Injector, daemon: Proc 
             daemon.popen.kill()  # kill -9: ArduPilot must fly on with the last mixer
             killed_at = time.monotonic()
     pilot.pump(spec.after_s)
+    position = pilot.last.get("LOCAL_POSITION_NED")
     end = {"ftc_mix_before_landing": _last_named(pilot, "FTC_MIX"),
+           "land_vehicle_s": None if position is None else position.time_boot_ms * 1e-3,
            "daemon_killed_s_before_landing": None if killed_at is None else round(time.monotonic() - killed_at, 2)}
     pilot.set_mode("LAND")
     pilot.wait("the landing", lambda m: -m.z < 0.3 and abs(m.vz) < 0.1, ["LOCAL_POSITION_NED"], 60.0)
@@ -173,7 +175,7 @@ def fly(spec: FlightSpec, run_dir: Path) -> dict[str, Any]:
     finally:
         codes = stop_all(procs)
     summary = judge(run_dir, spec_dict=asdict(spec), error=error, exit_codes=codes,
-                    hold_s=spec.after_s)
+                    hold_s=spec.after_s, land_vehicle_s=seen.get("land_vehicle_s"))
     summary.update(seen)
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
     return summary
