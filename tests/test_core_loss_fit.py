@@ -82,7 +82,7 @@ def test_fault_free_hover_decides_nothing():
 def test_a_single_loss_is_left_to_the_sign_table_and_scaled_as_a_whole_loss():
     af = load_airframe("coax_octo_paper")
     fit = LossFit(af, LossFitConfig(), DT)
-    # open the check window at the fault, as the sign table's detection does
+    # the check window opens at the detection, after the fault, as the sign table opens it
     _, verdicts = fly(af, (6,), steps=20, fit=fit)
     assert verdicts == []
     fit2, _ = _with_trigger(af, (6,), None)
@@ -99,18 +99,32 @@ def test_a_stuck_rotor_does_not_look_like_a_whole_loss():
     assert scale is not None and scale < LossFitConfig().stuck_scale_min
 
 
-def _with_trigger(af, lost, stuck):
-    """Fly until 5 periods after the fault with the check window opened at the fault."""
+def _with_trigger(af, lost, stuck, delay_s=0.03, after=5):
+    """Fly until ``after`` periods after the trigger, the check window's trigger rising
+    ``delay_s`` after the fault (in the closed loop the sign table detects a cut rotor
+    0.045-0.05 s after it stops; the window reaches ``check_lookback_samples`` back)."""
     fit = LossFit(af, LossFitConfig(), DT)
     orig = fit.update
+    t_trigger = 0.1 + delay_s - 1e-9
 
     def update(t, *a, **k):
-        k["trigger"] = t >= 0.1
+        k["trigger"] = t >= t_trigger
         return orig(t, *a, **k)
 
     fit.update = update
-    fly(af, lost, stuck_excess_n=stuck, steps=26, fit=fit)
+    fly(af, lost, stuck_excess_n=stuck, steps=round((0.1 + delay_s) / DT) + after + 1, fit=fit)
     return fit, None
+
+
+def test_the_check_is_ready_when_the_detection_comes():
+    """The check window reaches back ``check_lookback_samples`` periods: the scale of a
+    whole loss is there in the period the sign table detects (it waited four periods for
+    it before, 20 ms of every observer-only isolation)."""
+    af = load_airframe("coax_octo_paper")
+    fit, _ = _with_trigger(af, (6,), None, after=0)
+    assert LossFitConfig().check_lookback_samples >= LossFitConfig().stuck_check_samples
+    scale = fit.loss_scale(6)
+    assert scale is not None and 0.8 < scale < 1.2
 
 
 def test_with_every_rotor_failed_the_fit_stays_quiet():

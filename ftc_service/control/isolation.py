@@ -221,6 +221,7 @@ class ObserverIsolator:
         self._t_detect = 0.0
         self._t_arm = 0.0
         self._pair: int | None = None
+        self._pair_signs = (0.0, 0.0)
         self._candidates: tuple[int, ...] = ()
 
     def update(self, t_s: float, dt_s: float, r: Sequence[float], yaw_residual: float,
@@ -286,9 +287,22 @@ class ObserverIsolator:
         self.state = "arm"
         self._t_arm = t_s
         self._pair = pair
+        self._pair_signs = (s4, s5)
         self._candidates = cands
         self._arm_extra = extra
         return None
+
+    def _arm_still_named(self) -> bool:
+        """Do the filtered r4, r5 still name the arm of the pending decision (the arm test of
+        :meth:`_decide_arm`)? A lost rotor's roll and pitch deficit is beyond the observer's
+        alpha, so its residual stays; a blip of noise (right after a hold-off, on an
+        airframe whose cut rotor's partner has an uncertain thrust) is gone by the yaw
+        timeout and must not be forced into an isolation."""
+        cfg = self.config
+        f4, f5 = self._f4, self._f5
+        big, small = (abs(f4), abs(f5)) if abs(f4) >= abs(f5) else (abs(f5), abs(f4))
+        s4, s5 = self._pair_signs
+        return big >= cfg.arm_min_rad_s and small >= cfg.arm_ratio_min * big and s4 * f4 > 0.0 and s5 * f5 > 0.0
 
     def _decide_rotor(self, t_s: float, yaw_residual: float) -> Verdict | None:
         cfg = self.config
@@ -296,11 +310,15 @@ class ObserverIsolator:
         if abs(yaw_residual) < cfg.yaw_threshold_rad_s and not forced:
             return None
         a, b = self._candidates
-        sa = self.signatures[5, a - 1]
-        motor = a if sa * yaw_residual > 0.0 else b
         extra = {**self._arm_extra, "by": "yaw", "yaw_residual": round(yaw_residual, 4)}
         if forced:
+            if not self._arm_still_named():
+                self.reset()
+                return Verdict("cleared", extra={**extra, "reason": f"the residual that named arm {extra['arm']} "
+                                                 "is gone and the yaw residual names no rotor"})
             extra["forced"] = True
+        sa = self.signatures[5, a - 1]
+        motor = a if sa * yaw_residual > 0.0 else b
         self.reset()
         return Verdict("isolated", motor, extra=extra)
 

@@ -35,6 +35,7 @@ Pure: no clock, no I/O; the caller gives vehicle times and the modelled thrusts.
 
 from __future__ import annotations
 
+import collections
 import itertools
 import math
 from collections.abc import Callable, Sequence
@@ -77,6 +78,8 @@ class LossFitConfig(BaseModel):
     misfit_per_sample: Pos = Field(6.0, description="best cost per sample above this: the window does not fit a loss (restart it)")
     stuck_check_samples: Annotated[int, Field(ge=1)] = Field(
         4, description="samples of the window before a sign-table isolation is checked against the fit")
+    check_lookback_samples: Annotated[int, Field(ge=0, le=20)] = Field(
+        4, description="the check window starts this many periods before the detection (the loss acted before it)")
     stuck_scale_min: float = Field(
         0.35, description="a sign-table isolation whose rotor's fitted loss is below this fraction of a whole loss is refused ...")
     stuck_scale_accept: float = Field(
@@ -256,6 +259,10 @@ class LossFit:
         self._g = airframe.body.gravity_m_s2
         self._nominal_n = airframe.weight_n / (N_MOTORS * airframe.coaxial.efficiency_both)
         self._ref = _SlowReference(round(cfg.trigger_window_s / period_s))
+        # the last periods' data, for a check window that starts before the detection
+        self._recent: collections.deque[tuple[float, float, tuple[float, float, float], tuple[float, float, float],
+                                              float, list[float], float | None, float]] = collections.deque(
+            maxlen=cfg.check_lookback_samples + 1)
         self._w_rate = 1.0 / np.array([cfg.sigma_rate_rad_s, cfg.sigma_rate_rad_s, cfg.sigma_yaw_rad_s]) ** 2
         # B of every failed set: a switch only subtracts prebuilt matrices
         self._b = {frozenset(s): effectiveness_matrix(airframe, s)
@@ -284,6 +291,7 @@ class LossFit:
         self._t_quiet = t_s + self.config.holdoff_s
         self._fired = 0
         self._check: _Window | None = None
+        self._recent.clear()
         self.close()
 
     def close(self) -> None:
@@ -297,6 +305,7 @@ class LossFit:
     def reset(self, rates: Sequence[float], vz: float | None) -> None:
         """Restart the slow predictors from measurements (after a gap) and close the window."""
         self._ref.reset((*rates, vz if vz is not None else 0.0))
+        self._recent.clear()
         self.close()
 
     # ----- one period ---------------------------------------------------------------
@@ -316,12 +325,13 @@ class LossFit:
         p_dot, q_dot, r_dot = accel_model
         d0, d1, d2, d3 = self._ref.update(dt_s, p, q, r, vz_m_s, p_dot, q_dot, r_dot, az_model,
                                           cfg.reference_time_constant_s)
+        self._recent.append((t_s, dt_s, (p, q, r), (p_dot, q_dot, r_dot), az_model, thrust, vz_m_s, tilt_cos))
         chk = self._check
         if chk is not None:
             chk.add(dt_s, rates, accel_model, az_model, thrust_n, vz_m_s, tilt_cos)
-        if trigger and chk is None and cfg.enabled:
-            self._check = _Window(t_s, rates, vz_m_s)
-        elif not trigger:
+        elif trigger and cfg.enabled:
+            self._check = self._check_window()
+        if not trigger:
             self._check = None
         if self._win is None:
             if t_s < self._t_quiet or not cfg.enabled:
@@ -335,6 +345,17 @@ class LossFit:
             return None
         self._win.add(dt_s, rates, accel_model, az_model, thrust_n, vz_m_s, tilt_cos)
         return self._decide(t_s, singles)
+
+    def _check_window(self) -> _Window:
+        """The check window of a detection: from ``check_lookback_samples`` periods back
+        (those periods' data replayed), so that the check has the loss's first effects
+        at the moment the sign table names the rotor instead of gathering them after."""
+        recent = iter(self._recent)        # holds this period's data at least
+        t0, _, rates0, _, _, _, vz0, _ = next(recent)
+        win = _Window(t0, rates0, vz0)
+        for _, dt, rates, accel, az, thrust, vz, tilt_cos in recent:
+            win.add(dt, rates, accel, az, thrust, vz, tilt_cos)
+        return win
 
     @property
     def open(self) -> bool:

@@ -78,7 +78,7 @@ class FaultGrid(_Strict):
     sizes: tuple[Annotated[int, Field(ge=1, le=N_MOTORS)], ...] = (1,)
     orders: Literal["all", "one"] = "all"
     first_s: Annotated[float, Field(ge=0)] = 30.0
-    gap_s: tuple[Annotated[float, Field(gt=0)], ...] = (6.0,)
+    gap_s: tuple[Annotated[float, Field(ge=0)], ...] = (6.0,)
     type: tuple[FaultType, ...] = ("off",)
     effectiveness: Annotated[float, Field(ge=0, le=1)] | None = None
     sets: tuple[tuple[Annotated[int, Field(ge=1, le=N_MOTORS)], ...], ...] | None = None
