@@ -42,6 +42,24 @@ def test_a_simultaneous_pair_of_each_class_is_isolated(airframe, pair, kind):
     assert latency <= (0.15 if kind == "distinct" else 0.4)
 
 
+@pytest.mark.parametrize("pair", [(1, 4), (5, 8)])
+def test_a_simultaneous_yaw_sacrificed_pair_is_isolated(pair):
+    """Two rotors of one spin on adjacent arms leave a ``yaw_sacrificed`` set (issue 22: 0 of
+    48 decided, 48 crashed, while the fit took only pairs leaving a ``controllable`` one).
+    Their roll and pitch are those of the two unlike-spin pairs of the same arms and their
+    yaw is twice a rotor's: {1, 4} is decided from the residuals, {5, 8} after an excitation
+    (measured, seed 1)."""
+    from mixers.airframe import load_airframe
+    from mixers.table import default_table
+
+    af = load_airframe("coax_octo_paper")
+    assert str(default_table(af).entry(pair).status) == "yaw_sacrificed"
+    s = fly([(3.0, m, "off") for m in pair])
+    assert s["survived"] and s["landed"] and s["wrong_isolations"] == 0
+    assert s["final_failed"] == list(pair) and all(f["correct"] for f in s["faults"])
+    assert max(f["latency_s"] for f in s["faults"]) <= 0.4
+
+
 @pytest.mark.parametrize("t_s, where", [(4.0, "hover"), (1.5, "climb")])
 def test_a_stuck_rotor_without_rpm_does_not_crash(t_s, where):
     """Motor 1 stuck; the landing at 7 s moves its command. Before: motors 6 (or 5) then their

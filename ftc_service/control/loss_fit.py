@@ -246,7 +246,8 @@ class LossFit:
     attitude's cos(roll) cos(pitch). It returns a :class:`FitVerdict` or ``None``;
     :meth:`excitation` gives the extra thrust (N) to add to a rotor's command now.
     ``decidable(failed)`` says whether a failed set may be the outcome of a pair decision
-    (the core: the table calls it ``controllable``); default: every set.
+    (the core: the table flies it with roll and pitch control, ``controllable`` or
+    ``yaw_sacrificed``); default: every set.
     """
 
     def __init__(self, airframe: Airframe, config: LossFitConfig | None = None, period_s: float = 0.005,
@@ -279,8 +280,9 @@ class LossFit:
         hyps += [(m,) for m in healthy]
         hyps += list(itertools.combinations(healthy, 2))
         self.hypotheses = hyps
-        # a pair is decided only where its set can be flown with full control: elsewhere a
-        # single loss with a model error (a coasting rotor) must not be taken for a pair
+        # a pair is decided only where its set can be flown with roll and pitch control
+        # (``decidable``): an arm or worse is how a single loss with a model error (a
+        # coasting rotor) would look, and must not be taken for a pair
         self._pair_ok = [len(h) == 2 and self._decidable(tuple(sorted(f | frozenset(h)))) for h in hyps]
         b0 = self._b[f]
         d = np.array([b0 - self._b.get(f | frozenset(h), b0) for h in hyps])     # (H, 4, 8)

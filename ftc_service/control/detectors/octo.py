@@ -105,7 +105,8 @@ class OctoDetector(Detector):
         Nominal period (the yaw residual's window).
     decidable
         Whether a failed set may come out of a pair decision of the loss fit (the core:
-        the table calls it ``controllable``); default: every set.
+        the table flies it with roll and pitch control, ``controllable`` or
+        ``yaw_sacrificed``); default: every set.
     """
 
     name = "octo"

@@ -130,6 +130,12 @@ def _status(table: MixerTable, failed: tuple[int, ...]) -> str:
         return str(TableStatus.UNCONTROLLABLE)
 
 
+#: The failed sets a pair decision of the octo detector's loss fit may reach: those the table
+#: flies with roll and pitch control (yaw let go or not). An arm or worse is how a single
+#: loss with a model error (a coasting rotor) would look: never a pair decision.
+_DECIDABLE = frozenset({TableStatus.CONTROLLABLE, TableStatus.YAW_SACRIFICED})
+
+
 def _table_allocation(ctx: BuildContext) -> AllocationStrategy:
     return TableAllocation(ctx.airframe, ctx.laws, ctx.actuators.partner_of)
 
@@ -140,7 +146,7 @@ def _build_octo(ctx: BuildContext) -> tuple[Detector, AllocationStrategy]:
     cfg, table = ctx.config, ctx.table
     det = OctoDetector(ctx.airframe, ctx.actuators, cfg.observer, cfg.isolation, cfg.esc, cfg.use_esc,
                        cfg.control_period_s,
-                       decidable=lambda failed: _status(table, failed) == TableStatus.CONTROLLABLE)
+                       decidable=lambda failed: _status(table, failed) in _DECIDABLE)
     return det, _table_allocation(ctx)
 
 
