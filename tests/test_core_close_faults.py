@@ -47,8 +47,8 @@ def test_a_simultaneous_yaw_sacrificed_pair_is_isolated(pair):
     """Two rotors of one spin on adjacent arms leave a ``yaw_sacrificed`` set (issue 22: 0 of
     48 decided, 48 crashed, while the fit took only pairs leaving a ``controllable`` one).
     Their roll and pitch are those of the two unlike-spin pairs of the same arms and their
-    yaw is twice a rotor's: {1, 4} is decided from the residuals, {5, 8} after an excitation
-    (measured, seed 1)."""
+    yaw is twice a rotor's: the yaw channel alone never decides between them, an excitation
+    does (0.27 s for {1, 4}, 0.245 s for {5, 8}, seed 1)."""
     from mixers.airframe import load_airframe
     from mixers.table import default_table
 

@@ -81,6 +81,17 @@ def test_without_yaw_evidence_the_rotor_is_forced_after_the_timeout():
     assert t_iso > 0.3
 
 
+def test_a_blip_that_named_an_arm_and_went_is_cleared_at_the_yaw_timeout_not_forced():
+    """Issue 22: a blip of the residuals right after a hold-off (interference airframe, no
+    rpm, seed 7) named arm 1 and faded; the yaw decision forced at the timeout isolated
+    healthy motor 2. A lost rotor's roll and pitch residual stays (above)."""
+    iso = ObserverIsolator(AF, IsolationConfig(yaw_timeout_s=0.2))
+    r, s6 = fault_residuals(1)
+    verdicts = feed(iso, lambda t: r(t) if t < 0.2 else [0.0] * 6, lambda t: s6 * 0.01)
+    assert [v.kind for _, v in verdicts] == ["detected", "cleared"]
+    assert "is gone" in verdicts[-1][1].extra["reason"]
+
+
 def test_residuals_off_the_diagonals_are_cleared_after_the_timeout():
     iso = ObserverIsolator(AF, IsolationConfig(isolation_timeout_s=0.3))
     verdicts = feed(iso, lambda t: [0.0, 0.0, 0.0, 0.5 if t > 0.1 else 0.0, 0.0, 0.0], lambda t: 0.0)

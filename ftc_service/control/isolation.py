@@ -179,8 +179,8 @@ class YawReference:
         return self.value
 
 
-# 16 fields: the precomputed sign table and arm signatures, the thresholds derived from the
-# config (recomputed when it is replaced) and the detection's evidence (candidate, counts,
+# 17 fields: the precomputed sign table and arm signatures, the thresholds derived from the
+# config (recomputed when it is replaced) and the detection's evidence (candidate and its arm's signs, counts,
 # filtered r4 and r5, times): one decision, kept together so a period reads it in one place.
 class ObserverIsolator:
     """Detection, arm and rotor decision from the observer's residuals (module docstring).

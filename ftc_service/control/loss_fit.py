@@ -247,13 +247,20 @@ class LossFit:
     :meth:`excitation` gives the extra thrust (N) to add to a rotor's command now.
     ``decidable(failed)`` says whether a failed set may be the outcome of a pair decision
     (the core: the table flies it with roll and pitch control, ``controllable`` or
-    ``yaw_sacrificed``); default: every set.
+    ``yaw_sacrificed``); default: every set. ``yaw_free(failed)`` says whether that set
+    is flown without yaw control (``yaw_sacrificed``; default: none): two pairs whose
+    thrust, roll and pitch coincide and one of which leaves such a set are never told
+    apart by the yaw channel alone (the one the fit trusts least, ``sigma_yaw_rad_s``:
+    wrong, it flies a yaw-free mixer with a live yaw rotor set, or the reverse), only
+    after an excitation of a rotor one holds alive and the other not.
     """
 
     def __init__(self, airframe: Airframe, config: LossFitConfig | None = None, period_s: float = 0.005,
-                 decidable: Callable[[tuple[int, ...]], bool] | None = None) -> None:
+                 decidable: Callable[[tuple[int, ...]], bool] | None = None,
+                 yaw_free: Callable[[tuple[int, ...]], bool] | None = None) -> None:
         self.airframe = airframe
         self._decidable = decidable or (lambda failed: True)
+        self._yaw_free = yaw_free or (lambda failed: False)
         self.config = cfg = config or LossFitConfig()
         self._inv_inertia = 1.0 / np.asarray(airframe.body.inertia_kg_m2, dtype=float)
         self._mass = airframe.body.mass_kg
@@ -262,7 +269,7 @@ class LossFit:
         self._ref = _SlowReference(round(cfg.trigger_window_s / period_s))
         # the last periods' data, for a check window that starts before the detection
         self._recent: collections.deque[tuple[float, float, tuple[float, float, float], tuple[float, float, float],
-                                              float, list[float], float | None, float]] = collections.deque(
+                                              float, Sequence[float], float | None, float]] = collections.deque(
             maxlen=cfg.check_lookback_samples + 1)
         self._w_rate = 1.0 / np.array([cfg.sigma_rate_rad_s, cfg.sigma_rate_rad_s, cfg.sigma_yaw_rad_s]) ** 2
         # B of every failed set: a switch only subtracts prebuilt matrices
@@ -284,6 +291,7 @@ class LossFit:
         # (``decidable``): an arm or worse is how a single loss with a model error (a
         # coasting rotor) would look, and must not be taken for a pair
         self._pair_ok = [len(h) == 2 and self._decidable(tuple(sorted(f | frozenset(h)))) for h in hyps]
+        self._twins = self._yaw_twins(f, hyps)
         b0 = self._b[f]
         d = np.array([b0 - self._b.get(f | frozenset(h), b0) for h in hyps])     # (H, 4, 8)
         self._g_rot = -d[:, 1:4, :] * self._inv_inertia[None, :, None]           # rate change per N s
@@ -295,6 +303,29 @@ class LossFit:
         self._check: _Window | None = None
         self._recent.clear()
         self.close()
+
+    def _yaw_twins(self, f: frozenset[int], hyps: list[tuple[int, ...]]) -> list[tuple[int, ...]]:
+        """For each hypothesis, the pair hypotheses (indices) that differ from it in yaw only
+        (thrust, roll and pitch at equal rotor thrusts within 5 % of one rotor's) where one
+        of the two leaves a yaw-free set (``yaw_free``); empty for the others."""
+        b0 = self._b[f]
+        free = [len(h) == 2 and self._yaw_free(tuple(sorted(f | frozenset(h)))) for h in hyps]
+        sums = [(b0 - self._b.get(f | frozenset(h), b0)).sum(axis=1) for h in hyps]   # (4,) per N of each rotor
+        tol = 0.05 * float(np.abs(b0[1:3]).max())
+        out: list[tuple[int, ...]] = []
+        for i, h in enumerate(hyps):
+            out.append(tuple(j for j, g in enumerate(hyps)
+                             if j != i and len(h) == len(g) == 2 and (free[i] or free[j])
+                             and abs(sums[i][0] - sums[j][0]) < tol * 6.0
+                             and float(np.abs(sums[i][1:3] - sums[j][1:3]).max()) < tol))
+        return out
+
+    def _unresolved_twins(self, best: int) -> list[int]:
+        """``best``'s yaw twins that no excitation of this window has told apart from it (no
+        excited rotor is alive under one and lost under the other)."""
+        hb = set(self.hypotheses[best])
+        excited = set(self._excited)
+        return [j for j in self._twins[best] if not (hb ^ set(self.hypotheses[j])) & excited]
 
     def close(self) -> None:
         """Forget the open window (a decision, a clear, a reconfiguration, a gap)."""
@@ -426,13 +457,14 @@ class LossFit:
             scale = self._fitted_scale(win, best)
             strong = scale is not None and scale >= cfg.decide_scale_min
             extra["scale"] = None if scale is None else round(scale, 3)
-        if ((self._pair_ok[best] or (singles and len(hb) == 1)) and strong
+        twins = self._unresolved_twins(best)
+        if ((self._pair_ok[best] or (singles and len(hb) == 1)) and strong and not twins
                 and cost[second] - cost[best] >= cfg.decide_margin):
             self.close()
             return FitVerdict("isolated", hb, extra)
         if self._pair_ok[best] and strong:
             ties = [self.hypotheses[int(i)] for i in order[1:]
-                    if cost[int(i)] - cost[best] < cfg.decide_margin]
+                    if cost[int(i)] - cost[best] < cfg.decide_margin or int(i) in twins]
             if all(len(h) == 2 for h in ties):
                 motors = self._pick_excitation(hb, ties)
                 if motors:

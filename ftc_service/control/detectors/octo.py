@@ -107,6 +107,10 @@ class OctoDetector(Detector):
         Whether a failed set may come out of a pair decision of the loss fit (the core:
         the table flies it with roll and pitch control, ``controllable`` or
         ``yaw_sacrificed``); default: every set.
+    yaw_free
+        Whether such a set is flown without yaw control (the core: ``yaw_sacrificed``):
+        the fit tells it from a pair that coincides with it but in yaw by excitation only
+        (:class:`~ftc_service.control.loss_fit.LossFit`); default: none.
     """
 
     name = "octo"
@@ -114,7 +118,8 @@ class OctoDetector(Detector):
     def __init__(self, airframe: Airframe, actuators: SharedActuators, observer: ObserverConfig | None = None,
                  isolation: IsolationConfig | None = None, esc: EscConfig | None = None, use_esc: bool = True,
                  control_period_s: float = 0.005,
-                 decidable: Callable[[tuple[int, ...]], bool] | None = None) -> None:
+                 decidable: Callable[[tuple[int, ...]], bool] | None = None,
+                 yaw_free: Callable[[tuple[int, ...]], bool] | None = None) -> None:
         self.airframe = airframe
         self.actuators = actuators
         self.observer_config = ocfg = observer or ObserverConfig()
@@ -141,7 +146,7 @@ class OctoDetector(Detector):
         self._hover_speed = airframe.hover_speed_rad_s
         self._kfs = airframe.thrust_coefficient
         self._max_thrust_n = airframe.max_thrust_n
-        self.fit = LossFit(airframe, iso.fit, control_period_s, decidable=decidable)
+        self.fit = LossFit(airframe, iso.fit, control_period_s, decidable=decidable, yaw_free=yaw_free)
         self._pending: tuple[IsoVerdict, float] | None = None   # a sign-table isolation waiting for its check
         self._land_asked = False
         self._fit_singles_from = -1.0     # the fit may decide a single loss in a hold-off after a switch

@@ -146,7 +146,8 @@ def _build_octo(ctx: BuildContext) -> tuple[Detector, AllocationStrategy]:
     cfg, table = ctx.config, ctx.table
     det = OctoDetector(ctx.airframe, ctx.actuators, cfg.observer, cfg.isolation, cfg.esc, cfg.use_esc,
                        cfg.control_period_s,
-                       decidable=lambda failed: _status(table, failed) in _DECIDABLE)
+                       decidable=lambda failed: _status(table, failed) in _DECIDABLE,
+                       yaw_free=lambda failed: _status(table, failed) == TableStatus.YAW_SACRIFICED)
     return det, _table_allocation(ctx)
 
 
