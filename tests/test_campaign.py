@@ -94,6 +94,13 @@ def test_the_comparison_spec_is_every_single_and_double_that_stays_controllable(
     assert (1, 4) in {f.sequence for f in ones}  # the paper's critical case, zero-yaw hover 
 
 
+def test_a_gap_of_zero_fails_the_motors_at_the_same_instant():
+    spec = parse_spec({"name": "x", "faults": {"sets": [[1, 4]], "orders": "one", "first_s": 8.0, "gap_s": [0.0]}})
+    flights, _ = plan_campaign(spec)
+    assert flights and all(f.gap_s == 0.0 and f.fault_times_s() == [8.0, 8.0] and "_m1-4_g0_off_" in f.id
+                           for f in flights)
+
+
 def test_a_failure_planned_after_the_landing_is_an_error(tmp_path):
     spec = parse_spec({"name": "x", "faults": {"sets": [[1, 3]], "first_s": 60.0, "gap_s": [10.0]}})
     with pytest.raises(CampaignError, match="lower first_s or gap_s"):
@@ -165,7 +172,7 @@ def test_an_existing_campaign_is_not_overwritten_and_resume_refuses_another_spec
     assert "another campaign" in capsys.readouterr().err
     assert cli.main(["campaign", str(path), "--out", str(out), "--dask", "nowhere"]) == 2
     assert cli.main(["campaign", "no-such-spec", "--out", str(out)]) == 2
-    assert "shipped campaign specs: compare, observer-simultaneous, observer-singles, small" in capsys.readouterr().err
+    assert "shipped campaign specs: compare, observer-simultaneous, observer-singles, observer-whole-arm, small" in capsys.readouterr().err
 
 
 def test_a_flight_without_files_has_the_summary_of_one_with_files_to_the_bit(tmp_path):
