@@ -172,7 +172,7 @@ class JsonPhysics:
         takes a motor out, in plant time (docs/sitl.md)."""
         order = self._motor_order
         idle_us = self.curve.pwm_from_thrust(0.0) + 0.5
-        idle = [0 < pwm_us[k] <= idle_us for k in range(len(order))]
+        idle = [bool(0 < pwm_us[k] <= idle_us) for k in range(len(order))]
         if len(self._idle) == len(idle) and not all(idle) and self.logs is not None:
             for k, now in enumerate(idle):
                 if now and not self._idle[k]:
