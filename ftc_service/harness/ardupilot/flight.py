@@ -120,17 +120,17 @@ def _fly_plan(spec: FlightSpec, pilot: Pilot, injector: _Injector, daemon: Proc 
     pilot.wait_ready_to_fly()
     pilot.arm()
     pilot.takeoff(spec.altitude_m)
-    pilot.pump(spec.settle_s)
+    pilot.pump_vehicle(spec.settle_s)
     killed_at = None
     for i, motor in enumerate(spec.motors):
         if i:
-            pilot.pump(spec.gap_s)
+            pilot.pump_vehicle(spec.gap_s)
         injector.fail(motor)
         if daemon is not None and spec.kill_daemon_after == i + 1:
-            pilot.pump(1.0)
+            pilot.pump_vehicle(1.0)
             daemon.popen.kill()  # kill -9: ArduPilot must fly on with the last mixer
             killed_at = time.monotonic()
-    pilot.pump(spec.after_s)
+    pilot.pump_vehicle(spec.after_s)
     position = pilot.last.get("LOCAL_POSITION_NED")
     end = {"ftc_mix_before_landing": _last_named(pilot, "FTC_MIX"),
            "land_vehicle_s": None if position is None else position.time_boot_ms * 1e-3,
@@ -152,6 +152,7 @@ def fly(spec: FlightSpec, run_dir: Path) -> dict[str, Any]:
     from mixers.airframe import load_airframe
 
     binary = find_binary(spec.ardupilot)
+    wall0 = time.monotonic()
     run_dir.mkdir(parents=True, exist_ok=True)
     airframe = load_airframe(_scenario_data(spec.scenario).get("airframe", "coax_octo_paper"))
     procs: list[Proc] = []
@@ -177,8 +178,19 @@ def fly(spec: FlightSpec, run_dir: Path) -> dict[str, Any]:
     summary = judge(run_dir, spec_dict=asdict(spec), error=error, exit_codes=codes,
                     hold_s=spec.after_s, land_vehicle_s=seen.get("land_vehicle_s"))
     summary.update(seen)
+    summary["realtime_factor"] = _realtime_factor(run_dir, time.monotonic() - wall0)
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
     return summary
+
+
+def _realtime_factor(run_dir: Path, wall_s: float) -> float | None:
+    """Plant seconds flown per wall second (under 1: the host could not keep ArduPilot at
+    --speedup 1, and the daemon had more wall time per vehicle second than in real time)."""
+    state = run_dir / "physics" / "state.csv"
+    if not state.exists() or wall_s <= 0:
+        return None
+    lines = state.read_text(encoding="utf-8").splitlines()
+    return round(float(lines[-1].split(",")[0]) / wall_s, 3) if len(lines) > 1 else None
 
 
 def _export_script(airframe_name: str, run_dir: Path) -> tuple[Path, int]:

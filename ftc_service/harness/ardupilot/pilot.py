@@ -77,6 +77,27 @@ class Pilot:
             if msg is not None:
                 self._take(msg)
 
+    def vehicle_s(self) -> float | None:
+        """ArduPilot's time (s) of the newest LOCAL_POSITION_NED or ATTITUDE heard (None: none yet)."""
+        stamps = [m.time_boot_ms * 1e-3 for k, m in self.last.items() if k in ("LOCAL_POSITION_NED", "ATTITUDE")]
+        return max(stamps) if stamps else None
+
+    def pump_vehicle(self, duration_s: float, timeout_factor: float = 5.0) -> None:
+        """Read until ArduPilot's clock has advanced ``duration_s``: a flight's pace is the
+        vehicle's, whatever the host's load does to the simulation's speed."""
+        start = self.vehicle_s()
+        if start is None:
+            self.pump(duration_s)
+            return
+        deadline = time.monotonic() + timeout_factor * duration_s + 5.0
+        while (now := self.vehicle_s()) is not None and now - start < duration_s:
+            if time.monotonic() > deadline:
+                raise PilotError(f"ArduPilot's clock advanced {now - start:.1f} of {duration_s:g} s in "
+                                 f"{timeout_factor * duration_s + 5.0:g} s of wall time")
+            msg = self.link.recv_match(blocking=True, timeout=0.05)
+            if msg is not None:
+                self._take(msg)
+
     # ----- commands --------------------------------------------------------------------
     def command(self, command: int, *params: float, timeout_s: float = 5.0) -> int:
         """COMMAND_LONG and its COMMAND_ACK result (0 accepted)."""
