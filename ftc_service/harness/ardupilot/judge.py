@@ -22,7 +22,11 @@ from typing import Any
 from ftc_service.offline.fault_windows import fault_windows
 from ftc_service.offline.summary import match_faults, read_state_csv
 
-__all__ = ["clock_offset_s", "judge", "read_jsonl"]
+__all__ = ["MIXER_EFFECT_WITHIN_S", "clock_offset_s", "judge", "read_jsonl"]
+
+#: a failed motor's output dropping later than this after the failure is not the switch
+#: (ArduPilot alone never zeroes it; every output drops at the disarm after landing)
+MIXER_EFFECT_WITHIN_S = 2.0
 
 
 def read_jsonl(path: Path) -> list[dict[str, Any]]:
@@ -78,7 +82,7 @@ def _mixer_effect_s(truth: list[dict[str, Any]], motor: int, injected_s: float) 
     no thrust (the physics' ``motor_output_idle`` record): isolation, request, the script's
     load and ArduPilot's next output, all on the plant's clock. None: it never did."""
     drops = [float(r["t_s"]) for r in truth if r.get("kind") == "motor_output_idle"
-             and r.get("motor") == motor and float(r["t_s"]) >= injected_s]
+             and r.get("motor") == motor and injected_s <= float(r["t_s"]) <= injected_s + MIXER_EFFECT_WITHIN_S]
     return round(min(drops) - injected_s, 4) if drops else None
 
 
