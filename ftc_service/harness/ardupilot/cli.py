@@ -47,6 +47,9 @@ def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") 
     cmp.add_argument("--kill-daemon-after", type=int, metavar="N",
                      help="kill -9 the daemon 1 s after the N-th failure (octo configurations)")
     cmp.add_argument("--jobs", type=int, default=1, help="flights at a time (one ArduPilot instance each) [%(default)s]")
+    cmp.add_argument("--first-instance", type=int, default=1, metavar="I",
+                     help="ArduPilot instance of the first job (ports + 10 I); another comparison running beside "
+                     "this one needs its own [%(default)s]")
     cmp.add_argument("--ardupilot", help="ArduCopter SITL binary [$OCTO_FTC_ARDUPILOT_SITL]")
     cmp.add_argument("--out", required=True, help="directory for the flights and results.jsonl")
     cmp.add_argument("--json", action="store_true", help="print the results as JSON on stdout")
@@ -64,8 +67,9 @@ def run(args: argparse.Namespace) -> int:
     except (ArdupilotMissing, ValueError) as err:
         print(f"ftc ardupilot: {err}")
         return 2
-    if args.jobs < 1 or not 0.5 <= args.altitude <= 100 or args.gap <= 0:
-        print("ftc ardupilot: --jobs must be at least 1, --altitude within 0.5-100 m, --gap positive")
+    if args.jobs < 1 or not 0.5 <= args.altitude <= 100 or args.gap <= 0 or not 0 <= args.first_instance <= 40:
+        print("ftc ardupilot: --jobs must be at least 1, --altitude within 0.5-100 m, --gap positive, "
+              "--first-instance within 0-40")
         return 2
     from mixers.resources import read_named_toml
     from sitl.errors import ScenarioError
@@ -78,6 +82,7 @@ def run(args: argparse.Namespace) -> int:
         return 2
     base = FlightSpec(scenario=args.scenario, altitude_m=args.altitude, gap_s=args.gap, ardupilot=str(binary),
                       kill_daemon_after=args.kill_daemon_after)
-    results = compare(plan(args.cases, args.configs, seeds, base, airframe), Path(args.out), jobs=args.jobs)
+    results = compare(plan(args.cases, args.configs, seeds, base, airframe), Path(args.out), jobs=args.jobs,
+                      first_instance=args.first_instance)
     print(json.dumps(results, indent=2) if args.json else table(results))
     return 1 if any(r["outcome"] == "aborted" for r in results) else 0
