@@ -105,22 +105,53 @@ def test_ardupilot_mixer_is_the_pseudo_inverse_until_it_saturates_then_yaw_goes_
     assert mixer.plan((6,), TableStatus.CONTROLLABLE).switches is False
 
 
-def test_ardupilot_flags_the_motor_with_the_highest_output_and_boosts_after_a_second():
-    mixer = ArduPilotMixer(AF, build_parts("ardupilot", AF, TABLE, CoreConfig()).laws)
-    det = ArduPilotDetector(mixer)
+def _ardupilot_steps(det, mixer, t0, n, *, throttle_in, vel_up):
+    """``n`` periods of 5 ms with motor 5 asking for far more than the rest; the verdicts."""
     verdicts = []
-    for k in range(400):
-        t = k * 0.005
+    for k in range(n):
+        t = t0 + k * 0.005
         mixer.outputs = np.full(8, 0.4)
-        mixer.outputs[4] = 1.3                                    # motor 5 asks for far more
+        mixer.outputs[4] = 1.3
+        mixer.throttle_in, mixer.vel_up_m_s = throttle_in, vel_up
         inp = DetectorInput(t, 0.005, LEVEL, None, 1.0, True, np.clip(mixer.outputs, 0, 1), np.zeros(4),
                             np.zeros(8), 0.0, ())
-        verdicts += [(t, v) for v in det.step(inp)]
-    detected = [(t, v) for t, v in verdicts if v.kind == VerdictKind.DETECTED]
-    isolated = [(t, v) for t, v in verdicts if v.kind == VerdictKind.ISOLATED]
-    assert [v.motors for _, v in detected] == [(5,)] and [v.motors for _, v in isolated] == [(5,)]
-    assert isolated[0][0] - detected[0][0] == pytest.approx(1.0, abs=0.006)
-    assert mixer.thrust_boost and not mixer.thrust_balanced
+        mixer._thrust_demand_n = float(HOVER[0])   # the loop's target: hover, no acceleration
+        verdicts += [(round(t, 4), v) for v in det.step(inp)]
+    return verdicts
+
+
+def test_ardupilot_flags_the_motor_with_the_highest_output_and_boosts_on_thrust_loss_only():
+    mixer = ArduPilotMixer(AF, build_parts("ardupilot", AF, TABLE, CoreConfig()).laws)
+    det = ArduPilotDetector(mixer)
+    # unbalanced, but the throttle at hover: flagged, never boosted (Copter::thrust_loss_check)
+    verdicts = _ardupilot_steps(det, mixer, 0.0, 400, throttle_in=0.4, vel_up=-0.5)
+    assert [v.motors for _, v in verdicts if v.kind == VerdictKind.DETECTED] == [(5,)]
+    assert not mixer.thrust_boost and not mixer.thrust_balanced
+    # climbing at 95 % throttle: no thrust loss either
+    assert _ardupilot_steps(det, mixer, 2.0, 400, throttle_in=0.95, vel_up=0.1) == []
+    # at 95 % throttle and descending for 1 s: the boost, and the report naming motor 5
+    verdicts = _ardupilot_steps(det, mixer, 4.0, 400, throttle_in=0.95, vel_up=-0.1)
+    isolated = [(t, v.motors) for t, v in verdicts if v.kind == VerdictKind.ISOLATED]
+    assert isolated == [(5.0, (5,))] and mixer.thrust_boost
+
+
+def test_ardupilot_acceleration_loop_integrates_the_thrust_the_model_misses():
+    mixer = ArduPilotMixer(AF, build_parts("ardupilot", AF, TABLE, CoreConfig()).laws)
+    mass, g = AF.body.mass_kg, AF.body.gravity_m_s2
+    mixer.allocate(HOVER * 1.1, {})                # asks for 0.1 g up ...
+    for k in range(5):                             # ... and the speed never changes: 0.981 m/s^2 missing
+        mixer.accel_loop(0.02, 1.0, 0.0, True)
+    # PSC_ACCZ_I 1.0: 0.1 throttle per (m/s^2 s); the first sample only starts the loop
+    assert mixer.throttle_i == pytest.approx(0.1 * (1.1 * g - g) * 0.02 * 4, rel=1e-9)
+    assert mass > 0
+    before = mixer.throttle_i
+    u = mixer.allocate(HOVER * 1.1, {})
+    assert u.mean() == pytest.approx(mixer._throttle_per_n * HOVER[0] * 1.1 + before, rel=1e-9)
+    mixer.throttle_upper = True                    # at a throttle limit it may only shrink
+    mixer.accel_loop(0.02, 1.0, 0.0, True)
+    assert mixer.throttle_i == before
+    mixer.accel_loop(0.02, 1.0, None, False)       # motors off: reset
+    assert mixer.throttle_i == 0.0 and mixer.vel_up_m_s is None
 
 
 def test_px4_detector_needs_current_above_command_for_the_hold_time():
@@ -173,8 +204,22 @@ def test_ardupilot_never_switches_the_mixer_and_flags_the_lost_motor(tmp_path):
     s, events = fly(scenario([(3.0, 6, "off")]), tmp_path, "ardupilot")
     assert kinds(events, "mixer_switched") == [] and s["detector"] == "ardupilot"
     assert [e["motor"] for e in kinds(events, "fault_detected")] == [6]
-    assert s["faults"][0]["isolated_motor"] == 6 and s["faults"][0]["channel"] == "mixer"
-    assert s["faults"][0]["latency_s"] >= 1.0                 # the motor-lost filter, then 1 s
+    # one motor lost, the throttle far from 90 %: no thrust-loss report, as ArduCopter
+    assert s["faults"][0]["isolated_motor"] is None and s["survived"]
+
+
+def test_ardupilot_holds_height_after_two_motors_of_one_spin(tmp_path):
+    # 6 and 2 turn the same way: the mixer still commands them, the throttle the model asks
+    # for is short, and ArduPilot's acceleration loop makes it up (the stand-in once sank here)
+    sc = parse_scenario({
+        "name": "two", "duration_s": 36.0, "seed": 1, "airframe": "coax_octo_paper",
+        "flight": {"takeoff_s": 2.0, "altitude_m": 5.0, "land_s": 35.0},
+        "faults": [{"t_s": 18.0, "motor": 6, "type": "off"}, {"t_s": 26.0, "motor": 2, "type": "off"}],
+        "sitl": {"esc_telemetry_hz": 0.0, "noise": True}})
+    s, _ = fly(sc, tmp_path, "ardupilot")
+    z = np.loadtxt(tmp_path / "state.csv", delimiter=",", skiprows=1, usecols=(0, 3))
+    window = (z[:, 0] >= 26.0) & (z[:, 0] < 34.0)
+    assert s["survived"] and -z[window, 1].min() > 4.5
 
 
 def test_oracle_isolates_at_the_injection_time_exactly(tmp_path):

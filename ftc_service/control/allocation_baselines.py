@@ -160,9 +160,19 @@ class ArduPilotConfig(BaseModel):
     balanced_balance: Annotated[float, Field(gt=1)] = Field(
         1.25, description="... and at or below which the motors are balanced again")
     boost_after_s: Annotated[float, Field(ge=0)] = Field(
-        1.0, description="the imbalance must last this long before the thrust boost (THRUST_LOSS_CHECK_TRIGGER_SEC)")
+        1.0, description="the thrust-loss symptoms must last this long before the thrust boost (THRUST_LOSS_CHECK_TRIGGER_SEC)")
     boost_ramp_s: Annotated[float, Field(gt=0)] = Field(
         1.0, description="_thrust_boost_ratio goes from 0 to 1 (and back) in this time")
+    boost_min_throttle: Annotated[float, Field(ge=0, le=1)] = Field(
+        0.9, description="THRUST_LOSS_CHECK_MINIMUM_THROTTLE: the boost needs the throttle in this high (or "
+        "saturated) ...")
+    boost_max_tilt_deg: Annotated[float, Field(gt=0, le=90)] = Field(
+        15.0, description="... the vehicle within this tilt (THRUST_LOSS_CHECK_ANGLE_DEVIATION_CD) and descending")
+    accel_z_i: Annotated[float, Field(ge=0)] = Field(
+        1.0, description="PSC_ACCZ_I: integrator of the vertical acceleration loop (x 0.001 throttle per "
+        "cm/s^2 s); 0 turns the loop off")
+    accel_z_imax: Annotated[float, Field(ge=0, le=1000)] = Field(
+        800.0, description="PSC_ACCZ_IMAX: bound of that integrator (x 0.001 of the throttle range)")
 
 
 # Over 15 fields: a model of ArduPilot's AP_MotorsMatrix, it mirrors that class's state (the
@@ -197,6 +207,11 @@ class ArduPilotMixer:
             self._factors[k] = col * s
             self._input_scale[k] = 1.0 / s
         self._hover_throttle = self._throttle_per_n * float(hover_wrench(airframe)[0])
+        self._mass_kg, self._g = airframe.body.mass_kg, airframe.body.gravity_m_s2
+        self.throttle_i = 0.0                # the vertical acceleration loop's integrator (throttle)
+        self.vel_up_m_s: float | None = None  # the last vertical speed the loop saw (m/s, up)
+        self._thrust_demand_n = 0.0          # v[0] of the last call
+        self._target_dv_m_s = 0.0            # target acceleration integrated since that speed (m/s)
         self._yaw_headroom = cfg.mot_yaw_headroom * 0.001
         self.thrust_boost = False
         self.boost_ratio = 0.0
@@ -204,6 +219,8 @@ class ArduPilotMixer:
         self.motor_lost = 0                  # 0-based _motor_lost_index
         self.outputs = np.zeros(N_MOTORS)    # _thrust_rpyt_out of the last call, before the limits
         self.throttle_upper = False          # limit.throttle_upper of the last call
+        self.throttle_lower = False          # limit.throttle_lower of the last call
+        self.throttle_in = 0.0               # get_throttle_in(): the throttle asked for, before the mixer
         self.throttle_out = 0.0              # throttle_thrust_best_plus_adj of the last call
         self._hover = np.clip(self.allocate(hover_wrench(airframe), {}), 0.0, 1.0)
 
@@ -228,8 +245,42 @@ class ArduPilotMixer:
     def hover_commands(self) -> FloatArray:
         return self._hover.copy()
 
+    def accel_loop(self, dt_s: float, cos_tilt: float, vel_down_m_s: float | None, motors_on: bool) -> None:
+        """The integrator of ArduPilot's vertical acceleration loop, one period of ``dt_s``.
+
+        ``AC_PosControl::update_z_controller`` closes the throttle on the measured vertical
+        acceleration: ``throttle = hover + PID(target - measured)`` (``PSC_ACCZ_P`` 0.5,
+        ``_I`` 1.0, ``_IMAX`` 800, in 0.001 throttle per cm/s^2), so a thrust the model
+        does not know of (a failed motor the mixer still commands) is made up by the
+        integrator, up to the motors' limit. octo-ftc's controller gives the thrust its
+        model needs for its target acceleration, capped at ``max_vertical_accel_m_s2``;
+        that thrust stands in for the hover throttle and the P term (0.041 against 0.05
+        throttle per m/s^2) and this adds the I term. The target is the last demand's
+        vertical acceleration (``thrust cos(tilt) / m - g``); the error's integral is that
+        target integrated minus the change of the measured vertical speed between two
+        position samples (``vel_down_m_s``, ``None`` between them), so no speed is
+        differentiated. At a throttle limit the integrator may only shrink (``AC_PID``).
+        """
+        if not motors_on:
+            self.throttle_i, self.vel_up_m_s, self._target_dv_m_s = 0.0, None, 0.0
+            return
+        self._target_dv_m_s += (self._thrust_demand_n * cos_tilt / self._mass_kg - self._g) * dt_s
+        if vel_down_m_s is None:
+            return
+        vel_up = -vel_down_m_s
+        if self.vel_up_m_s is not None:
+            # x 100 cm/s^2 per m/s^2, x 0.001 throttle per unit of the PID's output
+            inc = self.config.accel_z_i * 0.1 * (self._target_dv_m_s - (vel_up - self.vel_up_m_s))
+            limited = self.throttle_upper or self.throttle_lower
+            if not limited or inc * self.throttle_i < 0.0:
+                imax = self.config.accel_z_imax * 0.001
+                self.throttle_i = min(max(self.throttle_i + inc, -imax), imax)
+        self.vel_up_m_s, self._target_dv_m_s = vel_up, 0.0
+
     def allocate(self, v: FloatArray, stuck_rad_s: Mapping[int, float]) -> FloatArray:
-        """``output_armed_stabilizing`` for the wrench ``v``; the commands clipped to [0, 1]."""
+        """``output_armed_stabilizing`` for the wrench ``v``; the commands clipped to [0, 1].
+
+        The throttle is the thrust's plus the acceleration loop's integrator (:meth:`accel_loop`)."""
         step = self._dt / self.config.boost_ramp_s
         if self.thrust_boost and not self.thrust_balanced:
             self.boost_ratio = min(1.0, self.boost_ratio + step)
@@ -237,7 +288,10 @@ class ArduPilotMixer:
             self.boost_ratio = max(0.0, self.boost_ratio - step)
         roll, pitch, yaw = (float(v[k + 1]) * self._input_scale[k] for k in range(3))
         rf, pf, yf = self._factors
-        throttle = min(max(float(v[0]) * self._throttle_per_n, 0.0), 1.0)
+        self._thrust_demand_n = float(v[0])
+        throttle = min(max(float(v[0]) * self._throttle_per_n + self.throttle_i, 0.0), 1.0)
+        self.throttle_in = throttle
+        self.throttle_lower = throttle <= 0.0
         upper = throttle >= 1.0
         mix = self.config.thr_mix_max
         # AC_AttitudeControl_Multi::get_throttle_avg_max: towards hover for attitude authority
