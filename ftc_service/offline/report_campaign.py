@@ -36,7 +36,9 @@ CAMPAIGN_FIGURES = tuple(CAMPAIGN_FIGURE_PX)
 BASELINE_NOTE = ("Every detector flies octo-ftc's own flight controller; only fault detection and allocation "
                  "differ (octo: super-twisting observer, sign-table isolation and the ESC rpm channel with the "
                  "offline mixer table; px4 and ardupilot: re-implementations of those autopilots' documented "
-                 "failure handling; none: nominal mixer, no detection; oracle: the true failed set at injection).")
+                 "failure handling, stand-ins, not the autopilots (ardupilot's calibration against the real "
+                 "ArduPilot: docs/core.md); none: nominal mixer, no detection; oracle: the true failed set at "
+                 "injection).")
 
 
 def is_campaign_dir(path: Path) -> bool:
