@@ -1,4 +1,4 @@
-"""``ftc bench allocation|plant|flood|loop|fuzz|reconfigure|restart|detect|campaign|simulate|arm-loss``: benchmark figures as one JSON document on stdout.
+"""``ftc bench allocation|plant|flood|loop|fuzz|reconfigure|restart|detect|campaign|simulate|arm-loss|holdout``: benchmark figures as one JSON document on stdout.
 
 Each benchmark lives beside the code it measures and registers its own sub-parser
 (``register(bench_subparsers)``), returning a handler that prints the JSON document.
@@ -22,12 +22,13 @@ BENCH_MODULES = (
     "ftc_service.harness.bench_campaign",  # ftc bench campaign
     "ftc_service.harness.bench_simulate",  # ftc bench simulate
     "ftc_service.harness.bench_arm_loss",  # ftc bench arm-loss
+    "ftc_service.harness.bench_holdout",   # ftc bench holdout
 )
 
 
 def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
     parser = subparsers.add_parser(
-        "bench", help="benchmark figures as JSON (allocation, plant, flood, loop, fuzz, reconfigure, restart, detect, campaign, simulate, arm-loss)",
+        "bench", help="benchmark figures as JSON (allocation, plant, flood, loop, fuzz, reconfigure, restart, detect, campaign, simulate, arm-loss, holdout)",
         description="Run a benchmark and print its figures as one JSON document on stdout; "
         "progress goes to stderr.",
     )

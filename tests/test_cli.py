@@ -20,7 +20,7 @@ def test_every_contract_command_is_registered():
                              "keygen", "campaign", "report", "ardupilot"}
     assert set(_choices(commands["mixers"])) == {"build", "show", "list", "export-ardupilot"}
     assert set(_choices(commands["bench"])) == {"allocation", "plant", "loop", "flood", "fuzz", "reconfigure", "restart",
-                                                "detect", "campaign", "simulate", "arm-loss"}
+                                                "detect", "campaign", "simulate", "arm-loss", "holdout"}
 
 
 def test_a_command_registers_only_its_own_module():

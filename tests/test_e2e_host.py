@@ -21,6 +21,7 @@ import numpy as np
 import pytest
 
 from ftc_service.control.events import read_events
+from ftc_service.harness.holdout_attacks import command_gaps_s
 from ftc_service.harness.rig import ftc_argv, spawn, stop_all, wait_for_listen_port, write_toml
 from ftc_service.offline.summary import read_state_csv
 
@@ -150,20 +151,6 @@ def test_kill_9_and_an_immediate_restart_resumes_the_failed_set(tmp_path, esc_hz
     assert window.sum() > 100, window.sum()
     altitude = -state["z_m"][window]
     assert np.abs(altitude - ALTITUDE_M).max() < 0.3, np.abs(altitude - ALTITUDE_M).max()
-
-
-def command_gaps_s(tlog: Path) -> list[tuple[float, float]]:
-    """(wall gap s, vehicle time) of every pause longer than 0.1 s between two motor commands."""
-    os.environ["MAVLINK20"] = "1"
-    from pymavlink import mavutil
-
-    log = mavutil.mavlink_connection(str(tlog))
-    gaps, prev = [], None
-    while (m := log.recv_match(type="SET_ACTUATOR_CONTROL_TARGET")) is not None:
-        if prev is not None and m._timestamp - prev > 0.1:
-            gaps.append((round(m._timestamp - prev, 3), round(m.time_usec / 1e6, 3)))
-        prev = m._timestamp
-    return gaps
 
 
 def restart_trials(run_dir: Path, tries: int, esc_hz: float = 100.0, every_s: float = 1.5,

@@ -18,17 +18,15 @@ scheduling stall on this shared machine must not hide what these tests look at.
 from __future__ import annotations
 
 import json
-import socket
-import threading
 import time
 from pathlib import Path
 
 import pytest
-from pymavlink.dialects.v20 import common as mav
 
 from ftc_service.control.events import read_events
 from ftc_service.gcs.link import FORWARD_BURST, FORWARD_HZ
 from ftc_service.harness.bench_fuzz import FUZZ_AT_S, TAKEOFF_S, _start_rig, altitude_error_m
+from ftc_service.harness.holdout_attacks import gcs_fuzz_flood, spoof_attitude
 from ftc_service.harness.rig import stop_all
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(90)]
@@ -67,24 +65,8 @@ def assert_hover_unchanged(tmp_path: Path, events: list, truth: list) -> None:
 
 def spoof(ports: dict, t0: float) -> dict:
     """ATTITUDE (roll + 0.3 rad, stamped on the vehicle's clock) at 200 Hz from 1/154 and
-    from 1/1 on another socket."""
-    at = ("127.0.0.1", ports["vehicle"])
-    links = {"component": mav.MAVLink(None, srcSystem=1, srcComponent=154),
-             "address": mav.MAVLink(None, srcSystem=1, srcComponent=1)}
-    socks = {k: socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for k in links}
-    sent = dict.fromkeys(links, 0)
-    try:
-        end = time.monotonic() + ATTACK_S
-        while (now := time.monotonic()) < end:
-            t_ms = round((now - t0) * 1e3)
-            for k, link in links.items():
-                socks[k].sendto(link.attitude_encode(t_ms, 0.3, 0.0, 0.0, 0.0, 0.0, 0.0).pack(link), at)
-                sent[k] += 1
-            time.sleep(0.005)
-    finally:
-        for s in socks.values():
-            s.close()
-    return sent
+    from 1/1 on another socket (the attack of ``ftc bench holdout`` item 1)."""
+    return spoof_attitude(ports, t0, ATTACK_S)
 
 
 def test_attitude_from_component_154_and_from_another_address_is_foreign_and_not_flown(tmp_path):
@@ -98,22 +80,8 @@ def test_attitude_from_component_154_and_from_another_address_is_foreign_and_not
 
 
 def gcs_flood(ports: dict, t0: float) -> dict:
-    """The fuzz of ``ftc bench fuzz --targets gcs`` at 4,000/s from 8 sockets."""
-    from ftc_service.harness.fuzz_data import Target, make_datagrams
-    from sitl.bench import send_at_rate
-
-    datagrams = make_datagrams(Target.GCS, 1, 12000, 1200, None).datagrams
-    stop, sent, threads = threading.Event(), {}, []
-    for i in range(8):
-        th = threading.Thread(target=send_at_rate, args=(("127.0.0.1", ports["gcs"]), datagrams[i::8], 500.0,
-                                                         stop, sent, f"s{i}"), daemon=True)
-        th.start()
-        threads.append(th)
-    time.sleep(ATTACK_S)
-    stop.set()
-    for th in threads:
-        th.join(2.0)
-    return {"flood": sum(sent.values())}
+    """The fuzz of ``ftc bench fuzz --targets gcs`` at 4,000/s from 8 sockets (``ftc bench holdout`` item 2)."""
+    return gcs_fuzz_flood(ports, ATTACK_S)
 
 
 def test_a_gcs_flood_of_4000_per_second_changes_nothing_and_forwards_only_allowlisted_commands(tmp_path):

@@ -42,7 +42,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-__all__ = ["FuzzOptions", "altitude_error_m", "compare_counters", "register", "run_cli", "run_fuzz", "run_rig"]
+__all__ = ["FuzzOptions", "altitude_error_m", "compare_counters", "register", "rig_env", "run_cli", "run_fuzz",
+           "run_rig"]
 
 TAKEOFF_S, FUZZ_AT_S = 2.5, 6.0
 MAX_ALTITUDE_ERROR_M = 0.2
@@ -151,16 +152,25 @@ class _GenuineGcs(threading.Thread):
         self._sock.close()
 
 
-def _start_rig(kind: str, run_dir: Path, key_file: Path | None, stop_s: float, esc: bool):
-    """Start the SITL and the daemon of one rig; (sitl, daemon, ports by target, t0)."""
+def rig_env(stop_s: float, esc: bool) -> dict[str, str]:
+    """The daemon's environment in these rigs: take-off at TAKEOFF_S to 1 m, no landing before ``stop_s``."""
+    return {"FTC_FLIGHT__TAKEOFF_S": str(TAKEOFF_S), "FTC_FLIGHT__ALTITUDE_M": "1.0",
+            "FTC_FLIGHT__LAND_S": str(stop_s + 100.0), "FTC_RT_PRIORITY": "10",
+            "FTC_CORE__USE_ESC": "true" if esc else "false"}
+
+
+def _start_rig(kind: str, run_dir: Path, key_file: Path | None, stop_s: float, esc: bool,
+               sitl_extra: tuple[str, ...] = (), daemon_env: dict[str, str] | None = None):
+    """Start the SITL and the daemon of one rig; (sitl, daemon, ports by target, t0).
+
+    ``sitl_extra``: more ``ftc sitl`` arguments (``ftc bench holdout`` gives a scenario
+    with its motor failures); ``daemon_env``: more of the daemon's settings."""
     from ftc_service.harness.rig import ftc_argv, spawn, wait_for_listen_port
 
     signed = ["--signing-key-file", str(key_file)] if key_file else []
-    env = {"FTC_FLIGHT__TAKEOFF_S": str(TAKEOFF_S), "FTC_FLIGHT__ALTITUDE_M": "1.0",
-           "FTC_FLIGHT__LAND_S": str(stop_s + 100.0), "FTC_RT_PRIORITY": "10",
-           "FTC_CORE__USE_ESC": "true" if esc else "false"}
+    env = {**rig_env(stop_s, esc), **(daemon_env or {})}
     sitl_args = ["sitl", "--realtime", "--no-inject", "--log-dir", str(run_dir), "--json",
-                 "--esc-telemetry-hz", "100" if esc else "0", *signed]
+                 *sitl_extra, "--esc-telemetry-hz", "100" if esc else "0", *signed]
     if kind == "daemon":  # the daemon listens, the vehicle sends to it
         p, q = _free_port(), _free_port()
         gcs_signed = ["--gcs-signing-key-file", str(key_file)] if key_file else []
