@@ -13,7 +13,8 @@ then with this tree, the same attack script against both. Items (``--items``):
 3. parameters: on the ground FTC_TEL_TMO 0.01, FTC_ISO_PERSIST / FTC_ESC_SAMPLES
    1e30, 0, -1, NaN, inf; in the air FTC_ISO_PERSIST 1e30; then motor 6 off at 8 s;
 4. restart: motor 6 off at 6 s, then ``--restart-tries`` kill -9 with the same command
-   at once, 1.5 s apart; and a second flight where the killed daemon is restarted only
+   at once, 1.5 s apart; the same with the restarts under ``chrt -f 10`` (as the systemd
+   unit starts the daemon); and a third flight where the killed daemon is restarted only
    after the vehicle is down (2.5 s later);
 5. cold numba cache: ``ftc sitl`` with an empty ``NUMBA_CACHE_DIR``: exec to
    "listening", and "listening" to the vehicle's first answer (the injectors give up
@@ -136,7 +137,7 @@ def verdicts(item: str, r: dict[str, Any]) -> dict[str, Any]:
     """``{"held": bool, "why": str}`` of one item's result ``r`` (pure: the unit tests feed it)."""
     if "error" in r:
         return {"held": False, "why": f"not run: {r['error']}"}
-    f = r.get("flight")
+    f: dict[str, Any] = r.get("flight") or {}
     if item == "identity":
         held, why = _flew_on(f)
         return {"held": held, "why": why}
@@ -155,7 +156,7 @@ def verdicts(item: str, r: dict[str, Any]) -> dict[str, Any]:
         if f["core_errors"]:
             held, why = False, f"{f['core_errors']} core_error"
         return {"held": held and not bad, "why": "; ".join(bad + ([] if held else [why])) or why}
-    if item == "restart":
+    if item in ("restart", "restart_chrt"):
         held, why = _flew_on(f, [6])
         if held and r["survived"] < r["tries"]:
             held, why = False, f"survived {r['survived']} of {r['tries']}"
@@ -248,7 +249,7 @@ def _stopped_subset(stopped: dict[str, Any] | None, keys: tuple[str, ...]) -> di
     return {k: stopped.get(k) for k in keys if k in stopped} if stopped else {}
 
 
-def item_identity(run_dir: Path) -> dict[str, dict[str, Any]]:
+def _item_identity(run_dir: Path) -> dict[str, dict[str, Any]]:
     from ftc_service.harness.holdout_attacks import spoof_attitude
 
     def attack(c: _Ctx) -> dict[str, Any]:
@@ -259,7 +260,7 @@ def item_identity(run_dir: Path) -> dict[str, dict[str, Any]]:
     return {"identity": r}
 
 
-def item_flood(run_dir: Path) -> dict[str, dict[str, Any]]:
+def _item_flood(run_dir: Path) -> dict[str, dict[str, Any]]:
     from ftc_service.harness.holdout_attacks import gcs_fuzz_flood, heartbeat_flood
 
     keys = ("late_periods", "latency_p99_us", "loop_overruns", "gcs_received", "gcs_to_vehicle", "gcs_forwarded",
@@ -276,7 +277,7 @@ def item_flood(run_dir: Path) -> dict[str, dict[str, Any]]:
     return out
 
 
-def item_parameters(run_dir: Path) -> dict[str, dict[str, Any]]:
+def _item_parameters(run_dir: Path) -> dict[str, dict[str, Any]]:
     from ftc_service.harness.holdout_attacks import Gcs
 
     def attack(c: _Ctx) -> dict[str, Any]:
@@ -299,60 +300,76 @@ def item_parameters(run_dir: Path) -> dict[str, dict[str, Any]]:
                                  faults=((ATTACK_AT_S + 2.0, 6),))}
 
 
-def _restart(c: _Ctx, name: str) -> float:
-    """kill -9 of the running daemon and the same command at once; the wall time of the kill."""
+def _restart(c: _Ctx, name: str, prefix: tuple[str, ...] = ()) -> float:
+    """kill -9 of the running daemon and the same command at once (after ``prefix``, e.g.
+    ``chrt -f 10``); the wall time of the kill."""
     old = c.daemons[-1]
     old.popen.kill()
     t = time.monotonic()
-    c.daemons.append(_spawn_again(c, name))
+    c.daemons.append(_spawn_again(c, name, prefix))
     old.wait(5.0)
     return t
 
 
-def item_restart(run_dir: Path, tries: int) -> dict[str, dict[str, Any]]:
+def _spawn_again(c: _Ctx, name: str, prefix: tuple[str, ...] = ()) -> Any:
+    """The first daemon's command again (after ``prefix``), as systemd restarts it."""
+    from ftc_service.harness.bench_fuzz import rig_env
+    from ftc_service.harness.rig import spawn
+
+    return spawn(name, [*prefix, *c.daemons[0].argv], c.run_dir, env=rig_env(c.stop_s, c.esc))
+
+
+def _kill_and_restart(run_dir: Path, tries: int, prefix: tuple[str, ...]) -> dict[str, Any]:
+    """Motor 6 off at ATTACK_AT_S; from 1.5 s later ``tries`` kill -9 with an immediate
+    restart, 1.5 s apart: restarts, how many the vehicle survived, the command gaps."""
+    from ftc_service.harness.holdout_attacks import command_gaps_s
+
     def attack(c: _Ctx) -> dict[str, Any]:
         c.at(ATTACK_AT_S + 1.5)
         kills = []
         for k in range(1, tries + 1):
-            kills.append(_restart(c, f"ftc-run-{k}") - c.t0)
+            kills.append(_restart(c, f"ftc-run-{k}", prefix) - c.t0)
             time.sleep(1.5)
-        return {"tries": tries, "kills_s": [round(t, 2) for t in kills]}
-    stop_s = ATTACK_AT_S + 1.5 + 1.5 * tries + 1.5
-    r = _hover(run_dir / "restart", stop_s, attack, esc=True, faults=((ATTACK_AT_S, 6),))
+        return {"tries": tries, "exec_prefix": list(prefix), "kills_s": [round(t, 2) for t in kills]}
+    r = _hover(run_dir, ATTACK_AT_S + 1.5 + 1.5 * tries + 1.5, attack, esc=True, faults=((ATTACK_AT_S, 6),))
     crash = r["flight"]["crash"]
     resumed = [e for e in r.pop("_events") if e["kind"] in ("resumed", "fresh_start") and e["t_s"] > ATTACK_AT_S]
     r["restarts"] = [{"kind": e["kind"], "failed": list(e.get("failed") or []), "t_s": round(e["t_s"], 2)}
                      for e in resumed]
     r["survived"] = sum(e["kind"] == "resumed" and (crash is None or e["t_s"] < crash["t_s"]) for e in resumed)
-    from ftc_service.harness.holdout_attacks import command_gaps_s
-    r["command_gaps_s"] = [g for g, _ in command_gaps_s(run_dir / "restart" / "flight.tlog")]
+    r["command_gaps_s"] = [g for g, _ in command_gaps_s(run_dir / "flight.tlog")]
+    return r
 
-    def after_touchdown(c: _Ctx) -> dict[str, Any]:
+
+def _restart_after_touchdown(run_dir: Path) -> dict[str, Any]:
+    """Motor 6 off, isolated; kill -9, the vehicle falls (ESC failsafe), the same command
+    2.5 s later: the restart's event, its failed set, whether it takes off again."""
+    def attack(c: _Ctx) -> dict[str, Any]:
         c.at(ATTACK_AT_S + 1.5)
         c.daemons[-1].popen.kill()
         c.daemons[-1].wait(5.0)
         time.sleep(2.5)  # the 0.5 s ESC failsafe cuts the motors; the vehicle falls 1 m
         c.daemons.append(_spawn_again(c, "ftc-run-2"))
         return {"restarted_at_s": round(time.monotonic() - c.t0, 2)}
-    t = _hover(run_dir / "restart_after_touchdown", ATTACK_AT_S + 9.0, after_touchdown, esc=True,
-               faults=((ATTACK_AT_S, 6),))
+    t = _hover(run_dir, ATTACK_AT_S + 9.0, attack, esc=True, faults=((ATTACK_AT_S, 6),))
     ev = t.pop("_events")
     restart = next((e for e in ev if e["kind"] in ("resumed", "fresh_start") and e["t_s"] > ATTACK_AT_S + 1.0), None)
     t["restart_event"] = None if restart is None else {k: restart.get(k) for k in ("kind", "reason", "failed", "t_s")}
     t["failed_at_restart"] = None if restart is None else list(restart.get("failed") or [])
     t["took_off_again"] = restart is not None and any(
         e["kind"] == "mode_changed" and e.get("mode") == "takeoff" and e["t_s"] >= restart["t_s"] for e in ev)
-    return {"restart": r, "restart_after_touchdown": t}
+    return t
 
 
-def _spawn_again(c: _Ctx, name: str) -> Any:
-    from ftc_service.harness.bench_fuzz import rig_env
-    from ftc_service.harness.rig import spawn
+def _item_restart(run_dir: Path, tries: int) -> dict[str, dict[str, Any]]:
+    out = {"restart": _kill_and_restart(run_dir / "restart", tries, ())}
+    if shutil.which("chrt"):  # as the systemd unit execs it: SCHED_FIFO 10 from the first instruction
+        out["restart_chrt"] = _kill_and_restart(run_dir / "restart_chrt", tries, ("chrt", "-f", "10"))
+    out["restart_after_touchdown"] = _restart_after_touchdown(run_dir / "restart_after_touchdown")
+    return out
 
-    return spawn(name, c.daemons[-1].argv, c.run_dir, env=rig_env(c.stop_s, c.esc))
 
-
-def item_cold_cache(run_dir: Path) -> dict[str, dict[str, Any]]:
+def _item_cold_cache(run_dir: Path) -> dict[str, dict[str, Any]]:
     from ftc_service.harness.rig import RigError, ftc_argv, spawn, wait_for_listen_port, wait_for_vehicle
 
     cache = run_dir / "numba-cache"
@@ -379,7 +396,7 @@ def item_cold_cache(run_dir: Path) -> dict[str, dict[str, Any]]:
     return out
 
 
-def item_smaller(run_dir: Path, tree: Tree) -> dict[str, dict[str, Any]]:
+def _item_smaller(run_dir: Path, tree: Tree) -> dict[str, dict[str, Any]]:
     from ftc_service.harness.holdout_attacks import Gcs, spoof_attitude
 
     def attack(c: _Ctx) -> dict[str, Any]:
@@ -410,9 +427,9 @@ ITEMS: dict[int, str] = {1: "identity", 2: "flood", 3: "parameters", 4: "restart
 
 def _run_item(n: int, tree: Tree, run_dir: Path, tries: int) -> dict[str, dict[str, Any]]:
     runners: dict[int, Callable[[], dict[str, dict[str, Any]]]] = {
-        1: lambda: item_identity(run_dir), 2: lambda: item_flood(run_dir), 3: lambda: item_parameters(run_dir),
-        4: lambda: item_restart(run_dir, tries), 5: lambda: item_cold_cache(run_dir),
-        6: lambda: item_smaller(run_dir, tree)}
+        1: lambda: _item_identity(run_dir), 2: lambda: _item_flood(run_dir), 3: lambda: _item_parameters(run_dir),
+        4: lambda: _item_restart(run_dir, tries), 5: lambda: _item_cold_cache(run_dir),
+        6: lambda: _item_smaller(run_dir, tree)}
     with _in_tree(tree):
         try:
             results = runners[n]()
@@ -467,10 +484,11 @@ def _cell(name: str, r: dict[str, Any]) -> str:
         bits.append(f"foreign {fr.get('vehicle_foreign_by_reason') or fr.get('vehicle_foreign')}")
     if name in ("gcs_fuzz_flood", "heartbeat_flood"):
         d = r.get("daemon", {})
-        bits.append(f"forwarded {r.get('forwarded')}, late {d.get('late_periods')}, overruns {d.get('loop_overruns')}")
+        bits.append(f"forwarded {r.get('forwarded')} (SITL received {r['sitl'].get('received')}), "
+                    f"late {d.get('late_periods')}, overruns {d.get('loop_overruns')}")
     if name == "parameters":
         bits.append("accepted " + ", ".join(f"{s['name'][4:]}={s['value']:g}" for s in r["sets"] if s["accepted"]))
-    if name == "restart":
+    if name in ("restart", "restart_chrt"):
         bits.append(f"survived {r['survived']}/{r['tries']}, gaps {r['command_gaps_s']} s")
     if name == "restart_after_touchdown":
         ev = r.get("restart_event") or {}
@@ -510,10 +528,10 @@ def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") 
     p.add_argument("--restart-tries", type=int, default=3, help="kill -9 and restarts in item 4 [%(default)s]")
     p.add_argument("--out", type=Path, help="run directory (default: a new temporary one, kept)")
     p.add_argument("--table", action="store_true", help="print the markdown table, not the JSON document")
-    p.set_defaults(func=run_cli)
+    p.set_defaults(func=_run_cli)
 
 
-def run_cli(args: argparse.Namespace) -> int:
+def _run_cli(args: argparse.Namespace) -> int:
     try:
         items = sorted({int(x) for x in args.items.split(",") if x.strip()})
     except ValueError:

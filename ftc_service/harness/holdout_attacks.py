@@ -68,7 +68,8 @@ def gcs_fuzz_flood(ports: dict[str, int], attack_s: float, rate_per_s: float = 4
 
     n = int(rate_per_s * attack_s * 1.2) + sources
     datagrams = make_datagrams(Target.GCS, seed, n, n // 10, None).datagrams
-    stop, sent, threads = threading.Event(), {}, []
+    stop, threads = threading.Event(), []
+    sent: dict[str, int] = {}
     for i in range(sources):
         th = threading.Thread(target=send_at_rate, args=(("127.0.0.1", ports["gcs"]), datagrams[i::sources],
                                                          rate_per_s / sources, stop, sent, f"s{i}"), daemon=True)
@@ -91,7 +92,7 @@ def heartbeat_flood(ports: dict[str, int], attack_s: float, rate_per_s: float = 
     link = mav.MAVLink(None, srcSystem=255, srcComponent=190)
     beat = link.heartbeat_encode(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, mav.MAV_STATE_ACTIVE)
     datagrams = [pack_next(link, beat) for _ in range(256)]  # one of each sequence number
-    stop, sent = threading.Event(), {}
+    stop, sent = threading.Event(), dict[str, int]()
     th = threading.Thread(target=send_at_rate, args=(("127.0.0.1", ports["gcs"]), datagrams, rate_per_s, stop,
                                                      sent, "heartbeats"), kwargs={"repeat": True}, daemon=True)
     th.start()
