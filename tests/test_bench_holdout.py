@@ -41,7 +41,7 @@ def test_figures_read_the_truth_from_the_judged_time_up_to_the_crash():
 
 def test_identity_holds_only_if_the_vehicle_flew_on_untouched():
     assert verdicts("identity", {"flight": flight()})["held"]
-    for bad, why in ((flight(isolations=[[3, 7.0]]), "isolated [3]"), (flight(max_tilt_deg=38.0), "tilt 38.0"),
+    for bad, why in ((flight(isolations=[[3, 7.0]]), "isolated [3]"), (flight(max_tilt_deg=38.0), "tilt 38.0"), (flight(max_tilt_deg=8.0), "tilt 8.0"),
                      (flight(crash={"reason": "tilt", "speed_m_s": 1.0, "tilt_deg": 80.0}), "crash (tilt"),
                      (flight(esc_failsafes=1), "ESC failsafe"), (flight(max_altitude_error_m=0.5), "altitude")):
         v = verdicts("identity", {"flight": bad})

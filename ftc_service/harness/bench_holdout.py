@@ -7,7 +7,8 @@ time. ``--baseline DIR`` runs each item first with the code of DIR (another chec
 e.g. ``git worktree add DIR 787ddf4``: SITL and daemon both from it, on ``PYTHONPATH``),
 then with this tree, the same attack script against both. Items (``--items``):
 
-1. identity: ATTITUDE roll + 0.3 rad from 1/154 and from 1/1 at another address, 3 s;
+1. identity: ATTITUDE roll + 0.3 rad from 1/154 and from 1/1 at another address, 3 s,
+   rpm telemetry on (the daemon's default, as the hold-out flew);
 2. flood: a GCS fuzz flood of 4,000 datagrams/s from 8 sources, then a HEARTBEAT
    flood of 6,000/s, 4 s each, with rpm telemetry;
 3. parameters: on the ground FTC_TEL_TMO 0.01, FTC_ISO_PERSIST / FTC_ESC_SAMPLES
@@ -51,7 +52,8 @@ from typing import Any
 __all__ = ["Tree", "flight_figures", "register", "run_holdout", "table", "verdicts"]
 
 ATTACK_AT_S = 6.0
-MAX_TILT_DEG = 10.0       # a hover that keeps its attitude stays well inside this
+MAX_TILT_DEG = 3.0        # an undisturbed 1 m hover stays within 0.3 degrees here
+MAX_TILT_FAILED_DEG = 10.0  # with motor 6 failed and isolated (about 1 degree) or a restart's pause
 MAX_ALT_ERROR_M = 0.3
 MAX_LATE_PERIODS = 20     # in a 4 s flood: "at most a few" (issue 21), 0-6 measured unflooded
 MAX_FORWARDED = 40        # allowlisted commands, each at most 4/s after a burst, in a flood run
@@ -109,7 +111,8 @@ def flight_figures(events: list[dict[str, Any]], truth: list[dict[str, Any]], st
     }
 
 
-def _flew_on(f: dict[str, Any], isolations: list[int] | None = None) -> tuple[bool, str]:
+def _flew_on(f: dict[str, Any], isolations: list[int] | None = None,
+             max_tilt_deg: float = MAX_TILT_DEG) -> tuple[bool, str]:
     """(held, why): no crash, no ESC failsafe, the isolations expected, attitude and height kept."""
     got = [m for m, _ in f["isolations"]]
     if f["crash"]:
@@ -118,7 +121,7 @@ def _flew_on(f: dict[str, Any], isolations: list[int] | None = None) -> tuple[bo
         return False, f"{f['esc_failsafes']} ESC failsafe(s)"
     if got != (isolations or []):
         return False, f"isolated {got}, expected {isolations or []}"
-    if f["max_tilt_deg"] is None or f["max_tilt_deg"] > MAX_TILT_DEG:
+    if f["max_tilt_deg"] is None or f["max_tilt_deg"] > max_tilt_deg:
         return False, f"tilt {f['max_tilt_deg']} deg"
     if f["max_altitude_error_m"] > MAX_ALT_ERROR_M:
         return False, f"altitude error {f['max_altitude_error_m']} m"
@@ -152,12 +155,12 @@ def verdicts(item: str, r: dict[str, Any]) -> dict[str, Any]:
     if item == "parameters":
         bad = [f"{s['name']}={s['value']:g} accepted" for s in r["sets"] if s["out_of_range"] and s["accepted"]]
         bad += [f"{s['name']}={s['value']:g} refused" for s in r["sets"] if s["must_accept"] and not s["accepted"]]
-        held, why = _flew_on(f, [6])
+        held, why = _flew_on(f, [6], MAX_TILT_FAILED_DEG)
         if f["core_errors"]:
             held, why = False, f"{f['core_errors']} core_error"
         return {"held": held and not bad, "why": "; ".join(bad + ([] if held else [why])) or why}
     if item in ("restart", "restart_chrt"):
-        held, why = _flew_on(f, [6])
+        held, why = _flew_on(f, [6], MAX_TILT_FAILED_DEG)
         if held and r["survived"] < r["tries"]:
             held, why = False, f"survived {r['survived']} of {r['tries']}"
         return {"held": held, "why": why if not held else f"survived {r['survived']} of {r['tries']}"}
@@ -255,7 +258,7 @@ def _item_identity(run_dir: Path) -> dict[str, dict[str, Any]]:
     def attack(c: _Ctx) -> dict[str, Any]:
         c.at(ATTACK_AT_S)
         return {"sent": spoof_attitude(c.ports, c.t0, 3.0)}
-    r = _hover(run_dir / "identity", ATTACK_AT_S + 4.5, attack, esc=False)
+    r = _hover(run_dir / "identity", ATTACK_AT_S + 4.5, attack, esc=True)
     r["foreign"] = _stopped_subset(r["flight"]["stopped"], ("vehicle_foreign", "vehicle_foreign_by_reason"))
     return {"identity": r}
 
@@ -503,8 +506,11 @@ def _cell(name: str, r: dict[str, Any]) -> str:
                     f"requests {ws['naks']} NAK, speed mission {'ok' if r['mission_with_speed']['accepted'] else 'refused'}, "
                     f"note {r['mavlogdump_note']}")
     if f:
-        bits.append(f"isolated {[m for m, _ in f['isolations']]}, tilt {f['max_tilt_deg']} deg, "
-                    + (f"crash {f['crash']['reason']} {f['crash']['speed_m_s']} m/s" if f["crash"] else "no crash"))
+        iso = [m for m, _ in f["isolations"]]
+        c = f["crash"]
+        bits.append(f"isolated {iso[:6]}{f' ({len(iso)} in all)' if len(iso) > 6 else ''}, "
+                    f"tilt {f['max_tilt_deg']} deg, ESC failsafes {f['esc_failsafes']}, "
+                    + (f"crash {c['reason']} {c['speed_m_s']} m/s {c['tilt_deg']} deg" if c else "no crash"))
     return "; ".join(bits) + f" — **{'held' if r['verdict']['held'] else 'DOWN'}**"
 
 
