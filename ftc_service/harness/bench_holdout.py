@@ -8,7 +8,7 @@ e.g. ``git worktree add DIR 787ddf4``: SITL and daemon both from it, on ``PYTHON
 then with this tree, the same attack script against both. Items (``--items``):
 
 1. identity: ATTITUDE roll + 0.3 rad from 1/154 and from 1/1 at another address, 3 s,
-   rpm telemetry on (the daemon's default, as the hold-out flew);
+   no rpm telemetry (as tests/test_e2e_link_identity.py: the attitude alone is judged);
 2. flood: a GCS fuzz flood of 4,000 datagrams/s from 8 sources, then a HEARTBEAT
    flood of 6,000/s, 4 s each, with rpm telemetry;
 3. parameters: on the ground FTC_TEL_TMO 0.01, FTC_ISO_PERSIST / FTC_ESC_SAMPLES
@@ -258,7 +258,7 @@ def _item_identity(run_dir: Path) -> dict[str, dict[str, Any]]:
     def attack(c: _Ctx) -> dict[str, Any]:
         c.at(ATTACK_AT_S)
         return {"sent": spoof_attitude(c.ports, c.t0, 3.0)}
-    r = _hover(run_dir / "identity", ATTACK_AT_S + 4.5, attack, esc=True)
+    r = _hover(run_dir / "identity", ATTACK_AT_S + 4.5, attack, esc=False)
     r["foreign"] = _stopped_subset(r["flight"]["stopped"], ("vehicle_foreign", "vehicle_foreign_by_reason"))
     return {"identity": r}
 
@@ -534,10 +534,25 @@ def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") 
     p.add_argument("--restart-tries", type=int, default=3, help="kill -9 and restarts in item 4 [%(default)s]")
     p.add_argument("--out", type=Path, help="run directory (default: a new temporary one, kept)")
     p.add_argument("--table", action="store_true", help="print the markdown table, not the JSON document")
+    p.add_argument("--from", dest="from_json", type=Path, metavar="HOLDOUT_JSON",
+                   help="fly nothing: judge a saved OUT/holdout.json again with these verdicts and print it")
     p.set_defaults(func=_run_cli)
 
 
+def _rejudge(path: Path) -> dict[str, Any]:
+    """A saved result with every verdict computed again (the thresholds of this code)."""
+    result = json.loads(path.read_text(encoding="utf-8"))
+    for name, by_tree in result["results"].items():
+        for r in by_tree.values():
+            r["verdict"] = verdicts(name, r)
+    return result
+
+
 def _run_cli(args: argparse.Namespace) -> int:
+    if args.from_json is not None:
+        result = _rejudge(args.from_json)
+        print(table(result) if args.table else json.dumps(result, indent=2, default=str))
+        return 0
     try:
         items = sorted({int(x) for x in args.items.split(",") if x.strip()})
     except ValueError:
