@@ -29,8 +29,7 @@ BENCH_MODULES = (
 
 def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
     parser = subparsers.add_parser(
-        "bench", help="benchmark figures as JSON (allocation, plant, flood, loop, fuzz, reconfigure, restart, detect, campaign, simulate, arm-loss, standin)",
-        "bench", help="benchmark figures as JSON (allocation, plant, flood, loop, fuzz, reconfigure, restart, detect, campaign, simulate, arm-loss, holdout)",
+        "bench", help="benchmark figures as JSON (allocation, plant, flood, loop, fuzz, reconfigure, restart, detect, campaign, simulate, arm-loss, standin, holdout)",
         description="Run a benchmark and print its figures as one JSON document on stdout; "
         "progress goes to stderr.",
     )
