@@ -57,7 +57,7 @@ def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") 
 
 
 def run(args: argparse.Namespace) -> int:
-    from ftc_service.harness.ardupilot.compare import compare, plan, table
+    from ftc_service.harness.ardupilot.compare import aggregate, compare, plan, table
     from ftc_service.harness.ardupilot.flight import FlightSpec
     from ftc_service.harness.ardupilot.launch import ArdupilotMissing, find_binary
 
@@ -84,5 +84,5 @@ def run(args: argparse.Namespace) -> int:
                       kill_daemon_after=args.kill_daemon_after)
     results = compare(plan(args.cases, args.configs, seeds, base, airframe), Path(args.out), jobs=args.jobs,
                       first_instance=args.first_instance)
-    print(json.dumps(results, indent=2) if args.json else table(results))
+    print(json.dumps(results, indent=2) if args.json else table(results) + "\n\n" + aggregate(results))
     return 1 if any(r["outcome"] == "aborted" for r in results) else 0

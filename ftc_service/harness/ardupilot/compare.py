@@ -19,7 +19,7 @@ from typing import Any
 
 from ftc_service.harness.ardupilot.flight import FlightSpec, fly
 
-__all__ = ["CASES", "CONFIGS", "compare", "flyable_doubles", "plan", "table"]
+__all__ = ["CASES", "CONFIGS", "aggregate", "compare", "flyable_doubles", "plan", "table"]
 
 #: case name -> the failure sequences it flies ("doubles" is filled from the airframe's table)
 CASES: dict[str, tuple[tuple[int, ...], ...]] = {
@@ -116,4 +116,43 @@ def table(results: Iterable[dict[str, Any]]) -> str:
                         f"{_num(fault.get('mixer_effect_s'), '.3f')} |")
         if not r.get("windows"):
             rows.append(f"| {r.get('name')} | - | {r['outcome']} | - | - | - | - | - | - |")
+    return "\n".join(rows)
+
+
+def _pct(values: list[float], q: float) -> float | None:
+    """The q-quantile (nearest rank) of ``values``; None if empty."""
+    if not values:
+        return None
+    ordered = sorted(values)
+    return ordered[min(len(ordered) - 1, max(0, int(round(q * len(ordered) + 0.5)) - 1))]
+
+
+def aggregate(results: Iterable[dict[str, Any]]) -> str:
+    """Per configuration: flights landed, peak tilt and altitude loss over every failure
+    (max), isolations correct, and p50 / p95 / max of the isolation latency, the mixer's
+    confirmation and failure-to-mixer-in-effect (all on the plant's clock but the
+    confirmation, which is the daemon's: request to FTC_MIX)."""
+    by: dict[str, list[dict[str, Any]]] = {}
+    for r in results:
+        by.setdefault(str(r.get("name", "")).rsplit("-", len(r["spec"]["motors"]) + 1)[0], []).append(r)
+    rows = ["| configuration | flights landed | max peak tilt (deg) | max altitude loss (m) | correct isolations | "
+            "isolation p50 / p95 / max (s) | confirmation p50 / p95 / max (s) | mixer in effect p50 / p95 / max (s) |",
+            "|---|---|---|---|---|---|---|---|"]
+    for config, rs in by.items():
+        windows = [w for r in rs for w in r.get("windows", [])]
+        faults = [f for r in rs for f in r.get("faults", [])]
+        lat = [f["latency_s"] for f in faults if f.get("latency_s") is not None]
+        eff = [f["mixer_effect_s"] for f in faults if f.get("mixer_effect_s") is not None]
+        conf = [m["confirm_latency_s"] for r in rs for m in r.get("mixer_switches", [])
+                if m.get("mask") and m.get("confirm_latency_s") is not None]
+        tilt = max((w["peak_tilt_deg"] for w in windows if w["peak_tilt_deg"] is not None), default=None)
+        loss = max((w["altitude_loss_m"] for w in windows if w["altitude_loss_m"] is not None), default=None)
+
+        def three(v: list[float]) -> str:
+            return " / ".join(_num(_pct(v, q), ".3f") for q in (0.5, 0.95, 1.0)) if v else "-"
+
+        correct = (f"{sum(bool(f.get('correct')) for f in faults)} of {len(faults)}"
+                   if rs[0]["spec"]["mixer"] == "octo" else "-")
+        rows.append(f"| {config} | {sum(r['outcome'] == 'landed' for r in rs)} of {len(rs)} | {_num(tilt, '.1f')} | "
+                    f"{_num(loss, '.3f')} | {correct} | {three(lat)} | {three(conf)} | {three(eff)} |")
     return "\n".join(rows)
