@@ -34,13 +34,11 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
-from ftc_service.runtime.backends.settings import ArdupilotSettings
+from ftc_service.runtime.backends.settings import ArdupilotSettings, checked_endpoint
 from ftc_service.control.core import CoreConfig, FlightPlan
 from ftc_service.control.detectors import registry
 from ftc_service.errors import ConfigError
 from ftc_service.gcs.params import GcsFlightSettings
-from ftc_link.endpoint import parse_endpoint
-from ftc_link.errors import LinkConfigError
 
 __all__ = ["DaemonSettings", "ENV_NESTED", "ENV_PREFIX", "describe_validation_error", "env_settings",
            "load_settings"]
@@ -139,12 +137,7 @@ class DaemonSettings(BaseModel):
     @field_validator("connect", "gcs")
     @classmethod
     def _endpoint(cls, value: str | None) -> str | None:
-        if value is not None:
-            try:
-                parse_endpoint(value)
-            except LinkConfigError as err:
-                raise ValueError(str(err)) from None
-        return value
+        return checked_endpoint(value)
 
     # --- link signing (MAVLink 2), per link; see docs/daemon.md "Signing" ---
     signing_key_file: Path | None = Field(

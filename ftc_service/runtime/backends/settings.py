@@ -7,7 +7,7 @@ frozen :class:`ftc_service.runtime.backends.ardupilot.ArdupilotOptions`.
 
 from __future__ import annotations
 
-__all__ = ["ArdupilotSettings"]
+__all__ = ["ArdupilotSettings", "checked_endpoint"]
 
 from typing import TYPE_CHECKING
 
@@ -18,6 +18,17 @@ from ftc_link.errors import LinkConfigError
 
 if TYPE_CHECKING:
     from ftc_service.runtime.backends.ardupilot import ArdupilotOptions
+
+
+def checked_endpoint(value: str | None) -> str | None:
+    """``value`` if it is None or an endpoint string ``parse_endpoint`` takes; else ValueError
+    with its message (the validator of every endpoint setting)."""
+    if value is not None:
+        try:
+            parse_endpoint(value)
+        except LinkConfigError as err:
+            raise ValueError(str(err)) from None
+    return value
 
 
 class ArdupilotSettings(BaseModel):
@@ -47,12 +58,7 @@ class ArdupilotSettings(BaseModel):
     @field_validator("esc_telemetry_link")
     @classmethod
     def _endpoint(cls, value: str | None) -> str | None:
-        if value is not None:
-            try:
-                parse_endpoint(value)
-            except LinkConfigError as err:
-                raise ValueError(str(err)) from None
-        return value
+        return checked_endpoint(value)
 
     def options(self) -> ArdupilotOptions:
         """The backend's frozen options."""
