@@ -40,18 +40,6 @@ def is_flight_dir(path: Path) -> bool:
     return any((path / f).is_file() for f in ("state.csv", "series.csv"))
 
 
-def _jsonl(path: Path) -> list[dict[str, Any]]:
-    if not path.is_file():
-        return []
-    out = []
-    for line in path.read_text(encoding="utf-8").splitlines():
-        try:
-            out.append(json.loads(line))
-        except json.JSONDecodeError:
-            continue  # a truncated last line of a killed run
-    return out
-
-
 def _figure(nrows: int = 1, ncols: int = 1, **kw: Any) -> tuple[Any, Any]:
     import matplotlib
 
@@ -84,15 +72,15 @@ class _Flight:
 
     def __init__(self, d: Path) -> None:
         from ftc_service.runtime.series import read_series
-        from ftc_service.offline.summary import match_faults, read_state_csv
+        from ftc_service.offline.summary import match_faults, read_jsonl, read_state_csv
 
         self.dir = d
         self.state = read_state_csv(d / "state.csv") if (d / "state.csv").is_file() else None
         series = read_series(d)
         self.series: dict[str, Any] | None = series[0] if series is not None else None
         self.meta: dict[str, Any] = series[1] if series is not None else {}
-        self.events = _jsonl(d / "events.jsonl")
-        self.truth = _jsonl(d / "truth.jsonl")
+        self.events = read_jsonl(d / "events.jsonl")
+        self.truth = read_jsonl(d / "truth.jsonl")
         self.summary = json.loads((d / "summary.json").read_text(encoding="utf-8")) \
             if (d / "summary.json").is_file() else None
         self.injections = [r for r in self.truth if r.get("kind") == "fault_injected"]

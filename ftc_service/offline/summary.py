@@ -39,8 +39,9 @@ processes), so both judge a run by the same rules:
 
 from __future__ import annotations
 
-__all__ = ["distance_to_path", "format_table", "match_faults", "plan_path", "read_state_csv", "summarize"]
+__all__ = ["distance_to_path", "format_table", "match_faults", "plan_path", "read_jsonl", "read_state_csv", "summarize"]
 
+import json
 import math
 from collections.abc import Iterable, Mapping
 from pathlib import Path
@@ -62,6 +63,21 @@ def _as_dict(obj: Any) -> dict[str, Any]:
 
 def _round(x: float | None, nd: int = 4) -> float | None:
     return None if x is None else round(float(x), nd)
+
+
+def read_jsonl(path: str | Path) -> list[dict[str, Any]]:
+    """The records of a JSON-lines log (``truth.jsonl``, ``events.jsonl``): [] if the file is
+    missing; a torn line (the last one of a killed run) is skipped."""
+    path = Path(path)
+    if not path.is_file():
+        return []
+    out = []
+    for line in path.read_text(encoding="utf-8").splitlines():
+        try:
+            out.append(json.loads(line))
+        except json.JSONDecodeError:
+            continue
+    return out
 
 
 def read_state_csv(path: str | Path) -> dict[str, np.ndarray]:

@@ -14,32 +14,18 @@ failed motor's output at no thrust) is measured on the plant's clock alone.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 from ftc_service.offline.fault_windows import fault_windows
-from ftc_service.offline.summary import match_faults, read_state_csv
+from ftc_service.offline.summary import match_faults, read_jsonl, read_state_csv
 
-__all__ = ["MIXER_EFFECT_WITHIN_S", "clock_offset_s", "judge", "read_jsonl"]
+__all__ = ["MIXER_EFFECT_WITHIN_S", "clock_offset_s", "judge"]
 
 #: a failed motor's output dropping later than this after the failure is not the switch
 #: (ArduPilot alone never zeroes it; every output drops at the disarm after landing)
 MIXER_EFFECT_WITHIN_S = 2.0
-
-
-def read_jsonl(path: Path) -> list[dict[str, Any]]:
-    """The records of a JSON-lines file ([] if it does not exist; a torn last line is skipped)."""
-    if not path.exists():
-        return []
-    out = []
-    for line in path.read_text(encoding="utf-8").splitlines():
-        try:
-            out.append(json.loads(line))
-        except json.JSONDecodeError:
-            continue
-    return out
 
 
 def _servo_idle_times_s(tlog: Path, ardupilot_motor: int, idle_us: float) -> list[float]:
