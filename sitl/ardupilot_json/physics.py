@@ -110,6 +110,7 @@ class JsonPhysics:
         self._reply: bytes | None = None
         self._chute_low_seen = False
         self._idle: list[bool] = []
+        self._idle_us = float(self.curve.pwm_from_thrust(0.0)) + 0.5  # MOT_SPIN_MIN's PWM, and rounding
 
     def _new_plant(self) -> Plant:
         plant = self._make_plant()
@@ -170,9 +171,8 @@ class JsonPhysics:
         """A truth record ``motor_output_idle`` when a motor's PWM drops to the no-thrust point
         (MOT_SPIN_MIN) while another motor still has thrust: the moment a switched mixer
         takes a motor out, in plant time (docs/sitl.md)."""
-        order = self._motor_order
-        idle_us = self.curve.pwm_from_thrust(0.0) + 0.5
-        idle = [bool(0 < pwm_us[k] <= idle_us) for k in range(len(order))]
+        order, idle_us = self._motor_order, self._idle_us
+        idle = [0 < pwm_us[k] <= idle_us for k in range(len(order))]
         if len(self._idle) == len(idle) and not all(idle) and self.logs is not None:
             for k, now in enumerate(idle):
                 if now and not self._idle[k]:
