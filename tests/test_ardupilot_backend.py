@@ -582,3 +582,61 @@ def test_esc_telemetry_off_the_wire_is_recognised() -> None:
             + packer.heartbeat_encode(2, 3, 0, 0, 4).pack(packer))
     msgs = FrameParser(LinkStats()).parse(data)
     assert [is_esc_telemetry(m) for m in msgs] == [True, True, False]
+
+
+# ------------------------------------------------------------------ ESC halves
+class _PassGate:
+    """The input gate's ESC checks without its clock: ranges pass, stamps must increase."""
+
+    def __init__(self) -> None:
+        self.last = -1.0
+
+    def esc_half(self, *args) -> bool:
+        return True
+
+    def esc(self, sample) -> bool:
+        ok = sample.t_s > self.last
+        self.last = max(self.last, sample.t_s)
+        return ok
+
+
+def _esc_halves(rpm):
+    zeros = [0] * 4
+    return (apm.MAVLink_esc_telemetry_1_to_4_message(zeros, [1600] * 4, zeros, zeros, rpm[:4], zeros),
+            apm.MAVLink_esc_telemetry_5_to_8_message(zeros, [1600] * 4, zeros, zeros, rpm[4:], zeros))
+
+
+def test_esc_halves_of_one_report_are_joined_though_an_attitude_came_between_them():
+    # Seen in a flight with ArduPilot: ATTITUDE every ~5 ms often lands between the two
+    # halves of one ESC report; the report is still one sample, stamped with the first half.
+    from ftc_service.runtime.backends.esc import EscJoiner
+
+    clock = {"vehicle": 56.483, "wall": 10.0}
+    got = []
+    joiner = EscJoiner(ORDER, _PassGate(), lambda: clock["vehicle"], lambda: clock["wall"], got.append)
+    rpm = [2400 + 10 * k for k in range(8)]            # ArduPilot ESC k+1 -> airframe motor ORDER[k]
+    first, second = _esc_halves(rpm)
+    joiner.on_message(first)
+    clock["vehicle"], clock["wall"] = 56.488, 10.0009   # an ATTITUDE arrived in between
+    joiner.on_message(second)
+    assert joiner.joined == 1 and joiner.unpaired == 0
+    assert got[0].t_s == 56.483
+    assert [got[0].rpm[m - 1] for m in ORDER] == rpm
+
+
+def test_esc_halves_far_apart_in_time_are_never_joined():
+    from ftc_service.runtime.backends.esc import EscJoiner
+
+    clock = {"vehicle": 1.0, "wall": 0.0}
+    got = []
+    joiner = EscJoiner(ORDER, _PassGate(), lambda: clock["vehicle"], lambda: clock["wall"], got.append)
+    first, second = _esc_halves([2000] * 8)
+    joiner.on_message(first)                           # its partner was lost
+    clock["vehicle"], clock["wall"] = 1.010, 0.010
+    joiner.on_message(second)                          # the next report's second half: alone
+    clock["vehicle"], clock["wall"] = 1.020, 0.020
+    joiner.on_message(first)
+    clock["wall"] = 0.0205
+    joiner.on_message(second)                          # a whole report again
+    assert joiner.joined == 1 and joiner.unpaired == 2
+    assert [s.t_s for s in got] == [1.020]

@@ -2,7 +2,8 @@
 
     ftc ardupilot compare [--cases singles,paper,doubles,first-two]
                           [--configs ardupilot,octo-observer,octo-rpm] [--seeds 1,2,3]
-                          [--kill-daemon-after N] [--jobs 2] [--ardupilot PATH] --out DIR
+                          [--kill-daemon-after N] [--jobs 2] [--ardupilot-speedup X]
+                          [--ardupilot PATH] --out DIR
 
 The ArduCopter SITL binary comes from ``--ardupilot`` or ``OCTO_FTC_ARDUPILOT_SITL``
 (docs/ardupilot.md, "ArduPilot in the loop"); without one the command exits 2 saying so.
@@ -50,6 +51,9 @@ def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") 
     cmp.add_argument("--first-instance", type=int, default=1, metavar="I",
                      help="ArduPilot instance of the first job (ports + 10 I); another comparison running beside "
                      "this one needs its own [%(default)s]")
+    cmp.add_argument("--ardupilot-speedup", type=float, default=1.0, metavar="X",
+                     help="ArduPilot's --speedup for the flights without octo-ftc (lockstep keeps the physics "
+                     "identical; the daemon's flights always run at 1) [%(default)s]")
     cmp.add_argument("--ardupilot", help="ArduCopter SITL binary [$OCTO_FTC_ARDUPILOT_SITL]")
     cmp.add_argument("--out", required=True, help="directory for the flights and results.jsonl")
     cmp.add_argument("--json", action="store_true", help="print the results as JSON on stdout")
@@ -67,9 +71,10 @@ def run(args: argparse.Namespace) -> int:
     except (ArdupilotMissing, ValueError) as err:
         print(f"ftc ardupilot: {err}")
         return 2
-    if args.jobs < 1 or not 0.5 <= args.altitude <= 100 or args.gap <= 0 or not 0 <= args.first_instance <= 40:
+    if (args.jobs < 1 or not 0.5 <= args.altitude <= 100 or args.gap <= 0 or not 0 <= args.first_instance <= 40
+            or not 1.0 <= args.ardupilot_speedup <= 10.0):
         print("ftc ardupilot: --jobs must be at least 1, --altitude within 0.5-100 m, --gap positive, "
-              "--first-instance within 0-40")
+              "--first-instance within 0-40, --ardupilot-speedup within 1-10")
         return 2
     from mixers.resources import read_named_toml
     from sitl.errors import ScenarioError
@@ -81,7 +86,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"ftc ardupilot: {err}")
         return 2
     base = FlightSpec(scenario=args.scenario, altitude_m=args.altitude, gap_s=args.gap, ardupilot=str(binary),
-                      kill_daemon_after=args.kill_daemon_after)
+                      kill_daemon_after=args.kill_daemon_after, speedup=args.ardupilot_speedup)
     results = compare(plan(args.cases, args.configs, seeds, base, airframe), Path(args.out), jobs=args.jobs,
                       first_instance=args.first_instance)
     print(json.dumps(results, indent=2) if args.json else table(results) + "\n\n" + aggregate(results))

@@ -63,8 +63,9 @@ def plan(cases: Iterable[str], configs: Iterable[str], seeds: Iterable[int], bas
                     mixer, rpm = CONFIGS[config]
                     name = f"{config}-{'-'.join(map(str, motors))}-s{seed}"
                     kill = base.kill_daemon_after if mixer == "octo" else None
+                    speedup = base.speedup if mixer == "ardupilot" else 1.0  # the daemon runs on wall time
                     flights.append((name, replace(base, motors=motors, seed=seed, mixer=mixer,  # type: ignore[arg-type]
-                                                  esc_telemetry_hz=rpm, kill_daemon_after=kill)))
+                                                  esc_telemetry_hz=rpm, kill_daemon_after=kill, speedup=speedup)))
     return flights
 
 

@@ -54,6 +54,7 @@ class FlightSpec:
     instance: int = 0
     kill_daemon_after: int | None = None  # kill -9 the daemon 1 s after this many failures
     ardupilot: str | None = None
+    speedup: float = 1.0  # ArduPilot's --speedup; above 1 only without the daemon (it runs on wall time)
     extra: dict[str, Any] = field(default_factory=dict)
 
 
@@ -169,6 +170,7 @@ def fly(spec: FlightSpec, run_dir: Path) -> dict[str, Any]:
         params = write_params(run_dir / "ardupilot.parm", flight_params(airframe, scripted_mixer=spec.mixer == "octo"))
         serials = {1: f"udpclient:127.0.0.1:{DAEMON_PORT + 10 * spec.instance}"} if spec.mixer == "octo" else {}
         procs.append(start_arducopter(binary, run_dir, params, serials=serials, script=script,
+                                      speedup=spec.speedup if spec.mixer == "ardupilot" else 1.0,
                                       instance=spec.instance))
         seen = _fly_plan(spec, Pilot(f"tcp:127.0.0.1:{5760 + 10 * spec.instance}"), _Injector(port), daemon)
     except (PilotError, RigError) as err:  # the flight could not be flown: said in its summary
@@ -184,8 +186,8 @@ def fly(spec: FlightSpec, run_dir: Path) -> dict[str, Any]:
 
 
 def _realtime_factor(run_dir: Path, wall_s: float) -> float | None:
-    """Plant seconds flown per wall second (under 1: the host could not keep ArduPilot at
-    --speedup 1, and the daemon had more wall time per vehicle second than in real time)."""
+    """Plant seconds flown per wall second (under the flight's --speedup: the host could not
+    keep up, and a daemon had more wall time per vehicle second than in real time)."""
     state = run_dir / "physics" / "state.csv"
     if not state.exists() or wall_s <= 0:
         return None

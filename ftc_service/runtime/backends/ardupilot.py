@@ -382,5 +382,6 @@ class ArdupilotBackend:
                 "servo_drops": dict(pairing.drops) if pairing is not None else {},
                 "esc_joined": self.esc.joined if self.esc is not None else 0,
                 "esc_malformed": self.esc.malformed if self.esc is not None else 0,
+                "esc_unpaired": self.esc.unpaired if self.esc is not None else 0,
                 "servo_paired": pairing.paired if pairing is not None else 0,
                 "mixer_confirmed_mask": self.switch.confirmed, "mixer_loaded_mask": self.switch.loaded}

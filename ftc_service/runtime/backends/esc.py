@@ -6,8 +6,17 @@ ArduPilot relays its DShot / BLHeli telemetry on its own link; with JSON physics
 none, and octo-ftc's physics process publishes the plant's rpm on its own MAVLink port
 instead (the ``esc_telemetry_link`` setting: a second link the daemon reads, sending a
 HEARTBEAT each second so that the port streams to it). The messages carry no time: a half
-is stamped with the vehicle time of the last ATTITUDE, both halves of one stamp are joined,
+is stamped with the vehicle time of the last ATTITUDE on arrival, and the two halves are
+joined when they arrive within ``max_half_gap_s`` of each other (one sender sends them back
+to back, about a millisecond apart); the joined sample takes the earlier half's stamp, is
 checked by the input gate (rpm range, one sample per stamp) and handed to the core.
+
+Joining by arrival, not by equal stamps: at ArduPilot's ATTITUDE rate (one every 3-5 ms) an
+ATTITUDE often lands between the two halves of one ESC report. Requiring equal stamps then
+threw that report away: in one flight three reports in a row, right after a motor failed,
+delaying its isolation from 0.025 to 0.057 s. A half whose partner does not come within the
+gap is never joined with an older or a newer one (counted ``unpaired``): halves of different
+reports do not belong together in time.
 """
 
 from __future__ import annotations
@@ -25,7 +34,7 @@ from ftc_service.runtime.inputs import InputGate
 
 
 class EscJoiner:
-    """Halves of ArduPilot's ESC telemetry -> one :class:`EscSample` per stamp, airframe numbering.
+    """Halves of ArduPilot's ESC telemetry -> one :class:`EscSample` per report, airframe numbering.
 
     Parameters
     ----------
@@ -36,23 +45,31 @@ class EscJoiner:
     now_s:
         The vehicle time of the last ATTITUDE (None before the first).
     wall_s:
-        The wall time now (the gate's clock check).
+        The wall time now (the gate's clock check, and the halves' arrival).
     sink:
         The core's ``on_esc``.
+    max_half_gap_s:
+        The longest wall time between the two halves of one report (s); default 4 ms, well
+        under the 10 ms between reports at 100 Hz.
     """
 
     def __init__(self, motor_order: Sequence[int], gate: InputGate, now_s: Callable[[], float | None],
-                 wall_s: Callable[[], float], sink: Callable[[EscSample], None]) -> None:
+                 wall_s: Callable[[], float], sink: Callable[[EscSample], None],
+                 max_half_gap_s: float = 0.004) -> None:
         self.motor_order = tuple(motor_order)
         self.gate = gate
         self.now_s = now_s
         self.wall_s = wall_s
         self.sink = sink
+        self.max_half_gap_s = max_half_gap_s
         self.malformed = 0
         self.joined = 0
-        self._rpm = np.zeros(8)
-        self._current = np.zeros(8)
-        self._half_t: list[float | None] = [None, None]
+        self.unpaired = 0
+        n = len(self.motor_order)
+        self._rpm = np.zeros(n)
+        self._current = np.zeros(n)
+        # per half (0: ESC 1-4, 1: ESC 5-8): (vehicle stamp, wall arrival) of a half not yet joined
+        self._pending: list[tuple[float, float] | None] = [None, None]
 
     def on_message(self, msg: Any) -> None:
         """One ESC_TELEMETRY_1_TO_4 or _5_TO_8 (decoded or raw)."""
@@ -60,17 +77,25 @@ class EscJoiner:
         if tel is None:
             self.malformed += 1
             return
-        t_s = self.now_s()
-        if t_s is None or not self.gate.esc_half(t_s, tel.index, tel.rpm, self.wall_s(), tel.current_a):
+        t_s, wall = self.now_s(), self.wall_s()
+        if t_s is None or not self.gate.esc_half(t_s, tel.index, tel.rpm, wall, tel.current_a):
             return
         half = 0 if tel.index < 4 else 1
         for i in range(4):
             motor = self.motor_order[tel.index + i]   # ArduPilot ESC index+i+1 -> airframe motor
             self._rpm[motor - 1] = tel.rpm[i]
             self._current[motor - 1] = tel.current_a[i]
-        self._half_t[half] = t_s
-        if self._half_t[0] == self._half_t[1] == t_s:
-            sample = EscSample(t_s, self._rpm.copy(), self._current.copy())
-            if self.gate.esc(sample):
-                self.joined += 1
-                self.sink(sample)
+        if self._pending[half] is not None:
+            self.unpaired += 1                          # its partner never came
+        other = self._pending[1 - half]
+        if other is None or wall - other[1] > self.max_half_gap_s:
+            if other is not None:
+                self.unpaired += 1
+                self._pending[1 - half] = None
+            self._pending[half] = (t_s, wall)
+            return
+        self._pending = [None, None]
+        sample = EscSample(min(t_s, other[0]), self._rpm.copy(), self._current.copy())
+        if self.gate.esc(sample):
+            self.joined += 1
+            self.sink(sample)
