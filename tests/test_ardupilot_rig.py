@@ -56,6 +56,39 @@ def test_plan_flies_configurations_side_by_side_and_kills_only_the_daemon() -> N
         ("ardupilot", 0.0, None), ("octo", 0.0, 2), ("octo", 100.0, 2)]
 
 
+def test_speedup_applies_only_to_the_flights_without_the_daemon() -> None:
+    flights = plan(["first-two"], ["ardupilot", "octo-observer"], [1], FlightSpec(speedup=3.0))
+    assert [s.speedup for _, s in flights] == [3.0, 1.0]
+
+
+def test_resume_flies_only_what_is_missing_or_aborted_on_distinct_instances(tmp_path: Path,
+                                                                            monkeypatch: pytest.MonkeyPatch) -> None:
+    from dataclasses import asdict
+
+    import ftc_service.harness.ardupilot.compare as compare_mod
+
+    flights = plan(["singles"], ["ardupilot"], [1], FlightSpec())[:5]
+    flown: list[tuple[str, int]] = []
+
+    def fake_fly(spec: FlightSpec, run_dir: Path) -> dict:
+        flown.append((run_dir.name, spec.instance))
+        summary = {"spec": asdict(spec), "outcome": "landed", "error": None}
+        run_dir.mkdir(parents=True, exist_ok=True)
+        (run_dir / "summary.json").write_text(json.dumps(summary))
+        return summary
+
+    monkeypatch.setattr(compare_mod, "fly", fake_fly)
+    for name, spec, outcome in [(flights[0][0], flights[0][1], "landed"), (flights[2][0], flights[2][1], "aborted"),
+                                (flights[3][0], FlightSpec(seed=9), "landed")]:   # another spec: flown again
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "summary.json").write_text(json.dumps({"spec": asdict(spec), "outcome": outcome}))
+    results = compare_mod.compare(flights, tmp_path, jobs=2, first_instance=1, resume=True)
+    assert [n for n, _ in flown] == [flights[i][0] for i in (1, 2, 3, 4)]
+    assert [i for _, i in flown] == [1, 2, 1, 2]          # two at a time, each on its own instance
+    assert [r["name"] for r in results] == [n for n, _ in flights]
+    assert len((tmp_path / "results.jsonl").read_text().splitlines()) == 5
+
+
 def _run_dir(tmp_path: Path) -> Path:
     (tmp_path / "physics").mkdir()
     (tmp_path / "daemon").mkdir()

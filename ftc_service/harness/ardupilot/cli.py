@@ -3,7 +3,7 @@
     ftc ardupilot compare [--cases singles,paper,doubles,first-two]
                           [--configs ardupilot,octo-observer,octo-rpm] [--seeds 1,2,3]
                           [--kill-daemon-after N] [--jobs 2] [--ardupilot-speedup X]
-                          [--ardupilot PATH] --out DIR
+                          [--ardupilot PATH] [--resume] --out DIR
 
 The ArduCopter SITL binary comes from ``--ardupilot`` or ``OCTO_FTC_ARDUPILOT_SITL``
 (docs/ardupilot.md, "ArduPilot in the loop"); without one the command exits 2 saying so.
@@ -56,6 +56,8 @@ def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") 
                      "identical; the daemon's flights always run at 1) [%(default)s]")
     cmp.add_argument("--ardupilot", help="ArduCopter SITL binary [$OCTO_FTC_ARDUPILOT_SITL]")
     cmp.add_argument("--out", required=True, help="directory for the flights and results.jsonl")
+    cmp.add_argument("--resume", action="store_true",
+                     help="take the flights already flown in --out (same spec, not aborted) as done and fly the rest")
     cmp.add_argument("--json", action="store_true", help="print the results as JSON on stdout")
     cmp.set_defaults(func=run)
 
@@ -88,6 +90,6 @@ def run(args: argparse.Namespace) -> int:
     base = FlightSpec(scenario=args.scenario, altitude_m=args.altitude, gap_s=args.gap, ardupilot=str(binary),
                       kill_daemon_after=args.kill_daemon_after, speedup=args.ardupilot_speedup)
     results = compare(plan(args.cases, args.configs, seeds, base, airframe), Path(args.out), jobs=args.jobs,
-                      first_instance=args.first_instance)
+                      first_instance=args.first_instance, resume=args.resume)
     print(json.dumps(results, indent=2) if args.json else table(results) + "\n\n" + aggregate(results))
     return 1 if any(r["outcome"] == "aborted" for r in results) else 0

@@ -13,7 +13,7 @@ import json
 import sys
 from collections.abc import Iterable, Sequence
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import replace
+from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
 
@@ -69,26 +69,48 @@ def plan(cases: Iterable[str], configs: Iterable[str], seeds: Iterable[int], bas
     return flights
 
 
+def _flown(run_dir: Path, spec: FlightSpec) -> dict[str, Any] | None:
+    """The summary of a flight already flown in ``run_dir`` with the same spec (not aborted), else None."""
+    path = run_dir / "summary.json"
+    try:
+        summary: dict[str, Any] = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    same = {k: v for k, v in summary.get("spec", {}).items() if k != "instance"} == \
+        {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(spec).items() if k != "instance"}
+    return summary if same and summary.get("outcome") != "aborted" else None
+
+
 def compare(flights: Sequence[tuple[str, FlightSpec]], out_dir: Path, jobs: int = 1,
-            first_instance: int = 1) -> list[dict[str, Any]]:
-    """Fly ``flights`` (``jobs`` at a time) into ``out_dir/NAME``; their summaries, in order."""
+            first_instance: int = 1, resume: bool = False) -> list[dict[str, Any]]:
+    """Fly ``flights`` (``jobs`` at a time) into ``out_dir/NAME``; their summaries, in order.
+
+    ``resume``: a flight whose directory holds a summary of the same spec that was not
+    aborted is taken as flown (an interrupted comparison goes on where it stopped)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     results: list[dict[str, Any] | None] = [None] * len(flights)
 
-    def one(i: int) -> None:
+    def one(i: int, slot: int = 0) -> None:
         name, spec = flights[i]
-        spec = replace(spec, instance=first_instance + i % max(1, jobs))
-        summary = fly(spec, out_dir / name)
+        spec = replace(spec, instance=first_instance + slot)
+        summary = _flown(out_dir / name, spec) if resume else None
+        if summary is None:
+            summary = fly(spec, out_dir / name)
         summary["name"] = name
         results[i] = summary
-        print(f"ftc ardupilot: {name}: {summary['outcome']}" + (f" ({summary['error']})" if summary["error"] else ""),
+        print(f"ftc ardupilot: {name}: {summary['outcome']}" + (f" ({summary['error']})" if summary.get("error") else ""),
               file=sys.stderr, flush=True)
 
+    todo = [i for i in range(len(flights))
+            if not (resume and _flown(out_dir / flights[i][0], flights[i][1]) is not None)]
+    for i in sorted(set(range(len(flights))) - set(todo)):
+        one(i)  # read back, not flown
     with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
         # in rounds of ``jobs`` flights: the flights of one round have distinct instance
         # numbers, so no two running ArduPilots share a port
-        for start in range(0, len(flights), max(1, jobs)):
-            list(pool.map(one, range(start, min(len(flights), start + max(1, jobs)))))
+        for start in range(0, len(todo), max(1, jobs)):
+            batch = todo[start:start + max(1, jobs)]
+            list(pool.map(one, batch, range(len(batch))))
     done = [r for r in results if r is not None]
     with (out_dir / "results.jsonl").open("w", encoding="utf-8") as fh:
         for r in done:
