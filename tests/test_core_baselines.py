@@ -17,7 +17,7 @@ from mixers.table import default_table
 from sitl.scenario import parse_scenario
 from ftc_service import cli
 from ftc_service.control.allocation import AllocationStrategy, Reconfiguration, TableAllocation
-from ftc_service.control.allocation_baselines import ArduPilotMixer, Px4Allocation
+from ftc_service.control.allocation_baselines import ArduPilotConfig, ArduPilotMixer, Px4Allocation
 from ftc_service.runtime.config import load_settings
 from ftc_service.control.core import CoreConfig
 from ftc_service.runtime.daemon_cli import build_core
@@ -96,13 +96,36 @@ def test_px4_desaturation_keeps_roll_and_pitch_and_gives_up_yaw_first():
 
 
 def test_ardupilot_mixer_is_the_pseudo_inverse_until_it_saturates_then_yaw_goes_first():
-    mixer = ArduPilotMixer(AF, build_parts("ardupilot", AF, TABLE, CoreConfig()).laws)
+    # the mixer alone: no attitude gain, no rate integrator (test below)
+    plain = ArduPilotConfig(attitude_gain=1.0, rate_i_time_s=0.0)
+    mixer = ArduPilotMixer(AF, build_parts("ardupilot", AF, TABLE, CoreConfig()).laws, plain)
     v = HOVER + np.array([0.0, 0.02, -0.01, 0.002])
     assert B_CMD @ mixer.allocate(v, {}) == pytest.approx(v, abs=1e-9)
     big_yaw = HOVER + np.array([0.0, 0.05, 0.0, 0.5])
     w = B_CMD @ mixer.allocate(big_yaw, {})
     assert w[1] == pytest.approx(0.05, rel=1e-6) and w[3] < 0.5   # roll kept, yaw limited
     assert mixer.plan((6,), TableStatus.CONTROLLABLE).switches is False
+
+
+def test_ardupilot_rate_loop_scales_roll_and_pitch_and_integrates_them_up_to_imax():
+    cfg = ArduPilotConfig(attitude_gain=0.8, rate_i_time_s=1.0, rate_imax=0.5)
+    mixer = ArduPilotMixer(AF, build_parts("ardupilot", AF, TABLE, CoreConfig()).laws, cfg, 0.005)
+    plain = ArduPilotMixer(AF, mixer.laws, ArduPilotConfig(attitude_gain=1.0, rate_i_time_s=0.0), 0.005)
+    v = HOVER + np.array([0.0, 0.02, -0.01, 0.0])
+    roll, pitch = (float(v[k + 1]) * plain._input_scale[k] for k in range(2))
+    for n in range(1, 201):                                    # one second of 5 ms periods
+        u = mixer.allocate(v, {})
+    # after n periods: 0.8 x (1 + n x 0.005 / 1 s) of each input, the integrator below imax
+    expect = [0.8 * float(v[k]) * (1.0 + 200 * 0.005) for k in (1, 2)]   # moments (N m)
+    assert abs(0.8 * roll * 200 * 0.005) < 0.5
+    assert mixer.rate_i == pytest.approx([0.8 * roll * 1.0, 0.8 * pitch * 1.0], rel=1e-9)
+    w = B_CMD @ u
+    assert w[1] == pytest.approx(expect[0], rel=1e-6) and w[2] == pytest.approx(expect[1], rel=1e-6)
+    for _ in range(10_000):                                    # a deficit that lasts: bounded
+        mixer.allocate(HOVER + np.array([0.0, 0.05, 0.0, 0.0]), {})
+    assert mixer.rate_i[0] == pytest.approx(0.5)
+    mixer.accel_loop(0.005, 1.0, None, motors_on=False)        # disarmed: the integrators start afresh
+    assert mixer.rate_i == [0.0, 0.0]
 
 
 def _ardupilot_steps(det, mixer, t0, n, *, throttle_in, vel_up):

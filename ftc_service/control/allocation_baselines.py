@@ -173,6 +173,15 @@ class ArduPilotConfig(BaseModel):
         "cm/s^2 s); 0 turns the loop off")
     accel_z_imax: Annotated[float, Field(ge=0, le=1000)] = Field(
         800.0, description="PSC_ACCZ_IMAX: bound of that integrator (x 0.001 of the throttle range)")
+    attitude_gain: Annotated[float, Field(ge=0.3, le=1.5)] = Field(
+        0.8, description="the roll and pitch moments of octo-ftc's tilt loop are scaled by this before the "
+        "mixer: ArduPilot's attitude loop is softer on this airframe (fitted to real ArduCopter, docs/core.md)")
+    rate_i_time_s: Annotated[float, Field(ge=0, le=10)] = Field(
+        1.0, description="ATC_RAT_RLL_P / ATC_RAT_RLL_I (0.135 / 0.135: 1 s): the roll and pitch moments are "
+        "integrated with this time constant and added, as ArduPilot's rate integrator makes up a persistent "
+        "moment deficit; 0 turns it off")
+    rate_imax: Annotated[float, Field(ge=0, le=1)] = Field(
+        0.5, description="ATC_RAT_RLL_IMAX / _PIT_IMAX: bound of that integrator (roll and pitch inputs, -1 to 1)")
 
 
 # Over 15 fields: a model of ArduPilot's AP_MotorsMatrix, it mirrors that class's state (the
@@ -209,6 +218,7 @@ class ArduPilotMixer:
         self._hover_throttle = self._throttle_per_n * float(hover_wrench(airframe)[0])
         self._mass_kg, self._g = airframe.body.mass_kg, airframe.body.gravity_m_s2
         self.throttle_i = 0.0                # the vertical acceleration loop's integrator (throttle)
+        self.rate_i = [0.0, 0.0]             # the roll and pitch rate integrators (mixer inputs)
         self.vel_up_m_s: float | None = None  # the last vertical speed the loop saw (m/s, up)
         self._thrust_demand_n = 0.0          # v[0] of the last call
         self._target_dv_m_s = 0.0            # target acceleration integrated since that speed (m/s)
@@ -263,6 +273,7 @@ class ArduPilotMixer:
         """
         if not motors_on:
             self.throttle_i, self.vel_up_m_s, self._target_dv_m_s = 0.0, None, 0.0
+            self.rate_i = [0.0, 0.0]
             return
         self._target_dv_m_s += (self._thrust_demand_n * cos_tilt / self._mass_kg - self._g) * dt_s
         if vel_down_m_s is None:
@@ -277,6 +288,20 @@ class ArduPilotMixer:
                 self.throttle_i = min(max(self.throttle_i + inc, -imax), imax)
         self.vel_up_m_s, self._target_dv_m_s = vel_up, 0.0
 
+    def _rate_loop(self, roll: float, pitch: float) -> tuple[float, float]:
+        """The roll and pitch inputs scaled by ``attitude_gain`` plus the rate integrators:
+        each grows by the input / ``rate_i_time_s`` per second, bounded by ``rate_imax``
+        (``AC_AttitudeControl`` closes a rate PID whose I makes up a persistent deficit; the
+        stand-in's tilt loop is octo-ftc's PD, so a moment the unchanged mixer fails to give
+        is otherwise made up only by the slow position loop)."""
+        cfg = self.config
+        roll, pitch = roll * cfg.attitude_gain, pitch * cfg.attitude_gain
+        if cfg.rate_i_time_s <= 0.0:
+            return roll, pitch
+        k, imax = self._dt / cfg.rate_i_time_s, cfg.rate_imax
+        self.rate_i = [min(max(i + x * k, -imax), imax) for i, x in zip(self.rate_i, (roll, pitch))]
+        return roll + self.rate_i[0], pitch + self.rate_i[1]
+
     def allocate(self, v: FloatArray, stuck_rad_s: Mapping[int, float]) -> FloatArray:
         """``output_armed_stabilizing`` for the wrench ``v``; the commands clipped to [0, 1].
 
@@ -287,6 +312,7 @@ class ArduPilotMixer:
         else:
             self.boost_ratio = max(0.0, self.boost_ratio - step)
         roll, pitch, yaw = (float(v[k + 1]) * self._input_scale[k] for k in range(3))
+        roll, pitch = self._rate_loop(roll, pitch)
         rf, pf, yf = self._factors
         self._thrust_demand_n = float(v[0])
         throttle = min(max(float(v[0]) * self._throttle_per_n + self.throttle_i, 0.0), 1.0)
