@@ -40,6 +40,8 @@ HEAVY = ("scipy", "clarabel", "numba", "llvmlite", "qpsolvers", "quadprog", "mat
          "sitl", "ftc_service.harness")
 #: what ``lean_process`` leaves out of a daemon: asyncio's TLS, pydantic's plugin discovery
 LEFT_OUT = ("ssl", "importlib.metadata", "email", "zipfile")
+#: what only ``--backend ardupilot`` needs: the direct-actuator daemon never imports it
+ARDUPILOT_ONLY = ("mixers.ardupilot", "ftc_service.runtime.backends.ardupilot", "ftc_service.control.monitor")
 
 
 # ----- prebuilt laws ----------------------------------------------------------------
@@ -197,8 +199,55 @@ def test_a_flying_daemon_has_not_imported_solvers_jit_or_sitl(tmp_path):
     assert "ftc_service.runtime.daemon" in modules and "daqp" in modules
     assert [m for m in modules if m.split(".")[0] in HEAVY or m.startswith("ftc_service.harness")] == []
     assert [m for m in LEFT_OUT if m in modules] == []
+    assert [m for m in modules if m.startswith(ARDUPILOT_ONLY)] == []
     assert states[0].startswith("READY=1") and states[-1].startswith("STOPPING=1"), states
     assert states.count("WATCHDOG=1") >= 5  # 40 periods of 5 ms, a ping per 10 ms at most
+
+
+# ----- the start-up's dataclass methods, loaded not compiled ------------------------
+_DATACLASS = ("import dataclasses, sys\n"
+              "from ftc_service.runtime.daemon_cli import DataclassCodeCache\n"
+              "from pathlib import Path\n"
+              "cache = DataclassCodeCache(Path(sys.argv[1])).install()\n"
+              "@dataclasses.dataclass(frozen=True, slots=True)\n"
+              "class P:\n    x: float\n    y: tuple[int, ...] = ()\n"
+              "cache.close()\n"
+              "p = P(1.5, (2,))\n"
+              "print(cache.compiled, repr(p), p == P(1.5, (2,)), p != P(1.5), hash(p) == hash(P(1.5, (2,))),\n"
+              "      P.__init__.__code__.co_filename, 'exec' in vars(dataclasses))\n"
+              "try:\n    p.x = 2.0\nexcept dataclasses.FrozenInstanceError:\n    print('frozen')\n")
+
+
+def test_a_second_start_loads_the_dataclass_methods_the_first_compiled(tmp_path):
+    """The first start compiles a frozen dataclass's methods and writes the table, the
+    second compiles none; the class behaves the same (repr, ==, hash, frozen) either way,
+    and ``exec`` is the builtin again after ``close``. A damaged file is an empty table."""
+    table = tmp_path / "pycache" / "dataclass-code.marshal"
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+
+    def start() -> list[str]:
+        out = subprocess.run([sys.executable, "-c", _DATACLASS, str(table)], capture_output=True, text=True,
+                             env=env, timeout=60)
+        assert out.returncode == 0, out.stderr
+        return out.stdout.split()
+
+    first, second = start(), start()
+    assert int(first[0]) >= 4 and second[0] == "0"  # __init__, __repr__, __eq__, __hash__, __setattr__, ...
+    assert first[1:] == second[1:] == ["P(x=1.5,", "y=(2,))", "True", "True", "True", "<string>", "False",
+                                       "frozen"]
+    table.write_bytes(b"\x00not marshal")
+    assert start()[0] == first[0]
+    assert not list(table.parent.glob("*.tmp"))
+
+
+def test_ftc_run_writes_no_table_where_bytecode_is_not_written(tmp_path):
+    """Under PYTHONDONTWRITEBYTECODE (the Docker image) nothing is written, as for .pyc files."""
+    table = tmp_path / "dataclass-code.marshal"
+    env = dict(os.environ, PYTHONDONTWRITEBYTECODE="1")
+    out = subprocess.run([sys.executable, "-c", _DATACLASS, str(table)], capture_output=True, text=True, env=env,
+                         timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert int(out.stdout.split()[0]) >= 4 and not table.exists()
 
 
 # ----- systemd ----------------------------------------------------------------------

@@ -17,8 +17,8 @@ if TYPE_CHECKING:  # imported when the command runs, so that `ftc --help` stays 
     from ftc_service.control.core import FlightCore
 
 __all__ = [
-    "build_backend", "build_core", "handler", "lean_process", "link_keys", "open_links", "register",
-    "request_rt_priority", "serve", "take_rt_priority",
+    "DataclassCodeCache", "build_backend", "build_core", "handler", "lean_process", "link_keys", "open_links",
+    "register", "request_rt_priority", "serve", "take_rt_priority",
 ]
 
 
@@ -179,8 +179,10 @@ async def open_links(
     return vehicle, gcs
 
 
-async def serve(settings: DaemonSettings) -> int:
-    """Open the links, run the daemon until a signal or ``stop_at_s``; the exit code."""
+async def serve(settings: DaemonSettings, code_cache: DataclassCodeCache | None = None) -> int:
+    """Open the links, run the daemon until a signal or ``stop_at_s``; the exit code.
+
+    ``code_cache``, installed before the imports, is closed once the daemon is built."""
     import asyncio
     import gc
     import signal
@@ -209,6 +211,8 @@ async def serve(settings: DaemonSettings) -> int:
           + f", logs in {settings.log_dir}", file=sys.stderr, flush=True)
     if settings.rt_priority:
         daemon.scheduler_note = request_rt_priority(settings.rt_priority)
+    if code_cache is not None:  # every start-up class is made: later imports compile as usual
+        code_cache.close()
     # everything built so far lives for the whole run: keep it out of the collector's
     # scans, so a full collection cannot stall a control period for milliseconds. No
     # collection first: it took 25-30 ms of the restart budget for a few hundred objects
@@ -308,12 +312,92 @@ def lean_process() -> None:
             del sys.modules["ssl"]
 
 
+class DataclassCodeCache:
+    """The compiled methods of the start-up's dataclasses, loaded from a file instead of
+    compiled again at every start (docs/daemon.md, "Start-up").
+
+    The standard library's ``dataclasses`` writes each generated method (``__init__``,
+    ``__repr__``, ``__eq__``, ``__hash__``, ``__setattr__`` of a frozen class, ...) as
+    Python source and hands it to ``exec``, which compiles it: about 400 compilations,
+    40 ms of a daemon's 0.3 s start-up CPU, every start. While installed, this serves
+    ``exec`` inside ``dataclasses`` from a table keyed by the exact source text, of code
+    objects that ``compile`` made from that text with ``exec``'s own arguments: the
+    functions, and so the classes, are the same; a source not in the table (a changed
+    class, a new module) is compiled as before. :meth:`close` puts ``exec`` back and, if
+    anything was compiled, writes the table (marshal, as a ``.pyc`` holds code; named for
+    the interpreter and keyed by its version and optimisation level) beside the
+    package's bytecode, where Python writes ``.pyc`` files and on the same terms: only if
+    the directory is writable and ``sys.dont_write_bytecode`` is off. An unreadable,
+    foreign or damaged file is an empty table.
+    """
+
+    def __init__(self, path: Path | None = None) -> None:
+        tag = sys.implementation.cache_tag
+        default = Path(__file__).resolve().parent.parent / "__pycache__" / f"dataclass-code.{tag}.marshal"
+        self.path = path if path is not None else default
+        self._key = (sys.version, sys.flags.optimize)
+        self._table = self._load() if tag is not None else {}
+        self._used: dict[str, object] = {}
+        self.compiled = 0
+
+    def _load(self) -> dict[str, object]:
+        import marshal
+
+        try:
+            key, table = marshal.loads(self.path.read_bytes())
+        except (OSError, EOFError, ValueError, TypeError):
+            return {}
+        ok = key == self._key and isinstance(table, dict)
+        return table if ok and all(isinstance(k, str) for k in table) else {}
+
+    def _exec(self, source: object, globals_: dict[str, object] | None = None,
+              locals_: dict[str, object] | None = None, /) -> None:
+        if not isinstance(source, str):
+            return exec(source, globals_, locals_)  # type: ignore[arg-type]
+        code = self._table.get(source)
+        if code is None:  # what exec(source) would compile: no flags of this module's
+            code = compile(source, "<string>", "exec", dont_inherit=True)
+            self.compiled += 1
+        self._used[source] = code
+        return exec(code, globals_, locals_)  # type: ignore[arg-type]
+
+    def install(self) -> "DataclassCodeCache":
+        """Serve ``dataclasses``' ``exec`` from the table until :meth:`close`."""
+        import dataclasses
+
+        dataclasses.exec = self._exec  # type: ignore[attr-defined]  # a module global before the builtin
+        return self
+
+    def close(self) -> None:
+        """Put the builtin ``exec`` back; write the table if a source was compiled (once)."""
+        import dataclasses
+
+        if getattr(dataclasses, "exec", None) != self._exec:
+            return  # closed already, or never installed
+        del dataclasses.exec  # type: ignore[attr-defined]
+        if self.compiled and not sys.dont_write_bytecode and sys.implementation.cache_tag is not None:
+            self._write({**self._table, **self._used} if len(self._table) < 4000 else self._used)
+
+    def _write(self, table: dict[str, object]) -> None:
+        import marshal
+        import os
+
+        tmp = self.path.with_name(f"{self.path.name}.{os.getpid()}.tmp")
+        try:
+            self.path.parent.mkdir(exist_ok=True)
+            tmp.write_bytes(marshal.dumps((self._key, table)))
+            os.replace(tmp, self.path)
+        except OSError:  # not ours to write (an installed package): compiled as before next time
+            tmp.unlink(missing_ok=True)
+
+
 def handler(args: argparse.Namespace) -> int:
     import gc
 
     # start-up allocates a heap that lives for the whole run: collecting it while it is
     # built (a few full collections during the imports) only delays the first command
     gc.disable()
+    code_cache = DataclassCodeCache().install()
     lean_process()
     import asyncio
 
@@ -329,7 +413,7 @@ def handler(args: argparse.Namespace) -> int:
                                  allow_degraded_takeoff=args.allow_degraded_takeoff,
                                  standby=args.standby, fencing=args.fencing, state_dir=args.state_dir,
                                  vehicle_backend=args.vehicle_backend)
-        return asyncio.run(serve(settings))
+        return asyncio.run(serve(settings, code_cache))
     except ConfigError as err:
         print(f"ftc run: {err}", file=sys.stderr)
         return 2
@@ -340,3 +424,5 @@ def handler(args: argparse.Namespace) -> int:
             print(f"ftc run: {err}", file=sys.stderr)
             return 2
         raise
+    finally:
+        code_cache.close()  # if serve did not (a refused setting, an error)
