@@ -169,11 +169,14 @@ def test_ground_station_commands_with_bad_arguments_are_denied_and_the_vehicle_f
         assert all(m.param_count == len(values) for m in values.values())
         await ground.send(M.MAVLink_param_set_message(1, 1, b"MIS_TAKEOFF_ALT", 1000.0, M.MAV_PARAM_TYPE_REAL32))
         await ground.send(M.MAVLink_param_set_message(1, 1, b"FTC_ISO_HOLDOFF", 0.75, M.MAV_PARAM_TYPE_REAL32))
+        # to every component of the system (MAV_COMP_ID_ALL, as the hold-out's ground station sent it)
+        await ground.send(M.MAVLink_param_set_message(1, 0, b"FTC_ISO_PERSIST", 1e30, M.MAV_PARAM_TYPE_REAL32))
         await fly(vehicle, clock, 2)
         got = ground.take()
         back = {m.param_id: m.param_value for m in got if m.get_type() == "PARAM_VALUE"}
         # out of range: refused with the range; a detector parameter in flight: refused (land first)
-        assert back == {"MIS_TAKEOFF_ALT": 2.5, "FTC_ISO_HOLDOFF": 0.5}
+        assert back == {"MIS_TAKEOFF_ALT": 2.5, "FTC_ISO_HOLDOFF": 0.5, "FTC_ISO_PERSIST": 2.0}, back
+        assert any("FTC_ISO_PERSIST" in x and "[1, 200]" in x for x in texts_of(got)), texts_of(got)
         assert any("MIS_TAKEOFF_ALT" in x and "[0.5, 100]" in x for x in texts_of(got))
         assert any("FTC_ISO_HOLDOFF" in x and "not in flight" in x for x in texts_of(got))
         assert daemon.core.detector.config.holdoff_s == 0.5 == daemon.core.detector.isolator.config.holdoff_s

@@ -136,6 +136,21 @@ class Gcs:
                 return msg
         return None
 
+    def drain(self, budget_s: float = 1.0) -> int:
+        """Read what queued while nobody listened (STATUSTEXTs kept), at most ``budget_s``;
+        the count. The daemon streams telemetry to the GCS: seconds of it unread fill the
+        socket's receive buffer, and the kernel then drops the answer to the next request
+        (an in-air PARAM_SET 5 s after the last one went unanswered so, in both trees)."""
+        end, n = time.monotonic() + budget_s, 0
+        while time.monotonic() < end:
+            msg = self.conn.recv_match(blocking=False)
+            if msg is None:
+                break
+            n += 1
+            if msg.get_type() == "STATUSTEXT":
+                self.statustexts.append((time.monotonic(), msg.text))
+        return n
+
     def listen(self, seconds: float) -> None:
         """Hear (and keep STATUSTEXTs) for ``seconds``, with a HEARTBEAT each second."""
         end = time.monotonic() + seconds
@@ -146,6 +161,7 @@ class Gcs:
     def param_set(self, name: str, value: float) -> dict[str, Any]:
         """PARAM_SET ``name`` to ``value``: the PARAM_VALUE answered (None if none in 2 s),
         whether it equals what was asked, and the STATUSTEXTs heard meanwhile."""
+        self.drain()
         n0 = len(self.statustexts)
         self.conn.mav.param_set_send(1, 0, name.encode(), value, self.mavutil.mavlink.MAV_PARAM_TYPE_REAL32)
         deadline = time.monotonic() + 2.0
@@ -162,6 +178,7 @@ class Gcs:
     def command(self, cmd: int, *params: float) -> int | None:
         """COMMAND_LONG ``cmd`` with up to 7 params (the rest 0); its COMMAND_ACK result (None: none in 2 s)."""
         p = [*params, *[0.0] * (7 - len(params))]
+        self.drain()
         self.conn.mav.command_long_send(1, 0, cmd, 0, *p)
         end = time.monotonic() + 2.0
         while (left := end - time.monotonic()) > 0:
