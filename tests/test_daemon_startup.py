@@ -240,7 +240,19 @@ def test_a_second_start_loads_the_dataclass_methods_the_first_compiled(tmp_path)
     assert not list(table.parent.glob("*.tmp"))
 
 
-def test_ftc_run_writes_no_table_where_bytecode_is_not_written(tmp_path):
+def test_the_filled_table_holds_every_method_a_default_start_compiles(tmp_path):
+    """fill_code_cache (the Docker build's step) compiles the start-up's methods once; the
+    same start in a fresh interpreter then compiles none."""
+    table = tmp_path / "dataclass-code.marshal"
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE" and not k.startswith("FTC_")}
+    code = ("import sys\nfrom pathlib import Path\nfrom ftc_service.runtime.daemon_cli import fill_code_cache\n"
+            "print(fill_code_cache(Path(sys.argv[1])))\n")
+    counts = [subprocess.run([sys.executable, "-c", code, str(table)], capture_output=True, text=True, env=env,
+                             timeout=60, check=True).stdout.strip() for _ in range(2)]
+    assert int(counts[0]) > 100 and counts[1] == "0"
+
+
+def test_no_table_is_written_where_bytecode_is_not(tmp_path):
     """Under PYTHONDONTWRITEBYTECODE (the Docker image) nothing is written, as for .pyc files."""
     table = tmp_path / "dataclass-code.marshal"
     env = dict(os.environ, PYTHONDONTWRITEBYTECODE="1")

@@ -17,8 +17,8 @@ if TYPE_CHECKING:  # imported when the command runs, so that `ftc --help` stays 
     from ftc_service.control.core import FlightCore
 
 __all__ = [
-    "DataclassCodeCache", "build_backend", "build_core", "handler", "lean_process", "link_keys", "open_links",
-    "register", "request_rt_priority", "serve", "take_rt_priority",
+    "DataclassCodeCache", "build_backend", "build_core", "fill_code_cache", "handler", "lean_process", "link_keys",
+    "open_links", "register", "request_rt_priority", "serve", "take_rt_priority",
 ]
 
 
@@ -389,6 +389,28 @@ class DataclassCodeCache:
             os.replace(tmp, self.path)
         except OSError:  # not ours to write (an installed package): compiled as before next time
             tmp.unlink(missing_ok=True)
+
+
+def fill_code_cache(path: Path | None = None) -> int:
+    """Write the :class:`DataclassCodeCache` table as ``ftc run`` with the default settings
+    fills it at its start; the number of methods compiled (0: the table had them all).
+
+    For an install whose daemon cannot write the package (the Docker image's build runs
+    it as root). Only in a fresh interpreter: a class made before the call is not in it.
+    """
+    cache = DataclassCodeCache(path).install()
+    try:
+        lean_process()
+        from ftc_link.signing import load_key_file  # noqa: F401  # what serve and open_links import
+        from ftc_link.transport import open_transport  # noqa: F401
+        from ftc_service.runtime.config import load_settings
+        from ftc_service.runtime.daemon import Daemon  # noqa: F401
+        from ftc_service.runtime.sdnotify import SdNotifier  # noqa: F401
+
+        build_core(load_settings(None))
+    finally:
+        cache.close()
+    return cache.compiled
 
 
 def handler(args: argparse.Namespace) -> int:

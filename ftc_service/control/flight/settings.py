@@ -35,6 +35,13 @@ class Waypoint(BaseModel):
     hold_s: NonNeg = 0.0
 
 
+def _no_waypoints() -> list[Waypoint]:
+    """A new empty list. A Python function, not the builtin ``list``: pydantic reads a
+    default factory's signature, and a builtin's text signature costs the daemon's start
+    the compilation of ``tokenize``'s expressions (3 ms)."""
+    return []
+
+
 class FlightPlan(BaseModel):
     """The scripted flight: take off at ``takeoff_s`` to ``altitude_m``, fly ``waypoints``, land.
 
@@ -49,7 +56,7 @@ class FlightPlan(BaseModel):
     takeoff_s: NonNeg = 15.0
     altitude_m: Annotated[float, Field(gt=0, le=MAX_ALTITUDE_M)] = 1.0
     land_s: Pos | None = None
-    waypoints: list[Waypoint] = Field(default_factory=list)   # a list: the journal's JSON compares equal
+    waypoints: list[Waypoint] = Field(default_factory=_no_waypoints)   # a list: the journal's JSON compares equal
 
     @model_validator(mode="after")
     def _order(self) -> "FlightPlan":
