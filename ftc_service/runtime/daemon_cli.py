@@ -342,13 +342,15 @@ class DataclassCodeCache:
 
     def _load(self) -> dict[str, object]:
         import marshal
+        import types
 
         try:
             key, table = marshal.loads(self.path.read_bytes())
         except (OSError, EOFError, ValueError, TypeError):
             return {}
         ok = key == self._key and isinstance(table, dict)
-        return table if ok and all(isinstance(k, str) for k in table) else {}
+        return table if ok and all(isinstance(k, str) and isinstance(v, types.CodeType)
+                                   for k, v in table.items()) else {}
 
     def _exec(self, source: object, globals_: dict[str, object] | None = None,
               locals_: dict[str, object] | None = None, /) -> None:
@@ -377,6 +379,7 @@ class DataclassCodeCache:
         del dataclasses.exec  # type: ignore[attr-defined]
         if self.compiled and not sys.dont_write_bytecode and sys.implementation.cache_tag is not None:
             self._write({**self._table, **self._used} if len(self._table) < 4000 else self._used)
+        self._table, self._used = {}, {}  # the daemon runs on without them (about 1 MB)
 
     def _write(self, table: dict[str, object]) -> None:
         import marshal
@@ -388,7 +391,10 @@ class DataclassCodeCache:
             tmp.write_bytes(marshal.dumps((self._key, table)))
             os.replace(tmp, self.path)
         except OSError:  # not ours to write (an installed package): compiled as before next time
-            tmp.unlink(missing_ok=True)
+            try:
+                tmp.unlink(missing_ok=True)
+            except OSError:
+                pass
 
 
 def fill_code_cache(path: Path | None = None) -> int:
