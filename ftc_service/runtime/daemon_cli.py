@@ -385,7 +385,7 @@ class DataclassCodeCache:
         import marshal
         import os
 
-        tmp = self.path.with_name(f"{self.path.name}.{os.getpid()}.tmp")
+        tmp = self.path.parent / f"{self.path.name}.{os.getpid()}.tmp"
         try:
             self.path.parent.mkdir(exist_ok=True)
             tmp.write_bytes(marshal.dumps((self._key, table)))
