@@ -77,7 +77,7 @@ class Allocator(ABC):
 
     @abstractmethod
     def allocate(self, wrench: FloatArray) -> FloatArray:
-        """Normalised commands (8,) in [0, 1] for the wrench [N, N m, N m, N m]."""
+        """Normalised commands (n,) in [0, 1] for the wrench [N, N m, N m, N m]."""
 
     def thrusts(self, commands: FloatArray) -> FloatArray:
         """Rotor thrusts (N) of normalised commands."""
@@ -155,7 +155,7 @@ class TableAllocator(Allocator):
         self._hi_max = float(self._hi_n.max(initial=0.0))
         self._yaw = ncols == 3
         if self._yaw:
-            yd = law.yaw_direction_n if law.yaw_direction_n is not None else np.zeros(8)
+            yd = law.yaw_direction_n if law.yaw_direction_n is not None else np.zeros(airframe.n_motors)
             self._yaw_row = p.B[3] * t  # yaw torque per unit of normalised command
             nz = np.abs(yd) > 1e-12 * max(1.0, float(np.abs(yd).max(initial=0.0)))
             self._yaw_idx = np.flatnonzero(nz)
@@ -229,7 +229,7 @@ class PaperAllocator(Allocator):
 def entry_for(airframe: Airframe, failed: Iterable[int], table: MixerTable | None = None) -> TableEntry:
     """The table entry of a fault set: from ``table`` (default: :func:`default_table`),
     computed on the fly for sets the table does not hold (more than four failures)."""
-    fs = validate_fault_set(failed)
+    fs = validate_fault_set(failed, airframe.n_motors)
     tbl = table if table is not None else default_table(airframe)
     if table is not None:
         tbl.check_airframe(airframe)

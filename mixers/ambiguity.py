@@ -35,7 +35,7 @@ from typing import Literal
 import numpy as np
 import numpy.typing as npt
 
-from mixers.airframe import N_MOTORS, Airframe
+from mixers.airframe import Airframe
 from mixers.effectiveness import effectiveness_matrix
 from mixers.errors import MixersError
 from mixers.table import MixerTable
@@ -67,11 +67,11 @@ class PairClass:
 
 
 def hover_thrusts(airframe: Airframe, table: MixerTable, failed: Iterable[int] = ()) -> np.ndarray:
-    """Rotor thrusts (N, (8,)) of the hover split of the known failed set (the table's)."""
+    """Rotor thrusts (N, (n,)) of the hover split of the known failed set (the table's)."""
     ratio = table.entry(tuple(sorted(failed))).hover_thrust_ratio
     if ratio is None:
         raise MixersError(f"failed set {sorted(failed)} has no hover solution: give the thrusts explicitly")
-    nominal = airframe.weight_n / (N_MOTORS * airframe.coaxial.efficiency_both)
+    nominal = airframe.hover_thrust_n
     thrust_n: np.ndarray = np.asarray(ratio, dtype=float) * nominal
     return thrust_n
 
@@ -112,9 +112,9 @@ def pair_classes(airframe: Airframe, table: MixerTable, failed: Iterable[int] = 
     """
     f = tuple(sorted(failed))
     t = hover_thrusts(airframe, table, f) if thrust_n is None else np.asarray(thrust_n, dtype=float)
-    nominal = airframe.weight_n / (N_MOTORS * airframe.coaxial.efficiency_both)
+    nominal = airframe.hover_thrust_n
     tol = rel_tol * nominal * airframe.moment_arm_m
-    healthy = [m for m in range(1, N_MOTORS + 1) if m not in f]
+    healthy = [m for m in range(1, airframe.n_motors + 1) if m not in f]
     pairs: list[Pair] = [(a, b) for a, b in itertools.combinations(healthy, 2)]
     patterns = {p: pair_pattern(airframe, p, t, f) for p in pairs}
     singles: dict[tuple[int, ...], np.ndarray] = {(m,): pair_pattern(airframe, (m,), t, f) for m in healthy}

@@ -34,7 +34,7 @@ from itertools import combinations
 import numpy as np
 
 from mixers.arrays import FloatArray
-from mixers.airframe import N_MOTORS, Airframe
+from mixers.airframe import Airframe
 from mixers.allocators import (Allocator, BestEffortAllocator, QPAllocator, TableAllocator)
 from mixers.effectiveness import hover_wrench
 from mixers.errors import AllocationError
@@ -49,13 +49,12 @@ log = logging.getLogger(__name__)
 
 #: Allocator kinds a bank can use for the sets that have a law.
 PRIMARY_KINDS = ("table", "qp")
-_ALL_MOTORS = frozenset(range(1, N_MOTORS + 1))
 
 
 def _all_failed_entry(airframe: Airframe) -> TableEntry:
     """Every motor failed: nothing can be attained; the hover wrench is ``m g`` away."""
     w = -float(airframe.weight_n)
-    return TableEntry(tuple(range(1, N_MOTORS + 1)), TableStatus.UNCONTROLLABLE, None, None, w, w, None)
+    return TableEntry(tuple(range(1, airframe.n_motors + 1)), TableStatus.UNCONTROLLABLE, None, None, w, w, None)
 
 
 class LawBank:
@@ -86,6 +85,7 @@ class LawBank:
         self.table = table
         self.kind = kind
         solver = solver or DEFAULT_SOLVER
+        n = airframe.n_motors
         self._entries: dict[FaultSet, TableEntry] = {}
         self._primary: dict[FaultSet, Allocator] = {}
         self._best_effort: dict[FaultSet, BestEffortAllocator] = {}
@@ -93,18 +93,18 @@ class LawBank:
         self._solver = solver
         self._pending: list[FaultSet] = []
         if first is not None:
-            self._pending = [frozenset(c) for k in range(N_MOTORS + 1)
-                             for c in combinations(range(1, N_MOTORS + 1), k)]
+            self._pending = [frozenset(c) for k in range(n + 1)
+                             for c in combinations(range(1, n + 1), k)]
             for failed in first:
                 self._ensure(frozenset(failed))
             return
         missing = []
-        for k in range(N_MOTORS + 1):
-            for combo in combinations(range(1, N_MOTORS + 1), k):
+        for k in range(n + 1):
+            for combo in combinations(range(1, n + 1), k):
                 fs = frozenset(combo)
                 if fs in table:
                     entry = table.entry(fs)
-                elif fs == _ALL_MOTORS:
+                elif len(fs) == n:
                     entry = _all_failed_entry(airframe)
                 else:
                     missing.append(sorted(fs))
@@ -160,7 +160,7 @@ class LawBank:
         table, airframe = self.table, self.airframe
         if fs in table:
             entry = table.entry(fs)
-        elif fs == _ALL_MOTORS:
+        elif len(fs) == self.airframe.n_motors:
             entry = _all_failed_entry(airframe)
         else:
             log.warning("mixer table of %r lacks fault set %s (solved now)", airframe.name, sorted(fs))
@@ -198,11 +198,11 @@ class LawBank:
 
     def entry(self, failed: Iterable[int]) -> TableEntry:
         """The table entry of any subset of the motors (all eight: ``uncontrollable``)."""
-        return self._entries[self._ensure(validate_fault_set(failed))]
+        return self._entries[self._ensure(validate_fault_set(failed, self.airframe.n_motors))]
 
     def primary(self, failed: Iterable[int]) -> Allocator:
         """The prebuilt ``kind`` allocator of a set with a law (AllocationError otherwise)."""
-        fs = self._ensure(validate_fault_set(failed))
+        fs = self._ensure(validate_fault_set(failed, self.airframe.n_motors))
         try:
             return self._primary[fs]
         except KeyError:
@@ -211,7 +211,7 @@ class LawBank:
 
     def best_effort(self, failed: Iterable[int]) -> BestEffortAllocator:
         """The prebuilt ``best_effort`` allocator of any subset of the motors."""
-        return self._best_effort[self._ensure(validate_fault_set(failed))]
+        return self._best_effort[self._ensure(validate_fault_set(failed, self.airframe.n_motors))]
 
     def allocator(self, failed: Iterable[int], emergency: bool) -> Allocator:
         """What a switch to ``failed`` uses: best effort in an emergency, else the primary."""
@@ -222,7 +222,7 @@ class LawBank:
         at start (read-only): thrust first, then roll and pitch, then yaw. Where hover is
         attainable that is the table's minimum-energy hover (``hover_thrust_n``, stored
         exactly); elsewhere the prioritised solve's answer."""
-        return self._hover_commands[self._ensure(validate_fault_set(failed))]
+        return self._hover_commands[self._ensure(validate_fault_set(failed, self.airframe.n_motors))]
 
 
 @lru_cache(maxsize=4)

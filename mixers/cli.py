@@ -47,8 +47,9 @@ def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") 
     common(b, table=False)
     b.add_argument("--out", metavar="FILE", default=None,
                    help="output file (default ./<airframe name>.json; '-' for stdout)")
-    b.add_argument("--max-failed", type=int, default=7, metavar="N",
-                   help="largest number of failed motors, 0-7 (default 7: all 255 sets, as shipped; 4: 163)")
+    b.add_argument("--max-failed", type=int, default=None, metavar="N",
+                   help="largest number of failed motors, 0 to n-1 for an airframe of n rotors "
+                   "(default n-1: all 2^n - 1 sets, as shipped; the octorotor's 255, 163 with 4)")
     b.set_defaults(func=_cmd_build)
 
     s = sub.add_parser("show", help="one fault set: status, hover thrusts, authority",
@@ -109,8 +110,9 @@ def _cmd_build(args: argparse.Namespace) -> int:
 
     try:
         af = load_airframe(args.airframe)
-        if not 0 <= args.max_failed <= 7:
-            return _fail(f"--max-failed must be 0-7, got {args.max_failed}")
+        if args.max_failed is not None and not 0 <= args.max_failed <= af.n_motors - 1:
+            return _fail(f"--max-failed must be 0-{af.n_motors - 1} for airframe {af.name} "
+                         f"({af.n_motors} rotors), got {args.max_failed}")
         t0 = time.perf_counter()
         table = build_table(af, args.max_failed)
         elapsed = time.perf_counter() - t0
@@ -138,11 +140,11 @@ def _cmd_show(args: argparse.Namespace) -> int:
     from mixers.allocators import entry_for
     from mixers.errors import MixersError
     from mixers.faultset import parse_fault_set
-    from mixers.paper import paper_ratios
+    from mixers.paper import is_paper_layout, paper_ratios
 
     try:
-        failed = parse_fault_set(args.motors)
         af, table = _airframe_and_table(args)
+        failed = parse_fault_set(args.motors, af.n_motors)
         in_table = failed in table
         entry = entry_for(af, failed, table)
     except MixersError as err:
@@ -157,10 +159,12 @@ def _cmd_show(args: argparse.Namespace) -> int:
              f"authority (ACAI, N of rotor thrust): {entry.acai:.4g} (4-DOF), "
              f"{entry.acai_3dof:.4g} (thrust, roll, pitch)",
              "hover thrust / F (F = %.4g N):" % af.hover_thrust_n,
-             "  motor  " + " ".join(f"{k:5d}" for k in range(1, 9)),
+             "  motor  " + " ".join(f"{k:5d}" for k in range(1, af.n_motors + 1)),
              "  ours   " + _fmt_ratios(entry.hover_thrust_ratio)]
     ratios, how = paper_ratios(af, failed)
-    if how is None:
+    if not is_paper_layout(af):
+        pass  # the paper's tables are for its octorotor only
+    elif how is None:
         lines.append("  paper  no entry")
     elif ratios is None:
         lines.append(f"  paper  no solution   [{how}]")

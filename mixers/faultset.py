@@ -13,18 +13,22 @@ __all__ = ["all_fault_sets", "fault_set_key", "parse_fault_set", "validate_fault
 FaultSet = frozenset[int]
 
 
-def validate_fault_set(motors: Iterable[int]) -> FaultSet:
-    """Return the motors as a frozenset after checking each is 1..8 and none repeats."""
+def validate_fault_set(motors: Iterable[int], n_motors: int = N_MOTORS) -> FaultSet:
+    """Return the motors as a frozenset after checking each is 1..``n_motors`` and none repeats.
+
+    ``n_motors`` is the airframe's :attr:`~mixers.airframe.Airframe.n_motors`; the default
+    is the live system's octorotor.
+    """
     items = list(motors)
     for m in items:
-        if isinstance(m, bool) or not isinstance(m, int) or not 1 <= m <= N_MOTORS:
-            raise FaultSetError(f"motor {m!r} is not a motor number 1-{N_MOTORS}")
+        if isinstance(m, bool) or not isinstance(m, int) or not 1 <= m <= n_motors:
+            raise FaultSetError(f"motor {m!r} is not a motor number 1-{n_motors}")
     if len(set(items)) != len(items):
         raise FaultSetError(f"motor list {items} repeats a motor")
     return frozenset(items)
 
 
-def parse_fault_set(text: str) -> FaultSet:
+def parse_fault_set(text: str, n_motors: int = N_MOTORS) -> FaultSet:
     """Parse ``"1,3,5"`` (also ``"1&3&5"``, ``"none"`` or ``""`` for no failure)."""
     cleaned = text.strip().lower()
     if cleaned in ("", "none", "nominal", "0", "-"):
@@ -34,11 +38,11 @@ def parse_fault_set(text: str) -> FaultSet:
     for p in parts:
         if not (p.isascii() and p.isdigit()):
             raise FaultSetError(
-                f"cannot read motor list {text!r}: {p!r} is not a motor number 1-{N_MOTORS} "
+                f"cannot read motor list {text!r}: {p!r} is not a motor number 1-{n_motors} "
                 "(write the failed motors separated by commas, e.g. 1,3,5)"
             )
         motors.append(int(p))
-    return validate_fault_set(motors)
+    return validate_fault_set(motors, n_motors)
 
 
 def fault_set_key(failed: Iterable[int]) -> str:
@@ -46,9 +50,9 @@ def fault_set_key(failed: Iterable[int]) -> str:
     return ",".join(str(m) for m in sorted(failed))
 
 
-def all_fault_sets(max_failed: int = 4) -> list[FaultSet]:
-    """Every set of 0..max_failed failed motors, by size then lexicographically."""
-    if not 0 <= max_failed <= N_MOTORS - 1:
-        raise FaultSetError(f"max_failed must be 0-{N_MOTORS - 1}, got {max_failed}")
+def all_fault_sets(max_failed: int = 4, n_motors: int = N_MOTORS) -> list[FaultSet]:
+    """Every set of 0..max_failed of ``n_motors`` failed motors, by size then lexicographically."""
+    if not 0 <= max_failed <= n_motors - 1:
+        raise FaultSetError(f"max_failed must be 0-{n_motors - 1}, got {max_failed}")
     return [frozenset(c) for k in range(max_failed + 1)
-            for c in combinations(range(1, N_MOTORS + 1), k)]
+            for c in combinations(range(1, n_motors + 1), k)]

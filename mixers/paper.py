@@ -21,7 +21,7 @@ from mixers.faultset import validate_fault_set
 from mixers.symmetry import canonical_image
 
 __all__ = [
-    "nominal_mixing", "paper_law", "paper_ratios", "EQUATION_20", "PAPER_ENTRIES", "TABLE_II",
+    "is_paper_layout", "nominal_mixing", "paper_law", "paper_ratios", "EQUATION_20", "PAPER_ENTRIES", "TABLE_II",
     "TABLE_III", "TABLE_IV",
 ]
 
@@ -93,6 +93,21 @@ _SOURCE = {**{k: "equation (20)" for k in EQUATION_20}, **{k: "Table II" for k i
            frozenset(): "equation (19)"}
 
 
+#: Equation (6): signs of roll, pitch and yaw of motors 1..8 (the paper's numbering).
+_EQUATION_6_SIGNS = ((-1, -1, -1, -1, 1, 1, 1, 1), (-1, -1, 1, 1, 1, 1, -1, -1),
+                     (-1, 1, 1, -1, -1, 1, 1, -1))
+_EQUATION_6_PARTNERS = {1: 2, 2: 1, 3: 4, 4: 3, 5: 6, 6: 5, 7: 8, 8: 7}
+
+
+def is_paper_layout(airframe: Airframe) -> bool:
+    """Whether the airframe is the paper's octorotor numbered as in equation (6) (its
+    tables apply): eight rotors, the signs of (6) and the pairs (1,2), (3,4), (5,6), (7,8)."""
+    from mixers.effectiveness import moment_signs
+
+    return (airframe.n_motors == 8 and airframe.partners == _EQUATION_6_PARTNERS
+            and moment_signs(airframe).tolist() == [list(map(float, r)) for r in _EQUATION_6_SIGNS])
+
+
 def paper_ratios(airframe: Airframe, failed: Iterable[int]) -> tuple[FloatArray | None, str | None]:
     """The paper's hover ratios for a fault set, directly or by symmetry.
 
@@ -100,9 +115,12 @@ def paper_ratios(airframe: Airframe, failed: Iterable[int]) -> tuple[FloatArray 
     -------
     (ratios, how): ``ratios`` (8,) multiples of F, or ``None`` where the paper says
     "no solution"; ``how`` names the source, e.g. ``"Table II"`` or
-    ``"Table II (1&5, by symmetry)"``; ``(None, None)`` when the paper has no entry.
+    ``"Table II (1&5, by symmetry)"``; ``(None, None)`` when the paper has no entry, or
+    the airframe is not the paper's layout (:func:`is_paper_layout`).
     """
-    fs = validate_fault_set(failed)
+    fs = validate_fault_set(failed, airframe.n_motors)
+    if not is_paper_layout(airframe):
+        return None, None
     if fs in PAPER_ENTRIES:
         r = PAPER_ENTRIES[fs]
         return (None if r is None else np.array(r)), _SOURCE[fs]

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mixers.arrays import BoolArray, FloatArray
-from mixers.airframe import N_MOTORS, Airframe
+from mixers.airframe import Airframe
 from mixers.effectiveness import effectiveness_matrix, hover_wrench
 from mixers.faultset import validate_fault_set
 
@@ -39,8 +39,8 @@ class AllocationProblem:
     Attributes
     ----------
     failed : sorted failed motors (1-based).
-    B : (4, 8) effectiveness matrix, N and N m per newton of rotor thrust.
-    lo, hi : (8,) rotor thrust bounds (N); 0, 0 for a failed motor.
+    B : (4, n) effectiveness matrix, N and N m per newton of rotor thrust.
+    lo, hi : (n,) rotor thrust bounds (N); 0, 0 for a failed motor.
     scale : (4,) see :func:`wrench_scale`.
     hover : (4,) the hover wrench [m g, 0, 0, 0].
     """
@@ -54,8 +54,8 @@ class AllocationProblem:
 
     @classmethod
     def of(cls, airframe: Airframe, failed: Iterable[int] = ()) -> "AllocationProblem":
-        fs = validate_fault_set(failed)
-        healthy = np.array([k not in fs for k in range(1, N_MOTORS + 1)])
+        fs = validate_fault_set(failed, airframe.n_motors)
+        healthy = np.array([k not in fs for k in range(1, airframe.n_motors + 1)])
         lo = np.where(healthy, airframe.min_thrust_n, 0.0)
         hi = np.where(healthy, airframe.max_thrust_n, 0.0)
         return cls(tuple(sorted(fs)), effectiveness_matrix(airframe, fs), lo, hi,
@@ -63,5 +63,5 @@ class AllocationProblem:
 
     @property
     def healthy(self) -> BoolArray:
-        """Boolean mask (8,) of the motors that can still produce thrust."""
+        """Boolean mask (n,) of the motors that can still produce thrust."""
         return self.hi > self.lo

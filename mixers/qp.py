@@ -88,14 +88,14 @@ def hover_point(B: FloatArray, v: FloatArray, lo: FloatArray, hi: FloatArray,
 
     Parameters
     ----------
-    B : (m, 8) effectiveness rows (any subset of thrust, roll, pitch, yaw).
+    B : (m, n) effectiveness rows (any subset of thrust, roll, pitch, yaw).
     v : (m,) requested wrench.
-    lo, hi : (8,) bounds (N); equal bounds fix a motor (failed: 0, 0).
+    lo, hi : (n,) bounds (N); equal bounds fix a motor (failed: 0, 0).
     tol : absolute tolerance (N) for active bounds and the equality.
 
     Returns
     -------
-    The solution (8,) in N, or ``None`` if the problem is infeasible.
+    The solution (n,) in N, or ``None`` if the problem is infeasible.
     """
     fixed = hi - lo <= tol
     free = ~fixed
@@ -156,8 +156,8 @@ class QPSolver:
 
     Parameters
     ----------
-    B : (4, 8) effectiveness matrix (failed columns zero).
-    lo, hi : (8,) thrust bounds (N); motors with ``hi <= lo`` are fixed at ``lo``.
+    B : (4, n) effectiveness matrix (failed columns zero).
+    lo, hi : (n,) thrust bounds (N); motors with ``hi <= lo`` are fixed at ``lo``.
     scale : (4,) wrench units per newton of rotor thrust (thrust 1, roll/pitch L, yaw
         Kt/(Kf S)); the prioritised fallback measures wrench errors in ``v / scale``.
     solver : one of :data:`SOLVERS`.
@@ -194,7 +194,7 @@ class QPSolver:
 
     # ----- minimum energy, exact wrench -------------------------------------------
     def min_energy(self, v: FloatArray) -> FloatArray | None:
-        """min 1/2 T'T s.t. B T = v, bounds; the (8,) thrusts, or ``None`` if infeasible."""
+        """min 1/2 T'T s.t. B T = v, bounds; the (n,) thrusts, or ``None`` if infeasible."""
         p = self._p
         if p.n == 0:
             return None
@@ -238,7 +238,7 @@ class QPSolver:
 
     # ----- prioritised fallback ----------------------------------------------------
     def prioritised(self, v: FloatArray) -> FloatArray:
-        """Best-effort thrusts (8,) for any request: thrust > roll/pitch > yaw > energy.
+        """Best-effort thrusts (n,) for any request: thrust > roll/pitch > yaw > energy.
 
         Stage 1 matches the thrust as closely as the bounds allow (closed form); stage 2
         minimises the roll/pitch error keeping that thrust; stage 3 minimises the yaw

@@ -49,7 +49,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mixers.airframe import N_MOTORS, Airframe
+from mixers.airframe import Airframe
 from mixers.arrays import FloatArray
 from mixers.controllability import acai, distance_to_attainable
 from mixers.effectiveness import effectiveness_matrix, moment_signs
@@ -76,7 +76,7 @@ class SpinEquilibrium:
     tilt_deg : angle between the thrust axis ``-z_b`` and the vertical.
     up_body : (3,) ``u``, the vertical (up) in the body frame.
     wrench : (4,) the required wrench [N, N m, N m, N m].
-    thrusts_n : (8,) rotor thrusts meeting it (minimum norm within bounds), motor 1..8.
+    thrusts_n : (n,) rotor thrusts meeting it (minimum norm within bounds), motor 1..n.
     acai_n : the margin (ACAI of thrust, roll, pitch; N of rotor thrust) at the equilibrium.
     static_acai_n : the same margin of the level hover (0 for a lost arm).
     """
@@ -151,7 +151,7 @@ def _min_norm_thrusts(B: FloatArray, hi: float, v: FloatArray, scale: FloatArray
 def _margin(airframe: Airframe, B: FloatArray, up: FloatArray, s: float, scale: FloatArray) -> tuple[float, FloatArray,
                                                                                                       FloatArray]:
     hi = airframe.max_thrust_n
-    lo_v, hi_v = np.zeros(N_MOTORS), np.full(N_MOTORS, hi)
+    lo_v, hi_v = np.zeros(airframe.n_motors), np.full(airframe.n_motors, hi)
     T = None
     v = required_wrench(airframe, up, s)
     for _ in range(_FIXED_POINT_ITERATIONS):
@@ -191,7 +191,7 @@ def spin_equilibrium(airframe: Airframe, failed: Iterable[int], *, max_spin_rad_
     B = effectiveness_matrix(airframe, failed_t)
     scale = wrench_scale(airframe)
     hi = airframe.max_thrust_n
-    lo_v, hi_v = np.zeros(N_MOTORS), np.full(N_MOTORS, hi)
+    lo_v, hi_v = np.zeros(airframe.n_motors), np.full(airframe.n_motors, hi)
     B3 = B[:3] / scale[:3, None]
     level = np.array([airframe.weight_n, 0.0, 0.0])
     static = acai(B3, lo_v, hi_v, level / scale[:3])

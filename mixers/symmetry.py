@@ -19,7 +19,7 @@ from itertools import product
 import numpy as np
 
 from mixers.arrays import FloatArray
-from mixers.airframe import N_MOTORS, Airframe
+from mixers.airframe import Airframe
 from mixers.effectiveness import effectiveness_matrix
 
 __all__ = ["Symmetry", "airframe_symmetries", "canonical_image"]
@@ -56,8 +56,8 @@ def _square_maps() -> list[FloatArray]:
 def airframe_symmetries(airframe: Airframe) -> tuple[Symmetry, ...]:
     """Every symmetry of ``airframe`` (the identity first), found from B itself."""
     B = effectiveness_matrix(airframe)
-    partner = {m.number: n.number for m in airframe.motors for n in airframe.motors
-               if m.pair == n.pair and m.number != n.number}
+    partner = airframe.partners
+    n = airframe.n_motors
     scale = max(1.0, float(np.abs(B).max()))
     found = []
     for R in _square_maps():
@@ -67,19 +67,20 @@ def airframe_symmetries(airframe: Airframe) -> tuple[Symmetry, ...]:
             S[3, 3] = s_yaw
             image = S @ B
             perm = []
-            for j in range(N_MOTORS):
-                match = [k for k in range(N_MOTORS)
+            for j in range(n):
+                match = [k for k in range(n)
                          if np.allclose(B[:, k], image[:, j], atol=1e-12 * scale)]
                 if len(match) != 1:
                     break
                 perm.append(match[0] + 1)
-            if len(perm) != N_MOTORS or len(set(perm)) != N_MOTORS:
+            if len(perm) != n or len(set(perm)) != n:
                 continue
-            if any(perm[partner[j] - 1] != partner[perm[j - 1]] for j in range(1, N_MOTORS + 1)):
+            if any(partner.get(perm[j - 1]) != (None if j not in partner else perm[partner[j] - 1])
+                   for j in range(1, n + 1)):
                 continue
             S.setflags(write=False)
             found.append(Symmetry(tuple(perm), S))
-    found.sort(key=lambda s: s.perm != tuple(range(1, N_MOTORS + 1)))
+    found.sort(key=lambda s: s.perm != tuple(range(1, n + 1)))
     return tuple(found)
 
 

@@ -11,7 +11,7 @@ map from wrench to rotor thrusts around a hover point:
     T(v) = u0 + M (v - v0)
 
 - ``controllable``: the hover wrench is interior to the 4-DOF attainable set (ACAI > 0).
-  ``u0`` is the hover solution, M (8x4) is the minimum-norm inverse of B on the motors
+  ``u0`` is the hover solution, M (n x 4) is the minimum-norm inverse of B on the motors
   that are not at a bound at u0 (the QP's local solution).
 - ``yaw_sacrificed``: no 4-DOF authority, but [m g, 0, 0] is interior to the attainable
   set of thrust, roll and pitch. ``u0`` meets those three with the yaw torque closest
@@ -82,7 +82,8 @@ THRUST_TOL = 1e-9
 #: ACAI threshold for "interior", relative to the nominal hover thrust.
 ACAI_TOL = 1e-6
 _SIG_DIGITS = 12
-#: Every fault set the supervisor can reach with one motor left: 0..7 failed motors, 255 sets.
+#: Every fault set the supervisor can reach with one motor left: 0..n-1 failed motors,
+#: 2^n - 1 sets (the octorotor's 255: this constant; other airframes' ``n_motors - 1``).
 FULL_MAX_FAILED = N_MOTORS - 1
 
 
@@ -92,12 +93,12 @@ class MixerLaw:
 
     Attributes
     ----------
-    u0_n : (8,) rotor thrusts at the hover point (N).
+    u0_n : (n,) rotor thrusts at the hover point (N).
     v0 : (4,) wrench B u0_n [N, N m, N m, N m]; its yaw may be non-zero for
         ``yaw_sacrificed`` sets whose zero-yaw hover is infeasible.
-    M : (8, 4) for ``controllable`` sets, (8, 3) for ``yaw_sacrificed`` sets (columns
+    M : (n, 4) for ``controllable`` sets, (n, 3) for ``yaw_sacrificed`` sets (columns
         thrust, roll, pitch): rotor thrust per unit of wrench (N/N, N/(N m)).
-    yaw_direction_n : (8,) or None: for ``yaw_sacrificed`` sets, the thrust change per
+    yaw_direction_n : (n,) or None: for ``yaw_sacrificed`` sets, the thrust change per
         N m of yaw that leaves thrust, roll and pitch unchanged (zero if none exists).
     """
 
@@ -115,7 +116,7 @@ class TableEntry:
     ----------
     failed : sorted failed motors (1-based).
     status : one of :data:`STATUSES`.
-    hover_thrust_n : (8,) minimum-energy solution of B T = [m g, 0, 0, 0] within the
+    hover_thrust_n : (n,) minimum-energy solution of B T = [m g, 0, 0, 0] within the
         bounds, whatever the status; ``None`` where that problem has no solution.
     hover_thrust_ratio : the same divided by the nominal hover thrust, or ``None``.
     acai : available control authority index of the hover wrench (4-DOF), in newtons
@@ -151,11 +152,11 @@ def _readonly(a: npt.ArrayLike) -> FloatArray:
 
 
 def _mixing_matrix(B: FloatArray, cols: BoolArray) -> FloatArray | None:
-    """min-norm inverse of B restricted to the motors ``cols``, as an (8, m) matrix."""
+    """min-norm inverse of B restricted to the motors ``cols``, as an (n, m) matrix."""
     Bc = B[:, cols]
     if np.linalg.matrix_rank(Bc) < B.shape[0]:
         return None
-    M = np.zeros((N_MOTORS, B.shape[0]))
+    M = np.zeros((B.shape[1], B.shape[0]))
     M[cols] = np.linalg.pinv(Bc)
     return M
 
@@ -202,7 +203,7 @@ def _yaw_sacrificed_law(p: AllocationProblem, tol: float) -> MixerLaw:
             raise TableError(f"fault set {list(p.failed)}: the healthy motors do not span "
                              "thrust, roll and pitch")
         M4h = _mixing_matrix(p.B, p.healthy)
-        yaw_dir = M4h[:, 3] if M4h is not None else np.zeros(N_MOTORS)
+        yaw_dir = M4h[:, 3] if M4h is not None else np.zeros(p.B.shape[1])
     return MixerLaw(_readonly(u0), _readonly(p.B @ u0), _readonly(M3), _readonly(yaw_dir))
 
 
@@ -251,8 +252,9 @@ class MixerTable:
     """
 
     def __init__(self, airframe_name: str, airframe_hash: str, entries: Iterable[TableEntry],
-                 metadata: dict[str, Any]) -> None:
+                 metadata: dict[str, Any], n_motors: int = N_MOTORS) -> None:
         self.airframe_name = airframe_name
+        self.n_motors = n_motors
         self.airframe_hash = airframe_hash
         self.metadata = metadata
         self._entries = {frozenset(e.failed): e for e in entries}
@@ -265,14 +267,14 @@ class MixerTable:
         FaultSetError if a motor number is invalid; TableError if the set is not in
         the table (it was built with a smaller ``max_failed``).
         """
-        fs = validate_fault_set(failed)
+        fs = validate_fault_set(failed, self.n_motors)
         try:
             return self._entries[fs]
         except KeyError:
             raise TableError(
                 f"fault set {sorted(fs)} is not in the table of {self.airframe_name!r} "
                 f"(built for up to {self.metadata.get('max_failed')} failed motors; "
-                "rebuild with `ftc mixers build --max-failed 7`)"
+                f"rebuild with `ftc mixers build --max-failed {self.n_motors - 1}`)"
             ) from None
 
     def __contains__(self, failed: Iterable[int]) -> bool:
@@ -343,7 +345,15 @@ def _entry_to_dict(e: TableEntry) -> dict[str, Any]:
             "hover_thrust_ratio": _vec(e.hover_thrust_ratio), "law": law}
 
 
-def _entry_from_dict(d: dict[str, Any]) -> TableEntry:
+def _motor_count(entries: list[dict[str, Any]]) -> int:
+    """n of a table file: the length of its per-motor arrays (the file does not name it)."""
+    for d in entries:
+        if d.get("hover_thrust_n") is not None:
+            return len(d["hover_thrust_n"])
+    raise TableError("no entry has hover thrusts: cannot tell the number of motors")
+
+
+def _entry_from_dict(d: dict[str, Any], n: int) -> TableEntry:
     def arr(x: npt.ArrayLike | None, shape: tuple[int, ...]) -> FloatArray:
         if x is None:
             raise TableError(f"table entry {d.get('failed')}: array missing, expected shape {shape}")
@@ -357,7 +367,7 @@ def _entry_from_dict(d: dict[str, Any]) -> TableEntry:
     def optional_arr(x: npt.ArrayLike | None, shape: tuple[int, ...]) -> FloatArray | None:
         return None if x is None else arr(x, shape)
 
-    failed = tuple(sorted(validate_fault_set(d["failed"])))
+    failed = tuple(sorted(validate_fault_set(d["failed"], n)))
     status = d["status"]
     if status not in STATUSES:
         raise TableError(f"table entry {list(failed)}: unknown status {status!r}")
@@ -365,19 +375,21 @@ def _entry_from_dict(d: dict[str, Any]) -> TableEntry:
     if d["law"] is not None:
         ld = d["law"]
         ncols = 4 if status == "controllable" else 3
-        law = MixerLaw(arr(ld["u0_n"], (N_MOTORS,)), arr(ld["v0"], (4,)),
-                       arr(ld["M"], (N_MOTORS, ncols)), optional_arr(ld.get("yaw_direction_n"), (N_MOTORS,)))
+        law = MixerLaw(arr(ld["u0_n"], (n,)), arr(ld["v0"], (4,)),
+                       arr(ld["M"], (n, ncols)), optional_arr(ld.get("yaw_direction_n"), (n,)))
     elif status in ("controllable", "yaw_sacrificed"):
         raise TableError(f"table entry {list(failed)}: status {status} but no law")
-    return TableEntry(failed, TableStatus(status), optional_arr(d["hover_thrust_n"], (N_MOTORS,)),
-                      optional_arr(d["hover_thrust_ratio"], (N_MOTORS,)), float(d["acai"]),
+    return TableEntry(failed, TableStatus(status), optional_arr(d["hover_thrust_n"], (n,)),
+                      optional_arr(d["hover_thrust_ratio"], (n,)), float(d["acai"]),
                       float(d["acai_3dof"]), law)
 
 
-def build_table(airframe: Airframe, max_failed: int = FULL_MAX_FAILED) -> MixerTable:
-    """Build the table of every fault set of 0..``max_failed`` motors (255 sets for the
-    default 7, the shipped tables; 163 for 4)."""
-    entries = [build_entry(airframe, fs) for fs in all_fault_sets(max_failed)]
+def build_table(airframe: Airframe, max_failed: int | None = None) -> MixerTable:
+    """Build the table of every fault set of 0..``max_failed`` motors (default ``n - 1``:
+    all 2^n - 1 sets, as shipped; 255 for the octorotor, 163 of them for 4)."""
+    if max_failed is None:
+        max_failed = airframe.n_motors - 1
+    entries = [build_entry(airframe, fs) for fs in all_fault_sets(max_failed, airframe.n_motors)]
     meta = {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
@@ -397,7 +409,7 @@ def build_table(airframe: Airframe, max_failed: int = FULL_MAX_FAILED) -> MixerT
                   "hover_thrust_ratio": "T_i / bounds.hover_thrust_n"},
         "package_version": _package_version(),
     }
-    return MixerTable(airframe.name, airframe.content_hash, entries, meta)
+    return MixerTable(airframe.name, airframe.content_hash, entries, meta, airframe.n_motors)
 
 
 def parse_table(text: str, source: str = "<text>", airframe: Airframe | None = None) -> MixerTable:
@@ -408,8 +420,9 @@ def parse_table(text: str, source: str = "<text>", airframe: Airframe | None = N
         if meta.get("format") != FORMAT or meta.get("format_version") != FORMAT_VERSION:
             raise TableError(f"{source} is not an octo-ftc mixer table (format "
                              f"{meta.get('format')!r} version {meta.get('format_version')!r})")
-        entries = [_entry_from_dict(d) for d in doc["entries"]]
-        table = MixerTable(meta["airframe"]["name"], meta["airframe"]["content_hash"], entries, meta)
+        n = _motor_count(doc["entries"])
+        entries = [_entry_from_dict(d, n) for d in doc["entries"]]
+        table = MixerTable(meta["airframe"]["name"], meta["airframe"]["content_hash"], entries, meta, n)
     except TableError:
         raise
     except (ValueError, KeyError, TypeError, AttributeError, MixersError) as err:

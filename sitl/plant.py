@@ -22,7 +22,7 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import ArrayLike
 
-from mixers.airframe import Airframe, load_airframe
+from mixers.airframe import Airframe, load_airframe, require_live_airframe
 from sitl import physics as ph
 from sitl import sensors as sn
 from sitl.errors import PlantError
@@ -66,7 +66,8 @@ class Plant:
     """
 
     def __init__(self, airframe: Airframe | str, config: PlantConfig | None = None, seed: int = 1) -> None:
-        self.airframe = airframe if isinstance(airframe, Airframe) else load_airframe(airframe)
+        self.airframe = require_live_airframe(airframe if isinstance(airframe, Airframe)
+                                              else load_airframe(airframe))
         self.config = config or PlantConfig()
         self.seed = int(seed)
         af, cfg = self.airframe, self.config

@@ -29,7 +29,8 @@ def _write(tmp_path, text: str):
 
 
 def test_shipped_airframes_load_with_table_v_values():
-    assert shipped_airframes() == ["coax_octo_interference", "coax_octo_paper"]
+    assert shipped_airframes() == ["coax_octo_interference", "coax_octo_paper", "coax_x8_ardupilot",
+                                   "flat_octo_x", "hexa_ppnnpn", "hexa_x_pnpnpn", "quad_x"]
     af = load_airframe("coax_octo_paper")
     assert (af.body.mass_kg, af.body.arm_length_m) == (1.6, 0.23)
     assert (af.rotor.kf_n_s2, af.rotor.kt_nm_s2) == (3e-5, 7e-7)
@@ -48,7 +49,8 @@ def test_airframe_by_path_equals_by_name(tmp_path):
 
 @pytest.mark.parametrize("edit, field, problem", [
     (lambda t: t.replace("mass_kg = 1.6", "mass_kg = -1.6"), "body.mass_kg", "greater than 0"),
-    (lambda t: t[: t.rindex("[[motors]]")], "motors", "[8] missing"),
+    (lambda t: t[: t.rindex("[[motors]]")], "motors", "pair 4 has 1 motors, needs 2"),
+    (lambda t: t.replace("number = 2\n", "number = 9\n"), "motors", "[2] missing (need 1-8, got [9] beyond)"),
     (lambda t: t.replace("number = 8", "number = 7"), "motors", "[7] repeated"),
     (lambda t: t.replace("[body]\n", "[body]\ncolour = 'red'\n"), "body.colour", "unknown key"),
     (lambda t: t.replace("spin = -1", "spin = 2", 1), "motors.0.spin", "spin must be +1 or -1"),
@@ -61,7 +63,7 @@ def test_airframe_by_path_equals_by_name(tmp_path):
      "pair 1 needs one upper and one lower"),
     (lambda t: t.replace("arm_angle_deg = 135.0\nspin = 1", "arm_angle_deg = 130.0\nspin = 1"), "motors",
      "pair 1 rotors must share one arm_angle_deg"),
-    (lambda t: t.replace("number = 3", "number = 9"), "motors.2.number", "less than or equal to 8"),
+    (lambda t: t.replace("number = 3", "number = 13"), "motors.2.number", "less than or equal to 12"),
     (lambda t: t.replace("min_thrust_ratio = 0.0", "min_thrust_ratio = 3.0"), "rotor.min_thrust_ratio",
      "must be below max_thrust_ratio (2.5)"),
     (lambda t: t.replace("max_thrust_ratio = 2.5", "max_thrust_ratio = 0.9"), "rotor.max_thrust_ratio",

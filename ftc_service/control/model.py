@@ -153,8 +153,7 @@ class ActuatorModel:
         self._jr = airframe.rotor.inertia_kg_m2 if reaction_torque else 0.0
         self._w_stop = stop_fraction * airframe.hover_speed_rad_s
         self._eff = (airframe.coaxial.efficiency_both, airframe.coaxial.efficiency_single)
-        partner = {m.number: n.number for m in airframe.motors for n in airframe.motors
-                   if m.pair == n.pair and m.number != n.number}
+        partner = airframe.partners
         self._partner = np.array([partner[k] - 1 for k in range(1, N_MOTORS + 1)])
         # B per unit efficiency: thrust, roll, pitch rows scale with sigma_i, yaw does not
         self._geometry = effectiveness_matrix(airframe, ())

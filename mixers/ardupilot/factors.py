@@ -159,7 +159,7 @@ def failed_of(mask: int, motor_order: Sequence[int]) -> tuple[int, ...]:
 
 def ardupilot_mask(failed_airframe_motors: Iterable[int], airframe: Airframe) -> int:
     """The request mask (ArduPilot numbering) of a failed set in the airframe's numbering."""
-    return mask_of(validate_fault_set(failed_airframe_motors), _frame(airframe)[2])
+    return mask_of(validate_fault_set(failed_airframe_motors, airframe.n_motors), _frame(airframe)[2])
 
 
 def failed_from_mask(mask: int, airframe: Airframe) -> tuple[int, ...]:

@@ -28,8 +28,24 @@ class ArdupilotMotor:
 
 
 #: (FRAME_CLASS, FRAME_TYPE) -> motors 1..n in ArduPilot's order (AP_MotorsMatrix.cpp,
-#: ArduPilot 4.5: MOTOR_FRAME_OCTAQUAD = 4 with MOTOR_FRAME_TYPE_X = 1).
+#: ArduPilot 4.5, setup_*_matrix with MOTOR_FRAME_TYPE_X = 1: MOTOR_FRAME_QUAD = 1,
+#: MOTOR_FRAME_HEXA = 2, MOTOR_FRAME_OCTA = 3, MOTOR_FRAME_OCTAQUAD = 4).
 FRAMES: dict[tuple[int, int], tuple[ArdupilotMotor, ...]] = {
+    (1, 1): (
+        ArdupilotMotor(45.0, 1, 1), ArdupilotMotor(-135.0, 1, 3),
+        ArdupilotMotor(-45.0, -1, 4), ArdupilotMotor(135.0, -1, 2),
+    ),
+    (2, 1): (
+        ArdupilotMotor(90.0, -1, 2), ArdupilotMotor(-90.0, 1, 5),
+        ArdupilotMotor(-30.0, -1, 6), ArdupilotMotor(150.0, 1, 3),
+        ArdupilotMotor(30.0, 1, 1), ArdupilotMotor(-150.0, -1, 4),
+    ),
+    (3, 1): (
+        ArdupilotMotor(22.5, -1, 1), ArdupilotMotor(-157.5, -1, 5),
+        ArdupilotMotor(67.5, 1, 2), ArdupilotMotor(157.5, 1, 4),
+        ArdupilotMotor(-22.5, 1, 8), ArdupilotMotor(-112.5, 1, 6),
+        ArdupilotMotor(-67.5, -1, 7), ArdupilotMotor(112.5, -1, 3),
+    ),
     (4, 1): (
         ArdupilotMotor(45.0, 1, 1), ArdupilotMotor(-45.0, -1, 7),
         ArdupilotMotor(-135.0, 1, 5), ArdupilotMotor(135.0, -1, 3),
@@ -60,9 +76,10 @@ def derive_motor_order(airframe: Airframe, frame_class: int, frame_type: int) ->
         raise ValueError(f"ArduPilot frame {frame_class}/{frame_type} has {len(table)} motors, "
                          f"airframe {airframe.name} has {len(airframe.motors)}")
     order = []
+    angles = [math.degrees(math.atan2(y, x)) for x, y, _ in airframe.positions_m.tolist()]
     for k, ap in enumerate(table, start=1):
-        hits = [m.number for m in airframe.motors
-                if _same_angle(m.arm_angle_deg, ap.angle_deg) and m.spin == ap.yaw_factor]
+        hits = [m.number for m, angle in zip(airframe.motors, angles)
+                if _same_angle(angle, ap.angle_deg) and m.spin == ap.yaw_factor]
         if len(hits) != 1:
             raise ValueError(f"ArduPilot motor {k} (arm {ap.angle_deg:g} deg, yaw factor "
                              f"{ap.yaw_factor:+d}) matches airframe motors {hits}, needs one")

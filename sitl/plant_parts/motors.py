@@ -23,8 +23,7 @@ class Motors:
 
     def __init__(self, block: PlantBlock, af: Airframe) -> None:
         signs = moment_signs(af)
-        partner = {m.number: n.number for m in af.motors for n in af.motors
-                   if m.pair == n.pair and m.number != n.number}
+        partner = af.partners
         geo = np.zeros((4, ph.N_MOTORS))
         geo[0] = signs[0] * af.moment_arm_m
         geo[1] = signs[1] * af.moment_arm_m
