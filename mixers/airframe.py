@@ -114,12 +114,12 @@ class Motor(_Strict):
     content hash while unset, so the files written before them keep their hash.
     """
 
-    number: Annotated[int, Field(ge=1, le=MAX_MOTORS)]
-    pair: Annotated[int, Field(ge=1, le=MAX_MOTORS // 2)] | None = None
+    number: Annotated[int, Field(ge=1)]
+    pair: Annotated[int, Field(ge=1)] | None = None
     arm_angle_deg: float | None = None
     spin: Literal[-1, 1]
     upper: bool | None = None
-    partner: Annotated[int, Field(ge=1, le=MAX_MOTORS)] | None = None
+    partner: Annotated[int, Field(ge=1)] | None = None
     arm_length_m: PositiveFloat | None = None
     position_m: Vector3 | None = None
     thrust_axis: Vector3 | None = None

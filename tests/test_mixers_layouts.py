@@ -1,0 +1,294 @@
+"""Airframes of 4-12 rotors from their geometry: B by a second method, the file's checks,
+the shipped tables, the hexacopter verdicts of Du et al., and the live system's refusal."""
+
+from __future__ import annotations
+
+import itertools
+import math
+import re
+import textwrap
+
+import numpy as np
+import pytest
+
+from mixers.airframe import MAX_MOTORS, load_airframe, parse_airframe, require_live_airframe
+from mixers.ardupilot.frames import derive_motor_order
+from mixers.effectiveness import effectiveness_matrix, moment_signs
+from mixers.errors import AirframeError, FaultSetError
+from mixers.table import build_table, default_table, parse_table, shipped_table_text
+
+NEW = ["coax_x8_ardupilot", "flat_octo_x", "hexa_ppnnpn", "hexa_x_pnpnpn", "quad_x"]
+K = 7e-7 / 3e-5  # Kt / (Kf S) of the paper's rotor, every shipped airframe's
+
+
+# ----- B by a second method ---------------------------------------------------------
+def _equation_6(af, failed):
+    """B of the paper's octorotor as the code computed it before the geometry existed:
+    signs of (6) from the arm angles, sigma from the pairs, L = l sqrt(2)/2."""
+    partner = {m.number: n.number for m in af.motors for n in af.motors
+               if m.pair == n.pair and m.number != n.number}
+    signs = np.zeros((3, 8))
+    for m in af.motors:
+        a = math.radians(m.arm_angle_deg)
+        signs[:, m.number - 1] = (-np.sign(round(math.sin(a), 12)), np.sign(round(math.cos(a), 12)), m.spin)
+    sigma = np.zeros(8)
+    for k in range(1, 9):
+        if k not in failed:
+            both = partner[k] not in failed
+            sigma[k - 1] = af.coaxial.efficiency_both if both else af.coaxial.efficiency_single
+    B = np.empty((4, 8))
+    B[0], B[1], B[2] = sigma, signs[0] * sigma * af.moment_arm_m, signs[1] * sigma * af.moment_arm_m
+    B[3] = signs[2] * af.torque_per_thrust_m
+    for k in failed:
+        B[:, k - 1] = 0.0
+    return B
+
+
+@pytest.mark.parametrize("name", ["coax_octo_paper", "coax_octo_interference"])
+def test_the_paper_octorotor_B_is_equation_6_to_the_bit_for_every_fault_set(name):
+    af = load_airframe(name)
+    for r in range(9):
+        for failed in itertools.combinations(range(1, 9), r):
+            assert effectiveness_matrix(af, failed).tobytes() == _equation_6(af, set(failed)).tobytes(), failed
+    assert moment_signs(af).tolist() == np.sign(_equation_6(af, set())[1:]).tolist()
+
+
+def test_content_hashes_of_the_paper_airframes_are_unchanged():
+    # pinned: the shipped tables (and every output built on them) name these
+    assert load_airframe("coax_octo_paper").content_hash.startswith("4b7a3fdb78b8")
+    assert load_airframe("coax_octo_interference").content_hash.startswith("00ec8067fe34")
+
+
+def test_quad_x_B_by_hand():
+    af = load_airframe("quad_x")
+    L = 0.23 * math.sqrt(2) / 2  # motors 1-4 at 45, -135, -45, 135 deg (ArduPilot's quad X)
+    expected = [[1, 1, 1, 1], [-L, L, L, -L], [L, -L, L, -L], [K, K, -K, -K]]
+    np.testing.assert_allclose(effectiveness_matrix(af), expected, rtol=1e-14, atol=1e-16)
+
+
+@pytest.mark.parametrize("name, spins", [("hexa_x_pnpnpn", None), ("hexa_ppnnpn", [1, 1, -1, -1, 1, -1])])
+def test_hexacopter_B_by_hand(name, spins):
+    af = load_airframe(name)
+    l = 0.35
+    angles = [m.arm_angle_deg for m in af.motors]
+    spin = spins or [m.spin for m in af.motors]
+    expected = [[1.0] * 6, [-l * math.sin(math.radians(a)) for a in angles],
+                [l * math.cos(math.radians(a)) for a in angles], [s * K for s in spin]]
+    np.testing.assert_allclose(effectiveness_matrix(af), expected, rtol=1e-14, atol=1e-15)
+    assert [m.spin for m in af.motors] == spin
+
+
+def test_hexa_x_spins_alternate_round_the_frame():
+    af = load_airframe("hexa_x_pnpnpn")
+    by_angle = sorted(af.motors, key=lambda m: m.arm_angle_deg % 360.0)
+    assert [m.spin for m in by_angle] == [1, -1, 1, -1, 1, -1]  # 30, 90, ..., 330 deg
+
+
+@pytest.mark.parametrize("name", NEW)
+def test_B_of_every_new_airframe_by_cross_products(name):
+    af = load_airframe(name)
+    pos, axis = af.positions_m, np.array([[0.0, 0.0, -1.0]] * af.n_motors)
+    moment = np.cross(pos, axis) + (np.array([m.spin for m in af.motors]) * K)[:, None] * -axis
+    B = np.vstack([np.ones(af.n_motors), moment.T])
+    np.testing.assert_allclose(effectiveness_matrix(af), B, rtol=1e-13, atol=1e-15)
+    np.testing.assert_allclose(np.hypot(pos[:, 0], pos[:, 1]), af.body.arm_length_m, rtol=1e-15)
+
+
+def test_a_tilted_axis_and_a_per_rotor_coefficient_enter_B():
+    text = _quad(extra={1: "thrust_axis = [0.0, 0.5, -0.8660254037844386]\nkt_nm_s2 = 1.4e-6\n"})
+    af = parse_airframe(text)
+    B = effectiveness_matrix(af)
+    x = 0.23 * math.sqrt(2) / 2  # motor 1 at 45 deg: x = y = L
+    t, s = math.radians(30), 1
+    c1 = 1.4e-6 / 3e-5
+    # thrust -a_z; moment r x a - spin c a
+    np.testing.assert_allclose(B[:, 0], [math.cos(t), -x * math.cos(t), x * math.cos(t) - s * c1 * math.sin(t),
+                                         x * math.sin(t) + s * c1 * math.cos(t)], rtol=1e-12)
+    np.testing.assert_allclose(B[:, 1:], effectiveness_matrix(parse_airframe(_quad()))[:, 1:])
+    assert af.torque_per_thrust_each_m[0] == pytest.approx(c1)
+    assert af.time_constants_s.tolist() == [0.03] * 4
+
+
+def test_coaxial_x8_is_the_paper_octorotor_renumbered():
+    x8, paper = load_airframe("coax_x8_ardupilot"), load_airframe("coax_octo_paper")
+    assert x8.partners == {1: 6, 2: 5, 3: 8, 4: 7, 5: 2, 6: 1, 7: 4, 8: 3}
+    # ArduPilot's motor k is the paper file's motor_order[k - 1]
+    to_paper = dict(zip(range(1, 9), paper.ardupilot.motor_order))
+    ours, theirs = default_table(x8), default_table(paper)
+    for e in ours:
+        other = theirs.entry(tuple(sorted(to_paper[m] for m in e.failed)))
+        assert (e.status, e.acai) == (other.status, pytest.approx(other.acai, abs=1e-9)), e.failed
+    np.testing.assert_allclose(effectiveness_matrix(x8),
+                               effectiveness_matrix(paper)[:, [to_paper[k] - 1 for k in range(1, 9)]],
+                               rtol=1e-15)
+
+
+@pytest.mark.parametrize("name", [n for n in NEW if n != "hexa_ppnnpn"])
+def test_motor_order_follows_from_ardupilots_frame_table(name):
+    af = load_airframe(name)
+    assert derive_motor_order(af, af.ardupilot.frame_class, af.ardupilot.frame_type) == \
+        tuple(af.ardupilot.motor_order) == tuple(range(1, af.n_motors + 1))
+
+
+# ----- tables -------------------------------------------------------------------------
+@pytest.mark.parametrize("name", NEW)
+def test_shipped_table_holds_every_fault_set_and_matches_a_fresh_build(name):
+    af = load_airframe(name)
+    shipped = parse_table(shipped_table_text(name), airframe=af)
+    n = af.n_motors
+    assert len(shipped) == 2 ** n - 1 and shipped.n_motors == n and shipped.metadata["max_failed"] == n - 1
+    fresh = build_table(af)
+    for a, b in zip(shipped, fresh):
+        assert (a.failed, a.status) == (b.failed, b.status)
+        assert a.acai == pytest.approx(b.acai, abs=1e-9)
+    with pytest.raises(FaultSetError, match=f"1-{n}"):
+        shipped.entry((n + 1,))
+
+
+def _singles(name):
+    table = default_table(load_airframe(name))
+    return {e.failed[0]: e for e in table if len(e.failed) == 1}
+
+
+def test_pnpnpn_hexacopter_loses_full_control_with_any_one_rotor():
+    # Du, Quan and Cai (arXiv 1307.0276, abstract): the standard hexacopter "is uncontrollable
+    # when one rotor fails"; Du, Quan, Yang and Cai (JGCD 2015): its ACAI is 0 then.
+    singles = _singles("hexa_x_pnpnpn")
+    assert len(singles) == 6
+    for m, e in singles.items():
+        assert e.status == "yaw_sacrificed", m  # thrust, roll and pitch stay: a safe landing
+        assert abs(e.acai) < 1e-9 and e.acai_3dof > 0
+
+
+def test_ppnnpn_hexacopter_keeps_full_control_for_four_of_six_single_failures():
+    # Du, Quan, Yang and Cai (JGCD 2015), as ArduPilot issue #7524 quotes it: "PPNNPN can
+    # ensure that in 4 failures you keep the controllability, in 2 failures you don't ...
+    # you can still lose yaw control, but land safely having the thrust, roll and pitch".
+    singles = _singles("hexa_ppnnpn")
+    status = {m: str(e.status) for m, e in singles.items()}
+    assert status == {1: "controllable", 2: "controllable", 3: "controllable", 4: "controllable",
+                      5: "yaw_sacrificed", 6: "yaw_sacrificed"}
+
+
+def test_quadrotor_has_no_static_hover_after_any_failure():
+    table = default_table(load_airframe("quad_x"))
+    assert table.counts() == {"controllable": 1, "yaw_sacrificed": 0, "equilibrium_only": 0,
+                              "uncontrollable": 14}
+    for e in table:
+        if len(e.failed) == 1:  # thrust, roll and pitch only on the boundary (the opposite rotor at 0)
+            assert e.hover_thrust_n is None and abs(e.acai_3dof) < 1e-9
+
+
+# ----- the airframe file's checks -----------------------------------------------------
+def _quad(spins=(1, 1, -1, -1), angles=(45.0, -135.0, -45.0, 135.0), numbers=None, extra=None,
+          rotor="kf_n_s2 = 3.0e-5\nkt_nm_s2 = 7.0e-7\n"):
+    numbers = numbers or range(1, len(angles) + 1)
+    motors = "".join(f"\n[[motors]]\nnumber = {k}\narm_angle_deg = {a}\nspin = {s}\n{(extra or {}).get(k, '')}"
+                     for k, a, s in zip(numbers, angles, spins))
+    return {"name": "test", "body": {"mass_kg": 0.8, "arm_length_m": 0.23,
+                                     "inertia_kg_m2": [0.02, 0.02, 0.04]},
+            **_toml(f"[rotor]\n{rotor}{motors}")}
+
+
+def _toml(text):
+    import tomllib
+
+    return tomllib.loads(textwrap.dedent(text))
+
+
+def _refused(data, field, problem):
+    with pytest.raises(AirframeError) as exc:
+        parse_airframe(data)
+    msg = str(exc.value)
+    assert re.search(rf"^\s+{re.escape(field)}: .*{re.escape(problem)}", msg, re.M), msg
+
+
+def test_a_valid_quad_from_the_helper_loads():
+    assert parse_airframe(_quad()).n_motors == 4
+
+
+@pytest.mark.parametrize("data, field, problem", [
+    (_quad(numbers=(1, 2, 2, 4)), "motors", "motor number(s) [2] repeated"),
+    (_quad(numbers=(1, 2, 3, 5)), "motors", "[4] missing"),
+    (_quad(extra={1: "partner = 2\n", 2: "partner = 3\n"}), "motors",
+     "motor 1's partner is 2, but motor 2's partner is 3: partners must be mutual"),
+    (_quad(extra={1: "partner = 2\n"}), "motors", "partners must be mutual"),
+    (_quad(extra={1: "partner = 1\n"}), "motors", "motor 1's partner 1 is not another motor 1-4"),
+    (_quad(extra={1: "partner = 3\n", 3: "partner = 1\n"}), "motors",
+     "coaxial partners 1 and 3 are not on one axis"),
+    (_quad(extra={1: "arm_length_m = 0.001\n"}), "motors", "motor 1 is at the centre"),
+    (_quad(rotor="kf_n_s2 = 0.0\nkt_nm_s2 = 7.0e-7\n"), "rotor.kf_n_s2", "greater than 0"),
+    (_quad(rotor="kf_n_s2 = 3.0e-5\nkt_nm_s2 = -7.0e-7\n"), "rotor.kt_nm_s2", "greater than 0"),
+    (_quad(extra={2: "kf_n_s2 = -1.0\n"}), "motors.1.kf_n_s2", "greater than 0"),
+    (_quad(extra={2: "time_constant_s = 0.0\n"}), "motors.1.time_constant_s", "greater than 0"),
+    (_quad(spins=(1, 1, -1), angles=(45.0, -135.0, -45.0)), "motors", "3 rotors; an airframe has 4-12"),
+    (_quad(spins=(1, -1) * 7, angles=tuple(float(a) for a in range(0, 360, 26))[:14]), "motors",
+     "14 rotors; an airframe has 4-12"),
+    (_quad(spins=(1, 1, 1, 1)), "motors", "has rank 3 < 4 with no rotor failed"),
+    (_quad(spins=(1, 1, -1, -1), angles=(0.0, 90.0, 180.0, 270.0)), "motors", "has rank 3 < 4"),
+    (_quad(extra={1: "thrust_axis = [0.0, 0.0, 1.0]\n"}), "motors.0.thrust_axis", "must point upwards"),
+    (_quad(extra={1: "position_m = [0.1, 0.1, 0.0]\n"}), "motors.0",
+     "give exactly one of arm_angle_deg and position_m"),
+])
+def test_bad_layout_is_refused_naming_the_field(data, field, problem):
+    _refused(data, field, problem)
+
+
+def test_twelve_rotors_load_and_position_vectors_work():
+    angles = [30.0 * k for k in range(12)]
+    af = parse_airframe(_quad(spins=(1, -1) * 6, angles=angles))
+    assert af.n_motors == MAX_MOTORS
+    assert len(build_table(af, max_failed=1)) == 13
+    vec = parse_airframe({**_quad(), "motors": [
+        {"number": k + 1, "position_m": [x, y, -0.02], "spin": s}
+        for k, (x, y, s) in enumerate([(0.2, 0.2, 1), (-0.2, -0.2, 1), (0.2, -0.2, -1), (-0.2, 0.2, -1)])]})
+    np.testing.assert_allclose(effectiveness_matrix(vec)[1:3],
+                               [[-0.2, 0.2, 0.2, -0.2], [0.2, -0.2, 0.2, -0.2]], rtol=1e-15)
+
+
+# ----- the live system: eight coaxial motors so far ------------------------------------
+@pytest.mark.parametrize("name, problem", [
+    ("quad_x", "has 4 rotors"), ("hexa_x_pnpnpn", "has 6 rotors"), ("hexa_ppnnpn", "has 6 rotors"),
+    ("flat_octo_x", "has rotors without a coaxial partner"),
+])
+def test_the_live_system_refuses_what_it_cannot_fly(name, problem):
+    with pytest.raises(AirframeError, match=rf"airframe {name} {problem}; .*support 8 motors so far"):
+        require_live_airframe(load_airframe(name))
+
+
+def test_the_live_system_takes_the_coaxial_octorotors():
+    for name in ("coax_octo_paper", "coax_octo_interference", "coax_x8_ardupilot"):
+        assert require_live_airframe(load_airframe(name)).name == name
+
+
+def test_plant_scenario_campaign_and_daemon_refuse_a_hexacopter_at_start():
+    from ftc_service.offline.campaign_spec import CampaignError, expand, parse_spec
+    from ftc_service.runtime.config import DaemonSettings
+    from ftc_service.runtime.daemon_cli import build_core
+    from sitl.plant import Plant
+    from sitl.scenario import load_scenario
+
+    msg = "airframe hexa_x_pnpnpn has 6 rotors"
+    with pytest.raises(AirframeError, match=msg):
+        Plant("hexa_x_pnpnpn")
+    sc = load_scenario("paper-iros2015").model_copy(update={"airframe": "hexa_x_pnpnpn"})
+    with pytest.raises(AirframeError, match=msg):
+        sc.load_airframe()
+    with pytest.raises(AirframeError, match=msg):
+        build_core(DaemonSettings(airframe="hexa_x_pnpnpn"))
+    spec = parse_spec({"name": "t", "airframes": ["hexa_x_pnpnpn"]})
+    with pytest.raises(CampaignError, match=msg):
+        expand(spec, "coax_octo_paper")
+
+
+def test_ftc_simulate_refuses_a_hexacopter_with_exit_2(tmp_path, capsys):
+    from importlib import resources
+
+    from ftc_service.cli import main
+
+    text = (resources.files("sitl") / "scenarios" / "paper-iros2015.toml").read_text()
+    path = tmp_path / "hexa.toml"
+    path.write_text(re.sub(r'(?m)^airframe = .*$', 'airframe = "hexa_x_pnpnpn"', text))
+    assert main(["simulate", "--scenario", str(path), "--out", str(tmp_path / "out")]) == 2
+    assert "airframe hexa_x_pnpnpn has 6 rotors; the simulator, the SITL, the daemon and campaigns " \
+           "support 8 motors so far" in capsys.readouterr().err
