@@ -70,11 +70,11 @@ def residual_signatures(airframe: Airframe) -> np.ndarray:
 
 
 def arms(airframe: Airframe) -> dict[int, tuple[int, ...]]:
-    """Coaxial pair number -> its two motors (1-based), from the airframe."""
-    out: dict[int, list[int]] = {}
-    for m in airframe.motors:
-        out.setdefault(m.pair, []).append(m.number)
-    return {k: tuple(sorted(v)) for k, v in sorted(out.items())}
+    """Arm number -> its motors (1-based), from the airframe's coaxial partners
+    (``Airframe.partners``): arms numbered 1.. in the order of their lowest motor, which
+    for the paper's numbering is its pair number."""
+    members = sorted({tuple(sorted((m.number, airframe.partners.get(m.number, m.number)))) for m in airframe.motors})
+    return {k: tuple(sorted(set(v))) for k, v in enumerate(members, start=1)}
 
 
 # 19 fields: settings, one per documented tunable of the observer channel (docs/core.md), not state.
