@@ -292,3 +292,20 @@ def test_ftc_simulate_refuses_a_hexacopter_with_exit_2(tmp_path, capsys):
     assert main(["simulate", "--scenario", str(path), "--out", str(tmp_path / "out")]) == 2
     assert "airframe hexa_x_pnpnpn has 6 rotors; the simulator, the SITL, the daemon and campaigns " \
            "support 8 motors so far" in capsys.readouterr().err
+
+
+def test_ftc_mixers_takes_the_motor_count_from_the_airframe(tmp_path, capsys):
+    from ftc_service.cli import main
+
+    assert main(["mixers", "build", "--airframe", "hexa_x_pnpnpn", "--max-failed", "6"]) == 2
+    assert "--max-failed must be 0-5 for airframe hexa_x_pnpnpn (6 rotors), got 6" in capsys.readouterr().err
+    out = tmp_path / "q.json"
+    assert main(["mixers", "build", "--airframe", "quad_x", "--out", str(out), "--json"]) == 0
+    assert '"fault_sets": 15' in capsys.readouterr().out
+    assert out.read_text() == shipped_table_text("quad_x")  # the shipped bytes
+    assert main(["mixers", "show", "7", "--airframe", "hexa_ppnnpn"]) == 2
+    assert "not a motor number 1-6" in capsys.readouterr().err
+    assert main(["mixers", "show", "5", "--airframe", "hexa_ppnnpn"]) == 0
+    text = capsys.readouterr().out
+    assert "status: yaw_sacrificed" in text and "paper" not in text
+    assert "  motor      1     2     3     4     5     6\n" in text
