@@ -309,3 +309,20 @@ def test_ftc_mixers_takes_the_motor_count_from_the_airframe(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "status: yaw_sacrificed" in text and "paper" not in text
     assert "  motor      1     2     3     4     5     6\n" in text
+
+
+def test_the_ardupilot_numbered_x8_flies_the_papers_flight_as_the_paper_airframe_does(tmp_path):
+    # the paper's motors 6, 2, 4, 8 are ArduPilot's 5, 7, 6, 8; observer only (no rpm)
+    from ftc_service.harness.simulate import run_simulation
+    from sitl.scenario import load_scenario
+
+    paper = load_scenario("paper-no-esc")
+    to_ap = {p: k for k, p in enumerate(load_airframe("coax_octo_paper").ardupilot.motor_order, start=1)}
+    x8 = paper.model_copy(update={"airframe": "coax_x8_ardupilot", "faults": tuple(
+        f.model_copy(update={"motor": to_ap[f.motor]}) for f in paper.faults)})
+    a, b = (run_simulation(sc, tmp_path, write_files=False) for sc in (paper, x8))
+    assert [f["motor"] for f in b["faults"]] == [5, 7, 6, 8]
+    for fa, fb in zip(a["faults"], b["faults"]):
+        assert fb["correct"] and fb["isolated_motor"] == to_ap[fa["isolated_motor"]]
+        assert fb["latency_s"] == pytest.approx(fa["latency_s"], abs=0.011)
+    assert b["survived"] and b["wrong_isolations"] == 0 and b["false_alarms"] == 0
