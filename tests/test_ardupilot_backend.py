@@ -254,6 +254,41 @@ def test_an_autopilot_that_is_not_set_up_is_refused_at_start(peer, message):
     assert message in asyncio.run(main())
 
 
+def test_start_waits_for_an_autopilot_that_boots_after_the_companion():
+    # the parameters' timeout counts from ArduPilot's first message, not from the daemon's start
+    async def main():
+        ours, theirs = memory_pair()
+        vehicle = ScriptedArduPilot(theirs)
+
+        async def late() -> None:
+            await asyncio.sleep(0.6)                 # longer than param_timeout_s
+            while theirs.recv_nowait() is not None:  # what was asked before it booted is lost
+                pass
+            await vehicle.serve()
+
+        serve = asyncio.create_task(late())
+        backend = ArdupilotBackend(new_monitor(), ArdupilotOptions(param_timeout_s=0.3, heartbeat_wait_s=0.3,
+                                                                   vehicle_wait_s=5.0, expected_hash=HASH))
+        try:
+            await backend.start(_port(ours, SystemClock(), []))
+        finally:
+            serve.cancel()
+        return backend
+
+    assert asyncio.run(main()).preflight.script_hash == HASH
+
+
+def test_an_autopilot_never_heard_is_refused_after_vehicle_wait_s():
+    async def main():
+        ours, _theirs = memory_pair()
+        backend = ArdupilotBackend(new_monitor(), ArdupilotOptions(vehicle_wait_s=0.2))
+        with pytest.raises(BackendRefused) as err:
+            await backend.start(_port(ours, SystemClock(), []))
+        return str(err.value)
+
+    assert "nothing from the autopilot 1/1 in 0.2 s" in asyncio.run(main())
+
+
 def test_start_reads_the_curve_and_the_script_s_mask_and_asks_for_the_streams():
     async def main():
         ours, theirs = memory_pair()

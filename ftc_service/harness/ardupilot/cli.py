@@ -63,7 +63,7 @@ def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") 
 
 
 def run(args: argparse.Namespace) -> int:
-    from ftc_service.harness.ardupilot.compare import aggregate, compare, plan, table
+    from ftc_service.harness.ardupilot.compare import aggregate, by_case, compare, plan, table
     from ftc_service.harness.ardupilot.flight import FlightSpec
     from ftc_service.harness.ardupilot.launch import ArdupilotMissing, find_binary
 
@@ -91,5 +91,7 @@ def run(args: argparse.Namespace) -> int:
                       kill_daemon_after=args.kill_daemon_after, speedup=args.ardupilot_speedup)
     results = compare(plan(args.cases, args.configs, seeds, base, airframe), Path(args.out), jobs=args.jobs,
                       first_instance=args.first_instance, resume=args.resume)
-    print(json.dumps(results, indent=2) if args.json else table(results) + "\n\n" + aggregate(results))
+    seeds_flown = len({r["spec"]["seed"] for r in results})
+    text = table(results) + "\n\n" + aggregate(results) + ("\n\n" + by_case(results) if seeds_flown > 1 else "")
+    print(json.dumps(results, indent=2) if args.json else text)
     return 1 if any(r["outcome"] == "aborted" for r in results) else 0

@@ -19,7 +19,7 @@ from typing import Any
 
 from ftc_service.harness.ardupilot.flight import FlightSpec, fly
 
-__all__ = ["CASES", "CONFIGS", "aggregate", "compare", "flyable_doubles", "plan", "table"]
+__all__ = ["CASES", "CONFIGS", "aggregate", "by_case", "compare", "flyable_doubles", "plan", "table"]
 
 #: case name -> the failure sequences it flies ("doubles" is filled from the airframe's table)
 CASES: dict[str, tuple[tuple[int, ...], ...]] = {
@@ -157,7 +157,7 @@ def aggregate(results: Iterable[dict[str, Any]]) -> str:
     confirmation, which is the daemon's: request to FTC_MIX)."""
     by: dict[str, list[dict[str, Any]]] = {}
     for r in results:
-        by.setdefault(str(r.get("name", "")).rsplit("-", len(r["spec"]["motors"]) + 1)[0], []).append(r)
+        by.setdefault(_config_of(r), []).append(r)
     rows = ["| configuration | flights landed | max peak tilt (deg) | max altitude loss (m) | correct isolations | "
             "isolation p50 / p95 / max (s) | confirmation p50 / p95 / max (s) | mixer in effect p50 / p95 / max (s) |",
             "|---|---|---|---|---|---|---|---|"]
@@ -179,3 +179,32 @@ def aggregate(results: Iterable[dict[str, Any]]) -> str:
         rows.append(f"| {config} | {sum(r['outcome'] == 'landed' for r in rs)} of {len(rs)} | {_num(tilt, '.1f')} | "
                     f"{_num(loss, '.3f')} | {correct} | {three(lat)} | {three(conf)} | {three(eff)} |")
     return "\n".join(rows)
+
+
+def _config_of(r: dict[str, Any]) -> str:
+    """The configuration part of a flight's name (``octo-observer`` of ``octo-observer-1-3-s2``)."""
+    return str(r.get("name", "")).rsplit("-", len(r["spec"]["motors"]) + 1)[0]
+
+
+def by_case(results: Iterable[dict[str, Any]]) -> str:
+    """One row per failure sequence, the seeds taken together, the configurations side by
+    side: flights landed, the highest peak tilt after each failure, isolations correct."""
+    rows: dict[tuple[int, ...], dict[str, list[dict[str, Any]]]] = {}
+    for r in results:
+        rows.setdefault(tuple(r["spec"]["motors"]), {}).setdefault(_config_of(r), []).append(r)
+    configs = list(dict.fromkeys(c for per in rows.values() for c in per))
+    head = "| motors | " + " | ".join(f"{c}: landed, peak tilt per failure (deg), correct" for c in configs) + " |"
+    lines = [head, "|---|" + "---|" * len(configs)]
+    for motors, per in rows.items():
+        cells = []
+        for c in configs:
+            rs = per.get(c, [])
+            peaks = [max((w["peak_tilt_deg"] for r in rs for w in r.get("windows", [])[i:i + 1]
+                          if w["peak_tilt_deg"] is not None), default=None) for i in range(len(motors))]
+            faults = [f for r in rs for f in r.get("faults", [])]
+            correct = (f", {sum(bool(f.get('correct')) for f in faults)}/{len(faults)}"
+                       if rs and rs[0]["spec"]["mixer"] == "octo" else "")
+            cells.append(f"{sum(r['outcome'] == 'landed' for r in rs)}/{len(rs)}, "
+                         f"{' / '.join(_num(p, '.1f') for p in peaks)}{correct}" if rs else "-")
+        lines.append(f"| {', '.join(map(str, motors))} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)

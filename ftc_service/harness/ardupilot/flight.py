@@ -126,6 +126,10 @@ def _fly_plan(spec: FlightSpec, pilot: Pilot, injector: _Injector, daemon: Proc 
     for i, motor in enumerate(spec.motors):
         if i:
             pilot.pump_vehicle(spec.gap_s)
+        if daemon is not None and killed_at is None and daemon.popen.poll() is not None:
+            # not a flight of ArduPilot with octo-ftc: said, so that --resume flies it again
+            raise PilotError(f"the daemon exited (code {daemon.popen.returncode}) before failure {i + 1}; "
+                             f"see daemon.err")
         injector.fail(motor)
         if daemon is not None and spec.kill_daemon_after == i + 1:
             pilot.pump_vehicle(1.0)

@@ -104,6 +104,7 @@ class ArdupilotOptions:
     heartbeat_wait_s: float = 3.0
     expected_hash: int | None = None
     parachute: bool = True
+    vehicle_wait_s: float = 60.0
 
 
 def _interval_us(rate_hz: float) -> int:
@@ -161,7 +162,7 @@ class ArdupilotBackend:
         self.port = port
         opts = self.options
         result = await Preflight(port, self.vehicle, opts.param_timeout_s, opts.heartbeat_wait_s,
-                                 opts.expected_hash).run()
+                                 opts.expected_hash, opts.vehicle_wait_s).run()
         self.preflight = result
         self.pairing = ServoPairing(result.curve, self.motor_order, max_age_s=2.0 / opts.servo_hz + 1e-3)
         if port.gate is not None:

@@ -1,7 +1,10 @@
 """The ArduPilot backend's start checks: what the autopilot must be before the daemon observes it.
 
-Read with PARAM_REQUEST_READ (asked again every ``PARAM_RESEND_S`` until answered, within
-``param_timeout_s`` in all) and refused with a message that says what to set:
+First the autopilot must be heard at all: a companion computer often boots before its
+autopilot, so the daemon asks for the parameters and waits up to ``vehicle_wait_s`` for a
+first message from the vehicle's (system, component). Then the parameters are read with
+PARAM_REQUEST_READ (asked again every ``PARAM_RESEND_S`` until answered, within
+``param_timeout_s`` of that first message) and refused with a message that says what to set:
 
 - ``FRAME_CLASS`` 17 (dynamic scripting matrix: the octo-ftc mixer script's frame);
 - ``SERVO1_FUNCTION`` .. ``SERVO8_FUNCTION`` = 33 .. 40 (servo output k is motor k);
@@ -92,14 +95,19 @@ class Preflight:
     vehicle:
         The autopilot's (system, component).
     param_timeout_s, heartbeat_wait_s:
-        How long the parameters and the script's heartbeat may take (wall s).
+        How long the parameters (from the vehicle's first message) and the script's heartbeat
+        may take (wall s).
+    vehicle_wait_s:
+        How long the vehicle may take to send a first message (wall s).
     expected_hash:
         The ``FTC_HASH`` of the exported script, or None to accept any (logged).
     """
 
     def __init__(self, port: BackendPort, vehicle: tuple[int, int], param_timeout_s: float,
-                 heartbeat_wait_s: float, expected_hash: int | None) -> None:
+                 heartbeat_wait_s: float, expected_hash: int | None, vehicle_wait_s: float = 60.0) -> None:
         self.port = port
+        self.vehicle_wait_s = vehicle_wait_s
+        self.heard = False
         self.vehicle = vehicle
         self.param_timeout_s = param_timeout_s
         self.heartbeat_wait_s = heartbeat_wait_s
@@ -110,7 +118,13 @@ class Preflight:
     async def run(self) -> PreflightResult:
         """Check the parameters, then wait for the script's heartbeat; BackendRefused if not."""
         wanted = (*REQUIRED_PARAMS, *CHUTE_PARAMS)
-        await self._collect(self.param_timeout_s, lambda: all(n in self.params for n in wanted), wanted)
+        await self._collect(self.param_timeout_s, lambda: all(n in self.params for n in wanted), wanted,
+                            contact_wait_s=self.vehicle_wait_s)
+        if not self.heard:
+            raise BackendRefused(f"nothing from the autopilot {self.vehicle[0]}/{self.vehicle[1]} in "
+                                 f"{self.vehicle_wait_s:g} s ([ardupilot] vehicle_wait_s): is the link ArduPilot's "
+                                 f"MAVLink port, and the vehicle ids right (vehicle_system_id, vehicle_component_id)? "
+                                 f"See {DOC}")
         curve = check_params(self.params)
         await self._collect(self.heartbeat_wait_s, lambda: "FTC_MIX" in self.named and "FTC_HASH" in self.named, ())
         if "FTC_MIX" not in self.named or "FTC_HASH" not in self.named:
@@ -127,11 +141,15 @@ class Preflight:
         return PreflightResult(curve, self.named["FTC_MIX"], script_hash,
                                bool(self.params.get("CHUTE_ENABLED", 0.0)), alt)
 
-    async def _collect(self, timeout_s: float, done: Any, names: tuple[str, ...]) -> None:
-        """Read the link until ``done()`` or ``timeout_s`` (wall); ask for ``names`` meanwhile."""
+    async def _collect(self, timeout_s: float, done: Any, names: tuple[str, ...],
+                       contact_wait_s: float | None = None) -> None:
+        """Read the link until ``done()`` or ``timeout_s`` (wall); ask for ``names`` meanwhile.
+        With ``contact_wait_s``, ``timeout_s`` counts from the vehicle's first message, which
+        may take up to ``contact_wait_s``."""
         port = self.port
         clock = port.clock
-        end = clock.monotonic() + timeout_s
+        waiting = contact_wait_s is not None and not self.heard
+        end = clock.monotonic() + (contact_wait_s if waiting and contact_wait_s is not None else timeout_s)
         next_ask = clock.monotonic()
         while not done():
             now = clock.monotonic()
@@ -148,6 +166,8 @@ class Preflight:
             except asyncio.TimeoutError:
                 continue
             self._take(msg)
+            if waiting and self.heard:
+                waiting, end = False, clock.monotonic() + timeout_s
 
     def _send(self, msg: mavlink.MAVLink_message) -> None:
         packet = pack_next(self.port.encoder.mav, msg)
@@ -158,6 +178,7 @@ class Preflight:
         self.port.log_packet(msg.get_msgbuf())
         if (msg.get_srcSystem(), msg.get_srcComponent()) != self.vehicle:
             return
+        self.heard = True
         kind = msg.get_type()
         if kind == "PARAM_VALUE":
             name = msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else msg.param_id

@@ -44,7 +44,10 @@ class ArdupilotSettings(BaseModel):
                           description="ESC_TELEMETRY_1_TO_4 / 5_TO_8 rate asked for (Hz; 0: not asked)")
     retry_s: float = Field(0.02, ge=0.005, le=1.0, description="vehicle time between mixer requests (s)")
     max_tries: int = Field(5, ge=1, le=100, description="mixer requests before mixer_unconfirmed")
-    param_timeout_s: float = Field(3.0, gt=0.0, le=60.0, description="wall time for the parameters at start (s)")
+    vehicle_wait_s: float = Field(60.0, gt=0.0, le=3600.0, description="wall time for the autopilot's first "
+                                  "message at start (s): a companion often boots before its autopilot")
+    param_timeout_s: float = Field(3.0, gt=0.0, le=60.0, description="wall time for the parameters at start, "
+                                   "from the autopilot's first message (s)")
     heartbeat_wait_s: float = Field(3.0, gt=0.0, le=60.0,
                                     description="wall time for the mixer script's FTC_MIX / FTC_HASH at start (s)")
     script_hash: int | None = Field(None, ge=0, lt=2 ** 24, description="the FTC_HASH the installed export must "
@@ -66,4 +69,4 @@ class ArdupilotSettings(BaseModel):
 
         return ArdupilotOptions(self.attitude_hz, self.servo_hz, self.position_hz, self.esc_hz, self.retry_s,
                                 self.max_tries, self.param_timeout_s, self.heartbeat_wait_s, self.script_hash,
-                                self.parachute)
+                                self.parachute, self.vehicle_wait_s)
