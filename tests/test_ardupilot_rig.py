@@ -83,8 +83,8 @@ def test_resume_flies_only_what_is_missing_or_aborted_on_distinct_instances(tmp_
         (tmp_path / name).mkdir()
         (tmp_path / name / "summary.json").write_text(json.dumps({"spec": asdict(spec), "outcome": outcome}))
     results = compare_mod.compare(flights, tmp_path, jobs=2, first_instance=1, resume=True)
-    assert [n for n, _ in flown] == [flights[i][0] for i in (1, 2, 3, 4)]
-    assert [i for _, i in flown] == [1, 2, 1, 2]          # two at a time, each on its own instance
+    # two at a time (in either order within a round), each on its own instance
+    assert sorted(flown) == sorted(zip([flights[i][0] for i in (1, 2, 3, 4)], [1, 2, 1, 2]))
     assert [r["name"] for r in results] == [n for n, _ in flights]
     assert len((tmp_path / "results.jsonl").read_text().splitlines()) == 5
 
