@@ -178,7 +178,7 @@ def test_ardupilot_acceleration_loop_integrates_the_thrust_the_model_misses():
 
 
 def test_px4_detector_needs_current_above_command_for_the_hold_time():
-    det = Px4Detector()
+    det = Px4Detector(8)
     cmd = np.full(8, 0.5)
     found = []
     for k in range(30):
@@ -190,7 +190,7 @@ def test_px4_detector_needs_current_above_command_for_the_hold_time():
                             np.zeros(8), 0.0, ())
         found += [(round(t, 3), v) for v in det.step(inp) if v.kind == VerdictKind.ISOLATED]
     assert [(t, v.motors) for t, v in found] == [(1.16, (4,))]   # held > FD_ACT_MOT_TOUT = 100 ms
-    det2 = Px4Detector()
+    det2 = Px4Detector(8)
     for k in range(30):                                          # rpm only, no current: nothing, ever
         t = 1.0 + k * 0.01
         inp = DetectorInput(t, 0.01, LEVEL, EscSample(t, np.zeros(8)), 1.0, True, cmd, np.zeros(4),

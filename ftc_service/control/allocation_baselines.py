@@ -36,7 +36,7 @@ from typing import Annotated
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from mixers.airframe import N_MOTORS, Airframe
+from mixers.airframe import Airframe
 from mixers.arrays import FloatArray
 from mixers.bank import LawBank
 from mixers.effectiveness import effectiveness_matrix, hover_wrench
@@ -68,7 +68,7 @@ class Px4Allocation:
         self.airframe = airframe
         self.laws = laws
         self._mix: dict[tuple[int, ...], FloatArray] = {(): _command_mix(airframe)}
-        for m in range(1, N_MOTORS + 1):
+        for m in range(1, airframe.n_motors + 1):
             self._mix[(m,)] = _command_mix(airframe, (m,))
         hover = hover_wrench(airframe)
         self._hover = {k: np.clip(self._allocate(mix, hover), 0.0, 1.0) for k, mix in self._mix.items()}
@@ -208,7 +208,7 @@ class ArduPilotMixer:
         # factors normalised as AP_MotorsMatrix::normalise_rpy_factors (largest 0.5) and the
         # inputs scaled to match, so that factor x input is the pseudo-inverse's command
         self._throttle_per_n = float(mix[:, 0].mean())
-        self._factors = np.empty((3, N_MOTORS))
+        self._factors = np.empty((3, airframe.n_motors))
         self._input_scale = np.empty(3)
         for k in range(3):
             col = mix[:, k + 1]
@@ -227,7 +227,7 @@ class ArduPilotMixer:
         self.boost_ratio = 0.0
         self.thrust_balanced = True
         self.motor_lost = 0                  # 0-based _motor_lost_index
-        self.outputs = np.zeros(N_MOTORS)    # _thrust_rpyt_out of the last call, before the limits
+        self.outputs = np.zeros(airframe.n_motors)  # _thrust_rpyt_out of the last call, before the limits
         self.throttle_upper = False          # limit.throttle_upper of the last call
         self.throttle_lower = False          # limit.throttle_lower of the last call
         self.throttle_in = 0.0               # get_throttle_in(): the throttle asked for, before the mixer
@@ -326,7 +326,7 @@ class ArduPilotMixer:
         out = roll * rf + pitch * pf
         boost, lost = self.thrust_boost, self.motor_lost
         yaw_allowed = 1.0
-        for i in range(N_MOTORS):
+        for i in range(len(out)):
             if yf[i] != 0.0 and (not boost or i != lost):
                 yaw_allowed = min(yaw_allowed, self._yaw_room(best_rpy + out[i], yaw * yf[i]) / abs(yf[i]))
         yaw_allowed = max(yaw_allowed, self._boost(0.5, self._yaw_headroom))

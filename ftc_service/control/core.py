@@ -34,7 +34,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from pydantic import BaseModel, Field, create_model
 
-from mixers.airframe import N_MOTORS, Airframe
+from mixers.airframe import Airframe
 from mixers.allocators import Allocator
 from mixers.bank import LawBank
 from mixers.table import MixerTable, default_table
@@ -156,7 +156,7 @@ class FlightCore:
         self.mode = FlightMode.GROUND
         self._samples = LatestSamples()
         self._t_prev: float | None = None
-        self._controls = np.zeros(N_MOTORS)
+        self._controls = np.zeros(self.airframe.n_motors)
         self._snapshot: tuple[float, float, float] | None = None
         # the spinning equilibria of the equilibrium_only sets, found at start (mixers.spin)
         self._spins = spin_targets(airframe, self.table) if cfg.controller.spin_descent else {}
@@ -304,7 +304,7 @@ class FlightCore:
         samples = self._samples
         att = samples.att
         if att is None:
-            return CoreOutput(t_s, np.zeros(N_MOTORS), events, self.mode, self.detector.residuals.copy(),
+            return CoreOutput(t_s, np.zeros(self.airframe.n_motors), events, self.mode, self.detector.residuals.copy(),
                               self.failed, self.control_mode)
         dt = self._period(t_s)
         act = self.actuators
@@ -373,7 +373,7 @@ class FlightCore:
         detector's excitation added; zeros with the motors off."""
         ctrl, act = self.controller, self.actuators
         if not ctrl.motors_on:
-            return np.zeros(4), np.zeros(N_MOTORS)
+            return np.zeros(4), np.zeros(self.airframe.n_motors)
         v = ctrl.compute(dt, att.roll_rad, att.pitch_rad, att.yaw_rad, att.p_rad_s, att.q_rad_s,
                          att.r_rad_s, pos_m, vel, self.control_mode, act.omega_r)
         v_arr = np.array(v)

@@ -41,7 +41,7 @@ from typing import Annotated, Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from mixers.airframe import N_MOTORS, Airframe
+from mixers.airframe import Airframe
 from mixers.effectiveness import effectiveness_matrix
 from ftc_service.control.loss_fit import LossFitConfig
 
@@ -345,6 +345,7 @@ class EscMonitor:
 
     def __init__(self, airframe: Airframe, config: EscConfig | None = None) -> None:
         self._hover_speed = airframe.hover_speed_rad_s
+        self._n = airframe.n_motors
         self._rows: collections.deque[list[float]] = collections.deque()
         self.config = config or EscConfig()
         self.reset()
@@ -363,8 +364,8 @@ class EscMonitor:
             self._rows = collections.deque(self._rows, maxlen=config.stuck_samples)
 
     def reset(self) -> None:
-        self._count = [0] * N_MOTORS
-        self._far = [0] * N_MOTORS            # signed count of consecutive far samples
+        self._count = [0] * self._n
+        self._far = [0] * self._n            # signed count of consecutive far samples
         # the last stuck_samples ESC samples' speeds (rad/s), oldest first: one row per sample
         self._rows = collections.deque(maxlen=self.config.stuck_samples)
         self.stuck_speed_rad_s: dict[int, float] = {}
@@ -387,7 +388,7 @@ class EscMonitor:
         out: list[tuple[int, str]] = []
         keep = 1.0 - cfg.rel_tolerance
         n_flat = cfg.stuck_samples
-        checked = [speeds[i] - expected[i] for i in range(N_MOTORS) if healthy[i] and expected[i] >= min_speed]
+        checked = [speeds[i] - expected[i] for i in range(self._n) if healthy[i] and expected[i] >= min_speed]
         common = _median(checked) if len(checked) >= 3 else 0.0
         dip = min(common, 0.0)
         stuck_rel, stuck_abs, off_abs = cfg.stuck_rel_tolerance, cfg.stuck_abs_tolerance_rad_s, cfg.abs_tolerance_rad_s
@@ -395,7 +396,7 @@ class EscMonitor:
         rows = self._rows
         rows.append(speeds)
         full = len(rows) == n_flat
-        for i in range(N_MOTORS):
+        for i in range(self._n):
             exp = expected[i]
             if not healthy[i] or exp < min_speed:
                 off_count[i] = 0

@@ -45,7 +45,7 @@ from typing import Annotated
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from mixers.airframe import N_MOTORS, Airframe
+from mixers.airframe import Airframe
 from mixers.effectiveness import effectiveness_matrix
 
 __all__ = ["LossFitConfig", "LossFit", "FitVerdict", "excite_commands"]
@@ -174,16 +174,16 @@ def _dot(a: Sequence[float], b: Sequence[float]) -> float:
 
 class _Window:
     """Data of one window: rate errors and thrust integrals (every period), vertical ones
-    (at the position samples), all from the window's first sample."""
+    (at the position samples), all from the window's first sample, for ``n_motors`` rotors."""
 
-    def __init__(self, t_s: float, rates: Sequence[float], vz: float | None) -> None:
+    def __init__(self, t_s: float, rates: Sequence[float], vz: float | None, n_motors: int) -> None:
         self.t0 = t_s
         self._w0 = np.array(rates, dtype=float)
         self._int_w = np.zeros(3)
-        self._int_s = np.zeros(N_MOTORS)
+        self._int_s = np.zeros(n_motors)
         self._vz0 = vz
         self._int_z = 0.0
-        self._int_sz = np.zeros(N_MOTORS)
+        self._int_sz = np.zeros(n_motors)
         self.e: list[np.ndarray] = []
         self.s: list[np.ndarray] = []
         self.ez: list[float] = []
@@ -228,7 +228,7 @@ class _Window:
             if self._vz0 is None:       # the first position sample of the window is its zero
                 self._vz0 = vz
                 self._int_z = 0.0
-                self._int_sz = np.zeros(N_MOTORS)
+                self._int_sz = np.zeros(len(self._int_s))
             else:
                 self.ez.append(vz - self._vz0 - self._int_z)
                 self.sz.append(self._int_sz.copy())
@@ -265,7 +265,7 @@ class LossFit:
         self._inv_inertia = 1.0 / np.asarray(airframe.body.inertia_kg_m2, dtype=float)
         self._mass = airframe.body.mass_kg
         self._g = airframe.body.gravity_m_s2
-        self._nominal_n = airframe.weight_n / (N_MOTORS * airframe.coaxial.efficiency_both)
+        self._nominal_n = airframe.weight_n / (airframe.n_motors * airframe.coaxial.efficiency_both)
         self._ref = _SlowReference(round(cfg.trigger_window_s / period_s))
         # the last periods' data, for a check window that starts before the detection
         self._recent: collections.deque[tuple[float, float, tuple[float, float, float], tuple[float, float, float],
@@ -273,8 +273,9 @@ class LossFit:
             maxlen=cfg.check_lookback_samples + 1)
         self._w_rate = 1.0 / np.array([cfg.sigma_rate_rad_s, cfg.sigma_rate_rad_s, cfg.sigma_yaw_rad_s]) ** 2
         # B of every failed set: a switch only subtracts prebuilt matrices
+        n = airframe.n_motors
         self._b = {frozenset(s): effectiveness_matrix(airframe, s)
-                   for k in range(N_MOTORS + 1) for s in itertools.combinations(range(1, N_MOTORS + 1), k)}
+                   for k in range(n + 1) for s in itertools.combinations(range(1, n + 1), k)}
         self.set_failed(())
 
     # ----- known failed set -------------------------------------------------------
@@ -282,7 +283,7 @@ class LossFit:
         """The known failed set changed (a reconfiguration at ``t_s``): new hypotheses."""
         f = frozenset(failed)
         self.failed = f
-        healthy = [m for m in range(1, N_MOTORS + 1) if m not in f]
+        healthy = [m for m in range(1, self.airframe.n_motors + 1) if m not in f]
         hyps: list[tuple[int, ...]] = [()]
         hyps += [(m,) for m in healthy]
         hyps += list(itertools.combinations(healthy, 2))
@@ -374,7 +375,7 @@ class LossFit:
             self._fired = self._fired + 1 if fired else 0
             if self._fired >= cfg.trigger_samples or trigger:
                 self._fired = 0
-                self._win = _Window(t_s, rates, vz_m_s)
+                self._win = _Window(t_s, rates, vz_m_s, self.airframe.n_motors)
             return None
         self._win.add(dt_s, rates, accel_model, az_model, thrust_n, vz_m_s, tilt_cos)
         return self._decide(t_s, singles)
@@ -385,7 +386,7 @@ class LossFit:
         at the moment the sign table names the rotor instead of gathering them after."""
         recent = iter(self._recent)        # holds this period's data at least
         t0, _, rates0, _, _, _, vz0, _ = next(recent)
-        win = _Window(t0, rates0, vz0)
+        win = _Window(t0, rates0, vz0, self.airframe.n_motors)
         for _, dt, rates, accel, az, thrust, vz, tilt_cos in recent:
             win.add(dt, rates, accel, az, thrust, vz, tilt_cos)
         return win

@@ -21,7 +21,7 @@ from collections.abc import Iterable
 
 import numpy as np
 
-from mixers.airframe import N_MOTORS, Airframe
+from mixers.airframe import Airframe
 from mixers.effectiveness import effectiveness_matrix, moment_signs
 
 __all__ = ["ActuatorModel", "RotationalModel", "body_rates", "euler_rates", "euler_rates_trig"]
@@ -154,29 +154,30 @@ class ActuatorModel:
         self._w_stop = stop_fraction * airframe.hover_speed_rad_s
         self._eff = (airframe.coaxial.efficiency_both, airframe.coaxial.efficiency_single)
         partner = airframe.partners
-        self._partner = np.array([partner[k] - 1 for k in range(1, N_MOTORS + 1)])
+        n = airframe.n_motors
+        self._partner = np.array([partner[k] - 1 for k in range(1, n + 1)])
         # B per unit efficiency: thrust, roll, pitch rows scale with sigma_i, yaw does not
         self._geometry = effectiveness_matrix(airframe, ())
         self._geometry[:3] /= airframe.coaxial.efficiency_both
         self._thrust_geometry = self._geometry[:3] * (0.5 * self._kfs)   # per unit efficiency, x 1/2 for the mean
         # per-motor constants as 8-element arrays: numpy converts a Python float operand
         # at every operation (elementwise the same products, bit for bit)
-        self._zeros = np.zeros(N_MOTORS)
-        self._speed_per_sqrt_c_8 = np.full(N_MOTORS, self._speed_per_sqrt_c)
+        self._zeros = np.zeros(n)
+        self._speed_per_sqrt_c_8 = np.full(n, self._speed_per_sqrt_c)
         self._decay_dt = -1.0
         self._decay = 0.0
-        self._decay_8 = np.zeros(N_MOTORS)
-        self.omega_rad_s = np.zeros(N_MOTORS)
+        self._decay_8 = np.zeros(n)
+        self.omega_rad_s = np.zeros(n)
         # the speeds whose squares _sq holds: the last end speeds, reused as the next start
         # speeds while omega_rad_s is that same array (whoever sets other speeds assigns a
         # new array, as reset does; set_failed, which writes into it, forgets the squares)
         self._sq_of: np.ndarray | None = None
-        self._sq = np.zeros(N_MOTORS)
+        self._sq = np.zeros(n)
         self.measured_rad_s: np.ndarray | None = None
         self._coasting = False
         self.wrench = np.zeros(4)
         self.omega_r = 0.0
-        self._sigma_fixed = np.full(N_MOTORS, np.nan)
+        self._sigma_fixed = np.full(n, np.nan)
         self.failed: tuple[int, ...] = ()
         self.stuck: dict[int, float] = {}
         self._stuck_idx = np.zeros(0, dtype=int)
@@ -195,7 +196,7 @@ class ActuatorModel:
         self.omega_rad_s[self._stuck_idx] = self._stuck_w
         self._sq_of = None
         dead = [k for k in self.failed if k not in self.stuck]
-        healthy = np.ones(N_MOTORS)
+        healthy = np.ones(self.airframe.n_motors)
         for k in dead:
             healthy[k - 1] = 0.0
         # "healthy" below means "turning as the model says": stuck rotors included
@@ -264,7 +265,7 @@ class ActuatorModel:
 
     def reset(self, omega_rad_s: np.ndarray | None = None) -> None:
         """Set the modelled speeds (rad/s), zero if ``None``."""
-        self.omega_rad_s = np.zeros(N_MOTORS) if omega_rad_s is None else np.array(omega_rad_s, dtype=float)
+        self.omega_rad_s = np.zeros(self.airframe.n_motors) if omega_rad_s is None else np.array(omega_rad_s, dtype=float)
         self.wrench = np.zeros(4)
         self.omega_r = 0.0
 

@@ -23,7 +23,6 @@ __all__ = ["ARMED_THRUST_FRACTION", "FaultMonitor"]
 
 import numpy as np
 
-from mixers.airframe import N_MOTORS
 from ftc_service.control.core import CoreOutput, FlightCore
 from ftc_service.control.detectors.base import DetectorInput
 from ftc_service.control.events import Event
@@ -85,7 +84,7 @@ class FaultMonitor(FlightCore):
         act = self.actuators
         wrench = act.advance(dt, held)
         pos_m, _vel = samples.position_floats()
-        motors_on = bool(held.max() > ARMED_THRUST_FRACTION) if held.shape == (N_MOTORS,) else False
+        motors_on = bool(held.max() > ARMED_THRUST_FRACTION) if held.shape == (self.airframe.n_motors,) else False
         height = -pos_m[2] if pos_m is not None and motors_on else None
         esc = self._period_esc(t_s)
         verdicts = self.detector.step(DetectorInput(

@@ -15,7 +15,7 @@ import itertools
 
 import numpy as np
 
-from mixers.airframe import N_MOTORS, Airframe
+from mixers.airframe import Airframe
 from mixers.bank import LawBank
 from mixers.problem import AllocationProblem
 from mixers.qp import QPSolver
@@ -48,16 +48,17 @@ class SafeCommand:
     def __init__(self, airframe: Airframe, table: MixerTable | None = None,
                  laws: LawBank | None = None) -> None:
         t_max = airframe.max_thrust_n
+        n_motors = airframe.n_motors
         self._hover: dict[tuple[int, ...], np.ndarray] = {}
-        self.last_good: np.ndarray = np.zeros(N_MOTORS)
+        self.last_good: np.ndarray = np.zeros(n_motors)
         self.failed_periods = 0
         self._laws = laws
         if laws is not None:  # looked up there when first needed (a bank built in parts)
             return
-        for n in range(N_MOTORS + 1):
-            for failed in itertools.combinations(range(1, N_MOTORS + 1), n):
+        for n in range(n_motors + 1):
+            for failed in itertools.combinations(range(1, n_motors + 1), n):
                 entry = None
-                if table is not None and len(failed) < N_MOTORS:
+                if table is not None and len(failed) < n_motors:
                     try:
                         entry = table.entry(failed)
                     except TableError:  # a set the table does not hold

@@ -25,7 +25,6 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from mixers.airframe import N_MOTORS
 from mixers.errors import MixersError
 from mixers.table import MixerTable
 from ftc_service.control.allocation import AllocationStrategy, Reconfiguration
@@ -57,8 +56,8 @@ class Supervisor:
 
     @property
     def healthy(self) -> list[bool]:
-        """Per motor 1..8: not known failed."""
-        return [m not in self.failed for m in range(1, N_MOTORS + 1)]
+        """Per motor 1..n (the table's airframe): not known failed."""
+        return [m not in self.failed for m in range(1, self.table.n_motors + 1)]
 
     def status_of(self, failed: Sequence[int]) -> TableStatus:
         """The table status of a failed set (``uncontrollable`` if not in the table)."""

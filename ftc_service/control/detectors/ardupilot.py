@@ -37,7 +37,6 @@ from __future__ import annotations
 
 import math
 
-from mixers.airframe import N_MOTORS
 from ftc_service.control.allocation_baselines import ArduPilotMixer
 from ftc_service.control.detectors.base import Channel, DetectorInput, Verdict, VerdictKind
 from ftc_service.control.detectors.simple import NoDetector
@@ -60,7 +59,7 @@ class ArduPilotDetector(NoDetector):
         super().__init__()
         self.mixer = mixer
         self.config = mixer.config
-        self.filtered = [0.0] * N_MOTORS
+        self.filtered = [0.0] * mixer.airframe.n_motors
         self._loss_since: float | None = None
         self._cos_max_tilt = math.cos(math.radians(self.config.boost_max_tilt_deg))
         self._reported: set[int] = set()
@@ -77,15 +76,16 @@ class ArduPilotDetector(NoDetector):
         alpha = inp.dt_s / (inp.dt_s + cfg.filter_time_constant_s)
         out = mx.outputs
         high, total = 0.0, 0.0
-        for i in range(N_MOTORS):
+        n = len(self.filtered)
+        for i in range(n):
             self.filtered[i] += alpha * (float(out[i]) - self.filtered[i])
             total += self.filtered[i]
             if self.filtered[i] > high:
                 high = self.filtered[i]
                 if not mx.thrust_boost:
                     mx.motor_lost = i
-        balance = high * N_MOTORS / total if total > 0.1 else 1.0
-        if N_MOTORS >= 6 and balance >= cfg.lost_balance and mx.thrust_balanced:
+        balance = high * n / total if total > 0.1 else 1.0
+        if n >= 6 and balance >= cfg.lost_balance and mx.thrust_balanced:
             mx.thrust_balanced = False
             verdicts.append(Verdict(VerdictKind.DETECTED, Channel.MIXER, (mx.motor_lost + 1,),
                                     extra={"thrust_balance": round(balance, 3)}))

@@ -55,7 +55,7 @@ from enum import StrEnum
 import numpy as np
 from pydantic import BaseModel
 
-from mixers.airframe import N_MOTORS, Airframe
+from mixers.airframe import Airframe
 from ftc_service.control.detectors.base import (Channel, Detector, DetectorInput, SharedActuators, Verdict,
                                                 VerdictKind)
 from ftc_service.control.isolation import (EscConfig, EscMonitor, IsolationConfig, ObserverIsolator, Verdict as IsoVerdict,
@@ -139,7 +139,7 @@ class OctoDetector(Detector):
         self._prev_rates = (0.0, 0.0, 0.0)
         self._rpm_seen = False
         self._healthy_of: tuple[int, ...] = ()
-        self._healthy = [True] * N_MOTORS
+        self._healthy = [True] * airframe.n_motors
         self._t_reconf = 0.0
         self._boost_until = 0.0
         self._uncertain: dict[int, float] = {}   # motor -> until when its efficiency is unknown
@@ -163,7 +163,7 @@ class OctoDetector(Detector):
         verdicts: list[Verdict] = []
         if inp.failed != self._healthy_of:
             self._healthy_of = inp.failed
-            self._healthy = [m not in inp.failed for m in range(1, N_MOTORS + 1)]
+            self._healthy = [m not in inp.failed for m in range(1, len(self._healthy) + 1)]
         healthy = self._healthy   # copied before an isolation of this period marks a motor
         armed = self._armed(inp, healthy)
         restart = False
@@ -344,7 +344,7 @@ class OctoDetector(Detector):
             return False
         if h > cfg.armed_altitude_m:
             return True
-        speeds = [float(inp.omega_model_rad_s[i]) for i in range(N_MOTORS) if healthy[i]]
+        speeds = [float(inp.omega_model_rad_s[i]) for i in range(len(healthy)) if healthy[i]]
         return bool(speeds) and sum(speeds) / len(speeds) >= cfg.armed_speed_fraction * self._hover_speed
 
     def _esc_step(self, rpm: np.ndarray, expected_rad_s: np.ndarray, healthy: list[bool],
@@ -445,6 +445,6 @@ class OctoDetector(Detector):
         self.fit.set_failed(failed)
         self._uncertain.clear()
         self.isolator.uncertain = frozenset()
-        for m in range(1, N_MOTORS + 1):
+        for m in range(1, self.airframe.n_motors + 1):
             self.actuators.assume_efficiency(m, None)
         self._observer_on = False

@@ -38,7 +38,6 @@ from typing import Annotated
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from mixers.airframe import N_MOTORS
 from ftc_service.control.detectors.base import Channel, DetectorInput, Verdict, VerdictKind
 from ftc_service.control.detectors.simple import NoDetector
 from ftc_service.control.telemetry import AttitudeSample
@@ -64,16 +63,17 @@ class Px4Config(BaseModel):
 
 
 class Px4Detector(NoDetector):
-    """PX4's motor failure check (module docstring)."""
+    """PX4's motor failure check (module docstring) over ``n_motors`` ESCs."""
 
     name = "px4"
 
-    def __init__(self, config: Px4Config | None = None) -> None:
+    def __init__(self, n_motors: int, config: Px4Config | None = None) -> None:
         super().__init__()
         self.config = config or Px4Config()
-        self.has_current = [False] * N_MOTORS
-        self.failure_mask = [False] * N_MOTORS
-        self._low_since: list[float | None] = [None] * N_MOTORS
+        self.n_motors = n_motors          # the airframe's motor count (PX4's actuator count)
+        self.has_current = [False] * n_motors
+        self.failure_mask = [False] * n_motors
+        self._low_since: list[float | None] = [None] * n_motors
 
     def step(self, inp: DetectorInput) -> list[Verdict]:
         cfg = self.config
@@ -81,12 +81,12 @@ class Px4Detector(NoDetector):
         if not cfg.fd_act_en or esc is None or esc.current_a is None:
             return []
         if not inp.motors_on:  # disarmed: the hysteresis restarts (PX4's else branch)
-            self._low_since = [None] * N_MOTORS
+            self._low_since = [None] * self.n_motors
             return []
         hold_s = cfg.fd_act_mot_tout_ms * 1e-3
         new: list[int] = []
         extra: dict[int, dict[str, float]] = {}
-        for i in range(N_MOTORS):
+        for i in range(self.n_motors):
             current = float(esc.current_a[i])
             if current > _CURRENT_EPS_A:
                 self.has_current[i] = True
@@ -111,13 +111,13 @@ class Px4Detector(NoDetector):
         verdicts = [Verdict(VerdictKind.DETECTED, Channel.ESC, (m,), extra={"check": "undercurrent", **extra[m]})
                     for m in new]
         verdicts.append(Verdict(VerdictKind.ISOLATED, Channel.ESC, tuple(new),
-                                extra={"failure_mask": [m for m in range(1, N_MOTORS + 1)
+                                extra={"failure_mask": [m for m in range(1, self.n_motors + 1)
                                                         if self.failure_mask[m - 1]]}))
         return verdicts
 
     def rebaseline(self, attitude: AttitudeSample | None) -> None:
         # samples across a gap do not belong together: the hold time starts again
-        self._low_since = [None] * N_MOTORS
+        self._low_since = [None] * self.n_motors
 
     def restore(self, failed: tuple[int, ...], stuck: Mapping[int, float]) -> None:
         for m in failed:

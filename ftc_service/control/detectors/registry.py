@@ -156,7 +156,7 @@ def _build_px4(ctx: BuildContext) -> tuple[Detector, AllocationStrategy]:
     from ftc_service.control.detectors.px4 import Px4Detector
 
     assert isinstance(ctx.settings, Px4Config)
-    return Px4Detector(ctx.settings), Px4Allocation(ctx.airframe, ctx.laws)
+    return Px4Detector(ctx.airframe.n_motors, ctx.settings), Px4Allocation(ctx.airframe, ctx.laws)
 
 
 def _build_ardupilot(ctx: BuildContext) -> tuple[Detector, AllocationStrategy]:
