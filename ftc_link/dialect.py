@@ -27,13 +27,30 @@ from ftc_link.wire import crc_ok, header_ids  # (re-exported: the frame layout i
 
 __all__ = ["MSG_ID_ESC_STATUS", "ESC_STATUS_CRC_EXTRA", "EXTRA_CRC", "MAVLinkEscStatus", "EscStatus",
            "pack_esc_status", "decode_esc_status", "is_esc_status", "header_ids", "crc_ok", "crc_extra",
-           "MSG_ID_ESC_TELEMETRY_1_TO_4", "MSG_ID_ESC_TELEMETRY_5_TO_8", "EscTelemetry", "decode_esc_telemetry"]
+           "MSG_ID_ESC_TELEMETRY_1_TO_4", "MSG_ID_ESC_TELEMETRY_5_TO_8", "EscTelemetry", "decode_esc_telemetry",
+           "ESC_GROUP", "ACTUATOR_SLOTS", "SERVO_RAW_SLOTS", "esc_groups"]
 
 MSG_ID_ESC_STATUS = 291
 ESC_STATUS_CRC_EXTRA = 10
 MSG_ID_ESC_TELEMETRY_1_TO_4 = 11030
 MSG_ID_ESC_TELEMETRY_5_TO_8 = 11031
 _ESC_TELEMETRY_CRC_EXTRA = {MSG_ID_ESC_TELEMETRY_1_TO_4: 144, MSG_ID_ESC_TELEMETRY_5_TO_8: 133}
+
+# Message sizes (fixed by the message definitions, not by a vehicle's motor count, which
+# comes from its airframe, mixers.airframe.Airframe.n_motors):
+#: Motors in one ESC_STATUS (``index`` 0, 4, 8, ...) or one ESC_TELEMETRY_x_TO_y message.
+ESC_GROUP = 4
+#: Controls in one SET_ACTUATOR_CONTROL_TARGET group (``controls[8]``): more motors need a
+#: second group or another message (ACTUATOR_OUTPUT_STATUS, MAVLink 2 only).
+ACTUATOR_SLOTS = 8
+#: Outputs of one SERVO_OUTPUT_RAW (``servo1_raw`` .. ``servo8_raw`` of port 0; the
+#: MAVLink 2 extensions carry servo9..16).
+SERVO_RAW_SLOTS = 8
+
+
+def esc_groups(n_motors: int) -> int:
+    """ESC_STATUS messages (groups of :data:`ESC_GROUP`) that carry ``n_motors`` motors."""
+    return -(-n_motors // ESC_GROUP)
 # ids this module adds -> CRC_EXTRA
 EXTRA_CRC = {MSG_ID_ESC_STATUS: ESC_STATUS_CRC_EXTRA, **_ESC_TELEMETRY_CRC_EXTRA}
 # wire order: voltage[4], current[4], totalcurrent[4], rpm[4], count[4] (uint16), temperature[4] (uint8)

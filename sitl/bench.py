@@ -64,9 +64,9 @@ def bench_derivative(plant, calls: int = 20000) -> dict:
 
     x = plant.state_vector()
     args = (x, plant.block.mot, plant.block.geo, plant.block.prm, np.zeros(3), False)
-    out = np.zeros(ph.N_STATE)
+    out = np.zeros(len(x))
     lists = [list(map(float, a)) if isinstance(a, np.ndarray) else a for a in args]
-    out_list = [0.0] * ph.N_STATE
+    out_list = [0.0] * len(x)
     py: Callable[..., None] = ph.derivative.py_func  # the undecorated Python function
     result = {
         "python_floats": _per_call_us(lambda: py(*lists, out_list), calls // 10),

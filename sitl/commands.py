@@ -165,8 +165,9 @@ class CommandServer:
         """Why MAV_CMD_INJECT_FAILURE ``m`` is DENIED, or None."""
         if not self.inject_enabled:
             return "SITL: fault injection disabled (SITL_INJECT_EN=0)"
-        if motor is None or not 0 <= motor <= 8:
-            return f"SITL: no motor {m.param3:g} (use 1-8, or 0 for all)"
+        af = self.plant.airframe
+        if motor is None or not 0 <= motor <= af.n_motors:
+            return f"SITL: no motor {m.param3:g}: motor must be 1..{af.n_motors} on {af.name}, or 0 for all"
         if motor == 0 and not self.allow_inject_all:
             return "SITL: instance 0 (all motors) needs --allow-inject-all"
         if kind == "partial" and not 0.0 <= float(m.param4) <= 1.0:
@@ -197,7 +198,7 @@ class CommandServer:
         self._last_inject_key = key
         self.counters["faults_accepted"] += 1
         later = at_s > 0.0 and round(at_s * 1e9) > round(self.plant.t_s * 1e9)
-        for each in (range(1, 9) if motor == 0 else (motor,)):  # instance 0: all (MAVLink)
+        for each in (range(1, self.plant.airframe.n_motors + 1) if motor == 0 else (motor,)):  # instance 0: all (MAVLink)
             if later:
                 self.plant.schedule_fault(at_s, each, kind, eff, source="mavlink")
             else:

@@ -27,7 +27,7 @@ physics ran behind its wall-clock schedule at worst.
 
 Fault injection is MAV_CMD_INJECT_FAILURE (420), param1 = 101 (motor), param2 = type
 (0 ok, 1 off, 2 stuck, 4 = FAILURE_TYPE_WRONG used for a propeller loss, 5 slow =
-partial with param4 = remaining effectiveness), param3 = motor 1-8 (0: all eight, as
+partial with param4 = remaining effectiveness), param3 = motor 1..n of the airframe (0: all of them, as
 MAVLink defines instance 0; only with ``allow_inject_all``). octo-ftc
 extension: param5 > 0 asks for the fault at simulated time param5 + param6 (param6
 carries what float32 loses of the time); a time already past applies at once; NaN
@@ -60,6 +60,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mav
 
+from ftc_link.dialect import ACTUATOR_SLOTS
 from ftc_link.framing import LinkStats, is_display_only
 from ftc_link.geo import DEFAULT_ORIGIN, GeoOrigin
 from sitl.clock import SitlClock
@@ -257,9 +258,9 @@ class VehicleEndpoint:
         if mid == mav.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET:
             if not self.commands.for_us(m) or m.group_mlx != 0:
                 return False
-            return self._motor_command(m.controls[:8], now, (m.get_srcSystem(), m.get_srcComponent()), addr)
+            return self._motor_command(m.controls[:ACTUATOR_SLOTS], now, (m.get_srcSystem(), m.get_srcComponent()), addr)
         if mid == mav.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS:
-            return self._motor_command(m.controls[:8], now, (m.get_srcSystem(), m.get_srcComponent()), addr)
+            return self._motor_command(m.controls[:ACTUATOR_SLOTS], now, (m.get_srcSystem(), m.get_srcComponent()), addr)
         if mid == mav.MAVLINK_MSG_ID_COMMAND_LONG and m.command == MAV_CMD_FTC_TAKE_SEAT and self.commands.for_us(m):
             ok = self.seat.claim((m.get_srcSystem(), m.get_srcComponent()), int(m.param1), now, addr)
             self.port.send(self.port.mav.command_ack_encode(
@@ -269,8 +270,9 @@ class VehicleEndpoint:
         return False
 
     def _motor_command(self, controls: Sequence[float], now: float, src: Controller, addr: Address) -> bool:
-        """Apply a motor command; in lockstep step the plant. Whether it stepped."""
-        if not self.seat.command(controls, now, src, addr) or not self.lockstep:
+        """Apply a motor command (its first n slots: the airframe's motors); in lockstep step
+        the plant. Whether it stepped."""
+        if not self.seat.command(controls[:self.plant.airframe.n_motors], now, src, addr) or not self.lockstep:
             return False
         self._step()
         return True

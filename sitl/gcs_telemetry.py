@@ -18,7 +18,7 @@ import math
 from pymavlink.dialects.v20 import ardupilotmega as apm
 from pymavlink.dialects.v20 import common as mav
 
-from ftc_link.dialect import MSG_ID_ESC_TELEMETRY_1_TO_4
+from ftc_link.dialect import ESC_GROUP, MSG_ID_ESC_TELEMETRY_1_TO_4, esc_groups
 from ftc_link.geo import GeoOrigin
 from sitl.battery import Battery
 
@@ -40,6 +40,9 @@ SENSORS = (mav.MAV_SYS_STATUS_SENSOR_3D_GYRO | mav.MAV_SYS_STATUS_SENSOR_3D_ACCE
            | mav.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | mav.MAV_SYS_STATUS_SENSOR_BATTERY)
 ESC_AMBIENT_C = 25.0
 ESC_HEATING_C_PER_A = 2.0
+#: ArduPilot's ESC telemetry messages, one per group of ESC_GROUP motors (up to twelve).
+_ESC_TELEMETRY_MESSAGES = (apm.MAVLink_esc_telemetry_1_to_4_message, apm.MAVLink_esc_telemetry_5_to_8_message,
+                           apm.MAVLink_esc_telemetry_9_to_12_message)
 
 
 def _quaternion(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
@@ -110,14 +113,17 @@ class GroundTelemetry:
         return []
 
     def esc_telemetry(self, s) -> list[mav.MAVLink_message]:
-        """ESC_TELEMETRY_1_TO_4 and 5_TO_8 of one sensor frame."""
+        """ESC_TELEMETRY_1_TO_4, 5_TO_8 (and 9_TO_12) of one sensor frame: one per group of
+        ESC_GROUP motors, the last one padded with zeros."""
         b = self._battery(s)
         self._esc_count = (self._esc_count + 1) & 0xFFFF
-        rpm = [max(0, min(0xFFFF, round(float(r)))) for r in s.rpm]
-        cur = [max(0, min(0xFFFF, round(float(c) * 100))) for c in s.current_a]
-        temp = [max(0, min(255, round(ESC_AMBIENT_C + ESC_HEATING_C_PER_A * float(c)))) for c in s.current_a]
-        volt = [max(0, min(0xFFFF, round(b.voltage_v * 100)))] * 4
-        used = [max(0, min(0xFFFF, round(b.consumed_mah / 8)))] * 4
-        count = [self._esc_count] * 4
-        return [apm.MAVLink_esc_telemetry_1_to_4_message(temp[:4], volt, cur[:4], used, rpm[:4], count),
-                apm.MAVLink_esc_telemetry_5_to_8_message(temp[4:], volt, cur[4:], used, rpm[4:], count)]
+        n = len(s.rpm)
+        pad = [0] * (esc_groups(n) * ESC_GROUP - n)
+        rpm = [max(0, min(0xFFFF, round(float(r)))) for r in s.rpm] + pad
+        cur = [max(0, min(0xFFFF, round(float(c) * 100))) for c in s.current_a] + pad
+        temp = [max(0, min(255, round(ESC_AMBIENT_C + ESC_HEATING_C_PER_A * float(c)))) for c in s.current_a] + pad
+        volt = [max(0, min(0xFFFF, round(b.voltage_v * 100)))] * ESC_GROUP
+        used = [max(0, min(0xFFFF, round(b.consumed_mah / n)))] * ESC_GROUP   # the battery's share per motor
+        count = [self._esc_count] * ESC_GROUP
+        return [cls(temp[k:k + ESC_GROUP], volt, cur[k:k + ESC_GROUP], used, rpm[k:k + ESC_GROUP], count)
+                for cls, k in zip(_ESC_TELEMETRY_MESSAGES, range(0, len(rpm), ESC_GROUP))]

@@ -28,7 +28,9 @@ def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") 
         "inject", help="inject a motor failure into a vehicle (MAV_CMD_INJECT_FAILURE)",
         description="Send MAV_CMD_INJECT_FAILURE (420) for one motor and wait for the ACK. "
         "Exit code 0 when accepted, 1 when denied, unsupported or unanswered, 2 on bad usage.")
-    parser.add_argument("--motor", type=int, required=True, help="motor number 1-8")
+    parser.add_argument("--motor", type=int, required=True, help="motor number, 1..n of --airframe")
+    parser.add_argument("--airframe", default="coax_octo_paper", metavar="NAME|FILE",
+                        help="the vehicle's airframe, for the range of --motor [%(default)s]")
     parser.add_argument("--type", default="off", choices=list(TYPES),
                         help="failure type: off (1), stuck (2), partial (5 = FAILURE_TYPE_SLOW, "
                         "with --effectiveness), prop_loss (4 = FAILURE_TYPE_WRONG), ok (0, clears) [%(default)s]")
@@ -73,8 +75,15 @@ def run(args: argparse.Namespace) -> int:
     from ftc_link.errors import LinkConfigError
     from ftc_link.signing import load_key_file
 
-    if not 1 <= args.motor <= 8:
-        return _fail(args, f"no motor {args.motor}: use a motor number 1-8", 2)
+    from mixers.airframe import load_airframe
+    from mixers.errors import MixersError
+
+    try:
+        af = load_airframe(args.airframe)
+    except MixersError as err:
+        return _fail(args, f"--airframe: {err}", 2)
+    if not 1 <= args.motor <= af.n_motors:
+        return _fail(args, f"no motor {args.motor}: motor must be 1..{af.n_motors} on {af.name}", 2)
     if args.type == "partial":
         if args.effectiveness is None or not 0.0 <= args.effectiveness <= 1.0:
             return _fail(args, "--type partial needs --effectiveness between 0 and 1", 2)

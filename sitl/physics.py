@@ -1,12 +1,13 @@
 """Rigid-body dynamics of the coaxial octorotor: equations (1)-(8), motors, drag.
 
-State vector ``x`` (21 floats):
+State vector ``x`` (``13 + n`` floats, :func:`n_state`; ``n`` the airframe's motor count, which
+every kernel takes from its arrays' lengths: ``geo`` holds 4 x n values):
 
     0:3   position, NED world frame (m)
     3:6   velocity, NED (m/s)
     6:10  attitude quaternion body->world, (w, x, y, z)
     10:13 body rates p, q, r, FRD (rad/s)
-    13:21 rotor speeds omega_1..8 (rad/s, >= 0)
+    13:   rotor speeds omega_1..n (rad/s, >= 0)
 
 Attitude is integrated as a quaternion (no gimbal lock); Euler angles (ZYX) are only
 derived for output. The derivative is written once with scalar arithmetic on flat
@@ -46,7 +47,7 @@ canopy and damps its swinging.
 from __future__ import annotations
 
 __all__ = [
-    "derivative", "derivative_numpy", "euler_to_quat", "integrate", "motor_targets", "quat_to_euler",
+    "N_BODY", "derivative", "derivative_numpy", "euler_to_quat", "integrate", "motor_targets", "n_state", "quat_to_euler",
     "rotation_entries", "rotation_matrix", "rotor_thrusts", "state_values", "total_thrust",
 ]
 
@@ -55,8 +56,8 @@ import math
 import numpy as np
 from numba import njit
 
-N_STATE = 21
-N_MOTORS = 8
+#: State values before the rotor speeds: position, velocity, quaternion, body rates.
+N_BODY = 13
 
 # parameter vector layout
 P_MASS, P_G, P_IXX, P_IYY, P_IZZ, P_JR, P_KFS, P_KT, P_TAU, P_WMAX = range(10)
@@ -66,10 +67,17 @@ P_REACTION, P_GYRO_SIGN = 19, 20
 P_CHUTE_K, P_CHUTE_ARM = 21, 22
 N_PARAMS = 23
 
-# motor runtime vector layout (flat, 3 x 8): commanded speed, fault gain, mode
+# motor runtime vector layout (flat, 3 x n): commanded speed, fault gain, mode
 MODE_LAG, MODE_STUCK, MODE_FREEWHEEL = 0.0, 1.0, 2.0
 
-# geometry vector layout (flat, 4 x 8): roll arm d_r L, pitch arm d_p L, spin, partner index
+# geometry vector layout (flat, 4 x n): roll arm d_r L, pitch arm d_p L, spin, partner index
+
+
+
+def n_state(n_motors: int) -> int:
+    """Length of the state vector of an airframe of ``n_motors`` rotors."""
+    return N_BODY + n_motors
+
 
 # integrator events
 EV_NONE, EV_TOUCHDOWN = 0, 1
@@ -85,7 +93,8 @@ def rotation_entries(qw, qx, qy, qz):  # pragma: no cover - compiled
 
 @njit(cache=True)
 def derivative(x, mot, geo, prm, wind, grounded, out):  # pragma: no cover - compiled
-    """Write dx/dt into ``out`` (21,). ``grounded`` freezes the body (only motors move)."""
+    """Write dx/dt into ``out`` (13 + n,). ``grounded`` freezes the body (only motors move)."""
+    n = len(geo) // 4
     kfs = prm[6]
     kt = prm[7]
     jr = prm[5]
@@ -98,9 +107,9 @@ def derivative(x, mot, geo, prm, wind, grounded, out):  # pragma: no cover - com
     ty = 0.0
     tz = 0.0
     omega_r = 0.0
-    for i in range(8):
+    for i in range(n):
         w = x[13 + i]
-        mode = mot[16 + i]
+        mode = mot[2 * n + i]
         if mode == 1.0:
             wdot = 0.0
         elif mode == 2.0:
@@ -112,17 +121,17 @@ def derivative(x, mot, geo, prm, wind, grounded, out):  # pragma: no cover - com
         if w >= wmax and wdot > 0.0:
             wdot = 0.0
         out[13 + i] = wdot
-        j = int(geo[24 + i])
-        if x[13 + j] > w_stop and mot[8 + j] > 0.0:
+        j = int(geo[3 * n + i])
+        if x[13 + j] > w_stop and mot[n + j] > 0.0:
             sigma = prm[10]
         else:
             sigma = prm[11]
-        gain = mot[8 + i]
+        gain = mot[n + i]
         f = sigma * gain * kfs * w * w
         thrust += f
         tx += geo[i] * f
-        ty += geo[8 + i] * f
-        spin = geo[16 + i]
+        ty += geo[n + i] * f
+        spin = geo[2 * n + i]
         if mode != 2.0:
             tz += spin * (gain * kt * w * w + react * jr * wdot)
         omega_r += spin * w
@@ -187,10 +196,11 @@ def derivative(x, mot, geo, prm, wind, grounded, out):  # pragma: no cover - com
 def derivative_numpy(x, mot, geo, prm, wind, grounded):
     """The same model as :func:`derivative`, vectorised with numpy (an independent check)."""
     x = np.asarray(x, dtype=float)
-    mot = np.asarray(mot, dtype=float).reshape(3, 8)
-    geo = np.asarray(geo, dtype=float).reshape(4, 8)
+    n = len(geo) // 4
+    mot = np.asarray(mot, dtype=float).reshape(3, n)
+    geo = np.asarray(geo, dtype=float).reshape(4, n)
     prm = np.asarray(prm, dtype=float)
-    w = x[13:21]
+    w = x[N_BODY:N_BODY + n]
     w_cmd, gain, mode = mot
     jr, tau_m = prm[P_JR], prm[P_TAU]
     wdot = np.where(mode == MODE_STUCK, 0.0,
@@ -207,8 +217,8 @@ def derivative_numpy(x, mot, geo, prm, wind, grounded):
                            gain * prm[P_KT] * w**2 + prm[P_REACTION] * jr * wdot)
     torque = np.array([geo[0] @ f, geo[1] @ f, geo[2] @ drag_torque])
     omega_r = geo[2] @ w
-    out = np.zeros(N_STATE)
-    out[13:21] = wdot
+    out = np.zeros(n_state(n))
+    out[N_BODY:] = wdot
     if grounded:
         return out
     qw, qx, qy, qz = x[6:10]
@@ -242,30 +252,33 @@ def derivative_numpy(x, mot, geo, prm, wind, grounded):
 @njit(cache=True)
 def total_thrust(x, mot, geo, prm):  # pragma: no cover - compiled
     """Sum of the rotor thrusts (N), the same rule as :func:`derivative`."""
+    n = len(geo) // 4
     total = 0.0
-    for i in range(8):
-        j = int(geo[24 + i])
-        sigma = prm[10] if (x[13 + j] > prm[12] and mot[8 + j] > 0.0) else prm[11]
-        total += sigma * mot[8 + i] * prm[6] * x[13 + i] * x[13 + i]
+    for i in range(n):
+        j = int(geo[3 * n + i])
+        sigma = prm[10] if (x[13 + j] > prm[12] and mot[n + j] > 0.0) else prm[11]
+        total += sigma * mot[n + i] * prm[6] * x[13 + i] * x[13 + i]
     return total
 
 
 @njit(cache=True)
 def rotor_thrusts(x, mot, geo, prm, out):  # pragma: no cover - compiled
-    """Each rotor's thrust (N) into ``out`` (8,)."""
-    for i in range(8):
-        j = int(geo[24 + i])
-        sigma = prm[10] if (x[13 + j] > prm[12] and mot[8 + j] > 0.0) else prm[11]
-        out[i] = sigma * mot[8 + i] * prm[6] * x[13 + i] * x[13 + i]
+    """Each rotor's thrust (N) into ``out`` (n,)."""
+    n = len(geo) // 4
+    for i in range(n):
+        j = int(geo[3 * n + i])
+        sigma = prm[10] if (x[13 + j] > prm[12] and mot[n + j] > 0.0) else prm[11]
+        out[i] = sigma * mot[n + i] * prm[6] * x[13 + i] * x[13 + i]
 
 
 @njit(cache=True)
 def state_values(t_s, x, mot, geo, prm, out):  # pragma: no cover - compiled
-    """One state.csv row into ``out`` (29,): t, position, velocity, roll pitch yaw, rates, speeds, thrusts.
+    """One state.csv row into ``out`` (13 + 2 n,): t, position, velocity, roll pitch yaw, rates, speeds, thrusts.
 
     The Euler angles are :func:`quat_to_euler`'s, operation for operation (the same
     libm calls, so the same bits); the thrusts are :func:`rotor_thrusts`'.
     """
+    n = len(geo) // 4
     out[0] = t_s
     for k in range(6):
         out[1 + k] = x[k]
@@ -279,25 +292,25 @@ def state_values(t_s, x, mot, geo, prm, out):  # pragma: no cover - compiled
     s = s if s > -1.0 else -1.0    # then max(-1.0, s)
     out[8] = math.asin(s)
     out[9] = math.atan2(2.0 * (w * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
-    for k in range(11):
+    for k in range(3 + n):
         out[10 + k] = x[10 + k]
-    for i in range(8):
-        j = int(geo[24 + i])
-        sigma = prm[10] if (x[13 + j] > prm[12] and mot[8 + j] > 0.0) else prm[11]
-        out[21 + i] = sigma * mot[8 + i] * prm[6] * x[13 + i] * x[13 + i]
+    for i in range(n):
+        j = int(geo[3 * n + i])
+        sigma = prm[10] if (x[13 + j] > prm[12] and mot[n + j] > 0.0) else prm[11]
+        out[13 + n + i] = sigma * mot[n + i] * prm[6] * x[13 + i] * x[13 + i]
 
 
 @njit(cache=True)
 def motor_targets(controls, held, cut, speed_per_sqrt_c, mot):  # pragma: no cover - compiled
-    """Hold the normalised thrusts ``controls`` (8,) and set the commanded rotor speeds.
+    """Hold the normalised thrusts ``controls`` (n,) and set the commanded rotor speeds.
 
     ``held`` gets ``controls`` clipped to [0, 1] with NaN -> 0 (what ``np.clip`` then
-    NaN -> 0 give, value for value: -0.0 stays -0.0); ``mot[0:8]`` gets
+    NaN -> 0 give, value for value: -0.0 stays -0.0); ``mot[0:n]`` gets
     ``sqrt(held) * speed_per_sqrt_c`` (rad/s), 0 where ``cut`` is non-zero (a motor
     switched off, or all of them under a released parachute). ``held`` may be
     ``controls`` itself.
     """
-    for i in range(8):
+    for i in range(len(held)):
         c = controls[i]
         if c != c:
             c = 0.0
@@ -325,25 +338,26 @@ def integrate(x, mot, geo, prm, wind, h, n, grounded, work):  # pragma: no cover
     tmp = work[4]
     weight = prm[0] * prm[1]
     wmax = prm[9]
+    ns = len(x)
     for s in range(n):
         if grounded and total_thrust(x, mot, geo, prm) > weight:
             grounded = False
         derivative(x, mot, geo, prm, wind, grounded, k1)
-        for k in range(21):
+        for k in range(ns):
             tmp[k] = x[k] + 0.5 * h * k1[k]
         derivative(tmp, mot, geo, prm, wind, grounded, k2)
-        for k in range(21):
+        for k in range(ns):
             tmp[k] = x[k] + 0.5 * h * k2[k]
         derivative(tmp, mot, geo, prm, wind, grounded, k3)
-        for k in range(21):
+        for k in range(ns):
             tmp[k] = x[k] + h * k3[k]
         derivative(tmp, mot, geo, prm, wind, grounded, k4)
-        for k in range(21):
+        for k in range(ns):
             x[k] += h / 6.0 * (k1[k] + 2.0 * k2[k] + 2.0 * k3[k] + k4[k])
         norm = math.sqrt(x[6] * x[6] + x[7] * x[7] + x[8] * x[8] + x[9] * x[9])
         for k in range(6, 10):
             x[k] /= norm
-        for k in range(13, 21):
+        for k in range(13, ns):
             if x[k] < 0.0:
                 x[k] = 0.0
             elif x[k] > wmax:

@@ -73,7 +73,7 @@ class Plant:
         af, cfg = self.airframe, self.config
         noise_seq, gust_seq = np.random.SeedSequence(self.seed).spawn(2)
         #: the arrays the compiled code reads, laid out as sensors.lockstep_readings reads them
-        self.block = block = PlantBlock()
+        self.block = block = PlantBlock(af.n_motors)
         self._events = Events()
         self._body = RigidBody(block, af, cfg)
         self._motors = Motors(block, af)
@@ -105,7 +105,7 @@ class Plant:
 
     @property
     def command(self) -> np.ndarray:
-        """The normalised thrust command being held (8,)."""
+        """The normalised thrust command being held (n,)."""
         return self.block.held.copy()
 
     @property
@@ -118,7 +118,7 @@ class Plant:
         self._events.add(fn)
 
     def set_command(self, controls: ArrayLike) -> None:
-        """Hold the normalised thrusts ``controls`` (8,) in [0, 1] (clipped; NaN -> 0)."""
+        """Hold the normalised thrusts ``controls`` (n,) in [0, 1] (clipped; NaN -> 0)."""
         self._motors.set_command(controls)
 
     # speed: 10-13 % of ftc simulate paper-iros2015, 6-11 % of a campaign flight (bench 2026-12-23)
@@ -135,7 +135,7 @@ class Plant:
         """
         c = np.asarray(controls, dtype=float)
         ground = self._ground
-        if ground.crashed or c.shape != (ph.N_MOTORS,) or not dt_s > 0.0:
+        if ground.crashed or c.shape != (self.block.n_motors,) or not dt_s > 0.0:
             return self._lockstep_calls(c, dt_s, state)
         step_ns, n, rest = self._body.lockstep_steps(dt_s)
         t_end = self._t_ns + step_ns
@@ -145,7 +145,7 @@ class Plant:
         sensors.draw_noise()   # drawn now, as sense() would after the step (the generator is the noise's own)
         t_s = t_end * 1e-9
         t_row_s = t_s if state is not None and state.due(t_s) else -1.0
-        r = np.zeros(sn.N_READINGS)
+        r = np.zeros(sn.n_readings(self.block.n_motors))
         if sn.lockstep_readings(self.block.mem, c, ground.grounded, n, rest,
                                 ground.tilt_check if self._chute.released_ns is None else -math.inf,
                                 sensors.noise, r, t_row_s) != sn.LOCKSTEP_DONE:
@@ -261,7 +261,7 @@ class Plant:
     # ----- faults ----------------------------------------------------------------
     def inject_fault(self, motor: int, kind: str, effectiveness: float | None = None,
                      source: str = "scenario", requested_t_s: float | None = None) -> None:
-        """Apply a fault to ``motor`` (1-8) now; ``kind="ok"`` clears it.
+        """Apply a fault to ``motor`` (1..n) now; ``kind="ok"`` clears it.
 
         ``off``: the motor stops (speed decays with the motor lag, or freewheels with
         ``off_mode="freewheel"``). ``stuck``: speed frozen at its current value.
@@ -306,20 +306,20 @@ class Plant:
         self._sensors.frame = None
 
     def state_vector(self) -> np.ndarray:
-        """A copy of the raw 21-element state (see :mod:`sitl.physics`)."""
+        """A copy of the raw state, 13 + n values (see :mod:`sitl.physics`)."""
         return self.block.x.copy()
 
     def derivative(self) -> np.ndarray:
-        """dx/dt at the current state and command (21,)."""
+        """dx/dt at the current state and command (13 + n,)."""
         b = self.block
-        out = np.zeros(ph.N_STATE)
+        out = np.zeros(len(b.x))
         ph.derivative(b.x, b.mot, b.geo, b.prm, b.air, self._ground.grounded, out)
         return out
 
     def rotor_thrusts(self) -> np.ndarray:
         """Thrust each rotor produces now (N), coaxial efficiency and faults included."""
         b = self.block
-        out = np.zeros(ph.N_MOTORS)
+        out = np.zeros(b.n_motors)
         ph.rotor_thrusts(b.x, b.mot, b.geo, b.prm, out)
         return out
 
@@ -329,7 +329,7 @@ class Plant:
         return TrueState(
             t_s=self.t_s, pos_ned_m=x[0:3].copy(), vel_ned_m_s=x[3:6].copy(),
             euler_rad=np.array(ph.quat_to_euler(x[6:10])), rates_rad_s=x[10:13].copy(),
-            quat_wxyz=x[6:10].copy(), omega_rad_s=x[13:21].copy(), thrust_n=self.rotor_thrusts(),
+            quat_wxyz=x[6:10].copy(), omega_rad_s=x[ph.N_BODY:].copy(), thrust_n=self.rotor_thrusts(),
             on_ground=self._ground.grounded)
 
     def state_row(self) -> list[float]:

@@ -18,6 +18,7 @@ from typing import Literal, Protocol
 
 from pymavlink.dialects.v20 import common as mav
 
+from ftc_link.dialect import ACTUATOR_SLOTS
 from ftc_link.framing import FrameParser, LinkStats, Packer
 from ftc_link.signing import Signer, Verdict, Verifier
 from ftc_link.udp import recv_datagram
@@ -180,4 +181,4 @@ class SitlPort:
                 return False
             if group != 0:
                 return False
-        return fields[first:first + 8], (src_system, src_component)
+        return fields[first:first + ACTUATOR_SLOTS], (src_system, src_component)

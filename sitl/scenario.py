@@ -16,6 +16,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from mixers.airframe import MAX_MOTORS
 from mixers.resources import format_validation_error, read_named_toml, shipped_names
 from sitl.errors import ScenarioError
 from sitl.plant import PlantConfig
@@ -65,10 +66,11 @@ class FlightPlan(_Strict):
 
 
 class ScenarioFault(_Strict):
-    """One fault applied at simulated time ``t_s`` to ``motor`` (1-8)."""
+    """One fault applied at simulated time ``t_s`` to ``motor`` (1..n of the scenario's airframe,
+    checked by :func:`parse_scenario`; the schema bounds it by the largest airframe)."""
 
     t_s: Annotated[float, Field(ge=0)]
-    motor: Annotated[int, Field(ge=1, le=8)]
+    motor: Annotated[int, Field(ge=1, le=MAX_MOTORS)]
     type: FaultType
     effectiveness: Annotated[float, Field(ge=0, le=1)] | None = None
 
@@ -157,7 +159,26 @@ def parse_scenario(data: dict, source: str = "<data>") -> Scenario:
     except ValidationError as err:
         raise ScenarioError(format_validation_error(f"scenario {source}", err)) from None
     scenario.plant_config()  # [sitl.plant] keys are checked now, not at run time
+    _check_fault_motors(scenario, source)
     return scenario
+
+
+def _check_fault_motors(scenario: Scenario, source: str) -> None:
+    """Each fault's motor is one of the airframe's (ScenarioError naming the valid range); an
+    airframe that does not load is left to :meth:`Scenario.load_airframe` to report."""
+    if not scenario.faults:
+        return
+    from mixers.airframe import load_airframe
+    from mixers.errors import MixersError
+
+    try:
+        af = load_airframe(scenario.airframe)
+    except MixersError:
+        return
+    for k, f in enumerate(scenario.faults):
+        if f.motor > af.n_motors:
+            raise ScenarioError(f"scenario {source}: faults.{k}.motor: motor {f.motor} must be "
+                                f"1..{af.n_motors} on {af.name}")
 
 
 def load_scenario(name_or_path: str | Path) -> Scenario:

@@ -161,5 +161,5 @@ class ControllerSeat:
         if (not self._failsafe and self._last_command_wall is not None
                 and now - self._last_command_wall > self.command_timeout_s):
             self._failsafe = True
-            self.plant.set_command(np.zeros(8))
+            self.plant.set_command(np.zeros(self.plant.airframe.n_motors))
             self._record({"kind": "esc_failsafe", "timeout_s": self.command_timeout_s})

@@ -10,41 +10,86 @@ quantity (see :class:`sitl.plant.PlantConfig`).
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 from numba import njit
 
-from sitl.physics import derivative, integrate, motor_targets, rotation_entries, state_values
+from sitl.physics import N_BODY, N_PARAMS, derivative, integrate, motor_targets, rotation_entries, state_values
 
-__all__ = ["lockstep_readings", "sensor_readings"]
+__all__ = ["BlockLayout", "block_layout", "block_offsets", "lockstep_readings", "n_noise", "n_readings",
+           "sensor_readings"]
 
-N_NOISE = 32
-N_READINGS = 37
 # noise level vector layout
 S_GYRO, S_ATT, S_POS, S_VEL, S_ACC, S_BARO, S_RPM, S_CUR, S_KQ = range(9)
 N_LEVELS = 9
 # lockstep_readings' outcomes
 LOCKSTEP_DONE, LOCKSTEP_EVENT = 0, 1
-# the plant's arrays as slices of one block (sitl.plant_parts.block.PlantBlock), so that lockstep_readings
-# takes one array argument for all of them: start of each, then the block's size
-M_X = 0                          # state x (21)
-M_MOT = M_X + 21                 # motor block: commanded speeds, gains, modes (24)
-M_GEO = M_MOT + 24               # geometry (4 x 8)
-M_PRM = M_GEO + 32               # parameters (N_PARAMS = 23)
-M_AIR = M_PRM + 23               # wind the body sees (3)
-M_HELD = M_AIR + 3               # held normalised commands (8)
-M_CUT = M_HELD + 8               # 1.0 where a motor is cut (8)
-M_LEVELS = M_CUT + 8             # noise levels (N_LEVELS = 9)
-M_X_SAVED = M_LEVELS + 9         # lockstep's copy of x (21)
-M_D = M_X_SAVED + 21             # derivative scratch (21)
-M_ROW = M_D + 21                 # one state row (29)
-M_WORK = M_ROW + 29              # RK4 scratch (5 x 21)
-M_SPEED_PER_SQRT_C = M_WORK + 105  # rotor speed at full command per sqrt of the command (rad/s)
-M_H = M_SPEED_PER_SQRT_C + 1     # integration step (s)
-M_SIZE = M_H + 1
 RAD_S_TO_RPM = 60.0 / (2.0 * math.pi)
 
-# readings layout: 0:3 roll pitch yaw, 3:6 p q r, 6:9 pos, 9:12 vel, 12:15 specific force,
-# 15:23 rpm, 23:31 current, 31 pressure altitude, 32:36 unused, 36 spare
+# readings layout, n the airframe's motor count: 0:3 roll pitch yaw, 3:6 p q r, 6:9 pos,
+# 9:12 vel, 12:15 specific force, 15:15+n rpm, 15+n:15+2n current, 15+2n pressure altitude,
+# then four unused and one spare; the noise draws use the same indices up to the altitude's.
+_FIRST_MOTOR_READING = 15
+
+
+def n_noise(n_motors: int) -> int:
+    """Standard normal draws per frame for an airframe of ``n_motors`` rotors (32 for eight)."""
+    return _FIRST_MOTOR_READING + 2 * n_motors + 1
+
+
+def n_readings(n_motors: int) -> int:
+    """Length of one frame's readings for an airframe of ``n_motors`` rotors (37 for eight)."""
+    return n_noise(n_motors) + 5
+
+
+def _block_offsets(n: int) -> tuple[int, ...]:
+    """Start of each of the plant's arrays in its one block, and the block's size, for ``n``
+    motors (sitl.plant_parts.block.PlantBlock; lockstep_readings takes one array for all)."""
+    ns = N_BODY + n
+    x = 0                        # state x (13 + n)
+    mot = x + ns                 # motor block: commanded speeds, gains, modes (3 x n)
+    geo = mot + 3 * n            # geometry (4 x n)
+    prm = geo + 4 * n            # parameters (N_PARAMS)
+    air = prm + N_PARAMS         # wind the body sees (3)
+    held = air + 3               # held normalised commands (n)
+    cut = held + n               # 1.0 where a motor is cut (n)
+    levels = cut + n             # noise levels (N_LEVELS)
+    x_saved = levels + N_LEVELS  # lockstep's copy of x (13 + n)
+    d = x_saved + ns             # derivative scratch (13 + n)
+    row = d + ns                 # one state row (13 + 2 n)
+    work = row + 13 + 2 * n      # RK4 scratch (5 x (13 + n))
+    speed = work + 5 * ns        # rotor speed at full command per sqrt of the command (rad/s)
+    h = speed + 1                # integration step (s)
+    return x, mot, geo, prm, air, held, cut, levels, x_saved, d, row, work, speed, h, h + 1
+
+
+#: :func:`_block_offsets` for the compiled kernels.
+block_offsets = njit(cache=True)(_block_offsets)
+
+
+class BlockLayout(NamedTuple):
+    """:func:`_block_offsets` by name, for the Python side of the plant."""
+
+    x: int
+    mot: int
+    geo: int
+    prm: int
+    air: int
+    held: int
+    cut: int
+    levels: int
+    x_saved: int
+    d: int
+    row: int
+    work: int
+    speed_per_sqrt_c: int
+    h: int
+    size: int
+
+
+def block_layout(n_motors: int) -> BlockLayout:
+    """The block's layout for an airframe of ``n_motors`` rotors."""
+    return BlockLayout(*_block_offsets(n_motors))
 
 
 @njit(cache=True)
@@ -54,8 +99,9 @@ def _wrap(a):  # pragma: no cover - compiled
 
 @njit(cache=True)
 def sensor_readings(x, mot, geo, prm, wind, grounded, noise, levels, d, out):  # pragma: no cover
-    """Fill ``out`` (37,) with the readings of state ``x`` and the frame's N_NOISE draws ``noise``;
-    ``d`` is a (21,) scratch array."""
+    """Fill ``out`` (:func:`n_readings`,) with the readings of state ``x`` and the frame's
+    :func:`n_noise` draws ``noise``; ``d`` is a (13 + n,) scratch array."""
+    n = len(geo) // 4
     qw = x[6]
     qx = x[7]
     qy = x[8]
@@ -83,15 +129,15 @@ def sensor_readings(x, mot, geo, prm, wind, grounded, noise, levels, d, out):  #
     out[14] = r02 * ax + r12 * ay + r22 * az + levels[4] * noise[14]
     kt = prm[7]
     jr = prm[5]
-    for i in range(8):
+    for i in range(n):
         w = x[13 + i]
         out[15 + i] = max(0.0, w * 60.0 / (2.0 * math.pi) + levels[6] * noise[15 + i])
-        if mot[16 + i] == 2.0:
+        if mot[2 * n + i] == 2.0:
             torque = 0.0  # freewheeling: the motor is not driven
         else:
-            torque = mot[8 + i] * kt * w * w + jr * d[13 + i]
-        out[23 + i] = max(0.0, max(torque, 0.0) / levels[8] + levels[7] * noise[23 + i])
-    out[31] = -x[2] + levels[5] * noise[31]
+            torque = mot[n + i] * kt * w * w + jr * d[13 + i]
+        out[15 + n + i] = max(0.0, max(torque, 0.0) / levels[8] + levels[7] * noise[15 + n + i])
+    out[15 + 2 * n] = -x[2] + levels[5] * noise[15 + 2 * n]
 
 
 # speed: with Plant.lockstep, 10-13 % of ftc simulate paper-iros2015 (bench 2026-12-23)
@@ -99,7 +145,8 @@ def sensor_readings(x, mot, geo, prm, wind, grounded, noise, levels, d, out):  #
 def lockstep_readings(mem, controls, grounded, n, rest, tilt_r22_min, noise, out, t_row_s):  # pragma: no cover
     """One lockstep period in one call: command, ``n`` RK4 steps (+ one of ``rest``), readings.
 
-    ``mem`` holds the plant's arrays at the ``M_*`` offsets. The same arithmetic as
+    ``mem`` holds the plant's arrays at the :func:`block_offsets` of ``len(controls)``
+    motors (the plant sends a command of its airframe's length only). The same arithmetic as
     :func:`sitl.physics.motor_targets` (``controls`` -> held commands and speeds),
     :func:`sitl.physics.integrate` (``n`` steps of the integration step, then one
     step of ``rest`` if ``rest > 1e-12``), then :func:`sensor_readings` into
@@ -109,27 +156,31 @@ def lockstep_readings(mem, controls, grounded, n, rest, tilt_r22_min, noise, out
     must handle: a take-off, a touchdown, or ``cos(tilt) < tilt_r22_min`` airborne
     at the end (a possible tilt crash). The command stays applied either way.
     """
-    x = mem[M_X:M_X + 21]
-    mot = mem[M_MOT:M_MOT + 24]
-    geo = mem[M_GEO:M_GEO + 32]
-    prm = mem[M_PRM:M_PRM + 23]
-    wind = mem[M_AIR:M_AIR + 3]
-    x_saved = mem[M_X_SAVED:M_X_SAVED + 21]
-    work = mem[M_WORK:M_WORK + 105].reshape((5, 21))
-    motor_targets(controls, mem[M_HELD:M_HELD + 8], mem[M_CUT:M_CUT + 8], mem[M_SPEED_PER_SQRT_C], mot)
-    for k in range(21):
+    nm = len(controls)
+    ns = N_BODY + nm
+    o_x, o_mot, o_geo, o_prm, o_air, o_held, o_cut, o_lev, o_saved, o_d, o_row, o_work, o_speed, o_h, _ = \
+        block_offsets(nm)
+    x = mem[o_x:o_x + ns]
+    mot = mem[o_mot:o_mot + 3 * nm]
+    geo = mem[o_geo:o_geo + 4 * nm]
+    prm = mem[o_prm:o_prm + N_PARAMS]
+    wind = mem[o_air:o_air + 3]
+    x_saved = mem[o_saved:o_saved + ns]
+    work = mem[o_work:o_work + 5 * ns].reshape((5, ns))
+    motor_targets(controls, mem[o_held:o_held + nm], mem[o_cut:o_cut + nm], mem[o_speed], mot)
+    for k in range(ns):
         x_saved[k] = x[k]
-    event, done, now_grounded = integrate(x, mot, geo, prm, wind, mem[M_H], n, grounded, work)
+    event, done, now_grounded = integrate(x, mot, geo, prm, wind, mem[o_h], n, grounded, work)
     if event == 0 and now_grounded == grounded and rest > 1e-12:
         event, done, now_grounded = integrate(x, mot, geo, prm, wind, rest, 1, grounded, work)
     if event == 0 and now_grounded == grounded and not grounded:
         if 1.0 - 2.0 * (x[7] * x[7] + x[8] * x[8]) < tilt_r22_min:
             event = 1
     if event != 0 or now_grounded != grounded:
-        for k in range(21):
+        for k in range(ns):
             x[k] = x_saved[k]
         return LOCKSTEP_EVENT
-    sensor_readings(x, mot, geo, prm, wind, grounded, noise, mem[M_LEVELS:M_LEVELS + 9], mem[M_D:M_D + 21], out)
+    sensor_readings(x, mot, geo, prm, wind, grounded, noise, mem[o_lev:o_lev + N_LEVELS], mem[o_d:o_d + ns], out)
     if t_row_s >= 0.0:
-        state_values(t_row_s, x, mot, geo, prm, mem[M_ROW:M_ROW + 29])
+        state_values(t_row_s, x, mot, geo, prm, mem[o_row:o_row + 13 + 2 * nm])
     return LOCKSTEP_DONE

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mav
 
-from ftc_link.dialect import MSG_ID_ESC_STATUS, MSG_ID_ESC_TELEMETRY_1_TO_4, MAVLinkEscStatus
+from ftc_link.dialect import ESC_GROUP, MSG_ID_ESC_STATUS, MSG_ID_ESC_TELEMETRY_1_TO_4, MAVLinkEscStatus, esc_groups
 from ftc_link.geo import GeoOrigin
 from sitl.clock import SitlClock
 from sitl.gcs_telemetry import ESC_MESSAGES, STREAMS as GROUND_STREAMS, GroundTelemetry
@@ -156,11 +156,14 @@ class StreamScheduler:
             pressure_hpa = 1013.25 * (1.0 - 2.25577e-5 * s.pressure_alt_m) ** 5.25588
             return [tx.highres_imu_encode(t_us, a[0], a[1], a[2], g[0], g[1], g[2], 0.0, 0.0, 0.0,
                                           pressure_hpa, 0.0, s.pressure_alt_m, 25.0, HIGHRES_FIELDS)]
-        rpm = [int(round(r)) for r in s.rpm]
-        cur = s.current_a.tolist()
-        volt = [s.voltage_v] * 4
-        return [MAVLinkEscStatus(0, t_us, rpm[0:4], volt, cur[0:4]),
-                MAVLinkEscStatus(4, t_us, rpm[4:8], volt, cur[4:8])]
+        # one ESC_STATUS per group of ESC_GROUP motors, the last one padded with zeros
+        groups = esc_groups(len(s.rpm))
+        pad = [0] * (groups * ESC_GROUP - len(s.rpm))
+        rpm = [int(round(r)) for r in s.rpm] + pad
+        cur = s.current_a.tolist() + [0.0] * len(pad)
+        volt = [s.voltage_v] * ESC_GROUP
+        return [MAVLinkEscStatus(k, t_us, rpm[k:k + ESC_GROUP], volt, cur[k:k + ESC_GROUP])
+                for k in range(0, groups * ESC_GROUP, ESC_GROUP)]
 
     def publish_due(self) -> None:
         """Send every stream message that fell due at the plant's current time."""

@@ -154,7 +154,7 @@ def _exercise(log_dir: Path) -> None:
 
     plant = Plant("coax_octo_paper", PlantConfig(gusts=True, parachute=True), seed=1)
     logs = RunLogs(log_dir, keep_state=True).attach(plant)
-    climb = np.full(8, 0.8)
+    climb = np.full(plant.airframe.n_motors, 0.8)
     _fly(plant, logs, climb, 60)                       # on the ground, take-off, climb (lockstep)
     for motor, kind, eff in ((1, "stuck", None), (2, "partial", 0.5), (3, "prop_loss", None),
                              (4, "off", None), (4, "ok", None)):
@@ -173,7 +173,7 @@ def _exercise(log_dir: Path) -> None:
     plant.release_parachute(source="warm-up")
     _fly(plant, logs, climb, 4)
     plant.place((0.0, 0.0, -0.01), vel_ned_m_s=(0.0, 0.0, 3.0))
-    _fly(plant, logs, np.zeros(8), 4)                  # a touchdown (here a crash) ends it
+    _fly(plant, logs, np.zeros(plant.airframe.n_motors), 4)                  # a touchdown (here a crash) ends it
     logs.close()
     for name in ("t_s", "x_m"):                        # the summary's reading of state.csv
         _ = logs.state.columns[name]

@@ -63,8 +63,13 @@ def test_spec_rejects_unknown_keys_and_bad_values_with_the_field_named():
         parse_spec({"name": "x", "esc_telemetry_hz": [100, 100]})
     with pytest.raises(CampaignError, match="distinct motors"):
         parse_spec({"name": "x", "faults": {"sets": [[1, 1]]}})
-    with pytest.raises(CampaignError, match="faults.sets.0.0: Input should be less than or equal to 8"):
-        parse_spec({"name": "x", "faults": {"sets": [[9]]}})
+    with pytest.raises(CampaignError, match="faults.sets.0.0: Input should be less than or equal to 12"):
+        parse_spec({"name": "x", "faults": {"sets": [[13]]}})          # no airframe has 13 rotors
+    nine = parse_spec({"name": "x", "faults": {"sets": [[9]]}})       # the airframe decides at expansion
+    with pytest.raises(CampaignError, match=r"faults.sets: motor 9 must be 1\.\.8 on coax_octo_paper"):
+        expand(nine, "coax_octo_paper")
+    with pytest.raises(CampaignError, match=r"faults.sizes: a size must be 1\.\.8 on coax_octo_paper"):
+        expand(parse_spec({"name": "x", "faults": {"sizes": [9]}}), "coax_octo_paper")
 
 
 def test_the_spec_takes_exactly_the_registry_s_detectors():

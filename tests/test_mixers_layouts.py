@@ -289,6 +289,10 @@ def test_ftc_simulate_refuses_a_hexacopter_with_exit_2(tmp_path, capsys):
     text = (resources.files("sitl") / "scenarios" / "paper-iros2015.toml").read_text()
     path = tmp_path / "hexa.toml"
     path.write_text(re.sub(r'(?m)^airframe = .*$', 'airframe = "hexa_x_pnpnpn"', text))
+    # the paper's last failure is on motor 8, which a hexacopter lacks: refused when read
+    assert main(["simulate", "--scenario", str(path), "--out", str(tmp_path / "out")]) == 2
+    assert "faults.3.motor: motor 8 must be 1..6 on hexa_x_pnpnpn" in capsys.readouterr().err
+    path.write_text(re.sub(r'(?m)^airframe = .*$', 'airframe = "hexa_x_pnpnpn"', text.replace("motor = 8", "motor = 5")))
     assert main(["simulate", "--scenario", str(path), "--out", str(tmp_path / "out")]) == 2
     assert "airframe hexa_x_pnpnpn has 6 rotors; the simulator, the SITL, the daemon and campaigns " \
            "support 8 motors so far" in capsys.readouterr().err

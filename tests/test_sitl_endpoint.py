@@ -413,7 +413,9 @@ def test_ftc_inject_reports_denied_no_answer_and_bad_usage(tmp_path):
                   f"udpout:127.0.0.1:{silent.getsockname()[1]}")
     silent.close()
     assert nobody.returncode == 1 and "no COMMAND_ACK" in nobody.stderr
-    assert _ftc("inject", "--motor", "9").returncode == 2
+    nine = _ftc("inject", "--motor", "9")
+    assert nine.returncode == 2 and "motor must be 1..8 on coax_octo_paper" in nine.stderr
+    assert _ftc("inject", "--motor", "7", "--airframe", "hexa_x_pnpnpn").returncode == 2   # a hexacopter has 6
     assert _ftc("inject", "--motor", "1", "--type", "partial").returncode == 2
 
 

@@ -335,9 +335,9 @@ def test_numba_python_and_numpy_derivatives_agree(pos, vel, euler, rates, omega,
     prm = plant.block.prm.copy()
     prm[ph.P_CHUTE_K], prm[ph.P_CHUTE_ARM] = chute, 0.5     # an open canopy's drag and moment
     args = (x, mot, plant.block.geo, prm, np.array(wind), grounded)
-    out_nb = np.zeros(ph.N_STATE)
+    out_nb = np.zeros(ph.n_state(8))
     ph.derivative(*args, out_nb)
-    out_py = [0.0] * ph.N_STATE
+    out_py = [0.0] * ph.n_state(8)
     ph.derivative.py_func(*(list(map(float, a)) if isinstance(a, np.ndarray) else a for a in args), out_py)
     ref = ph.derivative_numpy(*args)
     assert out_nb == pytest.approx(ref, rel=1e-9, abs=1e-9)
@@ -406,12 +406,12 @@ def test_sensor_frames_use_one_draw_of_n_noise_per_frame_in_order():
     plant = _hovering(af, PlantConfig(), seed=5)
     twin = _hovering(af, PlantConfig(), seed=5)
     rng = np.random.default_rng(np.random.SeedSequence(5).spawn(2)[0])
-    noise, out = np.zeros(sn.N_NOISE), np.zeros(sn.N_READINGS)
+    noise, out = np.zeros(sn.n_noise(8)), np.zeros(sn.n_readings(8))
     for _ in range(74):
         frame = plant.sense()
         rng.standard_normal(out=noise)
         sn.sensor_readings(twin.block.x, twin.block.mot, twin.block.geo, twin.block.prm, twin.block.air, twin.on_ground,
-                           noise, twin.block.levels, np.zeros(ph.N_STATE), out)
+                           noise, twin.block.levels, np.zeros(ph.n_state(8)), out)
         got = np.concatenate([[frame.roll_rad, frame.pitch_rad, frame.yaw_rad], frame.gyro_rad_s, frame.pos_ned_m,
                               frame.vel_ned_m_s, frame.accel_body_m_s2, frame.rpm, frame.current_a,
                               [frame.pressure_alt_m]])

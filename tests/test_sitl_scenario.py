@@ -41,7 +41,8 @@ def test_load_by_path_and_sitl_plant_overrides(tmp_path):
 
 @pytest.mark.parametrize("change, message", [
     ({"wind": 3}, "wind: unknown key"),
-    ({"faults": [{"t_s": 2, "motor": 9, "type": "off"}]}, "faults.0.motor"),
+    ({"faults": [{"t_s": 2, "motor": 9, "type": "off"}]}, r"faults.0.motor: motor 9 must be 1\.\.8 on coax_octo_paper"),
+    ({"faults": [{"t_s": 2, "motor": 13, "type": "off"}]}, "faults.0.motor"),
     ({"faults": [{"t_s": 2, "motor": 1, "type": "partial"}]}, "needs effectiveness"),
     ({"faults": [{"t_s": 2, "motor": 1, "type": "off", "effectiveness": 0.5}]}, "partial faults only"),
     ({"faults": [{"t_s": 20, "motor": 1, "type": "off"}]}, "after duration_s"),

@@ -1,7 +1,7 @@
 """``ftc bench reconfigure``: the control step while switching into each of the 255 fault sets.
 
-One :class:`~ftc_service.control.core.FlightCore` per fault set of 1-8 failed motors (the 254 of
-the table's 255 with a failure, and all eight), each flown in process at 1 m with
+One :class:`~ftc_service.control.core.FlightCore` per fault set of 1..n failed motors (n the
+airframe's motor count; on the octorotor the 254 of the table's 255 with a failure, and all eight), each flown in process at 1 m with
 consistent telemetry: ``warmup`` healthy periods (ESC samples, at the modelled rotor
 speeds, from the time the rotors have spun up: the last ``_ESC_LEAD`` of them), then ESC
 samples with the set's motors at 0 rpm (up to three at once; of a larger set one after the
@@ -34,7 +34,6 @@ import numpy as np
 
 __all__ = ["SwitchFlights", "fly_switches", "register", "report"]
 
-_N_MOTORS = 8
 _ESC_LEAD = 10
 
 
@@ -129,7 +128,8 @@ def fly_switches(airframe_name: str = "coax_octo_paper", warmup: int = 100, afte
     table = default_table(af)
     cfg = CoreConfig(control_period_s=period_s)
     plan = FlightPlan(takeoff_s=0.0, altitude_m=1.0, land_s=1e6)
-    sets = [c for k in range(1, _N_MOTORS + 1) for c in combinations(range(1, _N_MOTORS + 1), k)]
+    n = af.n_motors
+    sets = [c for k in range(1, n + 1) for c in combinations(range(1, n + 1), k)]
     cores = [FlightCore(af, table, cfg, plan) for _ in sets]
     out = SwitchFlights(sets=sets, build_s=time.perf_counter() - t0)
     gc.collect()
@@ -171,7 +171,7 @@ def report(flights: SwitchFlights) -> dict[str, Any]:
 def register(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
     p = subparsers.add_parser(
         "reconfigure", help="control step time while switching into each of the 255 fault sets",
-        description="Fly one in-process core per fault set (1-8 failed motors) at 1 m and switch "
+        description="Fly one in-process core per fault set (1..n failed motors of the airframe's n) at 1 m and switch "
         "it into that set through the ESC channel; median, p99 and max of the step's thread CPU "
         "time (and wall time), over the switching steps and over all steps, and the modules "
         "imported during the flights. JSON on stdout.")

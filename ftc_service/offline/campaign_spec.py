@@ -36,6 +36,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from mixers.airframe import MAX_MOTORS
 from mixers.errors import MixersError
 from mixers.resources import format_validation_error, read_named_toml, shipped_names
 from ftc_service.control.detectors import registry
@@ -56,7 +57,6 @@ def _known_detector(name: str) -> str:
 Detector = Annotated[str, AfterValidator(_known_detector)]
 Status = Literal["controllable", "yaw_sacrificed", "equilibrium_only", "uncontrollable"]
 FaultType = Literal["off", "stuck", "partial", "prop_loss"]
-N_MOTORS = 8
 
 
 class CampaignError(FtcServiceError):
@@ -75,13 +75,13 @@ class FaultGrid(_Strict):
     """The ``[faults]`` table: which failure sequences to fly, and when."""
 
     statuses: tuple[Status, ...] = ("controllable", "yaw_sacrificed")
-    sizes: tuple[Annotated[int, Field(ge=1, le=N_MOTORS)], ...] = (1,)
+    sizes: tuple[Annotated[int, Field(ge=1, le=MAX_MOTORS)], ...] = (1,)
     orders: Literal["all", "one"] = "all"
     first_s: Annotated[float, Field(ge=0)] = 30.0
     gap_s: tuple[Annotated[float, Field(ge=0)], ...] = (6.0,)
     type: tuple[FaultType, ...] = ("off",)
     effectiveness: Annotated[float, Field(ge=0, le=1)] | None = None
-    sets: tuple[tuple[Annotated[int, Field(ge=1, le=N_MOTORS)], ...], ...] | None = None
+    sets: tuple[tuple[Annotated[int, Field(ge=1, le=MAX_MOTORS)], ...], ...] | None = None
 
     @field_validator("statuses", "sizes", "gap_s", "type", mode="before")
     @classmethod
@@ -213,12 +213,24 @@ def load_spec(name_or_path: str | Path) -> CampaignSpec:
     return spec
 
 
-def _sequences(grid: FaultGrid, status_of: Any) -> list[tuple[tuple[int, ...], str]]:
-    """(sequence, final status) pairs of the grid, sorted by size then sequence."""
+def _check_motors(grid: FaultGrid, n_motors: int, airframe: str) -> None:
+    """The grid's set sizes and motor numbers fit the airframe (the spec's schema bounds them
+    by the largest airframe only); :class:`CampaignError` naming the valid range if not."""
+    if any(k > n_motors for k in grid.sizes):
+        raise CampaignError(f"faults.sizes: a size must be 1..{n_motors} on {airframe}, got {list(grid.sizes)}")
+    for s in grid.sets or ():
+        bad = [m for m in s if m > n_motors]
+        if bad:
+            raise CampaignError(f"faults.sets: motor {bad[0]} must be 1..{n_motors} on {airframe}")
+
+
+def _sequences(grid: FaultGrid, status_of: Any, n_motors: int) -> list[tuple[tuple[int, ...], str]]:
+    """(sequence, final status) pairs of the grid on an airframe of ``n_motors``, sorted by
+    size then sequence."""
     if grid.sets is not None:
         sets = [tuple(sorted(s)) for s in grid.sets]
     else:
-        sets = [c for k in sorted(set(grid.sizes)) for c in itertools.combinations(range(1, N_MOTORS + 1), k)
+        sets = [c for k in sorted(set(grid.sizes)) for c in itertools.combinations(range(1, n_motors + 1), k)
                 if status_of(c) in grid.statuses]
     out: set[tuple[tuple[int, ...], str]] = set()
     for s in sets:
@@ -259,7 +271,8 @@ def expand(spec: CampaignSpec, default_airframe: str, *, land_s: float | None = 
         def status_of(failed: Iterable[int], _t: Any = table) -> str:
             return str(_t.entry(tuple(sorted(failed))).status)
 
-        seqs = _sequences(grid, status_of)
+        _check_motors(grid, table.n_motors, af_name)
+        seqs = _sequences(grid, status_of, table.n_motors)
         for seq, status in seqs:
             gaps: list[float | None] = [None] if len(seq) == 1 else list(grid.gap_s)
             for gap, kind, hz, seed, det in itertools.product(gaps, grid.type, spec.esc_telemetry_hz,

@@ -12,7 +12,6 @@ from numpy.typing import ArrayLike
 
 from mixers.airframe import Airframe
 from sitl import physics as ph
-from sitl import sensors as sn
 from sitl.plant_parts.block import PlantBlock
 from sitl.plant_parts.config import PlantConfig
 
@@ -41,7 +40,7 @@ class RigidBody:
         self.prm = prm
         self.x = block.x
         self.x[6] = 1.0
-        self.h_s = block.mem[sn.M_H] = cfg.integration_step_s
+        self.h_s = block.mem[block.layout.h] = cfg.integration_step_s
 
     def steps_of(self, dt: float) -> tuple[int, float]:
         """(whole integration steps, remainder in s) of ``dt`` seconds."""
@@ -63,7 +62,7 @@ class RigidBody:
         self.x[6:10] = ph.euler_to_quat(*np.asarray(euler_rad, dtype=float))
         self.x[10:13] = np.asarray(rates_rad_s, dtype=float)
         if omega_rad_s is not None:
-            self.x[13:21] = np.clip(np.asarray(omega_rad_s, dtype=float), 0.0, self.prm[ph.P_WMAX])
+            self.x[ph.N_BODY:] = np.clip(np.asarray(omega_rad_s, dtype=float), 0.0, self.prm[ph.P_WMAX])
 
     def tilt_deg(self) -> float:
         qx = self.x.item(7)

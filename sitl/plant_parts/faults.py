@@ -29,11 +29,11 @@ class Faults:
         self.schedule: list[ScheduledFault] = []
         self.seq = 0
 
-    @staticmethod
-    def check(motor: int, kind: str, effectiveness: float | None) -> float:
+    def check(self, motor: int, kind: str, effectiveness: float | None) -> float:
         """The effectiveness of fault ``kind`` on ``motor``; PlantError if either is not valid."""
-        if isinstance(motor, bool) or not isinstance(motor, (int, np.integer)) or not 1 <= motor <= ph.N_MOTORS:
-            raise PlantError(f"motor {motor!r} is not a motor number 1-{ph.N_MOTORS}")
+        n_motors = self.motors.n
+        if isinstance(motor, bool) or not isinstance(motor, (int, np.integer)) or not 1 <= motor <= n_motors:
+            raise PlantError(f"motor {motor!r} is not a motor number 1..{n_motors}")
         if kind not in FAULT_KINDS:
             raise PlantError(f"unknown fault kind {kind!r}; use one of {', '.join(FAULT_KINDS)}")
         if kind == "partial":

@@ -46,10 +46,12 @@ class TrueState:
     on_ground: bool
 
 
-def frame_of(t_s: float, r: np.ndarray, voltage_v: float) -> SensorFrame:
-    """The :class:`SensorFrame` at ``t_s`` of readings ``r`` (its arrays are views of ``r``)."""
+def frame_of(t_s: float, r: np.ndarray, voltage_v: float, n_motors: int) -> SensorFrame:
+    """The :class:`SensorFrame` at ``t_s`` of readings ``r`` of an airframe of ``n_motors``
+    rotors (laid out as in :mod:`sitl.sensors`; its arrays are views of ``r``)."""
     roll, pitch, yaw, p, q, rr = r[0:6].tolist()
+    rpm, cur = 15, 15 + n_motors
     return SensorFrame(t_s, roll, pitch, yaw, p, q, rr,
                        r[6:9], r[9:12], r[12:15],   # position, velocity, specific force
-                       r[3:6], r[15:23], r[23:31],  # gyro (the rates' array), rpm, current
-                       voltage_v, r.item(31))       # voltage, pressure altitude
+                       r[3:6], r[rpm:cur], r[cur:cur + n_motors],  # gyro (the rates' array), rpm, current
+                       voltage_v, r.item(cur + n_motors))          # voltage, pressure altitude

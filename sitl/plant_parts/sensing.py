@@ -20,7 +20,7 @@ class Sensors:
         self.rng = rng
         self.frame: SensorFrame | None = None
         self.noise_on = cfg.noise
-        self.noise = np.zeros(sn.N_NOISE)    # the next frame's standard normal draws (zeros without noise)
+        self.noise = np.zeros(sn.n_noise(block.n_motors))    # the next frame's standard normal draws (zeros without noise)
         self.noise_drawn = False             # noise holds draws no frame has used yet
         self.voltage_v = cfg.battery_voltage_v
         levels = block.levels
@@ -36,14 +36,14 @@ class Sensors:
         self.draw_noise()
         self.noise_drawn = False
         # one array of readings per frame, the frame's arrays views of it (nobody else holds it)
-        r = np.zeros(sn.N_READINGS)
+        r = np.zeros(sn.n_readings(self.block.n_motors))
         b = self.block
         sn.sensor_readings(b.x, b.mot, b.geo, b.prm, b.air, grounded, self.noise, b.levels, b.d, r)
-        self.frame = frame_of(t_s, r, self.voltage_v)
+        self.frame = frame_of(t_s, r, self.voltage_v, self.block.n_motors)
         return self.frame
 
     def draw_noise(self) -> None:
-        """The next frame's N_NOISE draws into :attr:`noise`, unless they are there (a lockstep that fell back to sense)."""
+        """The next frame's noise draws into :attr:`noise`, unless they are there (a lockstep that fell back to sense)."""
         if self.noise_on and not self.noise_drawn:
             self.rng.standard_normal(out=self.noise)
             self.noise_drawn = True
@@ -51,5 +51,5 @@ class Sensors:
     def take(self, t_s: float, r: np.ndarray) -> SensorFrame:
         """Readings ``r`` at ``t_s`` used the drawn noise: their frame is the current one."""
         self.noise_drawn = False
-        self.frame = frame = frame_of(t_s, r, self.voltage_v)
+        self.frame = frame = frame_of(t_s, r, self.voltage_v, self.block.n_motors)
         return frame
