@@ -92,7 +92,7 @@ def bench_plant(duration_s: float, step_s: float | None) -> dict:
     config = PlantConfig() if step_s is None else PlantConfig(integration_step_s=step_s)
     plant = Plant("coax_octo_paper", config, seed=1)
     af = plant.airframe
-    command = np.full(8, 1.02 * af.hover_thrust_n / af.max_thrust_n)
+    command = np.full(af.n_motors, 1.02 * af.hover_thrust_n / af.max_thrust_n)
     period = 0.005
     plant.set_command(command)
     plant.advance(period)
@@ -162,9 +162,10 @@ def _round_trips_us(sock, link, commands: int):
     """``commands`` times: send a SET_ACTUATOR_CONTROL_TARGET, wait for the next ATTITUDE; the times (us)."""
     import numpy as np
     from pymavlink.dialects.v20 import common as mav
+    from ftc_link.dialect import ACTUATOR_SLOTS
     from ftc_link.wire import MAGIC_V2, msg_id
 
-    command = link.set_actuator_control_target_encode(0, 0, 1, 1, [0.45] * 8).pack(link)
+    command = link.set_actuator_control_target_encode(0, 0, 1, 1, [0.45] * ACTUATOR_SLOTS).pack(link)
     rtt = np.zeros(commands)
     for k in range(commands):
         t0 = time.perf_counter_ns()
@@ -213,13 +214,15 @@ def _flood_packets(count: int) -> list[bytes]:
 
     from pymavlink.dialects.v20 import common as mav
 
+    from ftc_link.dialect import ACTUATOR_SLOTS
+
     rng = random.Random(7)
     other = mav.MAVLink(None, srcSystem=77, srcComponent=1)
     kinds = [
         lambda: bytes(rng.randrange(256) for _ in range(40)).replace(b"\xfd", b"\0").replace(b"\xfe", b"\0"),
         lambda: other.heartbeat_encode(6, 8, 0, 0, 0).pack(other),
         lambda: other.param_request_read_encode(1, 1, b"SITL_TIME_S", -1).pack(other),
-        lambda: other.set_actuator_control_target_encode(0, 0, 1, 1, [0.0] * 8).pack(other),
+        lambda: other.set_actuator_control_target_encode(0, 0, 1, 1, [0.0] * ACTUATOR_SLOTS).pack(other),
     ]
     return [kinds[k % len(kinds)]() for k in range(count)]
 
@@ -259,6 +262,8 @@ def bench_flood_run(rate: float, seconds: float, period_s: float = 0.005) -> dic
 
     from pymavlink.dialects.v20 import common as mav
 
+    from ftc_link.dialect import ACTUATOR_SLOTS
+
     proc, port = _start_sitl("--realtime", "--json", "--stop-at", repr(seconds + 1.5),
                              "--control-period", repr(period_s))
     stop = threading.Event()
@@ -271,7 +276,7 @@ def bench_flood_run(rate: float, seconds: float, period_s: float = 0.005) -> dic
             next_t = time.monotonic()
             while not stop.is_set():
                 try:
-                    sock.send(link.set_actuator_control_target_encode(0, 0, 1, 1, [0.3] * 8).pack(link))
+                    sock.send(link.set_actuator_control_target_encode(0, 0, 1, 1, [0.3] * ACTUATOR_SLOTS).pack(link))
                     sent["commands"] += 1
                 except OSError:  # the SITL has stopped
                     pass
@@ -333,8 +338,8 @@ def run(args: argparse.Namespace) -> int:
 
     print("ftc bench plant: derivative...", file=sys.stderr)
     plant = Plant("coax_octo_paper", seed=1)
-    plant.place([0.0, 0.0, -1.0], rates_rad_s=(0.1, -0.2, 0.05), omega_rad_s=[plant.airframe.hover_speed_rad_s] * 8)
-    plant.set_command([0.4] * 8)
+    plant.place([0.0, 0.0, -1.0], rates_rad_s=(0.1, -0.2, 0.05), omega_rad_s=[plant.airframe.hover_speed_rad_s] * plant.airframe.n_motors)
+    plant.set_command([0.4] * plant.airframe.n_motors)
     result = {"derivative": bench_derivative(plant)}
     print("ftc bench plant: plant steps...", file=sys.stderr)
     result["plant"] = bench_plant(args.duration, args.step)

@@ -333,7 +333,7 @@ class Plant:
             on_ground=self._ground.grounded)
 
     def state_row(self) -> list[float]:
-        """The values of :attr:`truth` as one flat list in ``sitl.truth.STATE_COLUMNS`` order.
+        """The values of :attr:`truth` as one flat list in ``sitl.truth.state_columns`` order.
 
         t, position, velocity, Euler angles, rates, rotor speeds, rotor thrusts: the same
         numbers as :attr:`truth` without building its arrays (a state.csv row per call).

@@ -7,8 +7,9 @@ through :class:`RunLogs`, so the two kinds of run can be compared line for line.
 from __future__ import annotations
 
 __all__ = ["RunLogs", "StateColumns", "StateCsvWriter", "TruthLog", "format_rows", "parse_back", "read_truth",
-           "STATE_COLUMNS"]
+           "state_columns"]
 
+import functools
 import json
 import math
 from collections.abc import Iterator, Mapping
@@ -23,12 +24,19 @@ from sitl.plant import Plant
 TRUTH_FILE = "truth.jsonl"
 STATE_FILE = "state.csv"
 
-STATE_COLUMNS = (
-    ["t_s", "x_m", "y_m", "z_m", "vx_m_s", "vy_m_s", "vz_m_s",
-     "roll_rad", "pitch_rad", "yaw_rad", "p_rad_s", "q_rad_s", "r_rad_s"]
-    + [f"omega{i}_rad_s" for i in range(1, 9)]
-    + [f"thrust{i}_n" for i in range(1, 9)]
-)
+_BODY_COLUMNS = ["t_s", "x_m", "y_m", "z_m", "vx_m_s", "vy_m_s", "vz_m_s",
+                 "roll_rad", "pitch_rad", "yaw_rad", "p_rad_s", "q_rad_s", "r_rad_s"]
+
+
+def state_columns(n_motors: int) -> list[str]:
+    """The columns of state.csv (:meth:`sitl.plant.Plant.state_row`) for ``n_motors`` rotors."""
+    return (_BODY_COLUMNS + [f"omega{i}_rad_s" for i in range(1, n_motors + 1)]
+            + [f"thrust{i}_n" for i in range(1, n_motors + 1)])
+
+
+def _columns_of_row(row_len: int) -> list[str]:
+    """The columns of a state row of ``row_len`` values (13 + 2 n: its rotor count n)."""
+    return state_columns((row_len - len(_BODY_COLUMNS)) // 2)
 
 
 class TruthLog:
@@ -57,8 +65,12 @@ class TruthLog:
             self._fh = None
 
 
-# one row of state.csv: time to 0.1 ms, every other value to 9 significant digits
-_ROW_FORMAT = "%.4f," + ",".join(["%.9g"] * (len(STATE_COLUMNS) - 1)) + "\n"
+
+
+@functools.lru_cache(maxsize=None)
+def _row_format(n_columns: int) -> str:
+    """One row of state.csv: time to 0.1 ms, every other value to 9 significant digits."""
+    return "%.4f," + ",".join(["%.9g"] * (n_columns - 1)) + "\n"
 
 # ----- the same text and values, compiled ---------------------------------------------
 # speed: 5-7 % of ftc simulate fault-free-10min, 3.5 % of paper-iros2015 (bench 2026-12-23)
@@ -221,7 +233,7 @@ def _put_f4(v, buf, p):  # pragma: no cover - compiled
 
 @njit(cache=True)
 def format_rows(rows, buf, ends):  # pragma: no cover - compiled
-    """Write rows (n, columns) as state.csv lines (``_ROW_FORMAT``) into ``buf`` (uint8).
+    """Write rows (n, columns) as state.csv lines (``_row_format``) into ``buf`` (uint8).
 
     ``ends[i]`` is the end of row i's text; a row whose text the kernel cannot be sure
     of is left empty with ``ends[i] = -1 - start`` (the caller formats it). Returns the
@@ -272,16 +284,20 @@ def parse_back(values, fixed4, out, ok):  # pragma: no cover - compiled
         out[i] = -y if v < 0.0 else y
 
 
-#: the longest line format_rows writes: "-12345678901.2345" then 28 x ",-0.000123456789", newline
-_MAX_ROW_BYTES = 512
+def _max_row_bytes(n_columns: int) -> int:
+    """At least the longest line format_rows writes: "-12345678901.2345", then a
+    ",-0.000123456789" per other column, and the newline."""
+    return 18 + 16 * n_columns
 
 
 def _format_rows(rows: list[list[float]]) -> str:
-    """``_ROW_FORMAT % tuple(row)`` of every row, joined: compiled, Python for the rows it leaves."""
+    """``_row_format % tuple(row)`` of every row (of one length), joined: compiled, Python
+    for the rows it leaves."""
+    fmt = _row_format(len(rows[0])) if rows else ""
     block = np.array(rows, dtype=float)
-    if block.ndim != 2 or block.shape[1] != len(STATE_COLUMNS):
-        return "".join([_ROW_FORMAT % tuple(r) for r in rows])
-    buf = np.empty(len(rows) * _MAX_ROW_BYTES, dtype=np.uint8)
+    if block.ndim != 2:
+        return "".join([fmt % tuple(r) for r in rows])
+    buf = np.empty(len(rows) * _max_row_bytes(block.shape[1]), dtype=np.uint8)
     ends = np.empty(len(rows), dtype=np.int64)
     end = format_rows(block, buf, ends)
     if ends.min() >= 0:
@@ -289,7 +305,7 @@ def _format_rows(rows: list[list[float]]) -> str:
     parts, start = [], 0
     for row, stop in zip(rows, ends.tolist()):
         if stop < 0:
-            parts.append(_ROW_FORMAT % tuple(row))
+            parts.append(fmt % tuple(row))
         else:
             parts.append(buf[start:stop].tobytes().decode("ascii"))
             start = stop
@@ -317,24 +333,25 @@ class StateColumns(Mapping[str, np.ndarray]):
     when first asked for.
     """
 
-    def __init__(self, rows: list[list[float]]) -> None:
+    def __init__(self, rows: list[list[float]], names: list[str]) -> None:
         self._rows = rows
+        self._names = names
         self._cache: dict[str, np.ndarray] = {}
 
     def __getitem__(self, name: str) -> np.ndarray:
         if name not in self._cache:
-            i = STATE_COLUMNS.index(name)  # ValueError -> KeyError below
+            i = self._names.index(name)  # ValueError -> KeyError below
             self._cache[name] = _column_as_written(self._rows, i)
         return self._cache[name]
 
     def __contains__(self, name: object) -> bool:
-        return name in STATE_COLUMNS
+        return name in self._names
 
     def __iter__(self) -> Iterator[str]:
-        return iter(STATE_COLUMNS)
+        return iter(self._names)
 
     def __len__(self) -> int:
-        return len(STATE_COLUMNS)
+        return len(self._names)
 
 
 class StateCsvWriter:
@@ -345,10 +362,11 @@ class StateCsvWriter:
     at the sampling call, so with a control period dividing 10 ms the times are exact).
 
     Rows are formatted and appended ``chunk_rows`` at a time (:func:`format_rows`
-    writes ``_ROW_FORMAT``'s text for a whole chunk, a buffered write per chunk):
+    writes ``_row_format``'s text for a whole chunk, a buffered write per chunk):
     per-value formatting was about a third of an ``ftc simulate`` run. ``path=None``
     writes no file; with ``keep=True`` the rows also stay in memory for
-    :attr:`columns` (the summary reads them from there).
+    :attr:`columns` (the summary reads them from there). The columns follow from the
+    first row's length (13 + 2 n values for n rotors): the header is written with it.
     """
 
     def __init__(self, path: Path | None, rate_hz: float = 100.0, *, keep: bool = False,
@@ -358,7 +376,7 @@ class StateCsvWriter:
         if self.path is not None:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._fh = self.path.open("w", encoding="utf-8", newline="")
-            self._fh.write(",".join(STATE_COLUMNS) + "\n")
+        self.names: list[str] | None = None      # the columns, from the first row
         self._period_ns = round(1e9 / rate_hz)
         self._next_ns = 0
         self._last_next_ns = 0
@@ -396,6 +414,10 @@ class StateCsvWriter:
 
     def take(self, row: list[float]) -> None:
         """Keep and write one state row (the values of :meth:`sitl.plant.Plant.state_row`)."""
+        if self.names is None:
+            self.names = _columns_of_row(len(row))
+            if self._fh is not None:
+                self._fh.write(",".join(self.names) + "\n")
         if self._kept is not None:
             self._kept.append(row)
         if self._fh is not None:
@@ -413,7 +435,7 @@ class StateCsvWriter:
         """The kept rows by column name (needs ``keep=True`` or ``path=None``)."""
         if self._kept is None:
             raise RuntimeError("this StateCsvWriter keeps no rows: create it with keep=True")
-        return StateColumns(self._kept)
+        return StateColumns(self._kept, self.names or [])
 
     def close(self) -> None:
         if self._fh is not None:

@@ -53,7 +53,7 @@ def test_the_plain_function_knows_braking_and_freewheeling():
 
 def test_esc_status_current_reaches_the_core_sample():
     v = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
-    asm = codec.EscAssembler()
+    asm = codec.EscAssembler(8)
     sample = None
     for index, cur in ((0, [1.0, 2.0, 3.0, 4.0]), (4, [5.0, 6.0, 0.0, 0.5])):
         (msg,) = mavlink.MAVLink(None).parse_buffer(pack_esc_status(v, 1.0, index, [100] * 4, current=cur))

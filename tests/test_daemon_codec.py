@@ -61,7 +61,7 @@ def test_esc_status_with_bad_crc_is_refused():
 
 
 def test_esc_assembler_joins_halves_of_one_instant_only():
-    asm = codec.EscAssembler()
+    asm = codec.EscAssembler(8)
     half = lambda t, i, r: codec.EscStatus(t, i, (r, r, r, r), 1, 1)  # noqa: E731
     assert asm.add(half(1.0, 0, 100)) is None
     assert asm.add(half(1.01, 4, 500)) is None  # another instant: not joined
@@ -69,6 +69,22 @@ def test_esc_assembler_joins_halves_of_one_instant_only():
     assert sample is not None and sample.t_s == 1.01
     np.testing.assert_array_equal(sample.rpm, [110] * 4 + [500] * 4)
     assert asm.add(half(1.02, 8, 1)) is None  # index beyond motor 8
+    assert asm.add(half(1.02, 2, 1)) is None  # not the start of a group of four
+
+
+def test_esc_assembler_of_a_hexacopter_joins_two_groups_and_keeps_six_motors():
+    asm = codec.EscAssembler(6)
+    group = lambda t, i, r: codec.EscStatus(t, i, (r, r + 1, r + 2, r + 3), 1, 1)  # noqa: E731
+    assert asm.add(group(1.0, 4, 500)) is None
+    sample = asm.add(group(1.0, 0, 100))
+    assert sample is not None
+    np.testing.assert_array_equal(sample.rpm, [100, 101, 102, 103, 500, 501])   # slots 7, 8 unused
+    assert asm.add(group(1.1, 8, 1)) is None
+
+
+def test_a_command_of_fewer_motors_fills_the_message_s_eight_slots_with_zeros():
+    (msg,) = parse(codec.Encoder().actuator_controls(1.0, np.full(6, 0.5)))
+    assert list(msg.controls) == [0.5] * 6 + [0.0] * 2
 
 
 def test_encoder_packets_parse_as_the_service():

@@ -37,7 +37,7 @@ def test_the_writer_round_trips_the_newest_snapshot_atomically(tmp_path):
         writer.offer(state(failed=[6], phase="hover", origin_ned_m=[0.0, 0.0, -0.02], vehicle_time_s=float(k)))
     assert writer.flush()
     writer.close()
-    read = read_journal(path, AIRFRAME.name, 5.0, now_wall_s=NOW + 1.0)
+    read = read_journal(path, AIRFRAME.name, 5.0, now_wall_s=NOW + 1.0, n_motors=AIRFRAME.n_motors)
     assert read.reason is None and read.age_s == pytest.approx(1.0)
     assert read.state["failed"] == [6] and read.state["vehicle_time_s"] == 49.0
     assert 1 <= writer.writes <= 50 and writer.errors == 0
@@ -83,7 +83,7 @@ def test_a_stale_corrupt_or_foreign_journal_is_refused_with_a_reason(tmp_path, c
         write(path, {**state(), **content})
     elif content is not None:
         path.write_text(content)
-    read = read_journal(path, AIRFRAME.name, 5.0, now_wall_s=NOW)
+    read = read_journal(path, AIRFRAME.name, 5.0, now_wall_s=NOW, n_motors=AIRFRAME.n_motors)
     assert read.state is None and read.reason.startswith(reason), read.reason
 
 

@@ -16,7 +16,7 @@ from ftc_service.offline.campaign_results import write_results
 from ftc_service.harness.simulate import run_simulation
 from ftc_service.offline.report_campaign import CAMPAIGN_FIGURE_PX
 from ftc_service.offline.report_flight import FIGURE_PX, FLIGHT_FIGURES
-from ftc_service.runtime.series import SERIES_COLUMNS, read_series
+from ftc_service.runtime.series import read_series, series_columns
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -72,7 +72,7 @@ def test_flight_report_of_a_shipped_scenario(tmp_path):
     run_dir = tmp_path / "paper"
     summary = run_simulation("paper-iros2015", run_dir)
     cols, meta = read_series(run_dir)
-    assert list(cols) == SERIES_COLUMNS and meta["rate_hz"] == 100.0
+    assert list(cols) == series_columns(8) and meta["rate_hz"] == 100.0
     assert meta["rate_threshold_rad_s"] == [0.2, 0.2, 0.8]
     assert len(cols["t_s"]) == 7500 and cols["failed"][-1] == "2 4 6 8"
     assert set(cols["mode"]) >= {"ground", "takeoff", "hover", "landed"}

@@ -15,7 +15,7 @@ import pytest
 from mixers.effectiveness import effectiveness_matrix
 from sitl.plant import Plant, PlantConfig
 from sitl.scenario import load_scenario
-from sitl.truth import STATE_COLUMNS, RunLogs, read_truth
+from sitl.truth import RunLogs, read_truth, state_columns
 
 PERIOD = 0.005
 
@@ -118,7 +118,7 @@ def test_truth_log_has_each_fault_at_its_exact_time_and_the_state_csv_is_100_hz(
         (f.t_s, f.motor, "off", "scenario") for f in paper.faults]
     assert [r["kind"] for r in records if r["kind"] in ("takeoff", "touchdown")] == ["takeoff", "touchdown"]
     lines = (out / "state.csv").read_text().splitlines()
-    assert lines[0].split(",") == STATE_COLUMNS
+    assert lines[0].split(",") == state_columns(8)
     times = np.array([float(line.split(",")[0]) for line in lines[1:]])
     assert times[0] == 0.0 and np.allclose(np.diff(times), 0.01)
     assert len(times) == round(paper.duration_s / 0.01) + 1

@@ -5,9 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sitl.truth import _ROW_FORMAT, STATE_COLUMNS, _column_as_written, _format_rows
+from sitl.truth import _column_as_written, _format_rows, _row_format, state_columns
 
+STATE_COLUMNS = state_columns(8)
 C = len(STATE_COLUMNS)
+_ROW_FORMAT = _row_format(C)
 SPECIAL = [0.0, -0.0, 1e8, 1e9, 999999999.5, 99999999.95, 123456789.5, 1e-4, 1e-5, 9.9999999995e-5,
            np.inf, -np.inf, np.nan, 5e-324, 2.2e-308, 1e300, -1e-15, 0.5, 1.0, 123.0, 0.00012345, 1e29, 1e30]
 

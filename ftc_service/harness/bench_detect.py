@@ -65,7 +65,15 @@ def controllable_pairs(airframe_name: str = "coax_octo_paper") -> list[tuple[int
     from mixers.table import default_table
 
     table = default_table(load_airframe(airframe_name))
-    return [p for p in itertools.combinations(range(1, 9), 2) if table.entry(p).status == "controllable"]
+    return [p for p in itertools.combinations(range(1, table.n_motors + 1), 2)
+            if table.entry(p).status == "controllable"]
+
+
+def _motor_numbers(airframe_name: str) -> range:
+    """The motor numbers 1..n of an airframe."""
+    from mixers.airframe import load_airframe
+
+    return range(1, load_airframe(airframe_name).n_motors + 1)
 
 
 def _reference_times() -> tuple[list[float], list[float]]:
@@ -100,13 +108,13 @@ def sweep_cases(categories: tuple[str, ...], gaps: tuple[float, ...], seeds: tup
                            "scenario": _scenario_dict(f"pair-{first}-{second}-{gap}", faults)}
     if "stuck" in categories:
         for where, t in (("hover", FAULT_S), ("climb", CLIMB_STUCK_S)):
-            for m in range(1, 9):
+            for m in _motor_numbers("coax_octo_paper"):
                 yield {"category": "stuck", "label": f"{m} {where}", "where": where,
                        "scenario": _scenario_dict(f"stuck-{m}-{where}", [{"t_s": t, "motor": m, "type": "stuck"}])}
     if "interference" in categories:
         for mode in ("brake", "freewheel"):
             for seed in seeds:
-                for m in range(1, 9):
+                for m in _motor_numbers("coax_octo_interference"):
                     yield {"category": "interference", "label": f"{m} {mode} seed {seed}", "off_mode": mode,
                            "scenario": _scenario_dict(f"interference-{m}-{mode}", [off(FAULT_S, m)],
                                                       airframe="coax_octo_interference", seed=seed,
@@ -117,7 +125,7 @@ def sweep_cases(categories: tuple[str, ...], gaps: tuple[float, ...], seeds: tup
             if cat not in categories:
                 continue
             for t, h in zip(times, heights):
-                for m in range(1, 9):
+                for m in _motor_numbers("coax_octo_paper"):
                     yield {"category": cat, "label": f"{m} at {h} m", "height_m": h,
                            "scenario": _scenario_dict(f"{cat}-{m}-{h}", [off(t, m)])}
 

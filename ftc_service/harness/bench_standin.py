@@ -28,14 +28,26 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
-__all__ = ["CASES", "TILT_TOLERANCE", "calibration_table", "fly_standin", "markdown", "read_real", "register",
-           "standin_scenario"]
+__all__ = ["AIRFRAME", "CASES", "TILT_TOLERANCE", "case_sequences", "calibration_table", "fly_standin", "markdown",
+           "read_real", "register", "standin_scenario"]
 
-#: case name -> the failure sequences it flies (those of ``ftc ardupilot compare``)
+#: The airframe the stand-in flies (the ArduPilot comparison's).
+AIRFRAME = "coax_octo_paper"
+#: case name -> the failure sequences it flies (those of ``ftc ardupilot compare``;
+#: "singles", each motor of :data:`AIRFRAME` alone, is filled by :func:`case_sequences`)
 CASES: dict[str, tuple[tuple[int, ...], ...]] = {
-    "singles": tuple((m,) for m in range(1, 9)),
+    "singles": (),
     "paper": ((6, 2, 4, 8),),
 }
+
+
+def case_sequences(case: str) -> tuple[tuple[int, ...], ...]:
+    """The failure sequences of ``case`` (KeyError if there is none of that name)."""
+    if case == "singles":
+        from mixers.airframe import load_airframe
+
+        return tuple((m,) for m in range(1, load_airframe(AIRFRAME).n_motors + 1))
+    return CASES[case]
 #: the calibration target: each peak tilt within this share of the real one
 TILT_TOLERANCE = 0.30
 #: the hover is reached (within 0.5 m) about 8 s after the take-off at 2 s; then ``settle_s``
@@ -53,7 +65,7 @@ def standin_scenario(motors: Sequence[int], seed: int, altitude_m: float = 5.0, 
     land = first + gap_s * len(motors)
     return parse_scenario({
         "name": f"standin-{'-'.join(map(str, motors))}", "duration_s": land + 20.0, "seed": seed,
-        "airframe": "coax_octo_paper",
+        "airframe": AIRFRAME,
         "flight": {"takeoff_s": _TAKEOFF_S, "altitude_m": altitude_m, "land_s": land},
         "faults": faults, "sitl": {"esc_telemetry_hz": 0.0, "noise": True, "gusts": False}})
 
@@ -161,7 +173,7 @@ def _handler(args: argparse.Namespace) -> int:
         return 2
     jobs = [{"motors": motors, "seed": seed, "altitude_m": args.altitude, "gap_s": args.gap,
              "detector": args.detector}
-            for case in args.cases.split(",") for motors in CASES[case] for seed in args.seeds]
+            for case in args.cases.split(",") for motors in case_sequences(case) for seed in args.seeds]
     flights: list[dict[str, Any]] = []
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
         for f in pool.map(_fly_kwargs, jobs):

@@ -38,7 +38,7 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mav
 
-from ftc_link.dialect import pack_esc_status
+from ftc_link.dialect import ACTUATOR_SLOTS, pack_esc_status
 from ftc_link.framing import crc_valid, fix_crc
 from ftc_link.signing import Signer
 from ftc_link.wire import HEADER_LEN_V1, MAGIC_V1, MAGIC_V2, header_len, system_at
@@ -122,7 +122,7 @@ def _command_template(rng: random.Random, link: mav.MAVLink) -> bytes:
                                      mav.MAV_PARAM_TYPE_REAL32).pack(link)
     if kind == 2:
         return link.set_actuator_control_target_encode(rng.getrandbits(40), rng.choice((0, 0, 1)), *target,
-                                                       [rng.uniform(-1, 2) for _ in range(8)]).pack(link)
+                                                       [rng.uniform(-1, 2) for _ in range(ACTUATOR_SLOTS)]).pack(link)
     if kind == 3:
         return link.hil_actuator_controls_encode(rng.getrandbits(40), [rng.uniform(-1, 2) for _ in range(16)],
                                                  0, 0).pack(link)

@@ -93,6 +93,14 @@ class _Flight:
         else:
             self.faults = []
 
+    @property
+    def n_motors(self) -> int:
+        """The airframe's motor count, from the columns the logs have (``u1..un`` of
+        series.csv, else ``omega1..n`` of state.csv)."""
+        if self.series is not None:
+            return sum(1 for name in self.series if name[:1] == "u" and name[1:].isdigit())
+        return sum(1 for name in (self.state or {}) if name.startswith("omega") and name.endswith("_rad_s"))
+
     def mark_faults(self, ax: Any, label: bool = False) -> None:
         for i, r in enumerate(self.injections):
             ax.axvline(float(r["t_s"]), color="tab:red", lw=0.8, alpha=0.8,
@@ -171,9 +179,10 @@ def _altitude(f: _Flight, path: Path) -> Path:
 def _motors(f: _Flight, path: Path) -> Path:
     if f.state is None and f.series is None:
         return _missing(path, "Motor speeds (Fig. 3)", "state.csv or series.csv")
-    fig, axes = _figure(4, 2, sharex=True)
+    n = f.n_motors
+    fig, axes = _figure(-(-n // 2), 2, sharex=True)
     w_max = f.meta.get("max_speed_rad_s")
-    for i in range(8):
+    for i in range(n):
         ax = axes[i // 2, i % 2]
         if f.state is not None:
             ax.plot(f.state["t_s"], f.state[f"omega{i + 1}_rad_s"], lw=0.8, label="speed (true)")

@@ -19,8 +19,8 @@ from collections.abc import Sequence
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from ftc_link.dialect import (ESC_STATUS_CRC_EXTRA, MSG_ID_ESC_STATUS, EscStatus, decode_esc_status,
-                              header_ids, is_esc_status)
+from ftc_link.dialect import (ACTUATOR_SLOTS, ESC_GROUP, ESC_STATUS_CRC_EXTRA, MSG_ID_ESC_STATUS, EscStatus, decode_esc_status,
+                              esc_groups, header_ids, is_esc_status)
 from ftc_link.framing import pack_next
 from ftc_link.statustext import SEVERITY, STATUSTEXT_MAX_CHARS, statustext_chunks
 from ftc_service.control.telemetry import AttitudeSample, EscSample, PositionSample
@@ -57,26 +57,30 @@ def message_time_s(msg: mavlink.MAVLink_message) -> float | None:
 
 
 class EscAssembler:
-    """Join the two ESC_STATUS messages of one instant (index 0: motors 1-4, index 4:
-    motors 5-8) into one :class:`EscSample` of all eight motors."""
+    """Join the ESC_STATUS messages of one instant (one per group of ESC_GROUP motors:
+    index 0 motors 1-4, index 4 motors 5-8, ...) into one :class:`EscSample` of the
+    airframe's ``n_motors`` motors (a last group's slots past them are ignored)."""
 
-    def __init__(self) -> None:
-        self._rpm = np.zeros(8)
-        self._current = np.zeros(8)
-        self._t_s: list[float | None] = [None, None]
+    def __init__(self, n_motors: int) -> None:
+        self.n_motors = n_motors
+        groups = esc_groups(n_motors)
+        self._rpm = np.zeros(groups * ESC_GROUP)
+        self._current = np.zeros(groups * ESC_GROUP)
+        self._t_s: list[float | None] = [None] * groups
 
     def add(self, status: EscStatus) -> EscSample | None:
-        """Take one half; return the full sample once both halves of one time are in."""
-        if status.index not in (0, 4):
+        """Take one group; return the full sample once every group of one time is in."""
+        group, rest = divmod(status.index, ESC_GROUP)
+        if rest or not 0 <= group < len(self._t_s):
             return None
-        half = status.index // 4
-        self._rpm[status.index:status.index + 4] = status.rpm
-        self._current[status.index:status.index + 4] = status.current_a
-        self._t_s[half] = status.t_s
-        other = self._t_s[1 - half]
-        if other is not None and abs(other - status.t_s) < 1e-6:
-            self._t_s = [None, None]
-            return EscSample(status.t_s, self._rpm.copy(), self._current.copy())
+        self._rpm[status.index:status.index + ESC_GROUP] = status.rpm
+        self._current[status.index:status.index + ESC_GROUP] = status.current_a
+        stamps = self._t_s
+        stamps[group] = status.t_s
+        if all(t is not None and abs(t - status.t_s) < 1e-6 for t in stamps):
+            self._t_s = [None] * len(stamps)
+            n = self.n_motors
+            return EscSample(status.t_s, self._rpm[:n].copy(), self._current[:n].copy())
         return None
 
 
@@ -108,11 +112,14 @@ class Encoder:
             system_status, 3))
 
     def actuator_controls(self, t_s: float, controls: Sequence[float] | np.ndarray) -> bytes:
-        """SET_ACTUATOR_CONTROL_TARGET, group 0, controls[0..7] = normalised thrust of
-        motors 1..8 in [0, 1], stamped with vehicle time ``t_s``."""
+        """SET_ACTUATOR_CONTROL_TARGET, group 0: its ACTUATOR_SLOTS controls hold the normalised
+        thrusts of motors 1..n in [0, 1] (n <= ACTUATOR_SLOTS; unused slots 0), stamped with
+        vehicle time ``t_s``."""
+        values = controls.tolist() if isinstance(controls, np.ndarray) else list(controls)
+        if len(values) < ACTUATOR_SLOTS:
+            values += [0.0] * (ACTUATOR_SLOTS - len(values))
         return self._pack(mavlink.MAVLink_set_actuator_control_target_message(
-            int(t_s * 1e6 + 0.5), 0, self.target_system, self.target_component,
-            controls.tolist() if isinstance(controls, np.ndarray) else list(controls)))
+            int(t_s * 1e6 + 0.5), 0, self.target_system, self.target_component, values))
 
     def statustext(self, text: str, severity: str = "info") -> bytes:
         """STATUSTEXT; ``text`` is cut to the 50 characters one message holds."""

@@ -76,20 +76,22 @@ class FlightJournal:
     def _open(self, path: Path, window_s: float) -> None:
         """Read the journal a killed daemon left (the start-up decision waits for telemetry)
         and start the writer thread; nothing is written before that decision."""
-        airframe = getattr(getattr(self.core, "airframe", None), "name", None)
-        if airframe is None:
+        af = getattr(self.core, "airframe", None)
+        airframe = getattr(af, "name", None)
+        if af is None or airframe is None:
             return  # a core without flight state (tests): no journal
-        read = read_journal(path, airframe, window_s, self.clock.time_usec() / 1e6)
+        read = read_journal(path, airframe, window_s, self.clock.time_usec() / 1e6, n_motors=af.n_motors)
         self._start = read if window_s > 0 else JournalRead(None, "resume_window_s is 0", read.age_s, read.checked)
         self.writer = JournalWriter(path)
 
     def reopen(self) -> None:
         """Read the journal again and take the start-up decision anew (a standby taking
         over: the journal is the active's, written at most 1 s ago)."""
-        airframe = getattr(getattr(self.core, "airframe", None), "name", None)
-        if self._path is None or airframe is None:
+        af = getattr(self.core, "airframe", None)
+        airframe = getattr(af, "name", None)
+        if self._path is None or af is None or airframe is None:
             return
-        read = read_journal(self._path, airframe, self._window_s, self.clock.time_usec() / 1e6)
+        read = read_journal(self._path, airframe, self._window_s, self.clock.time_usec() / 1e6, n_motors=af.n_motors)
         self._start = read if self._window_s > 0 else JournalRead(None, "resume_window_s is 0", read.age_s,
                                                                    read.checked)
         self._start_t = None

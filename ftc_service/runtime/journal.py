@@ -71,8 +71,8 @@ class JournalRead:
     checked: dict[str, Any] | None = None
 
 
-def _check(doc: Any, airframe: str) -> str | None:
-    """Why ``doc`` is not a usable journal for ``airframe``, or None."""
+def _check(doc: Any, airframe: str, n_motors: int) -> str | None:
+    """Why ``doc`` is not a usable journal for ``airframe`` (of ``n_motors`` motors), or None."""
     if not isinstance(doc, dict) or doc.get("format") != JOURNAL_FORMAT:
         return "not an octo-ftc flight-state journal"
     if doc.get("version") != JOURNAL_VERSION:
@@ -85,9 +85,9 @@ def _check(doc: Any, airframe: str) -> str | None:
             return f"journal field {key} is not a finite number"
     failed = doc.get("failed")
     if (not isinstance(failed, list) or not all(isinstance(m, int) and not isinstance(m, bool)
-                                                and 1 <= m <= 8 for m in failed)
+                                                and 1 <= m <= n_motors for m in failed)
             or len(set(failed)) != len(failed)):
-        return "journal field failed is not a list of distinct motors 1-8"
+        return f"journal field failed is not a list of distinct motors 1..{n_motors} of {airframe}"
     stuck = doc.get("stuck_rad_s")
     if not isinstance(stuck, dict) or not all(
             k.isascii() and k.isdigit() and int(k) in failed and isinstance(v, (int, float))
@@ -110,8 +110,10 @@ def _check(doc: Any, airframe: str) -> str | None:
     return None
 
 
-def read_journal(path: Path, airframe: str, window_s: float, now_wall_s: float | None = None) -> JournalRead:
-    """Read and check the journal at ``path`` for a restart.
+def read_journal(path: Path, airframe: str, window_s: float, now_wall_s: float | None = None, *,
+                 n_motors: int) -> JournalRead:
+    """Read and check the journal at ``path`` for a restart of a daemon flying ``airframe``
+    (its name; ``n_motors`` its motor count, the range of the failed motors).
 
     Refused (``state`` None, ``reason`` says why): no file, unreadable, not JSON, another
     format or version, another airframe, a field out of range, or last written more
@@ -128,7 +130,7 @@ def read_journal(path: Path, airframe: str, window_s: float, now_wall_s: float |
         doc = json.loads(text)
     except json.JSONDecodeError as err:
         return JournalRead(None, f"journal corrupt ({err.msg} at line {err.lineno})")
-    reason = _check(doc, airframe)
+    reason = _check(doc, airframe, n_motors)
     if reason is not None:
         return JournalRead(None, reason)
     age = now - float(doc["wall_time_s"])

@@ -137,6 +137,7 @@ class ControlLoop:
         self.log = log
         # the core's prebuilt laws hold the hover commands already (start-up time)
         self.safe = SafeCommand(core.airframe, core.table, laws=getattr(core, "laws", None))
+        self._n_motors: int = core.airframe.n_motors
         self.aligner = Aligner(core, tuning.options.control_period_s, stats)
         self.watch: TelemetryWatch | None = None  # set by the daemon (it needs the link's stall threshold)
         self.gcs_server: GcsServer | None = None
@@ -199,7 +200,7 @@ class ControlLoop:
         """Send what the backend sends after a step (the period's motor command, motors off
         after a forced disarm; or a mixer request) and count the period."""
         if self.gcs_server is not None and self.gcs_server.pilot.killed:
-            controls = np.zeros(8)  # a ground station's forced disarm in flight
+            controls = np.zeros(self._n_motors)  # a ground station's forced disarm in flight
         packets = self.backend.after_step(t_s, controls, out)
         self.aligner.sent_ns = time.perf_counter_ns()  # before the send: no answer to it can arrive earlier
         for packet in packets:
@@ -286,7 +287,7 @@ class ControlLoop:
             self.aligner.align(t_s, last, resumed, rx_ns)
             out = core.step(t_s)
             controls = np.asarray(out.controls, dtype=float)
-            if controls.shape != (8,) or not np.isfinite(controls).all():
+            if controls.shape != (self._n_motors,) or not np.isfinite(controls).all():
                 raise FloatingPointError(f"core command not finite: {controls.tolist()}")
             if controls.min() < 0.0 or controls.max() > 1.0:
                 controls = np.clip(controls, 0.0, 1.0)
@@ -302,7 +303,7 @@ class ControlLoop:
         command for a few periods, then the best-effort hover law of the failed set."""
         mode = self.status.mode
         if mode in GROUND_MODES or mode is None:
-            return np.zeros(8)
+            return np.zeros(self._n_motors)
         try:
             failed = tuple(self.core.failed)
         except Exception:

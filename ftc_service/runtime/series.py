@@ -11,9 +11,10 @@ column             meaning
 ``control_mode``   ``full`` | ``yaw_sacrificed`` | ``emergency``
 ``failed``         known failed motors, space separated (empty: none)
 ``r1`` .. ``r6``   the observer residuals (13): r1..r3 angles (rad), r4..r6 rates (rad/s)
-``u1`` .. ``u8``   the normalised thrust commands sent, motor 1..8, in [0, 1]
+``u1`` .. ``un``   the normalised thrust commands sent, motor 1..n, in [0, 1]
 =================  ==========================================================
 
+(n is the airframe's motor count, ``Airframe.n_motors``: eight for the octorotors.)
 Beside it, ``series.json`` holds the rate, the column names, the detection
 thresholds (``angle_threshold_rad``, ``rate_threshold_rad_s``) the residuals are
 judged against and the airframe's ``max_speed_rad_s`` (a command c asks for the
@@ -31,18 +32,23 @@ from typing import IO, Any
 
 import numpy as np
 
-__all__ = ["SERIES_COLUMNS", "SERIES_FILE", "SERIES_META_FILE", "SeriesRecorder", "read_series"]
+__all__ = ["SERIES_FILE", "SERIES_META_FILE", "SeriesRecorder", "read_series", "series_columns"]
 
 SERIES_FILE = "series.csv"
 SERIES_META_FILE = "series.json"
 
-SERIES_COLUMNS = (
-    ["t_s", "mode", "control_mode", "failed"]
-    + [f"r{i}" for i in range(1, 7)]
-    + [f"u{i}" for i in range(1, 9)]
-)
 _N_TEXT = 4
-_ROW_FORMAT = "%.4f,%s,%s,%s," + ",".join(["%.6g"] * (len(SERIES_COLUMNS) - _N_TEXT)) + "\n"
+
+
+def series_columns(n_motors: int) -> list[str]:
+    """The columns of series.csv for an airframe of ``n_motors`` motors."""
+    return (["t_s", "mode", "control_mode", "failed"]
+            + [f"r{i}" for i in range(1, 7)]
+            + [f"u{i}" for i in range(1, n_motors + 1)])
+
+
+def _row_format(n_columns: int) -> str:
+    return "%.4f,%s,%s,%s," + ",".join(["%.6g"] * (n_columns - _N_TEXT)) + "\n"
 
 
 def _name(value: Any) -> str:
@@ -57,6 +63,8 @@ class SeriesRecorder:
     ----------
     log_dir
         Directory for ``series.csv`` and ``series.json``.
+    n_motors
+        The airframe's motor count (the ``u`` columns).
     rate_hz
         Rows per second of vehicle time (a row is the first step at or after each tick).
     thresholds
@@ -64,17 +72,19 @@ class SeriesRecorder:
         ``max_speed_rad_s``.
     """
 
-    def __init__(self, log_dir: str | Path, rate_hz: float = 100.0, *,
+    def __init__(self, log_dir: str | Path, n_motors: int, rate_hz: float = 100.0, *,
                  thresholds: dict[str, Any] | None = None) -> None:
         d = Path(log_dir)
         d.mkdir(parents=True, exist_ok=True)
         self.path = d / SERIES_FILE
-        meta = {"rate_hz": rate_hz, "columns": SERIES_COLUMNS, **(thresholds or {})}
+        columns = series_columns(n_motors)
+        self._row_format = _row_format(len(columns))
+        meta = {"rate_hz": rate_hz, "columns": columns, **(thresholds or {})}
         (d / SERIES_META_FILE).write_text(json.dumps(meta, indent=2) + "\n", encoding="utf-8")
         # appended: a restarted daemon logging into the same directory goes on in the same file
         self._fh: IO[str] | None = self.path.open("a", encoding="utf-8", newline="")
         if self._fh.tell() == 0:
-            self._fh.write(",".join(SERIES_COLUMNS) + "\n")
+            self._fh.write(",".join(columns) + "\n")
         self._period_s = 1.0 / rate_hz
         self._next_t = -np.inf
         self.error: str | None = None
@@ -89,10 +99,9 @@ class SeriesRecorder:
         if iso is not None:
             meta = {"angle_threshold_rad": list(iso.angle_threshold_rad),
                     "rate_threshold_rad_s": list(iso.rate_threshold_rad_s)}
-        airframe = getattr(core, "airframe", None)
-        if airframe is not None:
-            meta["max_speed_rad_s"] = float(airframe.max_speed_rad_s)
-        return cls(log_dir, rate_hz, thresholds=meta)
+        airframe = core.airframe
+        meta["max_speed_rad_s"] = float(airframe.max_speed_rad_s)
+        return cls(log_dir, airframe.n_motors, rate_hz, thresholds=meta)
 
     def record(self, out: Any) -> None:
         """Take one core output (``CoreOutput``) if its time has reached the next tick.
@@ -112,7 +121,7 @@ class SeriesRecorder:
         row = (t, _name(out.mode), _name(getattr(out, "control_mode", "")), self._failed_text,
                *np.asarray(out.residuals, dtype=float).tolist(), *np.asarray(out.controls, dtype=float).tolist())
         try:
-            self._fh.write(_ROW_FORMAT % row)  # a buffered append: the OS sees one write per 8 KB
+            self._fh.write(self._row_format % row)  # a buffered append: the OS sees one write per 8 KB
         except OSError as err:
             self.error = f"{self.path}: {err}"
             self.close()

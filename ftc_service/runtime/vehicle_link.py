@@ -111,7 +111,7 @@ class Streams:
         self.on_attitude = on_attitude
         self.log = log
         self.set_origin: Callable[[GeoOrigin], None] | None = None
-        self._esc = codec.EscAssembler()
+        self._esc = codec.EscAssembler(core.airframe.n_motors)
         self._esc_status_seen = False
         self._vehicle_seen = False
         self._lockstep_votes = 0

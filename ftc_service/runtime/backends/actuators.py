@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from ftc_link.dialect import ACTUATOR_SLOTS
 from ftc_service.runtime import codec
 from ftc_service.runtime.backends.base import BackendPort, StreamRequest
 
@@ -53,5 +54,5 @@ class ActuatorBackend:
         return []
 
     def stop_packets(self, t_s: float, on_ground: bool) -> list[bytes]:
-        """Motors off, if the vehicle is on the ground."""
-        return [self.encoder.actuator_controls(t_s, np.zeros(8))] if on_ground else []
+        """Motors off (every control slot of the message 0), if the vehicle is on the ground."""
+        return [self.encoder.actuator_controls(t_s, np.zeros(ACTUATOR_SLOTS))] if on_ground else []

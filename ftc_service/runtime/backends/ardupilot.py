@@ -37,6 +37,7 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from ftc_link.dialect import SERVO_RAW_SLOTS
 from ftc_link.framing import pack_next
 from ftc_link.transport import Transport
 from mixers.ardupilot.factors import failed_of, mask_of
@@ -241,14 +242,14 @@ class ArdupilotBackend:
 
     # ---------------------------------------------------------------- inputs
     def on_servo(self, msg: mavlink.MAVLink_servo_output_raw_message) -> None:
-        """One SERVO_OUTPUT_RAW (port 0: outputs 1..8) into the pairing."""
+        """One SERVO_OUTPUT_RAW (port 0: outputs 1..SERVO_RAW_SLOTS) into the pairing."""
         pairing = self.pairing
         if pairing is None:
             return
         if getattr(msg, "port", 0) != 0:
             self.counts["servo_port"] += 1
             return
-        pwm = tuple(float(getattr(msg, f"servo{k}_raw")) for k in range(1, 9))
+        pwm = tuple(float(getattr(msg, f"servo{k}_raw")) for k in range(1, SERVO_RAW_SLOTS + 1))
         pairing.add(ServoSample(self._unwrap_s(msg.time_usec * 1e-6), pwm))
 
     def _unwrap_s(self, t_s: float) -> float:

@@ -26,7 +26,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mixers.airframe import N_MOTORS
 from mixers.ardupilot.curve import ThrustCurve
 
 #: PWM a servo output may carry and still be a motor command (us); the JSON SITL's range too.
@@ -46,7 +45,7 @@ class ServoSample:
 def airframe_thrusts(pwm_us: Sequence[float], curve: ThrustCurve, motor_order: Sequence[int]) -> np.ndarray:
     """Thrust fractions (8,) in the airframe's numbering from ArduPilot's servo PWM 1..8."""
     fractions = np.clip(curve.thrust_from_pwm(np.asarray(pwm_us, dtype=float)), 0.0, 1.0)
-    out = np.zeros(N_MOTORS)
+    out = np.zeros(len(motor_order))   # one per airframe motor
     for k, motor in enumerate(motor_order):
         out[motor - 1] = fractions[k]
     return out
@@ -78,18 +77,19 @@ class ServoPairing:
     def add(self, sample: ServoSample) -> bool:
         """Take one output; False if it was dropped (counted)."""
         pwm = sample.pwm_us
-        if len(pwm) < N_MOTORS or not all(np.isfinite(pwm[:N_MOTORS])) or not np.isfinite(sample.t_s):
+        n = len(self.motor_order)   # the airframe's motors: the first n outputs
+        if len(pwm) < n or not all(np.isfinite(pwm[:n])) or not np.isfinite(sample.t_s):
             self.drops["malformed"] += 1
             return False
         lo, hi = PWM_VALID_US
-        if any(not lo <= p <= hi for p in pwm[:N_MOTORS]):
+        if any(not lo <= p <= hi for p in pwm[:n]):
             self.drops["out_of_range"] += 1
             return False
         if self._last is not None and sample.t_s <= self._last.t_s:
             self.drops["stale"] += 1
             return False
         self._last = sample
-        self._thrusts = airframe_thrusts(pwm[:N_MOTORS], self.curve, self.motor_order)
+        self._thrusts = airframe_thrusts(pwm[:n], self.curve, self.motor_order)
         return True
 
     def command_for(self, t_s: float) -> np.ndarray | None:
