@@ -6,16 +6,16 @@ from __future__ import annotations
 
 import pytest
 
-from ftc_service.harness.bench_arm_loss import (ARM_ORDERS, TOUCHDOWN_LIMIT_M_S, arm_loss_cases, fly_arm_loss,
+from ftc_service.harness.bench_arm_loss import (TOUCHDOWN_LIMIT_M_S, arm_loss_cases, arm_orders, fly_arm_loss,
                                                 summarize)
 
 
 def test_the_sweep_flies_every_arm_in_both_orders_with_and_without_rpm() -> None:
     cases = arm_loss_cases("coax_octo_paper")
     assert len(cases) == 48
-    assert {(c["first"], c["second"]) for c in cases} == set(ARM_ORDERS)
-    assert {frozenset(o) for o in ARM_ORDERS} == {frozenset({1, 2}), frozenset({3, 4}), frozenset({5, 6}),
-                                                  frozenset({7, 8})}
+    orders = arm_orders("coax_octo_paper")
+    assert orders == ((1, 2), (2, 1), (3, 4), (4, 3), (5, 6), (6, 5), (7, 8), (8, 7))   # the arms, both orders
+    assert {(c["first"], c["second"]) for c in cases} == set(orders)
     assert {c["esc_hz"] for c in cases} == {0.0, 100.0} and {c["seed"] for c in cases} == {1, 2, 3}
 
 

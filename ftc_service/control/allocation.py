@@ -74,7 +74,7 @@ class AllocationStrategy(Protocol):
         ...
 
     def allocate(self, v: np.ndarray, stuck_rad_s: Mapping[int, float]) -> np.ndarray:
-        """Normalised thrust commands (8,) in [0, 1] for the wrench ``v`` (N, N m)."""
+        """Normalised thrust commands (n,) in [0, 1] for the wrench ``v`` (N, N m)."""
         ...
 
     def observe_rpm(self, omega_rad_s: np.ndarray) -> Mapping[int, float]:
@@ -82,7 +82,7 @@ class AllocationStrategy(Protocol):
         ...
 
     def fallback(self, failed: tuple[int, ...]) -> np.ndarray:
-        """Best-effort hover commands (8,) for ``failed``, prebuilt: the safe output of a failed period."""
+        """Best-effort hover commands (n,) for ``failed``, prebuilt: the safe output of a failed period."""
         ...
 
     def hover_commands(self) -> np.ndarray:

@@ -6,7 +6,7 @@ once per control period::
     core = FlightCore(airframe, table, CoreConfig(), FlightPlan(takeoff_s=15, altitude_m=1, land_s=68))
     core.on_attitude(AttitudeSample(...)); core.on_position(...); core.on_esc(...)
     out = core.step(t_s)        # right after the ATTITUDE sample of that period
-    out.controls                # np.ndarray(8): normalised thrusts in [0, 1], motor 1..8
+    out.controls                # np.ndarray(n): normalised thrusts in [0, 1], motor 1..n
 
 The parts (:class:`ftc_service.control.parts.CoreParts`) are passed in; by default
 :func:`ftc_service.control.parts.build_parts` builds octo-ftc's own (detector ``octo``)::
@@ -95,7 +95,7 @@ class CoreOutput:
     """What one :meth:`FlightCore.step` produced."""
 
     t_s: float
-    controls: np.ndarray                 # (8,) normalised thrust commands in [0, 1]
+    controls: np.ndarray                 # (n,) normalised thrust commands in [0, 1]
     events: list[Event]                  # events of this step, in order
     mode: FlightMode                     # one of MODES
     residuals: np.ndarray                # (6,) the detector's residuals (octo: r1..r6 of (13)); zeros if none
@@ -183,7 +183,7 @@ class FlightCore:
         return self.allocation.law
 
     def fallback_controls(self) -> np.ndarray:
-        """Best-effort hover commands (8,) for the current failed set, prebuilt at start.
+        """Best-effort hover commands (n,) for the current failed set, prebuilt at start.
 
         The safe output when a step cannot be computed: thrust first, then roll and
         pitch, then yaw, for the hover wrench (``LawBank.hover_commands``). A lookup,
@@ -369,7 +369,7 @@ class FlightCore:
 
     def _commands(self, t_s: float, dt: float, att: AttitudeSample, pos_m: Vec3 | None,
                   vel: Vec3 | None) -> tuple[np.ndarray, np.ndarray]:
-        """The wrench asked for (4,) and the motor commands (8,) of this period, with the
+        """The wrench asked for (4,) and the motor commands (n,) of this period, with the
         detector's excitation added; zeros with the motors off."""
         ctrl, act = self.controller, self.actuators
         if not ctrl.motors_on:

@@ -537,7 +537,7 @@ class LossFit:
 
 
 def excite_commands(controls: np.ndarray, motors: tuple[int, ...], thrust_n: float, max_thrust_n: float) -> np.ndarray:
-    """``controls`` (normalised, (8,)) with ``thrust_n`` more on each of ``motors``, or that
+    """``controls`` (normalised, (n,)) with ``thrust_n`` more on each of ``motors``, or that
     much less where more would pass full thrust: the excitation stays within [0, 1]."""
     out = np.array(controls, dtype=float)
     d = thrust_n / max_thrust_n

@@ -65,7 +65,7 @@ class FaultMonitor(FlightCore):
         self._gap = True
 
     def on_command(self, controls: np.ndarray) -> None:
-        """The normalised thrusts (8,), airframe numbering, the autopilot held since the last step."""
+        """The normalised thrusts (n,), airframe numbering, the autopilot held since the last step."""
         self._controls = np.asarray(controls, dtype=float)
 
     def step(self, t_s: float) -> CoreOutput:

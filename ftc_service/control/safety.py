@@ -76,7 +76,7 @@ class SafeCommand:
         self.failed_periods = 0
 
     def hover(self, failed: tuple[int, ...]) -> np.ndarray:
-        """The best-effort hover command (8,) of the failed set (1-based motors)."""
+        """The best-effort hover command (n,) of the failed set (1-based motors)."""
         if self._laws is not None:
             return self._laws.hover_commands(failed).copy()
         return self._hover[tuple(sorted(failed))].copy()

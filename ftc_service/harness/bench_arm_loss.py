@@ -19,19 +19,25 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["ARM_ORDERS", "TOUCHDOWN_LIMIT_M_S", "arm_loss_cases", "fly_arm_loss", "register", "summarize"]
+__all__ = ["TOUCHDOWN_LIMIT_M_S", "arm_loss_cases", "arm_orders", "fly_arm_loss", "register", "summarize"]
 
-#: (first, second) failed rotor of each arm, both orders
-ARM_ORDERS = ((1, 2), (2, 1), (3, 4), (4, 3), (5, 6), (6, 5), (7, 8), (8, 7))
 #: the landing a flight must make to pass
 TOUCHDOWN_LIMIT_M_S = 1.5
+
+
+def arm_orders(airframe: str) -> tuple[tuple[int, int], ...]:
+    """(first, second) failed rotor of each coaxial arm of ``airframe`` (its partners), both orders."""
+    from mixers.airframe import load_airframe
+
+    partners = load_airframe(airframe).partners
+    return tuple((m, partners[m]) for m in sorted(partners))
 
 
 def arm_loss_cases(airframe: str, seeds: tuple[int, ...] = (1, 2, 3),
                    esc_hz: tuple[float, ...] = (100.0, 0.0)) -> list[dict[str, Any]]:
     """Every (arm order, rpm rate, seed) of the sweep as keyword arguments of :func:`fly_arm_loss`."""
     return [{"airframe": airframe, "first": first, "second": second, "seed": seed, "esc_hz": hz}
-            for first, second in ARM_ORDERS for hz in esc_hz for seed in seeds]
+            for first, second in arm_orders(airframe) for hz in esc_hz for seed in seeds]
 
 
 def fly_arm_loss(airframe: str, first: int, second: int, seed: int, esc_hz: float) -> dict[str, Any]:

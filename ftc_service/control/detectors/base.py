@@ -87,12 +87,12 @@ class DetectorInput:
     motors_on
         The flight phase commands the motors (take-off, hover, landing).
     controls
-        Normalised thrust commands (8,) held over the last interval (what was sent).
+        Normalised thrust commands (n,) held over the last interval (what was sent).
     wrench
         The modelled mean wrench over the last interval, ``[thrust N, roll, pitch, yaw N m]``
         (:class:`ftc_service.control.model.ActuatorModel`).
     omega_model_rad_s
-        Modelled rotor speeds (8,) at the end of the interval (rad/s).
+        Modelled rotor speeds (n,) at the end of the interval (rad/s).
     omega_r
         Residual rotor speed Omega_r of equation (5) (rad/s).
     failed

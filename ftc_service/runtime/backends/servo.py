@@ -43,7 +43,7 @@ class ServoSample:
 
 
 def airframe_thrusts(pwm_us: Sequence[float], curve: ThrustCurve, motor_order: Sequence[int]) -> np.ndarray:
-    """Thrust fractions (8,) in the airframe's numbering from ArduPilot's servo PWM 1..8."""
+    """Thrust fractions (n,) in the airframe's numbering from ArduPilot's servo PWM 1..8."""
     fractions = np.clip(curve.thrust_from_pwm(np.asarray(pwm_us, dtype=float)), 0.0, 1.0)
     out = np.zeros(len(motor_order))   # one per airframe motor
     for k, motor in enumerate(motor_order):
