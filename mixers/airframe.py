@@ -34,13 +34,13 @@ from mixers.resources import format_validation_error, read_named_toml, shipped_n
 __all__ = [
     "Airframe", "ArdupilotFrame", "Body", "Coaxial", "Motor", "Rotor", "load_airframe",
     "parse_airframe", "require_live_airframe", "shipped_airframes", "MAX_MOTORS", "MIN_MOTORS",
-    "N_MOTORS",
+    "LIVE_MOTORS",
 ]
 
-#: The motor count of the live system (simulator, SITL, daemon, campaigns): the coaxial
-#: octorotor. Only :func:`require_live_airframe` and the 8-motor code outside ``mixers``
-#: use it; every array in ``mixers`` is sized from :attr:`Airframe.n_motors`.
-N_MOTORS = 8
+#: The motor count the live system (simulator, SITL, daemon, campaigns) can fly so far:
+#: the coaxial octorotor's. Only :func:`require_live_airframe` uses it; every array, in
+#: ``mixers`` and outside it, is sized from :attr:`Airframe.n_motors`.
+LIVE_MOTORS = 8
 #: Fewest and most rotors an airframe file may have (4 controls thrust, roll, pitch and
 #: yaw at all; 12 is ArduPilot's and PX4's largest multirotor frame, the DODECA-HEXA).
 MIN_MOTORS = 4
@@ -494,7 +494,7 @@ def require_live_airframe(airframe: Airframe) -> Airframe:
     n = airframe.n_motors
     pos = airframe.positions_m
     L = airframe.moment_arm_m
-    if n != N_MOTORS:
+    if n != LIVE_MOTORS:
         problem = f"has {n} rotors"
     elif len(airframe.partners) != n:
         problem = "has rotors without a coaxial partner"
@@ -505,7 +505,7 @@ def require_live_airframe(airframe: Airframe) -> Airframe:
         problem = "sets a per-rotor thrust axis or coefficient"
     if problem is not None:
         raise AirframeError(f"airframe {airframe.name} {problem}; the simulator, the SITL, the daemon "
-                            f"and campaigns support {N_MOTORS} motors so far, in four coaxial pairs on "
+                            f"and campaigns support {LIVE_MOTORS} motors so far, in four coaxial pairs on "
                             "diagonal arms (`ftc mixers` takes any airframe; docs/mixers.md)")
     return airframe
 

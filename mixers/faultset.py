@@ -5,7 +5,6 @@ from __future__ import annotations
 from collections.abc import Iterable
 from itertools import combinations
 
-from mixers.airframe import N_MOTORS
 from mixers.errors import FaultSetError
 
 __all__ = ["all_fault_sets", "fault_set_key", "parse_fault_set", "validate_fault_set", "FaultSet"]
@@ -13,11 +12,10 @@ __all__ = ["all_fault_sets", "fault_set_key", "parse_fault_set", "validate_fault
 FaultSet = frozenset[int]
 
 
-def validate_fault_set(motors: Iterable[int], n_motors: int = N_MOTORS) -> FaultSet:
+def validate_fault_set(motors: Iterable[int], n_motors: int) -> FaultSet:
     """Return the motors as a frozenset after checking each is 1..``n_motors`` and none repeats.
 
-    ``n_motors`` is the airframe's :attr:`~mixers.airframe.Airframe.n_motors`; the default
-    is the live system's octorotor.
+    ``n_motors`` is the airframe's :attr:`~mixers.airframe.Airframe.n_motors`.
     """
     items = list(motors)
     for m in items:
@@ -28,7 +26,7 @@ def validate_fault_set(motors: Iterable[int], n_motors: int = N_MOTORS) -> Fault
     return frozenset(items)
 
 
-def parse_fault_set(text: str, n_motors: int = N_MOTORS) -> FaultSet:
+def parse_fault_set(text: str, n_motors: int) -> FaultSet:
     """Parse ``"1,3,5"`` (also ``"1&3&5"``, ``"none"`` or ``""`` for no failure)."""
     cleaned = text.strip().lower()
     if cleaned in ("", "none", "nominal", "0", "-"):
@@ -50,7 +48,7 @@ def fault_set_key(failed: Iterable[int]) -> str:
     return ",".join(str(m) for m in sorted(failed))
 
 
-def all_fault_sets(max_failed: int = 4, n_motors: int = N_MOTORS) -> list[FaultSet]:
+def all_fault_sets(max_failed: int, n_motors: int) -> list[FaultSet]:
     """Every set of 0..max_failed of ``n_motors`` failed motors, by size then lexicographically."""
     if not 0 <= max_failed <= n_motors - 1:
         raise FaultSetError(f"max_failed must be 0-{n_motors - 1}, got {max_failed}")

@@ -42,7 +42,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from mixers.airframe import N_MOTORS, Airframe
+from mixers.airframe import Airframe
 from mixers.arrays import BoolArray, FloatArray
 from mixers.controllability import acai
 from mixers.errors import MixersError, TableError
@@ -82,9 +82,6 @@ THRUST_TOL = 1e-9
 #: ACAI threshold for "interior", relative to the nominal hover thrust.
 ACAI_TOL = 1e-6
 _SIG_DIGITS = 12
-#: Every fault set the supervisor can reach with one motor left: 0..n-1 failed motors,
-#: 2^n - 1 sets (the octorotor's 255: this constant; other airframes' ``n_motors - 1``).
-FULL_MAX_FAILED = N_MOTORS - 1
 
 
 @dataclass(frozen=True)
@@ -252,7 +249,7 @@ class MixerTable:
     """
 
     def __init__(self, airframe_name: str, airframe_hash: str, entries: Iterable[TableEntry],
-                 metadata: dict[str, Any], n_motors: int = N_MOTORS) -> None:
+                 metadata: dict[str, Any], n_motors: int) -> None:
         self.airframe_name = airframe_name
         self.n_motors = n_motors
         self.airframe_hash = airframe_hash

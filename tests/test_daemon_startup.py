@@ -66,7 +66,7 @@ def test_the_bank_holds_every_subset_and_its_best_effort_hover_is_the_table_s():
 
 def test_a_table_with_missing_sets_is_completed_at_start(caplog):
     partial = MixerTable(TABLE.airframe_name, TABLE.airframe_hash,
-                         [e for e in TABLE if len(e.failed) < 7], TABLE.metadata)
+                         [e for e in TABLE if len(e.failed) < 7], TABLE.metadata, TABLE.n_motors)
     bank = LawBank(AF, partial)
     assert len(bank) == 256 and "lacks 8 fault sets" in caplog.text
     assert bank.entry(range(2, 9)).status == "uncontrollable"

@@ -120,14 +120,14 @@ def test_coaxial_efficiency_depends_on_the_partner():
 
 
 def test_parse_fault_set():
-    assert parse_fault_set("1,3,5") == {1, 3, 5}
-    assert parse_fault_set(" 6 & 2 ") == {2, 6}
-    assert parse_fault_set("none") == frozenset() == parse_fault_set("")
+    assert parse_fault_set("1,3,5", 8) == {1, 3, 5}
+    assert parse_fault_set(" 6 & 2 ", 8) == {2, 6}
+    assert parse_fault_set("none", 8) == frozenset() == parse_fault_set("", 8)
     for bad in ("1,9", "0,1", "1,1", "a", "1;2", "-1", "1,\u00b2", "\u0663"):  # superscript 2, Arabic 3
         with pytest.raises(FaultSetError):
-            parse_fault_set(bad)
+            parse_fault_set(bad, 8)
     assert fault_set_key({5, 1, 3}) == "1,3,5"
-    assert len(all_fault_sets(4)) == 163 and len(all_fault_sets(7)) == 255
+    assert len(all_fault_sets(4, 8)) == 163 and len(all_fault_sets(7, 8)) == 255
 
 
 def test_a_folder_named_like_a_shipped_airframe_does_not_hide_it(tmp_path, monkeypatch):

@@ -386,4 +386,4 @@ def test_the_shipped_table_holds_every_fault_set(airframe):
     # every set the supervisor can switch to, so the daemon never solves one in flight
     shipped = parse_table(shipped_table_text(airframe.name), airframe=airframe)
     assert len(shipped) == 255 and shipped.metadata["max_failed"] == 7
-    assert {frozenset(e.failed) for e in shipped} == set(all_fault_sets(7))
+    assert {frozenset(e.failed) for e in shipped} == set(all_fault_sets(7, 8))

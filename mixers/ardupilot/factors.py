@@ -42,7 +42,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from mixers.airframe import N_MOTORS, Airframe
+from mixers.airframe import Airframe
 from mixers.ardupilot.frames import FRAMES, derive_motor_order
 from mixers.arrays import FloatArray
 from mixers.effectiveness import effectiveness_matrix
