@@ -6,7 +6,7 @@ once per control period::
     core = FlightCore(airframe, table, CoreConfig(), FlightPlan(takeoff_s=15, altitude_m=1, land_s=68))
     core.on_attitude(AttitudeSample(...)); core.on_position(...); core.on_esc(...)
     out = core.step(t_s)        # right after the ATTITUDE sample of that period
-    out.controls                # np.ndarray(8): normalised thrusts in [0, 1], motor 1..8
+    out.controls                # np.ndarray(n): normalised thrusts in [0, 1], motor 1..n
 
 The parts (:class:`ftc_service.control.parts.CoreParts`) are passed in; by default
 :func:`ftc_service.control.parts.build_parts` builds octo-ftc's own (detector ``octo``)::
@@ -34,7 +34,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from pydantic import BaseModel, Field, create_model
 
-from mixers.airframe import N_MOTORS, Airframe
+from mixers.airframe import Airframe
 from mixers.allocators import Allocator
 from mixers.bank import LawBank
 from mixers.table import MixerTable, default_table
@@ -95,7 +95,7 @@ class CoreOutput:
     """What one :meth:`FlightCore.step` produced."""
 
     t_s: float
-    controls: np.ndarray                 # (8,) normalised thrust commands in [0, 1]
+    controls: np.ndarray                 # (n,) normalised thrust commands in [0, 1]
     events: list[Event]                  # events of this step, in order
     mode: FlightMode                     # one of MODES
     residuals: np.ndarray                # (6,) the detector's residuals (octo: r1..r6 of (13)); zeros if none
@@ -156,7 +156,7 @@ class FlightCore:
         self.mode = FlightMode.GROUND
         self._samples = LatestSamples()
         self._t_prev: float | None = None
-        self._controls = np.zeros(N_MOTORS)
+        self._controls = np.zeros(self.airframe.n_motors)
         self._snapshot: tuple[float, float, float] | None = None
         # the spinning equilibria of the equilibrium_only sets, found at start (mixers.spin)
         self._spins = spin_targets(airframe, self.table) if cfg.controller.spin_descent else {}
@@ -183,7 +183,7 @@ class FlightCore:
         return self.allocation.law
 
     def fallback_controls(self) -> np.ndarray:
-        """Best-effort hover commands (8,) for the current failed set, prebuilt at start.
+        """Best-effort hover commands (n,) for the current failed set, prebuilt at start.
 
         The safe output when a step cannot be computed: thrust first, then roll and
         pitch, then yaw, for the hover wrench (``LawBank.hover_commands``). A lookup,
@@ -304,7 +304,7 @@ class FlightCore:
         samples = self._samples
         att = samples.att
         if att is None:
-            return CoreOutput(t_s, np.zeros(N_MOTORS), events, self.mode, self.detector.residuals.copy(),
+            return CoreOutput(t_s, np.zeros(self.airframe.n_motors), events, self.mode, self.detector.residuals.copy(),
                               self.failed, self.control_mode)
         dt = self._period(t_s)
         act = self.actuators
@@ -369,11 +369,11 @@ class FlightCore:
 
     def _commands(self, t_s: float, dt: float, att: AttitudeSample, pos_m: Vec3 | None,
                   vel: Vec3 | None) -> tuple[np.ndarray, np.ndarray]:
-        """The wrench asked for (4,) and the motor commands (8,) of this period, with the
+        """The wrench asked for (4,) and the motor commands (n,) of this period, with the
         detector's excitation added; zeros with the motors off."""
         ctrl, act = self.controller, self.actuators
         if not ctrl.motors_on:
-            return np.zeros(4), np.zeros(N_MOTORS)
+            return np.zeros(4), np.zeros(self.airframe.n_motors)
         v = ctrl.compute(dt, att.roll_rad, att.pitch_rad, att.yaw_rad, att.p_rad_s, att.q_rad_s,
                          att.r_rad_s, pos_m, vel, self.control_mode, act.omega_r)
         v_arr = np.array(v)

@@ -23,7 +23,6 @@ __all__ = ["ARMED_THRUST_FRACTION", "FaultMonitor"]
 
 import numpy as np
 
-from mixers.airframe import N_MOTORS
 from ftc_service.control.core import CoreOutput, FlightCore
 from ftc_service.control.detectors.base import DetectorInput
 from ftc_service.control.events import Event
@@ -66,7 +65,7 @@ class FaultMonitor(FlightCore):
         self._gap = True
 
     def on_command(self, controls: np.ndarray) -> None:
-        """The normalised thrusts (8,), airframe numbering, the autopilot held since the last step."""
+        """The normalised thrusts (n,), airframe numbering, the autopilot held since the last step."""
         self._controls = np.asarray(controls, dtype=float)
 
     def step(self, t_s: float) -> CoreOutput:
@@ -85,7 +84,7 @@ class FaultMonitor(FlightCore):
         act = self.actuators
         wrench = act.advance(dt, held)
         pos_m, _vel = samples.position_floats()
-        motors_on = bool(held.max() > ARMED_THRUST_FRACTION) if held.shape == (N_MOTORS,) else False
+        motors_on = bool(held.max() > ARMED_THRUST_FRACTION) if held.shape == (self.airframe.n_motors,) else False
         height = -pos_m[2] if pos_m is not None and motors_on else None
         esc = self._period_esc(t_s)
         verdicts = self.detector.step(DetectorInput(
