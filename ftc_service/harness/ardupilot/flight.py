@@ -23,7 +23,7 @@ from __future__ import annotations
 import json
 import re
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -115,8 +115,10 @@ class _Injector:
         raise PilotError(f"the physics did not acknowledge the failure of motor {motor}")
 
 
-def _fly_plan(spec: FlightSpec, pilot: Pilot, injector: _Injector, daemon: Proc | None) -> dict[str, Any]:
-    """Take off, fail the motors, land; what the pilot saw of the mixer script at the end."""
+def _fly_plan(spec: FlightSpec, pilot: Pilot, injector: _Injector, daemon: Proc | None,
+              crashed: Callable[[], bool] = lambda: False) -> dict[str, Any]:
+    """Take off, fail the motors, land (unless ``crashed()``: the plant recorded a crash);
+    what the pilot saw of the mixer script at the end."""
     pilot.wait_heartbeat()
     pilot.wait_ready_to_fly()
     pilot.arm()
@@ -140,9 +142,28 @@ def _fly_plan(spec: FlightSpec, pilot: Pilot, injector: _Injector, daemon: Proc 
     end = {"ftc_mix_before_landing": _last_named(pilot, "FTC_MIX"),
            "land_vehicle_s": None if position is None else position.time_boot_ms * 1e-3,
            "daemon_killed_s_before_landing": None if killed_at is None else round(time.monotonic() - killed_at, 2)}
+    if crashed():
+        return end  # the plant has judged it: nothing to land (a crashed vehicle would hold the wait to its bound)
     pilot.set_mode("LAND")
-    pilot.wait("the landing", lambda m: -m.z < 0.3 and abs(m.vz) < 0.1, ["LOCAL_POSITION_NED"], 60.0)
-    return end
+    deadline = time.monotonic() + 60.0
+    while True:
+        try:
+            pilot.wait("the landing", lambda m: -m.z < 0.3 and abs(m.vz) < 0.1, ["LOCAL_POSITION_NED"],
+                       min(2.0, max(0.1, deadline - time.monotonic())))
+            return end
+        except PilotError:
+            if crashed() or time.monotonic() >= deadline:
+                if crashed():
+                    return end
+                raise
+
+
+def _crash_recorded(run_dir: Path) -> bool:
+    """True once the physics' truth log holds a crash record."""
+    try:
+        return '"kind": "crash"' in (run_dir / "physics" / "truth.jsonl").read_text(encoding="utf-8")
+    except OSError:
+        return False
 
 
 def _last_named(pilot: Pilot, name: str) -> float | None:
@@ -176,7 +197,8 @@ def fly(spec: FlightSpec, run_dir: Path) -> dict[str, Any]:
         procs.append(start_arducopter(binary, run_dir, params, serials=serials, script=script,
                                       speedup=spec.speedup if spec.mixer == "ardupilot" else 1.0,
                                       instance=spec.instance))
-        seen = _fly_plan(spec, Pilot(f"tcp:127.0.0.1:{5760 + 10 * spec.instance}"), _Injector(port), daemon)
+        seen = _fly_plan(spec, Pilot(f"tcp:127.0.0.1:{5760 + 10 * spec.instance}"), _Injector(port), daemon,
+                         lambda: _crash_recorded(run_dir))
     except (PilotError, RigError) as err:  # the flight could not be flown: said in its summary
         error = str(err)
     finally:
