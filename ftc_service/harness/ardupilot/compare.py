@@ -90,32 +90,32 @@ def compare(flights: Sequence[tuple[str, FlightSpec]], out_dir: Path, jobs: int 
     out_dir.mkdir(parents=True, exist_ok=True)
     results: list[dict[str, Any] | None] = [None] * len(flights)
 
-    def one(i: int, slot: int = 0) -> None:
-        name, spec = flights[i]
-        spec = replace(spec, instance=first_instance + slot)
-        summary = _flown(out_dir / name, spec) if resume else None
-        if summary is None:
-            summary = fly(spec, out_dir / name)
+    def done(i: int, summary: dict[str, Any]) -> None:
+        name = flights[i][0]
         summary["name"] = name
         results[i] = summary
         print(f"ftc ardupilot: {name}: {summary['outcome']}" + (f" ({summary['error']})" if summary.get("error") else ""),
               file=sys.stderr, flush=True)
 
-    todo = [i for i in range(len(flights))
-            if not (resume and _flown(out_dir / flights[i][0], flights[i][1]) is not None)]
-    for i in sorted(set(range(len(flights))) - set(todo)):
-        one(i)  # read back, not flown
+    def one(i: int, slot: int) -> None:
+        name, spec = flights[i]
+        done(i, fly(replace(spec, instance=first_instance + slot), out_dir / name))
+
+    flown = {i: s for i, (name, spec) in enumerate(flights) if resume and (s := _flown(out_dir / name, spec))}
+    for i, summary in flown.items():
+        done(i, summary)  # read back, not flown again
+    todo = [i for i in range(len(flights)) if i not in flown]
     with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
         # in rounds of ``jobs`` flights: the flights of one round have distinct instance
         # numbers, so no two running ArduPilots share a port
         for start in range(0, len(todo), max(1, jobs)):
             batch = todo[start:start + max(1, jobs)]
             list(pool.map(one, batch, range(len(batch))))
-    done = [r for r in results if r is not None]
+    finished = [r for r in results if r is not None]
     with (out_dir / "results.jsonl").open("w", encoding="utf-8") as fh:
-        for r in done:
+        for r in finished:
             fh.write(json.dumps(r) + "\n")
-    return done
+    return finished
 
 
 def _num(x: Any, fmt: str) -> str:

@@ -146,15 +146,15 @@ def _fly_plan(spec: FlightSpec, pilot: Pilot, injector: _Injector, daemon: Proc 
         return end  # the plant has judged it: nothing to land (a crashed vehicle would hold the wait to its bound)
     pilot.set_mode("LAND")
     deadline = time.monotonic() + 60.0
-    while True:
+    while True:  # in 2 s steps, so that a crash during the descent ends the wait
         try:
             pilot.wait("the landing", lambda m: -m.z < 0.3 and abs(m.vz) < 0.1, ["LOCAL_POSITION_NED"],
                        min(2.0, max(0.1, deadline - time.monotonic())))
             return end
         except PilotError:
-            if crashed() or time.monotonic() >= deadline:
-                if crashed():
-                    return end
+            if crashed():
+                return end
+            if time.monotonic() >= deadline:
                 raise
 
 
