@@ -152,3 +152,51 @@ def test_with_every_rotor_failed_the_fit_stays_quiet():
             rates = np.array([0.5 * k * DT, 0.0, 0.0])      # spinning up: a window opens
             assert fit.update(k * DT, DT, rates, np.zeros(3), np.zeros(8), 0.1 * k if k % 4 == 0 else None,
                               1.0, trigger=True) is None
+
+
+def _fly_after_first(af, lost, *, steps=200, seed=1):
+    """Motor 1 known failed (its mixer's thrusts: the others equal), rotors ``lost`` stop at
+    t = 0.1 s; the fit is fed as :func:`fly` feeds it, with the model of the known set."""
+    rng = np.random.default_rng(seed)
+    inertia = np.asarray(af.body.inertia_kg_m2)
+    m, g = af.body.mass_kg, af.body.gravity_m_s2
+    b_known = effectiveness_matrix(af, (1,))
+    fit = LossFit(af, LossFitConfig(), DT)
+    fit.set_failed((1,))
+    cmd = np.full(8, af.weight_n / 7)
+    cmd[0] = 0.0
+    w, vz, out = np.zeros(3), 0.0, []
+    for k in range(steps):
+        t = k * DT
+        b_true = effectiveness_matrix(af, (1, *lost)) if t >= 0.1 and lost else b_known
+        wrench_true = b_true @ cmd
+        w = w + DT * wrench_true[1:4] / inertia
+        vz += DT * (g - wrench_true[0] / m)
+        accel_model = (b_known @ cmd)[1:4] / inertia
+        meas = w + rng.normal(0, 0.02, 3)
+        v_meas = vz + rng.normal(0, 0.005) if k % 4 == 0 else None
+        v = fit.update(t, DT, meas, accel_model, cmd, v_meas, 1.0)
+        if v is not None:
+            out.append((round(t, 3), v))
+            if v.kind == "isolated":
+                break
+    return out
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_the_partner_of_a_failed_rotor_is_decided_on_its_signature_within_004_s(seed):
+    # the arm's second rotor, outside the sign table (its hold-off) and without a vertical sample to wait for
+    af = load_airframe("coax_octo_paper")
+    verdicts = _fly_after_first(af, (2,), seed=seed)
+    assert [v.motors for _, v in verdicts if v.kind == "isolated"] == [(2,)]
+    t, v = verdicts[-1]
+    assert v.extra["rule"] == "partner" and 0.1 < t <= 0.14
+    assert 0.75 <= v.extra["scale"] <= 1.33
+
+
+@pytest.mark.parametrize("lost", [(), (5,), (6,), (3,)])
+def test_the_partner_rule_names_no_healthy_partner(lost):
+    # no loss, or a single loss elsewhere (left to the sign table): the partner rule names nothing
+    af = load_airframe("coax_octo_paper")
+    verdicts = _fly_after_first(af, lost)
+    assert not [v for _, v in verdicts if v.kind == "isolated" and 2 in v.motors]

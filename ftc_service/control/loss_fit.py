@@ -98,6 +98,15 @@ class LossFitConfig(BaseModel):
     excite_settle_s: Pos = Field(0.015, description="wait after an excitation before a decision")
     max_excitations: Annotated[int, Field(ge=0, le=8)] = Field(4, description="excitations per window at most")
     holdoff_s: Annotated[float, Field(ge=0)] = Field(0.05, description="no new window this long after a reconfiguration")
+    partner_rule: bool = Field(
+        True, description="decide the loss of a failed rotor's coaxial partner on its own signature (the arm's next fault)")
+    partner_min_window_s: Pos = Field(
+        0.015, description="the partner rule decides from a window this long (no vertical sample needed) ...")
+    partner_evidence_min: Pos = Field(
+        200.0, description="... on this cost gap to 'no loss' (a single known signature needs less than evidence_min)")
+    partner_trigger_rad_s: Pos = Field(
+        0.04, description="a window opens when the roll and pitch rate innovation along a watched partner's loss exceeds this ...")
+    partner_trigger_samples: Annotated[int, Field(ge=1)] = Field(2, description="... for this many periods")
     stuck_thrust_min_fraction: Annotated[float, Field(ge=0, le=1)] = Field(
         0.3, description="the stuck hypothesis: a rotor turning at a constant thrust of at least this x the nominal hover thrust ...")
     stuck_thrust_tolerance_fraction: Annotated[float, Field(ge=0, le=1)] = Field(
@@ -353,6 +362,7 @@ class LossFit:
         # rotor inertia times its modelled acceleration, signed by its spin) is absent
         self._reaction = airframe.rotor.inertia_kg_m2 * moment_signs(airframe)[2] * self._inv_inertia[2]
         self._range = _ThrustRange(airframe.n_motors)
+        self._partners = airframe.partners
         self._collective: collections.deque[float] = collections.deque(maxlen=40)   # the last 0.2 s's total thrust
         self._ref = _SlowReference(round(cfg.trigger_window_s / period_s))
         # the last periods' data, for a check window that starts before the detection
@@ -384,8 +394,17 @@ class LossFit:
         # (``decidable``): an arm or worse is how a single loss with a model error (a
         # coasting rotor) would look, and must not be taken for a pair
         self._pair_ok = [len(h) == 2 and self._decidable(tuple(sorted(f | frozenset(h)))) for h in hyps]
+        # the live coaxial partners of failed rotors: each arm's most likely next fault
+        self._watched = [i for i, h in enumerate(hyps) if len(h) == 1 and self._partners.get(h[0]) in f]
+        # both live rotors of one arm: the whole arm at once (flown by the spinning descent)
+        self._arms = {i: (hyps.index((h[0],)), hyps.index((h[1],))) for i, h in enumerate(hyps)
+                      if len(h) == 2 and self._partners.get(h[0]) == h[1]}
         self._twins = self._yaw_twins(f, hyps)
         b0 = self._b[f]
+        # the unit roll and pitch rate direction of each watched partner's loss (its trigger)
+        dirs = [-b0[1:3, hyps[i][0] - 1] * self._inv_inertia[:2] for i in self._watched]
+        self._watch_dirs = [(float(d[0] / n), float(d[1] / n)) for d in dirs if (n := math.hypot(d[0], d[1])) > 0.0]
+        self._fired_partner = 0
         d = np.array([b0 - self._b.get(f | frozenset(h), b0) for h in hyps])     # (H, 4, 8)
         self._g_rot = -d[:, 1:4, :] * self._inv_inertia[None, :, None]           # rate change per N s
         self._g_z = d[:, 0, :] / self._mass                                       # down speed per N s
@@ -436,13 +455,14 @@ class LossFit:
 
     # ----- one period ---------------------------------------------------------------
     def update(self, t_s: float, dt_s: float, rates: Sequence[float], accel_model: Sequence[float],
-               thrust_n: Sequence[float] | np.ndarray, vz_m_s: float | None, tilt_cos: float, trigger: bool = False, singles: bool = False
-               ) -> FitVerdict | None:
+               thrust_n: Sequence[float] | np.ndarray, vz_m_s: float | None, tilt_cos: float, trigger: bool = False, singles: bool = False,
+               partner_only: bool = False) -> FitVerdict | None:
         """Take one period's data; ``trigger`` opens a window (another channel's detection).
 
         ``singles``: a single rotor may be decided too (the sign table's channel is blind,
         e.g. in its hold-off after a switch); otherwise only pairs are, and a single loss
-        is left to the sign table.
+        is left to the sign table. ``partner_only``: only the partner rule may decide
+        (:meth:`_partner_verdict`; the model of the other rotors is not trusted now).
         """
         cfg = self.config
         thrust = thrust_n.tolist() if isinstance(thrust_n, np.ndarray) else thrust_n
@@ -462,17 +482,23 @@ class LossFit:
         if not trigger:
             self._check = None
         if self._win is None:
-            if t_s < self._t_quiet or not cfg.enabled:
+            if not cfg.enabled:
+                return None
+            if t_s < self._t_quiet:
                 return None
             fired = (abs(d0) > cfg.trigger_rate_rad_s or abs(d1) > cfg.trigger_rate_rad_s
                      or abs(d2) > cfg.trigger_yaw_rad_s or abs(d3) > cfg.trigger_vz_m_s)
             self._fired = self._fired + 1 if fired else 0
-            if self._fired >= cfg.trigger_samples or trigger:
-                self._fired = 0
+            # a watched partner's loss opens a window sooner: along its known signature
+            along = cfg.partner_rule and any(d0 * u0 + d1 * u1 > cfg.partner_trigger_rad_s for u0, u1 in self._watch_dirs)
+            self._fired_partner = self._fired_partner + 1 if along else 0
+            if (self._fired >= cfg.trigger_samples or trigger
+                    or self._fired_partner >= cfg.partner_trigger_samples):
+                self._fired = self._fired_partner = 0
                 self._win = _Window(t_s, rates, vz_m_s, self.airframe.n_motors)
             return None
         self._win.add(dt_s, rates, accel_model, az_model, thrust_n, vz_m_s, tilt_cos)
-        return self._decide(t_s, singles)
+        return self._decide(t_s, singles, partner_only)
 
     def _check_window(self) -> _Window:
         """The check window of a detection: from ``check_lookback_samples`` periods back
@@ -492,6 +518,13 @@ class LossFit:
 
     def _fitted_scale(self, win: _Window, i: int) -> float | None:
         """Least-squares scale of hypothesis ``i``'s prediction over ``win`` (1: a whole loss)."""
+        fit = self._scaled_fit(win, i)
+        return None if fit is None else fit[0]
+
+    def _scaled_fit(self, win: _Window, i: int) -> tuple[float, float] | None:
+        """``(scale, gain)``: the least-squares scale of hypothesis ``i``'s prediction over
+        ``win`` (1: a whole loss) and how much that scaled prediction lowers the 'no loss'
+        cost (the same weights as :meth:`costs`)."""
         cfg = self.config
         w = 1.0 / np.array([cfg.sigma_rate_rad_s, cfg.sigma_rate_rad_s, cfg.sigma_yaw_rad_s]) ** 2
         e = np.array(win.e)
@@ -503,7 +536,7 @@ class LossFit:
             pz = np.array(win.sz) @ self._g_z[i]
             num += float((ez * pz).sum()) / cfg.sigma_vz_m_s ** 2
             den += float((pz * pz).sum()) / cfg.sigma_vz_m_s ** 2
-        return num / den if den > 0.0 else None
+        return (num / den, num * num / den) if den > 0.0 else None
 
     def costs(self) -> np.ndarray:
         """Weighted squared error of every hypothesis over the open window, shape (H,)."""
@@ -517,7 +550,7 @@ class LossFit:
             cost = cost + ((ez[None] - pz) ** 2).sum(axis=1) / cfg.sigma_vz_m_s ** 2
         return np.asarray(cost, dtype=float)
 
-    def _decide(self, t_s: float, singles: bool) -> FitVerdict | None:
+    def _decide(self, t_s: float, singles: bool, partner_only: bool = False) -> FitVerdict | None:
         cfg = self.config
         win = self._win
         assert win is not None
@@ -526,12 +559,25 @@ class LossFit:
         if exc is not None and t_s < exc[2] + cfg.excite_settle_s:
             return None
         self._excite = None
-        if age < cfg.min_window_s or len(win.ez) < cfg.min_vertical_samples:
+        watch = self._watched if cfg.partner_rule else ()
+        if age < (min(cfg.min_window_s, cfg.partner_min_window_s) if watch else cfg.min_window_s):
             return None
         if len(self.hypotheses) < 2:      # every rotor already failed: nothing left to tell apart
             self.close()
             return None
-        cost = self.costs()
+        cost = self.costs() if watch or not partner_only else None
+        if watch and cost is not None:
+            found = self._partner_verdict(win, cost, age)
+            if found is not None:
+                self.close()
+                return found
+        if partner_only:
+            if age >= 2 * cfg.min_window_s:
+                self.close()        # the partner's loss shows within this: a fresh window for a later one
+            return None
+        if age < cfg.min_window_s or len(win.ez) < cfg.min_vertical_samples:
+            return None
+        assert cost is not None
         order = np.argsort(cost)
         best, second = int(order[0]), int(order[1])
         hb = self.hypotheses[best]
@@ -541,8 +587,10 @@ class LossFit:
                                     "margin": round(float(cost[second] - cost[best]), 1),
                                     "evidence": round(float(cost[0] - cost[best]), 1),
                                     "excited": list(self._excited)}
-        if cost[best] > cfg.misfit_per_sample * n and age >= 2 * cfg.min_window_s:
-            self.close()            # the window straddles a change: open a new one on fresh evidence
+        if age >= 2 * cfg.min_window_s and (best == 0 or cost[best] > cfg.misfit_per_sample * n):
+            # nothing to explain (the trigger was noise), or the window straddles a change:
+            # open a new one on fresh evidence, so that a loss after it has a window from its start
+            self.close()
             return None
         strong = (cost[0] - cost[best] >= cfg.evidence_min
                   and cost[best] <= (1.0 - cfg.explained_min) * cost[0])
@@ -557,6 +605,10 @@ class LossFit:
                 and cost[second] - cost[best] >= cfg.decide_margin):
             self.close()
             return FitVerdict("isolated", hb, extra)
+        if (cfg.partner_rule and best in self._arms and strong and cost[second] - cost[best] >= cfg.decide_margin
+                and self._arm_beats_its_rotors(win, float(cost[0]), float(cost[best]), self._arms[best])):
+            self.close()
+            return FitVerdict("isolated", hb, {**extra, "rule": "arm"})
         if self._pair_ok[best] and strong:
             ties = [self.hypotheses[int(i)] for i in order[1:]
                     if cost[int(i)] - cost[best] < cfg.decide_margin or int(i) in twins]
@@ -570,6 +622,55 @@ class LossFit:
                     return FitVerdict("excite", motors, extra)
         if age > cfg.max_window_s:
             self.close()
+        return None
+
+    def _arm_beats_its_rotors(self, win: _Window, null: float, arm_cost: float, singles: tuple[int, int]) -> bool:
+        """The whole arm at once: its pair beats each of its rotors' losses by ``decide_margin``
+        even at the largest scale a rotor's loss can show (``1 / decide_scale_min``): a single
+        loss with a model error is never taken for the arm, which only the spinning descent flies."""
+        cfg = self.config
+        cap = 1.0 / cfg.decide_scale_min
+        for i in singles:
+            fit = self._scaled_fit(win, i)
+            if fit is None:
+                return False
+            scale, gain = fit
+            s = min(max(scale, 0.0), cap)
+            den = gain / (scale * scale) if scale else 0.0
+            cost = null - 2.0 * s * scale * den + s * s * den      # null - 2 s num + s^2 den
+            if cost - arm_cost < cfg.decide_margin:
+                return False
+        return True
+
+    def _partner_verdict(self, win: _Window, cost: np.ndarray, age: float) -> FitVerdict | None:
+        """The loss of a failed rotor's live coaxial partner, on its known signature.
+
+        An arm's second rotor is its most likely next fault, and the vehicle that lost a
+        whole arm has a fraction of a second before only a spinning descent can catch it
+        (docs/core.md, the whole arm): the partner's loss is decided as soon as it
+        explains the window (``partner_evidence_min``, ``explained_min``, at least
+        ``decide_scale_min`` of a whole loss) and beats by ``decide_margin`` every other
+        hypothesis that could be flown or names another single rotor. The pairs that hold
+        the partner are not rivals (with the arm gone no such set is flown, and a rotor
+        still slowing down after its cut looks like one of them).
+        """
+        cfg = self.config
+        hyps = self.hypotheses
+        null = float(cost[0])
+        for i in self._watched:
+            fit = self._scaled_fit(win, i)
+            if fit is None:
+                continue
+            scale, gain = fit
+            c = null - gain     # the cost of the scaled loss: a rotor slowing down takes its thrust gradually
+            if (gain < cfg.partner_evidence_min or c > (1.0 - cfg.explained_min) * null
+                    or not cfg.decide_scale_min <= scale <= 1.0 / cfg.decide_scale_min):
+                continue
+            p = hyps[i][0]
+            if any(cost[j] - c < cfg.decide_margin for j in range(1, len(hyps)) if j != i and p not in hyps[j]):
+                continue
+            return FitVerdict("isolated", (p,), {"rule": "partner", "window_s": round(age, 4), "cost": round(c, 1),
+                                                 "evidence": round(gain, 1), "scale": round(scale, 3)})
         return None
 
     def _pick_excitation(self, best: tuple[int, ...], ties: list[tuple[int, ...]]) -> tuple[int, ...]:

@@ -407,11 +407,10 @@ class OctoDetector(Detector):
         model's body acceleration, rad/s^2, from the last period's rates and this interval's
         torque); its decisions as verdicts."""
         fit = self.fit
-        if self._uncertain:
-            # a cut rotor's partner has an uncertain thrust (no rpm, interference): the
-            # model the fit compares with is not good enough yet
-            fit.close()
-            return
+        # a cut rotor's partner has an uncertain thrust (no rpm, interference): the model
+        # the fit compares with is not good enough for any rule but the partner's (its
+        # loss is far beyond that uncertainty)
+        partner_only = bool(self._uncertain)
         att = inp.attitude
         kfs = self._kfs
         thrust = [kfs * (w * w) for w in inp.omega_model_rad_s.tolist()]
@@ -421,7 +420,8 @@ class OctoDetector(Detector):
         state = self.state
         singles = state == _HOLDING_OFF and inp.t_s >= self._fit_singles_from
         fv: FitVerdict | None = fit.update(inp.t_s, inp.dt_s, rates, accel, thrust, inp.vel_down_m_s, tilt_cos,
-                                           trigger=state == _DETECTED, singles=singles)
+                                           trigger=state == _DETECTED and not partner_only, singles=singles,
+                                           partner_only=partner_only)
         if fv is None:
             return
         extra = {"by": "fit", **fv.extra}
