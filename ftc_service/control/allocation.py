@@ -10,7 +10,9 @@ prebuilt :class:`mixers.bank.LawBank`: the table law (kind ``table`` or ``qp``) 
 ``controllable`` or ``yaw_sacrificed`` set, the best-effort allocator in an emergency
 (sets without a law, stuck thrust that cannot be balanced), and the best-effort hover
 commands as the fallback of a failed period. A stuck rotor is flown around: its thrust
-(from its measured speed) is a known constant the others balance. The baselines'
+(from its measured speed) is a known constant the others balance. A failed rotor's live
+coaxial partner is relieved (:mod:`ftc_service.control.partner_relief`): the same wrench
+with that partner carrying less, so that the arm's next fault leaves less to catch. The baselines'
 strategies are in :mod:`ftc_service.control.allocation_baselines`.
 """
 
@@ -28,6 +30,7 @@ from mixers.bank import LawBank
 from mixers.effectiveness import effectiveness_matrix, hover_wrench
 from ftc_service.control.events import Event
 from ftc_service.control.modes import ControlMode, TableStatus, control_mode_of
+from ftc_service.control.partner_relief import PartnerRelief
 
 __all__ = ["AllocationStrategy", "Plan", "Reconfiguration", "TableAllocation"]
 
@@ -105,10 +108,13 @@ class TableAllocation:
 
     name = "table"
 
-    def __init__(self, airframe: Airframe, laws: LawBank, partner_of: Callable[[int], int]) -> None:
+    def __init__(self, airframe: Airframe, laws: LawBank, partner_of: Callable[[int], int],
+                 relief: PartnerRelief | None = None) -> None:
         self.airframe = airframe
         self.laws = laws
         self._partner_of = partner_of
+        self._relief = relief
+        self._relieved: tuple[int, ...] | None = None   # the failed set whose partners are relieved now
         self.law: Allocator = laws.primary(())
         self._failed: tuple[int, ...] = ()
         self._stuck: dict[int, list[float]] = {}  # stuck motor -> [sum of its rpm speeds, count]
@@ -126,6 +132,9 @@ class TableAllocation:
         mode = recon.control_mode
         self._failed = recon.failed
         self.law = self.laws.allocator(recon.failed, emergency=mode == ControlMode.EMERGENCY)
+        key = tuple(sorted(recon.failed))
+        self._relieved = (key if self._relief is not None and self._relief.covers(key) and not recon.stuck
+                          and mode != ControlMode.EMERGENCY else None)
         if recon.stuck:
             self._set_stuck(recon.stuck, recon.failed)
             if mode != ControlMode.EMERGENCY and not self._hover_feasible_around_stuck(stuck_rad_s):
@@ -139,6 +148,9 @@ class TableAllocation:
 
     def allocate(self, v: np.ndarray, stuck_rad_s: Mapping[int, float]) -> np.ndarray:
         controls = self.law.allocate(v) if not self._stuck else self._allocate_around_stuck(v, stuck_rad_s)
+        if self._relieved is not None:
+            assert self._relief is not None
+            controls = self._relief.apply(self._relieved, controls)
         if self._eta_idx.size:
             controls = self._compensate(controls)
         return controls
@@ -180,7 +192,11 @@ class TableAllocation:
         return self.laws.hover_commands(failed)
 
     def hover_commands(self) -> np.ndarray:
-        return np.clip(np.asarray(self.law.allocate(hover_wrench(self.airframe)), dtype=np.float64), 0, 1)
+        c = np.clip(np.asarray(self.law.allocate(hover_wrench(self.airframe)), dtype=np.float64), 0, 1)
+        if self._relieved is not None:
+            assert self._relief is not None
+            c = self._relief.apply(self._relieved, c)
+        return c
 
     # ----- stuck rotors -----------------------------------------------------------
     def _stuck_thrusts(self, stuck_rad_s: Mapping[int, float]) -> np.ndarray:

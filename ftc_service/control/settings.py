@@ -38,6 +38,11 @@ class CoreSettings(BaseModel):
     isolation: IsolationConfig = IsolationConfig()
     esc: EscConfig = EscConfig()
     controller: ControllerConfig = ControllerConfig()
+    partner_relief: bool = Field(
+        True, description="a failed rotor's live coaxial partner carries less, by the null space of B "
+        "(ftc_service.control.partner_relief); false: the table's minimum-energy commands")
+    partner_relief_fraction: Annotated[float, Field(ge=0.0, le=2.0)] = Field(
+        0.6, description="... at most this fraction of the nominal hover thrust, as far as the rotors' bounds allow")
 
     @model_validator(mode="after")
     def _release_tilt_above_the_commanded_tilt(self) -> "CoreSettings":

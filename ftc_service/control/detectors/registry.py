@@ -139,7 +139,13 @@ _DECIDABLE = frozenset({TableStatus.CONTROLLABLE, TableStatus.YAW_SACRIFICED})
 
 
 def _table_allocation(ctx: BuildContext) -> AllocationStrategy:
-    return TableAllocation(ctx.airframe, ctx.laws, ctx.actuators.partner_of)
+    relief = None
+    if ctx.config.partner_relief:
+        from ftc_service.control.partner_relief import PartnerRelief
+
+        sets = [e.failed for e in ctx.table if e.status in _DECIDABLE]
+        relief = PartnerRelief(ctx.airframe, sets, ctx.config.partner_relief_fraction)
+    return TableAllocation(ctx.airframe, ctx.laws, ctx.actuators.partner_of, relief)
 
 
 def _build_octo(ctx: BuildContext) -> tuple[Detector, AllocationStrategy]:
