@@ -123,7 +123,10 @@ def test_interference_airframe_with_coasting_rotors_and_no_rpm_isolates_no_partn
     s = run_simulation(sc, tmp_path, seed=seed, airframe=af, table=default_table(af))
     assert [f["isolated_motor"] for f in s["faults"]] == [6, 2, 4, 8]
     assert s["wrong_isolations"] == 0 and s["false_alarms"] == 0
-    assert max(f["latency_s"] for f in s["faults"]) <= 0.15
+    # motor 2's arm is opposite the arm of motor 6, whose partner the relief unloads, and so
+    # unloaded as well: its smaller loss shows in 0.175-0.215 s (0.085-0.09 s with the
+    # minimum-energy mixer, partner_relief = false; docs/core.md)
+    assert max(f["latency_s"] for f in s["faults"]) <= 0.25
     assert s["survived"] and s["landed"] and s["final_failed"] == [2, 4, 6, 8]
 
 

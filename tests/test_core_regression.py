@@ -13,6 +13,11 @@ The partial-loss rows were re-recorded on the code of the change itself (issue 2
 losses): a 50 % loss is now flown on with its estimated effectiveness (``fault_compensated``,
 no isolation) where the loss fit's check shows less than half a whole loss (seeds 1 and 3),
 and cut as before where it shows more (seed 2); every other row is unchanged.
+The paper-no-esc rows and yaw-sacrificed@2 were re-recorded on the code of the partner
+relief (issue 22, the whole arm): once motor 6 is cut its partner 5 is held at 0.6 of the
+hover thrust, which unloads the opposite arm too, so motor 2's loss shows later (0.075-0.09
+s instead of 0.05-0.06 s) and 4's and 8's as fast or sooner; every isolation, survival and
+count is unchanged.
 
 For each flight it holds what a refactoring must not change: every fault's isolated motor,
 isolation time, latency, channel and verdict, whether the vehicle survived, the wrong

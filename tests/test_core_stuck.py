@@ -153,8 +153,10 @@ def test_stuck_rotor_whose_command_rises_is_stuck_not_off_and_the_set_descends(t
 
 
 def test_stuck_after_an_off_fault_keeps_flying_on_the_known_thrust(tmp_path):
-    s = run_simulation(sc([(3.0, 1, "off"), (5.0, 5, "stuck")]), tmp_path, airframe=AF, table=TABLE)
-    assert [f["isolated_motor"] for f in s["faults"]] == [1, 5] and s["wrong_isolations"] == 0
+    # motor 3 (not 2 or 5: with 1 off, the partner relief holds 2 and the opposite arm's 5 at
+    # constant commands, so a rotor stuck there turns as commanded, harmless and invisible)
+    s = run_simulation(sc([(3.0, 1, "off"), (5.0, 3, "stuck")]), tmp_path, airframe=AF, table=TABLE)
+    assert [f["isolated_motor"] for f in s["faults"]] == [1, 3] and s["wrong_isolations"] == 0
     assert s["survived"] and s["landed"] and s["max_altitude_error_m"] <= 0.2
 
 

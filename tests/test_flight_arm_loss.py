@@ -35,3 +35,28 @@ def test_a_lost_arm_lands_softly_near_where_it_failed(first: int, second: int, s
     assert r["outcome"] == "landed" and r["correct"]
     assert r["touchdown_speed_m_s"] <= TOUCHDOWN_LIMIT_M_S
     assert r["drift_m"] < 1.0
+
+
+
+@pytest.mark.parametrize("airframe", ["coax_octo_paper", "coax_octo_interference"])
+@pytest.mark.parametrize(("altitude_m", "gap_s"), [(1.0, 0.1), (1.0, 0.5), (8.0, 0.1), (8.0, 0.5)])
+def test_a_whole_arm_lands_softly_observer_only(airframe: str, altitude_m: float, gap_s: float) -> None:
+    # the partner 0.1 or 0.5 s after the first, no rpm: the relieved partner leaves a small
+    # torque when it goes, and the loss fit's partner rule names it inside the sign table's hold-off
+    import tempfile
+    from pathlib import Path
+
+    from ftc_service.harness.simulate import run_simulation
+    from sitl.scenario import parse_scenario
+
+    t0 = 10.0 + max(6.0, altitude_m)
+    sc = parse_scenario({
+        "name": "arm-observer", "duration_s": t0 + 1.5 * altitude_m + 15.0, "seed": 11, "airframe": airframe,
+        "flight": {"takeoff_s": 2.0, "altitude_m": altitude_m, "land_s": t0 + 1.5 * altitude_m + 14.0},
+        "faults": [{"t_s": t0, "motor": 5, "type": "off"}, {"t_s": t0 + gap_s, "motor": 6, "type": "off"}],
+        "sitl": {"esc_telemetry_hz": 0}})
+    with tempfile.TemporaryDirectory() as tmp:
+        s = run_simulation(sc, Path(tmp), write_files=False)
+    first, second = s["faults"]
+    assert first["correct"] and second["correct"] and second["latency_s"] <= 0.15
+    assert s["outcome"] == "landed" and s["touchdown_speed_m_s"] <= TOUCHDOWN_LIMIT_M_S
