@@ -578,6 +578,13 @@ class LossFit:
         if age < cfg.min_window_s or len(win.ez) < cfg.min_vertical_samples:
             return None
         assert cost is not None
+        return self._judge(t_s, win, age, cost, singles)
+
+    def _judge(self, t_s: float, win: _Window, age: float, cost: np.ndarray, singles: bool) -> FitVerdict | None:
+        """The general rules over an open window of ``age`` with the hypotheses' ``cost``: a
+        decidable pair (or, with ``singles``, one rotor), the whole arm, an excitation, or
+        nothing yet (the window closes when it explains nothing or nothing fits)."""
+        cfg = self.config
         order = np.argsort(cost)
         best, second = int(order[0]), int(order[1])
         hb = self.hypotheses[best]
