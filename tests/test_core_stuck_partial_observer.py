@@ -128,6 +128,17 @@ def test_a_stuck_rotor_at_the_start_of_a_leg_names_no_wrong_motor_and_lands(moto
     assert s["survived"] and s["outcome"] == "landed" and s["touchdown_speed_m_s"] <= 1.5
 
 
+@pytest.mark.parametrize("motor", [1, 2, 7])
+def test_a_rotor_stuck_below_its_command_is_never_compensated_on_its_partner(motor, tmp_path):
+    """Stuck at the leg's start, then commanded above its stuck thrust: the arm shows a small
+    loss that the yaw residual does not pick (its timeout does). The partner is compensated
+    only if the fit's yaw channel picks it; seed 11 compensated the partner in 3 of these."""
+    s = flown(leg({"t_s": 14.5, "motor": motor, "type": "stuck"}, seed=11, leg_m=60.0), tmp_path)
+    (f,) = s["faults"]
+    assert f["isolated_motor"] in (None, motor) and f.get("compensated_motor") in (None, motor)
+    assert s["wrong_isolations"] == 0 and s["survived"] and s["outcome"] == "landed"
+
+
 @pytest.mark.parametrize("eta,motor,airframe", [(0.7, 5, "coax_octo_paper"), (0.8, 2, "coax_octo_paper"),
                                                 (0.7, 3, "coax_octo_interference")])
 def test_a_partial_loss_on_a_leg_is_compensated_and_the_leg_flown_to_its_end(eta, motor, airframe, tmp_path):

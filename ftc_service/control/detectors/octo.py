@@ -392,6 +392,20 @@ class OctoDetector(Detector):
         if motor not in self._eta and partner in self._eta:
             extra = {**extra, "named": motor}
             motor = partner     # the arm's deficit again: the rotor compensated already, not a second one
+        elif extra.get("forced") and partner != motor and partner not in self._eta:
+            # the yaw residual did not pick the arm's rotor (its timeout did): the fit's yaw
+            # channel with the pair weights picks it, or nobody does (a rotor of the arm stuck
+            # below its command shows as this loss too: compensating its partner is a wrong
+            # diagnosis, and leaving it is safe)
+            if ev.partner_gain >= cfg.stuck_pair_margin:
+                extra = {**extra, "named": motor}
+                motor = partner
+            elif ev.partner_gain > -cfg.stuck_pair_margin:
+                verdicts.append(Verdict(VerdictKind.REJECTED, Channel.OBSERVER, (motor,), extra={
+                    **extra, "reason": f"a partial loss on the arm of motor {motor}, but which of its rotors is "
+                    "not known (the yaw does not tell)"}))
+                self.hold_off(t_s)
+                return True
         eta = max(cfg.partial_effectiveness_min, self._eta.get(motor, 1.0) * (1.0 - scale))
         self._eta[motor] = eta
         self.fit.suspects = frozenset(self._eta) | frozenset(self.actuators.partner_of(m) for m in self._eta)
