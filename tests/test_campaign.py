@@ -198,7 +198,8 @@ def test_an_existing_campaign_is_not_overwritten_and_resume_refuses_another_spec
     assert cli.main(["campaign", str(path), "--out", str(out), "--dask", "nowhere"]) == 2
     assert cli.main(["campaign", "no-such-spec", "--out", str(out)]) == 2
     assert ("shipped campaign specs: airframes-doubles, airframes-singles, compare, observer-partial, "
-            "observer-simultaneous, observer-singles, observer-stuck, observer-whole-arm, observer-whole-arm-wind, "
+            "observer-simultaneous, observer-singles, observer-stuck, observer-whole-arm, observer-whole-arm-leg, "
+            "observer-whole-arm-wind, "
             "parachute-foresight, "
             "small") in capsys.readouterr().err
 

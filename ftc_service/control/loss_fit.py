@@ -608,8 +608,12 @@ class LossFit:
             strong = scale is not None and scale >= cfg.decide_scale_min
             extra["scale"] = None if scale is None else round(scale, 3)
         twins = self._unresolved_twins(best)
+        # one rotor against its coaxial partner differs in yaw only, the channel trusted least:
+        # twice the margin (naming the wrong one cuts a live rotor and flies the dead one)
+        margin = (2.0 * cfg.decide_margin if len(hb) == 1 and self.hypotheses[second] == (self._partners.get(hb[0]),)
+                  else cfg.decide_margin)
         if ((self._pair_ok[best] or (singles and len(hb) == 1)) and strong and not twins
-                and cost[second] - cost[best] >= cfg.decide_margin):
+                and cost[second] - cost[best] >= margin):
             self.close()
             return FitVerdict("isolated", hb, extra)
         if (cfg.partner_rule and best in self._arms and strong and cost[second] - cost[best] >= cfg.decide_margin
@@ -655,28 +659,38 @@ class LossFit:
         An arm's second rotor is its most likely next fault, and the vehicle that lost a
         whole arm has a fraction of a second before only a spinning descent can catch it
         (docs/core.md, the whole arm): the partner's loss is decided as soon as it
-        explains the window (``partner_evidence_min``, ``explained_min``, at least
-        ``decide_scale_min`` of a whole loss) and beats by ``decide_margin`` every other
-        hypothesis that could be flown or names another single rotor. The pairs that hold
-        the partner are not rivals (with the arm gone no such set is flown, and a rotor
-        still slowing down after its cut looks like one of them).
+        explains the window (:meth:`_single_verdict` with ``partner_evidence_min``), from
+        ``partner_min_window_s`` on.
         """
+        return self._single_verdict(win, cost, age, self._watched, self.config.partner_evidence_min, "partner")
+
+    def _single_verdict(self, win: _Window, cost: np.ndarray, age: float, candidates: Sequence[int],
+                        evidence_min: float, rule: str) -> FitVerdict | None:
+        """One rotor's loss among ``candidates`` (hypothesis indices of single rotors), at its
+        least-squares scale (a rotor slowing down after its cut takes its thrust gradually):
+        it lowers the 'no loss' cost by ``evidence_min``, explains ``explained_min`` of it,
+        shows ``decide_scale_min`` to its inverse of a whole loss, and beats by
+        ``decide_margin`` (twice that against its coaxial partner, from which it differs in
+        yaw only) every other hypothesis but the pairs that hold it and cannot be flown
+        (a single loss with a model error looks like those; no decision could fly them)."""
         cfg = self.config
         hyps = self.hypotheses
         null = float(cost[0])
-        for i in self._watched:
+        for i in candidates:
             fit = self._scaled_fit(win, i)
             if fit is None:
                 continue
             scale, gain = fit
-            c = null - gain     # the cost of the scaled loss: a rotor slowing down takes its thrust gradually
-            if (gain < cfg.partner_evidence_min or c > (1.0 - cfg.explained_min) * null
+            c = null - gain
+            if (gain < evidence_min or c > (1.0 - cfg.explained_min) * null
                     or not cfg.decide_scale_min <= scale <= 1.0 / cfg.decide_scale_min):
                 continue
-            p = hyps[i][0]
-            if any(cost[j] - c < cfg.decide_margin for j in range(1, len(hyps)) if j != i and p not in hyps[j]):
+            m = hyps[i][0]
+            twin = (self._partners.get(m),)
+            if any(cost[j] - c < (2.0 * cfg.decide_margin if hyps[j] == twin else cfg.decide_margin)
+                   for j in range(1, len(hyps)) if j != i and (m not in hyps[j] or self._pair_ok[j])):
                 continue
-            return FitVerdict("isolated", (p,), {"rule": "partner", "window_s": round(age, 4), "cost": round(c, 1),
+            return FitVerdict("isolated", (m,), {"rule": rule, "window_s": round(age, 4), "cost": round(c, 1),
                                                  "evidence": round(gain, 1), "scale": round(scale, 3)})
         return None
 
