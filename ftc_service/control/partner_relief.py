@@ -63,11 +63,14 @@ class PartnerRelief:
         self.fraction = float(fraction)
         self.target = (self.fraction * airframe.weight_n / (airframe.n_motors * airframe.coaxial.efficiency_both)
                        / airframe.max_thrust_n)        # normalised command
-        self._by_set: dict[tuple[int, ...], tuple[np.ndarray, np.ndarray]] = {}
+        # per set: the partners (0-based) and D's columns as lists (eight numbers: plain
+        # floats are cheaper than numpy's calls in the period)
+        self._by_set: dict[tuple[int, ...], tuple[list[int], list[list[float]]]] = {}
         for failed in sets:
             found = relief_directions(airframe, tuple(sorted(failed)))
             if found is not None:
-                self._by_set[tuple(sorted(failed))] = found
+                idx, d = found
+                self._by_set[tuple(sorted(failed))] = (idx.tolist(), d.T.tolist())
 
     def covers(self, failed: tuple[int, ...]) -> bool:
         """Does ``failed`` have a live partner to relieve?"""
@@ -79,18 +82,28 @@ class PartnerRelief:
         found = self._by_set.get(failed)
         if found is None:
             return controls
-        idx, d = found
-        excess = controls[idx] - self.target
-        if not (excess > 0.0).any():
+        idx, cols = found
+        c = controls.tolist()
+        target = self.target
+        delta: list[float] | None = None
+        for i, col in zip(idx, cols):
+            e = c[i] - target
+            if e > 0.0:
+                delta = [x * e for x in col] if delta is None else [y + x * e for y, x in zip(delta, col)]
+        if delta is None:
             return controls
-        delta = d @ np.maximum(excess, 0.0)
         scale = 1.0
-        for c, dl in zip(controls.tolist(), delta.tolist()):
+        for cj, dl in zip(c, delta):
             if dl > 1e-12:
-                scale = min(scale, c / dl)
+                q = cj / dl
             elif dl < -1e-12:
-                scale = min(scale, (c - 1.0) / dl)
+                q = (cj - 1.0) / dl
+            else:
+                continue
+            if q < scale:
+                scale = q
         if scale <= 0.0:
             return controls
-        out: np.ndarray = np.clip(controls - scale * delta, 0.0, 1.0)   # a bound reached, to the last bit
-        return out
+        # clipped: a bound reached, to the last bit
+        out = [cj - scale * dl for cj, dl in zip(c, delta)]
+        return np.array([0.0 if v < 0.0 else 1.0 if v > 1.0 else v for v in out])
