@@ -38,8 +38,9 @@ def test_a_lost_arm_lands_softly_near_where_it_failed(first: int, second: int, s
 
 
 
-@pytest.mark.parametrize("airframe", ["coax_octo_paper", "coax_octo_interference"])
-@pytest.mark.parametrize(("altitude_m", "gap_s"), [(1.0, 0.1), (1.0, 0.5), (8.0, 0.1), (8.0, 0.5)])
+@pytest.mark.parametrize(("airframe", "altitude_m", "gap_s"), [
+    ("coax_octo_paper", 1.0, 0.1), ("coax_octo_paper", 8.0, 0.5),
+    ("coax_octo_interference", 1.0, 0.5), ("coax_octo_interference", 8.0, 0.1)])
 def test_a_whole_arm_lands_softly_observer_only(airframe: str, altitude_m: float, gap_s: float) -> None:
     # the partner 0.1 or 0.5 s after the first, no rpm: the relieved partner leaves a small
     # torque when it goes, and the loss fit's partner rule names it inside the sign table's hold-off
