@@ -10,17 +10,21 @@ from ftc_service.control.loss_fit import LossFit, LossFitConfig
 DT = 0.005
 
 
-def fly(af, lost, *, stuck_excess_n=None, steps=200, seed=1, fit=None):
+def fly(af, lost, *, stuck_excess_n=None, steps=200, seed=1, fit=None, known=()):
     """A rigid body at hover, rotors ``lost`` stop at t = 0.1 s (or one rotor gives
     ``stuck_excess_n`` = (motor, N) more than commanded, growing). The fit is fed what the
     core would give it: measured rates and vertical speed (noisy), the model's acceleration
-    for the commanded thrusts with every rotor healthy. Returns (fit, verdicts)."""
+    for the commanded thrusts with the rotors ``known`` failed (the others equal, every
+    rotor healthy by default). Returns (fit, verdicts)."""
     rng = np.random.default_rng(seed)
     inertia = np.asarray(af.body.inertia_kg_m2)
     m, g = af.body.mass_kg, af.body.gravity_m_s2
-    b0 = effectiveness_matrix(af)
+    b0 = effectiveness_matrix(af, known)
     fit = fit or LossFit(af, LossFitConfig(), DT)
-    thrust = np.full(8, af.weight_n / (8 * af.coaxial.efficiency_both))
+    if known:
+        fit.set_failed(tuple(known))
+    thrust = np.full(8, af.weight_n / ((8 - len(known)) * af.coaxial.efficiency_both))
+    thrust[[k - 1 for k in known]] = 0.0
     w = np.zeros(3)
     vz = 0.0
     out = []
@@ -33,7 +37,7 @@ def fly(af, lost, *, stuck_excess_n=None, steps=200, seed=1, fit=None):
         true = cmd.copy()
         b_true = b0
         if t >= 0.1:
-            b_true = effectiveness_matrix(af, lost)
+            b_true = effectiveness_matrix(af, (*known, *lost))
             if stuck_excess_n is not None:
                 mot, rate = stuck_excess_n
                 true[mot - 1] += rate * (t - 0.1)
@@ -154,40 +158,11 @@ def test_with_every_rotor_failed_the_fit_stays_quiet():
                               1.0, trigger=True) is None
 
 
-def _fly_after_first(af, lost, *, steps=200, seed=1):
-    """Motor 1 known failed (its mixer's thrusts: the others equal), rotors ``lost`` stop at
-    t = 0.1 s; the fit is fed as :func:`fly` feeds it, with the model of the known set."""
-    rng = np.random.default_rng(seed)
-    inertia = np.asarray(af.body.inertia_kg_m2)
-    m, g = af.body.mass_kg, af.body.gravity_m_s2
-    b_known = effectiveness_matrix(af, (1,))
-    fit = LossFit(af, LossFitConfig(), DT)
-    fit.set_failed((1,))
-    cmd = np.full(8, af.weight_n / 7)
-    cmd[0] = 0.0
-    w, vz, out = np.zeros(3), 0.0, []
-    for k in range(steps):
-        t = k * DT
-        b_true = effectiveness_matrix(af, (1, *lost)) if t >= 0.1 and lost else b_known
-        wrench_true = b_true @ cmd
-        w = w + DT * wrench_true[1:4] / inertia
-        vz += DT * (g - wrench_true[0] / m)
-        accel_model = (b_known @ cmd)[1:4] / inertia
-        meas = w + rng.normal(0, 0.02, 3)
-        v_meas = vz + rng.normal(0, 0.005) if k % 4 == 0 else None
-        v = fit.update(t, DT, meas, accel_model, cmd, v_meas, 1.0)
-        if v is not None:
-            out.append((round(t, 3), v))
-            if v.kind == "isolated":
-                break
-    return out
-
-
 @pytest.mark.parametrize("seed", [1, 2, 3])
 def test_the_partner_of_a_failed_rotor_is_decided_on_its_signature_within_004_s(seed):
     # the arm's second rotor, outside the sign table (its hold-off) and without a vertical sample to wait for
     af = load_airframe("coax_octo_paper")
-    verdicts = _fly_after_first(af, (2,), seed=seed)
+    _, verdicts = fly(af, (2,), seed=seed, known=(1,))
     assert [v.motors for _, v in verdicts if v.kind == "isolated"] == [(2,)]
     t, v = verdicts[-1]
     assert v.extra["rule"] == "partner" and 0.1 < t <= 0.14
@@ -198,5 +173,5 @@ def test_the_partner_of_a_failed_rotor_is_decided_on_its_signature_within_004_s(
 def test_the_partner_rule_names_no_healthy_partner(lost):
     # no loss, or a single loss elsewhere (left to the sign table): the partner rule names nothing
     af = load_airframe("coax_octo_paper")
-    verdicts = _fly_after_first(af, lost)
+    _, verdicts = fly(af, lost, known=(1,))
     assert not [v for _, v in verdicts if v.kind == "isolated" and 2 in v.motors]

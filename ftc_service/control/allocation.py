@@ -147,10 +147,7 @@ class TableAllocation:
         return mode
 
     def allocate(self, v: np.ndarray, stuck_rad_s: Mapping[int, float]) -> np.ndarray:
-        controls = self.law.allocate(v) if not self._stuck else self._allocate_around_stuck(v, stuck_rad_s)
-        if self._relieved is not None:
-            assert self._relief is not None
-            controls = self._relief.apply(self._relieved, controls)
+        controls = self._relieve(self.law.allocate(v) if not self._stuck else self._allocate_around_stuck(v, stuck_rad_s))
         if self._eta_idx.size:
             controls = self._compensate(controls)
         return controls
@@ -192,11 +189,13 @@ class TableAllocation:
         return self.laws.hover_commands(failed)
 
     def hover_commands(self) -> np.ndarray:
-        c = np.clip(np.asarray(self.law.allocate(hover_wrench(self.airframe)), dtype=np.float64), 0, 1)
-        if self._relieved is not None:
-            assert self._relief is not None
-            c = self._relief.apply(self._relieved, c)
-        return c
+        return self._relieve(np.clip(np.asarray(self.law.allocate(hover_wrench(self.airframe)), dtype=np.float64), 0, 1))
+
+    def _relieve(self, controls: np.ndarray) -> np.ndarray:
+        """``controls`` with the live partners of the failed set in force relieved (if any)."""
+        if self._relieved is None or self._relief is None:
+            return controls
+        return self._relief.apply(self._relieved, controls)
 
     # ----- stuck rotors -----------------------------------------------------------
     def _stuck_thrusts(self, stuck_rad_s: Mapping[int, float]) -> np.ndarray:

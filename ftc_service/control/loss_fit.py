@@ -518,25 +518,25 @@ class LossFit:
 
     def _fitted_scale(self, win: _Window, i: int) -> float | None:
         """Least-squares scale of hypothesis ``i``'s prediction over ``win`` (1: a whole loss)."""
-        fit = self._scaled_fit(win, i)
-        return None if fit is None else fit[0]
+        fit = self._projection(win, i)
+        return None if fit is None else fit[0] / fit[1]
 
-    def _scaled_fit(self, win: _Window, i: int) -> tuple[float, float] | None:
-        """``(scale, gain)``: the least-squares scale of hypothesis ``i``'s prediction over
-        ``win`` (1: a whole loss) and how much that scaled prediction lowers the 'no loss'
-        cost (the same weights as :meth:`costs`)."""
-        cfg = self.config
-        w = 1.0 / np.array([cfg.sigma_rate_rad_s, cfg.sigma_rate_rad_s, cfg.sigma_yaw_rad_s]) ** 2
-        e = np.array(win.e)
-        p = np.array(win.s) @ self._g_rot[i].T                  # (n, 3)
+    def _projection(self, win: _Window, i: int) -> tuple[float, float] | None:
+        """``(num, den)`` of hypothesis ``i``'s prediction ``p`` over ``win`` with the weights of
+        :meth:`costs` (the vertical channel from two samples on): ``sum w e p`` and
+        ``sum w p^2``, so that its least-squares scale is ``num / den`` and the scale ``s``
+        leaves the 'no loss' cost less ``2 s num - s^2 den`` (``None``: no prediction)."""
+        s, ez, sz = self._series(win)
+        e = win.rate_errors()
+        p = s @ self._g_rot[i].T                                # (n, 3)
+        w = self._w_rate
         num = float((e * p * w).sum())
         den = float((p * p * w).sum())
-        if len(win.ez) >= 2:
-            ez = np.array(win.ez)
-            pz = np.array(win.sz) @ self._g_z[i]
-            num += float((ez * pz).sum()) / cfg.sigma_vz_m_s ** 2
-            den += float((pz * pz).sum()) / cfg.sigma_vz_m_s ** 2
-        return (num / den, num * num / den) if den > 0.0 else None
+        if len(ez) >= 2:
+            pz = sz @ self._g_z[i]
+            num += float((ez * pz).sum()) / self.config.sigma_vz_m_s ** 2
+            den += float((pz * pz).sum()) / self.config.sigma_vz_m_s ** 2
+        return (num, den) if den > 0.0 else None
 
     def costs(self) -> np.ndarray:
         """Weighted squared error of every hypothesis over the open window, shape (H,)."""
@@ -642,14 +642,12 @@ class LossFit:
         cfg = self.config
         cap = 1.0 / cfg.decide_scale_min
         for i in singles:
-            fit = self._scaled_fit(win, i)
+            fit = self._projection(win, i)
             if fit is None:
                 return False
-            scale, gain = fit
-            s = min(max(scale, 0.0), cap)
-            den = gain / (scale * scale) if scale else 0.0
-            cost = null - 2.0 * s * scale * den + s * s * den      # null - 2 s num + s^2 den
-            if cost - arm_cost < cfg.decide_margin:
+            num, den = fit
+            s = min(max(num / den, 0.0), cap)
+            if null - 2.0 * s * num + s * s * den - arm_cost < cfg.decide_margin:
                 return False
         return True
 
@@ -677,10 +675,11 @@ class LossFit:
         hyps = self.hypotheses
         null = float(cost[0])
         for i in candidates:
-            fit = self._scaled_fit(win, i)
+            fit = self._projection(win, i)
             if fit is None:
                 continue
-            scale, gain = fit
+            num, den = fit
+            scale, gain = num / den, num * num / den
             c = null - gain
             if (gain < evidence_min or c > (1.0 - cfg.explained_min) * null
                     or not cfg.decide_scale_min <= scale <= 1.0 / cfg.decide_scale_min):

@@ -45,6 +45,7 @@ from ftc_service.control.allocation_baselines import ArduPilotConfig
 from ftc_service.control.detectors.base import Detector
 from ftc_service.control.detectors.px4 import Px4Config
 from ftc_service.control.model import ActuatorModel
+from ftc_service.control.partner_relief import PartnerRelief
 from ftc_service.control.settings import CoreSettings
 
 __all__ = ["BuildContext", "Builder", "DetectorEntry", "GcsParam", "SettingsSection", "entries", "entry", "names",
@@ -141,8 +142,6 @@ _DECIDABLE = frozenset({TableStatus.CONTROLLABLE, TableStatus.YAW_SACRIFICED})
 def _table_allocation(ctx: BuildContext) -> AllocationStrategy:
     relief = None
     if ctx.config.partner_relief:
-        from ftc_service.control.partner_relief import PartnerRelief
-
         sets = [e.failed for e in ctx.table if e.status in _DECIDABLE]
         relief = PartnerRelief(ctx.airframe, sets, ctx.config.partner_relief_fraction)
     return TableAllocation(ctx.airframe, ctx.laws, ctx.actuators.partner_of, relief)
