@@ -186,6 +186,11 @@ def _yaw_sacrificed_law(p: AllocationProblem, tol: float) -> MixerLaw:
         if u0 is not None:
             break
     if u0 is None:
+        # the yaw range is one point (as many healthy rotors as thrust, roll and pitch: the
+        # four equalities are consistent but one too many for the solver) or the solver
+        # missed it: the hover of thrust, roll and pitch alone, whose yaw is in the range
+        u0 = hover_point(B3, hover3, p.lo, p.hi, tol)
+    if u0 is None:
         raise TableError(f"fault set {list(p.failed)}: hover point with yaw {y_star} not found")
     free = _free_motors(p, u0, tol)
     M4 = _mixing_matrix(p.B, free)

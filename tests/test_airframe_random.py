@@ -81,6 +81,27 @@ def test_a_random_layout_builds_or_is_refused_for_its_rank_and_b_is_the_rigid_bo
     np.testing.assert_allclose(effectiveness_matrix(af), B2, rtol=1e-12, atol=1e-15)
 
 
+def test_a_set_with_as_many_live_rotors_as_thrust_roll_and_pitch_gets_its_yaw_sacrificed_hover():
+    """A layout this property test found: three rotors of one spin and one of the other,
+    motor 2 lost. The three left fix thrust, roll and pitch by themselves, so the yaw
+    range is one point, and the solver refused the four consistent equalities (the table
+    failed: "hover point with yaw -0.17 not found"). The hover of thrust, roll and pitch
+    alone is that point."""
+    positions = [[0.5, 5.2e-10, 0.0], [0.019151366325250628, 0.4996330905453281, 0.0],
+                 [-0.4985329006316872, 0.038274625899625374, 0.0], [-0.05734171218248352, -0.49670104493948997, 0.0]]
+    doc = {"name": "random_4", "description": "a random ring of rotors (tests)",
+           "body": {"mass_kg": 0.8, "arm_length_m": 0.3, "inertia_kg_m2": [0.08, 0.08, 0.16], "gravity_m_s2": 9.81},
+           "rotor": dict(ROTOR), "motors": [{"number": k, "spin": spin, "position_m": pos}
+                                            for k, (spin, pos) in enumerate(zip([-1, -1, -1, 1], positions), start=1)]}
+    af = parse_airframe(doc, "random")
+    entry = build_table(af, max_failed=1).entry((2,))
+    assert entry.status == TableStatus.YAW_SACRIFICED and entry.law is not None
+    hover = np.asarray(entry.law.u0_n)
+    assert hover[1] == 0.0 and (hover >= 0.0).all()
+    np.testing.assert_allclose(effectiveness_matrix(af, (2,))[:3] @ hover, [af.weight_n, 0.0, 0.0],
+                               atol=1e-6 * af.weight_n)
+
+
 @settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(layouts())
 def test_a_random_layout_s_table_classifies_every_single_failure_and_a_failure_never_adds_authority(doc):
