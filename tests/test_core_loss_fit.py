@@ -131,17 +131,21 @@ def test_the_check_is_ready_when_the_detection_comes():
     assert scale is not None and 0.8 < scale < 1.2
 
 
-def test_pairs_that_differ_in_yaw_only_and_leave_a_yaw_free_set_are_twins():
+def test_pairs_that_only_an_excitation_tells_apart_are_twins():
     """{1, 4} leaves a yaw_sacrificed set on the paper airframe; its thrust, roll and pitch
-    are those of {1, 3}, {2, 3} and {2, 4}. {1, 3} and {2, 4} (both controllable) are no
-    twins of each other: the margin decides between them as before."""
+    are those of {1, 3}, {2, 3} and {2, 4}. {1, 3} and {2, 4} (both controllable) have the
+    same yaw as well (one rotor of each spin): twins too, as are the four cancelling
+    pairs (one rotor of each of two opposite arms, of opposite spins: only the vertical
+    shows) and the two of a coinciding class. Where their data differ at all, it is
+    through the commands, which follow the noise the controller reacts to."""
     af = load_airframe("coax_octo_paper")
     yaw_free = {(1, 4), (2, 3), (1, 8), (2, 7), (3, 6), (4, 5), (5, 8), (6, 7)}
     fit = LossFit(af, LossFitConfig(), DT, yaw_free=lambda failed: failed in yaw_free)
     twins = {h: {fit.hypotheses[j] for j in fit._twins[i]} for i, h in enumerate(fit.hypotheses)}
     assert twins[(1, 4)] == {(1, 3), (2, 3), (2, 4)}
-    assert twins[(1, 3)] == {(1, 4), (2, 3)}
-    assert twins[(1, 6)] == set() and twins[(1,)] == set()
+    assert twins[(1, 3)] == {(1, 4), (2, 3), (2, 4)}
+    assert twins[(1, 6)] == {(2, 5), (3, 8), (4, 7)}
+    assert twins[(1, 5)] == {(4, 8)} and twins[(1, 2)] == set() and twins[(1,)] == set()
     fit._excited = [1]                      # rotor 1 answered or not: {1, x} and {2, x} are told apart
     assert {fit.hypotheses[j] for j in fit._unresolved_twins(fit.hypotheses.index((1, 4)))} == {(1, 3)}
 

@@ -417,17 +417,26 @@ class LossFit:
         self.close()
 
     def _yaw_twins(self, f: frozenset[int], hyps: list[tuple[int, ...]]) -> list[tuple[int, ...]]:
-        """For each hypothesis, the pair hypotheses (indices) that differ from it in yaw only
-        (thrust, roll and pitch at equal rotor thrusts within 5 % of one rotor's) where one
-        of the two leaves a yaw-free set (``yaw_free``); empty for the others."""
+        """For each hypothesis, the pair hypotheses (indices) that only an excitation tells
+        apart from it: the same thrust, roll and pitch at equal rotor thrusts (within 5 % of
+        one rotor's), and either the same yaw as well (e.g. one rotor of each of two opposite
+        arms, of opposite spins: nothing but the vertical shows), or one of the two leaving
+        a yaw-free set (``yaw_free``); empty for the others.
+
+        Between such twins the data differ only where the rotors' commands differ, and in
+        closed loop those differences follow the measurement noise the controller reacts
+        to: a fit that decides on them names a pair by the noise (seed 10 of the
+        simultaneous campaign named {1, 6} for {3, 8} by a margin of 72)."""
         b0 = self._b[f]
         free = [len(h) == 2 and self._yaw_free(tuple(sorted(f | frozenset(h)))) for h in hyps]
         sums = [(b0 - self._b.get(f | frozenset(h), b0)).sum(axis=1) for h in hyps]   # (4,) per N of each rotor
         tol = 0.05 * float(np.abs(b0[1:3]).max())
+        tol_yaw = 0.05 * float(np.abs(b0[3]).max())
         out: list[tuple[int, ...]] = []
         for i, h in enumerate(hyps):
             out.append(tuple(j for j, g in enumerate(hyps)
-                             if j != i and len(h) == len(g) == 2 and (free[i] or free[j])
+                             if j != i and len(h) == len(g) == 2
+                             and (free[i] or free[j] or abs(sums[i][3] - sums[j][3]) < tol_yaw)
                              and abs(sums[i][0] - sums[j][0]) < tol * 6.0
                              and float(np.abs(sums[i][1:3] - sums[j][1:3]).max()) < tol))
         return out
