@@ -82,3 +82,30 @@ def test_interference_freewheel_single_fault_names_no_partner():
     s = fly([(4.0, 5, "off")], airframe="coax_octo_interference", seed=3, land_s=7.0, duration_s=10.0,
             plant={"off_mode": "freewheel"})
     assert s["final_failed"] == [5] and s["wrong_isolations"] == 0 and s["survived"]
+
+
+@pytest.mark.parametrize("airframe, seed, pair", [
+    ("coax_octo_paper", 7, (3, 5)),         # was named {3, 6}, its yaw_sacrificed twin: crashed
+    ("coax_octo_interference", 9, (2, 8)),  # was named {1, 8}, then 2 as well: crashed
+    ("coax_octo_paper", 10, (3, 8)),        # cancelling: was named {1, 6} by 72, then {3, 8} too
+])
+def test_a_simultaneous_pair_is_not_named_by_the_noise(airframe, seed, pair):
+    """Flights of ``sitl/campaigns/observer-simultaneous.toml`` (hover at 1 m, the pair at
+    8 s, no rpm) that the fit decided on noise. Every row of its window is measured from
+    the window's first sample, and that sample's noise counted once per row looked like
+    evidence (a margin of 60 for {3, 6}); between pairs that only an excitation tells
+    apart (the cancelling class) the data differ only through the commands, which follow
+    the noise the controller reacts to. Now the rows are whitened and such twins wait for
+    an excitation."""
+    import tomllib
+    from pathlib import Path
+
+    spec = Path(__file__).resolve().parents[1] / "sitl/campaigns/scenarios/campaign-short.toml"
+    d = tomllib.loads(spec.read_text())
+    d.update(seed=seed, airframe=airframe)
+    d["sitl"]["esc_telemetry_hz"] = 0
+    d["faults"] = [{"t_s": 8.0, "motor": m, "type": "off"} for m in pair]
+    with tempfile.TemporaryDirectory() as tmp:
+        s = run_simulation(parse_scenario(d), tmp)
+    assert s["survived"] and s["landed"] and s["wrong_isolations"] == 0
+    assert s["final_failed"] == list(pair) and all(f["correct"] for f in s["faults"])

@@ -163,13 +163,15 @@ def test_with_every_rotor_failed_the_fit_stays_quiet():
 
 
 @pytest.mark.parametrize("seed", [1, 2, 3])
-def test_the_partner_of_a_failed_rotor_is_decided_on_its_signature_within_004_s(seed):
-    # the arm's second rotor, outside the sign table (its hold-off) and without a vertical sample to wait for
+def test_the_partner_of_a_failed_rotor_is_decided_on_its_signature_within_005_s(seed):
+    # the arm's second rotor, outside the sign table (its hold-off) and without a vertical
+    # sample to wait for; 0.035-0.04 s before the fit discounted the noise of its window's
+    # zero (counted once per row, it was evidence), 0.045-0.05 s since
     af = load_airframe("coax_octo_paper")
     _, verdicts = fly(af, (2,), seed=seed, known=(1,))
     assert [v.motors for _, v in verdicts if v.kind == "isolated"] == [(2,)]
     t, v = verdicts[-1]
-    assert v.extra["rule"] == "partner" and 0.1 < t <= 0.14
+    assert v.extra["rule"] == "partner" and 0.1 < t <= 0.15
     assert 0.75 <= v.extra["scale"] <= 1.33
 
 

@@ -40,7 +40,7 @@ import itertools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Annotated
+from typing import Annotated, NamedTuple
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
@@ -250,8 +250,10 @@ class _Window:
     """Data of one window: rate errors and thrust integrals (every period), vertical ones
     (at the position samples), all from the window's first sample, for ``n_motors`` rotors."""
 
-    def __init__(self, t_s: float, rates: Sequence[float], vz: float | None, n_motors: int) -> None:
+    def __init__(self, t_s: float, rates: Sequence[float], vz: float | None, n_motors: int,
+                 whiten: bool = True) -> None:
         self.t0 = t_s
+        self.whiten = whiten        # fitted with the zero's shared noise taken out (:func:`_whiten`)
         self._w0 = np.array(rates, dtype=float)
         self._int_w = np.zeros(3)
         self._int_s = np.zeros(n_motors)
@@ -515,7 +517,10 @@ class LossFit:
         at the moment the sign table names the rotor instead of gathering them after."""
         recent = iter(self._recent)        # holds this period's data at least
         t0, _, rates0, _, _, _, vz0, _ = next(recent)
-        win = _Window(t0, rates0, vz0, self.airframe.n_motors)
+        # ordinary least squares: the shape tests of the check (a stuck rotor's torque that
+        # grows from nothing against a loss's, ``stuck_scale_min``, ``stuck_margin``) were
+        # set on it, and the whitening moves them
+        win = _Window(t0, rates0, vz0, self.airframe.n_motors, whiten=False)
         for _, dt, rates, accel, az, thrust, vz, tilt_cos in recent:
             win.add(dt, rates, accel, az, thrust, vz, tilt_cos)
         return win
@@ -535,15 +540,14 @@ class LossFit:
         :meth:`costs` (the vertical channel from two samples on): ``sum w e p`` and
         ``sum w p^2``, so that its least-squares scale is ``num / den`` and the scale ``s``
         leaves the 'no loss' cost less ``2 s num - s^2 den`` (``None``: no prediction)."""
-        s, ez, sz = self._series(win)
-        e = win.rate_errors()
-        p = s @ self._g_rot[i].T                                # (n, 3)
+        rows = self._rows(win)
+        p = rows.s @ self._g_rot[i].T                           # (n, 3)
         w = self._w_rate
-        num = float((e * p * w).sum())
+        num = float((rows.e * p * w).sum())
         den = float((p * p * w).sum())
-        if len(ez) >= 2:
-            pz = sz @ self._g_z[i]
-            num += float((ez * pz).sum()) / self.config.sigma_vz_m_s ** 2
+        if len(rows.ez) >= 2:
+            pz = rows.sz @ self._g_z[i]
+            num += float((rows.ez * pz).sum()) / self.config.sigma_vz_m_s ** 2
             den += float((pz * pz).sum()) / self.config.sigma_vz_m_s ** 2
         return (num, den) if den > 0.0 else None
 
@@ -552,11 +556,17 @@ class LossFit:
         cfg = self.config
         win = self._win
         assert win is not None
+        # the rows' squared errors, less what the zero's noise shared by all rows adds
+        # (:func:`_whiten`): sum r^2 - (sum r)^2 / (n + 1) per axis, r = e - p
+        assert win.whiten
         cost = win.weighted_errors(self._g_rot, self._w_rate).sum(axis=(1, 2))
+        r_sum = win.rate_errors().sum(axis=0)[None] - self._g_rot @ np.array(win.s).sum(axis=0)   # (H, 3)
+        cost = cost - (r_sum ** 2 * self._w_rate).sum(axis=1) / (len(win.e) + 1)
         if win.ez:
             ez = np.array(win.ez)
             pz = self._g_z @ np.array(win.sz).T                 # (H, nz)
-            cost = cost + ((ez[None] - pz) ** 2).sum(axis=1) / cfg.sigma_vz_m_s ** 2
+            rz = ez[None] - pz
+            cost = cost + ((rz ** 2).sum(axis=1) - rz.sum(axis=1) ** 2 / (len(ez) + 1)) / cfg.sigma_vz_m_s ** 2
         return np.asarray(cost, dtype=float)
 
     def _decide(self, t_s: float, singles: bool, partner_only: bool = False) -> FitVerdict | None:
@@ -759,12 +769,14 @@ class LossFit:
             return None
         return self._fitted_scale(win, self.hypotheses.index((motor,)))
 
-    def _series(self, win: "_Window") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """A window's thrust integrals (rows, n), vertical speed errors and their thrust
-        integrals (rows, n) as arrays (empty ones where no vertical sample came)."""
+    def _rows(self, win: "_Window") -> "_Rows":
+        """A window's rows as arrays, whitened where the window is (:func:`_whiten`; empty
+        vertical ones where no vertical sample came)."""
+        n_motors = self.airframe.n_motors
         ez = np.array(win.ez) if win.ez else np.zeros(0)
-        sz = np.array(win.sz) if win.sz else np.zeros((0, self.airframe.n_motors))
-        return np.array(win.s), ez, sz
+        sz = np.array(win.sz) if win.sz else np.zeros((0, n_motors))
+        rows = (win.rate_errors(), np.array(win.s), np.array(win.tau), ez, sz, np.array(win.tau_z))
+        return _Rows(*(_whiten(r) for r in rows)) if win.whiten else _Rows(*rows)
 
     def partial_fit(self, motor: int) -> tuple[float, float] | None:
         """``(scale, cost)`` of ``motor``'s loss over the check window with the vertical speed
@@ -774,9 +786,9 @@ class LossFit:
         if win is None or len(win.e) < self.config.stuck_check_samples or motor in self.failed:
             return None
         j = self.hypotheses.index((motor,))
-        s, ez, sz = self._series(win)
-        return _scaled_fit(win.rate_errors(), self._w_rate, s @ self._g_rot[j].T, ez,
-                           1.0 / self.config.sigma_vz_m_s ** 2, sz @ self._g_z[j])
+        rows = self._rows(win)
+        return _scaled_fit(rows.e, self._w_rate, rows.s @ self._g_rot[j].T, rows.ez,
+                           1.0 / self.config.sigma_vz_m_s ** 2, rows.sz @ self._g_z[j])
 
     def stuck_evidence(self, motor: int, suspect: bool = False, own: bool = False) -> StuckEvidence | None:
         """The check window of a sign-table isolation of ``motor`` against "another rotor is
@@ -806,8 +818,8 @@ class LossFit:
         win = self._check
         if win is None or len(win.e) < cfg.stuck_check_samples:
             return None
-        e = win.rate_errors()
-        s, ez, sz = self._series(win)
+        rows = self._rows(win)
+        e, s, ez, sz = rows.e, rows.s, rows.ez, rows.sz
         wz = 1.0 / cfg.sigma_vz_m_s ** 2
         w, w_pair = self._w_rate, self._w_pair
 
@@ -822,7 +834,7 @@ class LossFit:
             partner_scale, partner_cost = loss(partner, w_pair)
             partner_gain = loss(motor, w_pair)[1] - partner_cost
         null_cost = float((e * e * w).sum()) + wz * float((ez * ez).sum())
-        data: _StuckData = (e, s, np.array(win.tau), ez, wz, sz, np.array(win.tau_z), np.array(win.thrust))
+        data: _StuckData = (e, s, rows.tau, ez, wz, sz, rows.tau_z, np.array(win.thrust))
         fits: dict[int, tuple[float, float]] = {}
         for m in range(1, self.airframe.n_motors + 1):
             if (own or m not in {motor, partner}) and (m not in self.failed or m in self._stuck_known):
@@ -865,7 +877,7 @@ class LossFit:
         gz_k = -float(b[0, k]) / self._mass
         omega = np.sqrt(np.maximum(thrust[:, k], 0.0) / self._kfs)
         e = e.copy()
-        e[:, 2] += self._reaction[k] * (omega - omega[0])
+        e[:, 2] += self._reaction[k] * _whiten(omega - omega[0])
         cost, t_n = _stuck_fit(e, self._w_rate, g_k, s[:, k], tau, ez, wz, gz_k, sz[:, k], tau_z)
         if known or suspect or m in self.suspects:
             lo, hi = self._stuck_t_min_n, self.airframe.max_thrust_n
@@ -906,6 +918,38 @@ class StuckEvidence:
     pair_gap: float = math.inf
     suspect: bool = False
     partner_scale: float = 0.0
+
+
+class _Rows(NamedTuple):
+    """A window's rows as arrays (:meth:`LossFit._rows`): rate errors (n, 3), thrust
+    integrals (n, motors), time from the zero (n,); the vertical ones likewise (nz, ...)."""
+
+    e: np.ndarray
+    s: np.ndarray
+    tau: np.ndarray
+    ez: np.ndarray
+    sz: np.ndarray
+    tau_z: np.ndarray
+
+
+def _whiten(rows: np.ndarray) -> np.ndarray:
+    """Rows of a window (along axis 0) with the correlation their shared zero gives them
+    taken out, for a least-squares fit.
+
+    Every row is measured from the window's first sample (its rates, its vertical speed),
+    so that sample's noise is in every row: with white noise of variance v per sample
+    the rows' covariance is v (I + 1 1^T), not v I, and an unweighted fit counts that one
+    sample's noise once per row, as if it were evidence that grows with the window. The
+    whitening matrix (I + 1 1^T)^(-1/2) = I - c 1 1^T, c = (1 - 1 / sqrt(n + 1)) / n, makes
+    the rows' squared sum the generalised least-squares cost sum r^2 - (sum r)^2 / (n + 1).
+    It is linear, so a fit of whitened data and predictions is the fit of the correlated
+    ones. (Seed 7 of the simultaneous campaign: the fit named {3, 6} for {3, 5} by a
+    margin of 60 that was that noise.)"""
+    n = len(rows)
+    if n == 0:
+        return rows
+    c = (1.0 - 1.0 / math.sqrt(n + 1.0)) / n
+    return rows - c * rows.sum(axis=0)
 
 
 def _scaled_fit(e: np.ndarray, w: np.ndarray, p: np.ndarray, ez: np.ndarray, wz: float,
