@@ -154,3 +154,21 @@ def test_a_partial_loss_on_a_leg_is_compensated_and_the_leg_flown_to_its_end(eta
     assert s["survived"] and s["outcome"] == "landed" and s["touchdown_speed_m_s"] <= 1.5
     north, east, _ = s["touchdown_ned_m"]
     assert math.hypot(north - 30.0, east) < 1.5
+
+
+def test_a_rotor_estimated_too_weak_is_estimated_anew_and_the_leg_flown_on(tmp_path):
+    """The interference airframe's estimate of a 0.7 loss is low (0.6, motor 1, seed 1, the
+    60 m leg of ``sitl/campaigns/observer-partial.toml``): the compensated rotor gives more
+    than its estimate, which shows as a loss on the opposite arm. Its own fit (a negative
+    loss scale) and "that rotor stuck" explain it equally while its command barely moves;
+    the tie goes to the new estimate (once per rotor), not to a landing: it used to land
+    18 m into the leg."""
+    s = flown(leg({"t_s": 14.5, "motor": 1, "type": "partial", "effectiveness": 0.7},
+                  "coax_octo_interference", leg_m=60.0), tmp_path, "coax_octo_interference")
+    (f,) = s["faults"]
+    assert f["compensated_motor"] == 1 and f["isolated_s"] is None and s["wrong_isolations"] == 0
+    assert f["effectiveness"] < 0.65 and f["effectiveness_final"] == pytest.approx(0.7, abs=0.05)
+    assert s["final_failed"] == [] and "wrong_compensated" not in f
+    assert s["survived"] and s["outcome"] == "landed" and s["touchdown_speed_m_s"] <= 1.5
+    north, east, _ = s["touchdown_ned_m"]
+    assert math.hypot(north - 60.0, east) < 1.5

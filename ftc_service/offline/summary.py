@@ -138,15 +138,17 @@ def match_faults(truth: Iterable[Mapping[str, Any]], events: Iterable[Mapping[st
 def _match_compensation(faults: list[dict[str, Any]], pending: list[dict[str, Any]], e: Mapping[str, Any]) -> None:
     """A partial loss compensated (``fault_compensated``): the first one on a pending fault's
     motor gives that fault ``compensated_s``, ``compensated_motor`` and ``effectiveness``
-    (the estimate); one on a motor without a fault counts in ``wrong_compensated`` of the
-    earliest pending fault (or of the last fault). Faults without a compensation get no
-    such keys."""
+    (the estimate), and each gives it ``effectiveness_final`` (the last estimate: a rotor
+    that gives more than estimated is estimated anew); one on a motor without a fault
+    counts in ``wrong_compensated`` of the earliest pending fault (or of the last fault).
+    Faults without a compensation get no such keys."""
     motor = e.get("motor")
     same = [f for f in pending if f["motor"] == motor]
     if same:
         if "compensated_s" not in same[0]:
             same[0].update(compensated_s=_round(float(e["t_s"])), compensated_motor=motor,
                            effectiveness=e.get("effectiveness"))
+        same[0]["effectiveness_final"] = e.get("effectiveness")
         return
     if any(f["motor"] == motor for f in faults):
         return          # a new estimate for a fault isolated already

@@ -357,7 +357,7 @@ class OctoDetector(Detector):
             fit = self.fit.partial_fit(m)
             stuck_arm = ev.stuck_motor in (m, self.actuators.partner_of(m))
             if (fit is not None and fit[0] < -cfg.partial_scale_min and fit[1] <= ev.loss_cost
-                    and self._eta[m] * (1.0 - fit[0]) <= 1.05 and not (stuck_arm and ev.stuck_cost < fit[1])):
+                    and self._eta[m] * (1.0 - fit[0]) <= 1.05 and not (stuck_arm and ev.stuck_cost + cfg.stuck_margin <= fit[1])):
                 if best is None or fit[1] < best[0]:
                     best = (fit[1], m, fit[0])
         if best is None:
