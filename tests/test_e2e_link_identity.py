@@ -3,10 +3,12 @@ hovers at 1 m (``ftc sitl --realtime`` sending to the daemon's ``udpin`` vehicle
 ``ftc run --gcs udpin:...``; the rig of ``ftc bench fuzz``). What the SITL's truth logs
 (state.csv, truth.jsonl) say happened to the vehicle is asserted.
 
+One flight, two attacks one after the other:
+
 - A spoofer sends ATTITUDE with roll + 0.3 rad to the vehicle port from system 1
   component 154, and with the vehicle's own ids 1/1 from another address, at the
   vehicle's rate: all counted foreign (by reason), the hover unchanged.
-- A GCS fuzz flood at about 4,000 datagrams/s from 8 source addresses: no isolation,
+- Then a GCS fuzz flood at about 4,000 datagrams/s from 8 source addresses: no isolation,
   the hover unchanged, and nothing but allowlisted, rate-limited commands reached the
   vehicle (the SITL's counters: nothing refused, no fault, nothing it did not get from
   the daemon).
@@ -30,8 +32,8 @@ from ftc_service.harness.holdout_attacks import gcs_fuzz_flood, spoof_attitude
 from ftc_service.harness.rig import stop_all
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(90)]
-ATTACK_S = 3.0  # seconds of attack, from FUZZ_AT_S (6 s: hovering since about 4 s)
-STOP_S = FUZZ_AT_S + ATTACK_S + 1.5
+ATTACK_S = 3.0  # seconds of each attack, from FUZZ_AT_S (6 s: hovering since about 4 s)
+STOP_S = FUZZ_AT_S + 2 * ATTACK_S + 1.5
 #: What the daemon may forward to the vehicle with the autopilot identity and no
 #: gcs_allow_inject: MAV_CMD_REQUEST_MESSAGE of the vehicle's telemetry.
 ALLOWED = {"COMMAND_LONG 512", "COMMAND_INT 512"}
@@ -59,33 +61,28 @@ def assert_hover_unchanged(tmp_path: Path, events: list, truth: list) -> None:
     # (the daemon starts first in this rig: the SITL's ESC failsafe before take-off is start-up)
     assert not [r for r in truth if r["kind"] in ("fault_injected", "crash", "esc_failsafe")
                 and r.get("t_s", 0.0) >= TAKEOFF_S]
-    err = altitude_error_m(tmp_path / "state.csv", FUZZ_AT_S - 1.0, FUZZ_AT_S + ATTACK_S)
+    err = altitude_error_m(tmp_path / "state.csv", FUZZ_AT_S - 1.0, FUZZ_AT_S + 2 * ATTACK_S)
     assert err is not None and err <= 0.2
 
 
-def spoof(ports: dict, t0: float) -> dict:
+def spoof_then_flood(ports: dict, t0: float) -> dict:
     """ATTITUDE (roll + 0.3 rad, stamped on the vehicle's clock) at 200 Hz from 1/154 and
-    from 1/1 on another socket (the attack of ``ftc bench holdout`` item 1)."""
-    return spoof_attitude(ports, t0, ATTACK_S)
+    from 1/1 on another socket (the attack of ``ftc bench holdout`` item 1) for ATTACK_S,
+    then the fuzz of ``ftc bench fuzz --targets gcs`` at 4,000/s from 8 sockets (item 2)
+    for ATTACK_S: one flight for both (each is counted on its own link)."""
+    spoofed = spoof_attitude(ports, t0, ATTACK_S)
+    return {"spoofed": spoofed, **gcs_fuzz_flood(ports, ATTACK_S)}
 
 
-def test_attitude_from_component_154_and_from_another_address_is_foreign_and_not_flown(tmp_path):
-    stopped, sitl_summary, events, truth, sent = run(tmp_path, spoof)
+def test_foreign_attitude_then_a_gcs_flood_change_nothing_and_only_allowlisted_commands_pass(tmp_path):
+    stopped, sitl_summary, events, truth, sent = run(tmp_path, spoof_then_flood)
+    # ATTITUDE from component 154 and from another address: foreign, by reason, not flown
     by_reason = stopped["vehicle_foreign_by_reason"]
     lost = stopped["vehicle_kernel_dropped"]
-    for reason, n in sent.items():
+    for reason, n in sent["spoofed"].items():
         assert n - lost <= by_reason[reason] <= n, (reason, n, by_reason)
     assert stopped["vehicle_address_relocks"] == 0
-    assert_hover_unchanged(tmp_path, events, truth)
-
-
-def gcs_flood(ports: dict, t0: float) -> dict:
-    """The fuzz of ``ftc bench fuzz --targets gcs`` at 4,000/s from 8 sockets (``ftc bench holdout`` item 2)."""
-    return gcs_fuzz_flood(ports, ATTACK_S)
-
-
-def test_a_gcs_flood_of_4000_per_second_changes_nothing_and_forwards_only_allowlisted_commands(tmp_path):
-    stopped, sitl_summary, events, truth, sent = run(tmp_path, gcs_flood)
+    # the GCS flood
     assert sent["flood"] > 0.8 * 4000 * ATTACK_S
     # the excess was dropped and counted: in the socket (reading paused), per source, in the queue
     dropped = stopped["gcs_kernel_dropped"] + stopped["gcs_source_limited"] + stopped["gcs_queue_dropped"]

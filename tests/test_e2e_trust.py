@@ -117,7 +117,9 @@ def forged(kind: str, fwd: Forwarder) -> tuple[list[bytes], dict[str, int]]:
         add(v.attitude_encode(t_ms + 2, 0, 0, 0, 1e10, 0, 0))
         add(v.attitude_encode(t_ms + 3, 0, 0, 0, 0, -3e38, 0))
         add(v.attitude_encode(t_ms + 4, 3.5, 2.0, 0, 0, 0, 0))
-        add(v.local_position_ned_encode(t_ms + 2, 800.0, 0, -1, 0, 0, 0))
+        # 50 ms ahead (within the clock's tolerance): newer than any real position that
+        # reaches the daemon before it (50 Hz), so that only its jump is wrong
+        add(v.local_position_ned_encode(t_ms + 50, 800.0, 0, -1, 0, 0, 0))
         return out, {"gyro_range": 2, "angle_range": 1, "position_jump": 1}
     if kind == "esc":  # three dozen ESC_STATUS saying motor 3 stopped, ahead and behind
         for k in range(18):
@@ -171,14 +173,18 @@ def fly_attacked(tmp_path: Path, attack, env: dict[str, str] | None = None, gcs:
     return events[-1], expected
 
 
-@pytest.mark.parametrize("kind", ["clock", "values", "esc"])
-def test_forged_vehicle_packets_do_not_move_the_clock_poison_the_core_or_isolate(tmp_path, kind):
+def test_forged_vehicle_packets_do_not_move_the_clock_poison_the_core_or_isolate(tmp_path):
+    """The three classes of forged packets (:func:`forged`) in one flight, one after the
+    other: each is counted under its own reason and nothing real is dropped."""
     def attack(fwd: Forwarder) -> dict[str, int]:
-        packets, expected = forged(kind, fwd)
-        fwd.inject(packets)
-        if kind == "esc":  # and a replay of a real ATTITUDE, a second later
-            time.sleep(0.3)
-            fwd.inject([fwd.last_attitude])
+        expected: dict[str, int] = {}
+        for kind in ("clock", "values", "esc"):
+            packets, counts = forged(kind, fwd)
+            fwd.inject(packets)
+            expected.update(counts)
+            time.sleep(0.1)
+        time.sleep(0.2)  # and a replay of a real ATTITUDE, a fraction of a second later
+        fwd.inject([fwd.last_attitude])
         return expected
 
     stopped, expected = fly_attacked(tmp_path, attack)
@@ -188,7 +194,7 @@ def test_forged_vehicle_packets_do_not_move_the_clock_poison_the_core_or_isolate
         assert drops[reason] == n, (reason, drops)
     assert sum(drops.values()) == sum(expected.values()), drops  # nothing real was dropped
     assert stopped["core_errors"] == 0 and stopped["vehicle_reboots"] == 0
-    assert stopped["vehicle_stale"] == (1 if kind == "esc" else 0)
+    assert stopped["vehicle_stale"] == 1    # the replay
     assert stopped["vehicle_lockstep"] is False
     assert stopped["vehicle_time_s"] == pytest.approx(STOP_S, abs=0.01)
 
