@@ -818,6 +818,7 @@ class LossFit:
         win = self._check
         if win is None or len(win.e) < cfg.stuck_check_samples:
             return None
+        assert not win.whiten       # the stuck candidates add their reaction rows unwhitened
         rows = self._rows(win)
         e, s, ez, sz = rows.e, rows.s, rows.ez, rows.sz
         wz = 1.0 / cfg.sigma_vz_m_s ** 2
@@ -877,7 +878,7 @@ class LossFit:
         gz_k = -float(b[0, k]) / self._mass
         omega = np.sqrt(np.maximum(thrust[:, k], 0.0) / self._kfs)
         e = e.copy()
-        e[:, 2] += self._reaction[k] * _whiten(omega - omega[0])
+        e[:, 2] += self._reaction[k] * (omega - omega[0])
         cost, t_n = _stuck_fit(e, self._w_rate, g_k, s[:, k], tau, ez, wz, gz_k, sz[:, k], tau_z)
         if known or suspect or m in self.suspects:
             lo, hi = self._stuck_t_min_n, self.airframe.max_thrust_n
