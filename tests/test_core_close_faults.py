@@ -97,15 +97,17 @@ def test_a_simultaneous_pair_is_not_named_by_the_noise(airframe, seed, pair):
     apart (the cancelling class) the data differ only through the commands, which follow
     the noise the controller reacts to. Now the rows are whitened and such twins wait for
     an excitation."""
-    import tomllib
-    from pathlib import Path
-
-    spec = Path(__file__).resolve().parents[1] / "sitl/campaigns/scenarios/campaign-short.toml"
-    d = tomllib.loads(spec.read_text())
-    d.update(seed=seed, airframe=airframe)
-    d["sitl"]["esc_telemetry_hz"] = 0
-    d["faults"] = [{"t_s": 8.0, "motor": m, "type": "off"} for m in pair]
-    with tempfile.TemporaryDirectory() as tmp:
-        s = run_simulation(parse_scenario(d), tmp)
+    s = campaign_flight("observer-simultaneous", airframe=airframe, seed=seed, sequence=pair, esc_telemetry_hz=0.0)
+    assert "error" not in s, s.get("error")
     assert s["survived"] and s["landed"] and s["wrong_isolations"] == 0
     assert s["final_failed"] == list(pair) and all(f["correct"] for f in s["faults"])
+
+
+def campaign_flight(spec: str, **match) -> dict:
+    """The results line of one flight of a shipped campaign spec (in process, no files)."""
+    from ftc_service.harness.campaign import fly as fly_campaign, plan_campaign
+    from ftc_service.offline.campaign_spec import load_spec
+
+    flights, base = plan_campaign(load_spec(spec))
+    (flight,) = [f for f in flights if all(getattr(f, k) == v for k, v in match.items())]
+    return fly_campaign((flight, base, None))

@@ -401,7 +401,7 @@ class LossFit:
         # both live rotors of one arm: the whole arm at once (flown by the spinning descent)
         self._arms = {i: (hyps.index((h[0],)), hyps.index((h[1],))) for i, h in enumerate(hyps)
                       if len(h) == 2 and self._partners.get(h[0]) == h[1]}
-        self._twins = self._yaw_twins(f, hyps)
+        self._twins = self._twins_of(f, hyps)
         b0 = self._b[f]
         # the unit roll and pitch rate direction of each watched partner's loss (its trigger)
         dirs = [-b0[1:3, hyps[i][0] - 1] * self._inv_inertia[:2] for i in self._watched]
@@ -418,7 +418,7 @@ class LossFit:
         self._recent.clear()
         self.close()
 
-    def _yaw_twins(self, f: frozenset[int], hyps: list[tuple[int, ...]]) -> list[tuple[int, ...]]:
+    def _twins_of(self, f: frozenset[int], hyps: list[tuple[int, ...]]) -> list[tuple[int, ...]]:
         """For each hypothesis, the pair hypotheses (indices) that only an excitation tells
         apart from it: the same thrust, roll and pitch at equal rotor thrusts (within 5 % of
         one rotor's), and either the same yaw as well (e.g. one rotor of each of two opposite
@@ -444,8 +444,8 @@ class LossFit:
         return out
 
     def _unresolved_twins(self, best: int) -> list[int]:
-        """``best``'s yaw twins that no excitation of this window has told apart from it (no
-        excited rotor is alive under one and lost under the other)."""
+        """``best``'s twins (:meth:`_twins_of`) that no excitation of this window has told
+        apart from it (no excited rotor is alive under one and lost under the other)."""
         hb = set(self.hypotheses[best])
         excited = set(self._excited)
         return [j for j in self._twins[best] if not (hb ^ set(self.hypotheses[j])) & excited]
