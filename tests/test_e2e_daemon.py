@@ -249,6 +249,8 @@ def test_sigkill_leaves_readable_logs_written_as_they_went(tmp_path):
     assert size == sum(8 + len(m.get_msgbuf()) for m in msgs)  # no torn record at the end
     lines = (tmp_path / "events.jsonl").read_text(encoding="utf-8").splitlines()
     events = [json.loads(line) for line in lines]  # every line whole
+    # (a stall of this shared VM is reported as loop_overrun, which may come in between)
+    events = [e for e in events if e["kind"] != "loop_overrun"]
     assert (events[0]["kind"], events[0]["reason"]) == ("fresh_start", "no journal")
     assert (events[1]["kind"], events[1]["mode"], events[1]["t_s"]) == ("mode_changed", "takeoff", 0.1)
     assert "stopped" not in [e["kind"] for e in events]
