@@ -145,30 +145,41 @@ def test_losing_a_whole_arm_starts_a_controlled_emergency_descent(tmp_path):
     assert touchdown["t_s"] < 9.0 and touchdown["speed_m_s"] < 2.0      # down within 2 s, below crash speed
 
 
-def fly_through_a_gap(esc: bool, at_return=None, until_s: float = 8.0):
-    """Hover; no samples from 5.0 to 5.3 s (the plant flies on with the held command).
-    ``at_return(core, t_s)`` runs after the first new ATTITUDE, before the step.
-    Returns the core, the plant and the kinds of the events from 5 s on."""
+def fly_through_a_gap(esc: bool, at_return=None, until_s: float = 8.0, cut_at_s: float | None = None,
+                      esc_lag: int = 0, command_lag: int = 0, faults=(), after_step=None):
+    """Hover; no samples from 5.0 to 5.3 s (the plant flies on with the held command, or,
+    from ``cut_at_s`` on, with its motors cut: an ESC failsafe). ``at_return(core, t_s)``
+    runs after the first new ATTITUDE, before the step; the first ESC sample after the
+    gap comes ``esc_lag`` periods after that ATTITUDE, and the vehicle holds its cut
+    motors until the command of ``command_lag`` periods later. Returns the core, the plant and
+    the kinds of the events from 5 s on (``faults``: the scenario's; ``after_step(core, s)``
+    runs after each step with the plant's sample ``s``)."""
     from ftc_service.control.core import CoreConfig
 
-    sc = scenario([], esc_hz=100.0 if esc else 0.0, duration=10.0, land=9.5)
+    sc = scenario(list(faults), esc_hz=100.0 if esc else 0.0, duration=10.0, land=9.5)
     plant = Plant(AF, sc.plant_config(), seed=1)
+    plant.schedule_scenario(sc)
     core = FlightCore(AF, TABLE, CoreConfig(use_esc=esc), plan=FlightPlan(**sc.flight.model_dump()))
     kinds = []
     for k in range(round(until_s / 0.005)):
         s = plant.sense()
+        if cut_at_s is not None and abs(s.t_s - cut_at_s) < 1e-6:
+            plant.set_command(np.zeros(AF.n_motors))
         if not 5.0 <= s.t_s < 5.3 - 1e-9:
             core.on_attitude(AttitudeSample(s.t_s, s.roll_rad, s.pitch_rad, s.yaw_rad, s.p_rad_s, s.q_rad_s,
                                             s.r_rad_s))
             if k % 4 == 0:
                 core.on_position(PositionSample(s.t_s, s.pos_ned_m, s.vel_ned_m_s))
-            if esc and k % 2 == 0:
+            if esc and k % 2 == 0 and not 5.3 - 1e-9 <= s.t_s < 5.3 + 0.005 * esc_lag - 1e-9:
                 core.on_esc(EscSample(s.t_s, np.round(s.rpm)))
             if at_return is not None and abs(s.t_s - 5.3) < 1e-6:
                 at_return(core, s.t_s)
             out = core.step(s.t_s)
             kinds += [e.kind for e in out.events if e.t_s >= 5.0]
-            plant.set_command(out.controls)
+            if after_step is not None:
+                after_step(core, s)
+            if cut_at_s is None or not 5.0 <= s.t_s < 5.3 + 0.005 * command_lag - 1e-9:
+                plant.set_command(out.controls)
         plant.advance(0.005)
     return core, plant, kinds
 
@@ -255,3 +266,50 @@ def test_esc_samples_arriving_between_steps_are_used_once():
     out = core.step(0.0)
     assert out.mode == "takeoff" and out.failed == ()        # motors still spinning up: no verdict
     assert out.controls.shape == (8,) and ((0 <= out.controls) & (out.controls <= 1)).all()
+
+
+def restart_from_journal(core, t_s):
+    """What a restarted daemon does at its first ATTITUDE: fly on from the journal."""
+    core.restore_flight(core.flight_state(), t_s)
+
+
+@pytest.mark.parametrize("esc_lag, command_lag", [(0, 3), (3, 3)])
+@pytest.mark.parametrize("at_return", [FlightCore.rebaseline, restart_from_journal])
+def test_motors_cut_by_the_vehicle_during_a_gap_are_no_motor_failure(at_return, esc_lag, command_lag):
+    """The vehicle's ESC failsafe cut the motors for the last 0.15 s of a 0.3 s gap (a
+    restart or a stall slower than the failsafe), motor 6 failed before. The rotors spin
+    up again only when a command reaches the vehicle: until they settle the motor-lag
+    model takes the measured speeds, so the ESC channel sees no lead of the model over
+    the rotors (before, it led by up to 100 rad/s, and a restart in CI isolated a healthy
+    motor where fewer than three rotors were checked). Whether the first rpm sample
+    after the gap comes with the ATTITUDE or three periods later (the first command
+    reaches the vehicle three periods late): no motor taken for failed."""
+    lead = []
+
+    def after_step(core, s):
+        if 5.3 + 0.005 * esc_lag - 1e-9 <= s.t_s < 5.45 and round(s.t_s / 0.005) % 2 == 0:
+            lead.append(max(abs(core.actuators.omega_rad_s[i] - round(s.rpm[i]) * np.pi / 30)
+                            for i in range(AF.n_motors) if i != 5))
+
+    core, plant, kinds = fly_through_a_gap(True, at_return, until_s=6.5, cut_at_s=5.15, esc_lag=esc_lag,
+                                           command_lag=command_lag, faults=[(4.0, 6, "off", None)],
+                                           after_step=after_step)
+    assert "fault_isolated" not in kinds and core.failed == (6,), kinds
+    assert not plant.crashed and core.mode == "hover"
+    assert lead and max(lead) < 1.0, lead
+
+
+def test_a_rotor_that_fails_right_after_a_held_gap_is_judged_at_once():
+    """The vehicle held its command through the gap (no failsafe): the model runs on from
+    the measured speeds, and a rotor that stops 50 ms after the gap is isolated by rpm
+    within 50 ms."""
+    isolated_at = []
+
+    def after_step(core, s):
+        if core.failed and not isolated_at:
+            isolated_at.append(s.t_s)
+
+    core, plant, kinds = fly_through_a_gap(True, FlightCore.rebaseline, until_s=6.0, faults=[(5.35, 3, "off", None)],
+                                           after_step=after_step)
+    assert core.failed == (3,) and not plant.crashed
+    assert 5.35 < isolated_at[0] <= 5.4, isolated_at

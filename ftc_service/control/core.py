@@ -28,6 +28,7 @@ is sent after a switch.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Any
 
@@ -61,6 +62,17 @@ ESC_MAX_AGE_S = 0.25
 ESC_STAMP_SLACK_S = 1e-3
 # an ESC sample at most this old (vehicle s) gives the motor-lag model its speeds on a re-baseline
 REBASELINE_ESC_AGE_S = 0.05
+#: The vehicle did not hold the command through a gap (its ESC failsafe cut the motors) when
+#: the rotors of the first fresh ESC sample after a re-baseline turn, in the median, slower
+#: than this fraction of the held command's steady speed (rotors commanded above
+#: ``REBASELINE_MIN_SPEED_FRACTION`` x hover speed; the ESC channel's defaults).
+REBASELINE_HELD_FRACTION = 0.85
+REBASELINE_MIN_SPEED_FRACTION = 0.3
+#: Then the motor-lag model takes the measured speeds of every fresh ESC sample for this
+#: long (s) plus ``REBASELINE_RPM_TRACK_TIME_CONSTANTS`` motor time constants: the first
+#: command reaches the vehicle a few periods after the step, and its rotors settle on it.
+REBASELINE_COMMAND_LATENCY_S = 0.1
+REBASELINE_RPM_TRACK_TIME_CONSTANTS = 5.0
 
 #: The modes the core reports (:class:`ftc_service.control.modes.FlightMode`).
 MODES = tuple(m.value for m in FlightMode)
@@ -165,6 +177,7 @@ class FlightCore:
         self._fragile = {f for f in self._spins if further_failure_uncontrollable(
             f, airframe.n_motors, self.supervisor.status_of, self._spins)}
         self._release = False                 # a parachute release was requested this step
+        self._rpm_settle = _RpmSettle(airframe)  # the rotors after a gap (rebaseline)
 
     # ----- inputs ------------------------------------------------------------------
     def on_attitude(self, sample: AttitudeSample) -> None:
@@ -208,6 +221,14 @@ class FlightCore:
         and the motor-lag model restarts from the measured rotor speeds (a fresh ESC
         sample) or else from the steady speed of the command in force. Failed set,
         mixer, hold-off and flight phase are kept.
+
+        The rotors may not be where the held command put them: the vehicle's ESC failsafe
+        may have cut them during the gap, and they spin up again only when a command
+        arrives, a few periods after this one. The first fresh ESC sample tells
+        (:class:`_RpmSettle`): if the rotors did not hold the command, the model takes
+        the speeds of every fresh ESC sample while they settle (the ESC channel sees no
+        deviation meanwhile), then runs free from the last of them; if they held it, a
+        rotor that fails right after the gap is judged at once, as before.
         """
         self._t_prev = None
         self.detector.rebaseline(self._samples.att)
@@ -217,7 +238,13 @@ class FlightCore:
             omega = np.asarray(esc.rpm, dtype=float) * RPM_TO_RAD_S
         else:
             omega = act.commanded_speed(self._controls)
-        act.omega_rad_s = np.array(omega, dtype=float)
+        self._set_model_speeds(omega)
+        self._rpm_settle.start(act.commanded_speed(self._controls))
+
+    def _set_model_speeds(self, omega_rad_s: np.ndarray) -> None:
+        """The motor-lag model's speeds (rad/s), the stuck rotors' at their stuck speed."""
+        act = self.actuators
+        act.omega_rad_s = np.array(omega_rad_s, dtype=float)
         for m, w in act.stuck.items():
             act.omega_rad_s[m - 1] = w
 
@@ -227,8 +254,13 @@ class FlightCore:
         :meth:`rebaseline`, and the detector holds new detections off (octo: for
         ``isolation.holdoff_s``; the vehicle's own failsafe may have acted during a long
         gap). The known failed set, the mixer and the flight phase stay as they were.
+        The motor-lag model follows the ESC samples while the rotors settle, whatever
+        they did in the gap: after a restart or a lost link the first commands reach the
+        vehicle a few periods late (20 ms measured), and a rotor whose command jumped
+        lags the model by that much.
         """
         self.rebaseline(t_s)
+        self._rpm_settle.follow(t_s)
         self.detector.hold_off(t_s)
 
     # ----- flight state (the daemon's journal) --------------------------------------
@@ -423,6 +455,8 @@ class FlightCore:
         act.observe_speeds(w_meas)
         for m, w in self.allocation.observe_rpm(w_meas).items():
             act.set_stuck_speed(m, w)
+        if self._rpm_settle.tracks(t_s, w_meas, self.supervisor.failed, act.stuck):  # after a gap (rebaseline)
+            self._set_model_speeds(w_meas)
         return esc
 
     def _judge(self, t_s: float, verdicts: list[Verdict], events: list[Event]) -> Reconfiguration | None:
@@ -542,3 +576,46 @@ class FlightCore:
             if mode == FlightMode.LANDED:
                 events.append(Event(t_s, "landed", failed=self.failed))
             self.mode = mode
+
+
+class _RpmSettle:
+    """Whether the motor-lag model follows the ESC samples after a re-baseline (FlightCore.rebaseline).
+
+    :meth:`start` at the re-baseline, with the held command's steady rotor speeds; the
+    first fresh ESC sample then decides (:meth:`tracks`): rotors slower, in the median,
+    than ``REBASELINE_HELD_FRACTION`` of those speeds did not hold the command (the
+    vehicle cut them), and the model follows the measured speeds for
+    ``REBASELINE_COMMAND_LATENCY_S`` plus ``REBASELINE_RPM_TRACK_TIME_CONSTANTS`` motor
+    time constants; otherwise it runs on, and the ESC channel judges at once. One
+    rotor off does not move the median: a fault at the gap is judged as usual.
+    :meth:`follow` (a resume) follows the measured speeds for as long without deciding.
+    """
+
+    def __init__(self, airframe: Airframe) -> None:
+        self._min_speed_rad_s = REBASELINE_MIN_SPEED_FRACTION * airframe.hover_speed_rad_s
+        self._track_s = (REBASELINE_COMMAND_LATENCY_S
+                         + REBASELINE_RPM_TRACK_TIME_CONSTANTS * float(np.max(airframe.time_constants_s)))
+        self._held: np.ndarray | None = None      # the held command's speeds, until the decision
+        self._until_s = -math.inf
+
+    def start(self, held_rad_s: np.ndarray) -> None:
+        """A re-baseline: the command held through the gap turns the rotors at ``held_rad_s``
+        (a window already open stays open: a burst while the rotors settle)."""
+        self._held = np.array(held_rad_s, dtype=float)
+
+    def follow(self, t_s: float) -> None:
+        """The model follows the measured speeds from ``t_s`` on, whatever they show."""
+        self._held = None
+        self._until_s = t_s + self._track_s
+
+    def tracks(self, t_s: float, measured_rad_s: np.ndarray, failed: tuple[int, ...],
+               stuck: Mapping[int, float]) -> bool:
+        """Whether the model takes ``measured_rad_s``, the fresh ESC sample of the step at ``t_s``."""
+        held = self._held
+        if held is not None:
+            self._held = None
+            ratios = [measured_rad_s[i] / held[i] for i in range(len(held))
+                      if held[i] >= self._min_speed_rad_s and i + 1 not in failed and i + 1 not in stuck]
+            if ratios and float(np.median(ratios)) < REBASELINE_HELD_FRACTION:
+                self._until_s = max(self._until_s, t_s + self._track_s)
+        return t_s < self._until_s
