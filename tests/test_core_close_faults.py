@@ -111,3 +111,19 @@ def campaign_flight(spec: str, **match) -> dict:
     flights, base = plan_campaign(load_spec(spec))
     (flight,) = [f for f in flights if all(getattr(f, k) == v for k, v in match.items())]
     return fly_campaign((flight, base, None))
+
+
+@pytest.mark.parametrize("seed, pair, by", [(4, (1, 4), "arm"), (6, (3, 5), "yaw")])
+def test_a_simultaneous_pair_cuts_no_healthy_rotor_of_an_arm_opposite_an_uncertain_partner(seed, pair, by):
+    """Flights of ``sitl/campaigns/observer-simultaneous.toml`` on the interference airframe
+    without rpm: the cut rotors braked, so their partners give more than the middle
+    efficiency the model flies them with while they might coast, which has the signature
+    of a deficit on the opposite arms. The sign table named a healthy rotor there 1.1-1.5 s
+    after the switch (by the arm rule or the yaw test, ``by``); now that arm needs the
+    residual an uncertain thrust cannot explain (the detection is cleared: a false alarm,
+    no isolation)."""
+    s = campaign_flight("observer-simultaneous", airframe="coax_octo_interference", seed=seed, sequence=pair,
+                        esc_telemetry_hz=0.0)
+    assert "error" not in s, s.get("error")
+    assert s["survived"] and s["landed"] and s["wrong_isolations"] == 0, by
+    assert s["final_failed"] == list(pair) and all(f["correct"] for f in s["faults"])

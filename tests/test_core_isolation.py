@@ -235,3 +235,26 @@ def test_an_arm_whose_only_rotor_has_an_uncertain_thrust_needs_a_larger_residual
     r, _ = fault_residuals(5)
     t_iso, v = feed(iso, r, lambda t: 0.0, healthy=healthy)[-1]
     assert v.kind == "isolated" and v.motor == 5 and t_iso < 0.2
+
+
+def test_the_arm_opposite_a_rotor_of_uncertain_thrust_needs_a_larger_residual_too():
+    """Motor 6 failed, motor 5's thrust uncertain: 5 giving more than the model has it give
+    (6 braked where the model assumed the middle efficiency) has the signature of a
+    deficit on the opposite arm (1, 2). Below uncertain_arm_min_rad_s that names nobody
+    (it cut a healthy third rotor in 9 of 240 simultaneous pairs on the interference
+    airframe); a real loss on that arm keeps growing and is isolated as fast."""
+    healthy = [m != 6 for m in range(1, 9)]
+    sig = residual_signatures(AF)[:, 4]
+    excess = [0.0, 0.0, 0.0, -0.25 * sig[3], -0.25 * sig[4], 0.0]
+    iso = ObserverIsolator(AF, IsolationConfig(isolation_timeout_s=0.3, yaw_timeout_s=0.1))
+    iso.uncertain = frozenset({5})
+    verdicts = feed(iso, lambda t: excess if t > 0.1 else [0.0] * 6, lambda t: 0.0, healthy=healthy)
+    assert [v.kind for _, v in verdicts] == ["detected", "cleared"]
+    iso.uncertain = frozenset()                                       # the same residual, thrust known
+    verdicts = feed(iso, lambda t: excess if t > 0.1 else [0.0] * 6, lambda t: 0.0, healthy=healthy)
+    assert verdicts[-1][1].kind == "isolated" and verdicts[-1][1].motor in (1, 2)
+    for motor in (1, 2):                                              # a real loss keeps growing
+        iso.uncertain = frozenset({5})
+        r, yaw = fault_residuals(motor)
+        t_iso, v = feed(iso, r, lambda t: 0.2 * yaw if t > 0.1 else 0.0, healthy=healthy)[-1]
+        assert v.kind == "isolated" and v.motor == motor and t_iso < 0.2, (motor, t_iso, v)

@@ -133,7 +133,8 @@ class IsolationConfig(BaseModel):
     arm_ratio_min: Annotated[float, Field(gt=0, le=1)] = Field(
         0.4, description="min(|r4|,|r5|)/max(...) needed: the residual lies near the arm's diagonal")
     uncertain_arm_min_rad_s: Pos = Field(
-        0.3, description="filtered |r4| or |r5| needed to name an arm whose only healthy rotor has an uncertain thrust")
+        0.3, description="filtered |r4| or |r5| needed to name an arm whose only healthy rotor has an uncertain "
+        "thrust, or the arm opposite such a rotor")
     isolation_timeout_s: Annotated[float, Field(gt=0, le=2.0)] = Field(
         0.5, description="a detection with no arm after this is cleared")
     yaw_reference_time_constant_s: Pos = Field(
@@ -225,8 +226,11 @@ class ObserverIsolator:
     """Detection, arm and rotor decision from the observer's residuals (module docstring).
 
     :attr:`uncertain` holds motors (1-based) whose thrust the model only knows within a
-    bound (set by the core); an arm whose only healthy rotor is one of them is named once
-    the filtered r4 or r5 passes ``uncertain_arm_min_rad_s`` instead of ``arm_min_rad_s``.
+    bound (set by the core); an arm whose only healthy rotor is one of them, or the arm
+    opposite one of them, is named once the filtered r4 or r5 passes
+    ``uncertain_arm_min_rad_s`` instead of ``arm_min_rad_s``: the rotor may give less
+    than the model has it give (a deficit on its own arm) or more (the signature of a
+    deficit on the opposite arm).
     """
 
     def __init__(self, airframe: Airframe, config: IsolationConfig | None = None) -> None:
@@ -243,8 +247,29 @@ class ObserverIsolator:
         self._half_gap = {a: 0.5 * min((abs(_angle_between(d, e)) for b, e in self._directions.items() if b != a),
                                        default=math.pi)
                           for a, d in self._directions.items()}
-        self.uncertain: frozenset[int] = frozenset()
+        self.uncertain = frozenset()
         self.reset()
+
+    @property
+    def uncertain(self) -> frozenset[int]:
+        """Motors (1-based) whose thrust the model knows only within a bound (class docstring)."""
+        return self._uncertain
+
+    @uncertain.setter
+    def uncertain(self, motors: frozenset[int]) -> None:
+        self._uncertain = frozenset(motors)
+        self._guarded = frozenset(a for m in self._uncertain for a in self._reach_of(m))
+
+    def _reach_of(self, motor: int) -> tuple[int, ...]:
+        """The arms whose signature an error of ``motor``'s thrust makes: its own and, if
+        one lies in the opposite direction (within that arm's sector), the opposite one."""
+        own = next(a for a, ms in self.arms.items() if motor in ms)
+        back = self._directions[own] + math.pi
+        opposite = min((a for a in self._directions if a != own),
+                       key=lambda a: abs(_angle_between(back, self._directions[a])), default=None)
+        if opposite is None or abs(_angle_between(back, self._directions[opposite])) > self._half_gap[opposite]:
+            return (own,)
+        return own, opposite
 
     @property
     def config(self) -> IsolationConfig:
@@ -343,6 +368,8 @@ class ObserverIsolator:
         if not cands:
             self.reset()
             return Verdict("rejected", extra={**extra, "reason": f"both motors of arm {pair} already failed"})
+        if pair in self._guarded and big < cfg.uncertain_arm_min_rad_s:
+            return None         # within what an uncertain rotor's thrust explains
         if len(cands) == 2:
             # thrust goes with the square of the speed
             ta, tb = float(omega_rad_s[cands[0] - 1]) ** 2, float(omega_rad_s[cands[1] - 1]) ** 2
@@ -351,8 +378,6 @@ class ObserverIsolator:
             elif tb < cfg.thrust_ratio_min * ta:
                 cands = (cands[0],)
         if len(cands) == 1:
-            if cands[0] in self.uncertain and big < cfg.uncertain_arm_min_rad_s:
-                return None
             self.reset()
             return Verdict("isolated", cands[0], extra={**extra, "by": "arm"})
         self.state = "arm"
