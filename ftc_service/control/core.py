@@ -254,13 +254,8 @@ class FlightCore:
         :meth:`rebaseline`, and the detector holds new detections off (octo: for
         ``isolation.holdoff_s``; the vehicle's own failsafe may have acted during a long
         gap). The known failed set, the mixer and the flight phase stay as they were.
-        The motor-lag model follows the ESC samples while the rotors settle, whatever
-        they did in the gap: after a restart or a lost link the first commands reach the
-        vehicle a few periods late (20 ms measured), and a rotor whose command jumped
-        lags the model by that much.
         """
         self.rebaseline(t_s)
-        self._rpm_settle.follow(t_s)
         self.detector.hold_off(t_s)
 
     # ----- flight state (the daemon's journal) --------------------------------------
@@ -318,7 +313,9 @@ class FlightCore:
         Call after the first ATTITUDE and position samples, before ``step``: the failed
         set's mixer and control mode, the stuck rotors' thrust, the flight phase with its
         take-off point and references come back (no new take-off); then
-        :meth:`resume` (the detector starts from the measurements and holds off).
+        :meth:`resume` (the detector starts from the measurements and holds off), and the
+        motor-lag model follows the ESC samples while the rotors settle on the new
+        process's commands (:class:`_RpmSettle`).
         """
         self.restore_failed(state, t_s)
         ctrl = self.controller
@@ -332,6 +329,10 @@ class FlightCore:
         # the command the vehicle holds is unknown: the hover split of the mixer in force
         self._controls = self.allocation.hover_commands()
         self.resume(t_s)
+        # a new process's first commands reach the vehicle late (it hands the seat over:
+        # 20 ms measured), and they jump from the command the old one left: a rotor lags
+        # the model by as much, whatever the rotors did in the gap
+        self._rpm_settle.follow(t_s)
 
     # ----- one control period ---------------------------------------------------------
     def step(self, t_s: float) -> CoreOutput:
@@ -588,7 +589,8 @@ class _RpmSettle:
     ``REBASELINE_COMMAND_LATENCY_S`` plus ``REBASELINE_RPM_TRACK_TIME_CONSTANTS`` motor
     time constants; otherwise it runs on, and the ESC channel judges at once. One
     rotor off does not move the median: a fault at the gap is judged as usual.
-    :meth:`follow` (a resume) follows the measured speeds for as long without deciding.
+    :meth:`follow` (a restart from the journal) follows the measured speeds for as long
+    without deciding.
     """
 
     def __init__(self, airframe: Airframe) -> None:
