@@ -111,10 +111,12 @@ def test_sigstop_of_the_daemon_in_hover_isolates_nothing_and_is_reported(tmp_pat
     assert np.abs(altitude - ALTITUDE_M).max() < 0.3, np.abs(altitude - ALTITUDE_M).max()
 
 
-@pytest.mark.parametrize("esc_hz", [100.0, 0.0])
-def test_kill_9_and_an_immediate_restart_resumes_the_failed_set(tmp_path, esc_hz):
+def test_kill_9_and_an_immediate_restart_resumes_the_failed_set(tmp_path):
+    """With rpm, the harder case of a restart: the ESC channel judges the rotors from the
+    first period on (without rpm the observer holds off; tests/test_e2e_standby.py
+    resumes without rpm after a takeover)."""
     t_fault = 5.0
-    sitl, argv = start_rig(tmp_path, esc_hz=esc_hz, faults=[(t_fault, 6, "off")])
+    sitl, argv = start_rig(tmp_path, esc_hz=100.0, faults=[(t_fault, 6, "off")])
     procs = [sitl]
     try:
         first = spawn("ftc-run", argv, tmp_path)

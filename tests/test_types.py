@@ -3,13 +3,13 @@
 The configuration names the packages to check, the strict flags for ``mixers`` and the
 core's detector and allocator interfaces, and the third-party libraries without type
 information; docs/architecture.md ("Types") explains it. mypy's cache lives in the
-repository's ``.mypy_cache``, so a second run takes seconds (a first one about ten).
+repository's ``.mypy_cache``, so a second run takes seconds (a first one, in a fresh
+clone, about 20 s of one core: tests/conftest.py starts it beside the first tests).
 """
 
 from __future__ import annotations
 
 import subprocess
-import sys
 import tomllib
 from pathlib import Path
 
@@ -32,8 +32,16 @@ def test_the_configuration_names_every_package_and_the_strict_modules() -> None:
     assert "strict" not in config and all("strict" not in o for o in config["overrides"])
 
 
-def test_mypy_finds_no_error() -> None:
-    # no paths: mypy checks the configuration's `files`, every package
-    out = subprocess.run([sys.executable, "-m", "mypy", "--no-color-output"],
-                         cwd=ROOT, capture_output=True, text=True, timeout=220)
-    assert out.returncode == 0, f"mypy exited {out.returncode}:\n{out.stdout}{out.stderr}"
+def test_mypy_finds_no_error(mypy_process: subprocess.Popen | None) -> None:
+    # no paths: mypy checks the configuration's `files`, every package; started beside the
+    # first tests (tests/conftest.py), else here
+    from conftest import MYPY_ARGV
+
+    if mypy_process is None:
+        mypy_process = subprocess.Popen(MYPY_ARGV, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        out, _ = mypy_process.communicate(timeout=220)
+    except subprocess.TimeoutExpired:
+        mypy_process.kill()
+        raise
+    assert mypy_process.returncode == 0, f"mypy exited {mypy_process.returncode}:\n{out}"
