@@ -45,7 +45,7 @@ from ftc_service.control.detectors import registry
 from ftc_service.control.detectors.base import Detector, DetectorInput, Verdict, VerdictKind
 from ftc_service.control.events import Event
 from ftc_service.control.guidance import Vec3
-from ftc_service.control.isolation import RPM_TO_RAD_S
+from ftc_service.control.isolation import RPM_TO_RAD_S, EscConfig
 from ftc_service.control.loss_fit import excite_commands
 from ftc_service.control.modes import ControlMode, FlightMode, FlightPhase, control_mode_of
 from ftc_service.control.parachute import (EmergencyResponse, ParachuteConfig, emergency_response, lost_control,
@@ -62,14 +62,9 @@ ESC_MAX_AGE_S = 0.25
 ESC_STAMP_SLACK_S = 1e-3
 # an ESC sample at most this old (vehicle s) gives the motor-lag model its speeds on a re-baseline
 REBASELINE_ESC_AGE_S = 0.05
-#: The vehicle did not hold the command through a gap (its ESC failsafe cut the motors) when
-#: the rotors of the first fresh ESC sample after a re-baseline turn, in the median, slower
-#: than this fraction of the held command's steady speed (rotors commanded above
-#: ``REBASELINE_MIN_SPEED_FRACTION`` x hover speed; the ESC channel's defaults).
-REBASELINE_HELD_FRACTION = 0.85
-REBASELINE_MIN_SPEED_FRACTION = 0.3
-#: Then the motor-lag model takes the measured speeds of every fresh ESC sample for this
-#: long (s) plus ``REBASELINE_RPM_TRACK_TIME_CONSTANTS`` motor time constants: the first
+#: After a re-baseline where the rotors did not hold the command, and after a restart
+#: (:class:`_RpmSettle`), the motor-lag model takes the measured speeds of every fresh ESC
+#: sample for this long (s) plus ``REBASELINE_RPM_TRACK_TIME_CONSTANTS`` motor time constants: the first
 #: command reaches the vehicle a few periods after the step, and its rotors settle on it.
 REBASELINE_COMMAND_LATENCY_S = 0.1
 REBASELINE_RPM_TRACK_TIME_CONSTANTS = 5.0
@@ -177,7 +172,7 @@ class FlightCore:
         self._fragile = {f for f in self._spins if further_failure_uncontrollable(
             f, airframe.n_motors, self.supervisor.status_of, self._spins)}
         self._release = False                 # a parachute release was requested this step
-        self._rpm_settle = _RpmSettle(airframe)  # the rotors after a gap (rebaseline)
+        self._rpm_settle = _RpmSettle(airframe, cfg.esc)  # the rotors after a gap (rebaseline)
 
     # ----- inputs ------------------------------------------------------------------
     def on_attitude(self, sample: AttitudeSample) -> None:
@@ -234,12 +229,12 @@ class FlightCore:
         self.detector.rebaseline(self._samples.att)
         act = self.actuators
         esc = self._samples.esc
+        held = act.commanded_speed(self._controls)
         if esc is not None and abs(t_s - esc.t_s) <= REBASELINE_ESC_AGE_S:
-            omega = np.asarray(esc.rpm, dtype=float) * RPM_TO_RAD_S
+            self._set_model_speeds(np.asarray(esc.rpm, dtype=float) * RPM_TO_RAD_S)
         else:
-            omega = act.commanded_speed(self._controls)
-        self._set_model_speeds(omega)
-        self._rpm_settle.start(act.commanded_speed(self._controls))
+            self._set_model_speeds(held)
+        self._rpm_settle.start(held)
 
     def _set_model_speeds(self, omega_rad_s: np.ndarray) -> None:
         """The motor-lag model's speeds (rad/s), the stuck rotors' at their stuck speed."""
@@ -584,8 +579,9 @@ class _RpmSettle:
 
     :meth:`start` at the re-baseline, with the held command's steady rotor speeds; the
     first fresh ESC sample then decides (:meth:`tracks`): rotors slower, in the median,
-    than ``REBASELINE_HELD_FRACTION`` of those speeds did not hold the command (the
-    vehicle cut them), and the model follows the measured speeds for
+    than ``1 - esc.rel_tolerance`` of those speeds (the ESC channel's own "far below",
+    over the rotors it checks: commanded above ``esc.min_speed_fraction`` x hover speed)
+    did not hold the command (the vehicle cut them), and the model follows the measured speeds for
     ``REBASELINE_COMMAND_LATENCY_S`` plus ``REBASELINE_RPM_TRACK_TIME_CONSTANTS`` motor
     time constants; otherwise it runs on, and the ESC channel judges at once. One
     rotor off does not move the median: a fault at the gap is judged as usual.
@@ -593,8 +589,9 @@ class _RpmSettle:
     without deciding.
     """
 
-    def __init__(self, airframe: Airframe) -> None:
-        self._min_speed_rad_s = REBASELINE_MIN_SPEED_FRACTION * airframe.hover_speed_rad_s
+    def __init__(self, airframe: Airframe, esc: EscConfig) -> None:
+        self._min_speed_rad_s = esc.min_speed_fraction * airframe.hover_speed_rad_s
+        self._held_fraction = 1.0 - esc.rel_tolerance
         self._track_s = (REBASELINE_COMMAND_LATENCY_S
                          + REBASELINE_RPM_TRACK_TIME_CONSTANTS * float(np.max(airframe.time_constants_s)))
         self._held: np.ndarray | None = None      # the held command's speeds, until the decision
@@ -618,6 +615,6 @@ class _RpmSettle:
             self._held = None
             ratios = [measured_rad_s[i] / held[i] for i in range(len(held))
                       if held[i] >= self._min_speed_rad_s and i + 1 not in failed and i + 1 not in stuck]
-            if ratios and float(np.median(ratios)) < REBASELINE_HELD_FRACTION:
+            if ratios and float(np.median(ratios)) < self._held_fraction:
                 self._until_s = max(self._until_s, t_s + self._track_s)
         return t_s < self._until_s
